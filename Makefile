@@ -1,0 +1,22 @@
+# The two commands: `make demo` (the main job on the embedded default) and `make test`.
+PY := .venv/bin/python
+
+.PHONY: setup test demo bench lint clean
+
+setup:
+	@bash scripts/setup.sh
+
+test: setup
+	$(PY) -m pytest -q tests
+
+demo: setup
+	$(PY) -m diffcloth.cli demo
+
+bench: setup
+	$(PY) benchmarks/bench_step.py
+
+lint: setup
+	$(PY) -m ruff check diffcloth tests experiments benchmarks
+
+clean:
+	rm -rf build *.egg-info diffcloth/_C*.so

@@ -1,0 +1,7 @@
+"""diffcloth: differentiable cloth simulation for PyTorch."""
+
+from .material import Material, list_presets
+from .mesh import Mesh, MeshError, grid, load_obj, save_obj
+from .scene import Cloth, Handle, Magic, Motion, Obstacle, Scene, Transform, Wind
+
+__version__ = "0.1.0"

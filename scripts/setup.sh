@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Idempotent set-up: system packages, a virtual environment in .venv/, Python packages and the
+# C++ extension. Each stage is skipped when what it provides is already there.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build"
+PY_PACKAGES="numpy tqdm matplotlib pytest scipy osqp"
+VENV=.venv
+PY="$VENV/bin/python"
+
+log() { echo "[setup] $*"; }
+
+missing=""
+for p in $APT_PACKAGES; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+if [ -n "$missing" ]; then
+  log "installing system packages:$missing"
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $missing >/dev/null
+fi
+
+if [ ! -x "$PY" ]; then
+  log "creating $VENV"
+  python3 -m venv "$VENV"
+fi
+
+if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') else 1)" 2>/dev/null; then
+  log "installing torch==2.13.0"
+  "$PY" -m pip install -q --upgrade pip setuptools wheel
+  "$PY" -m pip install -q torch==2.13.0
+fi
+
+stamp="$VENV/.py-packages"
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$PY_PACKAGES" ]; then
+  log "installing Python packages: $PY_PACKAGES"
+  "$PY" -m pip install -q --no-build-isolation $PY_PACKAGES
+  echo "$PY_PACKAGES" > "$stamp"
+fi
+
+# Rebuild the extension only when a source or the build script is newer than the built module.
+so=$(ls diffcloth/_C*.so 2>/dev/null | head -n 1 || true)
+need_build=1
+if [ -n "$so" ] && "$PY" -c "import diffcloth" 2>/dev/null; then
+  newer=$(find csrc setup.py pyproject.toml -newer "$so" -type f | head -n 1)
+  [ -z "$newer" ] && need_build=0
+fi
+if [ "$need_build" = 1 ]; then
+  log "building the extension (pip install --no-build-isolation -e .)"
+  MAX_JOBS="${MAX_JOBS:-2}" "$PY" -m pip install -q --no-build-isolation --no-deps -e . 
+fi
+"$PY" -c "import diffcloth" || { echo "[setup] diffcloth does not import" >&2; exit 1; }
