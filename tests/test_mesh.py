@@ -1,0 +1,343 @@
+"""Tests for diffcloth.mesh: grids, topology conventions, validation errors, OBJ files."""
+
+import numpy as np
+import pytest
+import torch
+
+from diffcloth.mesh import Mesh, MeshError, grid, grid_corners, load_obj, save_obj
+
+D = torch.float64
+
+
+def square():
+    """Two triangles forming the unit square, counter-clockwise."""
+    x = torch.tensor([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=D)
+    f = torch.tensor([[0, 1, 2], [0, 2, 3]])
+    return x, f, x[:, :2].clone()
+
+
+def check_hinge_convention(mesh):
+    faces = mesh.faces.tolist()
+    for (x0, x1, x2, x3), (fa, fb) in zip(mesh.hinges.tolist(), mesh.hinge_faces.tolist()):
+        a, b = faces[fa], faces[fb]
+        ka = a.index(x0)
+        assert a[(ka + 1) % 3] == x1 and a[(ka + 2) % 3] == x2
+        kb = b.index(x1)
+        assert b[(kb + 1) % 3] == x0 and b[(kb + 2) % 3] == x3
+
+
+# --- grid ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("diagonal", ["alternate", "same"])
+def test_grid_counts_indices_areas(diagonal):
+    nx, ny = 4, 3
+    m = grid(nx, ny, size=(2.0, 1.5), diagonal=diagonal)
+    assert m.num_vertices == (nx + 1) * (ny + 1)
+    assert m.num_faces == 2 * nx * ny
+    assert m.vertices.dtype == D and m.faces.dtype == torch.int64
+    i, j = 3, 2
+    k = j * (nx + 1) + i
+    assert torch.allclose(m.uv[k], torch.tensor([i * 2.0 / nx, j * 1.5 / ny], dtype=D))
+    assert torch.allclose(m.vertices[k], torch.tensor([i * 0.5, j * 0.5, 0.0], dtype=D))
+    assert torch.allclose(m.rest_areas, torch.full((m.num_faces,), 2.0 * 1.5 / (2 * nx * ny),
+                                                   dtype=D))
+    # counter-clockwise in uv
+    fuv = m.face_uv
+    d1, d2 = fuv[:, 1] - fuv[:, 0], fuv[:, 2] - fuv[:, 0]
+    assert (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] > 0).all()
+    # edges: E = V + F - 1 for a disk (Euler characteristic 1)
+    assert m.edges.shape[0] == m.num_vertices + m.num_faces - 1
+    assert m.boundary_edges.shape[0] == 2 * (nx + ny)
+    assert m.hinges.shape[0] == m.edges.shape[0] - m.boundary_edges.shape[0]
+
+
+def test_grid_diagonals_differ():
+    a = grid(2, 2, diagonal="alternate").faces
+    s = grid(2, 2, diagonal="same").faces
+    assert not torch.equal(a, s)
+    # "same": every cell split along (i, j)-(i+1, j+1)
+    assert s[0].tolist() == [0, 1, 4] and s[1].tolist() == [0, 4, 3]
+    # "alternate": the second cell uses the other diagonal
+    assert a[2].tolist() == [1, 2, 4] and a[3].tolist() == [2, 5, 4]
+
+
+def test_grid_xz_plane_and_origin():
+    m = grid(2, 2, size=1.0, plane="xz", origin=(1.0, 2.0, 3.0))
+    top = grid_corners(2, 2)["top_right"]
+    assert torch.allclose(m.vertices[top], torch.tensor([2.0, 2.0, 4.0], dtype=D))
+    assert torch.allclose(m.vertices[:, 1], torch.full((9,), 2.0, dtype=D))
+
+
+def test_grid_corners():
+    c = grid_corners(3, 2)
+    assert c == {"bottom_left": 0, "bottom_right": 3, "top_left": 8, "top_right": 11}
+    m = grid(3, 2)
+    assert m.uv[c["top_left"]].tolist() == [0.0, 1.0]
+
+
+def test_grid_bad_arguments():
+    with pytest.raises(ValueError, match="nx"):
+        grid(0, 2)
+    with pytest.raises(ValueError, match="plane"):
+        grid(2, 2, plane="yz")
+    with pytest.raises(ValueError, match="diagonal"):
+        grid(2, 2, diagonal="x")
+    with pytest.raises(ValueError, match="size"):
+        grid(2, 2, size=-1.0)
+
+
+# --- topology --------------------------------------------------------------------------------
+
+
+def test_edges_sorted_unique():
+    m = grid(3, 3)
+    e = m.edges
+    assert (e[:, 0] < e[:, 1]).all()
+    keys = e[:, 0] * m.num_vertices + e[:, 1]
+    assert (keys[1:] > keys[:-1]).all()  # unique and lexicographically sorted
+    assert e.dtype == torch.int64
+
+
+def test_hinge_convention_grid():
+    m = grid(4, 3)
+    check_hinge_convention(m)
+    assert (m.hinges[:, 0] < m.hinges[:, 1]).all()
+    assert torch.equal(m.edges[m.hinge_edges], m.hinges[:, :2])
+
+
+def test_hinge_convention_random_mesh():
+    # Delaunay triangulation of random points, oriented counter-clockwise, vertices shuffled
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(0)
+    p = rng.random((40, 2))
+    tri = Delaunay(p).simplices
+    d1, d2 = p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]]
+    flip = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] < 0
+    tri[flip] = tri[flip][:, [0, 2, 1]]
+    perm = rng.permutation(40)
+    inv = np.argsort(perm)
+    x = np.c_[p[perm], rng.random(40) * 0.1]
+    faces = inv[tri]
+    m = Mesh(torch.tensor(x), torch.tensor(faces), uv=torch.tensor(p[perm]))
+    check_hinge_convention(m)
+    assert m.hinges.shape[0] + m.boundary_edges.shape[0] == m.edges.shape[0]
+
+
+def test_topology_is_cached_and_shared():
+    m = grid(2, 2)
+    assert m.edges is m.edges
+    m2 = m.with_vertices(m.vertices + 1.0)
+    assert m2.edges is m.edges
+    assert torch.allclose(m2.vertices, m.vertices + 1.0)
+    c = m.copy()
+    assert torch.equal(c.edges, m.edges) and c.vertices is not m.vertices
+
+
+def test_with_vertices_keeps_grad():
+    m = grid(1, 1)
+    x = m.vertices.clone().requires_grad_(True)
+    m2 = m.with_vertices(x)
+    m2.world_areas().sum().backward()
+    assert x.grad is not None
+    with pytest.raises(MeshError, match="vertices"):
+        m.with_vertices(torch.zeros(3, 3, dtype=D))
+
+
+# --- validation ------------------------------------------------------------------------------
+
+
+def test_valid_square():
+    x, f, uv = square()
+    m = Mesh(x, f, uv=uv)
+    assert m.has_material_coords
+    # face 1 = (0, 2, 3) runs 0 -> 2, face 0 = (0, 1, 2) runs 2 -> 0
+    assert m.hinges.tolist() == [[0, 2, 3, 1]] and m.hinge_faces.tolist() == [[1, 0]]
+
+
+@pytest.mark.parametrize(
+    "make, pattern",
+    [
+        (lambda x, f, uv: (x, f.double(), uv), "faces must have an integer dtype"),
+        (lambda x, f, uv: (x[:, :2], f, uv), r"vertices must have shape \(N, 3\)"),
+        (lambda x, f, uv: (x, f[:, :2], uv), r"faces must have shape \(F, 3\)"),
+        (lambda x, f, uv: (x, f, uv[:3]), "uv must have shape"),
+        (lambda x, f, uv: (x, torch.tensor([[0, 1, 4], [0, 2, 3]]), uv), "out of range in face 0"),
+        (lambda x, f, uv: (x, torch.tensor([[0, 1, 2], [-1, 2, 3]]), uv), "negative vertex index in face 1"),
+        (lambda x, f, uv: (x, torch.tensor([[0, 1, 2], [0, 2, 2]]), uv), "repeated vertex in face 1"),
+    ],
+)
+def test_validation_errors_basic(make, pattern):
+    x, f, uv = make(*square())
+    with pytest.raises(MeshError, match=pattern):
+        Mesh(x, f, uv=uv)
+
+
+def test_duplicate_faces():
+    x, f, uv = square()
+    f = torch.tensor([[0, 1, 2], [0, 2, 3], [2, 0, 1]])
+    with pytest.raises(MeshError, match="duplicate faces 0 and 2"):
+        Mesh(x, f, uv=uv)
+
+
+def test_zero_area_material_space():
+    x, f, uv = square()
+    uv[2] = uv[0] + 0.5 * (uv[1] - uv[0])  # vertex 2 on the segment 0-1 in uv
+    uv[2] = torch.tensor([0.5, 0.0], dtype=D)
+    with pytest.raises(MeshError, match="zero-area face 0 in material space"):
+        Mesh(x, f, uv=uv)
+
+
+def test_zero_area_world_space():
+    x, f, uv = square()
+    x[2] = torch.tensor([0.5, 0.0, 0.0], dtype=D)
+    with pytest.raises(MeshError, match="zero-area face 0 in world space"):
+        Mesh(x, f, uv=uv)
+
+
+def test_non_manifold_edge():
+    x = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]], dtype=D)
+    f = torch.tensor([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    with pytest.raises(MeshError, match="non-manifold edge .* shared by 3 faces"):
+        Mesh(x, f)
+
+
+def test_inconsistent_orientation():
+    x, f, uv = square()
+    f = torch.tensor([[0, 1, 2], [0, 3, 2]])
+    with pytest.raises(MeshError, match="inconsistent orientation: faces 0 and 1"):
+        Mesh(x, f)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite(bad):
+    x, f, uv = square()
+    x2 = x.clone()
+    x2[3, 1] = bad
+    with pytest.raises(MeshError, match="vertices must be finite, vertex 3"):
+        Mesh(x2, f, uv=uv)
+    uv2 = uv.clone()
+    uv2[1, 0] = bad
+    with pytest.raises(MeshError, match="uv must be finite, vertex 1"):
+        Mesh(x, f, uv=uv2)
+
+
+def test_unreferenced_vertex():
+    x, f, uv = square()
+    x = torch.cat([x, torch.tensor([[5.0, 5.0, 5.0]], dtype=D)])
+    with pytest.raises(MeshError, match="unreferenced vertex 4"):
+        Mesh(x, f)
+
+
+def test_missing_material_coords():
+    x, f, _ = square()
+    m = Mesh(x, f)  # fine for an obstacle
+    assert not m.has_material_coords and m.face_uv is None
+    with pytest.raises(MeshError, match="missing material coordinates"):
+        m.require_material_coords()
+    with pytest.raises(MeshError, match="missing material coordinates"):
+        m.rest_areas
+
+
+def test_validate_false_defers_checks():
+    x, f, uv = square()
+    m = Mesh(x, torch.tensor([[0, 1, 2], [0, 2, 2]]), uv=uv, validate=False)
+    with pytest.raises(MeshError, match="repeated vertex"):
+        m.validate()
+
+
+# --- OBJ -------------------------------------------------------------------------------------
+
+
+def test_obj_round_trip(tmp_path):
+    m = grid(3, 2, size=(1.0, 0.7))
+    x = m.vertices + torch.randn(m.num_vertices, 3, dtype=D) * 0.01
+    p = tmp_path / "g.obj"
+    save_obj(p, m, vertices=x)
+    m2 = load_obj(p)
+    assert torch.equal(m2.vertices, x)
+    assert torch.equal(m2.faces, m.faces)
+    assert torch.equal(m2.face_uv, m.face_uv)
+    assert torch.equal(m2.uv, m.uv)
+
+
+def test_obj_seams(tmp_path):
+    # Two triangles sharing edge 0-2 in the world but cut apart in material space.
+    text = """# seam
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+vt 0 0
+vt 1 0
+vt 1 1
+vt 2 0
+vt 3 1
+vt 2 1
+f 1/1 2/2 3/3
+f 1/4 3/5 4/6
+"""
+    p = tmp_path / "seam.obj"
+    p.write_text(text)
+    m = load_obj(p)
+    assert m.has_material_coords and m.has_seams and m.uv is None
+    assert m.face_uv[1, 0].tolist() == [2.0, 0.0]
+    assert torch.allclose(m.rest_areas, torch.tensor([0.5, 0.5], dtype=D))
+    q = tmp_path / "seam2.obj"
+    save_obj(q, m)
+    m2 = load_obj(q)
+    assert torch.equal(m2.face_uv, m.face_uv)
+    assert q.read_text().count("\nvt ") == 6
+
+
+def test_obj_forms_and_polygons(tmp_path):
+    text = """
+# a quad with normals, and relative indices
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+vn 0 0 1
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+o thing
+s off
+f 1/1/1 2/2/1 3/3/1 4/4/1
+"""
+    p = tmp_path / "quad.obj"
+    p.write_text(text)
+    m = load_obj(p)
+    assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3]]
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1//1 2//1 3//1\n")
+    m = load_obj(p)
+    assert not m.has_material_coords
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n")
+    assert load_obj(p).faces.tolist() == [[0, 1, 2]]
+
+
+@pytest.mark.parametrize(
+    "text, pattern",
+    [
+        ("v 0 0\n", r":1: 'v' needs 3 numbers"),
+        ("v 0 0 0\nv 1 x 0\n", r":2: malformed 'v' line"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", r":4: a face needs at least 3 corners"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n", r":4: vertex index 7 out of range"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 0\n", r":4: vertex index 0 is invalid"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 a\n", r":4: vertex index 'a' is not an integer"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3\n", r":5: some corners"),
+    ],
+)
+def test_malformed_obj(tmp_path, text, pattern):
+    p = tmp_path / "bad.obj"
+    p.write_text(text)
+    with pytest.raises(MeshError, match=pattern) as info:
+        load_obj(p)
+    assert "bad.obj" in str(info.value)
+
+
+def test_missing_obj(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.obj"):
+        load_obj(tmp_path / "nope.obj")
