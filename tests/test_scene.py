@@ -1,0 +1,190 @@
+"""Tests for diffcloth.scene.load_scene on ArcSim-style scenes written into tmp_path."""
+
+import json
+import math
+
+import pytest
+import torch
+
+from diffcloth.material import Material
+from diffcloth.mesh import MeshError, grid, save_obj
+from diffcloth.scene import Scene, load_scene
+
+D = torch.float64
+
+
+def write_scene(tmp_path, **changes):
+    (tmp_path / "meshes").mkdir(exist_ok=True)
+    (tmp_path / "materials").mkdir(exist_ok=True)
+    save_obj(tmp_path / "meshes" / "square.obj", grid(4, 4, size=1.0))
+    obstacle = grid(1, 1, size=2.0, origin=(-0.5, -0.5, -1.0))
+    save_obj(tmp_path / "meshes" / "floor.obj", obstacle)
+    mat = Material.preset("gray-interlock").to_dict()
+    del mat["name"]
+    (tmp_path / "materials" / "mine.json").write_text(json.dumps(mat))
+    scene = {
+        "frame_time": 0.04,
+        "frame_steps": 4,
+        "end_time": 2.0,
+        "cloths": [{
+            "mesh": "meshes/square.obj",
+            "transform": {"translate": [0, 0, 1], "rotate": [90, 1, 0, 0], "scale": 0.5},
+            "materials": [{"data": "materials/mine.json", "thicken": 2,
+                           "stretching_mult": 1.5, "damping": 0.001}],
+        }],
+        "motions": [[
+            {"time": 0, "transform": {"translate": [0, 0, 0]}},
+            {"time": 1, "transform": {"translate": [0, 0, 0.5]}},
+        ]],
+        "handles": [{"nodes": [20, 24], "end_time": 1.5, "motion": 0}],
+        "obstacles": [{"mesh": "meshes/floor.obj", "motion": 0}],
+        "gravity": [0, 0, -9.8],
+        "wind": {"velocity": [5, 0, 0], "density": 1.2, "drag": 0.1},
+        "magic": {"repulsion_thickness": 1e-3, "collision_stiffness": 1e5},
+        "disable": ["proximity"],
+    }
+    scene.update(changes)
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(scene))
+    return path, scene
+
+
+def test_load_scene(tmp_path):
+    path, _ = write_scene(tmp_path)
+    s = load_scene(path)
+    assert isinstance(s, Scene)
+    assert s.frame_steps == 4 and math.isclose(s.dt, 0.01) and s.end_time == 2.0
+    assert torch.equal(s.gravity, torch.tensor([0, 0, -9.8], dtype=D))
+    assert torch.equal(s.wind.velocity, torch.tensor([5.0, 0, 0], dtype=D))
+    assert s.wind.density.item() == 1.2 and s.wind.drag.item() == 0.1
+    assert s.magic.repulsion_thickness == 1e-3 and s.magic.handle_stiffness == 1e3
+    assert s.disable == ["proximity"]
+    c = s.cloths[0]
+    g = grid(4, 4, size=1.0)
+    # transform is stored, not applied to positions; scale goes into material coordinates
+    assert torch.equal(c.mesh.vertices, g.vertices)
+    assert torch.allclose(c.mesh.face_uv, 0.5 * g.face_uv)
+    assert torch.allclose(c.mesh.rest_areas.sum(), torch.tensor(0.25, dtype=D))
+    assert c.transform.translate == (0, 0, 1) and c.transform.scale == 0.5
+    assert c.transform.rotate == (90, 1, 0, 0)
+    m = c.material
+    assert m.thicken == 2.0 and m.stretching_mult == 1.5 and m.damping == 0.001
+    assert torch.equal(m.stretching, Material.preset("gray-interlock").stretching)
+    h = s.handles[0]
+    assert h.nodes == [20, 24] and h.cloth == 0 and h.start_time == 0 and h.end_time == 1.5
+    assert h.motion is s.obstacles[0].motion
+    moved = h.motion.displace(torch.zeros(1, 3, dtype=D), 0.5)
+    assert torch.allclose(moved, torch.tensor([[0, 0, 0.25]], dtype=D))
+    assert not s.obstacles[0].mesh.has_material_coords or s.obstacles[0].mesh.num_faces == 2
+
+
+def test_load_scene_from_dict(tmp_path):
+    _, data = write_scene(tmp_path)
+    s = load_scene(data, base_dir=tmp_path)
+    assert s.cloths[0].mesh.num_vertices == 25
+
+
+def test_material_data_resolution(tmp_path):
+    _, data = write_scene(tmp_path)
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (tmp_path / "materials" / "mine.json").rename(other / "mine.json")
+    with pytest.raises(FileNotFoundError, match=r"cloths\[0\]\.materials\[0\]\.data.*mine.json"):
+        load_scene(data, base_dir=tmp_path)
+    s = load_scene(data, base_dir=tmp_path, materials_dir=other)
+    assert s.cloths[0].material.name == "mine"
+    for ref in ("navy-sparkle-sweat", "materials/navy-sparkle-sweat.json"):
+        data["cloths"][0]["materials"] = [{"data": ref}]
+        s = load_scene(data, base_dir=tmp_path)
+        assert s.cloths[0].material.name == "navy-sparkle-sweat"
+    inline = Material.preset("royal-target").to_dict()
+    data["cloths"][0]["materials"] = [{"data": inline, "bending_mult": 2}]
+    s = load_scene(data, base_dir=tmp_path)
+    assert s.cloths[0].material.bending_mult == 2.0
+
+
+def test_arcsim_keys_warn(tmp_path):
+    _, data = write_scene(tmp_path)
+    data["cloths"][0]["remeshing"] = {"refine_angle": 0.3}
+    data["cloths"][0]["materials"][0]["strain_limits"] = [0.95, 1.05]
+    data["morphs"] = []
+    with pytest.warns(UserWarning) as record:
+        load_scene(data, base_dir=tmp_path)
+    text = " ".join(str(w.message) for w in record)
+    assert "remeshing" in text and "strain_limits" in text and "morphs" in text
+
+
+@pytest.mark.parametrize(
+    "edit, pattern",
+    [
+        (lambda d: d["cloths"][0]["materials"][0].update(desnity=1),
+         r"cloths\[0\]\.materials\[0\]: unknown key 'desnity'"),
+        (lambda d: d.update(gravty=[0, 0, 1]), r"scene: unknown key 'gravty'"),
+        (lambda d: d["cloths"][0]["transform"].update(rotation=[0, 0, 0, 1]),
+         r"cloths\[0\]\.transform: unknown key 'rotation'"),
+        (lambda d: d["handles"][0].update(node=[1]), r"handles\[0\]: unknown key 'node'"),
+        (lambda d: d["wind"].update(speed=1), r"wind: unknown key 'speed'"),
+        (lambda d: d["magic"].update(foo=1), r"magic: unknown key 'foo'"),
+        (lambda d: d["obstacles"][0].update(mass=1), r"obstacles\[0\]: unknown key 'mass'"),
+        (lambda d: d["motions"][0][1].update(tme=1), r"motions\[0\]\[1\]: unknown key 'tme'"),
+    ],
+)
+def test_unknown_keys(tmp_path, edit, pattern):
+    path, data = write_scene(tmp_path)
+    edit(data)
+    with pytest.raises(ValueError, match=pattern):
+        load_scene(data, base_dir=tmp_path)
+
+
+def test_missing_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nothing.json"):
+        load_scene(tmp_path / "nothing.json")
+    path, data = write_scene(tmp_path)
+    data["cloths"][0]["mesh"] = "meshes/gone.obj"
+    with pytest.raises(FileNotFoundError, match=r"cloths\[0\]\.mesh: mesh file 'meshes/gone.obj'"):
+        load_scene(data, base_dir=tmp_path)
+    _, data = write_scene(tmp_path)
+    data["obstacles"][0]["mesh"] = "floor2.obj"
+    with pytest.raises(FileNotFoundError, match=r"obstacles\[0\]\.mesh.*floor2.obj"):
+        load_scene(data, base_dir=tmp_path)
+    _, data = write_scene(tmp_path)
+    data["cloths"][0]["materials"] = [{"data": "silk.json"}]
+    with pytest.raises(FileNotFoundError, match=r"silk.json.*not a preset"):
+        load_scene(data, base_dir=tmp_path)
+
+
+@pytest.mark.parametrize(
+    "handle, pattern",
+    [
+        ({"nodes": [0, 25]}, r"handles\[0\]\.nodes\[1\]: vertex index 25 out of range"),
+        ({"nodes": [-1]}, r"handles\[0\]\.nodes\[0\]: vertex index -1 out of range"),
+        ({"nodes": [0], "cloth": 1}, r"handles\[0\]\.cloth: expected a cloth index"),
+        ({"nodes": [0], "motion": 3}, r"handles\[0\]\.motion: expected an index into motions"),
+        ({"nodes": []}, r"handles\[0\]\.nodes: expected a non-empty list"),
+    ],
+)
+def test_bad_handles(tmp_path, handle, pattern):
+    _, data = write_scene(tmp_path, handles=[handle])
+    with pytest.raises(ValueError, match=pattern):
+        load_scene(data, base_dir=tmp_path)
+
+
+def test_cloth_mesh_needs_material_coords(tmp_path):
+    _, data = write_scene(tmp_path)
+    (tmp_path / "meshes" / "nouv.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    data["cloths"][0]["mesh"] = "meshes/nouv.obj"
+    with pytest.raises(MeshError, match="missing material coordinates"):
+        load_scene(data, base_dir=tmp_path)
+
+
+def test_velocity_and_end_frame(tmp_path):
+    _, data = write_scene(tmp_path)
+    del data["end_time"]
+    data["end_frame"] = 10
+    data["cloths"][0]["velocity"] = [1, 0, 0]
+    s = load_scene(data, base_dir=tmp_path)
+    assert math.isclose(s.end_time, 0.4)
+    assert s.cloths[0].velocity.shape == (25, 3) and s.cloths[0].velocity[3, 0] == 1.0
+    data["cloths"][0]["velocity"] = [1, 0]
+    with pytest.raises(ValueError, match=r"cloths\[0\]\.velocity"):
+        load_scene(data, base_dir=tmp_path)
