@@ -75,7 +75,8 @@ def test_requires_grad_survives():
     m = Material(density=d, stretching=s, bending=b, thicken=2.0)
     assert m.density is d and m.stretching is s and m.bending is b
     m.bending.requires_grad_(True)
-    (m.effective_density() + m.effective_stretching().sum() + m.effective_bending().sum()).backward()
+    total = m.effective_density() + m.effective_stretching().sum() + m.effective_bending().sum()
+    total.backward()
     assert torch.allclose(d.grad, torch.tensor(2.0, dtype=D))
     assert torch.allclose(s.grad, torch.full((6, 4), 2.0, dtype=D))
     assert b.grad is not None

@@ -164,8 +164,10 @@ def test_valid_square():
         (lambda x, f, uv: (x, f[:, :2], uv), r"faces must have shape \(F, 3\)"),
         (lambda x, f, uv: (x, f, uv[:3]), "uv must have shape"),
         (lambda x, f, uv: (x, torch.tensor([[0, 1, 4], [0, 2, 3]]), uv), "out of range in face 0"),
-        (lambda x, f, uv: (x, torch.tensor([[0, 1, 2], [-1, 2, 3]]), uv), "negative vertex index in face 1"),
-        (lambda x, f, uv: (x, torch.tensor([[0, 1, 2], [0, 2, 2]]), uv), "repeated vertex in face 1"),
+        (lambda x, f, uv: (x, torch.tensor([[0, 1, 2], [-1, 2, 3]]), uv),
+         "negative vertex index in face 1"),
+        (lambda x, f, uv: (x, torch.tensor([[0, 1, 2], [0, 2, 2]]), uv),
+         "repeated vertex in face 1"),
     ],
 )
 def test_validation_errors_basic(make, pattern):
@@ -183,8 +185,7 @@ def test_duplicate_faces():
 
 def test_zero_area_material_space():
     x, f, uv = square()
-    uv[2] = uv[0] + 0.5 * (uv[1] - uv[0])  # vertex 2 on the segment 0-1 in uv
-    uv[2] = torch.tensor([0.5, 0.0], dtype=D)
+    uv[2] = torch.tensor([0.5, 0.0], dtype=D)  # vertex 2 on the segment 0-1 in uv
     with pytest.raises(MeshError, match="zero-area face 0 in material space"):
         Mesh(x, f, uv=uv)
 

@@ -75,7 +75,7 @@ def test_load_scene(tmp_path):
     assert h.motion is s.obstacles[0].motion
     moved = h.motion.displace(torch.zeros(1, 3, dtype=D), 0.5)
     assert torch.allclose(moved, torch.tensor([[0, 0, 0.25]], dtype=D))
-    assert not s.obstacles[0].mesh.has_material_coords or s.obstacles[0].mesh.num_faces == 2
+    assert s.obstacles[0].mesh.num_faces == 2
 
 
 def test_load_scene_from_dict(tmp_path):
