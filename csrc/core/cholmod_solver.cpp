@@ -1,0 +1,108 @@
+#include "core/cholmod_solver.h"
+
+#include <cstring>
+
+extern "C" {
+// OpenBLAS thread control (weak: absent if another BLAS provides the symbols).
+void openblas_set_num_threads(int) __attribute__((weak));
+}
+
+namespace diffcloth {
+
+namespace {
+cholmod_sparse make_shell(int n, std::vector<int>& col_ptr, std::vector<int>& row_index,
+                          std::vector<double>& values) {
+  cholmod_sparse A;
+  std::memset(&A, 0, sizeof(A));
+  A.nrow = A.ncol = n;
+  A.nzmax = row_index.size();
+  A.p = col_ptr.data();
+  A.i = row_index.data();
+  A.x = values.data();
+  A.stype = 1;  // symmetric, upper triangle stored
+  A.itype = CHOLMOD_INT;
+  A.xtype = CHOLMOD_REAL;
+  A.dtype = CHOLMOD_DOUBLE;
+  A.sorted = 1;
+  A.packed = 1;
+  return A;
+}
+}  // namespace
+
+CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
+                             const std::vector<int>& row_index)
+    : n_(n), col_ptr_(col_ptr), row_index_(row_index), values_(row_index.size(), 0.0) {
+  cholmod_start(&common_);
+  common_.print = 0;  // never print: status is reported through exceptions
+  common_.error_handler = nullptr;
+  common_.supernodal = CHOLMOD_AUTO;
+  common_.final_ll = 0;
+  // Analysis (fill-reducing ordering, symbolic factor) depends on the pattern only.
+  cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
+  symbolic_ = cholmod_analyze(&A, &common_);
+  if (!symbolic_ || common_.status < CHOLMOD_OK) {
+    cholmod_finish(&common_);
+    throw std::runtime_error("CHOLMOD analysis failed (status " + std::to_string(common_.status) +
+                             ")");
+  }
+}
+
+CholmodSolver::~CholmodSolver() {
+  if (symbolic_) cholmod_free_factor(&symbolic_, &common_);
+  cholmod_finish(&common_);
+}
+
+std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values, int num_threads) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (openblas_set_num_threads && num_threads > 0) openblas_set_num_threads(num_threads);
+  std::memcpy(values_.data(), values, sizeof(double) * values_.size());
+  cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
+  cholmod_factor* L = cholmod_copy_factor(symbolic_, &common_);
+  if (!L) throw std::runtime_error("CHOLMOD: out of memory copying the symbolic factor");
+  const int ok = cholmod_factorize(&A, L, &common_);
+  if (!ok || common_.status != CHOLMOD_OK || L->minor < static_cast<size_t>(n_)) {
+    const bool not_pd = common_.status == CHOLMOD_NOT_POSDEF || L->minor < static_cast<size_t>(n_);
+    const size_t minor = L->minor;
+    cholmod_free_factor(&L, &common_);
+    if (not_pd)
+      throw std::runtime_error(
+          "the step matrix is not positive definite (CHOLMOD failed at column " +
+          std::to_string(minor) + "); check for non-positive mass or non-finite inputs");
+    throw std::runtime_error("CHOLMOD factorization failed (status " +
+                             std::to_string(common_.status) + ")");
+  }
+  return std::make_shared<CholeskyFactor>(shared_from_this(), L);
+}
+
+CholeskyFactor::CholeskyFactor(std::shared_ptr<CholmodSolver> solver, cholmod_factor* L)
+    : solver_(std::move(solver)), L_(L) {}
+
+CholeskyFactor::~CholeskyFactor() {
+  std::lock_guard<std::mutex> lock(solver_->mutex_);
+  cholmod_free_factor(&L_, &solver_->common_);
+}
+
+void CholeskyFactor::solve(const double* b, double* x, int nrhs) const {
+  std::lock_guard<std::mutex> lock(solver_->mutex_);
+  cholmod_common* c = &solver_->common_;
+  cholmod_dense B;
+  std::memset(&B, 0, sizeof(B));
+  B.nrow = solver_->n_;
+  B.ncol = nrhs;
+  B.nzmax = B.nrow * B.ncol;
+  B.d = B.nrow;
+  B.x = const_cast<double*>(b);
+  B.xtype = CHOLMOD_REAL;
+  B.dtype = CHOLMOD_DOUBLE;
+  cholmod_dense* X = cholmod_solve(CHOLMOD_A, L_, &B, c);
+  if (!X) throw std::runtime_error("CHOLMOD solve failed (status " + std::to_string(c->status) + ")");
+  std::memcpy(x, X->x, sizeof(double) * B.nzmax);
+  cholmod_free_dense(&X, c);
+}
+
+int64_t CholeskyFactor::bytes() const {
+  if (L_->is_super) return static_cast<int64_t>(L_->xsize) * 8 + static_cast<int64_t>(L_->ssize) * 4;
+  return static_cast<int64_t>(L_->nzmax) * 12 + static_cast<int64_t>(L_->n) * 16;
+}
+
+}  // namespace diffcloth

@@ -1,0 +1,60 @@
+// Sparse Cholesky with CHOLMOD: analyse a pattern once, factor many matrices on it, and keep
+// a numeric factor alive for reuse (the forward solve and the backward adjoint solve share it).
+#pragma once
+
+#include <cholmod.h>
+
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace diffcloth {
+
+class CholmodSolver;
+
+// A numeric factor of one matrix. Holds its solver alive.
+class CholeskyFactor {
+ public:
+  CholeskyFactor(std::shared_ptr<CholmodSolver> solver, cholmod_factor* L);
+  ~CholeskyFactor();
+  CholeskyFactor(const CholeskyFactor&) = delete;
+  CholeskyFactor& operator=(const CholeskyFactor&) = delete;
+
+  // x = A^-1 b for `nrhs` right-hand sides stored column after column.
+  void solve(const double* b, double* x, int nrhs = 1) const;
+  // Bytes held by the numeric factor.
+  int64_t bytes() const;
+
+ private:
+  std::shared_ptr<CholmodSolver> solver_;
+  cholmod_factor* L_;
+};
+
+class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
+ public:
+  // Upper-triangular compressed-column pattern of a symmetric n x n matrix (arrays are copied).
+  CholmodSolver(int n, const std::vector<int>& col_ptr, const std::vector<int>& row_index);
+  ~CholmodSolver();
+  CholmodSolver(const CholmodSolver&) = delete;
+  CholmodSolver& operator=(const CholmodSolver&) = delete;
+
+  // Factor the matrix with these values (in pattern order). Throws std::runtime_error if the
+  // matrix is not positive definite.
+  std::shared_ptr<CholeskyFactor> factorize(const double* values, int num_threads);
+  int n() const { return n_; }
+  int64_t nnz() const { return static_cast<int64_t>(row_index_.size()); }
+
+ private:
+  friend class CholeskyFactor;
+  int n_;
+  std::vector<int> col_ptr_, row_index_;
+  std::vector<double> values_;
+  cholmod_common common_;
+  cholmod_factor* symbolic_ = nullptr;
+  mutable std::mutex mutex_;  // CHOLMOD's common workspace is not reentrant
+};
+
+}  // namespace diffcloth

@@ -1,0 +1,592 @@
+#include "core/implicit_step.h"
+
+#include <algorithm>
+#include <cstring>
+#include <stdexcept>
+
+#include "core/cloth_model.h"
+#include "core/dual.h"
+#include "core/vec3.h"
+
+namespace diffcloth {
+
+namespace {
+
+using V = V3<double>;
+
+inline V load3(const double* p, int64_t i) { return V(p[3 * i], p[3 * i + 1], p[3 * i + 2]); }
+inline void add3(double* p, int64_t i, const V& a) {
+  p[3 * i] += a.x, p[3 * i + 1] += a.y, p[3 * i + 2] += a.z;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Stretching: the face's deformation gradient columns x_u, x_v, Green strain, stiffness.
+template <class T>
+struct StretchState {
+  V3<T> xu, xv;
+  T G00, G11, G01;
+  T k[4];
+};
+
+template <class T>
+inline void stretch_state(const V3<T>& xu, const V3<T>& xv, const double* table,
+                          StretchState<T>* s, StiffnessWeights* w) {
+  s->xu = xu, s->xv = xv;
+  const T C00 = dot(xu, xu), C11 = dot(xv, xv), C01 = dot(xu, xv);
+  s->G00 = 0.5 * (C00 - 1.0);
+  s->G11 = 0.5 * (C11 - 1.0);
+  s->G01 = 0.5 * C01;
+  stretching_stiffness(C00, C11, C01, table, s->k, w);
+}
+
+// Face force (9) and local matrix -c J (81) for the forward.
+void stretch_element(const double du[3], const double dv[3], double area, const V& xu,
+                     const V& xv, const double* table, double c, double f[9], double K[81]) {
+  StretchState<double> s;
+  stretch_state(xu, xv, table, &s, nullptr);
+  const double* k = s.k;
+  const double G00p = std::max(s.G00, 0.0), G11p = std::max(s.G11, 0.0);
+  for (int a = 0; a < 3; ++a) {
+    const V fa = xu * (-area * (k[0] * s.G00 + k[1] * s.G11) * du[a]) +
+                 xv * (-area * (k[2] * s.G11 + k[1] * s.G00) * dv[a]) +
+                 (xv * du[a] + xu * dv[a]) * (-area * k[3] * s.G01);
+    f[3 * a] = fa.x, f[3 * a + 1] = fa.y, f[3 * a + 2] = fa.z;
+  }
+  const double uu[3][3] = {{xu.x * xu.x, xu.x * xu.y, xu.x * xu.z},
+                           {xu.y * xu.x, xu.y * xu.y, xu.y * xu.z},
+                           {xu.z * xu.x, xu.z * xu.y, xu.z * xu.z}};
+  const double* pu = &xu.x;
+  const double* pv = &xv.x;
+  for (int a = 0; a < 3; ++a)
+    for (int b = 0; b < 3; ++b) {
+      const double uu_ab = du[a] * du[b], vv_ab = dv[a] * dv[b];
+      const double diag = k[0] * G00p * uu_ab + k[2] * G11p * vv_ab +
+                          k[1] * (G00p * vv_ab + G11p * uu_ab);
+      for (int r = 0; r < 3; ++r)
+        for (int q = 0; q < 3; ++q) {
+          const double sa_r = du[a] * pv[r] + dv[a] * pu[r];
+          const double sb_q = du[b] * pv[q] + dv[b] * pu[q];
+          double J = k[0] * uu_ab * uu[r][q] + k[2] * vv_ab * pv[r] * pv[q] +
+                     k[1] * (du[a] * dv[b] * pu[r] * pv[q] + dv[a] * du[b] * pv[r] * pu[q]) +
+                     0.5 * k[3] * sa_r * sb_q;
+          if (r == q) J += diag;
+          // J_ab = -area * (...); the system takes -c J.
+          K[(3 * a + r) * 9 + 3 * b + q] = c * area * J;
+        }
+    }
+}
+
+// s = y^T (dt f + c J w) for a face, as a function of (x_u, x_v) (and the stiffness through
+// them). Also returns ds/dk (per stiffness component, at fixed strain) and y^T J w.
+template <class T>
+inline T stretch_adjoint(const StretchState<T>& s, const V& Yu, const V& Yv, const V& Wu,
+                         const V& Wv, double area, double dt, double c, double dsdk[4],
+                         double* yJw) {
+  const T G00p = value(s.G00) > 0.0 ? s.G00 : T(0.0);
+  const T G11p = value(s.G11) > 0.0 ? s.G11 : T(0.0);
+  const T uYu = dotc(s.xu, Yu), vYv = dotc(s.xv, Yv), vYu = dotc(s.xv, Yu), uYv = dotc(s.xu, Yv);
+  const T uWu = dotc(s.xu, Wu), vWv = dotc(s.xv, Wv), vWu = dotc(s.xv, Wu), uWv = dotc(s.xu, Wv);
+  const double YuWu = dot(Yu, Wu), YvWv = dot(Yv, Wv);
+  // Per stiffness component: (y^T f_j, y^T J_j w), each times -area.
+  T sf[4], sj[4];
+  sf[0] = s.G00 * uYu;
+  sf[1] = s.G00 * vYv + s.G11 * uYu;
+  sf[2] = s.G11 * vYv;
+  sf[3] = s.G01 * (vYu + uYv);
+  sj[0] = uYu * uWu + G00p * YuWu;
+  sj[1] = uYu * vWv + vYv * uWu + G00p * YvWv + G11p * YuWu;
+  sj[2] = vYv * vWv + G11p * YvWv;
+  sj[3] = 0.5 * (vYu + uYv) * (vWu + uWv);
+  T total(0.0);
+  double jw = 0.0;
+  for (int j = 0; j < 4; ++j) {
+    const T per = (-area) * (dt * sf[j] + c * sj[j]);
+    dsdk[j] = value(per);
+    jw += value(s.k[j]) * (-area) * value(sj[j]);
+    total += s.k[j] * per;
+  }
+  if (yJw) *yJw = jw;
+  return total;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bending.
+struct HingeConst {
+  double coeff, kappa, bias, theta0;
+  const double* tableA;
+  const double* tableB;
+};
+
+// Returns ke (min over the two sides) and the angle and gradient.
+template <class T>
+inline T hinge_state(const V3<T> xs[4], const HingeConst& h, T* theta, V3<T> g[4],
+                     BendingWeights* w, int* side) {
+  *theta = dihedral_angle(xs[0], xs[1], xs[2], xs[3], g);
+  const T kidx = abs_value(*theta) * h.kappa;
+  BendingWeights wa, wb;
+  const T keA = bending_stiffness(kidx, h.bias, h.tableA, &wa);
+  if (h.tableB == h.tableA) {
+    if (w) *w = wa;
+    if (side) *side = 0;
+    return keA;
+  }
+  const T keB = bending_stiffness(kidx, h.bias, h.tableB, &wb);
+  const bool useA = value(keA) <= value(keB);
+  if (w) *w = useA ? wa : wb;
+  if (side) *side = useA ? 0 : 1;
+  return useA ? keA : keB;
+}
+
+void bend_element(const double* x, const int64_t* idx, const HingeConst& h, double c,
+                  double f[12], double K[144]) {
+  V xs[4];
+  for (int a = 0; a < 4; ++a) xs[a] = load3(x, idx[a]);
+  double theta;
+  V g[4];
+  const double ke = hinge_state(xs, h, &theta, g, nullptr, nullptr);
+  const double fs = -ke * h.coeff * (theta - h.theta0);
+  const double js = -ke * h.coeff;
+  for (int a = 0; a < 4; ++a) {
+    f[3 * a] = fs * g[a].x, f[3 * a + 1] = fs * g[a].y, f[3 * a + 2] = fs * g[a].z;
+  }
+  for (int a = 0; a < 12; ++a)
+    for (int b = 0; b < 12; ++b) {
+      const double ga = (&g[a / 3].x)[a % 3], gb = (&g[b / 3].x)[b % 3];
+      K[a * 12 + b] = -c * js * ga * gb;
+    }
+}
+
+template <class T>
+inline T bend_adjoint(const V3<T> xs[4], const HingeConst& h, const V ys[4], const V ws[4],
+                      double dt, double c, double* dsdke, double* yJw, BendingWeights* wts,
+                      int* side, V gy_out[4]) {
+  T theta;
+  V3<T> g[4];
+  const T ke = hinge_state(xs, h, &theta, g, wts, side);
+  T gy(0.0), gw(0.0);
+  for (int a = 0; a < 4; ++a) {
+    gy += dotc(g[a], ys[a]);
+    gw += dotc(g[a], ws[a]);
+  }
+  const T per = (-h.coeff) * (dt * (theta - h.theta0) * gy + c * gy * gw);
+  *dsdke = value(per);
+  *yJw = -value(ke) * h.coeff * value(gy) * value(gw);
+  // c J y = -c ke coeff g (g . y): the gradient with respect to v.
+  const double s = -c * value(ke) * h.coeff * value(gy);
+  for (int a = 0; a < 4; ++a) gy_out[a] = values(g[a]) * s;
+  return ke * per;
+}
+
+HingeConst hinge_const(const ClothTopology& t, const StepParameters& p, int64_t h) {
+  HingeConst hc;
+  hc.coeff = t.hinge_coeff[h];
+  hc.kappa = t.hinge_kappa[h];
+  hc.bias = t.hinge_bias[h];
+  hc.theta0 = t.hinge_theta0[h];
+  hc.tableA = p.bending + 15 * t.hinge_material[2 * h];
+  hc.tableB = p.bending + 15 * t.hinge_material[2 * h + 1];
+  return hc;
+}
+
+double hinge_damping(const ClothTopology& t, const StepParameters& p, int64_t h) {
+  return 0.5 * (p.damping[t.hinge_material[2 * h]] + p.damping[t.hinge_material[2 * h + 1]]);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Assembly of A (block storage) and b.
+struct System {
+  std::vector<double> blocks;  // 9 per block
+  std::vector<double> rhs;     // 3n
+  std::vector<double> mass;    // n
+};
+
+void vertex_masses(const ClothTopology& t, const StepParameters& p, std::vector<double>* m) {
+  m->assign(t.num_vertices, 0.0);
+  for (int64_t f = 0; f < t.num_faces; ++f) {
+    const double mf = p.density[t.face_material[f]] * t.face_area[f] / 3.0;
+    for (int a = 0; a < 3; ++a) (*m)[t.faces[3 * f + a]] += mf;
+  }
+}
+
+void face_strain_inputs(const ClothTopology& t, const double* x, int64_t f, V* xu, V* xv) {
+  const double* du = &t.face_du[3 * f];
+  const double* dv = &t.face_dv[3 * f];
+  *xu = V(), *xv = V();
+  for (int a = 0; a < 3; ++a) {
+    const V xa = load3(x, t.faces[3 * f + a]);
+    *xu = *xu + xa * du[a];
+    *xv = *xv + xa * dv[a];
+  }
+}
+
+void assemble(const ClothTopology& t, const StepParameters& p, const double* x, const double* v,
+              System* sys, const ParallelFor& pfor) {
+  const int64_t n = t.num_vertices;
+  const double dt = p.dt;
+  vertex_masses(t, p, &sys->mass);
+  sys->blocks.assign(9 * t.pattern->num_blocks(), 0.0);
+  sys->rhs.assign(3 * n, 0.0);
+  double* B = sys->blocks.data();
+  double* b = sys->rhs.data();
+
+  // Per-element local contributions in parallel, scattered serially.
+  std::vector<double> fK(81 * t.num_faces), fr(9 * t.num_faces);
+  const bool wind = p.wind_density != 0.0 || p.wind_drag != 0.0;
+  pfor(t.num_faces, [&](int64_t begin, int64_t end) {
+    for (int64_t f = begin; f < end; ++f) {
+      V xu, xv;
+      face_strain_inputs(t, x, f, &xu, &xv);
+      const int64_t mat = t.face_material[f];
+      const double c = dt * (dt + p.damping[mat]);
+      double force[9];
+      double* K = &fK[81 * f];
+      stretch_element(&t.face_du[3 * f], &t.face_dv[3 * f], t.face_area[f], xu, xv,
+                      p.stretching + 24 * mat, c, force, K);
+      // r = dt f + c J v = dt f - K v
+      const int64_t* vi = &t.faces[3 * f];
+      double* r = &fr[9 * f];
+      for (int a = 0; a < 9; ++a) {
+        double Kv = 0.0;
+        for (int bb = 0; bb < 9; ++bb) Kv += K[9 * a + bb] * v[3 * vi[bb / 3] + bb % 3];
+        r[a] = dt * force[a] - Kv;
+      }
+      if (wind) {
+        const V x0 = load3(x, vi[0]), x1 = load3(x, vi[1]), x2 = load3(x, vi[2]);
+        const V vmean = (load3(v, vi[0]) + load3(v, vi[1]) + load3(v, vi[2])) * (1.0 / 3.0);
+        const V vrel = V(p.wind_velocity[0], p.wind_velocity[1], p.wind_velocity[2]) - vmean;
+        const V fw = wind_force(x0, x1, x2, vrel, t.face_area[f], p.wind_density, p.wind_drag,
+                                (V*)nullptr, (V*)nullptr) *
+                     (dt / 3.0);
+        for (int a = 0; a < 3; ++a) r[3 * a] += fw.x, r[3 * a + 1] += fw.y, r[3 * a + 2] += fw.z;
+      }
+    }
+  });
+  std::vector<double> hK(144 * t.num_hinges), hr(12 * t.num_hinges);
+  pfor(t.num_hinges, [&](int64_t begin, int64_t end) {
+    for (int64_t h = begin; h < end; ++h) {
+      const HingeConst hc = hinge_const(t, p, h);
+      const double c = dt * (dt + hinge_damping(t, p, h));
+      double force[12];
+      double* K = &hK[144 * h];
+      const int64_t* vi = &t.hinges[4 * h];
+      bend_element(x, vi, hc, c, force, K);
+      double* r = &hr[12 * h];
+      for (int a = 0; a < 12; ++a) {
+        double Kv = 0.0;
+        for (int bb = 0; bb < 12; ++bb) Kv += K[12 * a + bb] * v[3 * vi[bb / 3] + bb % 3];
+        r[a] = dt * force[a] - Kv;
+      }
+    }
+  });
+
+  auto scatter = [&](int nv, const int64_t* vi, const int64_t* blk, const double* K,
+                     const double* r) {
+    const int nd = 3 * nv;
+    for (int a = 0; a < nv; ++a) {
+      for (int q = 0; q < 3; ++q) b[3 * vi[a] + q] += r[3 * a + q];
+      for (int c = 0; c < nv; ++c) {
+        const int64_t bi = blk[a * nv + c];
+        if (bi < 0) continue;
+        double* dst = B + 9 * bi;
+        for (int rr = 0; rr < 3; ++rr)
+          for (int q = 0; q < 3; ++q) dst[3 * rr + q] += K[(3 * a + rr) * nd + 3 * c + q];
+      }
+    }
+  };
+  for (int64_t f = 0; f < t.num_faces; ++f)
+    scatter(3, &t.faces[3 * f], &t.face_block[9 * f], &fK[81 * f], &fr[9 * f]);
+  for (int64_t h = 0; h < t.num_hinges; ++h)
+    scatter(4, &t.hinges[4 * h], &t.hinge_block[16 * h], &hK[144 * h], &hr[12 * h]);
+
+  for (int64_t i = 0; i < n; ++i) {
+    double* dst = B + 9 * t.diag_block[i];
+    const double m = sys->mass[i];
+    dst[0] += m, dst[4] += m, dst[8] += m;
+    for (int q = 0; q < 3; ++q) {
+      double f = m * p.gravity[q];
+      if (p.external_force) f += p.external_force[3 * i + q];
+      b[3 * i + q] += dt * f;
+    }
+  }
+  const double kh = p.handle_stiffness;
+  for (int64_t k = 0; k < p.num_handles; ++k) {
+    const int64_t i = p.handle_nodes[k];
+    double* dst = B + 9 * t.diag_block[i];
+    dst[0] += dt * dt * kh, dst[4] += dt * dt * kh, dst[8] += dt * dt * kh;
+    for (int q = 0; q < 3; ++q) b[3 * i + q] += -dt * kh * (x[3 * i + q] - p.handle_targets[3 * k + q]);
+  }
+}
+
+std::shared_ptr<CholeskyFactor> factor_system(const ClothTopology& t, const System& sys,
+                                              int num_threads) {
+  std::vector<double> values(t.pattern->entry_source().size());
+  t.pattern->to_csc(sys.blocks.data(), values.data());
+  return t.solver->factorize(values.data(), num_threads);
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+void ClothTopology::finalize() {
+  std::vector<std::pair<int64_t, int64_t>> pairs;
+  pairs.reserve(3 * num_faces + num_hinges);
+  for (int64_t f = 0; f < num_faces; ++f)
+    for (int a = 0; a < 3; ++a)
+      for (int c = a + 1; c < 3; ++c) pairs.emplace_back(faces[3 * f + a], faces[3 * f + c]);
+  for (int64_t h = 0; h < num_hinges; ++h)
+    for (int a = 0; a < 4; ++a)
+      for (int c = a + 1; c < 4; ++c) pairs.emplace_back(hinges[4 * h + a], hinges[4 * h + c]);
+  pattern = std::make_unique<BlockPattern>(num_vertices, pairs);
+  auto local_blocks = [&](int nv, const int64_t* vi, int64_t* out) {
+    for (int a = 0; a < nv; ++a)
+      for (int c = 0; c < nv; ++c) out[a * nv + c] = vi[a] <= vi[c] ? pattern->block(vi[a], vi[c]) : -1;
+  };
+  face_block.resize(9 * num_faces);
+  for (int64_t f = 0; f < num_faces; ++f) local_blocks(3, &faces[3 * f], &face_block[9 * f]);
+  hinge_block.resize(16 * num_hinges);
+  for (int64_t h = 0; h < num_hinges; ++h) local_blocks(4, &hinges[4 * h], &hinge_block[16 * h]);
+  diag_block.resize(num_vertices);
+  for (int64_t i = 0; i < num_vertices; ++i) diag_block[i] = pattern->block(i, i);
+  solver = std::make_shared<CholmodSolver>(static_cast<int>(3 * num_vertices), pattern->col_ptr(),
+                                           pattern->row_index());
+}
+
+void implicit_step_forward(const ClothTopology& t, const StepParameters& p, const double* x,
+                           const double* v, double* x_new, double* v_new,
+                           std::shared_ptr<CholeskyFactor>* factor_out, const ParallelFor& pfor) {
+  System sys;
+  assemble(t, p, x, v, &sys, pfor);
+  std::shared_ptr<CholeskyFactor> L = factor_system(t, sys, p.num_threads);
+  const int64_t nd = 3 * t.num_vertices;
+  std::vector<double> dv(nd);
+  L->solve(sys.rhs.data(), dv.data());
+  for (int64_t k = 0; k < nd; ++k) {
+    v_new[k] = v[k] + dv[k];
+    x_new[k] = x[k] + p.dt * v_new[k];
+  }
+  if (factor_out) *factor_out = std::move(L);
+}
+
+void implicit_step_backward(const ClothTopology& t, const StepParameters& p, const double* x,
+                            const double* v, const double* v_new, const double* gx_new,
+                            const double* gv_new, const CholeskyFactor* factor,
+                            const StepGradients& g, const ParallelFor& pfor) {
+  const int64_t n = t.num_vertices, nd = 3 * n;
+  const double dt = p.dt;
+  std::vector<double> gdv(nd), y(nd), dv(nd), w(nd);
+  for (int64_t k = 0; k < nd; ++k) {
+    gdv[k] = gv_new[k] + dt * gx_new[k];
+    dv[k] = v_new[k] - v[k];
+    w[k] = v[k] + dv[k];
+  }
+  std::shared_ptr<CholeskyFactor> refactored;
+  if (!factor) {
+    System sys;
+    assemble(t, p, x, v, &sys, pfor);
+    refactored = factor_system(t, sys, p.num_threads);
+    factor = refactored.get();
+  }
+  factor->solve(gdv.data(), y.data());
+
+  // Direct dependence: x' = x + dt (v + dv), v' = v + dv.
+  if (g.x) for (int64_t k = 0; k < nd; ++k) g.x[k] = gx_new[k];
+  if (g.v) for (int64_t k = 0; k < nd; ++k) g.v[k] = gdv[k];
+  const int64_t M = p.num_materials;
+  if (g.density) std::fill(g.density, g.density + M, 0.0);
+  if (g.stretching) std::fill(g.stretching, g.stretching + 24 * M, 0.0);
+  if (g.bending) std::fill(g.bending, g.bending + 15 * M, 0.0);
+  if (g.damping) std::fill(g.damping, g.damping + M, 0.0);
+  if (g.gravity) std::fill(g.gravity, g.gravity + 3, 0.0);
+  if (g.wind_velocity) std::fill(g.wind_velocity, g.wind_velocity + 3, 0.0);
+  if (g.wind_density) *g.wind_density = 0.0;
+  if (g.wind_drag) *g.wind_drag = 0.0;
+
+  // Mass, gravity: phi_i = dt m_i g - m_i dv_i.
+  if (g.density || g.gravity) {
+    std::vector<double> m;
+    if (g.gravity) vertex_masses(t, p, &m);
+    for (int64_t f = 0; f < t.num_faces && g.density; ++f) {
+      double s = 0.0;
+      for (int a = 0; a < 3; ++a) {
+        const int64_t i = t.faces[3 * f + a];
+        for (int q = 0; q < 3; ++q) s += y[3 * i + q] * (dt * p.gravity[q] - dv[3 * i + q]);
+      }
+      g.density[t.face_material[f]] += s * t.face_area[f] / 3.0;
+    }
+    if (g.gravity)
+      for (int64_t i = 0; i < n; ++i)
+        for (int q = 0; q < 3; ++q) g.gravity[q] += dt * m[i] * y[3 * i + q];
+  }
+  if (g.external_force) for (int64_t k = 0; k < nd; ++k) g.external_force[k] = dt * y[k];
+  const double kh = p.handle_stiffness;
+  if (g.handle_stiffness) *g.handle_stiffness = 0.0;
+  for (int64_t k = 0; k < p.num_handles; ++k) {
+    const int64_t i = p.handle_nodes[k];
+    for (int q = 0; q < 3; ++q) {
+      const double yi = y[3 * i + q];
+      if (g.x) g.x[3 * i + q] += -dt * kh * yi;
+      if (g.handle_targets) g.handle_targets[3 * k + q] = dt * kh * yi;
+      if (g.handle_stiffness)
+        *g.handle_stiffness += yi * (-dt * (x[3 * i + q] - p.handle_targets[3 * k + q]) - dt * dt * dv[3 * i + q]);
+    }
+  }
+
+  const bool want_elastic_x = g.x != nullptr;
+  const bool wind = p.wind_density != 0.0 || p.wind_drag != 0.0 || g.wind_density || g.wind_drag;
+
+  // Faces: stretching (dual numbers over x_u, x_v) and wind (over x and v_rel).
+  struct FaceOut {
+    double gx[9], gv[9], dsdk[4], yJw, wind_vrel[3], wind_pd[2];
+    StiffnessWeights wts;
+  };
+  std::vector<FaceOut> fo(t.num_faces);
+  pfor(t.num_faces, [&](int64_t begin, int64_t end) {
+    for (int64_t f = begin; f < end; ++f) {
+      FaceOut& o = fo[f];
+      std::memset(o.gx, 0, sizeof(o.gx));
+      const int64_t* vi = &t.faces[3 * f];
+      const double* du = &t.face_du[3 * f];
+      const double* dv_ = &t.face_dv[3 * f];
+      const int64_t mat = t.face_material[f];
+      const double c = dt * (dt + p.damping[mat]);
+      const double area = t.face_area[f];
+      V Yu, Yv, Wu, Wv, xu, xv;
+      for (int a = 0; a < 3; ++a) {
+        const V ya = load3(y.data(), vi[a]), wa = load3(w.data(), vi[a]);
+        Yu = Yu + ya * du[a], Yv = Yv + ya * dv_[a];
+        Wu = Wu + wa * du[a], Wv = Wv + wa * dv_[a];
+      }
+      face_strain_inputs(t, x, f, &xu, &xv);
+      const double* table = p.stretching + 24 * mat;
+      V gu, gvv;  // ds/dx_u, ds/dx_v
+      if (want_elastic_x) {
+        using D = Dual<6>;
+        V3<D> xuD(D::variable(xu.x, 0), D::variable(xu.y, 1), D::variable(xu.z, 2));
+        V3<D> xvD(D::variable(xv.x, 3), D::variable(xv.y, 4), D::variable(xv.z, 5));
+        StretchState<D> s;
+        stretch_state(xuD, xvD, table, &s, &o.wts);
+        const D total = stretch_adjoint(s, Yu, Yv, Wu, Wv, area, dt, c, o.dsdk, &o.yJw);
+        gu = V(total.d[0], total.d[1], total.d[2]);
+        gvv = V(total.d[3], total.d[4], total.d[5]);
+        for (int a = 0; a < 3; ++a) {
+          const V ga = gu * du[a] + gvv * dv_[a];
+          o.gx[3 * a] = ga.x, o.gx[3 * a + 1] = ga.y, o.gx[3 * a + 2] = ga.z;
+        }
+      } else {
+        StretchState<double> s;
+        stretch_state(xu, xv, table, &s, &o.wts);
+        stretch_adjoint(s, Yu, Yv, Wu, Wv, area, dt, c, o.dsdk, &o.yJw);
+      }
+      // c J y with respect to v, in closed form through W_u, W_v.
+      {
+        StretchState<double> s;
+        stretch_state(xu, xv, table, &s, nullptr);
+        const double* k = s.k;
+        const double G00p = std::max(s.G00, 0.0), G11p = std::max(s.G11, 0.0);
+        const double uYu = dot(xu, Yu), vYv = dot(xv, Yv), cross_y = dot(xv, Yu) + dot(xu, Yv);
+        const V gWu = (xu * (k[0] * uYu + k[1] * vYv) + Yu * (k[0] * G00p + k[1] * G11p) +
+                       xv * (0.5 * k[3] * cross_y)) * (-area * c);
+        const V gWv = (xv * (k[2] * vYv + k[1] * uYu) + Yv * (k[2] * G11p + k[1] * G00p) +
+                       xu * (0.5 * k[3] * cross_y)) * (-area * c);
+        for (int a = 0; a < 3; ++a) {
+          const V ga = gWu * du[a] + gWv * dv_[a];
+          o.gv[3 * a] = ga.x, o.gv[3 * a + 1] = ga.y, o.gv[3 * a + 2] = ga.z;
+        }
+      }
+      o.wind_vrel[0] = o.wind_vrel[1] = o.wind_vrel[2] = 0.0;
+      o.wind_pd[0] = o.wind_pd[1] = 0.0;
+      if (wind) {
+        using D = Dual<12>;
+        V3<D> xs[3];
+        for (int a = 0; a < 3; ++a)
+          for (int q = 0; q < 3; ++q)
+            (q == 0 ? xs[a].x : q == 1 ? xs[a].y : xs[a].z) = D::variable(x[3 * vi[a] + q], 3 * a + q);
+        const V vmean = (load3(v, vi[0]) + load3(v, vi[1]) + load3(v, vi[2])) * (1.0 / 3.0);
+        const V vr = V(p.wind_velocity[0], p.wind_velocity[1], p.wind_velocity[2]) - vmean;
+        V3<D> vrel(D::variable(vr.x, 9), D::variable(vr.y, 10), D::variable(vr.z, 11));
+        V3<D> pp, dd;
+        const V3<D> fw = wind_force(xs[0], xs[1], xs[2], vrel, area, p.wind_density, p.wind_drag, &pp, &dd);
+        const V ysum = (load3(y.data(), vi[0]) + load3(y.data(), vi[1]) + load3(y.data(), vi[2])) * (dt / 3.0);
+        const D s = dotc(fw, ysum);
+        for (int k = 0; k < 9; ++k) o.gx[k] += s.d[k];
+        for (int q = 0; q < 3; ++q) o.wind_vrel[q] = s.d[9 + q];
+        o.wind_pd[0] = dot(values(pp), ysum);
+        o.wind_pd[1] = dot(values(dd), ysum);
+        for (int a = 0; a < 3; ++a)
+          for (int q = 0; q < 3; ++q) o.gv[3 * a + q] -= o.wind_vrel[q] / 3.0;
+      }
+    }
+  });
+  for (int64_t f = 0; f < t.num_faces; ++f) {
+    const FaceOut& o = fo[f];
+    const int64_t* vi = &t.faces[3 * f];
+    const int64_t mat = t.face_material[f];
+    for (int a = 0; a < 3; ++a)
+      for (int q = 0; q < 3; ++q) {
+        if (g.x) g.x[3 * vi[a] + q] += o.gx[3 * a + q];
+        if (g.v) g.v[3 * vi[a] + q] += o.gv[3 * a + q];
+      }
+    if (g.stretching) {
+      double* gs = g.stretching + 24 * mat;
+      for (int c = 0; c < 4; ++c) {
+        if (!o.wts.positive[c]) continue;
+        for (int r = 0; r < 3; ++r) gs[4 * o.wts.row[r] + c] += 2.0 * o.wts.weight[r] * o.dsdk[c];
+      }
+    }
+    if (g.damping) g.damping[mat] += dt * o.yJw;
+    if (g.wind_velocity) for (int q = 0; q < 3; ++q) g.wind_velocity[q] += o.wind_vrel[q];
+    if (g.wind_density) *g.wind_density += o.wind_pd[0];
+    if (g.wind_drag) *g.wind_drag += o.wind_pd[1];
+  }
+
+  // Hinges: bending, dual numbers over the 12 coordinates.
+  struct HingeOut {
+    double gx[12], gv[12], dsdke, yJw;
+    BendingWeights wts;
+    int side;
+  };
+  std::vector<HingeOut> ho(t.num_hinges);
+  pfor(t.num_hinges, [&](int64_t begin, int64_t end) {
+    for (int64_t h = begin; h < end; ++h) {
+      HingeOut& o = ho[h];
+      const int64_t* vi = &t.hinges[4 * h];
+      const HingeConst hc = hinge_const(t, p, h);
+      const double c = dt * (dt + hinge_damping(t, p, h));
+      V ys[4], ws[4], gyv[4];
+      for (int a = 0; a < 4; ++a) ys[a] = load3(y.data(), vi[a]), ws[a] = load3(w.data(), vi[a]);
+      if (want_elastic_x) {
+        using D = Dual<12>;
+        V3<D> xs[4];
+        for (int a = 0; a < 4; ++a)
+          xs[a] = V3<D>(D::variable(x[3 * vi[a]], 3 * a), D::variable(x[3 * vi[a] + 1], 3 * a + 1),
+                        D::variable(x[3 * vi[a] + 2], 3 * a + 2));
+        const D s = bend_adjoint(xs, hc, ys, ws, dt, c, &o.dsdke, &o.yJw, &o.wts, &o.side, gyv);
+        for (int k = 0; k < 12; ++k) o.gx[k] = s.d[k];
+      } else {
+        V xs[4];
+        for (int a = 0; a < 4; ++a) xs[a] = load3(x, vi[a]);
+        bend_adjoint(xs, hc, ys, ws, dt, c, &o.dsdke, &o.yJw, &o.wts, &o.side, gyv);
+      }
+      for (int a = 0; a < 4; ++a) o.gv[3 * a] = gyv[a].x, o.gv[3 * a + 1] = gyv[a].y, o.gv[3 * a + 2] = gyv[a].z;
+    }
+  });
+  for (int64_t h = 0; h < t.num_hinges; ++h) {
+    const HingeOut& o = ho[h];
+    const int64_t* vi = &t.hinges[4 * h];
+    for (int a = 0; a < 4; ++a)
+      for (int q = 0; q < 3; ++q) {
+        if (g.x) g.x[3 * vi[a] + q] += o.gx[3 * a + q];
+        if (g.v) g.v[3 * vi[a] + q] += o.gv[3 * a + q];
+      }
+    if (g.bending && o.wts.positive) {
+      double* gb = g.bending + 15 * t.hinge_material[2 * h + o.side];
+      for (int e = 0; e < 4; ++e) gb[o.wts.entry[e]] += o.wts.weight[e] * o.dsdke;
+    }
+    if (g.damping) {
+      g.damping[t.hinge_material[2 * h]] += 0.5 * dt * o.yJw;
+      g.damping[t.hinge_material[2 * h + 1]] += 0.5 * dt * o.yJw;
+    }
+  }
+}
+
+}  // namespace diffcloth

@@ -1,0 +1,315 @@
+"""The simulator: static model data, dynamic state, controls, and the differentiable step.
+
+Design after the Model / State / Control split: :class:`ClothModel` holds what does not change
+during a simulation (rest shape, topology, material indices), :class:`State` the positions and
+velocities, :class:`Control` the per-step inputs. :meth:`Simulator.step` returns a new
+:class:`State` and never modifies its inputs, so every step can sit on the autograd tape.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, field
+
+import torch
+
+from . import ops
+from .scene import DTYPE, Scene
+
+__all__ = ["ClothModel", "Control", "Simulator", "State", "StepStatus"]
+
+
+@dataclass
+class StepStatus:
+    """What happened during a step (collision handling reports here)."""
+
+    collisions: bool = False
+    impacts: int = 0
+    iterations: int = 0
+    fallback: bool = False
+    converged: bool = True
+    message: str = ""
+
+
+@dataclass
+class State:
+    """Positions ``x`` and velocities ``v``, both ``(n, 3)`` float64 (m, m/s), at ``time`` (s)."""
+
+    x: torch.Tensor
+    v: torch.Tensor
+    time: float = 0.0
+    step: int = 0
+    status: StepStatus = field(default_factory=StepStatus)
+
+
+@dataclass
+class Control:
+    """Per-step inputs: ``external_force`` ``(n, 3)`` N per vertex, and ``handle_targets``
+    ``(K, 3)`` m for the scene's K handle nodes (all handles concatenated in scene order),
+    overriding the targets from the scene's handles and motions."""
+
+    external_force: torch.Tensor | None = None
+    handle_targets: torch.Tensor | None = None
+
+
+def _rest_data(face_uv: torch.Tensor):
+    """Inverse rest matrices ``(F, 2, 2)`` and rest areas ``(F,)`` from ``(F, 3, 2)`` uv."""
+    dm = torch.stack([face_uv[:, 1] - face_uv[:, 0], face_uv[:, 2] - face_uv[:, 0]], dim=2)
+    det = dm[:, 0, 0] * dm[:, 1, 1] - dm[:, 0, 1] * dm[:, 1, 0]
+    return torch.linalg.inv(dm), det.abs() / 2
+
+
+def _fold_direction(du: torch.Tensor) -> torch.Tensor:
+    """Edge direction in material space folded into [0, 90] degrees, in units of 45 degrees."""
+    a = torch.atan2(du[:, 1], du[:, 0]).abs() * (4 / math.pi)  # [0, 4]
+    a = torch.where(a > 2, 4 - a, a)
+    return a
+
+
+class ClothModel:
+    """Static data of a scene's cloths, merged into one mesh (one material per cloth).
+
+    Attributes (all tensors float64 / int64):
+        x0, v0: ``(n, 3)`` initial positions and velocities.
+        faces ``(F, 3)``, face_material ``(F,)``, dm_inv ``(F, 2, 2)``, face_area ``(F,)`` m^2.
+        hinges ``(H, 4)``, hinge_material ``(H, 2)``, hinge_data ``(H, 4)``:
+            ``l^2 / (4 (aA + aB))``, ``l / (10 (aA + aB))``, direction bias, rest angle.
+        vertex_offsets: first vertex of each cloth (list of ints), plus the total.
+        edges ``(E, 2)`` of the merged mesh.
+    """
+
+    def __init__(self, scene: Scene):
+        if not scene.cloths:
+            raise ValueError("the scene has no cloth")
+        xs, vs, faces, fmat, fuv, hinges, hmat, hdata = [], [], [], [], [], [], [], []
+        edges = []
+        offset = 0
+        self.vertex_offsets = []
+        for ci, cloth in enumerate(scene.cloths):
+            mesh = cloth.mesh
+            mesh.validate()
+            face_uv = mesh.require_material_coords()
+            x = cloth.transform.apply(mesh.vertices.detach())
+            n = x.shape[0]
+            if cloth.velocity is None:
+                v = torch.zeros_like(x)
+            else:
+                v = torch.as_tensor(cloth.velocity, dtype=DTYPE).expand(n, 3).clone()
+            xs.append(x)
+            vs.append(v)
+            faces.append(mesh.faces + offset)
+            fmat.append(torch.full((mesh.num_faces,), ci, dtype=torch.long))
+            fuv.append(face_uv.detach())
+            h = mesh.hinges
+            hinges.append(h + offset)
+            hmat.append(torch.full((h.shape[0], 2), ci, dtype=torch.long))
+            _, area = _rest_data(face_uv.detach())
+            hdata.append(_hinge_data(mesh, face_uv.detach(), area))
+            edges.append(mesh.edges + offset)
+            self.vertex_offsets.append(offset)
+            offset += n
+        self.vertex_offsets.append(offset)
+        self.num_vertices = offset
+        self.x0 = torch.cat(xs)
+        self.v0 = torch.cat(vs)
+        self.faces = torch.cat(faces).contiguous()
+        self.face_material = torch.cat(fmat)
+        self.face_uv = torch.cat(fuv)
+        self.dm_inv, self.face_area = _rest_data(self.face_uv)
+        self.hinges = torch.cat(hinges).contiguous()
+        self.hinge_material = torch.cat(hmat)
+        self.edges = torch.cat(edges)
+        self.hinge_data = torch.cat(hdata)
+        self.topology_key = ops.new_topology_key()
+        weakref.finalize(self, ops.release_topology, self.topology_key)
+
+
+
+def _hinge_data(mesh, face_uv: torch.Tensor, face_area: torch.Tensor) -> torch.Tensor:
+    """``(H, 4)`` per-hinge constants of one mesh (local indices)."""
+    hinges, hinge_faces = mesh.hinges, mesh.hinge_faces
+    if hinges.shape[0] == 0:
+        return torch.zeros((0, 4), dtype=DTYPE)
+    fa, fb = hinge_faces[:, 0], hinge_faces[:, 1]
+    corners = mesh.faces[fa]  # (H, 3)
+    c0 = (corners == hinges[:, :1]).to(torch.int8).argmax(dim=1)
+    c1 = (corners == hinges[:, 1:2]).to(torch.int8).argmax(dim=1)
+    du = face_uv[fa, c1] - face_uv[fa, c0]  # rest edge in material space
+    length = du.norm(dim=1)
+    area = face_area[fa] + face_area[fb]
+    return torch.stack([length**2 / (4 * area), length / (10 * area), _fold_direction(du),
+                        torch.zeros_like(length)], dim=1)
+
+
+class Simulator:
+    """Differentiable cloth simulator for a :class:`~diffcloth.Scene`.
+
+    ``dt = scene.frame_time / scene.frame_steps``. Parameters are read from the scene at every
+    step (material tensors, ``scene.gravity``, ``scene.wind``), so gradients reach any of them
+    that requires grad.
+
+    Args:
+        scene: the scene.
+        keep_factors: keep each step's Cholesky factor for the backward (fast backward, memory
+            per step, see :func:`diffcloth.ops.factor_memory`); ``False`` refactors instead.
+    """
+
+    def __init__(self, scene: Scene, keep_factors: bool = True):
+        self.scene = scene
+        self.model = ClothModel(scene)
+        self.keep_factors = keep_factors
+        self._handle_nodes, self._handle_slices = self._collect_handles()
+
+    # --- basic facts ---------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.scene.dt
+
+    @property
+    def num_vertices(self) -> int:
+        return self.model.num_vertices
+
+    @property
+    def num_handle_nodes(self) -> int:
+        return int(self._handle_nodes.shape[0])
+
+    def _collect_handles(self):
+        nodes, slices, start = [], [], 0
+        for i, h in enumerate(self.scene.handles):
+            if not 0 <= h.cloth < len(self.scene.cloths):
+                raise ValueError(f"handles[{i}].cloth = {h.cloth} is not a cloth of the scene")
+            n_cloth = self.model.vertex_offsets[h.cloth + 1] - self.model.vertex_offsets[h.cloth]
+            idx = torch.as_tensor(h.nodes, dtype=torch.long).reshape(-1)
+            if idx.numel() and (idx.min() < 0 or idx.max() >= n_cloth):
+                raise ValueError(
+                    f"handles[{i}].nodes has index {int(idx.max() if idx.max() >= n_cloth else idx.min())} "
+                    f"out of range [0, {n_cloth})")
+            nodes.append(idx + self.model.vertex_offsets[h.cloth])
+            slices.append(slice(start, start + idx.numel()))
+            start += idx.numel()
+        all_nodes = torch.cat(nodes) if nodes else torch.zeros(0, dtype=torch.long)
+        return all_nodes, slices
+
+    # --- state ---------------------------------------------------------------------------------
+    def reset(self) -> State:
+        """The initial state: transformed cloth positions, initial velocities, time 0."""
+        return State(x=self.model.x0.clone(), v=self.model.v0.clone(), time=0.0, step=0)
+
+    def material_tensors(self):
+        """``(density (M,), stretching (M,6,4), bending (M,3,5), damping (M,))`` in effect."""
+        mats = [c.material for c in self.scene.cloths]
+        density = torch.stack([m.effective_density() for m in mats])
+        stretching = torch.stack([m.effective_stretching() for m in mats])
+        bending = torch.stack([m.effective_bending() for m in mats])
+        damping = torch.stack([torch.as_tensor(m.damping, dtype=DTYPE) for m in mats])
+        return density, stretching, bending, damping
+
+    def handle_targets(self, time: float) -> torch.Tensor:
+        """``(K, 3)`` targets of all handle nodes at ``time`` from the scene's motions."""
+        rest = self.model.x0[self._handle_nodes]
+        parts = []
+        for h, sl in zip(self.scene.handles, self._handle_slices, strict=True):
+            p = rest[sl]
+            if h.motion is not None:
+                p = h.motion.displace(p, time)
+            parts.append(p)
+        return torch.cat(parts) if parts else rest
+
+    def _active_handles(self, time: float) -> torch.Tensor:
+        mask = torch.zeros(self.num_handle_nodes, dtype=torch.bool)
+        for h, sl in zip(self.scene.handles, self._handle_slices, strict=True):
+            if h.start_time <= time < h.end_time:
+                mask[sl] = True
+        return mask
+
+    def _check_state(self, state: State):
+        n = self.num_vertices
+        for name in ("x", "v"):
+            t = getattr(state, name)
+            if not isinstance(t, torch.Tensor):
+                raise TypeError(f"state.{name} must be a torch.Tensor, got {type(t).__name__}")
+            if t.dtype != DTYPE:
+                raise TypeError(f"state.{name} must be float64, got {t.dtype}")
+            if t.shape != (n, 3):
+                raise ValueError(f"state.{name} must have shape ({n}, 3), got {tuple(t.shape)}")
+            if not torch.isfinite(t.detach()).all():
+                raise ValueError(f"state.{name} contains NaN or Inf")
+
+    def _control(self, control) -> Control:
+        if control is None:
+            return Control()
+        if isinstance(control, torch.Tensor):
+            return Control(external_force=control)
+        if isinstance(control, Control):
+            return control
+        raise TypeError(f"control must be None, a (n, 3) force tensor or a Control, got {type(control).__name__}")
+
+    # --- stepping ------------------------------------------------------------------------------
+    def step(self, state: State, control: Control | torch.Tensor | None = None) -> State:
+        """Advance one time step; returns a new :class:`State` (inputs are not modified)."""
+        self._check_state(state)
+        control = self._control(control)
+        m = self.model
+        n = m.num_vertices
+        density, stretching, bending, damping = self.material_tensors()
+        force = control.external_force
+        if force is None:
+            force = torch.zeros((n, 3), dtype=DTYPE)
+        elif not isinstance(force, torch.Tensor) or force.dtype != DTYPE or force.shape != (n, 3):
+            raise ValueError(
+                f"external_force must be a float64 tensor of shape ({n}, 3), got "
+                f"{getattr(force, 'dtype', type(force).__name__)} {tuple(getattr(force, 'shape', ()))}")
+        t_next = state.time + self.dt
+        targets = control.handle_targets
+        if targets is None:
+            targets = self.handle_targets(t_next)
+        elif targets.shape != (self.num_handle_nodes, 3) or targets.dtype != DTYPE:
+            raise ValueError(
+                f"handle_targets must be a float64 tensor of shape ({self.num_handle_nodes}, 3), "
+                f"got {targets.dtype} {tuple(targets.shape)}")
+        active = self._active_handles(state.time)
+        nodes = self._handle_nodes
+        if not bool(active.all()):
+            nodes, targets = nodes[active], targets[active]
+        wind = self.scene.wind
+        x_new, v_new = ops.implicit_step(
+            x=state.x, v=state.v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
+            face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
+            hinge_data=m.hinge_data, density=density, stretching=stretching, bending=bending,
+            damping=damping, gravity=self.scene.gravity, wind_velocity=wind.velocity,
+            wind_density=wind.density, wind_drag=wind.drag, external_force=force,
+            handle_nodes=nodes, handle_targets=targets,
+            handle_stiffness=torch.as_tensor(self.scene.magic.handle_stiffness, dtype=DTYPE),
+            dt=self.dt, topology_key=m.topology_key, keep_factor=self.keep_factors,
+        )
+        return State(x=x_new, v=v_new, time=t_next, step=state.step + 1)
+
+    def rollout(self, num_steps: int | None = None, state: State | None = None, controls=None,
+                progress: bool = False) -> torch.Tensor:
+        """Simulate ``num_steps`` steps (default: up to ``scene.end_time``).
+
+        ``controls``: ``None``, a ``(num_steps, n, 3)`` external force tensor, or a list of
+        per-step controls (see :meth:`step`). Returns positions ``(num_steps + 1, n, 3)``,
+        the initial state first.
+        """
+        if num_steps is None:
+            if self.scene.end_time is None:
+                raise ValueError("num_steps is required when the scene has no end_time")
+            num_steps = int(round(self.scene.end_time / self.dt))
+        if int(num_steps) != num_steps or num_steps < 0:
+            raise ValueError(f"num_steps must be a non-negative integer, got {num_steps}")
+        if controls is not None and len(controls) != num_steps:
+            raise ValueError(f"controls must have {num_steps} entries, got {len(controls)}")
+        state = self.reset() if state is None else state
+        frames = [state.x]
+        steps = range(num_steps)
+        if progress:
+            from tqdm import tqdm
+
+            steps = tqdm(steps, desc="simulating", leave=False)
+        for k in steps:
+            state = self.step(state, None if controls is None else controls[k])
+            frames.append(state.x)
+        self.last_state = state
+        return torch.stack(frames)
