@@ -143,3 +143,11 @@ def implicit_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hing
     x_new, v_new, _ = _ops.implicit_step(*args, float(dt), int(topology_key),
                                          bool(keep_factor and needs_grad))
     return x_new, v_new
+
+
+def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]:
+    """Seconds for the parts of one forward step: assembly, factorization, one solve."""
+    names = STEP_TENSORS
+    args = [step_arguments[k] for k in names]
+    return _ops.implicit_step_profile(*args, float(step_arguments["dt"]),
+                                      int(step_arguments["topology_key"]), int(repeats))

@@ -160,6 +160,7 @@ class Simulator:
         self.model = ClothModel(scene)
         self.keep_factors = keep_factors
         self._handle_nodes, self._handle_slices = self._collect_handles()
+        self._zero_force = torch.zeros((self.model.num_vertices, 3), dtype=DTYPE)
 
     # --- basic facts ---------------------------------------------------------------------------
     @property
@@ -247,7 +248,24 @@ class Simulator:
 
     # --- stepping ------------------------------------------------------------------------------
     def step(self, state: State, control: Control | torch.Tensor | None = None) -> State:
-        """Advance one time step; returns a new :class:`State` (inputs are not modified)."""
+        """Advance one time step; returns a new :class:`State` (inputs are not modified).
+
+        ``control``: ``None``, an ``(n, 3)`` external force tensor (N per vertex), or a
+        :class:`Control`.
+        """
+        args = self._step_arguments(state, control)
+        x_new, v_new = ops.implicit_step(**args, keep_factor=self.keep_factors)
+        return State(x=x_new, v=v_new, time=state.time + self.dt, step=state.step + 1)
+
+    def profile_step(self, state: State | None = None, repeats: int = 10) -> dict:
+        """Seconds spent in the parts of one forward step (assembly, factorization, solve)."""
+        state = self.reset() if state is None else state
+        with torch.no_grad():
+            args = self._step_arguments(state, None)
+            asm, fac, sol = ops.implicit_step_profile(**args, repeats=repeats)
+        return {"assembly": asm, "factorization": fac, "solve": sol}
+
+    def _step_arguments(self, state: State, control) -> dict:
         self._check_state(state)
         control = self._control(control)
         m = self.model
@@ -255,25 +273,27 @@ class Simulator:
         density, stretching, bending, damping = self.material_tensors()
         force = control.external_force
         if force is None:
-            force = torch.zeros((n, 3), dtype=DTYPE)
+            force = self._zero_force
         elif not isinstance(force, torch.Tensor) or force.dtype != DTYPE or force.shape != (n, 3):
             raise ValueError(
                 f"external_force must be a float64 tensor of shape ({n}, 3), got "
-                f"{getattr(force, 'dtype', type(force).__name__)} {tuple(getattr(force, 'shape', ()))}")
-        t_next = state.time + self.dt
+                f"{getattr(force, 'dtype', type(force).__name__)} "
+                f"{tuple(getattr(force, 'shape', ()))}")
         targets = control.handle_targets
         if targets is None:
-            targets = self.handle_targets(t_next)
-        elif targets.shape != (self.num_handle_nodes, 3) or targets.dtype != DTYPE:
+            targets = self.handle_targets(state.time + self.dt)
+        elif (not isinstance(targets, torch.Tensor) or targets.dtype != DTYPE
+              or targets.shape != (self.num_handle_nodes, 3)):
             raise ValueError(
                 f"handle_targets must be a float64 tensor of shape ({self.num_handle_nodes}, 3), "
-                f"got {targets.dtype} {tuple(targets.shape)}")
+                f"got {getattr(targets, 'dtype', type(targets).__name__)} "
+                f"{tuple(getattr(targets, 'shape', ()))}")
         active = self._active_handles(state.time)
         nodes = self._handle_nodes
         if not bool(active.all()):
             nodes, targets = nodes[active], targets[active]
         wind = self.scene.wind
-        x_new, v_new = ops.implicit_step(
+        return dict(
             x=state.x, v=state.v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
             face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
             hinge_data=m.hinge_data, density=density, stretching=stretching, bending=bending,
@@ -281,9 +301,8 @@ class Simulator:
             wind_density=wind.density, wind_drag=wind.drag, external_force=force,
             handle_nodes=nodes, handle_targets=targets,
             handle_stiffness=torch.as_tensor(self.scene.magic.handle_stiffness, dtype=DTYPE),
-            dt=self.dt, topology_key=m.topology_key, keep_factor=self.keep_factors,
+            dt=self.dt, topology_key=m.topology_key,
         )
-        return State(x=x_new, v=v_new, time=t_next, step=state.step + 1)
 
     def rollout(self, num_steps: int | None = None, state: State | None = None, controls=None,
                 progress: bool = False) -> torch.Tensor:

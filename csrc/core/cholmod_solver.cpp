@@ -37,6 +37,12 @@ CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
   common_.error_handler = nullptr;
   common_.supernodal = CHOLMOD_AUTO;
   common_.final_ll = 0;
+  // Grids and other meshes order better by nested dissection than by minimum degree: try
+  // AMD, METIS and CHOLMOD's nested dissection once, keep the one with the least fill.
+  common_.nmethods = 3;
+  common_.method[0].ordering = CHOLMOD_AMD;
+  common_.method[1].ordering = CHOLMOD_METIS;
+  common_.method[2].ordering = CHOLMOD_NESDIS;
   // Analysis (fill-reducing ordering, symbolic factor) depends on the pattern only.
   cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
   symbolic_ = cholmod_analyze(&A, &common_);

@@ -590,3 +590,31 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
 }
 
 }  // namespace diffcloth
+
+#include <chrono>
+
+namespace diffcloth {
+
+void implicit_step_profile(const ClothTopology& t, const StepParameters& p, const double* x,
+                           const double* v, int repeats, double seconds[3],
+                           const ParallelFor& pfor) {
+  using clock = std::chrono::steady_clock;
+  seconds[0] = seconds[1] = seconds[2] = 0.0;
+  std::vector<double> dv(3 * t.num_vertices);
+  for (int r = 0; r < repeats; ++r) {
+    System sys;
+    const auto t0 = clock::now();
+    assemble(t, p, x, v, &sys, pfor);
+    const auto t1 = clock::now();
+    std::shared_ptr<CholeskyFactor> L = factor_system(t, sys, p.num_threads);
+    const auto t2 = clock::now();
+    L->solve(sys.rhs.data(), dv.data());
+    const auto t3 = clock::now();
+    seconds[0] += std::chrono::duration<double>(t1 - t0).count();
+    seconds[1] += std::chrono::duration<double>(t2 - t1).count();
+    seconds[2] += std::chrono::duration<double>(t3 - t2).count();
+  }
+  for (int k = 0; k < 3; ++k) seconds[k] /= repeats;
+}
+
+}  // namespace diffcloth

@@ -97,3 +97,11 @@ void implicit_step_backward(const ClothTopology& topo, const StepParameters& p, 
                             const StepGradients& g, const ParallelFor& pfor);
 
 }  // namespace diffcloth
+
+namespace diffcloth {
+// Times the parts of a forward step, averaged over `repeats`: seconds[0] assembly of A and b,
+// seconds[1] numeric factorization, seconds[2] one solve with the factor.
+void implicit_step_profile(const ClothTopology& topo, const StepParameters& p, const double* x,
+                           const double* v, int repeats, double seconds[3],
+                           const ParallelFor& pfor);
+}  // namespace diffcloth

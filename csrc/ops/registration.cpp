@@ -27,6 +27,15 @@ TORCH_LIBRARY(diffcloth, m) {
       "Tensor wind_density, Tensor wind_drag, Tensor external_force, Tensor handle_nodes, "
       "Tensor handle_targets, Tensor handle_stiffness, float dt, int topology_key, "
       "Tensor factor_id, bool[] output_mask) -> Tensor[]");
+  // Benchmark helper: the forward's parts timed separately (seconds: assembly, factorization,
+  // one solve), averaged over `repeats`.
+  m.def(
+      "implicit_step_profile(Tensor x, Tensor v, Tensor faces, Tensor face_material, "
+      "Tensor dm_inv, Tensor face_area, Tensor hinges, Tensor hinge_material, "
+      "Tensor hinge_data, Tensor density, Tensor stretching, Tensor bending, Tensor damping, "
+      "Tensor gravity, Tensor wind_velocity, Tensor wind_density, Tensor wind_drag, "
+      "Tensor external_force, Tensor handle_nodes, Tensor handle_targets, "
+      "Tensor handle_stiffness, float dt, int topology_key, int repeats) -> float[]");
   // Factor and topology bookkeeping.
   m.def("release_factor(Tensor factor_id) -> ()");
   m.def("release_topology(int topology_key) -> ()");

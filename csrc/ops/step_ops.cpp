@@ -278,6 +278,15 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> implicit_step(const at::Tensor& x
   } catch (const std::exception& e) {
     TORCH_CHECK(false, "implicit_step: ", e.what());
   }
+  {
+    const double* xn = x_new.data_ptr<double>();
+    const double* vn = v_new.data_ptr<double>();
+    for (int64_t k = 0; k < x_new.numel(); ++k)
+      TORCH_CHECK(std::isfinite(xn[k]) && std::isfinite(vn[k]),
+                  "implicit_step produced a non-finite position or velocity (vertex ", k / 3,
+                  "); the step is too large for this stiffness or the state is degenerate: "
+                  "reduce dt");
+  }
   const int64_t id = (keep_factor && L) ? store_factor(std::move(L)) : -1;
   return {x_new, v_new, at::full({}, id, at::kLong)};
 }
@@ -326,9 +335,26 @@ std::vector<at::Tensor> implicit_step_backward_impl(
   return out;
 }
 
+std::vector<double> implicit_step_profile_op(const at::Tensor& x, const at::Tensor& v, DC_STEP_ARGS,
+                                          int64_t repeats) {
+  DC_MAKE_ARGS(x, v);
+  TORCH_CHECK(repeats >= 1, "repeats must be at least 1, got ", repeats);
+  auto topo = get_topology(topology_key, a);
+  const StepParameters p = make_params(a);
+  double s[3];
+  try {
+    implicit_step_profile(*topo, p, a.x.data_ptr<double>(), a.v.data_ptr<double>(),
+                          static_cast<int>(repeats), s, torch_parallel_for());
+  } catch (const std::exception& e) {
+    TORCH_CHECK(false, "implicit_step_profile: ", e.what());
+  }
+  return {s[0], s[1], s[2]};
+}
+
 }  // namespace
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {
+  m.impl("implicit_step_profile", &implicit_step_profile_op);
   m.impl("implicit_step", &implicit_step);
   m.impl("implicit_step_backward", &implicit_step_backward_impl);
 }
