@@ -1,0 +1,371 @@
+"""Tests of the implicit step operator: C++ vs the dense reference, gradcheck, opcheck,
+gradient masks, kept/refactored factors, input validation."""
+
+import gc
+import re
+
+import pytest
+import torch
+
+from diffcloth import Cloth, Handle, Material, Scene, Simulator, Wind, ops
+from diffcloth.mesh import grid
+from reference_step import reference_step, stretching_stiffness, _dihedral
+
+D = torch.float64
+DIFF = ops.STEP_DIFFERENTIABLE
+
+# Measured errors, printed by the last test: {(check, case, input): relative error}.
+REFERENCE_ERRORS: dict = {}
+GRADCHECK_ERRORS: dict = {}
+
+
+# --- cases ------------------------------------------------------------------------------------
+
+
+def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01):
+    """Keyword arguments of ``ops.implicit_step`` on perturbed 3x3 grid(s) of side 0.3 m.
+
+    kind: ``"one"`` (one cloth), ``"two"`` (two cloths of different materials), ``"mixed"``
+    (the two-cloth scene with face and hinge materials shuffled at random, so that hinges
+    join faces of different materials and ``ke`` is the smaller of two).
+    """
+    gen = torch.Generator().manual_seed(seed)
+    size = 0.3  # kappa index = |theta| (l = 0.1, aA + aB = 0.01)
+    cloths = [Cloth(grid(3, 3, size=size), Material.preset("11oz-black-denim", damping=0.01))]
+    if kind in ("two", "mixed"):
+        cloths.append(Cloth(grid(3, 3, size=size, origin=(0.5, 0.0, 0.1)),
+                            Material.preset("white-swim-solid", damping=0.003)))
+    scene = Scene(cloths=cloths, handles=[Handle([12, 15])],
+                  wind=Wind(velocity=[1.0, -2.0, 3.0], density=1.2, drag=0.3))
+    sim = Simulator(scene)
+    m = sim.model
+    n = m.num_vertices
+    x = (m.x0 * torch.tensor([1.03, 1.0, 1.0], dtype=D)
+         + 0.006 * torch.randn(n, 3, generator=gen, dtype=D))
+    v = 0.3 * torch.randn(n, 3, generator=gen, dtype=D)
+    density, stretching, bending, damping = sim.material_tensors()
+    nodes = sim._handle_nodes.clone()
+    kw = dict(
+        x=x, v=v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
+        face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
+        hinge_data=m.hinge_data, density=density.detach(), stretching=stretching.detach(),
+        bending=bending.detach(), damping=damping.detach(), gravity=scene.gravity.clone(),
+        wind_velocity=scene.wind.velocity.clone(), wind_density=scene.wind.density.clone(),
+        wind_drag=scene.wind.drag.clone(),
+        external_force=0.01 * torch.randn(n, 3, generator=gen, dtype=D),
+        handle_nodes=nodes,
+        handle_targets=m.x0[nodes] + 0.01 * torch.randn(len(nodes), 3, generator=gen, dtype=D),
+        handle_stiffness=torch.tensor(1e3, dtype=D), dt=dt,
+    )
+    key = m.topology_key
+    if kind == "mixed":
+        kw["face_material"] = torch.randint(0, 2, (m.faces.shape[0],), generator=gen)
+        kw["hinge_material"] = torch.randint(0, 2, (m.hinges.shape[0], 2), generator=gen)
+        key = ops.new_topology_key()  # the material indices are part of the cached topology
+    kw["topology_key"] = key
+    return kw, sim  # keep sim alive: its finalizer releases the topology
+
+
+def run_op(kw, **changes):
+    args = dict(kw, **changes)
+    return ops.implicit_step(**args)
+
+
+def run_ref(kw, **changes):
+    args = dict(kw, **changes)
+    args.pop("topology_key")
+    return reference_step(**args)
+
+
+def rel(a, b):
+    """max |a - b| / max |b|."""
+    a, b = a.detach(), b.detach()
+    return float((a - b).abs().max() / b.abs().max().clamp(min=1e-300))
+
+
+CASES = ["one", "two", "mixed"]
+
+
+# --- the case exercises the model -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", CASES)
+def test_case_exercises_every_regime(kind):
+    """Strains in all three ranges of the table interpolation (s < 0, 0 < s < 1, s > 1),
+    compressed and stretched directions (the G+ clamps), bent hinges, non-axis directions."""
+    kw, _ = make_case(kind)
+    d = kw["dm_inv"]
+    du = torch.stack([-(d[:, 0, 0] + d[:, 1, 0]), d[:, 0, 0], d[:, 1, 0]], 1)
+    dv = torch.stack([-(d[:, 0, 1] + d[:, 1, 1]), d[:, 0, 1], d[:, 1, 1]], 1)
+    X = kw["x"][kw["faces"]]
+    xu, xv = (du[:, :, None] * X).sum(1), (dv[:, :, None] * X).sum(1)
+    C00, C11, C01 = (xu * xu).sum(1), (xv * xv).sum(1), (xu * xv).sum(1)
+    w = 0.5 * (C00 + C11 + ((C00 - C11) ** 2 + 4 * C01**2).sqrt())
+    s = 6 * (w.sqrt() - 1)
+    assert (s < 0).any() and ((s > 0) & (s < 1)).sum() >= 3 and (s > 1).any()
+    G00, G11 = (C00 - 1) / 2, (C11 - 1) / 2
+    assert (G00 < 0).any() and (G00 > 0).any() and (G11 < 0).any() and (G11 > 0).any()
+    assert (C01.abs() > 1e-3).all()
+    k = stretching_stiffness(C00, C11, C01, kw["stretching"][kw["face_material"]])
+    assert (k > 0).sum() > k.numel() // 2
+    if kind != "one":
+        assert (k == 0).any()  # white-swim-solid's table has negative entries: the max(0, .)
+    theta = _dihedral(kw["x"][kw["hinges"]])
+    kidx = theta.abs() * kw["hinge_data"][:, 1]
+    assert (kidx > 0.05).sum() >= kw["hinges"].shape[0] // 2
+    if kind == "mixed":
+        hm = kw["hinge_material"]
+        assert (hm[:, 0] != hm[:, 1]).any()
+        assert (kw["face_material"] == 0).any() and (kw["face_material"] == 1).any()
+
+
+# --- C++ vs reference -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", CASES)
+def test_forward_matches_reference(kind):
+    kw, _ = make_case(kind)
+    x1, v1 = run_op(kw)
+    xr, vr = run_ref(kw)
+    ex, ev = rel(x1, xr), rel(v1 - kw["v"], vr - kw["v"])
+    REFERENCE_ERRORS[("forward", kind, "x'")] = ex
+    REFERENCE_ERRORS[("forward", kind, "v'-v")] = ev
+    assert ex < 1e-10
+    assert ev < 1e-10  # relative to the velocity change, a stricter measure than to v'
+    assert rel(v1, vr) < 1e-10
+
+
+@pytest.mark.parametrize("kind", CASES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_backward_matches_reference(kind, seed):
+    kw, _ = make_case(kind, seed=seed)
+    gen = torch.Generator().manual_seed(100 + seed)
+    n = kw["x"].shape[0]
+    wx, wv = torch.randn(n, 3, generator=gen, dtype=D), torch.randn(n, 3, generator=gen, dtype=D)
+    grads = {}
+    for name, fn in (("op", run_op), ("ref", run_ref)):
+        leaves = {k: kw[k].detach().clone().requires_grad_(True) for k in DIFF}
+        x1, v1 = fn(kw, **leaves)
+        loss = (x1 * wx).sum() + (v1 * wv).sum()
+        grads[name] = torch.autograd.grad(loss, [leaves[k] for k in DIFF])
+    for k, a, b in zip(DIFF, grads["op"], grads["ref"], strict=True):
+        assert a.shape == b.shape
+        e = rel(a, b)
+        key = ("backward", kind, k)
+        REFERENCE_ERRORS[key] = max(REFERENCE_ERRORS.get(key, 0.0), e)
+        assert e < 1e-8, (k, e)
+
+
+# --- gradcheck --------------------------------------------------------------------------------
+
+
+def _central_jacobian(f, t, eps):
+    cols = []
+    flat = t.detach().reshape(-1)
+    for j in range(flat.numel()):
+        tp, tm = flat.clone(), flat.clone()
+        tp[j] += eps
+        tm[j] -= eps
+        cols.append((f(tp.reshape(t.shape)) - f(tm.reshape(t.shape))) / (2 * eps))
+    return torch.stack(cols, dim=1)
+
+
+# Finite-difference steps: about 1e-6 of each input's scale.
+GC_EPS = {"stretching": 1e-4, "handle_stiffness": 1e-4, "density": 1e-7}
+
+
+@pytest.mark.parametrize("name", DIFF)
+def test_gradcheck(name):
+    kw, _ = make_case("one")
+
+    def f(t):
+        x1, v1 = run_op(kw, **{name: t})
+        return torch.cat([x1.reshape(-1), v1.reshape(-1)])
+
+    t0 = kw[name].detach().clone()
+    eps = GC_EPS.get(name, 1e-6)
+    assert torch.autograd.gradcheck(f, (t0.clone().requires_grad_(True),), eps=eps,
+                                    atol=1e-7, rtol=1e-5)
+    # The error itself: analytic Jacobian (one backward per output) vs central differences.
+    analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
+    numeric = _central_jacobian(lambda t: f(t).detach(), t0, eps)
+    err = rel(analytic, numeric)
+    GRADCHECK_ERRORS[name] = err
+    print(f"gradcheck {name}: max |analytic - numeric| / max |numeric| = {err:.2e}")
+    assert err < 1e-6
+
+
+# --- opcheck ----------------------------------------------------------------------------------
+
+
+def test_opcheck():
+    kw, _ = make_case("one")
+    args = [kw[k] for k in ops.STEP_TENSORS]
+    args = [a.detach().clone().requires_grad_(True) if k in DIFF else a
+            for k, a in zip(ops.STEP_TENSORS, args, strict=True)]
+    # keep_factor=False: the calls opcheck makes directly on the op would otherwise leave
+    # factors in the C++ registry (only the Python wrapper's autograd node frees them).
+    before = ops.factor_memory()["factors"]
+    torch.library.opcheck(torch.ops.diffcloth.implicit_step,
+                          (*args, kw["dt"], kw["topology_key"], False))
+    gc.collect()
+    assert ops.factor_memory()["factors"] == before
+
+
+def test_opcheck_keep_factor():
+    """keep_factor=True. test_aot_dispatch_dynamic is left out on purpose: the op's third
+    output is the registry id of the factor it kept, a fresh number on every call, so eager and
+    traced runs can never return equal outputs (the documented contract of that output; the
+    two real outputs are covered by test_opcheck with keep_factor=False). Raw op calls with
+    keep_factor=True outside autograd leave the kept factor to the caller (the Python wrapper
+    only asks for one when a graph will own it), so this test does not check factor_memory."""
+    kw, _ = make_case("one")
+    args = [kw[k].detach().clone().requires_grad_(True) if k in DIFF else kw[k]
+            for k in ops.STEP_TENSORS]
+    torch.library.opcheck(torch.ops.diffcloth.implicit_step,
+                          (*args, kw["dt"], kw["topology_key"], True),
+                          test_utils=("test_schema", "test_autograd_registration",
+                                      "test_faketensor"))
+
+
+# --- gradient masks, kept factors -------------------------------------------------------------
+
+
+def _loss_grads(kw, names, keep_factor=None, seed=5):
+    gen = torch.Generator().manual_seed(seed)
+    n = kw["x"].shape[0]
+    wx, wv = torch.randn(n, 3, generator=gen, dtype=D), torch.randn(n, 3, generator=gen, dtype=D)
+    leaves = {k: kw[k].detach().clone().requires_grad_(True) for k in names}
+    x1, v1 = run_op(kw, keep_factor=keep_factor, **leaves)
+    loss = (x1 * wx).sum() + (v1 * wv).sum()
+    return dict(zip(names, torch.autograd.grad(loss, [leaves[k] for k in names]), strict=True))
+
+
+@pytest.mark.parametrize("only", ["density", "stretching", "bending", "wind_velocity", "v"])
+def test_only_needed_gradients(only):
+    kw, _ = make_case("two")
+    full = _loss_grads(kw, DIFF)
+    single = _loss_grads(kw, [only])
+    # Same up to rounding: without x requiring grad the C++ evaluates the element adjoints in
+    # double instead of dual numbers, which changes the last bits.
+    scale = float(full[only].abs().max())
+    torch.testing.assert_close(single[only], full[only], rtol=1e-12, atol=1e-14 * scale)
+
+
+def test_refactor_gives_identical_gradients():
+    kw, _ = make_case("mixed")
+    kept = _loss_grads(kw, DIFF, keep_factor=True)
+    refactored = _loss_grads(kw, DIFF, keep_factor=False)
+    for k in DIFF:
+        torch.testing.assert_close(refactored[k], kept[k], rtol=1e-14, atol=0)
+
+
+def test_factor_memory_returns_to_baseline():
+    kw, _ = make_case("one")
+    gc.collect()
+    base = ops.factor_memory()
+    x = kw["x"].clone().requires_grad_(True)
+    # After backward.
+    x1, v1 = run_op(kw, x=x)
+    held = ops.factor_memory()
+    assert held["factors"] == base["factors"] + 1 and held["bytes"] > base["bytes"]
+    (x1.sum() + v1.sum()).backward()
+    assert ops.factor_memory()["factors"] == base["factors"]
+    assert ops.factor_memory()["bytes"] == base["bytes"]
+    del x1, v1
+    # Graph deleted without backward.
+    x1, v1 = run_op(kw, x=x)
+    assert ops.factor_memory()["factors"] == base["factors"] + 1
+    del x1, v1
+    gc.collect()
+    assert ops.factor_memory() == base
+    # keep_factor=False and no-grad calls keep nothing.
+    x1, v1 = run_op(kw, x=x, keep_factor=False)
+    assert ops.factor_memory()["factors"] == base["factors"]
+    (x1.sum() + v1.sum()).backward()
+    with torch.no_grad():
+        run_op(kw, x=x)
+    assert ops.factor_memory() == base
+
+
+def test_retain_graph_second_backward_refactors():
+    kw, _ = make_case("one")
+    x = kw["x"].clone().requires_grad_(True)
+    x1, v1 = run_op(kw, x=x)
+    loss = (x1**2).sum() + v1.sum()
+    (g1,) = torch.autograd.grad(loss, x, retain_graph=True)
+    (g2,) = torch.autograd.grad(loss, x)
+    torch.testing.assert_close(g2, g1, rtol=1e-14, atol=0)
+
+
+def test_factor_memory_limit_falls_back_to_refactoring():
+    kw, _ = make_case("one")
+    ref = _loss_grads(kw, ["x", "density"])
+    limit = ops.factor_memory()["limit_bytes"]
+    try:
+        ops.set_factor_memory_limit(0)
+        got = _loss_grads(kw, ["x", "density"])
+    finally:
+        ops.set_factor_memory_limit(limit)
+    for k in ref:
+        torch.testing.assert_close(got[k], ref[k], rtol=1e-14, atol=0)
+
+
+# --- bad input --------------------------------------------------------------------------------
+
+
+def _raises(kw, name, **changes):
+    with pytest.raises((RuntimeError, ValueError, TypeError)) as info:
+        run_op(kw, **changes)
+    assert re.search(rf"\b{name}\b", str(info.value)), str(info.value)
+    return str(info.value)
+
+
+def test_bad_dtype():
+    kw, _ = make_case("one")
+    _raises(kw, "x", x=kw["x"].float())
+    _raises(kw, "v", v=kw["v"].float())
+    _raises(kw, "density", density=kw["density"].float())
+    _raises(kw, "handle_nodes", handle_nodes=kw["handle_nodes"].int())
+
+
+def test_bad_shapes():
+    kw, _ = make_case("one")
+    n = kw["x"].shape[0]
+    _raises(kw, "v", v=kw["v"][:-1])
+    _raises(kw, "x", x=kw["x"].reshape(-1))
+    _raises(kw, "stretching", stretching=kw["stretching"][:, :, :3])
+    _raises(kw, "bending", bending=kw["bending"][:, :2])
+    _raises(kw, "external_force", external_force=torch.zeros(n + 1, 3, dtype=D))
+    _raises(kw, "handle_targets", handle_targets=torch.zeros(3, 3, dtype=D))
+    _raises(kw, "gravity", gravity=torch.zeros(2, dtype=D))
+
+
+@pytest.mark.parametrize("name", ["x", "v", "density", "stretching"])
+def test_nan_input(name):
+    kw, _ = make_case("one")
+    bad = kw[name].clone()
+    bad.view(-1)[bad.numel() // 2] = float("nan")
+    msg = _raises(kw, name, **{name: bad})
+    assert "non-finite" in msg
+
+
+def test_negative_density_and_bad_handle():
+    kw, _ = make_case("one")
+    _raises(kw, "density", density=-kw["density"])
+    n = kw["x"].shape[0]
+    _raises(kw, "handle_nodes", handle_nodes=torch.tensor([0, n]))
+    _raises(kw, "handle_nodes", handle_nodes=torch.tensor([-1, 2]))
+
+
+# --- report -----------------------------------------------------------------------------------
+
+
+def test_zz_report(capsys):
+    with capsys.disabled():
+        print("\nimplicit_step: max relative error vs the dense reference")
+        for (check, kind, name), e in sorted(REFERENCE_ERRORS.items()):
+            print(f"  {check:8s} {kind:5s} {name:16s} {e:.2e}")
+        print("implicit_step: gradcheck, max |analytic - central FD| / max |FD|")
+        for name, e in GRADCHECK_ERRORS.items():
+            print(f"  {name:16s} {e:.2e}")
