@@ -244,6 +244,7 @@ def test_stability_compressed_start():
                   frame_time=0.01, frame_steps=1)
     sim = Simulator(scene)
     traj, _ = _check_stable(sim, 30)
+    traj = traj.detach()
     # It expands back towards its rest size.
     span0 = float(traj[0, :, 0].max() - traj[0, :, 0].min())
     span1 = float(traj[-1, :, 0].max() - traj[-1, :, 0].min())
