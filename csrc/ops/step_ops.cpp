@@ -105,7 +105,28 @@ void check_args(Args& a) {
 
 // ---- topology cache -------------------------------------------------------------------------
 std::mutex g_topo_mutex;
-std::map<int64_t, std::shared_ptr<ClothTopology>> g_topologies;
+struct CachedTopology {
+  std::shared_ptr<ClothTopology> topology;
+  double fingerprint;
+};
+std::map<int64_t, CachedTopology> g_topologies;
+
+// A cheap checksum of the static inputs, so that a key reused for other data is caught.
+double topology_fingerprint(const Args& a) {
+  double s = 0.0;
+  auto add = [&s](const at::Tensor& t, double w) {
+    if (t.scalar_type() == at::kLong) {
+      const int64_t* p = t.data_ptr<int64_t>();
+      for (int64_t k = 0; k < t.numel(); ++k) s += w * static_cast<double>(p[k]) * (1 + k % 7);
+    } else {
+      const double* p = t.data_ptr<double>();
+      for (int64_t k = 0; k < t.numel(); ++k) s += w * p[k] * (1 + k % 7);
+    }
+  };
+  add(a.faces, 1.0), add(a.face_material, 3.0), add(a.dm_inv, 5.0), add(a.face_area, 7.0);
+  add(a.hinges, 11.0), add(a.hinge_material, 13.0), add(a.hinge_data, 17.0);
+  return s;
+}
 
 std::shared_ptr<ClothTopology> build_topology(const Args& a) {
   auto t = std::make_shared<ClothTopology>();
@@ -155,16 +176,17 @@ std::shared_ptr<ClothTopology> get_topology(int64_t key, const Args& a) {
     std::lock_guard<std::mutex> lock(g_topo_mutex);
     auto it = g_topologies.find(key);
     if (it != g_topologies.end()) {
-      const auto& t = it->second;
+      const auto& t = it->second.topology;
       TORCH_CHECK(t->num_vertices == a.x.size(0) && t->num_faces == a.faces.size(0) &&
-                      t->num_hinges == a.hinges.size(0),
-                  "topology_key ", key, " was registered for another mesh");
+                      t->num_hinges == a.hinges.size(0) &&
+                      it->second.fingerprint == topology_fingerprint(a),
+                  "topology_key ", key, " was registered for another mesh or rest shape");
       return t;
     }
   }
   auto t = build_topology(a);
   std::lock_guard<std::mutex> lock(g_topo_mutex);
-  if (key >= 0) g_topologies[key] = t;
+  if (key >= 0) g_topologies[key] = CachedTopology{t, topology_fingerprint(a)};
   return t;
 }
 
