@@ -1,0 +1,38 @@
+// Exact active-set solver for the impact-zone projection QP
+//
+//     min_z 1/2 (z - x)^T W (z - x)   s.t.   G z + h >= 0,   W = diag(mass) > 0.
+//
+// With u = W^1/2 (z - x) and A = G W^-1/2 this is the least-distance problem
+// min |u| s.t. A u >= -(G x + h), solved by Lawson-Hanson NNLS (which keeps the working set
+// linearly independent, so duplicate and dependent constraints are fine), then polished by a
+// column-pivoted QR on the final working set. Multipliers satisfy W (z - x) = G^T lambda >= 0.
+#pragma once
+
+#include <Eigen/Dense>
+#include <Eigen/Sparse>
+
+namespace diffcloth::collision {
+
+using SparseRowMatrix = Eigen::SparseMatrix<double, Eigen::RowMajor, long>;
+
+struct QPOptions {
+  int max_iterations = 0;  // outer NNLS iterations; 0 means 3 m + 20
+};
+
+struct QPResult {
+  Eigen::VectorXd z;       // (n,)
+  Eigen::VectorXd lambda;  // (m,), >= 0
+  bool converged = false;
+  bool feasible = true;
+  int iterations = 0;
+  double max_violation = 0;       // max(0, -(G z + h)) relative to the problem scale
+  double max_complementarity = 0; // max lambda_i |G z + h|_i relative to the problem scale
+};
+
+// Throws std::invalid_argument on malformed input. An infeasible problem is reported through
+// result.feasible = false (z = x then); callers decide whether that is an error.
+QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& mass,
+                             const SparseRowMatrix& G, const Eigen::VectorXd& h,
+                             const QPOptions& options = {});
+
+}  // namespace diffcloth::collision

@@ -1,0 +1,22 @@
+// Per-QP timing records of the collision backward passes, for the ablation benchmark.
+// Thread-safe; the torch op layer exposes it as diffcloth::collision_stats / _reset.
+#pragma once
+
+#include <vector>
+
+namespace diffcloth::collision {
+
+enum class BackwardKind : int { QR = 0, KKT = 1 };
+
+struct BackwardRecord {
+  BackwardKind kind;
+  long size;       // KKT: n + m unknowns; QR: active rank r (columns of the factored matrix)
+  long variables;  // n of the QP
+  double seconds;  // wall time of the factorization and solves
+};
+
+void record_backward(const BackwardRecord& record);
+std::vector<BackwardRecord> backward_records();
+void reset_backward_records();
+
+}  // namespace diffcloth::collision

@@ -1,0 +1,212 @@
+"""Projection QP layer: solution vs OSQP, exact KKT conditions, gradients, op checks."""
+
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+import torch
+
+from diffcloth import collision
+
+f64 = torch.float64
+
+
+def random_problem(seed, n=12, m=8, duplicates=0, dependent=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, dtype=f64, generator=g)
+    mass = torch.rand(n, dtype=f64, generator=g) + 0.2
+    G = torch.randn(m, n, dtype=f64, generator=g)
+    # Offsets so that roughly half the constraints are violated at x.
+    h = -(G @ x) + torch.randn(m, dtype=f64, generator=g)
+    rows, offs = [G], [h]
+    for i in range(duplicates):
+        rows.append(G[i : i + 1])
+        offs.append(h[i : i + 1])
+    for i in range(dependent):
+        # a convex combination of two constraints, violated where both are: dependent rows
+        a, b = G[2 * i], G[2 * i + 1]
+        rows.append((0.3 * a + 0.7 * b)[None])
+        offs.append((0.3 * h[2 * i] + 0.7 * h[2 * i + 1])[None])
+    return x, mass, torch.cat(rows), torch.cat(offs)
+
+
+def osqp_reference(x, mass, G, h):
+    W = sp.diags(mass.numpy())
+    solver = osqp.OSQP()
+    solver.setup(
+        P=sp.csc_matrix(W),
+        q=-(mass * x).numpy(),
+        A=sp.csc_matrix(G.numpy()),
+        l=-h.numpy(),
+        u=np.full(h.shape[0], np.inf),
+        eps_abs=1e-12,
+        eps_rel=1e-12,
+        max_iter=200000,
+        polishing=True,
+        verbose=False,
+    )
+    return solver.solve(raise_error=False).x
+
+
+def kkt_residuals(x, mass, G, h, z, lam):
+    slack = G @ z + h
+    scale = max(1.0, float(slack.abs().max()), float((G @ x + h).abs().max()))
+    violation = float((-slack).clamp(min=0).max()) / scale
+    complementarity = float((lam * slack.abs()).max()) / (scale * max(1.0, float(lam.max())))
+    stationarity = float((mass * (z - x) - G.T @ lam).abs().max()) / (
+        scale * max(1.0, float(mass.max()))
+    )
+    return violation, complementarity, stationarity
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("duplicates,dependent", [(0, 0), (3, 0), (0, 2), (2, 2)])
+def test_solution_matches_osqp(seed, duplicates, dependent):
+    x, mass, G, h = random_problem(seed, duplicates=duplicates, dependent=dependent)
+    z, lam = torch.ops.diffcloth.project(x, mass, G, h)
+    ref = osqp_reference(x, mass, G, h)
+    np.testing.assert_allclose(z.numpy(), ref, atol=1e-6)
+    violation, complementarity, stationarity = kkt_residuals(x, mass, G, h, z, lam)
+    assert violation < 1e-10
+    assert complementarity < 1e-10
+    assert stationarity < 1e-8
+    assert (lam >= 0).all()
+
+
+def test_feasible_point_is_unchanged_and_empty_constraints():
+    x, mass, G, h = random_problem(0)
+    h = -(G @ x) + 1.0
+    z, lam = torch.ops.diffcloth.project(x, mass, G, h)
+    assert torch.equal(z, x) and torch.all(lam == 0)
+    z, lam = torch.ops.diffcloth.project(x, mass, G[:0], h[:0])
+    assert torch.equal(z, x) and lam.shape == (0,)
+
+
+def test_positions_keep_their_shape():
+    x = torch.randn(4, 3, dtype=f64)
+    G = torch.zeros(1, 12, dtype=f64)
+    G[0, 2] = 1.0
+    h = torch.tensor([1.0 - float(x[0, 2])], dtype=f64) - 2.0  # z_0z >= x_0z + 1
+    z = collision.project(x, torch.ones(12, dtype=f64), G, h)
+    assert z.shape == (4, 3)
+    assert z[0, 2] == pytest.approx(float(x[0, 2]) + 1.0)
+
+
+def inputs_with_grad(seed, **kw):
+    x, mass, G, h = random_problem(seed, n=8, m=5, **kw)
+    return x.requires_grad_(), mass, G.requires_grad_(), h.requires_grad_()
+
+
+@pytest.mark.parametrize("backward", ["qr", "kkt"])
+@pytest.mark.parametrize("seed", range(3))
+def test_gradcheck(backward, seed):
+    x, mass, G, h = inputs_with_grad(seed)
+    assert torch.autograd.gradcheck(
+        lambda x, G, h: collision.project(x, mass, G, h, backward=backward), (x, G, h)
+    )
+
+
+def grads(backward, x, mass, G, h, weights):
+    for t in (x, G, h):
+        t.grad = None
+    (collision.project(x, mass, G, h, backward=backward) * weights).sum().backward()
+    return x.grad.clone(), G.grad.clone(), h.grad.clone()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_qr_and_kkt_backward_agree(seed):
+    x, mass, G, h = inputs_with_grad(seed)
+    weights = torch.randn(x.shape, dtype=f64)
+    for a, b in zip(grads("qr", x, mass, G, h, weights), grads("kkt", x, mass, G, h, weights)):
+        torch.testing.assert_close(a, b, atol=1e-9, rtol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rank_deficient_active_set(seed):
+    # Duplicated and dependent active constraints: multipliers are not unique, but dL/dx is,
+    # and the QR route must give a G gradient that reproduces the same directional derivative
+    # for perturbations of the independent constraints.
+    x, mass, G, h = inputs_with_grad(seed, duplicates=2, dependent=1)
+    weights = torch.randn(x.shape, dtype=f64)
+    gx_qr, _, _ = grads("qr", x, mass, G, h, weights)
+    gx_kkt, _, _ = grads("kkt", x, mass, G, h, weights)
+    torch.testing.assert_close(gx_qr, gx_kkt, atol=1e-9, rtol=1e-9)
+    # directional derivative along x by central differences
+    d = torch.randn(x.shape, dtype=f64)
+    eps = 1e-6
+    with torch.no_grad():
+        fp = (collision.project(x + eps * d, mass, G, h) * weights).sum()
+        fm = (collision.project(x - eps * d, mass, G, h) * weights).sum()
+    assert float((fp - fm) / (2 * eps)) == pytest.approx(float(gx_qr @ d), rel=1e-5, abs=1e-8)
+
+
+def test_opcheck():
+    x, mass, G, h = inputs_with_grad(1)
+    torch.library.opcheck(torch.ops.diffcloth.project.default, (x, mass, G, h))
+    z, lam = torch.ops.diffcloth.project(x.detach(), mass, G.detach(), h.detach())
+    g = torch.randn_like(z)
+    args = (g, mass, G.detach(), h.detach(), z, lam)
+    torch.library.opcheck(torch.ops.diffcloth.project_backward_qr.default, args)
+    torch.library.opcheck(torch.ops.diffcloth.project_backward_kkt.default, args)
+
+
+def test_validation_errors():
+    x, mass, G, h = random_problem(0)
+    with pytest.raises(TypeError, match="x"):
+        collision.project(x.float(), mass, G, h)
+    with pytest.raises(ValueError, match="mass"):
+        collision.project(x, mass[:-1], G, h)
+    with pytest.raises(ValueError, match="G"):
+        collision.project(x, mass, G[:, :-1], h)
+    with pytest.raises(ValueError, match="h"):
+        collision.project(x, mass, G, h[:-1])
+    bad = x.clone()
+    bad[0] = float("nan")
+    with pytest.raises(ValueError, match="x: expected finite"):
+        collision.project(bad, mass, G, h)
+    with pytest.raises(ValueError, match="mass: expected positive"):
+        collision.project(x, -mass, G, h)
+    with pytest.raises(ValueError, match="backward"):
+        collision.project(x, mass, G, h, backward="lu")
+    # z_0 >= 1 and -z_0 >= 0 cannot both hold
+    G2 = torch.zeros(2, x.numel(), dtype=f64)
+    G2[0, 0], G2[1, 0] = 1.0, -1.0
+    with pytest.raises(ValueError, match="infeasible"):
+        collision.project(x, mass, G2, torch.tensor([-1.0, 0.0], dtype=f64))
+
+
+def test_backward_stats_are_recorded():
+    collision.reset_collision_stats()
+    for backward in ("qr", "kkt"):
+        x, mass, G, h = inputs_with_grad(2)
+        collision.project(x, mass, G, h, backward=backward).sum().backward()
+    stats = collision.collision_stats()
+    assert stats.shape == (2, 4)
+    assert stats[0, 0] == 0 and stats[1, 0] == 1
+    assert stats[1, 1] == 8 + 5  # KKT: n + m
+    assert 0 < stats[0, 1] <= 5  # QR: active rank
+    assert (stats[:, 3] > 0).all()
+    collision.reset_collision_stats()
+    assert collision.collision_stats().shape == (0, 4)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_qr_backward_moves_multipliers_of_duplicates(seed):
+    # The solver never keeps both copies of a duplicated constraint, so split a multiplier
+    # between two identical rows by hand: the QR backward must detect the rank deficiency and
+    # give gradients whose sums over the copies equal the gradients of the single constraint.
+    x, mass, G, h = random_problem(seed, n=8, m=5)
+    z, lam = torch.ops.diffcloth.project(x, mass, G, h)
+    i = int(torch.argmax(lam))
+    G2, h2 = torch.cat([G, G[i : i + 1]]), torch.cat([h, h[i : i + 1]])
+    lam2 = torch.cat([lam, lam[i : i + 1] * 0.4])
+    lam2[i] *= 0.6
+    g = torch.randn_like(z)
+    collision.reset_collision_stats()
+    gx, gG, gh = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
+    gx2, gG2, gh2 = torch.ops.diffcloth.project_backward_qr(g, mass, G2, h2, z, lam2)
+    stats = collision.collision_stats()
+    assert stats[1, 1] == stats[0, 1]  # same rank with the duplicate
+    torch.testing.assert_close(gx2, gx, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(gG2[i] + gG2[-1], gG[i], atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(gh2[i] + gh2[-1], gh[i], atol=1e-10, rtol=1e-10)
