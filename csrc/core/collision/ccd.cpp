@@ -1,0 +1,276 @@
+#include "core/collision/ccd.h"
+
+#include <Eigen/Geometry>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace diffcloth::collision {
+
+namespace {
+
+constexpr double kEps = std::numeric_limits<double>::epsilon();
+
+double clamp01(double x) { return std::min(1.0, std::max(0.0, x)); }
+
+struct Relative {  // positions relative to P0 at t = 0 and their velocities
+  Vec3 x[3], v[3];
+  double scale;  // bound of |f| on [0, 1]
+};
+
+Relative relative(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe) {
+  Relative r;
+  r.scale = 1;
+  for (int i = 0; i < 3; ++i) {
+    r.x[i] = xs[i + 1] - xs[0];
+    r.v[i] = (xe[i + 1] - xe[0]) - r.x[i];
+    r.scale *= r.x[i].norm() + r.v[i].norm();
+  }
+  return r;
+}
+
+double eval(const Relative& r, double t) {
+  const Vec3 a = r.x[0] + t * r.v[0], b = r.x[1] + t * r.v[1], c = r.x[2] + t * r.v[2];
+  return a.dot(b.cross(c));
+}
+
+// Real roots of A t^2 + B t + C in (0, 1).
+void quadratic_roots_open01(double A, double B, double C, std::vector<double>& out) {
+  auto push = [&](double t) {
+    if (t > 0 && t < 1 && std::isfinite(t)) out.push_back(t);
+  };
+  if (std::abs(A) <= 1e-14 * (std::abs(B) + std::abs(C))) {
+    if (B != 0) push(-C / B);
+    return;
+  }
+  const double disc = B * B - 4 * A * C;
+  if (disc < 0) return;
+  const double q = -0.5 * (B + std::copysign(std::sqrt(disc), B));
+  push(q / A);
+  if (q != 0) push(C / q);
+}
+
+double point_segment_closest(const Vec3& p, const Vec3& a, const Vec3& b, double& s) {
+  const Vec3 ab = b - a;
+  const double l2 = ab.squaredNorm();
+  s = l2 > 0 ? clamp01((p - a).dot(ab) / l2) : 0.0;
+  return (p - (a + s * ab)).squaredNorm();
+}
+
+}  // namespace
+
+std::array<double, 4> coplanarity_cubic(const std::array<Vec3, 4>& xs,
+                                        const std::array<Vec3, 4>& xe) {
+  const Relative r = relative(xs, xe);
+  const Vec3 &x1 = r.x[0], &x2 = r.x[1], &x3 = r.x[2];
+  const Vec3 &v1 = r.v[0], &v2 = r.v[1], &v3 = r.v[2];
+  return {v1.dot(v2.cross(v3)),
+          x1.dot(v2.cross(v3)) + v1.dot(x2.cross(v3)) + v1.dot(v2.cross(x3)),
+          v1.dot(x2.cross(x3)) + x1.dot(v2.cross(x3)) + x1.dot(x2.cross(v3)),
+          x1.dot(x2.cross(x3))};
+}
+
+std::vector<double> coplanarity_times(const std::array<Vec3, 4>& xs,
+                                      const std::array<Vec3, 4>& xe, bool& identically_zero) {
+  const Relative r = relative(xs, xe);
+  const auto k = coplanarity_cubic(xs, xe);
+  const double tol = 64 * kEps * r.scale;
+  identically_zero = std::abs(k[0]) <= tol && std::abs(k[1]) <= tol && std::abs(k[2]) <= tol &&
+                     std::abs(k[3]) <= tol;
+  std::vector<double> roots;
+  if (identically_zero) return roots;
+
+  // Split [0, 1] where f' = 3a t^2 + 2b t + c vanishes: f is monotone on each piece.
+  std::vector<double> breaks = {0.0};
+  quadratic_roots_open01(3 * k[0], 2 * k[1], k[2], breaks);
+  std::sort(breaks.begin() + 1, breaks.end());
+  breaks.push_back(1.0);
+  for (size_t i = 0; i + 1 < breaks.size(); ++i) {
+    double l = breaks[i], rr = breaks[i + 1];
+    double fl = eval(r, l), fr = eval(r, rr);
+    if (std::abs(fl) <= tol) {  // touching or crossing at a break (t = 0, double roots)
+      roots.push_back(l);
+      continue;
+    }
+    if (std::abs(fr) <= tol || (fl > 0) == (fr > 0)) continue;
+    for (int it = 0; it < 200 && rr - l > 4 * kEps * std::max(1.0, rr); ++it) {
+      const double mid = 0.5 * (l + rr), fm = eval(r, mid);
+      if (fm == 0) {
+        l = rr = mid;
+        break;
+      }
+      if ((fm > 0) == (fl > 0))
+        l = mid, fl = fm;
+      else
+        rr = mid;
+    }
+    roots.push_back(0.5 * (l + rr));
+  }
+  if (std::abs(eval(r, 1.0)) <= tol) roots.push_back(1.0);
+  std::sort(roots.begin(), roots.end());
+  roots.erase(std::unique(roots.begin(), roots.end(),
+                          [](double a, double b) { return std::abs(a - b) <= 1e-14; }),
+              roots.end());
+  return roots;
+}
+
+double point_triangle_closest(const Vec3& p, const Vec3& a, const Vec3& b, const Vec3& c,
+                              std::array<double, 3>& uvw, bool& interior) {
+  const Vec3 ab = b - a, ac = c - a, ap = p - a;
+  const Vec3 n = ab.cross(ac);
+  const double n2 = n.squaredNorm();
+  interior = false;
+  if (n2 > 1e-24 * ab.squaredNorm() * ac.squaredNorm() && n2 > 0) {
+    const double v = ap.cross(ac).dot(n) / n2, w = ab.cross(ap).dot(n) / n2, u = 1 - v - w;
+    if (u >= 0 && v >= 0 && w >= 0) {
+      uvw = {u, v, w};
+      interior = true;
+      return (p - (a + v * ab + w * ac)).squaredNorm();
+    }
+  }
+  // Outside (or a degenerate triangle): the nearest of the three edges.
+  double s;
+  double best = point_segment_closest(p, a, b, s);
+  uvw = {1 - s, s, 0};
+  double d = point_segment_closest(p, b, c, s);
+  if (d < best) best = d, uvw = {0, 1 - s, s};
+  d = point_segment_closest(p, c, a, s);
+  if (d < best) best = d, uvw = {s, 0, 1 - s};
+  return best;
+}
+
+double segment_segment_closest(const Vec3& p0, const Vec3& p1, const Vec3& q0, const Vec3& q1,
+                               double& s, double& r, bool& interior) {
+  const Vec3 d1 = p1 - p0, d2 = q1 - q0, w = p0 - q0;
+  const double a = d1.squaredNorm(), e = d2.squaredNorm(), f = d2.dot(w);
+  const double tiny = 1e-300;
+  interior = false;
+  if (a <= tiny && e <= tiny) {
+    s = r = 0;
+  } else if (a <= tiny) {
+    s = 0;
+    r = clamp01(f / e);
+  } else {
+    const double c = d1.dot(w);
+    if (e <= tiny) {
+      r = 0;
+      s = clamp01(-c / a);
+    } else {
+      const double b = d1.dot(d2), denom = a * e - b * b;
+      const bool parallel = denom <= 1e-14 * a * e;
+      const double s_free = parallel ? 0.0 : (b * f - c * e) / denom;
+      s = clamp01(s_free);
+      const double r_free = (b * s + f) / e;
+      r = r_free;
+      if (r < 0) {
+        r = 0;
+        s = clamp01(-c / a);
+      } else if (r > 1) {
+        r = 1;
+        s = clamp01((b - c) / a);
+      }
+      interior = !parallel && s_free > 0 && s_free < 1 && r_free > 0 && r_free < 1;
+    }
+  }
+  return ((p0 + s * d1) - (q0 + r * d2)).squaredNorm();
+}
+
+CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
+                               const std::array<Vec3, 4>& xe, double thickness) {
+  CCDResult res;
+  bool flat = false;
+  std::vector<double> times = coplanarity_times(xs, xe, flat);
+  if (flat)
+    for (int i = 0; i <= 32; ++i) times.push_back(i / 32.0);
+  double L = 0;
+  for (int k = 0; k < 4; ++k) L = std::max({L, (xs[k] - xs[0]).norm(), (xe[k] - xe[0]).norm()});
+  const double reach = std::max(thickness, 1e-12 * L);
+
+  for (double t : times) {
+    std::array<Vec3, 4> P;
+    for (int k = 0; k < 4; ++k) P[k] = xs[k] + t * (xe[k] - xs[k]);
+    std::array<double, 4> w;
+    double d2;
+    bool interior = false;
+    Vec3 n_face;
+    double face_norm, face_ref;
+    if (kind == PairKind::VertexFace) {
+      std::array<double, 3> uvw;
+      d2 = point_triangle_closest(P[0], P[1], P[2], P[3], uvw, interior);
+      w = {1.0, -uvw[0], -uvw[1], -uvw[2]};
+      res.bary = {uvw[1], uvw[2]};
+      const Vec3 e1 = P[2] - P[1], e2 = P[3] - P[1];
+      n_face = e1.cross(e2);
+      face_norm = n_face.norm();
+      face_ref = e1.norm() * e2.norm();
+    } else {
+      double s, r;
+      d2 = segment_segment_closest(P[0], P[1], P[2], P[3], s, r, interior);
+      w = {1 - s, s, -(1 - r), -r};
+      res.bary = {s, r};
+      const Vec3 e1 = P[1] - P[0], e2 = P[3] - P[2];
+      n_face = e1.cross(e2);
+      face_norm = n_face.norm();
+      face_ref = e1.norm() * e2.norm();
+    }
+    if (!(d2 <= reach * reach)) continue;
+
+    auto combo = [&](const std::array<Vec3, 4>& X) {
+      Vec3 s = Vec3::Zero();
+      for (int k = 0; k < 4; ++k) s += w[k] * X[k];
+      return s;
+    };
+    const Vec3 sep_t = combo(P), sep_0 = combo(xs), motion = combo(xe) - sep_0;
+    Vec3 n;
+    res.flags = interior ? kInteriorContact : 0;
+    if (face_norm > 1e-9 * face_ref && face_norm > 0) {
+      n = n_face / face_norm;
+      res.flags |= kGenericNormal;
+    } else if (sep_t.norm() > 1e-12 * L && sep_t.norm() > 0) {
+      n = sep_t.normalized();
+    } else if (sep_0.norm() > 1e-12 * L && sep_0.norm() > 0) {
+      n = sep_0.normalized();
+    } else if (motion.norm() > 0) {
+      n = -motion.normalized();
+    } else {
+      n = Vec3::UnitZ();
+    }
+    // Orientation: the start side is positive; if the pair starts in contact, against the motion.
+    const double side = n.dot(sep_0);
+    if (std::abs(side) > 1e-12 * std::max(L, 1e-300)) {
+      if (side < 0) n = -n;
+    } else if (n.dot(motion) > 0) {
+      n = -n;
+    }
+    res.hit = true;
+    res.t = t;
+    res.normal = n;
+    res.weights = w;
+    return res;
+  }
+  return res;
+}
+
+void time_of_impact_gradient(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,
+                             double t, std::array<Vec3, 4>& dt_dxs,
+                             std::array<Vec3, 4>& dt_dxe) {
+  std::array<Vec3, 4> P, dP;
+  for (int k = 0; k < 4; ++k) P[k] = xs[k] + t * (xe[k] - xs[k]);
+  const Vec3 y1 = P[1] - P[0], y2 = P[2] - P[0], y3 = P[3] - P[0];
+  dP[1] = y2.cross(y3);
+  dP[2] = y3.cross(y1);
+  dP[3] = y1.cross(y2);
+  dP[0] = -(dP[1] + dP[2] + dP[3]);
+  double fdot = 0;
+  for (int k = 0; k < 4; ++k) fdot += dP[k].dot(xe[k] - xs[k]);
+  const double scale = relative(xs, xe).scale;
+  for (int k = 0; k < 4; ++k) dt_dxs[k] = dt_dxe[k] = Vec3::Zero();
+  if (!(std::abs(fdot) > 64 * kEps * scale)) return;
+  for (int k = 0; k < 4; ++k) {
+    dt_dxs[k] = -(1 - t) / fdot * dP[k];
+    dt_dxe[k] = -t / fdot * dP[k];
+  }
+}
+
+}  // namespace diffcloth::collision
