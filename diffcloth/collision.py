@@ -7,6 +7,7 @@ method; ``backward="kkt"``: the dense full-KKT baseline).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -266,6 +267,183 @@ def edge_edge_ccd(x_start, x_end, thickness=0.0) -> CCDResult:
     b the parameters of the closest points on p0p1 and q0q1.
     """
     return _ccd(EDGE_EDGE, x_start, x_end, thickness)
+
+
+# ---------------------------------------------------------------------------------------------
+# Detection and response for one cloth step
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class CollisionStatus:
+    """Outcome of :func:`resolve`, returned as data (nothing is printed)."""
+
+    iterations: int  # detection-and-solve rounds
+    impacts: int  # impacts found in all rounds
+    zones: int  # impact zones at the end
+    converged: bool  # the QPs resolved every impact
+    fallback: bool  # some zones fell back to rigid zones kept at their start positions
+    fallback_zones: int
+
+
+@torch.library.register_fake("diffcloth::impact_projection")
+def _impact_projection_fake(x, mass, verts, normal, weights, h):
+    return torch.empty_like(x), h.new_empty(h.shape)
+
+
+@torch.library.register_fake("diffcloth::impact_projection_backward")
+def _impact_projection_backward_fake(grad_z, mass, verts, normal, weights, h, z, lam, use_qr):
+    return (torch.empty_like(z), torch.empty_like(normal), torch.empty_like(weights),
+            torch.empty_like(h))
+
+
+def _ip_setup(ctx, inputs, output):
+    x, mass, verts, normal, weights, h = inputs
+    ctx.save_for_backward(mass, verts, normal, weights, h, *output)
+
+
+def _ip_backward(ctx, grad_z, grad_lam):
+    mass, verts, normal, weights, h, z, lam = ctx.saved_tensors
+    if grad_z is None:
+        grad_z = torch.zeros_like(z)
+    gx, gn, gw, gh = _ops.impact_projection_backward(
+        grad_z.contiguous(), mass, verts, normal, weights, h, z, lam, True
+    )
+    return gx, None, None, gn, gw, gh
+
+
+torch.library.register_autograd(
+    "diffcloth::impact_projection", _ip_backward, setup_context=_ip_setup
+)
+
+
+class _KKTImpactProjection(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, mass, verts, normal, weights, h):
+        z, lam = _ops.impact_projection(x, mass, verts, normal, weights, h)
+        ctx.save_for_backward(mass, verts, normal, weights, h, z, lam)
+        return z
+
+    @staticmethod
+    def backward(ctx, grad_z):
+        mass, verts, normal, weights, h, z, lam = ctx.saved_tensors
+        gx, gn, gw, gh = _ops.impact_projection_backward(
+            grad_z.contiguous(), mass, verts, normal, weights, h, z, lam, False
+        )
+        return gx, None, None, gn, gw, gh
+
+
+def mesh_edges(faces):
+    """Unique undirected edges (E, 2) int64 of a triangle list (F, 3)."""
+    e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return torch.unique(torch.sort(e, dim=1).values, dim=0)
+
+
+_EMPTY_F = torch.zeros(0, 3, dtype=torch.int64)
+_EMPTY_E = torch.zeros(0, 2, dtype=torch.int64)
+
+
+def resolve(
+    x_start,
+    x_end,
+    faces,
+    mass,
+    obstacle=None,
+    *,
+    edges=None,
+    self_collision=True,
+    thickness=1e-4,
+    max_iterations=30,
+    backward="qr",
+):
+    """Resolve the collisions of one cloth step x_start -> x_end.
+
+    Detection (BVH + CCD, cloth-cloth if ``self_collision``, cloth-obstacle if ``obstacle``)
+    on straight-line motions, impact zones and one QP per zone, repeated until no impact
+    remains; then, if needed, rigid fallback zones kept at their start-of-step positions
+    (a ``RuntimeWarning`` is issued and the status says so).
+
+    Args:
+        x_start, x_end: (n, 3) float64 cloth positions (m) at the start and end of the step.
+        faces: (F, 3) int64 cloth triangles. edges: (E, 2) int64, default from the faces.
+        mass: (n,) float64 vertex masses (kg), treated as constants.
+        obstacle: None or ``(obs_start, obs_end, obs_faces)`` (no, 3), (no, 3), (Fo, 3);
+            obstacle vertices are fixed in the QP.
+        thickness: collision thickness delta (m): each impact gives ``sum w n . z >= delta``.
+        backward: ``"qr"`` (SPQR per zone) or ``"kkt"`` (dense KKT baseline).
+
+    Returns:
+        (z, status): z (n, 3) differentiable with respect to x_end, x_start and the obstacle
+        positions (through the impact normals, weights, times of impact and obstacle offsets);
+        status a :class:`CollisionStatus`. Impacts found on a later round (motion from
+        x_start to an intermediate solution) take that intermediate end as a constant.
+    """
+    if backward not in _BACKWARDS:
+        raise ValueError(f"backward: expected one of {_BACKWARDS}, got {backward!r}")
+    for t, name in ((x_start, "x_start"), (x_end, "x_end"), (mass, "mass")):
+        _check_tensor(t, name)
+    if edges is None:
+        edges = mesh_edges(faces)
+    if obstacle is None:
+        obs_start = obs_end = x_start.new_zeros(0, 3)
+        obs_faces, obs_edges = _EMPTY_F, _EMPTY_E
+    else:
+        obs_start, obs_end, obs_faces = obstacle
+        _check_tensor(obs_start, "obs_start")
+        _check_tensor(obs_end, "obs_end")
+        obs_edges = mesh_edges(obs_faces) if obs_faces.numel() else _EMPTY_E
+    out = _ops.collide(
+        x_start.detach(), x_end.detach(), faces, edges, mass.detach(), obs_start.detach(),
+        obs_end.detach(), obs_faces, obs_edges, bool(self_collision), float(thickness),
+        int(max_iterations),
+    )
+    z, kind, verts, t, normal, weights, bary, flags, ixe, iteration, lam, in_qp, frozen, st = out
+    s = [int(v) for v in st]
+    status = CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5])
+    if status.fallback:
+        warnings.warn(
+            f"collision response fell back to {status.fallback_zones} rigid impact zone(s) "
+            f"after {status.iterations} iteration(s) ({status.impacts} impacts)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    tracked = (x_start, x_end, obs_start, obs_end)
+    if not (torch.is_grad_enabled() and any(v.requires_grad for v in tracked)):
+        return z, status
+
+    n = x_start.shape[0]
+    sel = in_qp.nonzero().squeeze(1)
+    keep = frozen[:, None]
+    if sel.numel() == 0:
+        return torch.where(keep, x_start, x_end), status
+    verts, kind, t = verts[sel], kind[sel], t[sel]
+    all_start = torch.cat([x_start, obs_start])
+    all_end = torch.cat([x_end, obs_end])
+    Ps = all_start[verts]
+    Pe = all_end[verts]
+    later = (iteration[sel] != 0)[:, None, None] & (verts < n)[:, :, None]
+    Pe = torch.where(later, ixe[sel], Pe)  # later rounds: their intermediate end is constant
+    normals = torch.zeros(sel.numel(), 3, dtype=torch.float64)
+    wts = torch.zeros(sel.numel(), 4, dtype=torch.float64)
+    for k in (VERTEX_FACE, EDGE_EDGE):
+        idx = (kind == k).nonzero().squeeze(1)
+        if idx.numel() == 0:
+            continue
+        t_k = _ops.time_of_impact(Ps[idx], Pe[idx], t[idx])
+        n_k, w_k, _ = impact_geometry(
+            k, Ps[idx], Pe[idx], t_k, normal[sel][idx], bary[sel][idx], flags[sel][idx]
+        )
+        normals = normals.index_put((idx,), n_k)
+        wts = wts.index_put((idx,), w_k)
+    is_obs = verts >= n
+    obs_end_pts = all_end[verts]  # the fixed obstacle positions at the end of the step
+    h = (wts * is_obs * (obs_end_pts * normals[:, None, :]).sum(-1)).sum(-1) - thickness
+    cloth_verts = torch.where(is_obs, torch.full_like(verts, -1), verts)
+    if backward == "qr":
+        z_qp = _ops.impact_projection(x_end, mass.detach(), cloth_verts, normals, wts, h)[0]
+    else:
+        z_qp = _KKTImpactProjection.apply(x_end, mass.detach(), cloth_verts, normals, wts, h)
+    return torch.where(keep, x_start, z_qp), status
 
 
 def collision_stats():

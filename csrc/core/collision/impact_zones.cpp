@@ -1,0 +1,279 @@
+#include "core/collision/impact_zones.h"
+
+#include <numeric>
+#include <stdexcept>
+#include <string>
+
+namespace diffcloth::collision {
+
+namespace {
+
+long find(std::vector<long>& parent, long a) {
+  while (parent[a] != a) a = parent[a] = parent[parent[a]];
+  return a;
+}
+
+struct Zone {
+  std::vector<long> verts;  // cloth vertices, sorted
+  std::vector<long> cons;   // constraint indices
+};
+
+std::vector<Zone> zones_of(const std::vector<ZoneConstraint>& cons, long n,
+                           std::vector<long>& zone) {
+  long count = 0;
+  zone = impact_zone_ids(cons, n, count);
+  std::vector<Zone> zs(count);
+  std::vector<long> seen(n, -1);
+  for (size_t i = 0; i < cons.size(); ++i) {
+    Zone& z = zs[zone[i]];
+    z.cons.push_back(long(i));
+    for (long v : cons[i].verts)
+      if (v >= 0 && seen[v] != zone[i]) seen[v] = zone[i], z.verts.push_back(v);
+  }
+  for (Zone& z : zs) std::sort(z.verts.begin(), z.verts.end());
+  return zs;
+}
+
+// Local QP data of one zone: variables are the xyz of its vertices.
+void zone_qp(const Zone& zone, const std::vector<ZoneConstraint>& cons, long n,
+             std::vector<long>& local, SparseRowMatrix& G, Eigen::VectorXd& h) {
+  const long nv = long(zone.verts.size()), m = long(zone.cons.size());
+  for (long a = 0; a < nv; ++a) local[zone.verts[a]] = a;
+  std::vector<Eigen::Triplet<double, long>> trip;
+  h.resize(m);
+  for (long r = 0; r < m; ++r) {
+    const ZoneConstraint& c = cons[zone.cons[r]];
+    h[r] = c.h;
+    for (int k = 0; k < 4; ++k) {
+      if (c.verts[k] < 0 || c.weights[k] == 0) continue;
+      for (int d = 0; d < 3; ++d)
+        trip.emplace_back(r, 3 * local[c.verts[k]] + d, c.weights[k] * c.normal[d]);
+    }
+  }
+  G.resize(m, 3 * nv);
+  G.setFromTriplets(trip.begin(), trip.end());  // duplicates (a vertex twice) are summed
+}
+
+}  // namespace
+
+std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long n, long& zones) {
+  std::vector<long> parent(n);
+  std::iota(parent.begin(), parent.end(), 0L);
+  std::vector<long> first(cons.size(), -1);
+  for (size_t i = 0; i < cons.size(); ++i)
+    for (long v : cons[i].verts) {
+      if (v < 0) continue;
+      if (v >= n)
+        throw std::invalid_argument("impact verts: expected cloth indices < " +
+                                    std::to_string(n) + " or -1, got " + std::to_string(v));
+      if (first[i] < 0)
+        first[i] = v;
+      else
+        parent[find(parent, v)] = find(parent, first[i]);
+    }
+  std::vector<long> id_of_root(n, -1), zone(cons.size(), -1);
+  zones = 0;
+  for (size_t i = 0; i < cons.size(); ++i) {
+    if (first[i] < 0) throw std::invalid_argument("impact without a cloth vertex");
+    const long r = find(parent, first[i]);
+    if (id_of_root[r] < 0) id_of_root[r] = zones++;
+    zone[i] = id_of_root[r];
+  }
+  return zone;
+}
+
+ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
+                                const std::vector<ZoneConstraint>& cons) {
+  const long n = x.rows();
+  if (vertex_mass.size() != n)
+    throw std::invalid_argument("mass: expected " + std::to_string(n) + " vertex masses, got " +
+                                std::to_string(vertex_mass.size()));
+  ZoneSolution sol;
+  sol.z = x;
+  sol.lambda.setZero(long(cons.size()));
+  std::vector<Zone> zones = zones_of(cons, n, sol.zone);
+  sol.zones = long(zones.size());
+  sol.failed.assign(zones.size(), 0);
+  std::vector<long> local(n, -1);
+  for (size_t zi = 0; zi < zones.size(); ++zi) {
+    const Zone& zone = zones[zi];
+    SparseRowMatrix G;
+    Eigen::VectorXd h;
+    zone_qp(zone, cons, n, local, G, h);
+    const long nv = long(zone.verts.size());
+    Eigen::VectorXd xz(3 * nv), mz(3 * nv);
+    for (long a = 0; a < nv; ++a)
+      for (int d = 0; d < 3; ++d) {
+        xz[3 * a + d] = x(zone.verts[a], d);
+        mz[3 * a + d] = vertex_mass[zone.verts[a]];
+      }
+    const QPResult r = solve_projection_qp(xz, mz, G, h);
+    if (!r.feasible || !r.converged) sol.failed[zi] = 1;
+    if (!r.feasible) continue;
+    for (long a = 0; a < nv; ++a)
+      for (int d = 0; d < 3; ++d) sol.z(zone.verts[a], d) = r.z[3 * a + d];
+    for (size_t r_ = 0; r_ < zone.cons.size(); ++r_) sol.lambda[zone.cons[r_]] = r.lambda[r_];
+  }
+  return sol;
+}
+
+ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
+                                    const std::vector<ZoneConstraint>& cons, const Positions& z,
+                                    const Eigen::VectorXd& lambda, const Positions& grad_z,
+                                    bool use_qr) {
+  const long n = z.rows(), I = long(cons.size());
+  if (lambda.size() != I || grad_z.rows() != n || vertex_mass.size() != n)
+    throw std::invalid_argument("impact_zones_backward: expected lambda (I,), grad_z and mass "
+                                "matching z (n, 3)");
+  ZoneGradients out;
+  out.grad_x = grad_z;  // vertices outside every zone: z = x
+  out.grad_normal.setZero(I, 3);
+  out.grad_weights.setZero(I, 4);
+  out.grad_h.setZero(I);
+  std::vector<long> zone_of;
+  std::vector<Zone> zones = zones_of(cons, n, zone_of);
+  std::vector<long> local(n, -1);
+  for (const Zone& zone : zones) {
+    SparseRowMatrix G;
+    Eigen::VectorXd h;
+    zone_qp(zone, cons, n, local, G, h);
+    const long nv = long(zone.verts.size()), m = long(zone.cons.size());
+    Eigen::VectorXd zz(3 * nv), mz(3 * nv), gz(3 * nv), lz(m);
+    for (long a = 0; a < nv; ++a)
+      for (int d = 0; d < 3; ++d) {
+        zz[3 * a + d] = z(zone.verts[a], d);
+        mz[3 * a + d] = vertex_mass[zone.verts[a]];
+        gz[3 * a + d] = grad_z(zone.verts[a], d);
+      }
+    for (long r = 0; r < m; ++r) lz[r] = lambda[zone.cons[r]];
+    const ProjectionAdjoint adj =
+        use_qr ? qr_backward(mz, G, lz, gz) : kkt_backward(mz, G, h, zz, lz, gz);
+    for (long a = 0; a < nv; ++a)
+      for (int d = 0; d < 3; ++d) out.grad_x(zone.verts[a], d) = mz[3 * a + d] * adj.d_z[3 * a + d];
+    // dL/dG_{r, vertex k} = -mu_r z_k + lambda_eff_r d_z_k, then chain to n and w.
+    for (long r = 0; r < m; ++r) {
+      const long i = zone.cons[r];
+      if (adj.mu[r] == 0 && adj.lambda_eff[r] == 0) continue;
+      const ZoneConstraint& c = cons[i];
+      out.grad_h[i] = -adj.mu[r];
+      for (int k = 0; k < 4; ++k) {
+        if (c.verts[k] < 0) continue;
+        const long a = local[c.verts[k]];
+        const Vec3 dG = -adj.mu[r] * zz.segment<3>(3 * a) + adj.lambda_eff[r] * adj.d_z.segment<3>(3 * a);
+        out.grad_weights(i, k) = c.normal.dot(dG);
+        out.grad_normal.row(i) += c.weights[k] * dG.transpose();
+      }
+    }
+  }
+  return out;
+}
+
+ZoneConstraint zone_constraint(const Impact& impact, long n, const Positions& obstacle_end,
+                               double thickness) {
+  ZoneConstraint c;
+  c.normal = impact.normal;
+  c.weights = impact.weights;
+  c.h = -thickness;
+  for (int k = 0; k < 4; ++k) {
+    const long g = impact.verts[k];
+    if (g < n) {
+      c.verts[k] = g;
+    } else {
+      c.verts[k] = -1;
+      c.h += impact.weights[k] * impact.normal.dot(Vec3(obstacle_end.row(g - n)));
+    }
+  }
+  return c;
+}
+
+CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::VectorXd& vertex_mass,
+                                   const SurfaceMesh& obstacle, const CollisionOptions& options) {
+  const long n = cloth.start.rows();
+  if (cloth.end.rows() != n)
+    throw std::invalid_argument("x_end: expected " + std::to_string(n) + " rows, got " +
+                                std::to_string(cloth.end.rows()));
+  if (vertex_mass.size() != n)
+    throw std::invalid_argument("mass: expected " + std::to_string(n) + " entries");
+  CollisionDetector detector(cloth, obstacle, options.self_collision, options.thickness);
+  CollisionResult res;
+  res.z = cloth.end;
+  res.frozen.assign(n, 0);
+  std::vector<ZoneConstraint> cons;
+  ZoneSolution sol;
+  bool clean = false, failed = false;
+  std::vector<Impact> fresh;
+  for (int it = 0; it < options.max_iterations; ++it) {
+    fresh = detector.detect(res.z, it);
+    if (fresh.empty()) {
+      clean = true;
+      break;
+    }
+    res.status.iterations = it + 1;
+    for (const Impact& imp : fresh) {
+      res.impacts.push_back(imp);
+      cons.push_back(zone_constraint(imp, n, obstacle.end, options.thickness));
+    }
+    sol = solve_impact_zones(cloth.end, vertex_mass, cons);
+    res.z = sol.z;
+    for (char f : sol.failed) failed = failed || f;
+    if (failed) break;
+    fresh.clear();
+  }
+
+  std::vector<long> zone = sol.zone;
+  long zones = sol.zones;
+  if (!clean) {
+    // Rigid fallback: failed zones, and zones still hit by the last detection, keep their
+    // start-of-step positions; grow the frozen set until detection is clean.
+    res.status.fallback = true;
+    std::vector<char> freeze_zone(zones, 0);
+    for (long zi = 0; zi < zones; ++zi) freeze_zone[zi] = sol.failed.empty() ? 0 : sol.failed[zi];
+    auto freeze_impact_vertices = [&](const std::vector<Impact>& imps) {
+      for (const Impact& imp : imps)
+        for (long g : imp.verts)
+          if (g < n) res.frozen[g] = 1;
+    };
+    freeze_impact_vertices(fresh);
+    for (int round = 0; round <= n + 1; ++round) {
+      for (size_t i = 0; i < cons.size(); ++i)
+        for (long v : cons[i].verts)
+          if (v >= 0 && res.frozen[v]) freeze_zone[zone[i]] = 1;
+      for (size_t i = 0; i < cons.size(); ++i)
+        if (freeze_zone[zone[i]])
+          for (long v : cons[i].verts)
+            if (v >= 0) res.frozen[v] = 1;
+      for (long v = 0; v < n; ++v)
+        if (res.frozen[v]) res.z.row(v) = cloth.start.row(v);
+      fresh = detector.detect(res.z, -1);
+      if (fresh.empty()) {
+        clean = true;
+        break;
+      }
+      for (const Impact& imp : fresh) {
+        res.impacts.push_back(imp);
+        cons.push_back(zone_constraint(imp, n, obstacle.end, options.thickness));
+      }
+      freeze_impact_vertices(fresh);
+      zone = impact_zone_ids(cons, n, zones);
+      freeze_zone.assign(zones, 0);
+    }
+    // A zone that is not frozen keeps the QP solution computed for it.
+    res.status.fallback_zones = 0;
+    for (char f : freeze_zone) res.status.fallback_zones += f;
+  }
+
+  res.lambda.setZero(long(res.impacts.size()));
+  res.in_qp.assign(res.impacts.size(), 0);
+  for (size_t i = 0; i < res.impacts.size(); ++i) {
+    bool frozen = false;
+    for (long v : cons[i].verts) frozen = frozen || (v >= 0 && res.frozen[v]);
+    res.in_qp[i] = !frozen;
+    if (!frozen && i < size_t(sol.lambda.size())) res.lambda[long(i)] = sol.lambda[long(i)];
+  }
+  res.status.impacts = long(res.impacts.size());
+  res.status.zones = zones;
+  res.status.converged = clean && !res.status.fallback;
+  return res;
+}
+
+}  // namespace diffcloth::collision

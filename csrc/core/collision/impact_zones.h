@@ -1,0 +1,83 @@
+// Impact zones (REFERENCE sec. 4): impacts sharing cloth vertices form zones; each zone solves
+//     min_z 1/2 (z - x)^T W (z - x)  s.t.  sum_k w_k n . z_k + h >= 0 for each of its impacts
+// (obstacle vertices fixed: their terms are in h, h = sum_obs w_k n . x_k - thickness).
+// resolve_collisions loops detect -> zones -> QPs -> detect, merging zones, until no impact is
+// left or the iteration limit; unresolved or failed zones then fall back to rigid zones that
+// keep their start-of-step positions (zero velocity), growing until detection is clean. The
+// outcome is reported in CollisionStatus, never by aborting.
+#pragma once
+
+#include <vector>
+
+#include "core/collision/detection.h"
+#include "core/collision/qr_backward.h"
+
+namespace diffcloth::collision {
+
+struct ZoneConstraint {
+  std::array<long, 4> verts;  // cloth vertex index, or -1 for an obstacle vertex
+  Vec3 normal;
+  std::array<double, 4> weights;
+  double h;
+};
+
+struct ZoneSolution {
+  Positions z;
+  Eigen::VectorXd lambda;     // (I,)
+  std::vector<long> zone;     // zone id of each constraint
+  long zones = 0;
+  std::vector<char> failed;   // per zone: infeasible or not converged
+};
+
+// Connected components of the constraints over shared cloth vertices.
+std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long n, long& zones);
+
+// x (n, 3), vertex_mass (n,) > 0. Vertices in no constraint keep z = x.
+ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
+                                const std::vector<ZoneConstraint>& cons);
+
+struct ZoneGradients {
+  Positions grad_x;                                                      // (n, 3)
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> grad_normal;  // (I, 3)
+  Eigen::Matrix<double, Eigen::Dynamic, 4, Eigen::RowMajor> grad_weights; // (I, 4)
+  Eigen::VectorXd grad_h;                                                // (I,)
+};
+
+// Backward of solve_impact_zones per zone, by QR (use_qr) or the dense KKT baseline.
+ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
+                                    const std::vector<ZoneConstraint>& cons, const Positions& z,
+                                    const Eigen::VectorXd& lambda, const Positions& grad_z,
+                                    bool use_qr);
+
+struct CollisionOptions {
+  bool self_collision = true;
+  double thickness = 1e-4;
+  int max_iterations = 30;
+};
+
+struct CollisionStatus {
+  int iterations = 0;      // detection-and-solve rounds
+  long impacts = 0;        // impacts found in all rounds
+  long zones = 0;          // impact zones at the end
+  bool converged = false;  // the last detection found no impact
+  bool fallback = false;   // some zone fell back to a rigid (start-of-step) zone
+  long fallback_zones = 0;
+};
+
+struct CollisionResult {
+  Positions z;
+  std::vector<Impact> impacts;
+  Eigen::VectorXd lambda;           // multiplier per impact (0 outside the QP)
+  std::vector<char> frozen;         // per cloth vertex: kept at its start position
+  std::vector<char> in_qp;          // per impact: its zone was solved by the QP
+  CollisionStatus status;
+};
+
+CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::VectorXd& vertex_mass,
+                                   const SurfaceMesh& obstacle, const CollisionOptions& options);
+
+// The QP constraint of an impact (obstacle vertices have index >= n).
+ZoneConstraint zone_constraint(const Impact& impact, long n, const Positions& obstacle_end,
+                               double thickness);
+
+}  // namespace diffcloth::collision
