@@ -1,0 +1,291 @@
+"""Collision response for a cloth step: no penetration after random drops (checked by an
+independent segment-triangle intersection test), gradients on a tiny stable scene, status and
+fallback, op checks."""
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from diffcloth import collision, obstacles
+
+f64 = torch.float64
+
+
+def grid(nx, size, z=0.0):
+    s = np.linspace(-size / 2, size / 2, nx)
+    X, Y = np.meshgrid(s, s, indexing="ij")
+    v = np.stack([X.ravel(), Y.ravel(), np.full(nx * nx, z)], 1)
+    faces = []
+    for i in range(nx - 1):
+        for j in range(nx - 1):
+            a, b, c, d = i * nx + j, (i + 1) * nx + j, (i + 1) * nx + j + 1, i * nx + j + 1
+            faces += [[a, b, c], [a, c, d]]
+    return torch.tensor(v), torch.tensor(faces)
+
+
+def edges_of(faces):
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return np.unique(np.sort(e, 1), axis=0)
+
+
+def segment_triangle_hits(P, edges, Q, tris, skip_shared=False):
+    """Pairs (edge, triangle) whose segment crosses the triangle (Moller-Trumbore, numpy)."""
+    p0, p1 = P[edges[:, 0]][:, None], P[edges[:, 1]][:, None]
+    a, b, c = (Q[tris[:, k]][None] for k in range(3))
+    d = p1 - p0
+    e1, e2 = b - a, c - a
+    h = np.cross(d, e2)
+    det = (e1 * h).sum(-1)
+    ok = np.abs(det) > 1e-18
+    inv = np.where(ok, 1 / np.where(ok, det, 1), 0)
+    s = p0 - a
+    u = (s * h).sum(-1) * inv
+    q = np.cross(s, e1)
+    v = (d * q).sum(-1) * inv
+    t = (e2 * q).sum(-1) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t <= 1)
+    if skip_shared:
+        shared = (edges[:, None, :, None] == tris[None, :, None, :]).any((2, 3))
+        hit &= ~shared
+    return np.argwhere(hit)
+
+
+def penetrations(z, faces, obs=None):
+    z = np.asarray(z)
+    faces = np.asarray(faces)
+    edges = edges_of(faces)
+    count = len(segment_triangle_hits(z, edges, z, faces, skip_shared=True))
+    if obs is not None:
+        ov, of = (np.asarray(t) for t in obs)
+        count += len(segment_triangle_hits(z, edges, ov, of))
+        count += len(segment_triangle_hits(ov, edges_of(of), z, faces))
+    return count
+
+
+def random_rotation(rng, tilt):
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = rng.uniform(-tilt, tilt)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+OBSTACLES = {
+    "plane": lambda: obstacles.plane(2.0, resolution=3),
+    "box": lambda: obstacles.box((0.6, 0.6, 0.4), center=(0.0, 0.0, -0.2)),
+    "sphere": lambda: obstacles.uv_sphere(0.3, rings=6, segments=10, center=(0.0, 0.0, -0.3)),
+    "pyramid": lambda: obstacles.inverted_pyramid(0.9, 0.6, center=(0.0, 0.0, -0.6)),
+}
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("name", list(OBSTACLES))
+def test_random_drop_onto_obstacle_does_not_penetrate(name, seed):
+    rng = np.random.default_rng(seed)
+    ov, of = OBSTACLES[name]()
+    v, faces = grid(6, 0.7)
+    R = random_rotation(rng, 0.4)
+    xs = v.numpy() @ R.T + np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 0.0])
+    xs[:, 2] += 0.03 - xs[:, 2].min()  # every obstacle's top is at z = 0
+    xe = xs + np.array([0.0, 0.0, -rng.uniform(0.15, 0.4)]) + rng.normal(0, 0.02, xs.shape)
+    xs, xe = torch.tensor(xs), torch.tensor(xe)
+    assert penetrations(xs, faces, (ov, of)) == 0
+    mass = torch.full((xs.shape[0],), 0.01, dtype=f64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        z, status = collision.resolve(xs, xe, faces, mass, (ov, ov, of), thickness=1e-3)
+    assert status.impacts > 0
+    assert penetrations(z, faces, (ov, of)) == 0
+    inside = INSIDE.get(name)
+    if inside is not None:  # tunnelling would show as vertices inside the solid
+        assert inside(xe.numpy()).any()
+        assert not inside(z.numpy()).any()
+
+
+INSIDE = {
+    "plane": lambda p: p[:, 2] < 0,
+    "box": lambda p: (np.abs(p[:, :2]) < 0.3).all(1) & (p[:, 2] < 0) & (p[:, 2] > -0.4),
+}
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sheet_falling_through_sheet_does_not_penetrate(seed):
+    rng = np.random.default_rng(seed)
+    v, f = grid(5, 0.6)
+    top = v.numpy() @ random_rotation(rng, 0.3).T + np.array([0.05, 0.0, 0.1])
+    bottom = v.numpy()
+    xs = np.concatenate([top, bottom])
+    faces = torch.cat([f, f + v.shape[0]])
+    xe = xs.copy()
+    xe[: len(top)] += np.array([0.0, 0.0, -0.25]) + rng.normal(0, 0.01, top.shape)
+    xe[len(top):] += np.array([0.0, 0.0, -0.05]) + rng.normal(0, 0.01, bottom.shape)
+    xs, xe = torch.tensor(xs), torch.tensor(xe)
+    assert penetrations(xs, faces) == 0
+    n_top = len(top)
+
+    def top_vertices_below_bottom(x):
+        # vertical rays up from the top sheet's vertices that cross the bottom sheet
+        x = np.asarray(x)
+        P = np.concatenate([x[:n_top], x[:n_top] + [0.0, 0.0, 10.0]])
+        rays = np.stack([np.arange(n_top), np.arange(n_top) + n_top], 1)
+        return len(segment_triangle_hits(P, rays, x, np.asarray(f) + n_top))
+
+    assert top_vertices_below_bottom(xs) == 0
+    assert top_vertices_below_bottom(xe) > 0  # the candidate step tunnels through
+    mass = torch.full((xs.shape[0],), 0.01, dtype=f64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        z, status = collision.resolve(xs, xe, faces, mass, thickness=1e-3)
+    assert status.impacts > 0
+    assert penetrations(z, faces) == 0
+    assert top_vertices_below_bottom(z) == 0
+
+
+def tiny_scene():
+    # Two cloth triangles falling onto a tilted, moving obstacle triangle: only vertex-face
+    # impacts, well inside the face, so the contact set is stable under small perturbations.
+    obs_start = torch.tensor([[-2, -2, 0.0], [2, -2, 0.05], [0, 2, -0.05]], dtype=f64)
+    obs_end = obs_start + torch.tensor([0, 0, 0.02], dtype=f64)
+    obs_faces = torch.tensor([[0, 1, 2]])
+    xs = torch.tensor([[-0.3, -0.3, 0.1], [0.3, -0.3, 0.11], [0.3, 0.3, 0.12], [-0.3, 0.3, 0.1]],
+                      dtype=f64)
+    xe = xs.clone()
+    xe[:, 2] -= torch.tensor([0.2, 0.15, 0.3, 0.25], dtype=f64)
+    xe[:, 0] += 0.05
+    faces = torch.tensor([[0, 1, 2], [0, 2, 3]])
+    mass = torch.tensor([1.0, 2.0, 1.5, 1.0], dtype=f64)
+    return xs, xe, faces, mass, obs_start, obs_end, obs_faces
+
+
+@pytest.mark.parametrize("backward", ["qr", "kkt"])
+def test_gradcheck_tiny_scene(backward):
+    xs, xe, faces, mass, os_, oe, of = tiny_scene()
+    z, status = collision.resolve(xs, xe, faces, mass, (os_, oe, of), thickness=1e-3)
+    assert status.converged and status.impacts == 4
+    inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, os_, oe))
+
+    def fn(a, b, o1, o2):
+        return collision.resolve(a, b, faces, mass, (o1, o2, of), thickness=1e-3,
+                                 backward=backward)[0]
+
+    assert torch.autograd.gradcheck(fn, inputs)
+
+
+def test_gradcheck_self_collision_scene():
+    # A single vertex (with its triangle) falling through a larger cloth triangle.
+    xs = torch.tensor([[0, 0, 0.0], [1, 0, 0.0], [0, 1, 0.0],
+                       [0.25, 0.25, 0.1], [1.6, 0.3, 0.5], [0.3, 1.6, 0.5]], dtype=f64)
+    xe = xs.clone()
+    xe[3] += torch.tensor([0.02, 0.01, -0.2], dtype=f64)
+    xe[:3, 2] += torch.tensor([0.01, -0.02, 0.03], dtype=f64)
+    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    mass = torch.tensor([1.0, 1.2, 0.8, 0.5, 1.0, 1.0], dtype=f64)
+    z, status = collision.resolve(xs, xe, faces, mass, thickness=1e-3)
+    assert status.converged and status.impacts == 1
+    inputs = (xs.clone().requires_grad_(), xe.clone().requires_grad_())
+    assert torch.autograd.gradcheck(
+        lambda a, b: collision.resolve(a, b, faces, mass, thickness=1e-3)[0], inputs
+    )
+
+
+def test_qr_and_kkt_gradients_agree_on_a_drop():
+    rng = np.random.default_rng(4)
+    ov, of = obstacles.plane(2.0, resolution=3)
+    v, faces = grid(5, 0.5)
+    xs = torch.tensor(v.numpy() + np.array([0.03, 0.02, 0.05]))
+    xe = (xs + torch.tensor(rng.normal(0, 0.01, xs.shape)) - torch.tensor([0, 0, 0.1])).requires_grad_()
+    mass = torch.full((xs.shape[0],), 0.01, dtype=f64)
+    w = torch.randn(xs.shape, dtype=f64)
+    grads = []
+    for backward in ("qr", "kkt"):
+        z, status = collision.resolve(xs, xe, faces, mass, (ov, ov, of), thickness=1e-3,
+                                      backward=backward)
+        (g,) = torch.autograd.grad((z * w).sum(), xe)
+        grads.append(g)
+    assert status.impacts > 0
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-9, rtol=1e-9)
+
+
+def test_matches_the_forward_solution():
+    xs, xe, faces, mass, os_, oe, of = tiny_scene()
+    z0, _ = collision.resolve(xs, xe, faces, mass, (os_, oe, of), thickness=1e-3)
+    z1, _ = collision.resolve(xs, xe.clone().requires_grad_(), faces, mass, (os_, oe, of),
+                              thickness=1e-3)
+    torch.testing.assert_close(z0, z1.detach(), atol=1e-12, rtol=0)
+    # every vertex ends at least the thickness above the (moved) obstacle plane
+    n = torch.linalg.cross(oe[1] - oe[0], oe[2] - oe[0])
+    n = n / n.norm()
+    assert float(((z0 - oe[0]) @ n).min()) >= 1e-3 - 1e-12
+
+
+def test_no_impact_is_identity():
+    v, faces = grid(4, 0.5)
+    xs = v + torch.tensor([0, 0, 1.0], dtype=f64)
+    xe = (xs + 0.01).requires_grad_()
+    z, status = collision.resolve(xs, xe, faces, torch.ones(16, dtype=f64))
+    assert status.impacts == 0 and status.converged and not status.fallback
+    (g,) = torch.autograd.grad(z.sum(), xe)
+    torch.testing.assert_close(g, torch.ones_like(g))
+
+
+def test_infeasible_pinch_falls_back_with_a_warning():
+    # A vertex starts between a floor and a ceiling closer than the thickness and moves down.
+    floor = torch.tensor([[-1, -1, 0.0], [1, -1, 0.0], [0, 1, 0.0]], dtype=f64)
+    ceiling = floor + torch.tensor([0, 0, 1e-4], dtype=f64)
+    ov = torch.cat([floor, ceiling])
+    of = torch.tensor([[0, 1, 2], [3, 5, 4]])
+    xs = torch.tensor([[0, 0, 5e-5], [0.1, 0, 5e-5], [0, 0.1, 5e-5]], dtype=f64)
+    xe = xs - torch.tensor([0, 0, 0.1], dtype=f64)
+    faces = torch.tensor([[0, 1, 2]])
+    with pytest.warns(RuntimeWarning, match="fell back"):
+        z, status = collision.resolve(xs, xe, faces, torch.ones(3, dtype=f64), (ov, ov, of),
+                                      thickness=1e-3)
+    assert status.fallback and not status.converged and status.fallback_zones >= 1
+    torch.testing.assert_close(z, xs)  # the rigid zone keeps its start positions
+
+
+def test_validation_errors():
+    xs, xe, faces, mass, os_, oe, of = tiny_scene()
+    with pytest.raises(ValueError, match="faces"):
+        collision.resolve(xs, xe, faces + 10, mass)
+    with pytest.raises(ValueError, match="x_end"):
+        collision.resolve(xs, xe[:3], faces, mass)
+    with pytest.raises(ValueError, match="mass"):
+        collision.resolve(xs, xe, faces, -mass)
+    with pytest.raises(ValueError, match="thickness"):
+        collision.resolve(xs, xe, faces, mass, thickness=-1.0)
+    with pytest.raises(TypeError, match="x_start"):
+        collision.resolve(xs.float(), xe, faces, mass)
+
+
+def test_opcheck_impact_projection():
+    x = torch.tensor([[0, 0, -0.1], [1, 0, 0.2], [0, 1, 0.3]], dtype=f64)
+    mass = torch.tensor([1.0, 2.0, 3.0], dtype=f64)
+    verts = torch.tensor([[0, -1, -1, -1], [1, 2, -1, -1]])
+    normal = torch.tensor([[0, 0, 1.0], [0, 0.6, 0.8]], dtype=f64)
+    weights = torch.tensor([[1.0, -0.2, -0.3, -0.5], [0.5, 0.5, -0.5, -0.5]], dtype=f64)
+    h = torch.tensor([-0.01, -0.5], dtype=f64)
+    args = (x.requires_grad_(), mass, verts, normal.requires_grad_(), weights.requires_grad_(),
+            h.requires_grad_())
+    torch.library.opcheck(torch.ops.diffcloth.impact_projection.default, args)
+    z, lam = torch.ops.diffcloth.impact_projection(*(a.detach() for a in args))
+    assert float(z[0, 2]) == pytest.approx(0.01, abs=1e-12) and lam[0] > 0
+
+
+@pytest.mark.parametrize("name", ["plane", "box", "open_box", "inverted_pyramid", "uv_sphere"])
+def test_obstacle_generators(name):
+    v, f = getattr(obstacles, name)()
+    assert v.dtype == f64 and f.dtype == torch.int64 and v.shape[1] == 3 and f.shape[1] == 3
+    assert int(f.min()) == 0 and int(f.max()) == v.shape[0] - 1
+    n = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    assert (n.norm(dim=1) > 0).all()
+    if name in ("box", "uv_sphere"):  # closed: every edge in exactly two faces, normals out
+        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), 1)
+        _, counts = np.unique(e, axis=0, return_counts=True)
+        assert (counts == 2).all()
+        outward = (n * (v[f].mean(1) - v.mean(0))).sum(1)
+        assert (outward > 0).all()
+    if name in ("open_box", "inverted_pyramid", "plane"):  # normals face the cloth's side
+        assert (n[:, 2] >= 0).all() and (n[:, 2] > 0).any()
