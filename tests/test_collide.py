@@ -289,3 +289,25 @@ def test_obstacle_generators(name):
         assert (outward > 0).all()
     if name in ("open_box", "inverted_pyramid", "plane"):  # normals face the cloth's side
         assert (n[:, 2] >= 0).all() and (n[:, 2] > 0).any()
+
+
+@pytest.mark.parametrize("max_iterations,fallback", [(1, True), (2, True), (30, False)])
+def test_iteration_limit_falls_back_without_penetration(max_iterations, fallback):
+    # A shrinking, falling, noisy sheet with self-collision needs three rounds.
+    v, faces = grid(17, 1.0)
+    rng = np.random.default_rng(0)
+    xs = v.clone()
+    xs[:, 2] = 0.01
+    xe = xs * torch.tensor([0.6, 0.6, 1.0], dtype=f64) - torch.tensor([0, 0, 0.15], dtype=f64)
+    xe = xe + torch.tensor(rng.normal(0, 0.03, xe.shape))
+    assert penetrations(xs, faces) == 0 and penetrations(xe, faces) > 0
+    mass = torch.full((len(v),), 1e-3, dtype=f64)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        z, status = collision.resolve(xs, xe, faces, mass, thickness=1e-3,
+                                      max_iterations=max_iterations)
+    assert penetrations(z, faces) == 0
+    assert status.iterations <= max_iterations
+    assert status.fallback == any(issubclass(w.category, RuntimeWarning) for w in caught)
+    assert status.converged != status.fallback
+    assert status.fallback == fallback and status.impacts > 100

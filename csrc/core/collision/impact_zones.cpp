@@ -202,38 +202,43 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   ZoneSolution sol;
   bool clean = false, failed = false;
   std::vector<Impact> fresh;
-  for (int it = 0; it < options.max_iterations; ++it) {
+  for (int it = 0;; ++it) {
     fresh = detector.detect(res.z, it);
     if (fresh.empty()) {
       clean = true;
       break;
     }
-    res.status.iterations = it + 1;
     for (const Impact& imp : fresh) {
       res.impacts.push_back(imp);
       cons.push_back(zone_constraint(imp, n, obstacle.end, options.thickness));
     }
+    if (it == options.max_iterations) break;  // impacts remain after the last solve
+    res.status.iterations = it + 1;
     sol = solve_impact_zones(cloth.end, vertex_mass, cons);
     res.z = sol.z;
     for (char f : sol.failed) failed = failed || f;
     if (failed) break;
-    fresh.clear();
   }
 
   std::vector<long> zone = sol.zone;
   long zones = sol.zones;
   if (!clean) {
-    // Rigid fallback: failed zones, and zones still hit by the last detection, keep their
-    // start-of-step positions; grow the frozen set until detection is clean.
+    // Rigid fallback: failed zones, and the impacts still found after the last solve, keep
+    // their start-of-step positions; the frozen set grows by whole zones until detection is
+    // clean.
     res.status.fallback = true;
-    std::vector<char> freeze_zone(zones, 0);
-    for (long zi = 0; zi < zones; ++zi) freeze_zone[zi] = sol.failed.empty() ? 0 : sol.failed[zi];
+    for (size_t i = 0; i < sol.zone.size(); ++i)
+      if (sol.failed[sol.zone[i]])
+        for (long v : cons[i].verts)
+          if (v >= 0) res.frozen[v] = 1;
     auto freeze_impact_vertices = [&](const std::vector<Impact>& imps) {
       for (const Impact& imp : imps)
         for (long g : imp.verts)
           if (g < n) res.frozen[g] = 1;
     };
     freeze_impact_vertices(fresh);
+    zone = impact_zone_ids(cons, n, zones);
+    std::vector<char> freeze_zone(zones, 0);
     for (int round = 0; round <= n + 1; ++round) {
       for (size_t i = 0; i < cons.size(); ++i)
         for (long v : cons[i].verts)
