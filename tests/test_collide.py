@@ -311,3 +311,26 @@ def test_iteration_limit_falls_back_without_penetration(max_iterations, fallback
     assert status.fallback == any(issubclass(w.category, RuntimeWarning) for w in caught)
     assert status.converged != status.fallback
     assert status.fallback == fallback and status.impacts > 100
+
+
+def test_gradcheck_edge_edge_scene():
+    # A cloth triangle falls across the top edge of a vertical, moving obstacle triangle: two
+    # edge-edge impacts in one zone.
+    obs_start = torch.tensor([[0.0, -2, 0.0], [0.02, 2, 0.01], [0, 0, -1.0]], dtype=f64)
+    obs_end = obs_start + torch.tensor([0.01, 0, 0], dtype=f64)
+    obs_faces = torch.tensor([[0, 1, 2]])
+    xs = torch.tensor([[-0.3, -0.2, 0.1], [0.35, -0.25, 0.12], [0.05, 0.3, 0.11]], dtype=f64)
+    xe = xs - torch.tensor([[0, -0.02, 0.2], [0, -0.02, 0.25], [0, -0.02, 0.22]], dtype=f64)
+    faces = torch.tensor([[0, 1, 2]])
+    mass = torch.tensor([1.0, 2.0, 1.5], dtype=f64)
+    out = torch.ops.diffcloth.collide(
+        xs, xe, faces, collision.mesh_edges(faces), mass, obs_start, obs_end, obs_faces,
+        collision.mesh_edges(obs_faces), True, 1e-3, 30)
+    assert out[1].tolist() == [collision.EDGE_EDGE] * 2
+    inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, obs_start, obs_end))
+    for backward in ("qr", "kkt"):
+        assert torch.autograd.gradcheck(
+            lambda a, b, o1, o2: collision.resolve(
+                a, b, faces, mass, (o1, o2, obs_faces), thickness=1e-3, backward=backward)[0],
+            inputs,
+        )
