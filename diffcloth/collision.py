@@ -35,7 +35,6 @@ torch.library.register_fake("diffcloth::project_backward_qr")(_project_backward_
 torch.library.register_fake("diffcloth::project_backward_kkt")(_project_backward_fake)
 
 
-
 def _make_project_setup(kind: str):
     def setup_context(ctx, inputs, output):
         x, mass, G, h = inputs
@@ -159,7 +158,9 @@ def _toi_backward(ctx, grad_t):
     return gs, ge, None
 
 
-torch.library.register_autograd("diffcloth::time_of_impact", _toi_backward, setup_context=_toi_setup)
+torch.library.register_autograd(
+    "diffcloth::time_of_impact", _toi_backward, setup_context=_toi_setup
+)
 
 
 @dataclass
@@ -293,8 +294,12 @@ def _impact_projection_fake(x, mass, verts, normal, weights, h):
 
 @torch.library.register_fake("diffcloth::impact_projection_backward")
 def _impact_projection_backward_fake(grad_z, mass, verts, normal, weights, h, z, lam, use_qr):
-    return (torch.empty_like(z), torch.empty_like(normal), torch.empty_like(weights),
-            torch.empty_like(h))
+    return (
+        torch.empty_like(z),
+        torch.empty_like(normal),
+        torch.empty_like(weights),
+        torch.empty_like(h),
+    )
 
 
 def _ip_setup(ctx, inputs, output):
@@ -393,8 +398,17 @@ def resolve(
         _check_tensor(obs_end, "obs_end")
         obs_edges = mesh_edges(obs_faces) if obs_faces.numel() else _EMPTY_E
     out = _ops.collide(
-        x_start.detach(), x_end.detach(), faces, edges, mass.detach(), obs_start.detach(),
-        obs_end.detach(), obs_faces, obs_edges, bool(self_collision), float(thickness),
+        x_start.detach(),
+        x_end.detach(),
+        faces,
+        edges,
+        mass.detach(),
+        obs_start.detach(),
+        obs_end.detach(),
+        obs_faces,
+        obs_edges,
+        bool(self_collision),
+        float(thickness),
         int(max_iterations),
     )
     z, kind, verts, t, normal, weights, bary, flags, ixe, iteration, lam, in_qp, frozen, st = out

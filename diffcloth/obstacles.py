@@ -35,7 +35,12 @@ def plane(size=2.0, resolution=1, center=(0.0, 0.0, 0.0)):
     faces = []
     for i in range(r):
         for j in range(r):
-            a, b, c, d = i * (r + 1) + j, (i + 1) * (r + 1) + j, (i + 1) * (r + 1) + j + 1, i * (r + 1) + j + 1
+            a, b, c, d = (
+                i * (r + 1) + j,
+                (i + 1) * (r + 1) + j,
+                (i + 1) * (r + 1) + j + 1,
+                i * (r + 1) + j + 1,
+            )
             faces += [[a, b, c], [a, c, d]]
     return _out(v, faces, center)
 
@@ -95,8 +100,13 @@ def uv_sphere(radius=0.5, rings=8, segments=16, center=(0.0, 0.0, 0.0)):
         th = math.pi * i / rings
         for j in range(segments):
             ph = 2 * math.pi * j / segments
-            verts.append([radius * math.sin(th) * math.cos(ph),
-                          radius * math.sin(th) * math.sin(ph), radius * math.cos(th)])
+            verts.append(
+                [
+                    radius * math.sin(th) * math.cos(ph),
+                    radius * math.sin(th) * math.sin(ph),
+                    radius * math.cos(th),
+                ]
+            )
     verts.append([0.0, 0.0, -radius])
     south = len(verts) - 1
     ring = lambda i, j: 1 + (i - 1) * segments + j % segments  # noqa: E731

@@ -19,8 +19,12 @@ def det_at(xs, xe, t):
     """The coplanarity determinant at time(s) t (scalar or (S,))."""
     t = np.asarray(t, float)[..., None, None]
     P = xs + t * (xe - xs)
-    return np.linalg.det(np.stack([P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :],
-                                   P[..., 3, :] - P[..., 0, :]], -2))
+    return np.linalg.det(
+        np.stack(
+            [P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :], P[..., 3, :] - P[..., 0, :]],
+            -2,
+        )
+    )
 
 
 def point_segment(p, a, b):
@@ -65,8 +69,9 @@ def reference_ccd(kind, xs, xe, thickness, samples=20001):
     For a pair that stays coplanar, the earliest sampled time in contact."""
     ts = np.linspace(0.0, 1.0, samples)
     f = det_at(xs, xe, ts)
-    scale = np.prod([np.linalg.norm(xs[i] - xs[0]) + np.linalg.norm(xe[i] - xe[0]) + 1e-300
-                     for i in (1, 2, 3)])
+    scale = np.prod(
+        [np.linalg.norm(xs[i] - xs[0]) + np.linalg.norm(xe[i] - xe[0]) + 1e-300 for i in (1, 2, 3)]
+    )
     tol = 1e-12 * scale
     reach = max(thickness, 1e-9)
     in_contact = lambda t: distance(kind, xs + t * (xe - xs)) <= reach  # noqa: E731
@@ -117,52 +122,93 @@ VF_CASES = {
     "near_zero_area_hit": (*vf([0.5, 0.0, 1.0], [0.5, 0.0, -1.0], SLIVER), 1e-6, True, 0.5),
     "near_zero_area_miss": (*vf([0.5, 0.3, 1.0], [0.5, 0.3, -1.0], SLIVER), 1e-3, False, None),
     "moving_face_meets_vertex": (
-        *vf([0.25, 0.25, 0.0], [0.25, 0.25, 0.0], [[0, 0, 1.0], [1, 0, 1.0], [0, 1, 1.0]],
-            [[0, 0, -1.0], [1, 0, -1.0], [0, 1, -1.0]]),
-        0.0, True, 0.5),
+        *vf(
+            [0.25, 0.25, 0.0],
+            [0.25, 0.25, 0.0],
+            [[0, 0, 1.0], [1, 0, 1.0], [0, 1, 1.0]],
+            [[0, 0, -1.0], [1, 0, -1.0], [0, 1, -1.0]],
+        ),
+        0.0,
+        True,
+        0.5,
+    ),
     "tilting_face_first_root": (
-        *vf([0.2, 0.2, 0.3], [0.2, 0.2, 0.3], [[0, 0, 0.0], [1, 0, 0.0], [0, 1, 0.0]],
-            [[0, 0, 0.0], [1, 0, 1.0], [0, 1, 1.0]]),
-        0.0, True, None),
+        *vf(
+            [0.2, 0.2, 0.3],
+            [0.2, 0.2, 0.3],
+            [[0, 0, 0.0], [1, 0, 0.0], [0, 1, 0.0]],
+            [[0, 0, 0.0], [1, 0, 1.0], [0, 1, 1.0]],
+        ),
+        0.0,
+        True,
+        None,
+    ),
 }
 
 EE_CASES = {
     "perpendicular_crossing": (
         np.array([[-1, 0.2, 1.0], [1, 0.2, 1.0], [0.3, -1, 0.0], [0.3, 1, 0.0]]),
         np.array([[-1, 0.2, -1.0], [1, 0.2, -1.0], [0.3, -1, 0.0], [0.3, 1, 0.0]]),
-        0.0, True, 0.5),
+        0.0,
+        True,
+        0.5,
+    ),
     "lines_cross_outside_segments": (
         np.array([[2, 0.0, 1.0], [3, 0.0, 1.0], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
         np.array([[2, 0.0, -1.0], [3, 0.0, -1.0], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
-        1e-3, False, None),
+        1e-3,
+        False,
+        None,
+    ),
     "parallel_edges_pass_through": (
         np.array([[0, 0.0, 1.0], [1, 0.0, 1.0], [0.2, 0.0, 0.0], [0.8, 0.0, 0.0]]),
         np.array([[0, 0.0, -1.0], [1, 0.0, -1.0], [0.2, 0.0, 0.0], [0.8, 0.0, 0.0]]),
-        1e-3, True, "flat"),
+        1e-3,
+        True,
+        "flat",
+    ),
     "parallel_edges_apart": (
         np.array([[0, 0.5, 1.0], [1, 0.5, 1.0], [0.2, 0.0, 0.0], [0.8, 0.0, 0.0]]),
         np.array([[0, 0.5, -1.0], [1, 0.5, -1.0], [0.2, 0.0, 0.0], [0.8, 0.0, 0.0]]),
-        1e-3, False, None),
+        1e-3,
+        False,
+        None,
+    ),
     "contact_exactly_at_t1": (
         np.array([[-1, 0.1, 1.0], [1, 0.1, 1.0], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
         np.array([[-1, 0.1, 0.0], [1, 0.1, 0.0], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
-        0.0, True, 1.0),
+        0.0,
+        True,
+        1.0,
+    ),
     "touching_at_t0_separating": (
         np.array([[-1, 0.1, 0.0], [1, 0.1, 0.0], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
         np.array([[-1, 0.1, 1.0], [1, 0.1, 1.0], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
-        0.0, True, 0.0),
+        0.0,
+        True,
+        0.0,
+    ),
     "zero_motion_skew": (
         np.array([[-1, 0.1, 0.5], [1, 0.1, 0.5], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
         np.array([[-1, 0.1, 0.5], [1, 0.1, 0.5], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
-        1e-3, False, None),
+        1e-3,
+        False,
+        None,
+    ),
     "zero_length_edge": (
         np.array([[0.0, 0.1, 1.0], [0.0, 0.1, 1.0], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
         np.array([[0.0, 0.1, -1.0], [0.0, 0.1, -1.0], [0.0, -1, 0.0], [0.0, 1, 0.0]]),
-        1e-3, True, "flat"),
+        1e-3,
+        True,
+        "flat",
+    ),
     "skew_near_miss": (
         np.array([[-1, 0.0, 1.0], [1, 0.0, 1.0], [1.002, -1, 0.0], [1.002, 1, 0.0]]),
         np.array([[-1, 0.0, -1.0], [1, 0.0, -1.0], [1.002, -1, 0.0], [1.002, 1, 0.0]]),
-        1e-3, False, None),
+        1e-3,
+        False,
+        None,
+    ),
 }
 
 
@@ -242,8 +288,10 @@ def random_hits(kind, count, seed):
         if bool(res.hit[0]) and 0.05 < float(res.t[0]) < 0.95:
             out_s.append(xs)
             out_e.append(xe)
-    return (torch.tensor(np.array(out_s)).requires_grad_(),
-            torch.tensor(np.array(out_e)).requires_grad_())
+    return (
+        torch.tensor(np.array(out_s)).requires_grad_(),
+        torch.tensor(np.array(out_e)).requires_grad_(),
+    )
 
 
 @pytest.mark.parametrize("kind", [collision.VERTEX_FACE, collision.EDGE_EDGE])

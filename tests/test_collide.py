@@ -120,7 +120,7 @@ def test_sheet_falling_through_sheet_does_not_penetrate(seed):
     faces = torch.cat([f, f + v.shape[0]])
     xe = xs.copy()
     xe[: len(top)] += np.array([0.0, 0.0, -0.25]) + rng.normal(0, 0.01, top.shape)
-    xe[len(top):] += np.array([0.0, 0.0, -0.05]) + rng.normal(0, 0.01, bottom.shape)
+    xe[len(top) :] += np.array([0.0, 0.0, -0.05]) + rng.normal(0, 0.01, bottom.shape)
     xs, xe = torch.tensor(xs), torch.tensor(xe)
     assert penetrations(xs, faces) == 0
     n_top = len(top)
@@ -149,8 +149,9 @@ def tiny_scene():
     obs_start = torch.tensor([[-2, -2, 0.0], [2, -2, 0.05], [0, 2, -0.05]], dtype=f64)
     obs_end = obs_start + torch.tensor([0, 0, 0.02], dtype=f64)
     obs_faces = torch.tensor([[0, 1, 2]])
-    xs = torch.tensor([[-0.3, -0.3, 0.1], [0.3, -0.3, 0.11], [0.3, 0.3, 0.12], [-0.3, 0.3, 0.1]],
-                      dtype=f64)
+    xs = torch.tensor(
+        [[-0.3, -0.3, 0.1], [0.3, -0.3, 0.11], [0.3, 0.3, 0.12], [-0.3, 0.3, 0.1]], dtype=f64
+    )
     xe = xs.clone()
     xe[:, 2] -= torch.tensor([0.2, 0.15, 0.3, 0.25], dtype=f64)
     xe[:, 0] += 0.05
@@ -167,16 +168,26 @@ def test_gradcheck_tiny_scene(backward):
     inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, os_, oe))
 
     def fn(a, b, o1, o2):
-        return collision.resolve(a, b, faces, mass, (o1, o2, of), thickness=1e-3,
-                                 backward=backward)[0]
+        return collision.resolve(
+            a, b, faces, mass, (o1, o2, of), thickness=1e-3, backward=backward
+        )[0]
 
     assert torch.autograd.gradcheck(fn, inputs)
 
 
 def test_gradcheck_self_collision_scene():
     # A single vertex (with its triangle) falling through a larger cloth triangle.
-    xs = torch.tensor([[0, 0, 0.0], [1, 0, 0.0], [0, 1, 0.0],
-                       [0.25, 0.25, 0.1], [1.6, 0.3, 0.5], [0.3, 1.6, 0.5]], dtype=f64)
+    xs = torch.tensor(
+        [
+            [0, 0, 0.0],
+            [1, 0, 0.0],
+            [0, 1, 0.0],
+            [0.25, 0.25, 0.1],
+            [1.6, 0.3, 0.5],
+            [0.3, 1.6, 0.5],
+        ],
+        dtype=f64,
+    )
     xe = xs.clone()
     xe[3] += torch.tensor([0.02, 0.01, -0.2], dtype=f64)
     xe[:3, 2] += torch.tensor([0.01, -0.02, 0.03], dtype=f64)
@@ -195,13 +206,16 @@ def test_qr_and_kkt_gradients_agree_on_a_drop():
     ov, of = obstacles.plane(2.0, resolution=3)
     v, faces = grid(5, 0.5)
     xs = torch.tensor(v.numpy() + np.array([0.03, 0.02, 0.05]))
-    xe = (xs + torch.tensor(rng.normal(0, 0.01, xs.shape)) - torch.tensor([0, 0, 0.1])).requires_grad_()
+    xe = (
+        xs + torch.tensor(rng.normal(0, 0.01, xs.shape)) - torch.tensor([0, 0, 0.1])
+    ).requires_grad_()
     mass = torch.full((xs.shape[0],), 0.01, dtype=f64)
     w = torch.randn(xs.shape, dtype=f64)
     grads = []
     for backward in ("qr", "kkt"):
-        z, status = collision.resolve(xs, xe, faces, mass, (ov, ov, of), thickness=1e-3,
-                                      backward=backward)
+        z, status = collision.resolve(
+            xs, xe, faces, mass, (ov, ov, of), thickness=1e-3, backward=backward
+        )
         (g,) = torch.autograd.grad((z * w).sum(), xe)
         grads.append(g)
     assert status.impacts > 0
@@ -211,8 +225,9 @@ def test_qr_and_kkt_gradients_agree_on_a_drop():
 def test_matches_the_forward_solution():
     xs, xe, faces, mass, os_, oe, of = tiny_scene()
     z0, _ = collision.resolve(xs, xe, faces, mass, (os_, oe, of), thickness=1e-3)
-    z1, _ = collision.resolve(xs, xe.clone().requires_grad_(), faces, mass, (os_, oe, of),
-                              thickness=1e-3)
+    z1, _ = collision.resolve(
+        xs, xe.clone().requires_grad_(), faces, mass, (os_, oe, of), thickness=1e-3
+    )
     torch.testing.assert_close(z0, z1.detach(), atol=1e-12, rtol=0)
     # every vertex ends at least the thickness above the (moved) obstacle plane
     n = torch.linalg.cross(oe[1] - oe[0], oe[2] - oe[0])
@@ -240,8 +255,9 @@ def test_infeasible_pinch_falls_back_with_a_warning():
     xe = xs - torch.tensor([0, 0, 0.1], dtype=f64)
     faces = torch.tensor([[0, 1, 2]])
     with pytest.warns(RuntimeWarning, match="fell back"):
-        z, status = collision.resolve(xs, xe, faces, torch.ones(3, dtype=f64), (ov, ov, of),
-                                      thickness=1e-3)
+        z, status = collision.resolve(
+            xs, xe, faces, torch.ones(3, dtype=f64), (ov, ov, of), thickness=1e-3
+        )
     assert status.fallback and not status.converged and status.fallback_zones >= 1
     torch.testing.assert_close(z, xs)  # the rigid zone keeps its start positions
 
@@ -267,8 +283,14 @@ def test_opcheck_impact_projection():
     normal = torch.tensor([[0, 0, 1.0], [0, 0.6, 0.8]], dtype=f64)
     weights = torch.tensor([[1.0, -0.2, -0.3, -0.5], [0.5, 0.5, -0.5, -0.5]], dtype=f64)
     h = torch.tensor([-0.01, -0.5], dtype=f64)
-    args = (x.requires_grad_(), mass, verts, normal.requires_grad_(), weights.requires_grad_(),
-            h.requires_grad_())
+    args = (
+        x.requires_grad_(),
+        mass,
+        verts,
+        normal.requires_grad_(),
+        weights.requires_grad_(),
+        h.requires_grad_(),
+    )
     torch.library.opcheck(torch.ops.diffcloth.impact_projection.default, args)
     z, lam = torch.ops.diffcloth.impact_projection(*(a.detach() for a in args))
     assert float(z[0, 2]) == pytest.approx(0.01, abs=1e-12) and lam[0] > 0
@@ -304,8 +326,9 @@ def test_iteration_limit_falls_back_without_penetration(max_iterations, fallback
     mass = torch.full((len(v),), 1e-3, dtype=f64)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        z, status = collision.resolve(xs, xe, faces, mass, thickness=1e-3,
-                                      max_iterations=max_iterations)
+        z, status = collision.resolve(
+            xs, xe, faces, mass, thickness=1e-3, max_iterations=max_iterations
+        )
     assert penetrations(z, faces) == 0
     assert status.iterations <= max_iterations
     assert status.fallback == any(issubclass(w.category, RuntimeWarning) for w in caught)
@@ -324,13 +347,25 @@ def test_gradcheck_edge_edge_scene():
     faces = torch.tensor([[0, 1, 2]])
     mass = torch.tensor([1.0, 2.0, 1.5], dtype=f64)
     out = torch.ops.diffcloth.collide(
-        xs, xe, faces, collision.mesh_edges(faces), mass, obs_start, obs_end, obs_faces,
-        collision.mesh_edges(obs_faces), True, 1e-3, 30)
+        xs,
+        xe,
+        faces,
+        collision.mesh_edges(faces),
+        mass,
+        obs_start,
+        obs_end,
+        obs_faces,
+        collision.mesh_edges(obs_faces),
+        True,
+        1e-3,
+        30,
+    )
     assert out[1].tolist() == [collision.EDGE_EDGE] * 2
     inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, obs_start, obs_end))
     for backward in ("qr", "kkt"):
         assert torch.autograd.gradcheck(
-            lambda a, b, o1, o2: collision.resolve(
-                a, b, faces, mass, (o1, o2, obs_faces), thickness=1e-3, backward=backward)[0],
+            lambda a, b, o1, o2, backward=backward: collision.resolve(
+                a, b, faces, mass, (o1, o2, obs_faces), thickness=1e-3, backward=backward
+            )[0],
             inputs,
         )

@@ -117,7 +117,8 @@ def grads(backward, x, mass, G, h, weights):
 def test_qr_and_kkt_backward_agree(seed):
     x, mass, G, h = inputs_with_grad(seed)
     weights = torch.randn(x.shape, dtype=f64)
-    for a, b in zip(grads("qr", x, mass, G, h, weights), grads("kkt", x, mass, G, h, weights)):
+    qr, kkt = grads("qr", x, mass, G, h, weights), grads("kkt", x, mass, G, h, weights)
+    for a, b in zip(qr, kkt, strict=True):
         torch.testing.assert_close(a, b, atol=1e-9, rtol=1e-9)
 
 

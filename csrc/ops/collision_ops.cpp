@@ -301,7 +301,9 @@ std::vector<ZoneConstraint> zone_constraints(const Tensor& verts, const Tensor& 
   check_finite(weights, "weights");
   check_finite(h, "h");
   Tensor nc = normal.contiguous(), wc = weights.contiguous(), hc = h.contiguous();
-  const double *pn = nc.data_ptr<double>(), *pw = wc.data_ptr<double>(), *ph = hc.data_ptr<double>();
+  const double* pn = nc.data_ptr<double>();
+  const double* pw = wc.data_ptr<double>();
+  const double* ph = hc.data_ptr<double>();
   std::vector<ZoneConstraint> cons(I);
   for (long i = 0; i < I; ++i) {
     bool any = false;
@@ -356,7 +358,8 @@ std::tuple<Tensor, Tensor, Tensor, Tensor> impact_projection_backward(
                     cons.size(), ",), got ", lam.sizes());
   const ZoneGradients g = impact_zones_backward(M, cons, Z, to_vector(lam), GZ, use_qr);
   const long I = long(cons.size());
-  Tensor gn = at::empty({I, 3}, at::dtype(at::kDouble)), gw = at::empty({I, 4}, at::dtype(at::kDouble));
+  Tensor gn = at::empty({I, 3}, at::dtype(at::kDouble));
+  Tensor gw = at::empty({I, 4}, at::dtype(at::kDouble));
   std::copy(g.grad_normal.data(), g.grad_normal.data() + 3 * I, gn.data_ptr<double>());
   std::copy(g.grad_weights.data(), g.grad_weights.data() + 4 * I, gw.data_ptr<double>());
   return {positions_tensor(g.grad_x), gn, gw, to_tensor(g.grad_h)};
@@ -373,7 +376,8 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   TORCH_CHECK_VALUE(cloth.end.rows() == n, "x_end: expected shape (", n, ", 3), got ",
                     x_end.sizes());
   SurfaceMesh obstacle{to_positions(obs_start, "obs_start"), to_positions(obs_end, "obs_end"),
-                       to_indices<3>(obs_faces, "obs_faces"), to_indices<2>(obs_edges, "obs_edges")};
+                       to_indices<3>(obs_faces, "obs_faces"),
+                       to_indices<2>(obs_edges, "obs_edges")};
   TORCH_CHECK_VALUE(obstacle.end.rows() == obstacle.start.rows(), "obs_end: expected shape (",
                     obstacle.start.rows(), ", 3), got ", obs_end.sizes());
   const Eigen::VectorXd M = vertex_masses(mass, n);
@@ -393,7 +397,8 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   Tensor kind = at::empty({I}, L), verts = at::empty({I, 4}, L), t = at::empty({I}, D);
   Tensor nrm = at::empty({I, 3}, D), w = at::empty({I, 4}, D), bary = at::empty({I, 2}, D);
   Tensor flags = at::empty({I}, L), xe = at::empty({I, 4, 3}, D), iter = at::empty({I}, L);
-  Tensor in_qp = at::empty({I}, at::dtype(at::kBool)), frozen = at::empty({n}, at::dtype(at::kBool));
+  Tensor in_qp = at::empty({I}, at::dtype(at::kBool));
+  Tensor frozen = at::empty({n}, at::dtype(at::kBool));
   for (long i = 0; i < I; ++i) {
     const Impact& imp = res.impacts[i];
     kind[i] = int64_t(imp.kind);

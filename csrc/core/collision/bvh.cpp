@@ -24,7 +24,8 @@ int BVH::build_range(std::vector<int>& items, int begin, int end,
     return id;
   }
   AABB centers;
-  for (int i = begin; i < end; ++i) centers.expand(0.5 * (leaves[items[i]].lo + leaves[items[i]].hi));
+  for (int i = begin; i < end; ++i)
+    centers.expand(0.5 * (leaves[items[i]].lo + leaves[items[i]].hi));
   int axis;
   (centers.hi - centers.lo).maxCoeff(&axis);
   const int mid = (begin + end) / 2;

@@ -159,7 +159,8 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
       for (int k = 0; k < 4; ++k) {
         if (c.verts[k] < 0) continue;
         const long a = local[c.verts[k]];
-        const Vec3 dG = -adj.mu[r] * zz.segment<3>(3 * a) + adj.lambda_eff[r] * adj.d_z.segment<3>(3 * a);
+        const Vec3 dG =
+            -adj.mu[r] * zz.segment<3>(3 * a) + adj.lambda_eff[r] * adj.d_z.segment<3>(3 * a);
         out.grad_weights(i, k) = c.normal.dot(dG);
         out.grad_normal.row(i) += c.weights[k] * dG.transpose();
       }

@@ -1,7 +1,7 @@
 """Per-QP backward cost of the collision response, QR (SPQR) vs dense KKT, on a cloth dropped
 into an upside-down square pyramid with self-collision (REFERENCE Table 1 set-up, one step).
 
-Usage: python benchmarks/bm_collision.py [--grid 16] [--drop 0.15] [--seed 0]
+Usage: python benchmarks/bench_collision.py [--grid 16] [--drop 0.15] [--seed 0]
 Prints mean (std) of the per-QP system size and wall time for both backward routes.
 """
 
@@ -45,8 +45,9 @@ def main():
     for backward in ("qr", "kkt"):
         xe_g = xe.clone().requires_grad_()
         t0 = time.perf_counter()
-        z, status = collision.resolve(xs, xe_g, faces, mass, (ov, ov, of), thickness=1e-3,
-                                      backward=backward)
+        z, status = collision.resolve(
+            xs, xe_g, faces, mass, (ov, ov, of), thickness=1e-3, backward=backward
+        )
         t1 = time.perf_counter()
         collision.reset_collision_stats()
         z.sum().backward()
@@ -54,12 +55,16 @@ def main():
         st = collision.collision_stats()
         st = st[st[:, 1] > 0]
         print(f"{backward}: {status}")
-        print(f"  forward (detect + QPs + differentiable rebuild) {t1 - t0:.4f} s, "
-              f"backward {t2 - t1:.4f} s, {len(st)} zones")
+        print(
+            f"  forward (detect + QPs + differentiable rebuild) {t1 - t0:.4f} s, "
+            f"backward {t2 - t1:.4f} s, {len(st)} zones"
+        )
         if len(st):
-            print(f"  per-QP size {st[:, 1].mean():.1f} ({st[:, 1].std():.1f}), "
-                  f"max {st[:, 1].max():.0f}; time {1e3 * st[:, 3].mean():.4f} ms "
-                  f"({1e3 * st[:, 3].std():.4f}), max {1e3 * st[:, 3].max():.3f} ms")
+            print(
+                f"  per-QP size {st[:, 1].mean():.1f} ({st[:, 1].std():.1f}), "
+                f"max {st[:, 1].max():.0f}; time {1e3 * st[:, 3].mean():.4f} ms "
+                f"({1e3 * st[:, 3].std():.4f}), max {1e3 * st[:, 3].max():.3f} ms"
+            )
 
 
 if __name__ == "__main__":
