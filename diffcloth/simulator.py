@@ -34,23 +34,35 @@ class StepStatus:
 
 @dataclass
 class State:
-    """Positions ``x`` and velocities ``v``, both ``(n, 3)`` float64 (m, m/s), at ``time`` (s)."""
+    """Positions ``x`` and velocities ``v``, both ``(n, 3)`` float64 (m, m/s), at ``time`` (s).
+
+    ``obstacle_x`` holds the obstacles' vertex positions ``(m, 3)`` (all obstacles
+    concatenated), or ``None`` when the scene has none. ``status`` reports what the step that
+    produced this state did (collision handling).
+    """
 
     x: torch.Tensor
     v: torch.Tensor
     time: float = 0.0
     step: int = 0
+    obstacle_x: torch.Tensor | None = None
     status: StepStatus = field(default_factory=StepStatus)
 
 
 @dataclass
 class Control:
-    """Per-step inputs: ``external_force`` ``(n, 3)`` N per vertex, and ``handle_targets``
-    ``(K, 3)`` m for the scene's K handle nodes (all handles concatenated in scene order),
-    overriding the targets from the scene's handles and motions."""
+    """Per-step inputs, each optional.
+
+    * ``external_force`` ``(n, 3)`` N per vertex;
+    * ``handle_targets`` ``(K, 3)`` m for the scene's K handle nodes (all handles concatenated
+      in scene order), overriding the targets from the scene's handles and motions;
+    * ``obstacle_positions`` ``(m, 3)`` m, where the obstacles' vertices are at the end of the
+      step, overriding their motions (may require grad).
+    """
 
     external_force: torch.Tensor | None = None
     handle_targets: torch.Tensor | None = None
+    obstacle_positions: torch.Tensor | None = None
 
 
 def _rest_data(face_uv: torch.Tensor):
@@ -149,16 +161,29 @@ class Simulator:
     step (material tensors, ``scene.gravity``, ``scene.wind``), so gradients reach any of them
     that requires grad.
 
+    Collision handling (continuous detection, impact zones, exact QP per zone) follows the
+    implicit solve when the scene has obstacles or self-collision on, unless
+    ``scene.disable`` names ``"collisions"``; with neither, none of it runs.
+
     Args:
         scene: the scene.
         keep_factors: keep each step's Cholesky factor for the backward (fast backward, memory
             per step, see :func:`diffcloth.ops.factor_memory`); ``False`` refactors instead.
+        collision_backward: ``"qr"`` (the QR method, default) or ``"kkt"`` (dense KKT, slow,
+            for comparison).
+        max_collision_iterations: detection-and-response rounds before the rigid fallback.
     """
 
-    def __init__(self, scene: Scene, keep_factors: bool = True):
+    def __init__(self, scene: Scene, keep_factors: bool = True, collision_backward: str = "qr",
+                 max_collision_iterations: int = 30):
         self.scene = scene
         self.model = ClothModel(scene)
         self.keep_factors = keep_factors
+        if collision_backward not in ("qr", "kkt"):
+            raise ValueError(f"collision_backward must be 'qr' or 'kkt', got {collision_backward!r}")
+        self.collision_backward = collision_backward
+        self.max_collision_iterations = int(max_collision_iterations)
+        self._setup_obstacles()
         self._handle_nodes, self._handle_slices = self._collect_handles()
         self._zero_force = torch.zeros((self.model.num_vertices, 3), dtype=DTYPE)
 
@@ -192,10 +217,45 @@ class Simulator:
         all_nodes = torch.cat(nodes) if nodes else torch.zeros(0, dtype=torch.long)
         return all_nodes, slices
 
+    def _setup_obstacles(self):
+        verts, faces, offset = [], [], 0
+        self._obstacle_base = []
+        for i, ob in enumerate(self.scene.obstacles):
+            ob.mesh.validate()
+            base = ob.transform.apply(ob.mesh.vertices.detach())
+            self._obstacle_base.append(base)
+            faces.append(ob.mesh.faces + offset)
+            offset += base.shape[0]
+        self.obstacle_faces = torch.cat(faces) if faces else torch.zeros((0, 3), dtype=torch.long)
+        self.num_obstacle_vertices = offset
+        disabled = {d.lower() for d in self.scene.disable}
+        on = "collisions" not in disabled
+        self.handles_obstacles = on and offset > 0
+        self.handles_self_collision = on and self.scene.self_collision
+        self.collisions_enabled = self.handles_obstacles or self.handles_self_collision
+
+    def obstacle_positions(self, time: float) -> torch.Tensor | None:
+        """``(m, 3)`` obstacle vertex positions at ``time`` from the scene's motions."""
+        if not self._obstacle_base:
+            return None
+        parts = []
+        for ob, base in zip(self.scene.obstacles, self._obstacle_base, strict=True):
+            parts.append(base if ob.motion is None else ob.motion.displace(base, time))
+        return torch.cat(parts)
+
+    def vertex_masses(self) -> torch.Tensor:
+        """``(n,)`` lumped vertex masses (kg) of the current materials."""
+        density = self.material_tensors()[0].detach()
+        m = self.model
+        face_mass = density[m.face_material] * m.face_area / 3
+        return torch.zeros(m.num_vertices, dtype=DTYPE).index_add_(
+            0, m.faces.reshape(-1), face_mass.repeat_interleave(3))
+
     # --- state ---------------------------------------------------------------------------------
     def reset(self) -> State:
         """The initial state: transformed cloth positions, initial velocities, time 0."""
-        return State(x=self.model.x0.clone(), v=self.model.v0.clone(), time=0.0, step=0)
+        return State(x=self.model.x0.clone(), v=self.model.v0.clone(), time=0.0, step=0,
+                     obstacle_x=self.obstacle_positions(0.0))
 
     def material_tensors(self):
         """``(density (M,), stretching (M,6,4), bending (M,3,5), damping (M,))`` in effect."""
@@ -253,9 +313,52 @@ class Simulator:
         ``control``: ``None``, an ``(n, 3)`` external force tensor (N per vertex), or a
         :class:`Control`.
         """
+        control = self._control(control)
         args = self._step_arguments(state, control)
         x_new, v_new = ops.implicit_step(**args, keep_factor=self.keep_factors)
-        return State(x=x_new, v=v_new, time=state.time + self.dt, step=state.step + 1)
+        t_next = state.time + self.dt
+        obs_end = self._obstacle_end(state, control, t_next)
+        status = StepStatus()
+        if self.collisions_enabled:
+            z, status = self._collide(state, x_new, obs_end)
+            if status.impacts:  # otherwise z is x_new and the solver's v_new is exact
+                x_new, v_new = z, (z - state.x) / self.dt
+        return State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
+                     status=status)
+
+    def _obstacle_end(self, state: State, control: Control, t_next: float):
+        if self.num_obstacle_vertices == 0:
+            return None
+        pos = control.obstacle_positions
+        if pos is None:
+            return self.obstacle_positions(t_next)
+        m = self.num_obstacle_vertices
+        if not isinstance(pos, torch.Tensor) or pos.dtype != DTYPE or pos.shape != (m, 3):
+            raise ValueError(
+                f"obstacle_positions must be a float64 tensor of shape ({m}, 3), got "
+                f"{getattr(pos, 'dtype', type(pos).__name__)} {tuple(getattr(pos, 'shape', ()))}")
+        if not torch.isfinite(pos.detach()).all():
+            raise ValueError("obstacle_positions contains NaN or Inf")
+        return pos
+
+    def _collide(self, state: State, x_new: torch.Tensor, obs_end):
+        from . import collision
+
+        obstacle = None
+        if self.handles_obstacles:
+            obs_start = state.obstacle_x if state.obstacle_x is not None else obs_end
+            obstacle = (obs_start, obs_end, self.obstacle_faces)
+        z, cs = collision.resolve(
+            state.x, x_new, self.model.faces, self.vertex_masses(), obstacle,
+            edges=self.model.edges, self_collision=self.handles_self_collision,
+            thickness=self.scene.magic.projection_thickness,
+            max_iterations=self.max_collision_iterations, backward=self.collision_backward,
+        )
+        status = StepStatus(collisions=True, impacts=cs.impacts, iterations=cs.iterations,
+                            fallback=cs.fallback, converged=cs.converged,
+                            message=(f"{cs.fallback_zones} zone(s) fell back to rigid motion"
+                                     if cs.fallback else ""))
+        return z, status
 
     def profile_step(self, state: State | None = None, repeats: int = 10) -> dict:
         """Seconds spent in the parts of one forward step (assembly, factorization, solve)."""
