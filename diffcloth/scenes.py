@@ -1,0 +1,67 @@
+"""Built-in scenes of the paper's experiments, constructed in Python.
+
+:func:`wind_scene` is the material-estimation scene of the paper's Table 2 (the same scene as
+the embedded config ``diffcloth/configs/wind.json``, see :func:`wind_config_path`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from .material import Material
+from .mesh import grid, grid_corners
+from .scene import DTYPE, Cloth, Handle, Scene, Wind
+
+__all__ = ["CONFIG_DIR", "wind_config_path", "wind_scene"]
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+def wind_config_path() -> Path:
+    """Path of the embedded default wind scene (ArcSim JSON), readable by ``load_scene``."""
+    return CONFIG_DIR / "wind.json"
+
+
+def wind_scene(material: str | Material = "gray-interlock", resolution: int = 16,
+               size: float = 1.0, wind_speed: float = 5.0, frames: int = 50,
+               frame_time: float = 0.04, frame_steps: int = 2) -> Scene:
+    """A square cloth hanging from its two top corners in a horizontal wind (paper, Table 2).
+
+    The cloth is a ``resolution`` x ``resolution`` grid of side ``size`` m in the xz plane
+    (y = 0, top edge at z = ``size``, vertex ``(i, j)`` has index ``j*(resolution+1)+i``), at
+    rest and flat at t = 0; the two top corners are held; the wind blows at ``wind_speed`` m/s
+    along +y (perpendicular to the cloth); gravity is 9.8 m/s^2 along -z; no collisions.
+
+    Args:
+        material: a preset name (see :func:`diffcloth.list_presets`) or a :class:`Material`
+            (used as is, not copied).
+        resolution: cells per side (16 gives 289 vertices as in the paper).
+        size: side length in m.
+        wind_speed: m/s.
+        frames: number of frames; ``end_time = frames * frame_time``.
+        frame_time: s per frame; ``dt = frame_time / frame_steps``.
+        frame_steps: steps per frame.
+
+    Returns:
+        A :class:`Scene`.
+    """
+    if isinstance(material, str):
+        material = Material.preset(material)
+    elif not isinstance(material, Material):
+        raise TypeError(f"material must be a preset name or a Material, got "
+                        f"{type(material).__name__}")
+    mesh = grid(resolution, resolution, size=size, plane="xz")
+    corners = grid_corners(resolution, resolution)
+    return Scene(
+        cloths=[Cloth(mesh=mesh, material=material)],
+        handles=[Handle(nodes=[corners["top_left"], corners["top_right"]])],
+        gravity=torch.tensor([0.0, 0.0, -9.8], dtype=DTYPE),
+        wind=Wind(velocity=torch.tensor([0.0, float(wind_speed), 0.0], dtype=DTYPE)),
+        frame_time=frame_time,
+        frame_steps=frame_steps,
+        end_time=frames * frame_time,
+        disable=["collisions"],
+        self_collision=False,
+    )
