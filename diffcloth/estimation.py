@@ -1,0 +1,484 @@
+"""Material estimation from an observed cloth trajectory (the paper's Table 2).
+
+Given a scene (mesh, handles, wind, gravity, time step) and an observed trajectory of the cloth,
+estimate the material: the areal density, the 6x4 stretching table and the 3x5 bending table
+of the Wang 2011 model (40 numbers).
+
+Methods:
+
+- :func:`fit_material`: the paper's method. Gradient descent (SGD with momentum) through the
+  differentiable simulator on the squared position error of the first ``frames`` frames, with
+  a curriculum: the fit starts on a few frames and adds one frame each time the loss falls
+  below a threshold. Starts from the mean of the ten Wang 2011 fabrics.
+- :func:`physical_estimate`: the simple physical baseline. Density from the total external
+  force over the observed acceleration at the start, an isotropic stretching stiffness from the
+  largest vertical deformation at the end, the mean bending table.
+- :func:`fit_material_lbfgs_fd`: L-BFGS (``torch.optim.LBFGS``) on central finite-difference
+  gradients of the same loss, with the same parameterization.
+
+Parameterization (:class:`LogMaterial`): every estimated quantity is a reference value times
+the exponential of a free parameter, element-wise::
+
+    density    = d0 * exp(a)          a ()
+    stretching = S0 * exp(s)          s (6, 4)
+    bending    = B0 * exp(b)          b (3, 5)
+
+so density stays positive and no table entry changes sign, whatever the optimizer does (the
+Wang tables hold negative entries, e.g. some c12 and c33 values, and a sign flip would make the
+material non-physical); a unit step in a parameter is the same relative change for every entry,
+which puts quantities of very different scales (N/m versus 1e-5 N m) on one footing.
+
+Errors (:func:`trajectory_error`, :func:`parameter_errors`): trajectory
+``E(X) = 1/(T n L) sum_t sum_i |X_ti - Y_ti|`` (L the cloth size, |.| Euclidean, frames 1..T);
+parameters ``|P - P0|_F / |P0|_F`` for the density, the linear stretching part (row 0 of the
+table), the non-linear part (rows 1-5) and the bending table.
+
+Runtime: ``runtime_per_step_iter`` is the method's wall time divided by the number of time
+steps it simulated over all its iterations (steps per iteration times iterations); a step of
+a gradient method includes its share of the backward pass.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import torch
+
+from .material import Material, list_presets
+from .scene import DTYPE, Cloth, Scene
+from .simulator import Simulator
+
+__all__ = [
+    "FitResult", "LogMaterial", "fit_material", "fit_material_lbfgs_fd", "mean_material",
+    "parameter_errors", "physical_estimate", "scene_size", "simulate_frames", "trajectory_error",
+    "trajectory_loss",
+]  # fmt: skip
+
+ERROR_KEYS = ("density_err", "nonlinear_stretch_err", "linear_stretch_err", "bending_err")
+
+
+# --- errors -------------------------------------------------------------------------------------
+
+
+def scene_size(scene: Scene) -> float:
+    """Cloth size L in m: the largest side of the bounding box of the first cloth's rest shape
+    (material coordinates)."""
+    uv = scene.cloths[0].mesh.require_material_coords().detach().reshape(-1, 2)
+    return float((uv.max(0).values - uv.min(0).values).max())
+
+
+def trajectory_error(X: torch.Tensor, Y: torch.Tensor, size: float) -> float:
+    """``E(X) = 1/(T n L) sum_{t=1..T} sum_i |X_ti - Y_ti|`` as a fraction (not percent).
+
+    Args:
+        X, Y: ``(T+1, n, 3)`` positions in m (frame 0 the initial state, not counted).
+        size: the cloth size L in m.
+    """
+    if X.shape != Y.shape or X.dim() != 3 or X.shape[-1] != 3:
+        raise ValueError(f"X and Y must both have shape (T+1, n, 3), got {tuple(X.shape)} and "
+                         f"{tuple(Y.shape)}")
+    if X.shape[0] < 2:
+        raise ValueError(f"need at least 2 frames, got {X.shape[0]}")
+    d = (X[1:].detach() - Y[1:].detach()).norm(dim=-1)
+    return float(d.sum() / (d.shape[0] * d.shape[1] * size))
+
+
+def _rel(p: torch.Tensor, p0: torch.Tensor) -> float:
+    return float((p.detach() - p0.detach()).norm() / p0.detach().norm())
+
+
+def parameter_errors(material: Material, truth: Material) -> dict[str, float]:
+    """Relative errors ``|P - P0|_F / |P0|_F`` (fractions) of ``material`` against ``truth``.
+
+    Keys: ``density_err``, ``linear_stretch_err`` (stretching row 0), ``nonlinear_stretch_err``
+    (rows 1-5), ``bending_err``. Effective values (multipliers and ``thicken`` folded in) are
+    compared.
+    """
+    s, s0 = material.effective_stretching(), truth.effective_stretching()
+    return {
+        "density_err": _rel(material.effective_density(), truth.effective_density()),
+        "linear_stretch_err": _rel(s[0], s0[0]),
+        "nonlinear_stretch_err": _rel(s[1:], s0[1:]),
+        "bending_err": _rel(material.effective_bending(), truth.effective_bending()),
+    }
+
+
+# --- parameterization ---------------------------------------------------------------------------
+
+
+def mean_material(names: Sequence[str] | None = None) -> Material:
+    """The element-wise mean of the presets ``names`` (default: all ten Wang 2011 fabrics)."""
+    return Material.mean([Material.preset(n) for n in (names or list_presets())])
+
+
+class LogMaterial:
+    """Element-wise log-multipliers of a reference material (see the module docstring).
+
+    ``params`` is ``[a (), s (6, 4), b (3, 5)]``, float64, zero at the reference, leaves that
+    require grad. :meth:`material` builds the :class:`Material` (differentiable in ``params``);
+    :meth:`vector` / :meth:`set_vector` flatten them to 40 numbers.
+    """
+
+    def __init__(self, reference: Material):
+        self.reference = reference
+        d0 = reference.effective_density().detach()
+        s0 = reference.effective_stretching().detach()
+        b0 = reference.effective_bending().detach()
+        self._ref = (d0, s0, b0)
+        self.params = [torch.zeros_like(t).requires_grad_(True) for t in self._ref]
+
+    @property
+    def num_params(self) -> int:
+        return sum(p.numel() for p in self.params)
+
+    def material(self, params: Sequence[torch.Tensor] | None = None) -> Material:
+        a, s, b = self.params if params is None else params
+        d0, s0, b0 = self._ref
+        return Material(density=d0 * torch.exp(a), stretching=s0 * torch.exp(s),
+                        bending=b0 * torch.exp(b), name="estimate")
+
+    def vector(self) -> torch.Tensor:
+        return torch.cat([p.detach().reshape(-1) for p in self.params])
+
+    def unflatten(self, vec: torch.Tensor) -> list[torch.Tensor]:
+        out, k = [], 0
+        for p in self.params:
+            out.append(vec[k:k + p.numel()].reshape(p.shape))
+            k += p.numel()
+        return out
+
+    def set_vector(self, vec: torch.Tensor) -> None:
+        with torch.no_grad():
+            for p, v in zip(self.params, self.unflatten(vec), strict=True):
+                p.copy_(v)
+
+
+# --- simulation ---------------------------------------------------------------------------------
+
+
+def _with_material(scene: Scene, material: Material) -> Scene:
+    """A shallow copy of ``scene`` whose first cloth has ``material`` (the scene is untouched)."""
+    c = scene.cloths[0]
+    cloth = Cloth(mesh=c.mesh, material=material, transform=c.transform, velocity=c.velocity)
+    return scene.replace(cloths=[cloth, *scene.cloths[1:]])
+
+
+def simulate_frames(scene: Scene, num_frames: int, material: Material | None = None,
+                    simulator: Simulator | None = None) -> torch.Tensor:
+    """Positions ``(num_frames + 1, n, 3)`` at frames 0..num_frames (every ``frame_steps``-th
+    step), differentiable in the material's tensors. ``material`` replaces the first cloth's
+    material (``scene`` itself is not modified)."""
+    if material is not None:
+        scene = _with_material(scene, material)
+    sim = Simulator(scene) if simulator is None else simulator
+    if simulator is not None and material is not None:
+        sim.scene = scene
+    X = sim.rollout(num_frames * scene.frame_steps)
+    return X[:: scene.frame_steps]
+
+
+def trajectory_loss(X: torch.Tensor, Y: torch.Tensor, size: float) -> torch.Tensor:
+    """The fitting loss: mean over frames 1..T and vertices of ``|X - Y|^2 / L^2``, scaled by
+    1e4 (so a loss of 1 is an RMS error of 1% of the cloth size)."""
+    return ((X[1:] - Y[1:]) ** 2).sum(-1).mean() / size**2 * 1e4
+
+
+@dataclass
+class FitResult:
+    """What an estimation method returns.
+
+    Attributes:
+        method: its name.
+        material: the estimated :class:`Material` (detached tensors).
+        wall_time: seconds the method took.
+        steps_simulated: time steps simulated over all iterations.
+        iterations: optimizer iterations (0 for the physical estimate).
+        history: one dict per iteration: ``iteration``, ``loss``, ``frames`` (frames in the
+            loss), ``wall`` (s since the start), and the ``params`` vector (40 log-multipliers).
+    """
+
+    method: str
+    material: Material
+    wall_time: float
+    steps_simulated: int
+    iterations: int
+    history: list[dict] = field(default_factory=list)
+
+    @property
+    def runtime_per_step_iter(self) -> float | None:
+        """Wall time / (steps simulated per iteration * iterations); None without steps."""
+        return self.wall_time / self.steps_simulated if self.steps_simulated else None
+
+
+def _check_observed(scene: Scene, observed: torch.Tensor, frames: int) -> torch.Tensor:
+    observed = torch.as_tensor(observed, dtype=DTYPE)
+    n = scene.cloths[0].mesh.num_vertices
+    if observed.dim() != 3 or observed.shape[1:] != (n, 3):
+        raise ValueError(f"observed must have shape (T+1, {n}, 3), got {tuple(observed.shape)}")
+    if observed.shape[0] < frames + 1:
+        raise ValueError(f"observed has {observed.shape[0]} frames, fitting {frames} frames "
+                         f"needs {frames + 1} (frame 0 included)")
+    return observed.detach()
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, leave=False, disable=not enabled)
+
+
+# --- the paper's method -------------------------------------------------------------------------
+
+
+def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterations: int = 100,
+                 lr: float = 0.05, momentum: float = 0.9, start: Material | None = None,
+                 start_frames: int = 5, threshold: float = 1.0, max_grad: float = 1.0,
+                 final_lr: float = 0.1, progress: bool = True, callback: Callable[[int, dict], None] | None = None
+                 ) -> FitResult:
+    """Estimate the material by SGD with momentum through the simulator (paper, Table 2).
+
+    Args:
+        scene: the scene (its first cloth's material is ignored; the scene is not modified).
+        observed: ``(T+1, n, 3)`` observed positions at frames 0..T (T >= ``frames``), m.
+        frames: number of frames fitted (the curriculum's last stage).
+        iterations: SGD iterations.
+        lr, momentum: of ``torch.optim.SGD`` on the log-multipliers (:class:`LogMaterial`).
+        start: the initial material (default: :func:`mean_material`).
+        start_frames: frames in the loss at the first iteration.
+        threshold: curriculum: one frame is added when the loss (:func:`trajectory_loss`)
+            falls below it (and at least once every ``2 iterations / (3 frames)``
+            iterations, so the last third of the budget fits all ``frames``). When the loss
+            on the current frames exceeds twice its best, the iterate goes back to that best
+            and the learning rate is halved.
+        max_grad: the gradient norm of each quantity (density, stretching, bending) is
+            clipped to it separately (keeps an early large gradient from throwing the
+            estimate out of the physical range, and keeps the 24 stretching entries from
+            setting the step size of the density).
+        final_lr: the learning rate decays from ``lr`` to ``final_lr * lr`` over the
+            iterations (cosine schedule), so the iterate settles instead of oscillating.
+        progress: show a tqdm progress bar.
+        callback: called as ``callback(iteration, record)`` after each iteration.
+
+    Returns:
+        :class:`FitResult` with the best material seen (lowest loss on all ``frames``; the last
+        one if the curriculum never reached them).
+    """
+    observed = _check_observed(scene, observed, frames)
+    size = scene_size(scene)
+    param = LogMaterial(start if start is not None else mean_material())
+    opt = torch.optim.SGD(param.params, lr=lr, momentum=momentum)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(1, iterations),
+                                                          eta_min=lr * final_lr)
+    sim = Simulator(scene)
+    k = min(max(1, start_frames), frames)
+    patience = max(1, (2 * iterations) // (3 * max(1, frames)))
+    since_added = 0
+    history, steps, failures = [], 0, 0
+    stage_best = (math.inf, None)
+    best = (math.inf, None)
+    t0 = time.perf_counter()
+    bar = _progress(iterations, "fit (SGD)", progress)
+    prev = param.vector().clone()
+    for it in range(iterations):
+        opt.zero_grad()
+        try:
+            X = simulate_frames(scene, k, param.material(), simulator=sim)
+        except RuntimeError:
+            # The step left the range where the implicit system is positive definite (a
+            # table far from any fabric): go back to the previous iterate, drop the momentum
+            # and halve the learning rate.
+            param.set_vector(prev)
+            opt.state.clear()
+            for group in opt.param_groups:
+                group["lr"] *= 0.5
+            schedule.base_lrs = [b * 0.5 for b in schedule.base_lrs]
+            schedule.eta_min *= 0.5
+            failures += 1
+            X = simulate_frames(scene, k, param.material(), simulator=sim)
+        prev = param.vector().clone()
+        loss = trajectory_loss(X, observed[: k + 1], size)
+        loss.backward()
+        steps += k * scene.frame_steps
+        for p in param.params:  # per quantity, so the 24 stretching entries cannot
+            torch.nn.utils.clip_grad_norm_([p], max_grad)  # drown the density's gradient
+        lv = float(loss.detach())
+        reverted = lv > 2 * stage_best[0] and stage_best[1] is not None
+        if reverted:
+            # Diverging on the current frames (the cloth flutters, so the loss is rough far
+            # from a fit): back to the best iterate of this stage, no momentum, half the step.
+            param.set_vector(stage_best[1])
+            prev = stage_best[1].clone()
+            opt.state.clear()
+            for group in opt.param_groups:
+                group["lr"] *= 0.5
+            schedule.base_lrs = [b * 0.5 for b in schedule.base_lrs]
+            schedule.eta_min *= 0.5
+            failures += 1
+            for p in param.params:
+                p.grad = None
+        elif lv < stage_best[0]:
+            stage_best = (lv, param.vector().clone())
+        rec = {"iteration": it, "loss": lv, "frames": k, "wall": time.perf_counter() - t0,
+               "params": param.vector().tolist(), "failures": failures}
+        if k == frames and lv < best[0] and not reverted:
+            best = (lv, param.vector().clone())
+        opt.step()
+        schedule.step()
+        history.append(rec)
+        since_added += 1
+        if k < frames and (lv < threshold or since_added >= patience):
+            k += 1
+            since_added = 0
+            stage_best = (math.inf, None)
+        bar.update(1)
+        bar.set_postfix(loss=f"{lv:.3g}", frames=k)
+        if callback is not None:
+            callback(it, rec)
+    bar.close()
+    if best[1] is not None:
+        param.set_vector(best[1])
+    material = param.material().clone()
+    return FitResult("paper (SGD)", material, time.perf_counter() - t0, steps, iterations,
+                     history)
+
+
+# --- baselines ----------------------------------------------------------------------------------
+
+
+def physical_estimate(scene: Scene, observed: torch.Tensor, frames: int = 25) -> FitResult:
+    """The simple physical baseline (no simulation of the candidate material).
+
+    - Density: at the start the cloth is flat and at rest, so no internal force acts and
+      ``rho * A_i * (a_i - g) = f_wind,i`` for each free vertex (A_i its lumped rest area,
+      a_i the observed acceleration ``2 (x_1 - x_0) / h^2`` over the first frame from rest,
+      f_wind on the initial geometry); least squares over the free vertices gives rho.
+    - Stretching: isotropic. The held top edge carries the weight and the vertical wind load,
+      ``W = |rho L^2 g| + |f_wind,z|``, over the width L; with the largest vertical Green strain
+      ``e`` of the observed cloth in frames 1..frames, ``k = W / (L e)`` and the table holds
+      ``k/2`` for c11, c22 and c33 (the simulator uses twice the table value), 0 for c12, in
+      every row.
+    - Bending: the mean of the ten fabrics.
+    """
+    observed = _check_observed(scene, observed, frames)
+    t0 = time.perf_counter()
+    sim = Simulator(scene)
+    m = sim.model
+    h = scene.frame_time
+    free = torch.ones(m.num_vertices, dtype=torch.bool)
+    free[sim._handle_nodes] = False
+    area = torch.zeros(m.num_vertices, dtype=DTYPE)
+    area.index_add_(0, m.faces.reshape(-1), (m.face_area / 3).repeat_interleave(3))
+    g = scene.gravity.detach()
+
+    def wind_force(x, v):
+        f = torch.zeros_like(x)
+        tri = x[m.faces]
+        nrm = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        nrm = nrm / nrm.norm(dim=1, keepdim=True).clamp_min(1e-300)
+        vrel = scene.wind.velocity.detach() - v[m.faces].mean(1)
+        vn = (nrm * vrel).sum(1, keepdim=True)
+        ff = scene.wind.density.detach() * m.face_area[:, None] * (
+            vn.abs() * vn * nrm) + scene.wind.drag.detach() * m.face_area[:, None] * (
+            vrel - vn * nrm)
+        f.index_add_(0, m.faces.reshape(-1), (ff / 3).repeat_interleave(3, dim=0))
+        return f
+
+    # From rest (the initial velocity of the observed scene is zero), x1 - x0 = a h^2 / 2.
+    x0, x1 = observed[0], observed[1]
+    acc = 2 * (x1 - x0) / h**2
+    fw = wind_force(x0, torch.zeros_like(x0))
+    r = acc - g
+    # least squares over the free vertices of rho * A_i * r_i = f_wind,i
+    ar = area[free, None] * r[free]
+    den = float((ar**2).sum())
+    rho = float((ar * fw[free]).sum()) / den if den > 0 else float(mean_material().density)
+    rho = max(rho, 1e-2)
+    # largest vertical strain: edges whose rest direction is vertical (along v)
+    uv = m.face_uv.reshape(-1, 2)
+    fcorner = m.faces.reshape(-1)
+    vert_uv = torch.zeros(m.num_vertices, 2, dtype=DTYPE)
+    vert_uv[fcorner] = uv
+    e = m.edges
+    du = vert_uv[e[:, 1]] - vert_uv[e[:, 0]]
+    vertical = (du[:, 0].abs() < 1e-9) & (du[:, 1].abs() > 0)
+    rest = du[vertical].norm(dim=1)
+    cur = (observed[1:frames + 1][:, e[vertical, 1]] - observed[1:frames + 1][:, e[vertical, 0]]
+           ).norm(dim=-1)
+    strain = float(((cur / rest) ** 2 - 1).max() / 2)
+    size = scene_size(scene)
+    fw_end = wind_force(observed[frames], (observed[frames] - observed[frames - 1]) / h)
+    weight = rho * float(area.sum()) * float(g.norm()) + float(fw_end[:, 2].abs().sum())
+    k = weight / (size * max(strain, 1e-6))
+    row = torch.tensor([k / 2, 0.0, k / 2, k / 2], dtype=DTYPE)
+    mean = mean_material()
+    material = Material(density=torch.tensor(rho, dtype=DTYPE), stretching=row.repeat(6, 1),
+                        bending=mean.effective_bending().detach().clone(), name="physical")
+    return FitResult("baseline (force/accel.)", material, time.perf_counter() - t0, 0, 0, [])
+
+
+def fit_material_lbfgs_fd(scene: Scene, observed: torch.Tensor, frames: int = 25,
+                          iterations: int = 3, eps: float = 1e-4, start: Material | None = None,
+                          lr: float = 1.0, history_size: int = 10, progress: bool = True
+                          ) -> FitResult:
+    """L-BFGS (``torch.optim.LBFGS``, strong-Wolfe line search) on central finite-difference
+    gradients of :func:`trajectory_loss` on all ``frames`` frames, in the parameterization of
+    :class:`LogMaterial`, from the same start as :func:`fit_material`.
+
+    Each gradient costs ``2 * 40`` rollouts (plus one for the loss) of ``frames`` frames, which is
+    why few iterations are affordable. ``iterations`` counts L-BFGS iterations; every function
+    evaluation (line-search ones included) is recorded in ``history``.
+    """
+    observed = _check_observed(scene, observed, frames)
+    size = scene_size(scene)
+    param = LogMaterial(start if start is not None else mean_material())
+    sim = Simulator(scene)
+    target = observed[: frames + 1]
+    history, steps = [], 0
+    t0 = time.perf_counter()
+    n = param.num_params
+    bar = _progress(iterations * (2 * n + 1), "fit (L-BFGS, FD)", progress)
+
+    def loss_at(vec):
+        nonlocal steps
+        steps += frames * scene.frame_steps
+        bar.update(1)
+        try:
+            with torch.no_grad():
+                X = simulate_frames(scene, frames, param.material(param.unflatten(vec)),
+                                    simulator=sim)
+        except RuntimeError:  # outside the positive-definite range: a wall for the search
+            return 1e6
+        return float(trajectory_loss(X, target, size))
+
+    x = torch.zeros(n, dtype=DTYPE, requires_grad=True)
+    with torch.no_grad():
+        x.copy_(param.vector())
+    opt = torch.optim.LBFGS([x], lr=lr, max_iter=1, history_size=history_size,
+                            line_search_fn="strong_wolfe")
+
+    def closure():
+        vec = x.detach().clone()
+        f = loss_at(vec)
+        grad = torch.zeros(n, dtype=DTYPE)
+        for i in range(n):
+            e = torch.zeros(n, dtype=DTYPE)
+            e[i] = eps
+            grad[i] = (loss_at(vec + e) - loss_at(vec - e)) / (2 * eps)
+        x.grad = grad
+        history.append({"iteration": len(history), "loss": f, "frames": frames,
+                        "wall": time.perf_counter() - t0, "params": vec.tolist()})
+        bar.set_postfix(loss=f"{f:.3g}")
+        return torch.tensor(f, dtype=DTYPE)
+
+    for _ in range(iterations):
+        opt.step(closure)
+    bar.close()
+    # the best evaluated point (L-BFGS may end on a line-search trial)
+    best = min(history, key=lambda r: r["loss"])
+    param.set_vector(torch.tensor(best["params"], dtype=DTYPE))
+    material = param.material().clone()
+    return FitResult("L-BFGS, finite diff.", material, time.perf_counter() - t0, steps,
+                     iterations, history)

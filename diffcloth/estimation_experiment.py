@@ -1,0 +1,384 @@
+"""The material-estimation experiment (paper, Table 2): run, tabulate, plot, and the demo.
+
+:func:`run_experiment` simulates the ground truth for each fabric (or takes an observed
+trajectory), runs the chosen methods of :mod:`diffcloth.estimation`, scores them and returns a
+JSON-serializable dict; :func:`write_report` writes ``material_estimation.md`` / ``.json`` and
+the figures; :func:`demo` is ``make demo``. The command line is
+``experiments/material_estimation.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import estimation as est
+from .material import Material, list_presets
+from .mesh import load_obj, save_obj
+from .scene import DTYPE, load_scene
+from .scenes import wind_config_path
+
+__all__ = ["METHODS", "PAPER_TABLE", "demo", "format_table", "load_observed", "machine_info",
+           "run_experiment", "write_report"]
+
+METHODS = ("physical", "lbfgs_fd", "sgd")
+METHOD_LABELS = {"physical": "baseline (force/accel.)", "lbfgs_fd": "L-BFGS, finite diff.",
+                 "sgd": "ours (SGD, analytic grad.)"}
+COLUMNS = ("runtime_per_step_iter", "density_err", "nonlinear_stretch_err",
+           "linear_stretch_err", "bending_err", "trajectory_err")
+HEADERS = ("s/step/iter", "density %", "non-ln stretch %", "ln stretch %", "bending %",
+           "E(X) %")
+# The paper's Table 2: (mean, std) per column, percent except the runtime (s); None = "-".
+PAPER_TABLE = {
+    "baseline (force/accel.)": (None, (68, 46), (74, 23), (160, 119), (70, 42), (12, 3.0)),
+    "L-BFGS, finite diff.": ((2.89, 0.02), (4.2, 5.6), (64, 34), (72, 90), (70, 43), (4.9, 3.3)),
+    "paper": ((2.03, 0.06), (1.8, 2.0), (57, 29), (45, 41), (77, 36), (1.6, 1.4)),
+}
+
+
+def machine_info() -> dict:
+    """Platform, CPU model, core count and torch threads of this machine."""
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
+            "python": platform.python_version()}
+
+
+def load_observed(path) -> torch.Tensor:
+    """An observed trajectory: a ``.npy`` array ``(T, n, 3)`` (m) or a folder of OBJ frames
+    (sorted by name, one mesh per frame). Returns float64 ``(T, n, 3)``."""
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(path.glob("*.obj"))
+        if not files:
+            raise FileNotFoundError(f"no .obj frames in '{path}'")
+        return torch.stack([load_obj(f).vertices for f in files]).to(DTYPE)
+    if path.suffix == ".npy":
+        arr = np.load(path)
+        if arr.ndim != 3 or arr.shape[-1] != 3:
+            raise ValueError(f"observed array must have shape (T, n, 3), got {arr.shape}")
+        return torch.as_tensor(arr, dtype=DTYPE)
+    raise ValueError(f"observed must be a .npy file or a folder of OBJ frames, got '{path}'")
+
+
+def _summ(values):
+    v = [x for x in values if x is not None]
+    if not v:
+        return None
+    return {"mean": float(np.mean(v)), "std": float(np.std(v))}
+
+
+def _history_errors(result: est.FitResult, truth: Material | None, scene, observed,
+                    score_frames: int, checkpoints: int = 8) -> list[dict]:
+    """Per history record: wall time, loss and parameter errors; E(X) at a few checkpoints."""
+    if not result.history:
+        return []
+    param = est.LogMaterial(est.mean_material())
+    out = []
+    marks = set(np.linspace(0, len(result.history) - 1, checkpoints).round().astype(int))
+    size = est.scene_size(scene)
+    for i, rec in enumerate(result.history):
+        vec = torch.tensor(rec["params"], dtype=DTYPE)
+        mat = param.material(param.unflatten(vec))
+        row = {"iteration": rec["iteration"], "wall": rec["wall"], "loss": rec["loss"],
+               "frames": rec["frames"]}
+        if truth is not None:
+            row.update(est.parameter_errors(mat, truth))
+        if i in marks:
+            with torch.no_grad():
+                X = est.simulate_frames(scene, score_frames, mat)
+            row["trajectory_err"] = est.trajectory_error(X, observed[: score_frames + 1], size)
+        out.append(row)
+    return out
+
+
+def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_frames: int = 50,
+               iterations: int = 100, lr: float = 0.05, momentum: float = 0.9,
+               threshold: float = 1.0, fd_iterations: int = 3, fd_eps: float = 1e-4,
+               observed: torch.Tensor | None = None, config=None, progress: bool = True,
+               keep_trajectories: bool = False) -> dict:
+    """One fabric (or one observed trajectory when ``observed`` is given): all ``methods``.
+
+    Returns ``{"fabric", "methods": {method: {errors..., runtime_per_step_iter, wall_time,
+    steps_simulated, iterations, material, history}}}``.
+    """
+    scene = load_scene(config if config is not None else wind_config_path())
+    truth = None
+    if observed is None:
+        truth = Material.preset(fabric)
+        scene = est._with_material(scene, truth)
+        with torch.no_grad():
+            observed = est.simulate_frames(scene, score_frames)
+    else:
+        score_frames = min(score_frames, observed.shape[0] - 1)
+        frames = min(frames, score_frames)
+    size = est.scene_size(scene)
+    start = est.mean_material()
+    out = {"fabric": fabric or "observed", "methods": {}}
+    if truth is not None:
+        out["start_errors"] = est.parameter_errors(start, truth)
+    for method in methods:
+        if method == "physical":
+            res = est.physical_estimate(scene, observed, frames=frames)
+        elif method == "sgd":
+            res = est.fit_material(scene, observed, frames=frames, iterations=iterations, lr=lr,
+                                   momentum=momentum, threshold=threshold, start=start,
+                                   progress=progress)
+        elif method == "lbfgs_fd":
+            res = est.fit_material_lbfgs_fd(scene, observed, frames=frames,
+                                            iterations=fd_iterations, eps=fd_eps, start=start,
+                                            progress=progress)
+        else:
+            raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+        with torch.no_grad():
+            X = est.simulate_frames(scene, score_frames, res.material)
+        row = {"label": METHOD_LABELS[method], "runtime_per_step_iter": res.runtime_per_step_iter,
+               "wall_time": res.wall_time, "steps_simulated": res.steps_simulated,
+               "iterations": res.iterations,
+               "trajectory_err": est.trajectory_error(X, observed[: score_frames + 1], size),
+               "material": res.material.to_dict(),
+               "history": _history_errors(res, truth, scene, observed, score_frames)}
+        if truth is not None:
+            row.update(est.parameter_errors(res.material, truth))
+        if keep_trajectories:
+            row["_trajectory"] = X
+        out["methods"][method] = row
+    if keep_trajectories:
+        out["_observed"] = observed[: score_frames + 1]
+        out["_scene"] = scene
+    return out
+
+
+def _run_fabric_job(kwargs):
+    torch.set_num_threads(kwargs.pop("threads"))
+    return run_fabric(**kwargs)
+
+
+def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 1,
+                   observed=None, **kwargs) -> dict:
+    """Run :func:`run_fabric` for each fabric (default all ten), ``jobs`` processes in
+    parallel with ``threads`` torch threads each, and aggregate mean/std per method."""
+    torch.set_num_threads(threads)
+    fabrics = list(fabrics or list_presets())
+    settings = {"fabrics": fabrics, "methods": list(methods), "jobs": jobs, "threads": threads,
+                **{k: v for k, v in kwargs.items() if k not in ("config",)}}
+    t0 = time.perf_counter()
+    if observed is not None:
+        per = [run_fabric(None, methods=methods, observed=observed, **kwargs)]
+    elif jobs > 1 and len(fabrics) > 1:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(jobs) as pool:
+            per = pool.map(_run_fabric_job, [dict(fabric=f, methods=methods, threads=threads,
+                                                  progress=False, **kwargs) for f in fabrics],
+                           chunksize=1)
+    else:
+        per = [run_fabric(f, methods=methods, **kwargs) for f in fabrics]
+    summary = {}
+    for m in methods:
+        entry = {"label": METHOD_LABELS[m]}
+        for c in COLUMNS:
+            entry[c] = _summ([p["methods"][m].get(c) for p in per])
+        entry["per_fabric"] = {p["fabric"]: {c: p["methods"][m].get(c) for c in COLUMNS}
+                               for p in per}
+        summary[m] = entry
+    return {"settings": settings, "machine": machine_info(), "wall_time": time.perf_counter() - t0,
+            "methods": summary, "start_errors": {p["fabric"]: p.get("start_errors")
+                                                 for p in per},
+            "fabrics": per}
+
+
+def _cell(s, percent=True):
+    if s is None:
+        return "-"
+    if percent:
+        return f"{100 * s['mean']:.3g} ({100 * s['std']:.2g})"
+    return f"{s['mean']:.3g} ({s['std']:.2g})"
+
+
+def format_table(results: dict) -> str:
+    """The markdown table in the paper's layout, measured rows first, then the paper's."""
+    lines = ["| method | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
+    for m, entry in results["methods"].items():
+        cells = [_cell(entry[c], percent=(c != "runtime_per_step_iter")) for c in COLUMNS]
+        lines.append(f"| {entry['label']} (measured) | " + " | ".join(cells) + " |")
+    for label, vals in PAPER_TABLE.items():
+        cells = ["-" if v is None else f"{v[0]:g} ({v[1]:g})" for v in vals]
+        lines.append(f"| {label} (paper) | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _strip(obj):
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if not k.startswith("_")}
+    if isinstance(obj, list):
+        return [_strip(v) for v in obj]
+    return obj
+
+
+def write_report(results: dict, out_dir) -> dict:
+    """Write ``material_estimation.md``, ``material_estimation.json`` and the figures
+    (``loss.png``, ``errors_vs_time.png``) into ``out_dir``; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = format_table(results)
+    s = results["settings"]
+    mach = results["machine"]
+    md = ["# Material estimation (paper, Table 2)", "",
+          f"Fabrics: {', '.join(s['fabrics'])} ({len(results['fabrics'])} runs); mean (std) "
+          "over fabrics. Errors in percent, runtime in seconds per simulated step per "
+          "iteration.", "", table, "",
+          f"Settings: fit frames {s.get('frames')}, scored frames {s.get('score_frames')}; "
+          f"SGD {s.get('iterations')} iterations, lr {s.get('lr')}, momentum "
+          f"{s.get('momentum')}, curriculum threshold {s.get('threshold')}; L-BFGS with "
+          f"central finite differences (eps {s.get('fd_eps')}), {s.get('fd_iterations')} "
+          "iterations (each gradient is 80 rollouts).",
+          f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['platform']}, torch "
+          f"{mach['torch']}, {mach['torch_threads']} torch thread(s) per process, "
+          f"{s.get('jobs')} process(es) in parallel. Total wall time "
+          f"{results['wall_time']:.0f} s.", ""]
+    (out / "material_estimation.md").write_text("\n".join(md), encoding="utf-8")
+    (out / "material_estimation.json").write_text(json.dumps(_strip(results), indent=1),
+                                                  encoding="utf-8")
+    paths = {"markdown": out / "material_estimation.md", "json": out / "material_estimation.json"}
+    paths.update(plot_histories(results, out))
+    return paths
+
+
+def plot_histories(results: dict, out: Path) -> dict:
+    """Loss against iteration, and each error against wall time, for every method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"sgd": "C0", "lbfgs_fd": "C1", "physical": "C2"}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for p in results["fabrics"]:
+        for m, row in p["methods"].items():
+            h = row["history"]
+            if h:
+                ax.semilogy([r["iteration"] for r in h], [r["loss"] for r in h],
+                            color=colors[m], alpha=0.6, lw=1,
+                            label=row["label"] if p is results["fabrics"][0] else None)
+    ax.set_xlabel("iteration (L-BFGS: function evaluation)")
+    ax.set_ylabel("loss (mean sq. error / L^2 x 1e4)")
+    ax.set_title("fitting loss, every fabric")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "loss.png", dpi=120)
+    plt.close(fig)
+
+    keys = ["density_err", "nonlinear_stretch_err", "linear_stretch_err", "bending_err",
+            "trajectory_err"]
+    fig, axes = plt.subplots(1, 5, figsize=(18, 3.6))
+    for ax, key in zip(axes, keys, strict=True):
+        for p in results["fabrics"]:
+            for m, row in p["methods"].items():
+                h = [r for r in row["history"] if key in r]
+                label = row["label"] if p is results["fabrics"][0] else None
+                if h:
+                    ax.semilogy([r["wall"] for r in h], [100 * r[key] for r in h],
+                                color=colors[m], alpha=0.6, lw=1,
+                                marker="." if key == "trajectory_err" else None, label=label)
+                elif row.get(key) is not None:
+                    ax.semilogy([row["wall_time"]], [100 * row[key]], "o", color=colors[m],
+                                label=label)
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlabel("wall time (s)")
+        ax.set_ylabel(key.replace("_err", "") + " error %")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "errors_vs_time.png", dpi=120)
+    plt.close(fig)
+    return {"loss_plot": out / "loss.png", "errors_plot": out / "errors_vs_time.png"}
+
+
+def plot_cloth(observed: torch.Tensor, fitted: torch.Tensor, faces: torch.Tensor, path,
+               frames=(0, 10, 25, 50), title: str = "") -> Path:
+    """Observed (gray) against fitted (blue wireframe) cloth at a few frames, 3-D."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames = [f for f in frames if f < observed.shape[0]]
+    fig = plt.figure(figsize=(4 * len(frames), 4))
+    tri = faces.numpy()
+    for k, f in enumerate(frames):
+        ax = fig.add_subplot(1, len(frames), k + 1, projection="3d")
+        y, x = observed[f].numpy(), fitted[f].detach().numpy()
+        ax.plot_trisurf(y[:, 0], y[:, 1], y[:, 2], triangles=tri, color="0.7", alpha=0.5,
+                        edgecolor="0.5", linewidth=0.2)
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            seg = np.stack([x[tri[:, a]], x[tri[:, b]]], axis=1)
+            for s in seg[:: 2]:
+                ax.plot(s[:, 0], s[:, 1], s[:, 2], color="C0", lw=0.3)
+        ax.set_title(f"frame {f} (t = {0.04 * f:.2f} s)")
+        ax.set_xlim(-0.1, 1.1)
+        ax.set_ylim(-0.1, 1.1)
+        ax.set_zlim(0, 1.2)
+        ax.view_init(elev=20, azim=-60)
+    fig.suptitle(title or "observed (gray surface) vs fitted (blue wireframe)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int = 120,
+         fd_iterations: int = 2, methods=METHODS) -> dict:
+    """``make demo``: estimate one fabric's material on the embedded default scene
+    (``diffcloth/configs/wind.json``), print the table and the time per step, write the
+    report, the figures, a picture of observed against fitted cloth and OBJ frames of the
+    fitted simulation into ``out_dir``. A few minutes on 2 cores."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    per = run_fabric(fabric, methods=methods, iterations=iterations,
+                     fd_iterations=fd_iterations, keep_trajectories=True)
+    results = {"settings": {"fabrics": [fabric], "methods": list(methods), "jobs": 1,
+                            "threads": 1, "frames": 25, "score_frames": 50,
+                            "iterations": iterations, "lr": 0.05, "momentum": 0.9,
+                            "threshold": 1.0, "fd_iterations": fd_iterations, "fd_eps": 1e-4},
+               "machine": machine_info(), "wall_time": time.perf_counter() - t0,
+               "methods": {}, "fabrics": [per]}
+    for m in methods:
+        row = per["methods"][m]
+        results["methods"][m] = {"label": row["label"],
+                                 **{c: _summ([row.get(c)]) for c in COLUMNS}}
+    paths = write_report(results, out)
+    scene = per["_scene"]
+    mesh = scene.cloths[0].mesh
+    fitted = per["methods"]["sgd"]["_trajectory"] if "sgd" in methods else None
+    if fitted is not None:
+        plot_cloth(per["_observed"], fitted, mesh.faces, out / "observed_vs_fitted.png",
+                   title=f"{fabric}: observed (gray) vs fitted (blue)")
+        frames_dir = out / "fitted_frames"
+        frames_dir.mkdir(exist_ok=True)
+        for f in range(fitted.shape[0]):
+            save_obj(frames_dir / f"frame_{f:04d}.obj", mesh, fitted[f])
+    print(format_table(results))
+    for m in methods:
+        r = per["methods"][m]
+        if r["runtime_per_step_iter"]:
+            print(f"{r['label']}: {1e3 * r['runtime_per_step_iter']:.2f} ms per simulated step "
+                  f"({r['steps_simulated']} steps in {r['wall_time']:.1f} s)")
+    print(f"wrote {out}/ (material_estimation.md/.json, loss.png, errors_vs_time.png, "
+          "observed_vs_fitted.png, fitted_frames/*.obj)")
+    return results

@@ -1,0 +1,82 @@
+"""Learn to predict a material from an observed trajectory, training through the simulator.
+
+A small MLP reads a few frames of an observed trajectory (the cloth hanging in wind) and
+predicts log-multipliers of the density and of the stretching and bending tables relative to
+the mean fabric. The predicted material is simulated with :class:`diffcloth.nn.ClothRollout`
+and the network is trained on the position error, the gradient flowing through the simulator.
+
+    python examples/learn_material.py --iterations 10
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from diffcloth import Material, list_presets
+from diffcloth.estimation import mean_material, trajectory_loss
+from diffcloth.nn import ClothRollout
+from diffcloth.scenes import wind_scene
+
+
+class MaterialNet(torch.nn.Module):
+    """Trajectory features -> (log density multiplier, 6x4 and 3x5 log multipliers)."""
+
+    def __init__(self, num_inputs: int, hidden: int = 32):
+        super().__init__()
+        self.net = torch.nn.Sequential(
+            torch.nn.Linear(num_inputs, hidden), torch.nn.Tanh(),
+            torch.nn.Linear(hidden, 1 + 24 + 15)).double()
+        torch.nn.init.zeros_(self.net[-1].weight)  # start at the mean material
+        torch.nn.init.zeros_(self.net[-1].bias)
+
+    def forward(self, features):
+        out = 0.5 * self.net(features)
+        return out[0], out[1:25].reshape(6, 4), out[25:].reshape(3, 5)
+
+
+def features(traj: torch.Tensor) -> torch.Tensor:
+    """Mean displacement of the cloth at a few frames (a small, fixed-size summary)."""
+    return (traj[1:] - traj[:1]).mean(dim=1).reshape(-1) * 10
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--frames", type=int, default=8, help="frames simulated per sample")
+    p.add_argument("--resolution", type=int, default=8)
+    p.add_argument("--lr", type=float, default=0.01)
+    args = p.parse_args(argv)
+    torch.manual_seed(0)
+    fabrics = list_presets()[:4]
+    mean = mean_material()
+    scene = wind_scene(mean.clone(), resolution=args.resolution)
+    model = ClothRollout(scene)
+    steps = args.frames * scene.frame_steps
+    # observed trajectories of a few fabrics (no gradient needed)
+    observed = {}
+    with torch.no_grad():
+        for f in fabrics:
+            m = Material.preset(f)
+            observed[f] = model(density=m.density, stretching=m.stretching,
+                                bending=m.bending, num_steps=steps)[:: scene.frame_steps]
+    net = MaterialNet(features(observed[fabrics[0]]).numel())
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr)
+    for it in range(args.iterations):
+        opt.zero_grad()
+        total = 0.0
+        for f in fabrics:
+            a, s, b = net(features(observed[f]))
+            X = model(density=mean.density * a.exp(), stretching=mean.stretching * s.exp(),
+                      bending=mean.bending * b.exp(), num_steps=steps)[:: scene.frame_steps]
+            loss = trajectory_loss(X, observed[f], 1.0) / len(fabrics)
+            loss.backward()
+            total += float(loss)
+        opt.step()
+        print(f"iteration {it:3d}  loss {total:.4f}")
+    return total
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""Material estimation, the paper's Table 2: a cloth hanging in wind, ten fabrics.
+
+For each fabric the ground truth is simulated on the embedded wind scene
+(``diffcloth/configs/wind.json``); each method fits the first ``--frames`` frames from the
+mean material and is scored on all ``--score-frames``. Writes ``material_estimation.md``,
+``material_estimation.json`` and figures into ``--out``.
+
+Examples::
+
+    python experiments/material_estimation.py --quick
+    python experiments/material_estimation.py --fabrics all --jobs 2 --iterations 100
+    python experiments/material_estimation.py --observed frames.npy --methods sgd
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from diffcloth import list_presets
+from diffcloth import estimation_experiment as ex
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--fabrics", nargs="+", default=["all"],
+                   help=f"fabric names or 'all' ({', '.join(list_presets())})")
+    p.add_argument("--frames", type=int, default=25, help="frames fitted")
+    p.add_argument("--score-frames", type=int, default=50, help="frames scored")
+    p.add_argument("--iterations", type=int, default=100, help="SGD iterations")
+    p.add_argument("--lr", type=float, default=0.05, help="SGD learning rate")
+    p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum")
+    p.add_argument("--threshold", type=float, default=1.0,
+                   help="curriculum: add a frame when the loss is below this")
+    p.add_argument("--fd-iterations", type=int, default=3, help="L-BFGS iterations")
+    p.add_argument("--fd-eps", type=float, default=1e-4, help="finite-difference step")
+    p.add_argument("--methods", nargs="+", default=list(ex.METHODS), choices=ex.METHODS)
+    p.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    p.add_argument("--jobs", type=int, default=1, help="fabrics run in parallel (processes)")
+    p.add_argument("--out", default="results", help="results folder")
+    p.add_argument("--config", default=None, help="scene JSON (default: the embedded one)")
+    p.add_argument("--observed", default=None,
+                   help="fit this observed trajectory (.npy (T, n, 3) or a folder of OBJ "
+                        "frames) instead of simulated fabrics")
+    p.add_argument("--quick", action="store_true",
+                   help="one fabric, 10 fit frames, few iterations (under a minute)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    fabrics = list_presets() if args.fabrics == ["all"] else args.fabrics
+    unknown = [f for f in fabrics if f not in list_presets()]
+    if unknown:
+        raise SystemExit(f"unknown fabric {unknown[0]!r}; available: {', '.join(list_presets())}")
+    frames, score, iters, fd_iters = args.frames, args.score_frames, args.iterations, \
+        args.fd_iterations
+    if args.quick:
+        fabrics = fabrics[:1] if args.fabrics != ["all"] else ["gray-interlock"]
+        frames, score, iters, fd_iters = 10, 25, 30, 1
+    observed = ex.load_observed(args.observed) if args.observed else None
+    torch.set_num_threads(args.threads)
+    results = ex.run_experiment(
+        fabrics=fabrics, methods=args.methods, jobs=args.jobs, threads=args.threads,
+        observed=observed, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
+        momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
+        fd_eps=args.fd_eps, config=args.config)
+    results["settings"]["quick"] = args.quick
+    paths = ex.write_report(results, Path(args.out))
+    print(ex.format_table(results))
+    print(f"wall time {results['wall_time']:.0f} s; wrote "
+          + ", ".join(str(p) for p in paths.values()))
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

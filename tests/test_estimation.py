@@ -1,0 +1,87 @@
+"""Material estimation: error metrics, the parameterization, and the --quick experiment."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from diffcloth import Material
+from diffcloth import estimation as est
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_trajectory_error_matches_definition():
+    Y = torch.zeros(3, 4, 3, dtype=torch.float64)
+    X = Y.clone()
+    X[1:, :, 0] = 0.3  # every vertex off by 0.3 m at frames 1, 2
+    X[2, 0] = torch.tensor([0.0, 0.3, 0.4])  # off by 0.5 m
+    expected = (0.3 * 7 + 0.5) / (2 * 4 * 2.0)
+    assert est.trajectory_error(X, Y, size=2.0) == pytest.approx(expected)
+    assert est.trajectory_error(Y, Y, size=1.0) == 0.0
+    with pytest.raises(ValueError, match="shape"):
+        est.trajectory_error(X[:, :2], Y, 1.0)
+
+
+def test_parameter_errors():
+    truth = Material.preset("gray-interlock")
+    assert all(v == 0 for v in est.parameter_errors(truth, truth).values())
+    s = truth.stretching.clone()
+    s[0] *= 1.5
+    m = Material(density=truth.density * 0.9, stretching=s, bending=truth.bending * 2)
+    e = est.parameter_errors(m, truth)
+    assert set(e) == set(est.ERROR_KEYS)
+    assert e["density_err"] == pytest.approx(0.1)
+    assert e["linear_stretch_err"] == pytest.approx(0.5)
+    assert e["nonlinear_stretch_err"] == pytest.approx(0.0)
+    assert e["bending_err"] == pytest.approx(1.0)
+
+
+def test_log_material_keeps_signs_and_round_trips():
+    ref = est.mean_material()
+    p = est.LogMaterial(ref)
+    assert p.num_params == 40
+    vec = torch.linspace(-2, 2, 40, dtype=torch.float64)
+    p.set_vector(vec)
+    assert torch.equal(p.vector(), vec)
+    m = p.material()
+    assert float(m.density) > 0
+    assert torch.equal(torch.sign(m.stretching), torch.sign(ref.effective_stretching()))
+    assert torch.equal(torch.sign(m.bending), torch.sign(ref.effective_bending()))
+
+
+def test_wind_config_matches_python_scene():
+    from diffcloth import load_scene
+    from diffcloth.scenes import wind_config_path, wind_scene
+
+    a, b = load_scene(wind_config_path()), wind_scene()
+    assert a.dt == b.dt == 0.02 and a.end_time == b.end_time == 2.0
+    assert a.handles[0].nodes == b.handles[0].nodes
+    assert torch.equal(a.wind.velocity, b.wind.velocity)
+    assert torch.allclose(a.cloths[0].mesh.vertices, b.cloths[0].mesh.vertices)
+    assert a.cloths[0].material.name == "gray-interlock"
+
+
+def test_quick_experiment_end_to_end(tmp_path):
+    cmd = [sys.executable, str(ROOT / "experiments" / "material_estimation.py"), "--quick",
+           "--out", str(tmp_path)]
+    subprocess.run(cmd, check=True, cwd=ROOT, timeout=120, capture_output=True)
+    data = json.loads((tmp_path / "material_estimation.json").read_text())
+    assert {"settings", "machine", "methods", "fabrics", "wall_time"} <= set(data)
+    assert {"platform", "cpu", "torch_threads"} <= set(data["machine"])
+    for m in ("physical", "lbfgs_fd", "sgd"):
+        entry = data["methods"][m]
+        for key in ("runtime_per_step_iter", "density_err", "nonlinear_stretch_err",
+                    "linear_stretch_err", "bending_err", "trajectory_err"):
+            assert key in entry and key in next(iter(entry["per_fabric"].values()))
+        assert {"mean", "std"} <= set(entry["density_err"])
+    fabric = data["fabrics"][0]
+    sgd = fabric["methods"]["sgd"]
+    losses = [r["loss"] for r in sgd["history"] if r["frames"] == sgd["history"][-1]["frames"]]
+    assert min(losses) < sgd["history"][0]["loss"]
+    assert sgd["density_err"] < fabric["start_errors"]["density_err"]
+    for name in ("material_estimation.md", "loss.png", "errors_vs_time.png"):
+        assert (tmp_path / name).is_file()
