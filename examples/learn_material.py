@@ -72,7 +72,7 @@ def main(argv=None):
                       bending=mean.bending * b.exp(), num_steps=steps)[:: scene.frame_steps]
             loss = trajectory_loss(X, observed[f], 1.0) / len(fabrics)
             loss.backward()
-            total += float(loss)
+            total += float(loss.detach())
         opt.step()
         print(f"iteration {it:3d}  loss {total:.4f}")
     return total

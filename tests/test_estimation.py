@@ -48,7 +48,7 @@ def test_log_material_keeps_signs_and_round_trips():
     p.set_vector(vec)
     assert torch.equal(p.vector(), vec)
     m = p.material()
-    assert float(m.density) > 0
+    assert float(m.density.detach()) > 0
     assert torch.equal(torch.sign(m.stretching), torch.sign(ref.effective_stretching()))
     assert torch.equal(torch.sign(m.bending), torch.sign(ref.effective_bending()))
 
