@@ -233,8 +233,8 @@ def _progress(total: int, desc: str, enabled: bool):
 # --- the paper's method -------------------------------------------------------------------------
 
 
-def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterations: int = 100,
-                 lr: float = 0.05, momentum: float = 0.9, start: Material | None = None,
+def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterations: int = 150,
+                 lr: float = 0.03, momentum: float = 0.9, start: Material | None = None,
                  start_frames: int = 5, threshold: float = 1.0, max_grad: float = 1.0,
                  final_lr: float = 0.1, progress: bool = True, callback: Callable[[int, dict], None] | None = None
                  ) -> FitResult:

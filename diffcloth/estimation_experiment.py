@@ -106,8 +106,8 @@ def _history_errors(result: est.FitResult, truth: Material | None, scene, observ
 
 
 def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_frames: int = 50,
-               iterations: int = 100, lr: float = 0.05, momentum: float = 0.9,
-               threshold: float = 1.0, fd_iterations: int = 3, fd_eps: float = 1e-4,
+               iterations: int = 150, lr: float = 0.03, momentum: float = 0.9,
+               threshold: float = 1.0, fd_iterations: int = 2, fd_eps: float = 1e-4,
                observed: torch.Tensor | None = None, config=None, progress: bool = True,
                keep_trajectories: bool = False) -> dict:
     """One fabric (or one observed trajectory when ``observed`` is given): all ``methods``.
@@ -340,8 +340,9 @@ def plot_cloth(observed: torch.Tensor, fitted: torch.Tensor, faces: torch.Tensor
     return Path(path)
 
 
-def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int = 120,
-         fd_iterations: int = 2, methods=METHODS) -> dict:
+def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int = 150,
+         fd_iterations: int = 2, methods=METHODS, lr: float = 0.03,
+         momentum: float = 0.9) -> dict:
     """``make demo``: estimate one fabric's material on the embedded default scene
     (``diffcloth/configs/wind.json``), print the table and the time per step, write the
     report, the figures, a picture of observed against fitted cloth and OBJ frames of the
@@ -350,11 +351,11 @@ def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    per = run_fabric(fabric, methods=methods, iterations=iterations,
+    per = run_fabric(fabric, methods=methods, iterations=iterations, lr=lr, momentum=momentum,
                      fd_iterations=fd_iterations, keep_trajectories=True)
     results = {"settings": {"fabrics": [fabric], "methods": list(methods), "jobs": 1,
                             "threads": 1, "frames": 25, "score_frames": 50,
-                            "iterations": iterations, "lr": 0.05, "momentum": 0.9,
+                            "iterations": iterations, "lr": lr, "momentum": momentum,
                             "threshold": 1.0, "fd_iterations": fd_iterations, "fd_eps": 1e-4},
                "machine": machine_info(), "wall_time": time.perf_counter() - t0,
                "methods": {}, "fabrics": [per]}
