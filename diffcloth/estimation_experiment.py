@@ -202,6 +202,27 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
             "fabrics": per}
 
 
+def merge_results(parts: list[dict]) -> dict:
+    """Combine the results of several runs (e.g. fabrics split over processes) into one,
+    re-aggregating mean/std per method; settings and machine from the first part."""
+    per = [p for part in parts for p in part["fabrics"]]
+    methods = list(parts[0]["methods"])
+    summary = {}
+    for m in methods:
+        entry = {"label": METHOD_LABELS[m]}
+        for c in COLUMNS:
+            entry[c] = _summ([p["methods"][m].get(c) for p in per])
+        entry["per_fabric"] = {p["fabric"]: {c: p["methods"][m].get(c) for c in COLUMNS}
+                               for p in per}
+        summary[m] = entry
+    settings = dict(parts[0]["settings"])
+    settings["fabrics"] = [p["fabric"] for p in per]
+    settings["jobs"] = len(parts)
+    return {"settings": settings, "machine": parts[0]["machine"],
+            "wall_time": max(p["wall_time"] for p in parts), "methods": summary,
+            "start_errors": {p["fabric"]: p.get("start_errors") for p in per}, "fabrics": per}
+
+
 def _cell(s, percent=True):
     if s is None:
         return "-"

@@ -46,6 +46,8 @@ def parse_args(argv=None):
     p.add_argument("--observed", default=None,
                    help="fit this observed trajectory (.npy (T, n, 3) or a folder of OBJ "
                         "frames) instead of simulated fabrics")
+    p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                   help="only merge these material_estimation.json files into --out")
     p.add_argument("--quick", action="store_true",
                    help="one fabric, 10 fit frames, few iterations (under a minute)")
     return p.parse_args(argv)
@@ -53,6 +55,13 @@ def parse_args(argv=None):
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if args.merge:
+        import json
+
+        results = ex.merge_results([json.loads(Path(f).read_text()) for f in args.merge])
+        ex.write_report(results, Path(args.out))
+        print(ex.format_table(results))
+        return results
     fabrics = list_presets() if args.fabrics == ["all"] else args.fabrics
     unknown = [f for f in fabrics if f not in list_presets()]
     if unknown:
