@@ -98,9 +98,13 @@ def _history_errors(result: est.FitResult, truth: Material | None, scene, observ
         if truth is not None:
             row.update(est.parameter_errors(mat, truth))
         if i in marks:
-            with torch.no_grad():
-                X = est.simulate_frames(scene, score_frames, mat)
-            row["trajectory_err"] = est.trajectory_error(X, observed[: score_frames + 1], size)
+            try:
+                with torch.no_grad():
+                    X = est.simulate_frames(scene, score_frames, mat)
+                row["trajectory_err"] = est.trajectory_error(X, observed[: score_frames + 1],
+                                                             size)
+            except RuntimeError:
+                pass
         out.append(row)
     return out
 
@@ -143,12 +147,16 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
                                             progress=progress)
         else:
             raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
-        with torch.no_grad():
-            X = est.simulate_frames(scene, score_frames, res.material)
+        try:
+            with torch.no_grad():
+                X = est.simulate_frames(scene, score_frames, res.material)
+            traj_err = est.trajectory_error(X, observed[: score_frames + 1], size)
+        except RuntimeError:  # the estimate leaves the positive-definite range later on
+            X, traj_err = None, None
         row = {"label": METHOD_LABELS[method], "runtime_per_step_iter": res.runtime_per_step_iter,
                "wall_time": res.wall_time, "steps_simulated": res.steps_simulated,
                "iterations": res.iterations,
-               "trajectory_err": est.trajectory_error(X, observed[: score_frames + 1], size),
+               "trajectory_err": traj_err, "score_failed": traj_err is None,
                "material": res.material.to_dict(),
                "history": _history_errors(res, truth, scene, observed, score_frames)}
         if truth is not None:
