@@ -369,3 +369,22 @@ def test_zz_report(capsys):
         print("implicit_step: gradcheck, max |analytic - central FD| / max |FD|")
         for name, e in GRADCHECK_ERRORS.items():
             print(f"  {name:16s} {e:.2e}")
+
+
+def test_collapsed_elements_stay_finite():
+    """A state where an edge and a face have collapsed to a point: the hinges touching them
+    have no dihedral angle and must exert no force (not read outside the tables)."""
+    from diffcloth import Cloth, Material, Scene, Simulator
+    from diffcloth.mesh import grid
+
+    sim = Simulator(Scene(cloths=[Cloth(grid(2, 2, size=0.5), Material.preset("gray-interlock"))],
+                          disable=["collisions"]))
+    state = sim.reset()
+    x = state.x.clone()
+    x[1] = x[0]  # collapse the edge (0, 1)
+    x[4] = x[0]  # and the faces around vertex 4
+    x = x.requires_grad_()
+    nxt = sim.step(type(state)(x=x, v=state.v))
+    assert torch.isfinite(nxt.x).all() and torch.isfinite(nxt.v).all()
+    nxt.x.sum().backward()
+    assert torch.isfinite(x.grad).all()

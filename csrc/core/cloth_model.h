@@ -40,10 +40,11 @@ inline void stretching_stiffness(const T& C00, const T& C11, const T& C01, const
     phi = abs_value(atan2_value(C01, w - C11));
   }
   T s = 6.0 * (safe_sqrt(w) - 1.0);  // strain level: 1 at the sampled strain 1/6
-  if (value(s) < 0.0) s = T(0.0);
+  // Clamps written so that a NaN lands inside the table, never indexes outside it.
+  if (!(value(s) > 0.0)) s = T(0.0);
   if (value(s) > 1.0) s = T(1.0);
   T a = phi * (4.0 / (0.5 * kPi));  // 0..4 over the five sampled directions
-  if (value(a) < 0.0) a = T(0.0);
+  if (!(value(a) > 0.0)) a = T(0.0);
   if (value(a) > 4.0) a = T(4.0);
   int ia = static_cast<int>(value(a));
   if (ia > 3) ia = 3;
@@ -83,12 +84,12 @@ template <class T>
 inline T bending_stiffness(const T& kappa_index, double bias, const double* table,
                            BendingWeights* wts) {
   T c = kappa_index;
-  if (value(c) < 0.0) c = T(0.0);
+  if (!(value(c) > 0.0)) c = T(0.0);  // also catches NaN
   if (value(c) > 4.0) c = T(4.0);
   int ic = static_cast<int>(value(c));
   if (ic > 3) ic = 3;
   const T fc = c - double(ic);
-  double b = std::min(std::max(bias, 0.0), 2.0);
+  double b = bias > 0.0 ? std::min(bias, 2.0) : 0.0;  // NaN-safe
   int ib = static_cast<int>(b);
   if (ib > 1) ib = 1;
   const double fb = b - ib;
@@ -118,6 +119,12 @@ inline T dihedral_angle(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const
   const T e2 = dot(e, e);
   const T el = safe_sqrt(e2);
   const T lA2 = dot(nA, nA), lB2 = dot(nB, nB);
+  if (!(value(e2) > 0.0 && value(lA2) > 0.0 && value(lB2) > 0.0)) {
+    // A collapsed edge or face has no dihedral angle: the hinge exerts no force.
+    if (g)
+      for (int k = 0; k < 4; ++k) g[k] = V3<T>();
+    return T(0.0);
+  }
   const T theta = atan2_value(dot(cross(nA, nB), e) / el, dot(nA, nB));
   if (g) {
     // d theta / d x2 = -nA |e| / |nA|^2 (= -unit normal / height), likewise for x3; the edge

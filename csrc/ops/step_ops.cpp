@@ -129,6 +129,9 @@ double topology_fingerprint(const Args& a) {
 }
 
 std::shared_ptr<ClothTopology> build_topology(const Args& a) {
+  check_finite(a.dm_inv, "dm_inv");
+  check_finite(a.face_area, "face_area");
+  check_finite(a.hinge_data, "hinge_data");
   auto t = std::make_shared<ClothTopology>();
   const int64_t n = a.x.size(0), F = a.faces.size(0), H = a.hinges.size(0), M = a.density.size(0);
   t->num_vertices = n, t->num_faces = F, t->num_hinges = H;
