@@ -1,11 +1,25 @@
-"""diffcloth: differentiable cloth simulation for PyTorch."""
+"""diffcloth: differentiable cloth simulation for PyTorch.
 
+The C++ operators load with :mod:`diffcloth.ops`; users work with :class:`Simulator`,
+:class:`Scene` and the classes below, and with :func:`diffcloth.collision.project` for the
+standalone differentiable projection layer.
+"""
+
+from . import (
+    collision,
+    obstacles,
+    ops,  # loads the C++ operators first
+)
 from .material import Material, list_presets
 from .mesh import Mesh, MeshError, grid, load_obj, save_obj
-from .scene import Cloth, Handle, Magic, Motion, Obstacle, Scene, Transform, Wind
+from .scene import Cloth, Handle, Magic, Motion, Obstacle, Scene, Transform, Wind, load_scene
+from .simulator import ClothModel, Control, Simulator, State, StepStatus
 
 __version__ = "0.1.0"
-from . import ops  # noqa: E402  (loads the C++ operators)
-from . import collision, obstacles  # noqa: E402
-from .simulator import ClothModel, Control, Simulator, State, StepStatus  # noqa: E402
-from .scene import load_scene  # noqa: E402
+
+__all__ = [
+    "Cloth", "ClothModel", "Control", "Handle", "Magic", "Material", "Mesh", "MeshError",
+    "Motion", "Obstacle", "Scene", "Simulator", "State", "StepStatus", "Transform", "Wind",
+    "collision", "grid", "list_presets", "load_obj", "load_scene", "obstacles", "ops",
+    "save_obj",
+]

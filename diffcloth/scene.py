@@ -161,7 +161,8 @@ class Scene:
     cloths: list[Cloth] = field(default_factory=list)
     handles: list[Handle] = field(default_factory=list)
     obstacles: list[Obstacle] = field(default_factory=list)
-    gravity: torch.Tensor = field(default_factory=lambda: torch.tensor([0.0, 0.0, -9.8], dtype=DTYPE))
+    gravity: torch.Tensor = field(
+        default_factory=lambda: torch.tensor([0.0, 0.0, -9.8], dtype=DTYPE))
     wind: Wind = field(default_factory=Wind)
     magic: Magic = field(default_factory=Magic)
     frame_time: float = 0.04

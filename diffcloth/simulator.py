@@ -180,7 +180,8 @@ class Simulator:
         self.model = ClothModel(scene)
         self.keep_factors = keep_factors
         if collision_backward not in ("qr", "kkt"):
-            raise ValueError(f"collision_backward must be 'qr' or 'kkt', got {collision_backward!r}")
+            raise ValueError(
+                f"collision_backward must be 'qr' or 'kkt', got {collision_backward!r}")
         self.collision_backward = collision_backward
         self.max_collision_iterations = int(max_collision_iterations)
         self._setup_obstacles()
@@ -208,9 +209,9 @@ class Simulator:
             n_cloth = self.model.vertex_offsets[h.cloth + 1] - self.model.vertex_offsets[h.cloth]
             idx = torch.as_tensor(h.nodes, dtype=torch.long).reshape(-1)
             if idx.numel() and (idx.min() < 0 or idx.max() >= n_cloth):
+                bad = int(idx.max() if idx.max() >= n_cloth else idx.min())
                 raise ValueError(
-                    f"handles[{i}].nodes has index {int(idx.max() if idx.max() >= n_cloth else idx.min())} "
-                    f"out of range [0, {n_cloth})")
+                    f"handles[{i}].nodes has index {bad} out of range [0, {n_cloth})")
             nodes.append(idx + self.model.vertex_offsets[h.cloth])
             slices.append(slice(start, start + idx.numel()))
             start += idx.numel()
@@ -218,9 +219,9 @@ class Simulator:
         return all_nodes, slices
 
     def _setup_obstacles(self):
-        verts, faces, offset = [], [], 0
+        faces, offset = [], 0
         self._obstacle_base = []
-        for i, ob in enumerate(self.scene.obstacles):
+        for ob in self.scene.obstacles:
             ob.mesh.validate()
             base = ob.transform.apply(ob.mesh.vertices.detach())
             self._obstacle_base.append(base)
@@ -304,7 +305,8 @@ class Simulator:
             return Control(external_force=control)
         if isinstance(control, Control):
             return control
-        raise TypeError(f"control must be None, a (n, 3) force tensor or a Control, got {type(control).__name__}")
+        raise TypeError("control must be None, a (n, 3) force tensor or a Control, got "
+                        f"{type(control).__name__}")
 
     # --- stepping ------------------------------------------------------------------------------
     def step(self, state: State, control: Control | torch.Tensor | None = None) -> State:

@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build"
-PY_PACKAGES="numpy tqdm matplotlib pytest scipy osqp"
+PY_PACKAGES="numpy tqdm matplotlib pytest scipy osqp ruff"
 VENV=.venv
 PY="$VENV/bin/python"
 

@@ -33,7 +33,8 @@ __all__ = ["reference_forces", "reference_step", "stretching_stiffness", "bendin
 def _safe_sqrt(z: torch.Tensor) -> torch.Tensor:
     """sqrt with a zero derivative where the argument is not positive (as the C++ safe_sqrt)."""
     pos = z > 0
-    return torch.where(pos, torch.sqrt(torch.where(pos, z, torch.ones_like(z))), torch.zeros_like(z))
+    safe = torch.where(pos, z, torch.ones_like(z))
+    return torch.where(pos, torch.sqrt(safe), torch.zeros_like(z))
 
 
 def stretching_stiffness(C00, C11, C01, table):
@@ -175,7 +176,8 @@ def _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material
 
 def vertex_masses(n, faces, face_material, face_area, density):
     mf = density[face_material] * face_area / 3
-    return torch.zeros(n, dtype=face_area.dtype).index_add(0, faces.reshape(-1), mf.repeat_interleave(3))
+    return torch.zeros(n, dtype=face_area.dtype).index_add(0, faces.reshape(-1),
+                                                            mf.repeat_interleave(3))
 
 
 def wind_forces(x, v, faces, face_area, wind_velocity, wind_density, wind_drag):

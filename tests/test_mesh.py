@@ -238,7 +238,7 @@ def test_missing_material_coords():
     with pytest.raises(MeshError, match="missing material coordinates"):
         m.require_material_coords()
     with pytest.raises(MeshError, match="missing material coordinates"):
-        m.rest_areas
+        _ = m.rest_areas
 
 
 def test_validate_false_defers_checks():

@@ -1,14 +1,13 @@
 """Tests of diffcloth.Simulator: free fall, static equilibrium, rollout gradients vs finite
 differences, stability under stiff / fast / degenerate inputs, input validation."""
 
-import math
 
 import pytest
 import torch
+from reference_step import reference_forces, vertex_masses
 
 from diffcloth import Cloth, Handle, Material, Mesh, Scene, Simulator, State, Wind
 from diffcloth.mesh import grid, grid_corners
-from reference_step import reference_forces, vertex_masses
 
 D = torch.float64
 G = (0.0, 0.0, -9.8)
@@ -162,9 +161,11 @@ def test_rollout_gradients_match_finite_differences():
     checks = {
         "density": (float(g_density), fd(mat.density, (), 1e-5 * float(mat.density.detach()))),
         "stretching[1,0]": (float(g_stretch[1, 0]),
-                            fd(mat.stretching, (1, 0), 1e-4 * float(mat.stretching.detach()[1, 0]))),
+                            fd(mat.stretching, (1, 0),
+                               1e-4 * float(mat.stretching.detach()[1, 0]))),
         "stretching[0,2]": (float(g_stretch[0, 2]),
-                            fd(mat.stretching, (0, 2), 1e-4 * float(mat.stretching.detach()[0, 2]))),
+                            fd(mat.stretching, (0, 2),
+                               1e-4 * float(mat.stretching.detach()[0, 2]))),
         "bending[0,0]": (float(g_bend[0, 0]),
                          fd(mat.bending, (0, 0), 1e-3 * float(mat.bending.detach()[0, 0]))),
         "wind[1]": (float(g_wind[1]), fd(wind, 1, 1e-5)),

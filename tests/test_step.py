@@ -6,10 +6,10 @@ import re
 
 import pytest
 import torch
+from reference_step import _dihedral, reference_step, stretching_stiffness
 
 from diffcloth import Cloth, Handle, Material, Scene, Simulator, Wind, ops
 from diffcloth.mesh import grid
-from reference_step import reference_step, stretching_stiffness, _dihedral
 
 D = torch.float64
 DIFF = ops.STEP_DIFFERENTIABLE
