@@ -52,26 +52,34 @@ void stretch_element(const double du[3], const double dv[3], double area, const 
                  (xv * du[a] + xu * dv[a]) * (-area * k[3] * s.G01);
     f[3 * a] = fa.x, f[3 * a + 1] = fa.y, f[3 * a + 2] = fa.z;
   }
-  const double uu[3][3] = {{xu.x * xu.x, xu.x * xu.y, xu.x * xu.z},
-                           {xu.y * xu.x, xu.y * xu.y, xu.y * xu.z},
-                           {xu.z * xu.x, xu.z * xu.y, xu.z * xu.z}};
+  // J_ab = -area (A_ab xu xu^T + B_ab xv xv^T + C_ab xu xv^T + D_ab xv xu^T + E_ab I).
   const double* pu = &xu.x;
   const double* pv = &xv.x;
+  double uu[9], vv[9], uv[9];
+  for (int r = 0; r < 3; ++r)
+    for (int q = 0; q < 3; ++q) {
+      uu[3 * r + q] = pu[r] * pu[q];
+      vv[3 * r + q] = pv[r] * pv[q];
+      uv[3 * r + q] = pu[r] * pv[q];
+    }
+  const double h3 = 0.5 * k[3];
+  const double scale = c * area;  // the system takes -c J
   for (int a = 0; a < 3; ++a)
     for (int b = 0; b < 3; ++b) {
       const double uu_ab = du[a] * du[b], vv_ab = dv[a] * dv[b];
-      const double diag = k[0] * G00p * uu_ab + k[2] * G11p * vv_ab +
-                          k[1] * (G00p * vv_ab + G11p * uu_ab);
+      const double uv_ab = du[a] * dv[b], vu_ab = dv[a] * du[b];
+      const double A = k[0] * uu_ab + h3 * vv_ab;
+      const double B = k[2] * vv_ab + h3 * uu_ab;
+      const double C = k[1] * uv_ab + h3 * vu_ab;  // xu xv^T
+      const double D = k[1] * vu_ab + h3 * uv_ab;  // xv xu^T
+      const double E = k[0] * G00p * uu_ab + k[2] * G11p * vv_ab +
+                       k[1] * (G00p * vv_ab + G11p * uu_ab);
       for (int r = 0; r < 3; ++r)
         for (int q = 0; q < 3; ++q) {
-          const double sa_r = du[a] * pv[r] + dv[a] * pu[r];
-          const double sb_q = du[b] * pv[q] + dv[b] * pu[q];
-          double J = k[0] * uu_ab * uu[r][q] + k[2] * vv_ab * pv[r] * pv[q] +
-                     k[1] * (du[a] * dv[b] * pu[r] * pv[q] + dv[a] * du[b] * pv[r] * pu[q]) +
-                     0.5 * k[3] * sa_r * sb_q;
-          if (r == q) J += diag;
-          // J_ab = -area * (...); the system takes -c J.
-          K[(3 * a + r) * 9 + 3 * b + q] = c * area * J;
+          double J = A * uu[3 * r + q] + B * vv[3 * r + q] + C * uv[3 * r + q] +
+                     D * uv[3 * q + r];
+          if (r == q) J += E;
+          K[(3 * a + r) * 9 + 3 * b + q] = scale * J;
         }
     }
 }
