@@ -74,6 +74,9 @@ def reference_ccd(kind, xs, xe, thickness, samples=20001):
     )
     tol = 1e-12 * scale
     reach = max(thickness, 1e-9)
+    d = xe - xs
+    if np.abs(d - d[0]).max() <= 1e-15:  # no relative motion: a pair at rest has no impact
+        return None, False
     in_contact = lambda t: distance(kind, xs + t * (xe - xs)) <= reach  # noqa: E731
     if np.all(np.abs(f) <= tol):
         return next((t for t in ts if in_contact(t)), None), True
@@ -116,7 +119,9 @@ VF_CASES = {
     "contact_exactly_at_t1": (*vf([0.3, 0.1, 1.0], [0.3, 0.1, 0.0]), 0.0, True, 1.0),
     "stops_short_of_plane": (*vf([0.3, 0.1, 1.0], [0.3, 0.1, 1e-6]), 0.0, False, None),
     "zero_motion_above": (*vf([0.2, 0.2, 0.5], [0.2, 0.2, 0.5]), 1e-3, False, None),
-    "zero_motion_in_face": (*vf([0.2, 0.2, 0.0], [0.2, 0.2, 0.0]), 0.0, True, 0.0),
+    # in contact, but nothing moves towards anything: no impact
+    "zero_motion_in_face": (*vf([0.2, 0.2, 0.0], [0.2, 0.2, 0.0]), 0.0, False, None),
+    "translating_in_contact": (*vf([0.2, 0.2, 0.0], [0.2, 0.7, 0.3], TRI, [[0, 0.5, 0.3], [1, 0.5, 0.3], [0, 1.5, 0.3]]), 1e-3, False, None),
     "within_thickness_of_edge": (*vf([0.5, -5e-4, 1.0], [0.5, -5e-4, -1.0]), 1e-3, True, 0.5),
     "beyond_thickness_of_edge": (*vf([0.5, -2e-3, 1.0], [0.5, -2e-3, -1.0]), 1e-3, False, None),
     "near_zero_area_hit": (*vf([0.5, 0.0, 1.0], [0.5, 0.0, -1.0], SLIVER), 1e-6, True, 0.5),
@@ -249,6 +254,24 @@ def test_vertex_face_table(name):
 @pytest.mark.parametrize("name", list(EE_CASES))
 def test_edge_edge_table(name):
     check_case(collision.EDGE_EDGE, *EE_CASES[name])
+
+
+@pytest.mark.parametrize("kind", [collision.VERTEX_FACE, collision.EDGE_EDGE])
+@pytest.mark.parametrize("drift", [0.0, 1e-7, -1e-7])
+def test_coplanar_pair_apart_in_its_plane_is_no_impact(kind, drift):
+    # A sliver's apex E = (0.5, 0, 1e-4) lies within the thickness of the base edge / a
+    # neighbouring triangle in the same plane (y = 0), and the whole cloth moves out of that
+    # plane (wind), E by `drift` more than the rest. The pair is coplanar at t = 0 and apart
+    # within its plane: nothing to resolve along the plane normal.
+    move = np.array([0.0, 7.7e-3, -1e-3])
+    if kind == collision.VERTEX_FACE:
+        xs = np.array([[0.5, 0, 1e-4], [0, 0, 0], [1, 0, 0], [0.5, 0, -1.0]])
+    else:
+        xs = np.array([[0.5, 0, 1e-4], [0, 0, 1.0], [0, 0, 0], [1, 0, 0]])
+    xe = xs + move
+    xe[0, 1] += drift
+    res, _, _ = run_ccd(kind, xs, xe, 1e-4 + 1e-12)
+    assert not bool(res.hit[0])
 
 
 def test_sliver_normal_falls_back_to_the_motion_side():

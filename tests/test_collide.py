@@ -369,3 +369,76 @@ def test_gradcheck_edge_edge_scene():
             )[0],
             inputs,
         )
+
+
+# --- regressions: pairs in contact at rest, fallback zone count --------------------------------
+
+
+def _hanging(mesh, held, velocity=None, wind=(0.0, 0.0, 0.0)):
+    from diffcloth import Cloth, Handle, Material, Scene, Wind
+
+    cloth = Cloth(mesh, Material.preset("11oz-black-denim"), velocity=velocity)
+    return Scene(cloths=[cloth], handles=[Handle(held)], wind=Wind(velocity=wind),
+                 gravity=(0.0, 0.0, -9.8), frame_time=0.01, frame_steps=1)
+
+
+def test_flat_sliver_cloth_has_no_self_impacts():
+    # A vertical square with a sliver triangle of height 1e-4 (= the thickness): its apex is
+    # within the thickness of the base edge's neighbours in the same plane. Blown out of its
+    # plane, the cloth must not collide with itself (it used to: an infeasible QP and a
+    # fallback reported with 0 zones).
+    from diffcloth import Mesh, Simulator
+
+    uv = torch.tensor([[0, 0], [1, 0], [0.5, 1e-4], [1, 1], [0, 1]], dtype=f64)
+    x = torch.stack([uv[:, 0], torch.zeros(5, dtype=f64), uv[:, 1]], dim=1)
+    faces = torch.tensor([[0, 1, 2], [0, 2, 4], [2, 1, 3], [2, 3, 4]])
+    sim = Simulator(_hanging(Mesh(x, faces, uv=uv), [3, 4], wind=(0.0, 5.0, 0.0)))
+    s = sim.reset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for _ in range(20):
+            s = sim.step(s)
+            assert s.status.collisions and s.status.impacts == 0 and not s.status.fallback
+
+
+def test_in_plane_fold_keeps_its_constraint_side_across_rounds():
+    # A flat cloth thrown along its own plane folds over itself within that plane: edges touch
+    # at t = 0 and the response moves them apart along the plane normal. A later round sees
+    # the pair moving the other way; its constraint must keep the first round's side
+    # (a flipped one made the zone infeasible and fell back).
+    from diffcloth import Simulator, grid as dc_grid
+    from diffcloth.mesh import grid_corners
+
+    c = grid_corners(4, 4)
+    scene = _hanging(dc_grid(4, 4, size=1.0, plane="xz"), [c["top_left"], c["top_right"]],
+                     velocity=torch.tensor([20.0, 0.0, 0.0], dtype=f64))
+    sim = Simulator(scene)
+    s = sim.reset()
+    impacts = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for _ in range(30):
+            s = sim.step(s)
+            impacts += s.status.impacts
+            assert s.status.converged and not s.status.fallback
+    assert impacts > 0
+
+
+def test_fallback_reports_its_zones():
+    # Two triangles pinched apart: every vertex's impacts (vertex - floor, vertex - ceiling)
+    # share no cloth vertex with another's, so each of the 6 vertices is its own rigid zone.
+    floor = torch.tensor([[-1, -1, 0.0], [1, -1, 0.0], [0, 1, 0.0]], dtype=f64)
+    ceiling = floor + torch.tensor([0, 0, 1e-4], dtype=f64)
+    one = torch.cat([floor, ceiling])
+    ov = torch.cat([one, one + torch.tensor([5.0, 0, 0], dtype=f64)])
+    of = torch.tensor([[0, 1, 2], [3, 5, 4], [6, 7, 8], [9, 11, 10]])
+    tri = torch.tensor([[0, 0, 5e-5], [0.1, 0, 5e-5], [0, 0.1, 5e-5]], dtype=f64)
+    xs = torch.cat([tri, tri + torch.tensor([5.0, 0, 0], dtype=f64)])
+    xe = xs - torch.tensor([0, 0, 0.1], dtype=f64)
+    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    with pytest.warns(RuntimeWarning, match="fell back to 6 rigid"):
+        z, status = collision.resolve(
+            xs, xe, faces, torch.ones(6, dtype=f64), (ov, ov, of), thickness=1e-3
+        )
+    assert status.fallback and status.fallback_zones == 6
+    torch.testing.assert_close(z, xs)

@@ -177,7 +177,8 @@ double segment_segment_closest(const Vec3& p0, const Vec3& p1, const Vec3& q0, c
 }
 
 CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
-                               const std::array<Vec3, 4>& xe, double thickness) {
+                               const std::array<Vec3, 4>& xe, double thickness,
+                               const std::array<Vec3, 4>* xe_step) {
   CCDResult res;
   bool flat = false;
   std::vector<double> times = coplanarity_times(xs, xe, flat);
@@ -236,13 +237,26 @@ CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
     } else {
       n = Vec3::UnitZ();
     }
-    // Orientation: the start side is positive; if the pair starts in contact, against the motion.
+    // Orientation: the start side is positive. A pair that is coplanar at the start (side 0)
+    // but apart within that plane (a sliver's apex next to its base, flat neighbours of a flat
+    // cloth) has nothing to resolve along n: the constraint n . sep >= thickness would push it
+    // out of its own plane, and two such pairs can ask for opposite sides (an infeasible QP).
+    // Only a pair that touches at the start is oriented against its motion.
+    const double tiny = 1e-12 * std::max(L, 1e-300);
     const double side = n.dot(sep_0);
-    if (std::abs(side) > 1e-12 * std::max(L, 1e-300)) {
+    if (std::abs(side) > tiny) {
       if (side < 0) n = -n;
-    } else if (n.dot(motion) > 0) {
-      n = -n;
+    } else if (sep_0.norm() > tiny) {
+      continue;
+    } else {
+      // Against the motion of the whole step (not of this response round: a round that moved
+      // the pair to the other side must not flip the constraint).
+      const Vec3 step_motion = xe_step ? Vec3(combo(*xe_step) - sep_0) : motion;
+      if (n.dot(step_motion.squaredNorm() > 0 ? step_motion : motion) > 0) n = -n;
     }
+    // An impact needs the pair to move towards each other along n (always so for a crossing at
+    // t > 0 from the start side); resting or separating pairs are no impacts.
+    if (!(n.dot(motion) < -tiny)) continue;
     res.hit = true;
     res.t = t;
     res.normal = n;

@@ -41,8 +41,11 @@ std::array<double, 4> coplanarity_cubic(const std::array<Vec3, 4>& xs,
 std::vector<double> coplanarity_times(const std::array<Vec3, 4>& xs,
                                       const std::array<Vec3, 4>& xe, bool& identically_zero);
 
+// `xe_step`: where the pair is at the end of the whole step when `xe` is the end of a later
+// response round (orients a pair that touches at t = 0); nullptr when `xe` is that end.
 CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
-                               const std::array<Vec3, 4>& xe, double thickness);
+                               const std::array<Vec3, 4>& xe, double thickness,
+                               const std::array<Vec3, 4>* xe_step = nullptr);
 
 // dt/dxs and dt/dxe of a simple root t by implicit differentiation of the cubic; zero where
 // the derivative of the cubic vanishes (a double root has no derivative).

@@ -89,9 +89,12 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
     return g < n_ ? Vec3(cloth_end.row(g)) : Vec3(obstacle_.end.row(g - n_));
   };
   auto test = [&](PairKind kind, const std::array<long, 4>& v) {
-    std::array<Vec3, 4> xs, xe;
-    for (int k = 0; k < 4; ++k) xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
-    const CCDResult r = continuous_collision(kind, xs, xe, thickness_);
+    std::array<Vec3, 4> xs, xe, xe_step;
+    for (int k = 0; k < 4; ++k) {
+      xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
+      xe_step[k] = v[k] < n_ ? Vec3(cloth_.end.row(v[k])) : xe[k];
+    }
+    const CCDResult r = continuous_collision(kind, xs, xe, thickness_, &xe_step);
     if (r.hit) out.push_back({kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration});
   };
   const long o = n_;

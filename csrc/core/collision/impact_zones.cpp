@@ -263,9 +263,15 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
       zone = impact_zone_ids(cons, n, zones);
       freeze_zone.assign(zones, 0);
     }
-    // A zone that is not frozen keeps the QP solution computed for it.
+    // A zone that is not frozen keeps the QP solution computed for it. Count the zones (over
+    // all impacts, fallback rounds included) that hold a frozen vertex.
+    zone = impact_zone_ids(cons, n, zones);
+    std::vector<char> frozen_zone(zones, 0);
+    for (size_t i = 0; i < cons.size(); ++i)
+      for (long v : cons[i].verts)
+        if (v >= 0 && res.frozen[v]) frozen_zone[zone[i]] = 1;
     res.status.fallback_zones = 0;
-    for (char f : freeze_zone) res.status.fallback_zones += f;
+    for (char f : frozen_zone) res.status.fallback_zones += f;
   }
 
   res.lambda.setZero(long(res.impacts.size()));
