@@ -7,6 +7,7 @@ method; ``backward="kkt"``: the dense full-KKT baseline).
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from dataclasses import dataclass
 
@@ -285,6 +286,8 @@ class CollisionStatus:
     converged: bool  # the QPs resolved every impact
     fallback: bool  # some zones fell back to rigid zones kept at their start positions
     fallback_zones: int
+    detection_seconds: float = 0.0  # broad and narrow phase, all rounds (wall time)
+    response_seconds: float = 0.0  # impact zones, QPs and the rigid fallback (wall time)
 
 
 @torch.library.register_fake("diffcloth::impact_projection")
@@ -342,6 +345,22 @@ def mesh_edges(faces):
     """Unique undirected edges (E, 2) int64 of a triangle list (F, 3)."""
     e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     return torch.unique(torch.sort(e, dim=1).values, dim=0)
+
+
+_STATUS_LOGS: list[list] = []
+
+
+@contextlib.contextmanager
+def record_status():
+    """Collect the :class:`CollisionStatus` of every :func:`resolve` call made inside the
+    ``with`` block (e.g. by :meth:`Simulator.step`) into the list it yields, for timing and
+    counting."""
+    log: list = []
+    _STATUS_LOGS.append(log)
+    try:
+        yield log
+    finally:
+        _STATUS_LOGS.remove(log)
 
 
 _EMPTY_F = torch.zeros(0, 3, dtype=torch.int64)
@@ -411,9 +430,12 @@ def resolve(
         float(thickness),
         int(max_iterations),
     )
-    z, kind, verts, t, normal, weights, bary, flags, ixe, iteration, lam, in_qp, frozen, st = out
+    z, kind, verts, t, normal, weights, bary, flags, ixe, iteration, lam, in_qp, frozen, st, tm = out
     s = [int(v) for v in st]
-    status = CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5])
+    status = CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5], float(tm[0]),
+                             float(tm[1]))
+    for log in _STATUS_LOGS:
+        log.append(status)
     if status.fallback:
         warnings.warn(
             f"collision response fell back to {status.fallback_zones} rigid impact zone(s) "

@@ -19,7 +19,8 @@
 //      impact_x_end (I, 4, 3) end positions of the motion it was found on; iteration (I,)
 //      int64 (-1: found during the fallback); lam (I,); in_qp (I,) bool; frozen (n,) bool
 //      (vertices kept at x_start by the fallback); status (6,) int64 = (iterations, impacts,
-//      zones, converged, fallback, fallback_zones). Not differentiable by itself.
+//      zones, converged, fallback, fallback_zones); timing (2,) float64 seconds = (detection,
+//      response). Not differentiable by itself.
 //  impact_projection(x, mass, verts, normal, weights, h) -> (z, lam)
 //      x (n, 3), mass (n,), verts (I, 4) int64 cloth indices or -1 (fixed vertex, folded into h),
 //      normal (I, 3), weights (I, 4), h (I,): per zone of impacts sharing vertices,
@@ -423,8 +424,9 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   Tensor status = at::tensor(std::vector<int64_t>{st.iterations, st.impacts, st.zones,
                                                   st.converged, st.fallback, st.fallback_zones},
                              L);
+  Tensor timing = at::tensor(std::vector<double>{st.detection_seconds, st.response_seconds}, D);
   return {positions_tensor(res.z), kind, verts, t, nrm, w, bary, flags, xe, iter,
-          to_tensor(res.lambda), in_qp, frozen, status};
+          to_tensor(res.lambda), in_qp, frozen, status, timing};
 }
 
 Tensor collision_stats() {

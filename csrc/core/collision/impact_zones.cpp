@@ -1,5 +1,6 @@
 #include "core/collision/impact_zones.h"
 
+#include <chrono>
 #include <numeric>
 #include <stdexcept>
 #include <string>
@@ -189,6 +190,8 @@ ZoneConstraint zone_constraint(const Impact& impact, long n, const Positions& ob
 
 CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::VectorXd& vertex_mass,
                                    const SurfaceMesh& obstacle, const CollisionOptions& options) {
+  const auto t_begin = std::chrono::steady_clock::now();
+  double detect_s = 0;
   const long n = cloth.start.rows();
   if (cloth.end.rows() != n)
     throw std::invalid_argument("x_end: expected " + std::to_string(n) + " rows, got " +
@@ -196,6 +199,13 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " entries");
   CollisionDetector detector(cloth, obstacle, options.self_collision, options.thickness);
+  detect_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
+  auto timed_detect = [&](const Positions& end, int iteration) {
+    const auto t0 = std::chrono::steady_clock::now();
+    std::vector<Impact> found = detector.detect(end, iteration);
+    detect_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return found;
+  };
   CollisionResult res;
   res.z = cloth.end;
   res.frozen.assign(n, 0);
@@ -204,7 +214,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   bool clean = false, failed = false;
   std::vector<Impact> fresh;
   for (int it = 0;; ++it) {
-    fresh = detector.detect(res.z, it);
+    fresh = timed_detect(res.z, it);
     if (fresh.empty()) {
       clean = true;
       break;
@@ -250,7 +260,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
             if (v >= 0) res.frozen[v] = 1;
       for (long v = 0; v < n; ++v)
         if (res.frozen[v]) res.z.row(v) = cloth.start.row(v);
-      fresh = detector.detect(res.z, -1);
+      fresh = timed_detect(res.z, -1);
       if (fresh.empty()) {
         clean = true;
         break;
@@ -285,6 +295,10 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   res.status.impacts = long(res.impacts.size());
   res.status.zones = zones;
   res.status.converged = clean && !res.status.fallback;
+  const double total =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
+  res.status.detection_seconds = detect_s;
+  res.status.response_seconds = total - detect_s;
   return res;
 }
 

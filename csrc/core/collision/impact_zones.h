@@ -62,6 +62,8 @@ struct CollisionStatus {
   bool converged = false;  // the last detection found no impact
   bool fallback = false;   // some zone fell back to a rigid (start-of-step) zone
   long fallback_zones = 0;
+  double detection_seconds = 0;  // broad + narrow phase, all rounds
+  double response_seconds = 0;   // impact zones and QPs, the rigid fallback
 };
 
 struct CollisionResult {
