@@ -491,6 +491,18 @@ def collision_stats():
     return _ops.collision_stats()
 
 
+@contextlib.contextmanager
+def compare_backwards():
+    """Inside the block, every impact zone's QR backward is followed by the dense KKT
+    backward of the same QP (recorded right after it in :func:`collision_stats`, its result
+    unused), so the two routes are timed on the same QPs."""
+    _ops.collision_compare_backwards(True)
+    try:
+        yield
+    finally:
+        _ops.collision_compare_backwards(False)
+
+
 def reset_collision_stats():
     """Clear the per-QP backward records."""
     _ops.collision_stats_reset()

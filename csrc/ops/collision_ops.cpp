@@ -30,6 +30,8 @@
 //  collision_stats() -> Tensor (R, 4): one row per backward QP solved since the last reset,
 //      [kind (0 QR, 1 KKT), size (QR: active rank, KKT: n + m), n, seconds].
 //  collision_stats_reset() -> ()
+//  collision_compare_backwards(on) -> (): when on, each zone's QR backward is followed by the
+//      dense KKT backward of the same QP (timed and recorded right after it, result unused).
 //  ccd(x_start, x_end, kind, thickness) -> (hit, t, normal, weights, bary, flags)
 //      x_start, x_end (B, 4, 3): pairs (p, a, b, c) for kind 0 (vertex-face) or (p0, p1, q0, q1)
 //      for kind 1 (edge-edge). hit (B,) bool; t (B,) time of impact in [0, 1] (inf on a miss);
@@ -444,6 +446,8 @@ Tensor collision_stats() {
 
 void collision_stats_reset() { reset_backward_records(); }
 
+void collision_compare_backwards(bool on) { set_compare_backwards(on); }
+
 }  // namespace
 
 }  // namespace diffcloth::ops
@@ -469,6 +473,8 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
         "Tensor grad_normal, Tensor grad_weights, Tensor grad_h)");
   m.def("collision_stats() -> Tensor", &diffcloth::ops::collision_stats);
   m.def("collision_stats_reset() -> ()", &diffcloth::ops::collision_stats_reset);
+  m.def("collision_compare_backwards(bool on) -> ()",
+        &diffcloth::ops::collision_compare_backwards);
 }
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {

@@ -1,5 +1,6 @@
 #include "core/collision/stats.h"
 
+#include <atomic>
 #include <mutex>
 
 namespace diffcloth::collision {
@@ -13,7 +14,14 @@ std::vector<BackwardRecord>& records() {
   static std::vector<BackwardRecord> all;
   return all;
 }
+std::atomic<bool>& compare_flag() {
+  static std::atomic<bool> flag{false};
+  return flag;
+}
 }  // namespace
+
+void set_compare_backwards(bool on) { compare_flag() = on; }
+bool compare_backwards() { return compare_flag(); }
 
 void record_backward(const BackwardRecord& record) {
   std::lock_guard<std::mutex> lock(records_mutex());

@@ -19,4 +19,9 @@ void record_backward(const BackwardRecord& record);
 std::vector<BackwardRecord> backward_records();
 void reset_backward_records();
 
+// When on, every impact zone's backward runs both ways (QR, then the dense KKT on the same QP,
+// recorded consecutively); the QR result is used. For the ablation.
+void set_compare_backwards(bool on);
+bool compare_backwards();
+
 }  // namespace diffcloth::collision

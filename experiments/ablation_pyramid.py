@@ -1,0 +1,242 @@
+"""Table 1 ablation: the collision QP backward by QR (ours) vs the dense KKT (baseline).
+
+A square cloth falls into an upside-down square pyramid and crumples (heavy self-contact), at
+16x16, 32x32 and 64x64 cells. The rollout keeps gradients; a loss on the final positions and
+velocities is backpropagated with every impact zone's backward run both ways on the same QP
+(:func:`diffcloth.collision.compare_backwards`). Per QP: the matrix size (KKT: n + m unknowns;
+QR: the active rank) and the wall time of each route. Also the whole step's forward (physics,
+detection, response) and backward times against the paper's code (REFERENCE sec. 6), and the
+per-QP QR backward time against zone size against the paper's per-QP figures.
+
+    python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 40 30 12] [--quick]
+
+Writes results/ablation.json and results/ablation.png; prints the table beside the paper's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import diffcloth as dc  # noqa: E402
+from diffcloth import collision, obstacles  # noqa: E402
+
+f64 = torch.float64
+
+# REFERENCE Table 1: per-QP backward, mean (std)
+PAPER = {
+    "16x16": dict(baseline_size=(599, 76), baseline_s=(0.33, 0.13), ours_size=(66, 26),
+                  ours_s=(0.013, 0.0019), ratio=8.9, speedup=25),
+    "32x32": dict(baseline_size=(1326, 23), baseline_s=(1.2, 0.10), ours_size=(97, 24),
+                  ours_s=(0.011, 0.0023), ratio=13, speedup=112),
+    "64x64": dict(baseline_size=(2024, 274), baseline_s=(4.6, 0.33), ours_size=(242, 47),
+                  ours_s=(0.072, 0.011), ratio=8.3, speedup=64),
+}
+# REFERENCE sec. 6: the paper's code per step (forward s, backward s) and per QP backward
+PAPER_STEP = {"16x16": ((40.0, 50.0), (1.0, 1.3)), "32x32": ((100.0, 100.0), (26.0, 26.0))}
+PAPER_QP_MEAN_S = (0.4e-3, 0.45e-3)
+PAPER_QP_LARGE = dict(variables=(570, 1137), seconds=(4e-3, 6.5e-3))
+
+
+def pyramid_scene(n: int, size: float = 0.9, depth: float = 0.5, drop_speed: float = 3.0,
+                  dt: float = 0.02) -> dc.Scene:
+    """A ``size`` square cloth of n x n cells just below the rim of an upside-down square
+    pyramid (rim 1 m wide, ``depth`` deep, apex at the origin), thrown down at ``drop_speed``."""
+    mesh = dc.grid(n, n, size=size, origin=(-size / 2, -size / 2, depth - 0.02))
+    v0 = torch.tensor([0.0, 0.0, -drop_speed], dtype=f64)
+    return dc.Scene(
+        cloths=[dc.Cloth(mesh, dc.Material.preset("gray-interlock"), velocity=v0)],
+        obstacles=[dc.Obstacle(dc.Mesh(*obstacles.inverted_pyramid(1.0, depth)))],
+        frame_time=dt, frame_steps=1, self_collision=True,
+    )
+
+
+def _ms(x):
+    return 1e3 * x
+
+
+def _mean_std(values):
+    values = list(values)
+    if not values:
+        return float("nan"), float("nan")
+    return statistics.fmean(values), (statistics.pstdev(values) if len(values) > 1 else 0.0)
+
+
+def run(n: int, steps: int) -> dict:
+    sim = dc.Simulator(pyramid_scene(n))
+    s0 = sim.reset()
+    v0 = s0.v.clone().requires_grad_()
+    state = dc.State(x=s0.x, v=v0, obstacle_x=s0.obstacle_x)
+    fwd, det, resp, impacts, fallbacks = [], [], [], [], 0
+    with warnings.catch_warnings(), collision.record_status() as log:
+        warnings.simplefilter("ignore", RuntimeWarning)  # counted below
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            state = sim.step(state)
+            fwd.append(time.perf_counter() - t0)
+            st = log[-1]
+            det.append(st.detection_seconds)
+            resp.append(st.response_seconds)
+            impacts.append(st.impacts)
+            fallbacks += int(st.fallback)
+    w = torch.linspace(0.5, 1.5, state.x.numel(), dtype=f64).reshape(state.x.shape)
+    loss = (w * state.x).sum() + 0.1 * (state.v ** 2).sum()
+    collision.reset_collision_stats()
+    with collision.compare_backwards():
+        t0 = time.perf_counter()
+        loss.backward()
+        backward_s = time.perf_counter() - t0
+    rec = collision.collision_stats()
+    qr, kkt = rec[0::2], rec[1::2]  # consecutive pairs: the same QP both ways
+    assert len(qr) == len(kkt) and bool((qr[:, 0] == 0).all()) and bool((kkt[:, 0] == 1).all())
+    keep = qr[:, 1] > 0  # zones with an active constraint
+    qr, kkt = qr[keep], kkt[keep]
+    ours_size, base_size = _mean_std(qr[:, 1].tolist()), _mean_std(kkt[:, 1].tolist())
+    ours_t, base_t = _mean_std(qr[:, 3].tolist()), _mean_std(kkt[:, 3].tolist())
+    qp_total = float(rec[:, 3].sum())
+    kkt_total = float(rec[1::2, 3].sum())
+    mesh = f"{n}x{n}"
+    row = {
+        "mesh": mesh, "vertices": sim.num_vertices, "steps": steps,
+        "qp_count": int(len(qr)),
+        "baseline_size_mean": base_size[0], "baseline_size_std": base_size[1],
+        "ours_size_mean": ours_size[0], "ours_size_std": ours_size[1],
+        "baseline_time_mean": base_t[0], "baseline_time_std": base_t[1],
+        "ours_time_mean": ours_t[0], "ours_time_std": ours_t[1],
+        "size_ratio": base_size[0] / ours_size[0] if len(qr) else float("nan"),
+        "speedup": base_t[0] / ours_t[0] if len(qr) else float("nan"),
+        "speedup_median_per_qp": (float((kkt[:, 3] / qr[:, 3]).median()) if len(qr)
+                                  else float("nan")),
+        # The backward without the QPs (implicit-step adjoints, impact geometry, autograd).
+        "physics_backward_time_mean": (backward_s - qp_total) / steps,
+        "backward_per_step_s": (backward_s - kkt_total) / steps,  # as run with QR only
+        "forward_per_step_s": statistics.fmean(fwd),
+        "forward_per_step_max_s": max(fwd),
+        "detection_per_step_s": statistics.fmean(det),
+        "response_per_step_s": statistics.fmean(resp),
+        "impacts_per_step_mean": statistics.fmean(impacts),
+        "impacts_per_step_max": max(impacts),
+        "fallback_steps": fallbacks,
+        "qp_variables": qr[:, 2].tolist(), "qp_qr_seconds": qr[:, 3].tolist(),
+        "qp_kkt_seconds": kkt[:, 3].tolist(),
+    }
+    lo, hi = PAPER_QP_LARGE["variables"]
+    large = (qr[:, 2] >= lo) & (qr[:, 2] <= hi)
+    row["qr_time_large_zones_mean"] = float(qr[large, 3].mean()) if bool(large.any()) else None
+    row["large_zone_count"] = int(large.sum())
+    if mesh in PAPER_STEP:
+        (f_lo, f_hi), (b_lo, b_hi) = PAPER_STEP[mesh]
+        ours = row["forward_per_step_s"] + row["backward_per_step_s"]
+        row["step_speedup_vs_paper"] = [(f_lo + b_lo) / ours, (f_hi + b_hi) / ours]
+    return row
+
+
+def print_table(rows):
+    print("\nTable 1 (per-QP backward, mean (std)); paper's numbers in [brackets]")
+    print(f"{'mesh':>6} | {'baseline size':>20} | {'baseline ms':>22} | {'ours size':>16} | "
+          f"{'ours ms':>20} | {'size ratio':>12} | {'speedup':>12} | {'QPs':>5}")
+    for r in rows:
+        p = PAPER.get(r["mesh"])
+        print(f"{r['mesh']:>6} | {r['baseline_size_mean']:6.0f} ({r['baseline_size_std']:4.0f})"
+              f" [{p['baseline_size'][0]:4d}] | {_ms(r['baseline_time_mean']):7.2f} "
+              f"({_ms(r['baseline_time_std']):6.2f}) [{_ms(p['baseline_s'][0]):4.0f}] | "
+              f"{r['ours_size_mean']:5.0f} ({r['ours_size_std']:3.0f}) [{p['ours_size'][0]:3d}] | "
+              f"{_ms(r['ours_time_mean']):6.3f} ({_ms(r['ours_time_std']):5.3f}) "
+              f"[{_ms(p['ours_s'][0]):3.0f}] | {r['size_ratio']:5.1f} [{p['ratio']:4.1f}] | "
+              f"{r['speedup']:5.0f} [{p['speedup']:3d}] | {r['qp_count']:5d}")
+    print("\nPer step (s): forward = physics + detection + response; backward as run with QR")
+    for r in rows:
+        line = (f"{r['mesh']:>6}: forward {r['forward_per_step_s']:.3f} (max "
+                f"{r['forward_per_step_max_s']:.2f}; detection {r['detection_per_step_s']:.3f}, "
+                f"response {r['response_per_step_s']:.3f}), backward "
+                f"{r['backward_per_step_s']:.3f} (physics and geometry "
+                f"{r['physics_backward_time_mean']:.3f}), impacts/step "
+                f"{r['impacts_per_step_mean']:.0f} (max {r['impacts_per_step_max']}), "
+                f"fallback steps {r['fallback_steps']}")
+        if "step_speedup_vs_paper" in r:
+            lo, hi = r["step_speedup_vs_paper"]
+            line += f"; whole step {lo:.0f}-{hi:.0f}x faster than the paper's code"
+        print(line)
+    print(f"\nPer-QP QR backward vs the paper's code ({_ms(PAPER_QP_MEAN_S[0]):.2f}-"
+          f"{_ms(PAPER_QP_MEAN_S[1]):.2f} ms mean; {_ms(PAPER_QP_LARGE['seconds'][0]):.1f}-"
+          f"{_ms(PAPER_QP_LARGE['seconds'][1]):.1f} ms for zones of 570-1137 variables):")
+    for r in rows:
+        large = r["qr_time_large_zones_mean"]
+        print(f"{r['mesh']:>6}: mean {_ms(r['ours_time_mean']):.3f} ms "
+              f"({PAPER_QP_MEAN_S[0] / r['ours_time_mean']:.1f}x faster); zones of 570-1137 "
+              f"variables: " + (f"{r['large_zone_count']}, mean {_ms(large):.3f} ms "
+                                f"({PAPER_QP_LARGE['seconds'][0] / large:.0f}x faster)"
+                                if large else "none"))
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for r, c in zip(rows, ("tab:blue", "tab:orange", "tab:green"), strict=False):
+        ax.scatter(r["qp_variables"], r["qp_kkt_seconds"], s=6, marker="x", color=c,
+                   label=f"{r['mesh']} dense KKT")
+        ax.scatter(r["qp_variables"], r["qp_qr_seconds"], s=6, color=c,
+                   label=f"{r['mesh']} QR (SPQR)")
+    lo, hi = PAPER_QP_LARGE["variables"]
+    ax.fill_between([lo, hi], *PAPER_QP_LARGE["seconds"], color="gray", alpha=0.3,
+                    label="paper's code, largest zones")
+    ax.axhspan(*PAPER_QP_MEAN_S, color="red", alpha=0.2, label="paper's code, mean")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("QP variables n (3 x zone vertices)")
+    ax.set_ylabel("backward wall time per QP (s)")
+    ax.set_title("Collision QP backward: QR vs dense KKT, pyramid scene")
+    ax.legend(fontsize=7, markerscale=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[16, 32, 64])
+    ap.add_argument("--steps", type=int, nargs="+", default=[40, 30, 12],
+                    help="steps per size (one value: all sizes)")
+    ap.add_argument("--quick", action="store_true", help="16x16, 12 steps (well under a minute)")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=ROOT / "results")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.sizes, args.steps = [16], [12]
+    steps = args.steps * len(args.sizes) if len(args.steps) == 1 else args.steps
+    if len(steps) != len(args.sizes):
+        ap.error("--steps: give one value or one per size")
+    torch.set_num_threads(args.threads)
+    rows = []
+    for n, k in zip(args.sizes, steps, strict=True):
+        t0 = time.perf_counter()
+        rows.append(run(n, k))
+        print(f"{n}x{n}: {k} steps, {rows[-1]['qp_count']} QPs, {time.perf_counter() - t0:.0f} s",
+              flush=True)
+    print_table(rows)
+    args.out.mkdir(parents=True, exist_ok=True)
+    from common import machine
+
+    payload = {"machine": machine(), "threads": args.threads, "quick": args.quick,
+               "paper": PAPER, "rows": rows}
+    (args.out / "ablation.json").write_text(json.dumps(payload, indent=1))
+    plot(rows, args.out / "ablation.png")
+    print(f"wrote {args.out / 'ablation.json'} and {args.out / 'ablation.png'}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
