@@ -1,5 +1,6 @@
 #include "core/collision/qp.h"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 #include <string>
@@ -9,21 +10,90 @@ namespace diffcloth::collision {
 
 namespace {
 
-// Lawson-Hanson NNLS in normal-equation form: min_{y>=0} |E y - f|^2 given H = E^T E, g = E^T f.
+using SparseColMatrix = Eigen::SparseMatrix<double, Eigen::ColMajor, long>;
+
+// Cholesky factor of H[order, order] for the NNLS working set, updated as constraints enter
+// (a triangular solve, O(p^2)) and leave (a rank-one update of the trailing block), instead of
+// refactoring the working set at every step (O(p^3)).
+class WorkingSetCholesky {
+ public:
+  long size() const { return p_; }
+  // Appends a column with H[order, j] = h, H[j, j] = hjj; false if it is dependent on the set.
+  bool append(const Eigen::VectorXd& h, double hjj) {
+    reserve(p_ + 1);
+    Eigen::VectorXd l = h;
+    if (p_ > 0) L_.topLeftCorner(p_, p_).triangularView<Eigen::Lower>().solveInPlace(l);
+    const double d2 = hjj - l.squaredNorm();
+    if (!(d2 > 1e-13 * hjj)) return false;
+    L_.row(p_).head(p_) = l.transpose();
+    L_(p_, p_) = std::sqrt(d2);
+    ++p_;
+    return true;
+  }
+  void remove(long q) {
+    const long t = p_ - q - 1;
+    Eigen::VectorXd v = L_.block(q + 1, q, t, 1);
+    for (long i = q + 1; i < p_; ++i) {
+      L_.row(i - 1).head(q) = L_.row(i).head(q);
+      for (long j = q + 1; j <= i; ++j) L_(i - 1, j - 1) = L_(i, j);
+    }
+    for (long a = 0; a < t; ++a) {  // trailing block: T' T'^T = T T^T + v v^T
+      const double Lkk = L_(q + a, q + a), r = std::hypot(Lkk, v[a]);
+      const double c = r / Lkk, sn = v[a] / Lkk;
+      L_(q + a, q + a) = r;
+      for (long i = a + 1; i < t; ++i) {
+        L_(q + i, q + a) = (L_(q + i, q + a) + sn * v[i]) / c;
+        v[i] = c * v[i] - sn * L_(q + i, q + a);
+      }
+    }
+    L_.row(p_ - 1).head(p_).setZero();
+    --p_;
+  }
+  Eigen::VectorXd solve(Eigen::VectorXd rhs) const {
+    const auto T = L_.topLeftCorner(p_, p_).triangularView<Eigen::Lower>();
+    T.solveInPlace(rhs);
+    T.transpose().solveInPlace(rhs);
+    return rhs;
+  }
+
+ private:
+  void reserve(long cap) {
+    if (L_.rows() >= cap) return;
+    const long c = std::max(cap, 2 * long(L_.rows()) + 8);
+    Eigen::MatrixXd N = Eigen::MatrixXd::Zero(c, c);
+    N.topLeftCorner(p_, p_) = L_.topLeftCorner(p_, p_);
+    L_.swap(N);
+  }
+  Eigen::MatrixXd L_;
+  long p_ = 0;
+};
+
+// Lawson-Hanson NNLS in normal-equation form: min_{y>=0} |E y - f|^2 given
+// H = E^T E = S + g g^T (S sparse, symmetric) and g = E^T f.
 // Returns the number of outer iterations; `converged` is false when the limit was hit.
-int nnls(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, int max_outer, Eigen::VectorXd& y,
+int nnls(const SparseColMatrix& S, const Eigen::VectorXd& g, int max_outer, Eigen::VectorXd& y,
          std::vector<char>& passive, bool& converged) {
   const long m = g.size();
   const double tol_w = 1e-13;
   y.setZero(m);
   passive.assign(m, 0);
-  std::vector<char> barred(m, 0);  // added once with a non-positive step: roundoff, keep out
+  std::vector<char> barred(m, 0);  // dependent, or added with a non-positive step: keep out
+  std::vector<long> order, pos(m, -1);  // working set in factor order; position of each
+  WorkingSetCholesky chol;
   converged = false;
   int outer = 0;
-  std::vector<long> idx;
-  Eigen::VectorXd s;
+  Eigen::VectorXd diag = S.diagonal();
+  auto remove_at = [&](long q) {
+    const long i = order[q];
+    chol.remove(q);
+    order.erase(order.begin() + q);
+    passive[i] = 0;
+    pos[i] = -1;
+    y[i] = 0;
+    for (long a = q; a < long(order.size()); ++a) pos[order[a]] = a;
+  };
   for (; outer < max_outer; ++outer) {
-    Eigen::VectorXd w = g - H * y;
+    const Eigen::VectorXd w = g - (S * y + g * g.dot(y));
     long j = -1;
     double best = tol_w;
     for (long i = 0; i < m; ++i)
@@ -32,40 +102,46 @@ int nnls(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, int max_outer, Eige
       converged = true;
       break;
     }
+    const long p0 = long(order.size());
+    Eigen::VectorXd h(p0);
+    for (long a = 0; a < p0; ++a) h[a] = g[order[a]] * g[j];
+    for (SparseColMatrix::InnerIterator it(S, j); it; ++it)
+      if (pos[it.row()] >= 0) h[pos[it.row()]] += it.value();
+    if (!chol.append(h, diag[j] + g[j] * g[j])) {
+      barred[j] = 1;
+      continue;
+    }
     passive[j] = 1;
+    pos[j] = p0;
+    order.push_back(j);
     for (int inner = 0; inner < 4 * m + 10; ++inner) {
-      idx.clear();
-      for (long i = 0; i < m; ++i)
-        if (passive[i]) idx.push_back(i);
-      const long p = static_cast<long>(idx.size());
-      Eigen::MatrixXd Hp(p, p);
+      const long p = long(order.size());
       Eigen::VectorXd gp(p);
-      for (long a = 0; a < p; ++a) {
-        gp[a] = g[idx[a]];
-        for (long b = 0; b < p; ++b) Hp(a, b) = H(idx[a], idx[b]);
-      }
-      Eigen::VectorXd sp = Hp.ldlt().solve(gp);
-      s.setZero(m);
+      for (long a = 0; a < p; ++a) gp[a] = g[order[a]];
+      const Eigen::VectorXd sp = chol.solve(gp);
       bool all_positive = true;
-      for (long a = 0; a < p; ++a) {
-        s[idx[a]] = sp[a];
+      for (long a = 0; a < p; ++a)
         if (!(sp[a] > 0)) all_positive = false;
-      }
       if (all_positive) {
-        y = s;
+        for (long a = 0; a < p; ++a) y[order[a]] = sp[a];
         break;
       }
-      if (inner == 0 && !(s[j] > 0)) {  // the column just added does not help: numerical tie
-        passive[j] = 0;
+      if (inner == 0 && pos[j] >= 0 && !(sp[pos[j]] > 0)) {  // numerical tie: keep j out
+        remove_at(pos[j]);
         barred[j] = 1;
         break;
       }
       double alpha = 1;
-      for (long i : idx)
-        if (!(s[i] > 0)) alpha = std::min(alpha, y[i] / (y[i] - s[i]));
-      y += alpha * (s - y);
-      for (long i : idx)
-        if (y[i] <= 1e-15 || !(s[i] > 0 || y[i] > 0)) passive[i] = 0, y[i] = 0;
+      for (long a = 0; a < p; ++a) {
+        const long i = order[a];
+        if (!(sp[a] > 0)) alpha = std::min(alpha, y[i] / (y[i] - sp[a]));
+      }
+      for (long a = 0; a < p; ++a) y[order[a]] += alpha * (sp[a] - y[order[a]]);
+      for (long a = p - 1; a >= 0; --a) {
+        const long i = order[a];
+        if (y[i] <= 1e-15 || !(sp[a] > 0 || y[i] > 0)) remove_at(a);
+      }
+      if (order.empty()) break;
     }
   }
   return outer;
@@ -135,14 +211,13 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
   Eigen::VectorXd bhat(k);
   for (long r = 0; r < k; ++r) bhat[r] = -c[rows[r]] / (nu[rows[r]] * s);
 
-  Eigen::MatrixXd H = Eigen::MatrixXd(Ahat * SparseRowMatrix(Ahat.transpose()));
-  H.noalias() += bhat * bhat.transpose();
+  const SparseColMatrix S = SparseColMatrix(Ahat * SparseRowMatrix(Ahat.transpose()));
 
   Eigen::VectorXd y;
   std::vector<char> passive;
   bool converged = false;
   const int max_outer = options.max_iterations > 0 ? options.max_iterations : int(3 * k + 20);
-  res.iterations = nnls(H, bhat, max_outer, y, passive, converged);
+  res.iterations = nnls(S, bhat, max_outer, y, passive, converged);
   res.converged = converged;
 
   const double rr = 1 - bhat.dot(y);  // = |E y - f|^2 at the NNLS optimum
