@@ -6,7 +6,13 @@ kept factorizations hold per step for the backward. Prints a table, writes
 ``results/bench_step.json``. The paper's own code, measured on a 2-core machine like this one
 with 1 thread on its 289-vertex (16x16) wind scene: 0.45-0.65 s forward, about 1.5 s backward.
 
+With ``--collisions``, collision scenes instead: the pyramid (cloth falling into an
+upside-down square pyramid, self-contact), a cloth dropped on a box, and the hanging cloth with
+self-collision on and nothing colliding; per step the physics, detection, response and
+backward times separately (detection and response from the collision status).
+
     python benchmarks/bench_step.py [--sizes 16 32 64] [--threads 1 2] [--steps 20]
+    python benchmarks/bench_step.py --collisions [--sizes 16 32] [--steps 20]
 """
 
 from __future__ import annotations
@@ -95,6 +101,75 @@ def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
     return row
 
 
+def collision_scenes(n: int) -> dict:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from ablation_pyramid import pyramid_scene
+
+    box = dc.Scene(
+        cloths=[dc.Cloth(dc.grid(n, n, size=0.8, origin=(-0.4, -0.4, 0.05)),
+                         dc.Material.preset("gray-interlock"),
+                         velocity=torch.tensor([0.0, 0.0, -1.0]))],
+        obstacles=[dc.Obstacle(dc.Mesh(*dc.obstacles.box((0.4, 0.4, 0.4), center=(0, 0, -0.2))))],
+        frame_time=0.01, frame_steps=1)
+    hanging = wind_scene(n)
+    hanging.disable = []
+    hanging.self_collision = True
+    return {"pyramid": pyramid_scene(n), "cloth_on_box": box, "hanging_self_collision": hanging}
+
+
+def measure_collisions(name: str, scene: dc.Scene, n: int, steps: int) -> dict:
+    import warnings
+
+    from diffcloth import collision
+
+    sim = dc.Simulator(scene)
+    s0 = sim.reset()
+    v0 = s0.v.clone().requires_grad_()
+    state = dc.State(x=s0.x, v=v0, obstacle_x=s0.obstacle_x)
+    fwd = []
+    with warnings.catch_warnings(), collision.record_status() as log:
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            state = sim.step(state)
+            fwd.append(time.perf_counter() - t0)
+    loss = state.x.square().sum() + state.v.square().sum()
+    collision.reset_collision_stats()
+    t0 = time.perf_counter()
+    loss.backward()
+    bwd = time.perf_counter() - t0
+    qp_bwd = float(collision.collision_stats()[:, 3].sum())
+    det = sum(st.detection_seconds for st in log) / steps
+    resp = sum(st.response_seconds for st in log) / steps
+    forward = sum(fwd) / steps
+    return {"scene": name, "mesh": f"{n}x{n}", "steps": steps, "forward_s": forward,
+            "detection_s": det, "response_s": resp,
+            "physics_and_rest_s": forward - det - resp,
+            "backward_s": bwd / steps, "qp_backward_s": qp_bwd / steps,
+            "impacts_per_step": sum(st.impacts for st in log) / steps,
+            "fallback_steps": sum(int(st.fallback) for st in log),
+            "detection_fraction": det / forward}
+
+
+def main_collisions(args):
+    rows = []
+    print(f"{'scene':>24} {'mesh':>6} {'fwd ms':>8} {'detect':>8} {'respond':>8} {'rest':>8} "
+          f"{'bwd ms':>8} {'QP bwd':>8} {'impacts':>8} {'det/fwd':>7}")
+    torch.set_num_threads(args.threads[0])
+    for n in args.sizes:
+        for name, scene in collision_scenes(n).items():
+            r = measure_collisions(name, scene, n, args.steps)
+            rows.append(r)
+            print(f"{name:>24} {r['mesh']:>6} {1e3 * r['forward_s']:8.2f} "
+                  f"{1e3 * r['detection_s']:8.2f} {1e3 * r['response_s']:8.2f} "
+                  f"{1e3 * r['physics_and_rest_s']:8.2f} {1e3 * r['backward_s']:8.2f} "
+                  f"{1e3 * r['qp_backward_s']:8.2f} {r['impacts_per_step']:8.0f} "
+                  f"{r['detection_fraction']:7.2f}", flush=True)
+    path = save("bench_step_collisions.json", {"machine": machine(), "steps": args.steps,
+                                               "rows": rows}, args.out)
+    print(f"wrote {path}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[16, 32, 64])
@@ -102,7 +177,10 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=20, help="steps per timed rollout")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
+    ap.add_argument("--collisions", action="store_true", help="the collision scenes instead")
     args = ap.parse_args(argv)
+    if args.collisions:
+        return main_collisions(args)
 
     rows = []
     header = (f"{'mesh':>6} {'thr':>3} {'fwd ms':>8} {'bwd ms':>8} {'asm ms':>7} {'fact ms':>8} "

@@ -8,7 +8,7 @@ QR: the active rank) and the wall time of each route. Also the whole step's forw
 detection, response) and backward times against the paper's code (REFERENCE sec. 6), and the
 per-QP QR backward time against zone size against the paper's per-QP figures.
 
-    python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 40 30 12] [--quick]
+    python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 30 20 8] [--quick]
 
 Writes results/ablation.json and results/ablation.png; prints the table beside the paper's.
 """
@@ -48,7 +48,7 @@ PAPER_QP_MEAN_S = (0.4e-3, 0.45e-3)
 PAPER_QP_LARGE = dict(variables=(570, 1137), seconds=(4e-3, 6.5e-3))
 
 
-def pyramid_scene(n: int, size: float = 0.9, depth: float = 0.5, drop_speed: float = 3.0,
+def pyramid_scene(n: int, size: float = 0.9, depth: float = 1.0, drop_speed: float = 3.0,
                   dt: float = 0.02) -> dc.Scene:
     """A ``size`` square cloth of n x n cells just below the rim of an upside-down square
     pyramid (rim 1 m wide, ``depth`` deep, apex at the origin), thrown down at ``drop_speed``."""
@@ -208,7 +208,7 @@ def plot(rows, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[16, 32, 64])
-    ap.add_argument("--steps", type=int, nargs="+", default=[40, 30, 12],
+    ap.add_argument("--steps", type=int, nargs="+", default=[30, 20, 8],
                     help="steps per size (one value: all sizes)")
     ap.add_argument("--quick", action="store_true", help="16x16, 12 steps (well under a minute)")
     ap.add_argument("--threads", type=int, default=1)
