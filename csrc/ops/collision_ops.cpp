@@ -19,7 +19,8 @@
 //      impact_x_end (I, 4, 3) end positions of the motion it was found on; iteration (I,)
 //      int64 (-1: found during the fallback); lam (I,); in_qp (I,) bool; frozen (n,) bool
 //      (vertices kept at x_start by the fallback); status (6,) int64 = (iterations, impacts,
-//      zones, converged, fallback, fallback_zones). Not differentiable by itself.
+//      zones, converged, fallback, fallback_zones); timing (2,) float64 seconds = (detection,
+//      response). Not differentiable by itself.
 //  impact_projection(x, mass, verts, normal, weights, h) -> (z, lam)
 //      x (n, 3), mass (n,), verts (I, 4) int64 cloth indices or -1 (fixed vertex, folded into h),
 //      normal (I, 3), weights (I, 4), h (I,): per zone of impacts sharing vertices,
@@ -29,6 +30,8 @@
 //  collision_stats() -> Tensor (R, 4): one row per backward QP solved since the last reset,
 //      [kind (0 QR, 1 KKT), size (QR: active rank, KKT: n + m), n, seconds].
 //  collision_stats_reset() -> ()
+//  collision_compare_backwards(on) -> (): when on, each zone's QR backward is followed by the
+//      dense KKT backward of the same QP (timed and recorded right after it, result unused).
 //  ccd(x_start, x_end, kind, thickness) -> (hit, t, normal, weights, bary, flags)
 //      x_start, x_end (B, 4, 3): pairs (p, a, b, c) for kind 0 (vertex-face) or (p0, p1, q0, q1)
 //      for kind 1 (edge-edge). hit (B,) bool; t (B,) time of impact in [0, 1] (inf on a miss);
@@ -423,8 +426,9 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   Tensor status = at::tensor(std::vector<int64_t>{st.iterations, st.impacts, st.zones,
                                                   st.converged, st.fallback, st.fallback_zones},
                              L);
+  Tensor timing = at::tensor(std::vector<double>{st.detection_seconds, st.response_seconds}, D);
   return {positions_tensor(res.z), kind, verts, t, nrm, w, bary, flags, xe, iter,
-          to_tensor(res.lambda), in_qp, frozen, status};
+          to_tensor(res.lambda), in_qp, frozen, status, timing};
 }
 
 Tensor collision_stats() {
@@ -441,6 +445,8 @@ Tensor collision_stats() {
 }
 
 void collision_stats_reset() { reset_backward_records(); }
+
+void collision_compare_backwards(bool on) { set_compare_backwards(on); }
 
 }  // namespace
 
@@ -467,6 +473,8 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
         "Tensor grad_normal, Tensor grad_weights, Tensor grad_h)");
   m.def("collision_stats() -> Tensor", &diffcloth::ops::collision_stats);
   m.def("collision_stats_reset() -> ()", &diffcloth::ops::collision_stats_reset);
+  m.def("collision_compare_backwards(bool on) -> ()",
+        &diffcloth::ops::collision_compare_backwards);
 }
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {

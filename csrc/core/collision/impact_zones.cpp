@@ -1,5 +1,8 @@
 #include "core/collision/impact_zones.h"
 
+#include "core/collision/stats.h"
+
+#include <chrono>
 #include <numeric>
 #include <stdexcept>
 #include <string>
@@ -148,6 +151,7 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
     for (long r = 0; r < m; ++r) lz[r] = lambda[zone.cons[r]];
     const ProjectionAdjoint adj =
         use_qr ? qr_backward(mz, G, lz, gz) : kkt_backward(mz, G, h, zz, lz, gz);
+    if (use_qr && compare_backwards()) kkt_backward(mz, G, h, zz, lz, gz);  // timed, unused
     for (long a = 0; a < nv; ++a)
       for (int d = 0; d < 3; ++d) out.grad_x(zone.verts[a], d) = mz[3 * a + d] * adj.d_z[3 * a + d];
     // dL/dG_{r, vertex k} = -mu_r z_k + lambda_eff_r d_z_k, then chain to n and w.
@@ -189,6 +193,8 @@ ZoneConstraint zone_constraint(const Impact& impact, long n, const Positions& ob
 
 CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::VectorXd& vertex_mass,
                                    const SurfaceMesh& obstacle, const CollisionOptions& options) {
+  const auto t_begin = std::chrono::steady_clock::now();
+  double detect_s = 0;
   const long n = cloth.start.rows();
   if (cloth.end.rows() != n)
     throw std::invalid_argument("x_end: expected " + std::to_string(n) + " rows, got " +
@@ -196,6 +202,13 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " entries");
   CollisionDetector detector(cloth, obstacle, options.self_collision, options.thickness);
+  detect_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
+  auto timed_detect = [&](const Positions& end, int iteration) {
+    const auto t0 = std::chrono::steady_clock::now();
+    std::vector<Impact> found = detector.detect(end, iteration);
+    detect_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return found;
+  };
   CollisionResult res;
   res.z = cloth.end;
   res.frozen.assign(n, 0);
@@ -204,7 +217,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   bool clean = false, failed = false;
   std::vector<Impact> fresh;
   for (int it = 0;; ++it) {
-    fresh = detector.detect(res.z, it);
+    fresh = timed_detect(res.z, it);
     if (fresh.empty()) {
       clean = true;
       break;
@@ -250,7 +263,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
             if (v >= 0) res.frozen[v] = 1;
       for (long v = 0; v < n; ++v)
         if (res.frozen[v]) res.z.row(v) = cloth.start.row(v);
-      fresh = detector.detect(res.z, -1);
+      fresh = timed_detect(res.z, -1);
       if (fresh.empty()) {
         clean = true;
         break;
@@ -263,9 +276,15 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
       zone = impact_zone_ids(cons, n, zones);
       freeze_zone.assign(zones, 0);
     }
-    // A zone that is not frozen keeps the QP solution computed for it.
+    // A zone that is not frozen keeps the QP solution computed for it. Count the zones (over
+    // all impacts, fallback rounds included) that hold a frozen vertex.
+    zone = impact_zone_ids(cons, n, zones);
+    std::vector<char> frozen_zone(zones, 0);
+    for (size_t i = 0; i < cons.size(); ++i)
+      for (long v : cons[i].verts)
+        if (v >= 0 && res.frozen[v]) frozen_zone[zone[i]] = 1;
     res.status.fallback_zones = 0;
-    for (char f : freeze_zone) res.status.fallback_zones += f;
+    for (char f : frozen_zone) res.status.fallback_zones += f;
   }
 
   res.lambda.setZero(long(res.impacts.size()));
@@ -279,6 +298,10 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   res.status.impacts = long(res.impacts.size());
   res.status.zones = zones;
   res.status.converged = clean && !res.status.fallback;
+  const double total =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
+  res.status.detection_seconds = detect_s;
+  res.status.response_seconds = total - detect_s;
   return res;
 }
 
