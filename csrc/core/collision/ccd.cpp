@@ -186,7 +186,10 @@ CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
     for (int i = 0; i <= 32; ++i) times.push_back(i / 32.0);
   double L = 0;
   for (int k = 0; k < 4; ++k) L = std::max({L, (xs[k] - xs[0]).norm(), (xe[k] - xe[0]).norm()});
-  const double reach = std::max(thickness, 1e-12 * L);
+  // A pair counts as in contact strictly inside the thickness: the response puts constrained
+  // pairs at exactly the thickness, and re-detecting them there would add the same satisfied
+  // constraint every round without end.
+  const double reach = std::max(thickness * (1.0 - 1e-6), 1e-12 * L);
 
   for (double t : times) {
     std::array<Vec3, 4> P;
