@@ -24,11 +24,15 @@ __all__ = ["ClothModel", "Control", "Simulator", "State", "StepStatus"]
 class StepStatus:
     """What happened during a step (collision handling reports here)."""
 
-    collisions: bool = False
-    impacts: int = 0
-    iterations: int = 0
-    fallback: bool = False
+    collisions: bool = False  # collision handling ran
+    impacts: int = 0  # impacts found over all detection rounds
+    iterations: int = 0  # detection-and-response rounds
+    zones: int = 0  # impact zones at the end
+    fallback: bool = False  # some zones fell back to rigid motion (a warning was issued)
+    fallback_zones: int = 0
     converged: bool = True
+    detection_seconds: float = 0.0
+    response_seconds: float = 0.0
     message: str = ""
 
 
@@ -357,7 +361,10 @@ class Simulator:
             max_iterations=self.max_collision_iterations, backward=self.collision_backward,
         )
         status = StepStatus(collisions=True, impacts=cs.impacts, iterations=cs.iterations,
-                            fallback=cs.fallback, converged=cs.converged,
+                            zones=cs.zones, fallback=cs.fallback,
+                            fallback_zones=cs.fallback_zones, converged=cs.converged,
+                            detection_seconds=cs.detection_seconds,
+                            response_seconds=cs.response_seconds,
                             message=(f"{cs.fallback_zones} zone(s) fell back to rigid motion"
                                      if cs.fallback else ""))
         return z, status
