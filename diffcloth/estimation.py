@@ -115,11 +115,28 @@ def mean_material(names: Sequence[str] | None = None) -> Material:
 
 
 class LogMaterial:
-    """Element-wise log-multipliers of a reference material (see the module docstring).
+    """The structured log-parameterization of a reference material (module docstring).
 
-    ``params`` is ``[a (), s (6, 4), b (3, 5)]``, float64, zero at the reference, leaves that
-    require grad. :meth:`material` builds the :class:`Material` (differentiable in ``params``);
-    :meth:`vector` / :meth:`set_vector` flatten them to 40 numbers.
+    ``params`` is ``[a (), sigma (4,), s (6, 4), beta (), b (3, 5)]`` (float64, zero at the
+    reference, leaves that require grad); for column j of stretching sample (row) i::
+
+        density          = d0 * exp(a)
+        c11, c22, c33    = S0_ij * exp(sigma_j + s_ij)       (same sign as S0_ij)
+        c12              = sqrt(c11 c22) * tanh(atanh(r0_i) + sigma_1 + s_i1),
+                           r0_i = S0_i,12 / sqrt(S0_i,11 S0_i,22)
+        bending          = B0 * exp(beta + b)
+
+    ``sigma`` (one log-scale per stretching column: c11, c12 (as a correlation), c22, c33)
+    and ``beta`` (one for the bending table) are the few scale factors: they keep the
+    reference's relative structure over the samples. The Wang fabrics differ mostly by such
+    column scales (c11 and c22 span 12 to 2000 N/m while c33 spans 14 to 105), which a single
+    scale cannot follow. ``s`` and ``b`` are the per-entry log-deviations from that
+    structure. The c12 form
+    keeps ``c11 c22 > c12^2`` for every stretching sample, so no iterate can make the implicit
+    step matrix indefinite through c12 (c12 may change sign, as it does across the Wang
+    fabrics). :attr:`groups` names the parameter groups (``density``, ``scales``,
+    ``entries``); :meth:`material` builds the :class:`Material` (differentiable in
+    ``params``); :meth:`vector` / :meth:`set_vector` flatten them to :attr:`num_params` (45).
     """
 
     def __init__(self, reference: Material):
@@ -128,17 +145,33 @@ class LogMaterial:
         s0 = reference.effective_stretching().detach()
         b0 = reference.effective_bending().detach()
         self._ref = (d0, s0, b0)
-        self.params = [torch.zeros_like(t).requires_grad_(True) for t in self._ref]
+        prod = s0[:, 0] * s0[:, 2]
+        self._c12_tanh = bool((prod > 0).all())
+        if self._c12_tanh:
+            r0 = (s0[:, 1] / prod.sqrt()).clamp(-0.999, 0.999)
+            self._z0 = torch.atanh(r0)
+        zeros = [torch.zeros((), dtype=d0.dtype), torch.zeros(4, dtype=d0.dtype),
+                 torch.zeros_like(s0), torch.zeros((), dtype=d0.dtype), torch.zeros_like(b0)]
+        self.params = [t.requires_grad_(True) for t in zeros]
+        a, sigma, s, beta, b = self.params
+        self.groups = {"density": [a], "scales": [sigma, beta], "entries": [s, b]}
 
     @property
     def num_params(self) -> int:
         return sum(p.numel() for p in self.params)
 
     def material(self, params: Sequence[torch.Tensor] | None = None) -> Material:
-        a, s, b = self.params if params is None else params
+        a, sigma, s, beta, b = self.params if params is None else params
         d0, s0, b0 = self._ref
-        return Material(density=d0 * torch.exp(a), stretching=s0 * torch.exp(s),
-                        bending=b0 * torch.exp(b), name="estimate")
+        scaled = s0 * torch.exp(sigma + s)
+        if self._c12_tanh:
+            c12 = (scaled[:, 0] * scaled[:, 2]).sqrt() * torch.tanh(self._z0 + sigma[1]
+                                                                    + s[:, 1])
+            stretching = torch.stack([scaled[:, 0], c12, scaled[:, 2], scaled[:, 3]], dim=1)
+        else:
+            stretching = scaled
+        return Material(density=d0 * torch.exp(a), stretching=stretching,
+                        bending=b0 * torch.exp(beta + b), name="estimate")
 
     def vector(self) -> torch.Tensor:
         return torch.cat([p.detach().reshape(-1) for p in self.params])
@@ -227,7 +260,11 @@ def _check_observed(scene: Scene, observed: torch.Tensor, frames: int) -> torch.
 def _progress(total: int, desc: str, enabled: bool):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, leave=False, disable=not enabled)
+    import sys
+
+    # quiet when not on a terminal (logs, pools): a bar per iteration floods them
+    return tqdm(total=total, desc=desc, leave=False,
+                disable=not (enabled and sys.stderr.isatty()))
 
 
 # --- the paper's method -------------------------------------------------------------------------
@@ -235,17 +272,25 @@ def _progress(total: int, desc: str, enabled: bool):
 
 def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterations: int = 150,
                  lr: float = 0.03, momentum: float = 0.9, start: Material | None = None,
-                 start_frames: int = 5, threshold: float = 1.0, max_grad: float = 1.0,
-                 final_lr: float = 0.1, progress: bool = True, callback: Callable[[int, dict], None] | None = None
-                 ) -> FitResult:
+                 start_frames: int = 5, threshold: float = 1.0, entries_lr: float = 0.3,
+                 entries_from: float = 0.5, regularization: float = 0.1,
+                 final_lr: float = 0.05, progress: bool = True,
+                 callback: Callable[[int, dict], None] | None = None) -> FitResult:
     """Estimate the material by SGD with momentum through the simulator (paper, Table 2).
+
+    The optimizer is ``torch.optim.SGD`` (momentum) on the :class:`LogMaterial` parameters,
+    with three parameter groups and a per-group normalized gradient: before each step the
+    gradient of each group is divided by its norm, so ``lr`` is the length of a step in
+    log units whatever the scale of the loss (the density's gradient is 10-100 times the
+    stretching's at the start, and its curvature far larger near the fit).
 
     Args:
         scene: the scene (its first cloth's material is ignored; the scene is not modified).
         observed: ``(T+1, n, 3)`` observed positions at frames 0..T (T >= ``frames``), m.
         frames: number of frames fitted (the curriculum's last stage).
         iterations: SGD iterations.
-        lr, momentum: of ``torch.optim.SGD`` on the log-multipliers (:class:`LogMaterial`).
+        lr, momentum: of the ``density`` and ``scales`` groups (the density and the two global
+            log-scales of the tables).
         start: the initial material (default: :func:`mean_material`).
         start_frames: frames in the loss at the first iteration.
         threshold: curriculum: one frame is added when the loss (:func:`trajectory_loss`)
@@ -253,13 +298,14 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
             iterations, so the last third of the budget fits all ``frames``). When the loss
             on the current frames exceeds twice its best, the iterate goes back to that best
             and the learning rate is halved.
-        max_grad: the gradient norm of each quantity (density, stretching, bending) is
-            clipped to it separately (keeps an early large gradient from throwing the
-            estimate out of the physical range, and keeps the 24 stretching entries from
-            setting the step size of the density).
-        final_lr: the learning rate decays from ``lr`` to ``final_lr * lr`` over the
-            iterations (cosine schedule), so the iterate settles instead of oscillating.
-        progress: show a tqdm progress bar.
+        entries_lr: the learning rate of the ``entries`` group (the 39 per-entry
+            log-deviations) as a fraction of ``lr``; the entries are frozen during the first
+            ``entries_from`` fraction of the iterations, so the scales are fitted first.
+        regularization: weight of ``sum(entries^2)`` added to the loss (a pull towards the
+            start's table structure for the weakly identified entries).
+        final_lr: the learning rates decay to ``final_lr`` times their start (cosine), so the
+            iterate settles instead of oscillating.
+        progress: show a tqdm progress bar (only when stderr is a terminal).
         callback: called as ``callback(iteration, record)`` after each iteration.
 
     Returns:
@@ -269,12 +315,17 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
     observed = _check_observed(scene, observed, frames)
     size = scene_size(scene)
     param = LogMaterial(start if start is not None else mean_material())
-    opt = torch.optim.SGD(param.params, lr=lr, momentum=momentum)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(1, iterations),
-                                                          eta_min=lr * final_lr)
+    g = param.groups
+    groups = [{"params": g["density"], "lr": lr, "name": "density"},
+              {"params": g["scales"], "lr": lr, "name": "scales"},
+              {"params": g["entries"], "lr": lr * entries_lr, "name": "entries"}]
+    opt = torch.optim.SGD(groups, lr=lr, momentum=momentum)
+    base = [grp["lr"] for grp in opt.param_groups]
+    scale = 1.0  # halved at each failure
     sim = Simulator(scene)
     k = min(max(1, start_frames), frames)
     patience = max(1, (2 * iterations) // (3 * max(1, frames)))
+    unfreeze = int(entries_from * iterations)
     since_added = 0
     history, steps, failures = [], 0, 0
     stage_best = (math.inf, None)
@@ -282,41 +333,45 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
     t0 = time.perf_counter()
     bar = _progress(iterations, "fit (SGD)", progress)
     prev = param.vector().clone()
+
+    def fail(to):
+        nonlocal scale, failures
+        param.set_vector(to)
+        opt.state.clear()
+        scale *= 0.5
+        failures += 1
+
     for it in range(iterations):
+        cos = final_lr + (1 - final_lr) * 0.5 * (1 + math.cos(math.pi * it / max(1, iterations)))
+        for grp, b0 in zip(opt.param_groups, base, strict=True):
+            grp["lr"] = b0 * cos * scale * (0.0 if grp["name"] == "entries" and it < unfreeze
+                                            else 1.0)
         opt.zero_grad()
         try:
             X = simulate_frames(scene, k, param.material(), simulator=sim)
         except RuntimeError:
-            # The step left the range where the implicit system is positive definite (a
-            # table far from any fabric): go back to the previous iterate, drop the momentum
-            # and halve the learning rate.
-            param.set_vector(prev)
-            opt.state.clear()
-            for group in opt.param_groups:
-                group["lr"] *= 0.5
-            schedule.base_lrs = [b * 0.5 for b in schedule.base_lrs]
-            schedule.eta_min *= 0.5
-            failures += 1
+            # The step left the range where the implicit system is positive definite: back to
+            # the previous iterate, no momentum, half the learning rate.
+            fail(prev)
             X = simulate_frames(scene, k, param.material(), simulator=sim)
         prev = param.vector().clone()
         loss = trajectory_loss(X, observed[: k + 1], size)
-        loss.backward()
-        steps += k * scene.frame_steps
-        for p in param.params:  # per quantity, so the 24 stretching entries cannot
-            torch.nn.utils.clip_grad_norm_([p], max_grad)  # drown the density's gradient
         lv = float(loss.detach())
+        total = loss
+        if regularization > 0:
+            total = total + regularization * sum((p**2).sum() for p in g["entries"])
+        total.backward()
+        steps += k * scene.frame_steps
+        for grp in opt.param_groups:  # per-group normalized gradient
+            norm = torch.sqrt(sum((p.grad**2).sum() for p in grp["params"]))
+            if norm > 0:
+                for p in grp["params"]:
+                    p.grad /= norm
         reverted = lv > 2 * stage_best[0] and stage_best[1] is not None
         if reverted:
-            # Diverging on the current frames (the cloth flutters, so the loss is rough far
-            # from a fit): back to the best iterate of this stage, no momentum, half the step.
-            param.set_vector(stage_best[1])
+            # Diverging on the current frames: back to the best iterate of this stage.
+            fail(stage_best[1])
             prev = stage_best[1].clone()
-            opt.state.clear()
-            for group in opt.param_groups:
-                group["lr"] *= 0.5
-            schedule.base_lrs = [b * 0.5 for b in schedule.base_lrs]
-            schedule.eta_min *= 0.5
-            failures += 1
             for p in param.params:
                 p.grad = None
         elif lv < stage_best[0]:
@@ -326,7 +381,6 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
         if k == frames and lv < best[0] and not reverted:
             best = (lv, param.vector().clone())
         opt.step()
-        schedule.step()
         history.append(rec)
         since_added += 1
         if k < frames and (lv < threshold or since_added >= patience):
