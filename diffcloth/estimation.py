@@ -16,17 +16,27 @@ Methods:
 - :func:`fit_material_lbfgs_fd`: L-BFGS (``torch.optim.LBFGS``) on central finite-difference
   gradients of the same loss, with the same parameterization.
 
-Parameterization (:class:`LogMaterial`): every estimated quantity is a reference value times
-the exponential of a free parameter, element-wise::
+Parameterization (:class:`LogMaterial`, 45 numbers): log-multipliers of the start
+material, in two levels. A few scale factors (the density; one log-scale per stretching
+column c11, c12, c22, c33; one for the bending table) keep the start's relative structure
+over the samples; per-entry log-deviations (24 stretching, 15 bending) refine it. Density
+stays positive and no c11/c22/c33/bending entry changes sign whatever the optimizer does (the
+Wang tables hold negative entries, e.g. some c33 values); c12 is written as a correlation,
+``c12 = sqrt(c11 c22) tanh(.)``, so ``c11 c22 > c12^2`` holds for every stretching sample and
+the implicit step matrix cannot become indefinite through c12. A unit step in a parameter is
+the same relative change for every entry, which puts quantities of very different scales
+(N/m versus 1e-5 N m) on one footing.
 
-    density    = d0 * exp(a)          a ()
-    stretching = S0 * exp(s)          s (6, 4)
-    bending    = B0 * exp(b)          b (3, 5)
-
-so density stays positive and no table entry changes sign, whatever the optimizer does (the
-Wang tables hold negative entries, e.g. some c12 and c33 values, and a sign flip would make the
-material non-physical); a unit step in a parameter is the same relative change for every entry,
-which puts quantities of very different scales (N/m versus 1e-5 N m) on one footing.
+Fitting (:func:`fit_material`): ``torch.optim.SGD`` with momentum and three parameter groups
+(density; the scale factors; the entries), each group's gradient normalized to unit norm
+before the step (so the learning rate is a step length in log units; the density's gradient
+is 10-100 times the others' and its curvature near the fit far larger, which made one
+learning rate for all either useless for the tables or unstable for the density). The
+entries are frozen during the first quarter of the iterations (the scales first), and a small
+penalty ``0.01 sum(entries^2)`` pulls the weakly identified entries towards the start's
+structure. The frame curriculum of the paper: the loss starts on 5 frames and a frame is added
+each time the loss falls below a threshold (or after a patience). The learning rates follow a
+cosine decay.
 
 Errors (:func:`trajectory_error`, :func:`parameter_errors`): trajectory
 ``E(X) = 1/(T n L) sum_t sum_i |X_ti - Y_ti|`` (L the cloth size, |.| Euclidean, frames 1..T);
@@ -230,7 +240,7 @@ class FitResult:
         steps_simulated: time steps simulated over all iterations.
         iterations: optimizer iterations (0 for the physical estimate).
         history: one dict per iteration: ``iteration``, ``loss``, ``frames`` (frames in the
-            loss), ``wall`` (s since the start), and the ``params`` vector (40 log-multipliers).
+            loss), ``wall`` (s since the start), and the ``params`` vector (45 :class:`LogMaterial` parameters).
     """
 
     method: str
@@ -272,8 +282,9 @@ def _progress(total: int, desc: str, enabled: bool):
 
 def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterations: int = 150,
                  lr: float = 0.03, momentum: float = 0.9, start: Material | None = None,
-                 start_frames: int = 5, threshold: float = 1.0, entries_lr: float = 0.3,
-                 entries_from: float = 0.5, regularization: float = 0.1,
+                 start_frames: int = 5, threshold: float = 1.0, entries_lr: float = 1.0,
+                 entries_from: float = 0.25, regularization: float = 0.01,
+                 density_lr: float = 0.01,
                  final_lr: float = 0.05, progress: bool = True,
                  callback: Callable[[int, dict], None] | None = None) -> FitResult:
     """Estimate the material by SGD with momentum through the simulator (paper, Table 2).
@@ -289,8 +300,11 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
         observed: ``(T+1, n, 3)`` observed positions at frames 0..T (T >= ``frames``), m.
         frames: number of frames fitted (the curriculum's last stage).
         iterations: SGD iterations.
-        lr, momentum: of the ``density`` and ``scales`` groups (the density and the two global
-            log-scales of the tables).
+        lr, momentum: the learning rate of the ``scales`` group (the five log-scales of the
+            tables) and the momentum of all groups.
+        density_lr: the learning rate of the ``density`` group. Smaller than ``lr``: the
+            loss is far more curved in the density, and with momentum 0.9 a larger step makes
+            the density oscillate by tens of percent while frames are being added.
         start: the initial material (default: :func:`mean_material`).
         start_frames: frames in the loss at the first iteration.
         threshold: curriculum: one frame is added when the loss (:func:`trajectory_loss`)
@@ -316,7 +330,7 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
     size = scene_size(scene)
     param = LogMaterial(start if start is not None else mean_material())
     g = param.groups
-    groups = [{"params": g["density"], "lr": lr, "name": "density"},
+    groups = [{"params": g["density"], "lr": density_lr, "name": "density"},
               {"params": g["scales"], "lr": lr, "name": "scales"},
               {"params": g["entries"], "lr": lr * entries_lr, "name": "entries"}]
     opt = torch.optim.SGD(groups, lr=lr, momentum=momentum)
@@ -481,8 +495,9 @@ def fit_material_lbfgs_fd(scene: Scene, observed: torch.Tensor, frames: int = 25
     gradients of :func:`trajectory_loss` on all ``frames`` frames, in the parameterization of
     :class:`LogMaterial`, from the same start as :func:`fit_material`.
 
-    Each gradient costs ``2 * 40`` rollouts (plus one for the loss) of ``frames`` frames, which is
-    why few iterations are affordable. ``iterations`` counts L-BFGS iterations; every function
+    Each gradient costs ``2 * 45`` rollouts (plus one for the loss) of ``frames`` frames, which is
+    why few iterations are affordable (the experiment gives it 2 iterations, which takes about
+    the wall time of the SGD fit's 150 iterations). ``iterations`` counts L-BFGS iterations; every function
     evaluation (line-search ones included) is recorded in ``history``.
     """
     observed = _check_observed(scene, observed, frames)

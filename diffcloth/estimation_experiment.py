@@ -275,7 +275,7 @@ def write_report(results: dict, out_dir) -> dict:
           f"SGD {s.get('iterations')} iterations, lr {s.get('lr')}, momentum "
           f"{s.get('momentum')}, curriculum threshold {s.get('threshold')}; L-BFGS with "
           f"central finite differences (eps {s.get('fd_eps')}), {s.get('fd_iterations')} "
-          "iterations (each gradient is 80 rollouts).",
+          "iterations (each gradient is 91 rollouts).",
           f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['platform']}, torch "
           f"{mach['torch']}, {mach['torch_threads']} torch thread(s) per process, "
           f"{s.get('jobs')} process(es) in parallel. Total wall time "

@@ -43,13 +43,18 @@ def test_parameter_errors():
 def test_log_material_keeps_signs_and_round_trips():
     ref = est.mean_material()
     p = est.LogMaterial(ref)
-    assert p.num_params == 40
-    vec = torch.linspace(-2, 2, 40, dtype=torch.float64)
+    assert p.num_params == 45
+    assert torch.allclose(p.material().effective_stretching(), ref.effective_stretching())
+    assert torch.allclose(p.material().effective_bending(), ref.effective_bending())
+    vec = torch.linspace(-2, 2, p.num_params, dtype=torch.float64)
     p.set_vector(vec)
     assert torch.equal(p.vector(), vec)
     m = p.material()
     assert float(m.density.detach()) > 0
-    assert torch.equal(torch.sign(m.stretching), torch.sign(ref.effective_stretching()))
+    s, s0 = m.stretching.detach(), ref.effective_stretching()
+    cols = [0, 2, 3]
+    assert torch.equal(torch.sign(s[:, cols]), torch.sign(s0[:, cols]))
+    assert bool((s[:, 0] * s[:, 2] > s[:, 1] ** 2).all())  # every sample stays definite
     assert torch.equal(torch.sign(m.bending), torch.sign(ref.effective_bending()))
 
 
