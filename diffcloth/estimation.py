@@ -33,7 +33,7 @@ before the step (so the learning rate is a step length in log units; the density
 is 10-100 times the others' and its curvature near the fit far larger, which made one
 learning rate for all either useless for the tables or unstable for the density). The
 entries are frozen during the first quarter of the iterations (the scales first), and a small
-penalty ``0.01 sum(entries^2)`` pulls the weakly identified entries towards the start's
+penalty ``0.1 sum(entries^2)`` pulls the weakly identified entries towards the start's
 structure. The frame curriculum of the paper: the loss starts on 5 frames and a frame is added
 each time the loss falls below a threshold (or after a patience). The learning rates follow a
 cosine decay.
@@ -281,9 +281,9 @@ def _progress(total: int, desc: str, enabled: bool):
 
 
 def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterations: int = 150,
-                 lr: float = 0.03, momentum: float = 0.9, start: Material | None = None,
+                 lr: float = 0.05, momentum: float = 0.9, start: Material | None = None,
                  start_frames: int = 5, threshold: float = 1.0, entries_lr: float = 1.0,
-                 entries_from: float = 0.25, regularization: float = 0.01,
+                 entries_from: float = 0.25, regularization: float = 0.1,
                  density_lr: float = 0.01,
                  final_lr: float = 0.05, progress: bool = True,
                  callback: Callable[[int, dict], None] | None = None) -> FitResult:

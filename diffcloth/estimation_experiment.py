@@ -110,7 +110,7 @@ def _history_errors(result: est.FitResult, truth: Material | None, scene, observ
 
 
 def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_frames: int = 50,
-               iterations: int = 150, lr: float = 0.03, momentum: float = 0.9,
+               iterations: int = 150, lr: float = 0.05, momentum: float = 0.9,
                threshold: float = 1.0, fd_iterations: int = 2, fd_eps: float = 1e-4,
                observed: torch.Tensor | None = None, config=None, progress: bool = True,
                keep_trajectories: bool = False) -> dict:
@@ -272,7 +272,8 @@ def write_report(results: dict, out_dir) -> dict:
           "over fabrics. Errors in percent, runtime in seconds per simulated step per "
           "iteration.", "", table, "",
           f"Settings: fit frames {s.get('frames')}, scored frames {s.get('score_frames')}; "
-          f"SGD {s.get('iterations')} iterations, lr {s.get('lr')}, momentum "
+          f"SGD {s.get('iterations')} iterations, lr {s.get('lr')} (table scales and entries; "
+          f"density 0.01; per-group normalized gradients), momentum "
           f"{s.get('momentum')}, curriculum threshold {s.get('threshold')}; L-BFGS with "
           f"central finite differences (eps {s.get('fd_eps')}), {s.get('fd_iterations')} "
           "iterations (each gradient is 91 rollouts).",
@@ -370,7 +371,7 @@ def plot_cloth(observed: torch.Tensor, fitted: torch.Tensor, faces: torch.Tensor
 
 
 def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int = 150,
-         fd_iterations: int = 2, methods=METHODS, lr: float = 0.03,
+         fd_iterations: int = 2, methods=METHODS, lr: float = 0.05,
          momentum: float = 0.9) -> dict:
     """``make demo``: estimate one fabric's material on the embedded default scene
     (``diffcloth/configs/wind.json``), print the table and the time per step, write the

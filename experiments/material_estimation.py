@@ -32,7 +32,8 @@ def parse_args(argv=None):
     p.add_argument("--frames", type=int, default=25, help="frames fitted")
     p.add_argument("--score-frames", type=int, default=50, help="frames scored")
     p.add_argument("--iterations", type=int, default=150, help="SGD iterations")
-    p.add_argument("--lr", type=float, default=0.03, help="SGD learning rate")
+    p.add_argument("--lr", type=float, default=0.05,
+                   help="SGD learning rate of the table scales (density: 0.01, entries: same)")
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum")
     p.add_argument("--threshold", type=float, default=1.0,
                    help="curriculum: add a frame when the loss is below this")
