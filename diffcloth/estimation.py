@@ -240,7 +240,8 @@ class FitResult:
         steps_simulated: time steps simulated over all iterations.
         iterations: optimizer iterations (0 for the physical estimate).
         history: one dict per iteration: ``iteration``, ``loss``, ``frames`` (frames in the
-            loss), ``wall`` (s since the start), and the ``params`` vector (45 :class:`LogMaterial` parameters).
+            loss), ``wall`` (s since the start), and the ``params`` vector (the 45
+            :class:`LogMaterial` parameters).
     """
 
     method: str
@@ -268,13 +269,13 @@ def _check_observed(scene: Scene, observed: torch.Tensor, frames: int) -> torch.
 
 
 def _progress(total: int, desc: str, enabled: bool):
-    from tqdm import tqdm
-
     import sys
 
-    # quiet when not on a terminal (logs, pools): a bar per iteration floods them
-    return tqdm(total=total, desc=desc, leave=False,
-                disable=not (enabled and sys.stderr.isatty()))
+    from tqdm import tqdm
+
+    # quiet unless stdout and stderr are terminals (logs, pools): a bar floods a log
+    on_terminal = sys.stdout.isatty() and sys.stderr.isatty()
+    return tqdm(total=total, desc=desc, leave=False, disable=not (enabled and on_terminal))
 
 
 # --- the paper's method -------------------------------------------------------------------------
@@ -319,7 +320,7 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
             start's table structure for the weakly identified entries).
         final_lr: the learning rates decay to ``final_lr`` times their start (cosine), so the
             iterate settles instead of oscillating.
-        progress: show a tqdm progress bar (only when stderr is a terminal).
+        progress: show a tqdm progress bar (only when stdout and stderr are terminals).
         callback: called as ``callback(iteration, record)`` after each iteration.
 
     Returns:
@@ -495,10 +496,10 @@ def fit_material_lbfgs_fd(scene: Scene, observed: torch.Tensor, frames: int = 25
     gradients of :func:`trajectory_loss` on all ``frames`` frames, in the parameterization of
     :class:`LogMaterial`, from the same start as :func:`fit_material`.
 
-    Each gradient costs ``2 * 45`` rollouts (plus one for the loss) of ``frames`` frames, which is
-    why few iterations are affordable (the experiment gives it 2 iterations, which takes about
-    the wall time of the SGD fit's 150 iterations). ``iterations`` counts L-BFGS iterations; every function
-    evaluation (line-search ones included) is recorded in ``history``.
+    Each gradient costs ``2 * 45`` rollouts (plus one for the loss) of ``frames`` frames, which
+    is why few iterations are affordable: the experiment gives it 2 iterations, a wall time of
+    the order of the SGD fit's 150 iterations. ``iterations`` counts L-BFGS iterations; every
+    function evaluation (line-search ones included) is recorded in ``history``.
     """
     observed = _check_observed(scene, observed, frames)
     size = scene_size(scene)
