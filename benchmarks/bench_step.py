@@ -57,10 +57,13 @@ def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
         for _ in range(10):
             state = sim.step(state)
     start = dc.State(x=state.x.detach(), v=state.v.detach(), time=state.time)
-    parts = sim.profile_step(start, repeats=repeats)
+    # The parts of the forward are timed in every repeat, next to the rollout they are compared
+    # with, so that a change of machine speed between the two (shared hosts) cancels out.
+    part_runs = []
 
     fwd, bwd, held = [], [], []
     for _ in range(repeats):
+        part_runs.append(sim.profile_step(start, repeats=steps))
         material.density.requires_grad_(True)
         material.stretching.requires_grad_(True)
         material.bending.requires_grad_(True)
@@ -86,9 +89,9 @@ def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
         "threads": threads,
         "forward_s": statistics.median(fwd),
         "backward_s": statistics.median(bwd),
-        "assembly_s": parts["assembly"],
-        "factorization_s": parts["factorization"],
-        "solve_s": parts["solve"],
+        "assembly_s": statistics.median(p["assembly"] for p in part_runs),
+        "factorization_s": statistics.median(p["factorization"] for p in part_runs),
+        "solve_s": statistics.median(p["solve"] for p in part_runs),
         "factor_bytes_per_step": statistics.median(held),
     }
     row["forward_over_factorization"] = row["forward_s"] / row["factorization_s"]

@@ -191,6 +191,8 @@ class Simulator:
         self._setup_obstacles()
         self._handle_nodes, self._handle_slices = self._collect_handles()
         self._zero_force = torch.zeros((self.model.num_vertices, 3), dtype=DTYPE)
+        self._handle_rest = self.model.x0[self._handle_nodes]
+        self._stiffness_cache = (None, None)
 
     # --- basic facts ---------------------------------------------------------------------------
     @property
@@ -272,8 +274,11 @@ class Simulator:
         return density, stretching, bending, damping
 
     def handle_targets(self, time: float) -> torch.Tensor:
-        """``(K, 3)`` targets of all handle nodes at ``time`` from the scene's motions."""
-        rest = self.model.x0[self._handle_nodes]
+        """``(K, 3)`` targets of all handle nodes at ``time`` from the scene's motions (a shared
+        tensor when no handle moves: do not modify it in place)."""
+        rest = self._handle_rest
+        if not any(h.motion is not None for h in self.scene.handles):
+            return rest  # held in place: the same (constant) targets every step
         parts = []
         for h, sl in zip(self.scene.handles, self._handle_slices, strict=True):
             p = rest[sl]
@@ -282,12 +287,23 @@ class Simulator:
             parts.append(p)
         return torch.cat(parts) if parts else rest
 
-    def _active_handles(self, time: float) -> torch.Tensor:
+    def _active_handles(self, time: float) -> torch.Tensor | None:
+        """Mask of the handle nodes active at ``time``; ``None`` when all are."""
+        if all(h.start_time <= time < h.end_time for h in self.scene.handles):
+            return None
         mask = torch.zeros(self.num_handle_nodes, dtype=torch.bool)
         for h, sl in zip(self.scene.handles, self._handle_slices, strict=True):
             if h.start_time <= time < h.end_time:
                 mask[sl] = True
         return mask
+
+    def _handle_stiffness(self) -> torch.Tensor:
+        k = self.scene.magic.handle_stiffness
+        if isinstance(k, torch.Tensor):
+            return k
+        if self._stiffness_cache[0] != k:
+            self._stiffness_cache = (k, torch.tensor(float(k), dtype=DTYPE))
+        return self._stiffness_cache[1]
 
     def _check_state(self, state: State):
         n = self.num_vertices
@@ -402,7 +418,7 @@ class Simulator:
                 f"{tuple(getattr(targets, 'shape', ()))}")
         active = self._active_handles(state.time)
         nodes = self._handle_nodes
-        if not bool(active.all()):
+        if active is not None:
             nodes, targets = nodes[active], targets[active]
         wind = self.scene.wind
         return dict(
@@ -412,7 +428,7 @@ class Simulator:
             damping=damping, gravity=self.scene.gravity, wind_velocity=wind.velocity,
             wind_density=wind.density, wind_drag=wind.drag, external_force=force,
             handle_nodes=nodes, handle_targets=targets,
-            handle_stiffness=torch.as_tensor(self.scene.magic.handle_stiffness, dtype=DTYPE),
+            handle_stiffness=self._handle_stiffness(),
             dt=self.dt, topology_key=m.topology_key,
         )
 
