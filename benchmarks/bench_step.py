@@ -28,8 +28,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import diffcloth as dc  # noqa: E402
 from common import machine, save  # noqa: E402
+
+import diffcloth as dc  # noqa: E402
 from diffcloth.mesh import grid_corners  # noqa: E402
 
 PAPER_FORWARD_S = (0.45, 0.65)
@@ -193,7 +194,8 @@ def main(argv=None):
         for th in args.threads:
             r = measure(n, th, args.steps, args.repeats)
             rows.append(r)
-            print(f"{r['mesh']:>6} {th:>3} {1e3 * r['forward_s']:8.2f} {1e3 * r['backward_s']:8.2f} "
+            print(f"{r['mesh']:>6} {th:>3} {1e3 * r['forward_s']:8.2f} "
+                  f"{1e3 * r['backward_s']:8.2f} "
                   f"{1e3 * r['assembly_s']:7.2f} {1e3 * r['factorization_s']:8.2f} "
                   f"{1e3 * r['solve_s']:8.3f} {r['forward_over_factorization']:8.2f} "
                   f"{r['backward_over_forward']:7.2f} {r['factor_bytes_per_step'] / 2**20:8.2f}")

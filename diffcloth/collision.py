@@ -430,7 +430,8 @@ def resolve(
         float(thickness),
         int(max_iterations),
     )
-    z, kind, verts, t, normal, weights, bary, flags, ixe, iteration, lam, in_qp, frozen, st, tm = out
+    (z, kind, verts, t, normal, weights, bary, flags, ixe, iteration, lam, in_qp, frozen, st,
+     tm) = out
     s = [int(v) for v in st]
     status = CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5], float(tm[0]),
                              float(tm[1]))

@@ -121,7 +121,9 @@ VF_CASES = {
     "zero_motion_above": (*vf([0.2, 0.2, 0.5], [0.2, 0.2, 0.5]), 1e-3, False, None),
     # in contact, but nothing moves towards anything: no impact
     "zero_motion_in_face": (*vf([0.2, 0.2, 0.0], [0.2, 0.2, 0.0]), 0.0, False, None),
-    "translating_in_contact": (*vf([0.2, 0.2, 0.0], [0.2, 0.7, 0.3], TRI, [[0, 0.5, 0.3], [1, 0.5, 0.3], [0, 1.5, 0.3]]), 1e-3, False, None),
+    "translating_in_contact": (*vf([0.2, 0.2, 0.0], [0.2, 0.7, 0.3], TRI,
+                                  [[0, 0.5, 0.3], [1, 0.5, 0.3], [0, 1.5, 0.3]]),
+                               1e-3, False, None),
     "within_thickness_of_edge": (*vf([0.5, -5e-4, 1.0], [0.5, -5e-4, -1.0]), 1e-3, True, 0.5),
     "beyond_thickness_of_edge": (*vf([0.5, -2e-3, 1.0], [0.5, -2e-3, -1.0]), 1e-3, False, None),
     "near_zero_area_hit": (*vf([0.5, 0.0, 1.0], [0.5, 0.0, -1.0], SLIVER), 1e-6, True, 0.5),

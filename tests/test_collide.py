@@ -406,7 +406,8 @@ def test_in_plane_fold_keeps_its_constraint_side_across_rounds():
     # at t = 0 and the response moves them apart along the plane normal. A later round sees
     # the pair moving the other way; its constraint must keep the first round's side
     # (a flipped one made the zone infeasible and fell back).
-    from diffcloth import Simulator, grid as dc_grid
+    from diffcloth import Simulator
+    from diffcloth import grid as dc_grid
     from diffcloth.mesh import grid_corners
 
     c = grid_corners(4, 4)
