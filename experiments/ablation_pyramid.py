@@ -5,7 +5,7 @@ A square cloth falls into an upside-down square pyramid and crumples (heavy self
 velocities is backpropagated with every impact zone's backward run both ways on the same QP
 (:func:`diffcloth.collision.compare_backwards`). Per QP: the matrix size (KKT: n + m unknowns;
 QR: the active rank) and the wall time of each route. Also the whole step's forward (physics,
-detection, response) and backward times against the paper's code (REFERENCE sec. 6), and the
+detection, response) and backward times against the paper's code (measured on a 2-core machine like this one), and the
 per-QP QR backward time against zone size against the paper's per-QP figures.
 
     python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 30 20 8] [--quick]
@@ -33,7 +33,7 @@ from diffcloth import collision, obstacles  # noqa: E402
 
 f64 = torch.float64
 
-# REFERENCE Table 1: per-QP backward, mean (std)
+# Liang et al. 2019, Table 1: per-QP backward, mean (std)
 PAPER = {
     "16x16": dict(baseline_size=(599, 76), baseline_s=(0.33, 0.13), ours_size=(66, 26),
                   ours_s=(0.013, 0.0019), ratio=8.9, speedup=25),
@@ -42,7 +42,8 @@ PAPER = {
     "64x64": dict(baseline_size=(2024, 274), baseline_s=(4.6, 0.33), ours_size=(242, 47),
                   ours_s=(0.072, 0.011), ratio=8.3, speedup=64),
 }
-# REFERENCE sec. 6: the paper's code per step (forward s, backward s) and per QP backward
+# The paper's own code, measured on a 2-core machine like this one: per step (forward s,
+# backward s) and per QP backward
 PAPER_STEP = {"16x16": ((40.0, 50.0), (1.0, 1.3)), "32x32": ((100.0, 100.0), (26.0, 26.0))}
 PAPER_QP_MEAN_S = (0.4e-3, 0.45e-3)
 PAPER_QP_LARGE = dict(variables=(570, 1137), seconds=(4e-3, 6.5e-3))

@@ -1,6 +1,6 @@
 """A dense, pure-PyTorch reference of one implicit cloth step (no C++, no sparse solver).
 
-The model is the one of REFERENCE.md sections 2-3 as the C++ core implements it:
+The model is the ArcSim cloth model with the Wang 2011 materials, as the C++ core implements it:
 
 * stretching: Green strain per face, stiffness ``k(C)`` from the 6x4 table (bilinear in
   direction and strain level, clamped, ``max(0, 2 value)``), ArcSim's force

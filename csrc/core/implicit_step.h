@@ -1,4 +1,4 @@
-// One linearized implicit Euler step of the cloth (REFERENCE section 3) and its exact backward.
+// One linearized implicit Euler step of the cloth (Liang, Lin, Koltun 2019, sec. 3.2; ArcSim) and its exact backward.
 //
 //   A  = M - dt^2 J_ext - dt (dt + d) J_int,   b = dt f + dt (dt + d) J_int v
 //   dv = A^-1 b,   v' = v + dv,   x' = x + dt v'

@@ -1,4 +1,4 @@
-// Continuous collision detection by the coplanarity cubic (REFERENCE sec. 4).
+// Continuous collision detection by the coplanarity cubic (Liang, Lin, Koltun 2019, sec. 3.3-3.4).
 //
 // A pair is four points moving on straight lines from xs[k] (t = 0) to xe[k] (t = 1):
 //   vertex-face (VF): (p, a, b, c), vertex p against triangle abc;

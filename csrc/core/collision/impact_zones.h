@@ -1,4 +1,5 @@
-// Impact zones (REFERENCE sec. 4): impacts sharing cloth vertices form zones; each zone solves
+// Impact zones (Liang, Lin, Koltun 2019, sec. 3.3): impacts sharing cloth vertices form zones;
+// each zone solves
 //     min_z 1/2 (z - x)^T W (z - x)  s.t.  sum_k w_k n . z_k + h >= 0 for each of its impacts
 // (obstacle vertices fixed: their terms are in h, h = sum_obs w_k n . x_k - thickness).
 // resolve_collisions loops detect -> zones -> QPs -> detect, merging zones, until no impact is
