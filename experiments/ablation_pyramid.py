@@ -5,8 +5,9 @@ A square cloth falls into an upside-down square pyramid and crumples (heavy self
 velocities is backpropagated with every impact zone's backward run both ways on the same QP
 (:func:`diffcloth.collision.compare_backwards`). Per QP: the matrix size (KKT: n + m unknowns;
 QR: the active rank) and the wall time of each route. Also the whole step's forward (physics,
-detection, response) and backward times against the paper's code (measured on a 2-core machine like this one), and the
-per-QP QR backward time against zone size against the paper's per-QP figures.
+detection, response) and backward times against the paper's code (measured on a 2-core
+machine like this one), and the per-QP QR backward time against zone size against the paper's
+per-QP figures.
 
     python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 30 20 8] [--quick]
 
