@@ -242,6 +242,8 @@ class FitResult:
         history: one dict per iteration: ``iteration``, ``loss``, ``frames`` (frames in the
             loss), ``wall`` (s since the start), and the ``params`` vector (the 45
             :class:`LogMaterial` parameters).
+        restarts: for :func:`fit_material`, one dict per run (``run``, ``momentum``,
+            ``best_loss`` on the fitted frames, ``steps``, ``wall_time``, ``chosen``).
     """
 
     method: str
@@ -250,6 +252,7 @@ class FitResult:
     steps_simulated: int
     iterations: int
     history: list[dict] = field(default_factory=list)
+    restarts: list[dict] = field(default_factory=list)
 
     @property
     def runtime_per_step_iter(self) -> float | None:
@@ -286,7 +289,8 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
                  start_frames: int = 5, threshold: float = 1.0, entries_lr: float = 1.0,
                  entries_from: float = 0.25, regularization: float = 0.1,
                  density_lr: float = 0.01,
-                 final_lr: float = 0.05, progress: bool = True,
+                 final_lr: float = 0.05, restarts: Sequence[float] = (),
+                 progress: bool = True,
                  callback: Callable[[int, dict], None] | None = None) -> FitResult:
     """Estimate the material by SGD with momentum through the simulator (paper, Table 2).
 
@@ -320,13 +324,50 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
             start's table structure for the weakly identified entries).
         final_lr: the learning rates decay to ``final_lr`` times their start (cosine), so the
             iterate settles instead of oscillating.
+        restarts: further momenta to run the whole fit with, from the same start, after the
+            run with ``momentum`` (e.g. ``(0.95,)``: two runs). The result is the run with the
+            lowest loss on the ``frames`` fitted frames (the fit loss only: neither later
+            frames nor the true material enter the choice). Every run's time and simulated
+            steps count in :attr:`FitResult.wall_time` and ``steps_simulated`` (so
+            ``runtime_per_step_iter`` covers all runs); ``iterations`` is the total over runs.
         progress: show a tqdm progress bar (only when stdout and stderr are terminals).
         callback: called as ``callback(iteration, record)`` after each iteration.
 
     Returns:
         :class:`FitResult` with the best material seen (lowest loss on all ``frames``; the last
-        one if the curriculum never reached them).
+        one if the curriculum never reached them). ``history`` is that of the chosen run
+        (``wall`` counted from the start of the first run); ``restarts`` lists every run's
+        momentum, best loss, wall time and steps.
     """
+    t_start = time.perf_counter()
+    runs, steps_total = [], 0
+    for i, mom in enumerate([momentum, *restarts]):
+        offset = time.perf_counter() - t_start
+        vec, best_loss, history, steps = _fit_sgd_run(
+            scene, observed, frames=frames, iterations=iterations, lr=lr, momentum=mom,
+            start=start, start_frames=start_frames, threshold=threshold, entries_lr=entries_lr,
+            entries_from=entries_from, regularization=regularization, density_lr=density_lr,
+            final_lr=final_lr, progress=progress, callback=callback, wall_offset=offset,
+            desc="fit (SGD)" if not restarts else f"fit (SGD, run {i + 1})")
+        steps_total += steps
+        runs.append({"run": i, "momentum": mom, "best_loss": best_loss, "steps": steps,
+                     "wall_time": time.perf_counter() - t_start - offset, "_vec": vec,
+                     "_history": history})
+    chosen = min(runs, key=lambda r: r["best_loss"])  # ties (and all inf): the first run
+    param = LogMaterial(start if start is not None else mean_material())
+    param.set_vector(chosen["_vec"])
+    material = param.material().clone()
+    summary = [{k: v for k, v in r.items() if not k.startswith("_")} | {"chosen": r is chosen}
+               for r in runs]
+    return FitResult("paper (SGD)", material, time.perf_counter() - t_start, steps_total,
+                     iterations * len(runs), chosen["_history"], summary)
+
+
+def _fit_sgd_run(scene, observed, frames, iterations, lr, momentum, start, start_frames,
+                 threshold, entries_lr, entries_from, regularization, density_lr, final_lr,
+                 progress, callback, wall_offset=0.0, desc="fit (SGD)"):
+    """One SGD run of :func:`fit_material`; returns ``(best vector, best loss on all frames
+    (inf if never reached), history, steps simulated)``."""
     observed = _check_observed(scene, observed, frames)
     size = scene_size(scene)
     param = LogMaterial(start if start is not None else mean_material())
@@ -346,7 +387,7 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
     stage_best = (math.inf, None)
     best = (math.inf, None)
     t0 = time.perf_counter()
-    bar = _progress(iterations, "fit (SGD)", progress)
+    bar = _progress(iterations, desc, progress)
     prev = param.vector().clone()
 
     def fail(to):
@@ -391,7 +432,8 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
                 p.grad = None
         elif lv < stage_best[0]:
             stage_best = (lv, param.vector().clone())
-        rec = {"iteration": it, "loss": lv, "frames": k, "wall": time.perf_counter() - t0,
+        rec = {"iteration": it, "loss": lv, "frames": k,
+               "wall": wall_offset + time.perf_counter() - t0,
                "params": param.vector().tolist(), "failures": failures}
         if k == frames and lv < best[0] and not reverted:
             best = (lv, param.vector().clone())
@@ -407,11 +449,8 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
         if callback is not None:
             callback(it, rec)
     bar.close()
-    if best[1] is not None:
-        param.set_vector(best[1])
-    material = param.material().clone()
-    return FitResult("paper (SGD)", material, time.perf_counter() - t0, steps, iterations,
-                     history)
+    vec = best[1] if best[1] is not None else param.vector().clone()
+    return vec, best[0], history, steps
 
 
 # --- baselines ----------------------------------------------------------------------------------

@@ -90,3 +90,26 @@ def test_quick_experiment_end_to_end(tmp_path):
     assert sgd["density_err"] < fabric["start_errors"]["density_err"]
     for name in ("material_estimation.md", "loss.png", "errors_vs_time.png"):
         assert (tmp_path / name).is_file()
+
+
+def test_restarts_keep_lowest_fit_loss_and_count_all_runs():
+    from diffcloth import load_scene
+    from diffcloth.scenes import wind_config_path
+
+    scene = load_scene(wind_config_path())
+    truth = Material.preset("gray-interlock")
+    with torch.no_grad():
+        observed = est.simulate_frames(est._with_material(scene, truth), 3)
+    one = est.fit_material(scene, observed, frames=3, iterations=4, start_frames=2,
+                           progress=False)
+    res = est.fit_material(scene, observed, frames=3, iterations=4, start_frames=2,
+                           restarts=(0.5,), progress=False)
+    assert len(one.restarts) == 1 and len(res.restarts) == 2
+    assert [r["momentum"] for r in res.restarts] == [0.9, 0.5]
+    chosen = [r for r in res.restarts if r["chosen"]]
+    assert len(chosen) == 1
+    assert chosen[0]["best_loss"] == min(r["best_loss"] for r in res.restarts)
+    assert res.steps_simulated == sum(r["steps"] for r in res.restarts)
+    assert res.iterations == 8
+    assert res.wall_time >= sum(r["wall_time"] for r in res.restarts)
+    assert res.restarts[0]["best_loss"] == pytest.approx(one.restarts[0]["best_loss"])
