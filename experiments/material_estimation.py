@@ -35,10 +35,11 @@ def parse_args(argv=None):
     p.add_argument("--lr", type=float, default=0.05,
                    help="SGD learning rate of the table scales (density: 0.01, entries: same)")
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum")
-    p.add_argument("--restarts", type=float, nargs="*", default=[], metavar="MOMENTUM",
+    p.add_argument("--restarts", type=float, nargs="*", default=[0.95], metavar="MOMENTUM",
                    help="further SGD runs from the same start with these momenta (e.g. "
                         "--restarts 0.95); the run with the lowest loss on the fitted frames "
-                        "is kept (all runs count in the runtime); ignored with --quick")
+                        "is kept (all runs count in the runtime); no value: one run; ignored "
+                        "with --quick")
     p.add_argument("--threshold", type=float, default=1.0,
                    help="curriculum: add a frame when the loss is below this")
     p.add_argument("--fd-iterations", type=int, default=2, help="L-BFGS iterations")
