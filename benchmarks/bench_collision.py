@@ -1,5 +1,6 @@
 """Per-QP backward cost of the collision response, QR (SPQR) vs dense KKT, on a cloth dropped
-into an upside-down square pyramid with self-collision (the set-up of Table 1 of Liang et al. 2019, one step).
+into an upside-down square pyramid with self-collision (the set-up of Table 1 of Liang et al.
+2019, one step).
 
 Usage: python benchmarks/bench_collision.py [--grid 16] [--drop 0.15] [--seed 0]
 Prints mean (std) of the per-QP system size and wall time for both backward routes.

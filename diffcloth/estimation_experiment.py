@@ -199,6 +199,15 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
                            chunksize=1)
     else:
         per = [run_fabric(f, methods=methods, **kwargs) for f in fabrics]
+    summary = _summarize(per, methods)
+    return {"settings": settings, "machine": machine_info(), "wall_time": time.perf_counter() - t0,
+            "methods": summary, "start_errors": {p["fabric"]: p.get("start_errors")
+                                                 for p in per},
+            "fabrics": per}
+
+
+def _summarize(per: list[dict], methods) -> dict:
+    """Mean/std over fabrics per method and column, plus the per-fabric values."""
     summary = {}
     for m in methods:
         entry = {"label": METHOD_LABELS[m]}
@@ -207,10 +216,7 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
         entry["per_fabric"] = {p["fabric"]: {c: p["methods"][m].get(c) for c in COLUMNS}
                                for p in per}
         summary[m] = entry
-    return {"settings": settings, "machine": machine_info(), "wall_time": time.perf_counter() - t0,
-            "methods": summary, "start_errors": {p["fabric"]: p.get("start_errors")
-                                                 for p in per},
-            "fabrics": per}
+    return summary
 
 
 def merge_results(parts: list[dict]) -> dict:
@@ -218,14 +224,7 @@ def merge_results(parts: list[dict]) -> dict:
     re-aggregating mean/std per method; settings and machine from the first part."""
     per = [p for part in parts for p in part["fabrics"]]
     methods = list(parts[0]["methods"])
-    summary = {}
-    for m in methods:
-        entry = {"label": METHOD_LABELS[m]}
-        for c in COLUMNS:
-            entry[c] = _summ([p["methods"][m].get(c) for p in per])
-        entry["per_fabric"] = {p["fabric"]: {c: p["methods"][m].get(c) for c in COLUMNS}
-                               for p in per}
-        summary[m] = entry
+    summary = _summarize(per, methods)
     settings = dict(parts[0]["settings"])
     settings["fabrics"] = [p["fabric"] for p in per]
     settings["jobs"] = len(parts)
@@ -245,7 +244,7 @@ def _cell(s, percent=True):
 def format_table(results: dict) -> str:
     """The markdown table in the paper's layout, measured rows first, then the paper's."""
     lines = ["| method | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
-    for m, entry in results["methods"].items():
+    for entry in results["methods"].values():
         cells = [_cell(entry[c], percent=(c != "runtime_per_step_iter")) for c in COLUMNS]
         lines.append(f"| {entry['label']} (measured) | " + " | ".join(cells) + " |")
     for label, vals in PAPER_TABLE.items():
@@ -399,7 +398,7 @@ def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int
         row = per["methods"][m]
         results["methods"][m] = {"label": row["label"],
                                  **{c: _summ([row.get(c)]) for c in COLUMNS}}
-    paths = write_report(results, out)
+    write_report(results, out)
     scene = per["_scene"]
     mesh = scene.cloths[0].mesh
     fitted = per["methods"]["sgd"]["_trajectory"] if "sgd" in methods else None

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import torch
 
-from diffcloth import list_presets
 from diffcloth import estimation_experiment as ex
+from diffcloth import list_presets
 
 
 def parse_args(argv=None):

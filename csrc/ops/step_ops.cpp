@@ -80,19 +80,21 @@ void check_args(Args& a) {
                         &a.damping, &a.gravity, &a.wind_velocity, &a.wind_density, &a.wind_drag,
                         &a.external_force, &a.handle_nodes, &a.handle_targets, &a.handle_stiffness})
     *t = t->contiguous();
-  check_finite(a.x, "x");
-  check_finite(a.v, "v");
-  check_finite(a.density, "density");
-  check_finite(a.stretching, "stretching");
-  check_finite(a.bending, "bending");
-  check_finite(a.damping, "damping");
-  check_finite(a.gravity, "gravity");
-  check_finite(a.wind_velocity, "wind_velocity");
-  check_finite(a.wind_density, "wind_density");
-  check_finite(a.wind_drag, "wind_drag");
-  check_finite(a.external_force, "external_force");
-  check_finite(a.handle_targets, "handle_targets");
-  check_finite(a.handle_stiffness, "handle_stiffness");
+  const std::pair<const at::Tensor*, const char*> finite[] = {
+      {&a.x, "x"},
+      {&a.v, "v"},
+      {&a.density, "density"},
+      {&a.stretching, "stretching"},
+      {&a.bending, "bending"},
+      {&a.damping, "damping"},
+      {&a.gravity, "gravity"},
+      {&a.wind_velocity, "wind_velocity"},
+      {&a.wind_density, "wind_density"},
+      {&a.wind_drag, "wind_drag"},
+      {&a.external_force, "external_force"},
+      {&a.handle_targets, "handle_targets"},
+      {&a.handle_stiffness, "handle_stiffness"}};
+  for (const auto& [t, name] : finite) check_finite(*t, name);
   const double* d = a.density.data_ptr<double>();
   for (int64_t m = 0; m < M; ++m) TORCH_CHECK(d[m] > 0.0, "density must be positive, got ", d[m], " for material ", m);
   const double* dmp = a.damping.data_ptr<double>();
