@@ -40,6 +40,19 @@ _FIELDS = ("density", "stretching", "bending", *_SCALAR_FIELDS, "name")
 __all__ = ["Material", "list_presets"]
 
 
+def read_json_object(path: Path, what: str) -> dict:
+    """Read a JSON object from ``path``; errors name ``what`` (e.g. "scene file") and the path."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: '{path}'")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{what} '{path}' is not valid JSON: {e}") from e
+    if not isinstance(data, dict):
+        raise ValueError(f"{what} '{path}' must hold a JSON object, got {type(data).__name__}")
+    return data
+
+
 def _table(value, name: str, shape: tuple[int, ...]) -> torch.Tensor:
     """A float64 tensor of ``shape``; float64 tensors pass through unchanged (same object)."""
     try:
@@ -148,16 +161,7 @@ class Material:
             data = dict(path_or_dict)
         elif isinstance(path_or_dict, (str, Path)):
             path = Path(path_or_dict)
-            if not path.is_file():
-                raise FileNotFoundError(f"material file not found: '{path}'")
-            try:
-                data = json.loads(path.read_text(encoding="utf-8"))
-            except json.JSONDecodeError as e:
-                raise ValueError(f"material file '{path}' is not valid JSON: {e}") from e
-            if not isinstance(data, dict):
-                raise ValueError(
-                    f"material file '{path}' must hold a JSON object, got {type(data).__name__}"
-                )
+            data = read_json_object(path, "material file")
             where = f"material file '{path}'"
             default_name = path.stem
         else:

@@ -38,15 +38,21 @@ def _describe(x) -> str:
     return type(x).__name__
 
 
+def _to_tensor(x, name: str, kind: str) -> torch.Tensor:
+    """numpy arrays and sequences to a tensor (tensors pass through, keeping autograd)."""
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(x)
+    if isinstance(x, torch.Tensor):
+        return x
+    try:
+        return torch.as_tensor(x)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise MeshError(f"{name} must be an array of {kind}, got {_describe(x)}") from e
+
+
 def _as_float_tensor(x, name: str, trailing: tuple[int, ...]) -> torch.Tensor:
     """Convert to a float64 tensor of shape (N, *trailing), keeping autograd history."""
-    if isinstance(x, np.ndarray):
-        x = torch.from_numpy(x)
-    elif not isinstance(x, torch.Tensor):
-        try:
-            x = torch.as_tensor(x)
-        except (TypeError, ValueError, RuntimeError) as e:
-            raise MeshError(f"{name} must be an array of numbers, got {_describe(x)}") from e
+    x = _to_tensor(x, name, "numbers")
     if x.dtype == torch.bool or x.is_complex():
         raise MeshError(f"{name} must have a real floating dtype (float64), got {x.dtype}")
     expected = "(N, " + ", ".join(str(t) for t in trailing) + ")"
@@ -56,13 +62,7 @@ def _as_float_tensor(x, name: str, trailing: tuple[int, ...]) -> torch.Tensor:
 
 
 def _as_index_tensor(x, name: str) -> torch.Tensor:
-    if isinstance(x, np.ndarray):
-        x = torch.from_numpy(x)
-    elif not isinstance(x, torch.Tensor):
-        try:
-            x = torch.as_tensor(x)
-        except (TypeError, ValueError, RuntimeError) as e:
-            raise MeshError(f"{name} must be an array of integers, got {_describe(x)}") from e
+    x = _to_tensor(x, name, "integers")
     if x.dtype.is_floating_point or x.is_complex() or x.dtype == torch.bool:
         raise MeshError(f"{name} must have an integer dtype (int64), got {x.dtype}")
     if x.numel() == 0 and x.dim() == 1:

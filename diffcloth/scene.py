@@ -9,7 +9,6 @@ and gradients reach it through :meth:`Simulator.rollout`.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import warnings
 from collections.abc import Mapping
@@ -19,7 +18,7 @@ from typing import Any
 
 import torch
 
-from .material import Material, list_presets
+from .material import Material, list_presets, read_json_object
 from .mesh import Mesh, MeshError, load_obj
 
 DTYPE = torch.float64
@@ -406,12 +405,7 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None) -> Scene:
         base = Path(base_dir) if base_dir is not None else Path.cwd()
     elif isinstance(path_or_dict, (str, Path)):
         path = Path(path_or_dict)
-        if not path.is_file():
-            raise FileNotFoundError(f"scene file not found: '{path}'")
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as e:
-            raise ValueError(f"scene file '{path}' is not valid JSON: {e}") from e
+        data = read_json_object(path, "scene file")
         base = Path(base_dir) if base_dir is not None else path.resolve().parent
     else:
         raise TypeError(f"path_or_dict must be a path or a dict, got {type(path_or_dict).__name__}")

@@ -216,16 +216,19 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   ZoneSolution sol;
   bool clean = false, failed = false;
   std::vector<Impact> fresh;
+  auto record = [&](const std::vector<Impact>& found) {  // impacts and their constraints
+    for (const Impact& imp : found) {
+      res.impacts.push_back(imp);
+      cons.push_back(zone_constraint(imp, n, obstacle.end, options.thickness));
+    }
+  };
   for (int it = 0;; ++it) {
     fresh = timed_detect(res.z, it);
     if (fresh.empty()) {
       clean = true;
       break;
     }
-    for (const Impact& imp : fresh) {
-      res.impacts.push_back(imp);
-      cons.push_back(zone_constraint(imp, n, obstacle.end, options.thickness));
-    }
+    record(fresh);
     if (it == options.max_iterations) break;  // impacts remain after the last solve
     res.status.iterations = it + 1;
     sol = solve_impact_zones(cloth.end, vertex_mass, cons);
@@ -268,10 +271,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
         clean = true;
         break;
       }
-      for (const Impact& imp : fresh) {
-        res.impacts.push_back(imp);
-        cons.push_back(zone_constraint(imp, n, obstacle.end, options.thickness));
-      }
+      record(fresh);
       freeze_impact_vertices(fresh);
       zone = impact_zone_ids(cons, n, zones);
       freeze_zone.assign(zones, 0);
