@@ -86,7 +86,8 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 }
 
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
-                                const std::vector<ZoneConstraint>& cons) {
+                                const std::vector<ZoneConstraint>& cons,
+                                const ZoneSolution* previous) {
   const long n = x.rows();
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " vertex masses, got " +
@@ -98,8 +99,23 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
   sol.zones = long(zones.size());
   sol.failed.assign(zones.size(), 0);
   std::vector<long> local(n, -1);
+  const long prev_count = previous ? long(previous->zone.size()) : 0;
+  std::vector<long> prev_size(previous ? previous->zones : 0, 0);
+  for (long i = 0; i < prev_count; ++i) ++prev_size[previous->zone[i]];
   for (size_t zi = 0; zi < zones.size(); ++zi) {
     const Zone& zone = zones[zi];
+    if (prev_count > 0) {
+      const long pz = zone.cons[0] < prev_count ? previous->zone[zone.cons[0]] : -1;
+      bool same = pz >= 0 && prev_size[pz] == long(zone.cons.size());
+      for (size_t r = 0; same && r < zone.cons.size(); ++r)
+        same = zone.cons[r] < prev_count && previous->zone[zone.cons[r]] == pz;
+      if (same) {  // unchanged since the previous round: same QP, same solution
+        sol.failed[zi] = previous->failed[pz];
+        for (long v : zone.verts) sol.z.row(v) = previous->z.row(v);
+        for (long c : zone.cons) sol.lambda[c] = previous->lambda[c];
+        continue;
+      }
+    }
     SparseRowMatrix G;
     Eigen::VectorXd h;
     zone_qp(zone, cons, n, local, G, h);
@@ -110,7 +126,11 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
         xz[3 * a + d] = x(zone.verts[a], d);
         mz[3 * a + d] = vertex_mass[zone.verts[a]];
       }
-    const QPResult r = solve_projection_qp(xz, mz, G, h);
+    QPOptions opt;
+    for (size_t r = 0; r < zone.cons.size(); ++r)
+      if (zone.cons[r] < prev_count && previous->lambda[zone.cons[r]] > 0)
+        opt.warm_start.push_back(long(r));
+    const QPResult r = solve_projection_qp(xz, mz, G, h, opt);
     if (!r.feasible || !r.converged) sol.failed[zi] = 1;
     if (!r.feasible) continue;
     for (long a = 0; a < nv; ++a)
@@ -231,7 +251,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
     record(fresh);
     if (it == options.max_iterations) break;  // impacts remain after the last solve
     res.status.iterations = it + 1;
-    sol = solve_impact_zones(cloth.end, vertex_mass, cons);
+    sol = solve_impact_zones(cloth.end, vertex_mass, cons, it > 0 ? &sol : nullptr);
     res.z = sol.z;
     for (char f : sol.failed) failed = failed || f;
     if (failed) break;

@@ -1,10 +1,14 @@
 #include "core/collision/qp.h"
 
+#include <SuiteSparseQR.hpp>
+
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
 #include <string>
 #include <vector>
+
+#include "core/collision/cholmod_workspace.h"
 
 namespace diffcloth::collision {
 
@@ -69,10 +73,13 @@ class WorkingSetCholesky {
 };
 
 // Lawson-Hanson NNLS in normal-equation form: min_{y>=0} |E y - f|^2 given
-// H = E^T E = S + g g^T (S sparse, symmetric) and g = E^T f.
-// Returns the number of outer iterations; `converged` is false when the limit was hit.
-int nnls(const SparseColMatrix& S, const Eigen::VectorXd& g, int max_outer, Eigen::VectorXd& y,
-         std::vector<char>& passive, bool& converged) {
+// H = E^T E = A A^T + g g^T (A sparse, one unit-norm row per constraint) and g = E^T f.
+// Columns of A A^T are formed when a constraint enters the working set, never all of it.
+// `warm`: indices to start the working set from (dependent ones and those that would get a
+// non-positive coefficient are left out). Returns the number of outer iterations; `converged`
+// is false when the limit was hit.
+int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<long>& warm,
+         int max_outer, Eigen::VectorXd& y, std::vector<char>& passive, bool& converged) {
   const long m = g.size();
   const double tol_w = 1e-13;
   y.setZero(m);
@@ -82,7 +89,7 @@ int nnls(const SparseColMatrix& S, const Eigen::VectorXd& g, int max_outer, Eige
   WorkingSetCholesky chol;
   converged = false;
   int outer = 0;
-  Eigen::VectorXd diag = S.diagonal();
+  const SparseColMatrix AC(A);  // column access: which constraints touch a variable
   auto remove_at = [&](long q) {
     const long i = order[q];
     chol.remove(q);
@@ -92,8 +99,48 @@ int nnls(const SparseColMatrix& S, const Eigen::VectorXd& g, int max_outer, Eige
     y[i] = 0;
     for (long a = q; a < long(order.size()); ++a) pos[order[a]] = a;
   };
+  auto column = [&](long j) {  // H[order, j]
+    const long p0 = long(order.size());
+    Eigen::VectorXd h(p0);
+    for (long a = 0; a < p0; ++a) h[a] = g[order[a]] * g[j];
+    for (SparseRowMatrix::InnerIterator aj(A, j); aj; ++aj)
+      for (SparseColMatrix::InnerIterator it(AC, aj.col()); it; ++it)
+        if (pos[it.row()] >= 0) h[pos[it.row()]] += aj.value() * it.value();
+    return h;
+  };
+  auto diag = [&](long j) { return A.row(j).squaredNorm() + g[j] * g[j]; };
+  auto working_rhs = [&]() {
+    Eigen::VectorXd gp(order.size());
+    for (size_t a = 0; a < order.size(); ++a) gp[long(a)] = g[order[a]];
+    return gp;
+  };
+  if (!warm.empty()) {
+    // Start from the warm set: append its independent members, then drop those with a
+    // non-positive coefficient until the least-squares solution on the set is positive, which
+    // is a valid Lawson-Hanson iterate.
+    for (long j : warm) {
+      if (j < 0 || j >= m || pos[j] >= 0) continue;
+      if (!chol.append(column(j), diag(j))) continue;
+      passive[j] = 1;
+      pos[j] = long(order.size());
+      order.push_back(j);
+    }
+    while (!order.empty()) {
+      const Eigen::VectorXd sp = chol.solve(working_rhs());
+      bool all_positive = true;
+      for (long a = long(order.size()) - 1; a >= 0; --a)
+        if (!(sp[a] > 0)) all_positive = false, remove_at(a);
+      if (all_positive) {
+        for (size_t a = 0; a < order.size(); ++a) y[order[a]] = sp[long(a)];
+        break;
+      }
+    }
+  }
+  Eigen::VectorXd u(A.cols());
   for (; outer < max_outer; ++outer) {
-    const Eigen::VectorXd w = g - (S * y + g * g.dot(y));
+    // w = g - H y, with S y = A (A^T y): two products with A, cheaper than one with S.
+    u.noalias() = A.transpose() * y;
+    const Eigen::VectorXd w = g - (A * u + g * g.dot(y));
     long j = -1;
     double best = tol_w;
     for (long i = 0; i < m; ++i)
@@ -103,11 +150,7 @@ int nnls(const SparseColMatrix& S, const Eigen::VectorXd& g, int max_outer, Eige
       break;
     }
     const long p0 = long(order.size());
-    Eigen::VectorXd h(p0);
-    for (long a = 0; a < p0; ++a) h[a] = g[order[a]] * g[j];
-    for (SparseColMatrix::InnerIterator it(S, j); it; ++it)
-      if (pos[it.row()] >= 0) h[pos[it.row()]] += it.value();
-    if (!chol.append(h, diag[j] + g[j] * g[j])) {
+    if (!chol.append(column(j), diag(j))) {
       barred[j] = 1;
       continue;
     }
@@ -116,9 +159,7 @@ int nnls(const SparseColMatrix& S, const Eigen::VectorXd& g, int max_outer, Eige
     order.push_back(j);
     for (int inner = 0; inner < 4 * m + 10; ++inner) {
       const long p = long(order.size());
-      Eigen::VectorXd gp(p);
-      for (long a = 0; a < p; ++a) gp[a] = g[order[a]];
-      const Eigen::VectorXd sp = chol.solve(gp);
+      const Eigen::VectorXd sp = chol.solve(working_rhs());
       bool all_positive = true;
       for (long a = 0; a < p; ++a)
         if (!(sp[a] > 0)) all_positive = false;
@@ -145,6 +186,72 @@ int nnls(const SparseColMatrix& S, const Eigen::VectorXd& g, int max_outer, Eige
     }
   }
   return outer;
+}
+
+// The equality-constrained problem on a working set P (rows of A): min |u| s.t. A_P u = b_P,
+// i.e. lambda_P = (A_P A_P^T)^-1 b_P and u = A_P^T lambda_P. Uses the R factor of a sparse QR
+// of A_P^T (A_P^T E = Q R, Q discarded) and two corrections from the residual (corrected
+// semi-normal equations, as accurate as applying Q). Returns false when SPQR fails or finds
+// A_P rank deficient; then `dependent` (if given) holds the positions in P that SPQR moved
+// behind the rank.
+bool working_set_solve(const SparseRowMatrix& A, const Eigen::VectorXd& b,
+                       const std::vector<long>& P, Eigen::VectorXd& lp, Eigen::VectorXd& u,
+                       std::vector<long>* dependent = nullptr) {
+  const long p = long(P.size()), n = A.cols();
+  long nnz = 0;
+  for (long r : P) nnz += A.row(r).nonZeros();
+  cholmod_common* cc = cholmod_workspace();
+  cholmod_sparse* B = cholmod_l_allocate_sparse(n, p, nnz, 1, 1, 0, CHOLMOD_REAL, cc);
+  if (!B) return false;
+  auto* Bp = static_cast<SuiteSparse_long*>(B->p);
+  auto* Bi = static_cast<SuiteSparse_long*>(B->i);
+  auto* Bx = static_cast<double*>(B->x);
+  long q = 0;
+  for (long a = 0; a < p; ++a) {
+    Bp[a] = q;
+    for (SparseRowMatrix::InnerIterator it(A, P[a]); it; ++it) Bi[q] = it.col(), Bx[q++] = it.value();
+  }
+  Bp[p] = q;
+  cholmod_sparse* R = nullptr;
+  SuiteSparse_long* E = nullptr;
+  const SuiteSparse_long rank =
+      SuiteSparseQR<double>(SPQR_ORDERING_DEFAULT, SPQR_DEFAULT_TOL, p, B, &R, &E, cc);
+  bool ok = rank == p && R != nullptr;
+  if (rank >= 0 && rank < p && R != nullptr && dependent) {
+    dependent->clear();
+    for (long j = long(rank); j < p; ++j) dependent->push_back(E ? long(E[j]) : j);
+  }
+  if (ok) {
+    using Map = Eigen::Map<const Eigen::SparseMatrix<double, Eigen::ColMajor, long>>;
+    const Map Rm(long(R->nrow), long(R->ncol), long(static_cast<SuiteSparse_long*>(R->p)[R->ncol]),
+                 static_cast<const long*>(R->p), static_cast<const long*>(R->i),
+                 static_cast<const double*>(R->x));
+    const Eigen::SparseMatrix<double, Eigen::ColMajor, long> Rs(Rm.topLeftCorner(p, p));
+    auto solve_normal = [&](const Eigen::VectorXd& rhs) {  // (A_P A_P^T)^-1 rhs
+      Eigen::VectorXd t(p);
+      for (long j = 0; j < p; ++j) t[j] = rhs[E ? long(E[j]) : j];
+      Rs.transpose().triangularView<Eigen::Lower>().solveInPlace(t);
+      Rs.triangularView<Eigen::Upper>().solveInPlace(t);
+      Eigen::VectorXd out(p);
+      for (long j = 0; j < p; ++j) out[E ? long(E[j]) : j] = t[j];
+      return out;
+    };
+    const Map Bm(n, p, q, reinterpret_cast<const long*>(Bp), reinterpret_cast<const long*>(Bi),
+                 Bx);
+    Eigen::VectorXd bP(p);
+    for (long a = 0; a < p; ++a) bP[a] = b[P[a]];
+    lp = solve_normal(bP);
+    for (int refine = 0; refine < 2; ++refine) {
+      const Eigen::VectorXd res = bP - Bm.transpose() * (Bm * lp);
+      lp += solve_normal(res);
+    }
+    u = Bm * lp;
+    ok = lp.allFinite() && u.allFinite();
+  }
+  cholmod_l_free_sparse(&B, cc);
+  cholmod_l_free_sparse(&R, cc);
+  if (E) cholmod_l_free(p, sizeof(SuiteSparse_long), E, cc);
+  return ok;
 }
 
 }  // namespace
@@ -211,13 +318,22 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
   Eigen::VectorXd bhat(k);
   for (long r = 0; r < k; ++r) bhat[r] = -c[rows[r]] / (nu[rows[r]] * s);
 
-  const SparseColMatrix S = SparseColMatrix(Ahat * SparseRowMatrix(Ahat.transpose()));
-
-  Eigen::VectorXd y;
   std::vector<char> passive;
+  Eigen::VectorXd lam_hat, u_hat;
+  std::vector<long> warm;  // options.warm_start in the numbering of `rows`
+  if (!options.warm_start.empty()) {
+    std::vector<long> row_of(m, -1);
+    for (long r = 0; r < k; ++r) row_of[rows[r]] = r;
+    for (long i : options.warm_start)
+      if (i >= 0 && i < m && row_of[i] >= 0) warm.push_back(row_of[i]);
+  }
+  Eigen::VectorXd y;
   bool converged = false;
-  const int max_outer = options.max_iterations > 0 ? options.max_iterations : int(3 * k + 20);
-  res.iterations = nnls(S, bhat, max_outer, y, passive, converged);
+  const int max_outer =
+      options.max_iterations > 0 ? options.max_iterations : int(3 * k + 20);
+  res.iterations = nnls(Ahat, bhat, warm, max_outer, y, passive, converged);
+  if (!converged && !warm.empty())  // the warm start is only a hint: retry from scratch
+    res.iterations += nnls(Ahat, bhat, {}, max_outer, y, passive, converged);
   res.converged = converged;
 
   const double rr = 1 - bhat.dot(y);  // = |E y - f|^2 at the NNLS optimum
@@ -226,48 +342,38 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
     res.converged = false;
     return res;
   }
-  Eigen::VectorXd lam_hat = y / rr;
-  Eigen::VectorXd u_hat = Ahat.transpose() * lam_hat;
+  lam_hat = y / rr;
+  u_hat = Ahat.transpose() * lam_hat;
 
-  // Polish on the working set with a column-pivoted QR of A_P^T restricted to touched variables.
+  // Polish on the working set: the exact multipliers and min-norm point of A_P u = b_P.
   std::vector<long> P;
   for (long r = 0; r < k; ++r)
     if (passive[r]) P.push_back(r);
-  if (!P.empty()) {
+  Eigen::VectorXd lp, up;
+  if (!P.empty() && working_set_solve(Ahat, bhat, P, lp, up)) {
+    u_hat = up;
+    if (lp.minCoeff() >= 0) {
+      lam_hat.setZero();
+      for (size_t a = 0; a < P.size(); ++a) lam_hat[P[a]] = lp[long(a)];
+    }
+  } else if (!P.empty()) {
+    // Dependent working set: keep the NNLS multipliers, take the min-norm point of A_P u = b_P.
     std::vector<long> col_of(n, -1), cols;
     for (long r : P)
       for (SparseRowMatrix::InnerIterator it(Ahat, r); it; ++it)
         if (col_of[it.col()] < 0) col_of[it.col()] = long(cols.size()), cols.push_back(it.col());
     const long p = long(P.size()), ne = long(cols.size());
-    Eigen::MatrixXd AtP = Eigen::MatrixXd::Zero(ne, p);
+    Eigen::MatrixXd AP = Eigen::MatrixXd::Zero(p, ne);
     Eigen::VectorXd bP(p);
     for (long a = 0; a < p; ++a) {
       bP[a] = bhat[P[a]];
       for (SparseRowMatrix::InnerIterator it(Ahat, P[a]); it; ++it)
-        AtP(col_of[it.col()], a) = it.value();
+        AP(a, col_of[it.col()]) = it.value();
     }
-    Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(AtP);
-    Eigen::VectorXd u_loc;
-    if (qr.rank() == p) {
-      // A_P^T Pi = Q R: v = R^-T Pi^T b, u = Q v, lambda = Pi R^-1 v.
-      const auto R = qr.matrixQR().topLeftCorner(p, p).triangularView<Eigen::Upper>();
-      Eigen::VectorXd v = R.transpose().solve(qr.colsPermutation().transpose() * bP);
-      Eigen::VectorXd lp = qr.colsPermutation() * Eigen::VectorXd(R.solve(v));
-      Eigen::VectorXd qv = Eigen::VectorXd::Zero(ne);
-      qv.head(p) = v;
-      u_loc = qr.householderQ() * qv;
-      if (lp.minCoeff() >= 0) {
-        lam_hat.setZero();
-        for (long a = 0; a < p; ++a) lam_hat[P[a]] = lp[a];
-      }
-    } else {
-      // Dependent working set: keep the NNLS multipliers, take the min-norm point of A_P u = b_P.
-      u_loc = AtP.transpose().completeOrthogonalDecomposition().solve(bP);
-    }
+    const Eigen::VectorXd u_loc = AP.completeOrthogonalDecomposition().solve(bP);
     u_hat.setZero(n);
     for (long e = 0; e < ne; ++e) u_hat[cols[e]] = u_loc[e];
   }
-
   res.z = x + s * u_hat.cwiseProduct(inv_sqrt_m);
   for (long r = 0; r < k; ++r) res.lambda[rows[r]] = s * lam_hat[r] / nu[rows[r]];
 

@@ -4,12 +4,15 @@
 //
 // With u = W^1/2 (z - x) and A = G W^-1/2 this is the least-distance problem
 // min |u| s.t. A u >= -(G x + h), solved by Lawson-Hanson NNLS (which keeps the working set
-// linearly independent, so duplicate and dependent constraints are fine), then polished by a
-// column-pivoted QR on the final working set. Multipliers satisfy W (z - x) = G^T lambda >= 0.
+// linearly independent, so duplicate and dependent constraints are fine), then polished on the
+// final working set with the R factor of a sparse QR (SPQR) and corrected semi-normal
+// equations. Multipliers satisfy W (z - x) = G^T lambda >= 0.
 #pragma once
 
 #include <Eigen/Dense>
 #include <Eigen/Sparse>
+
+#include <vector>
 
 namespace diffcloth::collision {
 
@@ -17,6 +20,10 @@ using SparseRowMatrix = Eigen::SparseMatrix<double, Eigen::RowMajor, long>;
 
 struct QPOptions {
   int max_iterations = 0;  // outer NNLS iterations; 0 means 3 m + 20
+  // Constraints (rows of G) expected to be active, e.g. from a previous solve of a smaller
+  // problem. NNLS starts from the largest independent subset with positive multipliers; the
+  // solution is the same with or without it, only the iterations differ.
+  std::vector<long> warm_start;
 };
 
 struct QPResult {

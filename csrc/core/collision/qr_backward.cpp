@@ -7,27 +7,12 @@
 #include <string>
 #include <vector>
 
+#include "core/collision/cholmod_workspace.h"
 #include "core/collision/stats.h"
 
 namespace diffcloth::collision {
 
 namespace {
-
-// One CHOLMOD workspace per thread, started once (start/finish cost more than a small QR).
-struct CholmodWorkspace {
-  cholmod_common cc;
-  CholmodWorkspace() {
-    cholmod_l_start(&cc);
-    cc.print = 0;
-    cc.error_handler = nullptr;
-  }
-  ~CholmodWorkspace() { cholmod_l_finish(&cc); }
-};
-
-cholmod_common* workspace() {
-  thread_local CholmodWorkspace ws;
-  return &ws.cc;
-}
 
 double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -68,7 +53,7 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
     return out;
   }
 
-  cholmod_common* cc = workspace();
+  cholmod_common* cc = cholmod_workspace();
   long nnz = 0;
   for (long i : act) nnz += G.row(i).nonZeros();
   // B = W^-1/2 G_A^T, column j from row act[j] of G (row-major rows are sorted by column).
