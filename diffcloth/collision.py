@@ -291,7 +291,7 @@ class CollisionStatus:
 
 
 @torch.library.register_fake("diffcloth::impact_projection")
-def _impact_projection_fake(x, mass, verts, normal, weights, h):
+def _impact_projection_fake(x, mass, verts, normal, weights, h, active=None):
     return torch.empty_like(x), h.new_empty(h.shape)
 
 
@@ -306,7 +306,7 @@ def _impact_projection_backward_fake(grad_z, mass, verts, normal, weights, h, z,
 
 
 def _ip_setup(ctx, inputs, output):
-    x, mass, verts, normal, weights, h = inputs
+    x, mass, verts, normal, weights, h = inputs[:6]
     ctx.save_for_backward(mass, verts, normal, weights, h, *output)
 
 
@@ -317,7 +317,7 @@ def _ip_backward(ctx, grad_z, grad_lam):
     gx, gn, gw, gh = _ops.impact_projection_backward(
         grad_z.contiguous(), mass, verts, normal, weights, h, z, lam, True
     )
-    return gx, None, None, gn, gw, gh
+    return gx, None, None, gn, gw, gh, None
 
 
 torch.library.register_autograd(
@@ -327,8 +327,8 @@ torch.library.register_autograd(
 
 class _KKTImpactProjection(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, x, mass, verts, normal, weights, h):
-        z, lam = _ops.impact_projection(x, mass, verts, normal, weights, h)
+    def forward(ctx, x, mass, verts, normal, weights, h, active):
+        z, lam = _ops.impact_projection(x, mass, verts, normal, weights, h, active)
         ctx.save_for_backward(mass, verts, normal, weights, h, z, lam)
         return z
 
@@ -338,7 +338,7 @@ class _KKTImpactProjection(torch.autograd.Function):
         gx, gn, gw, gh = _ops.impact_projection_backward(
             grad_z.contiguous(), mass, verts, normal, weights, h, z, lam, False
         )
-        return gx, None, None, gn, gw, gh
+        return gx, None, None, gn, gw, gh, None
 
 
 def mesh_edges(faces):
@@ -476,10 +476,13 @@ def resolve(
     obs_end_pts = all_end[verts]  # the fixed obstacle positions at the end of the step
     h = (wts * is_obs * (obs_end_pts * normals[:, None, :]).sum(-1)).sum(-1) - thickness
     cloth_verts = torch.where(is_obs, torch.full_like(verts, -1), verts)
+    active = lam[sel] > 0  # the QPs were solved above: start them from that active set
     if backward == "qr":
-        z_qp = _ops.impact_projection(x_end, mass.detach(), cloth_verts, normals, wts, h)[0]
+        z_qp = _ops.impact_projection(x_end, mass.detach(), cloth_verts, normals, wts, h,
+                                      active)[0]
     else:
-        z_qp = _KKTImpactProjection.apply(x_end, mass.detach(), cloth_verts, normals, wts, h)
+        z_qp = _KKTImpactProjection.apply(x_end, mass.detach(), cloth_verts, normals, wts, h,
+                                          active)
     return torch.where(keep, x_start, z_qp), status
 
 

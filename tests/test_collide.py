@@ -294,6 +294,12 @@ def test_opcheck_impact_projection():
     torch.library.opcheck(torch.ops.diffcloth.impact_projection.default, args)
     z, lam = torch.ops.diffcloth.impact_projection(*(a.detach() for a in args))
     assert float(z[0, 2]) == pytest.approx(0.01, abs=1e-12) and lam[0] > 0
+    plain = [a.detach() for a in args]
+    for hint in ([True, True], [False, True], [True, False]):  # a start, not the answer
+        zh, lh = torch.ops.diffcloth.impact_projection(*plain, torch.tensor(hint))
+        assert torch.allclose(zh, z, atol=1e-14) and torch.allclose(lh, lam, atol=1e-12)
+    with pytest.raises(ValueError, match="active"):
+        torch.ops.diffcloth.impact_projection(*plain, torch.tensor([True]))
 
 
 @pytest.mark.parametrize("name", ["plane", "box", "open_box", "inverted_pyramid", "uv_sphere"])

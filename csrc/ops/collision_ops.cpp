@@ -21,10 +21,12 @@
 //      (vertices kept at x_start by the fallback); status (6,) int64 = (iterations, impacts,
 //      zones, converged, fallback, fallback_zones); timing (2,) float64 seconds = (detection,
 //      response). Not differentiable by itself.
-//  impact_projection(x, mass, verts, normal, weights, h) -> (z, lam)
+//  impact_projection(x, mass, verts, normal, weights, h, active=None) -> (z, lam)
 //      x (n, 3), mass (n,), verts (I, 4) int64 cloth indices or -1 (fixed vertex, folded into h),
 //      normal (I, 3), weights (I, 4), h (I,): per zone of impacts sharing vertices,
-//      min 1/2 |z - x|_W^2 s.t. sum_k w_k n . z_k + h >= 0. z (n, 3), lam (I,).
+//      min 1/2 |z - x|_W^2 s.t. sum_k w_k n . z_k + h >= 0. z (n, 3), lam (I,). Optional
+//      active (I,) bool: impacts expected to be active (e.g. lam > 0 from collide), where the
+//      QPs start; the solution does not depend on it.
 //  impact_projection_backward(grad_z, mass, verts, normal, weights, h, z, lam, use_qr)
 //      -> (grad_x (n, 3), grad_normal (I, 3), grad_weights (I, 4), grad_h (I,)).
 //  collision_stats() -> Tensor (R, 4): one row per backward QP solved since the last reset,
@@ -47,6 +49,7 @@
 
 #include <cmath>
 #include <limits>
+#include <optional>
 #include <stdexcept>
 
 #include "core/collision/ccd.h"
@@ -336,11 +339,22 @@ Eigen::VectorXd vertex_masses(const Tensor& mass, long n) {
 
 std::tuple<Tensor, Tensor> impact_projection(const Tensor& x, const Tensor& mass,
                                              const Tensor& verts, const Tensor& normal,
-                                             const Tensor& weights, const Tensor& h) {
+                                             const Tensor& weights, const Tensor& h,
+                                             const std::optional<Tensor>& active) {
   const Positions X = to_positions(x, "x");
   const Eigen::VectorXd M = vertex_masses(mass, X.rows());
   const auto cons = zone_constraints(verts, normal, weights, h, X.rows());
-  const ZoneSolution sol = solve_impact_zones(X, M, cons);
+  std::vector<char> hint;
+  if (active.has_value() && active->defined()) {
+    TORCH_CHECK_VALUE(active->dim() == 1 && active->size(0) == long(cons.size()) &&
+                          active->scalar_type() == at::kBool,
+                      "active: expected a bool tensor of shape (", cons.size(), ",), got ",
+                      active->scalar_type(), " ", active->sizes());
+    const Tensor a = active->contiguous();
+    const bool* p = a.data_ptr<bool>();
+    hint.assign(p, p + cons.size());
+  }
+  const ZoneSolution sol = solve_impact_zones(X, M, cons, nullptr, hint);
   for (size_t zi = 0; zi < sol.failed.size(); ++zi)
     TORCH_CHECK_VALUE(!sol.failed[zi], "impact_projection: the QP of impact zone ", zi,
                       " is infeasible or did not converge");
@@ -467,7 +481,7 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
         "Tensor obs_start, Tensor obs_end, Tensor obs_faces, Tensor obs_edges, "
         "bool self_collision, float thickness, int max_iterations) -> Tensor[]");
   m.def("impact_projection(Tensor x, Tensor mass, Tensor verts, Tensor normal, Tensor weights, "
-        "Tensor h) -> (Tensor z, Tensor lam)");
+        "Tensor h, Tensor? active=None) -> (Tensor z, Tensor lam)");
   m.def("impact_projection_backward(Tensor grad_z, Tensor mass, Tensor verts, Tensor normal, "
         "Tensor weights, Tensor h, Tensor z, Tensor lam, bool use_qr) -> (Tensor grad_x, "
         "Tensor grad_normal, Tensor grad_weights, Tensor grad_h)");

@@ -87,7 +87,7 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
                                 const std::vector<ZoneConstraint>& cons,
-                                const ZoneSolution* previous) {
+                                const ZoneSolution* previous, const std::vector<char>& hint) {
   const long n = x.rows();
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " vertex masses, got " +
@@ -127,9 +127,11 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
         mz[3 * a + d] = vertex_mass[zone.verts[a]];
       }
     QPOptions opt;
-    for (size_t r = 0; r < zone.cons.size(); ++r)
-      if (zone.cons[r] < prev_count && previous->lambda[zone.cons[r]] > 0)
+    for (size_t r = 0; r < zone.cons.size(); ++r) {
+      const long c = zone.cons[r];
+      if (c < prev_count ? previous->lambda[c] > 0 : (c < long(hint.size()) && hint[c]))
         opt.warm_start.push_back(long(r));
+    }
     const QPResult r = solve_projection_qp(xz, mz, G, h, opt);
     if (!r.feasible || !r.converged) sol.failed[zi] = 1;
     if (!r.feasible) continue;

@@ -36,10 +36,13 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 // x (n, 3), vertex_mass (n,) > 0. Vertices in no constraint keep z = x.
 // `previous`: the solution for a prefix of `cons` (the previous detection round, same x). A
 // zone made of exactly one previous zone's constraints keeps that solution; other zones start
-// their QP from the constraints that were active before (the result does not depend on it).
+// their QP from the constraints that were active before. `hint` (per constraint, or empty):
+// constraints expected to be active, where the QPs start otherwise. Neither changes the
+// solution, only the work to reach it.
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
                                 const std::vector<ZoneConstraint>& cons,
-                                const ZoneSolution* previous = nullptr);
+                                const ZoneSolution* previous = nullptr,
+                                const std::vector<char>& hint = {});
 
 struct ZoneGradients {
   Positions grad_x;                                                      // (n, 3)
