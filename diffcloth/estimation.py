@@ -36,7 +36,9 @@ entries are frozen during the first quarter of the iterations (the scales first)
 penalty ``0.1 sum(entries^2)`` pulls the weakly identified entries towards the start's
 structure. The frame curriculum of the paper: the loss starts on 5 frames and a frame is added
 each time the loss falls below a threshold (or after a patience). The learning rates follow a
-cosine decay.
+cosine decay. Before SGD, a forward-only grid search over the density and c11/c22 log-scales
+on the first 8 frames (:func:`scale_search`) picks the starting points of the SGD runs; the
+run with the lowest loss on the fitted frames is kept.
 
 Errors (:func:`trajectory_error`, :func:`parameter_errors`): trajectory
 ``E(X) = 1/(T n L) sum_t sum_i |X_ti - Y_ti|`` (L the cloth size, |.| Euclidean, frames 1..T);
@@ -63,8 +65,8 @@ from .simulator import Simulator
 
 __all__ = [
     "FitResult", "LogMaterial", "fit_material", "fit_material_lbfgs_fd", "mean_material",
-    "parameter_errors", "physical_estimate", "scene_size", "simulate_frames", "trajectory_error",
-    "trajectory_loss",
+    "parameter_errors", "physical_estimate", "scale_search", "scene_size", "simulate_frames",
+    "trajectory_error", "trajectory_loss",
 ]  # fmt: skip
 
 ERROR_KEYS = ("density_err", "nonlinear_stretch_err", "linear_stretch_err", "bending_err")
@@ -242,8 +244,10 @@ class FitResult:
         history: one dict per iteration: ``iteration``, ``loss``, ``frames`` (frames in the
             loss), ``wall`` (s since the start), and the ``params`` vector (the 45
             :class:`LogMaterial` parameters).
-        restarts: for :func:`fit_material`, one dict per run (``run``, ``momentum``,
-            ``best_loss`` on the fitted frames, ``steps``, ``wall_time``, ``chosen``).
+        restarts: for :func:`fit_material`, one dict per run (``run``, ``start`` (index of
+            the search candidate), ``init``, ``momentum``, ``best_loss`` on the fitted frames,
+            ``steps``, ``wall_time``, ``chosen``).
+        search: for :func:`fit_material`, the :func:`scale_search` result (or None).
     """
 
     method: str
@@ -253,6 +257,7 @@ class FitResult:
     iterations: int
     history: list[dict] = field(default_factory=list)
     restarts: list[dict] = field(default_factory=list)
+    search: dict | None = None
 
     @property
     def runtime_per_step_iter(self) -> float | None:
@@ -290,6 +295,7 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
                  entries_from: float = 0.25, regularization: float = 0.1,
                  density_lr: float = 0.01,
                  final_lr: float = 0.05, restarts: Sequence[float] = (),
+                 search_frames: int = 8, starts: int = 1,
                  progress: bool = True,
                  callback: Callable[[int, dict], None] | None = None) -> FitResult:
     """Estimate the material by SGD with momentum through the simulator (paper, Table 2).
@@ -324,12 +330,19 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
             start's table structure for the weakly identified entries).
         final_lr: the learning rates decay to ``final_lr`` times their start (cosine), so the
             iterate settles instead of oscillating.
-        restarts: further momenta to run the whole fit with, from the same start, after the
-            run with ``momentum`` (e.g. ``(0.95,)``: two runs). The result is the run with the
-            lowest loss on the ``frames`` fitted frames (the fit loss only: neither later
-            frames nor the true material enter the choice). Every run's time and simulated
-            steps count in :attr:`FitResult.wall_time` and ``steps_simulated`` (so
-            ``runtime_per_step_iter`` covers all runs); ``iterations`` is the total over runs.
+        restarts: further momenta to run the whole fit with, from every start, after the
+            run with ``momentum`` (e.g. ``(0.95,)``: two runs a start). The result is the run
+            with the lowest loss on the ``frames`` fitted frames (the fit loss only: neither
+            later frames nor the true material enter the choice). Every run's time and
+            simulated steps, and the search's, count in :attr:`FitResult.wall_time` and
+            ``steps_simulated`` (so ``runtime_per_step_iter`` covers all of them);
+            ``iterations`` is the total over runs.
+        search_frames: before SGD, :func:`scale_search` on the first ``search_frames``
+            frames (forward only) moves the density and c11/c22 log-scales from ``start`` to
+            the best points of a coarse grid; each SGD run starts there. 0: no search, SGD
+            from ``start`` itself.
+        starts: how many distinct search points to start SGD runs from (each with
+            ``momentum`` and every ``restarts`` momentum).
         progress: show a tqdm progress bar (only when stdout and stderr are terminals).
         callback: called as ``callback(iteration, record)`` after each iteration.
 
@@ -337,21 +350,31 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
         :class:`FitResult` with the best material seen (lowest loss on all ``frames``; the last
         one if the curriculum never reached them). ``history`` is that of the chosen run
         (``wall`` counted from the start of the first run); ``restarts`` lists every run's
-        momentum, best loss, wall time and steps.
+        start, initial vector, momentum, best loss, wall time and steps; ``search`` is
+        :func:`scale_search`'s result (None without a search).
     """
     t_start = time.perf_counter()
     runs, steps_total = [], 0
-    for i, mom in enumerate([momentum, *restarts]):
+    search = None
+    inits = [None]
+    if search_frames > 0:
+        search = scale_search(scene, observed, frames=min(search_frames, frames), start=start,
+                              keep=max(1, starts))
+        steps_total += search["steps"]
+        inits = [torch.tensor(c["params"], dtype=DTYPE) for c in search["candidates"]]
+    plan = [(j, v, mom) for j, v in enumerate(inits) for mom in (momentum, *restarts)]
+    for i, (j, init, mom) in enumerate(plan):
         offset = time.perf_counter() - t_start
         vec, best_loss, history, steps = _fit_sgd_run(
             scene, observed, frames=frames, iterations=iterations, lr=lr, momentum=mom,
             start=start, start_frames=start_frames, threshold=threshold, entries_lr=entries_lr,
             entries_from=entries_from, regularization=regularization, density_lr=density_lr,
             final_lr=final_lr, progress=progress, callback=callback, wall_offset=offset,
-            desc="fit (SGD)" if not restarts else f"fit (SGD, run {i + 1})")
+            desc="fit (SGD)" if len(plan) == 1 else f"fit (SGD, run {i + 1})", init=init)
         steps_total += steps
-        runs.append({"run": i, "momentum": mom, "best_loss": best_loss, "steps": steps,
-                     "wall_time": time.perf_counter() - t_start - offset, "_vec": vec,
+        runs.append({"run": i, "start": j, "momentum": mom, "best_loss": best_loss,
+                     "steps": steps, "wall_time": time.perf_counter() - t_start - offset,
+                     "init": None if init is None else init.tolist(), "_vec": vec,
                      "_history": history})
     chosen = min(runs, key=lambda r: r["best_loss"])  # ties (and all inf): the first run
     param = LogMaterial(start if start is not None else mean_material())
@@ -360,17 +383,98 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
     summary = [{k: v for k, v in r.items() if not k.startswith("_")} | {"chosen": r is chosen}
                for r in runs]
     return FitResult("paper (SGD)", material, time.perf_counter() - t_start, steps_total,
-                     iterations * len(runs), chosen["_history"], summary)
+                     iterations * len(runs), chosen["_history"], summary, search)
+
+
+# The coarse grid of :func:`scale_search`: density log-scale ``a`` and one common log-scale
+# ``t`` of the c11 and c22 columns. It spans the ten Wang fabrics as seen from their mean
+# (density x0.52 to x1.5, c11/c22 column scales x0.1 to x4).
+SEARCH_DENSITY = (-0.8, -0.6, -0.4, -0.2, 0.0, 0.2, 0.4)
+SEARCH_STRETCH = (-3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5)
+# Coordinate refinement after the grid: (index in the 45-vector, first step) for a, sigma_11,
+# sigma_22, sigma_33 and beta; each round tries +-step per coordinate, then halves the steps.
+SEARCH_REFINE = ((0, 0.1), (1, 0.25), (3, 0.25), (4, 0.25), (29, 0.5))
+
+
+def scale_search(scene: Scene, observed: torch.Tensor, frames: int = 8,
+                 start: Material | None = None, density: Sequence[float] = SEARCH_DENSITY,
+                 stretch: Sequence[float] = SEARCH_STRETCH, keep: int = 1,
+                 refine_rounds: int = 2) -> dict:
+    """A forward-only grid search over the two dominant log-scales, before the SGD fit.
+
+    For every pair ``(a, t)`` of ``density`` x ``stretch`` the :class:`LogMaterial` of
+    ``start`` with ``a`` = a, ``sigma_11 = sigma_22 = t`` (all else zero, i.e. the start's
+    structure, c33 and bending scales) is simulated over the first ``frames`` frames without
+    gradients, and scored by :func:`trajectory_loss` on those frames. Over 5-10 frames the
+    loss is smooth in the scales (over 25 it is rough, which traps a gradient fit that starts
+    far off in stretching, e.g. tango-red-jet-set from the mean material).
+
+    Returns ``{"frames", "steps" (simulated), "wall_time", "grid": [[a, t, loss], ...],
+    "candidates": [{"params" (45-vector), "loss", "a", "t"}, ...]}``: the ``keep`` lowest
+    grid points, each at least two grid cells from the ones before it (``keep`` > 1 gives
+    distinct starts). Candidates use only the observed frames 0..``frames``.
+    """
+    observed = _check_observed(scene, observed, frames)
+    size = scene_size(scene)
+    param = LogMaterial(start if start is not None else mean_material())
+    sim = Simulator(scene)
+    t0 = time.perf_counter()
+    grid, steps = [], 0
+
+    def loss_at(vec):
+        nonlocal steps
+        steps += frames * scene.frame_steps
+        try:
+            with torch.no_grad():
+                X = simulate_frames(scene, frames, param.material(param.unflatten(vec)),
+                                    simulator=sim)
+            loss = float(trajectory_loss(X, observed[: frames + 1], size))
+        except RuntimeError:  # outside the positive-definite range
+            return math.inf
+        return loss if math.isfinite(loss) else math.inf
+
+    for a in density:
+        for t in stretch:
+            vec = param.vector().clone()
+            vec[0], vec[1], vec[3] = a, t, t  # a, sigma_11, sigma_22
+            grid.append((a, t, loss_at(vec), vec))
+    da, dt = (min((abs(x - y) for x, y in zip(v[1:], v[:-1], strict=False)), default=1.0)
+              for v in (density, stretch))
+    chosen = []
+    for a, t, loss, vec in sorted(grid, key=lambda g: g[2]):
+        if len(chosen) >= keep:
+            break
+        if all(abs(a - c[0]) > 1.5 * da or abs(t - c[1]) > 1.5 * dt for c in chosen):
+            chosen.append((a, t, loss, vec))
+    out = []
+    for a, t, loss, vec in chosen:
+        grid_loss = loss
+        for r in range(refine_rounds):
+            for i, step in SEARCH_REFINE:
+                for sign in (1.0, -1.0):
+                    trial = vec.clone()
+                    trial[i] += sign * step * 0.5**r
+                    lt = loss_at(trial)
+                    if lt < loss:
+                        vec, loss = trial, lt
+                        break
+        out.append({"a": a, "t": t, "grid_loss": grid_loss, "loss": loss,
+                    "params": vec.tolist()})
+    return {"frames": frames, "steps": steps, "wall_time": time.perf_counter() - t0,
+            "grid": [[a, t, loss] for a, t, loss, _ in grid], "candidates": out}
 
 
 def _fit_sgd_run(scene, observed, frames, iterations, lr, momentum, start, start_frames,
                  threshold, entries_lr, entries_from, regularization, density_lr, final_lr,
-                 progress, callback, wall_offset=0.0, desc="fit (SGD)"):
-    """One SGD run of :func:`fit_material`; returns ``(best vector, best loss on all frames
-    (inf if never reached), history, steps simulated)``."""
+                 progress, callback, wall_offset=0.0, desc="fit (SGD)", init=None):
+    """One SGD run of :func:`fit_material` from the parameter vector ``init`` (default: zero,
+    the start material itself); returns ``(best vector, best loss on all frames (inf if never
+    reached), history, steps simulated)``."""
     observed = _check_observed(scene, observed, frames)
     size = scene_size(scene)
     param = LogMaterial(start if start is not None else mean_material())
+    if init is not None:
+        param.set_vector(torch.as_tensor(init, dtype=DTYPE))
     g = param.groups
     groups = [{"params": g["density"], "lr": density_lr, "name": "density"},
               {"params": g["scales"], "lr": lr, "name": "scales"},

@@ -113,11 +113,15 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
                iterations: int = 150, lr: float = 0.05, momentum: float = 0.9,
                threshold: float = 1.0, fd_iterations: int = 2, fd_eps: float = 1e-4,
                observed: torch.Tensor | None = None, config=None, progress: bool = True,
-               keep_trajectories: bool = False, restarts=()) -> dict:
+               keep_trajectories: bool = False, restarts=(), starts: int = 1,
+               search_frames: int = 8) -> dict:
     """One fabric (or one observed trajectory when ``observed`` is given): all ``methods``.
 
     ``restarts``: further SGD momenta (:func:`diffcloth.estimation.fit_material`); the run
-    with the lowest fit loss is kept and all runs' time counts in its runtime.
+    with the lowest fit loss is kept and all runs' time counts in its runtime. ``starts``: SGD
+    starts from that many distinct points of the forward-only scale search on the first
+    ``search_frames`` frames (:func:`diffcloth.estimation.scale_search`; 0 frames: no search,
+    SGD from the mean material).
 
     Returns ``{"fabric", "methods": {method: {errors..., runtime_per_step_iter, wall_time,
     steps_simulated, iterations, material, history}}}``.
@@ -143,7 +147,8 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
         elif method == "sgd":
             res = est.fit_material(scene, observed, frames=frames, iterations=iterations, lr=lr,
                                    momentum=momentum, threshold=threshold, start=start,
-                                   restarts=tuple(restarts), progress=progress)
+                                   restarts=tuple(restarts), starts=starts,
+                                   search_frames=search_frames, progress=progress)
         elif method == "lbfgs_fd":
             res = est.fit_material_lbfgs_fd(scene, observed, frames=frames,
                                             iterations=fd_iterations, eps=fd_eps, start=start,
@@ -159,6 +164,7 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
         row = {"label": METHOD_LABELS[method], "runtime_per_step_iter": res.runtime_per_step_iter,
                "wall_time": res.wall_time, "steps_simulated": res.steps_simulated,
                "iterations": res.iterations, "restarts": res.restarts,
+               "search": res.search,
                "trajectory_err": traj_err, "score_failed": traj_err is None,
                "material": res.material.to_dict(),
                "history": _history_errors(res, truth, scene, observed, score_frames)}
@@ -276,9 +282,13 @@ def write_report(results: dict, out_dir) -> dict:
           f"Settings: fit frames {s.get('frames')}, scored frames {s.get('score_frames')}; "
           f"SGD {s.get('iterations')} iterations, lr {s.get('lr')} (table scales and entries; "
           f"density 0.01; per-group normalized gradients), momentum "
-          f"{s.get('momentum')}" + (f" plus restarts with momentum {s['restarts']} (the run "
-                                    "with the lowest fit loss is kept; all runs counted in "
-                                    "the runtime)" if s.get("restarts") else "")
+          f"{s.get('momentum')}" + (f" plus restarts with momentum {s['restarts']}"
+                                    if s.get("restarts") else "")
+          + (f", from the best {s.get('starts', 1)} point(s) of a forward-only scale search "
+             f"on the first {s['search_frames']} frames" if s.get("search_frames") else
+             ", from the mean material")
+          + (" (the run with the lowest fit loss is kept; all runs and the search counted in "
+             "the runtime)" if s.get("restarts") or s.get("starts", 1) > 1 else "")
           + f", curriculum threshold {s.get('threshold')}; L-BFGS with "
           f"central finite differences (eps {s.get('fd_eps')}), {s.get('fd_iterations')} "
           "iterations (each gradient is 91 rollouts).",

@@ -35,11 +35,18 @@ def parse_args(argv=None):
     p.add_argument("--lr", type=float, default=0.05,
                    help="SGD learning rate of the table scales (density: 0.01, entries: same)")
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum")
-    p.add_argument("--restarts", type=float, nargs="*", default=[0.95], metavar="MOMENTUM",
-                   help="further SGD runs from the same start with these momenta (e.g. "
+    p.add_argument("--restarts", type=float, nargs="*", default=[], metavar="MOMENTUM",
+                   help="further SGD runs from every start with these momenta (e.g. "
                         "--restarts 0.95); the run with the lowest loss on the fitted frames "
-                        "is kept (all runs count in the runtime); no value: one run; ignored "
-                        "with --quick")
+                        "is kept (all runs count in the runtime); ignored with --quick")
+    p.add_argument("--starts", type=int, default=2,
+                   help="SGD starts: the best distinct points of the forward-only scale "
+                        "search, each run with every momentum; the run with the lowest loss "
+                        "on the fitted frames is kept (all runs and the search count in the "
+                        "runtime); 1 with --quick")
+    p.add_argument("--search-frames", type=int, default=8,
+                   help="frames of the forward-only scale search before SGD (0: no search, "
+                        "SGD from the mean material)")
     p.add_argument("--threshold", type=float, default=1.0,
                    help="curriculum: add a frame when the loss is below this")
     p.add_argument("--fd-iterations", type=int, default=2, help="L-BFGS iterations")
@@ -77,14 +84,15 @@ def main(argv=None) -> dict:
     if args.quick:
         fabrics = fabrics[:1] if args.fabrics != ["all"] else ["gray-interlock"]
         frames, score, iters, fd_iters = 10, 25, 30, 1
-        args.restarts = []
+        args.restarts, args.starts = [], 1
     observed = ex.load_observed(args.observed) if args.observed else None
     torch.set_num_threads(args.threads)
     results = ex.run_experiment(
         fabrics=fabrics, methods=args.methods, jobs=args.jobs, threads=args.threads,
         observed=observed, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
         momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
-        fd_eps=args.fd_eps, config=args.config, restarts=list(args.restarts))
+        fd_eps=args.fd_eps, config=args.config, restarts=list(args.restarts),
+        starts=args.starts, search_frames=args.search_frames)
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out))
     print(ex.format_table(results))

@@ -109,7 +109,30 @@ def test_restarts_keep_lowest_fit_loss_and_count_all_runs():
     chosen = [r for r in res.restarts if r["chosen"]]
     assert len(chosen) == 1
     assert chosen[0]["best_loss"] == min(r["best_loss"] for r in res.restarts)
-    assert res.steps_simulated == sum(r["steps"] for r in res.restarts)
+    assert res.steps_simulated == sum(r["steps"] for r in res.restarts) + res.search["steps"]
     assert res.iterations == 8
     assert res.wall_time >= sum(r["wall_time"] for r in res.restarts)
     assert res.restarts[0]["best_loss"] == pytest.approx(one.restarts[0]["best_loss"])
+
+
+def test_scale_search_finds_the_grid_point_of_the_truth():
+    from diffcloth import load_scene
+    from diffcloth.scenes import wind_config_path
+
+    scene = load_scene(wind_config_path())
+    param = est.LogMaterial(est.mean_material())
+    vec = torch.zeros(param.num_params, dtype=torch.float64)
+    vec[0], vec[1], vec[3] = -0.4, -1.0, -1.0  # density a, sigma_11, sigma_22
+    truth = param.material(param.unflatten(vec))
+    with torch.no_grad():
+        observed = est.simulate_frames(est._with_material(scene, truth), 3)
+    res = est.scale_search(scene, observed, frames=3, density=(-0.4, 0.0), keep=2,
+                           stretch=(-1.5, -1.0, 0.0))
+    assert len(res["grid"]) == 6
+    # the grid, then at most 2 rounds x 5 coordinates x 2 signs per candidate, 3 frames each
+    assert 6 * 6 < res["steps"] <= (6 + 2 * 2 * 5 * 2) * 3 * scene.frame_steps
+    best, other = res["candidates"]
+    assert (best["a"], best["t"]) == (-0.4, -1.0) and best["loss"] < 1e-12
+    assert torch.allclose(torch.tensor(best["params"], dtype=torch.float64), vec)
+    assert other["loss"] >= best["loss"]
+    assert abs(other["a"] - best["a"]) > 0.6 or abs(other["t"] - best["t"]) > 0.75
