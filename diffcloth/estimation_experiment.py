@@ -401,7 +401,8 @@ def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int
     results = {"settings": {"fabrics": [fabric], "methods": list(methods), "jobs": 1,
                             "threads": 1, "frames": 25, "score_frames": 50,
                             "iterations": iterations, "lr": lr, "momentum": momentum,
-                            "threshold": 1.0, "fd_iterations": fd_iterations, "fd_eps": 1e-4},
+                            "threshold": 1.0, "fd_iterations": fd_iterations, "fd_eps": 1e-4,
+                            "starts": 1, "search_frames": 8},
                "machine": machine_info(), "wall_time": time.perf_counter() - t0,
                "methods": {}, "fabrics": [per]}
     for m in methods:
