@@ -45,9 +45,12 @@ Errors (:func:`trajectory_error`, :func:`parameter_errors`): trajectory
 parameters ``|P - P0|_F / |P0|_F`` for the density, the linear stretching part (row 0 of the
 table), the non-linear part (rows 1-5) and the bending table.
 
-Runtime: ``runtime_per_step_iter`` is the method's wall time divided by the number of time
-steps it simulated over all its iterations (steps per iteration times iterations); a step of
-a gradient method includes its share of the backward pass.
+Runtime: ``runtime_per_step_iter`` is the method's wall time (everything it ran, searches and
+all runs included) divided by its optimizer iterations and by the time steps of the fitted
+window (frames x steps per frame): the cost of one iteration per simulated step of the
+trajectory it fits. An SGD iteration is one rollout with its backward pass; an L-BFGS
+iteration on finite differences is 2 x 45 + 1 rollouts and its line search.
+``seconds_per_simulated_step`` is the wall time over all time steps simulated.
 """
 
 from __future__ import annotations
@@ -248,6 +251,7 @@ class FitResult:
             the search candidate), ``init``, ``momentum``, ``best_loss`` on the fitted frames,
             ``steps``, ``wall_time``, ``chosen``).
         search: for :func:`fit_material`, the :func:`scale_search` result (or None).
+        window_steps: time steps of the fitted window (frames x steps per frame).
     """
 
     method: str
@@ -258,10 +262,18 @@ class FitResult:
     history: list[dict] = field(default_factory=list)
     restarts: list[dict] = field(default_factory=list)
     search: dict | None = None
+    window_steps: int = 0
 
     @property
     def runtime_per_step_iter(self) -> float | None:
-        """Wall time / (steps simulated per iteration * iterations); None without steps."""
+        """Wall time / (iterations * window steps); None without iterations."""
+        if not (self.iterations and self.window_steps):
+            return None
+        return self.wall_time / (self.iterations * self.window_steps)
+
+    @property
+    def seconds_per_simulated_step(self) -> float | None:
+        """Wall time / time steps simulated; None without steps."""
         return self.wall_time / self.steps_simulated if self.steps_simulated else None
 
 
@@ -383,7 +395,8 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
     summary = [{k: v for k, v in r.items() if not k.startswith("_")} | {"chosen": r is chosen}
                for r in runs]
     return FitResult("paper (SGD)", material, time.perf_counter() - t_start, steps_total,
-                     iterations * len(runs), chosen["_history"], summary, search)
+                     iterations * len(runs), chosen["_history"], summary, search,
+                     window_steps=frames * scene.frame_steps)
 
 
 # The coarse grid of :func:`scale_search`: density log-scale ``a`` and one common log-scale
@@ -694,4 +707,4 @@ def fit_material_lbfgs_fd(scene: Scene, observed: torch.Tensor, frames: int = 25
     param.set_vector(torch.tensor(best["params"], dtype=DTYPE))
     material = param.material().clone()
     return FitResult("L-BFGS, finite diff.", material, time.perf_counter() - t0, steps,
-                     iterations, history)
+                     iterations, history, window_steps=frames * scene.frame_steps)

@@ -162,6 +162,7 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
         except RuntimeError:  # the estimate leaves the positive-definite range later on
             X, traj_err = None, None
         row = {"label": METHOD_LABELS[method], "runtime_per_step_iter": res.runtime_per_step_iter,
+               "seconds_per_simulated_step": res.seconds_per_simulated_step,
                "wall_time": res.wall_time, "steps_simulated": res.steps_simulated,
                "iterations": res.iterations, "restarts": res.restarts,
                "search": res.search,
@@ -424,8 +425,9 @@ def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int
     for m in methods:
         r = per["methods"][m]
         if r["runtime_per_step_iter"]:
-            print(f"{r['label']}: {1e3 * r['runtime_per_step_iter']:.2f} ms per simulated step "
-                  f"({r['steps_simulated']} steps in {r['wall_time']:.1f} s)")
+            print(f"{r['label']}: {1e3 * r['runtime_per_step_iter']:.2f} ms per step per "
+                  f"iteration ({r['iterations']} iterations, {r['steps_simulated']} steps "
+                  f"simulated in {r['wall_time']:.1f} s)")
     print(f"wrote {out}/ (material_estimation.md/.json, loss.png, errors_vs_time.png, "
           "observed_vs_fitted.png, fitted_frames/*.obj)")
     return results
