@@ -2,6 +2,7 @@
 
 #include <SuiteSparseQR.hpp>
 
+#include <algorithm>
 #include <chrono>
 #include <stdexcept>
 #include <string>
@@ -54,11 +55,20 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   }
 
   cholmod_common* cc = cholmod_workspace();
+  // Only the ne variables the active constraints touch enter the QR (the other rows of
+  // W^-1/2 G_A^T are zero); `used` maps its rows back.
   long nnz = 0;
-  for (long i : act) nnz += G.row(i).nonZeros();
-  // B = W^-1/2 G_A^T, column j from row act[j] of G (row-major rows are sorted by column).
-  cholmod_sparse* B = cholmod_l_allocate_sparse(n, k, nnz, 1, 1, 0, CHOLMOD_REAL, cc);
-  cholmod_dense* Y = cholmod_l_allocate_dense(n, 1, n, CHOLMOD_REAL, cc);
+  std::vector<long> row_of(n, -1), used;
+  for (long i : act)
+    for (SparseRowMatrix::InnerIterator it(G, i); it; ++it, ++nnz)
+      if (row_of[it.col()] < 0) row_of[it.col()] = long(used.size()), used.push_back(it.col());
+  const long ne = long(used.size());
+  std::sort(used.begin(), used.end());  // an increasing map keeps the columns sorted
+  for (long e = 0; e < ne; ++e) row_of[used[e]] = e;
+  // B = W^-1/2 G_A^T on those rows, column j from row act[j] of G (row-major rows are sorted by
+  // column).
+  cholmod_sparse* B = cholmod_l_allocate_sparse(ne, k, nnz, 1, 1, 0, CHOLMOD_REAL, cc);
+  cholmod_dense* Y = cholmod_l_allocate_dense(ne, 1, ne, CHOLMOD_REAL, cc);
   if (!B || !Y) {
     cholmod_l_free_sparse(&B, cc);
     cholmod_l_free_dense(&Y, cc);
@@ -72,12 +82,13 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   for (long j = 0; j < k; ++j) {
     Bp[j] = pos;
     for (SparseRowMatrix::InnerIterator it(G, act[j]); it; ++it) {
-      Bi[pos] = it.col();
+      Bi[pos] = row_of[it.col()];
       Bx[pos++] = it.value() * inv_sqrt_m[it.col()];
     }
   }
   Bp[k] = pos;
-  Eigen::Map<Eigen::VectorXd>(static_cast<double*>(Y->x), n) = y;
+  auto* Yx = static_cast<double*>(Y->x);
+  for (long e = 0; e < ne; ++e) Yx[e] = y[used[e]];
 
   cholmod_dense* C = nullptr;
   cholmod_sparse* R = nullptr;
@@ -113,7 +124,7 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   Eigen::VectorXd p = y;
   for (long j = 0; j < r; ++j) {
     const long col = perm[j];
-    for (SuiteSparse_long q = Bp[col]; q < Bp[col + 1]; ++q) p[Bi[q]] -= Bx[q] * mu1[j];
+    for (SuiteSparse_long q = Bp[col]; q < Bp[col + 1]; ++q) p[used[Bi[q]]] -= Bx[q] * mu1[j];
   }
   out.d_z = p.cwiseProduct(inv_sqrt_m);
   Eigen::VectorXd lam1(r);
