@@ -1,11 +1,16 @@
 // Axis-aligned bounding box tree over swept primitives: leaves are boxes of a primitive's
 // positions at the start and end of the step, inflated by the collision thickness.
 // Build once (median split on the longest axis), refit when the end positions change.
+//
+// Nodes are stored in preorder (a node's left child follows it). `update` reuses a tree built
+// on other boxes (an earlier time step) when a fresh build on the new boxes would give the same
+// tree; otherwise it builds. Either way the tree, and so the order in which the queries report
+// pairs, is that of `build` on the new boxes.
 #pragma once
 
 #include <Eigen/Core>
 
-#include <functional>
+#include <algorithm>
 #include <vector>
 
 namespace diffcloth::collision {
@@ -32,30 +37,83 @@ struct AABB {
 
 class BVH {
  public:
-  using PairCallback = std::function<void(int, int)>;
-
   void build(const std::vector<AABB>& leaves);
   // Same leaf count and order as at build time.
   void refit(const std::vector<AABB>& leaves);
+  // The tree `build(leaves)` gives: a refit of the current tree when that is the same tree (same
+  // leaf count, same split axes, and every split strict: no primitive of a left subtree with a
+  // centre at or beyond one of its right sibling along the split axis), else a build.
+  void update(const std::vector<AABB>& leaves);
   bool empty() const { return nodes_.empty(); }
+  size_t leaf_count() const { return leaf_count_; }
 
-  // Every pair i < j of overlapping leaves of this tree.
-  void self_pairs(const PairCallback& callback) const;
-  // Every pair (leaf of a, leaf of b) with overlapping boxes.
-  static void pairs(const BVH& a, const BVH& b, const PairCallback& callback);
+  // Every pair i < j of overlapping leaves of this tree; callback(int, int).
+  template <typename F>
+  void self_pairs(F&& callback) const {
+    if (!nodes_.empty()) self_node(0, callback);
+  }
+  // Every pair (leaf of a, leaf of b) with overlapping boxes; callback(int, int).
+  template <typename F>
+  static void pairs(const BVH& a, const BVH& b, F&& callback) {
+    if (!a.nodes_.empty() && !b.nodes_.empty()) cross<false>(a, 0, b, 0, callback);
+  }
 
  private:
   struct Node {
-    AABB box;
-    int left = -1, right = -1;  // children, -1 for a leaf
-    int leaf = -1;              // primitive index of a leaf
+    double lo[3], hi[3];
+    double diag2;     // squared diagonal of the box
+    int right = -1;   // right child (the left one is the next node), -1 for a leaf
+    int leaf = -1;    // primitive index of a leaf
+    int axis = 0;     // split axis of an internal node
+    bool overlaps(const Node& b) const {
+      return lo[0] <= b.hi[0] && lo[1] <= b.hi[1] && lo[2] <= b.hi[2] && b.lo[0] <= hi[0] &&
+             b.lo[1] <= hi[1] && b.lo[2] <= hi[2];
+    }
   };
-  int build_range(std::vector<int>& items, int begin, int end, const std::vector<AABB>& leaves);
-  void refit_node(int node, const std::vector<AABB>& leaves);
-  void self_node(int node, const PairCallback& callback) const;
-  static void cross(const BVH& a, int na, const BVH& b, int nb, bool same,
-                    const PairCallback& callback);
+  int build_range(int begin, int end);
+  void set_leaf_box(Node& nd, const AABB& box);
+  void set_union_box(int node);
+  bool refit_all(const std::vector<AABB>& leaves, bool verify);
+
+  template <typename F>
+  void self_node(int node, F& callback) const {
+    const Node& nd = nodes_[node];
+    if (nd.leaf >= 0) return;
+    self_node(node + 1, callback);
+    self_node(nd.right, callback);
+    cross<true>(*this, node + 1, *this, nd.right, callback);
+  }
+
+  template <bool Same, typename F>
+  static void cross(const BVH& a, int na, const BVH& b, int nb, F& callback) {
+    const Node& A = a.nodes_[na];
+    const Node& B = b.nodes_[nb];
+    if (!A.overlaps(B)) return;
+    if (A.leaf >= 0 && B.leaf >= 0) {
+      if (Same)
+        callback(std::min(A.leaf, B.leaf), std::max(A.leaf, B.leaf));
+      else
+        callback(A.leaf, B.leaf);
+      return;
+    }
+    // Descend the larger (or the only internal) node.
+    const bool split_a = B.leaf >= 0 || (A.leaf < 0 && A.diag2 >= B.diag2);
+    if (split_a) {
+      cross<Same>(a, na + 1, b, nb, callback);
+      cross<Same>(a, A.right, b, nb, callback);
+    } else {
+      cross<Same>(a, na, b, nb + 1, callback);
+      cross<Same>(a, na, b, B.right, callback);
+    }
+  }
+
   std::vector<Node> nodes_;
+  size_t leaf_count_ = 0;
+  // Build scratch: primitive order and split keys (lo + hi of each leaf box, per axis).
+  std::vector<int> items_;
+  std::vector<double> keys_;
+  // Refit scratch: bounds of the leaf box centres under each node.
+  std::vector<Eigen::Vector3d> clo_, chi_;
 };
 
 }  // namespace diffcloth::collision

@@ -1,6 +1,7 @@
 #include "core/collision/detection.h"
 
 #include <stdexcept>
+#include <utility>
 #include <string>
 
 namespace diffcloth::collision {
@@ -42,12 +43,33 @@ std::vector<AABB> vertex_boxes(const Positions& s, const Positions& e, double pa
   return boxes;
 }
 
+struct KeptTrees {
+  CollisionDetector::Trees trees;
+  bool leased = false;
+};
+
+thread_local KeptTrees kept;
+
 }  // namespace
+
+CollisionDetector::TreeLease::TreeLease() {
+  if (kept.leased) return;
+  trees = std::move(kept.trees);
+  kept.leased = leased_ = true;
+}
+
+CollisionDetector::TreeLease::~TreeLease() {
+  if (!leased_) return;
+  kept.trees = std::move(trees);
+  kept.leased = false;
+}
 
 CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle,
                                      bool self_collision, double thickness)
     : cloth_(cloth), obstacle_(obstacle), self_(self_collision), thickness_(thickness),
-      n_(cloth.start.rows()) {
+      n_(cloth.start.rows()), vtree_(lease_.trees.vtree), ftree_(lease_.trees.ftree),
+      etree_(lease_.trees.etree), obs_vtree_(lease_.trees.obs_vtree),
+      obs_ftree_(lease_.trees.obs_ftree), obs_etree_(lease_.trees.obs_etree) {
   check_indices(cloth.faces, n_, "faces");
   check_indices(cloth.edges, n_, "edges");
   check_indices(obstacle.faces, obstacle.start.rows(), "obs_faces");
@@ -55,9 +77,9 @@ CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh
   if (obstacle.end.rows() != obstacle.start.rows())
     throw std::invalid_argument("obs_end: expected as many rows as obs_start");
   const double pad = 0.5 * thickness + 1e-12;
-  obs_vtree_.build(vertex_boxes(obstacle.start, obstacle.end, pad));
-  obs_ftree_.build(swept_boxes<3>(obstacle.start, obstacle.end, obstacle.faces, pad));
-  obs_etree_.build(swept_boxes<2>(obstacle.start, obstacle.end, obstacle.edges, pad));
+  obs_vtree_.update(vertex_boxes(obstacle.start, obstacle.end, pad));
+  obs_ftree_.update(swept_boxes<3>(obstacle.start, obstacle.end, obstacle.faces, pad));
+  obs_etree_.update(swept_boxes<2>(obstacle.start, obstacle.end, obstacle.edges, pad));
 }
 
 void CollisionDetector::cloth_boxes(const Positions& end) {
@@ -65,10 +87,10 @@ void CollisionDetector::cloth_boxes(const Positions& end) {
   vbox_ = vertex_boxes(cloth_.start, end, pad);
   fbox_ = swept_boxes<3>(cloth_.start, end, cloth_.faces, pad);
   ebox_ = swept_boxes<2>(cloth_.start, end, cloth_.edges, pad);
-  if (!built_) {
-    vtree_.build(vbox_);
-    ftree_.build(fbox_);
-    etree_.build(ebox_);
+  if (!built_) {  // the trees a build gives; refits of them for the later rounds of the step
+    vtree_.update(vbox_);
+    ftree_.update(fbox_);
+    etree_.update(ebox_);
     built_ = true;
   } else {
     vtree_.refit(vbox_);

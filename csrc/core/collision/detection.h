@@ -43,6 +43,23 @@ class CollisionDetector {
   // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end).
   std::vector<Impact> detect(const Positions& cloth_end, int iteration);
 
+  // The trees are kept (per thread) from one detector to the next, so that a later time step
+  // refits them where that gives the trees a fresh build would.
+  struct Trees {
+    BVH vtree, ftree, etree, obs_vtree, obs_ftree, obs_etree;
+  };
+  class TreeLease {  // the kept trees while this detector lives, or fresh ones
+   public:
+    TreeLease();
+    ~TreeLease();
+    TreeLease(const TreeLease&) = delete;
+    TreeLease& operator=(const TreeLease&) = delete;
+    Trees trees;
+
+   private:
+    bool leased_ = false;
+  };
+
  private:
   void cloth_boxes(const Positions& end);
   const SurfaceMesh& cloth_;
@@ -51,7 +68,8 @@ class CollisionDetector {
   double thickness_;
   long n_;
   std::vector<AABB> vbox_, fbox_, ebox_;
-  BVH vtree_, ftree_, etree_, obs_vtree_, obs_ftree_, obs_etree_;
+  TreeLease lease_;
+  BVH &vtree_, &ftree_, &etree_, &obs_vtree_, &obs_ftree_, &obs_etree_;
   bool built_ = false;
 };
 
