@@ -25,7 +25,7 @@ void BVH::build(const std::vector<AABB>& leaves) {
   nodes_.clear();
   leaf_count_ = leaves.size();
   if (leaves.empty()) return;
-  nodes_.reserve(2 * leaves.size());
+  nodes_.reserve(2 * leaves.size() - 1);
   items_.resize(leaves.size());
   keys_.resize(3 * leaves.size());
   for (size_t i = 0; i < leaves.size(); ++i) {
@@ -33,20 +33,21 @@ void BVH::build(const std::vector<AABB>& leaves) {
     for (int d = 0; d < 3; ++d) keys_[3 * i + d] = leaves[i].lo[d] + leaves[i].hi[d];
   }
   build_range(0, int(leaves.size()));
-  // Leaf boxes, then the internal ones bottom-up (children follow their parent).
-  for (Node& nd : nodes_)
-    if (nd.leaf >= 0) set_leaf_box(nd, leaves[nd.leaf]);
-  for (int id = int(nodes_.size()) - 1; id >= 0; --id)
-    if (nodes_[id].leaf < 0) set_union_box(id);
+  leaf_node_.assign(leaves.size(), -1);
+  for (size_t id = 0; id < nodes_.size(); ++id)
+    if (nodes_[id].leaf >= 0) leaf_node_[nodes_[id].leaf] = int(id);
+  refit_boxes(leaves);
 }
 
 int BVH::build_range(int begin, int end) {
   const int id = int(nodes_.size());
   nodes_.emplace_back();
+  nodes_[id].count = end - begin;
   if (end - begin == 1) {
     nodes_[id].leaf = items_[begin];
     return id;
   }
+  // The split of a median on the longest axis of the leaf box centres.
   Eigen::Vector3d clo = Eigen::Vector3d::Constant(1e300), chi = Eigen::Vector3d::Constant(-1e300);
   for (int i = begin; i < end; ++i) {
     const Eigen::Vector3d c = 0.5 * Eigen::Vector3d::Map(&keys_[3 * size_t(items_[i])]);
@@ -62,46 +63,71 @@ int BVH::build_range(int begin, int end) {
   build_range(begin, mid);
   const int right = build_range(mid, end);
   nodes_[id].right = right;
-  nodes_[id].axis = axis;
   return id;
 }
 
-bool BVH::refit_all(const std::vector<AABB>& leaves, bool verify) {
-  if (verify) {
-    clo_.resize(nodes_.size());
-    chi_.resize(nodes_.size());
-  }
+void BVH::refit_boxes(const std::vector<AABB>& leaves) {
+  // Children follow their parent: bottom-up is the reverse order.
   for (int id = int(nodes_.size()) - 1; id >= 0; --id) {
     Node& nd = nodes_[id];
-    if (nd.leaf >= 0) {
-      if (nd.leaf >= int(leaves.size()))
-        throw std::invalid_argument("BVH::refit: fewer leaves than at build time");
+    if (nd.leaf >= 0)
       set_leaf_box(nd, leaves[nd.leaf]);
-      if (verify) clo_[id] = chi_[id] = 0.5 * (leaves[nd.leaf].lo + leaves[nd.leaf].hi);
-      continue;
-    }
-    set_union_box(id);
-    if (!verify) continue;
-    const int l = id + 1, r = nd.right;
-    clo_[id] = clo_[l].cwiseMin(clo_[r]);
-    chi_[id] = chi_[l].cwiseMax(chi_[r]);
-    int axis;
-    (chi_[id] - clo_[id]).maxCoeff(&axis);
-    // The split a build makes here: the lower half of the centres along `axis`; the same
-    // halves as this node's children when they are apart along it.
-    if (axis != nd.axis || !(chi_[l][axis] < clo_[r][axis])) return false;
+    else
+      set_union_box(id);
   }
-  return true;
 }
 
 void BVH::refit(const std::vector<AABB>& leaves) {
   if (nodes_.empty()) return;
-  refit_all(leaves, false);
+  if (leaves.size() < leaf_count_)
+    throw std::invalid_argument("BVH::refit: fewer leaves than at build time");
+  refit_boxes(leaves);
 }
 
-void BVH::update(const std::vector<AABB>& leaves) {
-  if (!nodes_.empty() && leaf_count_ == leaves.size() && refit_all(leaves, true)) return;
-  build(leaves);
+bool BVH::cross_before(const BVH& a, int na, const BVH& b, int nb, int a1, int b1, int a2,
+                       int b2) {
+  // Follow the recursion of `cross` down to where the two pairs part.
+  for (;;) {
+    const Node& A = a.nodes_[na];
+    const Node& B = b.nodes_[nb];
+    if (A.leaf >= 0 && B.leaf >= 0) return false;  // the same pair
+    const bool split_a = B.leaf >= 0 || (A.leaf < 0 && A.diag2 >= B.diag2);
+    if (split_a) {
+      const int c1 = a.child_towards(na, a1), c2 = a.child_towards(na, a2);
+      if (c1 != c2) return c1 == na + 1;
+      na = c1;
+    } else {
+      const int c1 = b.child_towards(nb, b1), c2 = b.child_towards(nb, b2);
+      if (c1 != c2) return c1 == nb + 1;
+      nb = c1;
+    }
+  }
+}
+
+bool BVH::pair_before(const BVH& a, const BVH& b, int a1, int b1, int a2, int b2) {
+  return cross_before(a, 0, b, 0, a1, b1, a2, b2);
+}
+
+bool BVH::self_pair_before(int i1, int j1, int i2, int j2) const {
+  // self_node(n): the pairs under the left child, those under the right one, then those
+  // across (left leaf first).
+  int node = 0;
+  for (;;) {
+    const int l = node + 1;
+    auto part = [&](int i, int j) {
+      const bool li = contains(l, i), lj = contains(l, j);
+      return li && lj ? 0 : (!li && !lj ? 1 : 2);
+    };
+    const int p1 = part(i1, j1), p2 = part(i2, j2);
+    if (p1 != p2) return p1 < p2;
+    if (p1 == 2) {
+      const int r = nodes_[node].right;
+      const bool i1l = contains(l, i1), i2l = contains(l, i2);
+      return cross_before(*this, l, *this, r, i1l ? i1 : j1, i1l ? j1 : i1, i2l ? i2 : j2,
+                          i2l ? j2 : i2);
+    }
+    node = p1 == 0 ? l : nodes_[node].right;
+  }
 }
 
 }  // namespace diffcloth::collision

@@ -1,8 +1,9 @@
 #include "core/collision/detection.h"
 
+#include <algorithm>
 #include <stdexcept>
-#include <utility>
 #include <string>
+#include <utility>
 
 namespace diffcloth::collision {
 
@@ -50,6 +51,17 @@ struct KeptTrees {
 
 thread_local KeptTrees kept;
 
+// Trees of the broad phase are rebuilt after this many detectors of refits.
+constexpr int kMaxTreeAge = 64;
+
+// Refit a kept tree to new boxes, or build it when the primitive count differs.
+void fit(BVH& tree, const std::vector<AABB>& boxes) {
+  if (tree.empty() || tree.leaf_count() != boxes.size())
+    tree.build(boxes);
+  else
+    tree.refit(boxes);
+}
+
 }  // namespace
 
 CollisionDetector::TreeLease::TreeLease() {
@@ -67,9 +79,7 @@ CollisionDetector::TreeLease::~TreeLease() {
 CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle,
                                      bool self_collision, double thickness)
     : cloth_(cloth), obstacle_(obstacle), self_(self_collision), thickness_(thickness),
-      n_(cloth.start.rows()), vtree_(lease_.trees.vtree), ftree_(lease_.trees.ftree),
-      etree_(lease_.trees.etree), obs_vtree_(lease_.trees.obs_vtree),
-      obs_ftree_(lease_.trees.obs_ftree), obs_etree_(lease_.trees.obs_etree) {
+      n_(cloth.start.rows()), trees_(lease_.trees) {
   check_indices(cloth.faces, n_, "faces");
   check_indices(cloth.edges, n_, "edges");
   check_indices(obstacle.faces, obstacle.start.rows(), "obs_faces");
@@ -77,9 +87,27 @@ CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh
   if (obstacle.end.rows() != obstacle.start.rows())
     throw std::invalid_argument("obs_end: expected as many rows as obs_start");
   const double pad = 0.5 * thickness + 1e-12;
-  obs_vtree_.update(vertex_boxes(obstacle.start, obstacle.end, pad));
-  obs_ftree_.update(swept_boxes<3>(obstacle.start, obstacle.end, obstacle.faces, pad));
-  obs_etree_.update(swept_boxes<2>(obstacle.start, obstacle.end, obstacle.edges, pad));
+  obs_vbox_ = vertex_boxes(obstacle.start, obstacle.end, pad);
+  obs_fbox_ = swept_boxes<3>(obstacle.start, obstacle.end, obstacle.faces, pad);
+  obs_ebox_ = swept_boxes<2>(obstacle.start, obstacle.end, obstacle.edges, pad);
+  fit(trees_.obs_vtree, obs_vbox_);
+  fit(trees_.obs_ftree, obs_fbox_);
+  fit(trees_.obs_etree, obs_ebox_);
+}
+
+CollisionDetector::~CollisionDetector() {
+  // Fresh trees of this step make better trees for the broad phase of the next ones.
+  if (ref_cloth_) {
+    trees_.vtree = std::move(ref_.vtree);
+    trees_.ftree = std::move(ref_.ftree);
+    trees_.etree = std::move(ref_.etree);
+    trees_.age = 0;
+  }
+  if (ref_obstacle_) {
+    trees_.obs_vtree = std::move(ref_.obs_vtree);
+    trees_.obs_ftree = std::move(ref_.obs_ftree);
+    trees_.obs_etree = std::move(ref_.obs_etree);
+  }
 }
 
 void CollisionDetector::cloth_boxes(const Positions& end) {
@@ -87,16 +115,40 @@ void CollisionDetector::cloth_boxes(const Positions& end) {
   vbox_ = vertex_boxes(cloth_.start, end, pad);
   fbox_ = swept_boxes<3>(cloth_.start, end, cloth_.faces, pad);
   ebox_ = swept_boxes<2>(cloth_.start, end, cloth_.edges, pad);
-  if (!built_) {  // the trees a build gives; refits of them for the later rounds of the step
-    vtree_.update(vbox_);
-    ftree_.update(fbox_);
-    etree_.update(ebox_);
-    built_ = true;
-  } else {
-    vtree_.refit(vbox_);
-    ftree_.refit(fbox_);
-    etree_.refit(ebox_);
+  ++round_;
+  if (round_ == 0) {
+    vbox0_ = vbox_, fbox0_ = fbox_, ebox0_ = ebox_;
+    if (++trees_.age > kMaxTreeAge) {
+      trees_.vtree = BVH(), trees_.ftree = BVH(), trees_.etree = BVH();
+      trees_.age = 0;
+    }
   }
+  fit(trees_.vtree, vbox_);
+  fit(trees_.ftree, fbox_);
+  fit(trees_.etree, ebox_);
+}
+
+const CollisionDetector::Trees& CollisionDetector::reference_trees(bool cloth, bool obstacle) {
+  if (cloth && !ref_cloth_) {
+    ref_.vtree.build(vbox0_);
+    ref_.ftree.build(fbox0_);
+    ref_.etree.build(ebox0_);
+    ref_cloth_ = true;
+    ref_round_ = 0;
+  }
+  if (cloth && ref_round_ != round_) {
+    ref_.vtree.refit(vbox_);
+    ref_.ftree.refit(fbox_);
+    ref_.etree.refit(ebox_);
+    ref_round_ = round_;
+  }
+  if (obstacle && !ref_obstacle_) {
+    ref_.obs_vtree.build(obs_vbox_);
+    ref_.obs_ftree.build(obs_fbox_);
+    ref_.obs_etree.build(obs_ebox_);
+    ref_obstacle_ = true;
+  }
+  return ref_;
 }
 
 std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int iteration) {
@@ -110,14 +162,37 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   auto end_of = [&](long g) -> Vec3 {
     return g < n_ ? Vec3(cloth_end.row(g)) : Vec3(obstacle_.end.row(g - n_));
   };
-  auto test = [&](PairKind kind, const std::array<long, 4>& v) {
+  // Impacts of one query with the primitives (leaves) they were found on.
+  struct Found {
+    int a, b;
+    Impact impact;
+  };
+  std::vector<Found> found;
+  auto test = [&](PairKind kind, const std::array<long, 4>& v, int a, int b) {
     std::array<Vec3, 4> xs, xe, xe_step;
     for (int k = 0; k < 4; ++k) {
       xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
       xe_step[k] = v[k] < n_ ? Vec3(cloth_.end.row(v[k])) : xe[k];
     }
     const CCDResult r = continuous_collision(kind, xs, xe, thickness_, &xe_step);
-    if (r.hit) out.push_back({kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration});
+    if (r.hit)
+      found.push_back(
+          {a, b, {kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration}});
+  };
+  // Appends the impacts of a query in the order of its pairs on the reference trees.
+  auto flush = [&](auto&& before) {
+    if (found.size() > 1)
+      std::stable_sort(found.begin(), found.end(), [&](const Found& x, const Found& y) {
+        return before(x.a, x.b, y.a, y.b);
+      });
+    for (Found& f : found) out.push_back(std::move(f.impact));
+    found.clear();
+  };
+  auto cross_order = [&](BVH Trees::*ta, BVH Trees::*tb, bool cloth, bool obstacle) {
+    return [&, ta, tb, cloth, obstacle](int a1, int b1, int a2, int b2) {
+      const Trees& ref = reference_trees(cloth, obstacle);
+      return BVH::pair_before(ref.*ta, ref.*tb, a1, b1, a2, b2);
+    };
   };
   const long o = n_;
   const Faces& F = cloth_.faces;
@@ -125,24 +200,31 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   const Faces& OF = obstacle_.faces;
   const Edges& OE = obstacle_.edges;
   // cloth vertex - obstacle face, obstacle vertex - cloth face, cloth edge - obstacle edge
-  BVH::pairs(vtree_, obs_ftree_, [&](int v, int f) {
-    test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)});
+  BVH::pairs(trees_.vtree, trees_.obs_ftree, [&](int v, int f) {
+    test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)}, v, f);
   });
-  BVH::pairs(obs_vtree_, ftree_, [&](int v, int f) {
-    test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)});
+  flush(cross_order(&Trees::vtree, &Trees::obs_ftree, true, true));
+  BVH::pairs(trees_.obs_vtree, trees_.ftree, [&](int v, int f) {
+    test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
   });
-  BVH::pairs(etree_, obs_etree_, [&](int e, int f) {
-    test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)});
+  flush(cross_order(&Trees::obs_vtree, &Trees::ftree, true, true));
+  BVH::pairs(trees_.etree, trees_.obs_etree, [&](int e, int f) {
+    test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)}, e, f);
   });
+  flush(cross_order(&Trees::etree, &Trees::obs_etree, true, true));
   if (self_) {
-    BVH::pairs(vtree_, ftree_, [&](int v, int f) {
+    BVH::pairs(trees_.vtree, trees_.ftree, [&](int v, int f) {
       if (F(f, 0) == v || F(f, 1) == v || F(f, 2) == v) return;
-      test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)});
+      test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
     });
-    etree_.self_pairs([&](int a, int b) {
+    flush(cross_order(&Trees::vtree, &Trees::ftree, true, false));
+    trees_.etree.self_pairs([&](int a, int b) {
       if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) || E(a, 1) == E(b, 1))
         return;
-      test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)});
+      test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)}, a, b);
+    });
+    flush([&](int a1, int b1, int a2, int b2) {
+      return reference_trees(true, false).etree.self_pair_before(a1, b1, a2, b2);
     });
   }
   return out;

@@ -43,12 +43,17 @@ class CollisionDetector {
   // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end).
   std::vector<Impact> detect(const Positions& cloth_end, int iteration);
 
-  // The trees are kept (per thread) from one detector to the next, so that a later time step
-  // refits them where that gives the trees a fresh build would.
+  ~CollisionDetector();
+  CollisionDetector(const CollisionDetector&) = delete;
+  CollisionDetector& operator=(const CollisionDetector&) = delete;
+
   struct Trees {
     BVH vtree, ftree, etree, obs_vtree, obs_ftree, obs_etree;
+    int age = 0;  // detectors since the cloth trees were built
   };
-  class TreeLease {  // the kept trees while this detector lives, or fresh ones
+  // The trees the broad phase runs on, kept (per thread) from one detector to the next and
+  // refitted; fresh ones when another detector of the thread holds them.
+  class TreeLease {
    public:
     TreeLease();
     ~TreeLease();
@@ -62,15 +67,23 @@ class CollisionDetector {
 
  private:
   void cloth_boxes(const Positions& end);
+  // Trees built on the boxes of the first round of this step (refitted to those of the current
+  // round): impacts are reported in the order in which the queries on these trees report their
+  // pairs, whichever trees the broad phase ran on. Built when a query has two impacts or more.
+  const Trees& reference_trees(bool cloth, bool obstacle);
   const SurfaceMesh& cloth_;
   const SurfaceMesh& obstacle_;
   bool self_;
   double thickness_;
   long n_;
-  std::vector<AABB> vbox_, fbox_, ebox_;
+  std::vector<AABB> vbox_, fbox_, ebox_;     // cloth boxes of the current round
+  std::vector<AABB> vbox0_, fbox0_, ebox0_;  // and of the first one
+  std::vector<AABB> obs_vbox_, obs_fbox_, obs_ebox_;
   TreeLease lease_;
-  BVH &vtree_, &ftree_, &etree_, &obs_vtree_, &obs_ftree_, &obs_etree_;
-  bool built_ = false;
+  Trees& trees_;
+  Trees ref_;
+  bool ref_cloth_ = false, ref_obstacle_ = false;
+  int round_ = -1, ref_round_ = -1;
 };
 
 }  // namespace diffcloth::collision
