@@ -176,29 +176,32 @@ double segment_segment_closest(const Vec3& p0, const Vec3& p1, const Vec3& q0, c
   return ((p0 + s * d1) - (q0 + r * d2)).squaredNorm();
 }
 
+bool may_collide(PairKind kind, const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,
+                 double thickness) {
+  // Conservative: relative to P0, no point moves more than `move`, so the pair's distance
+  // changes by at most 2 move over the step; a pair farther apart than that plus the thickness
+  // at the start can come into contact at no time. Most candidate pairs of a BVH query end
+  // here, before the cubic (and before the sampling of pairs that stay coplanar).
+  double move = 0, size = 0;
+  for (int k = 1; k < 4; ++k) {
+    move = std::max(move, ((xe[k] - xs[k]) - (xe[0] - xs[0])).norm());
+    size = std::max(size, (xs[k] - xs[0]).norm());
+  }
+  std::array<double, 3> uvw;
+  double s_, r_;
+  bool interior_;
+  const double d0 = std::sqrt(kind == PairKind::VertexFace
+                                  ? point_triangle_closest(xs[0], xs[1], xs[2], xs[3], uvw, interior_)
+                                  : segment_segment_closest(xs[0], xs[1], xs[2], xs[3], s_, r_, interior_));
+  const double margin = 1e-9 * std::max(size, 1e-300);
+  return !(d0 > 2 * move + std::max(thickness, 1e-12 * size) + margin);
+}
+
 CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
                                const std::array<Vec3, 4>& xe, double thickness,
                                const std::array<Vec3, 4>* xe_step) {
   CCDResult res;
-  // Conservative early out: relative to P0, no point moves more than `move`, so the pair's
-  // distance changes by at most 2 move over the step; a pair farther apart than that plus the
-  // thickness at the start can come into contact at no time. Most candidate pairs of a
-  // BVH query end here, before the cubic (and before the sampling of pairs that stay coplanar).
-  {
-    double move = 0, size = 0;
-    for (int k = 1; k < 4; ++k) {
-      move = std::max(move, ((xe[k] - xs[k]) - (xe[0] - xs[0])).norm());
-      size = std::max(size, (xs[k] - xs[0]).norm());
-    }
-    std::array<double, 3> uvw;
-    double s_, r_;
-    bool interior_;
-    const double d0 = std::sqrt(kind == PairKind::VertexFace
-                                    ? point_triangle_closest(xs[0], xs[1], xs[2], xs[3], uvw, interior_)
-                                    : segment_segment_closest(xs[0], xs[1], xs[2], xs[3], s_, r_, interior_));
-    const double margin = 1e-9 * std::max(size, 1e-300);
-    if (d0 > 2 * move + std::max(thickness, 1e-12 * size) + margin) return res;
-  }
+  if (!may_collide(kind, xs, xe, thickness)) return res;
   bool flat = false;
   std::vector<double> times = coplanarity_times(xs, xe, flat);
   if (flat)

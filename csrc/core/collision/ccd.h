@@ -41,6 +41,11 @@ std::array<double, 4> coplanarity_cubic(const std::array<Vec3, 4>& xs,
 std::vector<double> coplanarity_times(const std::array<Vec3, 4>& xs,
                                       const std::array<Vec3, 4>& xe, bool& identically_zero);
 
+// False when the pair is too far apart at the start to come within `thickness` during the
+// motion (a bound on its relative motion); continuous_collision finds no impact then.
+bool may_collide(PairKind kind, const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,
+                 double thickness);
+
 // `xe_step`: where the pair is at the end of the whole step when `xe` is the end of a later
 // response round (orients a pair that touches at t = 0); nullptr when `xe` is that end.
 CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,

@@ -96,18 +96,12 @@ CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh
 }
 
 CollisionDetector::~CollisionDetector() {
-  // Fresh trees of this step make better trees for the broad phase of the next ones.
-  if (ref_cloth_) {
-    trees_.vtree = std::move(ref_.vtree);
-    trees_.ftree = std::move(ref_.ftree);
-    trees_.etree = std::move(ref_.etree);
-    trees_.age = 0;
-  }
-  if (ref_obstacle_) {
-    trees_.obs_vtree = std::move(ref_.obs_vtree);
-    trees_.obs_ftree = std::move(ref_.obs_ftree);
-    trees_.obs_etree = std::move(ref_.obs_etree);
-  }
+  // Trees built for this step make better trees for the broad phase of the next ones.
+  BVH Trees::*const all[6] = {&Trees::vtree,     &Trees::ftree,     &Trees::etree,
+                              &Trees::obs_vtree, &Trees::obs_ftree, &Trees::obs_etree};
+  for (int i = 0; i < 6; ++i)
+    if (ref_round_[i] >= 0) trees_.*all[i] = std::move(ref_.*all[i]);
+  if (ref_round_[0] >= 0 && ref_round_[1] >= 0 && ref_round_[2] >= 0) trees_.age = 0;
 }
 
 void CollisionDetector::cloth_boxes(const Positions& end) {
@@ -128,27 +122,33 @@ void CollisionDetector::cloth_boxes(const Positions& end) {
   fit(trees_.etree, ebox_);
 }
 
-const CollisionDetector::Trees& CollisionDetector::reference_trees(bool cloth, bool obstacle) {
-  if (cloth && !ref_cloth_) {
-    ref_.vtree.build(vbox0_);
-    ref_.ftree.build(fbox0_);
-    ref_.etree.build(ebox0_);
-    ref_cloth_ = true;
-    ref_round_ = 0;
+const BVH& CollisionDetector::reference_tree(BVH Trees::*tree) {
+  struct Source {
+    BVH Trees::*tree;
+    const std::vector<AABB>* first;    // boxes to build on
+    const std::vector<AABB>* current;  // boxes to refit to (cloth trees in later rounds)
+  };
+  const Source sources[6] = {{&Trees::vtree, &vbox0_, &vbox_},
+                             {&Trees::ftree, &fbox0_, &fbox_},
+                             {&Trees::etree, &ebox0_, &ebox_},
+                             {&Trees::obs_vtree, &obs_vbox_, nullptr},
+                             {&Trees::obs_ftree, &obs_fbox_, nullptr},
+                             {&Trees::obs_etree, &obs_ebox_, nullptr}};
+  for (int i = 0; i < 6; ++i) {
+    const Source& src = sources[i];
+    if (src.tree != tree) continue;
+    BVH& t = ref_.*tree;
+    if (ref_round_[i] < 0) {
+      t.build(*src.first);
+      ref_round_[i] = 0;
+    }
+    if (src.current && ref_round_[i] != round_) {
+      t.refit(*src.current);
+      ref_round_[i] = round_;
+    }
+    return t;
   }
-  if (cloth && ref_round_ != round_) {
-    ref_.vtree.refit(vbox_);
-    ref_.ftree.refit(fbox_);
-    ref_.etree.refit(ebox_);
-    ref_round_ = round_;
-  }
-  if (obstacle && !ref_obstacle_) {
-    ref_.obs_vtree.build(obs_vbox_);
-    ref_.obs_ftree.build(obs_fbox_);
-    ref_.obs_etree.build(obs_ebox_);
-    ref_obstacle_ = true;
-  }
-  return ref_;
+  throw std::logic_error("reference_tree: not a tree of the detector");
 }
 
 std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int iteration) {
@@ -170,10 +170,9 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   std::vector<Found> found;
   auto test = [&](PairKind kind, const std::array<long, 4>& v, int a, int b) {
     std::array<Vec3, 4> xs, xe, xe_step;
-    for (int k = 0; k < 4; ++k) {
-      xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
-      xe_step[k] = v[k] < n_ ? Vec3(cloth_.end.row(v[k])) : xe[k];
-    }
+    for (int k = 0; k < 4; ++k) xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
+    if (!may_collide(kind, xs, xe, thickness_)) return;
+    for (int k = 0; k < 4; ++k) xe_step[k] = v[k] < n_ ? Vec3(cloth_.end.row(v[k])) : xe[k];
     const CCDResult r = continuous_collision(kind, xs, xe, thickness_, &xe_step);
     if (r.hit)
       found.push_back(
@@ -188,10 +187,9 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
     for (Found& f : found) out.push_back(std::move(f.impact));
     found.clear();
   };
-  auto cross_order = [&](BVH Trees::*ta, BVH Trees::*tb, bool cloth, bool obstacle) {
-    return [&, ta, tb, cloth, obstacle](int a1, int b1, int a2, int b2) {
-      const Trees& ref = reference_trees(cloth, obstacle);
-      return BVH::pair_before(ref.*ta, ref.*tb, a1, b1, a2, b2);
+  auto cross_order = [&](BVH Trees::*ta, BVH Trees::*tb) {
+    return [this, ta, tb](int a1, int b1, int a2, int b2) {
+      return BVH::pair_before(reference_tree(ta), reference_tree(tb), a1, b1, a2, b2);
     };
   };
   const long o = n_;
@@ -203,28 +201,28 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   BVH::pairs(trees_.vtree, trees_.obs_ftree, [&](int v, int f) {
     test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)}, v, f);
   });
-  flush(cross_order(&Trees::vtree, &Trees::obs_ftree, true, true));
+  flush(cross_order(&Trees::vtree, &Trees::obs_ftree));
   BVH::pairs(trees_.obs_vtree, trees_.ftree, [&](int v, int f) {
     test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
   });
-  flush(cross_order(&Trees::obs_vtree, &Trees::ftree, true, true));
+  flush(cross_order(&Trees::obs_vtree, &Trees::ftree));
   BVH::pairs(trees_.etree, trees_.obs_etree, [&](int e, int f) {
     test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)}, e, f);
   });
-  flush(cross_order(&Trees::etree, &Trees::obs_etree, true, true));
+  flush(cross_order(&Trees::etree, &Trees::obs_etree));
   if (self_) {
     BVH::pairs(trees_.vtree, trees_.ftree, [&](int v, int f) {
       if (F(f, 0) == v || F(f, 1) == v || F(f, 2) == v) return;
       test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
     });
-    flush(cross_order(&Trees::vtree, &Trees::ftree, true, false));
+    flush(cross_order(&Trees::vtree, &Trees::ftree));
     trees_.etree.self_pairs([&](int a, int b) {
       if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) || E(a, 1) == E(b, 1))
         return;
       test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)}, a, b);
     });
     flush([&](int a1, int b1, int a2, int b2) {
-      return reference_trees(true, false).etree.self_pair_before(a1, b1, a2, b2);
+      return reference_tree(&Trees::etree).self_pair_before(a1, b1, a2, b2);
     });
   }
   return out;

@@ -69,8 +69,9 @@ class CollisionDetector {
   void cloth_boxes(const Positions& end);
   // Trees built on the boxes of the first round of this step (refitted to those of the current
   // round): impacts are reported in the order in which the queries on these trees report their
-  // pairs, whichever trees the broad phase ran on. Built when a query has two impacts or more.
-  const Trees& reference_trees(bool cloth, bool obstacle);
+  // pairs, whichever trees the broad phase ran on. Each is built when a query on it finds two
+  // impacts or more.
+  const BVH& reference_tree(BVH Trees::*tree);
   const SurfaceMesh& cloth_;
   const SurfaceMesh& obstacle_;
   bool self_;
@@ -82,8 +83,8 @@ class CollisionDetector {
   TreeLease lease_;
   Trees& trees_;
   Trees ref_;
-  bool ref_cloth_ = false, ref_obstacle_ = false;
-  int round_ = -1, ref_round_ = -1;
+  int round_ = -1;                            // detection round of the step
+  int ref_round_[6] = {-1, -1, -1, -1, -1, -1};  // round each reference tree fits, -1: none
 };
 
 }  // namespace diffcloth::collision
