@@ -2,6 +2,7 @@
 independent segment-triangle intersection test), gradients on a tiny stable scene, status and
 fallback, op checks."""
 
+import threading
 import warnings
 
 import numpy as np
@@ -443,3 +444,54 @@ def test_fallback_reports_its_zones():
         )
     assert status.fallback and status.fallback_zones == 6
     torch.testing.assert_close(z, xs)
+
+
+# --- broad-phase trees kept across calls ---------------------------------------------------------
+
+
+def _collide_args(scene):
+    rng = np.random.default_rng(0)
+    if scene == "drop":  # a sheet dropped onto a plane
+        ov, of = obstacles.plane(2.0, resolution=3)
+        v, faces = grid(6, 0.7)
+        xs = v.numpy() @ random_rotation(rng, 0.4).T
+        xs[:, 2] += 0.03 - xs[:, 2].min()
+        xe = xs + np.array([0.0, 0.0, -0.3]) + rng.normal(0, 0.02, xs.shape)
+    else:  # a sheet falling through another one, no obstacle
+        v, f = grid(5, 0.6)
+        top = v.numpy() @ random_rotation(rng, 0.3).T + np.array([0.05, 0.0, 0.1])
+        xs = np.concatenate([top, v.numpy()])
+        faces = torch.cat([f, f + v.shape[0]])
+        xe = xs.copy()
+        xe[: len(top)] += np.array([0.0, 0.0, -0.25]) + rng.normal(0, 0.01, top.shape)
+        xe[len(top) :] += np.array([0.0, 0.0, -0.05]) + rng.normal(0, 0.01, top.shape)
+        ov, of = torch.zeros(0, 3, dtype=f64), torch.zeros(0, 3, dtype=torch.long)
+    mass = torch.full((xs.shape[0],), 0.01, dtype=f64)
+    return (torch.tensor(xs), torch.tensor(xe), faces, collision.mesh_edges(faces), mass, ov,
+            ov, of, collision.mesh_edges(of), True, 1e-3, 30)
+
+
+def _impacts(out):
+    kind, verts, iteration = out[1].tolist(), out[2].tolist(), out[9].tolist()
+    return sorted(zip(kind, map(tuple, verts), iteration))
+
+
+def test_two_meshes_alternating_on_one_thread_match_fresh_results():
+    args = {s: _collide_args(s) for s in ("drop", "sheets")}
+
+    def fresh(scene):  # on a new thread: no trees kept from earlier calls
+        box = []
+        collide = torch.ops.diffcloth.collide
+        thread = threading.Thread(target=lambda: box.append(collide(*args[scene])))
+        thread.start()
+        thread.join()
+        return box[0]
+
+    expected = {s: fresh(s) for s in args}
+    assert all(expected[s][13][1] > 0 for s in args)  # impacts in both scenes
+    for scene in ["drop", "sheets"] * 3:
+        out = torch.ops.diffcloth.collide(*args[scene])
+        assert _impacts(out) == _impacts(expected[scene])
+        # impacts in an order independent of the trees: the same results, bit for bit
+        for got, want in zip(out[:14], expected[scene][:14]):
+            assert torch.equal(got, want)

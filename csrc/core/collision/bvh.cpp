@@ -33,16 +33,12 @@ void BVH::build(const std::vector<AABB>& leaves) {
     for (int d = 0; d < 3; ++d) keys_[3 * i + d] = leaves[i].lo[d] + leaves[i].hi[d];
   }
   build_range(0, int(leaves.size()));
-  leaf_node_.assign(leaves.size(), -1);
-  for (size_t id = 0; id < nodes_.size(); ++id)
-    if (nodes_[id].leaf >= 0) leaf_node_[nodes_[id].leaf] = int(id);
   refit_boxes(leaves);
 }
 
 int BVH::build_range(int begin, int end) {
   const int id = int(nodes_.size());
   nodes_.emplace_back();
-  nodes_[id].count = end - begin;
   if (end - begin == 1) {
     nodes_[id].leaf = items_[begin];
     return id;
@@ -78,56 +74,9 @@ void BVH::refit_boxes(const std::vector<AABB>& leaves) {
 }
 
 void BVH::refit(const std::vector<AABB>& leaves) {
-  if (nodes_.empty()) return;
-  if (leaves.size() < leaf_count_)
-    throw std::invalid_argument("BVH::refit: fewer leaves than at build time");
+  if (leaves.size() != leaf_count_)
+    throw std::invalid_argument("BVH::refit: expected as many leaves as at build time");
   refit_boxes(leaves);
-}
-
-bool BVH::cross_before(const BVH& a, int na, const BVH& b, int nb, int a1, int b1, int a2,
-                       int b2) {
-  // Follow the recursion of `cross` down to where the two pairs part.
-  for (;;) {
-    const Node& A = a.nodes_[na];
-    const Node& B = b.nodes_[nb];
-    if (A.leaf >= 0 && B.leaf >= 0) return false;  // the same pair
-    const bool split_a = B.leaf >= 0 || (A.leaf < 0 && A.diag2 >= B.diag2);
-    if (split_a) {
-      const int c1 = a.child_towards(na, a1), c2 = a.child_towards(na, a2);
-      if (c1 != c2) return c1 == na + 1;
-      na = c1;
-    } else {
-      const int c1 = b.child_towards(nb, b1), c2 = b.child_towards(nb, b2);
-      if (c1 != c2) return c1 == nb + 1;
-      nb = c1;
-    }
-  }
-}
-
-bool BVH::pair_before(const BVH& a, const BVH& b, int a1, int b1, int a2, int b2) {
-  return cross_before(a, 0, b, 0, a1, b1, a2, b2);
-}
-
-bool BVH::self_pair_before(int i1, int j1, int i2, int j2) const {
-  // self_node(n): the pairs under the left child, those under the right one, then those
-  // across (left leaf first).
-  int node = 0;
-  for (;;) {
-    const int l = node + 1;
-    auto part = [&](int i, int j) {
-      const bool li = contains(l, i), lj = contains(l, j);
-      return li && lj ? 0 : (!li && !lj ? 1 : 2);
-    };
-    const int p1 = part(i1, j1), p2 = part(i2, j2);
-    if (p1 != p2) return p1 < p2;
-    if (p1 == 2) {
-      const int r = nodes_[node].right;
-      const bool i1l = contains(l, i1), i2l = contains(l, i2);
-      return cross_before(*this, l, *this, r, i1l ? i1 : j1, i1l ? j1 : i1, i2l ? i2 : j2,
-                          i2l ? j2 : i2);
-    }
-    node = p1 == 0 ? l : nodes_[node].right;
-  }
 }
 
 }  // namespace diffcloth::collision

@@ -3,8 +3,7 @@
 // Build once (median split on the longest axis), refit when the end positions change.
 //
 // Nodes are stored in preorder (a node's left child follows it, a subtree is a contiguous
-// range). The order in which the queries report pairs depends on the tree; `pair_before` and
-// `self_pair_before` give that order without running the query.
+// range). The order in which the queries report pairs depends on the tree.
 #pragma once
 
 #include <Eigen/Core>
@@ -37,7 +36,7 @@ struct AABB {
 class BVH {
  public:
   void build(const std::vector<AABB>& leaves);
-  // Same leaf count and order as at build time.
+  // Same leaf count and order as at build time (std::invalid_argument otherwise).
   void refit(const std::vector<AABB>& leaves);
   bool empty() const { return nodes_.empty(); }
   size_t leaf_count() const { return leaf_count_; }
@@ -47,10 +46,6 @@ class BVH {
   void self_pairs(F&& callback) const {
     if (!nodes_.empty()) self_node(0, callback);
   }
-  // Whether pairs(a, b) reports (a1, b1) before (a2, b2), both pairs of overlapping leaves.
-  static bool pair_before(const BVH& a, const BVH& b, int a1, int b1, int a2, int b2);
-  // Whether self_pairs reports (i1, j1) before (i2, j2), both overlapping, i < j.
-  bool self_pair_before(int i1, int j1, int i2, int j2) const;
   // Every pair (leaf of a, leaf of b) with overlapping boxes; callback(int, int).
   template <typename F>
   static void pairs(const BVH& a, const BVH& b, F&& callback) {
@@ -63,8 +58,6 @@ class BVH {
     double diag2;     // squared diagonal of the box
     int right = -1;   // right child (the left one is the next node), -1 for a leaf
     int leaf = -1;    // primitive index of a leaf
-    int axis = 0;     // split axis of an internal node
-    int count = 1;    // leaves under the node
     bool overlaps(const Node& b) const {
       return lo[0] <= b.hi[0] && lo[1] <= b.hi[1] && lo[2] <= b.hi[2] && b.lo[0] <= hi[0] &&
              b.lo[1] <= hi[1] && b.lo[2] <= hi[2];
@@ -74,16 +67,6 @@ class BVH {
   void refit_boxes(const std::vector<AABB>& leaves);
   void set_leaf_box(Node& nd, const AABB& box);
   void set_union_box(int node);
-  bool contains(int node, int leaf) const {
-    const int p = leaf_node_[leaf];
-    return node <= p && p < node + 2 * nodes_[node].count - 1;
-  }
-  // The child of internal `node` that holds `leaf`.
-  int child_towards(int node, int leaf) const {
-    return contains(node + 1, leaf) ? node + 1 : nodes_[node].right;
-  }
-  static bool cross_before(const BVH& a, int na, const BVH& b, int nb, int a1, int b1, int a2,
-                           int b2);
 
   template <typename F>
   void self_node(int node, F& callback) const {
@@ -119,7 +102,6 @@ class BVH {
 
   std::vector<Node> nodes_;
   size_t leaf_count_ = 0;
-  std::vector<int> leaf_node_;  // node of each primitive
   // Build scratch: primitive order and split keys (lo + hi of each leaf box, per axis).
   std::vector<int> items_;
   std::vector<double> keys_;

@@ -90,18 +90,10 @@ CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh
   obs_vbox_ = vertex_boxes(obstacle.start, obstacle.end, pad);
   obs_fbox_ = swept_boxes<3>(obstacle.start, obstacle.end, obstacle.faces, pad);
   obs_ebox_ = swept_boxes<2>(obstacle.start, obstacle.end, obstacle.edges, pad);
+  if (++trees_.age > kMaxTreeAge) trees_ = Trees();
   fit(trees_.obs_vtree, obs_vbox_);
   fit(trees_.obs_ftree, obs_fbox_);
   fit(trees_.obs_etree, obs_ebox_);
-}
-
-CollisionDetector::~CollisionDetector() {
-  // Trees built for this step make better trees for the broad phase of the next ones.
-  BVH Trees::*const all[6] = {&Trees::vtree,     &Trees::ftree,     &Trees::etree,
-                              &Trees::obs_vtree, &Trees::obs_ftree, &Trees::obs_etree};
-  for (int i = 0; i < 6; ++i)
-    if (ref_round_[i] >= 0) trees_.*all[i] = std::move(ref_.*all[i]);
-  if (ref_round_[0] >= 0 && ref_round_[1] >= 0 && ref_round_[2] >= 0) trees_.age = 0;
 }
 
 void CollisionDetector::cloth_boxes(const Positions& end) {
@@ -109,65 +101,28 @@ void CollisionDetector::cloth_boxes(const Positions& end) {
   vbox_ = vertex_boxes(cloth_.start, end, pad);
   fbox_ = swept_boxes<3>(cloth_.start, end, cloth_.faces, pad);
   ebox_ = swept_boxes<2>(cloth_.start, end, cloth_.edges, pad);
-  ++round_;
-  if (round_ == 0) {
-    vbox0_ = vbox_, fbox0_ = fbox_, ebox0_ = ebox_;
-    if (++trees_.age > kMaxTreeAge) {
-      trees_.vtree = BVH(), trees_.ftree = BVH(), trees_.etree = BVH();
-      trees_.age = 0;
-    }
-  }
   fit(trees_.vtree, vbox_);
   fit(trees_.ftree, fbox_);
   fit(trees_.etree, ebox_);
-}
-
-const BVH& CollisionDetector::reference_tree(BVH Trees::*tree) {
-  struct Source {
-    BVH Trees::*tree;
-    const std::vector<AABB>* first;    // boxes to build on
-    const std::vector<AABB>* current;  // boxes to refit to (cloth trees in later rounds)
-  };
-  const Source sources[6] = {{&Trees::vtree, &vbox0_, &vbox_},
-                             {&Trees::ftree, &fbox0_, &fbox_},
-                             {&Trees::etree, &ebox0_, &ebox_},
-                             {&Trees::obs_vtree, &obs_vbox_, nullptr},
-                             {&Trees::obs_ftree, &obs_fbox_, nullptr},
-                             {&Trees::obs_etree, &obs_ebox_, nullptr}};
-  for (int i = 0; i < 6; ++i) {
-    const Source& src = sources[i];
-    if (src.tree != tree) continue;
-    BVH& t = ref_.*tree;
-    if (ref_round_[i] < 0) {
-      t.build(*src.first);
-      ref_round_[i] = 0;
-    }
-    if (src.current && ref_round_[i] != round_) {
-      t.refit(*src.current);
-      ref_round_[i] = round_;
-    }
-    return t;
-  }
-  throw std::logic_error("reference_tree: not a tree of the detector");
 }
 
 std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int iteration) {
   if (cloth_end.rows() != n_)
     throw std::invalid_argument("detect: expected " + std::to_string(n_) + " end positions");
   cloth_boxes(cloth_end);
-  std::vector<Impact> out;
   auto start_of = [&](long g) -> Vec3 {
     return g < n_ ? Vec3(cloth_.start.row(g)) : Vec3(obstacle_.start.row(g - n_));
   };
   auto end_of = [&](long g) -> Vec3 {
     return g < n_ ? Vec3(cloth_end.row(g)) : Vec3(obstacle_.end.row(g - n_));
   };
-  // Impacts of one query with the primitives (leaves) they were found on.
+  // Impacts with their query and the primitives (leaves) they were found on: the sort key.
   struct Found {
-    int a, b;
+    int query, a, b;
     Impact impact;
   };
   std::vector<Found> found;
+  int query = 0;
   auto test = [&](PairKind kind, const std::array<long, 4>& v, int a, int b) {
     std::array<Vec3, 4> xs, xe, xe_step;
     for (int k = 0; k < 4; ++k) xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
@@ -176,21 +131,7 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
     const CCDResult r = continuous_collision(kind, xs, xe, thickness_, &xe_step);
     if (r.hit)
       found.push_back(
-          {a, b, {kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration}});
-  };
-  // Appends the impacts of a query in the order of its pairs on the reference trees.
-  auto flush = [&](auto&& before) {
-    if (found.size() > 1)
-      std::stable_sort(found.begin(), found.end(), [&](const Found& x, const Found& y) {
-        return before(x.a, x.b, y.a, y.b);
-      });
-    for (Found& f : found) out.push_back(std::move(f.impact));
-    found.clear();
-  };
-  auto cross_order = [&](BVH Trees::*ta, BVH Trees::*tb) {
-    return [this, ta, tb](int a1, int b1, int a2, int b2) {
-      return BVH::pair_before(reference_tree(ta), reference_tree(tb), a1, b1, a2, b2);
-    };
+          {query, a, b, {kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration}});
   };
   const long o = n_;
   const Faces& F = cloth_.faces;
@@ -201,30 +142,37 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   BVH::pairs(trees_.vtree, trees_.obs_ftree, [&](int v, int f) {
     test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)}, v, f);
   });
-  flush(cross_order(&Trees::vtree, &Trees::obs_ftree));
+  ++query;
   BVH::pairs(trees_.obs_vtree, trees_.ftree, [&](int v, int f) {
     test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
   });
-  flush(cross_order(&Trees::obs_vtree, &Trees::ftree));
+  ++query;
   BVH::pairs(trees_.etree, trees_.obs_etree, [&](int e, int f) {
     test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)}, e, f);
   });
-  flush(cross_order(&Trees::etree, &Trees::obs_etree));
+  ++query;
   if (self_) {
     BVH::pairs(trees_.vtree, trees_.ftree, [&](int v, int f) {
       if (F(f, 0) == v || F(f, 1) == v || F(f, 2) == v) return;
       test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
     });
-    flush(cross_order(&Trees::vtree, &Trees::ftree));
+    ++query;
     trees_.etree.self_pairs([&](int a, int b) {
       if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) || E(a, 1) == E(b, 1))
         return;
       test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)}, a, b);
     });
-    flush([&](int a1, int b1, int a2, int b2) {
-      return reference_tree(&Trees::etree).self_pair_before(a1, b1, a2, b2);
-    });
   }
+  // A strict total order: a query reports a pair of primitives once.
+  std::sort(found.begin(), found.end(), [](const Found& x, const Found& y) {
+    if (x.query != y.query) return x.query < y.query;
+    if (x.impact.verts != y.impact.verts) return x.impact.verts < y.impact.verts;
+    if (x.a != y.a) return x.a < y.a;
+    return x.b < y.b;
+  });
+  std::vector<Impact> out;
+  out.reserve(found.size());
+  for (Found& f : found) out.push_back(std::move(f.impact));
   return out;
 }
 

@@ -40,19 +40,22 @@ class CollisionDetector {
   // Throws std::invalid_argument on indices out of range or mismatched shapes.
   CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle, bool self_collision,
                     double thickness);
-  // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end).
+  // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end), in an order
+  // that depends on the pairs only (not on the trees): by query (cloth vertex - obstacle face,
+  // obstacle vertex - cloth face, cloth edge - obstacle edge, cloth vertex - cloth face, cloth
+  // edge - cloth edge), then by global vertex indices, then by primitive indices.
   std::vector<Impact> detect(const Positions& cloth_end, int iteration);
 
-  ~CollisionDetector();
   CollisionDetector(const CollisionDetector&) = delete;
   CollisionDetector& operator=(const CollisionDetector&) = delete;
 
   struct Trees {
     BVH vtree, ftree, etree, obs_vtree, obs_ftree, obs_etree;
-    int age = 0;  // detectors since the cloth trees were built
+    int age = 0;  // detectors since the trees were built
   };
   // The trees the broad phase runs on, kept (per thread) from one detector to the next and
-  // refitted; fresh ones when another detector of the thread holds them.
+  // refitted (rebuilt when the primitive count differs); fresh ones when another detector of
+  // the thread holds them.
   class TreeLease {
    public:
     TreeLease();
@@ -67,24 +70,15 @@ class CollisionDetector {
 
  private:
   void cloth_boxes(const Positions& end);
-  // Trees built on the boxes of the first round of this step (refitted to those of the current
-  // round): impacts are reported in the order in which the queries on these trees report their
-  // pairs, whichever trees the broad phase ran on. Each is built when a query on it finds two
-  // impacts or more.
-  const BVH& reference_tree(BVH Trees::*tree);
   const SurfaceMesh& cloth_;
   const SurfaceMesh& obstacle_;
   bool self_;
   double thickness_;
   long n_;
-  std::vector<AABB> vbox_, fbox_, ebox_;     // cloth boxes of the current round
-  std::vector<AABB> vbox0_, fbox0_, ebox0_;  // and of the first one
+  std::vector<AABB> vbox_, fbox_, ebox_;  // cloth boxes of the current round
   std::vector<AABB> obs_vbox_, obs_fbox_, obs_ebox_;
   TreeLease lease_;
   Trees& trees_;
-  Trees ref_;
-  int round_ = -1;                            // detection round of the step
-  int ref_round_[6] = {-1, -1, -1, -1, -1, -1};  // round each reference tree fits, -1: none
 };
 
 }  // namespace diffcloth::collision
