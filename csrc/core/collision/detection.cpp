@@ -1,7 +1,9 @@
 #include "core/collision/detection.h"
 
+#include <algorithm>
 #include <stdexcept>
 #include <string>
+#include <utility>
 
 namespace diffcloth::collision {
 
@@ -42,12 +44,42 @@ std::vector<AABB> vertex_boxes(const Positions& s, const Positions& e, double pa
   return boxes;
 }
 
+struct KeptTrees {
+  CollisionDetector::Trees trees;
+  bool leased = false;
+};
+
+thread_local KeptTrees kept;
+
+// Trees of the broad phase are rebuilt after this many detectors of refits.
+constexpr int kMaxTreeAge = 64;
+
+// Refit a kept tree to new boxes, or build it when the primitive count differs.
+void fit(BVH& tree, const std::vector<AABB>& boxes) {
+  if (tree.empty() || tree.leaf_count() != boxes.size())
+    tree.build(boxes);
+  else
+    tree.refit(boxes);
+}
+
 }  // namespace
+
+CollisionDetector::TreeLease::TreeLease() {
+  if (kept.leased) return;
+  trees = std::move(kept.trees);
+  kept.leased = leased_ = true;
+}
+
+CollisionDetector::TreeLease::~TreeLease() {
+  if (!leased_) return;
+  kept.trees = std::move(trees);
+  kept.leased = false;
+}
 
 CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle,
                                      bool self_collision, double thickness)
     : cloth_(cloth), obstacle_(obstacle), self_(self_collision), thickness_(thickness),
-      n_(cloth.start.rows()) {
+      n_(cloth.start.rows()), trees_(lease_.trees) {
   check_indices(cloth.faces, n_, "faces");
   check_indices(cloth.edges, n_, "edges");
   check_indices(obstacle.faces, obstacle.start.rows(), "obs_faces");
@@ -55,9 +87,13 @@ CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh
   if (obstacle.end.rows() != obstacle.start.rows())
     throw std::invalid_argument("obs_end: expected as many rows as obs_start");
   const double pad = 0.5 * thickness + 1e-12;
-  obs_vtree_.build(vertex_boxes(obstacle.start, obstacle.end, pad));
-  obs_ftree_.build(swept_boxes<3>(obstacle.start, obstacle.end, obstacle.faces, pad));
-  obs_etree_.build(swept_boxes<2>(obstacle.start, obstacle.end, obstacle.edges, pad));
+  obs_vbox_ = vertex_boxes(obstacle.start, obstacle.end, pad);
+  obs_fbox_ = swept_boxes<3>(obstacle.start, obstacle.end, obstacle.faces, pad);
+  obs_ebox_ = swept_boxes<2>(obstacle.start, obstacle.end, obstacle.edges, pad);
+  if (++trees_.age > kMaxTreeAge) trees_ = Trees();
+  fit(trees_.obs_vtree, obs_vbox_);
+  fit(trees_.obs_ftree, obs_fbox_);
+  fit(trees_.obs_etree, obs_ebox_);
 }
 
 void CollisionDetector::cloth_boxes(const Positions& end) {
@@ -65,37 +101,37 @@ void CollisionDetector::cloth_boxes(const Positions& end) {
   vbox_ = vertex_boxes(cloth_.start, end, pad);
   fbox_ = swept_boxes<3>(cloth_.start, end, cloth_.faces, pad);
   ebox_ = swept_boxes<2>(cloth_.start, end, cloth_.edges, pad);
-  if (!built_) {
-    vtree_.build(vbox_);
-    ftree_.build(fbox_);
-    etree_.build(ebox_);
-    built_ = true;
-  } else {
-    vtree_.refit(vbox_);
-    ftree_.refit(fbox_);
-    etree_.refit(ebox_);
-  }
+  fit(trees_.vtree, vbox_);
+  fit(trees_.ftree, fbox_);
+  fit(trees_.etree, ebox_);
 }
 
 std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int iteration) {
   if (cloth_end.rows() != n_)
     throw std::invalid_argument("detect: expected " + std::to_string(n_) + " end positions");
   cloth_boxes(cloth_end);
-  std::vector<Impact> out;
   auto start_of = [&](long g) -> Vec3 {
     return g < n_ ? Vec3(cloth_.start.row(g)) : Vec3(obstacle_.start.row(g - n_));
   };
   auto end_of = [&](long g) -> Vec3 {
     return g < n_ ? Vec3(cloth_end.row(g)) : Vec3(obstacle_.end.row(g - n_));
   };
-  auto test = [&](PairKind kind, const std::array<long, 4>& v) {
+  // Impacts with their query and the primitives (leaves) they were found on: the sort key.
+  struct Found {
+    int query, a, b;
+    Impact impact;
+  };
+  std::vector<Found> found;
+  int query = 0;
+  auto test = [&](PairKind kind, const std::array<long, 4>& v, int a, int b) {
     std::array<Vec3, 4> xs, xe, xe_step;
-    for (int k = 0; k < 4; ++k) {
-      xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
-      xe_step[k] = v[k] < n_ ? Vec3(cloth_.end.row(v[k])) : xe[k];
-    }
+    for (int k = 0; k < 4; ++k) xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
+    if (!may_collide(kind, xs, xe, thickness_)) return;
+    for (int k = 0; k < 4; ++k) xe_step[k] = v[k] < n_ ? Vec3(cloth_.end.row(v[k])) : xe[k];
     const CCDResult r = continuous_collision(kind, xs, xe, thickness_, &xe_step);
-    if (r.hit) out.push_back({kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration});
+    if (r.hit)
+      found.push_back(
+          {query, a, b, {kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration}});
   };
   const long o = n_;
   const Faces& F = cloth_.faces;
@@ -103,26 +139,40 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   const Faces& OF = obstacle_.faces;
   const Edges& OE = obstacle_.edges;
   // cloth vertex - obstacle face, obstacle vertex - cloth face, cloth edge - obstacle edge
-  BVH::pairs(vtree_, obs_ftree_, [&](int v, int f) {
-    test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)});
+  BVH::pairs(trees_.vtree, trees_.obs_ftree, [&](int v, int f) {
+    test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)}, v, f);
   });
-  BVH::pairs(obs_vtree_, ftree_, [&](int v, int f) {
-    test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)});
+  ++query;
+  BVH::pairs(trees_.obs_vtree, trees_.ftree, [&](int v, int f) {
+    test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
   });
-  BVH::pairs(etree_, obs_etree_, [&](int e, int f) {
-    test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)});
+  ++query;
+  BVH::pairs(trees_.etree, trees_.obs_etree, [&](int e, int f) {
+    test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)}, e, f);
   });
+  ++query;
   if (self_) {
-    BVH::pairs(vtree_, ftree_, [&](int v, int f) {
+    BVH::pairs(trees_.vtree, trees_.ftree, [&](int v, int f) {
       if (F(f, 0) == v || F(f, 1) == v || F(f, 2) == v) return;
-      test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)});
+      test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
     });
-    etree_.self_pairs([&](int a, int b) {
+    ++query;
+    trees_.etree.self_pairs([&](int a, int b) {
       if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) || E(a, 1) == E(b, 1))
         return;
-      test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)});
+      test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)}, a, b);
     });
   }
+  // A strict total order: a query reports a pair of primitives once.
+  std::sort(found.begin(), found.end(), [](const Found& x, const Found& y) {
+    if (x.query != y.query) return x.query < y.query;
+    if (x.impact.verts != y.impact.verts) return x.impact.verts < y.impact.verts;
+    if (x.a != y.a) return x.a < y.a;
+    return x.b < y.b;
+  });
+  std::vector<Impact> out;
+  out.reserve(found.size());
+  for (Found& f : found) out.push_back(std::move(f.impact));
   return out;
 }
 

@@ -40,8 +40,33 @@ class CollisionDetector {
   // Throws std::invalid_argument on indices out of range or mismatched shapes.
   CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle, bool self_collision,
                     double thickness);
-  // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end).
+  // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end), in an order
+  // that depends on the pairs only (not on the trees): by query (cloth vertex - obstacle face,
+  // obstacle vertex - cloth face, cloth edge - obstacle edge, cloth vertex - cloth face, cloth
+  // edge - cloth edge), then by global vertex indices, then by primitive indices.
   std::vector<Impact> detect(const Positions& cloth_end, int iteration);
+
+  CollisionDetector(const CollisionDetector&) = delete;
+  CollisionDetector& operator=(const CollisionDetector&) = delete;
+
+  struct Trees {
+    BVH vtree, ftree, etree, obs_vtree, obs_ftree, obs_etree;
+    int age = 0;  // detectors since the trees were built
+  };
+  // The trees the broad phase runs on, kept (per thread) from one detector to the next and
+  // refitted (rebuilt when the primitive count differs); fresh ones when another detector of
+  // the thread holds them.
+  class TreeLease {
+   public:
+    TreeLease();
+    ~TreeLease();
+    TreeLease(const TreeLease&) = delete;
+    TreeLease& operator=(const TreeLease&) = delete;
+    Trees trees;
+
+   private:
+    bool leased_ = false;
+  };
 
  private:
   void cloth_boxes(const Positions& end);
@@ -50,9 +75,10 @@ class CollisionDetector {
   bool self_;
   double thickness_;
   long n_;
-  std::vector<AABB> vbox_, fbox_, ebox_;
-  BVH vtree_, ftree_, etree_, obs_vtree_, obs_ftree_, obs_etree_;
-  bool built_ = false;
+  std::vector<AABB> vbox_, fbox_, ebox_;  // cloth boxes of the current round
+  std::vector<AABB> obs_vbox_, obs_fbox_, obs_ebox_;
+  TreeLease lease_;
+  Trees& trees_;
 };
 
 }  // namespace diffcloth::collision
