@@ -103,10 +103,15 @@ def run(n: int, steps: int) -> dict:
     assert len(qr) == len(kkt) and bool((qr[:, 0] == 0).all()) and bool((kkt[:, 0] == 1).all())
     keep = qr[:, 1] > 0  # zones with an active constraint
     qr, kkt = qr[keep], kkt[keep]
+    # Zones too large for the dense KKT (collision.COMPARE_MAX_SIZE unknowns) have no
+    # baseline time: the table compares the QPs timed both ways, and reports the others.
+    big = torch.isnan(kkt[:, 3])
+    qr_all, kkt_big = qr, kkt[big]
+    qr, kkt = qr[~big], kkt[~big]
     ours_size, base_size = _mean_std(qr[:, 1].tolist()), _mean_std(kkt[:, 1].tolist())
     ours_t, base_t = _mean_std(qr[:, 3].tolist()), _mean_std(kkt[:, 3].tolist())
-    qp_total = float(rec[:, 3].sum())
-    kkt_total = float(rec[1::2, 3].sum())
+    qp_total = float(rec[:, 3].nan_to_num().sum())
+    kkt_total = float(rec[1::2, 3].nan_to_num().sum())
     mesh = f"{n}x{n}"
     row = {
         "mesh": mesh, "vertices": sim.num_vertices, "steps": steps,
@@ -131,10 +136,16 @@ def run(n: int, steps: int) -> dict:
         "fallback_steps": fallbacks,
         "qp_variables": qr[:, 2].tolist(), "qp_qr_seconds": qr[:, 3].tolist(),
         "qp_kkt_seconds": kkt[:, 3].tolist(),
+        "kkt_skipped_count": int(big.sum()),
+        "kkt_skipped_size_min": int(kkt_big[:, 1].min()) if bool(big.any()) else None,
+        "kkt_skipped_qr_time_mean": float(qr_all[big, 3].mean()) if bool(big.any()) else None,
+        "kkt_skipped_variables": qr_all[big, 2].tolist(),
+        "kkt_skipped_qr_seconds": qr_all[big, 3].tolist(),
     }
     lo, hi = PAPER_QP_LARGE["variables"]
-    large = (qr[:, 2] >= lo) & (qr[:, 2] <= hi)
-    row["qr_time_large_zones_mean"] = float(qr[large, 3].mean()) if bool(large.any()) else None
+    large = (qr_all[:, 2] >= lo) & (qr_all[:, 2] <= hi)  # every QR-timed zone of that size
+    row["qr_time_large_zones_mean"] = (float(qr_all[large, 3].mean()) if bool(large.any())
+                                       else None)
     row["large_zone_count"] = int(large.sum())
     if mesh in PAPER_STEP:
         (f_lo, f_hi), (b_lo, b_hi) = PAPER_STEP[mesh]
@@ -165,6 +176,10 @@ def print_table(rows):
                 f"{r['physics_backward_time_mean']:.3f}), impacts/step "
                 f"{r['impacts_per_step_mean']:.0f} (max {r['impacts_per_step_max']}), "
                 f"fallback steps {r['fallback_steps']}")
+        if r["kkt_skipped_count"]:
+            line += (f"; {r['kkt_skipped_count']} zone(s) of {r['kkt_skipped_size_min']}+ "
+                     f"KKT unknowns not timed by the dense KKT (QR mean "
+                     f"{_ms(r['kkt_skipped_qr_time_mean']):.2f} ms there)")
         if "step_speedup_vs_paper" in r:
             lo, hi = r["step_speedup_vs_paper"]
             line += f"; whole step {lo:.0f}-{hi:.0f}x faster than the paper's code"

@@ -1,6 +1,7 @@
 #include "core/collision/bvh.h"
 
 #include <stdexcept>
+#include <string>
 
 namespace diffcloth::collision {
 
@@ -77,6 +78,20 @@ void BVH::refit(const std::vector<AABB>& leaves) {
   if (leaves.size() != leaf_count_)
     throw std::invalid_argument("BVH::refit: expected as many leaves as at build time");
   refit_boxes(leaves);
+}
+
+void BVH::mark(const std::vector<char>& leaf_marked) {
+  if (!leaf_marked.empty() && leaf_marked.size() != leaf_count_)
+    throw std::invalid_argument("BVH::mark: expected " + std::to_string(leaf_count_) +
+                                " flags, got " + std::to_string(leaf_marked.size()));
+  // Preorder: children follow their parent, so a reverse sweep sees them first.
+  for (int i = int(nodes_.size()) - 1; i >= 0; --i) {
+    Node& nd = nodes_[i];
+    if (nd.leaf >= 0)
+      nd.marked = !leaf_marked.empty() && leaf_marked[nd.leaf];
+    else
+      nd.marked = nodes_[i + 1].marked || nodes_[nd.right].marked;
+  }
 }
 
 }  // namespace diffcloth::collision

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <stdexcept>
+#include <type_traits>
 #include <string>
 #include <utility>
 
@@ -116,14 +117,28 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   auto end_of = [&](long g) -> Vec3 {
     return g < n_ ? Vec3(cloth_end.row(g)) : Vec3(obstacle_.end.row(g - n_));
   };
-  // Impacts with their query and the primitives (leaves) they were found on: the sort key.
-  struct Found {
-    int query, a, b;
-    Impact impact;
+  const bool incremental =
+      iteration > 0 && iteration == last_iteration_ + 1 && last_end_.rows() == n_;
+  std::vector<char> moved;
+  if (incremental) {
+    moved.assign(n_, 0);
+    for (long i = 0; i < n_; ++i) moved[i] = cloth_end.row(i) != last_end_.row(i);
+  }
+  auto unmoved = [&](const std::array<long, 4>& v) {
+    for (long g : v)
+      if (g < n_ && moved[g]) return false;
+    return true;
   };
   std::vector<Found> found;
+  if (incremental)
+    for (const Found& f : last_found_)
+      if (unmoved(f.impact.verts)) {
+        found.push_back(f);
+        found.back().impact.iteration = iteration;
+      }
   int query = 0;
   auto test = [&](PairKind kind, const std::array<long, 4>& v, int a, int b) {
+    if (incremental && unmoved(v)) return;  // carried over above, or clean as before
     std::array<Vec3, 4> xs, xe, xe_step;
     for (int k = 0; k < 4; ++k) xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
     if (!may_collide(kind, xs, xe, thickness_)) return;
@@ -138,31 +153,51 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   const Edges& E = cloth_.edges;
   const Faces& OF = obstacle_.faces;
   const Edges& OE = obstacle_.edges;
-  // cloth vertex - obstacle face, obstacle vertex - cloth face, cloth edge - obstacle edge
-  BVH::pairs(trees_.vtree, trees_.obs_ftree, [&](int v, int f) {
-    test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)}, v, f);
-  });
-  ++query;
-  BVH::pairs(trees_.obs_vtree, trees_.ftree, [&](int v, int f) {
-    test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
-  });
-  ++query;
-  BVH::pairs(trees_.etree, trees_.obs_etree, [&](int e, int f) {
-    test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)}, e, f);
-  });
-  ++query;
-  if (self_) {
-    BVH::pairs(trees_.vtree, trees_.ftree, [&](int v, int f) {
-      if (F(f, 0) == v || F(f, 1) == v || F(f, 2) == v) return;
-      test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
+  if (incremental) {  // the traversals skip the subtrees without a moved primitive
+    auto touched = [&](const auto& idx) {
+      std::vector<char> flag(idx.rows(), 0);
+      for (long i = 0; i < idx.rows(); ++i)
+        for (long k = 0; k < idx.cols(); ++k) flag[i] = flag[i] || moved[idx(i, k)];
+      return flag;
+    };
+    trees_.vtree.mark(moved);
+    trees_.ftree.mark(touched(F));
+    trees_.etree.mark(touched(E));
+    for (BVH* t : {&trees_.obs_vtree, &trees_.obs_ftree, &trees_.obs_etree}) t->mark({});
+  }
+  auto queries = [&](auto marked) {
+    constexpr bool M = decltype(marked)::value;
+    // cloth vertex - obstacle face, obstacle vertex - cloth face, cloth edge - obstacle edge
+    BVH::pairs<M>(trees_.vtree, trees_.obs_ftree, [&](int v, int f) {
+      test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)}, v, f);
     });
     ++query;
-    trees_.etree.self_pairs([&](int a, int b) {
-      if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) || E(a, 1) == E(b, 1))
-        return;
-      test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)}, a, b);
+    BVH::pairs<M>(trees_.obs_vtree, trees_.ftree, [&](int v, int f) {
+      test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
     });
-  }
+    ++query;
+    BVH::pairs<M>(trees_.etree, trees_.obs_etree, [&](int e, int f) {
+      test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)}, e, f);
+    });
+    ++query;
+    if (self_) {
+      BVH::pairs<M>(trees_.vtree, trees_.ftree, [&](int v, int f) {
+        if (F(f, 0) == v || F(f, 1) == v || F(f, 2) == v) return;
+        test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
+      });
+      ++query;
+      trees_.etree.template self_pairs<M>([&](int a, int b) {
+        if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) ||
+            E(a, 1) == E(b, 1))
+          return;
+        test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)}, a, b);
+      });
+    }
+  };
+  if (incremental)
+    queries(std::true_type{});
+  else
+    queries(std::false_type{});
   // A strict total order: a query reports a pair of primitives once.
   std::sort(found.begin(), found.end(), [](const Found& x, const Found& y) {
     if (x.query != y.query) return x.query < y.query;
@@ -172,7 +207,10 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   });
   std::vector<Impact> out;
   out.reserve(found.size());
-  for (Found& f : found) out.push_back(std::move(f.impact));
+  for (const Found& f : found) out.push_back(f.impact);
+  last_found_ = std::move(found);
+  last_end_ = cloth_end;
+  last_iteration_ = iteration;
   return out;
 }
 

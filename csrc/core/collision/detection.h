@@ -43,7 +43,10 @@ class CollisionDetector {
   // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end), in an order
   // that depends on the pairs only (not on the trees): by query (cloth vertex - obstacle face,
   // obstacle vertex - cloth face, cloth edge - obstacle edge, cloth vertex - cloth face, cloth
-  // edge - cloth edge), then by global vertex indices, then by primitive indices.
+  // edge - cloth edge), then by global vertex indices, then by primitive indices. A call with
+  // iteration k > 0 right after the call with k - 1 tests only the pairs with a cloth vertex
+  // whose end position changed in between and carries over the previous impacts of the others
+  // (their motion is the same, so is their outcome).
   std::vector<Impact> detect(const Positions& cloth_end, int iteration);
 
   CollisionDetector(const CollisionDetector&) = delete;
@@ -70,6 +73,14 @@ class CollisionDetector {
 
  private:
   void cloth_boxes(const Positions& end);
+  // An impact with its query and the primitives (leaves) it was found on: the sort key.
+  struct Found {
+    int query, a, b;
+    Impact impact;
+  };
+  std::vector<Found> last_found_;  // the impacts of the previous call, its end positions
+  Positions last_end_;
+  int last_iteration_ = -2;
   const SurfaceMesh& cloth_;
   const SurfaceMesh& obstacle_;
   bool self_;

@@ -3,6 +3,7 @@
 #include "core/collision/stats.h"
 
 #include <chrono>
+#include <limits>
 #include <numeric>
 #include <stdexcept>
 #include <string>
@@ -173,7 +174,13 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
     for (long r = 0; r < m; ++r) lz[r] = lambda[zone.cons[r]];
     const ProjectionAdjoint adj =
         use_qr ? qr_backward(mz, G, lz, gz) : kkt_backward(mz, G, h, zz, lz, gz);
-    if (use_qr && compare_backwards()) kkt_backward(mz, G, h, zz, lz, gz);  // timed, unused
+    if (use_qr && compare_backwards()) {  // timed, unused
+      if (3 * nv + m <= kCompareMaxSize)
+        kkt_backward(mz, G, h, zz, lz, gz);
+      else
+        record_backward({BackwardKind::KKT, 3 * nv + m, 3 * nv,
+                         std::numeric_limits<double>::quiet_NaN()});
+    }
     for (long a = 0; a < nv; ++a)
       for (int d = 0; d < 3; ++d) out.grad_x(zone.verts[a], d) = mz[3 * a + d] * adj.d_z[3 * a + d];
     // dL/dG_{r, vertex k} = -mu_r z_k + lambda_eff_r d_z_k, then chain to n and w.
