@@ -495,7 +495,7 @@ def collision_stats():
     return _ops.collision_stats()
 
 
-COMPARE_MAX_SIZE = 4000  # kCompareMaxSize in csrc/core/collision/stats.h
+COMPARE_MAX_SIZE = 6000  # kCompareMaxSize in csrc/core/collision/stats.h
 
 
 @contextlib.contextmanager

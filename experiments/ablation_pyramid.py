@@ -9,7 +9,11 @@ detection, response) and backward times against the paper's code (measured on a 
 machine like this one), and the per-QP QR backward time against zone size against the paper's
 per-QP figures.
 
-    python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 30 20 8] [--quick]
+    python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 60 26 11] [--quick]
+
+The default step counts run each mesh into heavy crumpling but stop before the impact zones
+grow to thousands of constraints, where the exact QP of the forward dominates (at 32x32 a
+29th step takes minutes).
 
 Writes results/ablation.json and results/ablation.png; prints the table beside the paper's.
 """
@@ -225,7 +229,7 @@ def plot(rows, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[16, 32, 64])
-    ap.add_argument("--steps", type=int, nargs="+", default=[30, 20, 8],
+    ap.add_argument("--steps", type=int, nargs="+", default=[60, 26, 11],
                     help="steps per size (one value: all sizes)")
     ap.add_argument("--quick", action="store_true", help="16x16, 12 steps (well under a minute)")
     ap.add_argument("--threads", type=int, default=1)

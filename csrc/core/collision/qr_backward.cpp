@@ -106,19 +106,23 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   std::vector<long> perm(k);
   for (long j = 0; j < k; ++j) perm[j] = E ? long(E[j]) : j;
 
-  // Dense copies of the leading r rows of R = [R11 R12] (R is e x k in CSC).
-  Eigen::MatrixXd Rd = Eigen::MatrixXd::Zero(r, k);
+  // The leading r rows of R = [R11 R12] (R is e x k in CSC, columns sorted), kept sparse.
+  using SpMat = Eigen::SparseMatrix<double, Eigen::ColMajor, long>;
+  SpMat Rtop(r, k);
   {
     auto* Rp = static_cast<SuiteSparse_long*>(R->p);
     auto* Ri = static_cast<SuiteSparse_long*>(R->i);
     auto* Rx = static_cast<double*>(R->x);
+    std::vector<Eigen::Triplet<double, long>> trip;
+    trip.reserve(size_t(Rp[k]));
     for (long j = 0; j < k; ++j)
       for (SuiteSparse_long q = Rp[j]; q < Rp[j + 1]; ++q)
-        if (Ri[q] < r) Rd(Ri[q], j) = Rx[q];
+        if (Ri[q] < r) trip.emplace_back(long(Ri[q]), j, Rx[q]);
+    Rtop.setFromTriplets(trip.begin(), trip.end());
   }
-  const Eigen::VectorXd c = Eigen::Map<Eigen::VectorXd>(static_cast<double*>(C->x), r);
-  const auto R11 = Rd.leftCols(r).triangularView<Eigen::Upper>();
-  const Eigen::VectorXd mu1 = R11.solve(c);
+  const SpMat R11 = Rtop.leftCols(r);
+  Eigen::VectorXd mu1 = Eigen::Map<Eigen::VectorXd>(static_cast<double*>(C->x), r);
+  R11.triangularView<Eigen::Upper>().solveInPlace(mu1);
 
   // Projection onto range(B_1): B_1 mu1; the residual is (I - Q Q^T) y.
   Eigen::VectorXd p = y;
@@ -132,7 +136,9 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   if (r < k) {  // paper eq. 21: lambda1 += R11^-1 R12 lambda2
     Eigen::VectorXd lam2(k - r);
     for (long j = r; j < k; ++j) lam2[j - r] = lambda[act[perm[j]]];
-    lam1 += R11.solve(Rd.rightCols(k - r) * lam2);
+    Eigen::VectorXd t = Rtop.rightCols(k - r) * lam2;
+    R11.triangularView<Eigen::Upper>().solveInPlace(t);
+    lam1 += t;
   }
   for (long j = 0; j < r; ++j) {
     out.mu[act[perm[j]]] = mu1[j];

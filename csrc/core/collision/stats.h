@@ -22,8 +22,8 @@ void reset_backward_records();
 // When on, every impact zone's backward runs both ways (QR, then the dense KKT on the same QP,
 // recorded consecutively); the QR result is used. For the ablation. The dense KKT of a zone
 // with more than kCompareMaxSize unknowns (n + m; its matrix alone would take 8 (n + m)^2
-// bytes, 128 MB at the limit) is not run: its record has seconds = NaN.
-constexpr long kCompareMaxSize = 4000;
+// bytes, 288 MB at the limit) is not run: its record has seconds = NaN.
+constexpr long kCompareMaxSize = 6000;
 void set_compare_backwards(bool on);
 bool compare_backwards();
 
