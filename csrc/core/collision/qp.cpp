@@ -34,6 +34,21 @@ class WorkingSetCholesky {
     ++p_;
     return true;
   }
+  // Replaces the factor by that of the whole matrix H (blocked dense Cholesky); false, with
+  // the factor left empty, if H is not positive definite by the same test as append.
+  bool factor(const Eigen::MatrixXd& H) {
+    p_ = 0;
+    const long p = H.rows();
+    Eigen::LLT<Eigen::MatrixXd> llt(H);
+    if (llt.info() != Eigen::Success) return false;
+    const Eigen::MatrixXd L = llt.matrixL();
+    for (long j = 0; j < p; ++j)
+      if (!(L(j, j) * L(j, j) > 1e-13 * H(j, j))) return false;
+    reserve(p);
+    L_.topLeftCorner(p, p) = L;
+    p_ = p;
+    return true;
+  }
   void remove(long q) {
     const long t = p_ - q - 1;
     Eigen::VectorXd v = L_.block(q + 1, q, t, 1);
@@ -118,12 +133,27 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
     // Start from the warm set: append its independent members, then drop those with a
     // non-positive coefficient until the least-squares solution on the set is positive, which
     // is a valid Lawson-Hanson iterate.
+    // All at once by a blocked Cholesky when the set is independent, else one at a time.
     for (long j : warm) {
       if (j < 0 || j >= m || pos[j] >= 0) continue;
-      if (!chol.append(column(j), diag(j))) continue;
-      passive[j] = 1;
       pos[j] = long(order.size());
       order.push_back(j);
+    }
+    const long p0 = long(order.size());
+    Eigen::MatrixXd H(p0, p0);
+    for (long a = 0; a < p0; ++a) H.col(a) = column(order[a]);
+    if (chol.factor(H)) {
+      for (long j : order) passive[j] = 1;
+    } else {
+      const std::vector<long> todo = order;
+      for (long j : todo) pos[j] = -1;
+      order.clear();
+      for (long j : todo) {
+        if (!chol.append(column(j), diag(j))) continue;
+        passive[j] = 1;
+        pos[j] = long(order.size());
+        order.push_back(j);
+      }
     }
     while (!order.empty()) {
       const Eigen::VectorXd sp = chol.solve(working_rhs());
