@@ -37,8 +37,8 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 // `previous`: the solution for a prefix of `cons` (the previous detection round, same x). A
 // zone made of exactly one previous zone's constraints keeps that solution; other zones start
 // their QP from the constraints that were active before. `hint` (per constraint, or empty):
-// constraints expected to be active, where the QPs start otherwise. Neither changes the
-// solution, only the work to reach it.
+// constraints expected to be active, where the QPs start otherwise. Neither changes z, only
+// the work to reach it (see QPOptions::warm_start).
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
                                 const std::vector<ZoneConstraint>& cons,
                                 const ZoneSolution* previous = nullptr,

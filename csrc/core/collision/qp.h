@@ -21,8 +21,9 @@ using SparseRowMatrix = Eigen::SparseMatrix<double, Eigen::RowMajor, long>;
 struct QPOptions {
   int max_iterations = 0;  // outer NNLS iterations; 0 means 3 m + 20
   // Constraints (rows of G) expected to be active, e.g. from a previous solve of a smaller
-  // problem. NNLS starts from the largest independent subset with positive multipliers; the
-  // solution is the same with or without it, only the iterations differ.
+  // problem. NNLS starts from the largest independent subset with positive multipliers. z is
+  // the same with or without it (the QP is strictly convex); only when the active constraints
+  // are dependent may the multipliers be another valid set.
   std::vector<long> warm_start;
 };
 
