@@ -278,8 +278,8 @@ def write_report(results: dict, out_dir) -> dict:
     mach = results["machine"]
     md = ["# Material estimation (paper, Table 2)", "",
           f"Fabrics: {', '.join(s['fabrics'])} ({len(results['fabrics'])} runs); mean (std) "
-          "over fabrics. Errors in percent, runtime in seconds per simulated step per "
-          "iteration.", "", table, "",
+          "over fabrics. Errors in percent, runtime in seconds per iteration per time step "
+          "of the fitted window (wall time / (iterations x steps)).", "", table, "",
           f"Settings: fit frames {s.get('frames')}, scored frames {s.get('score_frames')}; "
           f"SGD {s.get('iterations')} iterations, lr {s.get('lr')} (table scales and entries; "
           f"density 0.01; per-group normalized gradients), momentum "
