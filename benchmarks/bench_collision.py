@@ -12,19 +12,8 @@ import time
 import numpy as np
 import torch
 
+import diffcloth as dc
 from diffcloth import collision, obstacles
-
-
-def grid(nx, size):
-    s = np.linspace(-size / 2, size / 2, nx)
-    X, Y = np.meshgrid(s, s, indexing="ij")
-    v = np.stack([X.ravel(), Y.ravel(), np.zeros(nx * nx)], 1)
-    f = []
-    for i in range(nx - 1):
-        for j in range(nx - 1):
-            a, b, c, d = i * nx + j, (i + 1) * nx + j, (i + 1) * nx + j + 1, i * nx + j + 1
-            f += [[a, b, c], [a, c, d]]
-    return torch.tensor(v), torch.tensor(f)
 
 
 def main():
@@ -35,7 +24,8 @@ def main():
     args = p.parse_args()
     rng = np.random.default_rng(args.seed)
     ov, of = obstacles.inverted_pyramid(1.0, 0.5, center=(0.0, 0.0, -0.5))
-    v, faces = grid(args.grid + 1, 1.0)
+    cloth = dc.grid(args.grid, args.grid, size=1.0, origin=(-0.5, -0.5, 0.0))
+    v, faces = cloth.vertices.to(torch.float64), cloth.faces
     xs = v.clone()
     xs[:, 2] = 0.01 + 0.3 * torch.tensor(rng.uniform(0, 1, len(v))) * 0.01
     # a crumpling motion: inward and downward with noise

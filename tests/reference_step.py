@@ -199,15 +199,26 @@ def reference_forces(*, x, v, faces, face_material, dm_inv, face_area, hinges, h
                      wind_density, wind_drag, external_force, handle_nodes, handle_targets,
                      handle_stiffness, **_ignored):
     """Total force ``(n, 3)`` per vertex: internal + gravity + wind + external + handles."""
+    f, _, _ = _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
+                      hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
+                      wind_density, wind_drag, external_force, handle_nodes, handle_targets,
+                      handle_stiffness, None)
+    return f
+
+
+def _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material, hinge_data,
+            density, stretching, bending, damping, gravity, wind_velocity, wind_density,
+            wind_drag, external_force, handle_nodes, handle_targets, handle_stiffness, dt):
+    """(total force (n, 3), internal force Jacobian term (None without dt), vertex masses)."""
     n = x.shape[0]
-    f_int, _ = _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material,
-                         hinge_data, stretching, bending, damping, None)
+    f_int, CJ = _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material,
+                          hinge_data, stretching, bending, damping, dt)
     m = vertex_masses(n, faces, face_material, face_area, density)
     f = f_int + m[:, None] * gravity + external_force
     f = f + wind_forces(x, v, faces, face_area, wind_velocity, wind_density, wind_drag)
     if handle_nodes.numel():
         f = f.index_add(0, handle_nodes, -handle_stiffness * (x[handle_nodes] - handle_targets))
-    return f
+    return f, CJ, m
 
 
 def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
@@ -216,14 +227,12 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
                    handle_stiffness, dt, **_ignored):
     """One step, same arguments as :func:`diffcloth.ops.implicit_step`; returns ``(x', v')``."""
     n = x.shape[0]
-    f_int, CJ = _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material,
-                          hinge_data, stretching, bending, damping, dt)
-    m = vertex_masses(n, faces, face_material, face_area, density)
-    f = f_int + m[:, None] * gravity + external_force
-    f = f + wind_forces(x, v, faces, face_area, wind_velocity, wind_density, wind_drag)
+    f, CJ, m = _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
+                       hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
+                       wind_density, wind_drag, external_force, handle_nodes, handle_targets,
+                       handle_stiffness, dt)
     diag = m.repeat_interleave(3)
     if handle_nodes.numel():
-        f = f.index_add(0, handle_nodes, -handle_stiffness * (x[handle_nodes] - handle_targets))
         hd = torch.zeros(n, dtype=x.dtype).index_add(
             0, handle_nodes, (dt * dt * handle_stiffness).expand(handle_nodes.shape[0]))
         diag = diag + hd.repeat_interleave(3)
