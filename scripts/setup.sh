@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build"
 PY_PACKAGES="numpy tqdm matplotlib pytest scipy osqp ruff"
-VENV=.venv
+VENV="$PWD/.venv"
 PY="$VENV/bin/python"
 
 log() { echo "[setup] $*"; }
@@ -44,7 +44,8 @@ fi
 # Rebuild the extension only when a source or the build script is newer than the built module.
 so=$(ls diffcloth/_C*.so 2>/dev/null | head -n 1 || true)
 need_build=1
-if [ -n "$so" ] && "$PY" -c "import diffcloth" 2>/dev/null; then
+# (imported from outside the checkout: the venv must have the package itself)
+if [ -n "$so" ] && (cd / && "$PY" -c "import diffcloth") 2>/dev/null; then
   newer=$(find csrc setup.py pyproject.toml -newer "$so" -type f | head -n 1)
   [ -z "$newer" ] && need_build=0
 fi
@@ -52,4 +53,4 @@ if [ "$need_build" = 1 ]; then
   log "building the extension (pip install --no-build-isolation -e .)"
   MAX_JOBS="${MAX_JOBS:-2}" "$PY" -m pip install -q --no-build-isolation --no-deps -e . 
 fi
-"$PY" -c "import diffcloth" || { echo "[setup] diffcloth does not import" >&2; exit 1; }
+(cd / && "$PY" -c "import diffcloth") || { echo "[setup] diffcloth does not import" >&2; exit 1; }

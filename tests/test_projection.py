@@ -211,3 +211,79 @@ def test_qr_backward_moves_multipliers_of_duplicates(seed):
     torch.testing.assert_close(gx2, gx, atol=1e-10, rtol=1e-10)
     torch.testing.assert_close(gG2[i] + gG2[-1], gG[i], atol=1e-10, rtol=1e-10)
     torch.testing.assert_close(gh2[i] + gh2[-1], gh[i], atol=1e-10, rtol=1e-10)
+
+
+def contact_like_problem(seed, vertices=40, m=70):
+    # Each constraint touches 4 of a few vertices (12 of the n = 3 V variables), as an impact
+    # does, so the active constraints form one large sparse block.
+    g = torch.Generator().manual_seed(seed)
+    n = 3 * vertices
+    x = torch.randn(n, dtype=f64, generator=g)
+    mass = torch.rand(n, dtype=f64, generator=g) + 0.5
+    G = torch.zeros(m, n, dtype=f64)
+    for i in range(m):
+        verts = torch.randperm(vertices, generator=g)[:4]
+        normal = torch.nn.functional.normalize(torch.randn(3, dtype=f64, generator=g), dim=0)
+        weights = torch.tensor([1.0, -0.3, -0.3, -0.4], dtype=f64)
+        for v, w in zip(verts.tolist(), weights, strict=True):
+            G[i, 3 * v : 3 * v + 3] = w * normal
+    h = -(G @ x) - torch.rand(m, dtype=f64, generator=g)  # every constraint violated at x
+    return x, mass, G, h
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_qr_backward_large_sparse_block(seed):
+    # Large blocks take the Cholesky-QR route; it must agree with the dense KKT, and with
+    # central differences along x.
+    x, mass, G, h = contact_like_problem(seed)
+    z, lam = torch.ops.diffcloth.project(x, mass, G, h)
+    k = int((lam > 0).sum())
+    assert k * k * 3 * 4 > 24000  # beyond the dense Householder route
+    g = torch.randn_like(z)
+    collision.reset_collision_stats()
+    qr = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
+    kkt = torch.ops.diffcloth.project_backward_kkt(g, mass, G, h, z, lam)
+    assert int(collision.collision_stats()[0, 1]) == k  # full rank
+    for a, b in zip(qr, kkt, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-9, rtol=1e-8)
+    d = torch.randn_like(x)
+    eps = 1e-6
+    fp = torch.ops.diffcloth.project(x + eps * d, mass, G, h)[0] @ g
+    fm = torch.ops.diffcloth.project(x - eps * d, mass, G, h)[0] @ g
+    assert float((fp - fm) / (2 * eps)) == pytest.approx(float(qr[0] @ d), rel=1e-6, abs=1e-9)
+
+
+def test_qr_backward_large_block_with_duplicate():
+    # A duplicated active constraint in a large block: the Cholesky route must hand over to
+    # the rank-revealing SPQR, which finds rank k and moves the split multiplier.
+    x, mass, G, h = contact_like_problem(0)
+    z, lam = torch.ops.diffcloth.project(x, mass, G, h)
+    i = int(torch.argmax(lam))
+    G2, h2 = torch.cat([G, G[i : i + 1]]), torch.cat([h, h[i : i + 1]])
+    lam2 = torch.cat([lam, lam[i : i + 1] * 0.25])
+    lam2[i] *= 0.75
+    g = torch.randn_like(z)
+    collision.reset_collision_stats()
+    gx, gG, gh = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
+    gx2, gG2, gh2 = torch.ops.diffcloth.project_backward_qr(g, mass, G2, h2, z, lam2)
+    stats = collision.collision_stats()
+    assert stats[1, 1] == stats[0, 1] == int((lam > 0).sum())
+    torch.testing.assert_close(gx2, gx, atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(gG2[i] + gG2[-1], gG[i], atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(gh2[i] + gh2[-1], gh[i], atol=1e-9, rtol=1e-9)
+
+
+def test_qr_backward_independent_blocks():
+    # Constraints on disjoint variable sets are factored block by block; the result equals
+    # the dense KKT's on the whole problem.
+    parts = [contact_like_problem(s, vertices=12, m=14) for s in (5, 6)]
+    x = torch.cat([p[0] for p in parts])
+    mass = torch.cat([p[1] for p in parts])
+    G = torch.block_diag(parts[0][2], parts[1][2])
+    h = torch.cat([p[3] for p in parts])
+    z, lam = torch.ops.diffcloth.project(x, mass, G, h)
+    g = torch.randn_like(z)
+    qr = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
+    kkt = torch.ops.diffcloth.project_backward_kkt(g, mass, G, h, z, lam)
+    for a, b in zip(qr, kkt, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-9, rtol=1e-8)

@@ -3,6 +3,8 @@
 #include <SuiteSparseQR.hpp>
 
 #include <algorithm>
+#include <cmath>
+#include <limits>
 #include <chrono>
 #include <stdexcept>
 #include <string>
@@ -29,6 +31,243 @@ void check_sizes(const Eigen::VectorXd& mass, const SparseRowMatrix& G,
                                 "), lambda " + std::to_string(lambda.size()));
 }
 
+// The columns of B = W^-1/2 G_A^T that share no row with the others form a diagonal block of
+// B (after permutation), and the QR of B is the QR of each block: the active constraints split
+// into groups linked by common variables.
+std::vector<std::vector<long>> independent_blocks(const SparseRowMatrix& G,
+                                                  const std::vector<long>& act, long n) {
+  const long k = long(act.size());
+  if (k <= 1) return std::vector<std::vector<long>>(size_t(k), std::vector<long>{0});
+  std::vector<long> parent(k), first(n, -1);
+  for (long j = 0; j < k; ++j) parent[j] = j;
+  auto find = [&](long j) {
+    while (parent[j] != j) j = parent[j] = parent[parent[j]];
+    return j;
+  };
+  for (long j = 0; j < k; ++j)
+    for (SparseRowMatrix::InnerIterator it(G, act[j]); it; ++it) {
+      long& f = first[it.col()];
+      if (f < 0) {
+        f = j;
+      } else {
+        const long a = find(j), b = find(f);
+        if (a != b) parent[std::max(a, b)] = std::min(a, b);
+      }
+    }
+  std::vector<long> slot(k, -1);
+  std::vector<std::vector<long>> blocks;
+  for (long j = 0; j < k; ++j) {
+    const long root = find(j);
+    if (slot[root] < 0) slot[root] = long(blocks.size()), blocks.emplace_back();
+    blocks[slot[root]].push_back(j);
+  }
+  return blocks;
+}
+
+// One block's factorization B P = Q [R11 R12; 0 0] (R11 r x r), as the pieces the adjoint
+// needs: the column order P, c = (Q^T y)[0:r] and R = [R11 R12].
+struct BlockQR {
+  long rank = 0;
+  std::vector<long> perm;             // block column order, leading `rank` independent
+  Eigen::VectorXd c;                  // (rank,)
+  Eigen::MatrixXd dense_r;            // dense route: rank x k
+  Eigen::SparseMatrix<double, Eigen::ColMajor, long> sparse_r;  // sparse route: rank x k
+  enum class Route { Dense, Sparse, Solved } route = Route::Dense;  // Solved: c = mu1, rank = k
+};
+
+// Below this many flops (ne k^2) a dense column-pivoted Householder QR beats SPQR's fixed cost.
+constexpr long kDenseQRFlops = 24000;
+
+// SPQR's default rank tolerance, 20 (ne + k) eps max column norm, used by both routes.
+double rank_tolerance(long ne, long k, double max_col_norm) {
+  return 20.0 * double(ne + k) * std::numeric_limits<double>::epsilon() * max_col_norm;
+}
+
+BlockQR dense_block_qr(const Eigen::MatrixXd& B, const Eigen::VectorXd& y) {
+  BlockQR out;
+  const long ne = B.rows(), k = B.cols();
+  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(B);
+  const double max_norm = B.colwise().norm().maxCoeff();
+  const double tol = rank_tolerance(ne, k, max_norm);
+  const auto& QR = qr.matrixQR();
+  long r = 0;
+  while (r < std::min(ne, k) && std::abs(QR(r, r)) > tol) ++r;
+  out.rank = r;
+  out.perm.resize(k);
+  for (long j = 0; j < k; ++j) out.perm[j] = qr.colsPermutation().indices()[j];
+  out.c = (qr.householderQ().adjoint() * y).head(r);
+  out.dense_r = QR.topRows(r).triangularView<Eigen::Upper>();
+  return out;
+}
+
+BlockQR sparse_block_qr(cholmod_sparse* B, cholmod_dense* Y, cholmod_common* cc) {
+  const long k = long(B->ncol);
+  cholmod_dense* C = nullptr;
+  cholmod_sparse* R = nullptr;
+  SuiteSparse_long* E = nullptr;
+  const SuiteSparse_long r =
+      SuiteSparseQR<double>(SPQR_ORDERING_DEFAULT, SPQR_DEFAULT_TOL, k, B, Y, &C, &R, &E, cc);
+  if (r < 0 || !C || !R) {
+    cholmod_l_free_dense(&C, cc);
+    cholmod_l_free_sparse(&R, cc);
+    if (E) cholmod_l_free(k, sizeof(SuiteSparse_long), E, cc);
+    throw std::runtime_error("qr_backward: SPQR failed (status " + std::to_string(cc->status) +
+                             ")");
+  }
+  BlockQR out;
+  out.route = BlockQR::Route::Sparse;
+  out.rank = r;
+  out.perm.resize(k);
+  for (long j = 0; j < k; ++j) out.perm[j] = E ? long(E[j]) : j;
+  out.c = Eigen::Map<Eigen::VectorXd>(static_cast<double*>(C->x), r);
+  // The leading r rows of R (R is e x k in CSC, columns sorted), kept sparse.
+  out.sparse_r.resize(r, k);
+  auto* Rp = static_cast<SuiteSparse_long*>(R->p);
+  auto* Ri = static_cast<SuiteSparse_long*>(R->i);
+  auto* Rx = static_cast<double*>(R->x);
+  std::vector<Eigen::Triplet<double, long>> trip;
+  trip.reserve(size_t(Rp[k]));
+  for (long j = 0; j < k; ++j)
+    for (SuiteSparse_long q = Rp[j]; q < Rp[j + 1]; ++q)
+      if (Ri[q] < r) trip.emplace_back(long(Ri[q]), j, Rx[q]);
+  out.sparse_r.setFromTriplets(trip.begin(), trip.end());
+  cholmod_l_free_dense(&C, cc);
+  cholmod_l_free_sparse(&R, cc);
+  if (E) cholmod_l_free(k, sizeof(SuiteSparse_long), E, cc);
+  return out;
+}
+
+// Cholesky QR of a block B (ne x k, CSC): R^T R = P^T B^T B P by CHOLMOD's simplicial
+// Cholesky in AMD order, so R is B's QR factor up to the signs of its rows, and mu1 = R^-1 Q^T y
+// solves the semi-normal equations B^T B mu1 = B^T y, with one correction step (corrected
+// semi-normal equations: as accurate as the Householder route while cond(B) is far below
+// 1/sqrt(eps)). It cannot reveal rank, so it returns false (and the caller takes SPQR) unless
+// the factorization succeeds and every |R_jj| clears SPQR's rank tolerance by a wide margin;
+// then out.c = mu1 in the block's column order.
+bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::vector<long>& Bi,
+                       const std::vector<double>& Bx, const Eigen::VectorXd& y, BlockQR& out) {
+  const long nnz = Bp[k];
+  // The rows of B (CSR), each sorted by column.
+  std::vector<long> rp(ne + 1, 0), rc(nnz), fill;
+  std::vector<double> rv(nnz);
+  for (long q = 0; q < nnz; ++q) ++rp[Bi[q] + 1];
+  for (long e = 0; e < ne; ++e) rp[e + 1] += rp[e];
+  fill.assign(rp.begin(), rp.end() - 1);
+  for (long j = 0; j < k; ++j)
+    for (long q = Bp[j]; q < Bp[j + 1]; ++q) rc[fill[Bi[q]]] = j, rv[fill[Bi[q]]++] = Bx[q];
+  // The lower triangle of B^T B, column by column (rows unsorted within a column). Row e's
+  // entries left of column j were used by earlier columns: `next` skips them.
+  std::vector<long> Sp(k + 1, 0), Si, mark(k, -1), pattern;
+  std::vector<double> Sx, acc(k, 0.0);
+  Si.reserve(size_t(4 * nnz));
+  Sx.reserve(size_t(4 * nnz));
+  std::vector<long>& next = fill;
+  next.assign(rp.begin(), rp.end() - 1);
+  double max_col_norm = 0;
+  for (long j = 0; j < k; ++j) {
+    pattern.clear();
+    for (long q = Bp[j]; q < Bp[j + 1]; ++q) {
+      const long e = Bi[q];
+      const double b = Bx[q];
+      for (long t = next[e]++; t < rp[e + 1]; ++t) {
+        const long l = rc[t];
+        if (mark[l] != j) mark[l] = j, acc[l] = 0, pattern.push_back(l);
+        acc[l] += b * rv[t];
+      }
+    }
+    for (long l : pattern) Si.push_back(l), Sx.push_back(acc[l]);
+    Sp[j + 1] = long(Si.size());
+    max_col_norm = std::max(max_col_norm, std::sqrt(acc[j]));
+  }
+  cholmod_common* cc = cholmod_workspace();
+  cholmod_sparse* S =
+      cholmod_l_allocate_sparse(k, k, Si.size(), 0, 1, -1, CHOLMOD_REAL, cc);
+  cholmod_dense* rhs = cholmod_l_allocate_dense(k, 1, k, CHOLMOD_REAL, cc);
+  if (!S || !rhs) {
+    cholmod_l_free_sparse(&S, cc);
+    cholmod_l_free_dense(&rhs, cc);
+    return false;
+  }
+  std::copy(Sp.begin(), Sp.end(), static_cast<SuiteSparse_long*>(S->p));
+  std::copy(Si.begin(), Si.end(), static_cast<SuiteSparse_long*>(S->i));
+  std::copy(Sx.begin(), Sx.end(), static_cast<double*>(S->x));
+  // A simplicial LL^T in AMD order; the shared workspace's settings are restored after.
+  const int nmethods = cc->nmethods, ordering = cc->method[0].ordering;
+  const int supernodal = cc->supernodal, final_ll = cc->final_ll;
+  cc->nmethods = 1;
+  cc->method[0].ordering = CHOLMOD_AMD;
+  cc->supernodal = CHOLMOD_SIMPLICIAL;
+  cc->final_ll = 1;
+  cholmod_factor* L = cholmod_l_analyze(S, cc);
+  const bool factored = L && cholmod_l_factorize(S, L, cc) && cc->status == CHOLMOD_OK &&
+                        long(L->minor) == k && L->is_ll && !L->is_super;
+  cc->nmethods = nmethods;
+  cc->method[0].ordering = ordering;
+  cc->supernodal = supernodal;
+  cc->final_ll = final_ll;
+  bool ok = factored;
+  if (ok) {
+    const double tol = 1e3 * rank_tolerance(ne, k, max_col_norm);
+    const auto* Lp = static_cast<const SuiteSparse_long*>(L->p);
+    const auto* Lx = static_cast<const double*>(L->x);
+    for (long j = 0; j < k && ok; ++j) ok = std::abs(Lx[Lp[j]]) > tol;
+  }
+  Eigen::VectorXd mu = Eigen::VectorXd::Zero(k), r = y;
+  auto* bx = static_cast<double*>(rhs->x);
+  for (int pass = 0; pass < 2 && ok; ++pass) {  // solve, then one correction on the residual
+    for (long j = 0; j < k; ++j) {
+      double t = 0;
+      for (long q = Bp[j]; q < Bp[j + 1]; ++q) t += Bx[q] * r[Bi[q]];
+      bx[j] = t;
+    }
+    cholmod_dense* d = cholmod_l_solve(CHOLMOD_A, L, rhs, cc);
+    if (!d) {
+      ok = false;
+      break;
+    }
+    mu += Eigen::Map<const Eigen::VectorXd>(static_cast<const double*>(d->x), k);
+    cholmod_l_free_dense(&d, cc);
+    r = y;
+    for (long j = 0; j < k; ++j)
+      for (long q = Bp[j]; q < Bp[j + 1]; ++q) r[Bi[q]] -= Bx[q] * mu[j];
+  }
+  cholmod_l_free_factor(&L, cc);
+  cholmod_l_free_sparse(&S, cc);
+  cholmod_l_free_dense(&rhs, cc);
+  if (!ok || !mu.allFinite()) return false;
+  out.route = BlockQR::Route::Solved;
+  out.rank = k;
+  out.perm.resize(k);
+  for (long j = 0; j < k; ++j) out.perm[j] = j;
+  out.c = std::move(mu);
+  return true;
+}
+
+// mu1 = R11^-1 c and t = R11^-1 R12 lambda2 (paper eq. 21), on either route.
+void block_solves(const BlockQR& f, Eigen::VectorXd& mu1, Eigen::VectorXd* lam1,
+                  const Eigen::VectorXd& lam2) {
+  const long r = f.rank, k = long(f.perm.size());
+  mu1 = f.c;
+  if (f.route == BlockQR::Route::Solved) return;
+  if (f.route == BlockQR::Route::Dense) {
+    const auto R11 = f.dense_r.leftCols(r).triangularView<Eigen::Upper>();
+    R11.solveInPlace(mu1);
+    if (lam1 && r < k) {
+      Eigen::VectorXd t = f.dense_r.rightCols(k - r) * lam2;
+      R11.solveInPlace(t);
+      *lam1 += t;
+    }
+  } else {
+    const Eigen::SparseMatrix<double, Eigen::ColMajor, long> R11 = f.sparse_r.leftCols(r);
+    R11.triangularView<Eigen::Upper>().solveInPlace(mu1);
+    if (lam1 && r < k) {
+      Eigen::VectorXd t = f.sparse_r.rightCols(k - r) * lam2;
+      R11.triangularView<Eigen::Upper>().solveInPlace(t);
+      *lam1 += t;
+    }
+  }
+}
+
 }  // namespace
 
 ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix& G,
@@ -46,112 +285,103 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   std::vector<long> act;
   for (long i = 0; i < m; ++i)
     if (lambda[i] > 1e-14 * lam_max && G.row(i).nonZeros() > 0) act.push_back(i);
-  const long k = long(act.size());
-  out.active = k;
-  if (k == 0) {
-    out.d_z = y.cwiseProduct(inv_sqrt_m);
-    record_backward({BackwardKind::QR, 0, n, seconds_since(t0)});
-    return out;
-  }
-
-  cholmod_common* cc = cholmod_workspace();
-  // Only the ne variables the active constraints touch enter the QR (the other rows of
-  // W^-1/2 G_A^T are zero); `used` maps its rows back.
-  long nnz = 0;
+  out.active = long(act.size());
+  Eigen::VectorXd p = y;  // becomes (I - Q Q^T) y
+  long rank = 0;
   std::vector<long> row_of(n, -1), used;
-  for (long i : act)
-    for (SparseRowMatrix::InnerIterator it(G, i); it; ++it, ++nnz)
-      if (row_of[it.col()] < 0) row_of[it.col()] = long(used.size()), used.push_back(it.col());
-  const long ne = long(used.size());
-  std::sort(used.begin(), used.end());  // an increasing map keeps the columns sorted
-  for (long e = 0; e < ne; ++e) row_of[used[e]] = e;
-  // B = W^-1/2 G_A^T on those rows, column j from row act[j] of G (row-major rows are sorted by
-  // column).
-  cholmod_sparse* B = cholmod_l_allocate_sparse(ne, k, nnz, 1, 1, 0, CHOLMOD_REAL, cc);
-  cholmod_dense* Y = cholmod_l_allocate_dense(ne, 1, ne, CHOLMOD_REAL, cc);
-  if (!B || !Y) {
-    cholmod_l_free_sparse(&B, cc);
-    cholmod_l_free_dense(&Y, cc);
-    throw std::runtime_error("qr_backward: CHOLMOD could not allocate " + std::to_string(n) +
-                             " x " + std::to_string(k));
-  }
-  auto* Bp = static_cast<SuiteSparse_long*>(B->p);
-  auto* Bi = static_cast<SuiteSparse_long*>(B->i);
-  auto* Bx = static_cast<double*>(B->x);
-  long pos = 0;
-  for (long j = 0; j < k; ++j) {
-    Bp[j] = pos;
-    for (SparseRowMatrix::InnerIterator it(G, act[j]); it; ++it) {
-      Bi[pos] = row_of[it.col()];
-      Bx[pos++] = it.value() * inv_sqrt_m[it.col()];
+  for (const std::vector<long>& block : independent_blocks(G, act, n)) {
+    if (block.size() == 1) {  // one column b: R = |b|, mu = b^T y / |b|^2
+      const long i = act[block[0]];
+      double bb = 0, by = 0;
+      long ne = 0;
+      for (SparseRowMatrix::InnerIterator it(G, i); it; ++it, ++ne) {
+        const double b = it.value() * inv_sqrt_m[it.col()];
+        bb += b * b;
+        by += b * y[it.col()];
+      }
+      if (std::sqrt(bb) <= rank_tolerance(ne, 1, std::sqrt(bb))) continue;
+      const double mu = by / bb;
+      for (SparseRowMatrix::InnerIterator it(G, i); it; ++it)
+        p[it.col()] -= it.value() * inv_sqrt_m[it.col()] * mu;
+      out.mu[i] = mu;
+      out.lambda_eff[i] = lambda[i];
+      ++rank;
+      continue;
     }
-  }
-  Bp[k] = pos;
-  auto* Yx = static_cast<double*>(Y->x);
-  for (long e = 0; e < ne; ++e) Yx[e] = y[used[e]];
+    // B = W^-1/2 G_A^T on the ne variables the block's constraints touch (the other rows are
+    // zero); `used` maps its rows back, in increasing order so that columns stay sorted.
+    const long k = long(block.size());
+    used.clear();
+    long nnz = 0;
+    for (long j : block)
+      for (SparseRowMatrix::InnerIterator it(G, act[j]); it; ++it, ++nnz)
+        if (row_of[it.col()] < 0) row_of[it.col()] = 0, used.push_back(it.col());
+    std::sort(used.begin(), used.end());
+    const long ne = long(used.size());
+    for (long e = 0; e < ne; ++e) row_of[used[e]] = e;
 
-  cholmod_dense* C = nullptr;
-  cholmod_sparse* R = nullptr;
-  SuiteSparse_long* E = nullptr;
-  const SuiteSparse_long r =
-      SuiteSparseQR<double>(SPQR_ORDERING_DEFAULT, SPQR_DEFAULT_TOL, k, B, Y, &C, &R, &E, cc);
-  if (r < 0 || !C || !R) {
-    cholmod_l_free_sparse(&B, cc);
-    cholmod_l_free_dense(&Y, cc);
-    cholmod_l_free_dense(&C, cc);
-    cholmod_l_free_sparse(&R, cc);
-    throw std::runtime_error("qr_backward: SPQR failed (status " + std::to_string(cc->status) +
-                             ")");
-  }
-  std::vector<long> perm(k);
-  for (long j = 0; j < k; ++j) perm[j] = E ? long(E[j]) : j;
+    BlockQR f;
+    std::vector<long> Bp(k + 1), Bi(nnz);
+    std::vector<double> Bx(nnz);
+    long pos = 0;
+    for (long j = 0; j < k; ++j) {
+      Bp[j] = pos;
+      for (SparseRowMatrix::InnerIterator it(G, act[block[j]]); it; ++it, ++pos) {
+        Bi[pos] = row_of[it.col()];
+        Bx[pos] = it.value() * inv_sqrt_m[it.col()];
+      }
+    }
+    Bp[k] = pos;
+    Eigen::VectorXd yb(ne);
+    for (long e = 0; e < ne; ++e) yb[e] = y[used[e]];
+    if (ne * k * k <= kDenseQRFlops) {
+      Eigen::MatrixXd Bd = Eigen::MatrixXd::Zero(ne, k);
+      for (long j = 0; j < k; ++j)
+        for (long q = Bp[j]; q < Bp[j + 1]; ++q) Bd(Bi[q], j) = Bx[q];
+      f = dense_block_qr(Bd, yb);
+    } else if (!cholesky_block_qr(ne, k, Bp, Bi, Bx, yb, f)) {
+      cholmod_common* cc = cholmod_workspace();
+      cholmod_sparse* B = cholmod_l_allocate_sparse(ne, k, nnz, 1, 1, 0, CHOLMOD_REAL, cc);
+      cholmod_dense* Y = cholmod_l_allocate_dense(ne, 1, ne, CHOLMOD_REAL, cc);
+      if (!B || !Y) {
+        cholmod_l_free_sparse(&B, cc);
+        cholmod_l_free_dense(&Y, cc);
+        throw std::runtime_error("qr_backward: CHOLMOD could not allocate " +
+                                 std::to_string(ne) + " x " + std::to_string(k));
+      }
+      std::copy(Bp.begin(), Bp.end(), static_cast<SuiteSparse_long*>(B->p));
+      std::copy(Bi.begin(), Bi.end(), static_cast<SuiteSparse_long*>(B->i));
+      std::copy(Bx.begin(), Bx.end(), static_cast<double*>(B->x));
+      std::copy(yb.data(), yb.data() + ne, static_cast<double*>(Y->x));
+      try {
+        f = sparse_block_qr(B, Y, cc);
+      } catch (...) {
+        cholmod_l_free_sparse(&B, cc);
+        cholmod_l_free_dense(&Y, cc);
+        throw;
+      }
+      cholmod_l_free_sparse(&B, cc);
+      cholmod_l_free_dense(&Y, cc);
+    }
+    for (long e : used) row_of[e] = -1;
 
-  // The leading r rows of R = [R11 R12] (R is e x k in CSC, columns sorted), kept sparse.
-  using SpMat = Eigen::SparseMatrix<double, Eigen::ColMajor, long>;
-  SpMat Rtop(r, k);
-  {
-    auto* Rp = static_cast<SuiteSparse_long*>(R->p);
-    auto* Ri = static_cast<SuiteSparse_long*>(R->i);
-    auto* Rx = static_cast<double*>(R->x);
-    std::vector<Eigen::Triplet<double, long>> trip;
-    trip.reserve(size_t(Rp[k]));
-    for (long j = 0; j < k; ++j)
-      for (SuiteSparse_long q = Rp[j]; q < Rp[j + 1]; ++q)
-        if (Ri[q] < r) trip.emplace_back(long(Ri[q]), j, Rx[q]);
-    Rtop.setFromTriplets(trip.begin(), trip.end());
-  }
-  const SpMat R11 = Rtop.leftCols(r);
-  Eigen::VectorXd mu1 = Eigen::Map<Eigen::VectorXd>(static_cast<double*>(C->x), r);
-  R11.triangularView<Eigen::Upper>().solveInPlace(mu1);
-
-  // Projection onto range(B_1): B_1 mu1; the residual is (I - Q Q^T) y.
-  Eigen::VectorXd p = y;
-  for (long j = 0; j < r; ++j) {
-    const long col = perm[j];
-    for (SuiteSparse_long q = Bp[col]; q < Bp[col + 1]; ++q) p[used[Bi[q]]] -= Bx[q] * mu1[j];
+    const long r = f.rank;
+    Eigen::VectorXd lam1(r), lam2(k - r), mu1;
+    for (long j = 0; j < r; ++j) lam1[j] = lambda[act[block[f.perm[j]]]];
+    for (long j = r; j < k; ++j) lam2[j - r] = lambda[act[block[f.perm[j]]]];
+    block_solves(f, mu1, &lam1, lam2);
+    // Projection onto range(B_1): p -= B_1 mu1.
+    for (long j = 0; j < r; ++j) {
+      const long col = f.perm[j];
+      for (long q = Bp[col]; q < Bp[col + 1]; ++q) p[used[Bi[q]]] -= Bx[q] * mu1[j];
+      out.mu[act[block[col]]] = mu1[j];
+      out.lambda_eff[act[block[col]]] = lam1[j];
+    }
+    rank += r;
   }
   out.d_z = p.cwiseProduct(inv_sqrt_m);
-  Eigen::VectorXd lam1(r);
-  for (long j = 0; j < r; ++j) lam1[j] = lambda[act[perm[j]]];
-  if (r < k) {  // paper eq. 21: lambda1 += R11^-1 R12 lambda2
-    Eigen::VectorXd lam2(k - r);
-    for (long j = r; j < k; ++j) lam2[j - r] = lambda[act[perm[j]]];
-    Eigen::VectorXd t = Rtop.rightCols(k - r) * lam2;
-    R11.triangularView<Eigen::Upper>().solveInPlace(t);
-    lam1 += t;
-  }
-  for (long j = 0; j < r; ++j) {
-    out.mu[act[perm[j]]] = mu1[j];
-    out.lambda_eff[act[perm[j]]] = lam1[j];
-  }
-  out.rank = r;
-
-  cholmod_l_free_sparse(&B, cc);
-  cholmod_l_free_dense(&Y, cc);
-  cholmod_l_free_dense(&C, cc);
-  cholmod_l_free_sparse(&R, cc);
-  if (E) cholmod_l_free(k, sizeof(SuiteSparse_long), E, cc);
-  record_backward({BackwardKind::QR, r, n, seconds_since(t0)});
+  out.rank = rank;
+  record_backward({BackwardKind::QR, rank, n, seconds_since(t0)});
   return out;
 }
 
