@@ -137,31 +137,76 @@ BlockQR sparse_block_qr(cholmod_sparse* B, cholmod_dense* Y, cholmod_common* cc)
   return out;
 }
 
-// Cholesky QR of a block B (ne x k, CSC): R^T R = P^T B^T B P by CHOLMOD's simplicial
-// Cholesky in AMD order, so R is B's QR factor up to the signs of its rows, and mu1 = R^-1 Q^T y
-// solves the semi-normal equations B^T B mu1 = B^T y, with one correction step (corrected
-// semi-normal equations: as accurate as the Householder route while cond(B) is far below
-// 1/sqrt(eps)). It cannot reveal rank, so it returns false (and the caller takes SPQR) unless
-// the factorization succeeds and every |R_jj| clears SPQR's rank tolerance by a wide margin;
-// then out.c = mu1 in the block's column order.
+// Reverse Cuthill-McKee order of a symmetric pattern given as adjacency lists (CSR, no
+// diagonal): breadth-first from a low-degree node of each component, neighbours by increasing
+// degree, then reversed. It keeps the envelope (the band under the first entry of each row)
+// small. Returns perm with perm[new] = old.
+std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
+                                        const std::vector<long>& ai) {
+  std::vector<long> perm, degree(k), nbr;
+  perm.reserve(size_t(k));
+  std::vector<char> seen(k, 0);
+  for (long v = 0; v < k; ++v) degree[v] = ap[v + 1] - ap[v];
+  auto bfs = [&](long root, bool record, std::vector<long>& order) {
+    order.clear();
+    order.push_back(root);
+    seen[root] = 1;
+    for (size_t head = 0; head < order.size(); ++head) {
+      const long v = order[head];
+      nbr.clear();
+      for (long q = ap[v]; q < ap[v + 1]; ++q)
+        if (!seen[ai[q]]) seen[ai[q]] = 1, nbr.push_back(ai[q]);
+      std::sort(nbr.begin(), nbr.end(), [&](long x, long y) { return degree[x] < degree[y]; });
+      order.insert(order.end(), nbr.begin(), nbr.end());
+    }
+    if (!record)
+      for (long v : order) seen[v] = 0;
+  };
+  std::vector<long> order;
+  for (long start = 0; start < k; ++start) {
+    if (seen[start]) continue;
+    // One George-Liu step towards a pseudo-peripheral root: the last node reached from a
+    // low-degree start, the lowest-degree one of the last few.
+    long root = start;
+    bfs(root, false, order);
+    for (size_t q = order.size() > 8 ? order.size() - 8 : 0; q < order.size(); ++q)
+      if (degree[order[q]] < degree[root] || root == start) root = order[q];
+    bfs(root, true, order);
+    perm.insert(perm.end(), order.rbegin(), order.rend());
+  }
+  return perm;
+}
+
+// Cholesky QR of a block B (ne x k, CSC): R^T R = P^T B^T B P, factored as a dense envelope
+// (profile) Cholesky in reverse Cuthill-McKee order, so R is B's QR factor up to the signs of
+// its rows, and mu1 = R^-1 Q^T y solves the semi-normal equations B^T B mu1 = B^T y, with one
+// correction step (corrected semi-normal equations: as accurate as the Householder route while
+// cond(B) is far below 1/sqrt(eps)). It cannot reveal rank, so it returns false (and the caller
+// takes SPQR) unless every pivot is positive and every |R_jj| clears SPQR's rank tolerance by
+// a wide margin; then out.c = mu1 in the block's column order.
 bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::vector<long>& Bi,
                        const std::vector<double>& Bx, const Eigen::VectorXd& y, BlockQR& out) {
   const long nnz = Bp[k];
+  // Scratch kept per thread: these calls come in thousands, and fresh buffers of this size
+  // cost more in page faults than the arithmetic.
+  thread_local std::vector<long> rp, rc, next, Sp, Si, mark, pattern, ap, ai, inv, first, off;
+  thread_local std::vector<double> rv, Sx, acc, L;
   // The rows of B (CSR), each sorted by column.
-  std::vector<long> rp(ne + 1, 0), rc(nnz), fill;
-  std::vector<double> rv(nnz);
+  rp.assign(ne + 1, 0);
+  rc.resize(nnz);
+  rv.resize(nnz);
   for (long q = 0; q < nnz; ++q) ++rp[Bi[q] + 1];
   for (long e = 0; e < ne; ++e) rp[e + 1] += rp[e];
-  fill.assign(rp.begin(), rp.end() - 1);
+  next.assign(rp.begin(), rp.end() - 1);
   for (long j = 0; j < k; ++j)
-    for (long q = Bp[j]; q < Bp[j + 1]; ++q) rc[fill[Bi[q]]] = j, rv[fill[Bi[q]]++] = Bx[q];
-  // The lower triangle of B^T B, column by column (rows unsorted within a column). Row e's
+    for (long q = Bp[j]; q < Bp[j + 1]; ++q) rc[next[Bi[q]]] = j, rv[next[Bi[q]]++] = Bx[q];
+  // The lower triangle of S = B^T B, column by column (rows unsorted within a column). Row e's
   // entries left of column j were used by earlier columns: `next` skips them.
-  std::vector<long> Sp(k + 1, 0), Si, mark(k, -1), pattern;
-  std::vector<double> Sx, acc(k, 0.0);
-  Si.reserve(size_t(4 * nnz));
-  Sx.reserve(size_t(4 * nnz));
-  std::vector<long>& next = fill;
+  Sp.assign(k + 1, 0);
+  mark.assign(k, -1);
+  acc.assign(k, 0.0);
+  Si.clear();
+  Sx.clear();
   next.assign(rp.begin(), rp.end() - 1);
   double max_col_norm = 0;
   for (long j = 0; j < k; ++j) {
@@ -179,62 +224,80 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
     Sp[j + 1] = long(Si.size());
     max_col_norm = std::max(max_col_norm, std::sqrt(acc[j]));
   }
-  cholmod_common* cc = cholmod_workspace();
-  cholmod_sparse* S =
-      cholmod_l_allocate_sparse(k, k, Si.size(), 0, 1, -1, CHOLMOD_REAL, cc);
-  cholmod_dense* rhs = cholmod_l_allocate_dense(k, 1, k, CHOLMOD_REAL, cc);
-  if (!S || !rhs) {
-    cholmod_l_free_sparse(&S, cc);
-    cholmod_l_free_dense(&rhs, cc);
-    return false;
+  // Its adjacency, the order, and the envelope: row i of L spans columns first[i]..i.
+  ap.assign(k + 1, 0);
+  for (long j = 0; j < k; ++j)
+    for (long q = Sp[j]; q < Sp[j + 1]; ++q)
+      if (Si[q] != j) ++ap[j + 1], ++ap[Si[q] + 1];
+  for (long j = 0; j < k; ++j) ap[j + 1] += ap[j];
+  ai.resize(size_t(ap[k]));
+  next.assign(ap.begin(), ap.end() - 1);
+  for (long j = 0; j < k; ++j)
+    for (long q = Sp[j]; q < Sp[j + 1]; ++q)
+      if (Si[q] != j) ai[next[j]++] = Si[q], ai[next[Si[q]]++] = j;
+  const std::vector<long> perm = reverse_cuthill_mckee(k, ap, ai);
+  inv.resize(k);
+  first.resize(k);
+  off.assign(k + 1, 0);
+  for (long i = 0; i < k; ++i) inv[perm[i]] = i;
+  for (long i = 0; i < k; ++i) {
+    long f = i;
+    for (long q = ap[perm[i]]; q < ap[perm[i] + 1]; ++q) f = std::min(f, inv[ai[q]]);
+    first[i] = f;
+    off[i + 1] = off[i] + (i - f + 1);
   }
-  std::copy(Sp.begin(), Sp.end(), static_cast<SuiteSparse_long*>(S->p));
-  std::copy(Si.begin(), Si.end(), static_cast<SuiteSparse_long*>(S->i));
-  std::copy(Sx.begin(), Sx.end(), static_cast<double*>(S->x));
-  // A simplicial LL^T in AMD order; the shared workspace's settings are restored after.
-  const int nmethods = cc->nmethods, ordering = cc->method[0].ordering;
-  const int supernodal = cc->supernodal, final_ll = cc->final_ll;
-  cc->nmethods = 1;
-  cc->method[0].ordering = CHOLMOD_AMD;
-  cc->supernodal = CHOLMOD_SIMPLICIAL;
-  cc->final_ll = 1;
-  cholmod_factor* L = cholmod_l_analyze(S, cc);
-  const bool factored = L && cholmod_l_factorize(S, L, cc) && cc->status == CHOLMOD_OK &&
-                        long(L->minor) == k && L->is_ll && !L->is_super;
-  cc->nmethods = nmethods;
-  cc->method[0].ordering = ordering;
-  cc->supernodal = supernodal;
-  cc->final_ll = final_ll;
-  bool ok = factored;
-  if (ok) {
-    const double tol = 1e3 * rank_tolerance(ne, k, max_col_norm);
-    const auto* Lp = static_cast<const SuiteSparse_long*>(L->p);
-    const auto* Lx = static_cast<const double*>(L->x);
-    for (long j = 0; j < k && ok; ++j) ok = std::abs(Lx[Lp[j]]) > tol;
+  L.assign(size_t(off[k]), 0.0);
+  auto at = [&](long i, long j) -> double& { return L[size_t(off[i] + j - first[i])]; };
+  for (long j = 0; j < k; ++j)
+    for (long q = Sp[j]; q < Sp[j + 1]; ++q) {
+      const long a = inv[Si[q]], b = inv[j];
+      at(std::max(a, b), std::min(a, b)) = Sx[q];
+    }
+  // Row-by-row (bordering) Cholesky inside the envelope; dot products of row segments.
+  using Seg = Eigen::Map<const Eigen::VectorXd>;
+  const double tol = 1e3 * rank_tolerance(ne, k, max_col_norm);
+  for (long i = 0; i < k; ++i) {
+    double* Li = &L[size_t(off[i])];
+    const long fi = first[i];
+    for (long j = fi; j < i; ++j) {
+      const double* Lj = &L[size_t(off[j])];
+      const long f = std::max(fi, first[j]);
+      const double t = Li[j - fi] - Seg(Li + (f - fi), j - f).dot(Seg(Lj + (f - first[j]), j - f));
+      Li[j - fi] = t / Lj[j - first[j]];
+    }
+    const double d = Li[i - fi] - Seg(Li, i - fi).squaredNorm();
+    if (!(d > 0) || !(std::sqrt(d) > tol)) return false;
+    Li[i - fi] = std::sqrt(d);
   }
-  Eigen::VectorXd mu = Eigen::VectorXd::Zero(k), r = y;
-  auto* bx = static_cast<double*>(rhs->x);
-  for (int pass = 0; pass < 2 && ok; ++pass) {  // solve, then one correction on the residual
+  auto solve_normal = [&](Eigen::VectorXd& v) {  // v <- (B^T B)^-1 v, in block column order
+    Eigen::VectorXd t(k);
+    for (long i = 0; i < k; ++i) t[i] = v[perm[i]];
+    for (long i = 0; i < k; ++i) {  // L t' = t
+      const double* Li = &L[size_t(off[i])];
+      const long fi = first[i];
+      t[i] = (t[i] - Seg(Li, i - fi).dot(t.segment(fi, i - fi))) / Li[i - fi];
+    }
+    for (long i = k - 1; i >= 0; --i) {  // L^T t'' = t'
+      const double* Li = &L[size_t(off[i])];
+      t[i] /= Li[i - first[i]];
+      for (long c = first[i]; c < i; ++c) t[c] -= Li[c - first[i]] * t[i];
+    }
+    for (long i = 0; i < k; ++i) v[perm[i]] = t[i];
+  };
+  Eigen::VectorXd mu = Eigen::VectorXd::Zero(k), r = y, v(k);
+  for (int pass = 0; pass < 2; ++pass) {  // solve, then one correction on the residual
     for (long j = 0; j < k; ++j) {
       double t = 0;
       for (long q = Bp[j]; q < Bp[j + 1]; ++q) t += Bx[q] * r[Bi[q]];
-      bx[j] = t;
+      v[j] = t;
     }
-    cholmod_dense* d = cholmod_l_solve(CHOLMOD_A, L, rhs, cc);
-    if (!d) {
-      ok = false;
-      break;
-    }
-    mu += Eigen::Map<const Eigen::VectorXd>(static_cast<const double*>(d->x), k);
-    cholmod_l_free_dense(&d, cc);
+    solve_normal(v);
+    mu += v;
     r = y;
     for (long j = 0; j < k; ++j)
       for (long q = Bp[j]; q < Bp[j + 1]; ++q) r[Bi[q]] -= Bx[q] * mu[j];
   }
-  cholmod_l_free_factor(&L, cc);
-  cholmod_l_free_sparse(&S, cc);
-  cholmod_l_free_dense(&rhs, cc);
-  if (!ok || !mu.allFinite()) return false;
+  if (!mu.allFinite()) return false;
   out.route = BlockQR::Route::Solved;
   out.rank = k;
   out.perm.resize(k);
