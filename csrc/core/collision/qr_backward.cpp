@@ -138,40 +138,61 @@ BlockQR sparse_block_qr(cholmod_sparse* B, cholmod_dense* Y, cholmod_common* cc)
 }
 
 // Reverse Cuthill-McKee order of a symmetric pattern given as adjacency lists (CSR, no
-// diagonal): breadth-first from a low-degree node of each component, neighbours by increasing
-// degree, then reversed. It keeps the envelope (the band under the first entry of each row)
-// small. Returns perm with perm[new] = old.
+// diagonal): breadth-first from a pseudo-peripheral node of each component (George and Liu:
+// restart from the lowest-degree node of the last level while the depth grows), neighbours by
+// increasing degree, then reversed. It keeps the envelope (the band under the first entry of
+// each row) small. Returns perm with perm[new] = old.
 std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
                                         const std::vector<long>& ai) {
-  std::vector<long> perm, degree(k), nbr;
+  std::vector<long> perm, degree(k), nbr, order, level(k, -1);
   perm.reserve(size_t(k));
-  std::vector<char> seen(k, 0);
+  std::vector<char> done(k, 0);
   for (long v = 0; v < k; ++v) degree[v] = ap[v + 1] - ap[v];
-  auto bfs = [&](long root, bool record, std::vector<long>& order) {
+  // Breadth-first from root over the nodes not done; returns the depth, `order` the visit
+  // order (neighbours by increasing degree). `level` is reset afterwards.
+  auto bfs = [&](long root) {
     order.clear();
     order.push_back(root);
-    seen[root] = 1;
+    level[root] = 0;
     for (size_t head = 0; head < order.size(); ++head) {
       const long v = order[head];
       nbr.clear();
-      for (long q = ap[v]; q < ap[v + 1]; ++q)
-        if (!seen[ai[q]]) seen[ai[q]] = 1, nbr.push_back(ai[q]);
+      for (long q = ap[v]; q < ap[v + 1]; ++q) {
+        const long u = ai[q];
+        if (!done[u] && level[u] < 0) level[u] = level[v] + 1, nbr.push_back(u);
+      }
       std::sort(nbr.begin(), nbr.end(), [&](long x, long y) { return degree[x] < degree[y]; });
       order.insert(order.end(), nbr.begin(), nbr.end());
     }
-    if (!record)
-      for (long v : order) seen[v] = 0;
+    const long depth = level[order.back()];
+    return depth;
   };
-  std::vector<long> order;
+  auto reset = [&]() {
+    for (long v : order) level[v] = -1;
+  };
   for (long start = 0; start < k; ++start) {
-    if (seen[start]) continue;
-    // One George-Liu step towards a pseudo-peripheral root: the last node reached from a
-    // low-degree start, the lowest-degree one of the last few.
+    if (done[start]) continue;
+    bfs(start);
     long root = start;
-    bfs(root, false, order);
-    for (size_t q = order.size() > 8 ? order.size() - 8 : 0; q < order.size(); ++q)
-      if (degree[order[q]] < degree[root] || root == start) root = order[q];
-    bfs(root, true, order);
+    for (long v : order)
+      if (degree[v] < degree[root]) root = v;
+    reset();
+    long depth = bfs(root);
+    for (int pass = 0; pass < 4; ++pass) {
+      long cand = -1;
+      for (size_t q = order.size(); q-- > 0 && level[order[q]] == depth;)
+        if (cand < 0 || degree[order[q]] < degree[cand]) cand = order[q];
+      reset();
+      const long d = bfs(cand);
+      if (d <= depth) {
+        reset();
+        bfs(root);
+        break;
+      }
+      root = cand, depth = d;
+    }
+    for (long v : order) done[v] = 1;
+    reset();
     perm.insert(perm.end(), order.rbegin(), order.rend());
   }
   return perm;
