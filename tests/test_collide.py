@@ -303,6 +303,33 @@ def test_opcheck_impact_projection():
         torch.ops.diffcloth.impact_projection(*plain, torch.tensor([True]))
 
 
+def pinched_zone(delta):
+    # Vertex 0 must stay 1 mm above vertex 1 while vertex 1 stays above (1 - delta) times
+    # vertex 0's height: z0 >= 1e-3 / delta, a move of 1 / delta times the 1 mm violation.
+    x = torch.zeros(2, 3, dtype=f64)
+    mass = torch.ones(2, dtype=f64)
+    verts = torch.tensor([[0, 1, -1, -1], [1, 0, -1, -1]])
+    normal = torch.tensor([[0, 0, 1.0], [0, 0, 1.0]], dtype=f64)
+    weights = torch.tensor([[1.0, -1.0, 0, 0], [1.0, -(1 - delta), 0, 0]], dtype=f64)
+    h = torch.tensor([-1e-3, 0.0], dtype=f64)
+    return x, mass, verts, normal, weights, h
+
+
+def test_nearly_contradictory_zone_is_rejected():
+    # A zone that could only be satisfied by throwing the cloth 100 m (1e5 times its deepest
+    # violation) counts as infeasible (it falls back to a rigid zone inside `collide`)...
+    with pytest.raises(ValueError, match="infeasible"):
+        torch.ops.diffcloth.impact_projection(*pinched_zone(1e-5))
+    z, lam = torch.ops.diffcloth.impact_projection(*pinched_zone(1e-2))  # a 0.1 m move is fine
+    assert float(z[0, 2] - z[1, 2]) == pytest.approx(1e-3, rel=1e-9)
+    # ... while the general projection layer solves it exactly.
+    x, mass, verts, normal, weights, h = pinched_zone(1e-5)
+    G = torch.zeros(2, 6, dtype=f64)
+    G[0, 2], G[0, 5], G[1, 5], G[1, 2] = 1.0, -1.0, 1.0, -(1 - 1e-5)
+    zp = collision.project(x.reshape(-1), mass.repeat_interleave(3), G, h)
+    assert float(zp[2]) == pytest.approx(1e-3 / 1e-5, rel=1e-6)
+
+
 @pytest.mark.parametrize("name", ["plane", "box", "open_box", "inverted_pyramid", "uv_sphere"])
 def test_obstacle_generators(name):
     v, f = getattr(obstacles, name)()

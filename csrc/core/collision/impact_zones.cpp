@@ -128,6 +128,7 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
         mz[3 * a + d] = vertex_mass[zone.verts[a]];
       }
     QPOptions opt;
+    opt.max_move_ratio = kZoneMaxMoveRatio;
     for (size_t r = 0; r < zone.cons.size(); ++r) {
       const long c = zone.cons[r];
       if (c < prev_count ? previous->lambda[c] > 0 : (c < long(hint.size()) && hint[c]))

@@ -22,6 +22,12 @@ struct ZoneConstraint {
   double h;
 };
 
+// A zone whose exact projection would move its vertices (mass-weighted) by more than this
+// many times its deepest violation counts as failed, and falls back to a rigid zone: its
+// impacts nearly contradict each other (a vertex pinched between surfaces closer than the
+// thickness), and an exact answer would throw the cloth metres away.
+constexpr double kZoneMaxMoveRatio = 1e4;
+
 struct ZoneSolution {
   Positions z;
   Eigen::VectorXd lambda;     // (I,)

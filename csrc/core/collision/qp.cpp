@@ -92,9 +92,11 @@ class WorkingSetCholesky {
 // Columns of A A^T are formed when a constraint enters the working set, never all of it.
 // `warm`: indices to start the working set from (dependent ones and those that would get a
 // non-positive coefficient are left out). Returns the number of outer iterations; `converged`
-// is false when the limit was hit.
+// is false when the limit was hit, or when the residual |E y - f|^2 = 1 - g^T y, which only
+// falls, drops below `min_residual` (then the caller's problem counts as infeasible).
 int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<long>& warm,
-         int max_outer, Eigen::VectorXd& y, std::vector<char>& passive, bool& converged) {
+         int max_outer, double min_residual, Eigen::VectorXd& y, std::vector<char>& passive,
+         bool& converged) {
   const long m = g.size();
   const double tol_w = 1e-13;
   y.setZero(m);
@@ -168,6 +170,7 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
   }
   Eigen::VectorXd u(A.cols());
   for (; outer < max_outer; ++outer) {
+    if (!(1 - g.dot(y) > min_residual)) break;  // (nearly) infeasible: no use going on
     // w = g - H y, with S y = A (A^T y): two products with A, cheaper than one with S.
     u.noalias() = A.transpose() * y;
     const Eigen::VectorXd w = g - (A * u + g * g.dot(y));
@@ -361,13 +364,20 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
   bool converged = false;
   const int max_outer =
       options.max_iterations > 0 ? options.max_iterations : int(3 * k + 20);
-  res.iterations = nnls(Ahat, bhat, warm, max_outer, y, passive, converged);
-  if (!converged && !warm.empty())  // the warm start is only a hint: retry from scratch
-    res.iterations += nnls(Ahat, bhat, {}, max_outer, y, passive, converged);
+  // |u| / s = sqrt((1 - rr) / rr) at the optimum, rr = |E y - f|^2 = 1 - bhat^T y.
+  if (!(options.max_move_ratio > 0))
+    throw std::invalid_argument("max_move_ratio: expected > 0, got " +
+                                std::to_string(options.max_move_ratio));
+  const double ratio2 = options.max_move_ratio * options.max_move_ratio;
+  const double min_residual = 1 / (1 + ratio2);
+  res.iterations = nnls(Ahat, bhat, warm, max_outer, min_residual, y, passive, converged);
+  if (!converged && !warm.empty() && 1 - bhat.dot(y) > min_residual)  // the warm start is only
+    res.iterations +=                                                 // a hint: retry cold
+        nnls(Ahat, bhat, {}, max_outer, min_residual, y, passive, converged);
   res.converged = converged;
 
   const double rr = 1 - bhat.dot(y);  // = |E y - f|^2 at the NNLS optimum
-  if (!(rr > 1e-12)) {
+  if (!(rr > min_residual)) {
     res.feasible = false;
     res.converged = false;
     return res;

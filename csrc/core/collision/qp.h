@@ -25,6 +25,11 @@ struct QPOptions {
   // the same with or without it (the QP is strictly convex); only when the active constraints
   // are dependent may the multipliers be another valid set.
   std::vector<long> warm_start;
+  // A problem whose exact solution would move z (in the W norm) by more than this many times
+  // its largest violation (also in the W norm) is reported as infeasible, as soon as the
+  // solver's monotone bound shows it: such constraints nearly contradict each other, and the
+  // active-set method would spend thousands of iterations on a result of no physical use.
+  double max_move_ratio = 1e6;
 };
 
 struct QPResult {
