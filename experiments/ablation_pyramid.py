@@ -11,9 +11,9 @@ per-QP figures.
 
     python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 60 26 11] [--quick]
 
-The default step counts run each mesh into heavy crumpling but stop before the impact zones
-grow to thousands of constraints, where the exact QP of the forward dominates (at 32x32 a
-29th step takes minutes).
+The default step counts run each mesh into heavy crumpling; longer runs merge the impact
+zones further (at 32x32 about the 29th step has one zone of some 19000 impacts, which fails fast
+and falls back, see the README's limitations).
 
 Writes results/ablation.json and results/ablation.png; prints the table beside the paper's.
 """
@@ -151,6 +151,14 @@ def run(n: int, steps: int) -> dict:
     row["qr_time_large_zones_mean"] = (float(qr_all[large, 3].mean()) if bool(large.any())
                                        else None)
     row["large_zone_count"] = int(large.sum())
+    # Zone size for zone size: the paper's time for a zone of n variables, read off its
+    # 4-6.5 ms over 570-1137 variables by linear interpolation, over ours.
+    (t_lo, t_hi) = PAPER_QP_LARGE["seconds"]
+    paper_t = t_lo + (t_hi - t_lo) * (qr_all[large, 2] - lo) / (hi - lo)
+    ratio = (paper_t / qr_all[large, 3]).tolist()
+    row["large_zone_speedup_vs_paper"] = ratio
+    row["large_zone_speedup_min"] = min(ratio) if ratio else None
+    row["large_zone_speedup_below_10x"] = sum(r < 10 for r in ratio)
     if mesh in PAPER_STEP:
         (f_lo, f_hi), (b_lo, b_hi) = PAPER_STEP[mesh]
         ours = row["forward_per_step_s"] + row["backward_per_step_s"]
@@ -196,7 +204,10 @@ def print_table(rows):
         print(f"{r['mesh']:>6}: mean {_ms(r['ours_time_mean']):.3f} ms "
               f"({PAPER_QP_MEAN_S[0] / r['ours_time_mean']:.1f}x faster); zones of 570-1137 "
               f"variables: " + (f"{r['large_zone_count']}, mean {_ms(large):.3f} ms "
-                                f"({PAPER_QP_LARGE['seconds'][0] / large:.0f}x faster)"
+                                f"({PAPER_QP_LARGE['seconds'][0] / large:.0f}x faster than "
+                                f"4 ms; zone by zone against the paper's time interpolated at "
+                                f"its size: min {r['large_zone_speedup_min']:.1f}x, "
+                                f"{r['large_zone_speedup_below_10x']} below 10x)"
                                 if large else "none"))
 
 

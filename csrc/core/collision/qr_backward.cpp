@@ -161,7 +161,9 @@ std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
         const long u = ai[q];
         if (!done[u] && level[u] < 0) level[u] = level[v] + 1, nbr.push_back(u);
       }
-      std::sort(nbr.begin(), nbr.end(), [&](long x, long y) { return degree[x] < degree[y]; });
+      for (size_t a = 1; a < nbr.size(); ++a)  // insertion sort by degree: lists are short
+        for (size_t b = a; b > 0 && degree[nbr[b]] < degree[nbr[b - 1]]; --b)
+          std::swap(nbr[b], nbr[b - 1]);
       order.insert(order.end(), nbr.begin(), nbr.end());
     }
     const long depth = level[order.back()];
@@ -178,7 +180,7 @@ std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
       if (degree[v] < degree[root]) root = v;
     reset();
     long depth = bfs(root);
-    for (int pass = 0; pass < 4; ++pass) {
+    for (int pass = 0; pass < 2; ++pass) {
       long cand = -1;
       for (size_t q = order.size(); q-- > 0 && level[order[q]] == depth;)
         if (cand < 0 || degree[order[q]] < degree[cand]) cand = order[q];
@@ -210,8 +212,16 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
   const long nnz = Bp[k];
   // Scratch kept per thread: these calls come in thousands, and fresh buffers of this size
   // cost more in page faults than the arithmetic.
-  thread_local std::vector<long> rp, rc, next, Sp, Si, mark, pattern, ap, ai, inv, first, off;
-  thread_local std::vector<double> rv, Sx, acc, L;
+  struct Scratch {
+    std::vector<long> rp, rc, next, Sp, Si, mark, pattern, ap, ai, inv, first, off;
+    std::vector<double> rv, Sx, acc, L;
+  };
+  thread_local Scratch scratch;
+  Scratch& w = scratch;  // one thread-local lookup, not one per access in the loops below
+  auto &rp = w.rp, &rc = w.rc, &next = w.next, &Sp = w.Sp, &Si = w.Si, &mark = w.mark;
+  auto &pattern = w.pattern, &ap = w.ap, &ai = w.ai, &inv = w.inv, &first = w.first;
+  auto &off = w.off;
+  auto &rv = w.rv, &Sx = w.Sx, &acc = w.acc, &L = w.L;
   // The rows of B (CSR), each sorted by column.
   rp.assign(ne + 1, 0);
   rc.resize(nnz);
