@@ -138,9 +138,8 @@ BlockQR sparse_block_qr(cholmod_sparse* B, cholmod_dense* Y, cholmod_common* cc)
 }
 
 // Reverse Cuthill-McKee order of a symmetric pattern given as adjacency lists (CSR, no
-// diagonal): breadth-first from a pseudo-peripheral node of each component (George and Liu:
-// restart from the lowest-degree node of the last level while the depth grows), neighbours by
-// increasing degree, then reversed. It keeps the envelope (the band under the first entry of
+// diagonal): breadth-first from a pseudo-peripheral node of each component (one George-Liu
+// step), neighbours by increasing degree, then reversed. It keeps the envelope (the band under the first entry of
 // each row) small. Returns perm with perm[new] = old.
 std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
                                         const std::vector<long>& ai) {
@@ -174,25 +173,19 @@ std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
   };
   for (long start = 0; start < k; ++start) {
     if (done[start]) continue;
+    // From the lowest-degree node of the component, then once more from the lowest-degree node
+    // of the last level reached (one George-Liu step towards a pseudo-peripheral root).
     bfs(start);
     long root = start;
     for (long v : order)
       if (degree[v] < degree[root]) root = v;
     reset();
-    long depth = bfs(root);
-    for (int pass = 0; pass < 2; ++pass) {
-      long cand = -1;
-      for (size_t q = order.size(); q-- > 0 && level[order[q]] == depth;)
-        if (cand < 0 || degree[order[q]] < degree[cand]) cand = order[q];
-      reset();
-      const long d = bfs(cand);
-      if (d <= depth) {
-        reset();
-        bfs(root);
-        break;
-      }
-      root = cand, depth = d;
-    }
+    const long depth = bfs(root);
+    long cand = -1;
+    for (size_t q = order.size(); q-- > 0 && level[order[q]] == depth;)
+      if (cand < 0 || degree[order[q]] < degree[cand]) cand = order[q];
+    reset();
+    bfs(cand);
     for (long v : order) done[v] = 1;
     reset();
     perm.insert(perm.end(), order.rbegin(), order.rend());
@@ -213,12 +206,13 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
   // Scratch kept per thread: these calls come in thousands, and fresh buffers of this size
   // cost more in page faults than the arithmetic.
   struct Scratch {
-    std::vector<long> rp, rc, next, Sp, Si, mark, pattern, ap, ai, inv, first, off;
+    std::vector<long> rp, rc, next, lead, Sp, Si, mark, pattern, ap, ai, inv, first, off;
     std::vector<double> rv, Sx, acc, L;
   };
   thread_local Scratch scratch;
   Scratch& w = scratch;  // one thread-local lookup, not one per access in the loops below
-  auto &rp = w.rp, &rc = w.rc, &next = w.next, &Sp = w.Sp, &Si = w.Si, &mark = w.mark;
+  auto &rp = w.rp, &rc = w.rc, &next = w.next, &lead = w.lead, &Sp = w.Sp, &Si = w.Si;
+  auto &mark = w.mark;
   auto &pattern = w.pattern, &ap = w.ap, &ai = w.ai, &inv = w.inv, &first = w.first;
   auto &off = w.off;
   auto &rv = w.rv, &Sx = w.Sx, &acc = w.acc, &L = w.L;
@@ -231,7 +225,15 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
   next.assign(rp.begin(), rp.end() - 1);
   for (long j = 0; j < k; ++j)
     for (long q = Bp[j]; q < Bp[j + 1]; ++q) rc[next[Bi[q]]] = j, rv[next[Bi[q]]++] = Bx[q];
-  // The lower triangle of S = B^T B, column by column (rows unsorted within a column). Row e's
+  // Rows with the same pattern (the x, y and z of a vertex, up to three) go together below.
+  lead.resize(ne);
+  for (long e = 0; e < ne; ++e) {
+    const long len = rp[e + 1] - rp[e];
+    const bool same = e > 0 && e - lead[e - 1] < 3 && len == rp[e] - rp[e - 1] &&
+                      std::equal(rc.begin() + rp[e], rc.begin() + rp[e + 1], rc.begin() + rp[e - 1]);
+    lead[e] = same ? lead[e - 1] : e;
+  }
+  // The lower triangle of S = B^T B, column by column (rows unsorted within a column). A group's
   // entries left of column j were used by earlier columns: `next` skips them.
   Sp.assign(k + 1, 0);
   mark.assign(k, -1);
@@ -242,13 +244,19 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
   double max_col_norm = 0;
   for (long j = 0; j < k; ++j) {
     pattern.clear();
-    for (long q = Bp[j]; q < Bp[j + 1]; ++q) {
-      const long e = Bi[q];
-      const double b = Bx[q];
-      for (long t = next[e]++; t < rp[e + 1]; ++t) {
-        const long l = rc[t];
+    for (long q = Bp[j]; q < Bp[j + 1];) {
+      // Column j holds every row of a group (they share the pattern), consecutively.
+      const long e0 = lead[Bi[q]];
+      double b[3];
+      int size = 0;
+      while (q < Bp[j + 1] && lead[Bi[q]] == e0) b[size++] = Bx[q++];
+      const long base = rp[e0], len = rp[e0 + 1] - base;
+      for (long t = next[e0]++ - base; t < len; ++t) {
+        const long l = rc[base + t];
+        double v = b[0] * rv[base + t];
+        for (int d = 1; d < size; ++d) v += b[d] * rv[rp[e0 + d] + t];
         if (mark[l] != j) mark[l] = j, acc[l] = 0, pattern.push_back(l);
-        acc[l] += b * rv[t];
+        acc[l] += v;
       }
     }
     for (long l : pattern) Si.push_back(l), Sx.push_back(acc[l]);
