@@ -173,13 +173,12 @@ std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
   };
   for (long start = 0; start < k; ++start) {
     if (done[start]) continue;
-    // From the lowest-degree node of the component, then once more from the lowest-degree node
-    // of the last level reached (one George-Liu step towards a pseudo-peripheral root).
-    bfs(start);
+    // From a lowest-degree node not yet ordered (a block is one component, so this is its
+    // lowest), then once more from the lowest-degree node of the last level reached (one
+    // George-Liu step towards a pseudo-peripheral root).
     long root = start;
-    for (long v : order)
-      if (degree[v] < degree[root]) root = v;
-    reset();
+    for (long v = start; v < k; ++v)
+      if (!done[v] && degree[v] < degree[root]) root = v;
     const long depth = bfs(root);
     long cand = -1;
     for (size_t q = order.size(); q-- > 0 && level[order[q]] == depth;)
@@ -207,7 +206,7 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
   // cost more in page faults than the arithmetic.
   struct Scratch {
     std::vector<long> rp, rc, next, lead, Sp, Si, mark, pattern, ap, ai, inv, first, off;
-    std::vector<double> rv, Sx, acc, L;
+    std::vector<double> rv, Sx, acc, L, inv_diag;
   };
   thread_local Scratch scratch;
   Scratch& w = scratch;  // one thread-local lookup, not one per access in the loops below
@@ -215,7 +214,7 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
   auto &mark = w.mark;
   auto &pattern = w.pattern, &ap = w.ap, &ai = w.ai, &inv = w.inv, &first = w.first;
   auto &off = w.off;
-  auto &rv = w.rv, &Sx = w.Sx, &acc = w.acc, &L = w.L;
+  auto &rv = w.rv, &Sx = w.Sx, &acc = w.acc, &L = w.L, &inv_diag = w.inv_diag;
   // The rows of B (CSR), each sorted by column.
   rp.assign(ne + 1, 0);
   rc.resize(nnz);
@@ -292,21 +291,34 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
       const long a = inv[Si[q]], b = inv[j];
       at(std::max(a, b), std::min(a, b)) = Sx[q];
     }
-  // Row-by-row (bordering) Cholesky inside the envelope; dot products of row segments.
+  // Row-by-row (bordering) Cholesky inside the envelope: L(i, j) = (S(i, j) - L(i, :j) .
+  // L(j, :j)) / L(j, j).
   using Seg = Eigen::Map<const Eigen::VectorXd>;
   const double tol = 1e3 * rank_tolerance(ne, k, max_col_norm);
+  inv_diag.resize(k);
   for (long i = 0; i < k; ++i) {
     double* Li = &L[size_t(off[i])];
     const long fi = first[i];
     for (long j = fi; j < i; ++j) {
-      const double* Lj = &L[size_t(off[j])];
+      const double* Lj = &L[size_t(off[j])] - first[j];  // Lj[c] = L(j, c)
+      const double* a = Li - fi;                          // a[c] = L(i, c)
       const long f = std::max(fi, first[j]);
-      const double t = Li[j - fi] - Seg(Li + (f - fi), j - f).dot(Seg(Lj + (f - first[j]), j - f));
-      Li[j - fi] = t / Lj[j - first[j]];
+      // The last term, L(i, j-1), is the one just computed: the rest is summed first (eight
+      // independent partial sums), so that only one multiply-add waits for it.
+      double s[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+      const long last = j - 1;
+      long c = f;
+      for (; c + 8 <= last; c += 8)
+        for (int u = 0; u < 8; ++u) s[u] += a[c + u] * Lj[c + u];
+      for (; c < last; ++c) s[0] += a[c] * Lj[c];
+      double t = Li[j - fi] - (((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7])));
+      if (last >= f) t -= a[last] * Lj[last];
+      Li[j - fi] = t * inv_diag[j];
     }
     const double d = Li[i - fi] - Seg(Li, i - fi).squaredNorm();
     if (!(d > 0) || !(std::sqrt(d) > tol)) return false;
     Li[i - fi] = std::sqrt(d);
+    inv_diag[i] = 1 / Li[i - fi];
   }
   auto solve_normal = [&](Eigen::VectorXd& v) {  // v <- (B^T B)^-1 v, in block column order
     Eigen::VectorXd t(k);
