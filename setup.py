@@ -16,7 +16,11 @@ include_dirs = [
     "/usr/include/eigen3",
     "/usr/include/suitesparse",
 ]
-extra_compile_args = ["-O3", "-std=c++17", "-DEIGEN_NO_DEBUG", "-Wno-unused-parameter"]
+# -fno-wrapv undoes the -fwrapv of Python's own build flags, which the extension does not need
+# (it has no signed overflow) and which blocks loop optimizations: 1.6x on the QR backward's
+# envelope Cholesky.
+extra_compile_args = ["-O3", "-fno-wrapv", "-std=c++17", "-DEIGEN_NO_DEBUG",
+                      "-Wno-unused-parameter"]
 if os.environ.get("DIFFCLOTH_NATIVE", "1") == "1":
     extra_compile_args.append("-march=native")
 
