@@ -501,8 +501,9 @@ COMPARE_MAX_SIZE = 6000  # kCompareMaxSize in csrc/core/collision/stats.h
 @contextlib.contextmanager
 def compare_backwards():
     """Inside the block, every impact zone's QR backward is followed by the dense KKT
-    backward of the same QP (recorded right after it in :func:`collision_stats`, its result
-    unused), so the two routes are timed on the same QPs. Zones with more than
+    backward of the same QP (run after all the QR backwards of the step, so that neither
+    disturbs the other's timing; recorded right after its QR in :func:`collision_stats`, its
+    result unused), so the two routes are timed on the same QPs. Zones with more than
     :data:`COMPARE_MAX_SIZE` KKT unknowns (n + m) skip the dense KKT (its matrix grows as
     (n + m)^2): their KKT record has seconds = NaN."""
     _ops.collision_compare_backwards(True)

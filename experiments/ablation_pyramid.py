@@ -105,6 +105,7 @@ def run(n: int, steps: int) -> dict:
     rec = collision.collision_stats()
     qr, kkt = rec[0::2], rec[1::2]  # consecutive pairs: the same QP both ways
     assert len(qr) == len(kkt) and bool((qr[:, 0] == 0).all()) and bool((kkt[:, 0] == 1).all())
+    assert bool((qr[:, 2] == kkt[:, 2]).all())  # each pair is one QP
     keep = qr[:, 1] > 0  # zones with an active constraint
     qr, kkt = qr[keep], kkt[keep]
     # Zones too large for the dense KKT (collision.COMPARE_MAX_SIZE unknowns) have no

@@ -160,6 +160,13 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
   std::vector<long> zone_of;
   std::vector<Zone> zones = zones_of(cons, n, zone_of);
   std::vector<long> local(n, -1);
+  // The comparison (dense KKT on the same QPs, timed and unused) runs after every zone's QR.
+  const bool compare = use_qr && compare_backwards();
+  struct Deferred {
+    SparseRowMatrix G;
+    Eigen::VectorXd h, z, mass, lambda, grad;
+  };
+  std::vector<Deferred> deferred;
   for (const Zone& zone : zones) {
     SparseRowMatrix G;
     Eigen::VectorXd h;
@@ -175,13 +182,7 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
     for (long r = 0; r < m; ++r) lz[r] = lambda[zone.cons[r]];
     const ProjectionAdjoint adj =
         use_qr ? qr_backward(mz, G, lz, gz) : kkt_backward(mz, G, h, zz, lz, gz);
-    if (use_qr && compare_backwards()) {  // timed, unused
-      if (3 * nv + m <= kCompareMaxSize)
-        kkt_backward(mz, G, h, zz, lz, gz);
-      else
-        record_backward({BackwardKind::KKT, 3 * nv + m, 3 * nv,
-                         std::numeric_limits<double>::quiet_NaN()});
-    }
+    if (compare) deferred.push_back({G, h, zz, mz, lz, gz});
     for (long a = 0; a < nv; ++a)
       for (int d = 0; d < 3; ++d) out.grad_x(zone.verts[a], d) = mz[3 * a + d] * adj.d_z[3 * a + d];
     // dL/dG_{r, vertex k} = -mu_r z_k + lambda_eff_r d_z_k, then chain to n and w.
@@ -200,6 +201,14 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
       }
     }
   }
+  for (const Deferred& q : deferred) {
+    const long nn = q.z.size(), m = q.h.size();
+    if (nn + m <= kCompareMaxSize)
+      kkt_backward(q.mass, q.G, q.h, q.z, q.lambda, q.grad);
+    else
+      record_backward({BackwardKind::KKT, nn + m, nn, std::numeric_limits<double>::quiet_NaN()});
+  }
+  if (compare) pair_last_records(long(deferred.size()));
   return out;
 }
 

@@ -28,6 +28,18 @@ void record_backward(const BackwardRecord& record) {
   records().push_back(record);
 }
 
+void pair_last_records(long count) {
+  std::lock_guard<std::mutex> lock(records_mutex());
+  std::vector<BackwardRecord>& all = records();
+  if (count <= 0 || long(all.size()) < 2 * count) return;
+  const auto begin = all.end() - 2 * count;
+  std::vector<BackwardRecord> tail(begin, all.end());
+  for (long i = 0; i < count; ++i) {
+    begin[2 * i] = tail[size_t(i)];
+    begin[2 * i + 1] = tail[size_t(count + i)];
+  }
+}
+
 std::vector<BackwardRecord> backward_records() {
   std::lock_guard<std::mutex> lock(records_mutex());
   return records();

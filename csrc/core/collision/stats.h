@@ -16,11 +16,15 @@ struct BackwardRecord {
 };
 
 void record_backward(const BackwardRecord& record);
+// Reorders the last 2 count records from [QR_1 .. QR_count, KKT_1 .. KKT_count] into pairs
+// [QR_1, KKT_1, QR_2, KKT_2, ...] (the comparison runs every dense KKT after all the QR
+// backwards of a call, so that their timings do not disturb each other).
+void pair_last_records(long count);
 std::vector<BackwardRecord> backward_records();
 void reset_backward_records();
 
-// When on, every impact zone's backward runs both ways (QR, then the dense KKT on the same QP,
-// recorded consecutively); the QR result is used. For the ablation. The dense KKT of a zone
+// When on, every impact zone's backward runs both ways (QR, then, after every zone's QR, the
+// dense KKT on the same QP; recorded as consecutive pairs); the QR result is used. For the ablation. The dense KKT of a zone
 // with more than kCompareMaxSize unknowns (n + m; its matrix alone would take 8 (n + m)^2
 // bytes, 288 MB at the limit) is not run: its record has seconds = NaN.
 constexpr long kCompareMaxSize = 6000;
