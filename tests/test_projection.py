@@ -191,26 +191,37 @@ def test_backward_stats_are_recorded():
     assert collision.collision_stats().shape == (0, 4)
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_qr_backward_moves_multipliers_of_duplicates(seed):
-    # The solver never keeps both copies of a duplicated constraint, so split a multiplier
-    # between two identical rows by hand: the QR backward must detect the rank deficiency and
-    # give gradients whose sums over the copies equal the gradients of the single constraint.
-    x, mass, G, h = random_problem(seed, n=8, m=5)
+def backward_with_split_duplicate(x, mass, G, h, share):
+    # The solver never keeps both copies of a duplicated constraint, so duplicate the most
+    # active one and split its multiplier by hand (share : 1 - share). Returns the QR backward
+    # records and gradients of both problems, and the duplicated row.
     z, lam = torch.ops.diffcloth.project(x, mass, G, h)
     i = int(torch.argmax(lam))
     G2, h2 = torch.cat([G, G[i : i + 1]]), torch.cat([h, h[i : i + 1]])
-    lam2 = torch.cat([lam, lam[i : i + 1] * 0.4])
-    lam2[i] *= 0.6
+    lam2 = torch.cat([lam, lam[i : i + 1] * share])
+    lam2[i] *= 1 - share
     g = torch.randn_like(z)
     collision.reset_collision_stats()
-    gx, gG, gh = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
-    gx2, gG2, gh2 = torch.ops.diffcloth.project_backward_qr(g, mass, G2, h2, z, lam2)
-    stats = collision.collision_stats()
+    single = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
+    split = torch.ops.diffcloth.project_backward_qr(g, mass, G2, h2, z, lam2)
+    return collision.collision_stats(), single, split, i, lam
+
+
+def assert_split_sums_to_single(single, split, i, tol):
+    (gx, gG, gh), (gx2, gG2, gh2) = single, split
+    torch.testing.assert_close(gx2, gx, atol=tol, rtol=tol)
+    torch.testing.assert_close(gG2[i] + gG2[-1], gG[i], atol=tol, rtol=tol)
+    torch.testing.assert_close(gh2[i] + gh2[-1], gh[i], atol=tol, rtol=tol)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_qr_backward_moves_multipliers_of_duplicates(seed):
+    # The QR backward must detect the rank deficiency and give gradients whose sums over the
+    # copies equal the gradients of the single constraint.
+    x, mass, G, h = random_problem(seed, n=8, m=5)
+    stats, single, split, i, _ = backward_with_split_duplicate(x, mass, G, h, 0.4)
     assert stats[1, 1] == stats[0, 1]  # same rank with the duplicate
-    torch.testing.assert_close(gx2, gx, atol=1e-10, rtol=1e-10)
-    torch.testing.assert_close(gG2[i] + gG2[-1], gG[i], atol=1e-10, rtol=1e-10)
-    torch.testing.assert_close(gh2[i] + gh2[-1], gh[i], atol=1e-10, rtol=1e-10)
+    assert_split_sums_to_single(single, split, i, 1e-10)
 
 
 def contact_like_problem(seed, vertices=40, m=70):
@@ -257,20 +268,9 @@ def test_qr_backward_large_block_with_duplicate():
     # A duplicated active constraint in a large block: the Cholesky route must hand over to
     # the rank-revealing SPQR, which finds rank k and moves the split multiplier.
     x, mass, G, h = contact_like_problem(0)
-    z, lam = torch.ops.diffcloth.project(x, mass, G, h)
-    i = int(torch.argmax(lam))
-    G2, h2 = torch.cat([G, G[i : i + 1]]), torch.cat([h, h[i : i + 1]])
-    lam2 = torch.cat([lam, lam[i : i + 1] * 0.25])
-    lam2[i] *= 0.75
-    g = torch.randn_like(z)
-    collision.reset_collision_stats()
-    gx, gG, gh = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
-    gx2, gG2, gh2 = torch.ops.diffcloth.project_backward_qr(g, mass, G2, h2, z, lam2)
-    stats = collision.collision_stats()
+    stats, single, split, i, lam = backward_with_split_duplicate(x, mass, G, h, 0.25)
     assert stats[1, 1] == stats[0, 1] == int((lam > 0).sum())
-    torch.testing.assert_close(gx2, gx, atol=1e-9, rtol=1e-9)
-    torch.testing.assert_close(gG2[i] + gG2[-1], gG[i], atol=1e-9, rtol=1e-9)
-    torch.testing.assert_close(gh2[i] + gh2[-1], gh[i], atol=1e-9, rtol=1e-9)
+    assert_split_sums_to_single(single, split, i, 1e-9)
 
 
 def test_qr_backward_independent_blocks():
