@@ -1,6 +1,7 @@
 #include "core/collision/impact_zones.h"
 
 #include "core/collision/stats.h"
+#include "core/collision/union_find.h"
 
 #include <chrono>
 #include <limits>
@@ -11,11 +12,6 @@
 namespace diffcloth::collision {
 
 namespace {
-
-long find(std::vector<long>& parent, long a) {
-  while (parent[a] != a) a = parent[a] = parent[parent[a]];
-  return a;
-}
 
 struct Zone {
   std::vector<long> verts;  // cloth vertices, sorted
@@ -73,13 +69,13 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
       if (first[i] < 0)
         first[i] = v;
       else
-        parent[find(parent, v)] = find(parent, first[i]);
+        parent[union_find_root(parent, v)] = union_find_root(parent, first[i]);
     }
   std::vector<long> id_of_root(n, -1), zone(cons.size(), -1);
   zones = 0;
   for (size_t i = 0; i < cons.size(); ++i) {
     if (first[i] < 0) throw std::invalid_argument("impact without a cloth vertex");
-    const long r = find(parent, first[i]);
+    const long r = union_find_root(parent, first[i]);
     if (id_of_root[r] < 0) id_of_root[r] = zones++;
     zone[i] = id_of_root[r];
   }

@@ -12,6 +12,7 @@
 
 #include "core/collision/cholmod_workspace.h"
 #include "core/collision/stats.h"
+#include "core/collision/union_find.h"
 
 namespace diffcloth::collision {
 
@@ -40,24 +41,20 @@ std::vector<std::vector<long>> independent_blocks(const SparseRowMatrix& G,
   if (k <= 1) return std::vector<std::vector<long>>(size_t(k), std::vector<long>{0});
   std::vector<long> parent(k), first(n, -1);
   for (long j = 0; j < k; ++j) parent[j] = j;
-  auto find = [&](long j) {
-    while (parent[j] != j) j = parent[j] = parent[parent[j]];
-    return j;
-  };
   for (long j = 0; j < k; ++j)
     for (SparseRowMatrix::InnerIterator it(G, act[j]); it; ++it) {
       long& f = first[it.col()];
       if (f < 0) {
         f = j;
       } else {
-        const long a = find(j), b = find(f);
+        const long a = union_find_root(parent, j), b = union_find_root(parent, f);
         if (a != b) parent[std::max(a, b)] = std::min(a, b);
       }
     }
   std::vector<long> slot(k, -1);
   std::vector<std::vector<long>> blocks;
   for (long j = 0; j < k; ++j) {
-    const long root = find(j);
+    const long root = union_find_root(parent, j);
     if (slot[root] < 0) slot[root] = long(blocks.size()), blocks.emplace_back();
     blocks[slot[root]].push_back(j);
   }
