@@ -224,16 +224,41 @@ def test_qr_backward_moves_multipliers_of_duplicates(seed):
     assert_split_sums_to_single(single, split, i, 1e-10)
 
 
-def contact_like_problem(seed, vertices=40, m=70):
+def variable_linked_blocks(G):
+    # Rows of G linked (transitively) by a shared variable, as sets of row indices.
+    parent = list(range(G.shape[0]))
+
+    def root(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for col in G.T:
+        rows = torch.nonzero(col).flatten().tolist()
+        for r in rows[1:]:
+            parent[root(r)] = root(rows[0])
+    blocks = {}
+    for r in range(G.shape[0]):
+        blocks.setdefault(root(r), set()).add(r)
+    return list(blocks.values())
+
+
+def contact_like_problem(seed, vertices=40, m=70, reach=None):
     # Each constraint touches 4 of a few vertices (12 of the n = 3 V variables), as an impact
-    # does, so the active constraints form one large sparse block.
+    # does, so the active constraints form one large sparse block. With `reach`, the 4 are
+    # among `reach` consecutive vertices (a cloth's local contacts: a banded B^T B).
     g = torch.Generator().manual_seed(seed)
     n = 3 * vertices
     x = torch.randn(n, dtype=f64, generator=g)
     mass = torch.rand(n, dtype=f64, generator=g) + 0.5
     G = torch.zeros(m, n, dtype=f64)
     for i in range(m):
-        verts = torch.randperm(vertices, generator=g)[:4]
+        if reach is None:
+            verts = torch.randperm(vertices, generator=g)[:4]
+        else:
+            base = int(torch.randint(vertices - reach + 1, (1,), generator=g))
+            verts = base + torch.randperm(reach, generator=g)[:4]
         normal = torch.nn.functional.normalize(torch.randn(3, dtype=f64, generator=g), dim=0)
         weights = torch.tensor([1.0, -0.3, -0.3, -0.4], dtype=f64)
         for v, w in zip(verts.tolist(), weights, strict=True):
@@ -242,14 +267,19 @@ def contact_like_problem(seed, vertices=40, m=70):
     return x, mass, G, h
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_qr_backward_large_sparse_block(seed):
-    # Large blocks take the Cholesky-QR route; it must agree with the dense KKT, and with
-    # central differences along x.
-    x, mass, G, h = contact_like_problem(seed)
+@pytest.mark.parametrize(
+    ("seed", "vertices", "m", "reach"),
+    [(0, 40, 70, None), (1, 40, 70, None), (2, 40, 70, None), (3, 150, 260, 8), (4, 200, 330, 12)],
+)
+def test_qr_backward_large_sparse_block(seed, vertices, m, reach):
+    # Large blocks take the Cholesky-QR route (a blocked envelope factor: the banded cases
+    # span many row blocks); it must agree with the dense KKT, and with central differences
+    # along x.
+    x, mass, G, h = contact_like_problem(seed, vertices, m, reach)
     z, lam = torch.ops.diffcloth.project(x, mass, G, h)
     k = int((lam > 0).sum())
     assert k * k * 3 * 4 > 24000  # beyond the dense Householder route
+    assert len(variable_linked_blocks(G[lam > 0])) == 1  # one block: the route's whole size
     g = torch.randn_like(z)
     collision.reset_collision_stats()
     qr = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)

@@ -34,31 +34,54 @@ void check_sizes(const Eigen::VectorXd& mass, const SparseRowMatrix& G,
 
 // The columns of B = W^-1/2 G_A^T that share no row with the others form a diagonal block of
 // B (after permutation), and the QR of B is the QR of each block: the active constraints split
-// into groups linked by common variables.
-std::vector<std::vector<long>> independent_blocks(const SparseRowMatrix& G,
-                                                  const std::vector<long>& act, long n) {
+// into groups linked by common variables. Block b is members[start[b]..start[b+1]) (positions
+// in act, increasing).
+struct Blocks {
+  std::vector<long> members, start;
+};
+
+Blocks independent_blocks(const SparseRowMatrix& G, const std::vector<long>& act, long n) {
   const long k = long(act.size());
-  if (k <= 1) return std::vector<std::vector<long>>(size_t(k), std::vector<long>{0});
+  Blocks out;
+  out.members.resize(size_t(k));
+  for (long j = 0; j < k; ++j) out.members[j] = j;
+  if (k <= 1) {
+    out.start = {0, k};
+    if (k == 0) out.start = {0};
+    return out;
+  }
   std::vector<long> parent(k), first(n, -1);
   for (long j = 0; j < k; ++j) parent[j] = j;
-  for (long j = 0; j < k; ++j)
+  for (long j = 0; j < k; ++j) {
+    long rj = j, last = -1;  // j's root, kept current; the x, y, z of a vertex repeat `f`
     for (SparseRowMatrix::InnerIterator it(G, act[j]); it; ++it) {
       long& f = first[it.col()];
       if (f < 0) {
         f = j;
-      } else {
-        const long a = union_find_root(parent, j), b = union_find_root(parent, f);
-        if (a != b) parent[std::max(a, b)] = std::min(a, b);
+      } else if (f != last) {
+        last = f;
+        const long rf = union_find_root(parent, f);
+        if (rf < rj) parent[rj] = rf, rj = rf;
+        else if (rf > rj) parent[rf] = rj;
       }
     }
-  std::vector<long> slot(k, -1);
-  std::vector<std::vector<long>> blocks;
+  }
+  // Blocks in the order of their first member (a root is its block's smallest member), then a
+  // counting sort of the members by block.
+  std::vector<long>& slot = first;
+  slot.assign(size_t(k), -1);
+  long nb = 0;
   for (long j = 0; j < k; ++j) {
     const long root = union_find_root(parent, j);
-    if (slot[root] < 0) slot[root] = long(blocks.size()), blocks.emplace_back();
-    blocks[slot[root]].push_back(j);
+    if (slot[root] < 0) slot[root] = nb++;
+    parent[j] = root;
   }
-  return blocks;
+  out.start.assign(size_t(nb + 1), 0);
+  for (long j = 0; j < k; ++j) ++out.start[slot[parent[j]] + 1];
+  for (long b = 0; b < nb; ++b) out.start[b + 1] += out.start[b];
+  std::vector<long> next(out.start.begin(), out.start.end() - 1);
+  for (long j = 0; j < k; ++j) out.members[next[slot[parent[j]]]++] = j;
+  return out;
 }
 
 // One block's factorization B P = Q [R11 R12; 0 0] (R11 r x r), as the pieces the adjoint
@@ -189,168 +212,301 @@ std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
   return perm;
 }
 
+// Working memory of the Cholesky route, kept per thread: these calls come in thousands, and
+// fresh buffers of this size cost more in page faults than the arithmetic.
+struct EnvelopeScratch {
+  // B by rows (CSR), row groups (rows with one pattern: the x, y and z of a vertex), the
+  // groups each column touches (jgp, jgi) and the group graph (gap, gai).
+  std::vector<long> rp, rc, next, lead, gid, glead, jgp, jgi, gap, gai;
+  std::vector<long> mark, gpos, gmin, key, tmp, perm, inv, first, cols;
+  std::vector<double> rv, inv_diag, t, mu, res;
+  std::vector<long> panel_first, panel_off;
+  std::vector<double, Eigen::aligned_allocator<double>> X;  // panels; aligned: columns are vectors
+};
+
+// B by rows and its row groups. A group's rows share one pattern: the constraints on that
+// vertex, and any two of them share a nonzero of B^T B.
+void vertex_groups(long ne, long k, const std::vector<long>& Bp, const std::vector<long>& Bi,
+                   const std::vector<double>& Bx, EnvelopeScratch& w) {
+  const long nnz = Bp[k];
+  auto &rp = w.rp, &rc = w.rc, &next = w.next, &lead = w.lead, &gid = w.gid;
+  rp.assign(ne + 1, 0);
+  rc.resize(nnz);
+  w.rv.resize(nnz);
+  for (long q = 0; q < nnz; ++q) ++rp[Bi[q] + 1];
+  for (long e = 0; e < ne; ++e) rp[e + 1] += rp[e];
+  next.assign(rp.begin(), rp.end() - 1);
+  for (long j = 0; j < k; ++j)  // rows come out sorted by column
+    for (long q = Bp[j]; q < Bp[j + 1]; ++q) rc[next[Bi[q]]] = j, w.rv[next[Bi[q]]++] = Bx[q];
+  lead.resize(ne);
+  gid.resize(ne);
+  w.glead.clear();
+  for (long e = 0; e < ne; ++e) {
+    const long len = rp[e + 1] - rp[e];
+    const bool same = e > 0 && e - lead[e - 1] < 3 && len == rp[e] - rp[e - 1] &&
+                      std::equal(rc.begin() + rp[e], rc.begin() + rp[e + 1], rc.begin() + rp[e - 1]);
+    lead[e] = same ? lead[e - 1] : e;
+    if (!same) w.glead.push_back(e);
+    gid[e] = long(w.glead.size()) - 1;
+  }
+  w.jgp.resize(k + 1);
+  w.jgi.clear();
+  w.jgp[0] = 0;
+  for (long j = 0; j < k; ++j) {
+    for (long q = Bp[j]; q < Bp[j + 1]; ++q)
+      if (lead[Bi[q]] == Bi[q]) w.jgi.push_back(gid[Bi[q]]);
+    w.jgp[j + 1] = long(w.jgi.size());
+  }
+}
+
+// Rows of the envelope factor held together: one vector register of doubles with AVX-512.
+constexpr long kPanelRows = 8;
+
+// An order of the columns for a small envelope of B^T B, from the group graph (much smaller
+// than the graph of B^T B: a vertex per group, linked when a constraint touches both): reverse
+// Cuthill-McKee on the groups, then the constraints by the last group they touch, ties by the
+// first. Fills perm (perm[new] = old), inv, the envelope (row i spans columns first[i]..i) and
+// the panels that hold it.
+void envelope_order(long k, EnvelopeScratch& w) {
+  const long ng = long(w.glead.size());
+  const auto &rp = w.rp, &rc = w.rc, &glead = w.glead, &jgp = w.jgp, &jgi = w.jgi;
+  auto &mark = w.mark, &gap = w.gap, &gai = w.gai, &gpos = w.gpos, &key = w.key;
+  auto &perm = w.perm, &inv = w.inv, &tmp = w.tmp, &first = w.first;
+  // Each constraint links every pair of its groups (a pair may repeat: the order only needs
+  // the links, and repeats weigh the degrees a little).
+  gap.assign(ng + 1, 0);
+  for (long j = 0; j < k; ++j)
+    for (long q = jgp[j]; q < jgp[j + 1]; ++q) gap[jgi[q] + 1] += jgp[j + 1] - jgp[j] - 1;
+  for (long g = 0; g < ng; ++g) gap[g + 1] += gap[g];
+  gai.resize(size_t(gap[ng]));
+  mark.assign(gap.begin(), gap.end() - 1);  // next free slot of each group
+  for (long j = 0; j < k; ++j)
+    for (long qa = jgp[j]; qa < jgp[j + 1]; ++qa)
+      for (long qb = jgp[j]; qb < jgp[j + 1]; ++qb)
+        if (qa != qb) gai[mark[jgi[qa]]++] = jgi[qb];
+  const std::vector<long> gperm = reverse_cuthill_mckee(ng, gap, gai);
+  gpos.resize(ng);
+  for (long p = 0; p < ng; ++p) gpos[gperm[p]] = p;
+  // Two stable counting sorts: by the first group touched, then by the last.
+  inv.resize(k);
+  tmp.resize(k);
+  perm.resize(k);
+  for (int pass = 0; pass < 2; ++pass) {
+    key.assign(ng + 1, 0);
+    for (long j = 0; j < k; ++j) {
+      long lo = ng, hi = 0;
+      for (long q = jgp[j]; q < jgp[j + 1]; ++q)
+        lo = std::min(lo, gpos[jgi[q]]), hi = std::max(hi, gpos[jgi[q]]);
+      inv[j] = pass == 0 ? lo : hi;
+      ++key[inv[j] + 1];
+    }
+    for (long p = 0; p < ng; ++p) key[p + 1] += key[p];
+    if (pass == 0) {
+      for (long j = 0; j < k; ++j) tmp[key[inv[j]]++] = j;
+    } else {
+      for (long a = 0; a < k; ++a) perm[key[inv[tmp[a]]]++] = tmp[a];
+    }
+  }
+  for (long i = 0; i < k; ++i) inv[perm[i]] = i;
+  // Row i starts at the earliest constraint that shares a group with it.
+  auto& gmin = w.gmin;
+  gmin.assign(ng, k);
+  for (long g = 0; g < ng; ++g)
+    for (long t = rp[glead[g]]; t < rp[glead[g] + 1]; ++t) gmin[g] = std::min(gmin[g], inv[rc[t]]);
+  first.resize(k);
+  for (long i = 0; i < k; ++i) {
+    long f = i;
+    for (long q = jgp[perm[i]]; q < jgp[perm[i] + 1]; ++q) f = std::min(f, gmin[jgi[q]]);
+    first[i] = f;
+  }
+  // The panels: block b (rows 8b..8b+7) spans columns panel_first[b] (its rows' earliest
+  // first) to 8b+7, column-major, from panel_off[b].
+  const long nblocks = (k + kPanelRows - 1) / kPanelRows;
+  auto &pf = w.panel_first, &po = w.panel_off;
+  pf.resize(nblocks);
+  po.resize(nblocks + 1);
+  po[0] = 0;
+  for (long b = 0; b < nblocks; ++b) {
+    const long I = b * kPanelRows;
+    long f = I;
+    for (long i = I; i < std::min(k, I + kPanelRows); ++i) f = std::min(f, first[i]);
+    pf[b] = f;
+    po[b + 1] = po[b] + (I + kPanelRows - f) * kPanelRows;
+  }
+}
+
+// Element (i, c) of the panels (c >= first[i]).
+inline double& panel_at(EnvelopeScratch& w, long i, long c) {
+  const long b = i / kPanelRows;
+  return w.X[size_t(w.panel_off[b] + (c - w.panel_first[b]) * kPanelRows + i % kPanelRows)];
+}
+
+// The lower triangle of P^T B^T B P into the panels, a group at a time: the group's rows
+// contribute B(e, a) B(e, b) to every pair of its constraints.
+void assemble_normal_matrix(long ne, EnvelopeScratch& w) {
+  const auto &rp = w.rp, &rc = w.rc, &lead = w.lead, &inv = w.inv;
+  const auto& rv = w.rv;
+  auto& cols = w.cols;
+  w.X.assign(size_t(w.panel_off.back()), 0.0);
+  for (long e0 : w.glead) {
+    long size = 1;
+    while (size < 3 && e0 + size < ne && lead[e0 + size] == e0) ++size;
+    const long base = rp[e0], len = rp[e0 + 1] - base;
+    cols.resize(len);
+    for (long t = 0; t < len; ++t) cols[t] = inv[rc[base + t]];
+    // Up to three rows; missing ones repeat the first with weight 0 (no branch in the loop).
+    const double* v0 = &rv[base];
+    const double* v1 = &rv[rp[e0 + std::min(size, 2L) - 1]];
+    const double* v2 = &rv[rp[e0 + size - 1]];
+    const double w1 = size > 1 ? 1.0 : 0.0, w2 = size > 2 ? 1.0 : 0.0;
+    for (long ta = 0; ta < len; ++ta) {
+      const long a = cols[ta];
+      for (long tb = 0; tb <= ta; ++tb) {
+        const long b = cols[tb];
+        panel_at(w, std::max(a, b), std::min(a, b)) +=
+            v0[ta] * v0[tb] + w1 * v1[ta] * v1[tb] + w2 * v2[ta] * v2[tb];
+      }
+    }
+  }
+}
+
+// Cholesky factor L L^T of the envelope matrix in the panels, in place: the current block's
+// rows against the rows of each earlier block it reaches are an 8 x 8 product over their
+// common columns then a triangular solve with that block's diagonal, all in whole vectors.
+// The diagonal blocks end lower triangular (upper part zero). False if a pivot is not
+// positive or its square root does not clear `tol`.
+bool envelope_cholesky(long k, double tol, EnvelopeScratch& w) {
+  constexpr long R = kPanelRows;
+  using Vec = Eigen::Matrix<double, R, 1>;
+  using Mat = Eigen::Matrix<double, R, R>;
+  using ConstVec = Eigen::Map<const Vec, Eigen::AlignedMax>;
+  const auto &pf = w.panel_first, &po = w.panel_off;
+  auto& inv_diag = w.inv_diag;
+  inv_diag.resize(k);
+  double* const X = w.X.data();
+  // Column c of block bi's panel (c >= pf[bi]); its offset is a multiple of 64 bytes.
+  auto col = [&](long bi, long c) { return X + po[bi] + (c - pf[bi]) * R; };
+  const long nblocks = long(pf.size());
+  for (long bi = 0; bi < nblocks; ++bi) {
+    const long I = bi * R, nb = std::min(R, k - I), f = pf[bi];
+    // Against each earlier block b (rows J..J+7):
+    // X(:, J+u) = (S(:, J+u) - sum_c X(:, c) L(J+u, c)) / L(J+u, J+u).
+    for (long b = f / R; b < bi; ++b) {
+      const long J = b * R, c_lo = std::max(f, pf[b]), u0 = std::max(0L, f - J);
+      Mat acc = Mat::Zero();
+      for (long c = c_lo; c < J; ++c) {
+        const ConstVec x(col(bi, c));
+        const double* p = col(b, c);  // p[u] = L(J + u, c)
+        for (int u = 0; u < R; ++u) acc.col(u) += x * p[u];
+      }
+      for (long u = u0; u < R; ++u) {
+        Eigen::Map<Vec, Eigen::AlignedMax> xu(col(bi, J + u));
+        Vec s = xu - acc.col(u);
+        for (long v = u0; v < u; ++v) s -= ConstVec(col(bi, J + v)) * col(b, J + v)[u];
+        xu = s * inv_diag[J + u];
+      }
+    }
+    // The diagonal block: D = S(block, block) - X_left X_left^T, then its own Cholesky.
+    Mat D = Mat::Zero();
+    for (long c = f; c < I; ++c) {
+      const ConstVec x(col(bi, c));
+      for (int b = 0; b < R; ++b) D.col(b) -= x * x[b];
+    }
+    for (long a = 0; a < nb; ++a) {
+      for (long b = 0; b < a; ++b) {
+        double s = D(a, b) + col(bi, I + b)[a];
+        for (long c = 0; c < b; ++c) s -= D(a, c) * D(b, c);
+        D(a, b) = s * inv_diag[I + b];
+      }
+      double d = D(a, a) + col(bi, I + a)[a];
+      for (long c = 0; c < a; ++c) d -= D(a, c) * D(a, c);
+      if (!(d > 0) || !(std::sqrt(d) > tol)) return false;
+      D(a, a) = std::sqrt(d);
+      inv_diag[I + a] = 1 / D(a, a);
+    }
+    for (long b = 0; b < nb; ++b)
+      for (long a = 0; a < R; ++a) col(bi, I + b)[a] = a >= b && a < nb ? D(a, b) : 0.0;
+  }
+  return true;
+}
+
+// t <- (L L^T)^-1 t with the panel factor, a block of rows at a time: the part left of each
+// diagonal block is a product with whole columns of its panel.
+void envelope_solve(long k, const EnvelopeScratch& w, std::vector<double>& t) {
+  constexpr long R = kPanelRows;
+  using Vec = Eigen::Matrix<double, R, 1>;
+  using ConstVec = Eigen::Map<const Vec, Eigen::AlignedMax>;
+  const auto &pf = w.panel_first, &po = w.panel_off;
+  const long nblocks = long(pf.size());
+  for (long bi = 0; bi < nblocks; ++bi) {  // L t' = t
+    const long I = bi * R, nb = std::min(R, k - I), f = pf[bi];
+    const double* P = w.X.data() + po[bi] - f * R;  // column c at P + c R
+    Vec u0 = Vec::Zero(), u1 = Vec::Zero();
+    long c = f;
+    for (; c + 1 < I; c += 2) u0 += ConstVec(P + c * R) * t[c], u1 += ConstVec(P + (c + 1) * R) * t[c + 1];
+    if (c < I) u0 += ConstVec(P + c * R) * t[c];
+    u0 += u1;
+    for (long a = 0; a < nb; ++a) {
+      double s = t[I + a] - u0[a];
+      for (long b = 0; b < a; ++b) s -= P[(I + b) * R + a] * t[I + b];
+      t[I + a] = s * w.inv_diag[I + a];
+    }
+  }
+  for (long bi = nblocks - 1; bi >= 0; --bi) {  // L^T t'' = t'
+    const long I = bi * R, nb = std::min(R, k - I), f = pf[bi];
+    const double* P = w.X.data() + po[bi] - f * R;
+    Vec tb = Vec::Zero();
+    for (long a = nb - 1; a >= 0; --a) {
+      double s = t[I + a];
+      for (long b = a + 1; b < nb; ++b) s -= P[(I + a) * R + b] * tb[b];
+      tb[a] = s * w.inv_diag[I + a];
+      t[I + a] = tb[a];
+    }
+    for (long c = f; c < I; ++c) t[c] -= ConstVec(P + c * R).dot(tb);
+  }
+}
+
 // Cholesky QR of a block B (ne x k, CSC): R^T R = P^T B^T B P, factored as a dense envelope
-// (profile) Cholesky in reverse Cuthill-McKee order, so R is B's QR factor up to the signs of
-// its rows, and mu1 = R^-1 Q^T y solves the semi-normal equations B^T B mu1 = B^T y, with one
+// Cholesky in an order from B's vertex groups, so R is B's QR factor up to the signs of its
+// rows, and mu1 = R^-1 Q^T y solves the semi-normal equations B^T B mu1 = B^T y, with one
 // correction step (corrected semi-normal equations: as accurate as the Householder route while
 // cond(B) is far below 1/sqrt(eps)). It cannot reveal rank, so it returns false (and the caller
 // takes SPQR) unless every pivot is positive and every |R_jj| clears SPQR's rank tolerance by
 // a wide margin; then out.c = mu1 in the block's column order.
 bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::vector<long>& Bi,
                        const std::vector<double>& Bx, const Eigen::VectorXd& y, BlockQR& out) {
-  const long nnz = Bp[k];
-  // Scratch kept per thread: these calls come in thousands, and fresh buffers of this size
-  // cost more in page faults than the arithmetic.
-  struct Scratch {
-    std::vector<long> rp, rc, next, lead, Sp, Si, mark, pattern, ap, ai, inv, first, off;
-    std::vector<double> rv, Sx, acc, L, inv_diag;
-  };
-  thread_local Scratch scratch;
-  Scratch& w = scratch;  // one thread-local lookup, not one per access in the loops below
-  auto &rp = w.rp, &rc = w.rc, &next = w.next, &lead = w.lead, &Sp = w.Sp, &Si = w.Si;
-  auto &mark = w.mark;
-  auto &pattern = w.pattern, &ap = w.ap, &ai = w.ai, &inv = w.inv, &first = w.first;
-  auto &off = w.off;
-  auto &rv = w.rv, &Sx = w.Sx, &acc = w.acc, &L = w.L, &inv_diag = w.inv_diag;
-  // The rows of B (CSR), each sorted by column.
-  rp.assign(ne + 1, 0);
-  rc.resize(nnz);
-  rv.resize(nnz);
-  for (long q = 0; q < nnz; ++q) ++rp[Bi[q] + 1];
-  for (long e = 0; e < ne; ++e) rp[e + 1] += rp[e];
-  next.assign(rp.begin(), rp.end() - 1);
-  for (long j = 0; j < k; ++j)
-    for (long q = Bp[j]; q < Bp[j + 1]; ++q) rc[next[Bi[q]]] = j, rv[next[Bi[q]]++] = Bx[q];
-  // Rows with the same pattern (the x, y and z of a vertex, up to three) go together below.
-  lead.resize(ne);
-  for (long e = 0; e < ne; ++e) {
-    const long len = rp[e + 1] - rp[e];
-    const bool same = e > 0 && e - lead[e - 1] < 3 && len == rp[e] - rp[e - 1] &&
-                      std::equal(rc.begin() + rp[e], rc.begin() + rp[e + 1], rc.begin() + rp[e - 1]);
-    lead[e] = same ? lead[e - 1] : e;
-  }
-  // The lower triangle of S = B^T B, column by column (rows unsorted within a column). A group's
-  // entries left of column j were used by earlier columns: `next` skips them.
-  Sp.assign(k + 1, 0);
-  mark.assign(k, -1);
-  acc.assign(k, 0.0);
-  Si.clear();
-  Sx.clear();
-  next.assign(rp.begin(), rp.end() - 1);
-  double max_col_norm = 0;
-  for (long j = 0; j < k; ++j) {
-    pattern.clear();
-    for (long q = Bp[j]; q < Bp[j + 1];) {
-      // Column j holds every row of a group (they share the pattern), consecutively.
-      const long e0 = lead[Bi[q]];
-      double b[3];
-      int size = 0;
-      while (q < Bp[j + 1] && lead[Bi[q]] == e0) b[size++] = Bx[q++];
-      const long base = rp[e0], len = rp[e0 + 1] - base;
-      for (long t = next[e0]++ - base; t < len; ++t) {
-        const long l = rc[base + t];
-        double v = b[0] * rv[base + t];
-        for (int d = 1; d < size; ++d) v += b[d] * rv[rp[e0 + d] + t];
-        if (mark[l] != j) mark[l] = j, acc[l] = 0, pattern.push_back(l);
-        acc[l] += v;
-      }
-    }
-    for (long l : pattern) Si.push_back(l), Sx.push_back(acc[l]);
-    Sp[j + 1] = long(Si.size());
-    max_col_norm = std::max(max_col_norm, std::sqrt(acc[j]));
-  }
-  // Its adjacency, the order, and the envelope: row i of L spans columns first[i]..i.
-  ap.assign(k + 1, 0);
-  for (long j = 0; j < k; ++j)
-    for (long q = Sp[j]; q < Sp[j + 1]; ++q)
-      if (Si[q] != j) ++ap[j + 1], ++ap[Si[q] + 1];
-  for (long j = 0; j < k; ++j) ap[j + 1] += ap[j];
-  ai.resize(size_t(ap[k]));
-  next.assign(ap.begin(), ap.end() - 1);
-  for (long j = 0; j < k; ++j)
-    for (long q = Sp[j]; q < Sp[j + 1]; ++q)
-      if (Si[q] != j) ai[next[j]++] = Si[q], ai[next[Si[q]]++] = j;
-  const std::vector<long> perm = reverse_cuthill_mckee(k, ap, ai);
-  inv.resize(k);
-  first.resize(k);
-  off.assign(k + 1, 0);
-  for (long i = 0; i < k; ++i) inv[perm[i]] = i;
-  for (long i = 0; i < k; ++i) {
-    long f = i;
-    for (long q = ap[perm[i]]; q < ap[perm[i] + 1]; ++q) f = std::min(f, inv[ai[q]]);
-    first[i] = f;
-    off[i + 1] = off[i] + (i - f + 1);
-  }
-  L.assign(size_t(off[k]), 0.0);
-  auto at = [&](long i, long j) -> double& { return L[size_t(off[i] + j - first[i])]; };
-  for (long j = 0; j < k; ++j)
-    for (long q = Sp[j]; q < Sp[j + 1]; ++q) {
-      const long a = inv[Si[q]], b = inv[j];
-      at(std::max(a, b), std::min(a, b)) = Sx[q];
-    }
-  // Row-by-row (bordering) Cholesky inside the envelope: L(i, j) = (S(i, j) - L(i, :j) .
-  // L(j, :j)) / L(j, j).
-  using Seg = Eigen::Map<const Eigen::VectorXd>;
-  const double tol = 1e3 * rank_tolerance(ne, k, max_col_norm);
-  inv_diag.resize(k);
-  for (long i = 0; i < k; ++i) {
-    double* Li = &L[size_t(off[i])];
-    const long fi = first[i];
-    for (long j = fi; j < i; ++j) {
-      const double* Lj = &L[size_t(off[j])] - first[j];  // Lj[c] = L(j, c)
-      const double* a = Li - fi;                          // a[c] = L(i, c)
-      const long f = std::max(fi, first[j]);
-      // The last term, L(i, j-1), is the one just computed: the rest is summed first (eight
-      // independent partial sums), so that only one multiply-add waits for it.
-      double s[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-      const long last = j - 1;
-      long c = f;
-      for (; c + 8 <= last; c += 8)
-        for (int u = 0; u < 8; ++u) s[u] += a[c + u] * Lj[c + u];
-      for (; c < last; ++c) s[0] += a[c] * Lj[c];
-      double t = Li[j - fi] - (((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7])));
-      if (last >= f) t -= a[last] * Lj[last];
-      Li[j - fi] = t * inv_diag[j];
-    }
-    const double d = Li[i - fi] - Seg(Li, i - fi).squaredNorm();
-    if (!(d > 0) || !(std::sqrt(d) > tol)) return false;
-    Li[i - fi] = std::sqrt(d);
-    inv_diag[i] = 1 / Li[i - fi];
-  }
-  auto solve_normal = [&](Eigen::VectorXd& v) {  // v <- (B^T B)^-1 v, in block column order
-    Eigen::VectorXd t(k);
-    for (long i = 0; i < k; ++i) t[i] = v[perm[i]];
-    for (long i = 0; i < k; ++i) {  // L t' = t
-      const double* Li = &L[size_t(off[i])];
-      const long fi = first[i];
-      t[i] = (t[i] - Seg(Li, i - fi).dot(t.segment(fi, i - fi))) / Li[i - fi];
-    }
-    for (long i = k - 1; i >= 0; --i) {  // L^T t'' = t'
-      const double* Li = &L[size_t(off[i])];
-      t[i] /= Li[i - first[i]];
-      for (long c = first[i]; c < i; ++c) t[c] -= Li[c - first[i]] * t[i];
-    }
-    for (long i = 0; i < k; ++i) v[perm[i]] = t[i];
-  };
-  Eigen::VectorXd mu = Eigen::VectorXd::Zero(k), r = y, v(k);
+  thread_local EnvelopeScratch scratch;
+  EnvelopeScratch& w = scratch;  // one thread-local lookup
+  vertex_groups(ne, k, Bp, Bi, Bx, w);
+  envelope_order(k, w);
+  assemble_normal_matrix(ne, w);
+  double max_diag = 0;
+  for (long i = 0; i < k; ++i) max_diag = std::max(max_diag, panel_at(w, i, i));
+  if (!envelope_cholesky(k, 1e3 * rank_tolerance(ne, k, std::sqrt(max_diag)), w)) return false;
+  auto &t = w.t, &mu = w.mu, &res = w.res;
+  const auto& perm = w.perm;
+  t.resize(k);
+  mu.assign(k, 0.0);
+  res.assign(y.data(), y.data() + ne);
   for (int pass = 0; pass < 2; ++pass) {  // solve, then one correction on the residual
-    for (long j = 0; j < k; ++j) {
-      double t = 0;
-      for (long q = Bp[j]; q < Bp[j + 1]; ++q) t += Bx[q] * r[Bi[q]];
-      v[j] = t;
+    for (long i = 0; i < k; ++i) {        // t = P^T B^T res
+      double s = 0;
+      for (long q = Bp[perm[i]]; q < Bp[perm[i] + 1]; ++q) s += Bx[q] * res[Bi[q]];
+      t[i] = s;
     }
-    solve_normal(v);
-    mu += v;
-    r = y;
+    envelope_solve(k, w, t);
+    for (long i = 0; i < k; ++i) mu[perm[i]] += t[i];
+    if (pass == 1) break;
+    res.assign(y.data(), y.data() + ne);
     for (long j = 0; j < k; ++j)
-      for (long q = Bp[j]; q < Bp[j + 1]; ++q) r[Bi[q]] -= Bx[q] * mu[j];
+      for (long q = Bp[j]; q < Bp[j + 1]; ++q) res[Bi[q]] -= Bx[q] * mu[j];
   }
-  if (!mu.allFinite()) return false;
+  out.c = Eigen::Map<const Eigen::VectorXd>(mu.data(), k);
+  if (!out.c.allFinite()) return false;
   out.route = BlockQR::Route::Solved;
   out.rank = k;
   out.perm.resize(k);
   for (long j = 0; j < k; ++j) out.perm[j] = j;
-  out.c = std::move(mu);
   return true;
 }
 
@@ -394,14 +550,25 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   out.lambda_eff.setZero(m);
   const double lam_max = m > 0 ? lambda.cwiseAbs().maxCoeff() : 0.0;
   std::vector<long> act;
-  for (long i = 0; i < m; ++i)
-    if (lambda[i] > 1e-14 * lam_max && G.row(i).nonZeros() > 0) act.push_back(i);
+  const bool compressed = G.isCompressed();
+  act.resize(size_t(m));
+  long n_act = 0;
+  for (long i = 0; i < m; ++i) {  // no branch: most rows of a zone are inactive, at random
+    const long nz = compressed ? G.outerIndexPtr()[i + 1] - G.outerIndexPtr()[i]
+                               : G.innerNonZeroPtr()[i];
+    act[size_t(n_act)] = i;
+    n_act += (lambda[i] > 1e-14 * lam_max) & (nz > 0);
+  }
+  act.resize(size_t(n_act));
   out.active = long(act.size());
   Eigen::VectorXd p = y;  // becomes (I - Q Q^T) y
   long rank = 0;
   std::vector<long> row_of(n, -1), used;
-  for (const std::vector<long>& block : independent_blocks(G, act, n)) {
-    if (block.size() == 1) {  // one column b: R = |b|, mu = b^T y / |b|^2
+  const Blocks blocks = independent_blocks(G, act, n);
+  for (size_t b = 0; b + 1 < blocks.start.size(); ++b) {
+    const long* const block = blocks.members.data() + blocks.start[b];
+    const long k = blocks.start[b + 1] - blocks.start[b];
+    if (k == 1) {  // one column b: R = |b|, mu = b^T y / |b|^2
       const long i = act[block[0]];
       double bb = 0, by = 0;
       long ne = 0;
@@ -421,14 +588,19 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
     }
     // B = W^-1/2 G_A^T on the ne variables the block's constraints touch (the other rows are
     // zero); `used` maps its rows back, in increasing order so that columns stay sorted.
-    const long k = long(block.size());
     used.clear();
     long nnz = 0;
-    for (long j : block)
-      for (SparseRowMatrix::InnerIterator it(G, act[j]); it; ++it, ++nnz)
+    for (long j = 0; j < k; ++j)
+      for (SparseRowMatrix::InnerIterator it(G, act[block[j]]); it; ++it, ++nnz)
         if (row_of[it.col()] < 0) row_of[it.col()] = 0, used.push_back(it.col());
-    std::sort(used.begin(), used.end());
     const long ne = long(used.size());
+    if (ne * 16 >= n) {  // most of the zone: one pass over its variables beats a sort
+      used.clear();
+      for (long e = 0; e < n; ++e)
+        if (row_of[e] == 0) used.push_back(e);
+    } else {
+      std::sort(used.begin(), used.end());
+    }
     for (long e = 0; e < ne; ++e) row_of[used[e]] = e;
 
     BlockQR f;

@@ -3,8 +3,10 @@
 // Both routes return the adjoint pair (d_z, mu) with W d_z + G^T mu = g and G_A d_z = 0, from
 // which dL/dx = W d_z, dL/dh = -mu, dL/dG = -mu z^T + lambda_eff d_z^T (Liang, Lin, Koltun 2019, sec. 3.3-3.4).
 //  * qr_backward: QR of the n x k matrix W^-1/2 G_A^T (active = lambda > 0), block by block
-//    (constraints linked by shared variables): dense column-pivoted Householder for small blocks,
-//    SPQR for the others, with the same rank tolerance. When G_A
+//    (constraints linked by shared variables): closed form for one constraint, dense
+//    column-pivoted Householder for small blocks, a Cholesky QR (R^T R = B^T B, blocked
+//    envelope Cholesky, corrected semi-normal equations) for large blocks of full rank, SPQR
+//    for the rest, with the same rank tolerance. When G_A
 //    is rank deficient (rank r < k) the rank-revealing column order keeps r independent
 //    constraints and moves the multipliers of the rest onto them (paper eq. 21), so lambda_eff
 //    may differ from lambda there; the dropped constraints get mu = lambda_eff = 0.
