@@ -163,27 +163,28 @@ BlockQR sparse_block_qr(cholmod_sparse* B, cholmod_dense* Y, cholmod_common* cc)
 // each row) small. Returns perm with perm[new] = old.
 std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
                                         const std::vector<long>& ai) {
-  std::vector<long> perm, degree(k), nbr, order, level(k, -1);
+  std::vector<long> perm, degree(k), order, level(k, -1);
   perm.reserve(size_t(k));
   std::vector<char> done(k, 0);
   for (long v = 0; v < k; ++v) degree[v] = ap[v + 1] - ap[v];
   // Breadth-first from root over the nodes not done; returns the depth, `order` the visit
-  // order (neighbours by increasing degree). `level` is reset afterwards.
-  auto bfs = [&](long root) {
+  // order (with `sorted`, neighbours by increasing degree; the search for a root needs only
+  // the levels). `level` is reset afterwards.
+  auto bfs = [&](long root, bool sorted) {
     order.clear();
     order.push_back(root);
     level[root] = 0;
     for (size_t head = 0; head < order.size(); ++head) {
       const long v = order[head];
-      nbr.clear();
+      const size_t begin = order.size();
       for (long q = ap[v]; q < ap[v + 1]; ++q) {
         const long u = ai[q];
-        if (!done[u] && level[u] < 0) level[u] = level[v] + 1, nbr.push_back(u);
+        if (!done[u] && level[u] < 0) level[u] = level[v] + 1, order.push_back(u);
       }
-      for (size_t a = 1; a < nbr.size(); ++a)  // insertion sort by degree: lists are short
-        for (size_t b = a; b > 0 && degree[nbr[b]] < degree[nbr[b - 1]]; --b)
-          std::swap(nbr[b], nbr[b - 1]);
-      order.insert(order.end(), nbr.begin(), nbr.end());
+      if (!sorted) continue;
+      for (size_t a = begin + 1; a < order.size(); ++a)  // insertion sort: lists are short
+        for (size_t b = a; b > begin && degree[order[b]] < degree[order[b - 1]]; --b)
+          std::swap(order[b], order[b - 1]);
     }
     const long depth = level[order.back()];
     return depth;
@@ -199,12 +200,12 @@ std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
     long root = start;
     for (long v = start; v < k; ++v)
       if (!done[v] && degree[v] < degree[root]) root = v;
-    const long depth = bfs(root);
+    const long depth = bfs(root, true);
     long cand = -1;
     for (size_t q = order.size(); q-- > 0 && level[order[q]] == depth;)
       if (cand < 0 || degree[order[q]] < degree[cand]) cand = order[q];
     reset();
-    bfs(cand);
+    bfs(cand, true);
     for (long v : order) done[v] = 1;
     reset();
     perm.insert(perm.end(), order.rbegin(), order.rend());
@@ -220,7 +221,7 @@ struct EnvelopeScratch {
   std::vector<long> rp, rc, next, lead, gid, glead, jgp, jgi, gap, gai;
   std::vector<long> mark, gpos, gmin, key, tmp, perm, inv, first, cols;
   std::vector<double> rv, inv_diag, t, mu, res;
-  std::vector<long> panel_first, panel_off;
+  std::vector<long> panel_first, panel_off, row_base;
   std::vector<double, Eigen::aligned_allocator<double>> X;  // panels; aligned: columns are vectors
 };
 
@@ -333,12 +334,17 @@ void envelope_order(long k, EnvelopeScratch& w) {
     pf[b] = f;
     po[b + 1] = po[b] + (I + kPanelRows - f) * kPanelRows;
   }
+  // Element (i, c) of the panels is at row_base[i] + c kPanelRows.
+  w.row_base.resize(k);
+  for (long i = 0; i < k; ++i) {
+    const long b = i / kPanelRows;
+    w.row_base[i] = po[b] - pf[b] * kPanelRows + i % kPanelRows;
+  }
 }
 
 // Element (i, c) of the panels (c >= first[i]).
 inline double& panel_at(EnvelopeScratch& w, long i, long c) {
-  const long b = i / kPanelRows;
-  return w.X[size_t(w.panel_off[b] + (c - w.panel_first[b]) * kPanelRows + i % kPanelRows)];
+  return w.X[size_t(w.row_base[i] + c * kPanelRows)];
 }
 
 // The lower triangle of P^T B^T B P into the panels, a group at a time: the group's rows
@@ -348,6 +354,8 @@ void assemble_normal_matrix(long ne, EnvelopeScratch& w) {
   const auto& rv = w.rv;
   auto& cols = w.cols;
   w.X.assign(size_t(w.panel_off.back()), 0.0);
+  double* const X = w.X.data();
+  const long* const row_base = w.row_base.data();
   for (long e0 : w.glead) {
     long size = 1;
     while (size < 3 && e0 + size < ne && lead[e0 + size] == e0) ++size;
@@ -363,7 +371,7 @@ void assemble_normal_matrix(long ne, EnvelopeScratch& w) {
       const long a = cols[ta];
       for (long tb = 0; tb <= ta; ++tb) {
         const long b = cols[tb];
-        panel_at(w, std::max(a, b), std::min(a, b)) +=
+        X[row_base[std::max(a, b)] + std::min(a, b) * kPanelRows] +=
             v0[ta] * v0[tb] + w1 * v1[ta] * v1[tb] + w2 * v2[ta] * v2[tb];
       }
     }
