@@ -7,7 +7,9 @@ velocities is backpropagated with every impact zone's backward run both ways on 
 QR: the active rank) and the wall time of each route. Also the whole step's forward (physics,
 detection, response) and backward times against the paper's code (measured on a 2-core
 machine like this one), and the per-QP QR backward time against zone size against the paper's
-per-QP figures.
+per-QP figures. Each QP is timed once inside the backward; the same backward calls are then
+replayed twice (QR only) and each QP's best time is reported as well, a figure steadier against
+the slow spells of a shared machine.
 
     python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 60 26 11] [--quick]
 
@@ -52,6 +54,7 @@ PAPER = {
 PAPER_STEP = {"16x16": ((40.0, 50.0), (1.0, 1.3)), "32x32": ((100.0, 100.0), (26.0, 26.0))}
 PAPER_QP_MEAN_S = (0.4e-3, 0.45e-3)
 PAPER_QP_LARGE = dict(variables=(570, 1137), seconds=(4e-3, 6.5e-3))
+REPLAYS = 2  # extra QR-only timings of each QP, after the backward
 
 
 def pyramid_scene(n: int, size: float = 0.9, depth: float = 1.0, drop_speed: float = 3.0,
@@ -98,16 +101,41 @@ def run(n: int, steps: int) -> dict:
     w = torch.linspace(0.5, 1.5, state.x.numel(), dtype=f64).reshape(state.x.shape)
     loss = (w * state.x).sum() + 0.1 * (state.v ** 2).sum()
     collision.reset_collision_stats()
-    with collision.compare_backwards():
-        t0 = time.perf_counter()
-        loss.backward()
-        backward_s = time.perf_counter() - t0
+    ops, calls = collision._ops, []
+
+    class _Recording:  # passes every op through; keeps each zone backward call's inputs
+        def __getattr__(self, name):
+            return getattr(ops, name)
+
+        def impact_projection_backward(self, *args):
+            calls.append(args)
+            return ops.impact_projection_backward(*args)
+
+    collision._ops = _Recording()
+    try:
+        with collision.compare_backwards():
+            t0 = time.perf_counter()
+            loss.backward()
+            backward_s = time.perf_counter() - t0
+    finally:
+        collision._ops = ops
     rec = collision.collision_stats()
     qr, kkt = rec[0::2], rec[1::2]  # consecutive pairs: the same QP both ways
     assert len(qr) == len(kkt) and bool((qr[:, 0] == 0).all()) and bool((kkt[:, 0] == 1).all())
     assert bool((qr[:, 2] == kkt[:, 2]).all())  # each pair is one QP
+    # Each QP is timed once above, inside the backward. A shared machine has slow spells
+    # that can double a single timing, so the same backward calls are replayed (QR only) and
+    # each QP's best time kept as a second, steadier figure.
+    best = qr[:, 3].clone()
+    for _ in range(REPLAYS):
+        collision.reset_collision_stats()
+        for args in calls:
+            ops.impact_projection_backward(*args)
+        again = collision.collision_stats()
+        assert bool((again[:, 2] == qr[:, 2]).all())  # the same QPs, in the same order
+        best = torch.minimum(best, again[:, 3])
     keep = qr[:, 1] > 0  # zones with an active constraint
-    qr, kkt = qr[keep], kkt[keep]
+    qr, kkt, best = qr[keep], kkt[keep], best[keep]
     # Zones too large for the dense KKT (collision.COMPARE_MAX_SIZE unknowns) have no
     # baseline time: the table compares the QPs timed both ways, and reports the others.
     big = torch.isnan(kkt[:, 3])
@@ -156,10 +184,13 @@ def run(n: int, steps: int) -> dict:
     # 4-6.5 ms over 570-1137 variables by linear interpolation, over ours.
     (t_lo, t_hi) = PAPER_QP_LARGE["seconds"]
     paper_t = t_lo + (t_hi - t_lo) * (qr_all[large, 2] - lo) / (hi - lo)
-    ratio = (paper_t / qr_all[large, 3]).tolist()
-    row["large_zone_speedup_vs_paper"] = ratio
-    row["large_zone_speedup_min"] = min(ratio) if ratio else None
-    row["large_zone_speedup_below_10x"] = sum(r < 10 for r in ratio)
+    for suffix, times in (("", qr_all[large, 3]), ("_best_of_replays", best[large])):
+        ratio = (paper_t / times).tolist()
+        row["large_zone_speedup_vs_paper" + suffix] = ratio
+        row["large_zone_speedup_min" + suffix] = min(ratio) if ratio else None
+        row["large_zone_speedup_below_10x" + suffix] = sum(r < 10 for r in ratio)
+    row["qp_qr_seconds_best_of_replays"] = best.tolist()
+    row["replays"] = REPLAYS
     if mesh in PAPER_STEP:
         (f_lo, f_hi), (b_lo, b_hi) = PAPER_STEP[mesh]
         ours = row["forward_per_step_s"] + row["backward_per_step_s"]
@@ -208,8 +239,11 @@ def print_table(rows):
                                 f"({PAPER_QP_LARGE['seconds'][0] / large:.0f}x faster than "
                                 f"4 ms; zone by zone against the paper's time interpolated at "
                                 f"its size: min {r['large_zone_speedup_min']:.1f}x, "
-                                f"{r['large_zone_speedup_below_10x']} below 10x)"
-                                if large else "none"))
+                                f"{r['large_zone_speedup_below_10x']} below 10x; best of "
+                                f"{r['replays'] + 1} timings: min "
+                                f"{r['large_zone_speedup_min_best_of_replays']:.1f}x, "
+                                f"{r['large_zone_speedup_below_10x_best_of_replays']} below "
+                                f"10x)" if large else "none"))
 
 
 def plot(rows, path):
@@ -223,7 +257,7 @@ def plot(rows, path):
         ax.scatter(r["qp_variables"], r["qp_kkt_seconds"], s=6, marker="x", color=c,
                    label=f"{r['mesh']} dense KKT")
         ax.scatter(r["qp_variables"], r["qp_qr_seconds"], s=6, color=c,
-                   label=f"{r['mesh']} QR (SPQR)")
+                   label=f"{r['mesh']} QR")
     lo, hi = PAPER_QP_LARGE["variables"]
     ax.fill_between([lo, hi], *PAPER_QP_LARGE["seconds"], color="gray", alpha=0.3,
                     label="paper's code, largest zones")
