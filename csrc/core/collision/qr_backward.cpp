@@ -46,8 +46,7 @@ Blocks independent_blocks(const SparseRowMatrix& G, const std::vector<long>& act
   out.members.resize(size_t(k));
   for (long j = 0; j < k; ++j) out.members[j] = j;
   if (k <= 1) {
-    out.start = {0, k};
-    if (k == 0) out.start = {0};
+    out.start = k == 0 ? std::vector<long>{0} : std::vector<long>{0, k};
     return out;
   }
   std::vector<long> parent(k), first(n, -1);
@@ -262,6 +261,10 @@ void vertex_groups(long ne, long k, const std::vector<long>& Bp, const std::vect
 
 // Rows of the envelope factor held together: one vector register of doubles with AVX-512.
 constexpr long kPanelRows = 8;
+// Panels beyond this many entries (1 GiB) are not built; the thread keeps at most 32 MiB of
+// them between calls.
+constexpr long kMaxPanelEntries = long(1) << 27;
+constexpr size_t kKeptPanelEntries = size_t(1) << 22;
 
 // An order of the columns for a small envelope of B^T B, from the group graph (much smaller
 // than the graph of B^T B: a vertex per group, linked when a constraint touches both): reverse
@@ -487,10 +490,18 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
   EnvelopeScratch& w = scratch;  // one thread-local lookup
   vertex_groups(ne, k, Bp, Bi, Bx, w);
   envelope_order(k, w);
+  // A block whose envelope is nearly dense and large goes to SPQR, which keeps it sparse.
+  if (w.panel_off.back() > kMaxPanelEntries) return false;
   assemble_normal_matrix(ne, w);
   double max_diag = 0;
   for (long i = 0; i < k; ++i) max_diag = std::max(max_diag, panel_at(w, i, i));
-  if (!envelope_cholesky(k, 1e3 * rank_tolerance(ne, k, std::sqrt(max_diag)), w)) return false;
+  auto release = [&w] {  // after a rare large block, do not hold on to its memory
+    if (w.X.capacity() > kKeptPanelEntries) decltype(w.X)().swap(w.X);
+  };
+  if (!envelope_cholesky(k, 1e3 * rank_tolerance(ne, k, std::sqrt(max_diag)), w)) {
+    release();
+    return false;
+  }
   auto &t = w.t, &mu = w.mu, &res = w.res;
   const auto& perm = w.perm;
   t.resize(k);
@@ -509,6 +520,7 @@ bool cholesky_block_qr(long ne, long k, const std::vector<long>& Bp, const std::
     for (long j = 0; j < k; ++j)
       for (long q = Bp[j]; q < Bp[j + 1]; ++q) res[Bi[q]] -= Bx[q] * mu[j];
   }
+  release();
   out.c = Eigen::Map<const Eigen::VectorXd>(mu.data(), k);
   if (!out.c.allFinite()) return false;
   out.route = BlockQR::Route::Solved;
