@@ -218,7 +218,7 @@ struct EnvelopeScratch {
   // B by rows (CSR), row groups (rows with one pattern: the x, y and z of a vertex), the
   // groups each column touches (jgp, jgi) and the group graph (gap, gai).
   std::vector<long> rp, rc, next, lead, gid, glead, jgp, jgi, gap, gai;
-  std::vector<long> mark, gpos, gmin, key, tmp, perm, inv, first, cols;
+  std::vector<long> gpos, gmin, key, tmp, perm, inv, first, cols;
   std::vector<double> rv, inv_diag, t, mu, res;
   std::vector<long> panel_first, panel_off, row_base;
   std::vector<double, Eigen::aligned_allocator<double>> X;  // panels; aligned: columns are vectors
@@ -274,7 +274,7 @@ constexpr size_t kKeptPanelEntries = size_t(1) << 22;
 void envelope_order(long k, EnvelopeScratch& w) {
   const long ng = long(w.glead.size());
   const auto &rp = w.rp, &rc = w.rc, &glead = w.glead, &jgp = w.jgp, &jgi = w.jgi;
-  auto &mark = w.mark, &gap = w.gap, &gai = w.gai, &gpos = w.gpos, &key = w.key;
+  auto &next = w.next, &gap = w.gap, &gai = w.gai, &gpos = w.gpos, &key = w.key;
   auto &perm = w.perm, &inv = w.inv, &tmp = w.tmp, &first = w.first;
   // Each constraint links every pair of its groups (a pair may repeat: the order only needs
   // the links, and repeats weigh the degrees a little).
@@ -283,11 +283,11 @@ void envelope_order(long k, EnvelopeScratch& w) {
     for (long q = jgp[j]; q < jgp[j + 1]; ++q) gap[jgi[q] + 1] += jgp[j + 1] - jgp[j] - 1;
   for (long g = 0; g < ng; ++g) gap[g + 1] += gap[g];
   gai.resize(size_t(gap[ng]));
-  mark.assign(gap.begin(), gap.end() - 1);  // next free slot of each group
+  next.assign(gap.begin(), gap.end() - 1);  // next free slot of each group
   for (long j = 0; j < k; ++j)
     for (long qa = jgp[j]; qa < jgp[j + 1]; ++qa)
       for (long qb = jgp[j]; qb < jgp[j + 1]; ++qb)
-        if (qa != qb) gai[mark[jgi[qa]]++] = jgi[qb];
+        if (qa != qb) gai[next[jgi[qa]]++] = jgi[qb];
   const std::vector<long> gperm = reverse_cuthill_mckee(ng, gap, gai);
   gpos.resize(ng);
   for (long p = 0; p < ng; ++p) gpos[gperm[p]] = p;
@@ -585,9 +585,9 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   long rank = 0;
   std::vector<long> row_of(n, -1), used;
   const Blocks blocks = independent_blocks(G, act, n);
-  for (size_t b = 0; b + 1 < blocks.start.size(); ++b) {
-    const long* const block = blocks.members.data() + blocks.start[b];
-    const long k = blocks.start[b + 1] - blocks.start[b];
+  for (size_t blk = 0; blk + 1 < blocks.start.size(); ++blk) {
+    const long* const block = blocks.members.data() + blocks.start[blk];
+    const long k = blocks.start[blk + 1] - blocks.start[blk];
     if (k == 1) {  // one column b: R = |b|, mu = b^T y / |b|^2
       const long i = act[block[0]];
       double bb = 0, by = 0;
