@@ -94,7 +94,8 @@ struct BlockQR {
   enum class Route { Dense, Sparse, Solved } route = Route::Dense;  // Solved: c = mu1, rank = k
 };
 
-// Below this many flops (ne k^2) a dense column-pivoted Householder QR beats SPQR's fixed cost.
+// Up to this many flops (ne k^2) a block goes to the dense column-pivoted Householder QR, which
+// reveals rank by itself; larger ones take the Cholesky route (SPQR when that fails).
 constexpr long kDenseQRFlops = 24000;
 
 // SPQR's default rank tolerance, 20 (ne + k) eps max column norm, used by both routes.
