@@ -17,6 +17,9 @@ from . import _C  # noqa: F401  (registers torch.ops.diffcloth)
 
 _ops = torch.ops.diffcloth
 _BACKWARDS = ("qr", "kkt")
+# Collision rules and the bits of the collide op's `arcsim_rules` (1: independent impacts per
+# round, 2: ArcSim's narrow phase).
+_RULES = {"thickness": 0, "arcsim": 3}
 
 # ---------------------------------------------------------------------------------------------
 # Projection layer
@@ -379,6 +382,7 @@ def resolve(
     thickness=1e-4,
     max_iterations=30,
     backward="qr",
+    rules="thickness",
 ):
     """Resolve the collisions of one cloth step x_start -> x_end.
 
@@ -395,6 +399,11 @@ def resolve(
             obstacle vertices are fixed in the QP.
         thickness: collision thickness delta (m): each impact gives ``sum w n . z >= delta``.
         backward: ``"qr"`` (SPQR per zone) or ``"kkt"`` (dense KKT baseline).
+        rules: ``"thickness"``: a pair closer than the thickness at a coplanarity time is an
+            impact, and every impact of a round is resolved; ``"arcsim"``: ArcSim's rules
+            (collision.cpp): only pairs that meet (the vertex inside the face, the edges
+            crossing) are impacts, and a round resolves, earliest first, the impacts that share
+            no cloth vertex with an earlier one.
 
     Returns:
         (z, status): z (n, 3) differentiable with respect to x_end, x_start and the obstacle
@@ -404,6 +413,8 @@ def resolve(
     """
     if backward not in _BACKWARDS:
         raise ValueError(f"backward: expected one of {_BACKWARDS}, got {backward!r}")
+    if rules not in _RULES:
+        raise ValueError(f"rules: expected one of {tuple(_RULES)}, got {rules!r}")
     for t, name in ((x_start, "x_start"), (x_end, "x_end"), (mass, "mass")):
         _check_tensor(t, name)
     if edges is None:
@@ -429,6 +440,7 @@ def resolve(
         bool(self_collision),
         float(thickness),
         int(max_iterations),
+        _RULES[rules],
     )
     (z, kind, verts, t, normal, weights, bary, flags, ixe, iteration, lam, in_qp, frozen, st,
      tm) = out

@@ -104,6 +104,10 @@ class Mesh:
         face_uv: optional ``(F, 3, 2)`` per-corner material coordinates in meters (allows
             seams). When only ``uv`` is given, ``face_uv = uv[faces]``. When both are given,
             ``face_uv`` is the canonical one.
+        velocities: optional ``(n, 3)`` node velocities in m/s (ArcSim's ``nv`` lines), the
+            initial velocity of a cloth made from this mesh.
+        plastic: optional ``(n, 3)`` plastic embedding (ArcSim's ``ny`` lines): the rest shape
+            in world space, whose dihedral angles are the hinges' rest angles.
         validate: run :meth:`validate` (default True).
 
     Raises:
@@ -114,9 +118,12 @@ class Mesh:
     by :meth:`with_vertices` share it.
     """
 
-    def __init__(self, vertices, faces, uv=None, face_uv=None, validate: bool = True):
+    def __init__(self, vertices, faces, uv=None, face_uv=None, validate: bool = True,
+                 velocities=None, plastic=None):
         self._vertices = _as_float_tensor(vertices, "vertices", (3,))
         self._faces = _as_index_tensor(faces, "faces")
+        self._velocities = self._per_vertex(velocities, "velocities")
+        self._plastic = self._per_vertex(plastic, "plastic")
         self._uv = None if uv is None else _as_float_tensor(uv, "uv", (2,))
         if self._uv is not None and self._uv.shape[0] != self._vertices.shape[0]:
             raise MeshError(
@@ -136,7 +143,29 @@ class Mesh:
         if validate:
             self.validate()
 
+    def _per_vertex(self, value, name: str) -> torch.Tensor | None:
+        if value is None:
+            return None
+        t = _as_float_tensor(value, name, (3,)).detach()
+        if t.shape[0] != self._vertices.shape[0]:
+            raise MeshError(f"{name} must have shape ({self._vertices.shape[0]}, 3) to match "
+                            f"vertices, got {tuple(t.shape)}")
+        if not torch.isfinite(t).all():
+            raise MeshError(f"{name} contains NaN or Inf")
+        return t
+
     # --- basic data ----------------------------------------------------------------------------
+
+    @property
+    def velocities(self) -> torch.Tensor | None:
+        """``(n, 3)`` float64 node velocities (m/s) read from ``nv`` lines, or None."""
+        return self._velocities
+
+    @property
+    def plastic(self) -> torch.Tensor | None:
+        """``(n, 3)`` float64 plastic embedding (the rest shape in world space, ``ny``), or
+        None (then the rest shape is flat)."""
+        return self._plastic
 
     @property
     def vertices(self) -> torch.Tensor:
@@ -482,6 +511,8 @@ class Mesh:
         out._faces = self._faces
         out._uv = self._uv
         out._face_uv = self._face_uv
+        out._velocities = self._velocities
+        out._plastic = self._plastic
         # Topology and rest quantities do not depend on positions.
         out._cache = dict(self._cache)
         return out
@@ -497,6 +528,8 @@ class Mesh:
         out._faces = c(self._faces)
         out._uv = c(self._uv)
         out._face_uv = c(self._face_uv)
+        out._velocities = c(self._velocities)
+        out._plastic = c(self._plastic)
         out._cache = {}
         return out
 
@@ -630,9 +663,12 @@ def load_obj(path) -> Mesh:
     """Read a triangle mesh from a Wavefront OBJ file.
 
     Reads ``v x y z`` (meters), ``vt u v`` (material coordinates, meters) and ``f`` lines in the
-    forms ``v``, ``v/vt``, ``v/vt/vn``, ``v//vn`` (negative relative indices allowed);
-    polygons are fan-triangulated; comments (``#``), blank lines and other statements
-    (``vn``, ``o``, ``g``, ``s``, ``usemtl`` ...) are skipped. When every face has ``vt``
+    forms ``v``, ``v/vt``, ``v/vt/vn``, ``v//vn`` (negative relative indices allowed), and
+    ArcSim's per-node lines, which follow their ``v`` line: ``nv x y z`` (velocity, m/s;
+    ``Mesh.velocities``, zero for nodes without one) and ``ny x y z`` (plastic embedding,
+    ``Mesh.plastic``; the position itself for nodes without one). Polygons are
+    fan-triangulated; comments (``#``), blank lines and other statements (``vn``, ``o``,
+    ``g``, ``s``, ``usemtl``, ArcSim's labels ...) are skipped. When every face has ``vt``
     indices the mesh gets per-corner material coordinates ``face_uv``; when none has, it
     has none (an obstacle).
 
@@ -645,6 +681,8 @@ def load_obj(path) -> Mesh:
     if not path.is_file():
         raise FileNotFoundError(f"OBJ file not found: '{path}'")
     verts: list[list[float]] = []
+    node_v: dict[int, list[float]] = {}
+    node_y: dict[int, list[float]] = {}
     tex: list[list[float]] = []
     faces: list[list[int]] = []
     fuv: list[list[int]] = []
@@ -668,6 +706,20 @@ def load_obj(path) -> Mesh:
                 except ValueError:
                     raise MeshError(f"{where}: malformed '{tag}' line {raw.strip()!r}") from None
                 (verts if tag == "v" else tex).append(nums)
+            elif tag in ("nv", "ny"):
+                if not verts:
+                    raise MeshError(f"{where}: '{tag}' before any 'v' line")
+                if len(args) < 3:
+                    raise MeshError(
+                        f"{where}: '{tag}' needs 3 numbers, got {len(args)}: {raw.strip()!r}"
+                    )
+                try:
+                    nums = [float(a) for a in args[:3]]
+                except ValueError:
+                    raise MeshError(f"{where}: malformed '{tag}' line {raw.strip()!r}") from None
+                if not all(math.isfinite(a) for a in nums):
+                    raise MeshError(f"{where}: '{tag}' must be finite, got {raw.strip()!r}")
+                (node_v if tag == "nv" else node_y)[len(verts) - 1] = nums
             elif tag == "f":
                 if len(args) < 3:
                     raise MeshError(
@@ -699,12 +751,21 @@ def load_obj(path) -> Mesh:
                         fuv.append([ti[0], ti[k], ti[k + 1]])
     v = torch.tensor(verts, dtype=DTYPE).reshape(-1, 3)
     f = torch.tensor(faces, dtype=ITYPE).reshape(-1, 3)
+    velocities = plastic = None
+    if node_v:
+        velocities = torch.zeros_like(v)
+        for i, nums in node_v.items():
+            velocities[i] = torch.tensor(nums, dtype=DTYPE)
+    if node_y:
+        plastic = v.clone()
+        for i, nums in node_y.items():
+            plastic[i] = torch.tensor(nums, dtype=DTYPE)
     face_uv = None
     if with_vt:
         t = torch.tensor(tex, dtype=DTYPE).reshape(-1, 2)
         face_uv = t[torch.tensor(fuv, dtype=ITYPE)]
     try:
-        return Mesh(v, f, face_uv=face_uv)
+        return Mesh(v, f, face_uv=face_uv, velocities=velocities, plastic=plastic)
     except MeshError as e:
         raise MeshError(f"{path}: {e}") from e
 
@@ -713,20 +774,34 @@ def _fmt(x: float) -> str:
     return repr(float(x))  # shortest text that reads back to the same float64
 
 
-def save_obj(path, mesh: Mesh, vertices=None) -> None:
-    """Write ``mesh`` to a Wavefront OBJ file.
+def save_obj(path, mesh: Mesh, vertices=None, velocities=None) -> None:
+    """Write ``mesh`` to a Wavefront OBJ file (readable by ArcSim and :func:`load_obj`).
 
     Writes ``v`` lines (``vertices`` (n, 3) if given, else ``mesh.vertices``; meters, full
-    float64 precision), ``vt`` lines for the distinct per-corner material coordinates (when
+    float64 precision), each followed by ArcSim's ``ny`` line (``mesh.plastic``, when the mesh
+    has one) and ``nv`` line (``velocities`` (n, 3) m/s if given, else ``mesh.velocities``,
+    when there is one), ``vt`` lines for the distinct per-corner material coordinates (when
     the mesh has them) and ``f v/vt`` lines (1-based; ``f v`` without material coordinates).
+    A state saved with its velocities is the start of a new simulation.
     """
     x = mesh.vertices if vertices is None else _as_float_tensor(vertices, "vertices", (3,))
     if x.shape[0] != mesh.num_vertices:
         raise MeshError(f"vertices must have shape ({mesh.num_vertices}, 3), got {tuple(x.shape)}")
+    vel = mesh.velocities if velocities is None else _as_float_tensor(velocities, "velocities", (3,))
+    if vel is not None and vel.shape[0] != mesh.num_vertices:
+        raise MeshError(
+            f"velocities must have shape ({mesh.num_vertices}, 3), got {tuple(vel.shape)}")
     xn = x.detach().cpu().numpy()
+    yn = None if mesh.plastic is None else mesh.plastic.detach().cpu().numpy()
+    vn = None if vel is None else vel.detach().cpu().numpy()
     fn = mesh.faces.detach().cpu().numpy()
     lines = [f"# diffcloth mesh: {mesh.num_vertices} vertices, {mesh.num_faces} faces"]
-    lines += [f"v {_fmt(p[0])} {_fmt(p[1])} {_fmt(p[2])}" for p in xn]
+    for i, p in enumerate(xn):
+        lines.append(f"v {_fmt(p[0])} {_fmt(p[1])} {_fmt(p[2])}")
+        if yn is not None:
+            lines.append(f"ny {_fmt(yn[i, 0])} {_fmt(yn[i, 1])} {_fmt(yn[i, 2])}")
+        if vn is not None:
+            lines.append(f"nv {_fmt(vn[i, 0])} {_fmt(vn[i, 1])} {_fmt(vn[i, 2])}")
     if mesh.has_material_coords:
         corners = mesh.face_uv.detach().cpu().numpy().reshape(-1, 2)
         uniq, inv = np.unique(corners, axis=0, return_inverse=True)

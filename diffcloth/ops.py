@@ -14,20 +14,16 @@ from . import _C  # noqa: F401  (loads the operator library)
 
 _ops = torch.ops.diffcloth
 
-# Tensor inputs of implicit_step, in schema order.
-STEP_TENSORS = (
-    "x", "v", "faces", "face_material", "dm_inv", "face_area", "hinges", "hinge_material",
-    "hinge_data", "density", "stretching", "bending", "damping", "gravity", "wind_velocity",
-    "wind_density", "wind_drag", "external_force", "handle_nodes", "handle_targets",
-    "handle_stiffness",
-)  # fmt: skip
-# The differentiable ones, in the order of implicit_step_backward's outputs.
-STEP_DIFFERENTIABLE = (
-    "x", "v", "density", "stretching", "bending", "damping", "gravity", "wind_velocity",
-    "wind_density", "wind_drag", "external_force", "handle_targets", "handle_stiffness",
-)  # fmt: skip
+# The step's inputs, as declared once in csrc/ops/step_inputs.h: tensor names in schema
+# order, which of them are differentiable, the scalar inputs after them.
+_names, _differentiable, _scalars = _ops.implicit_step_inputs()
+STEP_TENSORS = tuple(_names)
+STEP_DIFFERENTIABLE = tuple(n for n, d in zip(_names, _differentiable, strict=True) if d)
+STEP_SCALARS = tuple(_scalars)
 _DIFF_POSITION = tuple(STEP_TENSORS.index(name) for name in STEP_DIFFERENTIABLE)
 _NUM_TENSORS = len(STEP_TENSORS)
+_NUM_SCALARS = len(STEP_SCALARS)
+del _names, _differentiable, _scalars
 
 _topology_keys = itertools.count()
 
@@ -78,8 +74,9 @@ def _implicit_step_fake(x, v, *args):
 
 
 @torch.library.register_fake("diffcloth::implicit_step_backward")
-def _implicit_step_backward_fake(grad_x_new, grad_v_new, x, v, v_new, *args):
-    tensors = (x, v) + tuple(args[:_NUM_TENSORS - 2])
+def _implicit_step_backward_fake(grad_x_new, grad_v_new, v_new, *args):
+    tensors = tuple(args[:_NUM_TENSORS])
+    x = tensors[0]
     mask = args[-1]
     return [
         torch.empty_like(tensors[pos]) if want else x.new_empty((0,))
@@ -90,8 +87,7 @@ def _implicit_step_backward_fake(grad_x_new, grad_v_new, x, v, v_new, *args):
 def _setup_context(ctx, inputs, output):
     x_new, v_new, factor_id = output
     ctx.save_for_backward(*inputs[:_NUM_TENSORS], v_new, factor_id)
-    ctx.dt = inputs[_NUM_TENSORS]
-    ctx.topology_key = inputs[_NUM_TENSORS + 1]
+    ctx.scalars = tuple(inputs[_NUM_TENSORS:_NUM_TENSORS + _NUM_SCALARS])
     ctx.factor = _FactorRef(factor_id) if type(factor_id) is torch.Tensor else None
 
 
@@ -104,13 +100,11 @@ def _backward(ctx, grad_x_new, grad_v_new, _grad_factor):
     if grad_v_new is None:
         grad_v_new = torch.zeros_like(x)
     mask = [bool(ctx.needs_input_grad[pos]) for pos in _DIFF_POSITION]
-    grads = _ops.implicit_step_backward(
-        grad_x_new, grad_v_new, x, tensors[1], v_new, *tensors[2:], ctx.dt, ctx.topology_key,
-        factor_id, mask,
-    )
+    grads = _ops.implicit_step_backward(grad_x_new, grad_v_new, v_new, *tensors, *ctx.scalars,
+                                        factor_id, mask)
     if ctx.factor is not None:
         ctx.factor.release()  # a second backward (retain_graph) refactors
-    result = [None] * (_NUM_TENSORS + 3)
+    result = [None] * (_NUM_TENSORS + _NUM_SCALARS + 1)
     for pos, want, g in zip(_DIFF_POSITION, mask, grads, strict=True):
         if want:
             result[pos] = g
@@ -122,32 +116,46 @@ torch.library.register_autograd(
 )
 
 
-def implicit_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
-                  hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
-                  wind_density, wind_drag, external_force, handle_nodes, handle_targets,
-                  handle_stiffness, dt: float, topology_key: int, keep_factor: bool | None = None):
+def implicit_step(*, keep_factor: bool | None = None, **inputs):
     """One linearized implicit Euler step; returns ``(x_new, v_new)``, both ``(n, 3)`` float64.
 
-    Shapes are those of the ``diffcloth::implicit_step`` schema (see ``csrc/ops/registration.cpp``).
-    ``keep_factor`` keeps the step's Cholesky factor for the backward (default: when autograd
-    will need it); ``False`` trades that memory for a refactorization in the backward.
+    Keyword arguments: every name of :data:`STEP_TENSORS` and :data:`STEP_SCALARS` (shapes and
+    units in ``csrc/ops/step_inputs.h``). ``keep_factor`` keeps the step's Cholesky factor for
+    the backward (default: when autograd will need it); ``False`` trades that memory for a
+    refactorization in the backward.
     """
-    args = (x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material, hinge_data,
-            density, stretching, bending, damping, gravity, wind_velocity, wind_density,
-            wind_drag, external_force, handle_nodes, handle_targets, handle_stiffness)
+    missing = [k for k in STEP_TENSORS + STEP_SCALARS if k not in inputs]
+    unknown = [k for k in inputs if k not in STEP_TENSORS and k not in STEP_SCALARS]
+    if missing or unknown:
+        raise TypeError(f"implicit_step: missing inputs {missing}, unknown inputs {unknown}")
+    args = [inputs[k] for k in STEP_TENSORS]
+    scalars = [_scalar(k, inputs[k]) for k in STEP_SCALARS]
     if keep_factor is None:
         keep_factor = True
     needs_grad = torch.is_grad_enabled() and any(
         a.requires_grad for a in args if isinstance(a, torch.Tensor)
     )
-    x_new, v_new, _ = _ops.implicit_step(*args, float(dt), int(topology_key),
-                                         bool(keep_factor and needs_grad))
+    x_new, v_new, _ = _ops.implicit_step(*args, *scalars, bool(keep_factor and needs_grad))
     return x_new, v_new
+
+
+def _scalar(name: str, value):
+    return int(value) if name in ("topology_key", "model_flags") else float(value)
 
 
 def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]:
     """Seconds for the parts of one forward step: assembly, factorization, one solve."""
-    names = STEP_TENSORS
-    args = [step_arguments[k] for k in names]
-    return _ops.implicit_step_profile(*args, float(step_arguments["dt"]),
-                                      int(step_arguments["topology_key"]), int(repeats))
+    args = [step_arguments[k] for k in STEP_TENSORS]
+    scalars = [_scalar(k, step_arguments[k]) for k in STEP_SCALARS]
+    return _ops.implicit_step_profile(*args, *scalars, int(repeats))
+
+
+def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
+                    repulsion_thickness: float):
+    """ArcSim's proximity constraints at positions ``x`` (see ``csrc/core/proximity.h``).
+
+    Returns ``(verts (P, 4) int64, kind (P,) int64 (0 vertex-face, 1 edge-edge), area (P,))``.
+    Not differentiable: which pairs are close is a discrete choice.
+    """
+    return _ops.proximity_pairs(x.detach(), geometry_x.detach(), faces, edges, edge_faces,
+                                face_area, vertex_area, edge_area, float(repulsion_thickness))

@@ -141,12 +141,85 @@ class Obstacle:
 
 @dataclass
 class Magic:
-    """ArcSim's ``magic`` numbers."""
+    """ArcSim's ``magic`` numbers, with ArcSim's defaults (magic.hpp, conf.cpp).
+
+    * ``handle_stiffness`` (N/m): the springs that pin handle nodes.
+    * ``collision_stiffness`` (N/m per m^2 of area) and ``repulsion_thickness`` r (m): the
+      proximity repulsion, a penalty on pairs closer than r (see :attr:`Scene.proximity`).
+    * ``projection_thickness`` (m): the collision thickness of the impact-zone response, and
+      the distance below which proximity pairs are projected apart; ``None`` gives ArcSim's
+      default ``0.1 * repulsion_thickness``.
+    """
 
     handle_stiffness: float = 1e3
-    collision_stiffness: float = 1e6
-    repulsion_thickness: float = 5e-3
-    projection_thickness: float = 1e-4
+    collision_stiffness: float = 1e9
+    repulsion_thickness: float = 1e-3
+    projection_thickness: float | None = None
+
+    def __post_init__(self):
+        if self.projection_thickness is None:
+            self.projection_thickness = 0.1 * self.repulsion_thickness
+        for name in ("handle_stiffness", "collision_stiffness", "repulsion_thickness",
+                     "projection_thickness"):
+            value = getattr(self, name)
+            if isinstance(value, torch.Tensor):
+                continue
+            v = float(value)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"magic.{name} must be finite and >= 0, got {value!r}")
+        if not float(self.repulsion_thickness) > 0:
+            raise ValueError(
+                f"magic.repulsion_thickness must be positive, got {self.repulsion_thickness!r}")
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """Model choices where the paper's modified ArcSim differs from the plain model.
+
+    The defaults are the model as REFERENCE writes it; :meth:`paper` gives the choices with
+    which diffcloth retraces the paper's own simulated sequences (docs/arcsim_differences.md):
+
+    * ``stretching_lookup``: ``"direct"`` evaluates the stretching stiffness from the table;
+      ``"grid"`` reads ArcSim's 30x30x30 cache of it trilinearly (dde.cpp).
+    * ``bending_angle``: ``"absolute"`` reads the bending table at ``|theta|``; ``"signed"`` at
+      ArcSim's signed angle, clamped at zero curvature (the paper's ``bending_stiffness``).
+    * ``lagged_geometry``: the wind's face normals and the bending table's angle come from the
+      positions at which ArcSim last refreshed its world-space data (the start of the
+      previous step, or the end of its collision response): ``State.geometry_x``.
+    * ``impacts``: ``"thickness"`` counts pairs closer than the collision thickness at a
+      coplanarity time as impacts, all at once; ``"arcsim"`` counts only pairs that meet (the
+      vertex inside the face, the edges crossing) and resolves per round only the impacts
+      that share no vertex with an earlier one (collision.cpp).
+    """
+
+    stretching_lookup: str = "direct"
+    bending_angle: str = "absolute"
+    lagged_geometry: bool = False
+    impacts: str = "thickness"
+
+    def __post_init__(self):
+        choices = {"stretching_lookup": ("direct", "grid"),
+                   "bending_angle": ("absolute", "signed"),
+                   "impacts": ("thickness", "arcsim")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"ModelOptions.{name} must be one of {allowed}, got "
+                                 f"{getattr(self, name)!r}")
+        if not isinstance(self.lagged_geometry, bool):
+            raise TypeError(f"ModelOptions.lagged_geometry must be a bool, got "
+                            f"{type(self.lagged_geometry).__name__}")
+
+    @classmethod
+    def paper(cls) -> ModelOptions:
+        """The model as the paper's code (its modified ArcSim) computes it."""
+        return cls(stretching_lookup="grid", bending_angle="signed", lagged_geometry=True,
+                   impacts="arcsim")
+
+    @property
+    def flags(self) -> int:
+        """The bits of the step op's ``model_flags``."""
+        return (1 if self.stretching_lookup == "grid" else 0) | (
+            2 if self.bending_angle == "signed" else 0)
 
 
 @dataclass
@@ -154,7 +227,12 @@ class Scene:
     """A simulation: time stepping, cloths, handles, forces, obstacles.
 
     ``dt = frame_time / frame_steps``. ``disable`` lists features switched off, as in ArcSim
-    (e.g. ``["collisions"]``).
+    (``"collision"`` or ``"collisions"``, ``"proximity"``).
+
+    ``proximity`` turns on ArcSim's repulsion between parts of the cloth closer than
+    ``2 * magic.repulsion_thickness`` (a penalty with Coulomb ``friction``, in the implicit
+    solve); it needs collision handling on (self-collision). ``model`` holds the
+    :class:`ModelOptions`.
     """
 
     cloths: list[Cloth] = field(default_factory=list)
@@ -169,9 +247,16 @@ class Scene:
     end_time: float | None = None
     disable: list[str] = field(default_factory=list)
     self_collision: bool = True
+    proximity: bool = False
+    friction: float = 0.6
+    model: ModelOptions = field(default_factory=ModelOptions)
 
     def __post_init__(self):
         self.gravity = _vec3(self.gravity, "gravity")
+        if not isinstance(self.model, ModelOptions):
+            raise TypeError(f"model must be a ModelOptions, got {type(self.model).__name__}")
+        if not (math.isfinite(float(self.friction)) and float(self.friction) >= 0):
+            raise ValueError(f"friction must be finite and >= 0, got {self.friction!r}")
         if self.frame_time <= 0:
             raise ValueError(f"frame_time must be positive, got {self.frame_time}")
         if int(self.frame_steps) != self.frame_steps or self.frame_steps < 1:
@@ -190,7 +275,7 @@ class Scene:
 
 # ArcSim keys this simulator does not model, per place: accepted with a warning, ignored.
 _ARCSIM_IGNORED = {
-    "scene": {"morphs", "obs_motions", "friction", "obs_friction", "remeshing", "strain_limits",
+    "scene": {"morphs", "obs_motions", "obs_friction", "remeshing", "strain_limits",
               "plasticity", "popfilter"},
     "cloth": {"remeshing", "strain_limits", "yield_curv", "weakening", "plasticity", "morphs"},
     "material": {"strain_limits", "yield_curv", "weakening", "plastic_stiffness",
@@ -205,7 +290,7 @@ _ARCSIM_IGNORED = {
 _KNOWN = {
     "scene": {"frame_time", "frame_steps", "end_time", "end_frame", "cloths", "handles",
               "motions", "gravity", "wind", "magic", "obstacles", "disable", "description",
-              "comment"},
+              "comment", "friction"},
     "cloth": {"mesh", "transform", "materials", "velocity"},
     "material": {"data", "density_mult", "stretching_mult", "bending_mult", "thicken",
                  "damping"},
@@ -326,7 +411,35 @@ def _load_mesh(entry, base: Path, where: str):
         raise MeshError(f"{where}.mesh: {e}") from e
 
 
-def _parse_material(entry, base: Path, materials_dir, where: str) -> Material:
+# The paper's modified ArcSim scales the tables of a material file in its loader (conf.cpp,
+# load_material_data) before the scene's multipliers apply.
+_PAPER_SCALE = {"stretching": 1e3, "bending": 1e-4}
+# Peak entries of the effective tables that measured fabrics can have: Wang et al.'s ten span
+# 170-2200 N/m and 3.6e-5-3.0e-4 N m, times thicken. A conf read in the wrong convention lands
+# a factor 1e3 (stretching) or 1e4 (bending) outside.
+_PLAUSIBLE = {"stretching": (10.0, 1e5, "N/m"), "bending": (1e-6, 5e-2, "N m")}
+CONVENTIONS = ("arcsim", "paper")
+
+
+def _check_units(material: Material, convention: str, where: str) -> None:
+    for name, (lo, hi, unit) in _PLAUSIBLE.items():
+        peak = float(getattr(material, f"effective_{name}")().detach().abs().max())
+        if lo <= peak <= hi:
+            continue
+        other = "paper" if convention == "arcsim" else "arcsim"
+        scale = _PAPER_SCALE[name] if other == "paper" else 1.0 / _PAPER_SCALE[name]
+        hint = (f"; read with convention={other!r} it would be {peak * scale:.3g} {unit}, which "
+                "is in range" if lo <= peak * scale <= hi else "")
+        raise ValueError(
+            f"{where}: the effective {name} table peaks at {peak:.3g} {unit}, outside the "
+            f"range of measured fabrics ({lo:g} to {hi:g} {unit}) when read with "
+            f"convention={convention!r}{hint}. The paper's confs (stretching_mult 1e-3, "
+            "bending_mult 1e4) need convention='paper'; pass check_units=False to load an "
+            "unusual material anyway")
+
+
+def _parse_material(entry, base: Path, materials_dir, where: str,
+                    convention: str = "arcsim") -> Material:
     _check_keys(entry, "material", where)
     if "data" not in entry:
         raise ValueError(f"{where}: missing key 'data' (a material file, preset name or dict)")
@@ -335,6 +448,9 @@ def _parse_material(entry, base: Path, materials_dir, where: str) -> Material:
     for key in ("density_mult", "stretching_mult", "bending_mult", "thicken", "damping"):
         if key in entry:
             overrides[key] = _number(entry[key], f"{where}.{key}")
+    if convention == "paper":
+        for name, scale in _PAPER_SCALE.items():
+            overrides[f"{name}_mult"] = overrides.get(f"{name}_mult", 1.0) * scale
     try:
         if isinstance(data, Mapping):
             return Material.from_json(data, **overrides)
@@ -364,7 +480,8 @@ def _parse_material(entry, base: Path, materials_dir, where: str) -> Material:
     )
 
 
-def load_scene(path_or_dict, materials_dir=None, base_dir=None) -> Scene:
+def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str = "arcsim",
+               check_units: bool = True) -> Scene:
     """Read an ArcSim-style JSON scene into a :class:`Scene`.
 
     Args:
@@ -372,6 +489,16 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None) -> Scene:
         materials_dir: optional extra folder to look for material files in.
         base_dir: folder that relative paths in a dict scene are resolved against (default:
             the current directory). For a file, paths are relative to the file's folder.
+        convention: how the conf's material multipliers are meant. ``"arcsim"`` (ArcSim's
+            loader): the tables of the material file times the multipliers and ``thicken``.
+            ``"paper"`` (the loader of Liang et al.'s modified ArcSim, whose confs carry
+            ``stretching_mult: 1e-3`` and ``bending_mult: 1e4``): the file's stretching table
+            is first scaled by 1e3 and its bending table by 1e-4, so those confs give the
+            file's material times ``thicken``; it also selects :meth:`ModelOptions.paper`, the
+            model with which diffcloth retraces the paper's sequences.
+        check_units: raise a ``ValueError`` when an effective material table lies a factor
+            1e3 or more outside the range of measured fabrics (the mark of a conf read in the
+            wrong convention); ``False`` skips the check.
 
     Reads ``frame_time`` (s), ``frame_steps``, ``end_time`` (s; or ``end_frame``),
     ``cloths`` (``mesh`` OBJ path, ``transform`` {``translate`` m, ``rotate`` [deg, ax, ay,
@@ -382,6 +509,11 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None) -> Scene:
     ``{"time", "transform"}``), ``gravity`` (m/s^2), ``wind`` {``velocity`` m/s, ``density``
     kg/m^3, ``drag``}, ``magic``, ``obstacles`` (``mesh``, ``transform``, ``motion``) and
     ``disable``.
+
+    A cloth's initial velocity is its ``velocity`` entry, else the mesh's ``nv`` lines (a
+    saved ArcSim frame), else zero. As in ArcSim, proximity repulsion (:attr:`Scene.proximity`)
+    is on unless ``disable`` names ``"proximity"``, and collisions unless it names
+    ``"collision"``; ``friction`` (cloth-cloth, default 0.6) is read.
 
     Material ``data`` strings resolve relative to the scene folder, then in
     ``materials_dir``, then as a preset name (``"materials/gray-interlock.json"`` falls back
@@ -400,6 +532,8 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None) -> Scene:
         FileNotFoundError: a missing scene, mesh or material file, naming the entry.
         MeshError: a mesh that fails validation.
     """
+    if convention not in CONVENTIONS:
+        raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
     if isinstance(path_or_dict, Mapping):
         data = dict(path_or_dict)
         base = Path(base_dir) if base_dir is not None else Path.cwd()
@@ -436,8 +570,11 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None) -> Scene:
                 f"{where}.materials: {len(mats)} materials given, using the first only",
                 stacklevel=2,
             )
-        material = _parse_material(mats[0], base, materials_dir, f"{where}.materials[0]")
-        velocity = None
+        material = _parse_material(mats[0], base, materials_dir, f"{where}.materials[0]",
+                                   convention)
+        if check_units:
+            _check_units(material, convention, f"{where}.materials[0]")
+        velocity = mesh.velocities
         if c.get("velocity") is not None:
             velocity = torch.as_tensor(c["velocity"], dtype=DTYPE)
             if velocity.shape == (3,):
@@ -528,4 +665,9 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None) -> Scene:
         if not isinstance(d, list) or not all(isinstance(s, str) for s in d):
             raise ValueError(f"scene.disable: expected a list of strings, got {d!r}")
         kwargs["disable"] = list(d)
+    if "friction" in data:
+        kwargs["friction"] = _number(data["friction"], "scene.friction", 0.0)
+    kwargs["proximity"] = "proximity" not in {d.lower() for d in kwargs.get("disable", [])}
+    if convention == "paper":
+        kwargs["model"] = ModelOptions.paper()
     return Scene(cloths=cloths, handles=handles, obstacles=obstacles, **kwargs)

@@ -25,6 +25,7 @@ class StepStatus:
     """What happened during a step (collision handling reports here)."""
 
     collisions: bool = False  # collision handling ran
+    proximity: int = 0  # proximity (repulsion) constraints in the implicit solve
     impacts: int = 0  # impacts found over all detection rounds
     iterations: int = 0  # detection-and-response rounds
     zones: int = 0  # impact zones at the end
@@ -41,8 +42,10 @@ class State:
     """Positions ``x`` and velocities ``v``, both ``(n, 3)`` float64 (m, m/s), at ``time`` (s).
 
     ``obstacle_x`` holds the obstacles' vertex positions ``(m, 3)`` (all obstacles
-    concatenated), or ``None`` when the scene has none. ``status`` reports what the step that
-    produced this state did (collision handling).
+    concatenated), or ``None`` when the scene has none. ``geometry_x`` ``(n, 3)`` holds the
+    positions at which the wind normals and the bending table's angle are read under
+    ``ModelOptions.lagged_geometry`` (ArcSim's world-space data), else ``None``. ``status``
+    reports what the step that produced this state did (collision handling).
     """
 
     x: torch.Tensor
@@ -51,6 +54,7 @@ class State:
     step: int = 0
     obstacle_x: torch.Tensor | None = None
     status: StepStatus = field(default_factory=StepStatus)
+    geometry_x: torch.Tensor | None = None
 
 
 @dataclass
@@ -121,7 +125,11 @@ class ClothModel:
             hinges.append(h + offset)
             hmat.append(torch.full((h.shape[0], 2), ci, dtype=torch.long))
             _, area = _rest_data(face_uv.detach())
-            hdata.append(_hinge_data(mesh, face_uv.detach(), area))
+            hd = _hinge_data(mesh, face_uv.detach(), area)
+            if mesh.plastic is not None and h.shape[0]:
+                # Rest angles: the dihedral angles of the plastic embedding (ArcSim's ny).
+                hd[:, 3] = _dihedral_angles(cloth.transform.apply(mesh.plastic)[h])
+            hdata.append(hd)
             edges.append(mesh.edges + offset)
             self.vertex_offsets.append(offset)
             offset += n
@@ -137,9 +145,51 @@ class ClothModel:
         self.hinge_material = torch.cat(hmat)
         self.edges = torch.cat(edges)
         self.hinge_data = torch.cat(hdata)
+        self._proximity_topology()
         self.topology_key = ops.new_topology_key()
         weakref.finalize(self, ops.release_topology, self.topology_key)
 
+
+
+    def _proximity_topology(self):
+        """Edges as ArcSim holds them (oriented as in the first face holding each, with the
+        face that runs along it and the other) and the areas of vertices and edges (a third of
+        their adjacent rest faces), for the proximity detection."""
+        faces = self.faces.tolist()
+        index: dict[tuple[int, int], int] = {}
+        edges: list[list[int]] = []
+        edge_faces: list[list[int]] = []
+        for f, (a, b, c) in enumerate(faces):
+            for p, q in ((a, b), (b, c), (c, a)):
+                key = (p, q) if p < q else (q, p)
+                e = index.get(key)
+                if e is None:
+                    index[key] = len(edges)
+                    edges.append([p, q])
+                    edge_faces.append([f, -1])
+                elif edges[e][0] == p:
+                    edge_faces[e][0] = f
+                else:
+                    edge_faces[e][1] = f
+        self.proximity_edges = torch.tensor(edges, dtype=torch.long).reshape(-1, 2)
+        self.proximity_edge_faces = torch.tensor(edge_faces, dtype=torch.long).reshape(-1, 2)
+        third = self.face_area / 3
+        self.vertex_area = torch.zeros(self.num_vertices, dtype=DTYPE).index_add_(
+            0, self.faces.reshape(-1), third.repeat_interleave(3))
+        ef = self.proximity_edge_faces
+        self.edge_area = torch.where(ef >= 0, third[ef.clamp(min=0)],
+                                     torch.zeros((), dtype=DTYPE)).sum(1)
+
+
+def _dihedral_angles(X: torch.Tensor) -> torch.Tensor:
+    """Signed dihedral angles ``(H,)`` of hinges ``(H, 4, 3)`` in the step's convention (edge
+    x0 x1, x2 in face A = (x0, x1, x2), x3 in face B = (x1, x0, x3))."""
+    x0, x1, x2, x3 = X.unbind(1)
+    e = x1 - x0
+    nA = torch.linalg.cross(e, x2 - x0)
+    nB = torch.linalg.cross(x3 - x0, e)
+    sin_part = (torch.linalg.cross(nA, nB) * e).sum(1) / e.norm(dim=1)
+    return torch.atan2(sin_part, (nA * nB).sum(1))
 
 
 def _hinge_data(mesh, face_uv: torch.Tensor, face_area: torch.Tensor) -> torch.Tensor:
@@ -191,6 +241,9 @@ class Simulator:
         self._setup_obstacles()
         self._handle_nodes, self._handle_slices = self._collect_handles()
         self._zero_force = torch.zeros((self.model.num_vertices, 3), dtype=DTYPE)
+        self._no_geometry = torch.zeros((0, 3), dtype=DTYPE)
+        self._no_proximity = (torch.zeros((0, 4), dtype=torch.long),
+                              torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=DTYPE))
         self._handle_rest = self.model.x0[self._handle_nodes]
         self._stiffness_cache = (None, None)
 
@@ -236,10 +289,13 @@ class Simulator:
         self.obstacle_faces = torch.cat(faces) if faces else torch.zeros((0, 3), dtype=torch.long)
         self.num_obstacle_vertices = offset
         disabled = {d.lower() for d in self.scene.disable}
-        on = "collisions" not in disabled
+        on = not ({"collision", "collisions"} & disabled)
         self.handles_obstacles = on and offset > 0
         self.handles_self_collision = on and self.scene.self_collision
         self.collisions_enabled = self.handles_obstacles or self.handles_self_collision
+        # Proximity repulsion between parts of the cloth (obstacles: not yet).
+        self.proximity_enabled = (bool(self.scene.proximity) and self.handles_self_collision
+                                  and "proximity" not in disabled)
 
     def obstacle_positions(self, time: float) -> torch.Tensor | None:
         """``(m, 3)`` obstacle vertex positions at ``time`` from the scene's motions."""
@@ -261,8 +317,10 @@ class Simulator:
     # --- state ---------------------------------------------------------------------------------
     def reset(self) -> State:
         """The initial state: transformed cloth positions, initial velocities, time 0."""
-        return State(x=self.model.x0.clone(), v=self.model.v0.clone(), time=0.0, step=0,
-                     obstacle_x=self.obstacle_positions(0.0))
+        x0 = self.model.x0.clone()
+        return State(x=x0, v=self.model.v0.clone(), time=0.0, step=0,
+                     obstacle_x=self.obstacle_positions(0.0),
+                     geometry_x=x0 if self.scene.model.lagged_geometry else None)
 
     def material_tensors(self):
         """``(density (M,), stretching (M,6,4), bending (M,3,5), damping (M,))`` in effect."""
@@ -341,12 +399,20 @@ class Simulator:
         t_next = state.time + self.dt
         obs_end = self._obstacle_end(state, control, t_next)
         status = StepStatus()
+        lagged = self.scene.model.lagged_geometry
+        # ArcSim refreshes its world-space data at the end of the implicit update, at the
+        # (projected) start positions, and again after a collision response that moved the cloth.
+        geometry = x_new - self.dt * v_new if lagged else None
         if self.collisions_enabled:
             z, status = self._collide(state, x_new, obs_end)
             if status.impacts:  # otherwise z is x_new and the solver's v_new is exact
-                x_new, v_new = z, (z - state.x) / self.dt
+                v_new = v_new + (z - x_new) / self.dt
+                x_new = z
+                if lagged:
+                    geometry = z
+        status.proximity = int(args["proximity_kind"].shape[0])
         return State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
-                     status=status)
+                     status=status, geometry_x=geometry)
 
     def _obstacle_end(self, state: State, control: Control, t_next: float):
         if self.num_obstacle_vertices == 0:
@@ -375,6 +441,7 @@ class Simulator:
             edges=self.model.edges, self_collision=self.handles_self_collision,
             thickness=self.scene.magic.projection_thickness,
             max_iterations=self.max_collision_iterations, backward=self.collision_backward,
+            rules=self.scene.model.impacts,
         )
         status = StepStatus(collisions=True, impacts=cs.impacts, iterations=cs.iterations,
                             zones=cs.zones, fallback=cs.fallback,
@@ -421,16 +488,48 @@ class Simulator:
         if active is not None:
             nodes, targets = nodes[active], targets[active]
         wind = self.scene.wind
+        magic = self.scene.magic
+        options = self.scene.model
+        geometry = self._geometry(state)
+        if self.proximity_enabled:
+            pv, pk, pa = ops.proximity_pairs(
+                state.x, geometry if geometry.shape[0] else state.x, m.faces, m.proximity_edges,
+                m.proximity_edge_faces, m.face_area, m.vertex_area, m.edge_area,
+                float(magic.repulsion_thickness))
+            ps = pa * float(magic.collision_stiffness)
+        else:
+            pv, pk, ps = self._no_proximity
         return dict(
-            x=state.x, v=state.v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
+            x=state.x, v=state.v, geometry_x=geometry,
+            faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
             face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
             hinge_data=m.hinge_data, density=density, stretching=stretching, bending=bending,
             damping=damping, gravity=self.scene.gravity, wind_velocity=wind.velocity,
             wind_density=wind.density, wind_drag=wind.drag, external_force=force,
             handle_nodes=nodes, handle_targets=targets,
             handle_stiffness=self._handle_stiffness(),
-            dt=self.dt, topology_key=m.topology_key,
+            proximity_verts=pv, proximity_kind=pk, proximity_stiffness=ps,
+            dt=self.dt, topology_key=m.topology_key, model_flags=options.flags,
+            repulsion_thickness=float(magic.repulsion_thickness),
+            projection_thickness=float(magic.projection_thickness),
+            friction=float(self.scene.friction),
         )
+
+    def _geometry(self, state: State) -> torch.Tensor:
+        """The geometry positions of the step: ``state.geometry_x`` under lagged geometry (the
+        state's own positions when it has none), else an empty ``(0, 3)`` tensor."""
+        if not self.scene.model.lagged_geometry:
+            return self._no_geometry
+        g = state.geometry_x
+        if g is None:
+            return state.x
+        if not isinstance(g, torch.Tensor) or g.dtype != DTYPE or g.shape != state.x.shape:
+            raise ValueError(f"state.geometry_x must be a float64 tensor of shape "
+                             f"{tuple(state.x.shape)}, got {getattr(g, 'dtype', type(g).__name__)} "
+                             f"{tuple(getattr(g, 'shape', ()))}")
+        if not torch.isfinite(g.detach()).all():
+            raise ValueError("state.geometry_x contains NaN or Inf")
+        return g
 
     def rollout(self, num_steps: int | None = None, state: State | None = None, controls=None,
                 progress: bool = False) -> torch.Tensor:

@@ -11,9 +11,19 @@ The model is the ArcSim cloth model with the Wang 2011 materials, as the C++ cor
   ``-ke l^2/(4 (aA+aB)) (theta - theta0) grad(theta)`` and the Gauss-Newton Jacobian
   ``-ke l^2/(4 (aA+aB)) grad(theta) grad(theta)^T``;
 * gravity, per-face wind (rest area, current unit normal, no Jacobian), external forces;
-* handles: springs ``-k_h (x - target)``, ``dt^2 k_h`` on the diagonal of ``A``;
-* ``A = M - dt^2 J_ext - sum_e dt (dt + d_e) J_e``, ``b = dt f + sum_e dt (dt + d_e) J_e v``,
-  with ``d_e`` the face's material damping or, for a hinge, the mean of its two faces'.
+* handles: springs ``-k_h (x - target)``, implicit: ``dt^2 k_h`` on the diagonal of ``A`` and
+  ``-dt^2 k_h v`` in ``b``;
+* ``A = M - sum_e c_e J_e``, ``b = dt f + sum_e c_e J_e v``, with ``c_e = dt (dt + d_e)`` for
+  stretching and bending (``d_e`` the face's material damping or, for a hinge, the mean of its
+  two faces') and ``c_e = dt^2`` for handles and proximity;
+* the model options: the stretching stiffness read from ArcSim's 30^3 cache with
+  ``torch.nn.functional.grid_sample`` as the paper's code does (``model_flags`` bit 1); the
+  bending table read at minus the signed angle (bit 2); wind normals and the bending table's
+  angle at ``geometry_x`` when it is not empty;
+* proximity constraints: ``E = k v^3 / (6 r)``, ``v = max(r - d, 0)``, with ArcSim's normal,
+  weights and distance d at x; friction ``-w_i (f/v) T v_rel`` with ``f/v = min(mu f_n / |T
+  v_rel|, 1 / (dt sum w^2/m))``, implicit in v; pairs closer than the projection thickness
+  moved apart after the solve, ``x' = x + P(x) + dt v'``.
 
 Everything is written with differentiable torch ops on dense ``(3n, 3n)`` matrices and solved
 with ``torch.linalg.solve``; gradients come from autograd, including the derivative of the
@@ -54,6 +64,48 @@ def stretching_stiffness(C00, C11, C01, table):
     val = (w0[:, None] * table[:, 0] + w1[:, None] * table[rows, 1 + ia]
            + w2[:, None] * table[rows, 2 + ia])
     return torch.where(val > 0, 2 * val, torch.zeros_like(val))
+
+
+def stretching_samples(table):
+    """ArcSim's cache of the stiffness, ``(4, 30, 30, 30)``, for one ``(6, 4)`` table, built as
+    the paper's code builds it (dde.cpp, evaluate_stretching_samples): ``grid_sample`` of the
+    ``(4, 2, 5)`` table (row 0 at strain level 0, rows 1-5 at level 1) at each sample's
+    direction and strain level, then ``max(0, 2 .)``."""
+    n = 30
+    i, j, k = torch.meshgrid(*(torch.arange(n, dtype=table.dtype),) * 3, indexing="ij")
+    a, b, c = 0.5 + i * 2 / n, 0.5 + j * 2 / n, k * 2 / n
+    w = 0.5 * (a + b + torch.sqrt(4 * c * c + (a - b) ** 2))
+    v1, v0 = c, w - b
+    on_axis = k == 0
+    v1 = torch.where(on_axis, torch.where(i >= j, 0.0, 1.0).to(table.dtype), v1)
+    v0 = torch.where(on_axis, torch.where(i >= j, 1.0, 0.0).to(table.dtype), v0)
+    angle = (torch.atan2(v1, v0) / math.pi).abs() * 8
+    strain = (torch.sqrt(w) - 1) * 6
+    grid = torch.stack([angle / 2 - 1, strain * 2 - 1], -1).reshape(1, n * n, n, 2)
+    data = torch.cat([table[0][:, None, None].expand(4, 1, 5),
+                      table[1:].T[:, None, :]], dim=1)  # (4, 2, 5)
+    out = torch.nn.functional.grid_sample(data[None], grid, mode="bilinear",
+                                          padding_mode="border", align_corners=True)
+    return torch.relu(2 * out.reshape(4, n, n, n))
+
+
+def stretching_stiffness_grid(C00, C11, C01, tables, face_material):
+    """``(F, 4)`` stiffness read trilinearly from each face's material cache at (G00, G11,
+    |G01|), clamped to the grid (dde.cpp, stretching_stiffness)."""
+    n = 30
+    G00, G11, G01 = (C00 - 1) / 2, (C11 - 1) / 2, C01 / 2
+    coords = torch.stack([G01.abs(), G11 + 0.25, G00 + 0.25], -1) * (n * 2 / (n - 1.0)) - 1
+    k = torch.zeros(C00.shape[0], 4, dtype=C00.dtype)
+    for m in range(tables.shape[0]):
+        sel = face_material == m
+        if not sel.any():
+            continue
+        samples = stretching_samples(tables[m])
+        out = torch.nn.functional.grid_sample(samples[None], coords[sel].reshape(1, 1, 1, -1, 3),
+                                              mode="bilinear", padding_mode="border",
+                                              align_corners=True)
+        k = k.index_put((sel.nonzero().squeeze(1),), out.reshape(4, -1).T)
+    return k
 
 
 def bending_stiffness(kappa_index, bias, table):
@@ -97,7 +149,7 @@ def _coords(vertex_idx: torch.Tensor) -> torch.Tensor:
 
 
 def _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material, hinge_data,
-              stretching, bending, damping, dt):
+              stretching, bending, damping, dt, model_flags=0, geometry_x=None):
     """Internal (stretching + bending) forces ``(n, 3)`` and ``sum_e c_e J_e`` ``(3n, 3n)``
     (``c_e = dt (dt + d_e)``; with ``dt = None`` the plain ``sum_e J_e``)."""
     n = x.shape[0]
@@ -116,7 +168,10 @@ def _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material
     xv = (dv[:, :, None] * X).sum(1)
     C00, C11, C01 = (xu * xu).sum(1), (xv * xv).sum(1), (xu * xv).sum(1)
     G00, G11, G01 = (C00 - 1) / 2, (C11 - 1) / 2, C01 / 2
-    k = stretching_stiffness(C00, C11, C01, stretching[face_material])
+    if model_flags & 1:
+        k = stretching_stiffness_grid(C00, C11, C01, stretching, face_material)
+    else:
+        k = stretching_stiffness(C00, C11, C01, stretching[face_material])
     k0, k1, k2, k3 = k.unbind(1)
     Du = (du[:, None, :, None] * eye3[None, :, None, :]).reshape(F, 3, 9)  # (F, 3, 9)
     Dv = (dv[:, None, :, None] * eye3[None, :, None, :]).reshape(F, 3, 9)
@@ -159,7 +214,8 @@ def _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material
             (g,) = torch.autograd.grad(theta.sum(), Xh, create_graph=True)
         g = g.reshape(H, 12)
         coeff, kappa, bias, theta0 = hinge_data.unbind(1)
-        kidx = theta.abs() * kappa
+        look = theta if geometry_x is None else _dihedral(geometry_x[hinges])
+        kidx = (-look) * kappa if model_flags & 2 else look.abs() * kappa
         mA, mB = hinge_material[:, 0], hinge_material[:, 1]
         keA = bending_stiffness(kidx, bias, bending[mA])
         keB = bending_stiffness(kidx, bias, bending[mB])
@@ -194,6 +250,89 @@ def wind_forces(x, v, faces, face_area, wind_velocity, wind_density, wind_drag):
     return torch.zeros_like(x).index_add(0, faces.reshape(-1), per_vertex)
 
 
+def _stp(u, v, w):
+    return (u * torch.linalg.cross(v, w)).sum(-1)
+
+
+def proximity_geometry(kind, X):
+    """ArcSim's normal ``(P, 3)`` (turned so that the distance is positive), weights ``(P, 4)``
+    and distance ``(P,)`` of proximity pairs ``X (P, 4, 3)`` (kind 0: vertex-face, 1: edge-edge;
+    geometry.cpp, signed_vf_distance / signed_ee_distance)."""
+    p, a, b, c = X.unbind(1)
+    # vertex-face
+    y0, y1, y2 = a - p, b - p, c - p
+    nf = torch.linalg.cross(y1 - y0, y2 - y0)
+    nf = nf / nf.norm(dim=1, keepdim=True)
+    hf = -(y0 * nf).sum(1)
+    b0, b1, b2 = _stp(y1, y2, nf), _stp(y2, y0, nf), _stp(y0, y1, nf)
+    s = b0 + b1 + b2
+    wf = torch.stack([torch.ones_like(s), -b0 / s, -b1 / s, -b2 / s], 1)
+    # edge-edge: (p, a) against (b, c)
+    ne = torch.linalg.cross(a - p, c - b)
+    ne = ne / ne.norm(dim=1, keepdim=True)
+    he = -((b - p) * ne).sum(1)
+    a0, a1 = _stp(c - a, b - a, ne), _stp(b - p, c - p, ne)
+    e0, e1 = _stp(c - a, c - p, ne), _stp(b - p, b - a, ne)
+    we = torch.stack([a0 / (a0 + a1), a1 / (a0 + a1), -e0 / (e0 + e1), -e1 / (e0 + e1)], 1)
+    vf = (kind == 0)[:, None]
+    n = torch.where(vf, nf, ne)
+    h = torch.where(vf[:, 0], hf, he)
+    w = torch.where(vf, wf, we)
+    sign = torch.where(h < 0, -1.0, 1.0).to(h.dtype).detach()
+    return n * sign[:, None], w, h * sign
+
+
+def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt):
+    """Proximity forces (n, 3), the dt^2 J term (3n, 3n) and the friction's velocity matrix W
+    (3n, 3n; A += dt W, b += dt f_fric) of constraints (P, 4)."""
+    n3 = 3 * x.shape[0]
+    f = torch.zeros_like(x)
+    CJ = torch.zeros((n3, n3), dtype=x.dtype)
+    Wf = torch.zeros((n3, n3), dtype=x.dtype)
+    if verts.shape[0] == 0:
+        return f, CJ, Wf
+    nrm, w, d = proximity_geometry(kind, x[verts])
+    viol = (r - d).clamp(min=0)
+    g = -stiffness * viol**2 / (2 * r)
+    hh = stiffness * viol / r
+    grad = (w[:, :, None] * nrm[:, None, :]).reshape(-1, 12)  # (P, 12)
+    idx = _coords(verts)
+    f = f.reshape(-1).index_add(0, idx.reshape(-1), (-g[:, None] * grad).reshape(-1)).reshape(x.shape)
+    CJ = _scatter_matrix(CJ, idx, -(dt * dt) * hh[:, None, None] * grad[:, :, None] * grad[:, None, :])
+    if mu > 0:
+        vrel = (w[:, :, None] * v[verts]).sum(1)
+        invm = (w**2 / mass[verts]).sum(1)
+        T = torch.eye(3, dtype=x.dtype) - nrm[:, :, None] * nrm[:, None, :]
+        tv = (T @ vrel[:, :, None])[..., 0]
+        vt = tv.norm(dim=1)
+        cap = 1 / (dt * invm)
+        fbv = torch.where(vt > 0, torch.minimum(mu * (-g) / vt.clamp(min=1e-300), cap), cap)
+        fbv = torch.where(viol > 0, fbv, torch.zeros_like(fbv))
+        ff = -(w[:, :, None] * (fbv[:, None] * tv)[:, None, :]).reshape(-1, 12)
+        f = f.reshape(-1).index_add(0, idx.reshape(-1), ff.reshape(-1)).reshape(x.shape)
+        blocks = (w[:, :, None, None, None] * w[:, None, :, None, None]
+                  * (fbv[:, None, None] * T)[:, None, None])  # (P, 4, 4, 3, 3)
+        Wf = _scatter_matrix(Wf, idx, blocks.permute(0, 1, 3, 2, 4).reshape(-1, 12, 12))
+    return f, CJ, Wf
+
+
+def projection(x, mass, verts, kind, pt):
+    """ArcSim's project_outside: the displacement (n, 3) of pairs closer than ``pt``."""
+    if verts.shape[0] == 0:
+        return torch.zeros_like(x)
+    nrm, w, d = proximity_geometry(kind, x[verts])
+    dd = d - pt
+    close = dd < 0
+    invm = (w**2 / mass[verts]).sum(1)
+    dx = -(w / mass[verts] / invm[:, None])[:, :, None] * nrm[:, None, :] * dd[:, None, None]
+    dx = dx * close[:, None, None]
+    wn = (dx * dx).sum(-1)  # (P, 4)
+    n = x.shape[0]
+    wsum = torch.zeros(n, dtype=x.dtype).index_add(0, verts.reshape(-1), wn.reshape(-1))
+    num = torch.zeros_like(x).index_add(0, verts.reshape(-1), (wn[:, :, None] * dx).reshape(-1, 3))
+    return torch.where(wsum[:, None] > 0, num / wsum.clamp(min=1e-300)[:, None], torch.zeros_like(x))
+
+
 def reference_forces(*, x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
                      hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
                      wind_density, wind_drag, external_force, handle_nodes, handle_targets,
@@ -202,20 +341,27 @@ def reference_forces(*, x, v, faces, face_material, dm_inv, face_area, hinges, h
     f, _, _ = _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
                       hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
                       wind_density, wind_drag, external_force, handle_nodes, handle_targets,
-                      handle_stiffness, None)
+                      handle_stiffness, None, _ignored.get("model_flags", 0),
+                      _geometry(_ignored.get("geometry_x"), x))
     return f
+
+
+def _geometry(geometry_x, x):
+    return None if geometry_x is None or geometry_x.shape[0] == 0 else geometry_x
 
 
 def _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material, hinge_data,
             density, stretching, bending, damping, gravity, wind_velocity, wind_density,
-            wind_drag, external_force, handle_nodes, handle_targets, handle_stiffness, dt):
+            wind_drag, external_force, handle_nodes, handle_targets, handle_stiffness, dt,
+            model_flags=0, geometry_x=None):
     """(total force (n, 3), internal force Jacobian term (None without dt), vertex masses)."""
     n = x.shape[0]
     f_int, CJ = _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material,
-                          hinge_data, stretching, bending, damping, dt)
+                          hinge_data, stretching, bending, damping, dt, model_flags, geometry_x)
     m = vertex_masses(n, faces, face_material, face_area, density)
     f = f_int + m[:, None] * gravity + external_force
-    f = f + wind_forces(x, v, faces, face_area, wind_velocity, wind_density, wind_drag)
+    xw = x if geometry_x is None else geometry_x
+    f = f + wind_forces(xw, v, faces, face_area, wind_velocity, wind_density, wind_drag)
     if handle_nodes.numel():
         f = f.index_add(0, handle_nodes, -handle_stiffness * (x[handle_nodes] - handle_targets))
     return f, CJ, m
@@ -224,20 +370,30 @@ def _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_materia
 def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
                    hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
                    wind_density, wind_drag, external_force, handle_nodes, handle_targets,
-                   handle_stiffness, dt, **_ignored):
+                   handle_stiffness, dt, geometry_x=None, model_flags=0, proximity_verts=None,
+                   proximity_kind=None, proximity_stiffness=None, repulsion_thickness=1e-3,
+                   projection_thickness=0.0, friction=0.0, **_ignored):
     """One step, same arguments as :func:`diffcloth.ops.implicit_step`; returns ``(x', v')``."""
     n = x.shape[0]
+    geometry_x = _geometry(geometry_x, x)
     f, CJ, m = _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
                        hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
                        wind_density, wind_drag, external_force, handle_nodes, handle_targets,
-                       handle_stiffness, dt)
-    diag = m.repeat_interleave(3)
+                       handle_stiffness, dt, model_flags, geometry_x)
     if handle_nodes.numel():
         hd = torch.zeros(n, dtype=x.dtype).index_add(
             0, handle_nodes, (dt * dt * handle_stiffness).expand(handle_nodes.shape[0]))
-        diag = diag + hd.repeat_interleave(3)
-    A = torch.diag(diag) - CJ
+        CJ = CJ - torch.diag(hd.repeat_interleave(3))
+    Wf = torch.zeros_like(CJ)
+    if proximity_verts is not None and proximity_verts.shape[0]:
+        fp, CJp, Wf = _proximity(x, v, m, proximity_verts, proximity_kind, proximity_stiffness,
+                                 repulsion_thickness, friction, dt)
+        f, CJ = f + fp, CJ + CJp
+    A = torch.diag(m.repeat_interleave(3)) - CJ + dt * Wf
     b = dt * f.reshape(-1) + CJ @ v.reshape(-1)
     dv = torch.linalg.solve(A, b).reshape(n, 3)
     v_new = v + dv
-    return x + dt * v_new, v_new
+    x_start = x
+    if proximity_verts is not None and proximity_verts.shape[0]:
+        x_start = x + projection(x, m, proximity_verts, proximity_kind, projection_thickness)
+    return x_start + dt * v_new, v_new

@@ -22,12 +22,16 @@ GRADCHECK_ERRORS: dict = {}
 # --- cases ------------------------------------------------------------------------------------
 
 
-def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01):
+def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "plain"):
     """Keyword arguments of ``ops.implicit_step`` on perturbed 3x3 grid(s) of side 0.3 m.
 
     kind: ``"one"`` (one cloth), ``"two"`` (two cloths of different materials), ``"mixed"``
     (the two-cloth scene with face and hinge materials shuffled at random, so that hinges
-    join faces of different materials and ``ke`` is the smaller of two).
+    join faces of different materials and ``ke`` is the smaller of two), ``"contact"`` (the
+    second cloth 3 mm over the first, half a cell aside: proximity pairs of both kinds, some
+    closer than the projection thickness, with friction).
+    model: ``"plain"`` (the default options), ``"paper"`` (the stretching cache, the signed
+    bending angle and separate geometry positions: ``ModelOptions.paper()``'s step).
     """
     gen = torch.Generator().manual_seed(seed)
     size = 0.3  # kappa index = |theta| (l = 0.1, aA + aB = 0.01)
@@ -35,13 +39,17 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01):
     if kind in ("two", "mixed"):
         cloths.append(Cloth(grid(3, 3, size=size, origin=(0.5, 0.0, 0.1)),
                             Material.preset("white-swim-solid", damping=0.003)))
+    if kind == "contact":
+        cloths.append(Cloth(grid(3, 3, size=size, origin=(0.047, 0.052, 0.003)),
+                            Material.preset("white-swim-solid", damping=0.003)))
     scene = Scene(cloths=cloths, handles=[Handle([12, 15])],
                   wind=Wind(velocity=[1.0, -2.0, 3.0], density=1.2, drag=0.3))
     sim = Simulator(scene)
     m = sim.model
     n = m.num_vertices
+    noise = 0.0005 if kind == "contact" else 0.006
     x = (m.x0 * torch.tensor([1.03, 1.0, 1.0], dtype=D)
-         + 0.006 * torch.randn(n, 3, generator=gen, dtype=D))
+         + noise * torch.randn(n, 3, generator=gen, dtype=D))
     v = 0.3 * torch.randn(n, 3, generator=gen, dtype=D)
     density, stretching, bending, damping = sim.material_tensors()
     nodes = sim._handle_nodes.clone()
@@ -56,7 +64,21 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01):
         handle_nodes=nodes,
         handle_targets=m.x0[nodes] + 0.01 * torch.randn(len(nodes), 3, generator=gen, dtype=D),
         handle_stiffness=torch.tensor(1e3, dtype=D), dt=dt,
+        geometry_x=torch.zeros(0, 3, dtype=D), proximity_verts=torch.zeros(0, 4, dtype=torch.long),
+        proximity_kind=torch.zeros(0, dtype=torch.long), proximity_stiffness=torch.zeros(0, dtype=D),
+        model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4, friction=0.0,
     )
+    if model == "paper":
+        kw["model_flags"] = 3
+        kw["geometry_x"] = x + 0.004 * torch.randn(n, 3, generator=gen, dtype=D)
+    if kind == "contact":
+        pv, pk, pa = ops.proximity_pairs(x, x, m.faces, m.proximity_edges,
+                                         m.proximity_edge_faces, m.face_area, m.vertex_area,
+                                         m.edge_area, 5e-3)
+        # Stiff and soft pairs: friction at its cap (1 / (dt sum w^2/m)) and below it.
+        soft = torch.where(torch.arange(pv.shape[0]) % 2 == 1, 1e-3, 1.0).to(D)
+        kw.update(proximity_verts=pv, proximity_kind=pk, proximity_stiffness=1e6 * pa * soft,
+                  projection_thickness=3.0e-3, friction=0.6)
     key = m.topology_key
     if kind == "mixed":
         kw["face_material"] = torch.randint(0, 2, (m.faces.shape[0],), generator=gen)
@@ -83,13 +105,14 @@ def rel(a, b):
     return float((a - b).abs().max() / b.abs().max().clamp(min=1e-300))
 
 
-CASES = ["one", "two", "mixed"]
+CASES = ["one", "two", "mixed", "contact"]
+MODELS = ["plain", "paper"]
 
 
 # --- the case exercises the model -------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kind", CASES)
+@pytest.mark.parametrize("kind", ["one", "two", "mixed"])
 def test_case_exercises_every_regime(kind):
     """Strains in all three ranges of the table interpolation (s < 0, 0 < s < 1, s > 1),
     compressed and stretched directions (the G+ clamps), bent hinges, non-axis directions."""
@@ -119,39 +142,63 @@ def test_case_exercises_every_regime(kind):
         assert (kw["face_material"] == 0).any() and (kw["face_material"] == 1).any()
 
 
+def test_contact_case_exercises_every_regime():
+    """Proximity pairs of both kinds, penalties active, some pairs projected and some not,
+    friction at its cap and below it."""
+    from reference_step import proximity_geometry, vertex_masses
+
+    kw, _ = make_case("contact")
+    kind, verts, k = kw["proximity_kind"], kw["proximity_verts"], kw["proximity_stiffness"]
+    assert (kind == 0).any() and (kind == 1).any()
+    nrm, w, d = proximity_geometry(kind, kw["x"][verts])
+    r, pt = kw["repulsion_thickness"], kw["projection_thickness"]
+    assert (d < r).all()
+    assert (d < pt).sum() >= 5 and (d > pt).sum() >= 5
+    m = vertex_masses(kw["x"].shape[0], kw["faces"], kw["face_material"], kw["face_area"],
+                      kw["density"])
+    vrel = (w[:, :, None] * kw["v"][verts]).sum(1)
+    vt = (vrel - nrm * (nrm * vrel).sum(1, keepdim=True)).norm(dim=1)
+    fn = k * (r - d) ** 2 / (2 * r)
+    capped = kw["friction"] * fn / vt >= 1 / (kw["dt"] * (w**2 / m[verts]).sum(1))
+    assert capped.sum() >= 5 and (~capped).sum() >= 5
+
+
 # --- C++ vs reference -------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("kind", CASES)
-def test_forward_matches_reference(kind):
-    kw, _ = make_case(kind)
+def test_forward_matches_reference(kind, model):
+    kw, _ = make_case(kind, model=model)
     x1, v1 = run_op(kw)
     xr, vr = run_ref(kw)
     ex, ev = rel(x1, xr), rel(v1 - kw["v"], vr - kw["v"])
-    REFERENCE_ERRORS[("forward", kind, "x'")] = ex
-    REFERENCE_ERRORS[("forward", kind, "v'-v")] = ev
+    REFERENCE_ERRORS[("forward", f"{kind}/{model}", "x'")] = ex
+    REFERENCE_ERRORS[("forward", f"{kind}/{model}", "v'-v")] = ev
     assert ex < 1e-10
     assert ev < 1e-10  # relative to the velocity change, a stricter measure than to v'
     assert rel(v1, vr) < 1e-10
 
 
+@pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("kind", CASES)
 @pytest.mark.parametrize("seed", [0, 1])
-def test_backward_matches_reference(kind, seed):
-    kw, _ = make_case(kind, seed=seed)
+def test_backward_matches_reference(kind, seed, model):
+    kw, _ = make_case(kind, seed=seed, model=model)
     gen = torch.Generator().manual_seed(100 + seed)
     n = kw["x"].shape[0]
     wx, wv = torch.randn(n, 3, generator=gen, dtype=D), torch.randn(n, 3, generator=gen, dtype=D)
     grads = {}
+    names = [k for k in DIFF if kw[k].numel()]
     for name, fn in (("op", run_op), ("ref", run_ref)):
-        leaves = {k: kw[k].detach().clone().requires_grad_(True) for k in DIFF}
+        leaves = {k: kw[k].detach().clone().requires_grad_(True) for k in names}
         x1, v1 = fn(kw, **leaves)
         loss = (x1 * wx).sum() + (v1 * wv).sum()
-        grads[name] = torch.autograd.grad(loss, [leaves[k] for k in DIFF])
-    for k, a, b in zip(DIFF, grads["op"], grads["ref"], strict=True):
+        grads[name] = torch.autograd.grad(loss, [leaves[k] for k in names])
+    for k, a, b in zip(names, grads["op"], grads["ref"], strict=True):
         assert a.shape == b.shape
         e = rel(a, b)
-        key = ("backward", kind, k)
+        key = ("backward", f"{kind}/{model}", k)
         REFERENCE_ERRORS[key] = max(REFERENCE_ERRORS.get(key, 0.0), e)
         assert e < 1e-8, (k, e)
 
@@ -170,13 +217,18 @@ def _central_jacobian(f, t, eps):
     return torch.stack(cols, dim=1)
 
 
+def _richardson_jacobian(f, t, eps):
+    """Central differences at eps and eps/2 combined to cancel the eps^2 error term."""
+    return (4 * _central_jacobian(f, t, eps / 2) - _central_jacobian(f, t, eps)) / 3
+
+
 # Finite-difference steps: about 1e-6 of each input's scale.
 GC_EPS = {"stretching": 1e-4, "handle_stiffness": 1e-4, "density": 1e-7}
 
 
 @pytest.mark.parametrize("name", DIFF)
 def test_gradcheck(name):
-    kw, _ = make_case("one")
+    kw, _ = make_case("one", model="paper" if name == "geometry_x" else "plain")
 
     def f(t):
         x1, v1 = run_op(kw, **{name: t})
@@ -195,6 +247,37 @@ def test_gradcheck(name):
     assert err < 1e-6
 
 
+RICHARDSON_EPS = {"density": 1e-5, "stretching": 1e-3}
+CONTACT_DIFF = ["x", "v", "geometry_x", "density", "stretching", "bending", "damping",
+                "wind_velocity"]
+
+
+@pytest.mark.parametrize("name", CONTACT_DIFF)
+def test_gradcheck_contact_paper(name):
+    """The step with proximity (penalty, friction below and at its cap, projection) and the
+    paper's model options (stretching cache, signed bending angle, geometry positions)."""
+    kw, _ = make_case("contact", model="paper")
+
+    def f(t):
+        x1, v1 = run_op(kw, **{name: t})
+        return torch.cat([x1.reshape(-1), v1.reshape(-1)])
+
+    t0 = kw[name].detach().clone()
+    # Contact makes the step strongly curved in the positions (the cubic penalty, the
+    # projection): plain central differences have a truncation error of ~1e-6 at steps where
+    # rounding does not yet dominate, so gradcheck runs with looser tolerances, and the strict
+    # comparison is with Richardson-extrapolated central differences (error O(eps^4)).
+    eps = GC_EPS.get(name, 1e-6)
+    assert torch.autograd.gradcheck(f, (t0.clone().requires_grad_(True),), eps=eps / 10,
+                                    atol=1e-6, rtol=1e-4)
+    analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
+    numeric = _richardson_jacobian(lambda t: f(t).detach(), t0, RICHARDSON_EPS.get(name, eps))
+    err = rel(analytic, numeric)
+    GRADCHECK_ERRORS[f"{name} (contact, paper)"] = err
+    assert err < 1e-7
+    torch.testing.assert_close(analytic, numeric, atol=1e-7, rtol=1e-5)
+
+
 # --- opcheck ----------------------------------------------------------------------------------
 
 
@@ -206,8 +289,8 @@ def test_opcheck():
     # keep_factor=False: the calls opcheck makes directly on the op would otherwise leave
     # factors in the C++ registry (only the Python wrapper's autograd node frees them).
     before = ops.factor_memory()["factors"]
-    torch.library.opcheck(torch.ops.diffcloth.implicit_step,
-                          (*args, kw["dt"], kw["topology_key"], False))
+    scalars = [kw[k] for k in ops.STEP_SCALARS]
+    torch.library.opcheck(torch.ops.diffcloth.implicit_step, (*args, *scalars, False))
     gc.collect()
     assert ops.factor_memory()["factors"] == before
 
@@ -222,8 +305,8 @@ def test_opcheck_keep_factor():
     kw, _ = make_case("one")
     args = [kw[k].detach().clone().requires_grad_(True) if k in DIFF else kw[k]
             for k in ops.STEP_TENSORS]
-    torch.library.opcheck(torch.ops.diffcloth.implicit_step,
-                          (*args, kw["dt"], kw["topology_key"], True),
+    scalars = [kw[k] for k in ops.STEP_SCALARS]
+    torch.library.opcheck(torch.ops.diffcloth.implicit_step, (*args, *scalars, True),
                           test_utils=("test_schema", "test_autograd_registration",
                                       "test_faketensor"))
 

@@ -30,7 +30,7 @@ cholmod_sparse make_shell(int n, std::vector<int>& col_ptr, std::vector<int>& ro
 }  // namespace
 
 CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
-                             const std::vector<int>& row_index)
+                             const std::vector<int>& row_index, bool quick)
     : n_(n), col_ptr_(col_ptr), row_index_(row_index), values_(row_index.size(), 0.0) {
   cholmod_start(&common_);
   common_.print = 0;  // never print: status is reported through exceptions
@@ -39,7 +39,7 @@ CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
   common_.final_ll = 0;
   // Grids and other meshes order better by nested dissection than by minimum degree: try
   // AMD, METIS and CHOLMOD's nested dissection once, keep the one with the least fill.
-  common_.nmethods = 3;
+  common_.nmethods = quick ? 1 : 3;
   common_.method[0].ordering = CHOLMOD_AMD;
   common_.method[1].ordering = CHOLMOD_METIS;
   common_.method[2].ordering = CHOLMOD_NESDIS;

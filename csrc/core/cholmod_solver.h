@@ -36,7 +36,10 @@ class CholeskyFactor {
 class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
  public:
   // Upper-triangular compressed-column pattern of a symmetric n x n matrix (arrays are copied).
-  CholmodSolver(int n, const std::vector<int>& col_ptr, const std::vector<int>& row_index);
+  // The analysis tries AMD, METIS and nested dissection and keeps the least fill; `quick`
+  // runs AMD alone (for patterns that live a few steps).
+  CholmodSolver(int n, const std::vector<int>& col_ptr, const std::vector<int>& row_index,
+                bool quick = false);
   ~CholmodSolver();
   CholmodSolver(const CholmodSolver&) = delete;
   CholmodSolver& operator=(const CholmodSolver&) = delete;

@@ -19,17 +19,22 @@ constexpr double kPi = 3.14159265358979323846;
 
 // Stiffness (k0, k1, k2, k3) of the stretching model at the strain state given by the
 // right Cauchy-Green tensor C = F^T F (C00, C11, C01). `table` is the 6x4 stretching table,
-// row-major. The interpolation weights (which table rows, how much) come out in `row` / `weight`
-// for the gradient with respect to the table; `positive[c]` says whether k[c] is unclamped.
+// row-major. k is linear in the table where it is not clamped: k[c] = sum_r dk[r][c] T[r][c],
+// and `wts->dk` returns those coefficients for the gradient with respect to the table.
 struct StiffnessWeights {
-  int row[3];
-  double weight[3];
-  bool positive[4];
+  double dk[6][4];
 };
 
+// The table interpolation at one (direction, strain level) point: level 0 is row 0, level 1
+// rows 1 + ia and 2 + ia with weights 1 - fa and fa.
+struct TablePoint {
+  int ia;
+  double s, fa;
+};
+
+// Direction and strain level of the largest principal stretch of C (double or dual).
 template <class T>
-inline void stretching_stiffness(const T& C00, const T& C11, const T& C01, const double* table,
-                                 T k[4], StiffnessWeights* wts) {
+inline void table_point(const T& C00, const T& C11, const T& C01, T* a_out, T* s_out) {
   const T diff = C00 - C11;
   const T root = safe_sqrt(4.0 * C01 * C01 + diff * diff);
   const T w = 0.5 * (C00 + C11 + root);  // largest eigenvalue
@@ -46,6 +51,15 @@ inline void stretching_stiffness(const T& C00, const T& C11, const T& C01, const
   T a = phi * (4.0 / (0.5 * kPi));  // 0..4 over the five sampled directions
   if (!(value(a) > 0.0)) a = T(0.0);
   if (value(a) > 4.0) a = T(4.0);
+  *a_out = a;
+  *s_out = s;
+}
+
+template <class T>
+inline void stretching_stiffness(const T& C00, const T& C11, const T& C01, const double* table,
+                                 T k[4], StiffnessWeights* wts) {
+  T a, s;
+  table_point(C00, C11, C01, &a, &s);
   int ia = static_cast<int>(value(a));
   if (ia > 3) ia = 3;
   const T fa = a - double(ia);
@@ -55,19 +69,91 @@ inline void stretching_stiffness(const T& C00, const T& C11, const T& C01, const
   const double* r0 = table;
   const double* r1 = table + 4 * (1 + ia);
   const double* r2 = table + 4 * (2 + ia);
+  if (wts) std::fill(&wts->dk[0][0], &wts->dk[0][0] + 24, 0.0);
   for (int c = 0; c < 4; ++c) {
     const T val = w0 * r0[c] + w1 * r1[c] + w2 * r2[c];
     const bool pos = value(val) > 0.0;
     k[c] = pos ? 2.0 * val : T(0.0);
-    if (wts) wts->positive[c] = pos;
+    if (wts && pos) {
+      wts->dk[0][c] += 2.0 * value(w0);
+      wts->dk[1 + ia][c] += 2.0 * value(w1);
+      wts->dk[2 + ia][c] += 2.0 * value(w2);
+    }
   }
-  if (wts) {
-    wts->row[0] = 0;
-    wts->row[1] = 1 + ia;
-    wts->row[2] = 2 + ia;
-    wts->weight[0] = value(w0);
-    wts->weight[1] = value(w1);
-    wts->weight[2] = value(w2);
+}
+
+// ArcSim's cache of the same function (dde.cpp, evaluate_stretching_samples and
+// stretching_stiffness): samples on a 30 x 30 x 30 grid over (G00, G11, |G01|), G00 and G11
+// from -0.25 and |G01| from 0 in steps of 1/30, each sample max(0, 2 value) of the bilinear
+// table interpolation; read trilinearly, clamped to the grid. The paper's code evaluates it
+// with PyTorch's grid_sampler (align_corners, border padding), as here.
+constexpr int kStretchGrid = 30;
+
+// The table point of grid sample (i, j, k): C00 = 0.5 + i/15, C11 = 0.5 + j/15, C01 = k/15;
+// at k = 0 the direction is 0 where C00 >= C11, else 90 degrees (as ArcSim).
+inline const TablePoint& stretch_grid_point(int i, int j, int k) {
+  struct Grid {
+    TablePoint p[kStretchGrid * kStretchGrid * kStretchGrid];
+    Grid() {
+      const int n = kStretchGrid;
+      for (int i = 0; i < n; ++i)
+        for (int j = 0; j < n; ++j)
+          for (int k = 0; k < n; ++k) {
+            const double a = 0.5 + i * 2.0 / n, b = 0.5 + j * 2.0 / n, c = k * 2.0 / n;
+            const double w = 0.5 * (a + b + std::sqrt(4 * c * c + (a - b) * (a - b)));
+            double v1 = c, v0 = w - b;
+            if (k == 0) v1 = (i >= j) ? 0.0 : 1.0, v0 = (i >= j) ? 1.0 : 0.0;
+            double ax = std::fabs(std::atan2(v1, v0) / kPi) * 8.0;  // 0..4
+            double sy = (std::sqrt(w) - 1.0) * 6.0;
+            ax = std::min(4.0, std::max(0.0, ax));
+            sy = std::min(1.0, std::max(0.0, sy));
+            int ia = static_cast<int>(ax);
+            if (ia > 3) ia = 3;
+            p[(i * n + j) * n + k] = TablePoint{ia, sy, ax - ia};
+          }
+    }
+  };
+  static const Grid grid;
+  return grid.p[(i * kStretchGrid + j) * kStretchGrid + k];
+}
+
+template <class T>
+inline void stretching_stiffness_grid(const T& C00, const T& C11, const T& C01,
+                                      const double* table, T k[4], StiffnessWeights* wts) {
+  const double top = kStretchGrid - 1;
+  // Grid coordinates of (G00, G11, |G01|), clamped (constant outside the grid).
+  T p[3] = {(0.5 * (C00 - 1.0) + 0.25) * double(kStretchGrid),
+            (0.5 * (C11 - 1.0) + 0.25) * double(kStretchGrid),
+            abs_value(0.5 * C01) * double(kStretchGrid)};
+  int i0[3];
+  T f[3];
+  for (int d = 0; d < 3; ++d) {
+    if (!(value(p[d]) > 0.0)) p[d] = T(0.0);  // also catches NaN
+    if (value(p[d]) > top) p[d] = T(top);
+    i0[d] = static_cast<int>(value(p[d]));
+    if (i0[d] > kStretchGrid - 2) i0[d] = kStretchGrid - 2;
+    f[d] = p[d] - double(i0[d]);
+  }
+  for (int c = 0; c < 4; ++c) k[c] = T(0.0);
+  if (wts) std::fill(&wts->dk[0][0], &wts->dk[0][0] + 24, 0.0);
+  for (int corner = 0; corner < 8; ++corner) {
+    const int di = (corner >> 2) & 1, dj = (corner >> 1) & 1, dk = corner & 1;
+    const T wc = (di ? f[0] : 1.0 - f[0]) * (dj ? f[1] : 1.0 - f[1]) * (dk ? f[2] : 1.0 - f[2]);
+    const TablePoint& q = stretch_grid_point(i0[0] + di, i0[1] + dj, i0[2] + dk);
+    const double w0 = 1.0 - q.s, w1 = q.s * (1.0 - q.fa), w2 = q.s * q.fa;
+    const double* r1 = table + 4 * (1 + q.ia);
+    const double* r2 = table + 4 * (2 + q.ia);
+    for (int c = 0; c < 4; ++c) {
+      const double val = w0 * table[c] + w1 * r1[c] + w2 * r2[c];
+      if (!(val > 0.0)) continue;
+      k[c] += wc * (2.0 * val);
+      if (wts) {
+        const double wcv = 2.0 * value(wc);
+        wts->dk[0][c] += wcv * w0;
+        wts->dk[1 + q.ia][c] += wcv * w1;
+        wts->dk[2 + q.ia][c] += wcv * w2;
+      }
+    }
   }
 }
 

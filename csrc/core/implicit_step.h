@@ -1,16 +1,21 @@
 // One linearized implicit Euler step of the cloth (Liang, Lin, Koltun 2019, sec. 3.2; ArcSim) and its exact backward.
 //
-//   A  = M - dt^2 J_ext - dt (dt + d) J_int,   b = dt f + dt (dt + d) J_int v
-//   dv = A^-1 b,   v' = v + dv,   x' = x + dt v'
+//   A  = M - sum_e c_e J_e,   b = dt f + sum_e c_e J_e v
+//   dv = A^-1 b,   v' = v + dv,   x' = x + P(x) + dt v'
 //
-// J_int holds stretching and bending, J_ext the handles; wind, gravity and external forces are
-// explicit. The backward solves A y = dL/d(dv) with the forward's factor and differentiates
-// phi = b - A dv (dv held fixed) with cotangent y, including the derivative of J itself.
+// J_e is each force's Jacobian (stretching and bending with c_e = dt (dt + d), handles and
+// proximity repulsion with c_e = dt^2); wind, gravity and external forces are explicit;
+// proximity friction adds dt f_fric to b and its velocity Jacobian to A (ArcSim,
+// add_friction_forces). P moves pairs closer than the projection thickness apart (ArcSim,
+// project_outside). The backward solves A y = dL/d(dv) with the forward's factor and
+// differentiates phi = b - A dv (dv held fixed) with cotangent y, including the derivative of
+// J itself.
 #pragma once
 
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <mutex>
 #include <vector>
 
 #include "core/cholmod_solver.h"
@@ -20,6 +25,15 @@ namespace diffcloth {
 
 // Runs fn(begin, end) over [0, n) in chunks, possibly in parallel.
 using ParallelFor = std::function<void(int64_t n, const std::function<void(int64_t, int64_t)>& fn)>;
+
+// The pattern of A, the block of every element's vertex pair and the CHOLMOD analysis.
+struct SystemPattern {
+  std::unique_ptr<BlockPattern> pattern;
+  std::vector<int64_t> face_block;   // 9F: block of local pair (k, l), -1 where row > col
+  std::vector<int64_t> hinge_block;  // 16H
+  std::vector<int64_t> diag_block;   // n
+  std::shared_ptr<CholmodSolver> solver;
+};
 
 // Static description of a (possibly multi-cloth) mesh: topology, rest shape, material indices,
 // the pattern of A and its symbolic factorization.
@@ -37,14 +51,21 @@ struct ClothTopology {
   std::vector<double> hinge_kappa;       // H: l / (aA + aB) / 10, curvature index per radian
   std::vector<double> hinge_bias;        // H: edge direction in material space, [0, 2] x 45 deg
   std::vector<double> hinge_theta0;      // H: rest angle
-  std::unique_ptr<BlockPattern> pattern;
-  std::vector<int64_t> face_block;   // 9F: block of local pair (k, l), -1 where row > col
-  std::vector<int64_t> hinge_block;  // 16H
-  std::vector<int64_t> diag_block;   // n
-  std::shared_ptr<CholmodSolver> solver;
+  SystemPattern system;                  // the mesh's own pattern
 
   // Builds the pattern, block maps and the CHOLMOD analysis from the fields above.
   void finalize();
+
+  // The pattern of A with these extra vertex pairs (proximity constraints): the mesh's own
+  // when none is missing from it, else an extended one (analysed by AMD, cached for the next
+  // step with the same pairs).
+  std::shared_ptr<const SystemPattern> system_with(
+      const std::vector<std::pair<int64_t, int64_t>>& extra) const;
+
+ private:
+  mutable std::mutex cache_mutex_;
+  mutable std::vector<std::pair<int64_t, int64_t>> cached_extra_;
+  mutable std::shared_ptr<const SystemPattern> cached_system_;
 };
 
 struct StepParameters {
@@ -64,6 +85,22 @@ struct StepParameters {
   double handle_stiffness = 0.0;
   double dt = 0.0;
   int num_threads = 1;
+
+  // Model options (ModelOptions in Python).
+  bool stretching_grid = false;  // ArcSim's 30^3 cache of the stretching stiffness
+  bool bending_signed = false;   // the bending table read at the signed angle (paper's code)
+  // Positions of the wind normals and of the bending table's angle (ArcSim's lagging
+  // world-space data); null: x itself.
+  const double* geometry_x = nullptr;
+
+  // Proximity constraints (see core/proximity.h).
+  int64_t num_proximity = 0;
+  const int64_t* proximity_verts = nullptr;      // P x 4
+  const int64_t* proximity_kind = nullptr;       // P: 0 VF, 1 EE
+  const double* proximity_stiffness = nullptr;   // P: collision_stiffness * area, N/m
+  double repulsion_thickness = 0.0;              // r, m
+  double projection_thickness = 0.0;             // m
+  double friction = 0.0;                         // Coulomb coefficient
 };
 
 // Forward. Writes x' and v' (n x 3). If `factor` is non-null the numeric factor of A is
@@ -72,10 +109,11 @@ void implicit_step_forward(const ClothTopology& topo, const StepParameters& p, c
                            const double* v, double* x_new, double* v_new,
                            std::shared_ptr<CholeskyFactor>* factor, const ParallelFor& pfor);
 
-// Gradients; a null pointer means "not wanted" and skips that work.
+// Gradients; a null pointer means "not wanted" and skips that work. Named as the inputs.
 struct StepGradients {
   double* x = nullptr;               // n x 3
   double* v = nullptr;               // n x 3
+  double* geometry_x = nullptr;      // n x 3 (only with p.geometry_x)
   double* density = nullptr;         // M
   double* stretching = nullptr;      // M x 24
   double* bending = nullptr;         // M x 15
@@ -96,12 +134,10 @@ void implicit_step_backward(const ClothTopology& topo, const StepParameters& p, 
                             const double* grad_v_new, const CholeskyFactor* factor,
                             const StepGradients& g, const ParallelFor& pfor);
 
-}  // namespace diffcloth
-
-namespace diffcloth {
 // Times the parts of a forward step, averaged over `repeats`: seconds[0] assembly of A and b,
 // seconds[1] numeric factorization, seconds[2] one solve with the factor.
 void implicit_step_profile(const ClothTopology& topo, const StepParameters& p, const double* x,
                            const double* v, int repeats, double seconds[3],
                            const ParallelFor& pfor);
+
 }  // namespace diffcloth

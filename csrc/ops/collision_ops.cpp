@@ -386,7 +386,7 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
                             const Tensor& edges, const Tensor& mass, const Tensor& obs_start,
                             const Tensor& obs_end, const Tensor& obs_faces,
                             const Tensor& obs_edges, bool self_collision, double thickness,
-                            int64_t max_iterations) {
+                            int64_t max_iterations, int64_t arcsim_rules) {
   SurfaceMesh cloth{to_positions(x_start, "x_start"), to_positions(x_end, "x_end"),
                     to_indices<3>(faces, "faces"), to_indices<2>(edges, "edges")};
   const long n = cloth.start.rows();
@@ -401,7 +401,8 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   TORCH_CHECK_VALUE(thickness >= 0 && std::isfinite(thickness),
                     "thickness: expected a finite value >= 0, got ", thickness);
   TORCH_CHECK_VALUE(max_iterations >= 1, "max_iterations: expected >= 1, got ", max_iterations);
-  CollisionOptions opt{self_collision, thickness, int(max_iterations)};
+  CollisionOptions opt{self_collision, thickness, int(max_iterations), (arcsim_rules & 1) != 0,
+                       (arcsim_rules & 2) != 0};
   CollisionResult res;
   try {
     res = resolve_collisions(cloth, M, obstacle, opt);
@@ -479,7 +480,8 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
         "(Tensor grad_x_start, Tensor grad_x_end)");
   m.def("collide(Tensor x_start, Tensor x_end, Tensor faces, Tensor edges, Tensor mass, "
         "Tensor obs_start, Tensor obs_end, Tensor obs_faces, Tensor obs_edges, "
-        "bool self_collision, float thickness, int max_iterations) -> Tensor[]");
+        "bool self_collision, float thickness, int max_iterations, "
+        "int arcsim_rules=0) -> Tensor[]");
   m.def("impact_projection(Tensor x, Tensor mass, Tensor verts, Tensor normal, Tensor weights, "
         "Tensor h, Tensor? active=None) -> (Tensor z, Tensor lam)");
   m.def("impact_projection_backward(Tensor grad_z, Tensor mass, Tensor verts, Tensor normal, "

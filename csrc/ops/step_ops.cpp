@@ -10,6 +10,7 @@
 #include <mutex>
 
 #include "core/implicit_step.h"
+#include "ops/step_inputs.h"
 
 namespace diffcloth {
 namespace {
@@ -39,12 +40,14 @@ void check_finite(const at::Tensor& t, const char* name) {
     TORCH_CHECK(std::isfinite(p[i]), name, " contains a non-finite value (", p[i], ") at flat index ", i);
 }
 
+#define DC_FIELD_TENSOR(name, diff, doc) at::Tensor name;
+#define DC_FIELD_SCALAR(name, ctype, stype) ctype name;
 struct Args {
-  at::Tensor x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material, hinge_data,
-      density, stretching, bending, damping, gravity, wind_velocity, wind_density, wind_drag,
-      external_force, handle_nodes, handle_targets, handle_stiffness;
-  double dt;
+  DC_STEP_TENSORS(DC_FIELD_TENSOR)
+  DC_STEP_SCALARS(DC_FIELD_SCALAR)
 };
+#undef DC_FIELD_TENSOR
+#undef DC_FIELD_SCALAR
 
 void check_args(Args& a) {
   check_tensor(a.x, "x", at::kDouble, {-1, 3});
@@ -74,12 +77,28 @@ void check_args(Args& a) {
   const int64_t K = a.handle_nodes.size(0);
   check_tensor(a.handle_targets, "handle_targets", at::kDouble, {K, 3});
   check_tensor(a.handle_stiffness, "handle_stiffness", at::kDouble, {});
+  TORCH_CHECK(a.geometry_x.defined() && a.geometry_x.dim() == 2 &&
+                  (a.geometry_x.size(0) == n || a.geometry_x.size(0) == 0),
+              "geometry_x must have shape (", n, ", 3) or (0, 3), got ",
+              a.geometry_x.defined() ? a.geometry_x.sizes() : at::IntArrayRef{});
+  check_tensor(a.geometry_x, "geometry_x", at::kDouble, {-1, 3});
+  check_tensor(a.proximity_verts, "proximity_verts", at::kLong, {-1, 4});
+  const int64_t P = a.proximity_verts.size(0);
+  check_tensor(a.proximity_kind, "proximity_kind", at::kLong, {P});
+  check_tensor(a.proximity_stiffness, "proximity_stiffness", at::kDouble, {P});
   TORCH_CHECK(std::isfinite(a.dt) && a.dt > 0.0, "dt must be positive and finite, got ", a.dt);
-  for (at::Tensor* t : {&a.x, &a.v, &a.faces, &a.face_material, &a.dm_inv, &a.face_area, &a.hinges,
-                        &a.hinge_material, &a.hinge_data, &a.density, &a.stretching, &a.bending,
-                        &a.damping, &a.gravity, &a.wind_velocity, &a.wind_density, &a.wind_drag,
-                        &a.external_force, &a.handle_nodes, &a.handle_targets, &a.handle_stiffness})
-    *t = t->contiguous();
+  TORCH_CHECK(a.model_flags >= 0 && a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED),
+              "model_flags must be a combination of the model bits, got ", a.model_flags);
+  TORCH_CHECK(std::isfinite(a.projection_thickness) && a.projection_thickness >= 0.0,
+              "projection_thickness must be finite and >= 0, got ", a.projection_thickness);
+  TORCH_CHECK(std::isfinite(a.friction) && a.friction >= 0.0,
+              "friction must be finite and >= 0, got ", a.friction);
+  TORCH_CHECK(P == 0 || (std::isfinite(a.repulsion_thickness) && a.repulsion_thickness > 0.0),
+              "repulsion_thickness must be positive and finite with proximity constraints, got ",
+              a.repulsion_thickness);
+#define DC_CONTIGUOUS(name, diff, doc) a.name = a.name.contiguous();
+  DC_STEP_TENSORS(DC_CONTIGUOUS)
+#undef DC_CONTIGUOUS
   const std::pair<const at::Tensor*, const char*> finite[] = {
       {&a.x, "x"},
       {&a.v, "v"},
@@ -93,8 +112,23 @@ void check_args(Args& a) {
       {&a.wind_drag, "wind_drag"},
       {&a.external_force, "external_force"},
       {&a.handle_targets, "handle_targets"},
-      {&a.handle_stiffness, "handle_stiffness"}};
+      {&a.handle_stiffness, "handle_stiffness"},
+      {&a.geometry_x, "geometry_x"},
+      {&a.proximity_stiffness, "proximity_stiffness"}};
   for (const auto& [t, name] : finite) check_finite(*t, name);
+  const int64_t* pv = a.proximity_verts.data_ptr<int64_t>();
+  const int64_t* pk = a.proximity_kind.data_ptr<int64_t>();
+  const double* ps = a.proximity_stiffness.data_ptr<double>();
+  for (int64_t c = 0; c < P; ++c) {
+    for (int k = 0; k < 4; ++k)
+      TORCH_CHECK(pv[4 * c + k] >= 0 && pv[4 * c + k] < n, "proximity_verts[", c, "] has vertex index ",
+                  pv[4 * c + k], " out of range [0, ", n, ")");
+    for (int k = 0; k < 4; ++k)
+      for (int l = k + 1; l < 4; ++l)
+        TORCH_CHECK(pv[4 * c + k] != pv[4 * c + l], "proximity_verts[", c, "] repeats vertex ", pv[4 * c + k]);
+    TORCH_CHECK(pk[c] == 0 || pk[c] == 1, "proximity_kind[", c, "] must be 0 (VF) or 1 (EE), got ", pk[c]);
+    TORCH_CHECK(ps[c] >= 0.0, "proximity_stiffness[", c, "] must be >= 0, got ", ps[c]);
+  }
   const double* d = a.density.data_ptr<double>();
   for (int64_t m = 0; m < M; ++m) TORCH_CHECK(d[m] > 0.0, "density must be positive, got ", d[m], " for material ", m);
   const double* dmp = a.damping.data_ptr<double>();
@@ -270,30 +304,27 @@ StepParameters make_params(const Args& a) {
   p.handle_stiffness = a.handle_stiffness.item<double>();
   p.dt = a.dt;
   p.num_threads = at::get_num_threads();
+  p.stretching_grid = (a.model_flags & DC_FLAG_STRETCHING_GRID) != 0;
+  p.bending_signed = (a.model_flags & DC_FLAG_BENDING_SIGNED) != 0;
+  p.geometry_x = a.geometry_x.size(0) > 0 ? a.geometry_x.data_ptr<double>() : nullptr;
+  p.num_proximity = a.proximity_verts.size(0);
+  p.proximity_verts = a.proximity_verts.data_ptr<int64_t>();
+  p.proximity_kind = a.proximity_kind.data_ptr<int64_t>();
+  p.proximity_stiffness = a.proximity_stiffness.data_ptr<double>();
+  p.repulsion_thickness = a.repulsion_thickness;
+  p.projection_thickness = a.projection_thickness;
+  p.friction = a.friction;
   return p;
 }
 
-#define DC_STEP_ARGS                                                                         \
-  const at::Tensor &faces, const at::Tensor &face_material, const at::Tensor &dm_inv,         \
-      const at::Tensor &face_area, const at::Tensor &hinges, const at::Tensor &hinge_material, \
-      const at::Tensor &hinge_data, const at::Tensor &density, const at::Tensor &stretching,  \
-      const at::Tensor &bending, const at::Tensor &damping, const at::Tensor &gravity,        \
-      const at::Tensor &wind_velocity, const at::Tensor &wind_density,                        \
-      const at::Tensor &wind_drag, const at::Tensor &external_force,                          \
-      const at::Tensor &handle_nodes, const at::Tensor &handle_targets,                       \
-      const at::Tensor &handle_stiffness, double dt, int64_t topology_key
-
-#define DC_MAKE_ARGS(X, V)                                                                     \
-  Args a{X,          V,       faces,         face_material, dm_inv,         face_area,          \
-         hinges,     hinge_material, hinge_data, density,   stretching,     bending,            \
-         damping,    gravity, wind_velocity, wind_density,  wind_drag,      external_force,     \
-         handle_nodes, handle_targets, handle_stiffness, dt};                                  \
+#define DC_INIT_TENSOR(name, diff, doc) name,
+#define DC_INIT_SCALAR(name, ctype, stype) name,
+#define DC_MAKE_ARGS                                                           \
+  Args a{DC_STEP_TENSORS(DC_INIT_TENSOR) DC_STEP_SCALARS(DC_INIT_SCALAR)}; \
   check_args(a)
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor> implicit_step(const at::Tensor& x,
-                                                             const at::Tensor& v, DC_STEP_ARGS,
-                                                             bool keep_factor) {
-  DC_MAKE_ARGS(x, v);
+std::tuple<at::Tensor, at::Tensor, at::Tensor> implicit_step(DC_STEP_PARAMS bool keep_factor) {
+  DC_MAKE_ARGS;
   auto topo = get_topology(topology_key, a);
   const StepParameters p = make_params(a);
   at::Tensor x_new = at::empty_like(a.x), v_new = at::empty_like(a.v);
@@ -318,12 +349,13 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> implicit_step(const at::Tensor& x
   return {x_new, v_new, at::full({}, id, at::kLong)};
 }
 
-std::vector<at::Tensor> implicit_step_backward_impl(
-    const at::Tensor& grad_x_new, const at::Tensor& grad_v_new, const at::Tensor& x,
-    const at::Tensor& v, const at::Tensor& v_new, DC_STEP_ARGS, const at::Tensor& factor_id,
-    const c10::List<bool>& output_mask) {
-  DC_MAKE_ARGS(x, v);
-  TORCH_CHECK(output_mask.size() == 13, "output_mask must have 13 entries, got ", output_mask.size());
+// Gradients of the differentiable inputs, in declaration order.
+std::vector<at::Tensor> implicit_step_backward_impl(const at::Tensor& grad_x_new,
+                                                    const at::Tensor& grad_v_new,
+                                                    const at::Tensor& v_new, DC_STEP_PARAMS
+                                                    const at::Tensor& factor_id,
+                                                    const c10::List<bool>& output_mask) {
+  DC_MAKE_ARGS;
   const int64_t n = a.x.size(0);
   at::Tensor gxn = grad_x_new.defined() ? grad_x_new.contiguous() : at::zeros_like(a.x);
   at::Tensor gvn = grad_v_new.defined() ? grad_v_new.contiguous() : at::zeros_like(a.x);
@@ -334,22 +366,27 @@ std::vector<at::Tensor> implicit_step_backward_impl(
   auto topo = get_topology(topology_key, a);
   const StepParameters p = make_params(a);
 
-  const at::Tensor* like[13] = {&a.x,       &a.v,           &a.density,       &a.stretching,
-                                &a.bending, &a.damping,     &a.gravity,       &a.wind_velocity,
-                                &a.wind_density, &a.wind_drag, &a.external_force, &a.handle_targets,
-                                &a.handle_stiffness};
-  std::vector<at::Tensor> out(13);
-  for (int k = 0; k < 13; ++k)
-    out[k] = output_mask[k] ? at::zeros_like(*like[k]) : at::empty({0}, a.x.options());
-  auto ptr = [&](int k) { return output_mask[k] ? out[k].data_ptr<double>() : nullptr; };
+  std::vector<at::Tensor> out;
   StepGradients g;
-  g.x = ptr(0), g.v = ptr(1), g.density = ptr(2), g.stretching = ptr(3), g.bending = ptr(4);
-  g.damping = ptr(5), g.gravity = ptr(6), g.wind_velocity = ptr(7), g.wind_density = ptr(8);
-  g.wind_drag = ptr(9), g.external_force = ptr(10), g.handle_targets = ptr(11);
-  g.handle_stiffness = ptr(12);
-
   bool any = false;
-  for (int k = 0; k < 13; ++k) any = any || output_mask[k];
+  size_t slot = 0;
+#define DC_GRAD_0(name)
+#define DC_GRAD_1(name)                                                                      \
+  {                                                                                          \
+    TORCH_CHECK(slot < output_mask.size(), "output_mask has too few entries");               \
+    const bool want = output_mask[slot++];                                                   \
+    out.push_back(want ? at::zeros_like(a.name) : at::empty({0}, a.x.options()));            \
+    g.name = want && out.back().numel() ? out.back().data_ptr<double>() : nullptr;           \
+    any = any || want;                                                                       \
+  }
+#define DC_GRAD(name, diff, doc) DC_GRAD_##diff(name)
+  DC_STEP_TENSORS(DC_GRAD)
+#undef DC_GRAD
+#undef DC_GRAD_1
+#undef DC_GRAD_0
+  TORCH_CHECK(slot == output_mask.size(), "output_mask must have ", slot, " entries, got ",
+              output_mask.size());
+  if (!p.geometry_x) g.geometry_x = nullptr;
   if (!any) return out;
   std::shared_ptr<CholeskyFactor> L = find_factor(factor_id.item<int64_t>());
   try {
@@ -362,9 +399,8 @@ std::vector<at::Tensor> implicit_step_backward_impl(
   return out;
 }
 
-std::vector<double> implicit_step_profile_op(const at::Tensor& x, const at::Tensor& v, DC_STEP_ARGS,
-                                          int64_t repeats) {
-  DC_MAKE_ARGS(x, v);
+std::vector<double> implicit_step_profile_op(DC_STEP_PARAMS int64_t repeats) {
+  DC_MAKE_ARGS;
   TORCH_CHECK(repeats >= 1, "repeats must be at least 1, got ", repeats);
   auto topo = get_topology(topology_key, a);
   const StepParameters p = make_params(a);
@@ -376,6 +412,20 @@ std::vector<double> implicit_step_profile_op(const at::Tensor& x, const at::Tens
     TORCH_CHECK(false, "implicit_step_profile: ", e.what());
   }
   return {s[0], s[1], s[2]};
+}
+
+// The step's inputs for Python: tensor names, which are differentiable, scalar names.
+std::tuple<std::vector<std::string>, std::vector<int64_t>, std::vector<std::string>>
+implicit_step_inputs() {
+  std::vector<std::string> names, scalars;
+  std::vector<int64_t> diff;
+#define DC_NAME_TENSOR(name, d, doc) names.push_back(#name), diff.push_back(d);
+#define DC_NAME_SCALAR(name, ctype, stype) scalars.push_back(#name);
+  DC_STEP_TENSORS(DC_NAME_TENSOR)
+  DC_STEP_SCALARS(DC_NAME_SCALAR)
+#undef DC_NAME_TENSOR
+#undef DC_NAME_SCALAR
+  return {names, diff, scalars};
 }
 
 }  // namespace
@@ -391,6 +441,7 @@ TORCH_LIBRARY_IMPL(diffcloth, CompositeExplicitAutograd, m) {
   m.impl("release_topology", &release_topology);
   m.impl("factor_memory", &factor_memory);
   m.impl("set_factor_memory_limit", &set_factor_memory_limit);
+  m.impl("implicit_step_inputs", &implicit_step_inputs);
 }
 
 }  // namespace diffcloth

@@ -291,6 +291,55 @@ CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
   return res;
 }
 
+CCDResult continuous_collision_arcsim(PairKind kind, const std::array<Vec3, 4>& xs,
+                                      const std::array<Vec3, 4>& xe) {
+  CCDResult res;
+  bool flat = false;
+  const std::vector<double> times = coplanarity_times(xs, xe, flat);
+  if (flat) return res;  // no isolated coplanarity time
+  for (double t : times) {
+    std::array<Vec3, 4> P;
+    for (int k = 0; k < 4; ++k) P[k] = xs[k] + t * (xe[k] - xs[k]);
+    Vec3 n;
+    std::array<double, 4> w;
+    if (kind == PairKind::VertexFace) {
+      const Vec3 y0 = P[1] - P[0], y1 = P[2] - P[0], y2 = P[3] - P[0];
+      n = (y1 - y0).cross(y2 - y0);
+      if (n.squaredNorm() < 1e-6) continue;
+      n.normalize();
+      if (std::abs(y0.dot(n)) > 1e-6) continue;
+      const double b0 = y1.dot(y2.cross(n)), b1 = y2.dot(y0.cross(n)), b2 = y0.dot(y1.cross(n));
+      const double inv = 1.0 / (b0 + b1 + b2);
+      w = {1.0, -b0 * inv, -b1 * inv, -b2 * inv};
+      if (!(std::min({-w[1], -w[2], -w[3]}) >= -1e-6)) continue;
+      res.bary = {-w[2], -w[3]};
+    } else {
+      const Vec3 e0 = P[1] - P[0], e1 = P[3] - P[2];
+      n = e0.cross(e1);
+      if (n.squaredNorm() < 1e-6) continue;
+      n.normalize();
+      if (std::abs((P[2] - P[0]).dot(n)) > 1e-6) continue;
+      const double a0 = (P[3] - P[1]).dot((P[2] - P[1]).cross(n));
+      const double a1 = (P[2] - P[0]).dot((P[3] - P[0]).cross(n));
+      const double c0 = (P[3] - P[1]).dot((P[3] - P[0]).cross(n));
+      const double c1 = (P[2] - P[0]).dot((P[2] - P[1]).cross(n));
+      w = {a0 / (a0 + a1), a1 / (a0 + a1), -c0 / (c0 + c1), -c1 / (c0 + c1)};
+      if (!(std::min({w[0], w[1], -w[2], -w[3]}) >= -1e-6)) continue;
+      res.bary = {w[1], -w[3]};
+    }
+    Vec3 motion = Vec3::Zero();
+    for (int k = 0; k < 4; ++k) motion += w[k] * (xe[k] - xs[k]);
+    if (n.dot(motion) > 0) n = -n;
+    res.hit = true;
+    res.t = t;
+    res.normal = n;
+    res.weights = w;
+    res.flags = kGenericNormal | kInteriorContact;
+    return res;
+  }
+  return res;
+}
+
 void time_of_impact_gradient(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,
                              double t, std::array<Vec3, 4>& dt_dxs,
                              std::array<Vec3, 4>& dt_dxe) {

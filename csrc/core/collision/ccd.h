@@ -52,6 +52,15 @@ CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
                                const std::array<Vec3, 4>& xe, double thickness,
                                const std::array<Vec3, 4>* xe_step = nullptr);
 
+// ArcSim's narrow phase (collision.cpp, collision_test): the earliest coplanarity time in
+// [0, 1] at which the pair actually meets: the vertex projects inside the triangle (VF), or
+// the closest points of the two lines lie on both edges (EE), each to within 1e-6 in the
+// weights; pairs whose triangle or edge cross product has a squared norm below 1e-6 m^4 are
+// skipped, as there. The normal opposes the pair's relative motion. No thickness: near misses
+// are left to the repulsion forces.
+CCDResult continuous_collision_arcsim(PairKind kind, const std::array<Vec3, 4>& xs,
+                                      const std::array<Vec3, 4>& xe);
+
 // dt/dxs and dt/dxe of a simple root t by implicit differentiation of the cubic; zero where
 // the derivative of the cubic vanishes (a double root has no derivative).
 void time_of_impact_gradient(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,

@@ -78,9 +78,10 @@ CollisionDetector::TreeLease::~TreeLease() {
 }
 
 CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle,
-                                     bool self_collision, double thickness)
+                                     bool self_collision, double thickness,
+                                     bool arcsim_narrow_phase)
     : cloth_(cloth), obstacle_(obstacle), self_(self_collision), thickness_(thickness),
-      n_(cloth.start.rows()), trees_(lease_.trees) {
+      arcsim_(arcsim_narrow_phase), n_(cloth.start.rows()), trees_(lease_.trees) {
   check_indices(cloth.faces, n_, "faces");
   check_indices(cloth.edges, n_, "edges");
   check_indices(obstacle.faces, obstacle.start.rows(), "obs_faces");
@@ -143,7 +144,8 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
     for (int k = 0; k < 4; ++k) xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
     if (!may_collide(kind, xs, xe, thickness_)) return;
     for (int k = 0; k < 4; ++k) xe_step[k] = v[k] < n_ ? Vec3(cloth_.end.row(v[k])) : xe[k];
-    const CCDResult r = continuous_collision(kind, xs, xe, thickness_, &xe_step);
+    const CCDResult r = arcsim_ ? continuous_collision_arcsim(kind, xs, xe)
+                                : continuous_collision(kind, xs, xe, thickness_, &xe_step);
     if (r.hit)
       found.push_back(
           {query, a, b, {kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration}});

@@ -39,7 +39,7 @@ class CollisionDetector {
  public:
   // Throws std::invalid_argument on indices out of range or mismatched shapes.
   CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle, bool self_collision,
-                    double thickness);
+                    double thickness, bool arcsim_narrow_phase = false);
   // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end), in an order
   // that depends on the pairs only (not on the trees): by query (cloth vertex - obstacle face,
   // obstacle vertex - cloth face, cloth edge - obstacle edge, cloth vertex - cloth face, cloth
@@ -85,6 +85,7 @@ class CollisionDetector {
   const SurfaceMesh& obstacle_;
   bool self_;
   double thickness_;
+  bool arcsim_;  // ArcSim's narrow phase (continuous_collision_arcsim)
   long n_;
   std::vector<AABB> vbox_, fbox_, ebox_;  // cloth boxes of the current round
   std::vector<AABB> obs_vbox_, obs_fbox_, obs_ebox_;

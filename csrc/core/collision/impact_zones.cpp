@@ -54,6 +54,23 @@ void zone_qp(const Zone& zone, const std::vector<ZoneConstraint>& cons, long n,
   G.setFromTriplets(trip.begin(), trip.end());  // duplicates (a vertex twice) are summed
 }
 
+// The impacts, earliest first, that share no cloth vertex with an earlier one.
+std::vector<Impact> independent_impacts(std::vector<Impact> found, long n) {
+  std::stable_sort(found.begin(), found.end(),
+                   [](const Impact& a, const Impact& b) { return a.t < b.t; });
+  std::vector<char> used(n, 0);
+  std::vector<Impact> kept;
+  for (const Impact& imp : found) {
+    bool conflict = false;
+    for (long g : imp.verts) conflict = conflict || (g < n && used[g]);
+    if (conflict) continue;
+    for (long g : imp.verts)
+      if (g < n) used[g] = 1;
+    kept.push_back(imp);
+  }
+  return kept;
+}
+
 }  // namespace
 
 std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long n, long& zones) {
@@ -236,7 +253,8 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
                                 std::to_string(cloth.end.rows()));
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " entries");
-  CollisionDetector detector(cloth, obstacle, options.self_collision, options.thickness);
+  CollisionDetector detector(cloth, obstacle, options.self_collision, options.thickness,
+                             options.arcsim_narrow_phase);
   detect_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
   auto timed_detect = [&](const Positions& end, int iteration) {
     const auto t0 = std::chrono::steady_clock::now();
@@ -259,6 +277,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   };
   for (int it = 0;; ++it) {
     fresh = timed_detect(res.z, it);
+    if (options.independent_impacts) fresh = independent_impacts(fresh, n);
     if (fresh.empty()) {
       clean = true;
       break;

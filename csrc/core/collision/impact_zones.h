@@ -67,6 +67,11 @@ struct CollisionOptions {
   bool self_collision = true;
   double thickness = 1e-4;
   int max_iterations = 30;
+  // ArcSim's rule: each round keeps, in order of time of impact, only the impacts that share
+  // no cloth vertex with an earlier kept one (collision.cpp, independent_impacts); the others
+  // are found again in a later round if the projection has not resolved them.
+  bool independent_impacts = false;
+  bool arcsim_narrow_phase = false;  // see continuous_collision_arcsim
 };
 
 struct CollisionStatus {
