@@ -12,14 +12,25 @@ from . import (
 )
 from .material import Material, list_presets
 from .mesh import Mesh, MeshError, grid, load_obj, save_obj
-from .scene import Cloth, Handle, Magic, Motion, Obstacle, Scene, Transform, Wind, load_scene
+from .scene import (
+    Cloth,
+    Handle,
+    Magic,
+    ModelOptions,
+    Motion,
+    Obstacle,
+    Scene,
+    Transform,
+    Wind,
+    load_scene,
+)
 from .simulator import ClothModel, Control, Simulator, State, StepStatus
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Cloth", "ClothModel", "Control", "Handle", "Magic", "Material", "Mesh", "MeshError",
-    "Motion", "Obstacle", "Scene", "Simulator", "State", "StepStatus", "Transform", "Wind",
+    "ModelOptions", "Motion", "Obstacle", "Scene", "Simulator", "State", "StepStatus", "Transform", "Wind",
     "collision", "grid", "list_presets", "load_obj", "load_scene", "obstacles", "ops",
     "save_obj",
 ]

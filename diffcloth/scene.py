@@ -97,7 +97,8 @@ class Cloth:
     mesh: Mesh
     material: Material
     transform: Transform = field(default_factory=Transform)
-    velocity: torch.Tensor | None = None  # optional (n, 3) initial velocity, m/s
+    # optional (3,) or (n, 3) initial velocity, m/s; default: the mesh's (nv lines), else zero
+    velocity: torch.Tensor | None = None
 
 
 @dataclass

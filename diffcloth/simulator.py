@@ -113,7 +113,9 @@ class ClothModel:
             x = cloth.transform.apply(mesh.vertices.detach())
             n = x.shape[0]
             if cloth.velocity is None:
-                v = torch.zeros_like(x)
+                # A mesh read from a saved frame carries its node velocities (nv lines).
+                v = (torch.zeros_like(x) if mesh.velocities is None
+                     else mesh.velocities.clone() @ cloth.transform.rotation_matrix().T)
             else:
                 v = torch.as_tensor(cloth.velocity, dtype=DTYPE).expand(n, 3).clone()
             xs.append(x)
