@@ -573,7 +573,8 @@ def _fit_sgd_run(scene, observed, frames, iterations, lr, momentum, start, start
 # --- baselines ----------------------------------------------------------------------------------
 
 
-def physical_estimate(scene: Scene, observed: torch.Tensor, frames: int = 25) -> FitResult:
+def physical_estimate(scene: Scene, observed: torch.Tensor, frames: int = 25,
+                      start: Material | None = None) -> FitResult:
     """The simple physical baseline (no simulation of the candidate material).
 
     - Density: at the start the cloth is flat and at rest, so no internal force acts and
@@ -585,7 +586,7 @@ def physical_estimate(scene: Scene, observed: torch.Tensor, frames: int = 25) ->
       ``e`` of the observed cloth in frames 1..frames, ``k = W / (L e)`` and the table holds
       ``k/2`` for c11, c22 and c33 (the simulator uses twice the table value), 0 for c12, in
       every row.
-    - Bending: the mean of the ten fabrics.
+    - Bending: that of ``start`` (default: the mean of the ten fabrics).
     """
     observed = _check_observed(scene, observed, frames)
     t0 = time.perf_counter()
@@ -638,7 +639,7 @@ def physical_estimate(scene: Scene, observed: torch.Tensor, frames: int = 25) ->
     weight = rho * float(area.sum()) * float(g.norm()) + float(fw_end[:, 2].abs().sum())
     k = weight / (size * max(strain, 1e-6))
     row = torch.tensor([k / 2, 0.0, k / 2, k / 2], dtype=DTYPE)
-    mean = mean_material()
+    mean = mean_material() if start is None else start
     material = Material(density=torch.tensor(rho, dtype=DTYPE), stretching=row.repeat(6, 1),
                         bending=mean.effective_bending().detach().clone(), name="physical")
     return FitResult("baseline (force/accel.)", material, time.perf_counter() - t0, 0, 0, [])

@@ -25,7 +25,8 @@ from .scene import DTYPE, load_scene
 from .scenes import wind_config_path
 
 __all__ = ["METHODS", "PAPER_TABLE", "demo", "format_table", "load_observed", "machine_info",
-           "run_experiment", "write_report"]
+           "reference_sequences", "run_experiment", "run_reference", "start_material",
+           "write_report"]
 
 METHODS = ("physical", "lbfgs_fd", "sgd")
 METHOD_LABELS = {"physical": "baseline (force/accel.)", "lbfgs_fd": "L-BFGS, finite diff.",
@@ -81,12 +82,23 @@ def _summ(values):
     return {"mean": float(np.mean(v)), "std": float(np.std(v))}
 
 
+def start_material(scene) -> Material:
+    """The fits' start: the mean of the ten fabrics, with the multipliers, ``thicken`` and
+    damping of the scene's first cloth material (as its conf would load the mean)."""
+    mean, m = est.mean_material(), scene.cloths[0].material
+    return Material(mean.density, mean.stretching, mean.bending, thicken=m.thicken,
+                    damping=m.damping, density_mult=m.density_mult,
+                    stretching_mult=m.stretching_mult, bending_mult=m.bending_mult,
+                    name="mean")
+
+
 def _history_errors(result: est.FitResult, truth: Material | None, scene, observed,
-                    score_frames: int, checkpoints: int = 8) -> list[dict]:
+                    score_frames: int, checkpoints: int = 8, start: Material | None = None
+                    ) -> list[dict]:
     """Per history record: wall time, loss and parameter errors; E(X) at a few checkpoints."""
     if not result.history:
         return []
-    param = est.LogMaterial(est.mean_material())
+    param = est.LogMaterial(start if start is not None else est.mean_material())
     out = []
     marks = set(np.linspace(0, len(result.history) - 1, checkpoints).round().astype(int))
     size = est.scene_size(scene)
@@ -114,8 +126,14 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
                threshold: float = 1.0, fd_iterations: int = 2, fd_eps: float = 1e-4,
                observed: torch.Tensor | None = None, config=None, progress: bool = True,
                keep_trajectories: bool = False, restarts=(), starts: int = 1,
-               search_frames: int = 8) -> dict:
+               search_frames: int = 8, scene=None, truth: Material | None = None,
+               convention: str = "arcsim") -> dict:
     """One fabric (or one observed trajectory when ``observed`` is given): all ``methods``.
+
+    ``scene`` (default: loaded from ``config``, in ``convention``, or the embedded wind
+    scene) is the scene the methods fit; ``truth`` (with ``observed``) the material that made
+    the observation, for the parameter errors. Every method starts from
+    :func:`start_material`.
 
     ``restarts``: further SGD momenta (:func:`diffcloth.estimation.fit_material`); the run
     with the lowest fit loss is kept and all runs' time counts in its runtime. ``starts``: SGD
@@ -126,8 +144,9 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
     Returns ``{"fabric", "methods": {method: {errors..., runtime_per_step_iter, wall_time,
     steps_simulated, iterations, material, history}}}``.
     """
-    scene = load_scene(config if config is not None else wind_config_path())
-    truth = None
+    if scene is None:
+        scene = load_scene(config if config is not None else wind_config_path(),
+                           convention=convention)
     if observed is None:
         truth = Material.preset(fabric)
         scene = est._with_material(scene, truth)
@@ -137,13 +156,13 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
         score_frames = min(score_frames, observed.shape[0] - 1)
         frames = min(frames, score_frames)
     size = est.scene_size(scene)
-    start = est.mean_material()
+    start = start_material(scene)
     out = {"fabric": fabric or "observed", "methods": {}}
     if truth is not None:
         out["start_errors"] = est.parameter_errors(start, truth)
     for method in methods:
         if method == "physical":
-            res = est.physical_estimate(scene, observed, frames=frames)
+            res = est.physical_estimate(scene, observed, frames=frames, start=start)
         elif method == "sgd":
             res = est.fit_material(scene, observed, frames=frames, iterations=iterations, lr=lr,
                                    momentum=momentum, threshold=threshold, start=start,
@@ -168,7 +187,8 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
                "search": res.search,
                "trajectory_err": traj_err, "score_failed": traj_err is None,
                "material": res.material.to_dict(),
-               "history": _history_errors(res, truth, scene, observed, score_frames)}
+               "history": _history_errors(res, truth, scene, observed, score_frames,
+                                          start=start)}
         if truth is not None:
             row.update(est.parameter_errors(res.material, truth))
         if keep_trajectories:
@@ -211,6 +231,83 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
             "methods": summary, "start_errors": {p["fabric"]: p.get("start_errors")
                                                  for p in per},
             "fabrics": per}
+
+
+def _run_reference_job(kwargs):
+    torch.set_num_threads(kwargs.pop("threads"))
+    name, conf = kwargs.pop("name"), kwargs.pop("conf")
+    scene, frames, truth = load_reference_sequence(conf, kwargs.pop("frames_path"), name)
+    return run_fabric(name, observed=frames, scene=scene, truth=truth, **kwargs)
+
+
+def reference_sequences(folder) -> dict:
+    """The sequences of a reference folder: ``{name: (conf path, frames path)}``. Layouts: the
+    compact copy (``frames.npz`` with one array per sequence and ``<name>.json`` confs, as in
+    ``tests/data/arcsim_wind``) or the paper's (``<name>/conf.json`` and ``<name>/NNNN_00.obj``
+    frames)."""
+    folder = Path(folder)
+    if (folder / "frames.npz").is_file():
+        names = np.load(folder / "frames.npz").files
+        return {n: (folder / f"{n}.json", folder / "frames.npz") for n in names}
+    out = {p.name: (p / "conf.json", p) for p in sorted(folder.iterdir())
+           if (p / "conf.json").is_file()}
+    if not out:
+        raise FileNotFoundError(f"no reference sequences in '{folder}' (expected frames.npz or "
+                                "<name>/conf.json folders)")
+    return out
+
+
+def load_reference_sequence(conf, frames_path, name: str):
+    """``(scene, observed (T+1, n, 3), truth)`` of one reference sequence: the scene of its
+    conf in the paper's convention (with the paper's layout, its own frame 0 as the mesh), the
+    frames, and the conf's material (the one that made the sequence)."""
+    import warnings
+
+    data = json.loads(Path(conf).read_text())
+    frames_path = Path(frames_path)
+    if frames_path.is_dir():
+        objs = sorted(frames_path.glob("[0-9][0-9][0-9][0-9]_00.obj"))
+        data["cloths"][0]["mesh"] = str(objs[0])
+        observed = load_observed_files(objs)
+    else:
+        observed = torch.as_tensor(np.load(frames_path)[name], dtype=DTYPE)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # remeshing keys (not modelled)
+        scene = load_scene(data, base_dir=Path(conf).parent, convention="paper")
+    return scene, observed, scene.cloths[0].material
+
+
+def load_observed_files(files) -> torch.Tensor:
+    return torch.stack([load_obj(f).vertices for f in files]).to(DTYPE)
+
+
+def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, names=None,
+                  **kwargs) -> dict:
+    """Table 2 on the paper's own data: every sequence of ``folder``
+    (:func:`reference_sequences`) fitted by each method from :func:`start_material`, its
+    parameter errors against the conf's material, ``jobs`` processes in parallel."""
+    torch.set_num_threads(threads)
+    seqs = reference_sequences(folder)
+    if names:
+        unknown = [n for n in names if n not in seqs]
+        if unknown:
+            raise ValueError(f"unknown sequence {unknown[0]!r}; available: {', '.join(seqs)}")
+        seqs = {n: seqs[n] for n in names}
+    settings = {"reference": str(folder), "fabrics": list(seqs), "methods": list(methods),
+                "jobs": jobs, "threads": threads, **kwargs}
+    jobs_args = [dict(name=n, conf=c, frames_path=f, methods=methods, threads=threads,
+                      progress=jobs == 1, **kwargs) for n, (c, f) in seqs.items()]
+    t0 = time.perf_counter()
+    if jobs > 1 and len(jobs_args) > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(jobs) as pool:
+            per = pool.map(_run_reference_job, jobs_args, chunksize=1)
+    else:
+        per = [_run_reference_job(a) for a in jobs_args]
+    return {"settings": settings, "machine": machine_info(),
+            "wall_time": time.perf_counter() - t0, "methods": _summarize(per, methods),
+            "start_errors": {p["fabric"]: p.get("start_errors") for p in per}, "fabrics": per}
 
 
 def _summarize(per: list[dict], methods) -> dict:
@@ -268,15 +365,21 @@ def _strip(obj):
     return obj
 
 
-def write_report(results: dict, out_dir) -> dict:
-    """Write ``material_estimation.md``, ``material_estimation.json`` and the figures
-    (``loss.png``, ``errors_vs_time.png``) into ``out_dir``; returns the paths."""
+def write_report(results: dict, out_dir, stem: str = "material_estimation",
+                 title: str = "Material estimation (paper, Table 2)") -> dict:
+    """Write ``<stem>.md``, ``<stem>.json`` and the figures (``<prefix>loss.png``,
+    ``<prefix>errors_vs_time.png``, the prefix empty for the default stem, else
+    ``<stem>_``) into ``out_dir``; returns the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = format_table(results)
     s = results["settings"]
     mach = results["machine"]
-    md = ["# Material estimation (paper, Table 2)", "",
+    source = (f"Observed: the paper's own sequences in {s['reference']} (its modified ArcSim, "
+              "true Wang material of each fabric); errors against that material." if
+              s.get("reference") else "Observed: simulated by diffcloth from each fabric's "
+              "material (synthetic targets).")
+    md = [f"# {title}", "", source, "",
           f"Fabrics: {', '.join(s['fabrics'])} ({len(results['fabrics'])} runs); mean (std) "
           "over fabrics. Errors in percent, runtime in seconds per iteration per time step "
           "of the fitted window (wall time / (iterations x steps)).", "", table, "",
@@ -297,15 +400,15 @@ def write_report(results: dict, out_dir) -> dict:
           f"{mach['torch']}, {mach['torch_threads']} torch thread(s) per process, "
           f"{s.get('jobs')} process(es) in parallel. Total wall time "
           f"{results['wall_time']:.0f} s.", ""]
-    (out / "material_estimation.md").write_text("\n".join(md), encoding="utf-8")
-    (out / "material_estimation.json").write_text(json.dumps(_strip(results), indent=1),
-                                                  encoding="utf-8")
-    paths = {"markdown": out / "material_estimation.md", "json": out / "material_estimation.json"}
-    paths.update(plot_histories(results, out))
+    (out / f"{stem}.md").write_text("\n".join(md), encoding="utf-8")
+    (out / f"{stem}.json").write_text(json.dumps(_strip(results), indent=1), encoding="utf-8")
+    paths = {"markdown": out / f"{stem}.md", "json": out / f"{stem}.json"}
+    prefix = "" if stem == "material_estimation" else f"{stem}_"
+    paths.update(plot_histories(results, out, prefix))
     return paths
 
 
-def plot_histories(results: dict, out: Path) -> dict:
+def plot_histories(results: dict, out: Path, prefix: str = "") -> dict:
     """Loss against iteration, and each error against wall time, for every method."""
     import matplotlib
 
@@ -326,7 +429,7 @@ def plot_histories(results: dict, out: Path) -> dict:
     ax.set_title("fitting loss, every fabric")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "loss.png", dpi=120)
+    fig.savefig(out / f"{prefix}loss.png", dpi=120)
     plt.close(fig)
 
     keys = ["density_err", "nonlinear_stretch_err", "linear_stretch_err", "bending_err",
@@ -349,9 +452,10 @@ def plot_histories(results: dict, out: Path) -> dict:
         ax.set_ylabel(key.replace("_err", "") + " error %")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "errors_vs_time.png", dpi=120)
+    fig.savefig(out / f"{prefix}errors_vs_time.png", dpi=120)
     plt.close(fig)
-    return {"loss_plot": out / "loss.png", "errors_plot": out / "errors_vs_time.png"}
+    return {"loss_plot": out / f"{prefix}loss.png",
+            "errors_plot": out / f"{prefix}errors_vs_time.png"}
 
 
 def plot_cloth(observed: torch.Tensor, fitted: torch.Tensor, faces: torch.Tensor, path,

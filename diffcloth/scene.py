@@ -177,8 +177,8 @@ class Magic:
 class ModelOptions:
     """Model choices where the paper's modified ArcSim differs from the plain model.
 
-    The defaults are the model as REFERENCE writes it; :meth:`paper` gives the choices with
-    which diffcloth retraces the paper's own simulated sequences (docs/arcsim_differences.md):
+    The defaults are the plain model; :meth:`paper` gives the choices with which diffcloth
+    retraces the paper's own simulated sequences (docs/arcsim_differences.md):
 
     * ``stretching_lookup``: ``"direct"`` evaluates the stretching stiffness from the table;
       ``"grid"`` reads ArcSim's 30x30x30 cache of it trilinearly (dde.cpp).
@@ -191,12 +191,16 @@ class ModelOptions:
       coplanarity time as impacts, all at once; ``"arcsim"`` counts only pairs that meet (the
       vertex inside the face, the edges crossing) and resolves per round only the impacts
       that share no vertex with an earlier one (collision.cpp).
+    * ``handle_velocity``: the handle springs enter the linearized step fully, ``b`` with their
+      ``dt^2 J v`` (as ArcSim); ``False`` leaves that term out, as the step's formula in the
+      reference notes writes it (for comparison).
     """
 
     stretching_lookup: str = "direct"
     bending_angle: str = "absolute"
     lagged_geometry: bool = False
     impacts: str = "thickness"
+    handle_velocity: bool = True
 
     def __post_init__(self):
         choices = {"stretching_lookup": ("direct", "grid"),
@@ -206,9 +210,10 @@ class ModelOptions:
             if getattr(self, name) not in allowed:
                 raise ValueError(f"ModelOptions.{name} must be one of {allowed}, got "
                                  f"{getattr(self, name)!r}")
-        if not isinstance(self.lagged_geometry, bool):
-            raise TypeError(f"ModelOptions.lagged_geometry must be a bool, got "
-                            f"{type(self.lagged_geometry).__name__}")
+        for name in ("lagged_geometry", "handle_velocity"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"ModelOptions.{name} must be a bool, got "
+                                f"{type(getattr(self, name)).__name__}")
 
     @classmethod
     def paper(cls) -> ModelOptions:
@@ -219,8 +224,9 @@ class ModelOptions:
     @property
     def flags(self) -> int:
         """The bits of the step op's ``model_flags``."""
-        return (1 if self.stretching_lookup == "grid" else 0) | (
-            2 if self.bending_angle == "signed" else 0)
+        return ((1 if self.stretching_lookup == "grid" else 0)
+                | (2 if self.bending_angle == "signed" else 0)
+                | (0 if self.handle_velocity else 4))
 
 
 @dataclass

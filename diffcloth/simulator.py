@@ -227,11 +227,13 @@ class Simulator:
             per step, see :func:`diffcloth.ops.factor_memory`); ``False`` refactors instead.
         collision_backward: ``"qr"`` (the QR method, default) or ``"kkt"`` (dense KKT, slow,
             for comparison).
-        max_collision_iterations: detection-and-response rounds before the rigid fallback.
+        max_collision_iterations: detection-and-response rounds before the rigid fallback
+            (default: 30; 100, ArcSim's limit, under ``ModelOptions(impacts="arcsim")``,
+            whose rounds each resolve one impact per vertex).
     """
 
     def __init__(self, scene: Scene, keep_factors: bool = True, collision_backward: str = "qr",
-                 max_collision_iterations: int = 30):
+                 max_collision_iterations: int | None = None):
         self.scene = scene
         self.model = ClothModel(scene)
         self.keep_factors = keep_factors
@@ -239,6 +241,11 @@ class Simulator:
             raise ValueError(
                 f"collision_backward must be 'qr' or 'kkt', got {collision_backward!r}")
         self.collision_backward = collision_backward
+        if max_collision_iterations is None:
+            max_collision_iterations = 100 if scene.model.impacts == "arcsim" else 30
+        if int(max_collision_iterations) != max_collision_iterations or max_collision_iterations < 1:
+            raise ValueError(f"max_collision_iterations must be a positive integer, got "
+                             f"{max_collision_iterations!r}")
         self.max_collision_iterations = int(max_collision_iterations)
         self._setup_obstacles()
         self._handle_nodes, self._handle_slices = self._collect_handles()

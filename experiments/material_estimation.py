@@ -5,8 +5,15 @@ For each fabric the ground truth is simulated on the embedded wind scene
 mean material and is scored on all ``--score-frames``. Writes ``material_estimation.md``,
 ``material_estimation.json`` and figures into ``--out``.
 
+``--reference`` runs the table on the paper's own data instead: the four sequences of its
+Table 2 (the compact copy in ``tests/data/arcsim_wind``, or a folder in the paper's layout),
+each fitted on its first ``--frames`` frames and scored on ``--score-frames``, with errors
+against the fabric's true material; it writes ``material_estimation_reference.md`` / ``.json``.
+
 Examples::
 
+    python experiments/material_estimation.py --reference --jobs 2
+    python experiments/material_estimation.py --reference --quick
     python experiments/material_estimation.py --quick
     python experiments/material_estimation.py --fabrics all --jobs 2 --iterations 100
     python experiments/material_estimation.py --observed frames.npy --methods sgd
@@ -22,6 +29,8 @@ import torch
 
 from diffcloth import estimation_experiment as ex
 from diffcloth import list_presets
+
+REFERENCE = Path(__file__).resolve().parent.parent / "tests" / "data" / "arcsim_wind"
 
 
 def parse_args(argv=None):
@@ -59,6 +68,14 @@ def parse_args(argv=None):
     p.add_argument("--observed", default=None,
                    help="fit this observed trajectory (.npy (T, n, 3) or a folder of OBJ "
                         "frames) instead of simulated fabrics")
+    p.add_argument("--reference", nargs="?", const=str(REFERENCE), default=None,
+                   metavar="DIR",
+                   help="fit the paper's own sequences in DIR (default: the compact copy in "
+                        "tests/data/arcsim_wind)")
+    p.add_argument("--sequences", nargs="+", default=None,
+                   help="with --reference: only these sequences (e.g. camel navy)")
+    p.add_argument("--convention", default="arcsim", choices=("arcsim", "paper"),
+                   help="how --config's material multipliers are meant (see load_scene)")
     p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
                    help="only merge these material_estimation.json files into --out")
     p.add_argument("--quick", action="store_true",
@@ -75,6 +92,8 @@ def main(argv=None) -> dict:
         ex.write_report(results, Path(args.out))
         print(ex.format_table(results))
         return results
+    if args.reference is not None:
+        return run_reference(args)
     fabrics = list_presets() if args.fabrics == ["all"] else args.fabrics
     unknown = [f for f in fabrics if f not in list_presets()]
     if unknown:
@@ -92,9 +111,34 @@ def main(argv=None) -> dict:
         observed=observed, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
         momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
         fd_eps=args.fd_eps, config=args.config, restarts=list(args.restarts),
-        starts=args.starts, search_frames=args.search_frames)
+        starts=args.starts, search_frames=args.search_frames, convention=args.convention)
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out))
+    print(ex.format_table(results))
+    print(f"wall time {results['wall_time']:.0f} s; wrote "
+          + ", ".join(str(p) for p in paths.values()))
+    return results
+
+
+def run_reference(args) -> dict:
+    frames, score, iters, fd_iters = args.frames, args.score_frames, args.iterations, \
+        args.fd_iterations
+    names = args.sequences
+    if args.quick:
+        names = names or ["camel"]
+        frames, score, iters, fd_iters = 10, 25, 30, 1
+        args.restarts, args.starts = [], 1
+    torch.set_num_threads(args.threads)
+    results = ex.run_reference(
+        args.reference, methods=args.methods, jobs=args.jobs, threads=args.threads,
+        names=names, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
+        momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
+        fd_eps=args.fd_eps, restarts=list(args.restarts), starts=args.starts,
+        search_frames=args.search_frames)
+    results["settings"]["quick"] = args.quick
+    paths = ex.write_report(results, Path(args.out), stem="material_estimation_reference",
+                            title="Material estimation on the paper's own sequences "
+                                  "(paper, Table 2)")
     print(ex.format_table(results))
     print(f"wall time {results['wall_time']:.0f} s; wrote "
           + ", ".join(str(p) for p in paths.values()))

@@ -380,16 +380,20 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
                        hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
                        wind_density, wind_drag, external_force, handle_nodes, handle_targets,
                        handle_stiffness, dt, model_flags, geometry_x)
+    A_extra = torch.zeros_like(CJ)
     if handle_nodes.numel():
         hd = torch.zeros(n, dtype=x.dtype).index_add(
             0, handle_nodes, (dt * dt * handle_stiffness).expand(handle_nodes.shape[0]))
-        CJ = CJ - torch.diag(hd.repeat_interleave(3))
+        if model_flags & 4:  # no dt^2 J v for the handles: A only
+            A_extra = torch.diag(hd.repeat_interleave(3))
+        else:
+            CJ = CJ - torch.diag(hd.repeat_interleave(3))
     Wf = torch.zeros_like(CJ)
     if proximity_verts is not None and proximity_verts.shape[0]:
         fp, CJp, Wf = _proximity(x, v, m, proximity_verts, proximity_kind, proximity_stiffness,
                                  repulsion_thickness, friction, dt)
         f, CJ = f + fp, CJ + CJp
-    A = torch.diag(m.repeat_interleave(3)) - CJ + dt * Wf
+    A = torch.diag(m.repeat_interleave(3)) - CJ + dt * Wf + A_extra
     b = dt * f.reshape(-1) + CJ @ v.reshape(-1)
     dv = torch.linalg.solve(A, b).reshape(n, 3)
     v_new = v + dv

@@ -31,7 +31,8 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     second cloth 3 mm over the first, half a cell aside: proximity pairs of both kinds, some
     closer than the projection thickness, with friction).
     model: ``"plain"`` (the default options), ``"paper"`` (the stretching cache, the signed
-    bending angle and separate geometry positions: ``ModelOptions.paper()``'s step).
+    bending angle and separate geometry positions: ``ModelOptions.paper()``'s step),
+    ``"no_handle_velocity"`` (``ModelOptions(handle_velocity=False)``).
     """
     gen = torch.Generator().manual_seed(seed)
     size = 0.3  # kappa index = |theta| (l = 0.1, aA + aB = 0.01)
@@ -68,6 +69,8 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         proximity_kind=torch.zeros(0, dtype=torch.long), proximity_stiffness=torch.zeros(0, dtype=D),
         model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4, friction=0.0,
     )
+    if model == "no_handle_velocity":
+        kw["model_flags"] = 4
     if model == "paper":
         kw["model_flags"] = 3
         kw["geometry_x"] = x + 0.004 * torch.randn(n, 3, generator=gen, dtype=D)
@@ -106,7 +109,7 @@ def rel(a, b):
 
 
 CASES = ["one", "two", "mixed", "contact"]
-MODELS = ["plain", "paper"]
+MODELS = ["plain", "paper", "no_handle_velocity"]
 
 
 # --- the case exercises the model -------------------------------------------------------------

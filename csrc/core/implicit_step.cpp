@@ -377,13 +377,13 @@ void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParamet
   // Handles: springs to the targets, E = kh/2 |x - target|^2, implicit (ArcSim's EqCon in
   // add_constraint_forces): A += dt^2 kh I, b += dt (f + dt J v).
   const double kh = p.handle_stiffness;
+  const double kv = p.handle_velocity ? dt * dt * kh : 0.0;
   for (int64_t k = 0; k < p.num_handles; ++k) {
     const int64_t i = p.handle_nodes[k];
     double* dst = B + 9 * sp.diag_block[i];
     dst[0] += dt * dt * kh, dst[4] += dt * dt * kh, dst[8] += dt * dt * kh;
     for (int q = 0; q < 3; ++q)
-      b[3 * i + q] += -dt * kh * (x[3 * i + q] - p.handle_targets[3 * k + q]) -
-                      dt * dt * kh * v[3 * i + q];
+      b[3 * i + q] += -dt * kh * (x[3 * i + q] - p.handle_targets[3 * k + q]) - kv * v[3 * i + q];
   }
   // Proximity: penalty (A += dt^2 h grad grad^T, b -= dt (g + dt h grad.v) grad) and friction
   // (b += dt f, A += dt w_i w_j (f/v) T), ArcSim's add_constraint_forces/add_friction_forces.
@@ -596,7 +596,8 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
     for (int64_t i = 0; i < n; ++i)
       for (int q = 0; q < 3; ++q) g.gravity[q] += dt * mass[i] * y[3 * i + q];
   if (g.external_force) for (int64_t k = 0; k < nd; ++k) g.external_force[k] = dt * y[k];
-  // Handles: phi_i = -dt kh (x_i - target) - dt^2 kh v'_i.
+  // Handles: phi_i = -dt kh (x_i - target) - dt^2 kh v'_i (without the velocity term:
+  // -dt^2 kh dv_i, from A alone).
   const double kh = p.handle_stiffness;
   if (g.handle_stiffness) *g.handle_stiffness = 0.0;
   for (int64_t k = 0; k < p.num_handles; ++k) {
@@ -604,11 +605,11 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
     for (int q = 0; q < 3; ++q) {
       const double yi = y[3 * i + q];
       if (g.x) g.x[3 * i + q] += -dt * kh * yi;
-      if (g.v) g.v[3 * i + q] += -dt * dt * kh * yi;
+      if (g.v && p.handle_velocity) g.v[3 * i + q] += -dt * dt * kh * yi;
       if (g.handle_targets) g.handle_targets[3 * k + q] = dt * kh * yi;
       if (g.handle_stiffness)
         *g.handle_stiffness += yi * (-dt * (x[3 * i + q] - p.handle_targets[3 * k + q]) -
-                                     dt * dt * v_new[3 * i + q]);
+                                     dt * dt * (p.handle_velocity ? v_new : dv.data())[3 * i + q]);
     }
   }
 

@@ -89,6 +89,7 @@ struct StepParameters {
   // Model options (ModelOptions in Python).
   bool stretching_grid = false;  // ArcSim's 30^3 cache of the stretching stiffness
   bool bending_signed = false;   // the bending table read at the signed angle (paper's code)
+  bool handle_velocity = true;   // the handles' dt^2 J v in b (false: REFERENCE's formula)
   // Positions of the wind normals and of the bending table's angle (ArcSim's lagging
   // world-space data); null: x itself.
   const double* geometry_x = nullptr;

@@ -45,6 +45,7 @@
 // Bits of model_flags.
 #define DC_FLAG_STRETCHING_GRID 1
 #define DC_FLAG_BENDING_SIGNED 2
+#define DC_FLAG_NO_HANDLE_VELOCITY 4  // b without the handles' dt^2 J v (REFERENCE's formula)
 
 // Schema text of the inputs: "Tensor x, Tensor v, ..., float dt, int topology_key, ...".
 #define DC_SCHEMA_TENSOR(name, diff, doc) "Tensor " #name ", "

@@ -87,7 +87,9 @@ void check_args(Args& a) {
   check_tensor(a.proximity_kind, "proximity_kind", at::kLong, {P});
   check_tensor(a.proximity_stiffness, "proximity_stiffness", at::kDouble, {P});
   TORCH_CHECK(std::isfinite(a.dt) && a.dt > 0.0, "dt must be positive and finite, got ", a.dt);
-  TORCH_CHECK(a.model_flags >= 0 && a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED),
+  TORCH_CHECK(a.model_flags >= 0 &&
+                  a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
+                                    DC_FLAG_NO_HANDLE_VELOCITY),
               "model_flags must be a combination of the model bits, got ", a.model_flags);
   TORCH_CHECK(std::isfinite(a.projection_thickness) && a.projection_thickness >= 0.0,
               "projection_thickness must be finite and >= 0, got ", a.projection_thickness);
@@ -306,6 +308,7 @@ StepParameters make_params(const Args& a) {
   p.num_threads = at::get_num_threads();
   p.stretching_grid = (a.model_flags & DC_FLAG_STRETCHING_GRID) != 0;
   p.bending_signed = (a.model_flags & DC_FLAG_BENDING_SIGNED) != 0;
+  p.handle_velocity = (a.model_flags & DC_FLAG_NO_HANDLE_VELOCITY) == 0;
   p.geometry_x = a.geometry_x.size(0) > 0 ? a.geometry_x.data_ptr<double>() : nullptr;
   p.num_proximity = a.proximity_verts.size(0);
   p.proximity_verts = a.proximity_verts.data_ptr<int64_t>();
