@@ -30,7 +30,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Cloth", "ClothModel", "Control", "Handle", "Magic", "Material", "Mesh", "MeshError",
-    "ModelOptions", "Motion", "Obstacle", "Scene", "Simulator", "State", "StepStatus", "Transform", "Wind",
+    "ModelOptions", "Motion", "Obstacle", "Scene", "Simulator", "State", "StepStatus",
+    "Transform", "Wind",
     "collision", "grid", "list_presets", "load_obj", "load_scene", "obstacles", "ops",
     "save_obj",
 ]

@@ -787,7 +787,8 @@ def save_obj(path, mesh: Mesh, vertices=None, velocities=None) -> None:
     x = mesh.vertices if vertices is None else _as_float_tensor(vertices, "vertices", (3,))
     if x.shape[0] != mesh.num_vertices:
         raise MeshError(f"vertices must have shape ({mesh.num_vertices}, 3), got {tuple(x.shape)}")
-    vel = mesh.velocities if velocities is None else _as_float_tensor(velocities, "velocities", (3,))
+    vel = (mesh.velocities if velocities is None
+           else _as_float_tensor(velocities, "velocities", (3,)))
     if vel is not None and vel.shape[0] != mesh.num_vertices:
         raise MeshError(
             f"velocities must have shape ({mesh.num_vertices}, 3), got {tuple(vel.shape)}")

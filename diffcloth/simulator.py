@@ -243,7 +243,8 @@ class Simulator:
         self.collision_backward = collision_backward
         if max_collision_iterations is None:
             max_collision_iterations = 100 if scene.model.impacts == "arcsim" else 30
-        if int(max_collision_iterations) != max_collision_iterations or max_collision_iterations < 1:
+        iters = max_collision_iterations
+        if int(iters) != iters or iters < 1:
             raise ValueError(f"max_collision_iterations must be a positive integer, got "
                              f"{max_collision_iterations!r}")
         self.max_collision_iterations = int(max_collision_iterations)

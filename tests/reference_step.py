@@ -297,8 +297,10 @@ def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt):
     hh = stiffness * viol / r
     grad = (w[:, :, None] * nrm[:, None, :]).reshape(-1, 12)  # (P, 12)
     idx = _coords(verts)
-    f = f.reshape(-1).index_add(0, idx.reshape(-1), (-g[:, None] * grad).reshape(-1)).reshape(x.shape)
-    CJ = _scatter_matrix(CJ, idx, -(dt * dt) * hh[:, None, None] * grad[:, :, None] * grad[:, None, :])
+    f = f.reshape(-1).index_add(0, idx.reshape(-1), (-g[:, None] * grad).reshape(-1))
+    f = f.reshape(x.shape)
+    outer = grad[:, :, None] * grad[:, None, :]
+    CJ = _scatter_matrix(CJ, idx, -(dt * dt) * hh[:, None, None] * outer)
     if mu > 0:
         vrel = (w[:, :, None] * v[verts]).sum(1)
         invm = (w**2 / mass[verts]).sum(1)
@@ -330,7 +332,8 @@ def projection(x, mass, verts, kind, pt):
     n = x.shape[0]
     wsum = torch.zeros(n, dtype=x.dtype).index_add(0, verts.reshape(-1), wn.reshape(-1))
     num = torch.zeros_like(x).index_add(0, verts.reshape(-1), (wn[:, :, None] * dx).reshape(-1, 3))
-    return torch.where(wsum[:, None] > 0, num / wsum.clamp(min=1e-300)[:, None], torch.zeros_like(x))
+    avg = num / wsum.clamp(min=1e-300)[:, None]
+    return torch.where(wsum[:, None] > 0, avg, torch.zeros_like(x))
 
 
 def reference_forces(*, x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,

@@ -528,3 +528,37 @@ def test_two_meshes_alternating_on_one_thread_match_fresh_results():
         # impacts in an order independent of the trees: the same results, bit for bit
         for got, want in zip(out[:14], expected[scene][:14]):
             assert torch.equal(got, want)
+
+
+def _vertex_past_triangle(px):
+    """A triangle in z = 0 and a second one whose vertex p moves from z = 0.1 to z = -0.1 at
+    x = px, y = 0.5 (the triangle's edge is at x = 0); its other corners are far out at x < 0."""
+    xs = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0],
+                       [px, 0.5, 0.1], [-2, 0.5, 1], [-2, 1, 1]], dtype=torch.float64)
+    xe = xs.clone()
+    xe[3, 2] = -0.1
+    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    return xs, xe, faces, torch.full((6,), 0.01, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("rules", ["thickness", "arcsim"])
+def test_rules_resolve_a_crossing(rules):
+    xs, xe, faces, m = _vertex_past_triangle(0.2)
+    z, st = collision.resolve(xs, xe, faces, m, thickness=5e-4, rules=rules)
+    assert st.impacts >= 1 and st.converged
+    n = torch.linalg.cross(z[1] - z[0], z[2] - z[0])
+    gap = float(((z[3] - z[0]) * n).sum() / n.norm())
+    assert gap >= 5e-4 - 1e-6  # on its side, at the thickness (along the normal at impact)
+
+
+def test_arcsim_rules_leave_a_near_miss_to_the_repulsion():
+    """Passing 0.3 mm outside the triangle's edge is an impact under the thickness rule (closer
+    than 0.5 mm at the coplanarity time) but not under ArcSim's (the vertex never meets the
+    face, and no edges cross)."""
+    xs, xe, faces, m = _vertex_past_triangle(-3e-4)
+    z, st = collision.resolve(xs, xe, faces, m, thickness=5e-4, rules="thickness")
+    assert st.impacts >= 1 and not torch.equal(z, xe)
+    z, st = collision.resolve(xs, xe, faces, m, thickness=5e-4, rules="arcsim")
+    assert st.impacts == 0 and torch.equal(z, xe)
+    with pytest.raises(ValueError, match="rules: expected one of"):
+        collision.resolve(xs, xe, faces, m, rules="ArcSim")

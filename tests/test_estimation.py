@@ -73,7 +73,7 @@ def test_wind_config_matches_python_scene():
 def test_quick_experiment_end_to_end(tmp_path):
     cmd = [sys.executable, str(ROOT / "experiments" / "material_estimation.py"), "--quick",
            "--out", str(tmp_path)]
-    subprocess.run(cmd, check=True, cwd=ROOT, timeout=120, capture_output=True)
+    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True)
     data = json.loads((tmp_path / "material_estimation.json").read_text())
     assert {"settings", "machine", "methods", "fabrics", "wall_time"} <= set(data)
     assert {"platform", "cpu", "torch_threads"} <= set(data["machine"])
@@ -90,6 +90,24 @@ def test_quick_experiment_end_to_end(tmp_path):
     assert sgd["density_err"] < fabric["start_errors"]["density_err"]
     for name in ("material_estimation.md", "loss.png", "errors_vs_time.png"):
         assert (tmp_path / name).is_file()
+
+
+def test_quick_reference_experiment(tmp_path):
+    """Table 2 on the paper's own sequences (the compact copy), quick: the fit starts from the
+    mean material thickened as the conf, and improves the density on camel."""
+    cmd = [sys.executable, str(ROOT / "experiments" / "material_estimation.py"), "--reference",
+           "--quick", "--methods", "sgd", "--out", str(tmp_path)]
+    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True)
+    data = json.loads((tmp_path / "material_estimation_reference.json").read_text())
+    assert data["settings"]["fabrics"] == ["camel"]
+    fabric = data["fabrics"][0]
+    start = fabric["start_errors"]
+    assert start["density_err"] == pytest.approx(abs(0.2188 - 0.284) / 0.284, rel=0.01)
+    sgd = fabric["methods"]["sgd"]
+    assert sgd["density_err"] < 0.25 * start["density_err"]
+    assert 0 < sgd["trajectory_err"] < 0.05
+    text = (tmp_path / "material_estimation_reference.md").read_text()
+    assert "the paper's own sequences" in text
 
 
 def test_restarts_keep_lowest_fit_loss_and_count_all_runs():

@@ -342,3 +342,53 @@ def test_malformed_obj(tmp_path, text, pattern):
 def test_missing_obj(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.obj"):
         load_obj(tmp_path / "nope.obj")
+
+
+def test_obj_node_velocities_and_plastic_round_trip(tmp_path):
+    """ArcSim's per-node lines: nv (velocity) and ny (plastic embedding) follow their v line;
+    nodes without one take zero velocity / their own position; save_obj writes them back."""
+    text = "\n".join([
+        "vt 0 0", "vt 1 0", "vt 0 1", "vt 1 1",
+        "v 0 0 0", "ny 0 0 0", "nv 0.5 -1 2",
+        "v 1 0 0.1",
+        "v 0 1 0", "nv 0 0 -3",
+        "v 1 1 0", "ny 1 1 0.2",
+        "f 1/1 2/2 3/3", "f 2/2 4/4 3/3"]) + "\n"
+    path = tmp_path / "frame.obj"
+    path.write_text(text)
+    m = load_obj(path)
+    torch.testing.assert_close(m.velocities, torch.tensor(
+        [[0.5, -1, 2], [0, 0, 0], [0, 0, -3], [0, 0, 0]], dtype=D))
+    torch.testing.assert_close(m.plastic, torch.tensor(
+        [[0, 0, 0], [1, 0, 0.1], [0, 1, 0], [1, 1, 0.2]], dtype=D))
+    x = m.vertices + 0.25
+    v = torch.arange(12, dtype=D).reshape(4, 3) / 7
+    out = tmp_path / "saved.obj"
+    save_obj(out, m, x, velocities=v)
+    back = load_obj(out)
+    assert torch.equal(back.vertices, x) and torch.equal(back.velocities, v)
+    assert torch.equal(back.plastic, m.plastic)
+    plain = tmp_path / "plain.obj"
+    save_obj(plain, grid(2, 2))
+    g = load_obj(plain)
+    assert g.velocities is None and g.plastic is None
+    assert "nv" not in plain.read_text() and "ny" not in plain.read_text()
+
+
+@pytest.mark.parametrize("text,pattern", [
+    ("nv 0 0 0\nv 0 0 0\n", r"'nv' before any 'v' line"),
+    ("v 0 0 0\nnv 0 0\n", r"'nv' needs 3 numbers"),
+    ("v 0 0 0\nny 0 x 0\n", r"malformed 'ny' line"),
+    ("v 0 0 0\nnv 0 nan 0\n", r"'nv' must be finite"),
+])
+def test_malformed_node_lines(tmp_path, text, pattern):
+    path = tmp_path / "bad.obj"
+    path.write_text(text + "f 1 1 1\n")
+    with pytest.raises(MeshError, match=pattern):
+        load_obj(path)
+
+
+def test_mesh_velocities_shape_is_checked():
+    g = grid(2, 2)
+    with pytest.raises(MeshError, match=r"velocities must have shape \(9, 3\)"):
+        Mesh(g.vertices, g.faces, face_uv=g.face_uv, velocities=torch.zeros(8, 3, dtype=D))

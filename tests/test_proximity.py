@@ -115,7 +115,7 @@ def brute_force(x, gx, faces, face_area, r):
             add(("e", ea, 0 if _dot(ne[j], nn[p0] + nn[p1]) >= 0 else 1), d, b)
             add(("e", b, 0 if _dot(-ne[j], nn[q0[j]] + nn[q1[j]]) >= 0 else 1), d, ea)
     out = []
-    for (kind, i, _), (d, o) in best.items():
+    for (kind, i, _), (_d, o) in best.items():
         if kind == "n":
             out.append((0, (i, *faces[o]), min(vertex_area[i], face_area[o])))
         elif kind == "f":

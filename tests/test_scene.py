@@ -8,7 +8,7 @@ import torch
 
 from diffcloth.material import Material
 from diffcloth.mesh import MeshError, grid, save_obj
-from diffcloth.scene import Scene, load_scene
+from diffcloth.scene import Magic, Scene, load_scene
 
 D = torch.float64
 
@@ -188,3 +188,58 @@ def test_velocity_and_end_frame(tmp_path):
     data["cloths"][0]["velocity"] = [1, 0]
     with pytest.raises(ValueError, match=r"cloths\[0\]\.velocity"):
         load_scene(data, base_dir=tmp_path)
+
+
+def test_magic_defaults_are_arcsims():
+    m = Magic()
+    assert (m.handle_stiffness, m.collision_stiffness, m.repulsion_thickness) == (1e3, 1e9, 1e-3)
+    assert m.projection_thickness == pytest.approx(1e-4)  # 0.1 x repulsion_thickness
+    assert Magic(repulsion_thickness=5e-3).projection_thickness == pytest.approx(5e-4)
+    assert Magic(repulsion_thickness=5e-3, projection_thickness=2e-4).projection_thickness == 2e-4
+    with pytest.raises(ValueError, match="repulsion_thickness must be positive"):
+        Magic(repulsion_thickness=0.0)
+    with pytest.raises(ValueError, match="collision_stiffness must be finite"):
+        Magic(collision_stiffness=float("nan"))
+
+
+def test_model_options():
+    from diffcloth import ModelOptions
+
+    assert ModelOptions().flags == 0
+    p = ModelOptions.paper()
+    assert (p.stretching_lookup, p.bending_angle, p.lagged_geometry, p.impacts) == (
+        "grid", "signed", True, "arcsim")
+    assert p.flags == 3 and ModelOptions(handle_velocity=False).flags == 4
+    with pytest.raises(ValueError, match="stretching_lookup must be one of"):
+        ModelOptions(stretching_lookup="cache")
+    with pytest.raises(ValueError, match="impacts must be one of"):
+        ModelOptions(impacts="ArcSim")
+    with pytest.raises(TypeError, match="lagged_geometry must be a bool"):
+        ModelOptions(lagged_geometry=1)
+    with pytest.raises(TypeError, match="model must be a ModelOptions"):
+        Scene(model="paper")
+    with pytest.raises(ValueError, match="friction must be finite and >= 0"):
+        Scene(friction=-0.1)
+
+
+def test_arcsim_scene_switches(tmp_path):
+    """ArcSim's module names: proximity on unless disabled, 'collision' as well as
+    'collisions'; friction read; the mesh's nv lines are the cloth's initial velocity."""
+    path, _ = write_scene(tmp_path, disable=["remeshing"], friction=0.4)
+    s = load_scene(path)
+    assert s.proximity and s.friction == 0.4
+    path, _ = write_scene(tmp_path, disable=["proximity", "collision"])
+    s = load_scene(path)
+    assert not s.proximity
+    from diffcloth import Simulator
+
+    sim = Simulator(s.replace(obstacles=[]))
+    assert not sim.collisions_enabled and not sim.proximity_enabled
+    mesh = tmp_path / "meshes" / "square.obj"
+    lines = mesh.read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("v "))
+    lines.insert(k + 1, "nv 0 0 -2")
+    mesh.write_text("\n".join(lines) + "\n")
+    s = load_scene(path)
+    assert s.cloths[0].velocity[0].tolist() == [0, 0, -2]
+    assert float(s.cloths[0].velocity[1:].abs().max()) == 0

@@ -65,8 +65,10 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         handle_nodes=nodes,
         handle_targets=m.x0[nodes] + 0.01 * torch.randn(len(nodes), 3, generator=gen, dtype=D),
         handle_stiffness=torch.tensor(1e3, dtype=D), dt=dt,
-        geometry_x=torch.zeros(0, 3, dtype=D), proximity_verts=torch.zeros(0, 4, dtype=torch.long),
-        proximity_kind=torch.zeros(0, dtype=torch.long), proximity_stiffness=torch.zeros(0, dtype=D),
+        geometry_x=torch.zeros(0, 3, dtype=D),
+        proximity_verts=torch.zeros(0, 4, dtype=torch.long),
+        proximity_kind=torch.zeros(0, dtype=torch.long),
+        proximity_stiffness=torch.zeros(0, dtype=D),
         model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4, friction=0.0,
     )
     if model == "no_handle_velocity":

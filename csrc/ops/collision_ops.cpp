@@ -9,8 +9,8 @@
 //  project_backward_kkt(grad_z, mass, G, h, z, lam) -> (grad_x, grad_G, grad_h)
 //      The QR route (SPQR on W^-1/2 G_A^T) and the dense KKT baseline; same shapes as the inputs.
 //  collide(x_start, x_end, faces, edges, mass, obs_start, obs_end, obs_faces, obs_edges,
-//          self_collision, thickness, max_iterations) -> (z, kind, verts, t, normal, weights,
-//          bary, flags, impact_x_end, iteration, lam, in_qp, frozen, status)
+//          self_collision, thickness, max_iterations, arcsim_rules=0) -> (z, kind, verts, t,
+//          normal, weights, bary, flags, impact_x_end, iteration, lam, in_qp, frozen, status)
 //      Cloth x_start, x_end (n, 3), faces (F, 3), edges (E, 2), mass (n,) per vertex (kg);
 //      obstacle obs_start, obs_end (no, 3), obs_faces, obs_edges (may be empty). Runs
 //      detection -> impact zones -> QPs until no impact remains (or the rigid fallback).
@@ -20,7 +20,9 @@
 //      int64 (-1: found during the fallback); lam (I,); in_qp (I,) bool; frozen (n,) bool
 //      (vertices kept at x_start by the fallback); status (6,) int64 = (iterations, impacts,
 //      zones, converged, fallback, fallback_zones); timing (2,) float64 seconds = (detection,
-//      response). Not differentiable by itself.
+//      response). arcsim_rules: bit 0, a round keeps only the impacts that share no cloth
+//      vertex with an earlier one (by time of impact); bit 1, ArcSim's narrow phase
+//      (continuous_collision_arcsim: only pairs that meet). Not differentiable by itself.
 //  impact_projection(x, mass, verts, normal, weights, h, active=None) -> (z, lam)
 //      x (n, 3), mass (n,), verts (I, 4) int64 cloth indices or -1 (fixed vertex, folded into h),
 //      normal (I, 3), weights (I, 4), h (I,): per zone of impacts sharing vertices,
