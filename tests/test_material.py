@@ -10,7 +10,20 @@ import torch
 from diffcloth.material import Material, list_presets
 
 D = torch.float64
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "materials"
+# Entries of Wang et al.'s measured tables (ArcSim's material files), to which the presets
+# must be equal: density, stretching[0][0], stretching[3][2], bending[1][3].
+MEASURED = {
+    "11oz-black-denim": (0.324, 205.352005, 1059.59741, 6.8242569e-05),
+    "camel-ponte-roma": (0.284, 31.146198, 175.126572, 3.4041019e-05),
+    "gray-interlock": (0.187, 16.593832, 365.966217, 2.5095791e-05),
+    "ivory-rib-knit": (0.276, 42.871021, 109.746452, 3.06483e-05),
+    "navy-sparkle-sweat": (0.224, 12.486332, 91.25116, 2.4871773e-05),
+    "pink-ribbon-brown": (0.228, 151.503906, 220.19812, 9.1630119e-05),
+    "royal-target": (0.22, 2016.55456, 2135.0791, 0.000140606689),
+    "tango-red-jet-set": (0.113, 43.067627, 364.583557, 1.9598495e-05),
+    "white-dots-on-blk": (0.128, 2002.08618, 2132.72607, 3.0993469e-05),
+    "white-swim-solid": (0.204, 47.971176, 79.881721, 4.7971302e-05),
+}
 NAMES = [
     "11oz-black-denim", "camel-ponte-roma", "gray-interlock", "ivory-rib-knit",
     "navy-sparkle-sweat", "pink-ribbon-brown", "royal-target", "tango-red-jet-set",
@@ -30,16 +43,15 @@ def test_list_presets():
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_preset_matches_shared(name):
-    if not SHARED.is_dir():
-        pytest.skip(f"{SHARED} not available")
-    ref = json.loads((SHARED / f"{name}.json").read_text())
+def test_preset_matches_measured_tables(name):
+    density, s00, s32, b13 = MEASURED[name]
     m = Material.preset(name)
     assert m.name == name
     assert m.density.dtype == D and m.density.shape == ()
-    assert m.density.item() == ref["density"]
-    assert m.stretching.tolist() == ref["stretching"]
-    assert m.bending.tolist() == ref["bending"]
+    assert m.stretching.shape == (6, 4) and m.bending.shape == (3, 5)
+    assert m.density.item() == density
+    assert m.stretching[0, 0].item() == s00 and m.stretching[3, 2].item() == s32
+    assert m.bending[1, 3].item() == b13
     assert m.thicken == 1.0 and m.damping == 0.0
 
 

@@ -329,6 +329,10 @@ f 1/1/1 2/2/1 3/3/1 4/4/1
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 0\n", r":4: vertex index 0 is invalid"),
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 a\n", r":4: vertex index 'a' is not an integer"),
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3\n", r":5: some corners"),
+        ("nv 0 0 0\nv 0 0 0\n", r":1: 'nv' before any 'v' line"),
+        ("v 0 0 0\nnv 0 0\n", r":2: 'nv' needs 3 numbers"),
+        ("v 0 0 0\nny 0 x 0\n", r":2: malformed 'ny' line"),
+        ("v 0 0 0\nnv 0 nan 0\n", r":2: 'nv' must be finite"),
     ],
 )
 def test_malformed_obj(tmp_path, text, pattern):
@@ -373,19 +377,6 @@ def test_obj_node_velocities_and_plastic_round_trip(tmp_path):
     g = load_obj(plain)
     assert g.velocities is None and g.plastic is None
     assert "nv" not in plain.read_text() and "ny" not in plain.read_text()
-
-
-@pytest.mark.parametrize("text,pattern", [
-    ("nv 0 0 0\nv 0 0 0\n", r"'nv' before any 'v' line"),
-    ("v 0 0 0\nnv 0 0\n", r"'nv' needs 3 numbers"),
-    ("v 0 0 0\nny 0 x 0\n", r"malformed 'ny' line"),
-    ("v 0 0 0\nnv 0 nan 0\n", r"'nv' must be finite"),
-])
-def test_malformed_node_lines(tmp_path, text, pattern):
-    path = tmp_path / "bad.obj"
-    path.write_text(text + "f 1 1 1\n")
-    with pytest.raises(MeshError, match=pattern):
-        load_obj(path)
 
 
 def test_mesh_velocities_shape_is_checked():

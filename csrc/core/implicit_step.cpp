@@ -424,12 +424,20 @@ void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParamet
 
 // ArcSim's project_outside: pairs closer than the projection thickness move apart along their
 // normal, mass-weighted; a vertex in several pairs takes their average weighted by |dx|^2.
-// Adds the displacement to `delta` (3n).
-void projection(const ClothTopology& t, const StepParameters& p, const double* x,
-                const std::vector<double>& mass, double* delta) {
-  if (p.num_proximity == 0) return;
-  std::vector<double> wsum(t.num_vertices, 0.0), num(3 * t.num_vertices, 0.0);
-  bool any = false;
+// The pieces (one per such pair: its four displacements) and, per vertex, sum |dx|^2 (wsum)
+// and sum |dx|^2 dx (num, 3n).
+struct ProjectionPiece {
+  int64_t c;
+  V dx[4];
+};
+
+void projection_pieces(const StepParameters& p, const double* x, const std::vector<double>& mass,
+                       std::vector<ProjectionPiece>* pieces, std::vector<double>* wsum,
+                       std::vector<double>* num) {
+  const size_t n = mass.size();
+  wsum->assign(n, 0.0);
+  num->assign(3 * n, 0.0);
+  pieces->clear();
   for (int64_t c = 0; c < p.num_proximity; ++c) {
     const ProximityTerm term = proximity_term(p, x, c);
     const double d = term.geo.d - p.projection_thickness;
@@ -437,16 +445,27 @@ void projection(const ClothTopology& t, const StepParameters& p, const double* x
     const int64_t* vi = p.proximity_verts + 4 * c;
     double inv_mass = 0;
     for (int a = 0; a < 4; ++a) inv_mass += term.geo.w[a] * term.geo.w[a] / mass[vi[a]];
+    ProjectionPiece pc;
+    pc.c = c;
     for (int a = 0; a < 4; ++a) {
-      const V dx = term.geo.n * (-(term.geo.w[a] / mass[vi[a]]) / inv_mass * d);
-      const double wn = dot(dx, dx);
-      wsum[vi[a]] += wn;
-      add3(num.data(), vi[a], dx * wn);
-      any = true;
+      pc.dx[a] = term.geo.n * (-(term.geo.w[a] / mass[vi[a]]) / inv_mass * d);
+      const double wn = dot(pc.dx[a], pc.dx[a]);
+      (*wsum)[vi[a]] += wn;
+      add3(num->data(), vi[a], pc.dx[a] * wn);
     }
+    pieces->push_back(pc);
   }
-  if (!any) return;
-  for (int64_t i = 0; i < t.num_vertices; ++i)
+}
+
+// Adds the projection's displacement to `delta` (3n).
+void projection(const StepParameters& p, const double* x, const std::vector<double>& mass,
+                double* delta) {
+  if (p.num_proximity == 0) return;
+  std::vector<ProjectionPiece> pieces;
+  std::vector<double> wsum, num;
+  projection_pieces(p, x, mass, &pieces, &wsum, &num);
+  if (pieces.empty()) return;
+  for (size_t i = 0; i < wsum.size(); ++i)
     if (wsum[i] > 0)
       for (int q = 0; q < 3; ++q) delta[3 * i + q] += num[3 * i + q] / wsum[i];
 }
@@ -530,7 +549,7 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
   const int64_t nd = 3 * t.num_vertices;
   std::vector<double> dv(nd), delta(nd, 0.0);
   L->solve(sys.rhs.data(), dv.data());
-  projection(t, p, x, sys.mass, delta.data());
+  projection(p, x, sys.mass, delta.data());
   for (int64_t k = 0; k < nd; ++k) {
     v_new[k] = v[k] + dv[k];
     x_new[k] = x[k] + delta[k] + p.dt * v_new[k];
@@ -738,57 +757,41 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
       const double c = dt * (dt + hinge_damping(t, p, h));
       V ys[4], ws[4], gu[4];
       for (int a = 0; a < 4; ++a) ys[a] = load3(y.data(), vi[a]), ws[a] = load3(w.data(), vi[a]);
+      using D = Dual<12>;
       double gy, gw, ke;
+      D per, theta;  // dual over x when its gradient is wanted, else constants
+      if (want_elastic_x) {
+        V3<D> xs[4];
+        load_dual<12>(x, vi, 4, 0, xs);
+        per = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
+      } else {
+        V xs[4];
+        for (int a = 0; a < 4; ++a) xs[a] = load3(x, vi[a]);
+        double th;
+        per = D(bend_per(xs, hc, ys, ws, dt, c, &th, &gy, &gw, gu));
+        theta = D(th);
+      }
       if (!lagged) {
         // ke depends on the angle at x: s = ke(x) per(x).
-        if (want_elastic_x) {
-          using D = Dual<12>;
-          V3<D> xs[4];
-          load_dual<12>(x, vi, 4, 0, xs);
-          D theta;
-          const D per = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
-          const D keD = hinge_stiffness(theta, hc, &o.wts, &o.side);
-          const D s = keD * per;
-          for (int k = 0; k < 12; ++k) o.gx[k] = s.d[k];
-          ke = keD.v, o.dsdke = per.v;
-        } else {
-          V xs[4];
-          for (int a = 0; a < 4; ++a) xs[a] = load3(x, vi[a]);
-          double theta;
-          o.dsdke = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
-          ke = hinge_stiffness(theta, hc, &o.wts, &o.side);
-        }
+        const D keD = hinge_stiffness(theta, hc, &o.wts, &o.side);
+        const D s = keD * per;
+        for (int k = 0; k < 12; ++k) o.gx[k] = s.d[k];
+        ke = keD.v;
       } else {
         // ke depends on the geometry positions only: s = ke(x_g) per(x).
-        double per_v;
-        if (want_elastic_x) {
-          using D = Dual<12>;
-          V3<D> xs[4];
-          load_dual<12>(x, vi, 4, 0, xs);
-          D theta;
-          const D per = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
-          per_v = per.v;
-          for (int k = 0; k < 12; ++k) o.gx[k] = per.d[k];  // scaled by ke below
-        } else {
-          V xs[4];
-          for (int a = 0; a < 4; ++a) xs[a] = load3(x, vi[a]);
-          double theta;
-          per_v = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
-        }
         if (want_geom) {
-          using D = Dual<12>;
           V3<D> xg[4];
           load_dual<12>(gxp, vi, 4, 0, xg);
           const D look = dihedral_angle(xg[0], xg[1], xg[2], xg[3], static_cast<V3<D>*>(nullptr));
           const D keD = hinge_stiffness(look, hc, &o.wts, &o.side);
           ke = keD.v;
-          for (int k = 0; k < 12; ++k) o.gg[k] = per_v * keD.d[k];
+          for (int k = 0; k < 12; ++k) o.gg[k] = per.v * keD.d[k];
         } else {
           ke = hinge_stiffness(hinge_angle<double>(gxp, vi), hc, &o.wts, &o.side);
         }
-        for (int k = 0; k < 12; ++k) o.gx[k] *= ke;
-        o.dsdke = per_v;
+        for (int k = 0; k < 12; ++k) o.gx[k] = ke * per.d[k];
       }
+      o.dsdke = per.v;
       o.yJw = -ke * hc.coeff * gy * gw;
       // c J y = -c ke coeff g (g . y): the gradient with respect to v.
       const double sv = -c * ke * hc.coeff * gy;
@@ -885,30 +888,10 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
 
   // Projection: x' = x + P(x), P_i = sum_c |dx_ci|^2 dx_ci / sum_c |dx_ci|^2.
   if (p.num_proximity > 0 && (g.x || g.density)) {
-    struct Piece {
-      int64_t c;
-      V dx[4];
-    };
-    std::vector<Piece> pieces;
-    std::vector<double> wsum(n, 0.0), num(nd, 0.0);
-    for (int64_t c = 0; c < p.num_proximity; ++c) {
-      const ProximityTerm term = proximity_term(p, x, c);
-      const double d = term.geo.d - p.projection_thickness;
-      if (!term.geo.ok || !(d < 0)) continue;
-      const int64_t* vi = p.proximity_verts + 4 * c;
-      double inv_mass = 0;
-      for (int a = 0; a < 4; ++a) inv_mass += term.geo.w[a] * term.geo.w[a] / mass[vi[a]];
-      Piece pc;
-      pc.c = c;
-      for (int a = 0; a < 4; ++a) {
-        pc.dx[a] = term.geo.n * (-(term.geo.w[a] / mass[vi[a]]) / inv_mass * d);
-        const double wn = dot(pc.dx[a], pc.dx[a]);
-        wsum[vi[a]] += wn;
-        add3(num.data(), vi[a], pc.dx[a] * wn);
-      }
-      pieces.push_back(pc);
-    }
-    for (const Piece& pc : pieces) {
+    std::vector<ProjectionPiece> pieces;
+    std::vector<double> wsum, num;
+    projection_pieces(p, x, mass, &pieces, &wsum, &num);
+    for (const ProjectionPiece& pc : pieces) {
       const int64_t* vi = p.proximity_verts + 4 * pc.c;
       // q_a = dL/d(dx_a) through the weighted average at vertex vi[a].
       V q[4];
