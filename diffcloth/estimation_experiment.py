@@ -66,7 +66,7 @@ def load_observed(path) -> torch.Tensor:
         files = sorted(path.glob("*.obj"))
         if not files:
             raise FileNotFoundError(f"no .obj frames in '{path}'")
-        return torch.stack([load_obj(f).vertices for f in files]).to(DTYPE)
+        return load_observed_files(files)
     if path.suffix == ".npy":
         arr = np.load(path)
         if arr.ndim != 3 or arr.shape[-1] != 3:
@@ -267,7 +267,7 @@ def load_reference_sequence(conf, frames_path, name: str):
     frames_path = Path(frames_path)
     if frames_path.is_dir():
         objs = sorted(frames_path.glob("[0-9][0-9][0-9][0-9]_00.obj"))
-        data["cloths"][0]["mesh"] = str(objs[0])
+        data["cloths"][0]["mesh"] = str(objs[0].resolve())
         observed = load_observed_files(objs)
     else:
         observed = torch.as_tensor(np.load(frames_path)[name], dtype=DTYPE)
@@ -278,6 +278,7 @@ def load_reference_sequence(conf, frames_path, name: str):
 
 
 def load_observed_files(files) -> torch.Tensor:
+    """Positions ``(T, n, 3)`` of OBJ frames, in the given order."""
     return torch.stack([load_obj(f).vertices for f in files]).to(DTYPE)
 
 

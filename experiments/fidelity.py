@@ -26,13 +26,13 @@ import os
 import platform
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
 import diffcloth as dc
+from diffcloth import estimation_experiment as ex
 from diffcloth.estimation import scene_size
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -71,39 +71,6 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--quick", action="store_true", help="10 frames (seconds)")
     return p.parse_args(argv)
-
-
-def _read_positions(path: Path) -> np.ndarray:
-    return np.array([[float(a) for a in line.split()[1:4]]
-                     for line in path.read_text().splitlines() if line.startswith("v ")])
-
-
-def load_reference(folder: Path) -> dict:
-    """``{name: (conf path, mesh path or None, frames (T+1, n, 3))}`` of the sequences."""
-    folder = Path(folder)
-    if (folder / "frames.npz").is_file():
-        frames = np.load(folder / "frames.npz")
-        return {name: (folder / f"{name}.json", None, frames[name].astype(np.float64))
-                for name in frames.files}
-    out = {}
-    for sub in sorted(p for p in folder.iterdir() if (p / "conf.json").is_file()):
-        objs = sorted(sub.glob("[0-9][0-9][0-9][0-9]_00.obj"))
-        out[sub.name] = (sub / "conf.json", objs[0], np.stack([_read_positions(o) for o in objs]))
-    if not out:
-        raise SystemExit(f"no reference sequences in '{folder}' (expected frames.npz or "
-                         "<fabric>/conf.json folders)")
-    return out
-
-
-def load_reference_scene(conf: Path, mesh: Path | None) -> dc.Scene:
-    """The sequence's scene: its conf read in the paper's convention; with the paper's folder
-    layout, its own frame 0 as the mesh."""
-    data = json.loads(Path(conf).read_text())
-    if mesh is not None:
-        data["cloths"][0]["mesh"] = str(mesh)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # remeshing keys, not modelled
-        return dc.load_scene(data, base_dir=Path(conf).parent, convention="paper")
 
 
 def variant_scene(scene: dc.Scene, changes: dict) -> dc.Scene:
@@ -173,15 +140,19 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     frames = 10 if args.quick else args.frames
-    reference = load_reference(Path(args.reference))
+    try:
+        reference = ex.reference_sequences(Path(args.reference))
+    except FileNotFoundError as e:
+        raise SystemExit(str(e)) from None
     variants = list(VARIANTS) if args.ablation else ["paper model"]
     results = {"reference": str(args.reference), "frames": frames,
                "machine": machine_info(args.threads), "sequences": {}}
-    for name, (conf, mesh, seq) in reference.items():
+    for name, (conf, frames_path) in reference.items():
+        scene, observed, _ = ex.load_reference_sequence(conf, frames_path, name)
+        seq = observed.numpy()
         if seq.shape[0] < frames + 1:
             raise SystemExit(f"{name}: the reference has {seq.shape[0] - 1} frames, fewer than "
                              f"{frames}")
-        scene = load_reference_scene(conf, mesh)
         rows = {}
         for v in variants:
             rows[v] = run_sequence(variant_scene(scene, VARIANTS[v][1]), seq, frames)

@@ -174,6 +174,23 @@ def test_gradient_through_the_paper_model_matches_finite_differences():
             wind.copy_(wind0)
 
 
+def test_fidelity_script_quick(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, str(root / "experiments" / "fidelity.py"), "--quick",
+                    "--out", str(tmp_path)], check=True, cwd=root, capture_output=True)
+    data = json.loads((tmp_path / "fidelity.json").read_text())
+    assert set(data["sequences"]) == set(FABRICS) and data["frames"] == 10
+    for rows in data["sequences"].values():
+        row = rows["paper model"]
+        assert len(row["per_frame"]) == 11 and row["frame1"] < 1e-5
+    assert {"platform", "cpus", "torch_threads"} <= set(data["machine"])
+    assert (tmp_path / "fidelity.png").stat().st_size > 1000
+
+
 def test_zz_report(capsys):
     with capsys.disabled():
         print("\nfidelity to the paper's sequences (mean node error / cloth size)")

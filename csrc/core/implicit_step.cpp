@@ -164,8 +164,7 @@ inline T hinge_stiffness(const T& theta, const HingeConst& h, BendingWeights* w,
   return useA ? keA : keB;
 }
 
-template <class T>
-inline T hinge_angle(const double* x, const int64_t* idx) {
+inline double hinge_angle(const double* x, const int64_t* idx) {
   V xs[4];
   for (int a = 0; a < 4; ++a) xs[a] = load3(x, idx[a]);
   return dihedral_angle(xs[0], xs[1], xs[2], xs[3], static_cast<V*>(nullptr));
@@ -177,7 +176,7 @@ void bend_element(const double* x, const double* gx, const int64_t* idx, const H
   for (int a = 0; a < 4; ++a) xs[a] = load3(x, idx[a]);
   V g[4];
   const double theta = dihedral_angle(xs[0], xs[1], xs[2], xs[3], g);
-  const double look = gx == x ? theta : hinge_angle<double>(gx, idx);
+  const double look = gx == x ? theta : hinge_angle(gx, idx);
   const double ke = hinge_stiffness(look, h, nullptr, nullptr);
   const double fs = -ke * h.coeff * (theta - h.theta0);
   const double js = -ke * h.coeff;
@@ -787,7 +786,7 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
           ke = keD.v;
           for (int k = 0; k < 12; ++k) o.gg[k] = per.v * keD.d[k];
         } else {
-          ke = hinge_stiffness(hinge_angle<double>(gxp, vi), hc, &o.wts, &o.side);
+          ke = hinge_stiffness(hinge_angle(gxp, vi), hc, &o.wts, &o.side);
         }
         for (int k = 0; k < 12; ++k) o.gx[k] = ke * per.d[k];
       }
