@@ -10,7 +10,7 @@ test: setup
 	$(PY) -m pytest -q tests
 
 demo: setup
-	$(PY) -m diffcloth.cli demo
+	$(PY) experiments/demo.py
 
 bench: setup
 	$(PY) benchmarks/bench_step.py

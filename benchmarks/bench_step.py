@@ -20,18 +20,17 @@ from __future__ import annotations
 import argparse
 import gc
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import diffcloth as dc
+from diffcloth.builtin_scenes import pyramid_scene
+from diffcloth.mesh import grid_corners
+from diffcloth.runinfo import machine_info, save_json
 
-from common import machine, save  # noqa: E402
-
-import diffcloth as dc  # noqa: E402
-from diffcloth.mesh import grid_corners  # noqa: E402
+RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 PAPER_FORWARD_S = (0.45, 0.65)
 PAPER_BACKWARD_S = 1.5
@@ -106,9 +105,6 @@ def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
 
 
 def collision_scenes(n: int) -> dict:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    from ablation_pyramid import pyramid_scene
-
     box = dc.Scene(
         cloths=[dc.Cloth(dc.grid(n, n, size=0.8, origin=(-0.4, -0.4, 0.05)),
                          dc.Material.preset("gray-interlock"),
@@ -169,8 +165,8 @@ def main_collisions(args):
                   f"{1e3 * r['physics_and_rest_s']:8.2f} {1e3 * r['backward_s']:8.2f} "
                   f"{1e3 * r['qp_backward_s']:8.2f} {r['impacts_per_step']:8.0f} "
                   f"{r['detection_fraction']:7.2f}", flush=True)
-    path = save("bench_step_collisions.json", {"machine": machine(), "steps": args.steps,
-                                               "rows": rows}, args.out)
+    path = save_json((args.out or RESULTS) / "bench_step_collisions.json",
+                     {"machine": machine_info(), "steps": args.steps, "rows": rows})
     print(f"wrote {path}")
 
 
@@ -205,8 +201,9 @@ def main(argv=None):
             print(f"16x16, {r['threads']} thread(s): forward {lo:.0f}-{hi:.0f}x, backward "
                   f"{r['speedup_vs_paper_backward']:.0f}x, whole step "
                   f"{r['speedup_vs_paper_step']:.0f}x faster than the paper's code")
-    path = save("bench_step.json", {"machine": machine(), "steps": args.steps,
-                                    "repeats": args.repeats, "rows": rows}, args.out)
+    path = save_json((args.out or RESULTS) / "bench_step.json",
+                     {"machine": machine_info(), "steps": args.steps, "repeats": args.repeats,
+                      "rows": rows})
     print(f"wrote {path}")
 
 

@@ -11,7 +11,8 @@ from . import (
     ops,  # loads the C++ operators first
 )
 from .material import Material, list_presets
-from .mesh import Mesh, MeshError, grid, load_obj, save_obj
+from .mesh import Mesh, MeshError, grid
+from .mesh_io import load_obj, save_obj
 from .scene import (
     Cloth,
     Handle,
@@ -22,15 +23,15 @@ from .scene import (
     Scene,
     Transform,
     Wind,
-    load_scene,
 )
-from .simulator import ClothModel, Control, Simulator, State, StepStatus
+from .scene_config import load_scene
+from .simulator import ClothModel, Control, Parameters, Simulator, State, StepStatus
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Cloth", "ClothModel", "Control", "Handle", "Magic", "Material", "Mesh", "MeshError",
-    "ModelOptions", "Motion", "Obstacle", "Scene", "Simulator", "State", "StepStatus",
+    "ModelOptions", "Motion", "Obstacle", "Parameters", "Scene", "Simulator", "State", "StepStatus",
     "Transform", "Wind",
     "collision", "grid", "list_presets", "load_obj", "load_scene", "obstacles", "ops",
     "save_obj",

@@ -1,25 +1,29 @@
-"""Command line: ``python -m diffcloth.cli demo [--out DIR] [--fabric NAME]``."""
+"""Command line: ``diffcloth --version`` and ``diffcloth info`` (version, machine, presets).
+
+The experiments (``make demo`` among them) are scripts in the repository's ``experiments/``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="diffcloth", description="diffcloth command line")
-    sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="material estimation on the embedded wind scene")
-    d.add_argument("--out", default="results/demo", help="output folder")
-    d.add_argument("--fabric", default="gray-interlock", help="ground-truth fabric")
-    d.add_argument("--iterations", type=int, default=150, help="SGD iterations")
-    d.add_argument("--fd-iterations", type=int, default=2, help="L-BFGS (finite diff.) iterations")
-    args = p.parse_args(argv)
-    if args.command == "demo":
-        from .estimation_experiment import demo
+    from . import __version__
 
-        demo(out_dir=args.out, fabric=args.fabric, iterations=args.iterations,
-             fd_iterations=args.fd_iterations)
+    p = argparse.ArgumentParser(prog="diffcloth", description="diffcloth command line")
+    p.add_argument("--version", action="version", version=f"diffcloth {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("info", help="print the version, the machine and the material presets")
+    args = p.parse_args(argv)
+    if args.command == "info":
+        from .material import list_presets
+        from .runinfo import machine_info
+
+        info = {"diffcloth": __version__, "machine": machine_info(), "presets": list_presets()}
+        print(json.dumps(info, indent=2))
     return 0
 
 

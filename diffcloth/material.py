@@ -21,7 +21,8 @@ from pathlib import Path
 
 import torch
 
-DTYPE = torch.float64
+from .tensors import DTYPE
+
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 
 STRETCHING_SHAPE = (6, 4)

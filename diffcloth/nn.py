@@ -7,10 +7,13 @@ so a simulation can sit inside a model and be trained end to end.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 
-from .scene import DTYPE, Scene
+from .scene import Scene
 from .simulator import Simulator, State
+from .tensors import DTYPE
 
 __all__ = ["ClothRollout"]
 
@@ -84,14 +87,9 @@ class ClothRollout(torch.nn.Module):
         if x0 is not None or v0 is not None:
             state = State(x=state.x if x0 is None else x0, v=state.v if v0 is None else v0)
         material = self.scene.cloths[0].material
-        saved = (material.density, material.stretching, material.bending)
-        try:
-            if density is not None:
-                material.density = density
-            if stretching is not None:
-                material.stretching = stretching
-            if bending is not None:
-                material.bending = bending
-            return sim.rollout(num_steps, state=state, controls=controls)
-        finally:
-            material.density, material.stretching, material.bending = saved
+        changes = {k: t for k, t in (("density", density), ("stretching", stretching),
+                                     ("bending", bending)) if t is not None}
+        materials = [dataclasses.replace(material, **changes) if changes else material,
+                     *(c.material for c in self.scene.cloths[1:])]
+        return sim.rollout(num_steps, state=state, controls=controls,
+                           params=sim.parameters(materials))

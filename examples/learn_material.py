@@ -15,9 +15,9 @@ import argparse
 import torch
 
 from diffcloth import Material, list_presets
+from diffcloth.builtin_scenes import wind_scene
 from diffcloth.estimation import mean_material, trajectory_loss
 from diffcloth.nn import ClothRollout
-from diffcloth.scenes import wind_scene
 
 
 class MaterialNet(torch.nn.Module):

@@ -25,18 +25,18 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 import warnings
 from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
+import diffcloth as dc
+from diffcloth import collision
+from diffcloth.builtin_scenes import pyramid_scene
+from diffcloth.runinfo import machine_info
 
-import diffcloth as dc  # noqa: E402
-from diffcloth import collision, obstacles  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 f64 = torch.float64
 
@@ -55,19 +55,6 @@ PAPER_STEP = {"16x16": ((40.0, 50.0), (1.0, 1.3)), "32x32": ((100.0, 100.0), (26
 PAPER_QP_MEAN_S = (0.4e-3, 0.45e-3)
 PAPER_QP_LARGE = dict(variables=(570, 1137), seconds=(4e-3, 6.5e-3))
 REPLAYS = 2  # extra QR-only timings of each QP, after the backward
-
-
-def pyramid_scene(n: int, size: float = 0.9, depth: float = 1.0, drop_speed: float = 3.0,
-                  dt: float = 0.02) -> dc.Scene:
-    """A ``size`` square cloth of n x n cells just below the rim of an upside-down square
-    pyramid (rim 1 m wide, ``depth`` deep, apex at the origin), thrown down at ``drop_speed``."""
-    mesh = dc.grid(n, n, size=size, origin=(-size / 2, -size / 2, depth - 0.02))
-    v0 = torch.tensor([0.0, 0.0, -drop_speed], dtype=f64)
-    return dc.Scene(
-        cloths=[dc.Cloth(mesh, dc.Material.preset("gray-interlock"), velocity=v0)],
-        obstacles=[dc.Obstacle(dc.Mesh(*obstacles.inverted_pyramid(1.0, depth)))],
-        frame_time=dt, frame_steps=1, self_collision=True,
-    )
 
 
 def _ms(x):
@@ -295,9 +282,7 @@ def main(argv=None):
               flush=True)
     print_table(rows)
     args.out.mkdir(parents=True, exist_ok=True)
-    from common import machine
-
-    payload = {"machine": machine(), "threads": args.threads, "quick": args.quick,
+    payload = {"machine": machine_info(), "threads": args.threads, "quick": args.quick,
                "paper": PAPER, "rows": rows}
     (args.out / "ablation.json").write_text(json.dumps(payload, indent=1))
     plot(rows, args.out / "ablation.png")

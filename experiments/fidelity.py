@@ -22,18 +22,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
+import estimation_runner as ex
 import numpy as np
 import torch
 
 import diffcloth as dc
-from diffcloth import estimation_experiment as ex
 from diffcloth.estimation import scene_size
+from diffcloth.runinfo import machine_info, output_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_REFERENCE = ROOT / "tests" / "data" / "arcsim_wind"
@@ -103,12 +102,6 @@ def run_sequence(scene: dc.Scene, frames: np.ndarray, num_frames: int) -> dict:
             "seconds": wall, "ms_per_step": 1e3 * wall / (num_frames * scene.frame_steps)}
 
 
-def machine_info(threads: int) -> dict:
-    return {"platform": platform.platform(), "processor": platform.processor(),
-            "cpus": os.cpu_count(), "torch_threads": threads, "torch": torch.__version__,
-            "python": platform.python_version()}
-
-
 def plot(results: dict, path: Path) -> None:
     import matplotlib
 
@@ -138,6 +131,7 @@ def plot(results: dict, path: Path) -> None:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    out = output_dir(args.out)  # fail now rather than after the run
     torch.set_num_threads(args.threads)
     frames = 10 if args.quick else args.frames
     try:
@@ -146,7 +140,7 @@ def main(argv=None) -> dict:
         raise SystemExit(str(e)) from None
     variants = list(VARIANTS) if args.ablation else ["paper model"]
     results = {"reference": str(args.reference), "frames": frames,
-               "machine": machine_info(args.threads), "sequences": {}}
+               "machine": machine_info(), "sequences": {}}
     for name, (conf, frames_path) in reference.items():
         scene, observed, _ = ex.load_reference_sequence(conf, frames_path, name)
         seq = observed.numpy()
@@ -164,8 +158,6 @@ def main(argv=None) -> dict:
             rows["initial nv velocities"] = run_sequence(scene.replace(cloths=[cloth]), seq,
                                                          frames)
         results["sequences"][name] = rows
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     (out / "fidelity.json").write_text(json.dumps(results, indent=1))
     plot(results, out / "fidelity.png")
     print(format_table(results))

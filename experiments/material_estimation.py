@@ -25,10 +25,12 @@ import argparse
 import sys
 from pathlib import Path
 
+import estimation_runner as ex
 import torch
 
-from diffcloth import estimation_experiment as ex
 from diffcloth import list_presets
+from diffcloth.estimation import load_observed
+from diffcloth.runinfo import output_dir
 
 REFERENCE = Path(__file__).resolve().parent.parent / "tests" / "data" / "arcsim_wind"
 
@@ -85,6 +87,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    output_dir(args.out)  # fail now rather than after the run
     if args.merge:
         import json
 
@@ -104,7 +107,7 @@ def main(argv=None) -> dict:
         fabrics = fabrics[:1] if args.fabrics != ["all"] else ["gray-interlock"]
         frames, score, iters, fd_iters = 10, 25, 30, 1
         args.restarts, args.starts = [], 1
-    observed = ex.load_observed(args.observed) if args.observed else None
+    observed = load_observed(args.observed) if args.observed else None
     torch.set_num_threads(args.threads)
     results = ex.run_experiment(
         fabrics=fabrics, methods=args.methods, jobs=args.jobs, threads=args.threads,

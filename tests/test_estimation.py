@@ -60,7 +60,7 @@ def test_log_material_keeps_signs_and_round_trips():
 
 def test_wind_config_matches_python_scene():
     from diffcloth import load_scene
-    from diffcloth.scenes import wind_config_path, wind_scene
+    from diffcloth.builtin_scenes import wind_config_path, wind_scene
 
     a, b = load_scene(wind_config_path()), wind_scene()
     assert a.dt == b.dt == 0.02 and a.end_time == b.end_time == 2.0
@@ -112,12 +112,12 @@ def test_quick_reference_experiment(tmp_path):
 
 def test_restarts_keep_lowest_fit_loss_and_count_all_runs():
     from diffcloth import load_scene
-    from diffcloth.scenes import wind_config_path
+    from diffcloth.builtin_scenes import wind_config_path
 
     scene = load_scene(wind_config_path())
     truth = Material.preset("gray-interlock")
     with torch.no_grad():
-        observed = est.simulate_frames(est._with_material(scene, truth), 3)
+        observed = est.simulate_frames(est.with_material(scene, truth), 3)
     one = est.fit_material(scene, observed, frames=3, iterations=4, start_frames=2,
                            progress=False)
     res = est.fit_material(scene, observed, frames=3, iterations=4, start_frames=2,
@@ -135,7 +135,7 @@ def test_restarts_keep_lowest_fit_loss_and_count_all_runs():
 
 def test_scale_search_finds_the_grid_point_of_the_truth():
     from diffcloth import load_scene
-    from diffcloth.scenes import wind_config_path
+    from diffcloth.builtin_scenes import wind_config_path
 
     scene = load_scene(wind_config_path())
     param = est.LogMaterial(est.mean_material())
@@ -143,7 +143,7 @@ def test_scale_search_finds_the_grid_point_of_the_truth():
     vec[0], vec[1], vec[3] = -0.4, -1.0, -1.0  # density a, sigma_11, sigma_22
     truth = param.material(param.unflatten(vec))
     with torch.no_grad():
-        observed = est.simulate_frames(est._with_material(scene, truth), 3)
+        observed = est.simulate_frames(est.with_material(scene, truth), 3)
     res = est.scale_search(scene, observed, frames=3, density=(-0.4, 0.0), keep=2,
                            stretch=(-1.5, -1.0, 0.0))
     assert len(res["grid"]) == 6

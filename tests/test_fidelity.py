@@ -187,7 +187,7 @@ def test_fidelity_script_quick(tmp_path):
     for rows in data["sequences"].values():
         row = rows["paper model"]
         assert len(row["per_frame"]) == 11 and row["frame1"] < 1e-5
-    assert {"platform", "cpus", "torch_threads"} <= set(data["machine"])
+    assert {"platform", "cores", "torch_threads"} <= set(data["machine"])
     assert (tmp_path / "fidelity.png").stat().st_size > 1000
 
 

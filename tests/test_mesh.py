@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from diffcloth.mesh import Mesh, MeshError, grid, grid_corners, load_obj, save_obj
+from diffcloth.mesh import Mesh, MeshError, grid, grid_corners
+from diffcloth.mesh_io import load_obj, save_obj
 
 D = torch.float64
 

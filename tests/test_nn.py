@@ -2,9 +2,9 @@
 
 import torch
 
+from diffcloth.builtin_scenes import wind_scene
 from diffcloth.estimation import mean_material
 from diffcloth.nn import ClothRollout
-from diffcloth.scenes import wind_scene
 
 
 def _scene():

@@ -7,8 +7,10 @@ import pytest
 import torch
 
 from diffcloth.material import Material
-from diffcloth.mesh import MeshError, grid, save_obj
-from diffcloth.scene import Magic, Scene, load_scene
+from diffcloth.mesh import MeshError, grid
+from diffcloth.mesh_io import save_obj
+from diffcloth.scene import Magic, Scene
+from diffcloth.scene_config import load_scene
 
 D = torch.float64
 

@@ -30,7 +30,8 @@ def step_kwargs(sim, state):
     """What Simulator.step passes to the op (no controls, all handles active), for the
     reference's force function."""
     m = sim.model
-    density, stretching, bending, damping = sim.material_tensors()
+    prm = sim.parameters()
+    density, stretching, bending, damping = prm.density, prm.stretching, prm.bending, prm.damping
     return dict(
         x=state.x, v=state.v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
         face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
@@ -98,7 +99,7 @@ def test_hanging_cloth_reaches_static_equilibrium():
     sim.scene.wind.density = torch.tensor(0.0, dtype=D)
     state = sim.reset()
     weight = float(vertex_masses(sim.num_vertices, sim.model.faces, sim.model.face_material,
-                                 sim.model.face_area, sim.material_tensors()[0]).sum()) * 9.8
+                                 sim.model.face_area, sim.parameters().density).sum()) * 9.8
     with torch.no_grad():
         for _ in range(2500):
             state = sim.step(state)
@@ -196,7 +197,7 @@ def _check_stable(sim, steps, state=None, max_extent=10.0, max_speed=100.0):
     assert float((traj - traj[0]).detach().abs().max()) < max_extent
     assert float(v.detach().norm(dim=1).max()) < max_speed
     m = vertex_masses(sim.num_vertices, sim.model.faces, sim.model.face_material,
-                      sim.model.face_area, sim.material_tensors()[0].detach())
+                      sim.model.face_area, sim.parameters().density.detach())
     kinetic = 0.5 * float((m[:, None] * v.detach() ** 2).sum())
     loss = traj[-1].sum() + v.sum()
     g_density, g_v0 = torch.autograd.grad(loss, [mat.density, v0])
@@ -210,7 +211,7 @@ def test_stability_stiff_material(which):
     sim = Simulator(hanging_scene(nx=4, material=material, wind=(0.0, 5.0, 0.0)))
     traj, kinetic = _check_stable(sim, 30)
     # Bounded energy: far below the potential energy the cloth could release (m g * 1 m).
-    total_mass = float(sim.material_tensors()[0].detach()[0]) * 1.0
+    total_mass = float(sim.parameters().density.detach()[0]) * 1.0
     assert kinetic < total_mass * 9.8 * 1.0
 
 
@@ -219,7 +220,7 @@ def test_stability_time_steps(dt):
     sim = Simulator(hanging_scene(nx=4, dt=dt, wind=(0.0, 5.0, 0.0)))
     steps = max(10, int(round(0.2 / dt)))
     traj, kinetic = _check_stable(sim, steps)
-    total_mass = float(sim.material_tensors()[0].detach()[0])
+    total_mass = float(sim.parameters().density.detach()[0])
     # Gravity (and the wind) can release at most about m g * 1 m in 0.2 s of fall.
     assert kinetic < total_mass * 9.8 * 1.0 + 5.0
 
@@ -230,7 +231,7 @@ def test_stability_fast_initial_velocity():
     scene.cloths[0].velocity = torch.tensor([20.0, 0.0, 0.0], dtype=D)
     sim = Simulator(scene)
     traj, kinetic = _check_stable(sim, 30, max_speed=40.0)
-    total_mass = float(sim.material_tensors()[0].detach()[0])
+    total_mass = float(sim.parameters().density.detach()[0])
     # No energy gain: at most the initial kinetic energy plus what gravity gave.
     assert kinetic <= 0.5 * total_mass * 20.0**2 + total_mass * 9.8 * 2.0
 

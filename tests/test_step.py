@@ -52,7 +52,8 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     x = (m.x0 * torch.tensor([1.03, 1.0, 1.0], dtype=D)
          + noise * torch.randn(n, 3, generator=gen, dtype=D))
     v = 0.3 * torch.randn(n, 3, generator=gen, dtype=D)
-    density, stretching, bending, damping = sim.material_tensors()
+    prm = sim.parameters()
+    density, stretching, bending, damping = prm.density, prm.stretching, prm.bending, prm.damping
     nodes = sim._handle_nodes.clone()
     kw = dict(
         x=x, v=v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,

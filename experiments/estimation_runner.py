@@ -1,32 +1,33 @@
-"""The material-estimation experiment (paper, Table 2): run, tabulate, plot, and the demo.
+"""The material-estimation experiment (paper, Table 2): runs, tables and the report.
 
 :func:`run_experiment` simulates the ground truth for each fabric (or takes an observed
 trajectory), runs the chosen methods of :mod:`diffcloth.estimation`, scores them and returns a
-JSON-serializable dict; :func:`write_report` writes ``material_estimation.md`` / ``.json`` and
-the figures; :func:`demo` is ``make demo``. The command line is
-``experiments/material_estimation.py``.
+JSON-serializable dict; :func:`run_reference` does the same on the paper's own sequences;
+:func:`write_report` writes ``<stem>.md`` / ``.json`` and the figures
+(:mod:`estimation_plots`). Used by ``material_estimation.py``, ``fidelity.py`` and
+``demo.py`` in this folder.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from estimation_plots import plot_histories
 
-from . import estimation as est
-from .material import Material, list_presets
-from .mesh import load_obj, save_obj
-from .scene import DTYPE, load_scene
-from .scenes import wind_config_path
+from diffcloth import estimation as est
+from diffcloth import load_scene
+from diffcloth.builtin_scenes import wind_config_path
+from diffcloth.estimation import load_observed_files, start_material
+from diffcloth.material import Material, list_presets
+from diffcloth.runinfo import machine_info, output_dir
+from diffcloth.tensors import DTYPE
 
-__all__ = ["METHODS", "PAPER_TABLE", "demo", "format_table", "load_observed", "machine_info",
-           "reference_sequences", "run_experiment", "run_reference", "start_material",
-           "write_report"]
+__all__ = ["METHODS", "PAPER_TABLE", "format_table", "reference_sequences", "run_experiment",
+           "run_reference", "summarize", "write_report"]
 
 METHODS = ("physical", "lbfgs_fd", "sgd")
 METHOD_LABELS = {"physical": "baseline (force/accel.)", "lbfgs_fd": "L-BFGS, finite diff.",
@@ -43,53 +44,11 @@ PAPER_TABLE = {
 }
 
 
-def machine_info() -> dict:
-    """Platform, CPU model, core count and torch threads of this machine."""
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(),
-            "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
-            "python": platform.python_version()}
-
-
-def load_observed(path) -> torch.Tensor:
-    """An observed trajectory: a ``.npy`` array ``(T, n, 3)`` (m) or a folder of OBJ frames
-    (sorted by name, one mesh per frame). Returns float64 ``(T, n, 3)``."""
-    path = Path(path)
-    if path.is_dir():
-        files = sorted(path.glob("*.obj"))
-        if not files:
-            raise FileNotFoundError(f"no .obj frames in '{path}'")
-        return load_observed_files(files)
-    if path.suffix == ".npy":
-        arr = np.load(path)
-        if arr.ndim != 3 or arr.shape[-1] != 3:
-            raise ValueError(f"observed array must have shape (T, n, 3), got {arr.shape}")
-        return torch.as_tensor(arr, dtype=DTYPE)
-    raise ValueError(f"observed must be a .npy file or a folder of OBJ frames, got '{path}'")
-
-
-def _summ(values):
+def summarize(values):
     v = [x for x in values if x is not None]
     if not v:
         return None
     return {"mean": float(np.mean(v)), "std": float(np.std(v))}
-
-
-def start_material(scene) -> Material:
-    """The fits' start: the mean of the ten fabrics, with the multipliers, ``thicken`` and
-    damping of the scene's first cloth material (as its conf would load the mean)."""
-    mean, m = est.mean_material(), scene.cloths[0].material
-    return Material(mean.density, mean.stretching, mean.bending, thicken=m.thicken,
-                    damping=m.damping, density_mult=m.density_mult,
-                    stretching_mult=m.stretching_mult, bending_mult=m.bending_mult,
-                    name="mean")
 
 
 def _history_errors(result: est.FitResult, truth: Material | None, scene, observed,
@@ -149,7 +108,7 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
                            convention=convention)
     if observed is None:
         truth = Material.preset(fabric)
-        scene = est._with_material(scene, truth)
+        scene = est.with_material(scene, truth)
         with torch.no_grad():
             observed = est.simulate_frames(scene, score_frames)
     else:
@@ -277,11 +236,6 @@ def load_reference_sequence(conf, frames_path, name: str):
     return scene, observed, scene.cloths[0].material
 
 
-def load_observed_files(files) -> torch.Tensor:
-    """Positions ``(T, n, 3)`` of OBJ frames, in the given order."""
-    return torch.stack([load_obj(f).vertices for f in files]).to(DTYPE)
-
-
 def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, names=None,
                   **kwargs) -> dict:
     """Table 2 on the paper's own data: every sequence of ``folder``
@@ -317,7 +271,7 @@ def _summarize(per: list[dict], methods) -> dict:
     for m in methods:
         entry = {"label": METHOD_LABELS[m]}
         for c in COLUMNS:
-            entry[c] = _summ([p["methods"][m].get(c) for p in per])
+            entry[c] = summarize([p["methods"][m].get(c) for p in per])
         entry["per_fabric"] = {p["fabric"]: {c: p["methods"][m].get(c) for c in COLUMNS}
                                for p in per}
         summary[m] = entry
@@ -371,8 +325,7 @@ def write_report(results: dict, out_dir, stem: str = "material_estimation",
     """Write ``<stem>.md``, ``<stem>.json`` and the figures (``<prefix>loss.png``,
     ``<prefix>errors_vs_time.png``, the prefix empty for the default stem, else
     ``<stem>_``) into ``out_dir``; returns the paths."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out_dir)
     table = format_table(results)
     s = results["settings"]
     mach = results["machine"]
@@ -409,130 +362,3 @@ def write_report(results: dict, out_dir, stem: str = "material_estimation",
     return paths
 
 
-def plot_histories(results: dict, out: Path, prefix: str = "") -> dict:
-    """Loss against iteration, and each error against wall time, for every method."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    colors = {"sgd": "C0", "lbfgs_fd": "C1", "physical": "C2"}
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for p in results["fabrics"]:
-        for m, row in p["methods"].items():
-            h = row["history"]
-            if h:
-                ax.semilogy([r["iteration"] for r in h], [r["loss"] for r in h],
-                            color=colors[m], alpha=0.6, lw=1,
-                            label=row["label"] if p is results["fabrics"][0] else None)
-    ax.set_xlabel("iteration (L-BFGS: function evaluation)")
-    ax.set_ylabel("loss (mean sq. error / L^2 x 1e4)")
-    ax.set_title("fitting loss, every fabric")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / f"{prefix}loss.png", dpi=120)
-    plt.close(fig)
-
-    keys = ["density_err", "nonlinear_stretch_err", "linear_stretch_err", "bending_err",
-            "trajectory_err"]
-    fig, axes = plt.subplots(1, 5, figsize=(18, 3.6))
-    for ax, key in zip(axes, keys, strict=True):
-        for p in results["fabrics"]:
-            for m, row in p["methods"].items():
-                h = [r for r in row["history"] if key in r]
-                label = row["label"] if p is results["fabrics"][0] else None
-                if h:
-                    ax.semilogy([r["wall"] for r in h], [100 * r[key] for r in h],
-                                color=colors[m], alpha=0.6, lw=1,
-                                marker="." if key == "trajectory_err" else None, label=label)
-                elif row.get(key) is not None:
-                    ax.semilogy([row["wall_time"]], [100 * row[key]], "o", color=colors[m],
-                                label=label)
-        ax.set_xscale("symlog", linthresh=1.0)
-        ax.set_xlabel("wall time (s)")
-        ax.set_ylabel(key.replace("_err", "") + " error %")
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / f"{prefix}errors_vs_time.png", dpi=120)
-    plt.close(fig)
-    return {"loss_plot": out / f"{prefix}loss.png",
-            "errors_plot": out / f"{prefix}errors_vs_time.png"}
-
-
-def plot_cloth(observed: torch.Tensor, fitted: torch.Tensor, faces: torch.Tensor, path,
-               frames=(0, 10, 25, 50), title: str = "") -> Path:
-    """Observed (gray) against fitted (blue wireframe) cloth at a few frames, 3-D."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    frames = [f for f in frames if f < observed.shape[0]]
-    fig = plt.figure(figsize=(4 * len(frames), 4))
-    tri = faces.numpy()
-    for k, f in enumerate(frames):
-        ax = fig.add_subplot(1, len(frames), k + 1, projection="3d")
-        y, x = observed[f].numpy(), fitted[f].detach().numpy()
-        ax.plot_trisurf(y[:, 0], y[:, 1], y[:, 2], triangles=tri, color="0.7", alpha=0.5,
-                        edgecolor="0.5", linewidth=0.2)
-        for a, b in ((0, 1), (1, 2), (2, 0)):
-            seg = np.stack([x[tri[:, a]], x[tri[:, b]]], axis=1)
-            for s in seg[:: 2]:
-                ax.plot(s[:, 0], s[:, 1], s[:, 2], color="C0", lw=0.3)
-        ax.set_title(f"frame {f} (t = {0.04 * f:.2f} s)")
-        ax.set_xlim(-0.1, 1.1)
-        ax.set_ylim(-0.1, 1.1)
-        ax.set_zlim(0, 1.2)
-        ax.view_init(elev=20, azim=-60)
-    fig.suptitle(title or "observed (gray surface) vs fitted (blue wireframe)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
-
-
-def demo(out_dir="results/demo", fabric: str = "gray-interlock", iterations: int = 150,
-         fd_iterations: int = 2, methods=METHODS, lr: float = 0.05,
-         momentum: float = 0.9) -> dict:
-    """``make demo``: estimate one fabric's material on the embedded default scene
-    (``diffcloth/configs/wind.json``), print the table and the time per step, write the
-    report, the figures, a picture of observed against fitted cloth and OBJ frames of the
-    fitted simulation into ``out_dir``. A few minutes on 2 cores."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
-    t0 = time.perf_counter()
-    per = run_fabric(fabric, methods=methods, iterations=iterations, lr=lr, momentum=momentum,
-                     fd_iterations=fd_iterations, keep_trajectories=True)
-    results = {"settings": {"fabrics": [fabric], "methods": list(methods), "jobs": 1,
-                            "threads": 1, "frames": 25, "score_frames": 50,
-                            "iterations": iterations, "lr": lr, "momentum": momentum,
-                            "threshold": 1.0, "fd_iterations": fd_iterations, "fd_eps": 1e-4,
-                            "starts": 1, "search_frames": 8},
-               "machine": machine_info(), "wall_time": time.perf_counter() - t0,
-               "methods": {}, "fabrics": [per]}
-    for m in methods:
-        row = per["methods"][m]
-        results["methods"][m] = {"label": row["label"],
-                                 **{c: _summ([row.get(c)]) for c in COLUMNS}}
-    write_report(results, out)
-    scene = per["_scene"]
-    mesh = scene.cloths[0].mesh
-    fitted = per["methods"]["sgd"]["_trajectory"] if "sgd" in methods else None
-    if fitted is not None:
-        plot_cloth(per["_observed"], fitted, mesh.faces, out / "observed_vs_fitted.png",
-                   title=f"{fabric}: observed (gray) vs fitted (blue)")
-        frames_dir = out / "fitted_frames"
-        frames_dir.mkdir(exist_ok=True)
-        for f in range(fitted.shape[0]):
-            save_obj(frames_dir / f"frame_{f:04d}.obj", mesh, fitted[f])
-    print(format_table(results))
-    for m in methods:
-        r = per["methods"][m]
-        if r["runtime_per_step_iter"]:
-            print(f"{r['label']}: {1e3 * r['runtime_per_step_iter']:.2f} ms per step per "
-                  f"iteration ({r['iterations']} iterations, {r['steps_simulated']} steps "
-                  f"simulated in {r['wall_time']:.1f} s)")
-    print(f"wrote {out}/ (material_estimation.md/.json, loss.png, errors_vs_time.png, "
-          "observed_vs_fitted.png, fitted_frames/*.obj)")
-    return results

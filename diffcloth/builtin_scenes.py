@@ -11,10 +11,12 @@ from pathlib import Path
 import torch
 
 from .material import Material
-from .mesh import grid, grid_corners
-from .scene import DTYPE, Cloth, Handle, Scene, Wind
+from .mesh import Mesh, grid, grid_corners
+from .obstacles import inverted_pyramid
+from .scene import Cloth, Handle, Obstacle, Scene, Wind
+from .tensors import DTYPE
 
-__all__ = ["CONFIG_DIR", "wind_config_path", "wind_scene"]
+__all__ = ["CONFIG_DIR", "pyramid_scene", "wind_config_path", "wind_scene"]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -64,4 +66,17 @@ def wind_scene(material: str | Material = "gray-interlock", resolution: int = 16
         end_time=frames * frame_time,
         disable=["collisions"],
         self_collision=False,
+    )
+
+
+def pyramid_scene(n: int, size: float = 0.9, depth: float = 1.0, drop_speed: float = 3.0,
+                  dt: float = 0.02) -> Scene:
+    """A ``size`` square cloth of n x n cells just below the rim of an upside-down square
+    pyramid (rim 1 m wide, ``depth`` deep, apex at the origin), thrown down at ``drop_speed``."""
+    mesh = grid(n, n, size=size, origin=(-size / 2, -size / 2, depth - 0.02))
+    v0 = torch.tensor([0.0, 0.0, -drop_speed], dtype=DTYPE)
+    return Scene(
+        cloths=[Cloth(mesh, Material.preset("gray-interlock"), velocity=v0)],
+        obstacles=[Obstacle(Mesh(*inverted_pyramid(1.0, depth)))],
+        frame_time=dt, frame_steps=1, self_collision=True,
     )

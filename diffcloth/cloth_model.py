@@ -1,0 +1,152 @@
+"""The static data of a scene's cloths (:class:`ClothModel`): merged mesh, rest shape, hinges,
+material indices and the proximity topology, registered once with the C++ step."""
+
+from __future__ import annotations
+
+import math
+import weakref
+
+import torch
+
+from . import ops
+from .scene import Scene
+from .tensors import DTYPE
+
+__all__ = ["ClothModel"]
+
+
+def _rest_data(face_uv: torch.Tensor):
+    """Inverse rest matrices ``(F, 2, 2)`` and rest areas ``(F,)`` from ``(F, 3, 2)`` uv."""
+    dm = torch.stack([face_uv[:, 1] - face_uv[:, 0], face_uv[:, 2] - face_uv[:, 0]], dim=2)
+    det = dm[:, 0, 0] * dm[:, 1, 1] - dm[:, 0, 1] * dm[:, 1, 0]
+    return torch.linalg.inv(dm), det.abs() / 2
+
+
+def _fold_direction(du: torch.Tensor) -> torch.Tensor:
+    """Edge direction in material space folded into [0, 90] degrees, in units of 45 degrees."""
+    a = torch.atan2(du[:, 1], du[:, 0]).abs() * (4 / math.pi)  # [0, 4]
+    a = torch.where(a > 2, 4 - a, a)
+    return a
+
+
+class ClothModel:
+    """Static data of a scene's cloths, merged into one mesh (one material per cloth).
+
+    Attributes (all tensors float64 / int64):
+        x0, v0: ``(n, 3)`` initial positions and velocities.
+        faces ``(F, 3)``, face_material ``(F,)``, dm_inv ``(F, 2, 2)``, face_area ``(F,)`` m^2.
+        hinges ``(H, 4)``, hinge_material ``(H, 2)``, hinge_data ``(H, 4)``:
+            ``l^2 / (4 (aA + aB))``, ``l / (10 (aA + aB))``, direction bias, rest angle.
+        vertex_offsets: first vertex of each cloth (list of ints), plus the total.
+        edges ``(E, 2)`` of the merged mesh.
+    """
+
+    def __init__(self, scene: Scene):
+        if not scene.cloths:
+            raise ValueError("the scene has no cloth")
+        xs, vs, faces, fmat, fuv, hinges, hmat, hdata = [], [], [], [], [], [], [], []
+        edges = []
+        offset = 0
+        self.vertex_offsets = []
+        for ci, cloth in enumerate(scene.cloths):
+            mesh = cloth.mesh
+            mesh.validate()
+            face_uv = mesh.require_material_coords()
+            x = cloth.transform.apply(mesh.vertices.detach())
+            n = x.shape[0]
+            if cloth.velocity is None:
+                # A mesh read from a saved frame carries its node velocities (nv lines).
+                v = (torch.zeros_like(x) if mesh.velocities is None
+                     else mesh.velocities.clone() @ cloth.transform.rotation_matrix().T)
+            else:
+                v = torch.as_tensor(cloth.velocity, dtype=DTYPE).expand(n, 3).clone()
+            xs.append(x)
+            vs.append(v)
+            faces.append(mesh.faces + offset)
+            fmat.append(torch.full((mesh.num_faces,), ci, dtype=torch.long))
+            fuv.append(face_uv.detach())
+            h = mesh.hinges
+            hinges.append(h + offset)
+            hmat.append(torch.full((h.shape[0], 2), ci, dtype=torch.long))
+            _, area = _rest_data(face_uv.detach())
+            hd = _hinge_data(mesh, face_uv.detach(), area)
+            if mesh.plastic is not None and h.shape[0]:
+                # Rest angles: the dihedral angles of the plastic embedding (ArcSim's ny).
+                hd[:, 3] = _dihedral_angles(cloth.transform.apply(mesh.plastic)[h])
+            hdata.append(hd)
+            edges.append(mesh.edges + offset)
+            self.vertex_offsets.append(offset)
+            offset += n
+        self.vertex_offsets.append(offset)
+        self.num_vertices = offset
+        self.x0 = torch.cat(xs)
+        self.v0 = torch.cat(vs)
+        self.faces = torch.cat(faces).contiguous()
+        self.face_material = torch.cat(fmat)
+        self.face_uv = torch.cat(fuv)
+        self.dm_inv, self.face_area = _rest_data(self.face_uv)
+        self.hinges = torch.cat(hinges).contiguous()
+        self.hinge_material = torch.cat(hmat)
+        self.edges = torch.cat(edges)
+        self.hinge_data = torch.cat(hdata)
+        self._proximity_topology()
+        self.topology_key = ops.new_topology_key()
+        weakref.finalize(self, ops.release_topology, self.topology_key)
+
+
+
+    def _proximity_topology(self):
+        """Edges as ArcSim holds them (oriented as in the first face holding each, with the
+        face that runs along it and the other) and the areas of vertices and edges (a third of
+        their adjacent rest faces), for the proximity detection."""
+        faces = self.faces.tolist()
+        index: dict[tuple[int, int], int] = {}
+        edges: list[list[int]] = []
+        edge_faces: list[list[int]] = []
+        for f, (a, b, c) in enumerate(faces):
+            for p, q in ((a, b), (b, c), (c, a)):
+                key = (p, q) if p < q else (q, p)
+                e = index.get(key)
+                if e is None:
+                    index[key] = len(edges)
+                    edges.append([p, q])
+                    edge_faces.append([f, -1])
+                elif edges[e][0] == p:
+                    edge_faces[e][0] = f
+                else:
+                    edge_faces[e][1] = f
+        self.proximity_edges = torch.tensor(edges, dtype=torch.long).reshape(-1, 2)
+        self.proximity_edge_faces = torch.tensor(edge_faces, dtype=torch.long).reshape(-1, 2)
+        third = self.face_area / 3
+        self.vertex_area = torch.zeros(self.num_vertices, dtype=DTYPE).index_add_(
+            0, self.faces.reshape(-1), third.repeat_interleave(3))
+        ef = self.proximity_edge_faces
+        self.edge_area = torch.where(ef >= 0, third[ef.clamp(min=0)],
+                                     torch.zeros((), dtype=DTYPE)).sum(1)
+
+
+def _dihedral_angles(X: torch.Tensor) -> torch.Tensor:
+    """Signed dihedral angles ``(H,)`` of hinges ``(H, 4, 3)`` in the step's convention (edge
+    x0 x1, x2 in face A = (x0, x1, x2), x3 in face B = (x1, x0, x3))."""
+    x0, x1, x2, x3 = X.unbind(1)
+    e = x1 - x0
+    nA = torch.linalg.cross(e, x2 - x0)
+    nB = torch.linalg.cross(x3 - x0, e)
+    sin_part = (torch.linalg.cross(nA, nB) * e).sum(1) / e.norm(dim=1)
+    return torch.atan2(sin_part, (nA * nB).sum(1))
+
+
+def _hinge_data(mesh, face_uv: torch.Tensor, face_area: torch.Tensor) -> torch.Tensor:
+    """``(H, 4)`` per-hinge constants of one mesh (local indices)."""
+    hinges, hinge_faces = mesh.hinges, mesh.hinge_faces
+    if hinges.shape[0] == 0:
+        return torch.zeros((0, 4), dtype=DTYPE)
+    fa, fb = hinge_faces[:, 0], hinge_faces[:, 1]
+    corners = mesh.faces[fa]  # (H, 3)
+    c0 = (corners == hinges[:, :1]).to(torch.int8).argmax(dim=1)
+    c1 = (corners == hinges[:, 1:2]).to(torch.int8).argmax(dim=1)
+    du = face_uv[fa, c1] - face_uv[fa, c0]  # rest edge in material space
+    length = du.norm(dim=1)
+    area = face_area[fa] + face_area[fb]
+    return torch.stack([length**2 / (4 * area), length / (10 * area), _fold_direction(du),
+                        torch.zeros_like(length)], dim=1)

@@ -1,0 +1,257 @@
+"""Checks and conversions of mesh data: dtypes and shapes, indices, edge topology (edges,
+hinges, boundaries; manifoldness and orientation) and the full validation of a mesh."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .tensors import DTYPE, ITYPE
+
+# A face whose area is below this fraction of the squared mesh size counts as degenerate.
+_AREA_TOLERANCE = 1e-14
+
+
+class MeshError(ValueError):
+    """A mesh is malformed: wrong shapes, bad indices, degenerate or non-manifold geometry."""
+
+
+def _describe(x) -> str:
+    if isinstance(x, torch.Tensor):
+        return f"tensor of shape {tuple(x.shape)} and dtype {x.dtype}"
+    if isinstance(x, np.ndarray):
+        return f"array of shape {x.shape} and dtype {x.dtype}"
+    return type(x).__name__
+
+
+def _to_tensor(x, name: str, kind: str) -> torch.Tensor:
+    """numpy arrays and sequences to a tensor (tensors pass through, keeping autograd)."""
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(x)
+    if isinstance(x, torch.Tensor):
+        return x
+    try:
+        return torch.as_tensor(x)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise MeshError(f"{name} must be an array of {kind}, got {_describe(x)}") from e
+
+
+def _as_float_tensor(x, name: str, trailing: tuple[int, ...]) -> torch.Tensor:
+    """Convert to a float64 tensor of shape (N, *trailing), keeping autograd history."""
+    x = _to_tensor(x, name, "numbers")
+    if x.dtype == torch.bool or x.is_complex():
+        raise MeshError(f"{name} must have a real floating dtype (float64), got {x.dtype}")
+    expected = "(N, " + ", ".join(str(t) for t in trailing) + ")"
+    if x.dim() != 1 + len(trailing) or tuple(x.shape[1:]) != trailing:
+        raise MeshError(f"{name} must have shape {expected}, got {tuple(x.shape)}")
+    return x.to(DTYPE)
+
+
+def _as_index_tensor(x, name: str) -> torch.Tensor:
+    x = _to_tensor(x, name, "integers")
+    if x.dtype.is_floating_point or x.is_complex() or x.dtype == torch.bool:
+        raise MeshError(f"{name} must have an integer dtype (int64), got {x.dtype}")
+    if x.numel() == 0 and x.dim() == 1:
+        x = x.reshape(0, 3)
+    if x.dim() != 2 or x.shape[1] != 3:
+        raise MeshError(f"{name} must have shape (F, 3), got {tuple(x.shape)}")
+    return x.to(ITYPE)
+
+
+def _triangle_areas_2d(corners: np.ndarray) -> np.ndarray:
+    """Signed areas of (F, 3, 2) triangles."""
+    d1 = corners[:, 1] - corners[:, 0]
+    d2 = corners[:, 2] - corners[:, 0]
+    return 0.5 * (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+
+
+def _triangle_areas_3d(x: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unsigned areas of the triangles ``faces`` of points ``x``."""
+    p = x[faces]
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+
+def _extent_squared(points: np.ndarray) -> float:
+    if len(points) == 0:
+        return 0.0
+    span = points.max(axis=0) - points.min(axis=0)
+    return float(np.dot(span, span))
+
+
+def edge_topology(faces: torch.Tensor) -> dict:
+    """Edges, hinges, boundary edges and edge faces of ``faces`` (F, 3), computed together
+    (numpy on the CPU); raises :class:`MeshError` for non-manifold edges and inconsistent
+    orientation."""
+    f = faces.detach().cpu().numpy()
+    nf = len(f)
+    device = faces.device
+    if nf == 0:
+        empty2 = torch.zeros(0, 2, dtype=ITYPE, device=device)
+        topo = dict(
+            edges=empty2,
+            hinges=torch.zeros(0, 4, dtype=ITYPE, device=device),
+            hinge_faces=empty2.clone(),
+            hinge_edges=torch.zeros(0, dtype=ITYPE, device=device),
+            boundary_edges=empty2.clone(),
+            edge_faces=empty2.clone(),
+        )
+        return topo
+    # Half-edge k of face i runs from corner k to corner k+1; corner k+2 is opposite.
+    src = f.reshape(-1)
+    dst = f[:, [1, 2, 0]].reshape(-1)
+    opp = f[:, [2, 0, 1]].reshape(-1)
+    face_of = np.repeat(np.arange(nf), 3)
+    key = np.stack([np.minimum(src, dst), np.maximum(src, dst)], axis=1)
+    edges, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    bad = np.nonzero(counts > 2)[0]
+    if len(bad):
+        e = bad[0]
+        faces_here = np.unique(face_of[inverse == e]).tolist()
+        raise MeshError(
+            f"non-manifold edge {e} (vertices {edges[e].tolist()}): shared by "
+            f"{counts[e]} faces {faces_here}, expected at most 2"
+        )
+    order = np.argsort(inverse, kind="stable")
+    first = np.zeros(len(edges), dtype=np.int64)
+    first[1:] = np.cumsum(counts)[:-1]
+    h0 = order[first]  # first half-edge of every edge
+    interior = np.nonzero(counts == 2)[0]
+    ha = h0[interior]
+    hb = order[first[interior] + 1]
+    same = src[ha] == src[hb]
+    if same.any():
+        k = np.nonzero(same)[0][0]
+        e = interior[k]
+        raise MeshError(
+            f"inconsistent orientation: faces {face_of[ha[k]]} and {face_of[hb[k]]} both "
+            f"traverse edge {e} (vertices {edges[e].tolist()}) as {src[ha[k]]} -> "
+            f"{dst[ha[k]]}, expected opposite directions"
+        )
+    # Face A traverses the hinge edge in ascending vertex order (x0 < x1).
+    swap = src[ha] > dst[ha]
+    ha, hb = np.where(swap, hb, ha), np.where(swap, ha, hb)
+    hinges = np.stack([src[ha], dst[ha], opp[ha], opp[hb]], axis=1)
+    hinge_faces = np.stack([face_of[ha], face_of[hb]], axis=1)
+    edge_faces = np.full((len(edges), 2), -1, dtype=np.int64)
+    edge_faces[:, 0] = face_of[h0]
+    edge_faces[interior] = hinge_faces
+    boundary = np.nonzero(counts == 1)[0]
+
+    def t(a):
+        return torch.as_tensor(np.ascontiguousarray(a), dtype=ITYPE, device=device)
+
+    topo = dict(
+        edges=t(edges),
+        hinges=t(hinges.reshape(-1, 4)),
+        hinge_faces=t(hinge_faces.reshape(-1, 2)),
+        hinge_edges=t(interior),
+        boundary_edges=t(edges[boundary].reshape(-1, 2)),
+        edge_faces=t(edge_faces),
+    )
+    return topo
+
+
+def check_indices(f: torch.Tensor, n: int) -> None:
+    """Raise :class:`MeshError` for a negative or out-of-range vertex index in faces ``f``."""
+    if f.numel() == 0:
+        return
+    neg = (f < 0).any(dim=1)
+    if neg.any():
+        i = int(torch.nonzero(neg)[0, 0])
+        raise MeshError(
+            f"negative vertex index in face {i}: {f[i].tolist()}, expected indices in "
+            f"[0, {n - 1}]"
+        )
+    big = (f >= n).any(dim=1)
+    if big.any():
+        i = int(torch.nonzero(big)[0, 0])
+        raise MeshError(
+            f"vertex index out of range in face {i}: {f[i].tolist()}, expected indices in "
+            f"[0, {n - 1}] (n = {n} vertices)"
+        )
+
+
+def validate_mesh(mesh) -> None:
+    """Check the mesh; raise :class:`MeshError` naming the first problem found.
+
+    Checks: shapes and dtypes; NaN/Inf in vertices and material coordinates; negative or
+    out-of-range indices; a vertex repeated within a face; duplicate faces (same vertex set);
+    zero-area faces in material space (when it exists) and in world space (area below
+    1e-14 times the squared bounding-box diagonal); non-manifold edges (more than 2 faces);
+    inconsistent orientation; unreferenced vertices.
+    """
+    x = _as_float_tensor(mesh.vertices, "vertices", (3,))
+    f = _as_index_tensor(mesh.faces, "faces")
+    xn = x.detach().cpu().numpy()
+    if not np.isfinite(xn).all():
+        i = int(np.nonzero(~np.isfinite(xn).all(axis=1))[0][0])
+        raise MeshError(f"vertices must be finite, vertex {i} is {xn[i].tolist()}")
+    if mesh._uv is not None:
+        uvn = mesh._uv.detach().cpu().numpy()
+        if not np.isfinite(uvn).all():
+            i = int(np.nonzero(~np.isfinite(uvn).all(axis=1))[0][0])
+            raise MeshError(f"uv must be finite, vertex {i} has uv {uvn[i].tolist()}")
+    if mesh._face_uv is not None:
+        fuvn = mesh._face_uv.detach().cpu().numpy()
+        if not np.isfinite(fuvn).all():
+            i = int(np.nonzero(~np.isfinite(fuvn).all(axis=(1, 2)))[0][0])
+            raise MeshError(f"face_uv must be finite, face {i} has {fuvn[i].tolist()}")
+    check_indices(mesh.faces, mesh.num_vertices)
+    fn = f.cpu().numpy()
+    if len(fn) == 0:
+        if mesh.num_vertices:
+            raise MeshError(
+                f"unreferenced vertex 0: the mesh has {mesh.num_vertices} vertices and no "
+                "faces"
+            )
+        return
+    rep = (fn[:, 0] == fn[:, 1]) | (fn[:, 1] == fn[:, 2]) | (fn[:, 0] == fn[:, 2])
+    if rep.any():
+        i = int(np.nonzero(rep)[0][0])
+        raise MeshError(
+            f"repeated vertex in face {i}: {fn[i].tolist()}, expected 3 distinct vertices"
+        )
+    key = np.sort(fn, axis=1)
+    _, first, inv, counts = np.unique(
+        key, axis=0, return_index=True, return_inverse=True, return_counts=True
+    )
+    inv = inv.reshape(-1)
+    if (counts > 1).any():
+        dup = np.nonzero(counts[inv] > 1)[0]
+        i = int(first[inv[dup[0]]])
+        j = int(dup[dup != i][0])
+        raise MeshError(
+            f"duplicate faces {i} and {j}: both use vertices {sorted(fn[i].tolist())}"
+        )
+    fuv = mesh.face_uv
+    if fuv is not None:
+        corners = fuv.detach().cpu().numpy()
+        areas = np.abs(_triangle_areas_2d(corners))
+        tol = _AREA_TOLERANCE * _extent_squared(corners.reshape(-1, 2))
+        small = areas <= tol
+        if small.any():
+            i = int(np.nonzero(small)[0][0])
+            raise MeshError(
+                f"zero-area face {i} in material space: area {areas[i]:.3g} m^2, expected "
+                f"above {tol:.3g} (uv {corners[i].tolist()})"
+            )
+    areas = _triangle_areas_3d(xn, fn)
+    tol = _AREA_TOLERANCE * _extent_squared(xn)
+    small = areas <= tol
+    if small.any():
+        i = int(np.nonzero(small)[0][0])
+        raise MeshError(
+            f"zero-area face {i} in world space: area {areas[i]:.3g} m^2, expected above "
+            f"{tol:.3g} (vertices {fn[i].tolist()})"
+        )
+    mesh._topology()  # raises for non-manifold edges and inconsistent orientation
+    used = np.zeros(mesh.num_vertices, dtype=bool)
+    used[fn.reshape(-1)] = True
+    if not used.all():
+        i = int(np.nonzero(~used)[0][0])
+        raise MeshError(
+            f"unreferenced vertex {i}: not used by any face "
+            f"({int((~used).sum())} unreferenced in all)"
+        )
+    return

@@ -1,0 +1,142 @@
+"""What changes from step to step: :class:`State` (positions, velocities, time), the per-step
+inputs (:class:`Control`), what a step did (:class:`StepStatus`) and the differentiable
+:class:`Parameters` of the step."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import torch
+
+from .material import Material
+from .scene import Scene
+from .tensors import DTYPE, check_tensor
+
+__all__ = ["Control", "Parameters", "State", "StepStatus"]
+
+
+@dataclass
+class StepStatus:
+    """What happened during a step (collision handling reports here)."""
+
+    collisions: bool = False  # collision handling ran
+    proximity: int = 0  # proximity (repulsion) constraints in the implicit solve
+    impacts: int = 0  # impacts found over all detection rounds
+    iterations: int = 0  # detection-and-response rounds
+    zones: int = 0  # impact zones at the end
+    fallback: bool = False  # some zones fell back to rigid motion (a warning was issued)
+    fallback_zones: int = 0
+    converged: bool = True
+    detection_seconds: float = 0.0
+    response_seconds: float = 0.0
+    message: str = ""
+
+    @classmethod
+    def from_collision(cls, cs) -> StepStatus:
+        """The status of a step whose collision handling returned ``cs``
+        (:class:`diffcloth.collision.CollisionStatus`): its fields of the same names."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        shared = {k: v for k, v in dataclasses.asdict(cs).items() if k in names}
+        message = f"{cs.fallback_zones} zone(s) fell back to rigid motion" if cs.fallback else ""
+        return cls(collisions=True, message=message, **shared)
+
+
+@dataclass
+class State:
+    """Positions ``x`` and velocities ``v``, both ``(n, 3)`` float64 (m, m/s), at ``time`` (s).
+
+    ``obstacle_x`` holds the obstacles' vertex positions ``(m, 3)`` (all obstacles
+    concatenated), or ``None`` when the scene has none. ``geometry_x`` ``(n, 3)`` holds the
+    positions at which the wind normals and the bending table's angle are read under
+    ``ModelOptions.lagged_geometry`` (ArcSim's world-space data), else ``None``. ``status``
+    reports what the step that produced this state did (collision handling).
+    """
+
+    x: torch.Tensor
+    v: torch.Tensor
+    time: float = 0.0
+    step: int = 0
+    obstacle_x: torch.Tensor | None = None
+    status: StepStatus = field(default_factory=StepStatus)
+    geometry_x: torch.Tensor | None = None
+
+
+@dataclass
+class Control:
+    """Per-step inputs, each optional.
+
+    * ``external_force`` ``(n, 3)`` N per vertex;
+    * ``handle_targets`` ``(K, 3)`` m for the scene's K handle nodes (all handles concatenated
+      in scene order), overriding the targets from the scene's handles and motions;
+    * ``obstacle_positions`` ``(m, 3)`` m, where the obstacles' vertices are at the end of the
+      step, overriding their motions (may require grad).
+    """
+
+    external_force: torch.Tensor | None = None
+    handle_targets: torch.Tensor | None = None
+    obstacle_positions: torch.Tensor | None = None
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """The differentiable parameters of a step, passed to :meth:`Simulator.step` and
+    :meth:`Simulator.rollout` explicitly (``params=``): any of them may require grad, and
+    nothing in the scene has to change to differentiate or to try other values.
+
+    Field names are those of the step's inputs (:data:`diffcloth.ops.STEP_TENSORS`). The
+    materials' fields hold the effective values, one row per cloth (``thicken`` and the
+    multipliers applied): ``density (M,)`` kg/m^2, ``stretching (M, 6, 4)`` N/m,
+    ``bending (M, 3, 5)`` N m, ``damping (M,)`` s. Then ``gravity (3,)`` m/s^2,
+    ``wind_velocity (3,)`` m/s, ``wind_density ()`` kg/m^3, ``wind_drag ()`` and
+    ``handle_stiffness ()`` N/m.
+
+    Build them with :meth:`from_scene` (or :meth:`Simulator.parameters`) and change fields with
+    :meth:`replace`.
+    """
+
+    density: torch.Tensor
+    stretching: torch.Tensor
+    bending: torch.Tensor
+    damping: torch.Tensor
+    gravity: torch.Tensor
+    wind_velocity: torch.Tensor
+    wind_density: torch.Tensor
+    wind_drag: torch.Tensor
+    handle_stiffness: torch.Tensor
+
+    @classmethod
+    def from_scene(cls, scene: Scene, materials: list[Material] | None = None) -> Parameters:
+        """The parameters in ``scene`` (tensors shared, so gradients reach the scene's own
+        tensors); ``materials`` (one per cloth) replaces the cloths' materials."""
+        mats = [c.material for c in scene.cloths] if materials is None else list(materials)
+        if len(mats) != len(scene.cloths):
+            raise ValueError(f"materials must have one entry per cloth ({len(scene.cloths)}), "
+                             f"got {len(mats)}")
+        return cls(
+            density=torch.stack([m.effective_density() for m in mats]),
+            stretching=torch.stack([m.effective_stretching() for m in mats]),
+            bending=torch.stack([m.effective_bending() for m in mats]),
+            damping=torch.stack([torch.as_tensor(m.damping, dtype=DTYPE) for m in mats]),
+            gravity=scene.gravity, wind_velocity=scene.wind.velocity,
+            wind_density=scene.wind.density, wind_drag=scene.wind.drag,
+            handle_stiffness=torch.as_tensor(scene.magic.handle_stiffness, dtype=DTYPE))
+
+    def replace(self, **changes) -> Parameters:
+        """A copy with some fields replaced."""
+        return dataclasses.replace(self, **changes)
+
+    def check(self, num_materials: int) -> Parameters:
+        """Raise ``ValueError`` naming the first field of the wrong dtype, shape or device, or
+        with NaN or Inf; returns ``self``."""
+        m = num_materials
+        for name, shape in (("density", (m,)), ("stretching", (m, 6, 4)),
+                            ("bending", (m, 3, 5)), ("damping", (m,)), ("gravity", (3,)),
+                            ("wind_velocity", (3,)), ("wind_density", ()), ("wind_drag", ()),
+                            ("handle_stiffness", ())):
+            check_tensor(getattr(self, name), f"params.{name}", shape, finite=True)
+        return self
+
+    def as_dict(self) -> dict:
+        """``{field name: tensor}``, the step's inputs of these names."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
