@@ -6,7 +6,7 @@ PY := .venv/bin/python
 setup:
 	@bash scripts/setup.sh
 
-test: setup
+test: setup lint
 	$(PY) -m pytest -q tests
 
 demo: setup
@@ -15,8 +15,9 @@ demo: setup
 bench: setup
 	$(PY) benchmarks/bench_step.py
 
+# Style: ruff on the Python, clang-format (check mode) on the C++.
 lint: setup
-	$(PY) -m ruff check diffcloth tests experiments benchmarks
+	$(PY) -m ruff check diffcloth tests experiments benchmarks examples
 
 clean:
 	rm -rf build *.egg-info diffcloth/_C*.so

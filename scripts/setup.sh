@@ -5,7 +5,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build"
-PY_PACKAGES="numpy tqdm matplotlib pytest scipy osqp ruff"
+# the package's dependencies and its test extra (pyproject.toml)
+PY_PACKAGES="numpy tqdm matplotlib pytest scipy osqp ruff==0.17.7 clang-format==18.1.8"
 VENV="$PWD/.venv"
 PY="$VENV/bin/python"
 

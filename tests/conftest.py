@@ -1,2 +1,10 @@
-def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: longer tests (deselect with -m 'not slow')")
+from summary import SECTIONS
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Print the figures the tests recorded (errors against references and finite
+    differences), one section each."""
+    for section, lines in SECTIONS.items():
+        terminalreporter.section(section, sep="-")
+        for line in lines:
+            terminalreporter.write_line("  " + line)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from summary import record
 
 import diffcloth as dc
 from diffcloth.simulator import Control
@@ -20,7 +21,8 @@ DATA = Path(__file__).parent / "data" / "arcsim_wind"
 FABRICS = {"camel": "camel-ponte-roma", "navy": "navy-sparkle-sweat", "royal": "royal-target",
            "white-dots": "white-dots-on-blk"}
 FRAMES = np.load(DATA / "frames.npz")
-REPORT: dict = {}
+REPORT: dict = {}  # per sequence: E(X) at frame 1, over 1-25, over 1-50
+SECTION = "fidelity to the paper's sequences (mean node error / cloth size)"
 
 
 def load(name: str, **kw) -> dc.Scene:
@@ -78,6 +80,8 @@ def test_retraces_the_reference_sequence(name):
     (Before the paper's model was followed: 1.1-4.9% over frames 1-50.)"""
     err = frame_errors(load(name, convention="paper"), name, 50)
     REPORT[name] = (err[1], err[1:26].mean(), err[1:].mean())
+    record(SECTION, f"{name:10s} frame 1 {100 * err[1]:.5f}%  E(X) 1-25 "
+           f"{100 * err[1:26].mean():.4f}%  1-50 {100 * err[1:].mean():.4f}%")
     assert err[1] < 1e-5
     assert err[1:].mean() < 1e-3
 
@@ -167,7 +171,8 @@ def test_gradient_through_the_paper_model_matches_finite_differences():
                 plus, minus = [], []
                 fd = (float(f(eps, plus)) - float(f(-eps, minus))) / (2 * eps)
                 assert plus == events and minus == events, name  # same pairs and impacts
-                REPORT[f"gradient {name}"] = abs(analytic - fd) / abs(fd)
+                record(SECTION, f"gradient {name}: |autograd - central FD| / |FD| = "
+                       f"{abs(analytic - fd) / abs(fd):.1e}")
                 assert analytic == pytest.approx(fd, rel=1e-6), name
         finally:
             mat.density.copy_(rho)
@@ -189,15 +194,3 @@ def test_fidelity_script_quick(tmp_path):
         assert len(row["per_frame"]) == 11 and row["frame1"] < 1e-5
     assert {"platform", "cores", "torch_threads"} <= set(data["machine"])
     assert (tmp_path / "fidelity.png").stat().st_size > 1000
-
-
-def test_zz_report(capsys):
-    with capsys.disabled():
-        print("\nfidelity to the paper's sequences (mean node error / cloth size)")
-        for n, value in REPORT.items():
-            if isinstance(value, tuple):
-                e1, e25, e50 = value
-                print(f"  {n:10s} frame 1 {100 * e1:.5f}%  E(X) 1-25 {100 * e25:.4f}%  "
-                      f"1-50 {100 * e50:.4f}%")
-            else:
-                print(f"  {n}: |autograd - central FD| / |FD| = {value:.1e}")

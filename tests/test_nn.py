@@ -1,5 +1,6 @@
-"""ClothRollout: gradients reach a network through the simulator; the scene is restored."""
+"""ClothRollout: gradients reach a network through the simulator; the scene is left as it was."""
 
+import pytest
 import torch
 
 from diffcloth.builtin_scenes import wind_scene
@@ -48,8 +49,6 @@ def test_scene_is_restored():
     X_ref = ClothRollout(_scene())(num_steps=3)
     assert torch.allclose(X0, X_ref)
     assert not torch.allclose(X1, X0)
-    try:
+    with pytest.raises(ValueError, match=r"stretching must have shape \(6, 4\)"):
         model(stretching=torch.zeros(2, 2, dtype=torch.float64), num_steps=1)
-    except ValueError:
-        pass
     assert mat.stretching is before[1]

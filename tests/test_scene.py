@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -245,3 +246,16 @@ def test_arcsim_scene_switches(tmp_path):
     s = load_scene(path)
     assert s.cloths[0].velocity[0].tolist() == [0, 0, -2]
     assert float(s.cloths[0].velocity[1:].abs().max()) == 0
+
+
+def test_repository_configs_load_and_step():
+    """Every scene in configs/ loads with its meshes and takes two steps."""
+    from diffcloth import Simulator
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    confs = sorted(root.glob("*.json"))
+    assert confs
+    for conf in confs:
+        sim = Simulator(load_scene(conf))
+        X = sim.rollout(2)
+        assert torch.isfinite(X).all(), conf.name

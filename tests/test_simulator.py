@@ -5,13 +5,13 @@ differences, stability under stiff / fast / degenerate inputs, input validation.
 import pytest
 import torch
 from reference_step import reference_forces, vertex_masses
+from summary import record
 
 from diffcloth import Cloth, Handle, Material, Mesh, Scene, Simulator, State, Wind
 from diffcloth.mesh import grid, grid_corners
 
 D = torch.float64
 G = (0.0, 0.0, -9.8)
-FD_ERRORS: dict = {}  # rollout gradient vs finite differences, printed by the last test
 
 
 def hanging_scene(nx=4, size=1.0, material=None, wind=(0.0, 0.0, 0.0), dt=0.01, mesh=None,
@@ -105,8 +105,8 @@ def test_hanging_cloth_reaches_static_equilibrium():
             state = sim.step(state)
         f = reference_forces(**step_kwargs(sim, state))
     residual = float(f.norm(dim=1).max())
-    print(f"hanging cloth: max |f| / weight = {residual / weight:.2e}, "
-          f"max |v| = {float(state.v.abs().max()):.2e}")
+    record("hanging cloth at rest", f"max |f| / weight = {residual / weight:.2e}, "
+           f"max |v| = {float(state.v.abs().max()):.2e}")
     assert residual < 1e-6 * weight
     assert float(state.v.abs().max()) < 1e-6
     # It did sag: the held corners stay, the bottom came down.
@@ -175,8 +175,7 @@ def test_rollout_gradients_match_finite_differences():
     }
     for name, (ad, num) in checks.items():
         err = abs(ad - num) / abs(num)
-        FD_ERRORS[name] = err
-        print(f"rollout gradient {name}: autograd {ad:.10e} fd {num:.10e} rel {err:.1e}")
+        record("rollout gradients: |autograd - central FD| / |FD|", f"{name:16s} {err:.1e}")
         assert err < 1e-6, name
 
 
@@ -337,8 +336,23 @@ def test_bad_handle_cloth():
         Simulator(scene)
 
 
-def test_zz_report(capsys):
-    with capsys.disabled():
-        print("\nrollout gradients: |autograd - central FD| / |FD|")
-        for name, e in FD_ERRORS.items():
-            print(f"  {name:16s} {e:.1e}")
+def test_explicit_parameters_leave_the_scene_alone():
+    """Parameters passed to rollout give the same motion as the same values in the scene, and
+    their gradients, without any change to the scene; bad ones are rejected by name."""
+    scene = Scene(cloths=[Cloth(grid(3, 3, size=0.3), Material.preset("gray-interlock"))],
+                  handles=[Handle(nodes=[0, 3])], disable=["collisions"], frame_steps=1)
+    sim = Simulator(scene)
+    before = sim.parameters()
+    g = torch.tensor([0.0, 0.0, -5.0], dtype=torch.float64, requires_grad=True)
+    X = sim.rollout(3, params=before.replace(gravity=g))
+    X[-1, :, 2].sum().backward()
+    assert g.grad is not None and float(g.grad[2]) > 0  # weaker gravity, higher cloth
+    assert torch.equal(scene.gravity, before.gravity) and float(scene.gravity[2]) == -9.8
+    scene2 = scene.replace(gravity=torch.tensor([0.0, 0.0, -5.0], dtype=torch.float64))
+    assert torch.allclose(X.detach(), Simulator(scene2).rollout(3), atol=1e-14, rtol=0)
+    with pytest.raises(ValueError, match=r"params\.wind_drag must be a float64 CPU tensor"):
+        sim.rollout(1, params=before.replace(wind_drag=torch.zeros(2, dtype=torch.float64)))
+    with pytest.raises(ValueError, match=r"params\.density contains NaN"):
+        sim.step(sim.reset(), params=before.replace(density=before.density * float("nan")))
+    with pytest.raises(TypeError, match="params must be a Parameters"):
+        sim.step(sim.reset(), params={"gravity": g})

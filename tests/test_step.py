@@ -7,6 +7,7 @@ import re
 import pytest
 import torch
 from reference_step import _dihedral, reference_step, stretching_stiffness
+from summary import record
 
 from diffcloth import Cloth, Handle, Material, Scene, Simulator, Wind, ops
 from diffcloth.mesh import grid
@@ -15,8 +16,7 @@ D = torch.float64
 DIFF = ops.STEP_DIFFERENTIABLE
 
 # Measured errors, printed by the last test: {(check, case, input): relative error}.
-REFERENCE_ERRORS: dict = {}
-GRADCHECK_ERRORS: dict = {}
+REFERENCE = "implicit_step: relative error against the dense reference"
 
 
 # --- cases ------------------------------------------------------------------------------------
@@ -179,8 +179,7 @@ def test_forward_matches_reference(kind, model):
     x1, v1 = run_op(kw)
     xr, vr = run_ref(kw)
     ex, ev = rel(x1, xr), rel(v1 - kw["v"], vr - kw["v"])
-    REFERENCE_ERRORS[("forward", f"{kind}/{model}", "x'")] = ex
-    REFERENCE_ERRORS[("forward", f"{kind}/{model}", "v'-v")] = ev
+    record(REFERENCE, f"forward  {kind}/{model:6s} x' {ex:.2e}, v'-v {ev:.2e}")
     assert ex < 1e-10
     assert ev < 1e-10  # relative to the velocity change, a stricter measure than to v'
     assert rel(v1, vr) < 1e-10
@@ -204,8 +203,7 @@ def test_backward_matches_reference(kind, seed, model):
     for k, a, b in zip(names, grads["op"], grads["ref"], strict=True):
         assert a.shape == b.shape
         e = rel(a, b)
-        key = ("backward", f"{kind}/{model}", k)
-        REFERENCE_ERRORS[key] = max(REFERENCE_ERRORS.get(key, 0.0), e)
+        record(REFERENCE, f"backward {kind}/{model:6s} seed {seed} {k:16s} {e:.2e}")
         assert e < 1e-8, (k, e)
 
 
@@ -248,8 +246,8 @@ def test_gradcheck(name):
     analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
     numeric = _central_jacobian(lambda t: f(t).detach(), t0, eps)
     err = rel(analytic, numeric)
-    GRADCHECK_ERRORS[name] = err
-    print(f"gradcheck {name}: max |analytic - numeric| / max |numeric| = {err:.2e}")
+    record("implicit_step: gradcheck, max |analytic - central FD| / max |FD|",
+           f"{name:16s} {err:.2e}")
     assert err < 1e-6
 
 
@@ -279,7 +277,8 @@ def test_gradcheck_contact_paper(name):
     analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
     numeric = _richardson_jacobian(lambda t: f(t).detach(), t0, RICHARDSON_EPS.get(name, eps))
     err = rel(analytic, numeric)
-    GRADCHECK_ERRORS[f"{name} (contact, paper)"] = err
+    record("implicit_step: gradcheck, max |analytic - central FD| / max |FD|",
+           f"{name + ' (contact, paper)':16s} {err:.2e}")
     assert err < 1e-7
     torch.testing.assert_close(analytic, numeric, atol=1e-7, rtol=1e-5)
 
@@ -447,17 +446,6 @@ def test_negative_density_and_bad_handle():
     _raises(kw, "handle_nodes", handle_nodes=torch.tensor([-1, 2]))
 
 
-# --- report -----------------------------------------------------------------------------------
-
-
-def test_zz_report(capsys):
-    with capsys.disabled():
-        print("\nimplicit_step: max relative error vs the dense reference")
-        for (check, kind, name), e in sorted(REFERENCE_ERRORS.items()):
-            print(f"  {check:8s} {kind:5s} {name:16s} {e:.2e}")
-        print("implicit_step: gradcheck, max |analytic - central FD| / max |FD|")
-        for name, e in GRADCHECK_ERRORS.items():
-            print(f"  {name:16s} {e:.2e}")
 
 
 def test_collapsed_elements_stay_finite():

@@ -1,0 +1,57 @@
+"""The installed package, not the checkout: build the wheel, install it into a fresh virtual
+environment and run the bundled scene from a folder that has nothing of the repository."""
+
+import os
+import subprocess
+import sys
+import sysconfig
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCRIPT = textwrap.dedent("""
+    import pathlib, sys
+    import torch
+    import diffcloth as dc
+    from diffcloth.builtin_scenes import wind_config_path
+
+    assert "site-packages" in dc.__file__, dc.__file__
+    scene = dc.load_scene(wind_config_path())
+    sim = dc.Simulator(scene)
+    X = sim.rollout(4)
+    assert X.shape == (5, scene.cloths[0].mesh.num_vertices, 3)
+    assert torch.isfinite(X).all() and float((X[-1] - X[0]).abs().max()) > 1e-4
+    assert len(dc.list_presets()) == 10
+    print("ok", dc.__version__, dc.__file__)
+""")
+
+
+@pytest.mark.slow
+def test_wheel_installs_and_runs(tmp_path):
+    env = dict(os.environ, MAX_JOBS=os.environ.get("MAX_JOBS", "2"))
+    wheels = tmp_path / "wheels"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-build-isolation",
+                    "--no-deps", "-w", str(wheels), str(ROOT)], check=True, env=env)
+    (wheel,) = wheels.glob("diffcloth-*.whl")
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    py = venv / "bin" / "python"
+    # The dependencies (torch, numpy, tqdm) come from this environment's site-packages, added
+    # after the fresh one's, without its .pth files (so not the checkout's editable install).
+    fresh_site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()"
+                                 "['purelib'])"], check=True, capture_output=True,
+                                text=True).stdout.strip()
+    Path(fresh_site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index",
+                    str(wheel)], check=True)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = subprocess.run([str(py), "-c", SCRIPT], cwd=elsewhere, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.startswith("ok"), out.stdout
+    cli = subprocess.run([str(venv / "bin" / "diffcloth"), "--version"], cwd=elsewhere,
+                         capture_output=True, text=True)
+    assert cli.returncode == 0 and "diffcloth" in cli.stdout, cli.stderr
