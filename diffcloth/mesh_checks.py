@@ -172,6 +172,17 @@ def check_indices(f: torch.Tensor, n: int) -> None:
         )
 
 
+def _check_areas(areas: np.ndarray, points: np.ndarray, space: str, where) -> None:
+    """Raise for the first face whose area is at most 1e-14 times the squared extent of
+    ``points``; ``where(i)`` describes face i."""
+    tol = _AREA_TOLERANCE * _extent_squared(points)
+    small = np.nonzero(areas <= tol)[0]
+    if len(small):
+        i = int(small[0])
+        raise MeshError(f"zero-area face {i} in {space}: area {areas[i]:.3g} m^2, expected "
+                        f"above {tol:.3g} ({where(i)})")
+
+
 def validate_mesh(mesh) -> None:
     """Check the mesh; raise :class:`MeshError` naming the first problem found.
 
@@ -227,24 +238,10 @@ def validate_mesh(mesh) -> None:
     fuv = mesh.face_uv
     if fuv is not None:
         corners = fuv.detach().cpu().numpy()
-        areas = np.abs(_triangle_areas_2d(corners))
-        tol = _AREA_TOLERANCE * _extent_squared(corners.reshape(-1, 2))
-        small = areas <= tol
-        if small.any():
-            i = int(np.nonzero(small)[0][0])
-            raise MeshError(
-                f"zero-area face {i} in material space: area {areas[i]:.3g} m^2, expected "
-                f"above {tol:.3g} (uv {corners[i].tolist()})"
-            )
-    areas = _triangle_areas_3d(xn, fn)
-    tol = _AREA_TOLERANCE * _extent_squared(xn)
-    small = areas <= tol
-    if small.any():
-        i = int(np.nonzero(small)[0][0])
-        raise MeshError(
-            f"zero-area face {i} in world space: area {areas[i]:.3g} m^2, expected above "
-            f"{tol:.3g} (vertices {fn[i].tolist()})"
-        )
+        _check_areas(np.abs(_triangle_areas_2d(corners)), corners.reshape(-1, 2),
+                     "material space", lambda i: f"uv {corners[i].tolist()}")
+    _check_areas(_triangle_areas_3d(xn, fn), xn, "world space",
+                 lambda i: f"vertices {fn[i].tolist()}")
     mesh._topology()  # raises for non-manifold edges and inconsistent orientation
     used = np.zeros(mesh.num_vertices, dtype=bool)
     used[fn.reshape(-1)] = True

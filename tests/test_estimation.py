@@ -70,6 +70,7 @@ def test_wind_config_matches_python_scene():
     assert a.cloths[0].material.name == "gray-interlock"
 
 
+@pytest.mark.slow
 def test_quick_experiment_end_to_end(tmp_path):
     cmd = [sys.executable, str(ROOT / "experiments" / "material_estimation.py"), "--quick",
            "--out", str(tmp_path)]
@@ -92,6 +93,7 @@ def test_quick_experiment_end_to_end(tmp_path):
         assert (tmp_path / name).is_file()
 
 
+@pytest.mark.slow
 def test_quick_reference_experiment(tmp_path):
     """Table 2 on the paper's own sequences (the compact copy), quick: the fit starts from the
     mean material thickened as the conf, and improves the density on camel."""
@@ -110,6 +112,7 @@ def test_quick_reference_experiment(tmp_path):
     assert "the paper's own sequences" in text
 
 
+@pytest.mark.slow
 def test_restarts_keep_lowest_fit_loss_and_count_all_runs():
     from diffcloth import load_scene
     from diffcloth.builtin_scenes import wind_config_path

@@ -179,6 +179,7 @@ def test_gradient_through_the_paper_model_matches_finite_differences():
             wind.copy_(wind0)
 
 
+@pytest.mark.slow
 def test_fidelity_script_quick(tmp_path):
     import json
     import subprocess
