@@ -31,66 +31,58 @@ cholmod_sparse make_shell(int n, std::vector<int>& col_ptr, std::vector<int>& ro
 
 CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
                              const std::vector<int>& row_index, bool quick)
-    : n_(n), col_ptr_(col_ptr), row_index_(row_index), values_(row_index.size(), 0.0) {
-  cholmod_start(&common_);
-  common_.print = 0;  // never print: status is reported through exceptions
-  common_.error_handler = nullptr;
-  common_.supernodal = CHOLMOD_AUTO;
-  common_.final_ll = 0;
+    : n_(n), col_ptr_(col_ptr), row_index_(row_index), values_(row_index.size(), 0.0),
+      symbolic_(common_.own<cholmod_factor>()) {
+  common_->supernodal = CHOLMOD_AUTO;
+  common_->final_ll = 0;
   // Grids and other meshes order better by nested dissection than by minimum degree: try
   // AMD, METIS and CHOLMOD's nested dissection once, keep the one with the least fill.
-  common_.nmethods = quick ? 1 : 3;
-  common_.method[0].ordering = CHOLMOD_AMD;
-  common_.method[1].ordering = CHOLMOD_METIS;
-  common_.method[2].ordering = CHOLMOD_NESDIS;
+  common_->nmethods = quick ? 1 : 3;
+  common_->method[0].ordering = CHOLMOD_AMD;
+  common_->method[1].ordering = CHOLMOD_METIS;
+  common_->method[2].ordering = CHOLMOD_NESDIS;
   // Analysis (fill-reducing ordering, symbolic factor) depends on the pattern only.
   cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
-  symbolic_ = cholmod_analyze(&A, &common_);
-  if (!symbolic_ || common_.status < CHOLMOD_OK) {
-    cholmod_finish(&common_);
-    throw std::runtime_error("CHOLMOD analysis failed (status " + std::to_string(common_.status) +
+  symbolic_.reset(cholmod_analyze(&A, common_.get()));
+  if (!symbolic_ || common_->status < CHOLMOD_OK)
+    throw std::runtime_error("CHOLMOD analysis failed (status " + std::to_string(common_->status) +
                              ")");
-  }
 }
 
-CholmodSolver::~CholmodSolver() {
-  if (symbolic_) cholmod_free_factor(&symbolic_, &common_);
-  cholmod_finish(&common_);
-}
+CholmodSolver::~CholmodSolver() = default;
 
 std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values, int num_threads) {
   std::lock_guard<std::mutex> lock(mutex_);
   if (openblas_set_num_threads && num_threads > 0) openblas_set_num_threads(num_threads);
   std::memcpy(values_.data(), values, sizeof(double) * values_.size());
   cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
-  cholmod_factor* L = cholmod_copy_factor(symbolic_, &common_);
+  auto L = common_.own(cholmod_copy_factor(symbolic_.get(), common_.get()));
   if (!L) throw std::runtime_error("CHOLMOD: out of memory copying the symbolic factor");
-  const int ok = cholmod_factorize(&A, L, &common_);
-  if (!ok || common_.status != CHOLMOD_OK || L->minor < static_cast<size_t>(n_)) {
-    const bool not_pd = common_.status == CHOLMOD_NOT_POSDEF || L->minor < static_cast<size_t>(n_);
-    const size_t minor = L->minor;
-    cholmod_free_factor(&L, &common_);
+  const int ok = cholmod_factorize(&A, L.get(), common_.get());
+  if (!ok || common_->status != CHOLMOD_OK || L->minor < static_cast<size_t>(n_)) {
+    const bool not_pd =
+        common_->status == CHOLMOD_NOT_POSDEF || L->minor < static_cast<size_t>(n_);
     if (not_pd)
       throw std::runtime_error(
           "the step matrix is not positive definite (CHOLMOD failed at column " +
-          std::to_string(minor) + "); check for non-positive mass or non-finite inputs");
+          std::to_string(L->minor) + "); check for non-positive mass or non-finite inputs");
     throw std::runtime_error("CHOLMOD factorization failed (status " +
-                             std::to_string(common_.status) + ")");
+                             std::to_string(common_->status) + ")");
   }
-  return std::make_shared<CholeskyFactor>(shared_from_this(), L);
+  return std::make_shared<CholeskyFactor>(shared_from_this(), L.release());
 }
 
 CholeskyFactor::CholeskyFactor(std::shared_ptr<CholmodSolver> solver, cholmod_factor* L)
-    : solver_(std::move(solver)), L_(L) {}
+    : solver_(std::move(solver)), L_(solver_->common_.own(L)) {}
 
 CholeskyFactor::~CholeskyFactor() {
   std::lock_guard<std::mutex> lock(solver_->mutex_);
-  cholmod_free_factor(&L_, &solver_->common_);
+  L_.reset();
 }
 
 void CholeskyFactor::solve(const double* b, double* x, int nrhs) const {
   std::lock_guard<std::mutex> lock(solver_->mutex_);
-  cholmod_common* c = &solver_->common_;
+  cholmod_common* c = solver_->common_.get();
   cholmod_dense B;
   std::memset(&B, 0, sizeof(B));
   B.nrow = solver_->n_;
@@ -100,10 +92,9 @@ void CholeskyFactor::solve(const double* b, double* x, int nrhs) const {
   B.x = const_cast<double*>(b);
   B.xtype = CHOLMOD_REAL;
   B.dtype = CHOLMOD_DOUBLE;
-  cholmod_dense* X = cholmod_solve(CHOLMOD_A, L_, &B, c);
+  const auto X = solver_->common_.own(cholmod_solve(CHOLMOD_A, L_.get(), &B, c));
   if (!X) throw std::runtime_error("CHOLMOD solve failed (status " + std::to_string(c->status) + ")");
   std::memcpy(x, X->x, sizeof(double) * B.nzmax);
-  cholmod_free_dense(&X, c);
 }
 
 int64_t CholeskyFactor::bytes() const {

@@ -1,8 +1,10 @@
 // Sparse Cholesky with CHOLMOD: analyse a pattern once, factor many matrices on it, and keep
 // a numeric factor alive for reuse (the forward solve and the backward adjoint solve share it).
+// Uses CHOLMOD's int-index interface; every CHOLMOD object is held by a handle of
+// core/cholmod_handles.h.
 #pragma once
 
-#include <cholmod.h>
+#include "core/cholmod_handles.h"
 
 #include <cstdint>
 #include <memory>
@@ -18,6 +20,7 @@ class CholmodSolver;
 // A numeric factor of one matrix. Holds its solver alive.
 class CholeskyFactor {
  public:
+  // Takes ownership of L, allocated through solver's CHOLMOD common.
   CholeskyFactor(std::shared_ptr<CholmodSolver> solver, cholmod_factor* L);
   ~CholeskyFactor();
   CholeskyFactor(const CholeskyFactor&) = delete;
@@ -30,7 +33,7 @@ class CholeskyFactor {
 
  private:
   std::shared_ptr<CholmodSolver> solver_;
-  cholmod_factor* L_;
+  cholmod::Ptr<cholmod_factor, cholmod::Index::Int> L_;
 };
 
 class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
@@ -55,8 +58,8 @@ class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
   int n_;
   std::vector<int> col_ptr_, row_index_;
   std::vector<double> values_;
-  cholmod_common common_;
-  cholmod_factor* symbolic_ = nullptr;
+  cholmod::Common<cholmod::Index::Int> common_;  // declared before the objects it frees
+  cholmod::Ptr<cholmod_factor, cholmod::Index::Int> symbolic_;
   mutable std::mutex mutex_;  // CHOLMOD's common workspace is not reentrant
 };
 

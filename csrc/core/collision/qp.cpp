@@ -233,8 +233,8 @@ bool working_set_solve(const SparseRowMatrix& A, const Eigen::VectorXd& b,
   const long p = long(P.size()), n = A.cols();
   long nnz = 0;
   for (long r : P) nnz += A.row(r).nonZeros();
-  cholmod_common* cc = cholmod_workspace();
-  cholmod_sparse* B = cholmod_l_allocate_sparse(n, p, nnz, 1, 1, 0, CHOLMOD_REAL, cc);
+  cholmod::LongCommon& cc = cholmod_workspace();
+  const cholmod::LongSparse B = cholmod::allocate_sparse(cc, n, p, nnz);
   if (!B) return false;
   auto* Bp = static_cast<SuiteSparse_long*>(B->p);
   auto* Bi = static_cast<SuiteSparse_long*>(B->i);
@@ -245,10 +245,12 @@ bool working_set_solve(const SparseRowMatrix& A, const Eigen::VectorXd& b,
     for (SparseRowMatrix::InnerIterator it(A, P[a]); it; ++it) Bi[q] = it.col(), Bx[q++] = it.value();
   }
   Bp[p] = q;
-  cholmod_sparse* R = nullptr;
-  SuiteSparse_long* E = nullptr;
+  cholmod::LongSparse R = cc.own<cholmod_sparse>();
+  cholmod::LongPermutation E_owner = cc.own_array<SuiteSparse_long>(p);
   const SuiteSparse_long rank =
-      SuiteSparseQR<double>(SPQR_ORDERING_DEFAULT, SPQR_DEFAULT_TOL, p, B, &R, &E, cc);
+      SuiteSparseQR<double>(SPQR_ORDERING_DEFAULT, SPQR_DEFAULT_TOL, p, B.get(),
+                            cholmod::out(R), cholmod::out(E_owner), cc.get());
+  const SuiteSparse_long* const E = E_owner.get();
   bool ok = rank == p && R != nullptr;
   if (rank >= 0 && rank < p && R != nullptr && dependent) {
     dependent->clear();
@@ -281,9 +283,6 @@ bool working_set_solve(const SparseRowMatrix& A, const Eigen::VectorXd& b,
     u = Bm * lp;
     ok = lp.allFinite() && u.allFinite();
   }
-  cholmod_l_free_sparse(&B, cc);
-  cholmod_l_free_sparse(&R, cc);
-  if (E) cholmod_l_free(p, sizeof(SuiteSparse_long), E, cc);
   return ok;
 }
 

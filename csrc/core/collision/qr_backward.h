@@ -6,7 +6,7 @@
 //    (constraints linked by shared variables): closed form for one constraint, dense
 //    column-pivoted Householder for small blocks, a Cholesky QR (R^T R = B^T B, blocked
 //    envelope Cholesky, corrected semi-normal equations) for large blocks of full rank, SPQR
-//    for the rest, with the same rank tolerance. When G_A
+//    for the rest, with the same rank tolerance (the routes: block_qr.h). When G_A
 //    is rank deficient (rank r < k) the rank-revealing column order keeps r independent
 //    constraints and moves the multipliers of the rest onto them (paper eq. 21), so lambda_eff
 //    may differ from lambda there; the dropped constraints get mu = lambda_eff = 0.
