@@ -101,24 +101,11 @@ def run(n: int, steps: int) -> dict:
     w = torch.linspace(0.5, 1.5, state.x.numel(), dtype=f64).reshape(state.x.shape)
     loss = (w * state.x).sum() + 0.1 * (state.v ** 2).sum()
     collision.reset_collision_stats()
-    ops, calls = collision._ops, []
-
-    class _Recording:  # passes every op through; keeps each zone backward call's inputs
-        def __getattr__(self, name):
-            return getattr(ops, name)
-
-        def impact_projection_backward(self, *args):
-            calls.append(args)
-            return ops.impact_projection_backward(*args)
-
-    collision._ops = _Recording()
-    try:
-        with collision.compare_backwards():
-            t0 = time.perf_counter()
-            loss.backward()
-            backward_s = time.perf_counter() - t0
-    finally:
-        collision._ops = ops
+    with (collision.recording_stats(), collision.compare_backwards(),
+          collision.capture_zone_backwards() as calls):  # keeps each zone backward call
+        t0 = time.perf_counter()
+        loss.backward()
+        backward_s = time.perf_counter() - t0
     rec = collision.collision_stats()
     qr, kkt = rec[0::2], rec[1::2]  # consecutive pairs: the same QP both ways
     assert len(qr) == len(kkt) and bool((qr[:, 0] == 0).all()) and bool((kkt[:, 0] == 1).all())
@@ -129,8 +116,9 @@ def run(n: int, steps: int) -> dict:
     best = qr[:, 3].clone()
     for _ in range(REPLAYS):
         collision.reset_collision_stats()
-        for args in calls:
-            ops.impact_projection_backward(*args)
+        with collision.recording_stats():
+            for call in calls:
+                call.replay()
         again = collision.collision_stats()
         assert bool((again[:, 2] == qr[:, 2]).all())  # the same QPs, in the same order
         best = torch.minimum(best, again[:, 3])

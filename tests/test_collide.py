@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from diffcloth import collision, obstacles
+from diffcloth import _collision_ops, collision, obstacles
 
 f64 = torch.float64
 
@@ -202,6 +202,52 @@ def test_gradcheck_self_collision_scene():
     )
 
 
+def _tiny_scene_collide():
+    xs, xe, faces, mass, os_, oe, of = tiny_scene()
+    return _collision_ops.collide(xs, xe, faces, collision.mesh_edges(faces), mass, os_, oe, of,
+                                  collision.mesh_edges(of), True, 1e-3, 30)
+
+
+def test_collide_names_its_outputs():
+    assert tuple(torch.ops.diffcloth.collide_fields()) == collision.CollideResult._fields
+    out = _tiny_scene_collide()
+    assert isinstance(out, collision.CollideResult)
+    xs, xe, faces, mass, os_, oe, of = tiny_scene()
+    z, status = collision.resolve(xs, xe, faces, mass, (os_, oe, of), thickness=1e-3)
+    assert torch.equal(out.z, z) and out.status.tolist()[:3] == [1, 4, status.zones]
+    assert out.verts.shape == (4, 4) and out.impact_x_end.shape == (4, 4, 3)
+    assert out.in_qp.all() and (out.lam > 0).any() and not out.frozen.any()
+    assert out.kind.tolist() == [collision.VERTEX_FACE] * 4 and out.timing.shape == (2,)
+
+
+def test_compare_backwards_records_pairs_only_while_recording():
+    xs, xe, faces, mass, os_, oe, of = tiny_scene()
+
+    def backward():
+        xe_g = xe.clone().requires_grad_()
+        z, status = collision.resolve(xs, xe_g, faces, mass, (os_, oe, of), thickness=1e-3)
+        z.sum().backward()
+        return status.zones, xe_g.grad
+
+    collision.reset_collision_stats()
+    with collision.compare_backwards():
+        backward()
+    assert collision.collision_stats().shape == (0, 4)  # not recording: no comparison
+    with (collision.recording_stats(), collision.compare_backwards(),
+          collision.capture_zone_backwards() as calls):
+        zones, grad = backward()
+    rec = collision.collision_stats()
+    assert rec.shape == (2 * zones, 4) and len(calls) == 1
+    assert (rec[0::2, 0] == 0).all() and (rec[1::2, 0] == 1).all()  # QR, KKT on the same QP
+    assert torch.equal(rec[0::2, 2], rec[1::2, 2])
+    collision.reset_collision_stats()
+    with collision.recording_stats():
+        gx, _, _, _ = calls[0].replay()  # the same backward, timed again
+    torch.testing.assert_close(gx, grad)
+    assert torch.equal(collision.collision_stats()[:, 2], rec[0::2, 2])
+    collision.reset_collision_stats()
+
+
 def test_qr_and_kkt_gradients_agree_on_a_drop():
     rng = np.random.default_rng(4)
     ov, of = obstacles.plane(2.0, resolution=3)
@@ -277,76 +323,6 @@ def test_validation_errors():
         collision.resolve(xs.float(), xe, faces, mass)
 
 
-def test_opcheck_impact_projection():
-    x = torch.tensor([[0, 0, -0.1], [1, 0, 0.2], [0, 1, 0.3]], dtype=f64)
-    mass = torch.tensor([1.0, 2.0, 3.0], dtype=f64)
-    verts = torch.tensor([[0, -1, -1, -1], [1, 2, -1, -1]])
-    normal = torch.tensor([[0, 0, 1.0], [0, 0.6, 0.8]], dtype=f64)
-    weights = torch.tensor([[1.0, -0.2, -0.3, -0.5], [0.5, 0.5, -0.5, -0.5]], dtype=f64)
-    h = torch.tensor([-0.01, -0.5], dtype=f64)
-    args = (
-        x.requires_grad_(),
-        mass,
-        verts,
-        normal.requires_grad_(),
-        weights.requires_grad_(),
-        h.requires_grad_(),
-    )
-    torch.library.opcheck(torch.ops.diffcloth.impact_projection.default, args)
-    z, lam = torch.ops.diffcloth.impact_projection(*(a.detach() for a in args))
-    assert float(z[0, 2]) == pytest.approx(0.01, abs=1e-12) and lam[0] > 0
-    plain = [a.detach() for a in args]
-    for hint in ([True, True], [False, True], [True, False]):  # a start, not the answer
-        zh, lh = torch.ops.diffcloth.impact_projection(*plain, torch.tensor(hint))
-        assert torch.allclose(zh, z, atol=1e-14) and torch.allclose(lh, lam, atol=1e-12)
-    with pytest.raises(ValueError, match="active"):
-        torch.ops.diffcloth.impact_projection(*plain, torch.tensor([True]))
-
-
-def pinched_zone(delta):
-    # Vertex 0 must stay 1 mm above vertex 1 while vertex 1 stays above (1 - delta) times
-    # vertex 0's height: z0 >= 1e-3 / delta, a move of 1 / delta times the 1 mm violation.
-    x = torch.zeros(2, 3, dtype=f64)
-    mass = torch.ones(2, dtype=f64)
-    verts = torch.tensor([[0, 1, -1, -1], [1, 0, -1, -1]])
-    normal = torch.tensor([[0, 0, 1.0], [0, 0, 1.0]], dtype=f64)
-    weights = torch.tensor([[1.0, -1.0, 0, 0], [1.0, -(1 - delta), 0, 0]], dtype=f64)
-    h = torch.tensor([-1e-3, 0.0], dtype=f64)
-    return x, mass, verts, normal, weights, h
-
-
-def test_nearly_contradictory_zone_is_rejected():
-    # A zone that could only be satisfied by throwing the cloth 100 m (1e5 times its deepest
-    # violation) counts as infeasible (it falls back to a rigid zone inside `collide`)...
-    with pytest.raises(ValueError, match="infeasible"):
-        torch.ops.diffcloth.impact_projection(*pinched_zone(1e-5))
-    z, lam = torch.ops.diffcloth.impact_projection(*pinched_zone(1e-2))  # a 0.1 m move is fine
-    assert float(z[0, 2] - z[1, 2]) == pytest.approx(1e-3, rel=1e-9)
-    # ... while the general projection layer solves it exactly.
-    x, mass, verts, normal, weights, h = pinched_zone(1e-5)
-    G = torch.zeros(2, 6, dtype=f64)
-    G[0, 2], G[0, 5], G[1, 5], G[1, 2] = 1.0, -1.0, 1.0, -(1 - 1e-5)
-    zp = collision.project(x.reshape(-1), mass.repeat_interleave(3), G, h)
-    assert float(zp[2]) == pytest.approx(1e-3 / 1e-5, rel=1e-6)
-
-
-@pytest.mark.parametrize("name", ["plane", "box", "open_box", "inverted_pyramid", "uv_sphere"])
-def test_obstacle_generators(name):
-    v, f = getattr(obstacles, name)()
-    assert v.dtype == f64 and f.dtype == torch.int64 and v.shape[1] == 3 and f.shape[1] == 3
-    assert int(f.min()) == 0 and int(f.max()) == v.shape[0] - 1
-    n = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    assert (n.norm(dim=1) > 0).all()
-    if name in ("box", "uv_sphere"):  # closed: every edge in exactly two faces, normals out
-        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), 1)
-        _, counts = np.unique(e, axis=0, return_counts=True)
-        assert (counts == 2).all()
-        outward = (n * (v[f].mean(1) - v.mean(0))).sum(1)
-        assert (outward > 0).all()
-    if name in ("open_box", "inverted_pyramid", "plane"):  # normals face the cloth's side
-        assert (n[:, 2] >= 0).all() and (n[:, 2] > 0).any()
-
-
 @pytest.mark.parametrize("max_iterations,fallback", [(1, True), (2, True), (30, False)])
 def test_iteration_limit_falls_back_without_penetration(max_iterations, fallback):
     # A shrinking, falling, noisy sheet with self-collision needs three rounds.
@@ -380,7 +356,7 @@ def test_gradcheck_edge_edge_scene():
     xe = xs - torch.tensor([[0, -0.02, 0.2], [0, -0.02, 0.25], [0, -0.02, 0.22]], dtype=f64)
     faces = torch.tensor([[0, 1, 2]])
     mass = torch.tensor([1.0, 2.0, 1.5], dtype=f64)
-    out = torch.ops.diffcloth.collide(
+    out = _collision_ops.collide(
         xs,
         xe,
         faces,
@@ -394,7 +370,7 @@ def test_gradcheck_edge_edge_scene():
         1e-3,
         30,
     )
-    assert out[1].tolist() == [collision.EDGE_EDGE] * 2
+    assert out.kind.tolist() == [collision.EDGE_EDGE] * 2
     inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, obs_start, obs_end))
     for backward in ("qr", "kkt"):
         assert torch.autograd.gradcheck(
@@ -405,58 +381,7 @@ def test_gradcheck_edge_edge_scene():
         )
 
 
-# --- regressions: pairs in contact at rest, fallback zone count --------------------------------
-
-
-def _hanging(mesh, held, velocity=None, wind=(0.0, 0.0, 0.0)):
-    from diffcloth import Cloth, Handle, Material, Scene, Wind
-
-    cloth = Cloth(mesh, Material.preset("11oz-black-denim"), velocity=velocity)
-    return Scene(cloths=[cloth], handles=[Handle(held)], wind=Wind(velocity=wind),
-                 gravity=(0.0, 0.0, -9.8), frame_time=0.01, frame_steps=1)
-
-
-def test_flat_sliver_cloth_has_no_self_impacts():
-    # A vertical square with a sliver triangle of height 1e-4 (= the thickness): its apex is
-    # within the thickness of the base edge's neighbours in the same plane. Blown out of its
-    # plane, the cloth must not collide with itself (it used to: an infeasible QP and a
-    # fallback reported with 0 zones).
-    from diffcloth import Mesh, Simulator
-
-    uv = torch.tensor([[0, 0], [1, 0], [0.5, 1e-4], [1, 1], [0, 1]], dtype=f64)
-    x = torch.stack([uv[:, 0], torch.zeros(5, dtype=f64), uv[:, 1]], dim=1)
-    faces = torch.tensor([[0, 1, 2], [0, 2, 4], [2, 1, 3], [2, 3, 4]])
-    sim = Simulator(_hanging(Mesh(x, faces, uv=uv), [3, 4], wind=(0.0, 5.0, 0.0)))
-    s = sim.reset()
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        for _ in range(20):
-            s = sim.step(s)
-            assert s.status.collisions and s.status.impacts == 0 and not s.status.fallback
-
-
-def test_in_plane_fold_keeps_its_constraint_side_across_rounds():
-    # A flat cloth thrown along its own plane folds over itself within that plane: edges touch
-    # at t = 0 and the response moves them apart along the plane normal. A later round sees
-    # the pair moving the other way; its constraint must keep the first round's side
-    # (a flipped one made the zone infeasible and fell back).
-    from diffcloth import Simulator
-    from diffcloth import grid as dc_grid
-    from diffcloth.mesh import grid_corners
-
-    c = grid_corners(4, 4)
-    scene = _hanging(dc_grid(4, 4, size=1.0, plane="xz"), [c["top_left"], c["top_right"]],
-                     velocity=torch.tensor([20.0, 0.0, 0.0], dtype=f64))
-    sim = Simulator(scene)
-    s = sim.reset()
-    impacts = 0
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        for _ in range(30):
-            s = sim.step(s)
-            impacts += s.status.impacts
-            assert s.status.converged and not s.status.fallback
-    assert impacts > 0
+# --- regressions: fallback zone count ----------------------------------------------------------
 
 
 def test_fallback_reports_its_zones():
@@ -505,7 +430,7 @@ def _collide_args(scene):
 
 
 def _impacts(out):
-    kind, verts, iteration = out[1].tolist(), out[2].tolist(), out[9].tolist()
+    kind, verts, iteration = out.kind.tolist(), out.verts.tolist(), out.iteration.tolist()
     return sorted(zip(kind, map(tuple, verts), iteration))
 
 
@@ -514,20 +439,21 @@ def test_two_meshes_alternating_on_one_thread_match_fresh_results():
 
     def fresh(scene):  # on a new thread: no trees kept from earlier calls
         box = []
-        collide = torch.ops.diffcloth.collide
+        collide = _collision_ops.collide
         thread = threading.Thread(target=lambda: box.append(collide(*args[scene])))
         thread.start()
         thread.join()
         return box[0]
 
     expected = {s: fresh(s) for s in args}
-    assert all(expected[s][13][1] > 0 for s in args)  # impacts in both scenes
+    assert all(expected[s].status[1] > 0 for s in args)  # impacts in both scenes
     for scene in ["drop", "sheets"] * 3:
-        out = torch.ops.diffcloth.collide(*args[scene])
+        out = _collision_ops.collide(*args[scene])
         assert _impacts(out) == _impacts(expected[scene])
         # impacts in an order independent of the trees: the same results, bit for bit
-        for got, want in zip(out[:14], expected[scene][:14]):
-            assert torch.equal(got, want)
+        for name in collision.CollideResult._fields:
+            if name != "timing":
+                assert torch.equal(getattr(out, name), getattr(expected[scene], name)), name
 
 
 def _vertex_past_triangle(px):

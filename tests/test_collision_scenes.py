@@ -2,7 +2,8 @@
 non-adjacent cloth triangle after any step (checked by an independent segment-triangle test
 written here), in a cloth dropped on a box, over a sphere, crumpled into an upside-down pyramid
 (32x32, heavy self-contact) and thrown at a wall at 20 m/s; a rollout gradient through contact
-against central finite differences; scenes without contact run no collision code.
+against central finite differences; scenes without contact run no collision code; regressions
+of flat cloth in contact with itself at rest; the obstacle meshes' orientation.
 
 The pyramid runs here for the first steps of heavy contact only (the whole fall is in
 experiments/ablation_pyramid.py). The counts are printed by the last test.
@@ -10,6 +11,7 @@ experiments/ablation_pyramid.py). The counts are printed by the last test.
 
 import warnings
 
+import numpy as np
 import pytest
 import torch
 
@@ -247,6 +249,77 @@ def test_collision_scene_reports_impacts():
     assert sum(st.impacts for st in log) > 0
     assert [st.impacts for st in log][-1] == s.status.impacts
     assert all(st.detection_seconds > 0 for st in log)
+
+
+# --- regressions: pairs in contact at rest ----------------------------------------------------
+
+
+def _hanging(mesh, held, velocity=None, wind=(0.0, 0.0, 0.0)):
+    from diffcloth import Cloth, Handle, Material, Scene, Wind
+
+    cloth = Cloth(mesh, Material.preset("11oz-black-denim"), velocity=velocity)
+    return Scene(cloths=[cloth], handles=[Handle(held)], wind=Wind(velocity=wind),
+                 gravity=(0.0, 0.0, -9.8), frame_time=0.01, frame_steps=1)
+
+
+def test_flat_sliver_cloth_has_no_self_impacts():
+    # A vertical square with a sliver triangle of height 1e-4 (= the thickness): its apex is
+    # within the thickness of the base edge's neighbours in the same plane. Blown out of its
+    # plane, the cloth must not collide with itself (it used to: an infeasible QP and a
+    # fallback reported with 0 zones).
+    from diffcloth import Mesh, Simulator
+
+    uv = torch.tensor([[0, 0], [1, 0], [0.5, 1e-4], [1, 1], [0, 1]], dtype=f64)
+    x = torch.stack([uv[:, 0], torch.zeros(5, dtype=f64), uv[:, 1]], dim=1)
+    faces = torch.tensor([[0, 1, 2], [0, 2, 4], [2, 1, 3], [2, 3, 4]])
+    sim = Simulator(_hanging(Mesh(x, faces, uv=uv), [3, 4], wind=(0.0, 5.0, 0.0)))
+    s = sim.reset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for _ in range(20):
+            s = sim.step(s)
+            assert s.status.collisions and s.status.impacts == 0 and not s.status.fallback
+
+
+def test_in_plane_fold_keeps_its_constraint_side_across_rounds():
+    # A flat cloth thrown along its own plane folds over itself within that plane: edges touch
+    # at t = 0 and the response moves them apart along the plane normal. A later round sees
+    # the pair moving the other way; its constraint must keep the first round's side
+    # (a flipped one made the zone infeasible and fell back).
+    from diffcloth import Simulator
+    from diffcloth import grid as dc_grid
+    from diffcloth.mesh import grid_corners
+
+    c = grid_corners(4, 4)
+    scene = _hanging(dc_grid(4, 4, size=1.0, plane="xz"), [c["top_left"], c["top_right"]],
+                     velocity=torch.tensor([20.0, 0.0, 0.0], dtype=f64))
+    sim = Simulator(scene)
+    s = sim.reset()
+    impacts = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for _ in range(30):
+            s = sim.step(s)
+            impacts += s.status.impacts
+            assert s.status.converged and not s.status.fallback
+    assert impacts > 0
+
+
+@pytest.mark.parametrize("name", ["plane", "box", "open_box", "inverted_pyramid", "uv_sphere"])
+def test_obstacle_generators(name):
+    v, f = getattr(obstacles, name)()
+    assert v.dtype == f64 and f.dtype == torch.int64 and v.shape[1] == 3 and f.shape[1] == 3
+    assert int(f.min()) == 0 and int(f.max()) == v.shape[0] - 1
+    n = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    assert (n.norm(dim=1) > 0).all()
+    if name in ("box", "uv_sphere"):  # closed: every edge in exactly two faces, normals out
+        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), 1)
+        _, counts = np.unique(e, axis=0, return_counts=True)
+        assert (counts == 2).all()
+        outward = (n * (v[f].mean(1) - v.mean(0))).sum(1)
+        assert (outward > 0).all()
+    if name in ("open_box", "inverted_pyramid", "plane"):  # normals face the cloth's side
+        assert (n[:, 2] >= 0).all() and (n[:, 2] > 0).any()
 
 
 def test_report():

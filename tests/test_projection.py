@@ -1,4 +1,5 @@
-"""Projection QP layer: solution vs OSQP, exact KKT conditions, gradients, op checks."""
+"""Projection QP layer: solution vs OSQP, exact KKT conditions, gradients, op checks, the
+per-QP backward records; the impact-zone projection op of the collision response."""
 
 import numpy as np
 import osqp
@@ -144,6 +145,7 @@ def test_rank_deficient_active_set(seed):
 def test_opcheck():
     x, mass, G, h = inputs_with_grad(1)
     torch.library.opcheck(torch.ops.diffcloth.project.default, (x, mass, G, h))
+    torch.library.opcheck(torch.ops.diffcloth.project.default, (x, mass, G, h, False))
     z, lam = torch.ops.diffcloth.project(x.detach(), mass, G.detach(), h.detach())
     g = torch.randn_like(z)
     args = (g, mass, G.detach(), h.detach(), z, lam)
@@ -178,9 +180,10 @@ def test_validation_errors():
 
 def test_backward_stats_are_recorded():
     collision.reset_collision_stats()
-    for backward in ("qr", "kkt"):
-        x, mass, G, h = inputs_with_grad(2)
-        collision.project(x, mass, G, h, backward=backward).sum().backward()
+    with collision.recording_stats():
+        for backward in ("qr", "kkt"):
+            x, mass, G, h = inputs_with_grad(2)
+            collision.project(x, mass, G, h, backward=backward).sum().backward()
     stats = collision.collision_stats()
     assert stats.shape == (2, 4)
     assert stats[0, 0] == 0 and stats[1, 0] == 1
@@ -189,6 +192,56 @@ def test_backward_stats_are_recorded():
     assert (stats[:, 3] > 0).all()
     collision.reset_collision_stats()
     assert collision.collision_stats().shape == (0, 4)
+
+
+def _project_backward_of_size(n):
+    # One QR backward of a QP with n variables: its record has n in column 2.
+    x, mass, G, h = random_problem(n, n=n, m=3)
+    collision.project(x.requires_grad_(), mass, G, h).sum().backward()
+
+
+def test_stats_are_off_by_default_and_switched_by_the_public_api():
+    collision.reset_collision_stats()
+    assert collision.collision_stats_info() == collision.StatsInfo(
+        recording=False, capacity=collision.DEFAULT_STATS_CAPACITY, records=0, dropped=0)
+    _project_backward_of_size(4)
+    assert collision.collision_stats().shape == (0, 4)  # nothing kept while off
+    assert collision.record_stats(True) is False  # returns the previous setting
+    try:
+        assert collision.collision_stats_info().recording
+        _project_backward_of_size(4)
+    finally:
+        assert collision.record_stats(False) is True
+    _project_backward_of_size(4)
+    assert collision.collision_stats()[:, 2].tolist() == [4.0]
+    with collision.recording_stats():
+        with collision.recording_stats():  # nested blocks restore the outer setting
+            pass
+        assert collision.collision_stats_info().recording
+    assert not collision.collision_stats_info().recording
+    collision.reset_collision_stats()
+    assert collision.collision_stats_info().records == 0
+
+
+def test_stats_keep_the_newest_records_within_their_capacity():
+    collision.reset_collision_stats()
+    try:
+        with collision.recording_stats(capacity=3):
+            for n in range(4, 9):
+                _project_backward_of_size(n)
+        assert collision.collision_stats()[:, 2].tolist() == [6.0, 7.0, 8.0]  # oldest first
+        assert collision.collision_stats_info() == collision.StatsInfo(False, 3, 3, 2)
+        collision.record_stats(False, capacity=2)  # a smaller capacity keeps the newest
+        assert collision.collision_stats()[:, 2].tolist() == [7.0, 8.0]
+        assert collision.collision_stats_info().dropped == 3
+        with pytest.raises(ValueError, match="capacity"):
+            collision.record_stats(True, capacity=0)
+        with pytest.raises(ValueError, match="capacity"):
+            torch.ops.diffcloth.collision_stats_configure(True, 0)
+        assert not collision.collision_stats_info().recording
+    finally:
+        collision.record_stats(False, capacity=collision.DEFAULT_STATS_CAPACITY)
+        collision.reset_collision_stats()
 
 
 def backward_with_split_duplicate(x, mass, G, h, share):
@@ -202,8 +255,9 @@ def backward_with_split_duplicate(x, mass, G, h, share):
     lam2[i] *= 1 - share
     g = torch.randn_like(z)
     collision.reset_collision_stats()
-    single = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
-    split = torch.ops.diffcloth.project_backward_qr(g, mass, G2, h2, z, lam2)
+    with collision.recording_stats():
+        single = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
+        split = torch.ops.diffcloth.project_backward_qr(g, mass, G2, h2, z, lam2)
     return collision.collision_stats(), single, split, i, lam
 
 
@@ -282,7 +336,8 @@ def test_qr_backward_large_sparse_block(seed, vertices, m, reach):
     assert len(variable_linked_blocks(G[lam > 0])) == 1  # one block: the route's whole size
     g = torch.randn_like(z)
     collision.reset_collision_stats()
-    qr = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
+    with collision.recording_stats():
+        qr = torch.ops.diffcloth.project_backward_qr(g, mass, G, h, z, lam)
     kkt = torch.ops.diffcloth.project_backward_kkt(g, mass, G, h, z, lam)
     assert int(collision.collision_stats()[0, 1]) == k  # full rank
     for a, b in zip(qr, kkt, strict=True):
@@ -317,3 +372,76 @@ def test_qr_backward_independent_blocks():
     kkt = torch.ops.diffcloth.project_backward_kkt(g, mass, G, h, z, lam)
     for a, b in zip(qr, kkt, strict=True):
         torch.testing.assert_close(a, b, atol=1e-9, rtol=1e-8)
+
+
+# --- the impact-zone projection (the QPs of the collision response) -----------------------------
+
+
+def impact_zone_problem():
+    # Two impacts of three cloth vertices (one zone); the fixed vertices' terms are in h.
+    x = torch.tensor([[0, 0, -0.1], [1, 0, 0.2], [0, 1, 0.3]], dtype=f64)
+    mass = torch.tensor([1.0, 2.0, 3.0], dtype=f64)
+    verts = torch.tensor([[0, -1, -1, -1], [1, 2, -1, -1]])
+    normal = torch.tensor([[0, 0, 1.0], [0, 0.6, 0.8]], dtype=f64)
+    weights = torch.tensor([[1.0, -0.2, -0.3, -0.5], [0.5, 0.5, -0.5, -0.5]], dtype=f64)
+    h = torch.tensor([-0.01, -0.5], dtype=f64)
+    return x, mass, verts, normal, weights, h
+
+
+@pytest.mark.parametrize("use_qr", [True, False])
+def test_impact_projection_gradcheck(use_qr):
+    x, mass, verts, normal, weights, _ = impact_zone_problem()
+    h = torch.tensor([-0.01, -0.55], dtype=f64)  # both impacts active (strictly)
+    fn = lambda x, n, w, h: torch.ops.diffcloth.impact_projection(  # noqa: E731
+        x, mass, verts, n, w, h, None, use_qr)[0]
+    inputs = tuple(t.requires_grad_() for t in (x, normal, weights, h))
+    assert torch.autograd.gradcheck(fn, inputs)
+
+
+def test_opcheck_impact_projection():
+    x, mass, verts, normal, weights, h = impact_zone_problem()
+    args = (
+        x.requires_grad_(),
+        mass,
+        verts,
+        normal.requires_grad_(),
+        weights.requires_grad_(),
+        h.requires_grad_(),
+    )
+    torch.library.opcheck(torch.ops.diffcloth.impact_projection.default, args)
+    torch.library.opcheck(torch.ops.diffcloth.impact_projection.default, (*args, None, False))
+    z, lam = torch.ops.diffcloth.impact_projection(*(a.detach() for a in args))
+    assert float(z[0, 2]) == pytest.approx(0.01, abs=1e-12) and lam[0] > 0
+    plain = [a.detach() for a in args]
+    for hint in ([True, True], [False, True], [True, False]):  # a start, not the answer
+        zh, lh = torch.ops.diffcloth.impact_projection(*plain, torch.tensor(hint))
+        assert torch.allclose(zh, z, atol=1e-14) and torch.allclose(lh, lam, atol=1e-12)
+    with pytest.raises(ValueError, match="active"):
+        torch.ops.diffcloth.impact_projection(*plain, torch.tensor([True]))
+
+
+def pinched_zone(delta):
+    # Vertex 0 must stay 1 mm above vertex 1 while vertex 1 stays above (1 - delta) times
+    # vertex 0's height: z0 >= 1e-3 / delta, a move of 1 / delta times the 1 mm violation.
+    x = torch.zeros(2, 3, dtype=f64)
+    mass = torch.ones(2, dtype=f64)
+    verts = torch.tensor([[0, 1, -1, -1], [1, 0, -1, -1]])
+    normal = torch.tensor([[0, 0, 1.0], [0, 0, 1.0]], dtype=f64)
+    weights = torch.tensor([[1.0, -1.0, 0, 0], [1.0, -(1 - delta), 0, 0]], dtype=f64)
+    h = torch.tensor([-1e-3, 0.0], dtype=f64)
+    return x, mass, verts, normal, weights, h
+
+
+def test_nearly_contradictory_zone_is_rejected():
+    # A zone that could only be satisfied by throwing the cloth 100 m (1e5 times its deepest
+    # violation) counts as infeasible (it falls back to a rigid zone inside `collide`)...
+    with pytest.raises(ValueError, match="infeasible"):
+        torch.ops.diffcloth.impact_projection(*pinched_zone(1e-5))
+    z, lam = torch.ops.diffcloth.impact_projection(*pinched_zone(1e-2))  # a 0.1 m move is fine
+    assert float(z[0, 2] - z[1, 2]) == pytest.approx(1e-3, rel=1e-9)
+    # ... while the general projection layer solves it exactly.
+    x, mass, verts, normal, weights, h = pinched_zone(1e-5)
+    G = torch.zeros(2, 6, dtype=f64)
+    G[0, 2], G[0, 5], G[1, 5], G[1, 2] = 1.0, -1.0, 1.0, -(1 - 1e-5)
+    zp = collision.project(x.reshape(-1), mass.repeat_interleave(3), G, h)
+    assert float(zp[2]) == pytest.approx(1e-3 / 1e-5, rel=1e-6)

@@ -173,8 +173,9 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
   std::vector<long> zone_of;
   std::vector<Zone> zones = zones_of(cons, n, zone_of);
   std::vector<long> local(n, -1);
-  // The comparison (dense KKT on the same QPs, timed and unused) runs after every zone's QR.
-  const bool compare = use_qr && compare_backwards();
+  // The comparison (dense KKT on the same QPs, timed and unused) runs after every zone's QR,
+  // only while its records are kept.
+  const bool compare = use_qr && compare_backwards() && recording();
   struct Deferred {
     SparseRowMatrix G;
     Eigen::VectorXd h, z, mass, lambda, grad;

@@ -128,7 +128,7 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   }
   out.d_z = p.cwiseProduct(inv_sqrt_m);
   out.rank = rank;
-  record_backward({BackwardKind::QR, rank, n, seconds_since(t0)});
+  if (recording()) record_backward({BackwardKind::QR, rank, n, seconds_since(t0)});
   return out;
 }
 
@@ -169,7 +169,7 @@ ProjectionAdjoint kkt_backward(const Eigen::VectorXd& mass, const SparseRowMatri
   for (long i = 0; i < m; ++i)
     if (lambda[i] > 1e-14 * lam_max) out.mu[i] = lambda[i] * a[n + i], ++out.active;
   out.rank = n + m;
-  record_backward({BackwardKind::KKT, n + m, n, seconds_since(t0)});
+  if (recording()) record_backward({BackwardKind::KKT, n + m, n, seconds_since(t0)});
   return out;
 }
 

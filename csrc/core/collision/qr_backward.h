@@ -11,6 +11,7 @@
 //    constraints and moves the multipliers of the rest onto them (paper eq. 21), so lambda_eff
 //    may differ from lambda there; the dropped constraints get mu = lambda_eff = 0.
 //  * kkt_backward: the dense (n + m) KKT adjoint solve over all constraints (OptNet style).
+// Each call adds a record (stats.h) while recording is on.
 #pragma once
 
 #include "core/collision/qp.h"

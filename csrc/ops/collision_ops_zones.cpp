@@ -1,0 +1,221 @@
+// Torch ops of the impact-zone response (namespace diffcloth; helpers in collision_ops.h).
+//
+//  impact_projection(x, mass, verts, normal, weights, h, active=None, use_qr=True) -> (z, lam)
+//      x (n, 3), mass (n,), verts (I, 4) int64 cloth indices or -1 (fixed vertex, folded into h),
+//      normal (I, 3), weights (I, 4), h (I,): per zone of impacts sharing vertices,
+//      min 1/2 |z - x|_W^2 s.t. sum_k w_k n . z_k + h >= 0. z (n, 3), lam (I,). Optional
+//      active (I,) bool: impacts expected to be active (e.g. lam > 0 from collide), where the
+//      QPs start; the solution does not depend on it. use_qr picks the backward (QR or dense
+//      KKT) of its autograd formula and does not change the result.
+//  impact_projection_backward(grad_z, mass, verts, normal, weights, h, z, lam, use_qr)
+//      -> (grad_x (n, 3), grad_normal (I, 3), grad_weights (I, 4), grad_h (I,)).
+//  collide(x_start, x_end, faces, edges, mass, obs_start, obs_end, obs_faces, obs_edges,
+//          self_collision, thickness, max_iterations, arcsim_rules=0) -> Tensor[15]
+//      Cloth x_start, x_end (n, 3), faces (F, 3), edges (E, 2), mass (n,) per vertex (kg);
+//      obstacle obs_start, obs_end (no, 3), obs_faces, obs_edges (may be empty). Runs
+//      detection -> impact zones -> QPs until no impact remains (or the rigid fallback).
+//      The outputs, in the order collide_fields() names them: z (n, 3). Per impact (I): kind
+//      int64 (0 VF, 1 EE); verts (I, 4) int64 global (cloth < n <= obstacle n + j); t, normal
+//      (I, 3), weights (I, 4), bary (I, 2), flags as for ccd; impact_x_end (I, 4, 3) end
+//      positions of the motion it was found on; iteration (I,) int64 (-1: found during the
+//      fallback); lam (I,); in_qp (I,) bool; frozen (n,) bool (vertices kept at x_start by the
+//      fallback); status (6,) int64 = (iterations, impacts, zones, converged, fallback,
+//      fallback_zones); timing (2,) float64 seconds = (detection, response). arcsim_rules: bit
+//      0, a round keeps only the impacts that share no cloth vertex with an earlier one (by
+//      time of impact); bit 1, ArcSim's narrow phase (continuous_collision_arcsim: only pairs
+//      that meet). Not differentiable by itself.
+//  collide_fields() -> str[]: the names of collide's outputs, in order.
+#include <torch/library.h>
+
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "core/collision/impact_zones.h"
+#include "ops/collision_ops.h"
+
+namespace diffcloth::ops {
+
+using namespace diffcloth::collision;
+using at::Tensor;
+
+namespace {
+
+// The names of collide's outputs, in order (diffcloth/_collision_ops.py: CollideResult).
+const std::vector<std::string> kCollideFields = {
+    "z", "kind", "verts", "t", "normal", "weights", "bary", "flags", "impact_x_end",
+    "iteration", "lam", "in_qp", "frozen", "status", "timing"};
+
+std::vector<ZoneConstraint> zone_constraints(const Tensor& verts, const Tensor& normal,
+                                             const Tensor& weights, const Tensor& h, long n) {
+  const auto V = to_indices<4>(verts, "verts");
+  const long I = V.rows();
+  check_f64(normal, "normal");
+  check_f64(weights, "weights");
+  check_f64(h, "h");
+  TORCH_CHECK_VALUE(normal.dim() == 2 && normal.size(0) == I && normal.size(1) == 3,
+                    "normal: expected shape (", I, ", 3), got ", normal.sizes());
+  TORCH_CHECK_VALUE(weights.dim() == 2 && weights.size(0) == I && weights.size(1) == 4,
+                    "weights: expected shape (", I, ", 4), got ", weights.sizes());
+  TORCH_CHECK_VALUE(h.dim() == 1 && h.size(0) == I, "h: expected shape (", I, ",), got ",
+                    h.sizes());
+  check_finite(normal, "normal");
+  check_finite(weights, "weights");
+  check_finite(h, "h");
+  Tensor nc = normal.contiguous(), wc = weights.contiguous(), hc = h.contiguous();
+  const double* pn = nc.data_ptr<double>();
+  const double* pw = wc.data_ptr<double>();
+  const double* ph = hc.data_ptr<double>();
+  std::vector<ZoneConstraint> cons(I);
+  for (long i = 0; i < I; ++i) {
+    bool any = false;
+    for (int k = 0; k < 4; ++k) {
+      TORCH_CHECK_VALUE(V(i, k) >= -1 && V(i, k) < n, "verts: expected indices in [-1, ", n,
+                        "), got ", V(i, k), " at (", i, ", ", k, ")");
+      cons[i].verts[k] = V(i, k);
+      cons[i].weights[k] = pw[4 * i + k];
+      any = any || V(i, k) >= 0;
+    }
+    TORCH_CHECK_VALUE(any, "verts: impact ", i, " has no cloth vertex");
+    cons[i].normal = Vec3(pn[3 * i], pn[3 * i + 1], pn[3 * i + 2]);
+    cons[i].h = ph[i];
+  }
+  return cons;
+}
+
+
+std::tuple<Tensor, Tensor> impact_projection(const Tensor& x, const Tensor& mass,
+                                             const Tensor& verts, const Tensor& normal,
+                                             const Tensor& weights, const Tensor& h,
+                                             const std::optional<Tensor>& active,
+                                             bool /*use_qr: the backward's*/) {
+  const Positions X = to_positions(x, "x");
+  const Eigen::VectorXd M = vertex_masses(mass, X.rows());
+  const auto cons = zone_constraints(verts, normal, weights, h, X.rows());
+  std::vector<char> hint;
+  if (active.has_value() && active->defined()) {
+    TORCH_CHECK_VALUE(active->dim() == 1 && active->size(0) == long(cons.size()) &&
+                          active->scalar_type() == at::kBool,
+                      "active: expected a bool tensor of shape (", cons.size(), ",), got ",
+                      active->scalar_type(), " ", active->sizes());
+    const Tensor a = active->contiguous();
+    const bool* p = a.data_ptr<bool>();
+    hint.assign(p, p + cons.size());
+  }
+  const ZoneSolution sol = solve_impact_zones(X, M, cons, nullptr, hint);
+  for (size_t zi = 0; zi < sol.failed.size(); ++zi)
+    TORCH_CHECK_VALUE(!sol.failed[zi], "impact_projection: the QP of impact zone ", zi,
+                      " is infeasible or did not converge");
+  return {positions_tensor(sol.z), to_tensor(sol.lambda)};
+}
+
+std::tuple<Tensor, Tensor, Tensor, Tensor> impact_projection_backward(
+    const Tensor& grad_z, const Tensor& mass, const Tensor& verts, const Tensor& normal,
+    const Tensor& weights, const Tensor& h, const Tensor& z, const Tensor& lam, bool use_qr) {
+  const Positions Z = to_positions(z, "z");
+  const Positions GZ = to_positions(grad_z, "grad_z");
+  TORCH_CHECK_VALUE(GZ.rows() == Z.rows(), "grad_z: expected ", Z.rows(), " rows, got ",
+                    GZ.rows());
+  const Eigen::VectorXd M = vertex_masses(mass, Z.rows());
+  const auto cons = zone_constraints(verts, normal, weights, h, Z.rows());
+  check_f64(lam, "lam");
+  TORCH_CHECK_VALUE(lam.dim() == 1 && lam.size(0) == long(cons.size()), "lam: expected shape (",
+                    cons.size(), ",), got ", lam.sizes());
+  const ZoneGradients g = impact_zones_backward(M, cons, Z, to_vector(lam), GZ, use_qr);
+  const long I = long(cons.size());
+  Tensor gn = at::empty({I, 3}, at::dtype(at::kDouble));
+  Tensor gw = at::empty({I, 4}, at::dtype(at::kDouble));
+  std::copy(g.grad_normal.data(), g.grad_normal.data() + 3 * I, gn.data_ptr<double>());
+  std::copy(g.grad_weights.data(), g.grad_weights.data() + 4 * I, gw.data_ptr<double>());
+  return {positions_tensor(g.grad_x), gn, gw, to_tensor(g.grad_h)};
+}
+
+std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Tensor& faces,
+                            const Tensor& edges, const Tensor& mass, const Tensor& obs_start,
+                            const Tensor& obs_end, const Tensor& obs_faces,
+                            const Tensor& obs_edges, bool self_collision, double thickness,
+                            int64_t max_iterations, int64_t arcsim_rules) {
+  SurfaceMesh cloth{to_positions(x_start, "x_start"), to_positions(x_end, "x_end"),
+                    to_indices<3>(faces, "faces"), to_indices<2>(edges, "edges")};
+  const long n = cloth.start.rows();
+  TORCH_CHECK_VALUE(cloth.end.rows() == n, "x_end: expected shape (", n, ", 3), got ",
+                    x_end.sizes());
+  SurfaceMesh obstacle{to_positions(obs_start, "obs_start"), to_positions(obs_end, "obs_end"),
+                       to_indices<3>(obs_faces, "obs_faces"),
+                       to_indices<2>(obs_edges, "obs_edges")};
+  TORCH_CHECK_VALUE(obstacle.end.rows() == obstacle.start.rows(), "obs_end: expected shape (",
+                    obstacle.start.rows(), ", 3), got ", obs_end.sizes());
+  const Eigen::VectorXd M = vertex_masses(mass, n);
+  TORCH_CHECK_VALUE(thickness >= 0 && std::isfinite(thickness),
+                    "thickness: expected a finite value >= 0, got ", thickness);
+  TORCH_CHECK_VALUE(max_iterations >= 1, "max_iterations: expected >= 1, got ", max_iterations);
+  CollisionOptions opt{self_collision, thickness, int(max_iterations), (arcsim_rules & 1) != 0,
+                       (arcsim_rules & 2) != 0};
+  CollisionResult res;
+  try {
+    res = resolve_collisions(cloth, M, obstacle, opt);
+  } catch (const std::invalid_argument& e) {
+    TORCH_CHECK_VALUE(false, "collide: ", e.what());
+  }
+  const long I = long(res.impacts.size());
+  auto L = at::dtype(at::kLong);
+  auto D = at::dtype(at::kDouble);
+  Tensor kind = at::empty({I}, L), verts = at::empty({I, 4}, L), t = at::empty({I}, D);
+  Tensor nrm = at::empty({I, 3}, D), w = at::empty({I, 4}, D), bary = at::empty({I, 2}, D);
+  Tensor flags = at::empty({I}, L), xe = at::empty({I, 4, 3}, D), iter = at::empty({I}, L);
+  Tensor in_qp = at::empty({I}, at::dtype(at::kBool));
+  Tensor frozen = at::empty({n}, at::dtype(at::kBool));
+  for (long i = 0; i < I; ++i) {
+    const Impact& imp = res.impacts[i];
+    kind[i] = int64_t(imp.kind);
+    t[i] = imp.t;
+    flags[i] = imp.flags;
+    iter[i] = imp.iteration;
+    in_qp[i] = bool(res.in_qp[i]);
+    auto pv = verts.data_ptr<int64_t>() + 4 * i;
+    auto pw = w.data_ptr<double>() + 4 * i;
+    auto px = xe.data_ptr<double>() + 12 * i;
+    for (int k = 0; k < 4; ++k) {
+      pv[k] = imp.verts[k];
+      pw[k] = imp.weights[k];
+      for (int d = 0; d < 3; ++d) px[3 * k + d] = imp.x_end[k][d];
+    }
+    for (int d = 0; d < 3; ++d) nrm.data_ptr<double>()[3 * i + d] = imp.normal[d];
+    bary.data_ptr<double>()[2 * i] = imp.bary[0];
+    bary.data_ptr<double>()[2 * i + 1] = imp.bary[1];
+  }
+  for (long v = 0; v < n; ++v) frozen.data_ptr<bool>()[v] = bool(res.frozen[v]);
+  const CollisionStatus& st = res.status;
+  Tensor status = at::tensor(std::vector<int64_t>{st.iterations, st.impacts, st.zones,
+                                                  st.converged, st.fallback, st.fallback_zones},
+                             L);
+  Tensor timing = at::tensor(std::vector<double>{st.detection_seconds, st.response_seconds}, D);
+  std::vector<Tensor> out = {positions_tensor(res.z), kind, verts, t, nrm, w, bary, flags, xe,
+                             iter, to_tensor(res.lambda), in_qp, frozen, status, timing};
+  TORCH_INTERNAL_ASSERT(out.size() == kCollideFields.size());
+  return out;
+}
+
+std::vector<std::string> collide_fields() { return kCollideFields; }
+
+}  // namespace
+
+// The impact-zone ops; impact_projection has an autograd formula, collide none.
+TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
+  m.def("collide(Tensor x_start, Tensor x_end, Tensor faces, Tensor edges, Tensor mass, "
+        "Tensor obs_start, Tensor obs_end, Tensor obs_faces, Tensor obs_edges, "
+        "bool self_collision, float thickness, int max_iterations, "
+        "int arcsim_rules=0) -> Tensor[]",
+        cpu_kernel(&collide));
+  m.def("collide_fields() -> str[]", &collide_fields);
+  m.def("impact_projection(Tensor x, Tensor mass, Tensor verts, Tensor normal, Tensor weights, "
+        "Tensor h, Tensor? active=None, bool use_qr=True) -> (Tensor z, Tensor lam)",
+        cpu_kernel(&impact_projection));
+  m.def("impact_projection_backward(Tensor grad_z, Tensor mass, Tensor verts, Tensor normal, "
+        "Tensor weights, Tensor h, Tensor z, Tensor lam, bool use_qr) -> (Tensor grad_x, "
+        "Tensor grad_normal, Tensor grad_weights, Tensor grad_h)",
+        cpu_kernel(&impact_projection_backward));
+}
+
+}  // namespace diffcloth::ops

@@ -1,0 +1,221 @@
+"""The collision ops of ``torch.ops.diffcloth``: fake-tensor and autograd registrations, and
+named results of the multi-output ops.
+
+Every differentiable collision op gets its autograd formula here, by
+``torch.library.register_autograd`` with a ``setup_context``: ``project`` and
+``impact_projection`` (their ``use_qr`` argument picks the QR or the dense KKT backward op),
+and ``time_of_impact`` (the implicit derivative of the coplanarity cubic). ``collide`` and
+``ccd`` are not differentiable; :func:`collide` and :func:`ccd` call them and name their
+outputs. The public API is :mod:`diffcloth.collision`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+
+from . import _C  # noqa: F401  (registers torch.ops.diffcloth)
+
+_ops = torch.ops.diffcloth
+
+
+def check_tensor(t, name, dim=None):
+    """TypeError unless ``t`` is a float64 tensor; ValueError unless it has ``dim`` dims."""
+    if not isinstance(t, torch.Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
+    if t.dtype != torch.float64:
+        raise TypeError(f"{name}: expected dtype torch.float64, got {t.dtype}")
+    if dim is not None and t.dim() != dim:
+        raise ValueError(f"{name}: expected {dim} dimensions, got shape {tuple(t.shape)}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Named results
+# ---------------------------------------------------------------------------------------------
+
+
+class CollideResult(NamedTuple):
+    """The outputs of the ``collide`` op (I impacts, n cloth vertices); none carry gradients."""
+
+    z: torch.Tensor  # (n, 3) resolved cloth positions
+    kind: torch.Tensor  # (I,) int64: 0 vertex-face, 1 edge-edge
+    verts: torch.Tensor  # (I, 4) int64 global indices (cloth < n <= obstacle n + j)
+    t: torch.Tensor  # (I,) time of impact
+    normal: torch.Tensor  # (I, 3)
+    weights: torch.Tensor  # (I, 4)
+    bary: torch.Tensor  # (I, 2)
+    flags: torch.Tensor  # (I,) int64, as for ccd
+    impact_x_end: torch.Tensor  # (I, 4, 3) end positions of the motion the impact was found on
+    iteration: torch.Tensor  # (I,) int64 round that found it (-1: during the fallback)
+    lam: torch.Tensor  # (I,) multiplier (0 outside the QP)
+    in_qp: torch.Tensor  # (I,) bool: its zone was solved by the QP
+    frozen: torch.Tensor  # (n,) bool: kept at x_start by the rigid fallback
+    # (6,) int64: iterations, impacts, zones, converged, fallback, fallback_zones
+    status: torch.Tensor
+    timing: torch.Tensor  # (2,) float64 seconds: detection, response
+
+
+if tuple(_ops.collide_fields()) != CollideResult._fields:  # the C++ order is the reference
+    raise ImportError(
+        f"diffcloth._C's collide outputs {tuple(_ops.collide_fields())} do not match "
+        f"CollideResult {CollideResult._fields}: rebuild the extension"
+    )
+
+
+def collide(*args) -> CollideResult:
+    """The ``collide`` op (arguments as in csrc/ops/collision_ops_zones.cpp), named."""
+    return CollideResult(*_ops.collide(*args))
+
+
+class CCDOutput(NamedTuple):
+    """The outputs of the ``ccd`` op for B pairs; none carry gradients."""
+
+    hit: torch.Tensor  # (B,) bool
+    t: torch.Tensor  # (B,) time of impact in [0, 1], inf on a miss
+    normal: torch.Tensor  # (B, 3)
+    weights: torch.Tensor  # (B, 4)
+    bary: torch.Tensor  # (B, 2)
+    flags: torch.Tensor  # (B,) int64: bit 0 generic normal, bit 1 interior contact
+
+
+def ccd(x_start, x_end, kind: int, thickness: float) -> CCDOutput:
+    """The ``ccd`` op, named."""
+    return CCDOutput(*_ops.ccd(x_start, x_end, kind, thickness))
+
+
+# ---------------------------------------------------------------------------------------------
+# Fake tensors (shapes for torch.compile / opcheck)
+# ---------------------------------------------------------------------------------------------
+
+
+@torch.library.register_fake("diffcloth::project")
+def _project_fake(x, mass, G, h, use_qr=True):
+    return torch.empty_like(x), h.new_empty(h.shape)
+
+
+def _project_backward_fake(grad_z, mass, G, h, z, lam):
+    return torch.empty_like(z), torch.empty_like(G), torch.empty_like(h)
+
+
+torch.library.register_fake("diffcloth::project_backward_qr")(_project_backward_fake)
+torch.library.register_fake("diffcloth::project_backward_kkt")(_project_backward_fake)
+
+
+@torch.library.register_fake("diffcloth::ccd")
+def _ccd_fake(x_start, x_end, kind, thickness):
+    B = x_start.shape[0]
+    f = x_start.new_empty
+    return (
+        torch.empty(B, dtype=torch.bool),
+        f(B),
+        f(B, 3),
+        f(B, 4),
+        f(B, 2),
+        torch.empty(B, dtype=torch.int64),
+    )
+
+
+@torch.library.register_fake("diffcloth::time_of_impact")
+def _toi_fake(x_start, x_end, t):
+    return torch.empty_like(t)
+
+
+@torch.library.register_fake("diffcloth::time_of_impact_backward")
+def _toi_backward_fake(grad_t, x_start, x_end, t):
+    return torch.empty_like(x_start), torch.empty_like(x_end)
+
+
+@torch.library.register_fake("diffcloth::impact_projection")
+def _impact_projection_fake(x, mass, verts, normal, weights, h, active=None, use_qr=True):
+    return torch.empty_like(x), h.new_empty(h.shape)
+
+
+@torch.library.register_fake("diffcloth::impact_projection_backward")
+def _impact_projection_backward_fake(grad_z, mass, verts, normal, weights, h, z, lam, use_qr):
+    return (
+        torch.empty_like(z),
+        torch.empty_like(normal),
+        torch.empty_like(weights),
+        torch.empty_like(h),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Autograd formulas
+# ---------------------------------------------------------------------------------------------
+
+
+def _project_setup(ctx, inputs, output):
+    x, mass, G, h, use_qr = inputs
+    z, lam = output
+    ctx.use_qr = use_qr
+    ctx.save_for_backward(mass, G, h, z, lam)
+
+
+def _project_backward(ctx, grad_z, grad_lam):
+    mass, G, h, z, lam = ctx.saved_tensors
+    if grad_z is None:
+        grad_z = torch.zeros_like(z)
+    op = _ops.project_backward_qr if ctx.use_qr else _ops.project_backward_kkt
+    gx, gG, gh = op(grad_z.contiguous(), mass, G, h, z, lam)
+    # mass is treated as a constant: no gradient flows to it.
+    return gx, None, gG, gh, None
+
+
+torch.library.register_autograd(
+    "diffcloth::project", _project_backward, setup_context=_project_setup
+)
+
+
+def _toi_setup(ctx, inputs, output):
+    ctx.save_for_backward(*inputs)
+
+
+def _toi_backward(ctx, grad_t):
+    x_start, x_end, t = ctx.saved_tensors
+    gs, ge = _ops.time_of_impact_backward(grad_t.contiguous(), x_start, x_end, t)
+    return gs, ge, None
+
+
+torch.library.register_autograd(
+    "diffcloth::time_of_impact", _toi_backward, setup_context=_toi_setup
+)
+
+
+@dataclass(frozen=True)
+class ZoneBackwardCall:
+    """The arguments of one ``impact_projection_backward`` call, kept to time it again."""
+
+    args: tuple
+
+    def replay(self):
+        """Runs the same backward again; returns (grad_x, grad_normal, grad_weights, grad_h)."""
+        return _ops.impact_projection_backward(*self.args)
+
+
+# Lists that collect every impact_projection backward call (see capture_zone_backwards).
+ZONE_BACKWARD_LOGS: list[list[ZoneBackwardCall]] = []
+
+
+def _ip_setup(ctx, inputs, output):
+    x, mass, verts, normal, weights, h, active, use_qr = inputs
+    ctx.use_qr = use_qr
+    ctx.save_for_backward(mass, verts, normal, weights, h, *output)
+
+
+def _ip_backward(ctx, grad_z, grad_lam):
+    mass, verts, normal, weights, h, z, lam = ctx.saved_tensors
+    if grad_z is None:
+        grad_z = torch.zeros_like(z)
+    args = (grad_z.contiguous(), mass, verts, normal, weights, h, z, lam, ctx.use_qr)
+    for log in ZONE_BACKWARD_LOGS:
+        log.append(ZoneBackwardCall(args))
+    gx, gn, gw, gh = _ops.impact_projection_backward(*args)
+    return gx, None, None, gn, gw, gh, None, None
+
+
+torch.library.register_autograd(
+    "diffcloth::impact_projection", _ip_backward, setup_context=_ip_setup
+)
