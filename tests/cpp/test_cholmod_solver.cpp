@@ -1,0 +1,75 @@
+// The sparse Cholesky of core/cholmod_solver.h: factor and solve, a matrix that is not
+// positive definite, factors that outlive the solver's last other owner.
+#include <gtest/gtest.h>
+
+#include <memory>
+#include <stdexcept>
+#include <vector>
+
+#include "core/cholmod_solver.h"
+
+namespace diffcloth {
+namespace {
+
+// The n x n tridiagonal matrix (diag, -1), upper triangle by columns.
+struct Tridiagonal {
+  int n;
+  double diag;
+  std::vector<int> col_ptr, row_index;
+  std::vector<double> values;
+  Tridiagonal(int n_, double diag_) : n(n_), diag(diag_) {
+    col_ptr.push_back(0);
+    for (int j = 0; j < n; ++j) {
+      if (j > 0) row_index.push_back(j - 1), values.push_back(-1.0);
+      row_index.push_back(j), values.push_back(diag);
+      col_ptr.push_back(int(row_index.size()));
+    }
+  }
+  std::vector<double> times(const std::vector<double>& x) const {
+    std::vector<double> y(n);
+    for (int i = 0; i < n; ++i)
+      y[i] = diag * x[i] - (i > 0 ? x[i - 1] : 0) - (i + 1 < n ? x[i + 1] : 0);
+    return y;
+  }
+};
+
+TEST(CholmodSolver, FactorsAndSolvesSeveralRightHandSides) {
+  const Tridiagonal A(50, 2.5);
+  auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
+  EXPECT_EQ(solver->n(), 50);
+  EXPECT_EQ(solver->nnz(), 99);
+  const std::shared_ptr<CholeskyFactor> L = solver->factorize(A.values.data(), 1);
+  EXPECT_GT(L->bytes(), 0);
+  std::vector<double> b(100), x(100);
+  for (int i = 0; i < 100; ++i) b[i] = 1.0 + 0.1 * i;
+  L->solve(b.data(), x.data(), 2);
+  for (int r = 0; r < 2; ++r) {
+    const std::vector<double> xr(x.begin() + 50 * r, x.begin() + 50 * (r + 1));
+    const std::vector<double> y = A.times(xr);
+    for (int i = 0; i < 50; ++i) EXPECT_NEAR(y[i], b[50 * r + i], 1e-12);
+  }
+}
+
+TEST(CholmodSolver, MatrixThatIsNotPositiveDefiniteThrows) {
+  const Tridiagonal A(10, 1.0);  // eigenvalues 1 - 2 cos(k pi / 11) < 0 for small k
+  auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index, true);
+  EXPECT_THROW(solver->factorize(A.values.data(), 1), std::runtime_error);
+  const Tridiagonal B(10, 3.0);  // the same pattern, positive definite: the solver still works
+  EXPECT_NO_THROW(solver->factorize(B.values.data(), 1));
+}
+
+TEST(CholmodSolver, FactorKeepsItsSolverAlive) {
+  const Tridiagonal A(8, 4.0);
+  std::shared_ptr<CholeskyFactor> L;
+  {
+    auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
+    L = solver->factorize(A.values.data(), 1);
+  }
+  std::vector<double> b(8, 1.0), x(8);
+  L->solve(b.data(), x.data());
+  const std::vector<double> y = A.times(x);
+  for (int i = 0; i < 8; ++i) EXPECT_NEAR(y[i], 1.0, 1e-12);
+}
+
+}  // namespace
+}  // namespace diffcloth

@@ -1,0 +1,211 @@
+// The projection QP (core/collision/qp.h), the impact zones (impact_zones.h) and the two
+// backward routes (qr_backward.h): closed forms, KKT conditions, infeasibility, warm starts,
+// zones over shared vertices, QR against the dense KKT, rank-deficient active sets.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <vector>
+
+#include "core/collision/impact_zones.h"
+#include "core/collision/qp.h"
+#include "core/collision/qr_backward.h"
+#include "test_helpers.h"
+
+namespace diffcloth::collision {
+namespace {
+
+SparseRowMatrix sparse(const Eigen::MatrixXd& D) { return D.sparseView(); }
+
+struct Problem {
+  Eigen::VectorXd x, mass, h;
+  Eigen::MatrixXd G;
+};
+
+// About half the constraints violated at x.
+Problem random_problem(unsigned seed, long n, long m) {
+  test::Random rng(seed);
+  Problem p;
+  p.x = rng.vector(n);
+  p.mass.resize(n);
+  for (long i = 0; i < n; ++i) p.mass[i] = rng.uniform(0.2, 1.2);
+  p.G.resize(m, n);
+  for (long i = 0; i < m; ++i) p.G.row(i) = rng.vector(n).transpose();
+  p.h = -(p.G * p.x) + rng.vector(m);
+  return p;
+}
+
+TEST(ProjectionQP, OneViolatedConstraintHasTheClosedForm) {
+  const Eigen::VectorXd x = Eigen::Vector3d(0.1, -0.2, 0.3);
+  const Eigen::VectorXd mass = Eigen::Vector3d(1.0, 2.0, 3.0);
+  Eigen::MatrixXd G(1, 3);
+  G << 0.5, -1.0, 2.0;
+  const Eigen::VectorXd h = Eigen::VectorXd::Constant(1, -2.0);
+  const QPResult r = solve_projection_qp(x, mass, sparse(G), h);
+  ASSERT_TRUE(r.feasible && r.converged);
+  const Eigen::VectorXd g = G.row(0).transpose();
+  const double lam = -(g.dot(x) + h[0]) / g.cwiseQuotient(mass).dot(g);
+  EXPECT_NEAR(r.lambda[0], lam, 1e-12);
+  EXPECT_LT((r.z - (x + g.cwiseQuotient(mass) * lam)).norm(), 1e-12);
+}
+
+TEST(ProjectionQP, FeasiblePointIsUnchanged) {
+  Problem p = random_problem(1, 6, 4);
+  p.h = -(p.G * p.x) + Eigen::VectorXd::Ones(4);
+  const QPResult r = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h);
+  EXPECT_TRUE(r.converged);
+  EXPECT_EQ((r.z - p.x).norm(), 0.0);
+  EXPECT_EQ(r.lambda.norm(), 0.0);
+}
+
+TEST(ProjectionQP, ContradictoryConstraintsAreInfeasible) {
+  Eigen::MatrixXd G(2, 1);
+  G << 1.0, -1.0;  // z >= 1 and -z >= 0
+  const QPResult r = solve_projection_qp(Eigen::VectorXd::Zero(1), Eigen::VectorXd::Ones(1),
+                                         sparse(G), Eigen::Vector2d(-1.0, 0.0));
+  EXPECT_FALSE(r.feasible);
+}
+
+TEST(ProjectionQP, RandomProblemsSatisfyTheKKTConditions) {
+  for (unsigned seed = 0; seed < 10; ++seed) {
+    const Problem p = random_problem(seed, 12, 8);
+    const QPResult r = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h);
+    ASSERT_TRUE(r.feasible && r.converged) << "seed " << seed;
+    const Eigen::VectorXd slack = p.G * r.z + p.h;
+    EXPECT_GT(slack.minCoeff(), -1e-10);
+    EXPECT_GE(r.lambda.minCoeff(), 0.0);
+    EXPECT_LT(r.lambda.cwiseProduct(slack).cwiseAbs().maxCoeff(), 1e-9);
+    const Eigen::VectorXd stationarity =
+        p.mass.cwiseProduct(r.z - p.x) - p.G.transpose() * r.lambda;
+    EXPECT_LT(stationarity.cwiseAbs().maxCoeff(), 1e-8);
+  }
+}
+
+TEST(ProjectionQP, WarmStartAndDuplicatesGiveTheSameSolution) {
+  const Problem p = random_problem(4, 12, 8);
+  const QPResult cold = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h);
+  QPOptions opt;
+  for (long i = 0; i < 8; ++i)
+    if (cold.lambda[i] > 0) opt.warm_start.push_back(i);
+  ASSERT_FALSE(opt.warm_start.empty());
+  const QPResult warm = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h, opt);
+  EXPECT_LT((warm.z - cold.z).norm(), 1e-12);
+  // Every constraint twice: the same z (the working set stays independent).
+  Eigen::MatrixXd G2(16, 12);
+  G2 << p.G, p.G;
+  Eigen::VectorXd h2(16);
+  h2 << p.h, p.h;
+  const QPResult dup = solve_projection_qp(p.x, p.mass, sparse(G2), h2);
+  ASSERT_TRUE(dup.feasible && dup.converged);
+  EXPECT_LT((dup.z - cold.z).norm(), 1e-10);
+}
+
+TEST(ImpactZones, ConstraintsSharingVerticesFormOneZone) {
+  std::vector<ZoneConstraint> cons(3);
+  cons[0].verts = {0, 1, -1, -1};
+  cons[1].verts = {1, 2, -1, -1};
+  cons[2].verts = {3, -1, -1, -1};
+  long zones = 0;
+  const std::vector<long> id = impact_zone_ids(cons, 5, zones);
+  EXPECT_EQ(zones, 2);
+  EXPECT_EQ(id, (std::vector<long>{0, 0, 1}));
+}
+
+TEST(ImpactZones, VertexBelowAFloorIsLiftedToTheThickness) {
+  Positions x = Positions::Zero(3, 3);
+  x(0, 2) = -0.05;
+  x(2, 2) = 0.2;
+  ZoneConstraint c;
+  c.verts = {0, -1, -1, -1};  // the floor's vertices are fixed: their terms are in h
+  c.normal = Vec3(0, 0, 1);
+  c.weights = {1.0, 0.0, 0.0, 0.0};
+  c.h = -0.01;
+  const Eigen::VectorXd mass = Eigen::Vector3d(2.0, 1.0, 1.0);
+  const ZoneSolution sol = solve_impact_zones(x, mass, {c});
+  ASSERT_EQ(sol.zones, 1);
+  EXPECT_FALSE(sol.failed[0]);
+  EXPECT_NEAR(sol.z(0, 2), 0.01, 1e-14);
+  EXPECT_NEAR(sol.lambda[0], 2.0 * 0.06, 1e-12);
+  EXPECT_EQ((sol.z.bottomRows(2) - x.bottomRows(2)).norm(), 0.0);  // outside every zone
+}
+
+// One zone of 5 impacts among 6 vertices, each touching 2 to 4 of them, all violated at x.
+std::vector<ZoneConstraint> random_zone(test::Random& rng, const Positions& x) {
+  const std::vector<std::array<long, 4>> verts = {
+      {0, 1, 2, -1}, {1, 2, 3, -1}, {2, 3, 4, 5}, {3, 4, -1, -1}, {4, 5, 0, -1}};
+  std::vector<ZoneConstraint> cons(verts.size());
+  for (size_t i = 0; i < cons.size(); ++i) {
+    ZoneConstraint& c = cons[i];
+    c.normal = rng.vec3().normalized();
+    c.weights = {1.0, -0.3, -0.3, -0.4};
+    c.verts = verts[i];
+    double s = 0;
+    for (int k = 0; k < 4; ++k)
+      if (c.verts[k] >= 0) s += c.weights[k] * c.normal.dot(Vec3(x.row(c.verts[k])));
+    c.h = -s - rng.uniform(0.05, 0.2);
+  }
+  return cons;
+}
+
+TEST(ImpactZones, QRBackwardMatchesTheDenseKKT) {
+  test::Random rng(5);
+  Positions x(6, 3);
+  for (long v = 0; v < 6; ++v) x.row(v) = rng.vec3().transpose();
+  Eigen::VectorXd mass(6);
+  for (long v = 0; v < 6; ++v) mass[v] = rng.uniform(0.5, 1.5);
+  const auto cons = random_zone(rng, x);
+  const ZoneSolution sol = solve_impact_zones(x, mass, cons);
+  ASSERT_EQ(sol.zones, 1);
+  ASSERT_FALSE(sol.failed[0]);
+  ASSERT_GT(sol.lambda.maxCoeff(), 0.0);
+  Positions g(6, 3);
+  for (long v = 0; v < 6; ++v) g.row(v) = rng.vec3().transpose();
+  const ZoneGradients qr = impact_zones_backward(mass, cons, sol.z, sol.lambda, g, true);
+  const ZoneGradients kkt = impact_zones_backward(mass, cons, sol.z, sol.lambda, g, false);
+  EXPECT_LT((qr.grad_x - kkt.grad_x).norm(), 1e-9);
+  EXPECT_LT((qr.grad_normal - kkt.grad_normal).norm(), 1e-9);
+  EXPECT_LT((qr.grad_weights - kkt.grad_weights).norm(), 1e-9);
+  EXPECT_LT((qr.grad_h - kkt.grad_h).norm(), 1e-9);
+  EXPECT_GT(qr.grad_h.norm(), 0.0);
+}
+
+TEST(QRBackward, MatchesTheDenseKKTOnRandomProblems) {
+  for (unsigned seed = 0; seed < 6; ++seed) {
+    const Problem p = random_problem(seed, 10, 6);
+    const QPResult r = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h);
+    const Eigen::VectorXd g = test::Random(seed + 100).vector(10);
+    const ProjectionAdjoint qr = qr_backward(p.mass, sparse(p.G), r.lambda, g);
+    const ProjectionAdjoint kkt = kkt_backward(p.mass, sparse(p.G), p.h, r.z, r.lambda, g);
+    EXPECT_LT((qr.d_z - kkt.d_z).norm(), 1e-9) << "seed " << seed;
+    EXPECT_LT((qr.mu - kkt.mu).norm(), 1e-9) << "seed " << seed;
+    EXPECT_EQ(qr.rank, qr.active);  // independent active constraints
+    // The adjoint conditions: W d_z + G^T mu = g and G_A d_z = 0.
+    EXPECT_LT((p.mass.cwiseProduct(qr.d_z) + p.G.transpose() * qr.mu - g).norm(), 1e-9);
+    for (long i = 0; i < 6; ++i)
+      if (r.lambda[i] > 0) {
+        EXPECT_NEAR(p.G.row(i).dot(qr.d_z), 0.0, 1e-10);
+      }
+  }
+}
+
+TEST(QRBackward, DuplicatedActiveConstraintIsDroppedAndItsMultiplierMoved) {
+  const Problem p = random_problem(7, 10, 6);
+  const QPResult r = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h);
+  long i = 0;
+  r.lambda.maxCoeff(&i);
+  Eigen::MatrixXd G2(7, 10);
+  G2 << p.G, p.G.row(i);
+  Eigen::VectorXd lam2(7);
+  lam2 << r.lambda, 0.25 * r.lambda[i];
+  lam2[i] *= 0.75;
+  const Eigen::VectorXd g = test::Random(8).vector(10);
+  const ProjectionAdjoint single = qr_backward(p.mass, sparse(p.G), r.lambda, g);
+  const ProjectionAdjoint split = qr_backward(p.mass, sparse(G2), lam2, g);
+  EXPECT_EQ(split.active, single.active + 1);
+  EXPECT_EQ(split.rank, single.rank);
+  EXPECT_LT((split.d_z - single.d_z).norm(), 1e-10);
+  EXPECT_NEAR(split.mu[i] + split.mu[6], single.mu[i], 1e-10);
+  EXPECT_NEAR(split.lambda_eff[i] + split.lambda_eff[6], r.lambda[i], 1e-10);
+}
+
+}  // namespace
+}  // namespace diffcloth::collision
