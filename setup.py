@@ -19,20 +19,25 @@ include_dirs = [
 # -fno-wrapv undoes the -fwrapv of Python's own build flags, which the extension does not need
 # (it has no signed overflow) and which blocks loop optimizations: 1.6x on the QR backward's
 # envelope Cholesky.
-extra_compile_args = ["-O3", "-fno-wrapv", "-std=c++17", "-DEIGEN_NO_DEBUG",
-                      "-Wno-unused-parameter"]
+# -g0 undoes Python's -g (debug information would make the module 90 MB); torch's headers use
+# a C++20 extension that g++ warns about under C++17.
+extra_compile_args = ["-O3", "-fno-wrapv", "-g0", "-std=c++17", "-DEIGEN_NO_DEBUG",
+                      "-Wno-unused-parameter", "-Wno-c++20-extensions"]
 if os.environ.get("DIFFCLOTH_NATIVE", "1") == "1":
     extra_compile_args.append("-march=native")
 
+extension = CppExtension(
+    "diffcloth._C",
+    sources,
+    include_dirs=include_dirs,
+    libraries=["cholmod", "spqr", "suitesparseconfig", "openblas"],
+    extra_compile_args=extra_compile_args,
+)
+# DIFFCLOTH_SKIP_EXT=1: the package without compiling, for an editable install over an
+# extension built in place (`python setup.py build_ext --inplace`, as scripts/setup.sh does).
+skip = os.environ.get("DIFFCLOTH_SKIP_EXT", "0") == "1"
+
 setup(
-    ext_modules=[
-        CppExtension(
-            "diffcloth._C",
-            sources,
-            include_dirs=include_dirs,
-            libraries=["cholmod", "spqr", "suitesparseconfig", "openblas"],
-            extra_compile_args=extra_compile_args,
-        )
-    ],
+    ext_modules=[] if skip else [extension],
     cmdclass={"build_ext": BuildExtension.with_options(use_ninja=True)},
 )

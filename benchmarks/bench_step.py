@@ -136,7 +136,8 @@ def measure_collisions(name: str, scene: dc.Scene, n: int, steps: int) -> dict:
     loss = state.x.square().sum() + state.v.square().sum()
     collision.reset_collision_stats()
     t0 = time.perf_counter()
-    loss.backward()
+    with collision.recording_stats():  # the per-QP backward times
+        loss.backward()
     bwd = time.perf_counter() - t0
     qp_bwd = float(collision.collision_stats()[:, 3].sum())
     det = sum(st.detection_seconds for st in log) / steps

@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build"
+APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build cmake libgtest-dev"
 # the package's dependencies and its test extra (pyproject.toml)
 PY_PACKAGES="numpy tqdm matplotlib pytest scipy osqp ruff==0.17.7 clang-format==18.1.8"
 VENV="$PWD/.venv"
@@ -42,16 +42,26 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$PY_PACKAGES" ]; then
   echo "$PY_PACKAGES" > "$stamp"
 fi
 
-# Rebuild the extension only when a source or the build script is newer than the built module.
+# The extension is built in place (diffcloth/_C*.so, objects in build/, so a rebuild compiles
+# only what changed and a wheel built later reuses them), only when a source or the build script
+# is newer than the built module. The venv then gets an editable install of the package itself
+# (metadata and the import hook only: DIFFCLOTH_SKIP_EXT=1), once.
 so=$(ls diffcloth/_C*.so 2>/dev/null | head -n 1 || true)
 need_build=1
-# (imported from outside the checkout: the venv must have the package itself)
-if [ -n "$so" ] && (cd / && "$PY" -c "import diffcloth") 2>/dev/null; then
+if [ -n "$so" ]; then
   newer=$(find csrc setup.py pyproject.toml -newer "$so" -type f | head -n 1)
   [ -z "$newer" ] && need_build=0
 fi
 if [ "$need_build" = 1 ]; then
-  log "building the extension (pip install --no-build-isolation -e .)"
-  MAX_JOBS="${MAX_JOBS:-2}" "$PY" -m pip install -q --no-build-isolation --no-deps -e . 
+  log "building the C++ extension in place (a few minutes the first time, on 2 cores)"
+  MAX_JOBS="${MAX_JOBS:-2}" "$PY" setup.py -q build_ext --inplace
+fi
+here=$(cd / && "$PY" -c "import diffcloth, os; print(os.path.dirname(os.path.dirname(diffcloth.__file__)))" 2>/dev/null || true)
+if [ "$here" != "$PWD" ]; then
+  log "installing the package into $VENV (editable)"
+  DIFFCLOTH_SKIP_EXT=1 "$PY" -m pip install -q --no-build-isolation --no-deps -e .
 fi
 (cd / && "$PY" -c "import diffcloth") || { echo "[setup] diffcloth does not import" >&2; exit 1; }
+
+# The C++ unit tests (tests/cpp), rebuilt only when a source changed.
+MAX_JOBS="${MAX_JOBS:-2}" bash scripts/build_cpp_tests.sh

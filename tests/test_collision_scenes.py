@@ -13,13 +13,14 @@ import warnings
 
 import numpy as np
 import pytest
+import summary
 import torch
 
 import diffcloth as dc
 from diffcloth import collision, obstacles
 
 f64 = torch.float64
-COUNTS: dict = {}  # scene -> counts, printed by test_report
+SECTION = "collision scenes: impacts, rounds and penetration checks"
 
 
 # --- independent intersection test ---------------------------------------------------------
@@ -136,7 +137,7 @@ def test_no_penetration(name):
                 counts["max_step_impacts"] = max(counts["max_step_impacts"], s.status.impacts)
                 counts["fallbacks"] += int(s.status.fallback)
                 assert torch.isfinite(s.x).all()
-    COUNTS[name] = counts
+    summary.record(SECTION, f"{name:>16}: {counts}")
     assert counts["intersections"] == 0
     assert counts["impacts"] > 0
     if name == "pyramid_32x32":
@@ -217,7 +218,7 @@ def test_gradient_through_contact_matches_finite_differences():
             fd = (fp - fm) / (2 * eps)
             errors[name] = abs(fd - analytic) / max(abs(fd), 1e-8)
             assert analytic == pytest.approx(fd, rel=1e-4, abs=1e-7), name
-    COUNTS["gradient_vs_fd"] = {k: f"{v:.1e}" for k, v in errors.items()}
+    summary.record(SECTION, "gradient vs FD: " + ", ".join(f"{k} {v:.1e}" for k, v in errors.items()))
 
 
 # --- status -----------------------------------------------------------------------------------
@@ -320,10 +321,3 @@ def test_obstacle_generators(name):
         assert (outward > 0).all()
     if name in ("open_box", "inverted_pyramid", "plane"):  # normals face the cloth's side
         assert (n[:, 2] >= 0).all() and (n[:, 2] > 0).any()
-
-
-def test_report():
-    """Print the counts of the scenes above (run with -s to see them)."""
-    print("\nno-penetration scenes:")
-    for name, c in COUNTS.items():
-        print(f"  {name:>16}: {c}")
