@@ -218,7 +218,8 @@ def test_gradient_through_contact_matches_finite_differences():
             fd = (fp - fm) / (2 * eps)
             errors[name] = abs(fd - analytic) / max(abs(fd), 1e-8)
             assert analytic == pytest.approx(fd, rel=1e-4, abs=1e-7), name
-    summary.record(SECTION, "gradient vs FD: " + ", ".join(f"{k} {v:.1e}" for k, v in errors.items()))
+    summary.record(SECTION, "gradient vs FD: "
+                   + ", ".join(f"{k} {v:.1e}" for k, v in errors.items()))
 
 
 # --- status -----------------------------------------------------------------------------------
