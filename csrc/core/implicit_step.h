@@ -20,6 +20,7 @@
 
 #include "core/cholmod_solver.h"
 #include "core/sparse_system.h"
+#include "core/step_inputs.h"
 
 namespace diffcloth {
 
@@ -68,40 +69,21 @@ struct ClothTopology {
   mutable std::shared_ptr<const SystemPattern> cached_system_;
 };
 
+// The step's parameters: one field per input of the tables in core/step_inputs.h (arrays as
+// pointers, null when empty; 0-dim tensors and scalars by value), and the sizes and options
+// derived from them.
 struct StepParameters {
-  int64_t num_materials = 0;
-  const double* density = nullptr;     // M, kg/m^2 (thicken and multipliers applied)
-  const double* stretching = nullptr;  // M x 6 x 4, N/m
-  const double* bending = nullptr;     // M x 3 x 5, N m
-  const double* damping = nullptr;     // M, s
-  double gravity[3] = {0, 0, 0};
-  double wind_velocity[3] = {0, 0, 0};
-  double wind_density = 0.0;
-  double wind_drag = 0.0;
-  const double* external_force = nullptr;  // n x 3 or null
-  int64_t num_handles = 0;
-  const int64_t* handle_nodes = nullptr;   // H
-  const double* handle_targets = nullptr;  // H x 3
-  double handle_stiffness = 0.0;
-  double dt = 0.0;
+  DC_STEP_TENSORS(DC_PARAMETER_FIELD)
+  DC_STEP_SCALARS(DC_SCALAR_FIELD)
+  int64_t num_materials = 0;  // M
+  int64_t num_handles = 0;    // K
+  int64_t num_proximity = 0;  // P (see core/proximity.h)
   int num_threads = 1;
 
-  // Model options (ModelOptions in Python).
+  // Model options (ModelOptions in Python), from model_flags.
   bool stretching_grid = false;  // ArcSim's 30^3 cache of the stretching stiffness
   bool bending_signed = false;   // the bending table read at the signed angle (paper's code)
   bool handle_velocity = true;   // the handles' dt^2 J v in b (false: REFERENCE's formula)
-  // Positions of the wind normals and of the bending table's angle (ArcSim's lagging
-  // world-space data); null: x itself.
-  const double* geometry_x = nullptr;
-
-  // Proximity constraints (see core/proximity.h).
-  int64_t num_proximity = 0;
-  const int64_t* proximity_verts = nullptr;      // P x 4
-  const int64_t* proximity_kind = nullptr;       // P: 0 VF, 1 EE
-  const double* proximity_stiffness = nullptr;   // P: collision_stiffness * area, N/m
-  double repulsion_thickness = 0.0;              // r, m
-  double projection_thickness = 0.0;             // m
-  double friction = 0.0;                         // Coulomb coefficient
 };
 
 // Forward. Writes x' and v' (n x 3). If `factor` is non-null the numeric factor of A is
@@ -110,22 +92,10 @@ void implicit_step_forward(const ClothTopology& topo, const StepParameters& p, c
                            const double* v, double* x_new, double* v_new,
                            std::shared_ptr<CholeskyFactor>* factor, const ParallelFor& pfor);
 
-// Gradients; a null pointer means "not wanted" and skips that work. Named as the inputs.
+// Gradients, one per differentiable input, named as the inputs; a null pointer means "not
+// wanted" and skips that work. The buffers must be zero on entry: the backward adds into them.
 struct StepGradients {
-  double* x = nullptr;               // n x 3
-  double* v = nullptr;               // n x 3
-  double* geometry_x = nullptr;      // n x 3 (only with p.geometry_x)
-  double* density = nullptr;         // M
-  double* stretching = nullptr;      // M x 24
-  double* bending = nullptr;         // M x 15
-  double* damping = nullptr;         // M
-  double* gravity = nullptr;         // 3
-  double* wind_velocity = nullptr;   // 3
-  double* wind_density = nullptr;    // 1
-  double* wind_drag = nullptr;       // 1
-  double* external_force = nullptr;  // n x 3
-  double* handle_targets = nullptr;  // H x 3
-  double* handle_stiffness = nullptr;  // 1
+  DC_STEP_TENSORS(DC_GRADIENT_FIELD)
 };
 
 // Backward from dL/dx' and dL/dv'. `v_new` is the forward's output (dv = v_new - v). `factor`

@@ -5,8 +5,13 @@
 #include <torch/torch.h>
 
 #include <atomic>
+#include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <map>
+#include <sstream>
+#include <string>
+#include <vector>
 #include <mutex>
 
 #include "core/implicit_step.h"
@@ -16,32 +21,98 @@ namespace diffcloth {
 namespace {
 
 // ---- checks ---------------------------------------------------------------------------------
-void check_tensor(const at::Tensor& t, const char* name, at::ScalarType dtype,
-                  std::initializer_list<int64_t> shape) {
+// The sizes named by the letters of the shape specs, bound by the first input that has them.
+struct Sizes {
+  int64_t of[128];
+  Sizes() { std::fill(of, of + 128, -1); }
+};
+
+// Splits a shape spec ("n?,3", "M,6,4", "") into its entries.
+std::vector<std::string> shape_entries(const char* shape) {
+  std::vector<std::string> out;
+  std::string cur;
+  for (const char* c = shape; *c; ++c) {
+    if (*c == ',') out.push_back(cur), cur.clear();
+    else cur += *c;
+  }
+  if (!cur.empty()) out.push_back(cur);
+  return out;
+}
+
+std::string shape_text(const std::vector<std::string>& entries, const Sizes& s) {
+  std::ostringstream o;
+  o << "(";
+  for (size_t i = 0; i < entries.size(); ++i) {
+    const std::string& e = entries[i];
+    o << (i ? ", " : "");
+    if (std::isdigit(static_cast<unsigned char>(e[0]))) {
+      o << e;
+    } else {
+      const int64_t bound = s.of[static_cast<unsigned char>(e[0])];
+      o << (bound < 0 ? e.substr(0, 1) : std::to_string(bound)) << (e.size() > 1 ? " or 0" : "");
+    }
+  }
+  o << (entries.size() == 1 ? ",)" : ")");
+  return o.str();
+}
+
+// Device, dtype and shape of `t` (made contiguous); binds the sizes that `shape` names first.
+void check_tensor(at::Tensor& t, const char* name, at::ScalarType dtype, const char* shape,
+                  Sizes* s) {
   TORCH_CHECK(t.defined(), name, " is undefined");
   TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor, got device ", t.device());
   TORCH_CHECK(t.scalar_type() == dtype, name, " must have dtype ", dtype, ", got ", t.scalar_type());
-  std::vector<int64_t> want(shape);
-  bool ok = t.dim() == static_cast<int64_t>(want.size());
-  for (size_t i = 0; ok && i < want.size(); ++i) ok = want[i] < 0 || t.size(i) == want[i];
-  if (!ok) {
-    std::ostringstream s;
-    s << "(";
-    for (size_t i = 0; i < want.size(); ++i) s << (i ? ", " : "") << (want[i] < 0 ? std::string("*") : std::to_string(want[i]));
-    s << ")";
-    TORCH_CHECK(false, name, " must have shape ", s.str(), ", got ", t.sizes());
+  const std::vector<std::string> entries = shape_entries(shape);
+  bool ok = t.dim() == static_cast<int64_t>(entries.size());
+  for (size_t i = 0; ok && i < entries.size(); ++i) {
+    const std::string& e = entries[i];
+    const int64_t size = t.size(static_cast<int64_t>(i));
+    if (std::isdigit(static_cast<unsigned char>(e[0]))) {
+      ok = size == std::stoll(e);
+      continue;
+    }
+    int64_t& bound = s->of[static_cast<unsigned char>(e[0])];
+    const bool may_be_empty = e.size() > 1 && e[1] == '?';
+    if (bound < 0 && !may_be_empty) bound = size;
+    ok = size == bound || (may_be_empty && size == 0);
   }
+  TORCH_CHECK(ok, name, " must have shape ", shape_text(entries, *s), ", got ", t.sizes());
+  t = t.contiguous();
 }
 
-void check_finite(const at::Tensor& t, const char* name) {
-  const double* p = t.data_ptr<double>();
-  const int64_t n = t.numel();
-  for (int64_t i = 0; i < n; ++i)
-    TORCH_CHECK(std::isfinite(p[i]), name, " contains a non-finite value (", p[i], ") at flat index ", i);
+void check_values(const at::Tensor& t, const char* name, InputCheck check, const Sizes& s) {
+  const int64_t count = t.numel();
+  if (t.scalar_type() == at::kDouble) {
+    const double* p = t.data_ptr<double>();
+    for (int64_t i = 0; check != InputCheck::Any && i < count; ++i) {
+      TORCH_CHECK(std::isfinite(p[i]), name, " contains a non-finite value (", p[i],
+                  ") at flat index ", i);
+      TORCH_CHECK(check != InputCheck::Positive || p[i] > 0.0, name, " must be positive, got ",
+                  p[i], " at flat index ", i);
+      TORCH_CHECK(check != InputCheck::NonNegative || p[i] >= 0.0, name,
+                  " must be non-negative, got ", p[i], " at flat index ", i);
+    }
+    return;
+  }
+  const int64_t* p = t.data_ptr<int64_t>();
+  const int64_t end = check == InputCheck::Vertex ? s.of['n']
+                      : check == InputCheck::Material ? s.of['M']
+                      : check == InputCheck::Kind   ? 2
+                                                    : -1;
+  for (int64_t i = 0; end >= 0 && i < count; ++i)
+    TORCH_CHECK(p[i] >= 0 && p[i] < end, name, " has index ", p[i], " out of range [0, ", end,
+                ") at flat index ", i, check == InputCheck::Kind ? " (0 VF or 1 EE)" : "");
 }
 
-#define DC_FIELD_TENSOR(name, diff, doc) at::Tensor name;
-#define DC_FIELD_SCALAR(name, ctype, stype) ctype name;
+void check_scalar(double value, const char* name, InputCheck check) {
+  TORCH_CHECK(check != InputCheck::Positive || (std::isfinite(value) && value > 0.0), name,
+              " must be positive and finite, got ", value);
+  TORCH_CHECK(check != InputCheck::NonNegative || (std::isfinite(value) && value >= 0.0), name,
+              " must be finite and >= 0, got ", value);
+}
+
+#define DC_FIELD_TENSOR(name, diff, kind, ctype, shape, check, doc) at::Tensor name;
+#define DC_FIELD_SCALAR(name, ctype, stype, kind, check, doc) ctype name;
 struct Args {
   DC_STEP_TENSORS(DC_FIELD_TENSOR)
   DC_STEP_SCALARS(DC_FIELD_SCALAR)
@@ -50,95 +121,31 @@ struct Args {
 #undef DC_FIELD_SCALAR
 
 void check_args(Args& a) {
-  check_tensor(a.x, "x", at::kDouble, {-1, 3});
-  const int64_t n = a.x.size(0);
-  check_tensor(a.v, "v", at::kDouble, {n, 3});
-  check_tensor(a.faces, "faces", at::kLong, {-1, 3});
-  const int64_t F = a.faces.size(0);
-  check_tensor(a.face_material, "face_material", at::kLong, {F});
-  check_tensor(a.dm_inv, "dm_inv", at::kDouble, {F, 2, 2});
-  check_tensor(a.face_area, "face_area", at::kDouble, {F});
-  check_tensor(a.hinges, "hinges", at::kLong, {-1, 4});
-  const int64_t H = a.hinges.size(0);
-  check_tensor(a.hinge_material, "hinge_material", at::kLong, {H, 2});
-  check_tensor(a.hinge_data, "hinge_data", at::kDouble, {H, 4});
-  check_tensor(a.density, "density", at::kDouble, {-1});
-  const int64_t M = a.density.size(0);
-  TORCH_CHECK(M >= 1, "density must hold at least one material");
-  check_tensor(a.stretching, "stretching", at::kDouble, {M, 6, 4});
-  check_tensor(a.bending, "bending", at::kDouble, {M, 3, 5});
-  check_tensor(a.damping, "damping", at::kDouble, {M});
-  check_tensor(a.gravity, "gravity", at::kDouble, {3});
-  check_tensor(a.wind_velocity, "wind_velocity", at::kDouble, {3});
-  check_tensor(a.wind_density, "wind_density", at::kDouble, {});
-  check_tensor(a.wind_drag, "wind_drag", at::kDouble, {});
-  check_tensor(a.external_force, "external_force", at::kDouble, {n, 3});
-  check_tensor(a.handle_nodes, "handle_nodes", at::kLong, {-1});
-  const int64_t K = a.handle_nodes.size(0);
-  check_tensor(a.handle_targets, "handle_targets", at::kDouble, {K, 3});
-  check_tensor(a.handle_stiffness, "handle_stiffness", at::kDouble, {});
-  TORCH_CHECK(a.geometry_x.defined() && a.geometry_x.dim() == 2 &&
-                  (a.geometry_x.size(0) == n || a.geometry_x.size(0) == 0),
-              "geometry_x must have shape (", n, ", 3) or (0, 3), got ",
-              a.geometry_x.defined() ? a.geometry_x.sizes() : at::IntArrayRef{});
-  check_tensor(a.geometry_x, "geometry_x", at::kDouble, {-1, 3});
-  check_tensor(a.proximity_verts, "proximity_verts", at::kLong, {-1, 4});
-  const int64_t P = a.proximity_verts.size(0);
-  check_tensor(a.proximity_kind, "proximity_kind", at::kLong, {P});
-  check_tensor(a.proximity_stiffness, "proximity_stiffness", at::kDouble, {P});
-  TORCH_CHECK(std::isfinite(a.dt) && a.dt > 0.0, "dt must be positive and finite, got ", a.dt);
+  Sizes s;
+#define DC_CHECK_TENSOR(name, diff, kind, ctype, shape, check, doc)                      \
+  check_tensor(a.name, #name, c10::CppTypeToScalarType<ctype>::value, shape, &s);   \
+  check_values(a.name, #name, InputCheck::check, s);
+#define DC_CHECK_SCALAR(name, ctype, stype, kind, check, doc) \
+  check_scalar(static_cast<double>(a.name), #name, InputCheck::check);
+  DC_STEP_TENSORS(DC_CHECK_TENSOR)
+  DC_STEP_SCALARS(DC_CHECK_SCALAR)
+#undef DC_CHECK_TENSOR
+#undef DC_CHECK_SCALAR
+  TORCH_CHECK(s.of['M'] >= 1, "density must hold at least one material");
   TORCH_CHECK(a.model_flags >= 0 &&
                   a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
                                     DC_FLAG_NO_HANDLE_VELOCITY),
               "model_flags must be a combination of the model bits, got ", a.model_flags);
-  TORCH_CHECK(std::isfinite(a.projection_thickness) && a.projection_thickness >= 0.0,
-              "projection_thickness must be finite and >= 0, got ", a.projection_thickness);
-  TORCH_CHECK(std::isfinite(a.friction) && a.friction >= 0.0,
-              "friction must be finite and >= 0, got ", a.friction);
+  const int64_t P = s.of['P'];
   TORCH_CHECK(P == 0 || (std::isfinite(a.repulsion_thickness) && a.repulsion_thickness > 0.0),
               "repulsion_thickness must be positive and finite with proximity constraints, got ",
               a.repulsion_thickness);
-#define DC_CONTIGUOUS(name, diff, doc) a.name = a.name.contiguous();
-  DC_STEP_TENSORS(DC_CONTIGUOUS)
-#undef DC_CONTIGUOUS
-  const std::pair<const at::Tensor*, const char*> finite[] = {
-      {&a.x, "x"},
-      {&a.v, "v"},
-      {&a.density, "density"},
-      {&a.stretching, "stretching"},
-      {&a.bending, "bending"},
-      {&a.damping, "damping"},
-      {&a.gravity, "gravity"},
-      {&a.wind_velocity, "wind_velocity"},
-      {&a.wind_density, "wind_density"},
-      {&a.wind_drag, "wind_drag"},
-      {&a.external_force, "external_force"},
-      {&a.handle_targets, "handle_targets"},
-      {&a.handle_stiffness, "handle_stiffness"},
-      {&a.geometry_x, "geometry_x"},
-      {&a.proximity_stiffness, "proximity_stiffness"}};
-  for (const auto& [t, name] : finite) check_finite(*t, name);
   const int64_t* pv = a.proximity_verts.data_ptr<int64_t>();
-  const int64_t* pk = a.proximity_kind.data_ptr<int64_t>();
-  const double* ps = a.proximity_stiffness.data_ptr<double>();
-  for (int64_t c = 0; c < P; ++c) {
-    for (int k = 0; k < 4; ++k)
-      TORCH_CHECK(pv[4 * c + k] >= 0 && pv[4 * c + k] < n, "proximity_verts[", c, "] has vertex index ",
-                  pv[4 * c + k], " out of range [0, ", n, ")");
+  for (int64_t c = 0; c < P; ++c)
     for (int k = 0; k < 4; ++k)
       for (int l = k + 1; l < 4; ++l)
-        TORCH_CHECK(pv[4 * c + k] != pv[4 * c + l], "proximity_verts[", c, "] repeats vertex ", pv[4 * c + k]);
-    TORCH_CHECK(pk[c] == 0 || pk[c] == 1, "proximity_kind[", c, "] must be 0 (VF) or 1 (EE), got ", pk[c]);
-    TORCH_CHECK(ps[c] >= 0.0, "proximity_stiffness[", c, "] must be >= 0, got ", ps[c]);
-  }
-  const double* d = a.density.data_ptr<double>();
-  for (int64_t m = 0; m < M; ++m) TORCH_CHECK(d[m] > 0.0, "density must be positive, got ", d[m], " for material ", m);
-  const double* dmp = a.damping.data_ptr<double>();
-  for (int64_t m = 0; m < M; ++m) TORCH_CHECK(dmp[m] >= 0.0, "damping must be non-negative, got ", dmp[m], " for material ", m);
-  const int64_t* hn = a.handle_nodes.data_ptr<int64_t>();
-  for (int64_t k = 0; k < K; ++k)
-    TORCH_CHECK(hn[k] >= 0 && hn[k] < n, "handle_nodes[", k, "] = ", hn[k], " is out of range [0, ", n, ")");
-  TORCH_CHECK(a.handle_stiffness.item<double>() >= 0.0, "handle_stiffness must be non-negative");
+        TORCH_CHECK(pv[4 * c + k] != pv[4 * c + l], "proximity_verts[", c, "] repeats vertex ",
+                    pv[4 * c + k]);
 }
 
 // ---- topology cache -------------------------------------------------------------------------
@@ -166,38 +173,28 @@ double topology_fingerprint(const Args& a) {
   return s;
 }
 
+// The static inputs, checked by check_args, as the core's topology.
 std::shared_ptr<ClothTopology> build_topology(const Args& a) {
-  check_finite(a.dm_inv, "dm_inv");
-  check_finite(a.face_area, "face_area");
-  check_finite(a.hinge_data, "hinge_data");
   auto t = std::make_shared<ClothTopology>();
-  const int64_t n = a.x.size(0), F = a.faces.size(0), H = a.hinges.size(0), M = a.density.size(0);
-  t->num_vertices = n, t->num_faces = F, t->num_hinges = H;
+  const int64_t F = a.faces.size(0), H = a.hinges.size(0);
+  t->num_vertices = a.x.size(0), t->num_faces = F, t->num_hinges = H;
   const int64_t* fp = a.faces.data_ptr<int64_t>();
   t->faces.assign(fp, fp + 3 * F);
-  for (int64_t k = 0; k < 3 * F; ++k)
-    TORCH_CHECK(t->faces[k] >= 0 && t->faces[k] < n, "faces[", k / 3, "] has vertex index ", t->faces[k], " out of range [0, ", n, ")");
   const int64_t* fm = a.face_material.data_ptr<int64_t>();
   t->face_material.assign(fm, fm + F);
-  for (int64_t f = 0; f < F; ++f)
-    TORCH_CHECK(fm[f] >= 0 && fm[f] < M, "face_material[", f, "] = ", fm[f], " is out of range [0, ", M, ")");
   const double* dm = a.dm_inv.data_ptr<double>();
   const double* ar = a.face_area.data_ptr<double>();
   t->face_du.resize(3 * F), t->face_dv.resize(3 * F), t->face_area.assign(ar, ar + F);
   for (int64_t f = 0; f < F; ++f) {
     const double d00 = dm[4 * f], d01 = dm[4 * f + 1], d10 = dm[4 * f + 2], d11 = dm[4 * f + 3];
-    TORCH_CHECK(std::isfinite(d00 + d01 + d10 + d11) && ar[f] > 0.0, "face ", f, " has a degenerate rest shape (area ", ar[f], ")");
+    TORCH_CHECK(ar[f] > 0.0, "face ", f, " has a degenerate rest shape (area ", ar[f], ")");
     t->face_du[3 * f] = -(d00 + d10), t->face_du[3 * f + 1] = d00, t->face_du[3 * f + 2] = d10;
     t->face_dv[3 * f] = -(d01 + d11), t->face_dv[3 * f + 1] = d01, t->face_dv[3 * f + 2] = d11;
   }
   const int64_t* hp = a.hinges.data_ptr<int64_t>();
   t->hinges.assign(hp, hp + 4 * H);
-  for (int64_t k = 0; k < 4 * H; ++k)
-    TORCH_CHECK(t->hinges[k] >= 0 && t->hinges[k] < n, "hinges[", k / 4, "] has vertex index ", t->hinges[k], " out of range");
   const int64_t* hm = a.hinge_material.data_ptr<int64_t>();
   t->hinge_material.assign(hm, hm + 2 * H);
-  for (int64_t k = 0; k < 2 * H; ++k)
-    TORCH_CHECK(hm[k] >= 0 && hm[k] < M, "hinge_material has material index ", hm[k], " out of range [0, ", M, ")");
   const double* hd = a.hinge_data.data_ptr<double>();
   t->hinge_coeff.resize(H), t->hinge_kappa.resize(H), t->hinge_bias.resize(H), t->hinge_theta0.resize(H);
   for (int64_t h = 0; h < H; ++h) {
@@ -286,42 +283,31 @@ ParallelFor torch_parallel_for() {
   };
 }
 
+// The core's parameters: one field per Array, Value and Param row of the tables.
+#define DC_CONVERT_State(name, ctype)
+#define DC_CONVERT_Topology(name, ctype)
+#define DC_CONVERT_Array(name, ctype) p.name = a.name.numel() ? a.name.data_ptr<ctype>() : nullptr;
+#define DC_CONVERT_Value(name, ctype) p.name = a.name.item<ctype>();
+#define DC_CONVERT_Param(name, ctype) p.name = a.name;
+#define DC_CONVERT_Op(name, ctype)
+#define DC_CONVERT_TENSOR(name, diff, kind, ctype, shape, check, doc) DC_CONVERT_##kind(name, ctype)
+#define DC_CONVERT_SCALAR(name, ctype, stype, kind, check, doc) DC_CONVERT_##kind(name, ctype)
 StepParameters make_params(const Args& a) {
   StepParameters p;
+  DC_STEP_TENSORS(DC_CONVERT_TENSOR)
+  DC_STEP_SCALARS(DC_CONVERT_SCALAR)
   p.num_materials = a.density.size(0);
-  p.density = a.density.data_ptr<double>();
-  p.stretching = a.stretching.data_ptr<double>();
-  p.bending = a.bending.data_ptr<double>();
-  p.damping = a.damping.data_ptr<double>();
-  for (int q = 0; q < 3; ++q) {
-    p.gravity[q] = a.gravity.data_ptr<double>()[q];
-    p.wind_velocity[q] = a.wind_velocity.data_ptr<double>()[q];
-  }
-  p.wind_density = a.wind_density.item<double>();
-  p.wind_drag = a.wind_drag.item<double>();
-  p.external_force = a.external_force.data_ptr<double>();
   p.num_handles = a.handle_nodes.size(0);
-  p.handle_nodes = a.handle_nodes.data_ptr<int64_t>();
-  p.handle_targets = a.handle_targets.data_ptr<double>();
-  p.handle_stiffness = a.handle_stiffness.item<double>();
-  p.dt = a.dt;
+  p.num_proximity = a.proximity_verts.size(0);
   p.num_threads = at::get_num_threads();
   p.stretching_grid = (a.model_flags & DC_FLAG_STRETCHING_GRID) != 0;
   p.bending_signed = (a.model_flags & DC_FLAG_BENDING_SIGNED) != 0;
   p.handle_velocity = (a.model_flags & DC_FLAG_NO_HANDLE_VELOCITY) == 0;
-  p.geometry_x = a.geometry_x.size(0) > 0 ? a.geometry_x.data_ptr<double>() : nullptr;
-  p.num_proximity = a.proximity_verts.size(0);
-  p.proximity_verts = a.proximity_verts.data_ptr<int64_t>();
-  p.proximity_kind = a.proximity_kind.data_ptr<int64_t>();
-  p.proximity_stiffness = a.proximity_stiffness.data_ptr<double>();
-  p.repulsion_thickness = a.repulsion_thickness;
-  p.projection_thickness = a.projection_thickness;
-  p.friction = a.friction;
   return p;
 }
 
-#define DC_INIT_TENSOR(name, diff, doc) name,
-#define DC_INIT_SCALAR(name, ctype, stype) name,
+#define DC_INIT_TENSOR(name, diff, kind, ctype, shape, check, doc) name,
+#define DC_INIT_SCALAR(name, ctype, stype, kind, check, doc) name,
 #define DC_MAKE_ARGS                                                           \
   Args a{DC_STEP_TENSORS(DC_INIT_TENSOR) DC_STEP_SCALARS(DC_INIT_SCALAR)}; \
   check_args(a)
@@ -352,20 +338,21 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> implicit_step(DC_STEP_PARAMS bool
   return {x_new, v_new, at::full({}, id, at::kLong)};
 }
 
-// Gradients of the differentiable inputs, in declaration order.
+// Gradients of the differentiable inputs, in declaration order (zero where not reached).
 std::vector<at::Tensor> implicit_step_backward_impl(const at::Tensor& grad_x_new,
                                                     const at::Tensor& grad_v_new,
                                                     const at::Tensor& v_new, DC_STEP_PARAMS
                                                     const at::Tensor& factor_id,
                                                     const c10::List<bool>& output_mask) {
   DC_MAKE_ARGS;
-  const int64_t n = a.x.size(0);
-  at::Tensor gxn = grad_x_new.defined() ? grad_x_new.contiguous() : at::zeros_like(a.x);
-  at::Tensor gvn = grad_v_new.defined() ? grad_v_new.contiguous() : at::zeros_like(a.x);
-  check_tensor(gxn, "grad_x_new", at::kDouble, {n, 3});
-  check_tensor(gvn, "grad_v_new", at::kDouble, {n, 3});
-  check_tensor(v_new, "v_new", at::kDouble, {n, 3});
-  at::Tensor vn = v_new.contiguous();
+  Sizes s;
+  s.of['n'] = a.x.size(0);
+  at::Tensor gxn = grad_x_new.defined() ? grad_x_new : at::zeros_like(a.x);
+  at::Tensor gvn = grad_v_new.defined() ? grad_v_new : at::zeros_like(a.x);
+  at::Tensor vn = v_new;
+  check_tensor(gxn, "grad_x_new", at::kDouble, "n,3", &s);
+  check_tensor(gvn, "grad_v_new", at::kDouble, "n,3", &s);
+  check_tensor(vn, "v_new", at::kDouble, "n,3", &s);
   auto topo = get_topology(topology_key, a);
   const StepParameters p = make_params(a);
 
@@ -382,7 +369,7 @@ std::vector<at::Tensor> implicit_step_backward_impl(const at::Tensor& grad_x_new
     g.name = want && out.back().numel() ? out.back().data_ptr<double>() : nullptr;           \
     any = any || want;                                                                       \
   }
-#define DC_GRAD(name, diff, doc) DC_GRAD_##diff(name)
+#define DC_GRAD(name, diff, kind, ctype, shape, check, doc) DC_GRAD_##diff(name)
   DC_STEP_TENSORS(DC_GRAD)
 #undef DC_GRAD
 #undef DC_GRAD_1
@@ -422,8 +409,8 @@ std::tuple<std::vector<std::string>, std::vector<int64_t>, std::vector<std::stri
 implicit_step_inputs() {
   std::vector<std::string> names, scalars;
   std::vector<int64_t> diff;
-#define DC_NAME_TENSOR(name, d, doc) names.push_back(#name), diff.push_back(d);
-#define DC_NAME_SCALAR(name, ctype, stype) scalars.push_back(#name);
+#define DC_NAME_TENSOR(name, d, kind, ctype, shape, check, doc) names.push_back(#name), diff.push_back(d);
+#define DC_NAME_SCALAR(name, ctype, stype, kind, check, doc) scalars.push_back(#name);
   DC_STEP_TENSORS(DC_NAME_TENSOR)
   DC_STEP_SCALARS(DC_NAME_SCALAR)
 #undef DC_NAME_TENSOR

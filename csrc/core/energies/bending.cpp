@@ -1,0 +1,217 @@
+// Bending: dihedral-angle hinges, stiffness ke from the 3x5 bending tables of the two faces'
+// materials (the smaller one), read at the angle at x or at the geometry positions, signed or
+// not (cloth_model.h); c_e = dt (dt + d) with d the mean damping of the two faces. The adjoint
+// uses dual numbers over the hinge's 12 coordinates (and the geometry positions' 12).
+#include <cstring>
+#include <vector>
+
+#include "core/cloth_model.h"
+#include "core/energies/energy.h"
+
+namespace diffcloth {
+namespace {
+
+// Bending.
+struct HingeConst {
+  double coeff, kappa, bias, theta0;
+  const double* tableA;
+  const double* tableB;
+  bool signed_angle;
+};
+
+// ke (min over the two sides) at the angle `theta` of the lookup. The paper's code reads the
+// table at ArcSim's signed angle, which is minus this one, clamped at zero curvature.
+template <class T>
+inline T hinge_stiffness(const T& theta, const HingeConst& h, BendingWeights* w, int* side) {
+  const T kidx = h.signed_angle ? (-theta) * h.kappa : abs_value(theta) * h.kappa;
+  BendingWeights wa, wb;
+  const T keA = bending_stiffness(kidx, h.bias, h.tableA, &wa);
+  if (h.tableB == h.tableA) {
+    if (w) *w = wa;
+    if (side) *side = 0;
+    return keA;
+  }
+  const T keB = bending_stiffness(kidx, h.bias, h.tableB, &wb);
+  const bool useA = value(keA) <= value(keB);
+  if (w) *w = useA ? wa : wb;
+  if (side) *side = useA ? 0 : 1;
+  return useA ? keA : keB;
+}
+
+inline double hinge_angle(const double* x, const int64_t* idx) {
+  V xs[4];
+  for (int a = 0; a < 4; ++a) xs[a] = load3(x, idx[a]);
+  return dihedral_angle(xs[0], xs[1], xs[2], xs[3], static_cast<V*>(nullptr));
+}
+
+void bend_element(const double* x, const double* gx, const int64_t* idx, const HingeConst& h,
+                  double c, double f[12], double K[144]) {
+  V xs[4];
+  for (int a = 0; a < 4; ++a) xs[a] = load3(x, idx[a]);
+  V g[4];
+  const double theta = dihedral_angle(xs[0], xs[1], xs[2], xs[3], g);
+  const double look = gx == x ? theta : hinge_angle(gx, idx);
+  const double ke = hinge_stiffness(look, h, nullptr, nullptr);
+  const double fs = -ke * h.coeff * (theta - h.theta0);
+  const double js = -ke * h.coeff;
+  for (int a = 0; a < 4; ++a) {
+    f[3 * a] = fs * g[a].x, f[3 * a + 1] = fs * g[a].y, f[3 * a + 2] = fs * g[a].z;
+  }
+  for (int a = 0; a < 12; ++a)
+    for (int b = 0; b < 12; ++b) {
+      const double ga = (&g[a / 3].x)[a % 3], gb = (&g[b / 3].x)[b % 3];
+      K[a * 12 + b] = -c * js * ga * gb;
+    }
+}
+
+// per = -coeff (dt (theta - theta0) g.y + c (g.y)(g.w)) as a function of the positions; the
+// hinge's s = y^T (dt f + c J w) is ke * per. Also g.y, g.w and the unit gradient g.
+template <class T>
+inline T bend_per(const V3<T> xs[4], const HingeConst& h, const V ys[4], const V ws[4],
+                  double dt, double c, T* theta, double* gy_v, double* gw_v, V g_v[4]) {
+  V3<T> g[4];
+  *theta = dihedral_angle(xs[0], xs[1], xs[2], xs[3], g);
+  T gy(0.0), gw(0.0);
+  for (int a = 0; a < 4; ++a) {
+    gy += dotc(g[a], ys[a]);
+    gw += dotc(g[a], ws[a]);
+    g_v[a] = values(g[a]);
+  }
+  *gy_v = value(gy), *gw_v = value(gw);
+  return (-h.coeff) * (dt * (*theta - h.theta0) * gy + c * gy * gw);
+}
+
+HingeConst hinge_const(const ClothTopology& t, const StepParameters& p, int64_t h) {
+  HingeConst hc;
+  hc.coeff = t.hinge_coeff[h];
+  hc.kappa = t.hinge_kappa[h];
+  hc.bias = t.hinge_bias[h];
+  hc.theta0 = t.hinge_theta0[h];
+  hc.tableA = p.bending + 15 * t.hinge_material[2 * h];
+  hc.tableB = p.bending + 15 * t.hinge_material[2 * h + 1];
+  hc.signed_angle = p.bending_signed;
+  return hc;
+}
+
+double hinge_damping(const ClothTopology& t, const StepParameters& p, int64_t h) {
+  return 0.5 * (p.damping[t.hinge_material[2 * h]] + p.damping[t.hinge_material[2 * h + 1]]);
+}
+
+void assemble(const AssemblyContext& ctx) {
+  const ClothTopology& t = ctx.topo;
+  const StepParameters& p = ctx.p;
+  const double dt = p.dt;
+  const double* v = ctx.v;
+  std::vector<double> hK(144 * t.num_hinges), hr(12 * t.num_hinges);
+  ctx.pfor(t.num_hinges, [&](int64_t begin, int64_t end) {
+    for (int64_t h = begin; h < end; ++h) {
+      const HingeConst hc = hinge_const(t, p, h);
+      const double c = dt * (dt + hinge_damping(t, p, h));
+      double force[12];
+      double* K = &hK[144 * h];
+      const int64_t* vi = &t.hinges[4 * h];
+      bend_element(ctx.x, ctx.geometry, vi, hc, c, force, K);
+      double* r = &hr[12 * h];
+      for (int a = 0; a < 12; ++a) {
+        double Kv = 0.0;
+        for (int bb = 0; bb < 12; ++bb) Kv += K[12 * a + bb] * v[3 * vi[bb / 3] + bb % 3];
+        r[a] = dt * force[a] - Kv;
+      }
+    }
+  });
+  scatter_elements(4, t.num_hinges, t.hinges.data(), ctx.system.hinge_block.data(), hK.data(),
+                   hr.data(), ctx.blocks, ctx.rhs);
+}
+
+void adjoint(const AdjointContext& ctx) {
+  const ClothTopology& t = ctx.topo;
+  const StepParameters& p = ctx.p;
+  const StepGradients& g = ctx.g;
+  const double dt = p.dt;
+  const bool want_elastic_x = g.x != nullptr;
+  const bool want_geom = ctx.g_geometry != nullptr;
+  // Hinges: bending, dual numbers over the 12 coordinates (and over the geometry positions'
+  // 12 when the table's angle is read there).
+  struct HingeOut {
+    double gx[12], gg[12], gv[12], dsdke, yJw;
+    BendingWeights wts;
+    int side;
+  };
+  std::vector<HingeOut> ho(t.num_hinges);
+  ctx.pfor(t.num_hinges, [&](int64_t begin, int64_t end) {
+    for (int64_t h = begin; h < end; ++h) {
+      HingeOut& o = ho[h];
+      std::memset(o.gx, 0, sizeof(o.gx));
+      std::memset(o.gg, 0, sizeof(o.gg));
+      const int64_t* vi = &t.hinges[4 * h];
+      const HingeConst hc = hinge_const(t, p, h);
+      const double c = dt * (dt + hinge_damping(t, p, h));
+      V ys[4], ws[4], gu[4];
+      for (int a = 0; a < 4; ++a) ys[a] = load3(ctx.y, vi[a]), ws[a] = load3(ctx.w, vi[a]);
+      using D = Dual<12>;
+      double gy, gw, ke;
+      D per, theta;  // dual over x when its gradient is wanted, else constants
+      if (want_elastic_x) {
+        V3<D> xs[4];
+        load_dual<12>(ctx.x, vi, 4, 0, xs);
+        per = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
+      } else {
+        V xs[4];
+        for (int a = 0; a < 4; ++a) xs[a] = load3(ctx.x, vi[a]);
+        double th;
+        per = D(bend_per(xs, hc, ys, ws, dt, c, &th, &gy, &gw, gu));
+        theta = D(th);
+      }
+      if (!ctx.lagged) {
+        // ke depends on the angle at x: s = ke(x) per(x).
+        const D keD = hinge_stiffness(theta, hc, &o.wts, &o.side);
+        const D s = keD * per;
+        for (int k = 0; k < 12; ++k) o.gx[k] = s.d[k];
+        ke = keD.v;
+      } else {
+        // ke depends on the geometry positions only: s = ke(x_g) per(x).
+        if (want_geom) {
+          V3<D> xg[4];
+          load_dual<12>(ctx.geometry, vi, 4, 0, xg);
+          const D look = dihedral_angle(xg[0], xg[1], xg[2], xg[3], static_cast<V3<D>*>(nullptr));
+          const D keD = hinge_stiffness(look, hc, &o.wts, &o.side);
+          ke = keD.v;
+          for (int k = 0; k < 12; ++k) o.gg[k] = per.v * keD.d[k];
+        } else {
+          ke = hinge_stiffness(hinge_angle(ctx.geometry, vi), hc, &o.wts, &o.side);
+        }
+        for (int k = 0; k < 12; ++k) o.gx[k] = ke * per.d[k];
+      }
+      o.dsdke = per.v;
+      o.yJw = -ke * hc.coeff * gy * gw;
+      // c J y = -c ke coeff g (g . y): the gradient with respect to v.
+      const double sv = -c * ke * hc.coeff * gy;
+      for (int a = 0; a < 4; ++a)
+        o.gv[3 * a] = gu[a].x * sv, o.gv[3 * a + 1] = gu[a].y * sv, o.gv[3 * a + 2] = gu[a].z * sv;
+    }
+  });
+  for (int64_t h = 0; h < t.num_hinges; ++h) {
+    const HingeOut& o = ho[h];
+    const int64_t* vi = &t.hinges[4 * h];
+    for (int a = 0; a < 4; ++a)
+      for (int q = 0; q < 3; ++q) {
+        if (g.x) g.x[3 * vi[a] + q] += o.gx[3 * a + q];
+        if (ctx.lagged && g.geometry_x) g.geometry_x[3 * vi[a] + q] += o.gg[3 * a + q];
+        if (g.v) g.v[3 * vi[a] + q] += o.gv[3 * a + q];
+      }
+    if (g.bending && o.wts.positive) {
+      double* gb = g.bending + 15 * t.hinge_material[2 * h + o.side];
+      for (int e = 0; e < 4; ++e) gb[o.wts.entry[e]] += o.wts.weight[e] * o.dsdke;
+    }
+    if (g.damping) {
+      g.damping[t.hinge_material[2 * h]] += 0.5 * dt * o.yJw;
+      g.damping[t.hinge_material[2 * h + 1]] += 0.5 * dt * o.yJw;
+    }
+  }
+}
+
+}  // namespace
+
+const Energy bending_energy{"bending", assemble, adjoint};
+
+}  // namespace diffcloth

@@ -1,0 +1,101 @@
+// The common interface of the step's energies (forces). Each term of the implicit step is one
+// module in this folder that provides
+//   assemble: its contribution to the system, A += c_e (-J_e) and b += dt f_e + c_e J_e v;
+//   adjoint:  its contribution to the backward, the derivative of y^T phi, phi = b - A dv
+//             (dv held fixed), with respect to x, v, the geometry positions, the vertex masses
+//             and its own parameters, including the derivative of its Jacobian.
+// The step (core/implicit_step.cpp) loops over `step_energies()`. Adding an energy is one file
+// that defines `const Energy NAME_energy` and one entry in DC_STEP_ENERGIES below.
+#pragma once
+
+#include <cstdint>
+
+#include "core/implicit_step.h"
+#include "core/vec3.h"
+
+// The energies in the order they are assembled and differentiated.
+#define DC_STEP_ENERGIES(X) \
+  X(stretching)             \
+  X(wind)                   \
+  X(bending)                \
+  X(inertia)                \
+  X(explicit_forces)        \
+  X(handles)                \
+  X(proximity_repulsion)    \
+  X(proximity_friction)
+
+namespace diffcloth {
+
+// What an energy's assembly reads and where it writes.
+struct AssemblyContext {
+  const ClothTopology& topo;
+  const SystemPattern& system;  // the pattern of A (with the proximity pairs)
+  const StepParameters& p;
+  const double* x;         // n x 3
+  const double* v;         // n x 3
+  const double* geometry;  // n x 3: p.geometry_x, or x itself
+  const double* mass;      // n: vertex masses
+  double* blocks;          // A: 9 doubles per block of system.pattern (upper triangle)
+  double* rhs;             // b: 3n
+  const ParallelFor& pfor;
+};
+
+// What an energy's adjoint reads and where it adds: dL/d(input) += d(y^T phi)/d(input).
+struct AdjointContext {
+  const ClothTopology& topo;
+  const StepParameters& p;
+  const double* x;
+  const double* v;
+  const double* geometry;
+  bool lagged;              // geometry positions apart from x (p.geometry_x set)
+  const double* mass;       // n
+  const double* y;          // 3n: A^-1 dL/d(dv)
+  const double* dv;         // 3n: v' - v
+  const double* v_new;      // 3n: v' as the forward returned it
+  const double* w;          // 3n: v + dv, the velocity J is applied to in phi
+  const StepGradients& g;   // null entries are not wanted
+  double* g_geometry;       // gradient wrt the geometry positions: g.geometry_x, or g.x
+  double* g_mass;           // n: dL/d(vertex mass), turned into dL/d(density) by the step
+  const ParallelFor& pfor;
+};
+
+struct Energy {
+  const char* name;
+  void (*assemble)(const AssemblyContext&);
+  void (*adjoint)(const AdjointContext&);
+};
+
+#define DC_DECLARE_ENERGY(name) extern const Energy name##_energy;
+DC_STEP_ENERGIES(DC_DECLARE_ENERGY)
+#undef DC_DECLARE_ENERGY
+
+// The energies of DC_STEP_ENERGIES, in order; `count` receives their number.
+const Energy* const* step_energies(int* count);
+
+// ---- helpers shared by the modules ----------------------------------------------------------
+using V = V3<double>;
+
+inline V load3(const double* p, int64_t i) { return V(p[3 * i], p[3 * i + 1], p[3 * i + 2]); }
+inline void add3(double* p, int64_t i, const V& a) {
+  p[3 * i] += a.x, p[3 * i + 1] += a.y, p[3 * i + 2] += a.z;
+}
+// The coordinates of `count` vertices as dual variables offset.. offset + 3 count - 1.
+template <int N>
+inline void load_dual(const double* p, const int64_t* idx, int count, int offset, V3<Dual<N>>* out) {
+  for (int a = 0; a < count; ++a)
+    out[a] = V3<Dual<N>>(Dual<N>::variable(p[3 * idx[a]], offset + 3 * a),
+                         Dual<N>::variable(p[3 * idx[a] + 1], offset + 3 * a + 1),
+                         Dual<N>::variable(p[3 * idx[a] + 2], offset + 3 * a + 2));
+}
+
+// Adds the per-element local matrices K (nv*3 square, row-major, `count` elements) to the
+// blocks of A through the element's block map `blk` (nv*nv per element, -1: skipped) and the
+// local vectors r (3 nv) to b. Serial, in element order.
+void scatter_elements(int nv, int64_t count, const int64_t* verts, const int64_t* blk,
+                      const double* K, const double* r, double* blocks, double* rhs);
+
+// Adds the symmetric 3x3 matrix s * M to the block of vertices (i, j) (a proximity pair).
+void add_block(const SystemPattern& sp, double* blocks, int64_t i, int64_t j, const double M[9],
+               double s);
+
+}  // namespace diffcloth

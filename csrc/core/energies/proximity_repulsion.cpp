@@ -1,0 +1,70 @@
+// Proximity repulsion: the penalty of each active proximity constraint, implicit as ArcSim's
+// add_constraint_forces: A += dt^2 h grad grad^T, b -= dt (g + dt h grad.v) grad, with
+// grad = (w_k n)_k. The adjoint, s = -dt g Y - dt^2 h Y W with Y = sum w_k n . y_k and
+// W = sum w_k n . v'_k, is differentiated through n, w and d with dual numbers (few
+// constraints: serial).
+#include "core/energies/proximity_term.h"
+
+namespace diffcloth {
+namespace {
+
+void assemble(const AssemblyContext& ctx) {
+  const StepParameters& p = ctx.p;
+  const double dt = p.dt;
+  for (int64_t c = 0; c < p.num_proximity; ++c) {
+    const ProximityTerm term = proximity_term(p, ctx.x, c);
+    if (!term.active) continue;
+    const int64_t* vi = p.proximity_verts + 4 * c;
+    const V& nrm = term.geo.n;
+    const double* w = term.geo.w;
+    double vdg = 0;
+    for (int a = 0; a < 4; ++a) vdg += w[a] * dot(nrm, load3(ctx.v, vi[a]));
+    const double nn[9] = {nrm.x * nrm.x, nrm.x * nrm.y, nrm.x * nrm.z, nrm.y * nrm.x, nrm.y * nrm.y,
+                          nrm.y * nrm.z, nrm.z * nrm.x, nrm.z * nrm.y, nrm.z * nrm.z};
+    for (int a = 0; a < 4; ++a) {
+      add3(ctx.rhs, vi[a], nrm * (-dt * (term.g + dt * term.hh * vdg) * w[a]));
+      for (int c2 = 0; c2 < 4; ++c2)
+        if (vi[a] <= vi[c2])
+          add_block(ctx.system, ctx.blocks, vi[a], vi[c2], nn, dt * dt * term.hh * w[a] * w[c2]);
+    }
+  }
+}
+
+void adjoint(const AdjointContext& ctx) {
+  const StepParameters& p = ctx.p;
+  const StepGradients& g = ctx.g;
+  if (!(g.x || g.v)) return;
+  const double dt = p.dt;
+  const double r = p.repulsion_thickness;
+  for (int64_t c = 0; c < p.num_proximity; ++c) {
+    const ProximityTerm term = proximity_term(p, ctx.x, c);
+    if (!term.active) continue;
+    const int64_t* vi = p.proximity_verts + 4 * c;
+    const ProximityKind kind = static_cast<ProximityKind>(p.proximity_kind[c]);
+    const double k = p.proximity_stiffness[c];
+    using D = Dual<12>;
+    V3<D> X[4];
+    load_dual<12>(ctx.x, vi, 4, 0, X);
+    const ProximityGeometry<D> geo = proximity_geometry(kind, X);
+    const D viol = r - geo.d;
+    const D gD = (-k / (2 * r)) * viol * viol, hD = (k / r) * viol;
+    D Y(0.0), W(0.0);
+    for (int a = 0; a < 4; ++a) {
+      Y += geo.w[a] * dotc(geo.n, load3(ctx.y, vi[a]));
+      W += geo.w[a] * dotc(geo.n, load3(ctx.w, vi[a]));
+    }
+    const D s = (-dt) * gD * Y - (dt * dt) * hD * Y * W;
+    if (g.x)
+      for (int a = 0; a < 4; ++a)
+        for (int q = 0; q < 3; ++q) g.x[3 * vi[a] + q] += s.d[3 * a + q];
+    if (g.v)
+      for (int a = 0; a < 4; ++a)
+        add3(g.v, vi[a], term.geo.n * (-dt * dt * term.hh * Y.v * term.geo.w[a]));
+  }
+}
+
+}  // namespace
+
+const Energy proximity_repulsion_energy{"proximity_repulsion", assemble, adjoint};
+
+}  // namespace diffcloth

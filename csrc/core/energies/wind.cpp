@@ -1,0 +1,92 @@
+// Wind: explicit per-face pressure on the normal component of the air velocity relative to the
+// face and tangential drag (cloth_model.h, wind_force), a third per vertex, with the normals at
+// the geometry positions. The adjoint differentiates y^T dt f with dual numbers over the
+// face's three geometry positions and the relative velocity.
+#include <cstring>
+#include <vector>
+
+#include "core/cloth_model.h"
+#include "core/energies/energy.h"
+
+namespace diffcloth {
+namespace {
+
+bool has_wind(const StepParameters& p) { return p.wind_density != 0.0 || p.wind_drag != 0.0; }
+
+V relative_velocity(const StepParameters& p, const double* v, const int64_t* vi) {
+  const V vmean = (load3(v, vi[0]) + load3(v, vi[1]) + load3(v, vi[2])) * (1.0 / 3.0);
+  return V(p.wind_velocity[0], p.wind_velocity[1], p.wind_velocity[2]) - vmean;
+}
+
+void assemble(const AssemblyContext& ctx) {
+  const ClothTopology& t = ctx.topo;
+  const StepParameters& p = ctx.p;
+  if (!has_wind(p)) return;
+  const double dt = p.dt;
+  const double* gx = ctx.geometry;
+  std::vector<V> fw(t.num_faces);
+  ctx.pfor(t.num_faces, [&](int64_t begin, int64_t end) {
+    for (int64_t f = begin; f < end; ++f) {
+      const int64_t* vi = &t.faces[3 * f];
+      const V x0 = load3(gx, vi[0]), x1 = load3(gx, vi[1]), x2 = load3(gx, vi[2]);
+      const V vrel = relative_velocity(p, ctx.v, vi);
+      fw[f] = wind_force(x0, x1, x2, vrel, t.face_area[f], p.wind_density, p.wind_drag,
+                         (V*)nullptr, (V*)nullptr) *
+              (dt / 3.0);
+    }
+  });
+  for (int64_t f = 0; f < t.num_faces; ++f)
+    for (int a = 0; a < 3; ++a) add3(ctx.rhs, t.faces[3 * f + a], fw[f]);
+}
+
+void adjoint(const AdjointContext& ctx) {
+  const ClothTopology& t = ctx.topo;
+  const StepParameters& p = ctx.p;
+  const StepGradients& g = ctx.g;
+  if (!has_wind(p) && !g.wind_density && !g.wind_drag) return;
+  const double dt = p.dt;
+  struct FaceOut {
+    double gg[9], vrel[3], pd[2];
+  };
+  std::vector<FaceOut> fo(t.num_faces);
+  ctx.pfor(t.num_faces, [&](int64_t begin, int64_t end) {
+    for (int64_t f = begin; f < end; ++f) {
+      FaceOut& o = fo[f];
+      const int64_t* vi = &t.faces[3 * f];
+      using D = Dual<12>;
+      V3<D> xs[3];
+      load_dual<12>(ctx.geometry, vi, 3, 0, xs);
+      const V vr = relative_velocity(p, ctx.v, vi);
+      V3<D> vrel(D::variable(vr.x, 9), D::variable(vr.y, 10), D::variable(vr.z, 11));
+      V3<D> pp, dd;
+      const V3<D> fw = wind_force(xs[0], xs[1], xs[2], vrel, t.face_area[f], p.wind_density,
+                                  p.wind_drag, &pp, &dd);
+      const V ysum =
+          (load3(ctx.y, vi[0]) + load3(ctx.y, vi[1]) + load3(ctx.y, vi[2])) * (dt / 3.0);
+      const D s = dotc(fw, ysum);
+      for (int k = 0; k < 9; ++k) o.gg[k] = s.d[k];
+      for (int q = 0; q < 3; ++q) o.vrel[q] = s.d[9 + q];
+      o.pd[0] = dot(values(pp), ysum);
+      o.pd[1] = dot(values(dd), ysum);
+    }
+  });
+  for (int64_t f = 0; f < t.num_faces; ++f) {
+    const FaceOut& o = fo[f];
+    const int64_t* vi = &t.faces[3 * f];
+    for (int a = 0; a < 3; ++a)
+      for (int q = 0; q < 3; ++q) {
+        if (ctx.g_geometry) ctx.g_geometry[3 * vi[a] + q] += o.gg[3 * a + q];
+        if (g.v) g.v[3 * vi[a] + q] -= o.vrel[q] / 3.0;  // v_rel = wind - mean of v
+      }
+    if (g.wind_velocity)
+      for (int q = 0; q < 3; ++q) g.wind_velocity[q] += o.vrel[q];
+    if (g.wind_density) *g.wind_density += o.pd[0];
+    if (g.wind_drag) *g.wind_drag += o.pd[1];
+  }
+}
+
+}  // namespace
+
+const Energy wind_energy{"wind", assemble, adjoint};
+
+}  // namespace diffcloth
