@@ -2,6 +2,7 @@
 // materials (the smaller one), read at the angle at x or at the geometry positions, signed or
 // not (cloth_model.h); c_e = dt (dt + d) with d the mean damping of the two faces. The adjoint
 // uses dual numbers over the hinge's 12 coordinates (and the geometry positions' 12).
+#include "core/energies/no_avx512.h"  // first: applies to everything below
 #include <cstring>
 #include <vector>
 
@@ -119,7 +120,7 @@ void assemble(const AssemblyContext& ctx) {
       }
     }
   });
-  scatter_elements(4, t.num_hinges, t.hinges.data(), ctx.system.hinge_block.data(), hK.data(),
+  scatter_elements<4>(t.num_hinges, t.hinges.data(), ctx.system.hinge_block.data(), hK.data(),
                    hr.data(), ctx.blocks, ctx.rhs);
 }
 

@@ -88,11 +88,30 @@ inline void load_dual(const double* p, const int64_t* idx, int count, int offset
                          Dual<N>::variable(p[3 * idx[a] + 2], offset + 3 * a + 2));
 }
 
-// Adds the per-element local matrices K (nv*3 square, row-major, `count` elements) to the
-// blocks of A through the element's block map `blk` (nv*nv per element, -1: skipped) and the
-// local vectors r (3 nv) to b. Serial, in element order.
-void scatter_elements(int nv, int64_t count, const int64_t* verts, const int64_t* blk,
-                      const double* K, const double* r, double* blocks, double* rhs);
+// Adds the per-element local matrices K (3 NV square, row-major, `count` elements) to the
+// blocks of A through the elements' block maps `blk` (NV*NV per element, -1: skipped) and the
+// local vectors r (3 NV) to b. Serial, in element order.
+template <int NV>
+inline void scatter_elements(int64_t count, const int64_t* verts, const int64_t* blk,
+                             const double* K, const double* r, double* blocks, double* rhs) {
+  constexpr int nd = 3 * NV;
+  for (int64_t e = 0; e < count; ++e) {
+    const int64_t* vi = verts + NV * e;
+    const int64_t* be = blk + NV * NV * e;
+    const double* Ke = K + nd * nd * e;
+    const double* re = r + nd * e;
+    for (int a = 0; a < NV; ++a) {
+      for (int q = 0; q < 3; ++q) rhs[3 * vi[a] + q] += re[3 * a + q];
+      for (int c = 0; c < NV; ++c) {
+        const int64_t bi = be[a * NV + c];
+        if (bi < 0) continue;
+        double* dst = blocks + 9 * bi;
+        for (int rr = 0; rr < 3; ++rr)
+          for (int q = 0; q < 3; ++q) dst[3 * rr + q] += Ke[(3 * a + rr) * nd + 3 * c + q];
+      }
+    }
+  }
+}
 
 // Adds the symmetric 3x3 matrix s * M to the block of vertices (i, j) (a proximity pair).
 void add_block(const SystemPattern& sp, double* blocks, int64_t i, int64_t j, const double M[9],

@@ -1,6 +1,7 @@
 // Stretching: Green strain of each face, stiffness from the material's stretching table (or
 // ArcSim's 30^3 cache of it), force and Gauss-Newton Jacobian as in ArcSim, c_e = dt (dt + d).
 // The adjoint differentiates y^T (dt f + c J w) with dual numbers over the face's x_u, x_v.
+#include "core/energies/no_avx512.h"  // first: applies to everything below
 #include <algorithm>
 #include <cstring>
 #include <vector>
@@ -152,7 +153,7 @@ void assemble(const AssemblyContext& ctx) {
       }
     }
   });
-  scatter_elements(3, t.num_faces, t.faces.data(), ctx.system.face_block.data(), fK.data(),
+  scatter_elements<3>(t.num_faces, t.faces.data(), ctx.system.face_block.data(), fK.data(),
                    fr.data(), ctx.blocks, ctx.rhs);
 }
 
