@@ -39,7 +39,6 @@
   X(wind_velocity, 1, Array, double, "3", Finite, "(3,) m/s")                                  \
   X(wind_density, 1, Value, double, "", Finite, "() kg/m^3")                                   \
   X(wind_drag, 1, Value, double, "", Finite, "()")                                             \
-  X(air_damping, 1, Value, double, "", NonNegative, "() 1/s: drag -c m v on every vertex")     \
   X(external_force, 1, Array, double, "n,3", Finite, "(n, 3) N")                               \
   X(handle_nodes, 0, Array, int64_t, "K", Vertex, "(K,)")                                      \
   X(handle_targets, 1, Array, double, "K,3", Finite, "(K, 3) m")                               \
