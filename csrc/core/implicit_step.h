@@ -10,6 +10,10 @@
 // project_outside). The backward solves A y = dL/d(dv) with the forward's factor and
 // differentiates phi = b - A dv (dv held fixed) with cotangent y, including the derivative of
 // J itself.
+//
+// Each force is a module of core/energies/ (energies/energy.h: assemble and adjoint per
+// energy); the projection is core/energies/projection.h; the inputs are declared once in
+// core/step_inputs.h.
 #pragma once
 
 #include <cstdint>

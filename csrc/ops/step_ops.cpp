@@ -1,5 +1,6 @@
-// Torch kernels of the implicit step: argument checks, the topology cache (pattern and CHOLMOD
-// analysis, one per mesh) and the registry of factors kept between forward and backward.
+// Torch kernels of the implicit step: argument checks and conversions generated from the input
+// tables (core/step_inputs.h), and the topology cache (pattern and CHOLMOD analysis, one per
+// mesh). The factors kept for the backward are in factor_registry.cpp.
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 #include <torch/torch.h>
@@ -15,6 +16,7 @@
 #include <mutex>
 
 #include "core/implicit_step.h"
+#include "ops/factor_registry.h"
 #include "ops/step_inputs.h"
 
 namespace diffcloth {
@@ -228,52 +230,9 @@ std::shared_ptr<ClothTopology> get_topology(int64_t key, const Args& a) {
   return t;
 }
 
-// ---- factor registry ------------------------------------------------------------------------
-std::mutex g_factor_mutex;
-std::map<int64_t, std::shared_ptr<CholeskyFactor>> g_factors;
-int64_t g_factor_bytes = 0;
-int64_t g_factor_limit = int64_t(4) << 30;
-int64_t g_next_factor = 0;
-
-int64_t store_factor(std::shared_ptr<CholeskyFactor> L) {
-  std::lock_guard<std::mutex> lock(g_factor_mutex);
-  const int64_t bytes = L->bytes();
-  if (g_factor_bytes + bytes > g_factor_limit) return -1;  // the backward will refactor
-  const int64_t id = g_next_factor++;
-  g_factor_bytes += bytes;
-  g_factors[id] = std::move(L);
-  return id;
-}
-
-std::shared_ptr<CholeskyFactor> find_factor(int64_t id) {
-  std::lock_guard<std::mutex> lock(g_factor_mutex);
-  auto it = g_factors.find(id);
-  return it == g_factors.end() ? nullptr : it->second;
-}
-
-void release_factor(const at::Tensor& id_tensor) {
-  const int64_t id = id_tensor.item<int64_t>();
-  std::lock_guard<std::mutex> lock(g_factor_mutex);
-  auto it = g_factors.find(id);
-  if (it == g_factors.end()) return;
-  g_factor_bytes -= it->second->bytes();
-  g_factors.erase(it);
-}
-
 void release_topology(int64_t key) {
   std::lock_guard<std::mutex> lock(g_topo_mutex);
   g_topologies.erase(key);
-}
-
-std::vector<int64_t> factor_memory() {
-  std::lock_guard<std::mutex> lock(g_factor_mutex);
-  return {g_factor_bytes, static_cast<int64_t>(g_factors.size()), g_factor_limit};
-}
-
-void set_factor_memory_limit(int64_t bytes) {
-  TORCH_CHECK(bytes >= 0, "the factor memory limit must be non-negative, got ", bytes);
-  std::lock_guard<std::mutex> lock(g_factor_mutex);
-  g_factor_limit = bytes;
 }
 
 // ---- kernels --------------------------------------------------------------------------------
@@ -427,10 +386,7 @@ TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {
 }
 
 TORCH_LIBRARY_IMPL(diffcloth, CompositeExplicitAutograd, m) {
-  m.impl("release_factor", &release_factor);
   m.impl("release_topology", &release_topology);
-  m.impl("factor_memory", &factor_memory);
-  m.impl("set_factor_memory_limit", &set_factor_memory_limit);
   m.impl("implicit_step_inputs", &implicit_step_inputs);
 }
 

@@ -12,7 +12,6 @@
 namespace diffcloth {
 namespace {
 
-// Bending.
 struct HingeConst {
   double coeff, kappa, bias, theta0;
   const double* tableA;
@@ -112,25 +111,19 @@ void assemble(const AssemblyContext& ctx) {
       double* K = &hK[144 * h];
       const int64_t* vi = &t.hinges[4 * h];
       bend_element(ctx.x, ctx.geometry, vi, hc, c, force, K);
-      double* r = &hr[12 * h];
-      for (int a = 0; a < 12; ++a) {
-        double Kv = 0.0;
-        for (int bb = 0; bb < 12; ++bb) Kv += K[12 * a + bb] * v[3 * vi[bb / 3] + bb % 3];
-        r[a] = dt * force[a] - Kv;
-      }
+      element_rhs<4>(K, force, vi, v, dt, &hr[12 * h]);
     }
   });
   scatter_elements<4>(t.num_hinges, t.hinges.data(), ctx.system.hinge_block.data(), hK.data(),
-                   hr.data(), ctx.blocks, ctx.rhs);
+                      hr.data(), ctx.blocks, ctx.rhs);
 }
 
 void adjoint(const AdjointContext& ctx) {
+  const StepGradients& g = ctx.g;
+  const bool want_elastic_x = g.x != nullptr, want_geom = ctx.g_geometry != nullptr;
   const ClothTopology& t = ctx.topo;
   const StepParameters& p = ctx.p;
-  const StepGradients& g = ctx.g;
   const double dt = p.dt;
-  const bool want_elastic_x = g.x != nullptr;
-  const bool want_geom = ctx.g_geometry != nullptr;
   // Hinges: bending, dual numbers over the 12 coordinates (and over the geometry positions'
   // 12 when the table's angle is read there).
   struct HingeOut {
@@ -138,77 +131,70 @@ void adjoint(const AdjointContext& ctx) {
     BendingWeights wts;
     int side;
   };
-  std::vector<HingeOut> ho(t.num_hinges);
-  ctx.pfor(t.num_hinges, [&](int64_t begin, int64_t end) {
-    for (int64_t h = begin; h < end; ++h) {
-      HingeOut& o = ho[h];
-      std::memset(o.gx, 0, sizeof(o.gx));
-      std::memset(o.gg, 0, sizeof(o.gg));
-      const int64_t* vi = &t.hinges[4 * h];
-      const HingeConst hc = hinge_const(t, p, h);
-      const double c = dt * (dt + hinge_damping(t, p, h));
-      V ys[4], ws[4], gu[4];
-      for (int a = 0; a < 4; ++a) ys[a] = load3(ctx.y, vi[a]), ws[a] = load3(ctx.w, vi[a]);
-      using D = Dual<12>;
-      double gy, gw, ke;
-      D per, theta;  // dual over x when its gradient is wanted, else constants
-      if (want_elastic_x) {
-        V3<D> xs[4];
-        load_dual<12>(ctx.x, vi, 4, 0, xs);
-        per = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
-      } else {
-        V xs[4];
-        for (int a = 0; a < 4; ++a) xs[a] = load3(ctx.x, vi[a]);
-        double th;
-        per = D(bend_per(xs, hc, ys, ws, dt, c, &th, &gy, &gw, gu));
-        theta = D(th);
-      }
-      if (!ctx.lagged) {
-        // ke depends on the angle at x: s = ke(x) per(x).
-        const D keD = hinge_stiffness(theta, hc, &o.wts, &o.side);
-        const D s = keD * per;
-        for (int k = 0; k < 12; ++k) o.gx[k] = s.d[k];
-        ke = keD.v;
-      } else {
-        // ke depends on the geometry positions only: s = ke(x_g) per(x).
-        if (want_geom) {
-          V3<D> xg[4];
-          load_dual<12>(ctx.geometry, vi, 4, 0, xg);
-          const D look = dihedral_angle(xg[0], xg[1], xg[2], xg[3], static_cast<V3<D>*>(nullptr));
-          const D keD = hinge_stiffness(look, hc, &o.wts, &o.side);
-          ke = keD.v;
-          for (int k = 0; k < 12; ++k) o.gg[k] = per.v * keD.d[k];
+  map_elements<HingeOut>(
+      ctx.pfor, t.num_hinges,
+      [&](int64_t h, HingeOut& o) {
+        const int64_t* vi = &t.hinges[4 * h];
+        const HingeConst hc = hinge_const(t, p, h);
+        const double c = dt * (dt + hinge_damping(t, p, h));
+        V ys[4], ws[4], gu[4];
+        for (int a = 0; a < 4; ++a) ys[a] = load3(ctx.y, vi[a]), ws[a] = load3(ctx.w, vi[a]);
+        using D = Dual<12>;
+        double gy, gw, ke;
+        D per, theta;  // dual over x when its gradient is wanted, else constants
+        if (want_elastic_x) {
+          V3<D> xs[4];
+          load_dual<12>(ctx.x, vi, 4, 0, xs);
+          per = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
         } else {
-          ke = hinge_stiffness(hinge_angle(ctx.geometry, vi), hc, &o.wts, &o.side);
+          V xs[4];
+          for (int a = 0; a < 4; ++a) xs[a] = load3(ctx.x, vi[a]);
+          double th;
+          per = D(bend_per(xs, hc, ys, ws, dt, c, &th, &gy, &gw, gu));
+          theta = D(th);
         }
-        for (int k = 0; k < 12; ++k) o.gx[k] = ke * per.d[k];
-      }
-      o.dsdke = per.v;
-      o.yJw = -ke * hc.coeff * gy * gw;
-      // c J y = -c ke coeff g (g . y): the gradient with respect to v.
-      const double sv = -c * ke * hc.coeff * gy;
-      for (int a = 0; a < 4; ++a)
-        o.gv[3 * a] = gu[a].x * sv, o.gv[3 * a + 1] = gu[a].y * sv, o.gv[3 * a + 2] = gu[a].z * sv;
-    }
-  });
-  for (int64_t h = 0; h < t.num_hinges; ++h) {
-    const HingeOut& o = ho[h];
-    const int64_t* vi = &t.hinges[4 * h];
-    for (int a = 0; a < 4; ++a)
-      for (int q = 0; q < 3; ++q) {
-        if (g.x) g.x[3 * vi[a] + q] += o.gx[3 * a + q];
-        if (ctx.lagged && g.geometry_x) g.geometry_x[3 * vi[a] + q] += o.gg[3 * a + q];
-        if (g.v) g.v[3 * vi[a] + q] += o.gv[3 * a + q];
-      }
-    if (g.bending && o.wts.positive) {
-      double* gb = g.bending + 15 * t.hinge_material[2 * h + o.side];
-      for (int e = 0; e < 4; ++e) gb[o.wts.entry[e]] += o.wts.weight[e] * o.dsdke;
-    }
-    if (g.damping) {
-      g.damping[t.hinge_material[2 * h]] += 0.5 * dt * o.yJw;
-      g.damping[t.hinge_material[2 * h + 1]] += 0.5 * dt * o.yJw;
-    }
-  }
+        if (!ctx.lagged) {
+          // ke depends on the angle at x: s = ke(x) per(x).
+          const D keD = hinge_stiffness(theta, hc, &o.wts, &o.side);
+          const D s = keD * per;
+          for (int k = 0; k < 12; ++k) o.gx[k] = s.d[k];
+          ke = keD.v;
+        } else {
+          // ke depends on the geometry positions only: s = ke(x_g) per(x).
+          if (want_geom) {
+            V3<D> xg[4];
+            load_dual<12>(ctx.geometry, vi, 4, 0, xg);
+            const D look = dihedral_angle(xg[0], xg[1], xg[2], xg[3], static_cast<V3<D>*>(nullptr));
+            const D keD = hinge_stiffness(look, hc, &o.wts, &o.side);
+            ke = keD.v;
+            for (int k = 0; k < 12; ++k) o.gg[k] = per.v * keD.d[k];
+          } else {
+            ke = hinge_stiffness(hinge_angle(ctx.geometry, vi), hc, &o.wts, &o.side);
+          }
+          for (int k = 0; k < 12; ++k) o.gx[k] = ke * per.d[k];
+        }
+        o.dsdke = per.v;
+        o.yJw = -ke * hc.coeff * gy * gw;
+        // c J y = -c ke coeff g (g . y): the gradient with respect to v.
+        const double sv = -c * ke * hc.coeff * gy;
+        for (int a = 0; a < 4; ++a)
+          o.gv[3 * a] = gu[a].x * sv, o.gv[3 * a + 1] = gu[a].y * sv,
+                   o.gv[3 * a + 2] = gu[a].z * sv;
+      },
+      [&](int64_t h, const HingeOut& o) {
+        const int64_t* vi = &t.hinges[4 * h];
+        add_to_vertices<4>(g.x, vi, o.gx);
+        add_to_vertices<4>(ctx.lagged ? g.geometry_x : nullptr, vi, o.gg);
+        add_to_vertices<4>(g.v, vi, o.gv);
+        if (g.bending && o.wts.positive) {
+          double* gb = g.bending + 15 * t.hinge_material[2 * h + o.side];
+          for (int e = 0; e < 4; ++e) gb[o.wts.entry[e]] += o.wts.weight[e] * o.dsdke;
+        }
+        if (g.damping) {
+          g.damping[t.hinge_material[2 * h]] += 0.5 * dt * o.yJw;
+          g.damping[t.hinge_material[2 * h + 1]] += 0.5 * dt * o.yJw;
+        }
+      });
 }
 
 }  // namespace

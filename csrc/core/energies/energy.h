@@ -9,6 +9,7 @@
 #pragma once
 
 #include <cstdint>
+#include <vector>
 
 #include "core/implicit_step.h"
 #include "core/vec3.h"
@@ -81,11 +82,24 @@ inline void add3(double* p, int64_t i, const V& a) {
 }
 // The coordinates of `count` vertices as dual variables offset.. offset + 3 count - 1.
 template <int N>
-inline void load_dual(const double* p, const int64_t* idx, int count, int offset, V3<Dual<N>>* out) {
+inline void load_dual(const double* p, const int64_t* idx, int count, int offset,
+                      V3<Dual<N>>* out) {
   for (int a = 0; a < count; ++a)
     out[a] = V3<Dual<N>>(Dual<N>::variable(p[3 * idx[a]], offset + 3 * a),
                          Dual<N>::variable(p[3 * idx[a] + 1], offset + 3 * a + 1),
                          Dual<N>::variable(p[3 * idx[a] + 2], offset + 3 * a + 2));
+}
+
+// r = dt f - K v = dt f + c J v for one element of NV vertices: the element's part of b, with
+// K = -c J its local matrix (3 NV square, row-major).
+template <int NV>
+inline void element_rhs(const double* K, const double* force, const int64_t* vi, const double* v,
+                        double dt, double* r) {
+  for (int a = 0; a < 3 * NV; ++a) {
+    double Kv = 0.0;
+    for (int bb = 0; bb < 3 * NV; ++bb) Kv += K[3 * NV * a + bb] * v[3 * vi[bb / 3] + bb % 3];
+    r[a] = dt * force[a] - Kv;
+  }
 }
 
 // Adds the per-element local matrices K (3 NV square, row-major, `count` elements) to the
@@ -111,6 +125,25 @@ inline void scatter_elements(int64_t count, const int64_t* verts, const int64_t*
       }
     }
   }
+}
+
+// Evaluates compute(e, out) for every element e in parallel, each into its own zeroed Out, then
+// add(e, out) serially in element order (so that the sums do not depend on the threads).
+template <class Out, class Compute, class Add>
+void map_elements(const ParallelFor& pfor, int64_t count, const Compute& compute, const Add& add) {
+  std::vector<Out> outs(count);
+  pfor(count, [&](int64_t begin, int64_t end) {
+    for (int64_t e = begin; e < end; ++e) compute(e, outs[e]);
+  });
+  for (int64_t e = 0; e < count; ++e) add(e, outs[e]);
+}
+
+// g[vi[a]] += local[a] over an element's NV vertices (3 coordinates each); nothing if g is null.
+template <int NV>
+inline void add_to_vertices(double* g, const int64_t* vi, const double* local) {
+  if (!g) return;
+  for (int a = 0; a < NV; ++a)
+    for (int q = 0; q < 3; ++q) g[3 * vi[a] + q] += local[3 * a + q];
 }
 
 // Adds the symmetric 3x3 matrix s * M to the block of vertices (i, j) (a proximity pair).

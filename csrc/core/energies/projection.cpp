@@ -72,7 +72,8 @@ void projection_adjoint(const AdjointContext& ctx, const double* grad_x_new) {
     D invm(0.0);
     for (int a = 0; a < 4; ++a) invm += geo.w[a] * geo.w[a] * (1.0 / mass[vi[a]]);
     D s(0.0);
-    for (int a = 0; a < 4; ++a) s += dotc(geo.n, q[a]) * (-(geo.w[a] * (1.0 / mass[vi[a]])) / invm * d);
+    for (int a = 0; a < 4; ++a)
+      s += dotc(geo.n, q[a]) * (-(geo.w[a] * (1.0 / mass[vi[a]])) / invm * d);
     if (g.x)
       for (int a = 0; a < 4; ++a)
         for (int qd = 0; qd < 3; ++qd) g.x[3 * vi[a] + qd] += s.d[3 * a + qd];

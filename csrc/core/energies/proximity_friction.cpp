@@ -16,14 +16,12 @@ void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
   if (!(p.friction > 0)) return;
   const double dt = p.dt;
-  for (int64_t c = 0; c < p.num_proximity; ++c) {
-    const ProximityTerm term = proximity_term(p, ctx.x, c);
-    if (!term.active) continue;
-    const int64_t* vi = p.proximity_verts + 4 * c;
+  for_each_active(p, ctx.x, [&](const ProximityTerm& term) {
+    const int64_t* vi = term.verts;
     const V& nrm = term.geo.n;
     const double* w = term.geo.w;
-    const double nn[9] = {nrm.x * nrm.x, nrm.x * nrm.y, nrm.x * nrm.z, nrm.y * nrm.x, nrm.y * nrm.y,
-                          nrm.y * nrm.z, nrm.z * nrm.x, nrm.z * nrm.y, nrm.z * nrm.z};
+    double nn[9];
+    outer_normal(nrm, nn);
     V vrel;
     double inv_mass = 0;
     for (int a = 0; a < 4; ++a) {
@@ -34,41 +32,34 @@ void assemble(const AssemblyContext& ctx) {
     const double vt = std::sqrt(dot(tv, tv));
     const double cap = 1.0 / (dt * inv_mass);
     const double fbv = vt > 0 ? std::min(p.friction * (-term.g) / vt, cap) : cap;
-    const double T[9] = {1 - nn[0], -nn[1], -nn[2], -nn[3], 1 - nn[4], -nn[5], -nn[6], -nn[7], 1 - nn[8]};
-    for (int a = 0; a < 4; ++a) {
-      add3(ctx.rhs, vi[a], tv * (-dt * w[a] * fbv));
-      for (int c2 = 0; c2 < 4; ++c2)
-        if (vi[a] <= vi[c2])
-          add_block(ctx.system, ctx.blocks, vi[a], vi[c2], T, dt * w[a] * w[c2] * fbv);
-    }
-  }
+    double T[9];  // I - n n^T
+    for (int k = 0; k < 9; ++k) T[k] = (k % 4 == 0 ? 1.0 : 0.0) - nn[k];
+    for (int a = 0; a < 4; ++a) add3(ctx.rhs, vi[a], tv * (-dt * w[a] * fbv));
+    add_constraint_blocks(ctx, vi, w, T, dt * fbv);
+  });
 }
 
 void adjoint(const AdjointContext& ctx) {
   const StepParameters& p = ctx.p;
   const StepGradients& g = ctx.g;
   if (!(p.friction > 0) || !(g.x || g.v || g.density)) return;
-  const double dt = p.dt;
-  const double r = p.repulsion_thickness;
-  for (int64_t c = 0; c < p.num_proximity; ++c) {
-    const ProximityTerm term = proximity_term(p, ctx.x, c);
-    if (!term.active) continue;
-    const int64_t* vi = p.proximity_verts + 4 * c;
-    const ProximityKind kind = static_cast<ProximityKind>(p.proximity_kind[c]);
-    const double k = p.proximity_stiffness[c];
+  const double dt = p.dt, r = p.repulsion_thickness;
+  for_each_active(p, ctx.x, [&](const ProximityTerm& term) {
+    const int64_t* vi = term.verts;
+    const double k = term.k;
     using D = Dual<24>;
     V3<D> X[4], Vs[4];
     load_dual<24>(ctx.x, vi, 4, 0, X);
     load_dual<24>(ctx.v, vi, 4, 12, Vs);
-    const ProximityGeometry<D> geo = proximity_geometry(kind, X);
+    const ProximityGeometry<D> geo = proximity_geometry(term.kind, X);
     const D viol = r - geo.d;
     const D fn = (k / (2 * r)) * viol * viol;
     V3<D> vrel, vnew, ysum;
     double inv_mass = 0;
     for (int a = 0; a < 4; ++a) {
       vrel = vrel + Vs[a] * geo.w[a];
-      vnew = vnew + (Vs[a] + V3<D>(D(ctx.dv[3 * vi[a]]), D(ctx.dv[3 * vi[a] + 1]), D(ctx.dv[3 * vi[a] + 2]))) * geo.w[a];
-      ysum = ysum + V3<D>(D(ctx.y[3 * vi[a]]), D(ctx.y[3 * vi[a] + 1]), D(ctx.y[3 * vi[a] + 2])) * geo.w[a];
+      vnew = vnew + (Vs[a] + V3<D>::load(ctx.dv + 3 * vi[a])) * geo.w[a];
+      ysum = ysum + V3<D>::load(ctx.y + 3 * vi[a]) * geo.w[a];
       inv_mass += term.geo.w[a] * term.geo.w[a] / ctx.mass[vi[a]];
     }
     const V3<D> tv = vrel - geo.n * dot(geo.n, vrel);
@@ -91,7 +82,7 @@ void adjoint(const AdjointContext& ctx) {
         ctx.g_mass[vi[a]] += (s.v / cap.v) * wa * wa / (dt * inv_mass * inv_mass * m * m);
       }
     }
-  }
+  });
 }
 
 }  // namespace

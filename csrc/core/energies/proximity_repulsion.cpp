@@ -9,45 +9,33 @@ namespace diffcloth {
 namespace {
 
 void assemble(const AssemblyContext& ctx) {
-  const StepParameters& p = ctx.p;
-  const double dt = p.dt;
-  for (int64_t c = 0; c < p.num_proximity; ++c) {
-    const ProximityTerm term = proximity_term(p, ctx.x, c);
-    if (!term.active) continue;
-    const int64_t* vi = p.proximity_verts + 4 * c;
+  const double dt = ctx.p.dt;
+  for_each_active(ctx.p, ctx.x, [&](const ProximityTerm& term) {
+    const int64_t* vi = term.verts;
     const V& nrm = term.geo.n;
     const double* w = term.geo.w;
     double vdg = 0;
     for (int a = 0; a < 4; ++a) vdg += w[a] * dot(nrm, load3(ctx.v, vi[a]));
-    const double nn[9] = {nrm.x * nrm.x, nrm.x * nrm.y, nrm.x * nrm.z, nrm.y * nrm.x, nrm.y * nrm.y,
-                          nrm.y * nrm.z, nrm.z * nrm.x, nrm.z * nrm.y, nrm.z * nrm.z};
-    for (int a = 0; a < 4; ++a) {
+    double nn[9];
+    outer_normal(nrm, nn);
+    for (int a = 0; a < 4; ++a)
       add3(ctx.rhs, vi[a], nrm * (-dt * (term.g + dt * term.hh * vdg) * w[a]));
-      for (int c2 = 0; c2 < 4; ++c2)
-        if (vi[a] <= vi[c2])
-          add_block(ctx.system, ctx.blocks, vi[a], vi[c2], nn, dt * dt * term.hh * w[a] * w[c2]);
-    }
-  }
+    add_constraint_blocks(ctx, vi, w, nn, dt * dt * term.hh);
+  });
 }
 
 void adjoint(const AdjointContext& ctx) {
-  const StepParameters& p = ctx.p;
   const StepGradients& g = ctx.g;
   if (!(g.x || g.v)) return;
-  const double dt = p.dt;
-  const double r = p.repulsion_thickness;
-  for (int64_t c = 0; c < p.num_proximity; ++c) {
-    const ProximityTerm term = proximity_term(p, ctx.x, c);
-    if (!term.active) continue;
-    const int64_t* vi = p.proximity_verts + 4 * c;
-    const ProximityKind kind = static_cast<ProximityKind>(p.proximity_kind[c]);
-    const double k = p.proximity_stiffness[c];
+  const double dt = ctx.p.dt, r = ctx.p.repulsion_thickness;
+  for_each_active(ctx.p, ctx.x, [&](const ProximityTerm& term) {
+    const int64_t* vi = term.verts;
     using D = Dual<12>;
     V3<D> X[4];
     load_dual<12>(ctx.x, vi, 4, 0, X);
-    const ProximityGeometry<D> geo = proximity_geometry(kind, X);
+    const ProximityGeometry<D> geo = proximity_geometry(term.kind, X);
     const D viol = r - geo.d;
-    const D gD = (-k / (2 * r)) * viol * viol, hD = (k / r) * viol;
+    const D gD = (-term.k / (2 * r)) * viol * viol, hD = (term.k / r) * viol;
     D Y(0.0), W(0.0);
     for (int a = 0; a < 4; ++a) {
       Y += geo.w[a] * dotc(geo.n, load3(ctx.y, vi[a]));
@@ -60,7 +48,7 @@ void adjoint(const AdjointContext& ctx) {
     if (g.v)
       for (int a = 0; a < 4; ++a)
         add3(g.v, vi[a], term.geo.n * (-dt * dt * term.hh * Y.v * term.geo.w[a]));
-  }
+  });
 }
 
 }  // namespace

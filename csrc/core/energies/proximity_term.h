@@ -9,6 +9,9 @@
 namespace diffcloth {
 
 struct ProximityTerm {
+  const int64_t* verts;  // its four vertices
+  ProximityKind kind;
+  double k;              // stiffness
   ProximityGeometry<double> geo;
   double g = 0, hh = 0;  // dE/dd and d^2E/dd^2
   bool active = false;   // r - d > 0
@@ -16,18 +19,45 @@ struct ProximityTerm {
 
 inline ProximityTerm proximity_term(const StepParameters& p, const double* x, int64_t c) {
   ProximityTerm t;
-  const int64_t* vi = p.proximity_verts + 4 * c;
+  t.verts = p.proximity_verts + 4 * c;
+  t.kind = static_cast<ProximityKind>(p.proximity_kind[c]);
+  t.k = p.proximity_stiffness[c];
   V X[4];
-  for (int a = 0; a < 4; ++a) X[a] = load3(x, vi[a]);
-  t.geo = proximity_geometry(static_cast<ProximityKind>(p.proximity_kind[c]), X);
+  for (int a = 0; a < 4; ++a) X[a] = load3(x, t.verts[a]);
+  t.geo = proximity_geometry(t.kind, X);
   if (!t.geo.ok) return t;
-  const double r = p.repulsion_thickness, k = p.proximity_stiffness[c];
+  const double r = p.repulsion_thickness, k = t.k;
   const double viol = r - t.geo.d;
   if (!(viol > 0)) return t;
   t.g = -k * viol * viol / (2 * r);
   t.hh = k * viol / r;
   t.active = true;
   return t;
+}
+
+// Calls fn(term) for each active constraint, in order.
+template <class F>
+inline void for_each_active(const StepParameters& p, const double* x, F&& fn) {
+  for (int64_t c = 0; c < p.num_proximity; ++c) {
+    const ProximityTerm term = proximity_term(p, x, c);
+    if (term.active) fn(term);
+  }
+}
+
+// n n^T, row-major.
+inline void outer_normal(const V& n, double nn[9]) {
+  const double* a = &n.x;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) nn[3 * r + c] = a[r] * a[c];
+}
+
+// Adds s w_a w_c M to the blocks (vi[a], vi[c]) of A, upper triangle, for the constraint's four
+// vertices.
+inline void add_constraint_blocks(const AssemblyContext& ctx, const int64_t* vi, const double* w,
+                                  const double M[9], double s) {
+  for (int a = 0; a < 4; ++a)
+    for (int c = 0; c < 4; ++c)
+      if (vi[a] <= vi[c]) add_block(ctx.system, ctx.blocks, vi[a], vi[c], M, s * w[a] * w[c]);
 }
 
 }  // namespace diffcloth

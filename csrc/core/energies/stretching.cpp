@@ -12,8 +12,7 @@
 namespace diffcloth {
 namespace {
 
-// ---------------------------------------------------------------------------------------------
-// Stretching: the face's deformation gradient columns x_u, x_v, Green strain, stiffness.
+// The face's deformation gradient columns x_u, x_v, Green strain, stiffness.
 template <class T>
 struct StretchState {
   V3<T> xu, xv;
@@ -143,18 +142,11 @@ void assemble(const AssemblyContext& ctx) {
       double* K = &fK[81 * f];
       stretch_element(&t.face_du[3 * f], &t.face_dv[3 * f], t.face_area[f], xu, xv,
                       p.stretching + 24 * mat, p.stretching_grid, c, force, K);
-      // r = dt f + c J v = dt f - K v
-      const int64_t* vi = &t.faces[3 * f];
-      double* r = &fr[9 * f];
-      for (int a = 0; a < 9; ++a) {
-        double Kv = 0.0;
-        for (int bb = 0; bb < 9; ++bb) Kv += K[9 * a + bb] * v[3 * vi[bb / 3] + bb % 3];
-        r[a] = dt * force[a] - Kv;
-      }
+      element_rhs<3>(K, force, &t.faces[3 * f], v, dt, &fr[9 * f]);
     }
   });
   scatter_elements<3>(t.num_faces, t.faces.data(), ctx.system.face_block.data(), fK.data(),
-                   fr.data(), ctx.blocks, ctx.rhs);
+                      fr.data(), ctx.blocks, ctx.rhs);
 }
 
 void adjoint(const AdjointContext& ctx) {
@@ -167,77 +159,69 @@ void adjoint(const AdjointContext& ctx) {
     double gx[9], gv[9], dsdk[4], yJw;
     StiffnessWeights wts;
   };
-  std::vector<FaceOut> fo(t.num_faces);
-  ctx.pfor(t.num_faces, [&](int64_t begin, int64_t end) {
-    for (int64_t f = begin; f < end; ++f) {
-      FaceOut& o = fo[f];
-      std::memset(o.gx, 0, sizeof(o.gx));
-      const int64_t* vi = &t.faces[3 * f];
-      const double* du = &t.face_du[3 * f];
-      const double* dv_ = &t.face_dv[3 * f];
-      const int64_t mat = t.face_material[f];
-      const double c = dt * (dt + p.damping[mat]);
-      const double area = t.face_area[f];
-      V Yu, Yv, Wu, Wv, xu, xv;
-      for (int a = 0; a < 3; ++a) {
-        const V ya = load3(ctx.y, vi[a]), wa = load3(ctx.w, vi[a]);
-        Yu = Yu + ya * du[a], Yv = Yv + ya * dv_[a];
-        Wu = Wu + wa * du[a], Wv = Wv + wa * dv_[a];
-      }
-      face_strain_inputs(t, ctx.x, f, &xu, &xv);
-      const double* table = p.stretching + 24 * mat;
-      if (want_elastic_x) {
-        using D = Dual<6>;
-        V3<D> xuD(D::variable(xu.x, 0), D::variable(xu.y, 1), D::variable(xu.z, 2));
-        V3<D> xvD(D::variable(xv.x, 3), D::variable(xv.y, 4), D::variable(xv.z, 5));
-        StretchState<D> s;
-        stretch_state(xuD, xvD, table, p.stretching_grid, &s, &o.wts);
-        const D total = stretch_adjoint(s, Yu, Yv, Wu, Wv, area, dt, c, o.dsdk, &o.yJw);
-        const V gu(total.d[0], total.d[1], total.d[2]);
-        const V gvv(total.d[3], total.d[4], total.d[5]);
+  map_elements<FaceOut>(
+      ctx.pfor, t.num_faces,
+      [&](int64_t f, FaceOut& o) {
+        const int64_t* vi = &t.faces[3 * f];
+        const double* du = &t.face_du[3 * f];
+        const double* dv_ = &t.face_dv[3 * f];
+        const int64_t mat = t.face_material[f];
+        const double c = dt * (dt + p.damping[mat]);
+        const double area = t.face_area[f];
+        V Yu, Yv, Wu, Wv, xu, xv;
         for (int a = 0; a < 3; ++a) {
-          const V ga = gu * du[a] + gvv * dv_[a];
-          o.gx[3 * a] = ga.x, o.gx[3 * a + 1] = ga.y, o.gx[3 * a + 2] = ga.z;
+          const V ya = load3(ctx.y, vi[a]), wa = load3(ctx.w, vi[a]);
+          Yu = Yu + ya * du[a], Yv = Yv + ya * dv_[a];
+          Wu = Wu + wa * du[a], Wv = Wv + wa * dv_[a];
         }
-      } else {
-        StretchState<double> s;
-        stretch_state(xu, xv, table, p.stretching_grid, &s, &o.wts);
-        stretch_adjoint(s, Yu, Yv, Wu, Wv, area, dt, c, o.dsdk, &o.yJw);
-      }
-      // c J y with respect to v, in closed form through W_u, W_v.
-      {
-        StretchState<double> s;
-        stretch_state(xu, xv, table, p.stretching_grid, &s, nullptr);
-        const double* k = s.k;
-        const double G00p = std::max(s.G00, 0.0), G11p = std::max(s.G11, 0.0);
-        const double uYu = dot(xu, Yu), vYv = dot(xv, Yv), cross_y = dot(xv, Yu) + dot(xu, Yv);
-        const V gWu = (xu * (k[0] * uYu + k[1] * vYv) + Yu * (k[0] * G00p + k[1] * G11p) +
-                       xv * (0.5 * k[3] * cross_y)) * (-area * c);
-        const V gWv = (xv * (k[2] * vYv + k[1] * uYu) + Yv * (k[2] * G11p + k[1] * G00p) +
-                       xu * (0.5 * k[3] * cross_y)) * (-area * c);
-        for (int a = 0; a < 3; ++a) {
-          const V ga = gWu * du[a] + gWv * dv_[a];
-          o.gv[3 * a] = ga.x, o.gv[3 * a + 1] = ga.y, o.gv[3 * a + 2] = ga.z;
+        face_strain_inputs(t, ctx.x, f, &xu, &xv);
+        const double* table = p.stretching + 24 * mat;
+        if (want_elastic_x) {
+          using D = Dual<6>;
+          V3<D> xuD(D::variable(xu.x, 0), D::variable(xu.y, 1), D::variable(xu.z, 2));
+          V3<D> xvD(D::variable(xv.x, 3), D::variable(xv.y, 4), D::variable(xv.z, 5));
+          StretchState<D> s;
+          stretch_state(xuD, xvD, table, p.stretching_grid, &s, &o.wts);
+          const D total = stretch_adjoint(s, Yu, Yv, Wu, Wv, area, dt, c, o.dsdk, &o.yJw);
+          const V gu(total.d[0], total.d[1], total.d[2]);
+          const V gvv(total.d[3], total.d[4], total.d[5]);
+          for (int a = 0; a < 3; ++a) {
+            const V ga = gu * du[a] + gvv * dv_[a];
+            o.gx[3 * a] = ga.x, o.gx[3 * a + 1] = ga.y, o.gx[3 * a + 2] = ga.z;
+          }
+        } else {
+          StretchState<double> s;
+          stretch_state(xu, xv, table, p.stretching_grid, &s, &o.wts);
+          stretch_adjoint(s, Yu, Yv, Wu, Wv, area, dt, c, o.dsdk, &o.yJw);
         }
-      }
-    }
-  });
-  for (int64_t f = 0; f < t.num_faces; ++f) {
-    const FaceOut& o = fo[f];
-    const int64_t* vi = &t.faces[3 * f];
-    const int64_t mat = t.face_material[f];
-    for (int a = 0; a < 3; ++a)
-      for (int q = 0; q < 3; ++q) {
-        if (g.x) g.x[3 * vi[a] + q] += o.gx[3 * a + q];
-        if (g.v) g.v[3 * vi[a] + q] += o.gv[3 * a + q];
-      }
-    if (g.stretching) {
-      double* gs = g.stretching + 24 * mat;
-      for (int r = 0; r < 6; ++r)
-        for (int c = 0; c < 4; ++c) gs[4 * r + c] += o.wts.dk[r][c] * o.dsdk[c];
-    }
-    if (g.damping) g.damping[mat] += dt * o.yJw;
-  }
+        // c J y with respect to v, in closed form through W_u, W_v.
+        {
+          StretchState<double> s;
+          stretch_state(xu, xv, table, p.stretching_grid, &s, nullptr);
+          const double* k = s.k;
+          const double G00p = std::max(s.G00, 0.0), G11p = std::max(s.G11, 0.0);
+          const double uYu = dot(xu, Yu), vYv = dot(xv, Yv), cross_y = dot(xv, Yu) + dot(xu, Yv);
+          const V gWu = (xu * (k[0] * uYu + k[1] * vYv) + Yu * (k[0] * G00p + k[1] * G11p) +
+                         xv * (0.5 * k[3] * cross_y)) * (-area * c);
+          const V gWv = (xv * (k[2] * vYv + k[1] * uYu) + Yv * (k[2] * G11p + k[1] * G00p) +
+                         xu * (0.5 * k[3] * cross_y)) * (-area * c);
+          for (int a = 0; a < 3; ++a) {
+            const V ga = gWu * du[a] + gWv * dv_[a];
+            o.gv[3 * a] = ga.x, o.gv[3 * a + 1] = ga.y, o.gv[3 * a + 2] = ga.z;
+          }
+        }
+      },
+      [&](int64_t f, const FaceOut& o) {
+        const int64_t mat = t.face_material[f];
+        add_to_vertices<3>(g.x, &t.faces[3 * f], o.gx);
+        add_to_vertices<3>(g.v, &t.faces[3 * f], o.gv);
+        if (g.stretching) {
+          double* gs = g.stretching + 24 * mat;
+          for (int r = 0; r < 6; ++r)
+            for (int c = 0; c < 4; ++c) gs[4 * r + c] += o.wts.dk[r][c] * o.dsdk[c];
+        }
+        if (g.damping) g.damping[mat] += dt * o.yJw;
+      });
 }
 
 }  // namespace

@@ -48,41 +48,37 @@ void adjoint(const AdjointContext& ctx) {
   struct FaceOut {
     double gg[9], vrel[3], pd[2];
   };
-  std::vector<FaceOut> fo(t.num_faces);
-  ctx.pfor(t.num_faces, [&](int64_t begin, int64_t end) {
-    for (int64_t f = begin; f < end; ++f) {
-      FaceOut& o = fo[f];
-      const int64_t* vi = &t.faces[3 * f];
-      using D = Dual<12>;
-      V3<D> xs[3];
-      load_dual<12>(ctx.geometry, vi, 3, 0, xs);
-      const V vr = relative_velocity(p, ctx.v, vi);
-      V3<D> vrel(D::variable(vr.x, 9), D::variable(vr.y, 10), D::variable(vr.z, 11));
-      V3<D> pp, dd;
-      const V3<D> fw = wind_force(xs[0], xs[1], xs[2], vrel, t.face_area[f], p.wind_density,
-                                  p.wind_drag, &pp, &dd);
-      const V ysum =
-          (load3(ctx.y, vi[0]) + load3(ctx.y, vi[1]) + load3(ctx.y, vi[2])) * (dt / 3.0);
-      const D s = dotc(fw, ysum);
-      for (int k = 0; k < 9; ++k) o.gg[k] = s.d[k];
-      for (int q = 0; q < 3; ++q) o.vrel[q] = s.d[9 + q];
-      o.pd[0] = dot(values(pp), ysum);
-      o.pd[1] = dot(values(dd), ysum);
-    }
-  });
-  for (int64_t f = 0; f < t.num_faces; ++f) {
-    const FaceOut& o = fo[f];
-    const int64_t* vi = &t.faces[3 * f];
-    for (int a = 0; a < 3; ++a)
-      for (int q = 0; q < 3; ++q) {
-        if (ctx.g_geometry) ctx.g_geometry[3 * vi[a] + q] += o.gg[3 * a + q];
-        if (g.v) g.v[3 * vi[a] + q] -= o.vrel[q] / 3.0;  // v_rel = wind - mean of v
-      }
-    if (g.wind_velocity)
-      for (int q = 0; q < 3; ++q) g.wind_velocity[q] += o.vrel[q];
-    if (g.wind_density) *g.wind_density += o.pd[0];
-    if (g.wind_drag) *g.wind_drag += o.pd[1];
-  }
+  map_elements<FaceOut>(
+      ctx.pfor, t.num_faces,
+      [&](int64_t f, FaceOut& o) {
+        const int64_t* vi = &t.faces[3 * f];
+        using D = Dual<12>;
+        V3<D> xs[3];
+        load_dual<12>(ctx.geometry, vi, 3, 0, xs);
+        const V vr = relative_velocity(p, ctx.v, vi);
+        V3<D> vrel(D::variable(vr.x, 9), D::variable(vr.y, 10), D::variable(vr.z, 11));
+        V3<D> pp, dd;
+        const V3<D> fw = wind_force(xs[0], xs[1], xs[2], vrel, t.face_area[f], p.wind_density,
+                                    p.wind_drag, &pp, &dd);
+        const V ysum =
+            (load3(ctx.y, vi[0]) + load3(ctx.y, vi[1]) + load3(ctx.y, vi[2])) * (dt / 3.0);
+        const D s = dotc(fw, ysum);
+        for (int k = 0; k < 9; ++k) o.gg[k] = s.d[k];
+        for (int q = 0; q < 3; ++q) o.vrel[q] = s.d[9 + q];
+        o.pd[0] = dot(values(pp), ysum);
+        o.pd[1] = dot(values(dd), ysum);
+      },
+      [&](int64_t f, const FaceOut& o) {
+        const int64_t* vi = &t.faces[3 * f];
+        add_to_vertices<3>(ctx.g_geometry, vi, o.gg);
+        if (g.v)  // v_rel = wind - mean of v
+          for (int a = 0; a < 3; ++a)
+            for (int q = 0; q < 3; ++q) g.v[3 * vi[a] + q] -= o.vrel[q] / 3.0;
+        if (g.wind_velocity)
+          for (int q = 0; q < 3; ++q) g.wind_velocity[q] += o.vrel[q];
+        if (g.wind_density) *g.wind_density += o.pd[0];
+        if (g.wind_drag) *g.wind_drag += o.pd[1];
+      });
 }
 
 }  // namespace
