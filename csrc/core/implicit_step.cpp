@@ -38,7 +38,7 @@ void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParamet
   vertex_masses(t, p, &sys->mass);
   sys->blocks.assign(9 * sp.pattern->num_blocks(), 0.0);
   sys->rhs.assign(3 * t.num_vertices, 0.0);
-  const AssemblyContext ctx{t,      sp, p, x, v, geometry_of(p, x), sys->mass.data(),
+  const AssemblyContext ctx{t, sp, p, x, v, geometry_of(p, x), sys->mass.data(),
                             sys->blocks.data(), sys->rhs.data(), pfor};
   int count = 0;
   const Energy* const* energies = step_energies(&count);
@@ -164,9 +164,9 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
   std::vector<double> g_mass(n, 0.0);  // dL/d(vertex mass)
 
   const bool lagged = p.geometry_x != nullptr;
-  const AdjointContext ctx{t,         p,           x,       v, geometry_of(p, x), lagged,
-                           mass.data(), y.data(),  dv.data(), v_new, w.data(), g,
-                           lagged ? g.geometry_x : g.x, g_mass.data(), pfor};
+  const AdjointContext ctx{t, p, x, v, geometry_of(p, x), lagged, mass.data(), y.data(),
+                           dv.data(), v_new, w.data(), g, lagged ? g.geometry_x : g.x,
+                           g_mass.data(), pfor};
   int count = 0;
   const Energy* const* energies = step_energies(&count);
   for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
