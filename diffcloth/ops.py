@@ -1,4 +1,5 @@
-"""The only module that touches ``torch.ops.diffcloth``: autograd and fake-tensor registration.
+"""The step operators of ``torch.ops.diffcloth`` with their autograd and fake-tensor
+registration (the collision operators have theirs in :mod:`diffcloth.collision`).
 
 Users call :class:`diffcloth.Simulator`; :func:`implicit_step` is the differentiable primitive
 underneath, documented for those who build their own loop.
@@ -14,16 +15,18 @@ from . import _C  # noqa: F401  (loads the operator library)
 
 _ops = torch.ops.diffcloth
 
-# The step's inputs, as declared once in csrc/ops/step_inputs.h: tensor names in schema
+# The step's inputs, as declared once in csrc/core/step_inputs.h: tensor names in schema
 # order, which of them are differentiable, the scalar inputs after them.
-_names, _differentiable, _scalars = _ops.implicit_step_inputs()
+_names, _differentiable, _scalars, _shapes = _ops.implicit_step_inputs()
 STEP_TENSORS = tuple(_names)
 STEP_DIFFERENTIABLE = tuple(n for n, d in zip(_names, _differentiable, strict=True) if d)
 STEP_SCALARS = tuple(_scalars)
+# Each tensor input's shape as the table writes it: sizes or size names, e.g. "M,6,4", "" 0-dim.
+STEP_SHAPES = dict(zip(_names, _shapes, strict=True))
 _DIFF_POSITION = tuple(STEP_TENSORS.index(name) for name in STEP_DIFFERENTIABLE)
 _NUM_TENSORS = len(STEP_TENSORS)
 _NUM_SCALARS = len(STEP_SCALARS)
-del _names, _differentiable, _scalars
+del _names, _differentiable, _scalars, _shapes
 
 _topology_keys = itertools.count()
 

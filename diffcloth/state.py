@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from . import ops
 from .material import Material
 from .scene import Scene
 from .tensors import DTYPE, check_tensor
@@ -129,12 +130,11 @@ class Parameters:
     def check(self, num_materials: int) -> Parameters:
         """Raise ``ValueError`` naming the first field of the wrong dtype, shape or device, or
         with NaN or Inf; returns ``self``."""
-        m = num_materials
-        for name, shape in (("density", (m,)), ("stretching", (m, 6, 4)),
-                            ("bending", (m, 3, 5)), ("damping", (m,)), ("gravity", (3,)),
-                            ("wind_velocity", (3,)), ("wind_density", ()), ("wind_drag", ()),
-                            ("handle_stiffness", ())):
-            check_tensor(getattr(self, name), f"params.{name}", shape, finite=True)
+        sizes = {"M": num_materials}
+        for f in dataclasses.fields(self):
+            spec = ops.STEP_SHAPES[f.name]  # the step's table: "M,6,4", "3", "" ...
+            shape = tuple(int(s) if s.isdigit() else sizes[s] for s in spec.split(",") if s)
+            check_tensor(getattr(self, f.name), f"params.{f.name}", shape, finite=True)
         return self
 
     def as_dict(self) -> dict:

@@ -30,17 +30,12 @@ def step_kwargs(sim, state):
     """What Simulator.step passes to the op (no controls, all handles active), for the
     reference's force function."""
     m = sim.model
-    prm = sim.parameters()
-    density, stretching, bending, damping = prm.density, prm.stretching, prm.bending, prm.damping
     return dict(
         x=state.x, v=state.v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
         face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
-        hinge_data=m.hinge_data, density=density, stretching=stretching, bending=bending,
-        damping=damping, gravity=sim.scene.gravity, wind_velocity=sim.scene.wind.velocity,
-        wind_density=sim.scene.wind.density, wind_drag=sim.scene.wind.drag,
+        hinge_data=m.hinge_data, **sim.parameters().as_dict(),
         external_force=torch.zeros_like(state.x), handle_nodes=sim._handle_nodes,
-        handle_targets=sim.handle_targets(state.time),
-        handle_stiffness=torch.tensor(sim.scene.magic.handle_stiffness, dtype=D))
+        handle_targets=sim.handle_targets(state.time))
 
 
 # --- free fall --------------------------------------------------------------------------------

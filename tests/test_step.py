@@ -52,20 +52,17 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     x = (m.x0 * torch.tensor([1.03, 1.0, 1.0], dtype=D)
          + noise * torch.randn(n, 3, generator=gen, dtype=D))
     v = 0.3 * torch.randn(n, 3, generator=gen, dtype=D)
-    prm = sim.parameters()
-    density, stretching, bending, damping = prm.density, prm.stretching, prm.bending, prm.damping
     nodes = sim._handle_nodes.clone()
     kw = dict(
         x=x, v=v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
         face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
-        hinge_data=m.hinge_data, density=density.detach(), stretching=stretching.detach(),
-        bending=bending.detach(), damping=damping.detach(), gravity=scene.gravity.clone(),
-        wind_velocity=scene.wind.velocity.clone(), wind_density=scene.wind.density.clone(),
-        wind_drag=scene.wind.drag.clone(),
+        hinge_data=m.hinge_data,
+        # every Parameters field (materials, gravity, wind, handle stiffness 1e3 N/m)
+        **{k: t.detach().clone() for k, t in sim.parameters().as_dict().items()},
         external_force=0.01 * torch.randn(n, 3, generator=gen, dtype=D),
         handle_nodes=nodes,
         handle_targets=m.x0[nodes] + 0.01 * torch.randn(len(nodes), 3, generator=gen, dtype=D),
-        handle_stiffness=torch.tensor(1e3, dtype=D), dt=dt,
+        dt=dt,
         geometry_x=torch.zeros(0, 3, dtype=D),
         proximity_verts=torch.zeros(0, 4, dtype=torch.long),
         proximity_kind=torch.zeros(0, dtype=torch.long),

@@ -16,7 +16,7 @@ TORCH_LIBRARY(diffcloth, m) {
   // one solve), averaged over `repeats`.
   m.def("implicit_step_profile(" DC_STEP_SCHEMA "int repeats) -> float[]");
   // The names of the step's tensor inputs, whether each is differentiable, its scalar inputs.
-  m.def("implicit_step_inputs() -> (str[], int[], str[])");
+  m.def("implicit_step_inputs() -> (str[], int[], str[], str[])");
   // Factor and topology bookkeeping.
   m.def("release_factor(Tensor factor_id) -> ()");
   m.def("release_topology(int topology_key) -> ()");

@@ -363,18 +363,21 @@ std::vector<double> implicit_step_profile_op(DC_STEP_PARAMS int64_t repeats) {
   return {s[0], s[1], s[2]};
 }
 
-// The step's inputs for Python: tensor names, which are differentiable, scalar names.
-std::tuple<std::vector<std::string>, std::vector<int64_t>, std::vector<std::string>>
+// The step's inputs for Python: tensor names, which are differentiable, scalar names, and the
+// tensors' shapes as the table writes them ("M,6,4").
+std::tuple<std::vector<std::string>, std::vector<int64_t>, std::vector<std::string>,
+           std::vector<std::string>>
 implicit_step_inputs() {
-  std::vector<std::string> names, scalars;
+  std::vector<std::string> names, scalars, shapes;
   std::vector<int64_t> diff;
-#define DC_NAME_TENSOR(name, d, kind, ctype, shape, check, doc) names.push_back(#name), diff.push_back(d);
+#define DC_NAME_TENSOR(name, d, kind, ctype, shape, check, doc) \
+  names.push_back(#name), diff.push_back(d), shapes.push_back(shape);
 #define DC_NAME_SCALAR(name, ctype, stype, kind, check, doc) scalars.push_back(#name);
   DC_STEP_TENSORS(DC_NAME_TENSOR)
   DC_STEP_SCALARS(DC_NAME_SCALAR)
 #undef DC_NAME_TENSOR
 #undef DC_NAME_SCALAR
-  return {names, diff, scalars};
+  return {names, diff, scalars, shapes};
 }
 
 }  // namespace
