@@ -53,8 +53,15 @@ if [ -n "$so" ]; then
   [ -z "$newer" ] && need_build=0
 fi
 if [ "$need_build" = 1 ]; then
-  log "building the C++ extension in place (a few minutes the first time, on 2 cores)"
-  MAX_JOBS="${MAX_JOBS:-2}" "$PY" setup.py -q build_ext --inplace
+  log "building the C++ extension in place (a few minutes the first time, on 2 cores; log in build/extension.log)"
+  mkdir -p build
+  # ninja's "[k/N]" lines as progress, the rest into the log (printed if the build fails)
+  if ! MAX_JOBS="${MAX_JOBS:-2}" "$PY" setup.py build_ext --inplace >build/extension.log 2>&1; then
+    tail -n 60 build/extension.log >&2
+    echo "[setup] the extension did not build (full log: build/extension.log)" >&2
+    exit 1
+  fi
+  grep -o '^\[[0-9]*/[0-9]*\] c++ .* -c [^ ]*' build/extension.log | sed 's| -MMD.* -c | |; s|^|[setup]   compiled |' | tail -n 3 || true
 fi
 here=$(cd / && "$PY" -c "import diffcloth, os; print(os.path.dirname(os.path.dirname(diffcloth.__file__)))" 2>/dev/null || true)
 if [ "$here" != "$PWD" ]; then

@@ -141,7 +141,7 @@ class OutPtr {
   ~OutPtr() { handle_.reset(raw_); }
   OutPtr(const OutPtr&) = delete;
   OutPtr& operator=(const OutPtr&) = delete;
-  operator typename Handle::pointer*() { return &raw_; }
+  operator typename Handle::pointer *() { return &raw_; }
 
  private:
   Handle& handle_;

@@ -31,7 +31,10 @@ cholmod_sparse make_shell(int n, std::vector<int>& col_ptr, std::vector<int>& ro
 
 CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
                              const std::vector<int>& row_index, bool quick)
-    : n_(n), col_ptr_(col_ptr), row_index_(row_index), values_(row_index.size(), 0.0),
+    : n_(n),
+      col_ptr_(col_ptr),
+      row_index_(row_index),
+      values_(row_index.size(), 0.0),
       symbolic_(common_.own<cholmod_factor>()) {
   common_->supernodal = CHOLMOD_AUTO;
   common_->final_ll = 0;
@@ -60,8 +63,7 @@ std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values, i
   if (!L) throw std::runtime_error("CHOLMOD: out of memory copying the symbolic factor");
   const int ok = cholmod_factorize(&A, L.get(), common_.get());
   if (!ok || common_->status != CHOLMOD_OK || L->minor < static_cast<size_t>(n_)) {
-    const bool not_pd =
-        common_->status == CHOLMOD_NOT_POSDEF || L->minor < static_cast<size_t>(n_);
+    const bool not_pd = common_->status == CHOLMOD_NOT_POSDEF || L->minor < static_cast<size_t>(n_);
     if (not_pd)
       throw std::runtime_error(
           "the step matrix is not positive definite (CHOLMOD failed at column " +
@@ -93,12 +95,14 @@ void CholeskyFactor::solve(const double* b, double* x, int nrhs) const {
   B.xtype = CHOLMOD_REAL;
   B.dtype = CHOLMOD_DOUBLE;
   const auto X = solver_->common_.own(cholmod_solve(CHOLMOD_A, L_.get(), &B, c));
-  if (!X) throw std::runtime_error("CHOLMOD solve failed (status " + std::to_string(c->status) + ")");
+  if (!X)
+    throw std::runtime_error("CHOLMOD solve failed (status " + std::to_string(c->status) + ")");
   std::memcpy(x, X->x, sizeof(double) * B.nzmax);
 }
 
 int64_t CholeskyFactor::bytes() const {
-  if (L_->is_super) return static_cast<int64_t>(L_->xsize) * 8 + static_cast<int64_t>(L_->ssize) * 4;
+  if (L_->is_super)
+    return static_cast<int64_t>(L_->xsize) * 8 + static_cast<int64_t>(L_->ssize) * 4;
   return static_cast<int64_t>(L_->nzmax) * 12 + static_cast<int64_t>(L_->n) * 16;
 }
 

@@ -4,14 +4,14 @@
 // core/cholmod_handles.h.
 #pragma once
 
-#include "core/cholmod_handles.h"
-
 #include <cstdint>
 #include <memory>
 #include <mutex>
 #include <stdexcept>
 #include <string>
 #include <vector>
+
+#include "core/cholmod_handles.h"
 
 namespace diffcloth {
 

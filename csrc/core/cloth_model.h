@@ -118,8 +118,8 @@ inline const TablePoint& stretch_grid_point(int i, int j, int k) {
 }
 
 template <class T>
-inline void stretching_stiffness_grid(const T& C00, const T& C11, const T& C01,
-                                      const double* table, T k[4], StiffnessWeights* wts) {
+inline void stretching_stiffness_grid(const T& C00, const T& C11, const T& C01, const double* table,
+                                      T k[4], StiffnessWeights* wts) {
   const double top = kStretchGrid - 1;
   // Grid coordinates of (G00, G11, |G01|), clamped (constant outside the grid).
   T p[3] = {(0.5 * (C00 - 1.0) + 0.25) * double(kStretchGrid),

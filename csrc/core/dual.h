@@ -26,9 +26,11 @@ struct Dual {
 
 inline double value(double x) { return x; }
 template <int N>
-inline double value(const Dual<N>& x) { return x.v; }
+inline double value(const Dual<N>& x) {
+  return x.v;
+}
 
-#define DC_DUAL_LOOP(expr)       \
+#define DC_DUAL_LOOP(expr)      \
   for (int i = 0; i < N; ++i) { \
     expr;                       \
   }

@@ -38,8 +38,9 @@ void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParamet
   vertex_masses(t, p, &sys->mass);
   sys->blocks.assign(9 * sp.pattern->num_blocks(), 0.0);
   sys->rhs.assign(3 * t.num_vertices, 0.0);
-  const AssemblyContext ctx{t, sp, p, x, v, geometry_of(p, x), sys->mass.data(),
-                            sys->blocks.data(), sys->rhs.data(), pfor};
+  const AssemblyContext ctx{
+      t,   sp, p, x, v, geometry_of(p, x), sys->mass.data(), sys->blocks.data(), sys->rhs.data(),
+      pfor};
   int count = 0;
   const Energy* const* energies = step_energies(&count);
   for (int e = 0; e < count; ++e) energies[e]->assemble(ctx);
@@ -50,7 +51,8 @@ std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const St
   for (int64_t c = 0; c < p.num_proximity; ++c) {
     const int64_t* vi = p.proximity_verts + 4 * c;
     for (int a = 0; a < 4; ++a)
-      for (int b = a + 1; b < 4; ++b) extra.emplace_back(std::min(vi[a], vi[b]), std::max(vi[a], vi[b]));
+      for (int b = a + 1; b < 4; ++b)
+        extra.emplace_back(std::min(vi[a], vi[b]), std::max(vi[a], vi[b]));
   }
   return t.system_with(extra);
 }
@@ -81,14 +83,15 @@ void build_system_pattern(const ClothTopology& t,
       for (int c = 0; c < nv; ++c) out[a * nv + c] = vi[a] <= vi[c] ? pat.block(vi[a], vi[c]) : -1;
   };
   sp->face_block.resize(9 * t.num_faces);
-  for (int64_t f = 0; f < t.num_faces; ++f) local_blocks(3, &t.faces[3 * f], &sp->face_block[9 * f]);
+  for (int64_t f = 0; f < t.num_faces; ++f)
+    local_blocks(3, &t.faces[3 * f], &sp->face_block[9 * f]);
   sp->hinge_block.resize(16 * t.num_hinges);
   for (int64_t h = 0; h < t.num_hinges; ++h)
     local_blocks(4, &t.hinges[4 * h], &sp->hinge_block[16 * h]);
   sp->diag_block.resize(t.num_vertices);
   for (int64_t i = 0; i < t.num_vertices; ++i) sp->diag_block[i] = pat.block(i, i);
-  sp->solver = std::make_shared<CholmodSolver>(static_cast<int>(3 * t.num_vertices),
-                                               pat.col_ptr(), pat.row_index(), quick);
+  sp->solver = std::make_shared<CholmodSolver>(static_cast<int>(3 * t.num_vertices), pat.col_ptr(),
+                                               pat.row_index(), quick);
 }
 
 }  // namespace
@@ -102,7 +105,8 @@ std::shared_ptr<const SystemPattern> ClothTopology::system_with(
   for (const auto& pr : extra_pairs)
     if (system.pattern->block(pr.first, pr.second) < 0) missing.push_back(pr);
   // A view of the mesh's own pattern (not owned: the topology outlives its steps).
-  if (missing.empty()) return std::shared_ptr<const SystemPattern>(&system, [](const SystemPattern*) {});
+  if (missing.empty())
+    return std::shared_ptr<const SystemPattern>(&system, [](const SystemPattern*) {});
   std::sort(missing.begin(), missing.end());
   missing.erase(std::unique(missing.begin(), missing.end()), missing.end());
   std::lock_guard<std::mutex> lock(cache_mutex_);
@@ -164,9 +168,21 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
   std::vector<double> g_mass(n, 0.0);  // dL/d(vertex mass)
 
   const bool lagged = p.geometry_x != nullptr;
-  const AdjointContext ctx{t, p, x, v, geometry_of(p, x), lagged, mass.data(), y.data(),
-                           dv.data(), v_new, w.data(), g, lagged ? g.geometry_x : g.x,
-                           g_mass.data(), pfor};
+  const AdjointContext ctx{t,
+                           p,
+                           x,
+                           v,
+                           geometry_of(p, x),
+                           lagged,
+                           mass.data(),
+                           y.data(),
+                           dv.data(),
+                           v_new,
+                           w.data(),
+                           g,
+                           lagged ? g.geometry_x : g.x,
+                           g_mass.data(),
+                           pfor};
   int count = 0;
   const Energy* const* energies = step_energies(&count);
   for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
@@ -204,4 +220,3 @@ void implicit_step_profile(const ClothTopology& t, const StepParameters& p, cons
 }
 
 }  // namespace diffcloth
-

@@ -1,4 +1,5 @@
-// One linearized implicit Euler step of the cloth (Liang, Lin, Koltun 2019, sec. 3.2; ArcSim) and its exact backward.
+// One linearized implicit Euler step of the cloth (Liang, Lin, Koltun 2019, sec. 3.2; ArcSim) and
+// its exact backward.
 //
 //   A  = M - sum_e c_e J_e,   b = dt f + sum_e c_e J_e v
 //   dv = A^-1 b,   v' = v + dv,   x' = x + P(x) + dt v'
@@ -46,8 +47,8 @@ struct ClothTopology {
   int64_t num_vertices = 0;
   int64_t num_faces = 0;
   int64_t num_hinges = 0;
-  std::vector<int64_t> faces;          // 3F
-  std::vector<int64_t> face_material;  // F
+  std::vector<int64_t> faces;            // 3F
+  std::vector<int64_t> face_material;    // F
   std::vector<double> face_du, face_dv;  // 3F: x_u = sum_k du_k x_k, x_v = sum_k dv_k x_k
   std::vector<double> face_area;         // F, rest area (m^2)
   std::vector<int64_t> hinges;           // 4H: x0, x1 (edge), x2 (face A), x3 (face B)

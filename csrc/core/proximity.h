@@ -59,7 +59,7 @@ inline ProximityGeometry<T> proximity_geometry(ProximityKind kind, const V3<T> X
     g.w[3] = -b2 * inv;
     g.n = n;
   } else {
-    const V3<T> &x0 = X[0], &x1 = X[1], &y0 = X[2], &y1 = X[3];
+    const V3<T>&x0 = X[0], &x1 = X[1], &y0 = X[2], &y1 = X[3];
     V3<T> n = cross(x1 - x0, y1 - y0);
     const T n2 = dot(n, n);
     g.ok = value(n2) >= 1e-6;
@@ -111,7 +111,6 @@ struct ProximityTopology {
 // refreshed only after the implicit solve and after collisions). A pair found from both of
 // its primitives yields two constraints, as there.
 std::vector<ProximityPair> proximity_pairs(const ProximityTopology& topo, const double* x,
-                                           const double* geometry_x,
-                                           double repulsion_thickness);
+                                           const double* geometry_x, double repulsion_thickness);
 
 }  // namespace diffcloth

@@ -51,12 +51,12 @@
 
 // Scalar inputs: X(name, ctype, schema type, kind, check, doc); kind Param: a StepParameters
 // field, Op: read by the op only. Checks as above.
-#define DC_STEP_SCALARS(X)                                                                  \
-  X(dt, double, "float", Param, Positive, "s")                                              \
-  X(topology_key, int64_t, "int", Op, Any, "key of the cached ClothTopology")               \
-  X(model_flags, int64_t, "int", Op, Any, "bits DC_FLAG_*")                                 \
-  X(repulsion_thickness, double, "float", Param, Any, "r, m (> 0 with proximity pairs)")    \
-  X(projection_thickness, double, "float", Param, NonNegative, "m")                         \
+#define DC_STEP_SCALARS(X)                                                               \
+  X(dt, double, "float", Param, Positive, "s")                                           \
+  X(topology_key, int64_t, "int", Op, Any, "key of the cached ClothTopology")            \
+  X(model_flags, int64_t, "int", Op, Any, "bits DC_FLAG_*")                              \
+  X(repulsion_thickness, double, "float", Param, Any, "r, m (> 0 with proximity pairs)") \
+  X(projection_thickness, double, "float", Param, NonNegative, "m")                      \
   X(friction, double, "float", Param, NonNegative, "Coulomb coefficient")
 
 // Bits of model_flags.

@@ -45,8 +45,8 @@ Tensor positions_tensor(const collision::Positions& p) {
 
 Eigen::VectorXd vertex_masses(const Tensor& mass, long n) {
   check_f64(mass, "mass");
-  TORCH_CHECK_VALUE(mass.dim() == 1 && mass.size(0) == n, "mass: expected shape (", n,
-                    ",), got ", mass.sizes());
+  TORCH_CHECK_VALUE(mass.dim() == 1 && mass.size(0) == n, "mass: expected shape (", n, ",), got ",
+                    mass.sizes());
   check_finite(mass, "mass");
   TORCH_CHECK_VALUE(n == 0 || mass.min().item<double>() > 0,
                     "mass: expected positive entries, got minimum ", mass.min().item<double>());

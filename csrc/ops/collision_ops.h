@@ -47,7 +47,7 @@ at::Tensor positions_tensor(const collision::Positions& p);
 // A checked (*, K) int64 tensor as an index matrix.
 template <int K>
 Eigen::Matrix<long, Eigen::Dynamic, K, Eigen::RowMajor> to_indices(const at::Tensor& t,
-                                                                    const char* name) {
+                                                                   const char* name) {
   TORCH_CHECK_TYPE(t.scalar_type() == at::kLong, name, ": expected dtype int64, got ",
                    t.scalar_type());
   TORCH_CHECK_VALUE(t.dim() == 2 && t.size(1) == K, name, ": expected shape (*, ", K, "), got ",

@@ -9,9 +9,8 @@
 //  time_of_impact(x_start, x_end, t) -> t: returns t (B,); its autograd formula is the implicit
 //      derivative of the coplanarity cubic, computed by
 //  time_of_impact_backward(grad_t, x_start, x_end, t) -> (grad_x_start, grad_x_end) (B, 4, 3).
-#include <torch/library.h>
-
 #include <ATen/Parallel.h>
+#include <torch/library.h>
 
 #include <array>
 #include <cmath>
@@ -67,9 +66,9 @@ std::tuple<Tensor, Tensor, Tensor, Tensor, Tensor, Tensor> ccd(const Tensor& x_s
   int64_t* pf = flags.data_ptr<int64_t>();
   at::parallel_for(0, B, 256, [&](int64_t lo, int64_t hi) {
     for (int64_t i = lo; i < hi; ++i) {
-      const CCDResult r = continuous_collision(static_cast<PairKind>(kind),
-                                               pair_points(ps + 12 * i),
-                                               pair_points(pe + 12 * i), thickness);
+      const CCDResult r =
+          continuous_collision(static_cast<PairKind>(kind), pair_points(ps + 12 * i),
+                               pair_points(pe + 12 * i), thickness);
       if (!r.hit) continue;
       ph[i] = true;
       pt[i] = r.t;
@@ -97,8 +96,8 @@ std::tuple<Tensor, Tensor> time_of_impact_backward(const Tensor& grad_t, const T
   check_f64(grad_t, "grad_t");
   check_f64(t, "t");
   const long B = x_start.size(0);
-  TORCH_CHECK_VALUE(t.numel() == B && grad_t.numel() == B, "t, grad_t: expected (", B,
-                    ",), got ", t.sizes(), " and ", grad_t.sizes());
+  TORCH_CHECK_VALUE(t.numel() == B && grad_t.numel() == B, "t, grad_t: expected (", B, ",), got ",
+                    t.sizes(), " and ", grad_t.sizes());
   Tensor xs = x_start.contiguous(), xe = x_end.contiguous();
   Tensor tc = t.contiguous(), gc = grad_t.contiguous();
   Tensor gs = at::zeros_like(xs), ge = at::zeros_like(xe);
@@ -124,14 +123,16 @@ std::tuple<Tensor, Tensor> time_of_impact_backward(const Tensor& grad_t, const T
 
 // The detection ops; only time_of_impact has an autograd formula.
 TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
-  m.def("ccd(Tensor x_start, Tensor x_end, int kind, float thickness) -> (Tensor hit, Tensor t, "
-        "Tensor normal, Tensor weights, Tensor bary, Tensor flags)",
-        cpu_kernel(&ccd));
+  m.def(
+      "ccd(Tensor x_start, Tensor x_end, int kind, float thickness) -> (Tensor hit, Tensor t, "
+      "Tensor normal, Tensor weights, Tensor bary, Tensor flags)",
+      cpu_kernel(&ccd));
   m.def("time_of_impact(Tensor x_start, Tensor x_end, Tensor t) -> Tensor",
         cpu_kernel(&time_of_impact));
-  m.def("time_of_impact_backward(Tensor grad_t, Tensor x_start, Tensor x_end, Tensor t) -> "
-        "(Tensor grad_x_start, Tensor grad_x_end)",
-        cpu_kernel(&time_of_impact_backward));
+  m.def(
+      "time_of_impact_backward(Tensor grad_t, Tensor x_start, Tensor x_end, Tensor t) -> "
+      "(Tensor grad_x_start, Tensor grad_x_end)",
+      cpu_kernel(&time_of_impact_backward));
 }
 
 }  // namespace diffcloth::ops

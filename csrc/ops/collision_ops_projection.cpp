@@ -59,12 +59,12 @@ void check_projection_inputs(const Tensor& x, const Tensor& mass, const Tensor& 
 std::tuple<Tensor, Tensor> project(const Tensor& x, const Tensor& mass, const Tensor& G,
                                    const Tensor& h, bool /*use_qr: the backward's*/) {
   check_projection_inputs(x, mass, G, h);
-  QPResult res = solve_projection_qp(to_vector(x), to_vector(mass), dense_to_sparse(G),
-                                     to_vector(h));
+  QPResult res =
+      solve_projection_qp(to_vector(x), to_vector(mass), dense_to_sparse(G), to_vector(h));
   TORCH_CHECK_VALUE(res.feasible, "project: the constraints G z + h >= 0 are infeasible (G ",
                     G.sizes(), ")");
-  TORCH_CHECK(res.converged, "project: the active-set solver did not converge in ",
-              res.iterations, " iterations (m = ", G.size(0), ")");
+  TORCH_CHECK(res.converged, "project: the active-set solver did not converge in ", res.iterations,
+              " iterations (m = ", G.size(0), ")");
   return {to_tensor(res.z).reshape(x.sizes()), to_tensor(res.lambda)};
 }
 
@@ -75,10 +75,10 @@ std::tuple<Tensor, Tensor, Tensor> project_backward(const Tensor& grad_z, const 
   check_projection_inputs(z, mass, G, h);
   check_f64(grad_z, "grad_z");
   check_f64(lam, "lam");
-  TORCH_CHECK_VALUE(grad_z.numel() == z.numel(), "grad_z: expected ", z.numel(),
-                    " entries, got ", grad_z.numel());
-  TORCH_CHECK_VALUE(lam.dim() == 1 && lam.size(0) == G.size(0), "lam: expected shape (",
-                    G.size(0), ",), got ", lam.sizes());
+  TORCH_CHECK_VALUE(grad_z.numel() == z.numel(), "grad_z: expected ", z.numel(), " entries, got ",
+                    grad_z.numel());
+  TORCH_CHECK_VALUE(lam.dim() == 1 && lam.size(0) == G.size(0), "lam: expected shape (", G.size(0),
+                    ",), got ", lam.sizes());
   const SparseRowMatrix Gs = dense_to_sparse(G);
   const Eigen::VectorXd mv = to_vector(mass), zv = to_vector(z), lv = to_vector(lam);
   ProjectionAdjoint adj = use_qr ? qr_backward(mv, Gs, lv, to_vector(grad_z))
@@ -107,15 +107,18 @@ std::tuple<Tensor, Tensor, Tensor> project_backward_kkt(const Tensor& grad_z, co
 
 // The projection ops: schemas and CPU kernels (autograd in diffcloth/_collision_ops.py).
 TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
-  m.def("project(Tensor x, Tensor mass, Tensor G, Tensor h, bool use_qr=True) -> "
-        "(Tensor z, Tensor lam)",
-        cpu_kernel(&project));
-  m.def("project_backward_qr(Tensor grad_z, Tensor mass, Tensor G, Tensor h, Tensor z, "
-        "Tensor lam) -> (Tensor grad_x, Tensor grad_G, Tensor grad_h)",
-        cpu_kernel(&project_backward_qr));
-  m.def("project_backward_kkt(Tensor grad_z, Tensor mass, Tensor G, Tensor h, Tensor z, "
-        "Tensor lam) -> (Tensor grad_x, Tensor grad_G, Tensor grad_h)",
-        cpu_kernel(&project_backward_kkt));
+  m.def(
+      "project(Tensor x, Tensor mass, Tensor G, Tensor h, bool use_qr=True) -> "
+      "(Tensor z, Tensor lam)",
+      cpu_kernel(&project));
+  m.def(
+      "project_backward_qr(Tensor grad_z, Tensor mass, Tensor G, Tensor h, Tensor z, "
+      "Tensor lam) -> (Tensor grad_x, Tensor grad_G, Tensor grad_h)",
+      cpu_kernel(&project_backward_qr));
+  m.def(
+      "project_backward_kkt(Tensor grad_z, Tensor mass, Tensor G, Tensor h, Tensor z, "
+      "Tensor lam) -> (Tensor grad_x, Tensor grad_G, Tensor grad_h)",
+      cpu_kernel(&project_backward_kkt));
 }
 
 }  // namespace diffcloth::ops

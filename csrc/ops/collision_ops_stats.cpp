@@ -61,11 +61,9 @@ void collision_compare_backwards(bool on) { set_compare_backwards(on); }
 TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
   m.def("collision_stats() -> Tensor", &collision_stats);
   m.def("collision_stats_reset() -> ()", &collision_stats_reset);
-  m.def("collision_stats_configure(bool on, int capacity=-1) -> ()",
-        &collision_stats_configure);
+  m.def("collision_stats_configure(bool on, int capacity=-1) -> ()", &collision_stats_configure);
   m.def("collision_stats_info() -> int[]", &collision_stats_info);
-  m.def("collision_compare_backwards(bool on) -> ()",
-        &collision_compare_backwards);
+  m.def("collision_compare_backwards(bool on) -> ()", &collision_compare_backwards);
 }
 
 }  // namespace diffcloth::ops

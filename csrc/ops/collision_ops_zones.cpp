@@ -44,8 +44,8 @@ namespace {
 
 // The names of collide's outputs, in order (diffcloth/_collision_ops.py: CollideResult).
 const std::vector<std::string> kCollideFields = {
-    "z", "kind", "verts", "t", "normal", "weights", "bary", "flags", "impact_x_end",
-    "iteration", "lam", "in_qp", "frozen", "status", "timing"};
+    "z",         "kind", "verts", "t",      "normal", "weights", "bary", "flags", "impact_x_end",
+    "iteration", "lam",  "in_qp", "frozen", "status", "timing"};
 
 std::vector<ZoneConstraint> zone_constraints(const Tensor& verts, const Tensor& normal,
                                              const Tensor& weights, const Tensor& h, long n) {
@@ -84,7 +84,6 @@ std::vector<ZoneConstraint> zone_constraints(const Tensor& verts, const Tensor& 
   return cons;
 }
 
-
 std::tuple<Tensor, Tensor> impact_projection(const Tensor& x, const Tensor& mass,
                                              const Tensor& verts, const Tensor& normal,
                                              const Tensor& weights, const Tensor& h,
@@ -115,8 +114,7 @@ std::tuple<Tensor, Tensor, Tensor, Tensor> impact_projection_backward(
     const Tensor& weights, const Tensor& h, const Tensor& z, const Tensor& lam, bool use_qr) {
   const Positions Z = to_positions(z, "z");
   const Positions GZ = to_positions(grad_z, "grad_z");
-  TORCH_CHECK_VALUE(GZ.rows() == Z.rows(), "grad_z: expected ", Z.rows(), " rows, got ",
-                    GZ.rows());
+  TORCH_CHECK_VALUE(GZ.rows() == Z.rows(), "grad_z: expected ", Z.rows(), " rows, got ", GZ.rows());
   const Eigen::VectorXd M = vertex_masses(mass, Z.rows());
   const auto cons = zone_constraints(verts, normal, weights, h, Z.rows());
   check_f64(lam, "lam");
@@ -133,9 +131,9 @@ std::tuple<Tensor, Tensor, Tensor, Tensor> impact_projection_backward(
 
 std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Tensor& faces,
                             const Tensor& edges, const Tensor& mass, const Tensor& obs_start,
-                            const Tensor& obs_end, const Tensor& obs_faces,
-                            const Tensor& obs_edges, bool self_collision, double thickness,
-                            int64_t max_iterations, int64_t arcsim_rules) {
+                            const Tensor& obs_end, const Tensor& obs_faces, const Tensor& obs_edges,
+                            bool self_collision, double thickness, int64_t max_iterations,
+                            int64_t arcsim_rules) {
   SurfaceMesh cloth{to_positions(x_start, "x_start"), to_positions(x_end, "x_end"),
                     to_indices<3>(faces, "faces"), to_indices<2>(edges, "edges")};
   const long n = cloth.start.rows();
@@ -187,12 +185,13 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   }
   for (long v = 0; v < n; ++v) frozen.data_ptr<bool>()[v] = bool(res.frozen[v]);
   const CollisionStatus& st = res.status;
-  Tensor status = at::tensor(std::vector<int64_t>{st.iterations, st.impacts, st.zones,
-                                                  st.converged, st.fallback, st.fallback_zones},
+  Tensor status = at::tensor(std::vector<int64_t>{st.iterations, st.impacts, st.zones, st.converged,
+                                                  st.fallback, st.fallback_zones},
                              L);
   Tensor timing = at::tensor(std::vector<double>{st.detection_seconds, st.response_seconds}, D);
-  std::vector<Tensor> out = {positions_tensor(res.z), kind, verts, t, nrm, w, bary, flags, xe,
-                             iter, to_tensor(res.lambda), in_qp, frozen, status, timing};
+  std::vector<Tensor> out = {
+      positions_tensor(res.z), kind,  verts,  t,      nrm,   w, bary, flags, xe, iter,
+      to_tensor(res.lambda),   in_qp, frozen, status, timing};
   TORCH_INTERNAL_ASSERT(out.size() == kCollideFields.size());
   return out;
 }
@@ -203,19 +202,22 @@ std::vector<std::string> collide_fields() { return kCollideFields; }
 
 // The impact-zone ops; impact_projection has an autograd formula, collide none.
 TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
-  m.def("collide(Tensor x_start, Tensor x_end, Tensor faces, Tensor edges, Tensor mass, "
-        "Tensor obs_start, Tensor obs_end, Tensor obs_faces, Tensor obs_edges, "
-        "bool self_collision, float thickness, int max_iterations, "
-        "int arcsim_rules=0) -> Tensor[]",
-        cpu_kernel(&collide));
+  m.def(
+      "collide(Tensor x_start, Tensor x_end, Tensor faces, Tensor edges, Tensor mass, "
+      "Tensor obs_start, Tensor obs_end, Tensor obs_faces, Tensor obs_edges, "
+      "bool self_collision, float thickness, int max_iterations, "
+      "int arcsim_rules=0) -> Tensor[]",
+      cpu_kernel(&collide));
   m.def("collide_fields() -> str[]", &collide_fields);
-  m.def("impact_projection(Tensor x, Tensor mass, Tensor verts, Tensor normal, Tensor weights, "
-        "Tensor h, Tensor? active=None, bool use_qr=True) -> (Tensor z, Tensor lam)",
-        cpu_kernel(&impact_projection));
-  m.def("impact_projection_backward(Tensor grad_z, Tensor mass, Tensor verts, Tensor normal, "
-        "Tensor weights, Tensor h, Tensor z, Tensor lam, bool use_qr) -> (Tensor grad_x, "
-        "Tensor grad_normal, Tensor grad_weights, Tensor grad_h)",
-        cpu_kernel(&impact_projection_backward));
+  m.def(
+      "impact_projection(Tensor x, Tensor mass, Tensor verts, Tensor normal, Tensor weights, "
+      "Tensor h, Tensor? active=None, bool use_qr=True) -> (Tensor z, Tensor lam)",
+      cpu_kernel(&impact_projection));
+  m.def(
+      "impact_projection_backward(Tensor grad_z, Tensor mass, Tensor verts, Tensor normal, "
+      "Tensor weights, Tensor h, Tensor z, Tensor lam, bool use_qr) -> (Tensor grad_x, "
+      "Tensor grad_normal, Tensor grad_weights, Tensor grad_h)",
+      cpu_kernel(&impact_projection_backward));
 }
 
 }  // namespace diffcloth::ops

@@ -25,9 +25,9 @@ void check(const Tensor& t, const char* name, at::ScalarType dtype, int64_t rows
                    t.scalar_type());
   const bool ok = cols < 0 ? t.dim() == 1 && (rows < 0 || t.size(0) == rows)
                            : t.dim() == 2 && (rows < 0 || t.size(0) == rows) && t.size(1) == cols;
-  TORCH_CHECK_VALUE(ok, name, ": expected shape (", rows < 0 ? std::string("*") : std::to_string(rows),
-                    cols < 0 ? std::string(",)") : ", " + std::to_string(cols) + ")", ", got ",
-                    t.sizes());
+  TORCH_CHECK_VALUE(
+      ok, name, ": expected shape (", rows < 0 ? std::string("*") : std::to_string(rows),
+      cols < 0 ? std::string(",)") : ", " + std::to_string(cols) + ")", ", got ", t.sizes());
 }
 
 template <class T>
@@ -37,13 +37,10 @@ std::vector<T> copy(const Tensor& t) {
   return std::vector<T>(p, p + c.numel());
 }
 
-std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(const Tensor& x, const Tensor& geometry_x,
-                                                      const Tensor& faces, const Tensor& edges,
-                                                   const Tensor& edge_faces,
-                                                   const Tensor& face_area,
-                                                   const Tensor& vertex_area,
-                                                   const Tensor& edge_area,
-                                                   double repulsion_thickness) {
+std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
+    const Tensor& x, const Tensor& geometry_x, const Tensor& faces, const Tensor& edges,
+    const Tensor& edge_faces, const Tensor& face_area, const Tensor& vertex_area,
+    const Tensor& edge_area, double repulsion_thickness) {
   check(x, "x", at::kDouble, -1, 3);
   const int64_t n = x.size(0);
   check(geometry_x, "geometry_x", at::kDouble, n, 3);
@@ -72,7 +69,8 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(const Tensor& x, const Ten
   for (int64_t v : t.edges)
     TORCH_CHECK_VALUE(v >= 0 && v < n, "edges: vertex index ", v, " out of range [0, ", n, ")");
   for (int64_t f : t.edge_faces)
-    TORCH_CHECK_VALUE(f >= -1 && f < F, "edge_faces: face index ", f, " out of range [-1, ", F, ")");
+    TORCH_CHECK_VALUE(f >= -1 && f < F, "edge_faces: face index ", f, " out of range [-1, ", F,
+                      ")");
   const Tensor xc = x.contiguous(), gc = geometry_x.contiguous();
   std::vector<ProximityPair> pairs;
   try {
@@ -97,9 +95,10 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(const Tensor& x, const Ten
 }  // namespace
 
 TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
-  m.def("proximity_pairs(Tensor x, Tensor geometry_x, Tensor faces, Tensor edges, "
-        "Tensor edge_faces, Tensor face_area, Tensor vertex_area, Tensor edge_area, "
-        "float repulsion_thickness) -> (Tensor verts, Tensor kind, Tensor area)");
+  m.def(
+      "proximity_pairs(Tensor x, Tensor geometry_x, Tensor faces, Tensor edges, "
+      "Tensor edge_faces, Tensor face_area, Tensor vertex_area, Tensor edge_area, "
+      "float repulsion_thickness) -> (Tensor verts, Tensor kind, Tensor area)");
 }
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) { m.impl("proximity_pairs", &proximity_pairs_op); }

@@ -10,8 +10,8 @@ TORCH_LIBRARY(diffcloth, m) {
   m.def("implicit_step(" DC_STEP_SCHEMA "bool keep_factor) -> (Tensor, Tensor, Tensor)");
   // Backward of implicit_step: output_mask selects the differentiable inputs, in order;
   // unselected outputs are empty tensors.
-  m.def("implicit_step_backward(Tensor grad_x_new, Tensor grad_v_new, Tensor v_new, "
-        DC_STEP_SCHEMA "Tensor factor_id, bool[] output_mask) -> Tensor[]");
+  m.def("implicit_step_backward(Tensor grad_x_new, Tensor grad_v_new, Tensor v_new, " DC_STEP_SCHEMA
+        "Tensor factor_id, bool[] output_mask) -> Tensor[]");
   // Benchmark helper: the forward's parts timed separately (seconds: assembly, factorization,
   // one solve), averaged over `repeats`.
   m.def("implicit_step_profile(" DC_STEP_SCHEMA "int repeats) -> float[]");

@@ -5,15 +5,15 @@
 #include <torch/library.h>
 #include <torch/torch.h>
 
-#include <atomic>
 #include <algorithm>
+#include <atomic>
 #include <cctype>
 #include <cmath>
 #include <map>
+#include <mutex>
 #include <sstream>
 #include <string>
 #include <vector>
-#include <mutex>
 
 #include "core/implicit_step.h"
 #include "ops/factor_registry.h"
@@ -34,8 +34,10 @@ std::vector<std::string> shape_entries(const char* shape) {
   std::vector<std::string> out;
   std::string cur;
   for (const char* c = shape; *c; ++c) {
-    if (*c == ',') out.push_back(cur), cur.clear();
-    else cur += *c;
+    if (*c == ',')
+      out.push_back(cur), cur.clear();
+    else
+      cur += *c;
   }
   if (!cur.empty()) out.push_back(cur);
   return out;
@@ -63,7 +65,8 @@ void check_tensor(at::Tensor& t, const char* name, at::ScalarType dtype, const c
                   Sizes* s) {
   TORCH_CHECK(t.defined(), name, " is undefined");
   TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor, got device ", t.device());
-  TORCH_CHECK(t.scalar_type() == dtype, name, " must have dtype ", dtype, ", got ", t.scalar_type());
+  TORCH_CHECK(t.scalar_type() == dtype, name, " must have dtype ", dtype, ", got ",
+              t.scalar_type());
   const std::vector<std::string> entries = shape_entries(shape);
   bool ok = t.dim() == static_cast<int64_t>(entries.size());
   for (size_t i = 0; ok && i < entries.size(); ++i) {
@@ -97,10 +100,10 @@ void check_values(const at::Tensor& t, const char* name, InputCheck check, const
     return;
   }
   const int64_t* p = t.data_ptr<int64_t>();
-  const int64_t end = check == InputCheck::Vertex ? s.of['n']
+  const int64_t end = check == InputCheck::Vertex     ? s.of['n']
                       : check == InputCheck::Material ? s.of['M']
-                      : check == InputCheck::Kind   ? 2
-                                                    : -1;
+                      : check == InputCheck::Kind     ? 2
+                                                      : -1;
   for (int64_t i = 0; end >= 0 && i < count; ++i)
     TORCH_CHECK(p[i] >= 0 && p[i] < end, name, " has index ", p[i], " out of range [0, ", end,
                 ") at flat index ", i, check == InputCheck::Kind ? " (0 VF or 1 EE)" : "");
@@ -124,8 +127,8 @@ struct Args {
 
 void check_args(Args& a) {
   Sizes s;
-#define DC_CHECK_TENSOR(name, diff, kind, ctype, shape, check, doc)                      \
-  check_tensor(a.name, #name, c10::CppTypeToScalarType<ctype>::value, shape, &s);   \
+#define DC_CHECK_TENSOR(name, diff, kind, ctype, shape, check, doc)               \
+  check_tensor(a.name, #name, c10::CppTypeToScalarType<ctype>::value, shape, &s); \
   check_values(a.name, #name, InputCheck::check, s);
 #define DC_CHECK_SCALAR(name, ctype, stype, kind, check, doc) \
   check_scalar(static_cast<double>(a.name), #name, InputCheck::check);
@@ -134,10 +137,10 @@ void check_args(Args& a) {
 #undef DC_CHECK_TENSOR
 #undef DC_CHECK_SCALAR
   TORCH_CHECK(s.of['M'] >= 1, "density must hold at least one material");
-  TORCH_CHECK(a.model_flags >= 0 &&
-                  a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
-                                    DC_FLAG_NO_HANDLE_VELOCITY),
-              "model_flags must be a combination of the model bits, got ", a.model_flags);
+  TORCH_CHECK(
+      a.model_flags >= 0 && a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
+                                              DC_FLAG_NO_HANDLE_VELOCITY),
+      "model_flags must be a combination of the model bits, got ", a.model_flags);
   const int64_t P = s.of['P'];
   TORCH_CHECK(P == 0 || (std::isfinite(a.repulsion_thickness) && a.repulsion_thickness > 0.0),
               "repulsion_thickness must be positive and finite with proximity constraints, got ",
@@ -198,7 +201,8 @@ std::shared_ptr<ClothTopology> build_topology(const Args& a) {
   const int64_t* hm = a.hinge_material.data_ptr<int64_t>();
   t->hinge_material.assign(hm, hm + 2 * H);
   const double* hd = a.hinge_data.data_ptr<double>();
-  t->hinge_coeff.resize(H), t->hinge_kappa.resize(H), t->hinge_bias.resize(H), t->hinge_theta0.resize(H);
+  t->hinge_coeff.resize(H), t->hinge_kappa.resize(H), t->hinge_bias.resize(H),
+      t->hinge_theta0.resize(H);
   for (int64_t h = 0; h < H; ++h) {
     t->hinge_coeff[h] = hd[4 * h], t->hinge_kappa[h] = hd[4 * h + 1];
     t->hinge_bias[h] = hd[4 * h + 2], t->hinge_theta0[h] = hd[4 * h + 3];
@@ -267,7 +271,7 @@ StepParameters make_params(const Args& a) {
 
 #define DC_INIT_TENSOR(name, diff, kind, ctype, shape, check, doc) name,
 #define DC_INIT_SCALAR(name, ctype, stype, kind, check, doc) name,
-#define DC_MAKE_ARGS                                                           \
+#define DC_MAKE_ARGS                                                       \
   Args a{DC_STEP_TENSORS(DC_INIT_TENSOR) DC_STEP_SCALARS(DC_INIT_SCALAR)}; \
   check_args(a)
 
@@ -300,8 +304,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> implicit_step(DC_STEP_PARAMS bool
 // Gradients of the differentiable inputs, in declaration order (zero where not reached).
 std::vector<at::Tensor> implicit_step_backward_impl(const at::Tensor& grad_x_new,
                                                     const at::Tensor& grad_v_new,
-                                                    const at::Tensor& v_new, DC_STEP_PARAMS
-                                                    const at::Tensor& factor_id,
+                                                    const at::Tensor& v_new,
+                                                    DC_STEP_PARAMS const at::Tensor& factor_id,
                                                     const c10::List<bool>& output_mask) {
   DC_MAKE_ARGS;
   Sizes s;
@@ -320,13 +324,13 @@ std::vector<at::Tensor> implicit_step_backward_impl(const at::Tensor& grad_x_new
   bool any = false;
   size_t slot = 0;
 #define DC_GRAD_0(name)
-#define DC_GRAD_1(name)                                                                      \
-  {                                                                                          \
-    TORCH_CHECK(slot < output_mask.size(), "output_mask has too few entries");               \
-    const bool want = output_mask[slot++];                                                   \
-    out.push_back(want ? at::zeros_like(a.name) : at::empty({0}, a.x.options()));            \
-    g.name = want && out.back().numel() ? out.back().data_ptr<double>() : nullptr;           \
-    any = any || want;                                                                       \
+#define DC_GRAD_1(name)                                                            \
+  {                                                                                \
+    TORCH_CHECK(slot < output_mask.size(), "output_mask has too few entries");     \
+    const bool want = output_mask[slot++];                                         \
+    out.push_back(want ? at::zeros_like(a.name) : at::empty({0}, a.x.options()));  \
+    g.name = want && out.back().numel() ? out.back().data_ptr<double>() : nullptr; \
+    any = any || want;                                                             \
   }
 #define DC_GRAD(name, diff, kind, ctype, shape, check, doc) DC_GRAD_##diff(name)
   DC_STEP_TENSORS(DC_GRAD)

@@ -191,14 +191,14 @@ TEST(Closest, PointTriangle) {
 TEST(Closest, SegmentSegment) {
   double s = -1, r = -1;
   bool interior = false;
-  EXPECT_NEAR(segment_segment_closest(Vec3(-1, 0, 1), Vec3(1, 0, 1), Vec3(0, -1, 0),
-                                      Vec3(0, 1, 0), s, r, interior),
+  EXPECT_NEAR(segment_segment_closest(Vec3(-1, 0, 1), Vec3(1, 0, 1), Vec3(0, -1, 0), Vec3(0, 1, 0),
+                                      s, r, interior),
               1.0, 1e-14);
   EXPECT_TRUE(interior);
   EXPECT_NEAR(s, 0.5, 1e-14);
   EXPECT_NEAR(r, 0.5, 1e-14);
-  EXPECT_NEAR(segment_segment_closest(Vec3(0, 0, 0), Vec3(1, 0, 0), Vec3(0, 1, 0),
-                                      Vec3(1, 1, 0), s, r, interior),
+  EXPECT_NEAR(segment_segment_closest(Vec3(0, 0, 0), Vec3(1, 0, 0), Vec3(0, 1, 0), Vec3(1, 1, 0), s,
+                                      r, interior),
               1.0, 1e-14);
   EXPECT_FALSE(interior);  // parallel
 }

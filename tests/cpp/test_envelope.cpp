@@ -5,8 +5,8 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
-#include <initializer_list>
 #include <cmath>
+#include <initializer_list>
 #include <numeric>
 #include <vector>
 
@@ -207,10 +207,10 @@ TEST(BlockQR, EveryRouteGivesTheLeastSquaresSolution) {
   }
   EXPECT_EQ(factor_block(b.ne, b.k, b.Bp, b.Bi, b.Bx, y).route, BlockQR::Route::Solved);
   const Block small = contact_block(8, 6, 3, 6);  // ne k^2 within kDenseQRFlops
-  EXPECT_EQ(factor_block(small.ne, small.k, small.Bp, small.Bi, small.Bx,
-                         Eigen::VectorXd::Ones(small.ne))
-                .route,
-            BlockQR::Route::Dense);
+  EXPECT_EQ(
+      factor_block(small.ne, small.k, small.Bp, small.Bi, small.Bx, Eigen::VectorXd::Ones(small.ne))
+          .route,
+      BlockQR::Route::Dense);
 }
 
 TEST(BlockQR, DuplicateColumnIsFoundByTheRankRevealingRoutes) {

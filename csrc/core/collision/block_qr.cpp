@@ -1,7 +1,6 @@
 #include "core/collision/block_qr.h"
 
 #include <SuiteSparseQR.hpp>
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -34,8 +33,10 @@ Blocks independent_blocks(const SparseRowMatrix& G, const std::vector<long>& act
       } else if (f != last) {
         last = f;
         const long rf = union_find_root(parent, f);
-        if (rf < rj) parent[rj] = rf, rj = rf;
-        else if (rf > rj) parent[rf] = rj;
+        if (rf < rj)
+          parent[rj] = rf, rj = rf;
+        else if (rf > rj)
+          parent[rf] = rj;
       }
     }
   }

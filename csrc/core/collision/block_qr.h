@@ -11,7 +11,6 @@
 
 #include <Eigen/Dense>
 #include <Eigen/Sparse>
-
 #include <vector>
 
 #include "core/collision/qp.h"
@@ -33,10 +32,10 @@ Blocks independent_blocks(const SparseRowMatrix& G, const std::vector<long>& act
 // needs: the column order P, c = (Q^T y)[0:r] and R = [R11 R12].
 struct BlockQR {
   long rank = 0;
-  std::vector<long> perm;             // block column order, leading `rank` independent
-  Eigen::VectorXd c;                  // (rank,)
-  Eigen::MatrixXd dense_r;            // dense route: rank x k
-  Eigen::SparseMatrix<double, Eigen::ColMajor, long> sparse_r;  // sparse route: rank x k
+  std::vector<long> perm;   // block column order, leading `rank` independent
+  Eigen::VectorXd c;        // (rank,)
+  Eigen::MatrixXd dense_r;  // dense route: rank x k
+  Eigen::SparseMatrix<double, Eigen::ColMajor, long> sparse_r;      // sparse route: rank x k
   enum class Route { Dense, Sparse, Solved } route = Route::Dense;  // Solved: c = mu1, rank = k
 };
 

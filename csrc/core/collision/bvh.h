@@ -7,7 +7,6 @@
 #pragma once
 
 #include <Eigen/Core>
-
 #include <algorithm>
 #include <vector>
 
@@ -60,9 +59,9 @@ class BVH {
  private:
   struct Node {
     double lo[3], hi[3];
-    double diag2;     // squared diagonal of the box
-    int right = -1;   // right child (the left one is the next node), -1 for a leaf
-    int leaf = -1;    // primitive index of a leaf
+    double diag2;         // squared diagonal of the box
+    int right = -1;       // right child (the left one is the next node), -1 for a leaf
+    int leaf = -1;        // primitive index of a leaf
     bool marked = false;  // the subtree holds a marked leaf
     bool overlaps(const Node& b) const {
       return lo[0] <= b.hi[0] && lo[1] <= b.hi[1] && lo[2] <= b.hi[2] && b.lo[0] <= hi[0] &&

@@ -1,7 +1,6 @@
 #include "core/collision/ccd.h"
 
 #include <Eigen/Geometry>
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -65,14 +64,12 @@ std::array<double, 4> coplanarity_cubic(const std::array<Vec3, 4>& xs,
   const Relative r = relative(xs, xe);
   const Vec3 &x1 = r.x[0], &x2 = r.x[1], &x3 = r.x[2];
   const Vec3 &v1 = r.v[0], &v2 = r.v[1], &v3 = r.v[2];
-  return {v1.dot(v2.cross(v3)),
-          x1.dot(v2.cross(v3)) + v1.dot(x2.cross(v3)) + v1.dot(v2.cross(x3)),
-          v1.dot(x2.cross(x3)) + x1.dot(v2.cross(x3)) + x1.dot(x2.cross(v3)),
-          x1.dot(x2.cross(x3))};
+  return {v1.dot(v2.cross(v3)), x1.dot(v2.cross(v3)) + v1.dot(x2.cross(v3)) + v1.dot(v2.cross(x3)),
+          v1.dot(x2.cross(x3)) + x1.dot(v2.cross(x3)) + x1.dot(x2.cross(v3)), x1.dot(x2.cross(x3))};
 }
 
-std::vector<double> coplanarity_times(const std::array<Vec3, 4>& xs,
-                                      const std::array<Vec3, 4>& xe, bool& identically_zero) {
+std::vector<double> coplanarity_times(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,
+                                      bool& identically_zero) {
   const Relative r = relative(xs, xe);
   const auto k = coplanarity_cubic(xs, xe);
   const double tol = 64 * kEps * r.scale;
@@ -190,9 +187,10 @@ bool may_collide(PairKind kind, const std::array<Vec3, 4>& xs, const std::array<
   std::array<double, 3> uvw;
   double s_, r_;
   bool interior_;
-  const double d0 = std::sqrt(kind == PairKind::VertexFace
-                                  ? point_triangle_closest(xs[0], xs[1], xs[2], xs[3], uvw, interior_)
-                                  : segment_segment_closest(xs[0], xs[1], xs[2], xs[3], s_, r_, interior_));
+  const double d0 =
+      std::sqrt(kind == PairKind::VertexFace
+                    ? point_triangle_closest(xs[0], xs[1], xs[2], xs[3], uvw, interior_)
+                    : segment_segment_closest(xs[0], xs[1], xs[2], xs[3], s_, r_, interior_));
   const double margin = 1e-9 * std::max(size, 1e-300);
   return !(d0 > 2 * move + std::max(thickness, 1e-12 * size) + margin);
 }
@@ -340,9 +338,8 @@ CCDResult continuous_collision_arcsim(PairKind kind, const std::array<Vec3, 4>& 
   return res;
 }
 
-void time_of_impact_gradient(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,
-                             double t, std::array<Vec3, 4>& dt_dxs,
-                             std::array<Vec3, 4>& dt_dxe) {
+void time_of_impact_gradient(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe, double t,
+                             std::array<Vec3, 4>& dt_dxs, std::array<Vec3, 4>& dt_dxe) {
   std::array<Vec3, 4> P, dP;
   for (int k = 0; k < 4; ++k) P[k] = xs[k] + t * (xe[k] - xs[k]);
   const Vec3 y1 = P[1] - P[0], y2 = P[2] - P[0], y3 = P[3] - P[0];

@@ -10,7 +10,6 @@
 #pragma once
 
 #include <Eigen/Core>
-
 #include <array>
 #include <vector>
 
@@ -26,10 +25,10 @@ constexpr int kInteriorContact = 2;  // barycentrics (VF) / edge parameters (EE)
 
 struct CCDResult {
   bool hit = false;
-  double t = 0;                    // time of impact in [0, 1]
-  Vec3 normal = Vec3::Zero();      // unit; sum_k w_k n . P_k(0) >= 0 (start side is positive)
-  std::array<double, 4> weights{}; // VF: (1, -u, -v, -w); EE: (1 - a, a, -(1 - b), -b)
-  std::array<double, 2> bary{};    // VF: (v, w) for b, c (u = 1 - v - w); EE: (a, b)
+  double t = 0;                     // time of impact in [0, 1]
+  Vec3 normal = Vec3::Zero();       // unit; sum_k w_k n . P_k(0) >= 0 (start side is positive)
+  std::array<double, 4> weights{};  // VF: (1, -u, -v, -w); EE: (1 - a, a, -(1 - b), -b)
+  std::array<double, 2> bary{};     // VF: (v, w) for b, c (u = 1 - v - w); EE: (a, b)
   int flags = 0;
 };
 
@@ -38,8 +37,8 @@ std::array<double, 4> coplanarity_cubic(const std::array<Vec3, 4>& xs,
 
 // Roots of the cubic in [0, 1], sorted; `identically_zero` is set when all coefficients vanish
 // to within roundoff of the geometry scale.
-std::vector<double> coplanarity_times(const std::array<Vec3, 4>& xs,
-                                      const std::array<Vec3, 4>& xe, bool& identically_zero);
+std::vector<double> coplanarity_times(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,
+                                      bool& identically_zero);
 
 // False when the pair is too far apart at the start to come within `thickness` during the
 // motion (a bound on its relative motion); continuous_collision finds no impact then.
@@ -63,8 +62,8 @@ CCDResult continuous_collision_arcsim(PairKind kind, const std::array<Vec3, 4>& 
 
 // dt/dxs and dt/dxe of a simple root t by implicit differentiation of the cubic; zero where
 // the derivative of the cubic vanishes (a double root has no derivative).
-void time_of_impact_gradient(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe,
-                             double t, std::array<Vec3, 4>& dt_dxs, std::array<Vec3, 4>& dt_dxe);
+void time_of_impact_gradient(const std::array<Vec3, 4>& xs, const std::array<Vec3, 4>& xe, double t,
+                             std::array<Vec3, 4>& dt_dxs, std::array<Vec3, 4>& dt_dxe);
 
 // Closest point of triangle abc to p: barycentrics (u, v, w) of a, b, c; robust to degenerate
 // triangles. Returns the squared distance; `interior` is set when no clamping happened.

@@ -2,17 +2,18 @@
 
 #include <algorithm>
 #include <stdexcept>
-#include <type_traits>
 #include <string>
+#include <type_traits>
 #include <utility>
 
 namespace diffcloth::collision {
 
 namespace {
 
-void check_indices(const Eigen::Ref<const Eigen::Matrix<long, Eigen::Dynamic, Eigen::Dynamic,
-                                                        Eigen::RowMajor>>& idx,
-                   long n, const char* name) {
+void check_indices(
+    const Eigen::Ref<const Eigen::Matrix<long, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>&
+        idx,
+    long n, const char* name) {
   if (idx.size() == 0) return;
   if (idx.minCoeff() < 0 || idx.maxCoeff() >= n)
     throw std::invalid_argument(std::string(name) + ": expected vertex indices in [0, " +
@@ -22,8 +23,7 @@ void check_indices(const Eigen::Ref<const Eigen::Matrix<long, Eigen::Dynamic, Ei
 }
 
 template <int K, typename Idx>
-std::vector<AABB> swept_boxes(const Positions& s, const Positions& e, const Idx& idx,
-                              double pad) {
+std::vector<AABB> swept_boxes(const Positions& s, const Positions& e, const Idx& idx, double pad) {
   std::vector<AABB> boxes(idx.rows());
   for (long i = 0; i < idx.rows(); ++i) {
     for (int k = 0; k < K; ++k) {
@@ -80,8 +80,13 @@ CollisionDetector::TreeLease::~TreeLease() {
 CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle,
                                      bool self_collision, double thickness,
                                      bool arcsim_narrow_phase)
-    : cloth_(cloth), obstacle_(obstacle), self_(self_collision), thickness_(thickness),
-      arcsim_(arcsim_narrow_phase), n_(cloth.start.rows()), trees_(lease_.trees) {
+    : cloth_(cloth),
+      obstacle_(obstacle),
+      self_(self_collision),
+      thickness_(thickness),
+      arcsim_(arcsim_narrow_phase),
+      n_(cloth.start.rows()),
+      trees_(lease_.trees) {
   check_indices(cloth.faces, n_, "faces");
   check_indices(cloth.edges, n_, "edges");
   check_indices(obstacle.faces, obstacle.start.rows(), "obs_faces");
@@ -189,8 +194,7 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
       });
       ++query;
       trees_.etree.template self_pairs<M>([&](int a, int b) {
-        if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) ||
-            E(a, 1) == E(b, 1))
+        if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) || E(a, 1) == E(b, 1))
           return;
         test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)}, a, b);
       });

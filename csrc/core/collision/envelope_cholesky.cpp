@@ -1,7 +1,6 @@
 #include "core/collision/envelope_cholesky.h"
 
 #include <Eigen/Core>
-
 #include <algorithm>
 #include <cmath>
 
@@ -59,7 +58,6 @@ std::vector<long> reverse_cuthill_mckee(long k, const std::vector<long>& ap,
   return perm;
 }
 
-
 void vertex_groups(long ne, long k, const std::vector<long>& Bp, const std::vector<long>& Bi,
                    const std::vector<double>& Bx, EnvelopeScratch& w) {
   const long nnz = Bp[k];
@@ -77,8 +75,9 @@ void vertex_groups(long ne, long k, const std::vector<long>& Bp, const std::vect
   w.glead.clear();
   for (long e = 0; e < ne; ++e) {
     const long len = rp[e + 1] - rp[e];
-    const bool same = e > 0 && e - lead[e - 1] < 3 && len == rp[e] - rp[e - 1] &&
-                      std::equal(rc.begin() + rp[e], rc.begin() + rp[e + 1], rc.begin() + rp[e - 1]);
+    const bool same =
+        e > 0 && e - lead[e - 1] < 3 && len == rp[e] - rp[e - 1] &&
+        std::equal(rc.begin() + rp[e], rc.begin() + rp[e + 1], rc.begin() + rp[e - 1]);
     lead[e] = same ? lead[e - 1] : e;
     if (!same) w.glead.push_back(e);
     gid[e] = long(w.glead.size()) - 1;
@@ -92,7 +91,6 @@ void vertex_groups(long ne, long k, const std::vector<long>& Bp, const std::vect
     w.jgp[j + 1] = long(w.jgi.size());
   }
 }
-
 
 void envelope_order(long k, EnvelopeScratch& w) {
   const long ng = long(w.glead.size());
@@ -167,7 +165,6 @@ void envelope_order(long k, EnvelopeScratch& w) {
     w.row_base[i] = po[b] - pf[b] * kPanelRows + i % kPanelRows;
   }
 }
-
 
 void assemble_normal_matrix(long ne, EnvelopeScratch& w) {
   const auto &rp = w.rp, &rc = w.rc, &lead = w.lead, &inv = w.inv;
@@ -264,7 +261,8 @@ void envelope_solve(long k, const EnvelopeScratch& w, std::vector<double>& t) {
     const double* P = w.X.data() + po[bi] - f * R;  // column c at P + c R
     Vec u0 = Vec::Zero(), u1 = Vec::Zero();
     long c = f;
-    for (; c + 1 < I; c += 2) u0 += ConstVec(P + c * R) * t[c], u1 += ConstVec(P + (c + 1) * R) * t[c + 1];
+    for (; c + 1 < I; c += 2)
+      u0 += ConstVec(P + c * R) * t[c], u1 += ConstVec(P + (c + 1) * R) * t[c + 1];
     if (c < I) u0 += ConstVec(P + c * R) * t[c];
     u0 += u1;
     for (long a = 0; a < nb; ++a) {

@@ -15,7 +15,6 @@
 #pragma once
 
 #include <Eigen/Core>
-
 #include <cstddef>
 #include <vector>
 
@@ -32,7 +31,6 @@ struct EnvelopeScratch {
   std::vector<long> panel_first, panel_off, row_base;
   std::vector<double, Eigen::aligned_allocator<double>> X;  // panels; aligned: columns are vectors
 };
-
 
 // Rows of the envelope factor held together: one vector register of doubles with AVX-512.
 constexpr long kPanelRows = 8;

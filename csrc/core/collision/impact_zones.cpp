@@ -1,13 +1,13 @@
 #include "core/collision/impact_zones.h"
 
-#include "core/collision/stats.h"
-#include "core/collision/union_find.h"
-
 #include <chrono>
 #include <limits>
 #include <numeric>
 #include <stdexcept>
 #include <string>
+
+#include "core/collision/stats.h"
+#include "core/collision/union_find.h"
 
 namespace diffcloth::collision {
 
@@ -81,8 +81,8 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
     for (long v : cons[i].verts) {
       if (v < 0) continue;
       if (v >= n)
-        throw std::invalid_argument("impact verts: expected cloth indices < " +
-                                    std::to_string(n) + " or -1, got " + std::to_string(v));
+        throw std::invalid_argument("impact verts: expected cloth indices < " + std::to_string(n) +
+                                    " or -1, got " + std::to_string(v));
       if (first[i] < 0)
         first[i] = v;
       else
@@ -163,8 +163,9 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
                                     bool use_qr) {
   const long n = z.rows(), I = long(cons.size());
   if (lambda.size() != I || grad_z.rows() != n || vertex_mass.size() != n)
-    throw std::invalid_argument("impact_zones_backward: expected lambda (I,), grad_z and mass "
-                                "matching z (n, 3)");
+    throw std::invalid_argument(
+        "impact_zones_backward: expected lambda (I,), grad_z and mass "
+        "matching z (n, 3)");
   ZoneGradients out;
   out.grad_x = grad_z;  // vertices outside every zone: z = x
   out.grad_normal.setZero(I, 3);

@@ -30,10 +30,10 @@ constexpr double kZoneMaxMoveRatio = 1e4;
 
 struct ZoneSolution {
   Positions z;
-  Eigen::VectorXd lambda;     // (I,)
-  std::vector<long> zone;     // zone id of each constraint
+  Eigen::VectorXd lambda;  // (I,)
+  std::vector<long> zone;  // zone id of each constraint
   long zones = 0;
-  std::vector<char> failed;   // per zone: infeasible or not converged
+  std::vector<char> failed;  // per zone: infeasible or not converged
 };
 
 // Connected components of the constraints over shared cloth vertices.
@@ -51,10 +51,10 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
                                 const std::vector<char>& hint = {});
 
 struct ZoneGradients {
-  Positions grad_x;                                                      // (n, 3)
-  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> grad_normal;  // (I, 3)
-  Eigen::Matrix<double, Eigen::Dynamic, 4, Eigen::RowMajor> grad_weights; // (I, 4)
-  Eigen::VectorXd grad_h;                                                // (I,)
+  Positions grad_x;                                                        // (n, 3)
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> grad_normal;   // (I, 3)
+  Eigen::Matrix<double, Eigen::Dynamic, 4, Eigen::RowMajor> grad_weights;  // (I, 4)
+  Eigen::VectorXd grad_h;                                                  // (I,)
 };
 
 // Backward of solve_impact_zones per zone, by QR (use_qr) or the dense KKT baseline.
@@ -88,9 +88,9 @@ struct CollisionStatus {
 struct CollisionResult {
   Positions z;
   std::vector<Impact> impacts;
-  Eigen::VectorXd lambda;           // multiplier per impact (0 outside the QP)
-  std::vector<char> frozen;         // per cloth vertex: kept at its start position
-  std::vector<char> in_qp;          // per impact: its zone was solved by the QP
+  Eigen::VectorXd lambda;    // multiplier per impact (0 outside the QP)
+  std::vector<char> frozen;  // per cloth vertex: kept at its start position
+  std::vector<char> in_qp;   // per impact: its zone was solved by the QP
   CollisionStatus status;
 };
 

@@ -1,7 +1,6 @@
 #include "core/collision/qp.h"
 
 #include <SuiteSparseQR.hpp>
-
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
@@ -101,7 +100,7 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
   const double tol_w = 1e-13;
   y.setZero(m);
   passive.assign(m, 0);
-  std::vector<char> barred(m, 0);  // dependent, or added with a non-positive step: keep out
+  std::vector<char> barred(m, 0);       // dependent, or added with a non-positive step: keep out
   std::vector<long> order, pos(m, -1);  // working set in factor order; position of each
   WorkingSetCholesky chol;
   converged = false;
@@ -242,14 +241,15 @@ bool working_set_solve(const SparseRowMatrix& A, const Eigen::VectorXd& b,
   long q = 0;
   for (long a = 0; a < p; ++a) {
     Bp[a] = q;
-    for (SparseRowMatrix::InnerIterator it(A, P[a]); it; ++it) Bi[q] = it.col(), Bx[q++] = it.value();
+    for (SparseRowMatrix::InnerIterator it(A, P[a]); it; ++it)
+      Bi[q] = it.col(), Bx[q++] = it.value();
   }
   Bp[p] = q;
   cholmod::LongSparse R = cc.own<cholmod_sparse>();
   cholmod::LongPermutation E_owner = cc.own_array<SuiteSparse_long>(p);
   const SuiteSparse_long rank =
-      SuiteSparseQR<double>(SPQR_ORDERING_DEFAULT, SPQR_DEFAULT_TOL, p, B.get(),
-                            cholmod::out(R), cholmod::out(E_owner), cc.get());
+      SuiteSparseQR<double>(SPQR_ORDERING_DEFAULT, SPQR_DEFAULT_TOL, p, B.get(), cholmod::out(R),
+                            cholmod::out(E_owner), cc.get());
   const SuiteSparse_long* const E = E_owner.get();
   bool ok = rank == p && R != nullptr;
   if (rank >= 0 && rank < p && R != nullptr && dependent) {
@@ -271,8 +271,7 @@ bool working_set_solve(const SparseRowMatrix& A, const Eigen::VectorXd& b,
       for (long j = 0; j < p; ++j) out[E ? long(E[j]) : j] = t[j];
       return out;
     };
-    const Map Bm(n, p, q, reinterpret_cast<const long*>(Bp), reinterpret_cast<const long*>(Bi),
-                 Bx);
+    const Map Bm(n, p, q, reinterpret_cast<const long*>(Bp), reinterpret_cast<const long*>(Bi), Bx);
     Eigen::VectorXd bP(p);
     for (long a = 0; a < p; ++a) bP[a] = b[P[a]];
     lp = solve_normal(bP);
@@ -361,8 +360,7 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
   }
   Eigen::VectorXd y;
   bool converged = false;
-  const int max_outer =
-      options.max_iterations > 0 ? options.max_iterations : int(3 * k + 20);
+  const int max_outer = options.max_iterations > 0 ? options.max_iterations : int(3 * k + 20);
   // |u| / s = sqrt((1 - rr) / rr) at the optimum, rr = |E y - f|^2 = 1 - bhat^T y.
   if (!(options.max_move_ratio > 0))
     throw std::invalid_argument("max_move_ratio: expected > 0, got " +

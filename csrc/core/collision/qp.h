@@ -11,7 +11,6 @@
 
 #include <Eigen/Dense>
 #include <Eigen/Sparse>
-
 #include <vector>
 
 namespace diffcloth::collision {
@@ -38,8 +37,8 @@ struct QPResult {
   bool converged = false;
   bool feasible = true;
   int iterations = 0;
-  double max_violation = 0;       // max(0, -(G z + h)) relative to the problem scale
-  double max_complementarity = 0; // max lambda_i |G z + h|_i relative to the problem scale
+  double max_violation = 0;        // max(0, -(G z + h)) relative to the problem scale
+  double max_complementarity = 0;  // max lambda_i |G z + h|_i relative to the problem scale
 };
 
 // Throws std::invalid_argument on malformed input. An infeasible problem is reported through

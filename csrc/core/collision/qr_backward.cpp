@@ -21,11 +21,12 @@ double seconds_since(std::chrono::steady_clock::time_point t0) {
 void check_sizes(const Eigen::VectorXd& mass, const SparseRowMatrix& G,
                  const Eigen::VectorXd& lambda, const Eigen::VectorXd& grad_z) {
   if (G.cols() != mass.size() || grad_z.size() != mass.size() || lambda.size() != G.rows())
-    throw std::invalid_argument("projection backward: expected mass (n,), grad_z (n,), G (m, n), "
-                                "lambda (m,); got n = " + std::to_string(mass.size()) +
-                                ", grad_z " + std::to_string(grad_z.size()) + ", G (" +
-                                std::to_string(G.rows()) + ", " + std::to_string(G.cols()) +
-                                "), lambda " + std::to_string(lambda.size()));
+    throw std::invalid_argument(
+        "projection backward: expected mass (n,), grad_z (n,), G (m, n), "
+        "lambda (m,); got n = " +
+        std::to_string(mass.size()) + ", grad_z " + std::to_string(grad_z.size()) + ", G (" +
+        std::to_string(G.rows()) + ", " + std::to_string(G.cols()) + "), lambda " +
+        std::to_string(lambda.size()));
 }
 
 }  // namespace
@@ -47,8 +48,8 @@ ProjectionAdjoint qr_backward(const Eigen::VectorXd& mass, const SparseRowMatrix
   act.resize(size_t(m));
   long n_act = 0;
   for (long i = 0; i < m; ++i) {  // no branch: most rows of a zone are inactive, at random
-    const long nz = compressed ? G.outerIndexPtr()[i + 1] - G.outerIndexPtr()[i]
-                               : G.innerNonZeroPtr()[i];
+    const long nz =
+        compressed ? G.outerIndexPtr()[i + 1] - G.outerIndexPtr()[i] : G.innerNonZeroPtr()[i];
     act[size_t(n_act)] = i;
     n_act += (lambda[i] > 1e-14 * lam_max) & (nz > 0);
   }

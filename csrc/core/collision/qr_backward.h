@@ -1,7 +1,8 @@
 // Backward of the projection QP  z = argmin 1/2 |z - x|_W^2  s.t.  G z + h >= 0.
 //
 // Both routes return the adjoint pair (d_z, mu) with W d_z + G^T mu = g and G_A d_z = 0, from
-// which dL/dx = W d_z, dL/dh = -mu, dL/dG = -mu z^T + lambda_eff d_z^T (Liang, Lin, Koltun 2019, sec. 3.3-3.4).
+// which dL/dx = W d_z, dL/dh = -mu, dL/dG = -mu z^T + lambda_eff d_z^T (Liang, Lin, Koltun 2019,
+// sec. 3.3-3.4).
 //  * qr_backward: QR of the n x k matrix W^-1/2 G_A^T (active = lambda > 0), block by block
 //    (constraints linked by shared variables): closed form for one constraint, dense
 //    column-pivoted Householder for small blocks, a Cholesky QR (R^T R = B^T B, blocked

@@ -2,12 +2,12 @@
 // materials (the smaller one), read at the angle at x or at the geometry positions, signed or
 // not (cloth_model.h); c_e = dt (dt + d) with d the mean damping of the two faces. The adjoint
 // uses dual numbers over the hinge's 12 coordinates (and the geometry positions' 12).
-#include "core/energies/no_avx512.h"  // first: applies to everything below
 #include <cstring>
 #include <vector>
 
 #include "core/cloth_model.h"
 #include "core/energies/energy.h"
+#include "core/energies/no_avx512.h"  // first: applies to everything below
 
 namespace diffcloth {
 namespace {
@@ -67,8 +67,8 @@ void bend_element(const double* x, const double* gx, const int64_t* idx, const H
 // per = -coeff (dt (theta - theta0) g.y + c (g.y)(g.w)) as a function of the positions; the
 // hinge's s = y^T (dt f + c J w) is ke * per. Also g.y, g.w and the unit gradient g.
 template <class T>
-inline T bend_per(const V3<T> xs[4], const HingeConst& h, const V ys[4], const V ws[4],
-                  double dt, double c, T* theta, double* gy_v, double* gw_v, V g_v[4]) {
+inline T bend_per(const V3<T> xs[4], const HingeConst& h, const V ys[4], const V ws[4], double dt,
+                  double c, T* theta, double* gy_v, double* gw_v, V g_v[4]) {
   V3<T> g[4];
   *theta = dihedral_angle(xs[0], xs[1], xs[2], xs[3], g);
   T gy(0.0), gw(0.0);

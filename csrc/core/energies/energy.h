@@ -48,15 +48,15 @@ struct AdjointContext {
   const double* x;
   const double* v;
   const double* geometry;
-  bool lagged;              // geometry positions apart from x (p.geometry_x set)
-  const double* mass;       // n
-  const double* y;          // 3n: A^-1 dL/d(dv)
-  const double* dv;         // 3n: v' - v
-  const double* v_new;      // 3n: v' as the forward returned it
-  const double* w;          // 3n: v + dv, the velocity J is applied to in phi
-  const StepGradients& g;   // null entries are not wanted
-  double* g_geometry;       // gradient wrt the geometry positions: g.geometry_x, or g.x
-  double* g_mass;           // n: dL/d(vertex mass), turned into dL/d(density) by the step
+  bool lagged;             // geometry positions apart from x (p.geometry_x set)
+  const double* mass;      // n
+  const double* y;         // 3n: A^-1 dL/d(dv)
+  const double* dv;        // 3n: v' - v
+  const double* v_new;     // 3n: v' as the forward returned it
+  const double* w;         // 3n: v + dv, the velocity J is applied to in phi
+  const StepGradients& g;  // null entries are not wanted
+  double* g_geometry;      // gradient wrt the geometry positions: g.geometry_x, or g.x
+  double* g_mass;          // n: dL/d(vertex mass), turned into dL/d(density) by the step
   const ParallelFor& pfor;
 };
 

@@ -11,7 +11,7 @@ namespace diffcloth {
 struct ProximityTerm {
   const int64_t* verts;  // its four vertices
   ProximityKind kind;
-  double k;              // stiffness
+  double k;  // stiffness
   ProximityGeometry<double> geo;
   double g = 0, hh = 0;  // dE/dd and d^2E/dd^2
   bool active = false;   // r - d > 0

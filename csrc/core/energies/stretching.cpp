@@ -1,13 +1,13 @@
 // Stretching: Green strain of each face, stiffness from the material's stretching table (or
 // ArcSim's 30^3 cache of it), force and Gauss-Newton Jacobian as in ArcSim, c_e = dt (dt + d).
 // The adjoint differentiates y^T (dt f + c J w) with dual numbers over the face's x_u, x_v.
-#include "core/energies/no_avx512.h"  // first: applies to everything below
 #include <algorithm>
 #include <cstring>
 #include <vector>
 
 #include "core/cloth_model.h"
 #include "core/energies/energy.h"
+#include "core/energies/no_avx512.h"  // first: applies to everything below
 
 namespace diffcloth {
 namespace {
@@ -35,9 +35,8 @@ inline void stretch_state(const V3<T>& xu, const V3<T>& xv, const double* table,
 }
 
 // Face force (9) and local matrix -c J (81) for the forward.
-void stretch_element(const double du[3], const double dv[3], double area, const V& xu,
-                     const V& xv, const double* table, bool grid, double c, double f[9],
-                     double K[81]) {
+void stretch_element(const double du[3], const double dv[3], double area, const V& xu, const V& xv,
+                     const double* table, bool grid, double c, double f[9], double K[81]) {
   StretchState<double> s;
   stretch_state(xu, xv, table, grid, &s, nullptr);
   const double* k = s.k;
@@ -68,12 +67,11 @@ void stretch_element(const double du[3], const double dv[3], double area, const 
       const double B = k[2] * vv_ab + h3 * uu_ab;
       const double C = k[1] * uv_ab + h3 * vu_ab;  // xu xv^T
       const double D = k[1] * vu_ab + h3 * uv_ab;  // xv xu^T
-      const double E = k[0] * G00p * uu_ab + k[2] * G11p * vv_ab +
-                       k[1] * (G00p * vv_ab + G11p * uu_ab);
+      const double E =
+          k[0] * G00p * uu_ab + k[2] * G11p * vv_ab + k[1] * (G00p * vv_ab + G11p * uu_ab);
       for (int r = 0; r < 3; ++r)
         for (int q = 0; q < 3; ++q) {
-          double J = A * uu[3 * r + q] + B * vv[3 * r + q] + C * uv[3 * r + q] +
-                     D * uv[3 * q + r];
+          double J = A * uu[3 * r + q] + B * vv[3 * r + q] + C * uv[3 * r + q] + D * uv[3 * q + r];
           if (r == q) J += E;
           K[(3 * a + r) * 9 + 3 * b + q] = scale * J;
         }
@@ -202,9 +200,11 @@ void adjoint(const AdjointContext& ctx) {
           const double G00p = std::max(s.G00, 0.0), G11p = std::max(s.G11, 0.0);
           const double uYu = dot(xu, Yu), vYv = dot(xv, Yv), cross_y = dot(xv, Yu) + dot(xu, Yv);
           const V gWu = (xu * (k[0] * uYu + k[1] * vYv) + Yu * (k[0] * G00p + k[1] * G11p) +
-                         xv * (0.5 * k[3] * cross_y)) * (-area * c);
+                         xv * (0.5 * k[3] * cross_y)) *
+                        (-area * c);
           const V gWv = (xv * (k[2] * vYv + k[1] * uYu) + Yv * (k[2] * G11p + k[1] * G00p) +
-                         xu * (0.5 * k[3] * cross_y)) * (-area * c);
+                         xu * (0.5 * k[3] * cross_y)) *
+                        (-area * c);
           for (int a = 0; a < 3; ++a) {
             const V ga = gWu * du[a] + gWv * dv_[a];
             o.gv[3 * a] = ga.x, o.gv[3 * a + 1] = ga.y, o.gv[3 * a + 2] = ga.z;

@@ -30,8 +30,8 @@ void assemble(const AssemblyContext& ctx) {
       const int64_t* vi = &t.faces[3 * f];
       const V x0 = load3(gx, vi[0]), x1 = load3(gx, vi[1]), x2 = load3(gx, vi[2]);
       const V vrel = relative_velocity(p, ctx.v, vi);
-      fw[f] = wind_force(x0, x1, x2, vrel, t.face_area[f], p.wind_density, p.wind_drag,
-                         (V*)nullptr, (V*)nullptr) *
+      fw[f] = wind_force(x0, x1, x2, vrel, t.face_area[f], p.wind_density, p.wind_drag, (V*)nullptr,
+                         (V*)nullptr) *
               (dt / 3.0);
     }
   });
