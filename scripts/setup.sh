@@ -46,6 +46,7 @@ fi
 # only what changed and a wheel built later reuses them), only when a source or the build script
 # is newer than the built module. The venv then gets an editable install of the package itself
 # (metadata and the import hook only: DIFFCLOTH_SKIP_EXT=1), once.
+mkdir -p build
 so=$(ls diffcloth/_C*.so 2>/dev/null | head -n 1 || true)
 need_build=1
 if [ -n "$so" ]; then
@@ -54,7 +55,6 @@ if [ -n "$so" ]; then
 fi
 if [ "$need_build" = 1 ]; then
   log "building the C++ extension in place (a few minutes the first time, on 2 cores; log in build/extension.log)"
-  mkdir -p build
   # ninja's "[k/N]" lines as progress, the rest into the log (printed if the build fails)
   if ! MAX_JOBS="${MAX_JOBS:-2}" "$PY" setup.py build_ext --inplace >build/extension.log 2>&1; then
     tail -n 60 build/extension.log >&2
@@ -66,7 +66,11 @@ fi
 here=$(cd / && "$PY" -c "import diffcloth, os; print(os.path.dirname(os.path.dirname(diffcloth.__file__)))" 2>/dev/null || true)
 if [ "$here" != "$PWD" ]; then
   log "installing the package into $VENV (editable)"
-  DIFFCLOTH_SKIP_EXT=1 "$PY" -m pip install -q --no-build-isolation --no-deps -e .
+  if ! DIFFCLOTH_SKIP_EXT=1 "$PY" -m pip install -q --no-build-isolation --no-deps -e . \
+      >build/install.log 2>&1; then
+    cat build/install.log >&2
+    exit 1
+  fi
 fi
 (cd / && "$PY" -c "import diffcloth") || { echo "[setup] diffcloth does not import" >&2; exit 1; }
 
