@@ -2,12 +2,14 @@
 // materials (the smaller one), read at the angle at x or at the geometry positions, signed or
 // not (cloth_model.h); c_e = dt (dt + d) with d the mean damping of the two faces. The adjoint
 // uses dual numbers over the hinge's 12 coordinates (and the geometry positions' 12).
+// clang-format off (this include must stay first)
+#include "core/energies/no_avx512.h"  // first: applies to everything below
+// clang-format on
 #include <cstring>
 #include <vector>
 
 #include "core/cloth_model.h"
 #include "core/energies/energy.h"
-#include "core/energies/no_avx512.h"  // first: applies to everything below
 
 namespace diffcloth {
 namespace {

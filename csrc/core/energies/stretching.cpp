@@ -1,13 +1,15 @@
 // Stretching: Green strain of each face, stiffness from the material's stretching table (or
 // ArcSim's 30^3 cache of it), force and Gauss-Newton Jacobian as in ArcSim, c_e = dt (dt + d).
 // The adjoint differentiates y^T (dt f + c J w) with dual numbers over the face's x_u, x_v.
+// clang-format off (this include must stay first)
+#include "core/energies/no_avx512.h"  // first: applies to everything below
+// clang-format on
 #include <algorithm>
 #include <cstring>
 #include <vector>
 
 #include "core/cloth_model.h"
 #include "core/energies/energy.h"
-#include "core/energies/no_avx512.h"  // first: applies to everything below
 
 namespace diffcloth {
 namespace {
