@@ -15,31 +15,31 @@ from typing import Any
 
 import torch
 
+from . import scene_checks as checks
 from .material import Material
 from .mesh import Mesh
 from .tensors import DTYPE
-
-
-def _vec3(value, name: str) -> torch.Tensor:
-    t = torch.as_tensor(value, dtype=DTYPE)
-    if t.shape != (3,):
-        raise ValueError(f"{name} must have shape (3,), got {tuple(t.shape)}")
-    if not torch.isfinite(t).all():
-        raise ValueError(f"{name} must be finite, got {t.tolist()}")
-    return t
 
 
 @dataclass
 class Transform:
     """Rigid placement with uniform scale: ``x_world = translate + R(rotate) (scale * x)``.
 
-    ``rotate`` is ArcSim's ``[angle_degrees, axis_x, axis_y, axis_z]``. Scaling also scales the
-    material coordinates, so a scaled mesh is a bigger cloth, not a stretched one.
+    ``rotate`` is ArcSim's ``[angle_degrees, axis_x, axis_y, axis_z]`` (a non-zero angle needs a
+    non-zero axis). ``scale`` (finite, > 0) scales the cloth as a whole: on a :class:`Cloth` it
+    scales the material coordinates (the rest shape) as well as the positions, so a scaled
+    mesh is a bigger cloth, not a stretched one, the same from the Python API and from a JSON
+    scene. On an obstacle or a motion keyframe it scales the positions.
     """
 
     translate: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotate: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
     scale: float = 1.0
+
+    def __post_init__(self):
+        self.translate = checks.check_translate(self.translate, "transform.translate")
+        self.rotate = checks.check_rotate(self.rotate, "transform.rotate")
+        self.scale = checks.check_scale(self.scale, "transform.scale")
 
     def rotation_matrix(self) -> torch.Tensor:
         angle, ax, ay, az = (float(c) for c in self.rotate)
@@ -88,13 +88,49 @@ class Motion:
 
 @dataclass
 class Cloth:
-    """One cloth: its mesh (world positions after ``transform``) and material."""
+    """One cloth: its mesh (world positions after ``transform``) and material.
+
+    ``transform.scale`` scales the whole cloth, its rest shape included (:meth:`rest_mesh`).
+    The material's stretching table must have ``c11 > 0`` and ``c22 > 0`` at every sample row
+    and ``c33 > 0`` at row 0, its bending table be >= 0
+    (:func:`diffcloth.scene_checks.check_stretching_table`).
+    """
 
     mesh: Mesh
     material: Material
     transform: Transform = field(default_factory=Transform)
     # optional (3,) or (n, 3) initial velocity, m/s; default: the mesh's (nv lines), else zero
     velocity: torch.Tensor | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.mesh, Mesh):
+            raise TypeError(f"cloth.mesh must be a Mesh, got {type(self.mesh).__name__}")
+        if not isinstance(self.material, Material):
+            raise TypeError(f"cloth.material must be a Material, got "
+                            f"{type(self.material).__name__}")
+        if not isinstance(self.transform, Transform):
+            raise TypeError(f"cloth.transform must be a Transform, got "
+                            f"{type(self.transform).__name__}")
+        for name in ("density", "stretching", "bending"):
+            checks.check_device(getattr(self.material, name), f"material.{name}")
+        checks.check_stretching_table(self.material.stretching, "material.stretching")
+        checks.check_bending_table(self.material.bending, "material.bending")
+        if self.velocity is not None:
+            checks.check_device(self.velocity, "cloth.velocity")
+            v = torch.as_tensor(self.velocity, dtype=DTYPE)
+            n = self.mesh.num_vertices
+            if tuple(v.shape) not in ((3,), (n, 3)):
+                raise ValueError(f"cloth.velocity must have shape (3,) or ({n}, 3), got "
+                                 f"{tuple(v.shape)}")
+            if not torch.isfinite(v.detach()).all():
+                raise ValueError("cloth.velocity contains NaN or Inf")
+            self.velocity = v
+
+    def rest_mesh(self) -> Mesh:
+        """The mesh whose material coordinates are the cloth's rest shape: ``mesh`` with its
+        material coordinates times ``transform.scale`` (``mesh`` itself at scale 1)."""
+        s = self.transform.scale
+        return self.mesh if s == 1.0 else self.mesh.scaled_material(s)
 
 
 @dataclass
@@ -104,6 +140,9 @@ class Handle:
     Targets default to the nodes' initial positions; ``motion`` moves them rigidly over time;
     per-step targets can also be given as a control (``Control.handle_targets``). The handle is
     active for ``start_time <= t < end_time``.
+
+    ``nodes`` are distinct integer vertex indices of the cloth (Python, NumPy or integer-tensor
+    ints; floats such as ``1.0`` are rejected); they are stored as a list of ints.
     """
 
     nodes: list[int]
@@ -111,6 +150,18 @@ class Handle:
     start_time: float = 0.0
     end_time: float = float("inf")
     motion: Motion | None = None
+
+    def __post_init__(self):
+        self.nodes = checks.check_nodes(self.nodes, "handle.nodes")
+        if isinstance(self.cloth, bool) or not isinstance(self.cloth, int) or self.cloth < 0:
+            raise ValueError(f"handle.cloth must be a cloth index >= 0, got {self.cloth!r}")
+        for name in ("start_time", "end_time"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
+                raise ValueError(f"handle.{name} must be a number, got {v!r}")
+        if self.end_time < self.start_time:
+            raise ValueError(f"handle.end_time {self.end_time} is before start_time "
+                             f"{self.start_time}")
 
 
 @dataclass
@@ -122,9 +173,9 @@ class Wind:
     drag: torch.Tensor = field(default_factory=lambda: torch.tensor(0.0, dtype=DTYPE))
 
     def __post_init__(self):
-        self.velocity = _vec3(self.velocity, "wind.velocity")
-        self.density = torch.as_tensor(self.density, dtype=DTYPE)
-        self.drag = torch.as_tensor(self.drag, dtype=DTYPE)
+        self.velocity = checks.check_vec3(self.velocity, "wind.velocity")
+        self.density = checks.check_nonnegative(self.density, "wind.density")
+        self.drag = checks.check_nonnegative(self.drag, "wind.drag")
 
 
 @dataclass
@@ -159,9 +210,13 @@ class Magic:
         for name in ("handle_stiffness", "collision_stiffness", "repulsion_thickness",
                      "projection_thickness"):
             value = getattr(self, name)
-            if isinstance(value, torch.Tensor):
-                continue
-            v = float(value)
+            checks.check_device(value, f"magic.{name}")
+            if isinstance(value, bool) or (isinstance(value, torch.Tensor) and value.numel() != 1):
+                raise ValueError(f"magic.{name} must be a number, got {value!r}")
+            try:
+                v = float(value.detach() if isinstance(value, torch.Tensor) else value)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"magic.{name} must be a number, got {value!r}") from e
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"magic.{name} must be finite and >= 0, got {value!r}")
         if not float(self.repulsion_thickness) > 0:
@@ -230,7 +285,9 @@ class Scene:
     """A simulation: time stepping, cloths, handles, forces, obstacles.
 
     ``dt = frame_time / frame_steps``. ``disable`` lists features switched off, as in ArcSim
-    (``"collision"`` or ``"collisions"``, ``"proximity"``).
+    (``"collision"`` or ``"collisions"``, ``"proximity"``; the ArcSim modules this simulator
+    does not have, ``"plasticity"``, ``"popfilter"``, ``"remeshing"``, ``"separation"``,
+    ``"strainlimiting"``, are accepted and change nothing); other names raise ``ValueError``.
 
     ``proximity`` turns on ArcSim's repulsion between parts of the cloth closer than
     ``2 * magic.repulsion_thickness`` (a penalty with Coulomb ``friction``, in the implicit
@@ -255,15 +312,23 @@ class Scene:
     model: ModelOptions = field(default_factory=ModelOptions)
 
     def __post_init__(self):
-        self.gravity = _vec3(self.gravity, "gravity")
+        self.gravity = checks.check_vec3(self.gravity, "gravity")
+        if not isinstance(self.wind, Wind):
+            raise TypeError(f"wind must be a Wind, got {type(self.wind).__name__}")
+        if not isinstance(self.magic, Magic):
+            raise TypeError(f"magic must be a Magic, got {type(self.magic).__name__}")
+        self.disable = checks.check_disable(self.disable, "disable")
         if not isinstance(self.model, ModelOptions):
             raise TypeError(f"model must be a ModelOptions, got {type(self.model).__name__}")
         if not (math.isfinite(float(self.friction)) and float(self.friction) >= 0):
             raise ValueError(f"friction must be finite and >= 0, got {self.friction!r}")
-        if self.frame_time <= 0:
-            raise ValueError(f"frame_time must be positive, got {self.frame_time}")
+        if not (math.isfinite(float(self.frame_time)) and self.frame_time > 0):
+            raise ValueError(f"frame_time must be finite and positive, got {self.frame_time}")
         if int(self.frame_steps) != self.frame_steps or self.frame_steps < 1:
             raise ValueError(f"frame_steps must be a positive integer, got {self.frame_steps}")
+        if self.end_time is not None and not (math.isfinite(float(self.end_time))
+                                              and self.end_time >= 0):
+            raise ValueError(f"end_time must be None or finite and >= 0, got {self.end_time}")
 
     @property
     def dt(self) -> float:

@@ -11,6 +11,7 @@ from typing import Any
 
 import torch
 
+from . import scene_checks as checks
 from .material import Material, list_presets, read_json_object
 from .mesh import MeshError
 from .mesh_io import load_obj
@@ -72,16 +73,18 @@ def _number(value, where: str, minimum: float | None = None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{where}: expected a number, got {value!r}")
     v = float(value)
-    if math.isnan(v) or (minimum is not None and v < minimum):
+    if math.isnan(v):
+        raise ValueError(f"{where}: expected a number, got {value!r}")
+    if minimum is not None and v < minimum:
         raise ValueError(f"{where}: expected a number >= {minimum}, got {value!r}")
     return v
 
 
-def _floats(value, n: int, where: str) -> tuple[float, ...]:
+def _floats(value, n: int, where: str, finite: bool = True) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) != n:
         raise ValueError(f"{where}: expected a list of {n} numbers, got {value!r}")
     out = tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(value))
-    if not all(math.isfinite(v) for v in out):
+    if finite and not all(math.isfinite(v) for v in out):
         raise ValueError(f"{where}: expected finite numbers, got {value!r}")
     return out
 
@@ -90,19 +93,15 @@ def _parse_transform(entry, where: str) -> Transform:
     if entry is None:
         return Transform()
     _check_keys(entry, "transform", where)
-    t = Transform()
-    if "translate" in entry:
-        t.translate = _floats(entry["translate"], 3, f"{where}.translate")
-    if "rotate" in entry:
-        t.rotate = _floats(entry["rotate"], 4, f"{where}.rotate")
+    kw = {}
+    for key, n, check in (("translate", 3, checks.check_translate),
+                          ("rotate", 4, checks.check_rotate)):
+        if key in entry:
+            w = f"{where}.{key}"
+            kw[key] = check(_floats(entry[key], n, w, finite=False), w)
     if "scale" in entry:
-        s = entry["scale"]
-        if isinstance(s, (list, tuple)):
-            raise ValueError(f"{where}.scale: expected one number (uniform scale), got {s!r}")
-        t.scale = _number(s, f"{where}.scale")
-        if not (t.scale > 0 and math.isfinite(t.scale)):
-            raise ValueError(f"{where}.scale: expected a positive number, got {s!r}")
-    return t
+        kw["scale"] = checks.check_scale(entry["scale"], f"{where}.scale")
+    return Transform(**kw)
 
 
 def _parse_motion(entry, where: str) -> Motion:
@@ -264,8 +263,10 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
     Material ``data`` strings resolve relative to the scene folder, then in
     ``materials_dir``, then as a preset name (``"materials/gray-interlock.json"`` falls back
     to the preset ``gray-interlock``). Cloth transforms are stored on :class:`Cloth`, not
-    applied to the mesh positions; the transform's scale is applied to the mesh's material
-    coordinates (see :class:`Transform`).
+    applied to the mesh: the mesh is kept as read, and the transform's scale scales the
+    cloth as a whole, rest shape included, as for a cloth built in Python (see
+    :class:`Transform`). Values are checked by the same checks as the Python API's
+    (:mod:`diffcloth.scene_checks`), with the same messages prefixed by the entry's place.
 
     ArcSim keys this simulator does not model (``remeshing``, ``strain_limits``,
     ``yield_curv``, ``weakening``, ``plasticity``, ``morphs``, ``obs_motions`` ...) raise a
@@ -306,8 +307,6 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
         mesh = _load_mesh(c, base, where)
         mesh.require_material_coords()
         transform = _parse_transform(c.get("transform"), f"{where}.transform")
-        if transform.scale != 1.0:
-            mesh = mesh.scaled_material(transform.scale)
         mats = c.get("materials")
         if not isinstance(mats, list) or not mats:
             raise ValueError(f"{where}.materials: expected a non-empty list, got {mats!r}")
@@ -330,8 +329,11 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
                     f"{where}.velocity: expected finite (3,) or ({mesh.num_vertices}, 3), got "
                     f"shape {tuple(velocity.shape)}"
                 )
-        cloths.append(Cloth(mesh=mesh, material=material, transform=transform,
-                            velocity=velocity))
+        try:
+            cloths.append(Cloth(mesh=mesh, material=material, transform=transform,
+                                velocity=velocity))
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from e
 
     handles = []
     for i, h in enumerate(as_list("handles")):
@@ -345,16 +347,17 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
                 f"{where}.cloth: expected a cloth index in [0, {len(cloths) - 1}], got {ci!r}"
             )
         nodes = h.get("nodes")
-        if not isinstance(nodes, list) or not nodes:
+        if not isinstance(nodes, list):
             raise ValueError(f"{where}.nodes: expected a non-empty list of vertex indices, "
                              f"got {nodes!r}")
         n = cloths[ci].mesh.num_vertices
-        for k, v in enumerate(nodes):
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < n:
+        for k, v in enumerate(nodes):  # the range first: here the vertex count is known
+            if isinstance(v, int) and not isinstance(v, bool) and not 0 <= v < n:
                 raise ValueError(
                     f"{where}.nodes[{k}]: vertex index {v!r} out of range, cloth {ci} has "
                     f"{n} vertices (expected 0..{n - 1})"
                 )
+        nodes = checks.check_nodes(nodes, f"{where}.nodes")
         start = _number(h.get("start_time", 0.0), f"{where}.start_time")
         end = _number(h.get("end_time", float("inf")), f"{where}.end_time")
         if end < start:
@@ -386,33 +389,28 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
         frame_time = kwargs.get("frame_time", Scene.frame_time)
         kwargs["end_time"] = _number(data["end_frame"], "scene.end_frame", 0.0) * frame_time
     if "gravity" in data:
-        kwargs["gravity"] = torch.tensor(_floats(data["gravity"], 3, "scene.gravity"),
-                                         dtype=DTYPE)
+        kwargs["gravity"] = checks.check_vec3(_floats(data["gravity"], 3, "gravity", finite=False),
+                                       "gravity")
     if "wind" in data:
         w = data["wind"]
         _check_keys(w, "wind", "wind")
         wk: dict[str, Any] = {}
         if "velocity" in w:
-            wk["velocity"] = torch.tensor(_floats(w["velocity"], 3, "wind.velocity"),
-                                          dtype=DTYPE)
+            wk["velocity"] = checks.check_vec3(_floats(w["velocity"], 3, "wind.velocity",
+                                                finite=False), "wind.velocity")
         for key in ("density", "drag"):
             if key in w:
-                wk[key] = torch.tensor(_number(w[key], f"wind.{key}", 0.0), dtype=DTYPE)
+                wk[key] = checks.check_nonnegative(_number(w[key], f"wind.{key}"), f"wind.{key}")
         kwargs["wind"] = Wind(**wk)
     if "magic" in data:
         m = data["magic"]
         _check_keys(m, "magic", "magic")
-        kwargs["magic"] = Magic(**{k: _number(v, f"magic.{k}", 0.0) for k, v in m.items()
+        kwargs["magic"] = Magic(**{k: _number(v, f"magic.{k}") for k, v in m.items()
                                    if k in _KNOWN["magic"]})
     if "disable" in data:
-        d = data["disable"]
-        if isinstance(d, str):
-            d = [d]
-        if not isinstance(d, list) or not all(isinstance(s, str) for s in d):
-            raise ValueError(f"scene.disable: expected a list of strings, got {d!r}")
-        kwargs["disable"] = list(d)
+        kwargs["disable"] = checks.check_disable(data["disable"], "disable")
     if "friction" in data:
-        kwargs["friction"] = _number(data["friction"], "scene.friction", 0.0)
+        kwargs["friction"] = _number(data["friction"], "scene.friction")
     kwargs["proximity"] = "proximity" not in {d.lower() for d in kwargs.get("disable", [])}
     if convention == "paper":
         kwargs["model"] = ModelOptions.paper()

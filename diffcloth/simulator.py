@@ -9,11 +9,14 @@ so every step can sit on the autograd tape.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 
 from . import ops
 from .cloth_model import ClothModel
 from .scene import Scene
+from .scene_checks import check_disable, check_nodes
 from .state import Control, Parameters, State, StepStatus
 from .tensors import DTYPE, check_tensor
 
@@ -46,7 +49,9 @@ class Simulator:
     def __init__(self, scene: Scene, keep_factors: bool = True, collision_backward: str = "qr",
                  max_collision_iterations: int | None = None):
         self.scene = scene
-        self.model = ClothModel(scene)
+        # The model's rest shapes carry each cloth's transform scale (Cloth.rest_mesh).
+        self.model = ClothModel(scene.replace(cloths=[
+            dataclasses.replace(c, mesh=c.rest_mesh()) for c in scene.cloths]))
         self.keep_factors = keep_factors
         if collision_backward not in ("qr", "kkt"):
             raise ValueError(
@@ -86,7 +91,7 @@ class Simulator:
             if not 0 <= h.cloth < len(self.scene.cloths):
                 raise ValueError(f"handles[{i}].cloth = {h.cloth} is not a cloth of the scene")
             n_cloth = self.model.vertex_offsets[h.cloth + 1] - self.model.vertex_offsets[h.cloth]
-            idx = torch.as_tensor(h.nodes, dtype=torch.long).reshape(-1)
+            idx = torch.as_tensor(check_nodes(h.nodes, f"handles[{i}].nodes"), dtype=torch.long)
             if idx.numel() and (idx.min() < 0 or idx.max() >= n_cloth):
                 bad = int(idx.max() if idx.max() >= n_cloth else idx.min())
                 raise ValueError(
@@ -108,7 +113,7 @@ class Simulator:
             offset += base.shape[0]
         self.obstacle_faces = torch.cat(faces) if faces else torch.zeros((0, 3), dtype=torch.long)
         self.num_obstacle_vertices = offset
-        disabled = {d.lower() for d in self.scene.disable}
+        disabled = {d.lower() for d in check_disable(self.scene.disable, "scene.disable")}
         on = not ({"collision", "collisions"} & disabled)
         self.handles_obstacles = on and offset > 0
         self.handles_self_collision = on and self.scene.self_collision
@@ -275,6 +280,11 @@ class Simulator:
             targets = self.handle_targets(state.time + self.dt)
         else:
             check_tensor(targets, "handle_targets", (self.num_handle_nodes, 3))
+        if control.obstacle_positions is not None:  # checked here, before the solve
+            if self.num_obstacle_vertices == 0:
+                raise ValueError("obstacle_positions given, but the scene has no obstacles")
+            check_tensor(control.obstacle_positions, "obstacle_positions",
+                         (self.num_obstacle_vertices, 3), finite=True)
         active = self._active_handles(state.time)
         nodes = self._handle_nodes
         if active is not None:

@@ -12,6 +12,7 @@ import torch
 from . import ops
 from .material import Material
 from .scene import Scene
+from .scene_checks import check_device
 from .tensors import DTYPE, check_tensor
 
 __all__ = ["Control", "Parameters", "State", "StepStatus"]
@@ -77,6 +78,17 @@ class Control:
     external_force: torch.Tensor | None = None
     handle_targets: torch.Tensor | None = None
     obstacle_positions: torch.Tensor | None = None
+
+    def __post_init__(self):
+        # Shapes are checked by the simulator, which knows the sizes; type and device here.
+        for f in dataclasses.fields(self):
+            t = getattr(self, f.name)
+            if t is None:
+                continue
+            if not isinstance(t, torch.Tensor):
+                raise TypeError(f"{f.name} must be a torch.Tensor or None, got "
+                                f"{type(t).__name__}")
+            check_device(t, f.name)
 
 
 @dataclass(frozen=True)

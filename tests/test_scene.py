@@ -64,10 +64,11 @@ def test_load_scene(tmp_path):
     assert s.disable == ["proximity"]
     c = s.cloths[0]
     g = grid(4, 4, size=1.0)
-    # transform is stored, not applied to positions; scale goes into material coordinates
-    assert torch.equal(c.mesh.vertices, g.vertices)
-    assert torch.allclose(c.mesh.face_uv, 0.5 * g.face_uv)
-    assert torch.allclose(c.mesh.rest_areas.sum(), torch.tensor(0.25, dtype=D))
+    # transform is stored, not applied to the mesh; its scale reaches the rest shape
+    # (material coordinates) through Cloth.rest_mesh, as for a cloth built in Python
+    assert torch.equal(c.mesh.vertices, g.vertices) and torch.equal(c.mesh.face_uv, g.face_uv)
+    assert torch.allclose(c.rest_mesh().face_uv, 0.5 * g.face_uv)
+    assert torch.allclose(c.rest_mesh().rest_areas.sum(), torch.tensor(0.25, dtype=D))
     assert c.transform.translate == (0, 0, 1) and c.transform.scale == 0.5
     assert c.transform.rotate == (90, 1, 0, 0)
     m = c.material
@@ -163,7 +164,7 @@ def test_missing_files(tmp_path):
         ({"nodes": [-1]}, r"handles\[0\]\.nodes\[0\]: vertex index -1 out of range"),
         ({"nodes": [0], "cloth": 1}, r"handles\[0\]\.cloth: expected a cloth index"),
         ({"nodes": [0], "motion": 3}, r"handles\[0\]\.motion: expected an index into motions"),
-        ({"nodes": []}, r"handles\[0\]\.nodes: expected a non-empty list"),
+        ({"nodes": []}, r"handles\[0\]\.nodes must name at least one vertex"),
     ],
 )
 def test_bad_handles(tmp_path, handle, pattern):

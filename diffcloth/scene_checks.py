@@ -1,0 +1,172 @@
+"""Checks of scene values shared by the Python API (the dataclasses of :mod:`diffcloth.scene`)
+and the JSON reader (:mod:`diffcloth.scene_config`), so both reject the same input with the
+same message. Each check takes the value and the name to report (``"wind.density"``,
+``"cloths[0].transform.scale"`` ...) and returns the value in its stored form or raises
+``ValueError``."""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import torch
+
+from .tensors import DTYPE
+
+__all__ = ["DISABLE_MODELED", "DISABLE_NAMES", "DISABLE_NOT_MODELED", "check_device",
+           "check_disable", "check_nodes", "check_nonnegative", "check_rotate", "check_scale",
+           "check_bending_table", "check_stretching_table", "check_vec3"]
+
+# ``Scene.disable`` names the simulator reads (case-insensitive): "collision" / "collisions"
+# switch off collision handling, "proximity" the proximity repulsion.
+DISABLE_MODELED = ("collision", "collisions", "proximity")
+# ArcSim modules this simulator does not have (they are always off), so disabling them is
+# accepted and changes nothing.
+DISABLE_NOT_MODELED = ("plasticity", "popfilter", "remeshing", "separation", "strainlimiting")
+DISABLE_NAMES = DISABLE_MODELED + DISABLE_NOT_MODELED
+
+
+def check_device(t, name: str) -> None:
+    """Raise ``ValueError`` naming ``name`` and the device when ``t`` is a tensor off the CPU."""
+    if isinstance(t, torch.Tensor) and t.device.type != "cpu":
+        raise ValueError(f"{name} must be a CPU tensor, got a tensor on {t.device}")
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _float_tensor(value, name: str, shape: tuple) -> torch.Tensor:
+    check_device(value, name)
+    if isinstance(value, bool) or (not isinstance(value, torch.Tensor)
+                                   and not _is_real(value) and shape == ()):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        t = torch.as_tensor(value, dtype=DTYPE)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise ValueError(f"{name} must be numbers of shape {shape}, got {value!r}") from e
+    if tuple(t.shape) != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+    return t
+
+
+def check_vec3(value, name: str) -> torch.Tensor:
+    """A finite ``(3,)`` float64 CPU tensor (a float64 tensor passes through as the same
+    object, so ``requires_grad`` is kept)."""
+    t = _float_tensor(value, name, (3,))
+    if not torch.isfinite(t.detach()).all():
+        raise ValueError(f"{name} must be finite, got {t.detach().tolist()}")
+    return t
+
+
+def check_nonnegative(value, name: str) -> torch.Tensor:
+    """A finite ``()`` float64 CPU tensor >= 0 (same object for a float64 tensor)."""
+    t = _float_tensor(value, name, ())
+    v = float(t.detach())
+    if not (math.isfinite(v) and v >= 0):
+        raise ValueError(f"{name} must be finite and >= 0, got {v}")
+    return t
+
+
+def check_scale(value, name: str) -> float:
+    """A uniform scale: a finite number > 0."""
+    check_device(value, name)
+    if isinstance(value, torch.Tensor) and value.dim() == 0 and value.is_floating_point():
+        value = float(value)
+    if not _is_real(value):
+        raise ValueError(f"{name} must be one number (a uniform scale), got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {v}")
+    return v
+
+
+def check_translate(value, name: str) -> tuple[float, float, float]:
+    return tuple(float(c) for c in check_vec3(value, name).detach().tolist())
+
+
+def check_rotate(value, name: str) -> tuple[float, float, float, float]:
+    """ArcSim's ``[angle_degrees, axis_x, axis_y, axis_z]``: finite; a non-zero angle needs a
+    non-zero axis."""
+    t = _float_tensor(value, name, (4,))
+    r = tuple(float(c) for c in t.detach().tolist())
+    if not all(math.isfinite(c) for c in r):
+        raise ValueError(f"{name} must be finite, got {list(r)}")
+    if r[0] != 0.0 and r[1] == r[2] == r[3] == 0.0:
+        raise ValueError(f"{name} rotates by {r[0]} degrees about a zero axis {list(r[1:])}")
+    return r
+
+
+def check_nodes(nodes, name: str) -> list[int]:
+    """Handle node indices: a non-empty list of distinct integers >= 0 (Python or NumPy ints,
+    or an integer tensor). Floats are rejected, also those holding whole numbers (``1.0``):
+    node indices are integers. The upper bound (the cloth's vertex count) is checked where the
+    mesh is known."""
+    check_device(nodes, name)
+    if isinstance(nodes, torch.Tensor):
+        if nodes.is_floating_point() or nodes.is_complex() or nodes.dtype == torch.bool:
+            raise ValueError(f"{name} must hold integer vertex indices, got a "
+                             f"{str(nodes.dtype).removeprefix('torch.')} tensor")
+        if nodes.dim() != 1:
+            raise ValueError(f"{name} must be 1-D, got shape {tuple(nodes.shape)}")
+        nodes = nodes.tolist()
+    elif hasattr(nodes, "tolist") and hasattr(nodes, "dtype"):  # a NumPy array
+        if nodes.dtype.kind not in "iu":
+            raise ValueError(f"{name} must hold integer vertex indices, got a {nodes.dtype} "
+                             "array")
+        nodes = nodes.tolist()
+    if isinstance(nodes, (str, bytes)) or not hasattr(nodes, "__iter__"):
+        raise ValueError(f"{name} must be a list of vertex indices, got {nodes!r}")
+    nodes = list(nodes)
+    if not nodes:
+        raise ValueError(f"{name} must name at least one vertex, got an empty list")
+    out, seen = [], set()
+    for k, v in enumerate(nodes):
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+            raise ValueError(f"{name}[{k}] must be an integer vertex index, got {v!r}")
+        v = int(v)
+        if v < 0:
+            raise ValueError(f"{name}[{k}] must be a vertex index >= 0, got {v}")
+        if v in seen:
+            raise ValueError(f"{name}[{k}]: vertex {v} appears twice")
+        seen.add(v)
+        out.append(v)
+    return out
+
+
+def check_disable(values, name: str = "disable") -> list[str]:
+    """``Scene.disable``: a list of names from :data:`DISABLE_NAMES` (case-insensitive; one
+    string is taken as a list of one). Returns the list as given."""
+    if isinstance(values, str):
+        values = [values]
+    if not isinstance(values, (list, tuple)) or not all(isinstance(s, str) for s in values):
+        raise ValueError(f"{name} must be a list of strings, got {values!r}")
+    for k, s in enumerate(values):
+        if s.lower() not in DISABLE_NAMES:
+            raise ValueError(f"{name}[{k}]: unknown name {s!r} (known: "
+                             f"{', '.join(DISABLE_NAMES)})")
+    return list(values)
+
+
+def check_stretching_table(table: torch.Tensor, name: str) -> None:
+    """The sign pattern of a measured stretching table (rows of ``(c11, c12, c22, c33)``):
+    ``c11 > 0`` and ``c22 > 0`` at every sample row and ``c33 > 0`` at the zero-strain row 0.
+
+    Positive definiteness per row (``c33 > 0`` and ``c11 c22 > c12^2`` at every row) is not
+    required: Wang et al.'s measured fabrics do not have it. Seven of the ten presets have
+    ``c33 < 0`` at some strained row, and navy-sparkle-sweat has ``c11 c22 < c12^2`` at row 0;
+    the samples are combined over the strain, not used one by one."""
+    t = table.detach()
+    for r, (c11, _c12, c22, c33) in enumerate(t.tolist()):
+        for col, v in (("c11", c11), ("c22", c22)) + ((("c33", c33),) if r == 0 else ()):
+            if not v > 0:
+                raise ValueError(f"{name} row {r}: {col} must be > 0, got {v}")
+
+
+def check_bending_table(table: torch.Tensor, name: str) -> None:
+    """Every entry of a bending table is >= 0."""
+    t = table.detach()
+    for r, row in enumerate(t.tolist()):
+        for c, v in enumerate(row):
+            if not v >= 0:
+                raise ValueError(f"{name} row {r}, column {c} must be >= 0, got {v}")
