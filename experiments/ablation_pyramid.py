@@ -247,13 +247,24 @@ def plot(rows, path):
     fig.savefig(path, dpi=120)
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (else a usage error naming the value)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[16, 32, 64])
-    ap.add_argument("--steps", type=int, nargs="+", default=[60, 26, 11],
+    ap.add_argument("--sizes", type=positive_int, nargs="+", default=[16, 32, 64])
+    ap.add_argument("--steps", type=positive_int, nargs="+", default=[60, 26, 11],
                     help="steps per size (one value: all sizes)")
     ap.add_argument("--quick", action="store_true", help="16x16, 12 steps (well under a minute)")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=positive_int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "results")
     args = ap.parse_args(argv)
     if args.quick:

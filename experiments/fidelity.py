@@ -53,6 +53,17 @@ VARIANTS = {
 }
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (else a usage error naming the value)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -60,14 +71,14 @@ def parse_args(argv=None):
                    help="the sequences: a folder with frames.npz and <fabric>.json confs (the "
                         "compact copy in tests/data), or one with a <fabric>/ folder per "
                         "sequence holding 0000_00.obj ... and conf.json (the paper's layout)")
-    p.add_argument("--frames", type=int, default=50, help="frames simulated and scored")
+    p.add_argument("--frames", type=positive_int, default=50, help="frames simulated and scored")
     p.add_argument("--ablation", action="store_true",
                    help="also run with each of the paper model's choices undone")
     p.add_argument("--initial-velocity", default=None, metavar="OBJ",
                    help="with --ablation: also start from the nv velocities of this OBJ (e.g. "
                         "the paper's demo_wind.obj) instead of the sequence's frame 0 (at rest)")
     p.add_argument("--out", default="results", help="results folder")
-    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     p.add_argument("--quick", action="store_true", help="10 frames (seconds)")
     return p.parse_args(argv)
 

@@ -35,14 +35,43 @@ from diffcloth.runinfo import output_dir
 REFERENCE = Path(__file__).resolve().parent.parent / "tests" / "data" / "arcsim_wind"
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (else a usage error naming the value)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def read_results(path: str) -> dict:
+    """A results file for ``--merge``; a missing or malformed file is a one-line error."""
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as e:
+        raise SystemExit(f"--merge: cannot read '{path}': {e.strerror or e}") from None
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--merge: '{path}' is not valid JSON: {e}") from None
+    missing = [k for k in ("settings", "machine", "wall_time", "methods", "fabrics")
+               if not isinstance(data, dict) or k not in data]
+    if missing:
+        raise SystemExit(f"--merge: '{path}' is not a material_estimation.json file "
+                         f"(no {missing[0]!r})")
+    return data
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--fabrics", nargs="+", default=["all"],
+    p.add_argument("--fabrics", nargs="+", default=["all"], choices=["all", *list_presets()],
                    help=f"fabric names or 'all' ({', '.join(list_presets())})")
-    p.add_argument("--frames", type=int, default=25, help="frames fitted")
-    p.add_argument("--score-frames", type=int, default=50, help="frames scored")
-    p.add_argument("--iterations", type=int, default=150, help="SGD iterations")
+    p.add_argument("--frames", type=positive_int, default=25, help="frames fitted")
+    p.add_argument("--score-frames", type=positive_int, default=50, help="frames scored")
+    p.add_argument("--iterations", type=positive_int, default=150, help="SGD iterations")
     p.add_argument("--lr", type=float, default=0.05,
                    help="SGD learning rate of the table scales (density: 0.01, entries: same)")
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum")
@@ -50,21 +79,22 @@ def parse_args(argv=None):
                    help="further SGD runs from every start with these momenta (e.g. "
                         "--restarts 0.95); the run with the lowest loss on the fitted frames "
                         "is kept (all runs count in the runtime); ignored with --quick")
-    p.add_argument("--starts", type=int, default=2,
+    p.add_argument("--starts", type=positive_int, default=2,
                    help="SGD starts: the best distinct points of the forward-only scale "
                         "search, each run with every momentum; the run with the lowest loss "
                         "on the fitted frames is kept (all runs and the search count in the "
                         "runtime); 1 with --quick")
-    p.add_argument("--search-frames", type=int, default=8,
+    p.add_argument("--search-frames", type=positive_int, default=8,
                    help="frames of the forward-only scale search before SGD (0: no search, "
                         "SGD from the mean material)")
     p.add_argument("--threshold", type=float, default=1.0,
                    help="curriculum: add a frame when the loss is below this")
-    p.add_argument("--fd-iterations", type=int, default=2, help="L-BFGS iterations")
+    p.add_argument("--fd-iterations", type=positive_int, default=2, help="L-BFGS iterations")
     p.add_argument("--fd-eps", type=float, default=1e-4, help="finite-difference step")
     p.add_argument("--methods", nargs="+", default=list(ex.METHODS), choices=ex.METHODS)
-    p.add_argument("--threads", type=int, default=1, help="torch threads per process")
-    p.add_argument("--jobs", type=int, default=1, help="fabrics run in parallel (processes)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads per process")
+    p.add_argument("--jobs", type=positive_int, default=1,
+                   help="fabrics run in parallel (processes)")
     p.add_argument("--out", default="results", help="results folder")
     p.add_argument("--config", default=None, help="scene JSON (default: the embedded one)")
     p.add_argument("--observed", default=None,
@@ -89,18 +119,13 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     output_dir(args.out)  # fail now rather than after the run
     if args.merge:
-        import json
-
-        results = ex.merge_results([json.loads(Path(f).read_text()) for f in args.merge])
+        results = ex.merge_results([read_results(f) for f in args.merge])
         ex.write_report(results, Path(args.out))
         print(ex.format_table(results))
         return results
     if args.reference is not None:
         return run_reference(args)
     fabrics = list_presets() if args.fabrics == ["all"] else args.fabrics
-    unknown = [f for f in fabrics if f not in list_presets()]
-    if unknown:
-        raise SystemExit(f"unknown fabric {unknown[0]!r}; available: {', '.join(list_presets())}")
     frames, score, iters, fd_iters = args.frames, args.score_frames, args.iterations, \
         args.fd_iterations
     if args.quick:
