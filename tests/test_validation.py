@@ -1,0 +1,356 @@
+"""Bad scene input gets a clear error before any simulation, the same from the Python API and
+from a JSON scene; valid edge cases still work."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from diffcloth.material import Material
+from diffcloth.mesh import grid
+from diffcloth.mesh_io import save_obj
+from diffcloth.scene import Cloth, Handle, Magic, Obstacle, Scene, Transform, Wind
+from diffcloth.scene_config import load_scene
+from diffcloth.simulator import Simulator
+from diffcloth.state import Control
+
+D = torch.float64
+ROOT = Path(__file__).resolve().parents[1]
+META = torch.zeros(3, dtype=D, device="meta")
+
+
+def material(stretching=None, bending=None) -> Material:
+    m = Material.preset("gray-interlock")
+    s = m.stretching.clone() if stretching is None else stretching
+    b = m.bending.clone() if bending is None else bending
+    return Material(density=m.density, stretching=s, bending=b)
+
+
+def stretching_with(row, col, value):
+    s = Material.preset("gray-interlock").stretching.clone()
+    s[row, col] = value
+    return s
+
+
+def cloth(**kw) -> Cloth:
+    return Cloth(grid(2, 2, size=0.2), kw.pop("material", None) or material(), **kw)
+
+
+# --- the Python API ---------------------------------------------------------------------------
+
+API_CASES = [
+    # Scene.disable
+    (lambda: Scene(disable=["colisions"]),
+     r"disable\[0\]: unknown name 'colisions' \(known: collision, collisions, proximity, "),
+    (lambda: Scene(disable=[1]), r"disable must be a list of strings"),
+    # Transform
+    (lambda: Transform(scale=0.0), r"transform\.scale must be finite and > 0, got 0\.0"),
+    (lambda: Transform(scale=-2), r"transform\.scale must be finite and > 0, got -2\.0"),
+    (lambda: Transform(scale=float("nan")), r"transform\.scale must be finite and > 0, got nan"),
+    (lambda: Transform(scale=float("inf")), r"transform\.scale must be finite and > 0, got inf"),
+    (lambda: Transform(scale=(1, 1, 1)), r"transform\.scale must be one number"),
+    (lambda: Transform(rotate=(90, 0, 0, 0)),
+     r"transform\.rotate rotates by 90\.0 degrees about a zero axis"),
+    (lambda: Transform(rotate=(90, 0, 0)), r"transform\.rotate must have shape \(4,\)"),
+    (lambda: Transform(translate=(0, float("inf"), 0)), r"transform\.translate must be finite"),
+    # Handle
+    (lambda: Handle(nodes=[0, 1.5]),
+     r"handle\.nodes\[1\] must be an integer vertex index, got 1\.5"),
+    (lambda: Handle(nodes=[0, 1.0]),
+     r"handle\.nodes\[1\] must be an integer vertex index, got 1\.0"),
+    (lambda: Handle(nodes=torch.tensor([0.0, 1.0])),
+     r"handle\.nodes must hold integer vertex indices, got a float32 tensor"),
+    (lambda: Handle(nodes=np.array([0.0, 1.0])),
+     r"handle\.nodes must hold integer vertex indices, got a float64 array"),
+    (lambda: Handle(nodes=[3, 0, 3]), r"handle\.nodes\[2\]: vertex 3 appears twice"),
+    (lambda: Handle(nodes=[]), r"handle\.nodes must name at least one vertex"),
+    (lambda: Handle(nodes=[-1]), r"handle\.nodes\[0\] must be a vertex index >= 0, got -1"),
+    (lambda: Handle(nodes=[True]), r"handle\.nodes\[0\] must be an integer vertex index"),
+    (lambda: Handle(nodes=[0], cloth=-1), r"handle\.cloth must be a cloth index >= 0"),
+    (lambda: Handle(nodes=[0], start_time=1.0, end_time=0.5), r"handle\.end_time 0\.5 is before"),
+    # Wind, gravity
+    (lambda: Wind(density=-1), r"wind\.density must be finite and >= 0, got -1\.0"),
+    (lambda: Wind(density=float("inf")), r"wind\.density must be finite and >= 0, got inf"),
+    (lambda: Wind(drag=-0.5), r"wind\.drag must be finite and >= 0, got -0\.5"),
+    (lambda: Wind(drag=float("nan")), r"wind\.drag must be finite and >= 0, got nan"),
+    (lambda: Wind(density=[1.0, 2.0]), r"wind\.density must be a number, got \[1\.0, 2\.0\]"),
+    (lambda: Wind(velocity=[1.0, float("nan"), 0.0]), r"wind\.velocity must be finite"),
+    (lambda: Wind(velocity=[1.0, 0.0]), r"wind\.velocity must have shape \(3,\), got \(2,\)"),
+    (lambda: Scene(gravity=[0.0, float("inf"), -9.8]), r"gravity must be finite"),
+    (lambda: Scene(gravity=[0.0, -9.8]), r"gravity must have shape \(3,\)"),
+    # Magic, times
+    (lambda: Magic(handle_stiffness=-1.0), r"magic\.handle_stiffness must be finite and >= 0"),
+    (lambda: Magic(handle_stiffness=torch.tensor(float("nan"), dtype=D)),
+     r"magic\.handle_stiffness must be finite and >= 0, got tensor\(nan"),
+    (lambda: Magic(collision_stiffness=float("inf")), r"magic\.collision_stiffness must be finite"),
+    (lambda: Magic(repulsion_thickness=0.0), r"magic\.repulsion_thickness must be positive"),
+    (lambda: Scene(frame_time=float("nan")), r"frame_time must be finite and positive, got nan"),
+    (lambda: Scene(end_time=-1.0), r"end_time must be None or finite and >= 0, got -1\.0"),
+    # tensors off the CPU
+    (lambda: Scene(gravity=META), r"gravity must be a CPU tensor, got a tensor on meta"),
+    (lambda: Wind(velocity=META), r"wind\.velocity must be a CPU tensor, got a tensor on meta"),
+    (lambda: Wind(density=torch.tensor(1.0, dtype=D, device="meta")),
+     r"wind\.density must be a CPU tensor, got a tensor on meta"),
+    (lambda: Magic(handle_stiffness=torch.tensor(1.0, dtype=D, device="meta")),
+     r"magic\.handle_stiffness must be a CPU tensor, got a tensor on meta"),
+    (lambda: Handle(nodes=torch.tensor([0, 1], device="meta")),
+     r"handle\.nodes must be a CPU tensor, got a tensor on meta"),
+    (lambda: cloth(velocity=META), r"cloth\.velocity must be a CPU tensor, got a tensor on meta"),
+    (lambda: Control(external_force=torch.zeros(9, 3, dtype=D, device="meta")),
+     r"external_force must be a CPU tensor, got a tensor on meta"),
+    (lambda: Control(handle_targets=torch.zeros(1, 3, dtype=D, device="meta")),
+     r"handle_targets must be a CPU tensor, got a tensor on meta"),
+    (lambda: Control(obstacle_positions=torch.zeros(4, 3, dtype=D, device="meta")),
+     r"obstacle_positions must be a CPU tensor, got a tensor on meta"),
+    # cloth velocity, materials
+    (lambda: cloth(velocity=torch.zeros(2, 3)),
+     r"cloth\.velocity must have shape \(3,\) or \(9, 3\)"),
+    (lambda: cloth(velocity=[0.0, float("nan"), 0.0]), r"cloth\.velocity contains NaN or Inf"),
+    (lambda: cloth(material=material(stretching_with(0, 0, -1.0))),
+     r"material\.stretching row 0: c11 must be > 0, got -1\.0"),
+    (lambda: cloth(material=material(stretching_with(3, 2, 0.0))),
+     r"material\.stretching row 3: c22 must be > 0, got 0\.0"),
+    (lambda: cloth(material=material(stretching_with(0, 3, -2.0))),
+     r"material\.stretching row 0: c33 must be > 0, got -2\.0"),
+    (lambda: cloth(material=material(-Material.preset("gray-interlock").stretching)),
+     r"material\.stretching row 0: c11 must be > 0, got -16\.59"),
+    (lambda: cloth(material=material(bending=-Material.preset("gray-interlock").bending)),
+     r"material\.bending row 0, column 0 must be >= 0, got -"),
+]
+
+
+@pytest.mark.parametrize("make, message", API_CASES)
+def test_api_rejects(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_control_must_hold_tensors():
+    with pytest.raises(TypeError, match="external_force must be a torch.Tensor or None"):
+        Control(external_force=[[0.0, 0.0, 0.0]])
+
+
+# --- the JSON reader: the same checks and messages, prefixed by the entry ----------------------
+
+
+def write_scene(tmp_path, cloth_entry=None, **changes):
+    (tmp_path / "meshes").mkdir(exist_ok=True)
+    save_obj(tmp_path / "meshes" / "square.obj", grid(2, 2, size=0.2))
+    scene = {
+        "frame_time": 0.04, "frame_steps": 2,
+        "cloths": [{"mesh": "meshes/square.obj", "materials": [{"data": "gray-interlock"}],
+                    **(cloth_entry or {})}],
+        "handles": [{"nodes": [0, 2]}],
+        "disable": ["collisions"],
+    }
+    scene.update(changes)
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(scene))
+    return path
+
+
+def bad_material():
+    m = Material.preset("gray-interlock").to_dict()
+    del m["name"]
+    m["stretching"][4][0] = -3.0
+    return m
+
+
+JSON_CASES = [
+    ({"disable": ["colisions"]},
+     r"disable\[0\]: unknown name 'colisions' \(known: collision, collisions, proximity, "),
+    ({"cloth_entry": {"transform": {"scale": -1}}},
+     r"cloths\[0\]\.transform\.scale must be finite and > 0, got -1\.0"),
+    ({"cloth_entry": {"transform": {"scale": [1, 1, 1]}}},
+     r"cloths\[0\]\.transform\.scale must be one number"),
+    ({"cloth_entry": {"transform": {"rotate": [30, 0, 0, 0]}}},
+     r"cloths\[0\]\.transform\.rotate rotates by 30\.0 degrees about a zero axis"),
+    ({"handles": [{"nodes": [0, 1.5]}]},
+     r"handles\[0\]\.nodes\[1\] must be an integer vertex index, got 1\.5"),
+    ({"handles": [{"nodes": [2, 2]}]}, r"handles\[0\]\.nodes\[1\]: vertex 2 appears twice"),
+    ({"handles": [{"nodes": []}]}, r"handles\[0\]\.nodes must name at least one vertex"),
+    ({"handles": [{"nodes": [99]}]}, r"handles\[0\]\.nodes\[0\]: vertex index 99 out of range"),
+    ({"wind": {"density": -1}}, r"wind\.density must be finite and >= 0, got -1\.0"),
+    ({"wind": {"drag": -1}}, r"wind\.drag must be finite and >= 0, got -1\.0"),
+    ({"wind": {"velocity": [1e400, 0, 0]}}, r"wind\.velocity must be finite"),
+    ({"gravity": [0, 0, 1e400]}, r"gravity must be finite"),
+    ({"magic": {"handle_stiffness": -1}}, r"magic\.handle_stiffness must be finite and >= 0"),
+    ({"friction": -1}, r"friction must be finite and >= 0"),
+    ({"cloth_entry": {"materials": [{"data": bad_material()}]}},
+     r"cloths\[0\]: material\.stretching row 4: c11 must be > 0, got -3\.0"),
+]
+
+
+@pytest.mark.parametrize("changes, message", JSON_CASES)
+def test_json_rejects(tmp_path, changes, message):
+    path = write_scene(tmp_path, **changes)
+    with pytest.raises(ValueError, match=message):
+        load_scene(path)
+
+
+# --- checks where the simulator reads the scene and the step's inputs -------------------------
+
+
+def small_scene(**kw) -> Scene:
+    return Scene(cloths=[cloth()], handles=[Handle(nodes=[0, 2])], disable=["collisions"],
+                 **kw)
+
+
+def test_simulator_checks_a_changed_scene():
+    scene = small_scene()
+    scene.disable = ["colisions"]
+    with pytest.raises(ValueError, match=r"disable\[0\]: unknown name 'colisions'"):
+        Simulator(scene)
+    scene = small_scene()
+    scene.handles[0].nodes = [0, 1.5]
+    with pytest.raises(ValueError, match=r"handles\[0\]\.nodes\[1\] must be an integer"):
+        Simulator(scene)
+
+
+def test_step_controls_checked_before_the_solve():
+    sim = Simulator(small_scene())
+    state = sim.reset()
+    meta = torch.zeros(sim.num_vertices, 3, dtype=D, device="meta")
+    on_meta = "external_force must be a CPU tensor, got a tensor on meta"
+    with pytest.raises(ValueError, match=on_meta):
+        sim.step(state, meta)
+    with pytest.raises(ValueError, match=on_meta):
+        sim.rollout(1, controls=meta.unsqueeze(0))
+    with pytest.raises(ValueError, match="obstacle_positions given, but the scene has no obstac"):
+        sim.step(state, Control(obstacle_positions=torch.zeros(4, 3, dtype=D)))
+    with pytest.raises(ValueError, match=r"handle_targets must be a float64 CPU tensor of shape "
+                                         r"\(2, 3\)"):
+        sim.step(state, Control(handle_targets=torch.zeros(3, 3, dtype=D)))
+    floor = grid(1, 1, size=1.0, origin=(-0.5, -0.5, -1.0))
+    sim = Simulator(small_scene(obstacles=[Obstacle(floor)]))
+    with pytest.raises(ValueError, match=r"obstacle_positions must be a float64 CPU tensor of "
+                                         r"shape \(4, 3\), got float64 \(3, 3\)"):
+        sim.step(sim.reset(), Control(obstacle_positions=torch.zeros(3, 3, dtype=D)))
+    scene = small_scene()
+    scene.gravity = META
+    with pytest.raises(ValueError, match="gravity must be a CPU tensor, got a tensor on meta"):
+        Simulator(scene)
+    sim = Simulator(small_scene())
+    with pytest.raises(ValueError, match="params.gravity must be .* on meta"):
+        sim.step(sim.reset(), params=sim.parameters().replace(gravity=META))
+
+
+# --- valid edge cases --------------------------------------------------------------------------
+
+
+def test_scale_from_api_equals_json(tmp_path):
+    """The same transform, scale included, gives the same steps from the API and from JSON:
+    the cloth scaled as a whole (rest shape included), so it starts at rest."""
+    t = {"translate": [0.1, 0.0, 1.0], "rotate": [30, 0, 0, 1], "scale": 2}
+    path = write_scene(tmp_path, cloth_entry={"transform": t}, handles=[],
+                       gravity=[0, 0, 0], wind={"velocity": [0, 0, 0], "density": 0})
+    from_json = load_scene(path)
+    api = Scene(cloths=[Cloth(grid(2, 2, size=0.2), Material.preset("gray-interlock"),
+                              Transform(translate=(0.1, 0.0, 1.0), rotate=(30, 0, 0, 1),
+                                        scale=2))],
+                gravity=[0.0, 0.0, 0.0], wind=Wind(density=0.0), disable=["collisions"],
+                frame_steps=2)
+    X_json = Simulator(from_json).rollout(3)
+    X_api = Simulator(api).rollout(3)
+    assert torch.allclose(X_api, X_json, rtol=0, atol=1e-12)
+    # not pre-stretched: without forces a scaled cloth stays where it is
+    assert torch.allclose(X_api[-1], X_api[0], rtol=0, atol=1e-10)
+    assert float((X_api[0].max(0).values - X_api[0].min(0).values).max()) > 0.39
+    # the cloth's mesh is kept as given; the scale reaches the rest shape in the simulator
+    assert torch.equal(from_json.cloths[0].mesh.require_material_coords(),
+                       grid(2, 2, size=0.2).require_material_coords())
+    # with gravity the two agree as well
+    X_json = Simulator(from_json.replace(gravity=torch.tensor([0, 0, -9.8], dtype=D))).rollout(3)
+    X_api = Simulator(api.replace(gravity=torch.tensor([0, 0, -9.8], dtype=D))).rollout(3)
+    assert torch.allclose(X_api, X_json, rtol=0, atol=1e-12)
+
+
+def test_measured_fabrics_pass_the_material_checks():
+    """Every preset builds a cloth (their strained rows may have c33 < 0 and c12^2 > c11 c22,
+    which the checks allow)."""
+    from diffcloth.material import list_presets
+
+    for name in list_presets():
+        cloth(material=Material.preset(name))
+    s = stretching_with(3, 3, -50.0)
+    s[2, 1] = 1e4
+    cloth(material=material(s))
+
+
+def test_valid_edge_cases(tmp_path):
+    scene = Scene(cloths=[cloth(velocity=[0.0, 0.0, 1.0])],
+                  handles=[Handle(nodes=torch.tensor([0, 2])), Handle(nodes=np.array([4]))],
+                  wind=Wind(velocity=[0.0, 0.0, 0.0], density=0.0, drag=0.0),
+                  disable=["remeshing", "Collisions", "strainlimiting"],
+                  magic=Magic(handle_stiffness=torch.tensor(10.0, dtype=D)))
+    assert scene.handles[0].nodes == [0, 2] and scene.handles[1].nodes == [4]
+    assert Transform(rotate=(0, 0, 0, 0)).rotation_matrix().equal(torch.eye(3, dtype=D))
+    assert Transform(scale=torch.tensor(2.0)).scale == 2.0
+    assert Scene(disable="proximity").disable == ["proximity"]
+    g = torch.tensor([0.0, 0.0, -9.8], dtype=D, requires_grad=True)
+    assert Scene(gravity=g).gravity is g  # float64 tensors kept, requires_grad included
+    sim = Simulator(scene)
+    assert not sim.collisions_enabled
+    X = sim.rollout(2)
+    assert torch.isfinite(X).all()
+    path = write_scene(tmp_path, wind={"density": 0, "drag": 0},
+                       disable=["remeshing", "collision"])
+    assert float(load_scene(path).wind.density) == 0.0
+
+
+# --- the experiments' command lines ------------------------------------------------------------
+
+
+def experiment(name, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+    spec = importlib.util.spec_from_file_location(f"_{name}_under_test",
+                                                  ROOT / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("argv", [["--iterations", "-5"], ["--frames", "0"],
+                                  ["--score-frames", "x"], ["--threads", "0"], ["--jobs", "-1"],
+                                  ["--fd-iterations", "0"]])
+def test_estimation_counts_are_positive(monkeypatch, capsys, argv):
+    mod = experiment("material_estimation", monkeypatch)
+    with pytest.raises(SystemExit) as e:
+        mod.parse_args(argv)
+    assert e.value.code == 2
+    assert f"{argv[0]}: expected a positive integer" in capsys.readouterr().err
+
+
+def test_estimation_fabric_and_merge(monkeypatch, capsys, tmp_path):
+    mod = experiment("material_estimation", monkeypatch)
+    with pytest.raises(SystemExit) as e:
+        mod.parse_args(["--fabrics", "gray-interlok"])
+    assert e.value.code == 2 and "invalid choice: 'gray-interlok'" in capsys.readouterr().err
+    assert mod.parse_args(["--fabrics", "camel-ponte-roma"]).fabrics == ["camel-ponte-roma"]
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    for path, message in ((bad, "is not valid JSON"), (tmp_path / "missing.json", "cannot read")):
+        with pytest.raises(SystemExit) as e:
+            mod.main(["--merge", str(path), "--out", str(tmp_path / "out")])
+        assert str(path) in str(e.value) and message in str(e.value)
+        assert "\n" not in str(e.value)
+    bad.write_text("[1, 2]")
+    with pytest.raises(SystemExit, match="is not a material_estimation.json file"):
+        mod.main(["--merge", str(bad), "--out", str(tmp_path / "out")])
+
+
+@pytest.mark.parametrize("name, argv", [("fidelity", ["--frames", "-1"]),
+                                        ("fidelity", ["--threads", "0"]),
+                                        ("ablation_pyramid", ["--steps", "0"]),
+                                        ("ablation_pyramid", ["--sizes", "-16"]),
+                                        ("ablation_pyramid", ["--threads", "1.5"])])
+def test_experiment_counts_are_positive(monkeypatch, capsys, name, argv):
+    mod = experiment(name, monkeypatch)
+    parse = mod.parse_args if hasattr(mod, "parse_args") else mod.main
+    with pytest.raises(SystemExit) as e:
+        parse(argv)
+    assert e.value.code == 2
+    assert "expected a positive integer" in capsys.readouterr().err
