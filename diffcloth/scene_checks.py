@@ -98,10 +98,10 @@ def check_rotate(value, name: str) -> tuple[float, float, float, float]:
 
 
 def check_nodes(nodes, name: str) -> list[int]:
-    """Handle node indices: a non-empty list of distinct integers >= 0 (Python or NumPy ints,
-    or an integer tensor). Floats are rejected, also those holding whole numbers (``1.0``):
-    node indices are integers. The upper bound (the cloth's vertex count) is checked where the
-    mesh is known."""
+    """Handle node indices: a non-empty list of distinct integers (Python or NumPy ints, or an
+    integer tensor). Floats are rejected, also those holding whole numbers (``1.0``): node
+    indices are integers. The range (0 to the cloth's vertex count) is checked where the mesh
+    is known (the JSON reader, :class:`~diffcloth.Simulator`)."""
     check_device(nodes, name)
     if isinstance(nodes, torch.Tensor):
         if nodes.is_floating_point() or nodes.is_complex() or nodes.dtype == torch.bool:
@@ -125,8 +125,6 @@ def check_nodes(nodes, name: str) -> list[int]:
         if isinstance(v, bool) or not isinstance(v, numbers.Integral):
             raise ValueError(f"{name}[{k}] must be an integer vertex index, got {v!r}")
         v = int(v)
-        if v < 0:
-            raise ValueError(f"{name}[{k}] must be a vertex index >= 0, got {v}")
         if v in seen:
             raise ValueError(f"{name}[{k}]: vertex {v} appears twice")
         seen.add(v)

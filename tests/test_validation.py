@@ -67,7 +67,6 @@ API_CASES = [
      r"handle\.nodes must hold integer vertex indices, got a float64 array"),
     (lambda: Handle(nodes=[3, 0, 3]), r"handle\.nodes\[2\]: vertex 3 appears twice"),
     (lambda: Handle(nodes=[]), r"handle\.nodes must name at least one vertex"),
-    (lambda: Handle(nodes=[-1]), r"handle\.nodes\[0\] must be a vertex index >= 0, got -1"),
     (lambda: Handle(nodes=[True]), r"handle\.nodes\[0\] must be an integer vertex index"),
     (lambda: Handle(nodes=[0], cloth=-1), r"handle\.cloth must be a cloth index >= 0"),
     (lambda: Handle(nodes=[0], start_time=1.0, end_time=0.5), r"handle\.end_time 0\.5 is before"),
@@ -195,14 +194,17 @@ def test_json_rejects(tmp_path, changes, message):
 
 
 def small_scene(**kw) -> Scene:
-    return Scene(cloths=[cloth()], handles=[Handle(nodes=[0, 2])], disable=["collisions"],
-                 **kw)
+    kw.setdefault("handles", [Handle(nodes=[0, 2])])
+    return Scene(cloths=[cloth()], disable=["collisions"], **kw)
 
 
 def test_simulator_checks_a_changed_scene():
     scene = small_scene()
     scene.disable = ["colisions"]
     with pytest.raises(ValueError, match=r"disable\[0\]: unknown name 'colisions'"):
+        Simulator(scene)
+    scene = small_scene(handles=[Handle(nodes=[0, -1])])  # the range: where the mesh is known
+    with pytest.raises(ValueError, match=r"handles\[0\]\.nodes has index -1 out of range"):
         Simulator(scene)
     scene = small_scene()
     scene.handles[0].nodes = [0, 1.5]
