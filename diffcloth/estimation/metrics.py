@@ -16,7 +16,7 @@ ERROR_KEYS = ("density_err", "nonlinear_stretch_err", "linear_stretch_err", "ben
 def scene_size(scene: Scene) -> float:
     """Cloth size L in m: the largest side of the bounding box of the first cloth's rest shape
     (material coordinates)."""
-    uv = scene.cloths[0].mesh.require_material_coords().detach().reshape(-1, 2)
+    uv = scene.cloths[0].rest_mesh().require_material_coords().detach().reshape(-1, 2)
     return float((uv.max(0).values - uv.min(0).values).max())
 
 
