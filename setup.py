@@ -1,6 +1,11 @@
-"""Build of the diffcloth._C extension (C++17, Eigen, CHOLMOD, SPQR)."""
+"""Build of the diffcloth._C extension (C++17, Eigen, CHOLMOD, SPQR).
+
+DIFFCLOTH_NATIVE=1 compiles for this machine's processor (-march=native); by default the
+build targets the generic x86-64 of the compiler, so a wheel runs on any machine.
+"""
 
 import glob
+import json
 import os
 
 from setuptools import setup
@@ -23,7 +28,8 @@ include_dirs = [
 # a C++20 extension that g++ warns about under C++17.
 extra_compile_args = ["-O3", "-fno-wrapv", "-g0", "-std=c++17", "-DEIGEN_NO_DEBUG",
                       "-Wno-unused-parameter", "-Wno-c++20-extensions"]
-if os.environ.get("DIFFCLOTH_NATIVE", "1") == "1":
+native = os.environ.get("DIFFCLOTH_NATIVE", "0") == "1"
+if native:
     extra_compile_args.append("-march=native")
 
 extension = CppExtension(
@@ -37,7 +43,22 @@ extension = CppExtension(
 # extension built in place (`python setup.py build_ext --inplace`, as scripts/setup.sh does).
 skip = os.environ.get("DIFFCLOTH_SKIP_EXT", "0") == "1"
 
+
+class BuildWithInfo(BuildExtension.with_options(use_ninja=True)):
+    """The build, and beside the extension ``_build_info.json`` with its compiler flags
+    (read by ``diffcloth info``)."""
+
+    def run(self):
+        super().run()
+        if not self.extensions:
+            return
+        path = os.path.join(os.path.dirname(self.get_ext_fullpath(extension.name)),
+                            "_build_info.json")
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump({"native": native, "extra_compile_args": extra_compile_args}, f, indent=2)
+
+
 setup(
     ext_modules=[] if skip else [extension],
-    cmdclass={"build_ext": BuildExtension.with_options(use_ninja=True)},
+    cmdclass={"build_ext": BuildWithInfo},
 )
