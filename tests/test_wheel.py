@@ -1,7 +1,10 @@
 """The installed package, not the checkout: build the wheel, install it into a fresh virtual
-environment and run the bundled scene from a folder that has nothing of the repository."""
+environment and run the bundled scene, and ``diffcloth simulate`` on a copy of
+configs/cloth_on_box.json, from a folder that has nothing of the repository."""
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -55,3 +58,20 @@ def test_wheel_installs_and_runs(tmp_path):
     cli = subprocess.run([str(venv / "bin" / "diffcloth"), "--version"], cwd=elsewhere,
                          capture_output=True, text=True)
     assert cli.returncode == 0 and "diffcloth" in cli.stdout, cli.stderr
+    info = subprocess.run([str(venv / "bin" / "diffcloth"), "info"], cwd=elsewhere,
+                          capture_output=True, text=True)
+    assert info.returncode == 0, info.stderr[-3000:]
+    # A wheel is portable unless DIFFCLOTH_NATIVE=1 asked for this machine's instructions.
+    native = os.environ.get("DIFFCLOTH_NATIVE", "0") == "1"
+    assert json.loads(info.stdout)["build"]["native"] is native, info.stdout
+
+    for name in ("cloth_on_box.json", "box.obj", "flat_square16.obj"):
+        shutil.copy(ROOT / "configs" / name, elsewhere / name)
+    sim = subprocess.run([str(venv / "bin" / "diffcloth"), "simulate", "cloth_on_box.json",
+                          "--out", "box", "--frames", "1"], cwd=elsewhere, capture_output=True,
+                         text=True)
+    assert sim.returncode == 0, sim.stderr[-3000:]
+    out = elsewhere / "box"
+    assert (out / "frame_0000.obj").is_file() and (out / "frame_0001.obj").is_file()
+    status = json.loads((out / "status.json").read_text())
+    assert len(status["steps"]) == status["frame_steps"]
