@@ -104,7 +104,7 @@ def save_animation(path, cloth_frames, cloth_faces, times, obstacle_frames=None,
                 if f.shape[0]:
                     ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=f,
                                     color=colours[i % len(colours)], shade=True,
-                                    linewidth=0.1, edgecolor="0.2")
+                                    linewidth=0.2, edgecolor=(0, 0, 0, 0.25))
             ax.set_xlim(center[0] - half, center[0] + half)
             ax.set_ylim(center[1] - half, center[1] + half)
             ax.set_zlim(center[2] - half, center[2] + half)
