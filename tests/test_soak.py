@@ -34,6 +34,7 @@ def test_training_loop_memory_is_flat():
                      obstacles=[dc.Obstacle(box)], frame_time=0.01, frame_steps=1)
     sim = dc.Simulator(scene)
     assert not collision.collision_stats_info().recording
+    collision.reset_collision_stats()
     density = torch.tensor(0.2, dtype=torch.float64, requires_grad=True)
     baseline_factors = ops.factor_memory()["factors"]
     with collision.record_status() as log:
