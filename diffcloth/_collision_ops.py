@@ -127,6 +127,14 @@ def _toi_backward_fake(grad_t, x_start, x_end, t):
     return torch.empty_like(x_start), torch.empty_like(x_end)
 
 
+@torch.library.register_fake("diffcloth::intersections")
+def _intersections_fake(x, faces, edges, obstacle_x, obstacle_faces):
+    # The number of crossings depends on the data.
+    ctx = torch.library.get_ctx()
+    count = ctx.new_dynamic_size()
+    return tuple(torch.empty(count, dtype=torch.int64) for _ in range(3))
+
+
 @torch.library.register_fake("diffcloth::impact_projection")
 def _impact_projection_fake(x, mass, verts, normal, weights, h, active=None, use_qr=True):
     return torch.empty_like(x), h.new_empty(h.shape)

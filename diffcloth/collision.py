@@ -10,6 +10,8 @@ The public API, by part:
     :class:`CCDResult`, :func:`impact_geometry`, :func:`time_of_impact`;
   * one cloth step's detection and response: :func:`resolve`, :class:`CollisionStatus`,
     :func:`record_status`, :func:`mesh_edges`;
+  * static intersection check of one configuration: :func:`intersections`,
+    :class:`Intersections`;
   * per-QP backward records (off by default): :func:`record_stats`,
     :func:`recording_stats`, :func:`collision_stats`, :func:`collision_stats_info`,
     :func:`reset_collision_stats`, :func:`compare_backwards`, :func:`capture_zone_backwards`.
@@ -22,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import warnings
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
@@ -264,3 +267,117 @@ def _differentiable_response(out: CollideResult, x_start, x_end, mass, obs_start
     z_qp = cops._ops.impact_projection(x_end, mass.detach(), cloth_verts, normals, wts, h,
                                        active, use_qr)[0]
     return torch.where(keep, x_start, z_qp)
+
+
+# ---------------------------------------------------------------------------------------------
+# Static intersection check
+# ---------------------------------------------------------------------------------------------
+
+CLOTH_CLOTH = 0  # cloth edge through a cloth triangle (sharing no vertex)
+CLOTH_EDGE_OBSTACLE_FACE = 1  # cloth edge through an obstacle triangle
+OBSTACLE_EDGE_CLOTH_FACE = 2  # obstacle edge through a cloth triangle
+
+
+class _IntersectionFields(NamedTuple):
+    edge: torch.Tensor  # (I,) int64: row of the cloth edges (kinds 0, 1) or of
+    #                     mesh_edges(obstacle faces) (kind 2)
+    face: torch.Tensor  # (I,) int64: row of the cloth faces (kinds 0, 2) or obstacle faces (1)
+    kind: torch.Tensor  # (I,) int64: CLOTH_CLOTH, CLOTH_EDGE_OBSTACLE_FACE or
+    #                     OBSTACLE_EDGE_CLOTH_FACE
+
+
+class Intersections(_IntersectionFields):
+    """The crossings found by :func:`intersections` (I of them), sorted by kind, edge, face:
+    a NamedTuple ``(edge, face, kind)`` of (I,) int64 tensors.
+
+    ``len()`` (and ``bool()``) is the number of crossings, :attr:`count`; unpacking gives the
+    three tensors.
+    """
+
+    __slots__ = ()
+
+    @property
+    def count(self) -> int:
+        """The number of crossings."""
+        return int(self.edge.shape[0])
+
+    def __len__(self) -> int:
+        return self.count
+
+    # NamedTuple's versions check len() == 3.
+    @classmethod
+    def _make(cls, iterable):
+        return cls(*iterable)
+
+    def _replace(self, **changes):
+        return type(self)(**{**self._asdict(), **changes})
+
+
+def _check_positions(t, name):
+    if not isinstance(t, torch.Tensor):
+        raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
+    if t.dtype != torch.float64:
+        raise ValueError(f"{name}: expected dtype torch.float64, got {t.dtype}")
+    if t.device.type != "cpu":
+        raise ValueError(f"{name}: expected a CPU tensor, got device {t.device}")
+    if t.dim() != 2 or t.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (n, 3), got {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    return t.detach()
+
+
+def _check_indices(t, name, k, n):
+    if not isinstance(t, torch.Tensor):
+        raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
+    if t.dtype != torch.int64:
+        raise ValueError(f"{name}: expected dtype torch.int64, got {t.dtype}")
+    if t.device.type != "cpu":
+        raise ValueError(f"{name}: expected a CPU tensor, got device {t.device}")
+    if t.dim() != 2 or t.shape[1] != k:
+        raise ValueError(f"{name}: expected shape (*, {k}), got {tuple(t.shape)}")
+    if t.numel() and (int(t.min()) < 0 or int(t.max()) >= n):
+        raise ValueError(f"{name}: expected vertex indices in [0, {n}), got values in "
+                         f"[{int(t.min())}, {int(t.max())}]")
+    return t
+
+
+def intersections(x, faces, obstacles=None, edges=None) -> Intersections:
+    """Every edge that properly crosses a triangle in one configuration (no motion).
+
+    Checks cloth edges against cloth triangles (pairs that share a vertex are skipped), cloth
+    edges against obstacle triangles and obstacle edges against cloth triangles, with a BVH
+    broad phase. A crossing is a segment through the triangle's open interior with its end
+    points strictly on either side of the plane; each orientation determinant counts as zero
+    within a relative tolerance of 1e-12 of the product of its vectors' lengths, so touching
+    contacts (an end point on the triangle, the segment through a triangle edge, coplanar or
+    degenerate primitives) are not reported. Not differentiable (inputs are detached).
+
+    Args:
+        x: (n, 3) float64 cloth positions (m).
+        faces: (F, 3) int64 cloth triangles.
+        obstacles: None or ``(positions, faces)``: (m, 3) float64 and (k, 3) int64 (an obstacle
+            mesh, or several concatenated).
+        edges: (E, 2) int64 cloth edges; default :func:`mesh_edges` of ``faces``. The obstacle
+            edges are always ``mesh_edges(obstacle faces)``.
+
+    Returns:
+        An :class:`Intersections` (edge, face, kind), sorted by kind, edge, face.
+
+    Raises:
+        ValueError for a wrong type, dtype, device or shape, non-finite positions or indices
+        out of range.
+    """
+    x = _check_positions(x, "x")
+    n = x.shape[0]
+    faces = _check_indices(faces, "faces", 3, n)
+    edges = mesh_edges(faces) if edges is None else edges
+    edges = _check_indices(edges, "edges", 2, n)
+    if obstacles is None:
+        obs_x, obs_faces = x.new_zeros(0, 3), _EMPTY_F
+    else:
+        if not isinstance(obstacles, (tuple, list)) or len(obstacles) != 2:
+            raise ValueError("obstacles: expected None or a pair (positions, faces)")
+        obs_x = _check_positions(obstacles[0], "obstacle positions")
+        obs_faces = _check_indices(obstacles[1], "obstacle faces", 3, obs_x.shape[0])
+    return Intersections(*cops._ops.intersections(x, faces, edges, obs_x, obs_faces))

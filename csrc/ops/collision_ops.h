@@ -10,6 +10,7 @@
 //  collision_ops_stats.cpp       collision_stats, collision_stats_reset,
 //                                collision_stats_configure, collision_stats_info,
 //                                collision_compare_backwards
+//  collision_ops_intersections.cpp  intersections
 // Each file documents and registers its own ops (schema and CPU kernel); their autograd
 // formulas are registered from Python (diffcloth/_collision_ops.py).
 #pragma once
