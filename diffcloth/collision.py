@@ -110,8 +110,13 @@ class CollisionStatus:
 
 def mesh_edges(faces):
     """Unique undirected edges (E, 2) int64 of a triangle list (F, 3)."""
-    e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    return torch.unique(torch.sort(e, dim=1).values, dim=0)
+    e = torch.sort(torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), dim=1).values
+    if e.numel() == 0:
+        return e.reshape(0, 2)
+    # unique rows (lexicographic order, as torch.unique(dim=0)) through one int64 key per row
+    base = int(e.max()) + 1
+    keys = torch.unique(e[:, 0] * base + e[:, 1])
+    return torch.stack([keys // base, keys % base], dim=1)
 
 
 _STATUS_LOGS: list[list] = []
