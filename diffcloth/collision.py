@@ -318,29 +318,28 @@ class Intersections(_IntersectionFields):
         return type(self)(**{**self._asdict(), **changes})
 
 
-def _check_positions(t, name):
+def _check_array(t, name, dtype, k, rows="*"):
+    """``t`` if it is a CPU tensor of ``dtype`` and shape (rows, k), else ``ValueError``."""
     if not isinstance(t, torch.Tensor):
         raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
-    if t.dtype != torch.float64:
-        raise ValueError(f"{name}: expected dtype torch.float64, got {t.dtype}")
+    if t.dtype != dtype:
+        raise ValueError(f"{name}: expected dtype {dtype}, got {t.dtype}")
     if t.device.type != "cpu":
         raise ValueError(f"{name}: expected a CPU tensor, got device {t.device}")
-    if t.dim() != 2 or t.shape[1] != 3:
-        raise ValueError(f"{name}: expected shape (n, 3), got {tuple(t.shape)}")
+    if t.dim() != 2 or t.shape[1] != k:
+        raise ValueError(f"{name}: expected shape ({rows}, {k}), got {tuple(t.shape)}")
+    return t
+
+
+def _check_positions(t, name):
+    _check_array(t, name, torch.float64, 3, rows="n")
     if not bool(torch.isfinite(t).all()):
         raise ValueError(f"{name}: expected finite values, got NaN or inf")
     return t.detach()
 
 
 def _check_indices(t, name, k, n):
-    if not isinstance(t, torch.Tensor):
-        raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
-    if t.dtype != torch.int64:
-        raise ValueError(f"{name}: expected dtype torch.int64, got {t.dtype}")
-    if t.device.type != "cpu":
-        raise ValueError(f"{name}: expected a CPU tensor, got device {t.device}")
-    if t.dim() != 2 or t.shape[1] != k:
-        raise ValueError(f"{name}: expected shape (*, {k}), got {tuple(t.shape)}")
+    _check_array(t, name, torch.int64, k)
     if t.numel() and (int(t.min()) < 0 or int(t.max()) >= n):
         raise ValueError(f"{name}: expected vertex indices in [0, {n}), got values in "
                          f"[{int(t.min())}, {int(t.max())}]")

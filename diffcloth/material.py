@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from .tensors import DTYPE
+from .scene_checks import float_tensor
 
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 
@@ -55,13 +55,9 @@ def read_json_object(path: Path, what: str) -> dict:
 
 
 def _table(value, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-    """A float64 tensor of ``shape``; float64 tensors pass through unchanged (same object)."""
-    try:
-        t = torch.as_tensor(value, dtype=DTYPE)
-    except (TypeError, ValueError, RuntimeError) as e:
-        raise ValueError(f"{name} must be numbers of shape {shape}, got {value!r}") from e
-    if tuple(t.shape) != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+    """A finite float64 tensor of ``shape``; float64 tensors pass through unchanged (same
+    object)."""
+    t = float_tensor(value, name, shape)
     if not torch.isfinite(t.detach()).all():
         raise ValueError(f"{name} must be finite, got {t.detach().tolist()}")
     return t

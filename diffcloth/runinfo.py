@@ -7,6 +7,7 @@ is made (and checked for writing) by :func:`output_dir` before any work starts.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["machine_info", "output_dir", "save_json", "markdown_table"]
+__all__ = ["machine_info", "markdown_table", "output_dir", "positive_int", "save_json"]
 
 
 def _cpu_model() -> str:
@@ -77,3 +78,14 @@ def markdown_table(headers, rows) -> str:
              "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (else a usage error naming the value)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value

@@ -15,7 +15,7 @@ from .tensors import DTYPE
 
 __all__ = ["DISABLE_MODELED", "DISABLE_NAMES", "DISABLE_NOT_MODELED", "check_device",
            "check_disable", "check_nodes", "check_nonnegative", "check_rotate", "check_scale",
-           "check_bending_table", "check_stretching_table", "check_vec3"]
+           "check_bending_table", "check_stretching_table", "check_vec3", "float_tensor"]
 
 # ``Scene.disable`` names the simulator reads (case-insensitive): "collision" / "collisions"
 # switch off collision handling, "proximity" the proximity repulsion.
@@ -36,10 +36,11 @@ def _is_real(value) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
-def _float_tensor(value, name: str, shape: tuple) -> torch.Tensor:
+def float_tensor(value, name: str, shape: tuple) -> torch.Tensor:
+    """A float64 CPU tensor of ``shape`` (float64 tensors pass through as the same object);
+    ``ValueError`` naming ``name`` otherwise."""
     check_device(value, name)
-    if isinstance(value, bool) or (not isinstance(value, torch.Tensor)
-                                   and not _is_real(value) and shape == ()):
+    if isinstance(value, bool) or (shape == () and isinstance(value, (str, bytes, type(None)))):
         raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         t = torch.as_tensor(value, dtype=DTYPE)
@@ -53,7 +54,7 @@ def _float_tensor(value, name: str, shape: tuple) -> torch.Tensor:
 def check_vec3(value, name: str) -> torch.Tensor:
     """A finite ``(3,)`` float64 CPU tensor (a float64 tensor passes through as the same
     object, so ``requires_grad`` is kept)."""
-    t = _float_tensor(value, name, (3,))
+    t = float_tensor(value, name, (3,))
     if not torch.isfinite(t.detach()).all():
         raise ValueError(f"{name} must be finite, got {t.detach().tolist()}")
     return t
@@ -61,7 +62,7 @@ def check_vec3(value, name: str) -> torch.Tensor:
 
 def check_nonnegative(value, name: str) -> torch.Tensor:
     """A finite ``()`` float64 CPU tensor >= 0 (same object for a float64 tensor)."""
-    t = _float_tensor(value, name, ())
+    t = float_tensor(value, name, ())
     v = float(t.detach())
     if not (math.isfinite(v) and v >= 0):
         raise ValueError(f"{name} must be finite and >= 0, got {v}")
@@ -88,7 +89,7 @@ def check_translate(value, name: str) -> tuple[float, float, float]:
 def check_rotate(value, name: str) -> tuple[float, float, float, float]:
     """ArcSim's ``[angle_degrees, axis_x, axis_y, axis_z]``: finite; a non-zero angle needs a
     non-zero axis."""
-    t = _float_tensor(value, name, (4,))
+    t = float_tensor(value, name, (4,))
     r = tuple(float(c) for c in t.detach().tolist())
     if not all(math.isfinite(c) for c in r):
         raise ValueError(f"{name} must be finite, got {list(r)}")

@@ -34,7 +34,7 @@ import torch
 import diffcloth as dc
 from diffcloth import collision
 from diffcloth.builtin_scenes import pyramid_scene
-from diffcloth.runinfo import machine_info
+from diffcloth.runinfo import machine_info, positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -245,17 +245,6 @@ def plot(rows, path):
     ax.legend(fontsize=7, markerscale=2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (else a usage error naming the value)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
 
 
 def main(argv=None):

@@ -32,7 +32,7 @@ import torch
 
 import diffcloth as dc
 from diffcloth.estimation import scene_size
-from diffcloth.runinfo import machine_info, output_dir
+from diffcloth.runinfo import machine_info, output_dir, positive_int
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_REFERENCE = ROOT / "tests" / "data" / "arcsim_wind"
@@ -51,17 +51,6 @@ VARIANTS = {
                                          "bending_angle": "absolute", "lagged_geometry": False,
                                          "impacts": "thickness", "proximity": False}),
 }
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (else a usage error naming the value)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
 
 
 def parse_args(argv=None):

@@ -30,20 +30,9 @@ import torch
 
 from diffcloth import list_presets
 from diffcloth.estimation import load_observed
-from diffcloth.runinfo import output_dir
+from diffcloth.runinfo import output_dir, positive_int
 
 REFERENCE = Path(__file__).resolve().parent.parent / "tests" / "data" / "arcsim_wind"
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (else a usage error naming the value)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
 
 
 def read_results(path: str) -> dict:

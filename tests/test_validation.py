@@ -75,7 +75,7 @@ API_CASES = [
     (lambda: Wind(density=float("inf")), r"wind\.density must be finite and >= 0, got inf"),
     (lambda: Wind(drag=-0.5), r"wind\.drag must be finite and >= 0, got -0\.5"),
     (lambda: Wind(drag=float("nan")), r"wind\.drag must be finite and >= 0, got nan"),
-    (lambda: Wind(density=[1.0, 2.0]), r"wind\.density must be a number, got \[1\.0, 2\.0\]"),
+    (lambda: Wind(density=[1.0, 2.0]), r"wind\.density must have shape \(\), got \(2,\)"),
     (lambda: Wind(velocity=[1.0, float("nan"), 0.0]), r"wind\.velocity must be finite"),
     (lambda: Wind(velocity=[1.0, 0.0]), r"wind\.velocity must have shape \(3,\), got \(2,\)"),
     (lambda: Scene(gravity=[0.0, float("inf"), -9.8]), r"gravity must be finite"),
