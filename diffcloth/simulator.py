@@ -10,6 +10,7 @@ so every step can sit on the autograd tape.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import torch
 
@@ -44,11 +45,19 @@ class Simulator:
         max_collision_iterations: detection-and-response rounds before the rigid fallback
             (default: 30; 100, ArcSim's limit, under ``ModelOptions(impacts="arcsim")``,
             whose rounds each resolve one impact per vertex).
+        check_intersections: after every step, count the edges that cross a triangle
+            (:func:`diffcloth.collision.intersections`, cloth-cloth and cloth-obstacle) into
+            ``StepStatus.intersections`` (a few ms at 64x64; default off, -1 there).
+
+    :meth:`reset` warns (``RuntimeWarning``) when collision handling is on and the scene starts
+    with edges crossing triangles: continuous collision detection keeps what it is given and
+    cannot undo such a start.
     """
 
     def __init__(self, scene: Scene, keep_factors: bool = True, collision_backward: str = "qr",
-                 max_collision_iterations: int | None = None):
+                 max_collision_iterations: int | None = None, check_intersections: bool = False):
         self.scene = scene
+        self.check_intersections = bool(check_intersections)
         # The model's rest shapes carry each cloth's transform scale (Cloth.rest_mesh).
         self.model = ClothModel(scene.replace(cloths=[
             dataclasses.replace(c, mesh=c.rest_mesh()) for c in scene.cloths]))
@@ -143,9 +152,33 @@ class Simulator:
     def reset(self) -> State:
         """The initial state: transformed cloth positions, initial velocities, time 0."""
         x0 = self.model.x0.clone()
-        return State(x=x0, v=self.model.v0.clone(), time=0.0, step=0,
-                     obstacle_x=self.obstacle_positions(0.0),
-                     geometry_x=x0 if self.scene.model.lagged_geometry else None)
+        state = State(x=x0, v=self.model.v0.clone(), time=0.0, step=0,
+                      obstacle_x=self.obstacle_positions(0.0),
+                      geometry_x=x0 if self.scene.model.lagged_geometry else None)
+        if self.collisions_enabled:
+            hits = self.intersections(state)
+            if len(hits):
+                kinds = torch.bincount(hits.kind, minlength=3).tolist()
+                warnings.warn(f"the scene starts intersected: {len(hits)} edge(s) cross a "
+                              f"triangle ({kinds[0]} cloth-cloth, {kinds[1] + kinds[2]} "
+                              "cloth-obstacle); collision handling cannot separate them",
+                              RuntimeWarning, stacklevel=2)
+        return state
+
+    def intersections(self, state: State):
+        """The edges crossing a triangle in ``state`` (:func:`diffcloth.collision.intersections`):
+        cloth-cloth when self-collision is handled, cloth-obstacle when obstacles are."""
+        from . import collision
+
+        m = self.model
+        obstacles = None
+        if self.handles_obstacles and state.obstacle_x is not None:
+            obstacles = (state.obstacle_x.detach(), self.obstacle_faces)
+        hits = collision.intersections(state.x.detach(), m.faces, obstacles, edges=m.edges)
+        if not self.handles_self_collision:
+            keep = hits.kind != collision.CLOTH_CLOTH
+            hits = type(hits)(hits.edge[keep], hits.face[keep], hits.kind[keep])
+        return hits
 
     def parameters(self, materials=None) -> Parameters:
         """The scene's :class:`Parameters` (sharing its tensors); ``materials`` (one per cloth)
@@ -223,8 +256,11 @@ class Simulator:
                 if lagged:
                     geometry = z
         status.proximity = int(args["proximity_kind"].shape[0])
-        return State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
-                     status=status, geometry_x=geometry)
+        new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
+                    status=status, geometry_x=geometry)
+        if self.check_intersections:
+            status.intersections = len(self.intersections(new))
+        return new
 
     def _obstacle_end(self, state: State, control: Control, t_next: float):
         if self.num_obstacle_vertices == 0:

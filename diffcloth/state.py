@@ -33,6 +33,9 @@ class StepStatus:
     detection_seconds: float = 0.0
     response_seconds: float = 0.0
     message: str = ""
+    # edge-triangle crossings at the end of the step (Simulator(check_intersections=True));
+    # -1: not checked
+    intersections: int = -1
 
     @classmethod
     def from_collision(cls, cs) -> StepStatus:

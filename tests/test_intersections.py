@@ -284,3 +284,32 @@ def test_cloth_dropped_on_box_never_intersects():
     # and the check is live here: the cloth's last state pushed 1 cm into the box's top
     sunk = s.x - torch.tensor([0.0, 0.0, 0.01], dtype=f64)
     assert len(collision.intersections(sunk, faces, (s.obstacle_x, obs_faces))) > 0
+
+
+def test_simulator_reports_intersections_and_warns_on_an_intersected_start():
+    import warnings
+
+    import diffcloth as dc
+
+    box = dc.Mesh(*dc.obstacles.box(size=(0.3, 0.3, 0.2), center=(0.0, 0.0, 0.1)))
+
+    def scene(z):
+        cloth = dc.grid(6, 6, size=0.5, origin=(-0.25, -0.25, z))
+        return dc.Scene(cloths=[dc.Cloth(cloth, dc.Material.preset("gray-interlock"))],
+                        obstacles=[dc.Obstacle(box)], frame_time=0.01, frame_steps=1)
+
+    sim = dc.Simulator(scene(0.21), check_intersections=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a clean start: no warning
+        state = sim.reset()
+    counts = []
+    for _ in range(5):
+        state = sim.step(state)
+        counts.append(state.status.intersections)
+    assert counts == [0] * 5
+    assert dc.Simulator(scene(0.21)).step(state).status.intersections == -1  # not checked
+    through = dc.Simulator(scene(0.1))  # the cloth cuts through the box at mid-height
+    with pytest.warns(RuntimeWarning, match=r"starts intersected: \d+ edge\(s\) cross a "
+                                            r"triangle \(0 cloth-cloth, \d+ cloth-obstacle\)"):
+        state = through.reset()
+    assert len(through.intersections(state)) > 0
