@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["machine_info", "markdown_table", "output_dir", "positive_int", "save_json"]
+__all__ = ["machine_info", "output_dir", "positive_int", "save_json"]
 
 
 def _cpu_model() -> str:
@@ -70,14 +70,6 @@ def save_json(path, payload: dict) -> Path:
     output_dir(path.parent)
     path.write_text(json.dumps(payload, indent=2), encoding="utf-8")
     return path
-
-
-def markdown_table(headers, rows) -> str:
-    """A markdown table of ``headers`` and ``rows`` (each a sequence of cells, str()-ed)."""
-    lines = ["| " + " | ".join(str(h) for h in headers) + " |",
-             "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 def positive_int(text: str) -> int:

@@ -237,8 +237,10 @@ class Simulator:
         ``control``: ``None``, an ``(n, 3)`` external force tensor (N per vertex), or a
         :class:`Control`. ``params``: the step's :class:`Parameters` (default: the scene's).
         """
-        control = self._control(control)
-        params = self._params(params)
+        return self._advance(state, self._control(control), self._params(params))
+
+    def _advance(self, state: State, control: Control, params: Parameters) -> State:
+        """:meth:`step` with the control and parameters already checked."""
         args = self._step_arguments(state, control, params)
         x_new, v_new = ops.implicit_step(**args, keep_factor=self.keep_factors)
         t_next = state.time + self.dt
@@ -385,7 +387,8 @@ class Simulator:
 
             steps = tqdm(steps, desc="simulating", leave=False)
         for k in steps:
-            state = self.step(state, None if controls is None else controls[k], params)
+            state = self._advance(
+                state, self._control(None if controls is None else controls[k]), params)
             frames.append(state.x)
         self.last_state = state
         return torch.stack(frames)
