@@ -96,33 +96,38 @@ class ClothModel:
 
 
     def _proximity_topology(self):
-        """Edges as ArcSim holds them (oriented as in the first face holding each, with the
-        face that runs along it and the other) and the areas of vertices and edges (a third of
-        their adjacent rest faces), for the proximity detection."""
-        faces = self.faces.tolist()
-        index: dict[tuple[int, int], int] = {}
-        edges: list[list[int]] = []
-        edge_faces: list[list[int]] = []
-        for f, (a, b, c) in enumerate(faces):
-            for p, q in ((a, b), (b, c), (c, a)):
-                key = (p, q) if p < q else (q, p)
-                e = index.get(key)
-                if e is None:
-                    index[key] = len(edges)
-                    edges.append([p, q])
-                    edge_faces.append([f, -1])
-                elif edges[e][0] == p:
-                    edge_faces[e][0] = f
-                else:
-                    edge_faces[e][1] = f
-        self.proximity_edges = torch.tensor(edges, dtype=torch.long).reshape(-1, 2)
-        self.proximity_edge_faces = torch.tensor(edge_faces, dtype=torch.long).reshape(-1, 2)
+        """Edges as ArcSim holds them (:func:`arcsim_edges`) and the areas of vertices and
+        edges (a third of their adjacent rest faces), for the proximity detection."""
+        self.proximity_edges, self.proximity_edge_faces = arcsim_edges(self.faces)
         third = self.face_area / 3
         self.vertex_area = torch.zeros(self.num_vertices, dtype=DTYPE).index_add_(
             0, self.faces.reshape(-1), third.repeat_interleave(3))
         ef = self.proximity_edge_faces
         self.edge_area = torch.where(ef >= 0, third[ef.clamp(min=0)],
                                      torch.zeros((), dtype=DTYPE)).sum(1)
+
+
+def arcsim_edges(faces: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The edges of a triangle mesh ``faces (F, 3)`` as ArcSim holds them: ``(E, 2)`` oriented
+    as in the first face that holds each, and ``(E, 2)`` the face running along it and the
+    other (-1 on the boundary)."""
+    index: dict[tuple[int, int], int] = {}
+    edges: list[list[int]] = []
+    edge_faces: list[list[int]] = []
+    for f, (a, b, c) in enumerate(faces.tolist()):
+        for p, q in ((a, b), (b, c), (c, a)):
+            key = (p, q) if p < q else (q, p)
+            e = index.get(key)
+            if e is None:
+                index[key] = len(edges)
+                edges.append([p, q])
+                edge_faces.append([f, -1])
+            elif edges[e][0] == p:
+                edge_faces[e][0] = f
+            else:
+                edge_faces[e][1] = f
+    return (torch.tensor(edges, dtype=torch.long).reshape(-1, 2),
+            torch.tensor(edge_faces, dtype=torch.long).reshape(-1, 2))
 
 
 def _dihedral_angles(X: torch.Tensor) -> torch.Tensor:

@@ -245,6 +245,10 @@ class ModelOptions:
     * ``handle_velocity``: the handle springs enter the linearized step fully, ``b`` with their
       ``dt^2 J v`` (as ArcSim); ``False`` leaves that term out, as the step's formula in the
       reference notes writes it (for comparison).
+    * ``degenerate_pairs``: which proximity pairs are too degenerate to repel. ``"relative"``:
+      those whose triangle or edge-pair cross product is below 1e-3 of the product of its two
+      lengths (nearly collinear or parallel); ``"absolute"``: ArcSim's squared norm below
+      1e-6 m^4, which also drops every pair of a mesh finer than about 3 cm.
     """
 
     stretching_lookup: str = "direct"
@@ -252,11 +256,13 @@ class ModelOptions:
     lagged_geometry: bool = False
     impacts: str = "thickness"
     handle_velocity: bool = True
+    degenerate_pairs: str = "relative"
 
     def __post_init__(self):
         choices = {"stretching_lookup": ("direct", "grid"),
                    "bending_angle": ("absolute", "signed"),
-                   "impacts": ("thickness", "arcsim")}
+                   "impacts": ("thickness", "arcsim"),
+                   "degenerate_pairs": ("relative", "absolute")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"ModelOptions.{name} must be one of {allowed}, got "
@@ -270,14 +276,15 @@ class ModelOptions:
     def paper(cls) -> ModelOptions:
         """The model as the paper's code (its modified ArcSim) computes it."""
         return cls(stretching_lookup="grid", bending_angle="signed", lagged_geometry=True,
-                   impacts="arcsim")
+                   impacts="arcsim", degenerate_pairs="absolute")
 
     @property
     def flags(self) -> int:
         """The bits of the step op's ``model_flags``."""
         return ((1 if self.stretching_lookup == "grid" else 0)
                 | (2 if self.bending_angle == "signed" else 0)
-                | (0 if self.handle_velocity else 4))
+                | (0 if self.handle_velocity else 4)
+                | (8 if self.degenerate_pairs == "absolute" else 0))
 
 
 @dataclass
@@ -289,9 +296,14 @@ class Scene:
     does not have, ``"plasticity"``, ``"popfilter"``, ``"remeshing"``, ``"separation"``,
     ``"strainlimiting"``, are accepted and change nothing); other names raise ``ValueError``.
 
-    ``proximity`` turns on ArcSim's repulsion between parts of the cloth closer than
-    ``2 * magic.repulsion_thickness`` (a penalty with Coulomb ``friction``, in the implicit
-    solve); it needs collision handling on (self-collision). ``model`` holds the
+    ``proximity`` turns on ArcSim's proximity constraints: a repulsion between parts of the
+    cloth, and between the cloth and the obstacles, closer than ``2 * magic.repulsion_thickness``
+    (a one-sided penalty in the implicit solve, with Coulomb friction of coefficient
+    ``friction`` between cloth and cloth and ``obstacle_friction`` between cloth and obstacle,
+    ArcSim's ``friction`` and ``obs_friction``). It holds resting cloth off a surface before
+    the step, so that the impact response has little to do. The cloth-cloth pairs need
+    self-collision on, the cloth-obstacle pairs obstacles; collision handling must be on. The
+    two coefficients may be tensors that require grad. ``model`` holds the
     :class:`ModelOptions`.
     """
 
@@ -308,7 +320,8 @@ class Scene:
     disable: list[str] = field(default_factory=list)
     self_collision: bool = True
     proximity: bool = False
-    friction: float = 0.6
+    friction: float | torch.Tensor = 0.6
+    obstacle_friction: float | torch.Tensor = 0.3
     model: ModelOptions = field(default_factory=ModelOptions)
 
     def __post_init__(self):
@@ -320,8 +333,9 @@ class Scene:
         self.disable = checks.check_disable(self.disable, "disable")
         if not isinstance(self.model, ModelOptions):
             raise TypeError(f"model must be a ModelOptions, got {type(self.model).__name__}")
-        if not (math.isfinite(float(self.friction)) and float(self.friction) >= 0):
-            raise ValueError(f"friction must be finite and >= 0, got {self.friction!r}")
+        self.friction = checks.check_nonnegative(self.friction, "friction")
+        self.obstacle_friction = checks.check_nonnegative(self.obstacle_friction,
+                                                          "obstacle_friction")
         if not (math.isfinite(float(self.frame_time)) and self.frame_time > 0):
             raise ValueError(f"frame_time must be finite and positive, got {self.frame_time}")
         if int(self.frame_steps) != self.frame_steps or self.frame_steps < 1:

@@ -22,7 +22,7 @@ __all__ = ["CONVENTIONS", "load_scene"]
 
 # ArcSim keys this simulator does not model, per place: accepted with a warning, ignored.
 _ARCSIM_IGNORED = {
-    "scene": {"morphs", "obs_motions", "obs_friction", "remeshing", "strain_limits",
+    "scene": {"morphs", "obs_motions", "remeshing", "strain_limits",
               "plasticity", "popfilter"},
     "cloth": {"remeshing", "strain_limits", "yield_curv", "weakening", "plasticity", "morphs"},
     "material": {"strain_limits", "yield_curv", "weakening", "plastic_stiffness",
@@ -37,7 +37,7 @@ _ARCSIM_IGNORED = {
 _KNOWN = {
     "scene": {"frame_time", "frame_steps", "end_time", "end_frame", "cloths", "handles",
               "motions", "gravity", "wind", "magic", "obstacles", "disable", "description",
-              "comment", "friction"},
+              "comment", "friction", "obs_friction"},
     "cloth": {"mesh", "transform", "materials", "velocity"},
     "material": {"data", "density_mult", "stretching_mult", "bending_mult", "thicken",
                  "damping"},
@@ -258,7 +258,8 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
     A cloth's initial velocity is its ``velocity`` entry, else the mesh's ``nv`` lines (a
     saved ArcSim frame), else zero. As in ArcSim, proximity repulsion (:attr:`Scene.proximity`)
     is on unless ``disable`` names ``"proximity"``, and collisions unless it names
-    ``"collision"``; ``friction`` (cloth-cloth, default 0.6) is read.
+    ``"collision"``; ``friction`` (cloth-cloth, default 0.6) and ``obs_friction``
+    (cloth-obstacle, default 0.3) are read.
 
     Material ``data`` strings resolve relative to the scene folder, then in
     ``materials_dir``, then as a preset name (``"materials/gray-interlock.json"`` falls back
@@ -411,6 +412,8 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
         kwargs["disable"] = checks.check_disable(data["disable"], "disable")
     if "friction" in data:
         kwargs["friction"] = _number(data["friction"], "scene.friction")
+    if "obs_friction" in data:
+        kwargs["obstacle_friction"] = _number(data["obs_friction"], "scene.obs_friction")
     kwargs["proximity"] = "proximity" not in {d.lower() for d in kwargs.get("disable", [])}
     if convention == "paper":
         kwargs["model"] = ModelOptions.paper()

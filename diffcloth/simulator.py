@@ -15,7 +15,7 @@ import warnings
 import torch
 
 from . import ops
-from .cloth_model import ClothModel
+from .cloth_model import ClothModel, arcsim_edges
 from .scene import Scene
 from .scene_checks import check_disable, check_nodes
 from .state import Control, Parameters, State, StepStatus
@@ -122,13 +122,15 @@ class Simulator:
             offset += base.shape[0]
         self.obstacle_faces = torch.cat(faces) if faces else torch.zeros((0, 3), dtype=torch.long)
         self.num_obstacle_vertices = offset
+        self._obstacle_edges = arcsim_edges(self.obstacle_faces)
         disabled = {d.lower() for d in check_disable(self.scene.disable, "scene.disable")}
         on = not ({"collision", "collisions"} & disabled)
         self.handles_obstacles = on and offset > 0
         self.handles_self_collision = on and self.scene.self_collision
         self.collisions_enabled = self.handles_obstacles or self.handles_self_collision
-        # Proximity repulsion between parts of the cloth (obstacles: not yet).
-        self.proximity_enabled = (bool(self.scene.proximity) and self.handles_self_collision
+        # ArcSim's proximity constraints: cloth-cloth with self-collision, cloth-obstacle with
+        # obstacles.
+        self.proximity_enabled = (bool(self.scene.proximity) and self.collisions_enabled
                                   and "proximity" not in disabled)
 
     def obstacle_positions(self, time: float) -> torch.Tensor | None:
@@ -241,10 +243,10 @@ class Simulator:
 
     def _advance(self, state: State, control: Control, params: Parameters) -> State:
         """:meth:`step` with the control and parameters already checked."""
-        args = self._step_arguments(state, control, params)
-        x_new, v_new = ops.implicit_step(**args, keep_factor=self.keep_factors)
         t_next = state.time + self.dt
         obs_end = self._obstacle_end(state, control, t_next)
+        args = self._step_arguments(state, control, params, obs_end)
+        x_new, v_new = ops.implicit_step(**args, keep_factor=self.keep_factors)
         status = StepStatus()
         lagged = self.scene.model.lagged_geometry
         # ArcSim refreshes its world-space data at the end of the implicit update, at the
@@ -293,7 +295,9 @@ class Simulator:
         """Seconds spent in the parts of one forward step (assembly, factorization, solve)."""
         state = self.reset() if state is None else state
         with torch.no_grad():
-            args = self._step_arguments(state, Control(), self._params(None))
+            args = self._step_arguments(state, Control(), self._params(None),
+                                        self._obstacle_end(state, Control(),
+                                                           state.time + self.dt))
             asm, fac, sol = ops.implicit_step_profile(**args, repeats=repeats)
         return {"assembly": asm, "factorization": fac, "solve": sol}
 
@@ -304,7 +308,16 @@ class Simulator:
             raise TypeError(f"params must be a Parameters, got {type(params).__name__}")
         return params.check(len(self.scene.cloths))
 
-    def _step_arguments(self, state: State, control: Control, params: Parameters) -> dict:
+    def _obstacle_motion(self, state: State, obs_end):
+        """Obstacle positions at the start of the step and their velocities, ``(O, 3)`` each
+        (``(0, 3)`` without obstacles)."""
+        if obs_end is None:
+            return self._no_geometry, self._no_geometry
+        start = state.obstacle_x if state.obstacle_x is not None else obs_end
+        return start, (obs_end - start) / self.dt
+
+    def _step_arguments(self, state: State, control: Control, params: Parameters,
+                        obs_end=None) -> dict:
         self._check_state(state)
         m = self.model
         n = m.num_vertices
@@ -330,11 +343,17 @@ class Simulator:
         magic = self.scene.magic
         options = self.scene.model
         geometry = self._geometry(state)
+        obstacle_x, obstacle_v = self._obstacle_motion(state, obs_end)
         if self.proximity_enabled:
+            obstacles = None
+            if self.handles_obstacles:
+                obstacles = (obstacle_x, self.obstacle_faces, *self._obstacle_edges)
             pv, pk, pa = ops.proximity_pairs(
                 state.x, geometry if geometry.shape[0] else state.x, m.faces, m.proximity_edges,
                 m.proximity_edge_faces, m.face_area, m.vertex_area, m.edge_area,
-                float(magic.repulsion_thickness))
+                float(magic.repulsion_thickness), obstacles=obstacles,
+                self_pairs=self.handles_self_collision,
+                absolute=options.degenerate_pairs == "absolute")
             ps = pa * float(magic.collision_stiffness)
         else:
             pv, pk, ps = self._no_proximity
@@ -344,11 +363,11 @@ class Simulator:
             face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
             hinge_data=m.hinge_data, **params.as_dict(), external_force=force,
             handle_nodes=nodes, handle_targets=targets,
+            obstacle_x=obstacle_x, obstacle_v=obstacle_v,
             proximity_verts=pv, proximity_kind=pk, proximity_stiffness=ps,
             dt=self.dt, topology_key=m.topology_key, model_flags=options.flags,
             repulsion_thickness=float(magic.repulsion_thickness),
             projection_thickness=float(magic.projection_thickness),
-            friction=float(self.scene.friction),
         )
 
     def _geometry(self, state: State) -> torch.Tensor:

@@ -104,8 +104,9 @@ class Parameters:
     materials' fields hold the effective values, one row per cloth (``thicken`` and the
     multipliers applied): ``density (M,)`` kg/m^2, ``stretching (M, 6, 4)`` N/m,
     ``bending (M, 3, 5)`` N m, ``damping (M,)`` s. Then ``gravity (3,)`` m/s^2,
-    ``wind_velocity (3,)`` m/s, ``wind_density ()`` kg/m^3, ``wind_drag ()`` and
-    ``handle_stiffness ()`` N/m.
+    ``wind_velocity (3,)`` m/s, ``wind_density ()`` kg/m^3, ``wind_drag ()``,
+    ``handle_stiffness ()`` N/m, and the Coulomb coefficients of the proximity constraints,
+    ``friction ()`` (cloth-cloth) and ``obstacle_friction ()`` (cloth-obstacle).
 
     Build them with :meth:`from_scene` (or :meth:`Simulator.parameters`) and change fields with
     :meth:`replace`.
@@ -120,6 +121,8 @@ class Parameters:
     wind_density: torch.Tensor
     wind_drag: torch.Tensor
     handle_stiffness: torch.Tensor
+    friction: torch.Tensor
+    obstacle_friction: torch.Tensor
 
     @classmethod
     def from_scene(cls, scene: Scene, materials: list[Material] | None = None) -> Parameters:
@@ -136,7 +139,9 @@ class Parameters:
             damping=torch.stack([torch.as_tensor(m.damping, dtype=DTYPE) for m in mats]),
             gravity=scene.gravity, wind_velocity=scene.wind.velocity,
             wind_density=scene.wind.density, wind_drag=scene.wind.drag,
-            handle_stiffness=torch.as_tensor(scene.magic.handle_stiffness, dtype=DTYPE))
+            handle_stiffness=torch.as_tensor(scene.magic.handle_stiffness, dtype=DTYPE),
+            friction=torch.as_tensor(scene.friction, dtype=DTYPE).reshape(()),
+            obstacle_friction=torch.as_tensor(scene.obstacle_friction, dtype=DTYPE).reshape(()))
 
     def replace(self, **changes) -> Parameters:
         """A copy with some fields replaced."""

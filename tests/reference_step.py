@@ -284,7 +284,9 @@ def proximity_geometry(kind, X):
 
 def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt):
     """Proximity forces (n, 3), the dt^2 J term (3n, 3n) and the friction's velocity matrix W
-    (3n, 3n; A += dt W, b += dt f_fric) of constraints (P, 4)."""
+    (3n, 3n; A += dt W, b += dt f_fric) of constraints (P, 4) with coefficients mu (P,).
+    Obstacle vertices are rows of x and v with infinite mass: the caller keeps the cloth's
+    part of the results."""
     n3 = 3 * x.shape[0]
     f = torch.zeros_like(x)
     CJ = torch.zeros((n3, n3), dtype=x.dtype)
@@ -301,7 +303,7 @@ def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt):
     f = f.reshape(x.shape)
     outer = grad[:, :, None] * grad[:, None, :]
     CJ = _scatter_matrix(CJ, idx, -(dt * dt) * hh[:, None, None] * outer)
-    if mu > 0:
+    if bool((mu > 0).any()):
         vrel = (w[:, :, None] * v[verts]).sum(1)
         invm = (w**2 / mass[verts]).sum(1)
         T = torch.eye(3, dtype=x.dtype) - nrm[:, :, None] * nrm[:, None, :]
@@ -309,7 +311,7 @@ def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt):
         vt = tv.norm(dim=1)
         cap = 1 / (dt * invm)
         fbv = torch.where(vt > 0, torch.minimum(mu * (-g) / vt.clamp(min=1e-300), cap), cap)
-        fbv = torch.where(viol > 0, fbv, torch.zeros_like(fbv))
+        fbv = torch.where((viol > 0) & (mu > 0), fbv, torch.zeros_like(fbv))
         ff = -(w[:, :, None] * (fbv[:, None] * tv)[:, None, :]).reshape(-1, 12)
         f = f.reshape(-1).index_add(0, idx.reshape(-1), ff.reshape(-1)).reshape(x.shape)
         blocks = (w[:, :, None, None, None] * w[:, None, :, None, None]
@@ -375,8 +377,11 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
                    wind_density, wind_drag, external_force, handle_nodes, handle_targets,
                    handle_stiffness, dt, geometry_x=None, model_flags=0, proximity_verts=None,
                    proximity_kind=None, proximity_stiffness=None, repulsion_thickness=1e-3,
-                   projection_thickness=0.0, friction=0.0, **_ignored):
-    """One step, same arguments as :func:`diffcloth.ops.implicit_step`; returns ``(x', v')``."""
+                   projection_thickness=0.0, friction=0.0, obstacle_friction=0.0,
+                   obstacle_x=None, obstacle_v=None, **_ignored):
+    """One step, same arguments as :func:`diffcloth.ops.implicit_step`; returns ``(x', v')``.
+    Proximity indices from n on are obstacle vertices (rows of ``obstacle_x``, ``obstacle_v``),
+    fixed and without mass in the solve."""
     n = x.shape[0]
     geometry_x = _geometry(geometry_x, x)
     f, CJ, m = _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
@@ -392,15 +397,24 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
         else:
             CJ = CJ - torch.diag(hd.repeat_interleave(3))
     Wf = torch.zeros_like(CJ)
-    if proximity_verts is not None and proximity_verts.shape[0]:
-        fp, CJp, Wf = _proximity(x, v, m, proximity_verts, proximity_kind, proximity_stiffness,
-                                 repulsion_thickness, friction, dt)
-        f, CJ = f + fp, CJ + CJp
+    contact = proximity_verts is not None and proximity_verts.shape[0]
+    if contact:
+        if obstacle_x is None:
+            obstacle_x = obstacle_v = torch.zeros((0, 3), dtype=x.dtype)
+        xa, va = torch.cat([x, obstacle_x]), torch.cat([v, obstacle_v])
+        ma = torch.cat([m, torch.full((obstacle_x.shape[0],), torch.inf, dtype=x.dtype)])
+        with_obstacle = (proximity_verts >= n).any(1)
+        mu = torch.where(with_obstacle, torch.as_tensor(obstacle_friction, dtype=x.dtype),
+                         torch.as_tensor(friction, dtype=x.dtype))
+        fp, CJp, Wf = _proximity(xa, va, ma, proximity_verts, proximity_kind, proximity_stiffness,
+                                 repulsion_thickness, mu, dt)
+        f, CJ, Wf = f + fp[:n], CJ + CJp[:3 * n, :3 * n], Wf[:3 * n, :3 * n]
     A = torch.diag(m.repeat_interleave(3)) - CJ + dt * Wf + A_extra
     b = dt * f.reshape(-1) + CJ @ v.reshape(-1)
     dv = torch.linalg.solve(A, b).reshape(n, 3)
     v_new = v + dv
     x_start = x
-    if proximity_verts is not None and proximity_verts.shape[0]:
-        x_start = x + projection(x, m, proximity_verts, proximity_kind, projection_thickness)
+    if contact:
+        x_start = x + projection(xa, ma, proximity_verts, proximity_kind,
+                                 projection_thickness)[:n]
     return x_start + dt * v_new, v_new

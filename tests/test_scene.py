@@ -211,9 +211,11 @@ def test_model_options():
 
     assert ModelOptions().flags == 0
     p = ModelOptions.paper()
-    assert (p.stretching_lookup, p.bending_angle, p.lagged_geometry, p.impacts) == (
-        "grid", "signed", True, "arcsim")
-    assert p.flags == 3 and ModelOptions(handle_velocity=False).flags == 4
+    assert (p.stretching_lookup, p.bending_angle, p.lagged_geometry, p.impacts,
+            p.degenerate_pairs) == ("grid", "signed", True, "arcsim", "absolute")
+    assert p.flags == 11 and ModelOptions(handle_velocity=False).flags == 4
+    with pytest.raises(ValueError, match="degenerate_pairs must be one of"):
+        ModelOptions(degenerate_pairs="none")
     with pytest.raises(ValueError, match="stretching_lookup must be one of"):
         ModelOptions(stretching_lookup="cache")
     with pytest.raises(ValueError, match="impacts must be one of"):

@@ -10,6 +10,7 @@ from reference_step import _dihedral, reference_step, stretching_stiffness
 from summary import record
 
 from diffcloth import Cloth, Handle, Material, Scene, Simulator, Wind, ops
+from diffcloth.cloth_model import arcsim_edges
 from diffcloth.mesh import grid
 
 D = torch.float64
@@ -29,7 +30,9 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     (the two-cloth scene with face and hinge materials shuffled at random, so that hinges
     join faces of different materials and ``ke`` is the smaller of two), ``"contact"`` (the
     second cloth 3 mm over the first, half a cell aside: proximity pairs of both kinds, some
-    closer than the projection thickness, with friction).
+    closer than the projection thickness, with friction), ``"obstacle"`` (one cloth 3 mm over
+    a perturbed, tilted, moving obstacle sheet: cloth-obstacle pairs of all three kinds, with
+    obstacle friction).
     model: ``"plain"`` (the default options), ``"paper"`` (the stretching cache, the signed
     bending angle and separate geometry positions: ``ModelOptions.paper()``'s step),
     ``"no_handle_velocity"`` (``ModelOptions(handle_velocity=False)``).
@@ -48,7 +51,7 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     sim = Simulator(scene)
     m = sim.model
     n = m.num_vertices
-    noise = 0.0005 if kind == "contact" else 0.006
+    noise = 0.0005 if kind in ("contact", "obstacle") else 0.006
     x = (m.x0 * torch.tensor([1.03, 1.0, 1.0], dtype=D)
          + noise * torch.randn(n, 3, generator=gen, dtype=D))
     v = 0.3 * torch.randn(n, 3, generator=gen, dtype=D)
@@ -67,8 +70,10 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         proximity_verts=torch.zeros(0, 4, dtype=torch.long),
         proximity_kind=torch.zeros(0, dtype=torch.long),
         proximity_stiffness=torch.zeros(0, dtype=D),
-        model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4, friction=0.0,
+        obstacle_x=torch.zeros(0, 3, dtype=D), obstacle_v=torch.zeros(0, 3, dtype=D),
+        model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4,
     )
+    kw.update(friction=torch.tensor(0.0, dtype=D), obstacle_friction=torch.tensor(0.0, dtype=D))
     if model == "no_handle_velocity":
         kw["model_flags"] = 4
     if model == "paper":
@@ -81,7 +86,22 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         # Stiff and soft pairs: friction at its cap (1 / (dt sum w^2/m)) and below it.
         soft = torch.where(torch.arange(pv.shape[0]) % 2 == 1, 1e-3, 1.0).to(D)
         kw.update(proximity_verts=pv, proximity_kind=pk, proximity_stiffness=1e6 * pa * soft,
-                  projection_thickness=3.0e-3, friction=0.6)
+                  projection_thickness=3.0e-3, friction=torch.tensor(0.6, dtype=D))
+    if kind == "obstacle":
+        # A perturbed, tilted and moving 4x4 obstacle sheet 3 mm under the cloth.
+        ob = grid(4, 4, size=0.5, origin=(-0.1, -0.1, -0.003))
+        ox = ob.vertices + 0.0005 * torch.randn(ob.vertices.shape, generator=gen, dtype=D)
+        ox[:, 2] += 0.01 * ox[:, 0]
+        oe, oef = arcsim_edges(ob.faces)
+        pv, pk, pa = ops.proximity_pairs(x, x, m.faces, m.proximity_edges,
+                                         m.proximity_edge_faces, m.face_area, m.vertex_area,
+                                         m.edge_area, 5e-3, obstacles=(ox, ob.faces, oe, oef),
+                                         self_pairs=False)
+        soft = torch.where(torch.arange(pv.shape[0]) % 2 == 1, 1e-3, 1.0).to(D)
+        kw.update(proximity_verts=pv, proximity_kind=pk, proximity_stiffness=1e6 * pa * soft,
+                  projection_thickness=1.5e-3, obstacle_x=ox,
+                  obstacle_v=0.2 * torch.randn(ox.shape, generator=gen, dtype=D),
+                  obstacle_friction=torch.tensor(0.4, dtype=D))
     key = m.topology_key
     if kind == "mixed":
         kw["face_material"] = torch.randint(0, 2, (m.faces.shape[0],), generator=gen)
@@ -108,7 +128,7 @@ def rel(a, b):
     return float((a - b).abs().max() / b.abs().max().clamp(min=1e-300))
 
 
-CASES = ["one", "two", "mixed", "contact"]
+CASES = ["one", "two", "mixed", "contact", "obstacle"]
 MODELS = ["plain", "paper", "no_handle_velocity"]
 
 
@@ -196,7 +216,10 @@ def test_backward_matches_reference(kind, seed, model):
         leaves = {k: kw[k].detach().clone().requires_grad_(True) for k in names}
         x1, v1 = fn(kw, **leaves)
         loss = (x1 * wx).sum() + (v1 * wv).sum()
-        grads[name] = torch.autograd.grad(loss, [leaves[k] for k in names])
+        got = torch.autograd.grad(loss, [leaves[k] for k in names], allow_unused=True)
+        # The reference leaves out the inputs of absent terms (friction without contact).
+        grads[name] = [torch.zeros_like(leaves[k]) if g is None else g
+                       for k, g in zip(names, got, strict=True)]
     for k, a, b in zip(names, grads["op"], grads["ref"], strict=True):
         assert a.shape == b.shape
         e = rel(a, b)
@@ -224,10 +247,15 @@ def _richardson_jacobian(f, t, eps):
 
 
 # Finite-difference steps: about 1e-6 of each input's scale.
-GC_EPS = {"stretching": 1e-4, "handle_stiffness": 1e-4, "density": 1e-7}
+GC_EPS = {"stretching": 1e-4, "handle_stiffness": 1e-4, "density": 1e-7, "friction": 1e-4,
+          "obstacle_friction": 1e-4}
 
 
-@pytest.mark.parametrize("name", DIFF)
+# Inputs that only act through proximity constraints: gradchecked on the contact cases below.
+CONTACT_ONLY = ("obstacle_x", "obstacle_v", "friction", "obstacle_friction")
+
+
+@pytest.mark.parametrize("name", [k for k in DIFF if k not in CONTACT_ONLY])
 def test_gradcheck(name):
     kw, _ = make_case("one", model="paper" if name == "geometry_x" else "plain")
 
@@ -248,16 +276,14 @@ def test_gradcheck(name):
     assert err < 1e-6
 
 
-RICHARDSON_EPS = {"density": 1e-5, "stretching": 1e-3}
+RICHARDSON_EPS = {"density": 1e-5, "stretching": 1e-3, "friction": 1e-3, "obstacle_friction": 1e-3}
 CONTACT_DIFF = ["x", "v", "geometry_x", "density", "stretching", "bending", "damping",
-                "wind_velocity"]
+                "wind_velocity", "friction"]
+OBSTACLE_DIFF = ["x", "v", "density", "obstacle_x", "obstacle_v", "obstacle_friction"]
 
 
-@pytest.mark.parametrize("name", CONTACT_DIFF)
-def test_gradcheck_contact_paper(name):
-    """The step with proximity (penalty, friction below and at its cap, projection) and the
-    paper's model options (stretching cache, signed bending angle, geometry positions)."""
-    kw, _ = make_case("contact", model="paper")
+def _gradcheck_contact(kind, model, name):
+    kw, _ = make_case(kind, model=model)
 
     def f(t):
         x1, v1 = run_op(kw, **{name: t})
@@ -273,11 +299,26 @@ def test_gradcheck_contact_paper(name):
                                     atol=1e-6, rtol=1e-4)
     analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
     numeric = _richardson_jacobian(lambda t: f(t).detach(), t0, RICHARDSON_EPS.get(name, eps))
+    assert numeric.abs().max() > 0  # the input acts on the step
     err = rel(analytic, numeric)
     record("implicit_step: gradcheck, max |analytic - central FD| / max |FD|",
-           f"{name + ' (contact, paper)':16s} {err:.2e}")
+           f"{name + f' ({kind}, {model})':16s} {err:.2e}")
     assert err < 1e-7
     torch.testing.assert_close(analytic, numeric, atol=1e-7, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", CONTACT_DIFF)
+def test_gradcheck_contact_paper(name):
+    """The step with proximity (penalty, friction below and at its cap, projection) and the
+    paper's model options (stretching cache, signed bending angle, geometry positions)."""
+    _gradcheck_contact("contact", "paper", name)
+
+
+@pytest.mark.parametrize("name", OBSTACLE_DIFF)
+def test_gradcheck_obstacle(name):
+    """The step with cloth-obstacle proximity: repulsion, friction against a moving obstacle
+    (its positions, velocities and coefficient), projection of the cloth alone."""
+    _gradcheck_contact("obstacle", "plain", name)
 
 
 # --- opcheck ----------------------------------------------------------------------------------

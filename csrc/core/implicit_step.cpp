@@ -52,7 +52,8 @@ std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const St
     const int64_t* vi = p.proximity_verts + 4 * c;
     for (int a = 0; a < 4; ++a)
       for (int b = a + 1; b < 4; ++b)
-        extra.emplace_back(std::min(vi[a], vi[b]), std::max(vi[a], vi[b]));
+        if (vi[a] < p.num_vertices && vi[b] < p.num_vertices)  // cloth vertices only
+          extra.emplace_back(std::min(vi[a], vi[b]), std::max(vi[a], vi[b]));
   }
   return t.system_with(extra);
 }

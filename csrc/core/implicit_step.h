@@ -80,15 +80,18 @@ struct ClothTopology {
 struct StepParameters {
   DC_STEP_TENSORS(DC_PARAMETER_FIELD)
   DC_STEP_SCALARS(DC_SCALAR_FIELD)
-  int64_t num_materials = 0;  // M
-  int64_t num_handles = 0;    // K
-  int64_t num_proximity = 0;  // P (see core/proximity.h)
+  int64_t num_materials = 0;          // M
+  int64_t num_handles = 0;            // K
+  int64_t num_proximity = 0;          // P (see core/proximity.h)
+  int64_t num_vertices = 0;           // n: proximity indices from n on are obstacle vertices
+  int64_t num_obstacle_vertices = 0;  // O
   int num_threads = 1;
 
   // Model options (ModelOptions in Python), from model_flags.
-  bool stretching_grid = false;  // ArcSim's 30^3 cache of the stretching stiffness
-  bool bending_signed = false;   // the bending table read at the signed angle (paper's code)
-  bool handle_velocity = true;   // the handles' dt^2 J v in b (false: REFERENCE's formula)
+  bool stretching_grid = false;     // ArcSim's 30^3 cache of the stretching stiffness
+  bool bending_signed = false;      // the bending table read at the signed angle (paper's code)
+  bool handle_velocity = true;      // the handles' dt^2 J v in b (false: REFERENCE's formula)
+  bool proximity_absolute = false;  // ArcSim's absolute threshold of degenerate proximity pairs
 };
 
 // Forward. Writes x' and v' (n x 3). If `factor` is non-null the numeric factor of A is

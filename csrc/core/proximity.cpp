@@ -30,10 +30,70 @@ struct Closest {
   }
 };
 
+// Cloth and obstacles as one mesh: vertices, faces and edges of the cloth first (the free
+// primitives), then the obstacles' (indices offset).
+struct Combined {
+  int64_t n = 0, F = 0, E = 0;      // the cloth's counts
+  std::vector<double> x;            // 3 (n + O)
+  std::vector<int64_t> faces;       // 3 (F + G)
+  std::vector<int64_t> edges;       // 2 (E + E_o)
+  std::vector<int64_t> edge_faces;  // 2 (E + E_o)
+  std::vector<double> vertex_area, face_area, edge_area;
+  std::vector<V> face_n;  // at the geometry positions (cloth) or the positions (obstacles)
+  int64_t num_vertices() const { return static_cast<int64_t>(x.size() / 3); }
+  int64_t num_faces() const { return static_cast<int64_t>(faces.size() / 3); }
+  int64_t num_edges() const { return static_cast<int64_t>(edges.size() / 2); }
+};
+
+Combined combine(const ProximityTopology& t, const double* x, const double* gx,
+                 const ObstacleTopology* ob) {
+  Combined c;
+  c.n = t.num_vertices;
+  c.F = static_cast<int64_t>(t.faces.size() / 3);
+  c.E = static_cast<int64_t>(t.edges.size() / 2);
+  c.x.assign(x, x + 3 * c.n);
+  c.faces = t.faces, c.edges = t.edges, c.edge_faces = t.edge_faces;
+  c.vertex_area = t.vertex_area, c.face_area = t.face_area, c.edge_area = t.edge_area;
+  c.face_n.resize(c.F);
+  for (int64_t f = 0; f < c.F; ++f) {
+    const int64_t* v = &t.faces[3 * f];
+    c.face_n[f] = unit(cross(load(gx, v[1]) - load(gx, v[0]), load(gx, v[2]) - load(gx, v[0])));
+  }
+  if (!ob || ob->num_vertices == 0) return c;
+  const int64_t O = ob->num_vertices, G = static_cast<int64_t>(ob->faces.size() / 3);
+  const int64_t Eo = static_cast<int64_t>(ob->edges.size() / 2);
+  if (static_cast<int64_t>(ob->edge_faces.size()) != 2 * Eo)
+    throw std::invalid_argument("obstacle topology: inconsistent sizes");
+  c.x.insert(c.x.end(), ob->x, ob->x + 3 * O);
+  std::vector<double> oarea(O, 0.0);
+  for (int64_t f = 0; f < G; ++f) {
+    const int64_t* v = &ob->faces[3 * f];
+    const V nf =
+        cross(load(ob->x, v[1]) - load(ob->x, v[0]), load(ob->x, v[2]) - load(ob->x, v[0]));
+    const double a = 0.5 * std::sqrt(dot(nf, nf));
+    for (int k = 0; k < 3; ++k) c.faces.push_back(v[k] + c.n), oarea[v[k]] += a / 3;
+    c.face_area.push_back(a);
+    c.face_n.push_back(unit(nf));
+  }
+  c.vertex_area.insert(c.vertex_area.end(), oarea.begin(), oarea.end());
+  for (int64_t e = 0; e < Eo; ++e) {
+    double a = 0;
+    for (int s = 0; s < 2; ++s) {
+      c.edges.push_back(ob->edges[2 * e + s] + c.n);
+      const int64_t f = ob->edge_faces[2 * e + s];
+      c.edge_faces.push_back(f < 0 ? -1 : f + c.F);
+      if (f >= 0) a += c.face_area[c.F + f] / 3;
+    }
+    c.edge_area.push_back(a);
+  }
+  return c;
+}
+
 }  // namespace
 
 std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const double* x,
-                                           const double* gx, double r) {
+                                           const double* gx, const ObstacleTopology* ob,
+                                           bool self_pairs, double r, bool absolute) {
   const int64_t n = t.num_vertices;
   const int64_t F = static_cast<int64_t>(t.faces.size() / 3);
   const int64_t E = static_cast<int64_t>(t.edges.size() / 2);
@@ -42,13 +102,14 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
       static_cast<int64_t>(t.vertex_area.size()) != n ||
       static_cast<int64_t>(t.edge_area.size()) != E)
     throw std::invalid_argument("proximity topology: inconsistent sizes");
+  const Combined c = combine(t, x, gx, ob);
+  const double* X = c.x.data();
   const double thick = 2 * r;
 
-  // ArcSim's world-space normals (mesh.cpp, compute_ws_data) at the geometry positions.
-  std::vector<V> face_n(F), node_n(n);
+  // ArcSim's world-space node normals (mesh.cpp, compute_ws_data) of the cloth.
+  std::vector<V> node_n(n);
   for (int64_t f = 0; f < F; ++f) {
     const int64_t* v = &t.faces[3 * f];
-    face_n[f] = unit(cross(load(gx, v[1]) - load(gx, v[0]), load(gx, v[2]) - load(gx, v[0])));
     for (int k = 0; k < 3; ++k) {
       const V p = load(gx, v[k]);
       const V e1 = load(gx, v[(k + 1) % 3]) - p, e2 = load(gx, v[(k + 2) % 3]) - p;
@@ -58,83 +119,110 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
   for (V& a : node_n) a = unit(a);
 
   // Broad phase on boxes of the current positions, inflated by r: boxes overlap when the
-  // primitives may be within 2 r.
+  // primitives may be within 2 r. One tree per kind of primitive, cloth and obstacles apart.
   auto box_of = [&](const int64_t* v, int count) {
     AABB b;
-    for (int k = 0; k < count; ++k) b.expand(eig(load(x, v[k])));
+    for (int k = 0; k < count; ++k) b.expand(eig(load(X, v[k])));
     b.inflate(r);
     return b;
   };
-  std::vector<AABB> vbox(n), fbox(F), ebox(E);
-  for (int64_t i = 0; i < n; ++i) vbox[i] = box_of(&i, 1);
-  for (int64_t f = 0; f < F; ++f) fbox[f] = box_of(&t.faces[3 * f], 3);
-  for (int64_t e = 0; e < E; ++e) ebox[e] = box_of(&t.edges[2 * e], 2);
-  BVH vtree, ftree, etree;
-  vtree.build(vbox);
-  ftree.build(fbox);
-  etree.build(ebox);
+  auto tree = [&](int64_t begin, int64_t end, const int64_t* idx, int count) {
+    std::vector<AABB> boxes;
+    boxes.reserve(end - begin);
+    for (int64_t i = begin; i < end; ++i) {
+      if (idx) {
+        boxes.push_back(box_of(idx + count * i, count));
+      } else {
+        boxes.push_back(box_of(&i, 1));
+      }
+    }
+    BVH b;
+    b.build(boxes);
+    return b;
+  };
+  const BVH vtree = tree(0, n, nullptr, 1), ftree = tree(0, F, c.faces.data(), 3),
+            etree = tree(0, E, c.edges.data(), 2);
+  const bool with_obstacles = c.num_vertices() > n;
+  BVH ovtree, oftree, oetree;
+  if (with_obstacles) {
+    ovtree = tree(n, c.num_vertices(), nullptr, 1);
+    oftree = tree(F, c.num_faces(), c.faces.data(), 3);
+    oetree = tree(E, c.num_edges(), c.edges.data(), 2);
+  }
 
   std::vector<Closest> node_prox(2 * n), face_prox(2 * F), edge_prox(2 * E);
 
-  BVH::pairs(vtree, ftree, [&](int i, int f) {
-    const int64_t* fv = &t.faces[3 * f];
+  // A vertex and a face (global indices); the cloth's primitives record it.
+  auto vertex_face = [&](int64_t i, int64_t f) {
+    const int64_t* fv = &c.faces[3 * f];
     if (fv[0] == i || fv[1] == i || fv[2] == i) return;
-    const V X[4] = {load(x, i), load(x, fv[0]), load(x, fv[1]), load(x, fv[2])};
+    const V P[4] = {load(X, i), load(X, fv[0]), load(X, fv[1]), load(X, fv[2])};
     // The face normal of the pair before it is turned towards the vertex decides the sides.
-    const V nf = cross(X[2] - X[1], X[3] - X[1]);
-    const ProximityGeometry<double> g = proximity_geometry(ProximityKind::VertexFace, X);
+    const V nf = cross(P[2] - P[1], P[3] - P[1]);
+    const ProximityGeometry<double> g = proximity_geometry(ProximityKind::VertexFace, P, absolute);
     if (!g.ok || g.d > thick) return;
     if (!(std::min({-g.w[1], -g.w[2], -g.w[3]}) >= -1e-6)) return;
-    const V n = unit(nf);
-    node_prox[2 * i + (dot(n, node_n[i]) >= 0 ? 0 : 1)].add(g.d, f);
-    face_prox[2 * f + (dot(n * -1.0, face_n[f]) >= 0 ? 0 : 1)].add(g.d, i);
-  });
+    const V nu = unit(nf);
+    if (i < n) node_prox[2 * i + (dot(nu, node_n[i]) >= 0 ? 0 : 1)].add(g.d, f);
+    if (f < F) face_prox[2 * f + (dot(nu * -1.0, c.face_n[f]) >= 0 ? 0 : 1)].add(g.d, i);
+  };
 
   // Is the point at parameter s of edge a within the wedge of edge b's faces?
   auto in_wedge = [&](double s, int64_t a, int64_t b) {
-    const V p = load(x, t.edges[2 * a]) * (1 - s) + load(x, t.edges[2 * a + 1]) * s;
+    const V p = load(X, c.edges[2 * a]) * (1 - s) + load(X, c.edges[2 * a + 1]) * s;
     for (int side = 0; side < 2; ++side) {
-      const int64_t f = t.edge_faces[2 * b + side];
+      const int64_t f = c.edge_faces[2 * b + side];
       if (f < 0) continue;
-      const V x0 = load(x, t.edges[2 * b + side]), x1 = load(x, t.edges[2 * b + 1 - side]);
-      if (!(stp(x1 - x0, face_n[f], p - x0) >= 0)) return false;
+      const V x0 = load(X, c.edges[2 * b + side]), x1 = load(X, c.edges[2 * b + 1 - side]);
+      if (!(stp(x1 - x0, c.face_n[f], p - x0) >= 0)) return false;
     }
     return true;
   };
-  etree.self_pairs([&](int a, int b) {
-    const int64_t* ea = &t.edges[2 * a];
-    const int64_t* eb = &t.edges[2 * b];
+  // Two edges (global indices, a a cloth edge).
+  auto edge_edge = [&](int64_t a, int64_t b) {
+    const int64_t* ea = &c.edges[2 * a];
+    const int64_t* eb = &c.edges[2 * b];
     if (ea[0] == eb[0] || ea[0] == eb[1] || ea[1] == eb[0] || ea[1] == eb[1]) return;
-    const V X[4] = {load(x, ea[0]), load(x, ea[1]), load(x, eb[0]), load(x, eb[1])};
-    const ProximityGeometry<double> g = proximity_geometry(ProximityKind::EdgeEdge, X);
+    const V P[4] = {load(X, ea[0]), load(X, ea[1]), load(X, eb[0]), load(X, eb[1])};
+    const ProximityGeometry<double> g = proximity_geometry(ProximityKind::EdgeEdge, P, absolute);
     if (!g.ok || g.d > thick) return;
     if (!(std::min({g.w[0], g.w[1], -g.w[2], -g.w[3]}) >= -1e-6)) return;
     if (!in_wedge(g.w[1], a, b) || !in_wedge(-g.w[3], b, a)) return;
     // ArcSim's side labels use the normal of the two edge directions, before turning.
-    const V n = unit(cross(X[1] - X[0], X[3] - X[2]));
-    const V na = node_n[ea[0]] + node_n[ea[1]], nb = node_n[eb[0]] + node_n[eb[1]];
-    edge_prox[2 * a + (dot(n, na) >= 0 ? 0 : 1)].add(g.d, b);
-    edge_prox[2 * b + (dot(n * -1.0, nb) >= 0 ? 0 : 1)].add(g.d, a);
-  });
+    const V nu = unit(cross(P[1] - P[0], P[3] - P[2]));
+    edge_prox[2 * a + (dot(nu, node_n[ea[0]] + node_n[ea[1]]) >= 0 ? 0 : 1)].add(g.d, b);
+    if (b < E)
+      edge_prox[2 * b + (dot(nu * -1.0, node_n[eb[0]] + node_n[eb[1]]) >= 0 ? 0 : 1)].add(g.d, a);
+  };
+
+  if (self_pairs) {
+    BVH::pairs(vtree, ftree, [&](int i, int f) { vertex_face(i, f); });
+    etree.self_pairs([&](int a, int b) { edge_edge(a, b); });
+  }
+  if (with_obstacles) {
+    BVH::pairs(vtree, oftree, [&](int i, int f) { vertex_face(i, F + f); });
+    BVH::pairs(ovtree, ftree, [&](int i, int f) { vertex_face(n + i, f); });
+    BVH::pairs(etree, oetree, [&](int a, int b) { edge_edge(a, E + b); });
+  }
 
   std::vector<ProximityPair> out;
   auto vf = [&](int64_t i, int64_t f) {
-    const int64_t* fv = &t.faces[3 * f];
+    const int64_t* fv = &c.faces[3 * f];
     out.push_back({ProximityKind::VertexFace,
                    {i, fv[0], fv[1], fv[2]},
-                   std::min(t.vertex_area[i], t.face_area[f])});
+                   std::min(c.vertex_area[i], c.face_area[f])});
   };
   for (int64_t i = 0; i < n; ++i)
     for (int s = 0; s < 2; ++s)
       if (node_prox[2 * i + s].d < thick) vf(i, node_prox[2 * i + s].other);
   for (int64_t e = 0; e < E; ++e)
     for (int s = 0; s < 2; ++s) {
-      const Closest& c = edge_prox[2 * e + s];
-      if (!(c.d < thick)) continue;
-      const int64_t o = c.other;
+      const Closest& cl = edge_prox[2 * e + s];
+      if (!(cl.d < thick)) continue;
+      const int64_t o = cl.other;
       out.push_back({ProximityKind::EdgeEdge,
-                     {t.edges[2 * e], t.edges[2 * e + 1], t.edges[2 * o], t.edges[2 * o + 1]},
-                     std::min(t.edge_area[e], t.edge_area[o])});
+                     {c.edges[2 * e], c.edges[2 * e + 1], c.edges[2 * o], c.edges[2 * o + 1]},
+                     std::min(c.edge_area[e], c.edge_area[o])});
     }
   for (int64_t f = 0; f < F; ++f)
     for (int s = 0; s < 2; ++s)

@@ -24,8 +24,10 @@ enum class ProximityKind : int64_t { VertexFace = 0, EdgeEdge = 1 };
 // Normal (unit, pointing from the second primitive to the first), weights and value d >= 0
 // of a proximity pair at positions X (VF: vertex, then the face's corners; EE: the two
 // edges), as ArcSim's signed_vf_distance / signed_ee_distance with the normal turned so that
-// d = sum_k w_k n . X_k is the (non-negative) distance. `ok` is false for a degenerate pair
-// (a triangle or an edge cross product with squared norm below 1e-6, ArcSim's threshold).
+// d = sum_k w_k n . X_k is the (non-negative) distance. `ok` is false for a degenerate pair:
+// with `absolute`, a triangle or an edge cross product with squared norm below 1e-6 (m^4,
+// ArcSim's threshold, which also drops every pair of a mesh finer than about 3 cm); else one
+// whose cross product is below 1e-3 of the product of its two lengths (sine of the angle).
 template <class T>
 struct ProximityGeometry {
   V3<T> n;
@@ -40,14 +42,21 @@ inline T stp(const V3<T>& u, const V3<T>& v, const V3<T>& w) {
 }
 
 template <class T>
-inline ProximityGeometry<T> proximity_geometry(ProximityKind kind, const V3<T> X[4]) {
+inline bool degenerate_cross(const V3<T>& a, const V3<T>& b, const V3<T>& n, bool absolute) {
+  const double n2 = value(dot(n, n));
+  return absolute ? n2 < 1e-6 : n2 < 1e-6 * value(dot(a, a)) * value(dot(b, b));
+}
+
+template <class T>
+inline ProximityGeometry<T> proximity_geometry(ProximityKind kind, const V3<T> X[4],
+                                               bool absolute) {
   ProximityGeometry<T> g;
   T h;
   if (kind == ProximityKind::VertexFace) {
     const V3<T> y0 = X[1] - X[0], y1 = X[2] - X[0], y2 = X[3] - X[0];
     V3<T> n = cross(y1 - y0, y2 - y0);
     const T n2 = dot(n, n);
-    g.ok = value(n2) >= 1e-6;
+    g.ok = !degenerate_cross(y1 - y0, y2 - y0, n, absolute);
     if (!g.ok) return g;
     n = n * (1.0 / safe_sqrt(n2));
     h = -dot(y0, n);
@@ -62,7 +71,7 @@ inline ProximityGeometry<T> proximity_geometry(ProximityKind kind, const V3<T> X
     const V3<T>&x0 = X[0], &x1 = X[1], &y0 = X[2], &y1 = X[3];
     V3<T> n = cross(x1 - x0, y1 - y0);
     const T n2 = dot(n, n);
-    g.ok = value(n2) >= 1e-6;
+    g.ok = !degenerate_cross(x1 - x0, y1 - y0, n, absolute);
     if (!g.ok) return g;
     n = n * (1.0 / safe_sqrt(n2));
     h = -dot(y0 - x0, n);
@@ -102,15 +111,32 @@ struct ProximityTopology {
   std::vector<double> edge_area;    // E: a third of the adjacent rest faces
 };
 
+// Obstacle meshes for the cloth-obstacle pairs: their positions at the start of the step and
+// their connectivity (indices local to the obstacles; in the pairs, obstacle vertex j is n + j).
+// Their areas and normals are those of these positions (ArcSim's area() of a non-free
+// primitive).
+struct ObstacleTopology {
+  int64_t num_vertices = 0;
+  const double* x = nullptr;        // 3 O
+  std::vector<int64_t> faces;       // 3G
+  std::vector<int64_t> edges;       // 2 E_o
+  std::vector<int64_t> edge_faces;  // 2 E_o, as in ProximityTopology
+};
+
 // The constraints ArcSim creates at positions x (proximity.cpp, proximity_constraints): every
 // vertex-face and edge-edge pair that shares no vertex, is within 2 r of each other with the
 // vertex over the face (the closest points of the lines on both edges, within the wedges of
-// the edges' faces), and is not degenerate; of these, per vertex, edge and face and per side
-// (the sign of the pair's normal against the primitive's normal), the closest one. The
-// normals of vertices, faces and edges are those at `geometry_x` (ArcSim's world-space data,
-// refreshed only after the implicit solve and after collisions). A pair found from both of
-// its primitives yields two constraints, as there.
+// the edges' faces), and is not degenerate (`absolute`: see proximity_geometry); of these, per
+// cloth vertex, edge and face and per side (the sign of the pair's normal against the
+// primitive's normal), the closest one. The normals of cloth vertices, faces and edges are those
+// at `geometry_x` (ArcSim's world-space data, refreshed only after the implicit solve and after
+// collisions). A pair found from both of its primitives yields two constraints, as there.
+// `self_pairs`: cloth-cloth pairs; `obstacles` (may be null): cloth-obstacle pairs (a cloth
+// vertex and an obstacle face, an obstacle vertex and a cloth face, a cloth and an obstacle
+// edge), whose area is the smaller of the two primitives'.
 std::vector<ProximityPair> proximity_pairs(const ProximityTopology& topo, const double* x,
-                                           const double* geometry_x, double repulsion_thickness);
+                                           const double* geometry_x,
+                                           const ObstacleTopology* obstacles, bool self_pairs,
+                                           double repulsion_thickness, bool absolute);
 
 }  // namespace diffcloth

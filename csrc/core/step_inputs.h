@@ -12,42 +12,48 @@
 //   ctype  double (float64 tensor) or int64_t (int64 tensor)
 //   shape  comma-separated sizes: a number is fixed; a letter is a size named by the first
 //          input that has it (n vertices, F faces, H hinges, M materials, K handle nodes,
-//          P proximity constraints); "n?" also allows 0; "" is 0-dim
+//          P proximity constraints, O obstacle vertices); "n?" also allows 0; "" is 0-dim
 //   doc    shape and units. geometry_x: the positions of the wind normals and of the bending
 //          table's angle (ArcSim's lagging world-space data), (0, 3) for x itself; hinges: edge
 //          x0 x1, x2 opposite in face A, x3 in face B; hinge_data: l^2 / (4 (aA + aB)),
 //          l / (10 (aA + aB)), direction bias, rest angle; proximity_verts: VF (p, a, b, c) or
-//          EE (p0, p1, q0, q1), see core/proximity.h
+//          EE (p0, p1, q0, q1), see core/proximity.h, indices n + j for obstacle vertex j;
+//          obstacle_friction: the coefficient of pairs with an obstacle vertex
 //   check  of every value: Any, Finite, Positive (finite > 0), NonNegative (finite >= 0),
-//          Vertex (index in [0, n)), Material (index in [0, M)), Kind (0 VF or 1 EE)
+//          Vertex (index in [0, n)), Node (index in [0, n + O)), Material (index in [0, M)),
+//          Kind (0 VF or 1 EE)
 #pragma once
 
-#define DC_STEP_TENSORS(X)                                                                  \
-  X(x, 1, State, double, "n,3", Finite, "(n, 3) positions, m")                              \
-  X(v, 1, State, double, "n,3", Finite, "(n, 3) velocities, m/s")                           \
-  X(geometry_x, 1, Array, double, "n?,3", Finite, "(n, 3) or (0, 3): x itself, m")          \
-  X(faces, 0, Topology, int64_t, "F,3", Vertex, "(F, 3)")                                   \
-  X(face_material, 0, Topology, int64_t, "F", Material, "(F,)")                             \
-  X(dm_inv, 0, Topology, double, "F,2,2", Finite, "(F, 2, 2) inverse rest matrices")        \
-  X(face_area, 0, Topology, double, "F", Finite, "(F,) rest areas, m^2")                    \
-  X(hinges, 0, Topology, int64_t, "H,4", Vertex, "(H, 4) edge x0 x1, x2 in A, x3 in B")     \
-  X(hinge_material, 0, Topology, int64_t, "H,2", Material, "(H, 2)")                        \
-  X(hinge_data, 0, Topology, double, "H,4", Finite, "(H, 4) l^2/4A, l/10A, bias, angle")    \
-  X(density, 1, Array, double, "M", Positive, "(M,) kg/m^2")                                \
-  X(stretching, 1, Array, double, "M,6,4", Finite, "(M, 6, 4) N/m")                         \
-  X(bending, 1, Array, double, "M,3,5", Finite, "(M, 3, 5) N m")                            \
-  X(damping, 1, Array, double, "M", NonNegative, "(M,) s")                                  \
-  X(gravity, 1, Array, double, "3", Finite, "(3,) m/s^2")                                   \
-  X(wind_velocity, 1, Array, double, "3", Finite, "(3,) m/s")                               \
-  X(wind_density, 1, Value, double, "", Finite, "() kg/m^3")                                \
-  X(wind_drag, 1, Value, double, "", Finite, "()")                                          \
-  X(external_force, 1, Array, double, "n,3", Finite, "(n, 3) N")                            \
-  X(handle_nodes, 0, Array, int64_t, "K", Vertex, "(K,)")                                   \
-  X(handle_targets, 1, Array, double, "K,3", Finite, "(K, 3) m")                            \
-  X(handle_stiffness, 1, Value, double, "", NonNegative, "() N/m")                          \
-  X(proximity_verts, 0, Array, int64_t, "P,4", Vertex, "(P, 4) VF p a b c, EE p0 p1 q0 q1") \
-  X(proximity_kind, 0, Array, int64_t, "P", Kind, "(P,) 0 VF, 1 EE")                        \
-  X(proximity_stiffness, 0, Array, double, "P", NonNegative, "(P,) stiffness * area, N/m")
+#define DC_STEP_TENSORS(X)                                                                   \
+  X(x, 1, State, double, "n,3", Finite, "(n, 3) positions, m")                               \
+  X(v, 1, State, double, "n,3", Finite, "(n, 3) velocities, m/s")                            \
+  X(geometry_x, 1, Array, double, "n?,3", Finite, "(n, 3) or (0, 3): x itself, m")           \
+  X(faces, 0, Topology, int64_t, "F,3", Vertex, "(F, 3)")                                    \
+  X(face_material, 0, Topology, int64_t, "F", Material, "(F,)")                              \
+  X(dm_inv, 0, Topology, double, "F,2,2", Finite, "(F, 2, 2) inverse rest matrices")         \
+  X(face_area, 0, Topology, double, "F", Finite, "(F,) rest areas, m^2")                     \
+  X(hinges, 0, Topology, int64_t, "H,4", Vertex, "(H, 4) edge x0 x1, x2 in A, x3 in B")      \
+  X(hinge_material, 0, Topology, int64_t, "H,2", Material, "(H, 2)")                         \
+  X(hinge_data, 0, Topology, double, "H,4", Finite, "(H, 4) l^2/4A, l/10A, bias, angle")     \
+  X(density, 1, Array, double, "M", Positive, "(M,) kg/m^2")                                 \
+  X(stretching, 1, Array, double, "M,6,4", Finite, "(M, 6, 4) N/m")                          \
+  X(bending, 1, Array, double, "M,3,5", Finite, "(M, 3, 5) N m")                             \
+  X(damping, 1, Array, double, "M", NonNegative, "(M,) s")                                   \
+  X(gravity, 1, Array, double, "3", Finite, "(3,) m/s^2")                                    \
+  X(wind_velocity, 1, Array, double, "3", Finite, "(3,) m/s")                                \
+  X(wind_density, 1, Value, double, "", Finite, "() kg/m^3")                                 \
+  X(wind_drag, 1, Value, double, "", Finite, "()")                                           \
+  X(external_force, 1, Array, double, "n,3", Finite, "(n, 3) N")                             \
+  X(handle_nodes, 0, Array, int64_t, "K", Vertex, "(K,)")                                    \
+  X(handle_targets, 1, Array, double, "K,3", Finite, "(K, 3) m")                             \
+  X(handle_stiffness, 1, Value, double, "", NonNegative, "() N/m")                           \
+  X(obstacle_x, 1, Array, double, "O,3", Finite, "(O, 3) obstacle vertices at the start, m") \
+  X(obstacle_v, 1, Array, double, "O,3", Finite, "(O, 3) obstacle vertex velocities, m/s")   \
+  X(proximity_verts, 0, Array, int64_t, "P,4", Node, "(P, 4) VF p a b c, EE p0 p1 q0 q1")    \
+  X(proximity_kind, 0, Array, int64_t, "P", Kind, "(P,) 0 VF, 1 EE")                         \
+  X(proximity_stiffness, 0, Array, double, "P", NonNegative, "(P,) stiffness * area, N/m")   \
+  X(friction, 1, Value, double, "", NonNegative, "() Coulomb coefficient, cloth-cloth")      \
+  X(obstacle_friction, 1, Value, double, "", NonNegative, "() Coulomb, cloth-obstacle")
 
 // Scalar inputs: X(name, ctype, schema type, kind, check, doc); kind Param: a StepParameters
 // field, Op: read by the op only. Checks as above.
@@ -56,17 +62,17 @@
   X(topology_key, int64_t, "int", Op, Any, "key of the cached ClothTopology")            \
   X(model_flags, int64_t, "int", Op, Any, "bits DC_FLAG_*")                              \
   X(repulsion_thickness, double, "float", Param, Any, "r, m (> 0 with proximity pairs)") \
-  X(projection_thickness, double, "float", Param, NonNegative, "m")                      \
-  X(friction, double, "float", Param, NonNegative, "Coulomb coefficient")
+  X(projection_thickness, double, "float", Param, NonNegative, "m")
 
 // Bits of model_flags.
 #define DC_FLAG_STRETCHING_GRID 1
 #define DC_FLAG_BENDING_SIGNED 2
 #define DC_FLAG_NO_HANDLE_VELOCITY 4  // b without the handles' dt^2 J v (REFERENCE's formula)
+#define DC_FLAG_PROXIMITY_ABSOLUTE 8  // ArcSim's absolute 1e-6 m^4 threshold of degenerate pairs
 
 namespace diffcloth {
 
-enum class InputCheck { Any, Finite, Positive, NonNegative, Vertex, Material, Kind };
+enum class InputCheck { Any, Finite, Positive, NonNegative, Vertex, Node, Material, Kind };
 
 }  // namespace diffcloth
 

@@ -1,11 +1,17 @@
 // Torch op of the proximity detection (ArcSim's repulsion constraints, core/proximity.h).
 //
 //  proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
-//                  repulsion_thickness) -> (verts (P, 4) int64, kind (P,) int64, area (P,))
+//                  obstacle_x, obstacle_faces, obstacle_edges, obstacle_edge_faces,
+//                  repulsion_thickness, self_pairs, absolute)
+//      -> (verts (P, 4) int64, kind (P,) int64, area (P,))
 //      x, geometry_x (n, 3) float64; faces (F, 3), edges (E, 2) oriented as in their first
 //      face, edge_faces (E, 2) (the face running edges[e, 0] -> edges[e, 1], the other; -1 on
 //      the boundary) int64; face_area (F,), vertex_area (n,), edge_area (E,) rest areas (m^2);
-//      repulsion_thickness r > 0 (m). Pairs within 2 r. Not differentiable (a discrete choice).
+//      obstacle_x (O, 3), obstacle_faces (G, 3), obstacle_edges (E_o, 2), obstacle_edge_faces
+//      (E_o, 2) the same for the obstacles (O = 0: none), whose vertices are n + j in `verts`;
+//      repulsion_thickness r > 0 (m); self_pairs: cloth-cloth pairs; absolute: ArcSim's
+//      absolute threshold of degenerate pairs. Pairs within 2 r. Not differentiable (a discrete
+//      choice).
 #include <torch/library.h>
 #include <torch/torch.h>
 
@@ -40,7 +46,9 @@ std::vector<T> copy(const Tensor& t) {
 std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
     const Tensor& x, const Tensor& geometry_x, const Tensor& faces, const Tensor& edges,
     const Tensor& edge_faces, const Tensor& face_area, const Tensor& vertex_area,
-    const Tensor& edge_area, double repulsion_thickness) {
+    const Tensor& edge_area, const Tensor& obstacle_x, const Tensor& obstacle_faces,
+    const Tensor& obstacle_edges, const Tensor& obstacle_edge_faces, double repulsion_thickness,
+    bool self_pairs, bool absolute) {
   check(x, "x", at::kDouble, -1, 3);
   const int64_t n = x.size(0);
   check(geometry_x, "geometry_x", at::kDouble, n, 3);
@@ -71,10 +79,34 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
   for (int64_t f : t.edge_faces)
     TORCH_CHECK_VALUE(f >= -1 && f < F, "edge_faces: face index ", f, " out of range [-1, ", F,
                       ")");
+  check(obstacle_x, "obstacle_x", at::kDouble, -1, 3);
+  const int64_t O = obstacle_x.size(0);
+  check(obstacle_faces, "obstacle_faces", at::kLong, -1, 3);
+  check(obstacle_edges, "obstacle_edges", at::kLong, -1, 2);
+  check(obstacle_edge_faces, "obstacle_edge_faces", at::kLong, obstacle_edges.size(0), 2);
+  TORCH_CHECK_VALUE(at::isfinite(obstacle_x).all().item<bool>(), "obstacle_x contains NaN or Inf");
+  const Tensor oxc = obstacle_x.contiguous();
+  ObstacleTopology ob;
+  ob.num_vertices = O;
+  ob.x = oxc.data_ptr<double>();
+  ob.faces = copy<int64_t>(obstacle_faces);
+  ob.edges = copy<int64_t>(obstacle_edges);
+  ob.edge_faces = copy<int64_t>(obstacle_edge_faces);
+  const int64_t G = obstacle_faces.size(0);
+  for (int64_t v : ob.faces)
+    TORCH_CHECK_VALUE(v >= 0 && v < O, "obstacle_faces: vertex index ", v, " out of range [0, ", O,
+                      ")");
+  for (int64_t v : ob.edges)
+    TORCH_CHECK_VALUE(v >= 0 && v < O, "obstacle_edges: vertex index ", v, " out of range [0, ", O,
+                      ")");
+  for (int64_t f : ob.edge_faces)
+    TORCH_CHECK_VALUE(f >= -1 && f < G, "obstacle_edge_faces: face index ", f,
+                      " out of range [-1, ", G, ")");
   const Tensor xc = x.contiguous(), gc = geometry_x.contiguous();
   std::vector<ProximityPair> pairs;
   try {
-    pairs = proximity_pairs(t, xc.data_ptr<double>(), gc.data_ptr<double>(), repulsion_thickness);
+    pairs = proximity_pairs(t, xc.data_ptr<double>(), gc.data_ptr<double>(), O ? &ob : nullptr,
+                            self_pairs, repulsion_thickness, absolute);
   } catch (const std::invalid_argument& e) {
     TORCH_CHECK_VALUE(false, "proximity_pairs: ", e.what());
   }
@@ -98,7 +130,9 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
   m.def(
       "proximity_pairs(Tensor x, Tensor geometry_x, Tensor faces, Tensor edges, "
       "Tensor edge_faces, Tensor face_area, Tensor vertex_area, Tensor edge_area, "
-      "float repulsion_thickness) -> (Tensor verts, Tensor kind, Tensor area)");
+      "Tensor obstacle_x, Tensor obstacle_faces, Tensor obstacle_edges, "
+      "Tensor obstacle_edge_faces, float repulsion_thickness, bool self_pairs, bool absolute) "
+      "-> (Tensor verts, Tensor kind, Tensor area)");
 }
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) { m.impl("proximity_pairs", &proximity_pairs_op); }

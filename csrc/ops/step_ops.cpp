@@ -101,6 +101,7 @@ void check_values(const at::Tensor& t, const char* name, InputCheck check, const
   }
   const int64_t* p = t.data_ptr<int64_t>();
   const int64_t end = check == InputCheck::Vertex     ? s.of['n']
+                      : check == InputCheck::Node     ? s.of['n'] + std::max<int64_t>(s.of['O'], 0)
                       : check == InputCheck::Material ? s.of['M']
                       : check == InputCheck::Kind     ? 2
                                                       : -1;
@@ -137,10 +138,10 @@ void check_args(Args& a) {
 #undef DC_CHECK_TENSOR
 #undef DC_CHECK_SCALAR
   TORCH_CHECK(s.of['M'] >= 1, "density must hold at least one material");
-  TORCH_CHECK(
-      a.model_flags >= 0 && a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
-                                              DC_FLAG_NO_HANDLE_VELOCITY),
-      "model_flags must be a combination of the model bits, got ", a.model_flags);
+  TORCH_CHECK(a.model_flags >= 0 &&
+                  a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
+                                    DC_FLAG_NO_HANDLE_VELOCITY | DC_FLAG_PROXIMITY_ABSOLUTE),
+              "model_flags must be a combination of the model bits, got ", a.model_flags);
   const int64_t P = s.of['P'];
   TORCH_CHECK(P == 0 || (std::isfinite(a.repulsion_thickness) && a.repulsion_thickness > 0.0),
               "repulsion_thickness must be positive and finite with proximity constraints, got ",
@@ -151,6 +152,10 @@ void check_args(Args& a) {
       for (int l = k + 1; l < 4; ++l)
         TORCH_CHECK(pv[4 * c + k] != pv[4 * c + l], "proximity_verts[", c, "] repeats vertex ",
                     pv[4 * c + k]);
+  const int64_t n = a.x.size(0);
+  for (int64_t c = 0; c < P; ++c)
+    TORCH_CHECK(std::min({pv[4 * c], pv[4 * c + 1], pv[4 * c + 2], pv[4 * c + 3]}) < n,
+                "proximity_verts[", c, "] holds no cloth vertex (all indices >= ", n, ")");
 }
 
 // ---- topology cache -------------------------------------------------------------------------
@@ -262,10 +267,13 @@ StepParameters make_params(const Args& a) {
   p.num_materials = a.density.size(0);
   p.num_handles = a.handle_nodes.size(0);
   p.num_proximity = a.proximity_verts.size(0);
+  p.num_vertices = a.x.size(0);
+  p.num_obstacle_vertices = a.obstacle_x.size(0);
   p.num_threads = at::get_num_threads();
   p.stretching_grid = (a.model_flags & DC_FLAG_STRETCHING_GRID) != 0;
   p.bending_signed = (a.model_flags & DC_FLAG_BENDING_SIGNED) != 0;
   p.handle_velocity = (a.model_flags & DC_FLAG_NO_HANDLE_VELOCITY) == 0;
+  p.proximity_absolute = (a.model_flags & DC_FLAG_PROXIMITY_ABSOLUTE) != 0;
   return p;
 }
 

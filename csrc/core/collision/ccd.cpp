@@ -248,7 +248,19 @@ CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
     const Vec3 sep_t = combo(P), sep_0 = combo(xs), motion = combo(xe) - sep_0;
     Vec3 n;
     res.flags = interior ? kInteriorContact : 0;
-    if (face_norm > 1e-9 * face_ref && face_norm > 0) {
+    const double tiny = 1e-12 * std::max(L, 1e-300);
+    const double s0 = sep_0.norm();
+    const bool face_ok = face_norm > 1e-9 * face_ref && face_norm > 0;
+    // A contact point clamped to the boundary (a vertex beside a face, edges meeting near an
+    // endpoint) whose face normal or edge cross product is far (over 60 degrees) from the
+    // direction that separated the two points at the start is no impact of this pair: edges
+    // that meet at their endpoints can have any cross product, and two such pairs can ask for
+    // opposite sides of a plane the pair does not cross (an infeasible QP, which sent cloth
+    // metres away). The vertex of such a contact meets the faces around the other primitive,
+    // whose vertex-face pairs hold it.
+    if (face_ok && !interior && s0 > tiny && std::abs(n_face.dot(sep_0)) < 0.5 * face_norm * s0)
+      continue;
+    if (face_ok) {
       n = n_face / face_norm;
       res.flags |= kGenericNormal;
     } else if (sep_t.norm() > 1e-12 * L && sep_t.norm() > 0) {
@@ -265,7 +277,6 @@ CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
     // cloth) has nothing to resolve along n: the constraint n . sep >= thickness would push it
     // out of its own plane, and two such pairs can ask for opposite sides (an infeasible QP).
     // Only a pair that touches at the start is oriented against its motion.
-    const double tiny = 1e-12 * std::max(L, 1e-300);
     const double side = n.dot(sep_0);
     if (std::abs(side) > tiny) {
       if (side < 0) n = -n;

@@ -16,12 +16,13 @@ void projection_pieces(const StepParameters& p, int64_t n, const double* x, cons
     const double d = term.geo.d - p.projection_thickness;
     if (!term.geo.ok || !(d < 0)) continue;
     const int64_t* vi = p.proximity_verts + 4 * c;
-    double inv_mass = 0;
-    for (int a = 0; a < 4; ++a) inv_mass += term.geo.w[a] * term.geo.w[a] / mass[vi[a]];
+    double im = 0;
+    for (int a = 0; a < 4; ++a) im += term.geo.w[a] * term.geo.w[a] * inv_mass(p, mass, vi[a]);
     ProjectionPiece pc;
     pc.c = c;
     for (int a = 0; a < 4; ++a) {
-      pc.dx[a] = term.geo.n * (-(term.geo.w[a] / mass[vi[a]]) / inv_mass * d);
+      if (!is_free(p, vi[a])) continue;  // an obstacle vertex does not move
+      pc.dx[a] = term.geo.n * (-(term.geo.w[a] / mass[vi[a]]) / im * d);
       const double wn = dot(pc.dx[a], pc.dx[a]);
       (*wsum)[vi[a]] += wn;
       add3(num->data(), vi[a], pc.dx[a] * wn);
@@ -48,7 +49,7 @@ void projection_adjoint(const AdjointContext& ctx, const double* grad_x_new) {
   const StepGradients& g = ctx.g;
   const int64_t n = ctx.topo.num_vertices;
   const double* mass = ctx.mass;
-  if (p.num_proximity == 0 || !(g.x || g.density)) return;
+  if (p.num_proximity == 0 || !(g.x || g.density || g.obstacle_x)) return;
   std::vector<ProjectionPiece> pieces;
   std::vector<double> wsum, num;
   projection_pieces(p, n, ctx.x, mass, &pieces, &wsum, &num);
@@ -57,6 +58,7 @@ void projection_adjoint(const AdjointContext& ctx, const double* grad_x_new) {
     // q_a = dL/d(dx_a) through the weighted average at vertex vi[a].
     V q[4];
     for (int a = 0; a < 4; ++a) {
+      if (!is_free(p, vi[a])) continue;
       const double W = wsum[vi[a]];
       if (!(W > 0)) continue;
       const V gi = load3(grad_x_new, vi[a]), dx = pc.dx[a];
@@ -65,27 +67,29 @@ void projection_adjoint(const AdjointContext& ctx, const double* grad_x_new) {
     }
     using D = Dual<12>;
     V3<D> X[4];
-    load_dual<12>(ctx.x, vi, 4, 0, X);
-    const ProximityGeometry<D> geo =
-        proximity_geometry(static_cast<ProximityKind>(p.proximity_kind[pc.c]), X);
+    load_nodes_dual<12>(p, ctx.x, false, vi, 0, X);
+    const ProximityGeometry<D> geo = proximity_geometry(
+        static_cast<ProximityKind>(p.proximity_kind[pc.c]), X, p.proximity_absolute);
     const D d = geo.d - p.projection_thickness;
     D invm(0.0);
-    for (int a = 0; a < 4; ++a) invm += geo.w[a] * geo.w[a] * (1.0 / mass[vi[a]]);
+    double im[4];  // 1 / mass, 0 for an obstacle vertex
+    for (int a = 0; a < 4; ++a) im[a] = inv_mass(p, mass, vi[a]);
+    for (int a = 0; a < 4; ++a) invm += geo.w[a] * geo.w[a] * im[a];
     D s(0.0);
     for (int a = 0; a < 4; ++a)
-      s += dotc(geo.n, q[a]) * (-(geo.w[a] * (1.0 / mass[vi[a]])) / invm * d);
-    if (g.x)
-      for (int a = 0; a < 4; ++a)
-        for (int qd = 0; qd < 3; ++qd) g.x[3 * vi[a] + qd] += s.d[3 * a + qd];
+      if (im[a] > 0) s += dotc(geo.n, q[a]) * (-(geo.w[a] * im[a]) / invm * d);
+    add_node_grads<12>(p, g.x, g.obstacle_x, vi, 0, s);
     // Through the masses: dx_a = -n d w_a / (m_a invm), invm = sum_b w_b^2 / m_b.
     double wv[4], invm_v = 0;
-    for (int a = 0; a < 4; ++a) wv[a] = geo.w[a].v, invm_v += wv[a] * wv[a] / mass[vi[a]];
+    for (int a = 0; a < 4; ++a) wv[a] = geo.w[a].v, invm_v += wv[a] * wv[a] * im[a];
     for (int a = 0; a < 4; ++a) {
+      if (!(im[a] > 0)) continue;
       const double nq = dot(values(geo.n), q[a]) * (-d.v) * wv[a];
-      ctx.g_mass[vi[a]] += nq * (-1.0 / (mass[vi[a]] * mass[vi[a]] * invm_v));
+      ctx.g_mass[vi[a]] += nq * (-im[a] * im[a] / invm_v);
       for (int b2 = 0; b2 < 4; ++b2)
-        ctx.g_mass[vi[b2]] += nq * (1.0 / mass[vi[a]]) *
-                              (wv[b2] * wv[b2] / (mass[vi[b2]] * mass[vi[b2]])) / (invm_v * invm_v);
+        if (im[b2] > 0)
+          ctx.g_mass[vi[b2]] +=
+              nq * im[a] * (wv[b2] * wv[b2] * im[b2] * im[b2]) / (invm_v * invm_v);
     }
   }
 }

@@ -1,53 +1,58 @@
 // Proximity repulsion: the penalty of each active proximity constraint, implicit as ArcSim's
 // add_constraint_forces: A += dt^2 h grad grad^T, b -= dt (g + dt h grad.v) grad, with
-// grad = (w_k n)_k. The adjoint, s = -dt g Y - dt^2 h Y W with Y = sum w_k n . y_k and
-// W = sum w_k n . v'_k, is differentiated through n, w and d with dual numbers (few
-// constraints: serial).
+// grad = (w_k n)_k over the constraint's cloth vertices (an obstacle vertex is not free). The
+// adjoint, s = -dt g Y - dt^2 h Y W with Y = sum w_k n . y_k and W = sum w_k n . v'_k (cloth
+// vertices), is differentiated through n, w and d, also in the obstacle positions, with dual
+// numbers (few constraints: serial).
 #include "core/energies/proximity_term.h"
 
 namespace diffcloth {
 namespace {
 
 void assemble(const AssemblyContext& ctx) {
-  const double dt = ctx.p.dt;
-  for_each_active(ctx.p, ctx.x, [&](const ProximityTerm& term) {
+  const StepParameters& p = ctx.p;
+  const double dt = p.dt;
+  for_each_active(p, ctx.x, [&](const ProximityTerm& term) {
     const int64_t* vi = term.verts;
     const V& nrm = term.geo.n;
     const double* w = term.geo.w;
     double vdg = 0;
-    for (int a = 0; a < 4; ++a) vdg += w[a] * dot(nrm, load3(ctx.v, vi[a]));
+    for (int a = 0; a < 4; ++a)
+      if (is_free(p, vi[a])) vdg += w[a] * dot(nrm, load3(ctx.v, vi[a]));
     double nn[9];
     outer_normal(nrm, nn);
     for (int a = 0; a < 4; ++a)
-      add3(ctx.rhs, vi[a], nrm * (-dt * (term.g + dt * term.hh * vdg) * w[a]));
+      if (is_free(p, vi[a]))
+        add3(ctx.rhs, vi[a], nrm * (-dt * (term.g + dt * term.hh * vdg) * w[a]));
     add_constraint_blocks(ctx, vi, w, nn, dt * dt * term.hh);
   });
 }
 
 void adjoint(const AdjointContext& ctx) {
+  const StepParameters& p = ctx.p;
   const StepGradients& g = ctx.g;
-  if (!(g.x || g.v)) return;
-  const double dt = ctx.p.dt, r = ctx.p.repulsion_thickness;
-  for_each_active(ctx.p, ctx.x, [&](const ProximityTerm& term) {
+  if (!(g.x || g.v || g.obstacle_x)) return;
+  const double dt = p.dt, r = p.repulsion_thickness;
+  for_each_active(p, ctx.x, [&](const ProximityTerm& term) {
     const int64_t* vi = term.verts;
     using D = Dual<12>;
     V3<D> X[4];
-    load_dual<12>(ctx.x, vi, 4, 0, X);
-    const ProximityGeometry<D> geo = proximity_geometry(term.kind, X);
+    load_nodes_dual<12>(p, ctx.x, false, vi, 0, X);
+    const ProximityGeometry<D> geo = proximity_geometry(term.kind, X, p.proximity_absolute);
     const D viol = r - geo.d;
     const D gD = (-term.k / (2 * r)) * viol * viol, hD = (term.k / r) * viol;
     D Y(0.0), W(0.0);
     for (int a = 0; a < 4; ++a) {
+      if (!is_free(p, vi[a])) continue;
       Y += geo.w[a] * dotc(geo.n, load3(ctx.y, vi[a]));
       W += geo.w[a] * dotc(geo.n, load3(ctx.w, vi[a]));
     }
     const D s = (-dt) * gD * Y - (dt * dt) * hD * Y * W;
-    if (g.x)
-      for (int a = 0; a < 4; ++a)
-        for (int q = 0; q < 3; ++q) g.x[3 * vi[a] + q] += s.d[3 * a + q];
+    add_node_grads<12>(p, g.x, g.obstacle_x, vi, 0, s);
     if (g.v)
       for (int a = 0; a < 4; ++a)
-        add3(g.v, vi[a], term.geo.n * (-dt * dt * term.hh * Y.v * term.geo.w[a]));
+        if (is_free(p, vi[a]))
+          add3(g.v, vi[a], term.geo.n * (-dt * dt * term.hh * Y.v * term.geo.w[a]));
   });
 }
 
