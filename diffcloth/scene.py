@@ -296,15 +296,15 @@ class Scene:
     does not have, ``"plasticity"``, ``"popfilter"``, ``"remeshing"``, ``"separation"``,
     ``"strainlimiting"``, are accepted and change nothing); other names raise ``ValueError``.
 
-    ``proximity`` turns on ArcSim's proximity constraints: a repulsion between parts of the
-    cloth, and between the cloth and the obstacles, closer than ``2 * magic.repulsion_thickness``
-    (a one-sided penalty in the implicit solve, with Coulomb friction of coefficient
-    ``friction`` between cloth and cloth and ``obstacle_friction`` between cloth and obstacle,
-    ArcSim's ``friction`` and ``obs_friction``). It holds resting cloth off a surface before
-    the step, so that the impact response has little to do. The cloth-cloth pairs need
-    self-collision on, the cloth-obstacle pairs obstacles; collision handling must be on. The
-    two coefficients may be tensors that require grad. ``model`` holds the
-    :class:`ModelOptions`.
+    ``proximity`` (on by default, as in ArcSim) turns on ArcSim's proximity constraints: a
+    repulsion between parts of the cloth, and between the cloth and the obstacles, closer than
+    ``2 * magic.repulsion_thickness`` (a one-sided penalty in the implicit solve, with Coulomb
+    friction of coefficient ``friction`` between cloth and cloth and ``obstacle_friction``
+    between cloth and obstacle, ArcSim's ``friction`` and ``obs_friction``). It holds resting
+    cloth off a surface before the step, so that the impact response has little to do. The
+    cloth-cloth pairs need self-collision on, the cloth-obstacle pairs obstacles; collision
+    handling must be on. The two coefficients may be tensors that require grad (they also
+    travel in :class:`~diffcloth.Parameters`). ``model`` holds the :class:`ModelOptions`.
     """
 
     cloths: list[Cloth] = field(default_factory=list)
@@ -319,7 +319,7 @@ class Scene:
     end_time: float | None = None
     disable: list[str] = field(default_factory=list)
     self_collision: bool = True
-    proximity: bool = False
+    proximity: bool = True
     friction: float | torch.Tensor = 0.6
     obstacle_friction: float | torch.Tensor = 0.3
     model: ModelOptions = field(default_factory=ModelOptions)

@@ -91,11 +91,12 @@ def test_intersection_test_finds_a_crossing():
 
 
 def _scene(mesh, obstacle, material="gray-interlock", velocity=(0.0, 0.0, 0.0), dt=0.01,
-           self_collision=True):
+           self_collision=True, proximity=True):
     v = torch.tensor(velocity, dtype=f64)
     return dc.Scene(cloths=[dc.Cloth(mesh, dc.Material.preset(material), velocity=v)],
                     obstacles=[] if obstacle is None else [dc.Obstacle(dc.Mesh(*obstacle))],
-                    frame_time=dt, frame_steps=1, self_collision=self_collision)
+                    frame_time=dt, frame_steps=1, self_collision=self_collision,
+                    proximity=proximity)
 
 
 SCENES = {
@@ -118,10 +119,13 @@ SCENES = {
 }
 
 
+@pytest.mark.parametrize("proximity", [True, False], ids=["proximity", "impacts-only"])
 @pytest.mark.parametrize("name", list(SCENES))
-def test_no_penetration(name):
+def test_no_penetration(name, proximity):
+    """Every scene with the proximity constraints (the default) and with the impact response
+    alone (``proximity=False``), which then takes all the contact."""
     factory, steps = SCENES[name]
-    sim = dc.Simulator(factory())
+    sim = dc.Simulator(factory().replace(proximity=proximity))
     faces, obs_faces = sim.model.faces, sim.obstacle_faces
     s = sim.reset()
     assert intersections(s.x, faces, s.obstacle_x, obs_faces) == 0
@@ -137,10 +141,10 @@ def test_no_penetration(name):
                 counts["max_step_impacts"] = max(counts["max_step_impacts"], s.status.impacts)
                 counts["fallbacks"] += int(s.status.fallback)
                 assert torch.isfinite(s.x).all()
-    summary.record(SECTION, f"{name:>16}: {counts}")
+    summary.record(SECTION, f"{name:>16} {'proximity' if proximity else 'impacts':>9}: {counts}")
     assert counts["intersections"] == 0
     assert counts["impacts"] > 0
-    if name == "pyramid_32x32":
+    if name == "pyramid_32x32" and not proximity:
         assert counts["max_step_impacts"] > 1000  # heavy contact
     if name == "thrown_20ms":
         assert float(s.x[:, 0].max()) < -0.05 + 1e-9  # stopped by the wall's face at x = -0.05
@@ -157,7 +161,7 @@ def _drop_on_plane(density=None):
     scene = dc.Scene(
         cloths=[dc.Cloth(mesh, mat)],
         obstacles=[dc.Obstacle(dc.Mesh(*obstacles.plane(1.0, resolution=1)))],
-        frame_time=0.01, frame_steps=1, self_collision=False)
+        frame_time=0.01, frame_steps=1, self_collision=False, proximity=False)
     return dc.Simulator(scene)
 
 

@@ -331,6 +331,7 @@ def test_opcheck():
             for k, a in zip(ops.STEP_TENSORS, args, strict=True)]
     # keep_factor=False: the calls opcheck makes directly on the op would otherwise leave
     # factors in the C++ registry (only the Python wrapper's autograd node frees them).
+    gc.collect()  # factors of earlier tests' graphs that are garbage by now
     before = ops.factor_memory()["factors"]
     scalars = [kw[k] for k in ops.STEP_SCALARS]
     torch.library.opcheck(torch.ops.diffcloth.implicit_step, (*args, *scalars, False))
