@@ -52,7 +52,8 @@ class CollideResult(NamedTuple):
     lam: torch.Tensor  # (I,) multiplier (0 outside the QP)
     in_qp: torch.Tensor  # (I,) bool: its zone was solved by the QP
     frozen: torch.Tensor  # (n,) bool: kept at x_start by the rigid fallback
-    # (6,) int64: iterations, impacts, zones, converged, fallback, fallback_zones
+    # (7,) int64: iterations, impacts, zones, converged, fallback, fallback_zones,
+    # bounded_zones
     status: torch.Tensor
     timing: torch.Tensor  # (2,) float64 seconds: detection, response
 

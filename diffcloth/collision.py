@@ -104,6 +104,9 @@ class CollisionStatus:
     converged: bool  # the QPs resolved every impact
     fallback: bool  # some zones fell back to rigid zones kept at their start positions
     fallback_zones: int
+    # zones whose QP solution moved a vertex past the move bound (twice the zone's motion over
+    # the step plus twice the thickness and the obstacles' motion), made rigid instead
+    bounded_zones: int = 0
     detection_seconds: float = 0.0  # broad and narrow phase, all rounds (wall time)
     response_seconds: float = 0.0  # impact zones, QPs and the rigid fallback (wall time)
 
@@ -158,7 +161,10 @@ def resolve(
     Detection (BVH + CCD, cloth-cloth if ``self_collision``, cloth-obstacle if ``obstacle``)
     on straight-line motions, impact zones and one QP per zone, repeated until no impact
     remains; then, if needed, rigid fallback zones kept at their start-of-step positions
-    (a ``RuntimeWarning`` is issued and the status says so).
+    (a ``RuntimeWarning`` is issued and the status says so). A zone whose QP solution would
+    move a vertex by more than twice (the zone's largest motion over the step + twice the
+    thickness + the obstacles' largest motion) is such a zone too (``bounded_zones``): nearly
+    contradicting impacts would otherwise throw cloth far away.
 
     Args:
         x_start, x_end: (n, 3) float64 cloth positions (m) at the start and end of the step.
@@ -231,7 +237,7 @@ def resolve(
 
 def _status_of(out: CollideResult) -> CollisionStatus:
     s = [int(v) for v in out.status]
-    return CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5],
+    return CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5], s[6],
                            float(out.timing[0]), float(out.timing[1]))
 
 

@@ -245,6 +245,10 @@ class ModelOptions:
     * ``handle_velocity``: the handle springs enter the linearized step fully, ``b`` with their
       ``dt^2 J v`` (as ArcSim); ``False`` leaves that term out, as the step's formula in the
       reference notes writes it (for comparison).
+    * ``impact_velocity``: the velocity change of the impact response. ``"bounded"``: at most
+      the speed that undoes the vertex's own motion over the step plus the obstacles' largest
+      speed (a vertex pushed out to the collision thickness moves there without gaining
+      further speed); ``"arcsim"``: ``(z - x) / dt`` in full, as ArcSim.
     * ``degenerate_pairs``: which proximity pairs are too degenerate to repel. ``"relative"``:
       those whose triangle or edge-pair cross product is below 1e-3 of the product of its two
       lengths (nearly collinear or parallel); ``"absolute"``: ArcSim's squared norm below
@@ -257,12 +261,14 @@ class ModelOptions:
     impacts: str = "thickness"
     handle_velocity: bool = True
     degenerate_pairs: str = "relative"
+    impact_velocity: str = "bounded"
 
     def __post_init__(self):
         choices = {"stretching_lookup": ("direct", "grid"),
                    "bending_angle": ("absolute", "signed"),
                    "impacts": ("thickness", "arcsim"),
-                   "degenerate_pairs": ("relative", "absolute")}
+                   "degenerate_pairs": ("relative", "absolute"),
+                   "impact_velocity": ("bounded", "arcsim")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"ModelOptions.{name} must be one of {allowed}, got "
@@ -276,7 +282,7 @@ class ModelOptions:
     def paper(cls) -> ModelOptions:
         """The model as the paper's code (its modified ArcSim) computes it."""
         return cls(stretching_lookup="grid", bending_angle="signed", lagged_geometry=True,
-                   impacts="arcsim", degenerate_pairs="absolute")
+                   impacts="arcsim", degenerate_pairs="absolute", impact_velocity="arcsim")
 
     @property
     def flags(self) -> int:

@@ -255,7 +255,7 @@ class Simulator:
         if self.collisions_enabled:
             z, status = self._collide(state, x_new, obs_end, params)
             if status.impacts:  # otherwise z is x_new and the solver's v_new is exact
-                v_new = v_new + (z - x_new) / self.dt
+                v_new = v_new + self._response_velocity(state, x_new, z, obs_end, status)
                 x_new = z
                 if lagged:
                     geometry = z
@@ -265,6 +265,26 @@ class Simulator:
         if self.check_intersections:
             status.intersections = len(self.intersections(new))
         return new
+
+    def _response_velocity(self, state: State, x_new, z, obs_end, status: StepStatus):
+        """The velocity change of the collision response, ``(z - x_new) / dt``. Under
+        ``ModelOptions(impact_velocity="bounded")`` a vertex's change is at most the speed that
+        undoes its own motion over the step plus the obstacles' largest speed: pushing cloth
+        out to the thickness moves it but adds no further velocity (no catapults from a thick
+        collision layer); ``status.velocity_bounded`` counts the vertices this limited."""
+        dz = z - x_new
+        if self.scene.model.impact_velocity != "bounded":
+            return dz / self.dt
+        limit = (x_new - state.x).detach().norm(dim=1, keepdim=True)
+        if obs_end is not None and state.obstacle_x is not None:
+            limit = limit + float((obs_end - state.obstacle_x).detach().norm(dim=1).max())
+        size = dz.norm(dim=1, keepdim=True)
+        over = size > limit
+        status.velocity_bounded = int(over.sum())
+        if not status.velocity_bounded:
+            return dz / self.dt
+        scale = torch.where(over, limit / size.clamp_min(1e-300), torch.ones_like(size))
+        return dz * scale / self.dt
 
     def _obstacle_end(self, state: State, control: Control, t_next: float):
         if self.num_obstacle_vertices == 0:

@@ -29,6 +29,10 @@ class StepStatus:
     zones: int = 0  # impact zones at the end
     fallback: bool = False  # some zones fell back to rigid motion (a warning was issued)
     fallback_zones: int = 0
+    bounded_zones: int = 0  # of those, zones whose response broke the move bound (catapults)
+    # vertices whose velocity change from the response was limited
+    # (ModelOptions(impact_velocity="bounded"))
+    velocity_bounded: int = 0
     converged: bool = True
     detection_seconds: float = 0.0
     response_seconds: float = 0.0
@@ -43,7 +47,12 @@ class StepStatus:
         (:class:`diffcloth.collision.CollisionStatus`): its fields of the same names."""
         names = {f.name for f in dataclasses.fields(cls)}
         shared = {k: v for k, v in dataclasses.asdict(cs).items() if k in names}
-        message = f"{cs.fallback_zones} zone(s) fell back to rigid motion" if cs.fallback else ""
+        message = ""
+        if cs.fallback:
+            message = f"{cs.fallback_zones} zone(s) fell back to rigid motion"
+            if cs.bounded_zones:
+                message += (f", {cs.bounded_zones} of them because their response would have "
+                            "moved the cloth past the move bound")
         return cls(collisions=True, message=message, **shared)
 
 

@@ -19,11 +19,11 @@
 //      (I, 3), weights (I, 4), bary (I, 2), flags as for ccd; impact_x_end (I, 4, 3) end
 //      positions of the motion it was found on; iteration (I,) int64 (-1: found during the
 //      fallback); lam (I,); in_qp (I,) bool; frozen (n,) bool (vertices kept at x_start by the
-//      fallback); status (6,) int64 = (iterations, impacts, zones, converged, fallback,
-//      fallback_zones); timing (2,) float64 seconds = (detection, response). arcsim_rules: bit
-//      0, a round keeps only the impacts that share no cloth vertex with an earlier one (by
-//      time of impact); bit 1, ArcSim's narrow phase (continuous_collision_arcsim: only pairs
-//      that meet). Not differentiable by itself.
+//      fallback); status (7,) int64 = (iterations, impacts, zones, converged, fallback,
+//      fallback_zones, bounded_zones); timing (2,) float64 seconds = (detection, response).
+//      arcsim_rules: bit 0, a round keeps only the impacts that share no cloth vertex with an
+//      earlier one (by time of impact); bit 1, ArcSim's narrow phase (continuous_collision_arcsim:
+//      only pairs that meet). Not differentiable by itself.
 //  collide_fields() -> str[]: the names of collide's outputs, in order.
 #include <torch/library.h>
 
@@ -186,7 +186,7 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   for (long v = 0; v < n; ++v) frozen.data_ptr<bool>()[v] = bool(res.frozen[v]);
   const CollisionStatus& st = res.status;
   Tensor status = at::tensor(std::vector<int64_t>{st.iterations, st.impacts, st.zones, st.converged,
-                                                  st.fallback, st.fallback_zones},
+                                                  st.fallback, st.fallback_zones, st.bounded_zones},
                              L);
   Tensor timing = at::tensor(std::vector<double>{st.detection_seconds, st.response_seconds}, D);
   std::vector<Tensor> out = {

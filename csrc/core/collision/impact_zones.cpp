@@ -101,7 +101,8 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
                                 const std::vector<ZoneConstraint>& cons,
-                                const ZoneSolution* previous, const std::vector<char>& hint) {
+                                const ZoneSolution* previous, const std::vector<char>& hint,
+                                const MoveBound& bound) {
   const long n = x.rows();
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " vertex masses, got " +
@@ -112,6 +113,7 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
   std::vector<Zone> zones = zones_of(cons, n, sol.zone);
   sol.zones = long(zones.size());
   sol.failed.assign(zones.size(), 0);
+  sol.bounded.assign(zones.size(), 0);
   std::vector<long> local(n, -1);
   const long prev_count = previous ? long(previous->zone.size()) : 0;
   std::vector<long> prev_size(previous ? previous->zones : 0, 0);
@@ -125,6 +127,7 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
         same = zone.cons[r] < prev_count && previous->zone[zone.cons[r]] == pz;
       if (same) {  // unchanged since the previous round: same QP, same solution
         sol.failed[zi] = previous->failed[pz];
+        sol.bounded[zi] = previous->bounded[pz];
         for (long v : zone.verts) sol.z.row(v) = previous->z.row(v);
         for (long c : zone.cons) sol.lambda[c] = previous->lambda[c];
         continue;
@@ -153,6 +156,14 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
     for (long a = 0; a < nv; ++a)
       for (int d = 0; d < 3; ++d) sol.z(zone.verts[a], d) = r.z[3 * a + d];
     for (size_t r_ = 0; r_ < zone.cons.size(); ++r_) sol.lambda[zone.cons[r_]] = r.lambda[r_];
+    if (bound.start) {
+      double step = 0, move = 0;
+      for (long v : zone.verts) {
+        step = std::max(step, (x.row(v) - bound.start->row(v)).norm());
+        move = std::max(move, (sol.z.row(v) - x.row(v)).norm());
+      }
+      if (move > bound.factor * (step + bound.slack)) sol.failed[zi] = sol.bounded[zi] = 1;
+    }
   }
   return sol;
 }
@@ -267,6 +278,13 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   CollisionResult res;
   res.z = cloth.end;
   res.frozen.assign(n, 0);
+  MoveBound bound;
+  bound.start = &cloth.start;
+  double obstacle_motion = 0;
+  for (long v = 0; v < obstacle.start.rows(); ++v)
+    obstacle_motion =
+        std::max(obstacle_motion, (obstacle.end.row(v) - obstacle.start.row(v)).norm());
+  bound.slack = 2 * options.thickness + obstacle_motion;
   std::vector<ZoneConstraint> cons;
   ZoneSolution sol;
   bool clean = false, failed = false;
@@ -287,7 +305,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
     record(fresh);
     if (it == options.max_iterations) break;  // impacts remain after the last solve
     res.status.iterations = it + 1;
-    sol = solve_impact_zones(cloth.end, vertex_mass, cons, it > 0 ? &sol : nullptr);
+    sol = solve_impact_zones(cloth.end, vertex_mass, cons, it > 0 ? &sol : nullptr, {}, bound);
     res.z = sol.z;
     for (char f : sol.failed) failed = failed || f;
     if (failed) break;
@@ -300,6 +318,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
     // their start-of-step positions; the frozen set grows by whole zones until detection is
     // clean.
     res.status.fallback = true;
+    for (char b : sol.bounded) res.status.bounded_zones += b;
     for (size_t i = 0; i < sol.zone.size(); ++i)
       if (sol.failed[sol.zone[i]])
         for (long v : cons[i].verts)

@@ -33,7 +33,19 @@ struct ZoneSolution {
   Eigen::VectorXd lambda;  // (I,)
   std::vector<long> zone;  // zone id of each constraint
   long zones = 0;
-  std::vector<char> failed;  // per zone: infeasible or not converged
+  std::vector<char> failed;   // per zone: infeasible, not converged, or over the move bound
+  std::vector<char> bounded;  // per zone: its solution moved a vertex past the move bound
+};
+
+// The move bound of a zone (no catapults): the response may move a zone's vertices from their
+// end positions by at most `factor` times (the largest motion of the zone's vertices over the
+// step + `slack`), with slack = 2 thickness + the largest obstacle motion. A rigid zone kept at
+// the start stays within it; a solution past it injects motion that no constraint needs
+// (nearly contradicting impacts), and the zone counts as failed.
+struct MoveBound {
+  const Positions* start = nullptr;  // the cloth at the start of the step; null: no bound
+  double slack = 0;
+  double factor = 2;
 };
 
 // Connected components of the constraints over shared cloth vertices.
@@ -48,7 +60,7 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
                                 const std::vector<ZoneConstraint>& cons,
                                 const ZoneSolution* previous = nullptr,
-                                const std::vector<char>& hint = {});
+                                const std::vector<char>& hint = {}, const MoveBound& bound = {});
 
 struct ZoneGradients {
   Positions grad_x;                                                        // (n, 3)
@@ -81,6 +93,7 @@ struct CollisionStatus {
   bool converged = false;  // the last detection found no impact
   bool fallback = false;   // some zone fell back to a rigid (start-of-step) zone
   long fallback_zones = 0;
+  long bounded_zones = 0;        // zones whose solution broke the move bound (then rigid)
   double detection_seconds = 0;  // broad + narrow phase, all rounds
   double response_seconds = 0;   // impact zones and QPs, the rigid fallback
 };
