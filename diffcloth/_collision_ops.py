@@ -56,6 +56,9 @@ class CollideResult(NamedTuple):
     # bounded_zones
     status: torch.Tensor
     timing: torch.Tensor  # (2,) float64 seconds: detection, response
+    # (R, 5) float64 per detection round: round (-1: the rigid fallback), impacts found,
+    # zones solved, detection seconds, response seconds
+    rounds: torch.Tensor
 
 
 if tuple(_ops.collide_fields()) != CollideResult._fields:  # the C++ order is the reference

@@ -109,6 +109,9 @@ class CollisionStatus:
     bounded_zones: int = 0
     detection_seconds: float = 0.0  # broad and narrow phase, all rounds (wall time)
     response_seconds: float = 0.0  # impact zones, QPs and the rigid fallback (wall time)
+    # per detection round: (round, impacts found, zones solved, detection s, response s);
+    # round -1 is the rigid fallback
+    rounds: tuple = ()
 
 
 def mesh_edges(faces):
@@ -237,8 +240,10 @@ def resolve(
 
 def _status_of(out: CollideResult) -> CollisionStatus:
     s = [int(v) for v in out.status]
+    rounds = tuple((int(r[0]), int(r[1]), int(r[2]), float(r[3]), float(r[4]))
+                   for r in out.rounds.tolist())
     return CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5], s[6],
-                           float(out.timing[0]), float(out.timing[1]))
+                           float(out.timing[0]), float(out.timing[1]), rounds)
 
 
 def _differentiable_response(out: CollideResult, x_start, x_end, mass, obs_start, obs_end,

@@ -10,6 +10,7 @@ so every step can sit on the autograd tape.
 from __future__ import annotations
 
 import dataclasses
+import time
 import warnings
 
 import torch
@@ -80,6 +81,7 @@ class Simulator:
         self._no_proximity = (torch.zeros((0, 4), dtype=torch.long),
                               torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=DTYPE))
         self._handle_rest = self.model.x0[self._handle_nodes]
+        self._last_proximity_seconds = 0.0
 
     # --- basic facts ---------------------------------------------------------------------------
     @property
@@ -246,7 +248,9 @@ class Simulator:
         t_next = state.time + self.dt
         obs_end = self._obstacle_end(state, control, t_next)
         args = self._step_arguments(state, control, params, obs_end)
+        t1 = time.perf_counter()
         x_new, v_new = ops.implicit_step(**args, keep_factor=self.keep_factors)
+        t2 = time.perf_counter()
         status = StepStatus()
         lagged = self.scene.model.lagged_geometry
         # ArcSim refreshes its world-space data at the end of the implicit update, at the
@@ -260,6 +264,8 @@ class Simulator:
                 if lagged:
                     geometry = z
         status.proximity = int(args["proximity_kind"].shape[0])
+        status.proximity_seconds = self._last_proximity_seconds if self.proximity_enabled else 0.0
+        status.solve_seconds = t2 - t1
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
                     status=status, geometry_x=geometry)
         if self.check_intersections:
@@ -368,6 +374,7 @@ class Simulator:
             obstacles = None
             if self.handles_obstacles:
                 obstacles = (obstacle_x, self.obstacle_faces, *self._obstacle_edges)
+            tp = time.perf_counter()
             pv, pk, pa = ops.proximity_pairs(
                 state.x, geometry if geometry.shape[0] else state.x, m.faces, m.proximity_edges,
                 m.proximity_edge_faces, m.face_area, m.vertex_area, m.edge_area,
@@ -375,6 +382,7 @@ class Simulator:
                 self_pairs=self.handles_self_collision,
                 absolute=options.degenerate_pairs == "absolute")
             ps = pa * float(magic.collision_stiffness)
+            self._last_proximity_seconds = time.perf_counter() - tp
         else:
             pv, pk, ps = self._no_proximity
         return dict(

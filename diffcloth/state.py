@@ -34,8 +34,13 @@ class StepStatus:
     # (ModelOptions(impact_velocity="bounded"))
     velocity_bounded: int = 0
     converged: bool = True
-    detection_seconds: float = 0.0
-    response_seconds: float = 0.0
+    detection_seconds: float = 0.0  # collision detection, all rounds
+    response_seconds: float = 0.0  # impact zones, QPs, the rigid fallback
+    # per detection round: (round, impacts found, zones solved, detection s, response s),
+    # round -1 the rigid fallback
+    rounds: tuple = ()
+    proximity_seconds: float = 0.0  # finding the proximity constraints
+    solve_seconds: float = 0.0  # the implicit step (assembly, factorization, solve)
     message: str = ""
     # edge-triangle crossings at the end of the step (Simulator(check_intersections=True));
     # -1: not checked

@@ -452,8 +452,9 @@ def test_two_meshes_alternating_on_one_thread_match_fresh_results():
         assert _impacts(out) == _impacts(expected[scene])
         # impacts in an order independent of the trees: the same results, bit for bit
         for name in collision.CollideResult._fields:
-            if name != "timing":
+            if name not in ("timing", "rounds"):  # wall times
                 assert torch.equal(getattr(out, name), getattr(expected[scene], name)), name
+        assert torch.equal(out.rounds[:, :3], expected[scene].rounds[:, :3])  # counts
 
 
 def _vertex_past_triangle(px):

@@ -20,7 +20,9 @@
 //      positions of the motion it was found on; iteration (I,) int64 (-1: found during the
 //      fallback); lam (I,); in_qp (I,) bool; frozen (n,) bool (vertices kept at x_start by the
 //      fallback); status (7,) int64 = (iterations, impacts, zones, converged, fallback,
-//      fallback_zones, bounded_zones); timing (2,) float64 seconds = (detection, response).
+//      fallback_zones, bounded_zones); timing (2,) float64 seconds = (detection, response);
+//      rounds (R, 5) float64, one row per detection round: (round, impacts found, zones
+//      solved, detection seconds, response seconds), the rigid fallback as round -1.
 //      arcsim_rules: bit 0, a round keeps only the impacts that share no cloth vertex with an
 //      earlier one (by time of impact); bit 1, ArcSim's narrow phase (continuous_collision_arcsim:
 //      only pairs that meet). Not differentiable by itself.
@@ -44,8 +46,8 @@ namespace {
 
 // The names of collide's outputs, in order (diffcloth/_collision_ops.py: CollideResult).
 const std::vector<std::string> kCollideFields = {
-    "z",         "kind", "verts", "t",      "normal", "weights", "bary", "flags", "impact_x_end",
-    "iteration", "lam",  "in_qp", "frozen", "status", "timing"};
+    "z",         "kind", "verts", "t",      "normal", "weights", "bary",  "flags", "impact_x_end",
+    "iteration", "lam",  "in_qp", "frozen", "status", "timing",  "rounds"};
 
 std::vector<ZoneConstraint> zone_constraints(const Tensor& verts, const Tensor& normal,
                                              const Tensor& weights, const Tensor& h, long n) {
@@ -189,9 +191,16 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
                                                   st.fallback, st.fallback_zones, st.bounded_zones},
                              L);
   Tensor timing = at::tensor(std::vector<double>{st.detection_seconds, st.response_seconds}, D);
+  Tensor rounds = at::empty({long(res.rounds.size()), 5}, D);
+  for (size_t r = 0; r < res.rounds.size(); ++r) {
+    const CollisionRound& cr = res.rounds[r];
+    double* row = rounds.data_ptr<double>() + 5 * r;
+    row[0] = cr.round, row[1] = double(cr.impacts), row[2] = double(cr.zones);
+    row[3] = cr.detection_seconds, row[4] = cr.response_seconds;
+  }
   std::vector<Tensor> out = {
-      positions_tensor(res.z), kind,  verts,  t,      nrm,   w, bary, flags, xe, iter,
-      to_tensor(res.lambda),   in_qp, frozen, status, timing};
+      positions_tensor(res.z), kind,  verts,  t,      nrm,    w,     bary, flags, xe, iter,
+      to_tensor(res.lambda),   in_qp, frozen, status, timing, rounds};
   TORCH_INTERNAL_ASSERT(out.size() == kCollideFields.size());
   return out;
 }

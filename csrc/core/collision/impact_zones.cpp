@@ -295,17 +295,31 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
       cons.push_back(zone_constraint(imp, n, obstacle.end, options.thickness));
     }
   };
+  using clock = std::chrono::steady_clock;
   for (int it = 0;; ++it) {
+    CollisionRound round;
+    round.round = it;
+    const double detect_before = detect_s;
     fresh = timed_detect(res.z, it);
     if (options.independent_impacts) fresh = independent_impacts(fresh, n);
+    round.impacts = long(fresh.size());
+    round.detection_seconds = detect_s - detect_before;
     if (fresh.empty()) {
+      res.rounds.push_back(round);
       clean = true;
       break;
     }
     record(fresh);
-    if (it == options.max_iterations) break;  // impacts remain after the last solve
+    if (it == options.max_iterations) {  // impacts remain after the last solve
+      res.rounds.push_back(round);
+      break;
+    }
     res.status.iterations = it + 1;
+    const auto t_solve = clock::now();
     sol = solve_impact_zones(cloth.end, vertex_mass, cons, it > 0 ? &sol : nullptr, {}, bound);
+    round.zones = sol.zones;
+    round.response_seconds = std::chrono::duration<double>(clock::now() - t_solve).count();
+    res.rounds.push_back(round);
     res.z = sol.z;
     for (char f : sol.failed) failed = failed || f;
     if (failed) break;
@@ -314,6 +328,8 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   std::vector<long> zone = sol.zone;
   long zones = sol.zones;
   if (!clean) {
+    const auto t_fallback = clock::now();
+    const double detect_before = detect_s;
     // Rigid fallback: failed zones, and the impacts still found after the last solve, keep
     // their start-of-step positions; the frozen set grows by whole zones until detection is
     // clean.
@@ -360,6 +376,13 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
         if (v >= 0 && res.frozen[v]) frozen_zone[zone[i]] = 1;
     res.status.fallback_zones = 0;
     for (char f : frozen_zone) res.status.fallback_zones += f;
+    CollisionRound round;
+    round.round = -1;
+    round.zones = res.status.fallback_zones;
+    round.detection_seconds = detect_s - detect_before;
+    round.response_seconds =
+        std::chrono::duration<double>(clock::now() - t_fallback).count() - round.detection_seconds;
+    res.rounds.push_back(round);
   }
 
   res.lambda.setZero(long(res.impacts.size()));

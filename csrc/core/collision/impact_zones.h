@@ -98,7 +98,18 @@ struct CollisionStatus {
   double response_seconds = 0;   // impact zones and QPs, the rigid fallback
 };
 
+// One detection-and-response round of resolve_collisions (the last round of a clean step only
+// detects; the fallback's rounds are one record, round -1).
+struct CollisionRound {
+  int round = 0;
+  long impacts = 0;  // impacts found by this round's detection
+  long zones = 0;    // impact zones solved after it (0 for a detection-only round)
+  double detection_seconds = 0;
+  double response_seconds = 0;
+};
+
 struct CollisionResult {
+  std::vector<CollisionRound> rounds;
   Positions z;
   std::vector<Impact> impacts;
   Eigen::VectorXd lambda;    // multiplier per impact (0 outside the QP)
