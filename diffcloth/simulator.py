@@ -82,6 +82,7 @@ class Simulator:
                               torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=DTYPE))
         self._handle_rest = self.model.x0[self._handle_nodes]
         self._last_proximity_seconds = 0.0
+        self._warn_thick_collisions()
 
     # --- basic facts ---------------------------------------------------------------------------
     @property
@@ -134,6 +135,20 @@ class Simulator:
         # obstacles.
         self.proximity_enabled = (bool(self.scene.proximity) and self.collisions_enabled
                                   and "proximity" not in disabled)
+
+    def _warn_thick_collisions(self):
+        """A collision thickness over half the cloth's shortest edge leaves self-collision no
+        solution: a vertex is then within the thickness of faces it does not belong to."""
+        if not self.handles_self_collision or self.model.edges.shape[0] == 0:
+            return
+        e = self.model.edges
+        shortest = float((self.model.x0[e[:, 0]] - self.model.x0[e[:, 1]]).norm(dim=1).min())
+        thickness = float(self.scene.magic.projection_thickness)
+        if thickness > 0.5 * shortest:
+            warnings.warn(f"the collision thickness (magic.projection_thickness = {thickness:g} m) "
+                          f"exceeds half the cloth's shortest edge ({shortest:g} m): "
+                          "self-collision has no solution at this thickness and its impact "
+                          "zones will fall back to rigid motion", RuntimeWarning, stacklevel=3)
 
     def obstacle_positions(self, time: float) -> torch.Tensor | None:
         """``(m, 3)`` obstacle vertex positions at ``time`` from the scene's motions."""

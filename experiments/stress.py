@@ -151,9 +151,9 @@ def run(name: str, steps: int | None = None, check_every: int = 1) -> dict:
     """One stress scene: the counts and the pass/fail of its checks."""
     case = SCENES[name]()
     steps = case.steps if steps is None else steps
-    sim = dc.Simulator(case.scene)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # fallbacks are counted instead
+        sim = dc.Simulator(case.scene)
         state = sim.reset()
     start_hits = len(sim.intersections(state))
     g = float(case.scene.gravity.norm())
@@ -193,7 +193,7 @@ def run(name: str, steps: int | None = None, check_every: int = 1) -> dict:
     row["impacts_mean"] /= max(row["steps"], 1)
     row["proximity_mean"] /= max(row["steps"], 1)
     fall = math.sqrt(2 * g * max(top - lowest, 0.0))
-    row["speed_limit"] = 2 * (v0 + case.handle_speed + fall)
+    row["speed_limit"] = 2 * (v0 + case.handle_speed + fall) + 1e-9  # rounding at rest
     row["ok"] = (row["finite"] and row["intersections"] == 0 and row["steps"] == steps
                  and row["max_speed"] <= row["speed_limit"])
     return row
@@ -221,7 +221,7 @@ def resting_gradient(steps: int, damping: float, collisions: bool = True) -> dic
     height = x[-1][:, 2].mean()
     (grad,) = torch.autograd.grad(height, rho)
     return dict(steps=steps, damping=damping, collisions=collisions, gradient=float(grad),
-                height=float(height))
+                height=float(height.detach()))
 
 
 def gradient_growth(horizons, dampings=(0.0, 0.01)) -> list[dict]:

@@ -326,3 +326,17 @@ def test_obstacle_generators(name):
         assert (outward > 0).all()
     if name in ("open_box", "inverted_pyramid", "plane"):  # normals face the cloth's side
         assert (n[:, 2] >= 0).all() and (n[:, 2] > 0).any()
+
+
+def test_collision_thickness_over_half_an_edge_warns():
+    """Self-collision at a thickness over half the shortest edge has no solution: the simulator
+    says so when it is built, not after every step has fallen back."""
+    mesh = dc.grid(4, 4, size=0.4, origin=(-0.2, -0.2, 0.0))  # 0.1 m edges
+    thick = dc.Scene(cloths=[dc.Cloth(mesh, dc.Material.preset("gray-interlock"))],
+                     magic=dc.Magic(projection_thickness=0.06))
+    with pytest.warns(RuntimeWarning, match="exceeds half the cloth's shortest edge"):
+        dc.Simulator(thick)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        dc.Simulator(thick.replace(magic=dc.Magic(projection_thickness=0.04)))
+        dc.Simulator(thick.replace(self_collision=False))
