@@ -249,6 +249,12 @@ class ModelOptions:
       the speed that undoes the vertex's own motion over the step plus the obstacles' largest
       speed (a vertex pushed out to the collision thickness moves there without gaining
       further speed); ``"arcsim"``: ``(z - x) / dt`` in full, as ArcSim.
+    * ``static_friction``: the cap of the proximity friction, ``|f| / |v_t| <= K / (dt sum
+      w^2 / m)``. ``"arcsim"`` (K = 1, ArcSim's): the friction stops the start velocity within
+      the step, and a load below the friction limit then moves the cloth again every step, a
+      creep at ``dt`` times its acceleration; ``"stick"`` (K = 1000): the cloth stays put (the
+      creep 1000 times smaller) as long as the load is below ``mu`` times the normal force, and
+      slides with kinetic friction above it.
     * ``degenerate_pairs``: which proximity pairs are too degenerate to repel. ``"relative"``:
       those whose triangle or edge-pair cross product is below 1e-3 of the product of its two
       lengths (nearly collinear or parallel); ``"absolute"``: ArcSim's squared norm below
@@ -262,13 +268,15 @@ class ModelOptions:
     handle_velocity: bool = True
     degenerate_pairs: str = "relative"
     impact_velocity: str = "bounded"
+    static_friction: str = "stick"
 
     def __post_init__(self):
         choices = {"stretching_lookup": ("direct", "grid"),
                    "bending_angle": ("absolute", "signed"),
                    "impacts": ("thickness", "arcsim"),
                    "degenerate_pairs": ("relative", "absolute"),
-                   "impact_velocity": ("bounded", "arcsim")}
+                   "impact_velocity": ("bounded", "arcsim"),
+                   "static_friction": ("stick", "arcsim")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"ModelOptions.{name} must be one of {allowed}, got "
@@ -282,7 +290,13 @@ class ModelOptions:
     def paper(cls) -> ModelOptions:
         """The model as the paper's code (its modified ArcSim) computes it."""
         return cls(stretching_lookup="grid", bending_angle="signed", lagged_geometry=True,
-                   impacts="arcsim", degenerate_pairs="absolute", impact_velocity="arcsim")
+                   impacts="arcsim", degenerate_pairs="absolute", impact_velocity="arcsim",
+                   static_friction="arcsim")
+
+    @property
+    def friction_cap(self) -> float:
+        """K of the proximity friction's cap (``static_friction``)."""
+        return 1.0 if self.static_friction == "arcsim" else 1000.0
 
     @property
     def flags(self) -> int:

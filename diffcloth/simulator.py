@@ -411,6 +411,7 @@ class Simulator:
             dt=self.dt, topology_key=m.topology_key, model_flags=options.flags,
             repulsion_thickness=float(magic.repulsion_thickness),
             projection_thickness=float(magic.projection_thickness),
+            friction_cap=options.friction_cap,
         )
 
     def _geometry(self, state: State) -> torch.Tensor:

@@ -282,7 +282,7 @@ def proximity_geometry(kind, X):
     return n * sign[:, None], w, h * sign
 
 
-def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt):
+def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt, cap_scale=1.0):
     """Proximity forces (n, 3), the dt^2 J term (3n, 3n) and the friction's velocity matrix W
     (3n, 3n; A += dt W, b += dt f_fric) of constraints (P, 4) with coefficients mu (P,).
     Obstacle vertices are rows of x and v with infinite mass: the caller keeps the cloth's
@@ -309,7 +309,7 @@ def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt):
         T = torch.eye(3, dtype=x.dtype) - nrm[:, :, None] * nrm[:, None, :]
         tv = (T @ vrel[:, :, None])[..., 0]
         vt = tv.norm(dim=1)
-        cap = 1 / (dt * invm)
+        cap = cap_scale / (dt * invm)
         fbv = torch.where(vt > 0, torch.minimum(mu * (-g) / vt.clamp(min=1e-300), cap), cap)
         fbv = torch.where((viol > 0) & (mu > 0), fbv, torch.zeros_like(fbv))
         ff = -(w[:, :, None] * (fbv[:, None] * tv)[:, None, :]).reshape(-1, 12)
@@ -378,7 +378,7 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
                    handle_stiffness, dt, geometry_x=None, model_flags=0, proximity_verts=None,
                    proximity_kind=None, proximity_stiffness=None, repulsion_thickness=1e-3,
                    projection_thickness=0.0, friction=0.0, obstacle_friction=0.0,
-                   obstacle_x=None, obstacle_v=None, **_ignored):
+                   obstacle_x=None, obstacle_v=None, friction_cap=1.0, **_ignored):
     """One step, same arguments as :func:`diffcloth.ops.implicit_step`; returns ``(x', v')``.
     Proximity indices from n on are obstacle vertices (rows of ``obstacle_x``, ``obstacle_v``),
     fixed and without mass in the solve."""
@@ -407,7 +407,7 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
         mu = torch.where(with_obstacle, torch.as_tensor(obstacle_friction, dtype=x.dtype),
                          torch.as_tensor(friction, dtype=x.dtype))
         fp, CJp, Wf = _proximity(xa, va, ma, proximity_verts, proximity_kind, proximity_stiffness,
-                                 repulsion_thickness, mu, dt)
+                                 repulsion_thickness, mu, dt, friction_cap)
         f, CJ, Wf = f + fp[:n], CJ + CJp[:3 * n, :3 * n], Wf[:3 * n, :3 * n]
     A = torch.diag(m.repeat_interleave(3)) - CJ + dt * Wf + A_extra
     b = dt * f.reshape(-1) + CJ @ v.reshape(-1)

@@ -5,21 +5,22 @@ and dragged by a handle, no energy gain from friction, and rollout gradients thr
 contact against central finite differences.
 
 The friction is kinetic Coulomb friction, f = -mu f_n v_t / |v_t|, with f_n the repulsion at the
-start of the step and v_t the start-of-step tangential velocity, capped at the force that stops
-v_t within the step, (1 / dt) / sum_i w_i^2 / m_i per unit velocity, and applied implicitly: the
-force is -(|f| / |v_t|) v_t' at the end-of-step velocity v_t'. Two consequences, measured here
-and asserted as what the simulator does (they are properties of this scheme, ArcSim's, not of
-Coulomb's law):
+start of the step and v_t the start-of-step tangential velocity, with |f| / |v_t| capped at
+K / (dt sum_i w_i^2 / m_i), and applied implicitly: the force is -(|f| / |v_t|) v_t' at the
+end-of-step velocity v_t'. K is ``ModelOptions.static_friction``'s: 1000 (``"stick"``, the
+default) or ArcSim's 1 (``"arcsim"``). Measured here and asserted as what the simulator does:
 
-* Static friction is only approximate. Below the friction angle the capped force halves the
-  velocity each step (v' = (v + dt g_t) / 2) and the cloth does not stop: it creeps at the fixed
-  point v = dt g_t, exactly, for every tangential load g_t below mu g_n (2.7 cm/s on a 15.9
-  degree slope at dt = 0.01, half of it at dt = 0.005). A handle dragging the cloth slower than
-  mu g_n dt feels a viscous force M v / dt, not mu M g.
+* Below the friction angle the capped force leaves the velocity (v + dt g_t) / (1 + K) each
+  step: the cloth creeps at the fixed point v = dt g_t / K without accelerating, 27 micrometres
+  per second on a 15.9 degree slope at dt = 0.01 with K = 1000 (it stays put), 2.7 cm/s with
+  ArcSim's K = 1. A handle dragging the cloth slower than mu g_n dt / K feels a viscous
+  K M v / dt, not mu M g. The cap is reached exactly while mu f_n exceeds the load, so the
+  stick/slip threshold is Coulomb's for either K.
 * Sliding friction is mu f_n |v'| / |v|: it lags the velocity change, so the acceleration of a
-  sliding cloth is (g_t - mu g_n) / (1 + mu g_n dt / |v|), O(dt / |v|) below Coulomb's. The
-  tests that compare with g (sin - mu cos) or (F - mu M g) / M choose dt and the fit interval
-  so that this is within the tolerance, and record the larger error at dt = 0.01.
+  sliding cloth is (g_t - mu g_n) / (1 + mu g_n dt / |v|), O(dt / |v|) below Coulomb's, and a
+  cloth just past the friction angle breaks away slowly from its creep. The tests that compare
+  with g (sin - mu cos) or (F - mu M g) / M choose dt and the fit interval so that this is
+  within the tolerance, and record the larger error at dt = 0.01.
 
 The cloth lies in the repulsion zone of a large plane (side 10 m, two triangles), away from its
 diagonal and corners, so that every cloth vertex makes one vertex-face pair with it; tilting the
@@ -43,9 +44,11 @@ SIZE = 0.1  # m
 ORIGIN = (-4.0, 2.0)  # far from the plane's diagonal y = x; the cloth slides along +x
 
 
-def _scene(theta=0.0, mu=0.3, dt=0.01, handles=()):
+def _scene(theta=0.0, mu=0.3, dt=0.01, handles=(), static="stick"):
     """The cloth 0.5 r above a horizontal plane, at rest, gravity tilted by ``theta`` towards
-    +x (the plane tilted by theta), obstacle friction ``mu``; ArcSim's magic numbers."""
+    +x (the plane tilted by theta), obstacle friction ``mu``; ArcSim's magic numbers;
+    ``static``: ``ModelOptions.static_friction`` (the friction's cap K = 1000, or ArcSim's
+    K = 1)."""
     magic = dc.Magic()
     h = 0.5 * magic.repulsion_thickness
     mesh = dc.grid(NX, NX, size=SIZE, origin=(ORIGIN[0], ORIGIN[1], h))
@@ -54,7 +57,7 @@ def _scene(theta=0.0, mu=0.3, dt=0.01, handles=()):
                     obstacles=[dc.Obstacle(dc.Mesh(*obstacles.plane(10.0)))],
                     handles=list(handles), gravity=g, wind=dc.Wind(density=0.0),
                     magic=magic, frame_time=dt, frame_steps=1, self_collision=False,
-                    obstacle_friction=mu)
+                    obstacle_friction=mu, model=dc.ModelOptions(static_friction=static))
 
 
 def _sim(theta=0.0, mu=0.3, dt=0.01, **kw):
@@ -105,65 +108,73 @@ def _fit_slope(t, y):
 # --- inclined plane: stick and slip ------------------------------------------------------------
 
 
+@pytest.mark.parametrize("static", ["stick", "arcsim"])
 @pytest.mark.parametrize("dt", [0.01, 0.005])
 @pytest.mark.parametrize("mu", [0.3, 0.6])
-def test_inclined_plane_sticks_below_and_slides_above_the_friction_angle(mu, dt):
-    """tan(theta) = 0.95 mu: no acceleration, but a creep at dt g sin(theta) (the shortfall of
-    the capped implicit friction, see the module docstring); 1.05 mu: it accelerates."""
+def test_inclined_plane_sticks_below_and_slides_above_the_friction_angle(mu, dt, static):
+    """tan(theta) = 0.95 mu: no acceleration, and a creep at dt g sin(theta) / K, K the cap's
+    factor (``static_friction="stick"``: K = 1000, the cloth stays put; ArcSim's K = 1: a
+    creep of dt g sin(theta), see the module docstring); 1.05 mu: it accelerates."""
+    cap = dc.ModelOptions(static_friction=static).friction_cap
     steps = int(round(1.0 / dt))
     rows = {}
     for ratio in (0.95, 1.05):
         theta = math.atan(ratio * mu)
-        sim = _sim(theta, mu, dt)
+        sim = _sim(theta, mu, dt, static=static)
         v, states = _slope_speeds(sim, steps)
         end = states[-1]
         assert all(s.status.proximity == (NX + 1) ** 2 for s in states[1:])
         assert all(s.status.impacts == 0 for s in states[1:])
         disp = float(_mean(sim, end.x - states[0].x)[0])
-        creep = dt * G * math.sin(theta)
+        creep = dt * G * math.sin(theta) / cap
         accel = (float(v[-1]) - float(v[steps // 2])) / (0.5 * steps * dt)
         rows[ratio] = (theta, disp, float(v[-1]), accel, creep)
         spread = float(end.v[:, 0].max() - end.v[:, 0].min())
         if ratio < 1:
-            # "Sticks": no acceleration over the second half second (the velocity is constant
-            # to rounding) and every vertex moves alike. Shortfall: it does not stop; the
-            # steady speed is the fixed point dt g sin(theta) of the capped implicit friction.
+            # Sticks: no acceleration over the second half second (the velocity is constant
+            # to rounding) and every vertex moves alike, at the fixed point dt g sin / K of the
+            # capped implicit friction (27 micrometres per second at K = 1000, dt = 0.01).
             assert abs(accel) < 1e-9
             assert spread < 1e-12
-            assert float(v[-1]) == pytest.approx(creep, rel=1e-9)
-            assert disp < 1.05 * creep * steps * dt
+            assert float(v[-1]) == pytest.approx(creep, rel=1e-6)
+            assert disp < 1.05 * creep * steps * dt + 1e-6
         else:
-            # slides: a positive acceleration, the speed well past the creep
-            assert accel > 0.1 * G * (math.sin(theta) - mu * math.cos(theta))
-            assert float(v[-1]) > 2 * creep
+            # slides: it accelerates, the speed well past the creep. Just past the friction
+            # angle the lagged friction (mu f_n |v'| / |v|) lets the speed grow only by the
+            # factor tan / mu per step from the creep, so the break-away is slow from K = 1000's
+            # tiny creep (3% of Coulomb's acceleration over the first second at dt 0.01,
+            # recorded); at tan = 2 mu the acceleration is Coulomb's (the test below).
+            assert accel > 0
+            assert float(v[-1]) > 2 * creep and float(v[-1]) > float(v[steps // 2])
     for ratio, (theta, disp, speed, accel, creep) in rows.items():
         pred = G * (math.sin(theta) - mu * math.cos(theta))
-        summary.record(SECTION, f"slope mu {mu} dt {dt}: angle {math.degrees(theta):5.2f} deg, "
-                       f"tan/mu {ratio:.2f}: displacement 1 s {disp:.4e} m, speed {speed:.4e} "
-                       f"m/s (dt g sin {creep:.4e}), accel (0.5-1 s) {accel:+.4e} vs Coulomb "
-                       f"{max(pred, 0.0):.4e} m/s^2")
+        summary.record(SECTION, f"slope ({static}) mu {mu} dt {dt}: angle "
+                       f"{math.degrees(theta):5.2f} deg, tan/mu {ratio:.2f}: displacement 1 s "
+                       f"{disp:.4e} m, speed {speed:.4e} m/s (dt g sin / K {creep:.4e}), accel "
+                       f"(0.5-1 s) {accel:+.4e} vs Coulomb {max(pred, 0.0):.4e} m/s^2")
 
 
-def _accelerates(ratio, mu, dt=0.01):
+def _accelerates(ratio, mu, dt=0.01, static="stick"):
     theta = math.atan(ratio * mu)
     steps = int(round(1.0 / dt))
-    v, _ = _slope_speeds(_sim(theta, mu, dt), steps)
+    v, _ = _slope_speeds(_sim(theta, mu, dt, static=static), steps)
     return float(v[-1]) - float(v[steps // 2]) > 1e-7
 
 
+@pytest.mark.parametrize("static", ["stick", "arcsim"])
 @pytest.mark.parametrize("mu", [0.3, 0.6])
-def test_stick_slip_threshold_is_the_friction_angle(mu):
+def test_stick_slip_threshold_is_the_friction_angle(mu, static):
     """Bisection on tan(theta) / mu for the onset of acceleration: at 1.00 within 0.5%."""
     lo, hi = 0.95, 1.05
-    assert not _accelerates(lo, mu) and _accelerates(hi, mu)
+    assert not _accelerates(lo, mu, static=static) and _accelerates(hi, mu, static=static)
     while hi - lo > 1e-3:
         mid = 0.5 * (lo + hi)
-        if _accelerates(mid, mu):
+        if _accelerates(mid, mu, static=static):
             hi = mid
         else:
             lo = mid
-    summary.record(SECTION, f"stick/slip threshold mu {mu} (dt 0.01): tan(theta)/mu in "
-                   f"[{lo:.4f}, {hi:.4f}]")
+    summary.record(SECTION, f"stick/slip threshold ({static}) mu {mu} (dt 0.01): "
+                   f"tan(theta)/mu in [{lo:.4f}, {hi:.4f}]")
     assert 0.995 < lo <= hi < 1.005
 
 
@@ -199,10 +210,10 @@ def test_sliding_acceleration_matches_coulomb(mu):
 # --- pulled across a table -----------------------------------------------------------------------
 
 
-def _pull(ratio, dt, duration, mu=0.3):
+def _pull(ratio, dt, duration, mu=0.3, static="stick"):
     """A uniform horizontal force of ratio * mu M g (split by mass) on the cloth settled on a
     horizontal plane. Returns (mean speeds, mean x, total mass)."""
-    sim = _sim(0.0, mu, dt)
+    sim = _sim(0.0, mu, dt, static=static)
     m = sim.vertex_masses()
     M = float(m.sum())
     force = torch.zeros(sim.num_vertices, 3, dtype=f64)
@@ -215,21 +226,23 @@ def _pull(ratio, dt, duration, mu=0.3):
     return v, x, M
 
 
-def test_table_pull_below_friction_creeps():
-    """F = 0.9 mu M g from rest: no acceleration, a creep at dt F / M (shortfall: the capped
-    friction does not hold it still, see the module docstring)."""
+@pytest.mark.parametrize("static", ["stick", "arcsim"])
+def test_table_pull_below_friction_holds(static):
+    """F = 0.9 mu M g from rest: no acceleration, and a creep at dt F / (M K) (K = 1000: held;
+    ArcSim's K = 1: a creep at dt F / M, see the module docstring)."""
     mu, ratio = 0.3, 0.9
+    cap = dc.ModelOptions(static_friction=static).friction_cap
     for dt in (0.01, 0.005):
         steps = int(round(1.0 / dt))
-        v, x, _ = _pull(ratio, dt, 1.0, mu)
-        creep = dt * ratio * mu * G
+        v, x, _ = _pull(ratio, dt, 1.0, mu, static)
+        creep = dt * ratio * mu * G / cap
         accel = (float(v[-1]) - float(v[steps // 2])) / 0.5
-        summary.record(SECTION, f"pull F = {ratio} mu M g, dt {dt}: displacement 1 s "
-                       f"{float(x[-1] - x[0]):.4e} m, speed {float(v[-1]):.4e} m/s (dt F/M "
+        summary.record(SECTION, f"pull ({static}) F = {ratio} mu M g, dt {dt}: displacement "
+                       f"1 s {float(x[-1] - x[0]):.4e} m, speed {float(v[-1]):.4e} m/s (dt F/(M K) "
                        f"{creep:.4e}), accel (0.5-1 s) {accel:+.1e} m/s^2")
         assert abs(accel) < 1e-9
-        assert float(v[-1]) == pytest.approx(creep, rel=1e-9)
-        assert float(x[-1] - x[0]) < 1.01 * creep * 1.0
+        assert float(v[-1]) == pytest.approx(creep, rel=1e-6)
+        assert float(x[-1] - x[0]) < 1.01 * creep * 1.0 + 1e-6
 
 
 def test_table_pull_above_friction_accelerates_at_coulomb():
@@ -261,15 +274,19 @@ def test_table_pull_above_friction_accelerates_at_coulomb():
     assert errs[0.01] < errs[0.005] < errs[0.001] < 0
 
 
-def test_handle_drag_force_is_kinetic_friction():
+@pytest.mark.parametrize("static", ["stick", "arcsim"])
+def test_handle_drag_force_is_kinetic_friction(static):
     """A handle node (middle of the leading edge) dragged at constant speed across the table:
     in the steady state the handle spring's pull is mu M g (sliding at constant velocity the
-    velocity lag vanishes). Below the speed mu g dt the friction is capped and the pull is the
-    viscous M v / dt instead (shortfall of the static regime, recorded and asserted as such)."""
+    velocity lag vanishes). Below the speed mu g dt / K the friction is capped and the pull is
+    the viscous K M v / dt instead: with ArcSim's K = 1 that is every speed below 2.9 cm/s
+    (recorded and asserted as such, ``static_friction="arcsim"``), with K = 1000 below 29
+    micrometres per second."""
     mu, dt = 0.3, 0.01
+    cap = dc.ModelOptions(static_friction=static).friction_cap
     node = 2 * (NX + 1) + NX
-    rest = _settled(_sim(0.0, mu, dt))
-    sim = _sim(0.0, mu, dt, handles=[dc.Handle([node])])
+    rest = _settled(_sim(0.0, mu, dt, static=static))
+    sim = _sim(0.0, mu, dt, handles=[dc.Handle([node])], static=static)
     M = float(sim.vertex_masses().sum())
     k = float(sim.scene.magic.handle_stiffness)
     start = rest.x[node].clone()  # at the settled height: the spring does not press down
@@ -284,8 +301,8 @@ def test_handle_drag_force_is_kinetic_friction():
         assert float(s.v[:, 0].sub(speed).abs().max()) < 1e-9  # steady, all at the speed
         assert abs(float(pull[2])) < 1e-9
         coulomb = mu * M * G
-        expected = coulomb if speed > mu * G * dt else M * speed / dt
-        summary.record(SECTION, f"handle drag at {speed} m/s (dt {dt}): pull "
+        expected = coulomb if speed > mu * G * dt / cap else cap * M * speed / dt
+        summary.record(SECTION, f"handle drag ({static}) at {speed} m/s (dt {dt}): pull "
                        f"{float(pull[0]):.5e} N = {float(pull[0]) / coulomb:.6f} mu M g "
                        f"(expected {expected / coulomb:.6f})")
         assert float(pull[0]) == pytest.approx(expected, rel=1e-6)

@@ -71,7 +71,7 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         proximity_kind=torch.zeros(0, dtype=torch.long),
         proximity_stiffness=torch.zeros(0, dtype=D),
         obstacle_x=torch.zeros(0, 3, dtype=D), obstacle_v=torch.zeros(0, 3, dtype=D),
-        model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4,
+        model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4, friction_cap=1.0,
     )
     kw.update(friction=torch.tensor(0.0, dtype=D), obstacle_friction=torch.tensor(0.0, dtype=D))
     if model == "no_handle_velocity":
@@ -101,7 +101,8 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         kw.update(proximity_verts=pv, proximity_kind=pk, proximity_stiffness=1e6 * pa * soft,
                   projection_thickness=1.5e-3, obstacle_x=ox,
                   obstacle_v=0.2 * torch.randn(ox.shape, generator=gen, dtype=D),
-                  obstacle_friction=torch.tensor(0.4, dtype=D))
+                  obstacle_friction=torch.tensor(0.4, dtype=D),
+                  friction_cap=30.0)  # a raised cap, as ModelOptions(static_friction="stick")
     key = m.topology_key
     if kind == "mixed":
         kw["face_material"] = torch.randint(0, 2, (m.faces.shape[0],), generator=gen)

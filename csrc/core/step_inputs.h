@@ -62,7 +62,8 @@
   X(topology_key, int64_t, "int", Op, Any, "key of the cached ClothTopology")            \
   X(model_flags, int64_t, "int", Op, Any, "bits DC_FLAG_*")                              \
   X(repulsion_thickness, double, "float", Param, Any, "r, m (> 0 with proximity pairs)") \
-  X(projection_thickness, double, "float", Param, NonNegative, "m")
+  X(projection_thickness, double, "float", Param, NonNegative, "m")                      \
+  X(friction_cap, double, "float", Param, Positive, "K: |f|/|v_t| <= K / (dt sum w^2/m)")
 
 // Bits of model_flags.
 #define DC_FLAG_STRETCHING_GRID 1

@@ -1,7 +1,10 @@
 // Proximity friction (ArcSim's add_friction_forces, IneqCon::friction): for each active
 // proximity constraint, kinetic Coulomb friction on the tangential relative velocity v_t of its
-// two primitives (an obstacle's vertices move with p.obstacle_v), f = -mu f_n v_t / |v_t|
-// capped at the force that stops them within the step (the cloth vertices' masses), lagged in
+// two primitives (an obstacle's vertices move with p.obstacle_v), f = -mu f_n v_t / |v_t|, with
+// |f| / |v_t| capped at K / (dt sum w^2 / m) over the cloth vertices' masses, K =
+// p.friction_cap. ArcSim's K = 1 stops the start velocity within the step, and the step's own
+// load moves the pair again: a creep of dt a per step. A large K holds it (creep dt a / K), and
+// the cap is reached only while mu f_n exceeds the load, Coulomb's static condition. Lagged in
 // the normal force: b += dt f, A += dt w_i w_j (|f|/|v_t|) T with T = I - n n^T, over the
 // cloth vertices; mu is p.friction, or p.obstacle_friction for a pair with an obstacle. The
 // adjoint, s = -dt (|f|/|v_t|) (sum w y)^T T (sum w v'), is differentiated through n, w, d and
@@ -35,7 +38,7 @@ void assemble(const AssemblyContext& ctx) {
     }
     const V tv = vrel - nrm * dot(nrm, vrel);
     const double vt = std::sqrt(dot(tv, tv));
-    const double cap = 1.0 / (dt * inv_m);
+    const double cap = p.friction_cap / (dt * inv_m);
     const double fbv = vt > 0 ? std::min(mu * (-term.g) / vt, cap) : cap;
     double T[9];  // I - n n^T
     for (int k = 0; k < 9; ++k) T[k] = (k % 4 == 0 ? 1.0 : 0.0) - nn[k];
@@ -82,7 +85,7 @@ void adjoint(const AdjointContext& ctx) {
     }
     const V3<D> tv = vrel - geo.n * dot(geo.n, vrel);
     const D vt = safe_sqrt(dot(tv, tv));
-    const D cap = 1.0 / (dt * invm);
+    const D cap = p.friction_cap / (dt * invm);
     const bool capped = !(vt.v > 0) || !(mu * fn.v / vt.v < cap.v);
     const D unit_fbv = capped ? cap : fn / vt;  // f/v per unit mu below the cap
     const D fbv = capped ? cap : mu * unit_fbv;
@@ -92,11 +95,11 @@ void adjoint(const AdjointContext& ctx) {
     const D s = (-dt) * fbv * bracket;
     add_node_grads<24>(p, g.x, g.obstacle_x, vi, 0, s);
     add_node_grads<24>(p, g.v, g.obstacle_v, vi, 12, s);
-    if (capped) {  // f/v = 1 / (dt sum w^2 / m): s is proportional to 1 / inv_mass
+    if (capped) {  // f/v = K / (dt sum w^2 / m): s is proportional to 1 / inv_mass
       for (int a = 0; a < 4; ++a) {
         if (!is_free(p, vi[a])) continue;
         const double wa = term.geo.w[a], m = ctx.mass[vi[a]];
-        ctx.g_mass[vi[a]] += (s.v / cap.v) * wa * wa / (dt * inv_m * inv_m * m * m);
+        ctx.g_mass[vi[a]] += s.v * wa * wa / (inv_m * m * m);
       }
     }
   });
