@@ -43,9 +43,9 @@ def test_stress_scene(name):
 def test_gradient_through_resting_contact_is_bounded():
     """500 steps of a cloth resting on a box, the material damped (0.01 s): the gradient of the
     mean final height with respect to the density is finite and within 10x of the same
-    gradient with collisions disabled (a free fall). Without damping the preset's undamped
-    flaps keep swinging against the box's edges and the gradient grows exponentially with the
-    horizon (docs/contact.md); that growth is recorded, not asserted."""
+    gradient with collisions disabled (a free fall). Without damping (the preset) it is
+    recorded and asserted finite: the undamped flaps' swinging against the box's edges makes it
+    depend on the horizon (docs/contact.md)."""
     rows = stress.gradient_growth([500], dampings=(0.01, 0.0))
     damped, undamped = rows
     for r in rows:
@@ -55,4 +55,4 @@ def test_gradient_through_resting_contact_is_bounded():
     assert math.isfinite(damped["gradient"])
     assert damped["ratio"] <= 10
     assert abs(damped["height"] - 0.0) < 0.05  # resting on the box top (z = 0)
-    assert math.isfinite(undamped["height"])
+    assert math.isfinite(undamped["height"]) and math.isfinite(undamped["gradient"])
