@@ -1,0 +1,129 @@
+"""The basket throw (:mod:`diffcloth.envs.basket_throw`) as a Gymnasium environment.
+
+Registered as ``diffcloth/BasketThrow-v0`` (``gymnasium.make("diffcloth/BasketThrow-v0")``
+after ``import diffcloth.envs``).
+
+* **Action** ``Box(-1, 1, (12,), float32)``: the forces on the cloth's four corners (near-left,
+  far-left, near-right, far-right; x, y, z each) in units of ``max_force`` (N), held for one
+  control interval (``interval_steps`` simulator steps, 1 s by default).
+* **Observation** ``Box(-inf, inf, (6 n + 1,), float32)``: the ``n`` vertex positions relative
+  to the goal (the centre of the basket's bottom, m), then their velocities (m/s), each
+  flattened vertex by vertex, then the fraction of the episode elapsed.
+* **Episode**: ``intervals`` actions (3); the last one also runs the rest of the episode
+  without forces (to 7 s), after which the episode terminates. It never truncates.
+* **Reward**: after each action, minus the distance (m) between the cloth's centre of mass
+  and the goal; the last reward is the task's final distance.
+* ``info``: ``distance`` (m), ``error`` (distance over the cloth size), ``steps`` (simulator
+  steps so far); for the last action's steps: ``fallbacks`` (steps with a rigid fallback
+  zone), ``bounded_zones`` (zones that fell back because their response broke the move
+  bound), and with ``check_intersections_every`` = N > 0 the library's intersection check
+  (:meth:`Simulator.intersections`) every N steps: ``intersections_max`` (the most
+  edge-triangle crossings seen), ``intersection_checks``, ``checks_intersected``.
+
+The simulation is deterministic: ``reset`` always returns the cloth flat on the table (the
+seed only seeds the action space's sampling).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from ..tensors import DTYPE
+from .basket_throw import (
+    CLOTH_SIZE,
+    CONTROL_INTERVALS,
+    CONTROL_STEPS,
+    EPISODE_STEPS,
+    ThrowTask,
+)
+
+__all__ = ["BasketThrowEnv"]
+
+_COUNTS = ("fallbacks", "bounded_zones", "intersections_max", "intersection_checks",
+           "checks_intersected")
+
+
+class BasketThrowEnv(gym.Env):
+    """Throw a cloth into a basket with forces on its corners (see the module's text).
+
+    Args:
+        resolution: cloth cells per side (8: the paper's 81 vertices).
+        max_force: N per corner and axis at action 1.
+        interval_steps: simulator steps per action (100 = 1 s).
+        intervals: actions per episode (the control window is ``intervals * interval_steps``).
+        episode_steps: simulator steps per episode (700 = 7 s).
+        check_intersections_every: count the intersections every this many steps (0: never).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, resolution: int = 8, max_force: float = 1.0,
+                 interval_steps: int = CONTROL_STEPS, intervals: int = CONTROL_INTERVALS,
+                 episode_steps: int = EPISODE_STEPS, check_intersections_every: int = 0):
+        super().__init__()
+        if not max_force > 0:
+            raise ValueError(f"max_force must be positive, got {max_force}")
+        if intervals * interval_steps > episode_steps:
+            raise ValueError("the control window (intervals * interval_steps) is longer than "
+                             "the episode")
+        self.task = ThrowTask(resolution=resolution, num_steps=episode_steps,
+                              interval_steps=interval_steps, intervals=intervals)
+        self.max_force = float(max_force)
+        self.check_every = int(check_intersections_every)
+        n = self.task.num_vertices
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(6 * n + 1,),
+                                                dtype=np.float32)
+        self._state = None
+        self._interval = 0
+
+    def _observation(self) -> np.ndarray:
+        s = self._state
+        rel = (s.x - self.task.goal).reshape(-1)
+        frac = torch.tensor([s.step / self.task.num_steps], dtype=DTYPE)
+        return torch.cat([rel, s.v.reshape(-1), frac]).numpy().astype(np.float32)
+
+    def _info(self, counts: dict | None = None) -> dict:
+        com = self.task.centre_of_mass(self._state.x)
+        dist = float((com - self.task.goal).norm())
+        info = {"distance": dist, "error": dist / CLOTH_SIZE, "steps": self._state.step}
+        info.update(counts or dict.fromkeys(_COUNTS, 0))
+        return info
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._state = self.task.sim.reset()
+        self._interval = 0
+        return self._observation(), self._info()
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        if self._interval >= self.task.intervals:
+            raise RuntimeError("the episode has terminated; call reset()")
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(4, 3), -1.0, 1.0)
+        task = self.task
+        force = torch.zeros((task.num_vertices, 3), dtype=DTYPE)
+        force[task.corners] = torch.from_numpy(a * self.max_force)
+        self._interval += 1
+        last = self._interval == task.intervals
+        steps = task.num_steps - self._state.step if last else task.interval_steps
+        counts = dict.fromkeys(_COUNTS, 0)
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # fallbacks are counted in info
+            for k in range(steps):
+                push = k < task.interval_steps
+                self._state = task.sim.step(self._state, force if push else None)
+                counts["fallbacks"] += int(self._state.status.fallback)
+                counts["bounded_zones"] += self._state.status.bounded_zones
+                if self.check_every and self._state.step % self.check_every == 0:
+                    hits = len(task.sim.intersections(self._state))
+                    counts["intersection_checks"] += 1
+                    counts["checks_intersected"] += int(hits > 0)
+                    counts["intersections_max"] = max(counts["intersections_max"], hits)
+        info = self._info(counts)
+        return self._observation(), -info["distance"], last, False, info
