@@ -1,0 +1,179 @@
+"""The basket throw (paper, Table 3): the scene, the corner forces, the point-mass plan, the
+gradient of the throw loss against finite differences, and the --quick experiment."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from summary import record
+
+from diffcloth import Material
+from diffcloth.envs.basket_throw import (
+    BASKET_BOTTOM,
+    ThrowTask,
+    build_scene,
+    corner_forces,
+    corner_nodes,
+    throw_error,
+    throw_loss,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+f64 = torch.float64
+
+
+def _experiment():
+    spec = importlib.util.spec_from_file_location(
+        "motion_control", ROOT / "experiments" / "motion_control.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["motion_control"] = mod  # its dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_scene_facts():
+    scene = build_scene()
+    assert scene.dt == pytest.approx(0.01) and scene.frame_steps == 4
+    assert scene.self_collision and scene.proximity and "collisions" not in scene.disable
+    assert float(scene.wind.density) == 0.0
+    mat = scene.cloths[0].material
+    assert mat.thicken == 2
+    assert torch.equal(mat.density, Material.preset("gray-interlock").density)
+    task = ThrowTask()
+    x = task.sim.model.x0
+    assert x.shape == (81, 3)
+    lo, hi = x.min(0).values, x.max(0).values
+    assert torch.allclose(lo, torch.tensor([-3.7, -0.35, 2.0], dtype=f64))
+    assert torch.allclose(hi, torch.tensor([-3.0, 0.35, 2.0], dtype=f64))
+    # the rest shape is the 0.7 m square: 8.75 cm cells
+    assert task.total_mass == pytest.approx(0.187 * 2 * 0.49)
+    corners = x[corner_nodes()]
+    assert {(round(float(a), 6), round(float(b), 6)) for a, b in corners[:, :2]} == {
+        (-3.0, -0.35), (-3.7, -0.35), (-3.0, 0.35), (-3.7, 0.35)}
+    table, wall, basket = (task.sim.obstacle_positions(0.0)[a:b] for a, b in
+                           ((0, 8), (8, 16), (16, 24)))
+    assert float(table[:, 2].max()) == pytest.approx(2.0 - 5e-3)
+    assert float(table[:, 0].min()) < -3.7 and float(table[:, 0].max()) > -3.0
+    assert float(wall[:, 0].mean()) == pytest.approx(-0.56)
+    assert torch.allclose(wall[:, 1:].min(0).values, torch.tensor([-0.62, 0.6], dtype=f64))
+    assert torch.allclose(wall[:, 1:].max(0).values, torch.tensor([0.62, 1.83], dtype=f64))
+    assert torch.allclose(basket.min(0).values, torch.tensor([-0.49, -0.49, -0.7], dtype=f64))
+    assert torch.allclose(basket.max(0).values, torch.tensor([0.49, 0.49, 0.7], dtype=f64))
+    assert len(task.sim.intersections(task.sim.reset())) == 0
+
+
+def test_corner_forces_and_loss():
+    u = torch.arange(36, dtype=f64).reshape(3, 4, 3)
+    corners = corner_nodes()
+    F = corner_forces(u, corners, 81, num_steps=350, interval_steps=100)
+    assert F.shape == (350, 81, 3)
+    assert torch.equal(F[0, corners], u[0]) and torch.equal(F[199, corners], u[1])
+    assert torch.equal(F[299, corners], u[2]) and not F[300:].any()
+    others = torch.ones(81, dtype=torch.bool)
+    others[corners] = False
+    assert not F[:, others].any()
+    x = torch.zeros(81, 3, dtype=f64) + torch.tensor(BASKET_BOTTOM, dtype=f64)
+    m = torch.rand(81, dtype=f64) + 0.5
+    assert float(throw_loss(x, m)) < 1e-30
+    x[:, 0] += 0.35
+    assert float(throw_loss(x, m)) == pytest.approx(0.5 * 0.35**2)
+    assert throw_error(x, m) == pytest.approx(0.5)
+
+
+def test_point_mass_plans_reach_the_goal():
+    """Integrated on the point-mass model, both plans end at the goal (at the end of the
+    episode, or at rest at the end of the control window)."""
+    mc = _experiment()
+    task = ThrowTask(num_steps=120, interval_steps=20)
+    g = task.scene.gravity
+    for arrival in ("end", "window"):
+        F = mc.point_mass_forces(task, arrival)
+        assert F.shape == (60, 3)
+        x = task.centre_of_mass(task.sim.model.x0)
+        v = torch.zeros(3, dtype=f64)
+        peak = 0.0
+        for k in range(task.num_steps if arrival == "end" else 60):
+            a = g + (F[k] / task.total_mass if k < 60 else 0)
+            v = v + task.sim.dt * a
+            x = x + task.sim.dt * v
+            peak = max(peak, float(v.norm()))
+        assert torch.allclose(x, task.goal, atol=1e-9), arrival
+        if arrival == "window":  # nearly at rest (the law is continuous, the steps are not)
+            assert float(v.norm()) < 0.2 * peak
+
+
+def test_throw_gradient_matches_finite_differences():
+    """d(throw loss)/d(corner forces) over 30 steps (three 10-step intervals) against central
+    differences: the corners lift the cloth off the table, the cloth-table repulsion pairs
+    fall from 93 to 13 over the steps, the same sequence in every perturbed run."""
+    task = ThrowTask(num_steps=30, interval_steps=10)
+    u0 = torch.zeros(3, 4, 3, dtype=f64)
+    u0[..., 0], u0[..., 2] = 0.02, 0.3
+
+    def run(u):
+        s, contacts = task.sim.reset(), []
+        F = task.forces(u)
+        for k in range(task.num_steps):
+            s = task.sim.step(s, F[k])
+            contacts.append((s.status.proximity, s.status.impacts))
+        return task.loss(s.x), contacts
+
+    u = u0.clone().requires_grad_(True)
+    loss, contacts = run(u)
+    loss.backward()
+    assert contacts[0][0] > 50 and 0 < contacts[-1][0] < contacts[0][0]
+    eps = 1e-6
+    fd = torch.zeros(36, dtype=f64)
+    with torch.no_grad():
+        for i in range(36):
+            d = torch.zeros(36, dtype=f64)
+            d[i] = eps
+            lp, cp = run(u0 + d.reshape(3, 4, 3))
+            lm, cm = run(u0 - d.reshape(3, 4, 3))
+            assert cp == contacts and cm == contacts  # the contact set does not change
+            fd[i] = (lp - lm) / (2 * eps)
+    g = u.grad.reshape(-1)
+    rel = float((g - fd).abs().max() / g.abs().max())
+    record("finite differences", f"throw loss, 30 steps, 36 corner forces: max error "
+                                 f"{rel:.2e} of the largest gradient")
+    assert rel < 1e-3
+
+
+@pytest.mark.slow
+def test_quick_experiment_end_to_end(tmp_path):
+    mc = _experiment()
+    mc.main(["--quick", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "motion_control.json").read_text())
+    assert {"settings", "machine", "wall_time", "memory", "methods", "paper", "best_throw",
+            "figures"} <= set(data)
+    assert data["settings"]["quick"] is True
+    assert {"rss_after_forward_mb", "peak_rss_mb", "keep_factors"} <= set(data["memory"])
+    assert set(data["methods"]) == set(mc.METHODS)
+    keys = {"best_error", "samples_to_best", "first_in_basket", "samples", "wall_time",
+            "seconds_per_step_forward", "seconds_per_step_forward_backward", "fallback_steps",
+            "fallback_zones", "bounded_zones", "intersections_max", "intersection_checks",
+            "checks_intersected", "curve", "best_corner_forces", "best_final_com"}
+    for name, res in data["methods"].items():
+        assert keys <= set(res), name
+        assert res["seconds_per_step_forward"] > 0
+        assert res["intersection_checks"] > 0
+        assert res["best_error"] == min(r["error"] for r in res["curve"])
+        for row in res["curve"]:
+            assert {"sample", "error", "best", "wall"} <= set(row)
+    for name in ("ours", "ours_fc"):
+        res = data["methods"][name]
+        assert res["seconds_per_step_forward_backward"] > res["seconds_per_step_forward"]
+        errors = [r["error"] for r in res["curve"]]
+        assert min(errors[1:]) < errors[0], name  # the loss falls
+    assert data["methods"]["ppo"]["episodes"] == len(data["methods"]["ppo"]["curve"])
+    assert "variant_window_arrival" in data["methods"]["point_mass"]
+    best = data["best_throw"]
+    for key in ("filmstrip", "gif"):
+        assert (tmp_path / best[key]).stat().st_size > 0
+    assert (tmp_path / "errors_vs_samples.png").stat().st_size > 0
+    frames = sorted((tmp_path / "best_throw_frames").glob("frame_*.obj"))
+    assert len(frames) == best["frames"] == 51
+    assert (tmp_path / "motion_control.md").read_text().count("|") > 20
