@@ -31,11 +31,14 @@ Examples::
     python experiments/motion_control.py --quick
     python experiments/motion_control.py --methods point_mass ours ours_fc --samples 100
     python experiments/motion_control.py --methods ppo --ppo-episodes 300 --out results/ppo
+    python experiments/motion_control.py --merge results/full/motion_control.json \
+        results/ppo/motion_control.json --out results/table3
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import resource
 import sys
@@ -556,44 +559,98 @@ def _obstacle_edges(task: ThrowTask):
     return x[e]
 
 
-def _view(task: ThrowTask, xs):
-    """Obstacle edges and the axis bounds holding them and every cloth position of ``xs``."""
+def _scene_bounds(task: ThrowTask):
+    """Obstacle edges ``(E, 2, 3)`` and the bounds of the obstacles and the initial cloth."""
     segs = _obstacle_edges(task)
-    pts = np.concatenate([segs.reshape(-1, 3), *xs])
-    return segs, pts.min(0) - 0.05, pts.max(0) + 0.05
+    pts = np.concatenate([segs.reshape(-1, 3), task.sim.model.x0.numpy()])
+    lo, hi = pts.min(0) - 0.05, pts.max(0) + 0.05
+    hi[2] += 1.0  # room above the table for the start of the throw
+    return segs, lo, hi
 
 
-def _draw(ax, segs, faces, x, lo, hi, title):
+def _draw_3d(ax, segs, faces, x, lo, hi, title):
+    """The scene in 3D within its bounds; a cloth outside them is not drawn (mplot3d does
+    not clip) and the title says where it is."""
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     ax.add_collection3d(Line3DCollection(segs, colors="0.4", linewidths=0.6))
-    ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=faces, color="tab:blue",
-                    linewidth=0.2, edgecolor=(0, 0, 0, 0.3))
+    inside = bool(((x >= lo) & (x <= hi)).all())
+    if inside:
+        ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=faces, color="tab:blue",
+                        linewidth=0.2, edgecolor=(0, 0, 0, 0.3))
+    else:
+        c = x.mean(0)
+        title += f" (cloth out of view, at x {c[0]:.1f}, z {c[2]:.1f} m)"
     for a, l, h in zip("xyz", lo, hi):
         getattr(ax, f"set_{a}lim")(l, h)
-    ax.set_box_aspect(tuple(hi - lo), zoom=1.25)
-    ax.view_init(elev=12, azim=-75)
-    ax.set_title(title, fontsize=9)
+    ax.set_box_aspect(tuple(hi - lo), zoom=1.3)
+    ax.view_init(elev=14, azim=-70)
+    ax.set_title(title, fontsize=8)
     ax.tick_params(labelsize=6)
-    ax.set_xlabel("x (m)", fontsize=7)
-    ax.set_zlabel("z (m)", fontsize=7)
 
 
-def plot_filmstrip(task: ThrowTask, frames, title: str, path: Path,
-                   times=(0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 7.0)) -> Path:
-    """The cloth at several ``times`` (s) with the table, the wall and the basket."""
+def _draw_side(ax, segs, faces, xs, labels, path_xz=None, limits=None):
+    """Side view (x, z) of the obstacles and of the cloth at each of ``xs``, labelled;
+    ``limits`` ``((x0, x1), (z0, z1))`` fixes the view (else it holds everything). The axes
+    are not to the same scale: a lob is much higher than the scene is long."""
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    ax.add_collection(LineCollection(segs[:, :, [0, 2]], colors="0.4", linewidths=0.8))
+    if path_xz is not None:
+        ax.plot(path_xz[:, 0], path_xz[:, 1], "-", color="tab:orange", lw=0.8,
+                label="centre of mass")
+    for x, label in zip(xs, labels):
+        ax.add_collection(PolyCollection(x[faces][:, :, [0, 2]], facecolors="tab:blue",
+                                         edgecolors=(0, 0, 0, 0.3), linewidths=0.2))
+        if label:
+            c = x.mean(0)
+            ax.annotate(label, (c[0], c[2]), xytext=(4, 4), textcoords="offset points",
+                        fontsize=7)
+    if limits is None:
+        ax.autoscale_view()
+    else:
+        ax.set_xlim(*limits[0])
+        ax.set_ylim(*limits[1])
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    ax.grid(True, alpha=0.3)
+
+
+def _landing_frame(task: ThrowTask, frames) -> int:
+    """The first frame whose centre of mass is inside the basket (under its rim), else the
+    frame closest to the goal."""
+    com = torch.stack([task.centre_of_mass(x) for x, _ in frames])
+    inside = (com[:, :2].abs() < 0.49).all(1) & (com[:, 2] < 0.7)
+    if bool(inside.any()):
+        return int(inside.nonzero()[0])
+    return int((com - task.goal).norm(dim=1).argmin())
+
+
+def plot_filmstrip(task: ThrowTask, frames, title: str, path: Path) -> Path:
+    """The throw: a side view of the whole flight (the cloth at the panels' times, the path
+    of its centre of mass) and 3D panels of the scene (table, wall, basket) at the start, the
+    push and around the landing."""
     plt = _plt()
     dt_frame = task.scene.frame_time
-    idx = sorted({min(len(frames) - 1, int(round(t / dt_frame))) for t in times})
+    last = len(frames) - 1
+    land = _landing_frame(task, frames)
+    times = [0.0, 0.5, 1.0, 2.0]
+    idx = sorted({min(last, int(round(t / dt_frame))) for t in times}
+                 | {max(0, land - 5), land, min(last, land + 8), last})
     faces = task.sim.model.faces.numpy()
     xs = [frames[i][0].numpy() for i in idx]
-    segs, lo, hi = _view(task, xs)
+    segs, lo, hi = _scene_bounds(task)
+    com = np.stack([task.centre_of_mass(x).numpy() for x, _ in frames])
     cols = 4
-    rows = math.ceil(len(idx) / cols)
-    fig = plt.figure(figsize=(4.5 * cols, 3.8 * rows))
+    rows = 1 + math.ceil(len(idx) / cols)
+    fig = plt.figure(figsize=(4.4 * cols, 3.4 * rows))
+    side = fig.add_subplot(rows, 1, 1)
+    _draw_side(side, segs, faces, xs, [f"{i * dt_frame:.1f} s" for i in idx], com[:, [0, 2]])
+    side.set_title("side view")
+    side.legend(fontsize=7, loc="upper right")
     for j, (i, x) in enumerate(zip(idx, xs)):
-        ax = fig.add_subplot(rows, cols, j + 1, projection="3d")
-        _draw(ax, segs, faces, x, lo, hi, f"t = {i * dt_frame:.2f} s")
+        ax = fig.add_subplot(rows, cols, cols + j + 1, projection="3d")
+        _draw_3d(ax, segs, faces, x, lo, hi, f"t = {i * dt_frame:.2f} s")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -602,7 +659,8 @@ def plot_filmstrip(task: ThrowTask, frames, title: str, path: Path,
 
 
 def save_gif(task: ThrowTask, frames, title: str, path: Path, every: int) -> Path:
-    """An animated GIF (imageio) of every ``every``-th frame, in the filmstrip's view."""
+    """An animated GIF (imageio) of every ``every``-th frame: the side view of the whole
+    flight beside the 3D view of the scene."""
     import imageio.v3 as iio
 
     plt = _plt()
@@ -610,14 +668,20 @@ def save_gif(task: ThrowTask, frames, title: str, path: Path, every: int) -> Pat
     if sel[-1] != len(frames) - 1:
         sel.append(len(frames) - 1)
     faces = task.sim.model.faces.numpy()
-    xs = [frames[i][0].numpy() for i in sel]
-    segs, lo, hi = _view(task, xs)
-    fig = plt.figure(figsize=(5.5, 4.5))
+    segs, lo, hi = _scene_bounds(task)
+    allx = np.concatenate([frames[i][0].numpy() for i in sel])
+    slo = np.minimum(allx.min(0), lo) - 0.1
+    shi = np.maximum(allx.max(0), hi) + 0.1
+    fig = plt.figure(figsize=(9, 4.2))
     images = []
-    for i, x in zip(sel, xs):
+    for i in sel:
+        x = frames[i][0].numpy()
         fig.clf()
-        ax = fig.add_subplot(projection="3d")
-        _draw(ax, segs, faces, x, lo, hi, f"{title}  t = {i * task.scene.frame_time:.2f} s")
+        side = fig.add_subplot(1, 2, 1)
+        _draw_side(side, segs, faces, [x], [""], limits=((slo[0], shi[0]), (slo[2], shi[2])))
+        ax = fig.add_subplot(1, 2, 2, projection="3d")
+        _draw_3d(ax, segs, faces, x, lo, hi, "")
+        fig.suptitle(f"{title}  t = {i * task.scene.frame_time:.2f} s")
         fig.canvas.draw()
         images.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
     plt.close(fig)
@@ -695,15 +759,59 @@ def parse_args(argv=None):
     p.add_argument("--gif-every", type=positive_int, default=2,
                    help="frames (40 ms each) between GIF frames")
     p.add_argument("--out", default="results", help="results folder")
+    p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                   help="only merge these motion_control.json files (e.g. a run without PPO "
+                        "and a PPO run) into --out: one table, one plot of all methods")
     p.add_argument("--quick", action="store_true",
                    help="a 2 s episode (three 0.5 s intervals), few samples, a few PPO "
                         "episodes: the pipeline in about a minute")
     return p.parse_args(argv)
 
 
+def merge_runs(paths, out: Path) -> dict:
+    """Merge ``motion_control.json`` files: their methods (a later file's method replaces an
+    earlier one's), one table and one plot of all; the best throw is the best file's (its
+    pictures stay in that file's folder)."""
+    runs = []
+    for path in paths:
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as e:
+            raise SystemExit(f"--merge: cannot read '{path}': {e}") from None
+        if not isinstance(data, dict) or "methods" not in data or "best_throw" not in data:
+            raise SystemExit(f"--merge: '{path}' is not a motion_control.json file")
+        runs.append((Path(path), data))
+    methods = {}
+    for _, data in runs:
+        methods.update(data["methods"])
+    best_path, best_run = min(runs, key=lambda r: r[1]["best_throw"]["error"])
+    memory = next((d["memory"] for _, d in runs if "rss_after_forward_mb" in d["memory"]),
+                  runs[0][1]["memory"])
+    curves = plot_curves(methods, out / "errors_vs_samples.png")
+    payload = {
+        "settings": {"merged": [str(p) for p, _ in runs],
+                     "runs": {str(p): d["settings"] for p, d in runs}},
+        "machine": {str(p): d["machine"] for p, d in runs},
+        "wall_time": sum(d["wall_time"] for _, d in runs),
+        "memory": memory,
+        "methods": methods,
+        "paper": runs[0][1]["paper"],
+        "best_throw": {**best_run["best_throw"], "folder": str(best_path.parent)},
+        "figures": {"errors_vs_samples": curves.name},
+    }
+    save_json(out / "motion_control.json", payload)
+    table = format_table(methods)
+    (out / "motion_control.md").write_text(
+        "# Motion control (paper, Table 3)\n\n" + table + "\n", encoding="utf-8")
+    print(table)
+    return payload
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
     out = output_dir(args.out)  # fail now rather than after the run
+    if args.merge:
+        return merge_runs(args.merge, out)
     torch.set_num_threads(args.threads)
     task_kw = {}
     samples, ppo_episodes, gif_every = args.samples, args.ppo_episodes, args.gif_every

@@ -177,3 +177,9 @@ def test_quick_experiment_end_to_end(tmp_path):
     frames = sorted((tmp_path / "best_throw_frames").glob("frame_*.obj"))
     assert len(frames) == best["frames"] == 51
     assert (tmp_path / "motion_control.md").read_text().count("|") > 20
+    # --merge: one table and one plot of the methods of several runs
+    merged = mc.main(["--merge", str(tmp_path / "motion_control.json"),
+                      str(tmp_path / "motion_control.json"), "--out", str(tmp_path / "m")])
+    assert set(merged["methods"]) == set(mc.METHODS)
+    assert merged["best_throw"]["folder"] == str(tmp_path)
+    assert (tmp_path / "m" / "errors_vs_samples.png").stat().st_size > 0
