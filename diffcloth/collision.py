@@ -235,7 +235,9 @@ def resolve(
         return out.z, status
     z = _differentiable_response(out, x_start, x_end, mass, obs_start, obs_end, thickness,
                                  backward == "qr")
-    return z, status
+    # The same values as without autograd (the rebuild can differ in the last bit, which
+    # contact thresholds would amplify over a rollout), with the rebuild's gradient.
+    return z + (out.z - z).detach(), status
 
 
 def _status_of(out: CollideResult) -> CollisionStatus:

@@ -125,7 +125,7 @@ def test_throw_gradient_matches_finite_differences():
     loss, contacts = run(u)
     loss.backward()
     assert contacts[0][0] > 50 and 0 < contacts[-1][0] < contacts[0][0]
-    eps = 1e-6
+    eps = 1e-7
     fd = torch.zeros(36, dtype=f64)
     with torch.no_grad():
         for i in range(36):
