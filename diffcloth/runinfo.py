@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -16,7 +17,18 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["machine_info", "output_dir", "positive_int", "save_json"]
+__all__ = ["ArgumentParser", "machine_info", "nonnegative_float", "nonnegative_int",
+           "output_dir", "positive_float", "positive_int", "save_json"]
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """An argparse parser whose errors are one line, ``PROG: error: MESSAGE``, with exit
+    status 2 and no traceback. Scripts report their users' other mistakes (a missing file,
+    an output folder that cannot be written) with :meth:`error` too, before any work."""
+
+    def error(self, message):
+        text = " ".join(str(message).split())
+        self.exit(2, f"{self.prog}: error: {text}\n")
 
 
 def _cpu_model() -> str:
@@ -64,20 +76,54 @@ def output_dir(path) -> Path:
     return out
 
 
-def save_json(path, payload: dict) -> Path:
-    """Write ``payload`` as indented JSON to ``path`` (its folder is created); returns it."""
+def save_json(path, payload: dict, indent: int = 2) -> Path:
+    """Write ``payload`` as indented JSON to ``path`` (its folder is created); returns it.
+
+    The file is written beside ``path`` and then renamed onto it, so a run interrupted while
+    writing keeps the previous complete file (scripts rewrite their results as they go)."""
     path = Path(path)
     output_dir(path.parent)
-    path.write_text(json.dumps(payload, indent=2), encoding="utf-8")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(payload, indent=indent), encoding="utf-8")
+    os.replace(tmp, path)
     return path
+
+
+def _int(text: str, minimum: int, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+    return value
+
+
+def _float(text: str, strict: bool, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not (math.isfinite(value) and (value > 0 if strict else value >= 0)):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
 
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1 (else a usage error naming the value)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+    return _int(text, 1, "a positive integer")
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    return _int(text, 0, "a non-negative integer")
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (``nan`` and ``inf`` are usage errors too)."""
+    return _float(text, True, "a finite positive number")
+
+
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    return _float(text, False, "a finite non-negative number")
