@@ -23,7 +23,7 @@ from diffcloth import load_scene
 from diffcloth.builtin_scenes import wind_config_path
 from diffcloth.estimation import load_observed_files, start_material
 from diffcloth.material import Material, list_presets
-from diffcloth.runinfo import machine_info, output_dir
+from diffcloth.runinfo import machine_info, output_dir, save_json
 from diffcloth.tensors import DTYPE
 
 __all__ = ["METHODS", "PAPER_TABLE", "format_table", "reference_sequences", "run_experiment",
@@ -86,7 +86,7 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
                observed: torch.Tensor | None = None, config=None, progress: bool = True,
                keep_trajectories: bool = False, restarts=(), starts: int = 1,
                search_frames: int = 8, scene=None, truth: Material | None = None,
-               convention: str = "arcsim") -> dict:
+               convention: str = "arcsim", on_method=None) -> dict:
     """One fabric (or one observed trajectory when ``observed`` is given): all ``methods``.
 
     ``scene`` (default: loaded from ``config``, in ``convention``, or the embedded wind
@@ -99,6 +99,9 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
     starts from that many distinct points of the forward-only scale search on the first
     ``search_frames`` frames (:func:`diffcloth.estimation.scale_search`; 0 frames: no search,
     SGD from the mean material).
+
+    ``on_method``: called with the fabric's result so far after each method (to save
+    partial results).
 
     Returns ``{"fabric", "methods": {method: {errors..., runtime_per_step_iter, wall_time,
     steps_simulated, iterations, material, history}}}``.
@@ -153,6 +156,8 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
         if keep_trajectories:
             row["_trajectory"] = X
         out["methods"][method] = row
+        if on_method is not None:
+            on_method(out)
     if keep_trajectories:
         out["_observed"] = observed[: score_frames + 1]
         out["_scene"] = scene
@@ -164,32 +169,68 @@ def _run_fabric_job(kwargs):
     return run_fabric(**kwargs)
 
 
+def _results(settings: dict, per: list[dict], methods, t0: float, partial: bool) -> dict:
+    """The results dict of the fabrics run so far (``partial``: the run goes on)."""
+    return {"settings": settings, "machine": machine_info(),
+            "wall_time": time.perf_counter() - t0, "partial": partial,
+            "methods": _summarize(per, methods),
+            "start_errors": {p["fabric"]: p.get("start_errors") for p in per}, "fabrics": per}
+
+
+def _run_all(job, jobs_args: list[dict], jobs: int, settings: dict, methods, on_progress):
+    """``job`` over ``jobs_args`` (``jobs`` processes in parallel), the results in order.
+    ``on_progress`` (if given) gets the partial results dict after every finished fabric, and
+    in a single process also after every method of the fabric under way."""
+    t0 = time.perf_counter()
+    per: list[dict] = []
+
+    def report(current=None):
+        if on_progress is not None:
+            on_progress(_results(settings, per + ([current] if current else []), methods, t0,
+                                 partial=True))
+
+    if jobs > 1 and len(jobs_args) > 1:
+        import multiprocessing as mp
+
+        done = {}
+        with mp.get_context("spawn").Pool(jobs) as pool:
+            for k, res in pool.imap_unordered(_indexed, [(job, k, a) for k, a in
+                                                          enumerate(jobs_args)], chunksize=1):
+                done[k] = res
+                per = [done[i] for i in sorted(done)]
+                report()
+        per = [done[i] for i in range(len(jobs_args))]
+    else:
+        for a in jobs_args:
+            per.append(job({**a, "on_method": report}))
+    return _results(settings, per, methods, t0, partial=False)
+
+
+def _indexed(item):
+    job, k, kwargs = item
+    return k, job(kwargs)
+
+
 def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 1,
-                   observed=None, **kwargs) -> dict:
+                   observed=None, on_progress=None, **kwargs) -> dict:
     """Run :func:`run_fabric` for each fabric (default all ten), ``jobs`` processes in
-    parallel with ``threads`` torch threads each, and aggregate mean/std per method."""
+    parallel with ``threads`` torch threads each, and aggregate mean/std per method.
+    ``on_progress``: called with the results so far (``"partial": True``) after each fabric,
+    and in a single process after each method, e.g. to save them as the run goes."""
     torch.set_num_threads(threads)
     fabrics = list(fabrics or list_presets())
     settings = {"fabrics": fabrics, "methods": list(methods), "jobs": jobs, "threads": threads,
                 **{k: v for k, v in kwargs.items() if k not in ("config",)}}
-    t0 = time.perf_counter()
     if observed is not None:
-        per = [run_fabric(None, methods=methods, observed=observed, **kwargs)]
-    elif jobs > 1 and len(fabrics) > 1:
-        import multiprocessing as mp
-
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(jobs) as pool:
-            per = pool.map(_run_fabric_job, [dict(fabric=f, methods=methods, threads=threads,
-                                                  progress=False, **kwargs) for f in fabrics],
-                           chunksize=1)
+        settings["fabrics"] = ["observed"]
+        jobs_args = [dict(fabric=None, methods=methods, observed=observed, threads=threads,
+                          **kwargs)]
     else:
-        per = [run_fabric(f, methods=methods, **kwargs) for f in fabrics]
-    summary = _summarize(per, methods)
-    return {"settings": settings, "machine": machine_info(), "wall_time": time.perf_counter() - t0,
-            "methods": summary, "start_errors": {p["fabric"]: p.get("start_errors")
-                                                 for p in per},
-            "fabrics": per}
+        if jobs > 1 and len(fabrics) > 1:
+            kwargs["progress"] = False  # no progress bars from the pool's processes
+        jobs_args = [dict(fabric=f, methods=methods, threads=threads, **kwargs)
+                     for f in fabrics]
+    return _run_all(_run_fabric_job, jobs_args, jobs, settings, methods, on_progress)
 
 
 def _run_reference_job(kwargs):
@@ -237,10 +278,11 @@ def load_reference_sequence(conf, frames_path, name: str):
 
 
 def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, names=None,
-                  **kwargs) -> dict:
+                  on_progress=None, **kwargs) -> dict:
     """Table 2 on the paper's own data: every sequence of ``folder``
     (:func:`reference_sequences`) fitted by each method from :func:`start_material`, its
-    parameter errors against the conf's material, ``jobs`` processes in parallel."""
+    parameter errors against the conf's material, ``jobs`` processes in parallel.
+    ``on_progress``: as for :func:`run_experiment`."""
     torch.set_num_threads(threads)
     seqs = reference_sequences(folder)
     if names:
@@ -252,17 +294,7 @@ def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, name
                 "jobs": jobs, "threads": threads, **kwargs}
     jobs_args = [dict(name=n, conf=c, frames_path=f, methods=methods, threads=threads,
                       progress=jobs == 1, **kwargs) for n, (c, f) in seqs.items()]
-    t0 = time.perf_counter()
-    if jobs > 1 and len(jobs_args) > 1:
-        import multiprocessing as mp
-
-        with mp.get_context("spawn").Pool(jobs) as pool:
-            per = pool.map(_run_reference_job, jobs_args, chunksize=1)
-    else:
-        per = [_run_reference_job(a) for a in jobs_args]
-    return {"settings": settings, "machine": machine_info(),
-            "wall_time": time.perf_counter() - t0, "methods": _summarize(per, methods),
-            "start_errors": {p["fabric"]: p.get("start_errors") for p in per}, "fabrics": per}
+    return _run_all(_run_reference_job, jobs_args, jobs, settings, methods, on_progress)
 
 
 def _summarize(per: list[dict], methods) -> dict:
@@ -270,10 +302,11 @@ def _summarize(per: list[dict], methods) -> dict:
     summary = {}
     for m in methods:
         entry = {"label": METHOD_LABELS[m]}
+        done = [p for p in per if m in p["methods"]]  # partial results: not yet run
         for c in COLUMNS:
-            entry[c] = summarize([p["methods"][m].get(c) for p in per])
+            entry[c] = summarize([p["methods"][m].get(c) for p in done])
         entry["per_fabric"] = {p["fabric"]: {c: p["methods"][m].get(c) for c in COLUMNS}
-                               for p in per}
+                               for p in done}
         summary[m] = entry
     return summary
 
@@ -288,7 +321,8 @@ def merge_results(parts: list[dict]) -> dict:
     settings["fabrics"] = [p["fabric"] for p in per]
     settings["jobs"] = len(parts)
     return {"settings": settings, "machine": parts[0]["machine"],
-            "wall_time": max(p["wall_time"] for p in parts), "methods": summary,
+            "wall_time": max(p["wall_time"] for p in parts),
+            "partial": any(p.get("partial", False) for p in parts), "methods": summary,
             "start_errors": {p["fabric"]: p.get("start_errors") for p in per}, "fabrics": per}
 
 
@@ -318,6 +352,13 @@ def _strip(obj):
     if isinstance(obj, list):
         return [_strip(v) for v in obj]
     return obj
+
+
+def write_partial(results: dict, out_dir, stem: str = "material_estimation") -> Path:
+    """Write the results so far (``results["partial"]`` true) to ``<stem>.json`` in
+    ``out_dir``, replacing the previous file whole; the report and figures come at the end
+    (:func:`write_report`)."""
+    return save_json(Path(out_dir) / f"{stem}.json", _strip(results), indent=1)
 
 
 def write_report(results: dict, out_dir, stem: str = "material_estimation",
@@ -355,7 +396,7 @@ def write_report(results: dict, out_dir, stem: str = "material_estimation",
           f"{s.get('jobs')} process(es) in parallel. Total wall time "
           f"{results['wall_time']:.0f} s.", ""]
     (out / f"{stem}.md").write_text("\n".join(md), encoding="utf-8")
-    (out / f"{stem}.json").write_text(json.dumps(_strip(results), indent=1), encoding="utf-8")
+    save_json(out / f"{stem}.json", _strip(results), indent=1)
     paths = {"markdown": out / f"{stem}.md", "json": out / f"{stem}.json"}
     prefix = "" if stem == "material_estimation" else f"{stem}_"
     paths.update(plot_histories(results, out, prefix))

@@ -28,43 +28,60 @@ from pathlib import Path
 import estimation_runner as ex
 import torch
 
-from diffcloth import list_presets
+from diffcloth import MeshError, list_presets, load_scene
+from diffcloth.builtin_scenes import wind_config_path
 from diffcloth.estimation import load_observed
-from diffcloth.runinfo import output_dir, positive_int
+from diffcloth.runinfo import (
+    ArgumentParser,
+    nonnegative_float,
+    nonnegative_int,
+    output_dir,
+    positive_float,
+    positive_int,
+)
 
 REFERENCE = Path(__file__).resolve().parent.parent / "tests" / "data" / "arcsim_wind"
 
 
+def momentum(text: str) -> float:
+    """argparse type: an SGD momentum, a number in [0, 1)."""
+    value = nonnegative_float(text)
+    if not value < 1:
+        raise argparse.ArgumentTypeError(f"expected a momentum in [0, 1), got {text!r}")
+    return value
+
+
 def read_results(path: str) -> dict:
-    """A results file for ``--merge``; a missing or malformed file is a one-line error."""
+    """A results file for ``--merge``; a missing or malformed file raises ``ValueError`` with
+    a one-line message naming it."""
     import json
 
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as e:
-        raise SystemExit(f"--merge: cannot read '{path}': {e.strerror or e}") from None
+        raise ValueError(f"--merge: cannot read '{path}': {e.strerror or e}") from None
     except json.JSONDecodeError as e:
-        raise SystemExit(f"--merge: '{path}' is not valid JSON: {e}") from None
+        raise ValueError(f"--merge: '{path}' is not valid JSON: {e}") from None
     missing = [k for k in ("settings", "machine", "wall_time", "methods", "fabrics")
                if not isinstance(data, dict) or k not in data]
     if missing:
-        raise SystemExit(f"--merge: '{path}' is not a material_estimation.json file "
+        raise ValueError(f"--merge: '{path}' is not a material_estimation.json file "
                          f"(no {missing[0]!r})")
     return data
 
 
-def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--fabrics", nargs="+", default=["all"], choices=["all", *list_presets()],
                    help=f"fabric names or 'all' ({', '.join(list_presets())})")
     p.add_argument("--frames", type=positive_int, default=25, help="frames fitted")
     p.add_argument("--score-frames", type=positive_int, default=50, help="frames scored")
     p.add_argument("--iterations", type=positive_int, default=150, help="SGD iterations")
-    p.add_argument("--lr", type=float, default=0.05,
+    p.add_argument("--lr", type=positive_float, default=0.05,
                    help="SGD learning rate of the table scales (density: 0.01, entries: same)")
-    p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum")
-    p.add_argument("--restarts", type=float, nargs="*", default=[], metavar="MOMENTUM",
+    p.add_argument("--momentum", type=momentum, default=0.9, help="SGD momentum, in [0, 1)")
+    p.add_argument("--restarts", type=momentum, nargs="*", default=[], metavar="MOMENTUM",
                    help="further SGD runs from every start with these momenta (e.g. "
                         "--restarts 0.95); the run with the lowest loss on the fitted frames "
                         "is kept (all runs count in the runtime); ignored with --quick")
@@ -73,13 +90,14 @@ def parse_args(argv=None):
                         "search, each run with every momentum; the run with the lowest loss "
                         "on the fitted frames is kept (all runs and the search count in the "
                         "runtime); 1 with --quick")
-    p.add_argument("--search-frames", type=positive_int, default=8,
+    p.add_argument("--search-frames", type=nonnegative_int, default=8,
                    help="frames of the forward-only scale search before SGD (0: no search, "
                         "SGD from the mean material)")
-    p.add_argument("--threshold", type=float, default=1.0,
+    p.add_argument("--threshold", type=nonnegative_float, default=1.0,
                    help="curriculum: add a frame when the loss is below this")
     p.add_argument("--fd-iterations", type=positive_int, default=2, help="L-BFGS iterations")
-    p.add_argument("--fd-eps", type=float, default=1e-4, help="finite-difference step")
+    p.add_argument("--fd-eps", type=positive_float, default=1e-4,
+                   help="finite-difference step")
     p.add_argument("--methods", nargs="+", default=list(ex.METHODS), choices=ex.METHODS)
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads per process")
     p.add_argument("--jobs", type=positive_int, default=1,
@@ -101,17 +119,100 @@ def parse_args(argv=None):
                    help="only merge these material_estimation.json files into --out")
     p.add_argument("--quick", action="store_true",
                    help="one fabric, 10 fit frames, few iterations (under a minute)")
-    return p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None):
+    return build_parser().parse_args(argv)
+
+
+def _saver(args, stem: str):
+    """The ``on_progress`` of a run: the results so far into ``<stem>.json`` in ``--out``."""
+    def save(results):
+        results["settings"]["quick"] = args.quick
+        ex.write_partial(results, Path(args.out), stem)
+    return save
+
+
+def _os_message(e: OSError) -> str:
+    if e.strerror and e.filename:
+        return f"{e.strerror}: '{e.filename}'"
+    return str(e)
+
+
+def check_inputs(p: ArgumentParser, args):
+    """Everything the run reads, read (or looked up) before any work: the scene, the observed
+    trajectory or the reference sequences, and the output folder (made and checked for
+    writing last). A problem is a one-line usage error (exit status 2). Returns the observed
+    trajectory (or None)."""
+    observed = _check_sources(p, args)
+    try:
+        output_dir(args.out)  # fail now rather than after the run
+    except OSError as e:
+        p.error(str(e))
+    return observed
+
+
+def _check_sources(p: ArgumentParser, args):
+    if args.sequences and args.reference is None:
+        p.error("--sequences needs --reference")
+    if args.reference is not None:
+        if args.observed or args.config:
+            p.error("--reference fits the paper's own sequences: it takes no --observed or "
+                    "--config")
+        try:
+            seqs = ex.reference_sequences(Path(args.reference))
+        except OSError as e:
+            p.error(f"--reference: {_os_message(e)}")
+        if args.quick and not args.sequences:  # --quick fits one sequence
+            args.sequences = ["camel"] if "camel" in seqs else list(seqs)[:1]
+        unknown = [n for n in args.sequences or () if n not in seqs]
+        if unknown:
+            p.error(f"--sequences: unknown sequence {unknown[0]!r} (available: "
+                    f"{', '.join(seqs)})")
+        missing = [str(c) for n, (c, _) in seqs.items()
+                   if (not args.sequences or n in args.sequences) and not Path(c).is_file()]
+        if missing:
+            p.error(f"--reference: the sequence's conf '{missing[0]}' is missing")
+        return None
+    try:
+        scene = load_scene(args.config if args.config is not None else wind_config_path(),
+                           convention=args.convention)
+    except OSError as e:
+        p.error(f"--config: {_os_message(e)}")
+    except (ValueError, MeshError) as e:  # a MeshError is a ValueError too
+        p.error(f"--config: {e}")
+    if not args.observed:
+        return None
+    try:
+        observed = load_observed(args.observed)
+    except OSError as e:
+        p.error(f"--observed: {_os_message(e)}")
+    except ValueError as e:
+        p.error(f"--observed: {e}")
+    n = scene.cloths[0].mesh.num_vertices
+    if tuple(observed.shape[1:]) != (n, 3) or observed.shape[0] < 2:
+        p.error(f"--observed: expected at least 2 frames of ({n}, 3) positions (the scene's "
+                f"cloth), got shape {tuple(observed.shape)}")
+    if not bool(torch.isfinite(observed).all()):
+        p.error(f"--observed: '{args.observed}' holds NaN or Inf")
+    return observed
 
 
 def main(argv=None) -> dict:
-    args = parse_args(argv)
-    output_dir(args.out)  # fail now rather than after the run
+    p = build_parser()
+    args = p.parse_args(argv)
     if args.merge:
-        results = ex.merge_results([read_results(f) for f in args.merge])
+        try:
+            parts = [read_results(f) for f in args.merge]
+            output_dir(args.out)
+        except (OSError, ValueError) as e:
+            p.error(str(e))
+        results = ex.merge_results(parts)
         ex.write_report(results, Path(args.out))
         print(ex.format_table(results))
         return results
+    observed = check_inputs(p, args)
     if args.reference is not None:
         return run_reference(args)
     fabrics = list_presets() if args.fabrics == ["all"] else args.fabrics
@@ -121,14 +222,14 @@ def main(argv=None) -> dict:
         fabrics = fabrics[:1] if args.fabrics != ["all"] else ["gray-interlock"]
         frames, score, iters, fd_iters = 10, 25, 30, 1
         args.restarts, args.starts = [], 1
-    observed = load_observed(args.observed) if args.observed else None
     torch.set_num_threads(args.threads)
     results = ex.run_experiment(
         fabrics=fabrics, methods=args.methods, jobs=args.jobs, threads=args.threads,
         observed=observed, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
         momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
         fd_eps=args.fd_eps, config=args.config, restarts=list(args.restarts),
-        starts=args.starts, search_frames=args.search_frames, convention=args.convention)
+        starts=args.starts, search_frames=args.search_frames, convention=args.convention,
+        on_progress=_saver(args, "material_estimation"))
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out))
     print(ex.format_table(results))
@@ -146,14 +247,15 @@ def run_reference(args) -> dict:
         frames, score, iters, fd_iters = 10, 25, 30, 1
         args.restarts, args.starts = [], 1
     torch.set_num_threads(args.threads)
+    stem = "material_estimation_reference"
     results = ex.run_reference(
         args.reference, methods=args.methods, jobs=args.jobs, threads=args.threads,
         names=names, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
         momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
         fd_eps=args.fd_eps, restarts=list(args.restarts), starts=args.starts,
-        search_frames=args.search_frames)
+        search_frames=args.search_frames, on_progress=_saver(args, stem))
     results["settings"]["quick"] = args.quick
-    paths = ex.write_report(results, Path(args.out), stem="material_estimation_reference",
+    paths = ex.write_report(results, Path(args.out), stem=stem,
                             title="Material estimation on the paper's own sequences "
                                   "(paper, Table 2)")
     print(ex.format_table(results))

@@ -157,3 +157,114 @@ def test_scale_search_finds_the_grid_point_of_the_truth():
     assert torch.allclose(torch.tensor(best["params"], dtype=torch.float64), vec)
     assert other["loss"] >= best["loss"]
     assert abs(other["a"] - best["a"]) > 0.6 or abs(other["t"] - best["t"]) > 0.75
+
+
+# --- the script's command line: user mistakes are one-line errors before any work, results are
+# saved as the run goes ------------------------------------------------------------------------
+
+
+def load_script(name, monkeypatch):
+    """An experiments/ script as a module (its folder on sys.path, as when run)."""
+    import importlib.util
+
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+    spec = importlib.util.spec_from_file_location(f"_{name}_cli", ROOT / "experiments" /
+                                                  f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def assert_user_error(capsys, call, *texts):
+    """``call()`` exits with status 2 and one line on stderr holding ``texts``."""
+    with pytest.raises(SystemExit) as e:
+        call()
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err and all(t in err for t in texts), err
+    return err
+
+
+def test_estimation_user_errors_before_any_work(monkeypatch, capsys, tmp_path):
+    import numpy as np
+
+    mod = load_script("material_estimation", monkeypatch)
+
+    def no_work(*a, **k):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(mod.ex, "run_experiment", no_work)
+    monkeypatch.setattr(mod.ex, "run_reference", no_work)
+    a_file = tmp_path / "file"
+    a_file.write_text("")
+    out = tmp_path / "out"
+    bad_npy = tmp_path / "frames.npy"
+    np.save(bad_npy, np.zeros((3, 5, 3)))
+    cases = [
+        (["--out", str(a_file / "out")], [f"cannot write to output folder '{a_file / 'out'}'"]),
+        (["--quick", "--reference", "--out", str(a_file / "out")], ["cannot write"]),
+        (["--fabrics", "gray-interlok"], ["invalid choice: 'gray-interlok'"]),
+        (["--config", str(tmp_path / "missing.json")], ["--config", "missing.json"]),
+        (["--observed", str(tmp_path / "missing.npy")], ["--observed", "missing.npy"]),
+        (["--observed", str(bad_npy)], ["--observed", "got shape (3, 5, 3)"]),
+        (["--reference", str(tmp_path / "nowhere")], ["--reference", "nowhere"]),
+        (["--reference", "--sequences", "camle"], ["unknown sequence 'camle'", "camel"]),
+        (["--sequences", "camel"], ["--sequences needs --reference"]),
+        (["--lr", "0"], ["--lr: expected a finite positive number"]),
+        (["--lr", "nan"], ["--lr: expected a finite positive number"]),
+        (["--fd-eps", "-1e-4"], ["--fd-eps"]),
+        (["--momentum", "1.5"], ["--momentum: expected a momentum in [0, 1)"]),
+        (["--restarts", "-0.5"], ["--restarts"]),
+        (["--threshold", "inf"], ["--threshold"]),
+        (["--search-frames", "-1"], ["--search-frames: expected a non-negative integer"]),
+        (["--starts", "0"], ["--starts: expected a positive integer"]),
+    ]
+    for argv, texts in cases:
+        argv = argv if "--out" in argv else [*argv, "--out", str(out)]
+        assert_user_error(capsys, lambda argv=argv: mod.main(argv), *texts)
+        assert not out.exists(), argv
+    assert mod.parse_args(["--search-frames", "0"]).search_frames == 0  # 0: no search
+
+
+def fake_fabric(fabric, methods=(), on_method=None, stop_at=None, **kwargs):
+    """A stand-in for run_fabric: one row per method at once; interrupted at ``stop_at``."""
+    from estimation_runner import COLUMNS, METHOD_LABELS
+
+    out = {"fabric": fabric or "observed", "methods": {}}
+    for k, m in enumerate(methods):
+        if (fabric, m) == stop_at:
+            raise KeyboardInterrupt
+        out["methods"][m] = {"label": METHOD_LABELS[m], "history": [],
+                             **{c: 0.01 * (k + 1) for c in COLUMNS}}
+        if on_method is not None:
+            on_method(out)
+    return out
+
+
+def test_estimation_saves_each_finished_method(monkeypatch, tmp_path):
+    """Interrupted in its second fabric, the run has left the first fabric and the methods of
+    the second that finished in material_estimation.json, marked partial."""
+    import functools
+
+    mod = load_script("material_estimation", monkeypatch)
+    monkeypatch.setattr(mod.ex, "run_fabric", functools.partial(
+        fake_fabric, stop_at=("camel-ponte-roma", "sgd")))
+    with pytest.raises(KeyboardInterrupt):
+        mod.main(["--fabrics", "gray-interlock", "camel-ponte-roma", "--methods", "physical",
+                  "sgd", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "material_estimation.json").read_text())
+    assert data["partial"] is True and data["settings"]["quick"] is False
+    assert [f["fabric"] for f in data["fabrics"]] == ["gray-interlock", "camel-ponte-roma"]
+    assert list(data["fabrics"][1]["methods"]) == ["physical"]
+    assert set(data["methods"]["physical"]["per_fabric"]) == {"gray-interlock",
+                                                              "camel-ponte-roma"}
+    assert list(data["methods"]["sgd"]["per_fabric"]) == ["gray-interlock"]
+    assert not (tmp_path / "material_estimation.md").exists()  # the report comes at the end
+    # finished, the file is whole and no longer partial
+    monkeypatch.setattr(mod.ex, "run_fabric", fake_fabric)
+    monkeypatch.setattr(mod.ex, "plot_histories", lambda *a, **k: {})
+    mod.main(["--fabrics", "gray-interlock", "--methods", "sgd", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "material_estimation.json").read_text())
+    assert data["partial"] is False and len(data["fabrics"]) == 1
+    assert (tmp_path / "material_estimation.md").is_file()

@@ -334,14 +334,18 @@ def test_estimation_fabric_and_merge(monkeypatch, capsys, tmp_path):
     assert mod.parse_args(["--fabrics", "camel-ponte-roma"]).fabrics == ["camel-ponte-roma"]
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    for path, message in ((bad, "is not valid JSON"), (tmp_path / "missing.json", "cannot read")):
+    for path, message in ((bad, "is not valid JSON"), (tmp_path / "missing.json", "cannot read"),
+                          (None, "is not a material_estimation.json file")):
+        if path is None:
+            bad.write_text("[1, 2]")
+            path = bad
         with pytest.raises(SystemExit) as e:
             mod.main(["--merge", str(path), "--out", str(tmp_path / "out")])
-        assert str(path) in str(e.value) and message in str(e.value)
-        assert "\n" not in str(e.value)
-    bad.write_text("[1, 2]")
-    with pytest.raises(SystemExit, match="is not a material_estimation.json file"):
-        mod.main(["--merge", str(bad), "--out", str(tmp_path / "out")])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert str(path) in err and message in err and "Traceback" not in err
+        assert len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("name, argv", [("fidelity", ["--frames", "-1"]),
