@@ -180,3 +180,58 @@ def test_gif_without_matplotlib_names_the_extra(tmp_path, capsys, monkeypatch):
     code, _, err = run_cli(["simulate", BOX, "--out", out, "--frames", 1, "--gif"], capsys)
     assert_user_error(code, err, 'pip install "diffcloth[experiments]"')
     assert not out.exists()
+
+
+def demo_script(monkeypatch):
+    import importlib.util
+
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+    spec = importlib.util.spec_from_file_location("_demo_cli", ROOT / "experiments" / "demo.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["--iterations", "0"], "--iterations: expected a positive integer, got 0"),
+    (["--iterations", "-5"], "--iterations: expected a positive integer, got -5"),
+    (["--fd-iterations", "1.5"], "--fd-iterations: expected a positive integer, got '1.5'"),
+    (["--fabric", "velvet"], "invalid choice: 'velvet'"),
+    (["--out", "{file}/out"], "cannot write to output folder '{file}/out'"),
+])
+def test_demo_user_errors_before_any_work(monkeypatch, capsys, tmp_path, argv, text):
+    mod = demo_script(monkeypatch)
+    monkeypatch.setattr(mod, "run_fabric", lambda *a, **k: pytest.fail("the run started"))
+    (tmp_path / "file").write_text("")
+    argv = [a.format(file=tmp_path / "file") for a in argv]
+    if "--out" not in argv:
+        argv += ["--out", str(tmp_path / "out")]
+    with pytest.raises(SystemExit) as e:
+        mod.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert text.format(file=tmp_path / "file") in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_demo_saves_each_method(monkeypatch, tmp_path):
+    """Interrupted in its third method, the demo has left the first two in
+    material_estimation.json, marked partial."""
+    mod = demo_script(monkeypatch)
+    from estimation_runner import COLUMNS, METHOD_LABELS
+
+    def fake_fabric(fabric, methods=(), on_method=None, **kwargs):
+        out = {"fabric": fabric, "methods": {}}
+        for m in methods[:2]:
+            out["methods"][m] = {"label": METHOD_LABELS[m], **{c: 0.5 for c in COLUMNS}}
+            on_method(out)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mod, "run_fabric", fake_fabric)
+    with pytest.raises(KeyboardInterrupt):
+        mod.main(["--out", str(tmp_path)])
+    data = json.loads((tmp_path / "material_estimation.json").read_text())
+    assert data["partial"] is True and data["settings"]["fabrics"] == ["gray-interlock"]
+    assert list(data["methods"]) == list(mod.METHODS[:2])
+    assert data["methods"][mod.METHODS[0]]["density_err"] == {"mean": 0.5, "std": 0.0}
