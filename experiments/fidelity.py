@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -32,7 +31,7 @@ import torch
 
 import diffcloth as dc
 from diffcloth.estimation import scene_size
-from diffcloth.runinfo import machine_info, output_dir, positive_int
+from diffcloth.runinfo import ArgumentParser, machine_info, output_dir, positive_int, save_json
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_REFERENCE = ROOT / "tests" / "data" / "arcsim_wind"
@@ -53,9 +52,9 @@ VARIANTS = {
 }
 
 
-def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--reference", default=str(DEFAULT_REFERENCE),
                    help="the sequences: a folder with frames.npz and <fabric>.json confs (the "
                         "compact copy in tests/data), or one with a <fabric>/ folder per "
@@ -69,7 +68,11 @@ def parse_args(argv=None):
     p.add_argument("--out", default="results", help="results folder")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     p.add_argument("--quick", action="store_true", help="10 frames (seconds)")
-    return p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None):
+    return build_parser().parse_args(argv)
 
 
 def variant_scene(scene: dc.Scene, changes: dict) -> dc.Scene:
@@ -129,36 +132,77 @@ def plot(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def main(argv=None) -> dict:
-    args = parse_args(argv)
-    out = output_dir(args.out)  # fail now rather than after the run
-    torch.set_num_threads(args.threads)
-    frames = 10 if args.quick else args.frames
+def _os_message(e: OSError) -> str:
+    if e.strerror and e.filename:
+        return f"{e.strerror}: '{e.filename}'"
+    return str(e)
+
+
+def load_inputs(p: ArgumentParser, args, frames: int):
+    """The reference sequences, the initial velocities and the output folder (made and checked
+    for writing last), checked before any simulation: a problem is a one-line usage error
+    (exit status 2). Returns ``(output folder, {name: (scene, observed frames)}, nv velocities
+    or None)``."""
+    if args.initial_velocity and not args.ablation:
+        p.error("--initial-velocity needs --ablation")
     try:
         reference = ex.reference_sequences(Path(args.reference))
-    except FileNotFoundError as e:
-        raise SystemExit(str(e)) from None
-    variants = list(VARIANTS) if args.ablation else ["paper model"]
-    results = {"reference": str(args.reference), "frames": frames,
-               "machine": machine_info(), "sequences": {}}
+    except OSError as e:
+        p.error(f"--reference: {_os_message(e)}")
+    sequences = {}
     for name, (conf, frames_path) in reference.items():
-        scene, observed, _ = ex.load_reference_sequence(conf, frames_path, name)
+        try:
+            scene, observed, _ = ex.load_reference_sequence(conf, frames_path, name)
+        except OSError as e:
+            p.error(f"--reference: sequence {name}: {_os_message(e)}")
+        except (ValueError, KeyError) as e:  # a bad conf or mesh; frames.npz without it
+            p.error(f"--reference: sequence {name}: {e}")
         seq = observed.numpy()
         if seq.shape[0] < frames + 1:
-            raise SystemExit(f"{name}: the reference has {seq.shape[0] - 1} frames, fewer than "
-                             f"{frames}")
-        rows = {}
-        for v in variants:
-            rows[v] = run_sequence(variant_scene(scene, VARIANTS[v][1]), seq, frames)
-        if args.ablation and args.initial_velocity:
+            p.error(f"--frames {frames}: the reference {name} has {seq.shape[0] - 1} frames")
+        sequences[name] = (scene, seq)
+    nv = None
+    if args.initial_velocity:
+        try:
             nv = dc.load_obj(args.initial_velocity).velocities
-            if nv is None:
-                raise SystemExit(f"{args.initial_velocity} has no nv lines")
+        except OSError as e:
+            p.error(f"--initial-velocity: {_os_message(e)}")
+        except ValueError as e:  # MeshError
+            p.error(f"--initial-velocity: {e}")
+        if nv is None:
+            p.error(f"--initial-velocity: {args.initial_velocity} has no nv lines")
+        for name, (scene, _) in sequences.items():
+            n = scene.cloths[0].mesh.num_vertices
+            if tuple(nv.shape) != (n, 3):
+                p.error(f"--initial-velocity: {args.initial_velocity} has {nv.shape[0]} "
+                        f"velocities, the cloth of {name} {n} vertices")
+    try:
+        out = output_dir(args.out)  # fail now rather than after the run
+    except OSError as e:
+        p.error(str(e))
+    return out, sequences, nv
+
+
+def main(argv=None) -> dict:
+    p = build_parser()
+    args = p.parse_args(argv)
+    frames = 10 if args.quick else args.frames
+    out, sequences, nv = load_inputs(p, args, frames)
+    torch.set_num_threads(args.threads)
+    variants = list(VARIANTS) if args.ablation else ["paper model"]
+    results = {"reference": str(args.reference), "frames": frames,
+               "machine": machine_info(), "partial": True, "sequences": {}}
+    for name, (scene, seq) in sequences.items():
+        rows = results["sequences"][name] = {}
+        runs = [(v, variant_scene(scene, VARIANTS[v][1])) for v in variants]
+        if nv is not None:
             cloth = dataclasses.replace(scene.cloths[0], velocity=nv)
-            rows["initial nv velocities"] = run_sequence(scene.replace(cloths=[cloth]), seq,
-                                                         frames)
-        results["sequences"][name] = rows
-    (out / "fidelity.json").write_text(json.dumps(results, indent=1))
+            runs.append(("initial nv velocities", scene.replace(cloths=[cloth])))
+        for label, variant in runs:
+            rows[label] = run_sequence(variant, seq, frames)
+            save_json(out / "fidelity.json", results, indent=1)  # what is done so far
+    results["partial"] = False
+    save_json(out / "fidelity.json", results, indent=1)
     plot(results, out / "fidelity.png")
     print(format_table(results))
     print(f"wrote {out / 'fidelity.json'}, {out / 'fidelity.png'}")

@@ -6,6 +6,7 @@ material of each fabric: 50 frames of 2 steps of 0.02 s. Loaded with
 ``convention="paper"``, diffcloth must retrace them.
 """
 
+import json
 import warnings
 from pathlib import Path
 
@@ -195,3 +196,73 @@ def test_fidelity_script_quick(tmp_path):
         assert len(row["per_frame"]) == 11 and row["frame1"] < 1e-5
     assert {"platform", "cores", "torch_threads"} <= set(data["machine"])
     assert (tmp_path / "fidelity.png").stat().st_size > 1000
+
+
+# --- the script's command line -------------------------------------------------------------------
+
+
+def fidelity_script(monkeypatch):
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root / "experiments"))
+    spec = importlib.util.spec_from_file_location("_fidelity_cli", root / "experiments" /
+                                                  "fidelity.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_fidelity_user_errors_before_any_work(monkeypatch, capsys, tmp_path):
+    mod = fidelity_script(monkeypatch)
+
+    def no_work(*a, **k):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(mod, "run_sequence", no_work)
+    (tmp_path / "file").write_text("")
+    out = tmp_path / "out"
+    no_nv = tmp_path / "no_nv.obj"
+    dc.save_obj(no_nv, dc.grid(1, 1))
+    cases = [
+        (["--out", str(tmp_path / "file" / "out")], ["cannot write to output folder"]),
+        (["--reference", str(tmp_path / "nowhere")], ["--reference", "nowhere"]),
+        (["--reference", str(tmp_path / "file")], ["--reference"]),
+        (["--frames", "51"], ["--frames 51: the reference camel has 50 frames"]),
+        (["--frames", "0"], ["--frames: expected a positive integer"]),
+        (["--threads", "-2"], ["--threads: expected a positive integer"]),
+        (["--initial-velocity", str(no_nv)], ["--initial-velocity needs --ablation"]),
+        (["--ablation", "--initial-velocity", str(tmp_path / "gone.obj")],
+         ["--initial-velocity", "gone.obj"]),
+        (["--ablation", "--initial-velocity", str(no_nv)], ["has no nv lines"]),
+    ]
+    for argv, texts in cases:
+        argv = argv if "--out" in argv else [*argv, "--out", str(out)]
+        with pytest.raises(SystemExit) as e:
+            mod.main(argv)
+        assert e.value.code == 2, argv
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+        assert all(t in err for t in texts), err
+        assert not out.exists(), argv
+
+
+def test_fidelity_saves_each_run(monkeypatch, tmp_path):
+    """Interrupted in the second sequence, the run has left the first in fidelity.json."""
+    mod = fidelity_script(monkeypatch)
+    calls = []
+
+    def fake_run(scene, frames, num_frames):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(num_frames)
+        return {"per_frame": [0.0] * (num_frames + 1), "frame1": 0.0}
+
+    monkeypatch.setattr(mod, "run_sequence", fake_run)
+    with pytest.raises(KeyboardInterrupt):
+        mod.main(["--quick", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "fidelity.json").read_text())
+    assert data["partial"] is True and data["frames"] == 10
+    assert list(data["sequences"]) == ["camel", "navy"]
+    assert list(data["sequences"]["camel"]) == ["paper model"]
+    assert data["sequences"]["navy"] == {"paper model": {"per_frame": [0.0] * 11, "frame1": 0.0}}
