@@ -23,7 +23,7 @@ Writes results/ablation.json and results/ablation.png; prints the table beside t
 from __future__ import annotations
 
 import argparse
-import json
+import itertools
 import statistics
 import time
 import warnings
@@ -34,7 +34,7 @@ import torch
 import diffcloth as dc
 from diffcloth import collision
 from diffcloth.builtin_scenes import pyramid_scene
-from diffcloth.runinfo import machine_info, positive_int
+from diffcloth.runinfo import ArgumentParser, machine_info, output_dir, positive_int, save_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -173,19 +173,31 @@ def run(n: int, steps: int) -> dict:
     return row
 
 
+def _paper(p, key, width, fmt="d", scale=1.0):
+    """The paper's figure ``p[key]`` (its mean for a (mean, std) pair) in brackets, or ``-``
+    in its place for a mesh size the paper has no entry for."""
+    if p is None:
+        return f"[{'-':>{width}}]"
+    value = p[key][0] if isinstance(p[key], tuple) else p[key]
+    return f"[{value * scale if scale != 1.0 else value:{width}{fmt}}]"
+
+
 def print_table(rows):
-    print("\nTable 1 (per-QP backward, mean (std)); paper's numbers in [brackets]")
+    print("\nTable 1 (per-QP backward, mean (std)); paper's numbers in [brackets], [-] where "
+          "the paper has no such mesh")
     print(f"{'mesh':>6} | {'baseline size':>20} | {'baseline ms':>22} | {'ours size':>16} | "
           f"{'ours ms':>20} | {'size ratio':>12} | {'speedup':>12} | {'QPs':>5}")
     for r in rows:
         p = PAPER.get(r["mesh"])
         print(f"{r['mesh']:>6} | {r['baseline_size_mean']:6.0f} ({r['baseline_size_std']:4.0f})"
-              f" [{p['baseline_size'][0]:4d}] | {_ms(r['baseline_time_mean']):7.2f} "
-              f"({_ms(r['baseline_time_std']):6.2f}) [{_ms(p['baseline_s'][0]):4.0f}] | "
-              f"{r['ours_size_mean']:5.0f} ({r['ours_size_std']:3.0f}) [{p['ours_size'][0]:3d}] | "
+              f" {_paper(p, 'baseline_size', 4)} | {_ms(r['baseline_time_mean']):7.2f} "
+              f"({_ms(r['baseline_time_std']):6.2f}) {_paper(p, 'baseline_s', 4, '.0f', 1e3)} | "
+              f"{r['ours_size_mean']:5.0f} ({r['ours_size_std']:3.0f}) "
+              f"{_paper(p, 'ours_size', 3)} | "
               f"{_ms(r['ours_time_mean']):6.3f} ({_ms(r['ours_time_std']):5.3f}) "
-              f"[{_ms(p['ours_s'][0]):3.0f}] | {r['size_ratio']:5.1f} [{p['ratio']:4.1f}] | "
-              f"{r['speedup']:5.0f} [{p['speedup']:3d}] | {r['qp_count']:5d}")
+              f"{_paper(p, 'ours_s', 3, '.0f', 1e3)} | {r['size_ratio']:5.1f} "
+              f"{_paper(p, 'ratio', 4, '.1f')} | "
+              f"{r['speedup']:5.0f} {_paper(p, 'speedup', 3)} | {r['qp_count']:5d}")
     print("\nPer step (s): forward = physics + detection + response; backward as run with QR")
     for r in rows:
         line = (f"{r['mesh']:>6}: forward {r['forward_per_step_s']:.3f} (max "
@@ -228,7 +240,7 @@ def plot(rows, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    for r, c in zip(rows, ("tab:blue", "tab:orange", "tab:green"), strict=False):
+    for r, c in zip(rows, itertools.cycle(f"C{k}" for k in range(10))):
         ax.scatter(r["qp_variables"], r["qp_kkt_seconds"], s=6, marker="x", color=c,
                    label=f"{r['mesh']} dense KKT")
         ax.scatter(r["qp_variables"], r["qp_qr_seconds"], s=6, color=c,
@@ -247,34 +259,53 @@ def plot(rows, path):
     fig.savefig(path, dpi=120)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--sizes", type=positive_int, nargs="+", default=[16, 32, 64])
+def build_parser() -> ArgumentParser:
+    ap = ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--sizes", type=positive_int, nargs="+", default=[16, 32, 64],
+                    help="cloth meshes, n for n x n cells (the paper has 16, 32 and 64)")
     ap.add_argument("--steps", type=positive_int, nargs="+", default=[60, 26, 11],
                     help="steps per size (one value: all sizes)")
     ap.add_argument("--quick", action="store_true", help="16x16, 12 steps (well under a minute)")
     ap.add_argument("--threads", type=positive_int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "results")
+    return ap
+
+
+def parse_args(argv=None):
+    ap = build_parser()
     args = ap.parse_args(argv)
     if args.quick:
         args.sizes, args.steps = [16], [12]
-    steps = args.steps * len(args.sizes) if len(args.steps) == 1 else args.steps
-    if len(steps) != len(args.sizes):
-        ap.error("--steps: give one value or one per size")
+    if len(args.steps) == 1:
+        args.steps = args.steps * len(args.sizes)
+    if len(args.steps) != len(args.sizes):
+        ap.error(f"--steps: give one value or one per size ({len(args.sizes)}), got "
+                 f"{len(args.steps)}")
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    try:
+        out = output_dir(args.out)  # fail now rather than after the run
+    except OSError as e:
+        build_parser().error(str(e))
     torch.set_num_threads(args.threads)
     rows = []
-    for n, k in zip(args.sizes, steps, strict=True):
+    payload = {"machine": machine_info(), "threads": args.threads, "quick": args.quick,
+               "sizes": args.sizes, "steps": args.steps, "partial": True, "paper": PAPER,
+               "rows": rows}
+    for n, k in zip(args.sizes, args.steps, strict=True):
         t0 = time.perf_counter()
         rows.append(run(n, k))
+        save_json(out / "ablation.json", payload, indent=1)  # the sizes done so far
         print(f"{n}x{n}: {k} steps, {rows[-1]['qp_count']} QPs, {time.perf_counter() - t0:.0f} s",
               flush=True)
+    payload["partial"] = False
+    save_json(out / "ablation.json", payload, indent=1)
     print_table(rows)
-    args.out.mkdir(parents=True, exist_ok=True)
-    payload = {"machine": machine_info(), "threads": args.threads, "quick": args.quick,
-               "paper": PAPER, "rows": rows}
-    (args.out / "ablation.json").write_text(json.dumps(payload, indent=1))
-    plot(rows, args.out / "ablation.png")
-    print(f"wrote {args.out / 'ablation.json'} and {args.out / 'ablation.png'}")
+    plot(rows, out / "ablation.png")
+    print(f"wrote {out / 'ablation.json'} and {out / 'ablation.png'}")
     return rows
 
 
