@@ -89,6 +89,27 @@ def _floats(value, n: int, where: str, finite: bool = True) -> tuple[float, ...]
     return out
 
 
+def _parse_velocity(value, n: int, where: str) -> torch.Tensor:
+    """A cloth's initial velocity: ``[vx, vy, vz]`` (every node) or ``n`` such lists, finite
+    numbers; ``(n, 3)`` float64."""
+    def is_vec3(v):
+        return (isinstance(v, list) and len(v) == 3
+                and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v))
+
+    rows = value if isinstance(value, list) and value and isinstance(value[0], list) else [value]
+    if not all(is_vec3(r) for r in rows):
+        text = repr(value)
+        raise ValueError(f"{where}: expected a list of 3 numbers or {n} such lists (one per "
+                         f"vertex), got {text if len(text) < 80 else text[:77] + '...'}")
+    if rows is value and len(rows) != n:
+        raise ValueError(f"{where}: expected one [vx, vy, vz] or {n} of them (one per vertex), "
+                         f"got {len(rows)}")
+    t = torch.tensor(rows, dtype=DTYPE).expand(n, 3).clone()
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{where}: expected finite numbers, got NaN or Inf")
+    return t
+
+
 def _parse_transform(entry, where: str) -> Transform:
     if entry is None:
         return Transform()
@@ -306,7 +327,10 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
         where = f"cloths[{i}]"
         _check_keys(c, "cloth", where)
         mesh = _load_mesh(c, base, where)
-        mesh.require_material_coords()
+        try:
+            mesh.require_material_coords()
+        except MeshError as e:
+            raise MeshError(f"{where}.mesh: {e}") from e
         transform = _parse_transform(c.get("transform"), f"{where}.transform")
         mats = c.get("materials")
         if not isinstance(mats, list) or not mats:
@@ -322,14 +346,7 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
             _check_units(material, convention, f"{where}.materials[0]")
         velocity = mesh.velocities
         if c.get("velocity") is not None:
-            velocity = torch.as_tensor(c["velocity"], dtype=DTYPE)
-            if velocity.shape == (3,):
-                velocity = velocity.expand(mesh.num_vertices, 3).clone()
-            if velocity.shape != (mesh.num_vertices, 3) or not torch.isfinite(velocity).all():
-                raise ValueError(
-                    f"{where}.velocity: expected finite (3,) or ({mesh.num_vertices}, 3), got "
-                    f"shape {tuple(velocity.shape)}"
-                )
+            velocity = _parse_velocity(c["velocity"], mesh.num_vertices, f"{where}.velocity")
         try:
             cloths.append(Cloth(mesh=mesh, material=material, transform=transform,
                                 velocity=velocity))
@@ -406,14 +423,16 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
     if "magic" in data:
         m = data["magic"]
         _check_keys(m, "magic", "magic")
+        # projection_thickness null: ArcSim's default (0.1 repulsion_thickness), as None
         kwargs["magic"] = Magic(**{k: _number(v, f"magic.{k}") for k, v in m.items()
-                                   if k in _KNOWN["magic"]})
+                                   if k in _KNOWN["magic"]
+                                   and not (k == "projection_thickness" and v is None)})
     if "disable" in data:
         kwargs["disable"] = checks.check_disable(data["disable"], "disable")
-    if "friction" in data:
-        kwargs["friction"] = _number(data["friction"], "scene.friction")
-    if "obs_friction" in data:
-        kwargs["obstacle_friction"] = _number(data["obs_friction"], "scene.obs_friction")
+    for key, name in (("friction", "friction"), ("obs_friction", "obstacle_friction")):
+        if key in data:  # checked here to name the file's key (obs_friction)
+            kwargs[name] = checks.check_nonnegative(_number(data[key], f"scene.{key}"),
+                                                    f"scene.{key}")
     kwargs["proximity"] = "proximity" not in {d.lower() for d in kwargs.get("disable", [])}
     if convention == "paper":
         kwargs["model"] = ModelOptions.paper()

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from diffcloth.material import Material
-from diffcloth.mesh import grid
+from diffcloth.mesh import Mesh, grid
 from diffcloth.mesh_io import save_obj
 from diffcloth.scene import Cloth, Handle, Magic, Obstacle, Scene, Transform, Wind
 from diffcloth.scene_config import load_scene
@@ -180,6 +180,22 @@ JSON_CASES = [
     ({"friction": -1}, r"friction must be finite and >= 0"),
     ({"cloth_entry": {"materials": [{"data": bad_material()}]}},
      r"cloths\[0\]: material\.stretching row 4: c11 must be > 0, got -3\.0"),
+    # a cloth's initial velocity: numbers, one vector or one per vertex
+    ({"cloth_entry": {"velocity": "fast"}},
+     r"cloths\[0\]\.velocity: expected a list of 3 numbers or 9 such lists .*got 'fast'"),
+    ({"cloth_entry": {"velocity": [[1.0, 2.0], [3.0]]}},
+     r"cloths\[0\]\.velocity: expected a list of 3 numbers"),
+    ({"cloth_entry": {"velocity": [None, 0.0, 0.0]}},
+     r"cloths\[0\]\.velocity: expected a list of 3 numbers"),
+    ({"cloth_entry": {"velocity": [True, 0.0, 0.0]}},
+     r"cloths\[0\]\.velocity: expected a list of 3 numbers"),
+    ({"cloth_entry": {"velocity": [[0.0, 0.0, 1.0]] * 2}},
+     r"cloths\[0\]\.velocity: expected one \[vx, vy, vz\] or 9 of them .*got 2"),
+    ({"cloth_entry": {"velocity": [0.0, float("nan"), 0.0]}},
+     r"cloths\[0\]\.velocity: expected finite numbers"),
+    # the friction keys named as in the file
+    ({"obs_friction": -1}, r"scene\.obs_friction must be finite and >= 0, got -1\.0"),
+    ({"obs_friction": float("inf")}, r"scene\.obs_friction must be finite and >= 0"),
 ]
 
 
@@ -188,6 +204,27 @@ def test_json_rejects(tmp_path, changes, message):
     path = write_scene(tmp_path, **changes)
     with pytest.raises(ValueError, match=message):
         load_scene(path)
+
+
+def test_json_cloth_mesh_without_material_coordinates(tmp_path):
+    path = write_scene(tmp_path)
+    grid_mesh = grid(2, 2, size=0.2)
+    save_obj(tmp_path / "meshes" / "square.obj", Mesh(grid_mesh.vertices, grid_mesh.faces))
+    with pytest.raises(ValueError, match=r"cloths\[0\]\.mesh: missing material coordinates"):
+        load_scene(path)
+
+
+def test_json_values_as_in_the_api(tmp_path):
+    """One velocity for every vertex or one per vertex; projection_thickness null is the
+    default, as None from the API."""
+    n = grid(2, 2).num_vertices
+    for velocity in ([0.0, 0.0, 1.0], [[0.0, 0.0, 1.0]] * n):
+        scene = load_scene(write_scene(tmp_path, cloth_entry={"velocity": velocity}))
+        assert torch.equal(scene.cloths[0].velocity,
+                           torch.tensor([[0.0, 0.0, 1.0]] * n, dtype=D))
+    scene = load_scene(write_scene(tmp_path, magic={"repulsion_thickness": 0.01,
+                                                   "projection_thickness": None}))
+    assert scene.magic.projection_thickness == Magic(repulsion_thickness=0.01).projection_thickness
 
 
 # --- checks where the simulator reads the scene and the step's inputs -------------------------
