@@ -175,6 +175,9 @@ def _check_sources(p: ArgumentParser, args):
         if missing:
             p.error(f"--reference: the sequence's conf '{missing[0]}' is missing")
         return None
+    if args.frames > args.score_frames and not args.quick and not args.observed:
+        p.error(f"--frames {args.frames}: more than the frames scored (--score-frames "
+                f"{args.score_frames}), which are all the ground truth simulated")
     try:
         scene = load_scene(args.config if args.config is not None else wind_config_path(),
                            convention=args.convention)
