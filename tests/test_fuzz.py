@@ -1,27 +1,37 @@
 """Random small scenes, built through the Python API and read from JSON scene files.
 
-Each example is one scene: 1-2 cloths of 1-4 x 1-4 cells, a preset or inline material with
-multipliers, gravity, wind, handles, transforms, obstacles, ``disable``, times, magic numbers
-and a few steps of controls. Each field is drawn moderate (most of the time), extreme (finite,
-far outside physical ranges) or invalid (wrong type, shape, sign, NaN, Inf, out of range);
-an example makes one chosen field invalid, or none, or (a tenth of them) any number.
+Each example is one scene: 1-2 cloths of 1-4 x 1-4 cells (or a malformed mesh), a preset or
+inline material with multipliers, initial velocities, transforms, gravity, wind, handles, an
+obstacle from :mod:`diffcloth.obstacles` (half of the time just under the cloth, so that they
+meet; or a malformed mesh), ``disable``, frame time and steps, magic numbers, friction, the
+model's options and 3 steps of controls (external forces, handle targets, obstacle positions,
+of right or wrong shapes and dtypes). Each field is drawn moderate, extreme (finite, far
+outside physical ranges; in a fifth of the examples) or invalid (wrong type, shape, sign, 0,
+NaN, Inf, out of range, duplicates); an example makes one chosen field invalid, or none, or
+(a tenth of them) any number of fields.
 
 What must happen:
 
 * with an invalid field: building the scene, the simulator or a step raises ``ValueError`` or
-  ``TypeError`` (``diffcloth.MeshError`` is a ``ValueError``) whose message names one of the
-  invalid fields;
-* with none: nothing raises, and 3 steps give finite positions; when every value is moderate
-  the positions also stay within a bound of free flight (:func:`motion_bound`);
-* with extreme values the step may also stop with its own ``RuntimeError`` on a non-finite
-  result (the state overflowed: that is the step's documented guard, not a silent NaN).
+  ``TypeError`` (``diffcloth.MeshError`` is a ``ValueError``; from a JSON file also
+  ``FileNotFoundError`` for a material that is neither a file nor a preset) whose message names
+  one of the invalid fields;
+* with none: nothing raises, and the steps give finite positions and velocities; when every
+  value is moderate the positions also stay within a bound of free flight
+  (:func:`motion_bound`, which says why it holds);
+* with extreme values a step may also stop with the step's own ``RuntimeError`` on a
+  non-finite result (the state overflowed: its guard, rather than a silent NaN).
 
-Input regions left out, each for an issue outside the scene checks (see the comments where
-they would be drawn): non-numeric strings for the API's ``frame_time``, ``end_time``, magic
-numbers and cloth velocity; objects of the wrong class in ``Scene.cloths`` / ``handles`` /
-``obstacles`` and ``Obstacle.mesh`` / ``transform``; NaN or Inf in the controls' external
-forces and handle targets; cloth scales beyond 1e+-150; ``obstacles.plane`` with an infinite
-size or a fractional resolution.
+Input regions left out, each for an issue outside the scene checks (comments where they would
+be drawn): non-numeric strings for the API's ``frame_time``, ``frame_steps``, ``end_time``,
+magic numbers and cloth velocity; objects of the wrong class in ``Scene.cloths`` /
+``handles`` / ``obstacles`` and ``Obstacle.mesh`` / ``transform``; NaN or Inf in the controls'
+external forces and handle targets; cloth scales beyond 1e+-150; ``obstacles.box`` with two
+sizes, ``uv_sphere`` with fractional rings, ``plane`` with an infinite size or a fractional
+resolution.
+
+Deterministic (``derandomize``), 500 examples; ``FUZZ_N=5000 FUZZ_RANDOM=1`` runs a longer,
+random search.
 """
 
 from __future__ import annotations
@@ -35,13 +45,16 @@ from pathlib import Path
 
 import pytest
 import torch
-from hypothesis import HealthCheck, event, given, note, settings
-from hypothesis import strategies as st
 
-import diffcloth as dc
-from diffcloth import obstacles as obs
-from diffcloth.scene_checks import DISABLE_NAMES
-from diffcloth.scene_config import _PLAUSIBLE
+pytest.importorskip("hypothesis")  # the test extra's; skipped (not failed) without it
+
+from hypothesis import HealthCheck, event, given, note, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+import diffcloth as dc  # noqa: E402
+from diffcloth import obstacles as obs  # noqa: E402
+from diffcloth.scene_checks import DISABLE_NAMES  # noqa: E402
+from diffcloth.scene_config import _PLAUSIBLE  # noqa: E402
 
 D = torch.float64
 PRESETS = dc.list_presets()
@@ -260,8 +273,12 @@ def obstacle_spec(f: Fields, k: int, cloth: torch.Tensor | None):
                                        "rings": (radius, value, segments),
                                        "segments": (radius, rings, value)}[bad]
         spec = ("sphere", radius, rings, segments, below(radius))
-    malformed = f(f"obstacles[{k}].mesh", st.just(None),
-                  bad=st.sampled_from(["index out of range", "NaN vertex"]),
+    # box() with 2 sizes, uv_sphere() with fractional rings and plane() with an infinite size
+    # fail without naming the argument (reported); not drawn.
+    defects = ["index out of range", "NaN vertex"]
+    if f.path == "api":  # arrays an OBJ file cannot hold
+        defects += ["2-D vertices", "float faces", "faces of 4"]
+    malformed = f(f"obstacles[{k}].mesh", st.just(None), bad=st.sampled_from(defects),
                   names=("mesh", "vert", "face"))
     moved = not under or f.target and f.target.startswith(f"obstacles[{k}].transform")
     return {"spec": spec, "malformed": malformed,
@@ -475,6 +492,12 @@ def obstacle_arrays(spec):
         faces[0, 0] = v.shape[0] + 1
     elif spec["malformed"] == "NaN vertex":
         v[0, 0] = NAN
+    elif spec["malformed"] == "2-D vertices":
+        v = v[:, :2]
+    elif spec["malformed"] == "float faces":
+        faces = faces.double()
+    elif spec["malformed"] == "faces of 4":
+        faces = torch.cat([faces, faces[:, :1]], 1)
     return v, faces
 
 
