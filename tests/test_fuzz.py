@@ -123,7 +123,8 @@ def mesh_spec(f: Fields):
     v, faces, uv = g.vertices.tolist(), g.faces.tolist(), g.uv.tolist()
     defect = f("mesh", st.just(None), bad=st.sampled_from(
         ["index out of range", "negative index", "duplicate face", "NaN vertex", "no uv",
-         "collinear face", "flipped face"]), names=("mesh", "face", "vert", "uv", "material"))
+         "collinear face", "flipped face"]), names=("mesh", "face", "vert", "uv", "material space",
+                                           "material coordinates"))
     if defect is None:
         return good
     if defect == "index out of range":
@@ -141,9 +142,7 @@ def mesh_spec(f: Fields):
         v[c] = [(v[a][k] + v[b][k]) / 2 for k in range(3)]
         if uv is not None:
             uv[c] = [(uv[a][k] + uv[b][k]) / 2 for k in range(2)]
-    elif defect == "flipped face":
-        if len(faces) < 2:
-            return good
+    elif defect == "flipped face":  # a grid has 2 faces at least
         faces[1] = [faces[1][0], faces[1][2], faces[1][1]]
     return ("raw", v, faces, uv)
 
