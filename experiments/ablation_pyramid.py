@@ -17,7 +17,9 @@ The default step counts run each mesh into heavy crumpling; longer runs merge th
 zones further (at 32x32 about the 29th step has one zone of some 19000 impacts, which fails fast
 and falls back, see the README's limitations).
 
-Writes results/ablation.json and results/ablation.png; prints the table beside the paper's.
+Writes results/ablation.json (after every size, ``"partial": true`` until the end) and
+results/ablation.png; prints the table beside the paper's ("-" for sizes the paper has no
+entry for). The output folder is checked before any run.
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@ frames 1-25 and 1-50. ``--ablation`` repeats the run with each of the paper mode
 undone in turn (docs/arcsim_differences.md), which measures what each is worth.
 
 Writes ``fidelity.json`` and ``fidelity.png`` (error against frame, one curve per fabric) to
-``--out``.
+``--out``; the JSON after every run (``"partial": true`` until the end). The sequences, the
+initial velocities and the output folder are checked before any run (a mistake: one line,
+exit status 2).
 
 Examples::
 

@@ -10,6 +10,11 @@ Table 2 (the compact copy in ``tests/data/arcsim_wind``, or a folder in the pape
 each fitted on its first ``--frames`` frames and scored on ``--score-frames``, with errors
 against the fabric's true material; it writes ``material_estimation_reference.md`` / ``.json``.
 
+The inputs (scene, observed trajectory, reference sequences) and the output folder are checked
+before any work: a mistake is one line on stderr and exit status 2. The JSON is rewritten after
+every method of every fabric, marked ``"partial": true`` until the run ends, so an interrupted
+run keeps what it finished; the report and figures come at the end.
+
 Examples::
 
     python experiments/material_estimation.py --reference --jobs 2
