@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -117,7 +118,11 @@ class Cloth:
         checks.check_bending_table(self.material.bending, "material.bending")
         if self.velocity is not None:
             checks.check_device(self.velocity, "cloth.velocity")
-            v = torch.as_tensor(self.velocity, dtype=DTYPE)
+            try:
+                v = torch.as_tensor(self.velocity, dtype=DTYPE)
+            except (TypeError, ValueError, RuntimeError) as e:
+                raise ValueError(f"cloth.velocity must be numbers of shape (3,) or (n, 3), got "
+                                 f"{self.velocity!r}") from e
             n = self.mesh.num_vertices
             if tuple(v.shape) not in ((3,), (n, 3)):
                 raise ValueError(f"cloth.velocity must have shape (3,) or ({n}, 3), got "
@@ -186,6 +191,19 @@ class Obstacle:
     transform: Transform = field(default_factory=Transform)
     motion: Motion | None = None
 
+    def __post_init__(self):
+        if not isinstance(self.mesh, Mesh):
+            hint = (" (the shape functions of diffcloth.obstacles return (vertices, faces): "
+                    "wrap them as Mesh(*...))" if isinstance(self.mesh, tuple) else "")
+            raise TypeError(f"obstacle.mesh must be a Mesh, got {type(self.mesh).__name__}"
+                            f"{hint}")
+        if not isinstance(self.transform, Transform):
+            raise TypeError(f"obstacle.transform must be a Transform, got "
+                            f"{type(self.transform).__name__}")
+        if self.motion is not None and not isinstance(self.motion, Motion):
+            raise TypeError(f"obstacle.motion must be a Motion or None, got "
+                            f"{type(self.motion).__name__}")
+
 
 @dataclass
 class Magic:
@@ -211,6 +229,8 @@ class Magic:
                      "projection_thickness"):
             value = getattr(self, name)
             checks.check_device(value, f"magic.{name}")
+            if isinstance(value, str):
+                raise ValueError(f"magic.{name} must be a number, got {value!r}")
             if isinstance(value, bool) or (isinstance(value, torch.Tensor) and value.numel() != 1):
                 raise ValueError(f"magic.{name} must be a number, got {value!r}")
             try:
@@ -345,6 +365,24 @@ class Scene:
     model: ModelOptions = field(default_factory=ModelOptions)
 
     def __post_init__(self):
+        for name, kind in (("cloths", Cloth), ("handles", Handle), ("obstacles", Obstacle)):
+            items = getattr(self, name)
+            if not isinstance(items, (list, tuple)):
+                raise TypeError(f"scene.{name} must be a list of {kind.__name__}, got "
+                                f"{type(items).__name__}")
+            for i, item in enumerate(items):
+                if not isinstance(item, kind):
+                    raise TypeError(f"scene.{name}[{i}] must be a {kind.__name__}, got "
+                                    f"{type(item).__name__}")
+            setattr(self, name, list(items))
+        for name in ("frame_time", "end_time"):
+            value = getattr(self, name)
+            if name == "end_time" and value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (numbers.Real, torch.Tensor)):
+                raise TypeError(f"{name} must be a number, got {value!r}")
+        if isinstance(self.frame_steps, bool) or not isinstance(self.frame_steps, numbers.Real):
+            raise TypeError(f"frame_steps must be an integer, got {self.frame_steps!r}")
         self.gravity = checks.check_vec3(self.gravity, "gravity")
         if not isinstance(self.wind, Wind):
             raise TypeError(f"wind must be a Wind, got {type(self.wind).__name__}")

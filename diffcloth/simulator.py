@@ -366,12 +366,12 @@ class Simulator:
         if force is None:
             force = self._zero_force
         else:
-            check_tensor(force, "external_force", (n, 3))
+            check_tensor(force, "external_force", (n, 3), finite=True)
         targets = control.handle_targets
         if targets is None:
             targets = self.handle_targets(state.time + self.dt)
         else:
-            check_tensor(targets, "handle_targets", (self.num_handle_nodes, 3))
+            check_tensor(targets, "handle_targets", (self.num_handle_nodes, 3), finite=True)
         if control.obstacle_positions is not None:  # checked here, before the solve
             if self.num_obstacle_vertices == 0:
                 raise ValueError("obstacle_positions given, but the scene has no obstacles")

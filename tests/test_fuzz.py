@@ -45,16 +45,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from hypothesis import HealthCheck, event, given, note, settings
+from hypothesis import strategies as st
 
-pytest.importorskip("hypothesis")  # the test extra's; skipped (not failed) without it
-
-from hypothesis import HealthCheck, event, given, note, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
-import diffcloth as dc  # noqa: E402
-from diffcloth import obstacles as obs  # noqa: E402
-from diffcloth.scene_checks import DISABLE_NAMES  # noqa: E402
-from diffcloth.scene_config import _PLAUSIBLE  # noqa: E402
+import diffcloth as dc
+from diffcloth import obstacles as obs
+from diffcloth.scene_checks import DISABLE_NAMES
+from diffcloth.scene_config import _PLAUSIBLE
 
 D = torch.float64
 PRESETS = dc.list_presets()

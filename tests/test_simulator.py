@@ -314,7 +314,7 @@ def test_bad_control(small_sim):
         sim.rollout(3, controls=torch.zeros(2, n, 3, dtype=D))
     nan_force = torch.zeros(n, 3, dtype=D)
     nan_force[0, 0] = float("nan")
-    with pytest.raises(RuntimeError, match="external_force"):
+    with pytest.raises(ValueError, match="external_force"):
         sim.step(s, nan_force)
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+import diffcloth as dc
 from diffcloth.material import Material
 from diffcloth.mesh import Mesh, grid
 from diffcloth.mesh_io import save_obj
@@ -397,3 +398,35 @@ def test_experiment_counts_are_positive(monkeypatch, capsys, name, argv):
         parse(argv)
     assert e.value.code == 2
     assert "expected a positive integer" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("build, match", [
+    (lambda: dc.Obstacle(dc.obstacles.box()), r"obstacle\.mesh must be a Mesh.*Mesh\(\*\.\.\.\)"),
+    (lambda: dc.Obstacle(dc.Mesh(*dc.obstacles.box()), transform="x"),
+     r"obstacle\.transform must be a Transform"),
+    (lambda: dc.Scene(cloths=[dc.grid(2, 2)]), r"scene\.cloths\[0\] must be a Cloth"),
+    (lambda: dc.Scene(handles=[[0]]), r"scene\.handles\[0\] must be a Handle"),
+    (lambda: dc.Scene(obstacles=dc.Mesh(*dc.obstacles.box())), r"scene\.obstacles must be a list"),
+    (lambda: dc.Scene(frame_time="0.04"), r"frame_time must be a number"),
+    (lambda: dc.Scene(frame_time=None), r"frame_time must be a number"),
+    (lambda: dc.Scene(end_time="2"), r"end_time must be a number"),
+    (lambda: dc.Scene(frame_steps="2"), r"frame_steps must be an integer"),
+    (lambda: dc.Scene(frame_steps=True), r"frame_steps must be an integer"),
+    (lambda: dc.Magic(handle_stiffness="1000"), r"magic\.handle_stiffness must be a number"),
+    (lambda: dc.Cloth(dc.grid(2, 2), dc.Material.preset("gray-interlock"), velocity="fast"),
+     r"cloth\.velocity must be numbers"),
+])
+def test_scene_parts_are_type_checked(build, match):
+    with pytest.raises((TypeError, ValueError), match=match):
+        build()
+
+
+def test_non_finite_controls_are_rejected_before_the_solve():
+    sim = dc.Simulator(dc.Scene(cloths=[dc.Cloth(dc.grid(2, 2), dc.Material.preset(
+        "gray-interlock"))], handles=[dc.Handle([0])]))
+    s = sim.reset()
+    with pytest.raises(ValueError, match="external_force"):
+        sim.step(s, torch.full((9, 3), float("nan"), dtype=torch.float64))
+    with pytest.raises(ValueError, match="handle_targets"):
+        sim.step(s, dc.Control(handle_targets=torch.full((1, 3), float("inf"),
+                                                         dtype=torch.float64)))

@@ -28,7 +28,7 @@ import torch
 from .. import obstacles as obs
 from ..material import Material
 from ..mesh import Mesh, grid, grid_corners
-from ..scene import Cloth, Magic, Obstacle, Scene, Transform, Wind
+from ..scene import Cloth, Magic, ModelOptions, Obstacle, Scene, Transform, Wind
 from ..simulator import Simulator
 from ..tensors import DTYPE
 
@@ -88,6 +88,9 @@ def build_scene(resolution: int = 8, table: bool = True, self_collision: bool = 
                     collision_stiffness=COLLISION_STIFFNESS),
         frame_time=0.04, frame_steps=4, end_time=EPISODE_STEPS * DT,
         self_collision=self_collision,
+        # ArcSim's friction cap, as the paper's simulator threw with (ModelOptions.paper()'s):
+        # the cloth slides on the table under the corner forces as it did there.
+        model=ModelOptions(static_friction="arcsim"),
     )
 
 
