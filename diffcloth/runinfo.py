@@ -89,24 +89,26 @@ def save_json(path, payload: dict, indent: int = 2) -> Path:
     return path
 
 
-def _int(text: str, minimum: int, what: str) -> int:
+def _parsed(text: str, parse, ok, what: str, show_value: bool = False):
+    """``parse(text)`` if it parses and ``ok`` holds of it; an argparse error naming ``what``
+    (and the parsed value, or the text as given)."""
     try:
-        value = int(text)
+        value = parse(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-    if value < minimum:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+    if not ok(value):
+        got = value if show_value else repr(text)
+        raise argparse.ArgumentTypeError(f"expected {what}, got {got}")
     return value
+
+
+def _int(text: str, minimum: int, what: str) -> int:
+    return _parsed(text, int, lambda v: v >= minimum, what, show_value=True)
 
 
 def _float(text: str, strict: bool, what: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-    if not (math.isfinite(value) and (value > 0 if strict else value >= 0)):
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
-    return value
+    return _parsed(text, float,
+                   lambda v: math.isfinite(v) and (v > 0 if strict else v >= 0), what)
 
 
 def positive_int(text: str) -> int:

@@ -799,12 +799,17 @@ def merge_runs(paths, out: Path) -> dict:
         "best_throw": {**best_run["best_throw"], "folder": str(best_path.parent)},
         "figures": {"errors_vs_samples": curves.name},
     }
+    _write_results(out, payload, methods)
+    return payload
+
+
+def _write_results(out, payload: dict, methods) -> None:
+    """motion_control.json and motion_control.md (the table, also printed)."""
     save_json(out / "motion_control.json", payload)
     table = format_table(methods)
     (out / "motion_control.md").write_text(
         "# Motion control (paper, Table 3)\n\n" + table + "\n", encoding="utf-8")
     print(table)
-    return payload
 
 
 def main(argv=None) -> dict:
@@ -858,11 +863,7 @@ def main(argv=None) -> dict:
         "best_throw": best,
         "figures": {"errors_vs_samples": curves.name},
     }
-    save_json(out / "motion_control.json", payload)
-    table = format_table(results)
-    (out / "motion_control.md").write_text(
-        "# Motion control (paper, Table 3)\n\n" + table + "\n", encoding="utf-8")
-    print(table)
+    _write_results(out, payload, results)
     print(f"wall time {payload['wall_time']:.0f} s; wrote {out / 'motion_control.json'}")
     return payload
 
