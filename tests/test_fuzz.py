@@ -22,13 +22,13 @@ What must happen:
 * with extreme values a step may also stop with the step's own ``RuntimeError`` on a
   non-finite result (the state overflowed: its guard, rather than a silent NaN).
 
-Input regions left out, each for an issue outside the scene checks (comments where they would
-be drawn): non-numeric strings for the API's ``frame_time``, ``frame_steps``, ``end_time``,
-magic numbers and cloth velocity; objects of the wrong class in ``Scene.cloths`` /
-``handles`` / ``obstacles`` and ``Obstacle.mesh`` / ``transform``; NaN or Inf in the controls'
-external forces and handle targets; cloth scales beyond 1e+-150; ``obstacles.box`` with two
+Input regions left out (comments where they would be drawn): non-numeric strings for the API's
+``frame_time``, ``frame_steps``, ``end_time``, magic numbers and cloth velocity, objects of the
+wrong class in ``Scene.cloths`` / ``handles`` / ``obstacles`` and ``Obstacle.mesh`` /
+``transform``, and NaN or Inf in the controls' external forces and handle targets (each has its
+case in tests/test_validation.py); cloth scales beyond 1e+-150; ``obstacles.box`` with two
 sizes, ``uv_sphere`` with fractional rings, ``plane`` with an infinite size or a fractional
-resolution.
+resolution (not yet checked).
 
 Deterministic (``derandomize``), 500 examples; ``FUZZ_N=5000 FUZZ_RANDOM=1`` runs a longer,
 random search.
@@ -223,7 +223,7 @@ def transform_spec(f: Fields, what: str, translate_ok):
                              names=("transform.rotate",)))
     if f.draw(st.booleans()) or f.target == f"{what}.transform.scale":
         # Scales beyond 1e+-150 overflow or underflow the rest areas of the scaled cloth:
-        # the mesh check then fails without naming the scale (reported); not drawn.
+        # the mesh check then fails without naming the scale (not yet checked); not drawn.
         t["scale"] = f(f"{what}.transform.scale", floats(0.25, 4.0),
                        extreme=st.sampled_from([1e-3, 1e3]),
                        bad=pick(st.sampled_from([0.0, -1.0, -0.5]), NONFINITE,
@@ -254,7 +254,7 @@ def obstacle_spec(f: Fields, k: int, cloth: torch.Tensor | None):
         spec = ("box", size, below(size[2] / 2 if math.isfinite(size[2]) else 0.0))
     elif kind == "plane":
         # plane(size=inf) gives NaN vertices and a fractional resolution is truncated
-        # (reported); not drawn.
+        # (not yet checked); not drawn.
         size = f(f"obstacles[{k}]", floats(0.5, 4.0), bad=st.sampled_from([0.0, -2.0, NAN]),
                  names=("size",))
         spec = ("plane", size, f.draw(st.integers(1, 3)), center)
@@ -270,7 +270,7 @@ def obstacle_spec(f: Fields, k: int, cloth: torch.Tensor | None):
                                        "segments": (radius, rings, value)}[bad]
         spec = ("sphere", radius, rings, segments, below(radius))
     # box() with 2 sizes, uv_sphere() with fractional rings and plane() with an infinite size
-    # fail without naming the argument (reported); not drawn.
+    # fail without naming the argument (not yet checked); not drawn.
     defects = ["index out of range", "NaN vertex"]
     if f.path == "api":  # arrays an OBJ file cannot hold
         defects += ["2-D vertices", "float faces", "faces of 4"]
@@ -337,8 +337,8 @@ def examples(draw):
             cloth["transform"] = t
         n = len(dc.grid(mesh[1], mesh[2]).vertices) if mesh[0] == "grid" else len(mesh[1])
         if f.draw(st.integers(0, 3)) == 0 or f.target == "velocity":
-            # Strings and ragged lists: the API's Cloth converts them unchecked (reported);
-            # drawn for JSON only.
+            # Strings and ragged lists: drawn for JSON only (the API's cases are in
+            # tests/test_validation.py).
             bad = pick(BAD_VEC3, st.lists(vec3(-1, 1), min_size=n + 1, max_size=n + 1))
             if path == "json":
                 bad = pick(bad, st.sampled_from(["fast", [[1.0, 2.0], [3.0]],
@@ -387,8 +387,8 @@ def examples(draw):
         scene["disable"] = f("disable", names, bad=pick(
             st.sampled_from([["colision"], ["proximity", "friction"], [1], "remesh"]),
             st.just(None)))
-    # Non-numeric strings for the API's frame_time and end_time fail in a comparison without
-    # naming the field (reported); drawn for JSON only.
+    # Non-numeric strings for frame_time and end_time: drawn for JSON only (the API's cases
+    # are in tests/test_validation.py).
     text = st.sampled_from(["0.04", "fast"]) if path == "json" else st.just(-1.0)
     if f.draw(st.booleans()) or target == "frame_time":
         scene["frame_time"] = f("frame_time", floats(0.005, 0.1),
@@ -446,15 +446,14 @@ def control_specs(f: Fields, n: int, k: int, obstacles: bool):
             out.append(("obstacles", kind, f.draw(floats(0.0, 0.05)), f.draw(st.integers(0, 9))))
             continue
         if c == 0 or f.target == "control.force" and step == 1:
-            # NaN or Inf forces reach the step unchecked and are rejected by the C++ op with a
-            # RuntimeError (reported); not drawn.
+            # NaN or Inf forces: not drawn (tests/test_validation.py has them).
             bad = st.sampled_from(["shape (n+1, 3)", "shape (3n,)", "float32", "int64",
                                    "a list", "Control(list)"])
             kind = f("control.force", st.just("ok"), bad=bad,
                      names=("external_force", "control"))
             out.append(("force", kind, f.draw(floats(0.0, 2.0)), f.draw(st.integers(0, 99))))
         elif k and (c == 1 or f.target == "control.targets" and step == 1):
-            # NaN or Inf targets: as for forces (reported); not drawn.
+            # NaN or Inf targets: as for forces.
             kind = f("control.targets", st.just("ok"),
                      bad=st.sampled_from(["shape (k+1, 3)", "float32"]),
                      names=("handle_targets",))
