@@ -3,6 +3,8 @@ hinges, boundaries; manifoldness and orientation) and the full validation of a m
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -183,6 +185,55 @@ def _check_areas(areas: np.ndarray, points: np.ndarray, space: str, where) -> No
                         f"above {tol:.3g} ({where(i)})")
 
 
+# Limits of the model's geometry in metres (see check_coordinates).
+MAX_COORDINATE = 1e9
+MIN_EXTENT = 1e-6
+MIN_RELATIVE_EDGE = 1e-8
+# Rest faces whose area is below this fraction of their longest edge squared are slivers
+# (an equilateral triangle has 0.433): their stiffness outgrows float64's precision.
+MIN_SLIVER_RATIO = 1e-8
+
+
+def check_coordinates(x: np.ndarray, faces: np.ndarray, what: str = "the mesh") -> None:
+    """Raise :class:`MeshError` unless the points ``x`` of ``faces`` are of a size and at a
+    distance from the origin that float64 resolves: every coordinate within 1e9 m, the mesh
+    at least 1e-6 m across, and its shortest edge at least 1e-8 of the largest coordinate."""
+    if len(x) == 0:
+        return
+    far = float(np.abs(x).max())
+    if far > MAX_COORDINATE:
+        raise MeshError(f"{what} has vertex coordinates up to {far:.3g} m, expected within "
+                        f"{MAX_COORDINATE:.0e} m of the origin (the model works in metres)")
+    extent = math.sqrt(_extent_squared(x))
+    if extent < MIN_EXTENT:
+        raise MeshError(f"{what} is {extent:.3g} m across, expected at least {MIN_EXTENT:.0e} m "
+                        "(the model works in metres)")
+    if len(faces):
+        p = x[faces]
+        edges = np.linalg.norm(p - p[:, [1, 2, 0]], axis=2)
+        shortest = float(edges.min())
+        if 0 < shortest < MIN_RELATIVE_EDGE * far:
+            raise MeshError(f"{what} lies {far:.3g} m from the origin, where float64 cannot "
+                            f"resolve its shortest edge ({shortest:.3g} m, below "
+                            f"{MIN_RELATIVE_EDGE:.0e} of the distance); move it nearer the "
+                            "origin")
+
+
+def _check_slivers(corners: np.ndarray, space: str) -> None:
+    """Raise for the first triangle of ``corners`` (F, 3, 2) whose area is below
+    MIN_SLIVER_RATIO of its longest edge squared."""
+    d = corners - corners[:, [1, 2, 0]]
+    longest2 = (d**2).sum(-1).max(1)
+    ratio = np.abs(_triangle_areas_2d(corners)) / np.where(longest2 > 0, longest2, 1.0)
+    bad = np.nonzero(ratio < MIN_SLIVER_RATIO)[0]
+    if len(bad):
+        i = int(bad[0])
+        raise MeshError(f"sliver face {i} in {space}: its area is {ratio[i]:.3g} of its longest "
+                        f"edge squared, expected at least {MIN_SLIVER_RATIO:.0e} (angles this "
+                        "close to 0 or 180 degrees make its stretching stiffness exceed what "
+                        f"float64 resolves; remesh it) (uv {corners[i].tolist()})")
+
+
 def validate_mesh(mesh) -> None:
     """Check the mesh; raise :class:`MeshError` naming the first problem found.
 
@@ -238,8 +289,13 @@ def validate_mesh(mesh) -> None:
     fuv = mesh.face_uv
     if fuv is not None:
         corners = fuv.detach().cpu().numpy()
+        check_coordinates(np.concatenate([corners.reshape(-1, 2),
+                                          np.zeros((corners.shape[0] * 3, 1))], 1),
+                          np.zeros((0, 3), dtype=np.int64), "the mesh's material space")
         _check_areas(np.abs(_triangle_areas_2d(corners)), corners.reshape(-1, 2),
                      "material space", lambda i: f"uv {corners[i].tolist()}")
+        _check_slivers(corners, "material space")
+    check_coordinates(xn, fn)
     _check_areas(_triangle_areas_3d(xn, fn), xn, "world space",
                  lambda i: f"vertices {fn[i].tolist()}")
     mesh._topology()  # raises for non-manifold edges and inconsistent orientation

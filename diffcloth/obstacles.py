@@ -8,27 +8,65 @@ into the cavity of containers, where the cloth is). Wrap them with ``Mesh(vertic
 from __future__ import annotations
 
 import math
+import numbers
 
 import torch
+
+from .scene_checks import check_device, check_vec3
 
 f64, i64 = torch.float64, torch.int64
 
 
 def _out(vertices, faces, center):
-    v = torch.as_tensor(vertices, dtype=f64) + torch.as_tensor(center, dtype=f64)
+    v = torch.as_tensor(vertices, dtype=f64) + check_vec3(center, "center")
     return v, torch.as_tensor(faces, dtype=i64).reshape(-1, 3)
 
 
-def _check_positive(**values):
-    for name, value in values.items():
-        if not value > 0:
-            raise ValueError(f"{name}: expected a positive value, got {value}")
+def _length(value, name: str) -> float:
+    """A finite length > 0 in metres."""
+    if isinstance(value, torch.Tensor) and value.dim() == 0:
+        value = value.item()
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        raise ValueError(f"{name} must be a number (metres), got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {v}")
+    return v
+
+
+def _count(value, name: str, minimum: int) -> int:
+    """An integer >= minimum (a float with a fractional part, or a bool, is an error)."""
+    if isinstance(value, torch.Tensor) and value.dim() == 0:
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {value}")
+    return int(value)
+
+
+def _sizes(size, name: str = "size") -> torch.Tensor:
+    """(x, y, z) extents: one length for all three or three lengths, each finite and > 0."""
+    if isinstance(size, numbers.Real) or (isinstance(size, torch.Tensor) and size.dim() == 0):
+        s = _length(size, name)
+        return torch.full((3,), s, dtype=f64)
+    check_device(size, name)
+    try:
+        t = torch.as_tensor(size, dtype=f64)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise ValueError(f"{name} must be one length or three (x, y, z), got {size!r}") from e
+    if tuple(t.shape) != (3,):
+        raise ValueError(f"{name} must be one length or three (x, y, z), got shape "
+                         f"{tuple(t.shape)}")
+    for k, c in zip("xyz", t.tolist(), strict=True):
+        _length(c, f"{name}[{k}]")
+    return t
 
 
 def plane(size=2.0, resolution=1, center=(0.0, 0.0, 0.0)):
     """Square in the plane z = center[2], side ``size``, split in ``resolution``^2 squares."""
-    _check_positive(size=size, resolution=resolution)
-    r = int(resolution)
+    size = _length(size, "size")
+    r = _count(resolution, "resolution", 1)
     s = torch.linspace(-size / 2, size / 2, r + 1, dtype=f64)
     X, Y = torch.meshgrid(s, s, indexing="ij")
     v = torch.stack([X.reshape(-1), Y.reshape(-1), torch.zeros((r + 1) ** 2, dtype=f64)], 1)
@@ -66,17 +104,16 @@ def _quads_to_faces(quads, flip=False):
 
 
 def box(size=(1.0, 1.0, 1.0), center=(0.0, 0.0, 0.0)):
-    """Closed box with the given (x, y, z) extents, outward normals."""
-    size = torch.as_tensor(size, dtype=f64).expand(3)
-    _check_positive(size=float(size.min()))
+    """Closed box with the given (x, y, z) extents (or one for a cube), outward normals."""
+    size = _sizes(size)
     v = torch.tensor(_CUBE, dtype=f64) * size
     return _out(v, _quads_to_faces(_QUADS.values()), center)
 
 
 def open_box(size=(1.0, 1.0, 0.5), center=(0.0, 0.0, 0.0)):
-    """Box without its top face (a basket), normals pointing into the cavity."""
-    size = torch.as_tensor(size, dtype=f64).expand(3)
-    _check_positive(size=float(size.min()))
+    """Box without its top face (a basket), normals pointing into the cavity; ``size`` as for
+    :func:`box`."""
+    size = _sizes(size)
     v = torch.tensor(_CUBE, dtype=f64) * size
     quads = [q for name, q in _QUADS.items() if name != "top"]
     return _out(v, _quads_to_faces(quads, flip=True), center)
@@ -85,7 +122,7 @@ def open_box(size=(1.0, 1.0, 0.5), center=(0.0, 0.0, 0.0)):
 def inverted_pyramid(width=1.0, depth=0.5, center=(0.0, 0.0, 0.0)):
     """Upside-down square pyramid (open at the top): a square rim of side ``width`` at
     z = center[2] + depth and the apex at ``center``; normals point into the cavity."""
-    _check_positive(width=width, depth=depth)
+    width, depth = _length(width, "width"), _length(depth, "depth")
     h = width / 2
     v = [[-h, -h, depth], [h, -h, depth], [h, h, depth], [-h, h, depth], [0.0, 0.0, 0.0]]
     faces = [[4, 0, 1], [4, 1, 2], [4, 2, 3], [4, 3, 0]]
@@ -94,7 +131,8 @@ def inverted_pyramid(width=1.0, depth=0.5, center=(0.0, 0.0, 0.0)):
 
 def uv_sphere(radius=0.5, rings=8, segments=16, center=(0.0, 0.0, 0.0)):
     """Latitude-longitude sphere with ``rings`` bands and ``segments`` around, outward normals."""
-    _check_positive(radius=radius, rings=rings - 1, segments=segments - 2)
+    radius = _length(radius, "radius")
+    rings, segments = _count(rings, "rings", 2), _count(segments, "segments", 3)
     verts = [[0.0, 0.0, radius]]
     for i in range(1, rings):
         th = math.pi * i / rings

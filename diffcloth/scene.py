@@ -19,6 +19,7 @@ import torch
 from . import scene_checks as checks
 from .material import Material
 from .mesh import Mesh
+from .mesh_checks import check_coordinates
 from .tensors import DTYPE
 
 
@@ -57,6 +58,17 @@ class Transform:
         """Transform ``(n, 3)`` points."""
         r = self.rotation_matrix().to(points)
         return (self.scale * points) @ r.T + torch.as_tensor(self.translate, dtype=points.dtype)
+
+
+def _check_placed(mesh: Mesh, transform: Transform, what: str) -> None:
+    """The mesh where its transform puts it must be of a size and at a place float64 resolves
+    (:func:`~diffcloth.mesh_checks.check_coordinates`); ``ValueError`` naming the transform."""
+    if transform == Transform():
+        return
+    world = transform.apply(mesh.vertices.detach())
+    check_coordinates(world.numpy(), mesh.faces.numpy(),
+                      f"the {what} placed by its transform (scale {transform.scale:g}, translate "
+                      f"{list(transform.translate)})")
 
 
 @dataclass
@@ -116,6 +128,9 @@ class Cloth:
             checks.check_device(getattr(self.material, name), f"material.{name}")
         checks.check_stretching_table(self.material.stretching, "material.stretching")
         checks.check_bending_table(self.material.bending, "material.bending")
+        if self.mesh.num_faces == 0:
+            raise ValueError("cloth.mesh is empty: a cloth needs at least one face")
+        _check_placed(self.mesh, self.transform, "cloth")
         if self.velocity is not None:
             checks.check_device(self.velocity, "cloth.velocity")
             try:
@@ -200,6 +215,9 @@ class Obstacle:
         if not isinstance(self.transform, Transform):
             raise TypeError(f"obstacle.transform must be a Transform, got "
                             f"{type(self.transform).__name__}")
+        if self.mesh.num_faces == 0:
+            raise ValueError("obstacle.mesh is empty: an obstacle needs at least one face")
+        _check_placed(self.mesh, self.transform, "obstacle")
         if self.motion is not None and not isinstance(self.motion, Motion):
             raise TypeError(f"obstacle.motion must be a Motion or None, got "
                             f"{type(self.motion).__name__}")
@@ -279,6 +297,14 @@ class ModelOptions:
       those whose triangle or edge-pair cross product is below 1e-3 of the product of its two
       lengths (nearly collinear or parallel); ``"absolute"``: ArcSim's squared norm below
       1e-6 m^4, which also drops every pair of a mesh finer than about 3 cm.
+    * ``wind``: the wind force. ``"integrated"``: per face, the mean over the step of the
+      quadratic pressure and the linear drag acting on the face's own mass, so that the
+      relative air speed decays as the exact solution says (the explicit force divided by
+      ``1 + rho |v_n| dt / sigma``, the drag times ``(1 - exp(-c dt)) / (c dt)``,
+      ``c = drag / sigma``, ``sigma`` the areal density): the wind never reverses the cloth's
+      motion relative to the air, at any speed or step; ``"explicit"``: the force at the start
+      of the step (ArcSim's), which overshoots once ``rho |v_n| dt / sigma`` nears 1 (a cloth
+      thrown at 50 m/s through still air comes back up).
     """
 
     stretching_lookup: str = "direct"
@@ -289,6 +315,7 @@ class ModelOptions:
     degenerate_pairs: str = "relative"
     impact_velocity: str = "bounded"
     static_friction: str = "stick"
+    wind: str = "integrated"
 
     def __post_init__(self):
         choices = {"stretching_lookup": ("direct", "grid"),
@@ -296,7 +323,8 @@ class ModelOptions:
                    "impacts": ("thickness", "arcsim"),
                    "degenerate_pairs": ("relative", "absolute"),
                    "impact_velocity": ("bounded", "arcsim"),
-                   "static_friction": ("stick", "arcsim")}
+                   "static_friction": ("stick", "arcsim"),
+                   "wind": ("integrated", "explicit")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"ModelOptions.{name} must be one of {allowed}, got "
@@ -311,7 +339,7 @@ class ModelOptions:
         """The model as the paper's code (its modified ArcSim) computes it."""
         return cls(stretching_lookup="grid", bending_angle="signed", lagged_geometry=True,
                    impacts="arcsim", degenerate_pairs="absolute", impact_velocity="arcsim",
-                   static_friction="arcsim")
+                   static_friction="arcsim", wind="explicit")
 
     @property
     def friction_cap(self) -> float:
@@ -324,7 +352,8 @@ class ModelOptions:
         return ((1 if self.stretching_lookup == "grid" else 0)
                 | (2 if self.bending_angle == "signed" else 0)
                 | (0 if self.handle_velocity else 4)
-                | (8 if self.degenerate_pairs == "absolute" else 0))
+                | (8 if self.degenerate_pairs == "absolute" else 0)
+                | (16 if self.wind == "explicit" else 0))
 
 
 @dataclass

@@ -48,9 +48,11 @@ VARIANTS = {
     "no handle velocity term": ("the handles' dt^2 J v in b", {"handle_velocity": False}),
     "no friction": ("friction in the repulsion", {"friction": 0.0}),
     "no repulsion": ("the proximity repulsion", {"proximity": False}),
+    "integrated wind": ("the explicit wind force", {"wind": "integrated"}),
     "plain model": ("all of the above", {"stretching_lookup": "direct",
                                          "bending_angle": "absolute", "lagged_geometry": False,
-                                         "impacts": "thickness", "proximity": False}),
+                                         "impacts": "thickness", "proximity": False,
+                                         "wind": "integrated"}),
 }
 
 

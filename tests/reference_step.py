@@ -10,7 +10,10 @@ The model is the ArcSim cloth model with the Wang 2011 materials, as the C++ cor
   ``kappa = |theta| l / (aA + aB)`` (the smaller of the two faces' materials), force
   ``-ke l^2/(4 (aA+aB)) (theta - theta0) grad(theta)`` and the Gauss-Newton Jacobian
   ``-ke l^2/(4 (aA+aB)) grad(theta) grad(theta)^T``;
-* gravity, per-face wind (rest area, current unit normal, no Jacobian), external forces;
+* gravity, per-face wind (rest area, current unit normal, no Jacobian), integrated over the
+  step (the explicit force over ``1 + rho |vn| dt / sigma``, the drag times
+  ``(1 - exp(-c dt)) / (c dt)``, ``c = drag / sigma``) or, with ``model_flags`` bit 16,
+  explicit; external forces;
 * handles: springs ``-k_h (x - target)``, implicit: ``dt^2 k_h`` on the diagonal of ``A`` and
   ``-dt^2 k_h v`` in ``b``;
 * ``A = M - sum_e c_e J_e``, ``b = dt f + sum_e c_e J_e v``, with ``c_e = dt (dt + d_e)`` for
@@ -236,16 +239,25 @@ def vertex_masses(n, faces, face_material, face_area, density):
                                                             mf.repeat_interleave(3))
 
 
-def wind_forces(x, v, faces, face_area, wind_velocity, wind_density, wind_drag):
+def wind_forces(x, v, faces, face_area, wind_velocity, wind_density, wind_drag, sigma=None,
+                relax=0.0):
     """``(n, 3)`` wind forces: per face ``rho a |vn| vn n + drag a (vrel - vn n)``, a third to
-    each vertex (``a`` the rest area, ``n`` the current unit normal)."""
+    each vertex (``a`` the rest area, ``n`` the current unit normal); with ``relax > 0`` the
+    mean over ``relax`` seconds of that force on the face's own mass ``sigma a``."""
     X = x[faces]
     nr = torch.linalg.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
     nrm = nr / nr.norm(dim=1, keepdim=True)
     vrel = wind_velocity - v[faces].mean(1)
     vn = (nrm * vrel).sum(1, keepdim=True)
     a = face_area[:, None]
-    fw = wind_density * a * vn.abs() * vn * nrm + wind_drag * a * (vrel - vn * nrm)
+    pressure = wind_density * a * vn.abs() * vn
+    drag = wind_drag * a * (vrel - vn * nrm)
+    if relax > 0:
+        s = sigma[:, None]
+        pressure = pressure / (1 + wind_density / s * vn.abs() * relax)
+        z = wind_drag / s * relax
+        drag = drag * -torch.expm1(-z) / z if float(wind_drag) > 0 else drag
+    fw = pressure * nrm + drag
     per_vertex = (fw / 3)[:, None, :].expand(-1, 3, -1).reshape(-1, 3)
     return torch.zeros_like(x).index_add(0, faces.reshape(-1), per_vertex)
 
@@ -366,7 +378,9 @@ def _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_materia
     m = vertex_masses(n, faces, face_material, face_area, density)
     f = f_int + m[:, None] * gravity + external_force
     xw = x if geometry_x is None else geometry_x
-    f = f + wind_forces(xw, v, faces, face_area, wind_velocity, wind_density, wind_drag)
+    relax = dt if dt is not None and not model_flags & 16 else 0.0
+    f = f + wind_forces(xw, v, faces, face_area, wind_velocity, wind_density, wind_drag,
+                        density[face_material], relax)
     if handle_nodes.numel():
         f = f.index_add(0, handle_nodes, -handle_stiffness * (x[handle_nodes] - handle_targets))
     return f, CJ, m

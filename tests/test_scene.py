@@ -212,8 +212,12 @@ def test_model_options():
     assert ModelOptions().flags == 0
     p = ModelOptions.paper()
     assert (p.stretching_lookup, p.bending_angle, p.lagged_geometry, p.impacts,
-            p.degenerate_pairs) == ("grid", "signed", True, "arcsim", "absolute")
-    assert p.flags == 11 and ModelOptions(handle_velocity=False).flags == 4
+            p.degenerate_pairs, p.wind) == ("grid", "signed", True, "arcsim", "absolute",
+                                            "explicit")
+    assert p.flags == 27 and ModelOptions(handle_velocity=False).flags == 4
+    assert ModelOptions(wind="explicit").flags == 16 and ModelOptions().wind == "integrated"
+    with pytest.raises(ValueError, match="wind must be one of"):
+        ModelOptions(wind="implicit")
     with pytest.raises(ValueError, match="degenerate_pairs must be one of"):
         ModelOptions(degenerate_pairs="none")
     with pytest.raises(ValueError, match="stretching_lookup must be one of"):

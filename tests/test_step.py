@@ -77,7 +77,7 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     if model == "no_handle_velocity":
         kw["model_flags"] = 4
     if model == "paper":
-        kw["model_flags"] = 3
+        kw["model_flags"] = 3 | 16  # the explicit wind force, as ModelOptions.paper()
         kw["geometry_x"] = x + 0.004 * torch.randn(n, 3, generator=gen, dtype=D)
     if kind == "contact":
         pv, pk, pa = ops.proximity_pairs(x, x, m.faces, m.proximity_edges,

@@ -119,6 +119,42 @@ API_CASES = [
      r"material\.stretching row 0: c11 must be > 0, got -16\.59"),
     (lambda: cloth(material=material(bending=-Material.preset("gray-interlock").bending)),
      r"material\.bending row 0, column 0 must be >= 0, got -"),
+    # meshes and transforms that float64 cannot resolve
+    (lambda: Cloth(Mesh(torch.zeros(0, 3, dtype=D), torch.zeros(0, 3, dtype=torch.long),
+                        uv=torch.zeros(0, 2, dtype=D)), material()),
+     r"cloth\.mesh is empty: a cloth needs at least one face"),
+    (lambda: Mesh(grid(2, 2).vertices * 1e200, grid(2, 2).faces, uv=grid(2, 2).uv),
+     r"the mesh has vertex coordinates up to 1e\+200 m, expected within 1e\+09 m"),
+    (lambda: Mesh(grid(2, 2).vertices * 1e-9, grid(2, 2).faces, uv=grid(2, 2).uv * 1e-9),
+     r"is 1\.41e-09 m across, expected at least 1e-06 m"),
+    (lambda: Mesh(grid(2, 2).vertices + 1e8, grid(2, 2).faces, uv=grid(2, 2).uv),
+     r"the mesh lies 1e\+08 m from the origin, where float64 cannot resolve its shortest edge"),
+    (lambda: Mesh(torch.tensor([[0, 0, 0], [1, 0, 0], [0.5, 1e-12, 0]], dtype=D),
+                  torch.tensor([[0, 1, 2]]), uv=torch.tensor([[0, 0], [1, 0], [0.5, 1e-12]])),
+     r"sliver face 0 in material space: its area is 5e-13 of its longest edge squared"),
+    (lambda: cloth(transform=Transform(scale=1e200)),
+     r"the cloth placed by its transform \(scale 1e\+200, .* has vertex coordinates up to "
+     r"2e\+199 m"),
+    (lambda: cloth(transform=Transform(scale=1e-200)),
+     r"the cloth placed by its transform \(scale 1e-200, .*\) is 0 m across"),
+    (lambda: cloth(transform=Transform(translate=(1e300, 0, 0))),
+     r"translate \[1e\+300, 0\.0, 0\.0\]\) has vertex coordinates up to 1e\+300 m"),
+    (lambda: Obstacle(Mesh(*dc.obstacles.box()), transform=Transform(scale=1e12)),
+     r"the obstacle placed by its transform \(scale 1e\+12, .* up to 5e\+11 m"),
+    # the obstacle generators
+    (lambda: dc.obstacles.plane(size=float("inf")), r"size must be finite and > 0, got inf"),
+    (lambda: dc.obstacles.plane(size="2"), r"size must be a number \(metres\), got '2'"),
+    (lambda: dc.obstacles.plane(resolution=2.5), r"resolution must be an integer, got 2\.5"),
+    (lambda: dc.obstacles.plane(resolution=0), r"resolution must be at least 1, got 0"),
+    (lambda: dc.obstacles.uv_sphere(rings=3.5), r"rings must be an integer, got 3\.5"),
+    (lambda: dc.obstacles.uv_sphere(segments=2), r"segments must be at least 3, got 2"),
+    (lambda: dc.obstacles.uv_sphere(radius=-1), r"radius must be finite and > 0, got -1"),
+    (lambda: dc.obstacles.box(size=(1, 2)),
+     r"size must be one length or three \(x, y, z\), got shape \(2,\)"),
+    (lambda: dc.obstacles.open_box(size=(1, 2, float("nan"))),
+     r"size\[z\] must be finite and > 0, got nan"),
+    (lambda: dc.obstacles.box(center=(0, 0, float("inf"))), r"center must be finite"),
+    (lambda: dc.obstacles.inverted_pyramid(depth=0), r"depth must be finite and > 0, got 0"),
 ]
 
 
@@ -126,6 +162,51 @@ API_CASES = [
 def test_api_rejects(make, message):
     with pytest.raises(ValueError, match=message):
         make()
+
+
+def test_obstacle_generators_take_their_documented_forms():
+    assert dc.obstacles.box(size=0.5)[0].abs().max() == 0.25  # one length: a cube
+    assert dc.obstacles.box(size=torch.tensor([1.0, 2.0, 3.0]))[0][:, 2].max() == 1.5
+    assert dc.obstacles.plane(resolution=np.int64(3))[1].shape == (18, 3)
+    assert dc.obstacles.uv_sphere(rings=torch.tensor(4), segments=5)[0].shape == (17, 3)
+
+
+def test_indefinite_stiffness_is_named_when_the_step_fails():
+    """A stretching table whose c12 outweighs c11 c22 everywhere passes the sign checks (a
+    measured fabric, navy-sparkle-sweat, has c12^2 = 9.7 c11 c22 in one row), but its step
+    matrix is indefinite: the error names the faces, their stiffness and the material."""
+    from diffcloth.builtin_scenes import wind_config_path
+
+    scene = load_scene(wind_config_path())
+    s = Material.preset("gray-interlock").stretching.clone()
+    s[:, 1] = 3.1 * (s[:, 0] * s[:, 2]).sqrt()
+    sim = Simulator(scene.replace(cloths=[Cloth(scene.cloths[0].mesh, material(s))]))
+    with pytest.raises(RuntimeError) as err:
+        sim.step(sim.reset())
+    msg = str(err.value)
+    assert "the step matrix is not positive definite (the factorization stopped at vertex" in msg
+    assert "the stretching stiffness is indefinite (k1^2 > k0 k2) at 512 of 512 faces" in msg
+    assert "likely cause: the material" in msg
+
+
+def test_a_diverged_state_is_named_when_the_step_fails():
+    """ArcSim's explicit wind at 100 m/s overshoots until the step matrix breaks; the error says
+    that the cloth diverged, how far, and names the explicit wind force and its alternative."""
+    from diffcloth.builtin_scenes import wind_config_path
+
+    scene = load_scene(wind_config_path())
+    scene = scene.replace(wind=Wind(velocity=[0.0, 100.0, 0.0]),
+                          model=dc.ModelOptions(wind="explicit"))
+    sim = Simulator(scene)
+    state = sim.reset()
+    with pytest.raises(RuntimeError) as err:
+        for _ in range(20):
+            state = sim.step(state)
+    msg = str(err.value)
+    assert "the step matrix is not positive definite" in msg
+    assert "x its rest size" in msg and "so earlier steps diverged" in msg
+    assert "the wind (100 m/s, with the explicit wind force" in msg
+    assert 'ModelOptions(wind="integrated") does not' in msg
 
 
 def test_control_must_hold_tensors():
@@ -197,6 +278,11 @@ JSON_CASES = [
     # the friction keys named as in the file
     ({"obs_friction": -1}, r"scene\.obs_friction must be finite and >= 0, got -1\.0"),
     ({"obs_friction": float("inf")}, r"scene\.obs_friction must be finite and >= 0"),
+    # the same transform checks as the API's
+    ({"cloth_entry": {"transform": {"scale": 1e200}}},
+     r"the cloth placed by its transform \(scale 1e\+200, .* has vertex coordinates up to"),
+    ({"cloth_entry": {"transform": {"translate": [0, 0, 1e300]}}},
+     r"has vertex coordinates up to 1e\+300 m, expected within 1e\+09 m"),
 ]
 
 

@@ -64,10 +64,16 @@ std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values, i
   const int ok = cholmod_factorize(&A, L.get(), common_.get());
   if (!ok || common_->status != CHOLMOD_OK || L->minor < static_cast<size_t>(n_)) {
     const bool not_pd = common_->status == CHOLMOD_NOT_POSDEF || L->minor < static_cast<size_t>(n_);
-    if (not_pd)
-      throw std::runtime_error(
-          "the step matrix is not positive definite (CHOLMOD failed at column " +
-          std::to_string(L->minor) + "); check for non-positive mass or non-finite inputs");
+    if (not_pd) {
+      int64_t column = -1;
+      if (L->minor < static_cast<size_t>(n_))
+        column =
+            L->Perm ? static_cast<const int*>(L->Perm)[L->minor] : static_cast<int64_t>(L->minor);
+      throw NotPositiveDefinite(
+          "the step matrix is not positive definite (CHOLMOD stopped at column " +
+              std::to_string(column) + ")",
+          column);
+    }
     throw std::runtime_error("CHOLMOD factorization failed (status " +
                              std::to_string(common_->status) + ")");
   }

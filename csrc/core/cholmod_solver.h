@@ -17,6 +17,14 @@ namespace diffcloth {
 
 class CholmodSolver;
 
+// The factorization met a non-positive pivot; `column` is the matrix's own column index (the
+// fill-reducing permutation undone), -1 if CHOLMOD did not say.
+struct NotPositiveDefinite : std::runtime_error {
+  NotPositiveDefinite(const std::string& what, int64_t column)
+      : std::runtime_error(what), column(column) {}
+  int64_t column;
+};
+
 // A numeric factor of one matrix. Holds its solver alive.
 class CholeskyFactor {
  public:
@@ -47,8 +55,8 @@ class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
   CholmodSolver(const CholmodSolver&) = delete;
   CholmodSolver& operator=(const CholmodSolver&) = delete;
 
-  // Factor the matrix with these values (in pattern order). Throws std::runtime_error if the
-  // matrix is not positive definite.
+  // Factor the matrix with these values (in pattern order). Throws NotPositiveDefinite if the
+  // matrix is not positive definite, std::runtime_error on other failures.
   std::shared_ptr<CholeskyFactor> factorize(const double* values, int num_threads);
   int n() const { return n_; }
   int64_t nnz() const { return static_cast<int64_t>(row_index_.size()); }

@@ -229,24 +229,30 @@ inline T dihedral_angle(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const
 
 // Wind force on one face (to be split a third per vertex): pressure on the normal component of
 // the relative air velocity and tangential drag. `area` is the rest area.
+//   explicit (dt = 0): rho a |vn| vn n + drag a (vrel - vn n), at the start of the step (ArcSim);
+//   integrated (dt > 0): the mean over the step of the same force on the face alone, carried by
+//     its own mass sigma a (sigma: kg/m^2), whose relative velocity the force relaxes: the
+//     normal part solves dvn/dt = -k |vn| vn, k = rho / sigma, so vn(t) = vn / (1 + k |vn| t)
+//     and the mean force is the explicit one divided by 1 + k |vn| dt; the tangential part
+//     decays as e^(-c t), c = drag / sigma, its mean force the explicit one times
+//     (1 - e^(-c dt)) / (c dt). The impulse never exceeds what stops the relative motion, so
+//     the wind cannot reverse it at any speed or step size; the two agree as dt -> 0.
 template <class T>
 inline V3<T> wind_force(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const V3<T>& vrel,
-                        double area, double air_density, double drag, V3<T>* pressure_part,
-                        V3<T>* drag_part) {
+                        double area, const T& air_density, const T& drag, const T& sigma,
+                        double dt) {
   const V3<T> nr = cross(x1 - x0, x2 - x0);
   const T len = safe_sqrt(dot(nr, nr));
-  if (!(value(len) > 0.0)) {  // collapsed triangle: no well-defined normal, no wind force
-    if (pressure_part) *pressure_part = V3<T>();
-    if (drag_part) *drag_part = V3<T>();
-    return V3<T>();
-  }
+  if (!(value(len) > 0.0)) return V3<T>();  // collapsed triangle: no normal, no wind force
   const V3<T> n = nr * (1.0 / len);
   const T vn = dot(n, vrel);
-  const V3<T> p = n * (area * abs_value(vn) * vn);
-  const V3<T> d = (vrel - n * vn) * area;
-  if (pressure_part) *pressure_part = p;
-  if (drag_part) *drag_part = d;
-  return p * air_density + d * drag;
+  T pressure = air_density * (area * abs_value(vn) * vn);
+  V3<T> tangential = (vrel - n * vn) * (drag * area);
+  if (dt > 0.0) {
+    pressure = pressure / (1.0 + air_density / sigma * abs_value(vn) * dt);
+    tangential = tangential * decay_mean(drag / sigma * dt);
+  }
+  return n * pressure + tangential;
 }
 
 }  // namespace diffcloth

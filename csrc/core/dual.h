@@ -135,6 +135,22 @@ inline Dual<N> abs_value(const Dual<N>& a) {
   return a.v < 0.0 ? -a : a;
 }
 
+// (1 - e^-z) / z, the mean over [0, 1] of e^(-z s), for z >= 0 (1 at z = 0).
+inline double decay_mean_value(double z) {
+  return z < 1e-5 ? 1.0 - z * (0.5 - z / 6.0) : -std::expm1(-z) / z;
+}
+inline double decay_mean_slope(double z) {
+  return z < 1e-4 ? -0.5 + z / 3.0 : (std::exp(-z) * (1.0 + z) - 1.0) / (z * z);
+}
+inline double decay_mean(double z) { return decay_mean_value(z); }
+template <int N>
+inline Dual<N> decay_mean(const Dual<N>& z) {
+  Dual<N> r(decay_mean_value(z.v));
+  const double k = decay_mean_slope(z.v);
+  DC_DUAL_LOOP(r.d[i] = z.d[i] * k);
+  return r;
+}
+
 // atan2 with a zero derivative at the origin (where it is undefined).
 inline double atan2_value(double y, double x) { return std::atan2(y, x); }
 template <int N>

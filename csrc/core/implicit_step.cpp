@@ -8,6 +8,7 @@
 
 #include "core/energies/energy.h"
 #include "core/energies/projection.h"
+#include "core/step_diagnosis.h"
 
 namespace diffcloth {
 
@@ -58,11 +59,19 @@ std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const St
   return t.system_with(extra);
 }
 
-std::shared_ptr<CholeskyFactor> factor_system(const SystemPattern& sp, const System& sys,
-                                              int num_threads) {
+// The numeric factor of the assembled A; if A is not positive definite, an error that says why
+// (core/step_diagnosis.h).
+std::shared_ptr<CholeskyFactor> factor_system(const ClothTopology& t, const StepParameters& p,
+                                              const SystemPattern& sp, const System& sys,
+                                              const double* x, const double* v) {
   std::vector<double> values(sp.pattern->entry_source().size());
   sp.pattern->to_csc(sys.blocks.data(), values.data());
-  return sp.solver->factorize(values.data(), num_threads);
+  try {
+    return sp.solver->factorize(values.data(), p.num_threads);
+  } catch (const NotPositiveDefinite& e) {
+    throw std::runtime_error(
+        diagnose_indefinite_step(t, p, x, v, sys.mass.data(), e.column >= 0 ? e.column / 3 : -1));
+  }
 }
 
 void build_system_pattern(const ClothTopology& t,
@@ -125,7 +134,7 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
   const auto sp = system_for(t, p);
   System sys;
   assemble(t, *sp, p, x, v, &sys, pfor);
-  std::shared_ptr<CholeskyFactor> L = factor_system(*sp, sys, p.num_threads);
+  std::shared_ptr<CholeskyFactor> L = factor_system(t, p, *sp, sys, x, v);
   const int64_t nd = 3 * t.num_vertices;
   std::vector<double> dv(nd), delta(nd, 0.0);
   L->solve(sys.rhs.data(), dv.data());
@@ -154,7 +163,7 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
     const auto sp = system_for(t, p);
     System sys;
     assemble(t, *sp, p, x, v, &sys, pfor);
-    refactored = factor_system(*sp, sys, p.num_threads);
+    refactored = factor_system(t, p, *sp, sys, x, v);
     factor = refactored.get();
   }
   factor->solve(gdv.data(), y.data());
@@ -209,7 +218,7 @@ void implicit_step_profile(const ClothTopology& t, const StepParameters& p, cons
     const auto t0 = clock::now();
     assemble(t, *sp, p, x, v, &sys, pfor);
     const auto t1 = clock::now();
-    std::shared_ptr<CholeskyFactor> L = factor_system(*sp, sys, p.num_threads);
+    std::shared_ptr<CholeskyFactor> L = factor_system(t, p, *sp, sys, x, v);
     const auto t2 = clock::now();
     L->solve(sys.rhs.data(), dv.data());
     const auto t3 = clock::now();

@@ -92,6 +92,7 @@ struct StepParameters {
   bool bending_signed = false;      // the bending table read at the signed angle (paper's code)
   bool handle_velocity = true;      // the handles' dt^2 J v in b (false: REFERENCE's formula)
   bool proximity_absolute = false;  // ArcSim's absolute threshold of degenerate proximity pairs
+  bool wind_explicit = false;       // ArcSim's explicit wind force (false: integrated, wind.cpp)
 };
 
 // Forward. Writes x' and v' (n x 3). If `factor` is non-null the numeric factor of A is

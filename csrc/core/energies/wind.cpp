@@ -1,7 +1,8 @@
-// Wind: explicit per-face pressure on the normal component of the air velocity relative to the
-// face and tangential drag (cloth_model.h, wind_force), a third per vertex, with the normals at
-// the geometry positions. The adjoint differentiates y^T dt f with dual numbers over the
-// face's three geometry positions and the relative velocity.
+// Wind: per-face pressure on the normal component of the air velocity relative to the face and
+// tangential drag (cloth_model.h, wind_force), a third per vertex, with the normals at the
+// geometry positions; explicit (ArcSim's) or integrated over the step (the default). The adjoint
+// differentiates y^T dt f with dual numbers over the face's three geometry positions, the
+// relative velocity, the air density, the drag and the face's areal density.
 #include <cstring>
 #include <vector>
 
@@ -13,6 +14,9 @@ namespace {
 
 bool has_wind(const StepParameters& p) { return p.wind_density != 0.0 || p.wind_drag != 0.0; }
 
+// The span over which wind_force integrates: dt, or 0 for the explicit force.
+double wind_relax_time(const StepParameters& p) { return p.wind_explicit ? 0.0 : p.dt; }
+
 V relative_velocity(const StepParameters& p, const double* v, const int64_t* vi) {
   const V vmean = (load3(v, vi[0]) + load3(v, vi[1]) + load3(v, vi[2])) * (1.0 / 3.0);
   return V(p.wind_velocity[0], p.wind_velocity[1], p.wind_velocity[2]) - vmean;
@@ -23,6 +27,7 @@ void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
   if (!has_wind(p)) return;
   const double dt = p.dt;
+  const double relax = wind_relax_time(p);
   const double* gx = ctx.geometry;
   std::vector<V> fw(t.num_faces);
   ctx.pfor(t.num_faces, [&](int64_t begin, int64_t end) {
@@ -30,8 +35,8 @@ void assemble(const AssemblyContext& ctx) {
       const int64_t* vi = &t.faces[3 * f];
       const V x0 = load3(gx, vi[0]), x1 = load3(gx, vi[1]), x2 = load3(gx, vi[2]);
       const V vrel = relative_velocity(p, ctx.v, vi);
-      fw[f] = wind_force(x0, x1, x2, vrel, t.face_area[f], p.wind_density, p.wind_drag, (V*)nullptr,
-                         (V*)nullptr) *
+      fw[f] = wind_force(x0, x1, x2, vrel, t.face_area[f], p.wind_density, p.wind_drag,
+                         p.density[t.face_material[f]], relax) *
               (dt / 3.0);
     }
   });
@@ -45,28 +50,29 @@ void adjoint(const AdjointContext& ctx) {
   const StepGradients& g = ctx.g;
   if (!has_wind(p) && !g.wind_density && !g.wind_drag) return;
   const double dt = p.dt;
+  const double relax = wind_relax_time(p);
   struct FaceOut {
-    double gg[9], vrel[3], pd[2];
+    double gg[9], vrel[3], pd[3];
   };
   map_elements<FaceOut>(
       ctx.pfor, t.num_faces,
       [&](int64_t f, FaceOut& o) {
         const int64_t* vi = &t.faces[3 * f];
-        using D = Dual<12>;
+        using D = Dual<15>;
         V3<D> xs[3];
-        load_dual<12>(ctx.geometry, vi, 3, 0, xs);
+        load_dual<15>(ctx.geometry, vi, 3, 0, xs);
         const V vr = relative_velocity(p, ctx.v, vi);
-        V3<D> vrel(D::variable(vr.x, 9), D::variable(vr.y, 10), D::variable(vr.z, 11));
-        V3<D> pp, dd;
-        const V3<D> fw = wind_force(xs[0], xs[1], xs[2], vrel, t.face_area[f], p.wind_density,
-                                    p.wind_drag, &pp, &dd);
+        const V3<D> vrel(D::variable(vr.x, 9), D::variable(vr.y, 10), D::variable(vr.z, 11));
+        const D rho = D::variable(p.wind_density, 12), drag = D::variable(p.wind_drag, 13);
+        const D sigma = D::variable(p.density[t.face_material[f]], 14);
+        const V3<D> fw =
+            wind_force(xs[0], xs[1], xs[2], vrel, t.face_area[f], rho, drag, sigma, relax);
         const V ysum =
             (load3(ctx.y, vi[0]) + load3(ctx.y, vi[1]) + load3(ctx.y, vi[2])) * (dt / 3.0);
         const D s = dotc(fw, ysum);
         for (int k = 0; k < 9; ++k) o.gg[k] = s.d[k];
         for (int q = 0; q < 3; ++q) o.vrel[q] = s.d[9 + q];
-        o.pd[0] = dot(values(pp), ysum);
-        o.pd[1] = dot(values(dd), ysum);
+        for (int q = 0; q < 3; ++q) o.pd[q] = s.d[12 + q];
       },
       [&](int64_t f, const FaceOut& o) {
         const int64_t* vi = &t.faces[3 * f];
@@ -78,6 +84,7 @@ void adjoint(const AdjointContext& ctx) {
           for (int q = 0; q < 3; ++q) g.wind_velocity[q] += o.vrel[q];
         if (g.wind_density) *g.wind_density += o.pd[0];
         if (g.wind_drag) *g.wind_drag += o.pd[1];
+        if (g.density) g.density[t.face_material[f]] += o.pd[2];
       });
 }
 
