@@ -49,6 +49,9 @@ def read_json_object(path: Path, what: str) -> dict:
         data = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
         raise ValueError(f"{what} '{path}' is not valid JSON: {e}") from e
+    except RecursionError as e:
+        raise ValueError(f"{what} '{path}' is nested too deeply to read (JSON arrays or "
+                         "objects thousands of levels deep)") from e
     if not isinstance(data, dict):
         raise ValueError(f"{what} '{path}' must hold a JSON object, got {type(data).__name__}")
     return data
@@ -61,6 +64,18 @@ def _table(value, name: str, shape: tuple[int, ...]) -> torch.Tensor:
     if not torch.isfinite(t.detach()).all():
         raise ValueError(f"{name} must be finite, got {t.detach().tolist()}")
     return t
+
+
+# The scalar fields' ranges: (minimum, strict): thicken and density_mult > 0, the rest >= 0.
+SCALAR_LIMITS = {"thicken": (0.0, True), "damping": (0.0, False), "density_mult": (0.0, True),
+                 "stretching_mult": (0.0, False), "bending_mult": (0.0, False)}
+
+
+def check_scalar(value, field_name: str, name: str | None = None) -> float:
+    """The material scalar ``field_name`` checked against SCALAR_LIMITS; errors say ``name``
+    (default: the field's name)."""
+    minimum, strict = SCALAR_LIMITS[field_name]
+    return _scalar(value, name or field_name, minimum, strict)
 
 
 def _scalar(value, name: str, minimum: float, strict: bool) -> float:
@@ -112,11 +127,8 @@ class Material:
             raise ValueError(f"density must be > 0 kg/m^2, got {float(self.density.detach())}")
         self.stretching = _table(self.stretching, "stretching", STRETCHING_SHAPE)
         self.bending = _table(self.bending, "bending", BENDING_SHAPE)
-        self.thicken = _scalar(self.thicken, "thicken", 0.0, strict=True)
-        self.damping = _scalar(self.damping, "damping", 0.0, strict=False)
-        self.density_mult = _scalar(self.density_mult, "density_mult", 0.0, strict=True)
-        self.stretching_mult = _scalar(self.stretching_mult, "stretching_mult", 0.0, strict=False)
-        self.bending_mult = _scalar(self.bending_mult, "bending_mult", 0.0, strict=False)
+        for name in SCALAR_LIMITS:
+            setattr(self, name, check_scalar(getattr(self, name), name))
         if self.name is not None and not isinstance(self.name, str):
             raise ValueError(f"name must be a str or None, got {type(self.name).__name__}")
 

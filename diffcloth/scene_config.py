@@ -12,7 +12,7 @@ from typing import Any
 import torch
 
 from . import scene_checks as checks
-from .material import Material, list_presets, read_json_object
+from .material import Material, check_scalar, list_presets, read_json_object
 from .mesh import MeshError
 from .mesh_io import load_obj
 from .scene import Cloth, Handle, Magic, ModelOptions, Motion, Obstacle, Scene, Transform, Wind
@@ -162,6 +162,9 @@ def _resolve_file(name, base: Path, what: str, where: str) -> Path:
     path = Path(name)
     if not path.is_absolute():
         path = base / path
+    if path.is_dir():
+        raise IsADirectoryError(f"{where}: {what} file '{name}' is a directory ('{path}'), "
+                                f"expected a file")
     if not path.is_file():
         raise FileNotFoundError(f"{where}: {what} file '{name}' not found (looked for '{path}')")
     return path
@@ -174,7 +177,7 @@ def _load_mesh(entry, base: Path, where: str):
     try:
         return load_obj(path)
     except MeshError as e:
-        raise MeshError(f"{where}.mesh: {e}") from e
+        raise MeshError(f"{where}.mesh '{path}': {e}") from e
 
 
 # The paper's modified ArcSim scales the tables of a material file in its loader (conf.cpp,
@@ -213,7 +216,9 @@ def _parse_material(entry, base: Path, materials_dir, where: str,
     overrides = {}
     for key in ("density_mult", "stretching_mult", "bending_mult", "thicken", "damping"):
         if key in entry:
-            overrides[key] = _number(entry[key], f"{where}.{key}")
+            # checked here, so that the error names the scene's entry, not the material file
+            overrides[key] = check_scalar(_number(entry[key], f"{where}.{key}"), key,
+                                          f"{where}.{key}")
     if convention == "paper":
         for name, scale in _PAPER_SCALE.items():
             overrides[f"{name}_mult"] = overrides.get(f"{name}_mult", 1.0) * scale
@@ -330,7 +335,7 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
         try:
             mesh.require_material_coords()
         except MeshError as e:
-            raise MeshError(f"{where}.mesh: {e}") from e
+            raise MeshError(f"{where}.mesh '{c['mesh']}': {e}") from e
         transform = _parse_transform(c.get("transform"), f"{where}.transform")
         mats = c.get("materials")
         if not isinstance(mats, list) or not mats:

@@ -119,6 +119,10 @@ API_CASES = [
      r"material\.stretching row 0: c11 must be > 0, got -16\.59"),
     (lambda: cloth(material=material(bending=-Material.preset("gray-interlock").bending)),
      r"material\.bending row 0, column 0 must be >= 0, got -"),
+    (lambda: cloth(material=material(stretching_with(2, 1, 50 * (
+        Material.preset("gray-interlock").stretching[2, 0]
+        * Material.preset("gray-interlock").stretching[2, 2]).sqrt()))),
+     r"material\.stretching row 2: \|c12\| = .* exceeds 10 sqrt\(c11 c22\)"),
     # meshes and transforms that float64 cannot resolve
     (lambda: Cloth(Mesh(torch.zeros(0, 3, dtype=D), torch.zeros(0, 3, dtype=torch.long),
                         uv=torch.zeros(0, 2, dtype=D)), material()),
@@ -297,8 +301,27 @@ def test_json_cloth_mesh_without_material_coordinates(tmp_path):
     path = write_scene(tmp_path)
     grid_mesh = grid(2, 2, size=0.2)
     save_obj(tmp_path / "meshes" / "square.obj", Mesh(grid_mesh.vertices, grid_mesh.faces))
-    with pytest.raises(ValueError, match=r"cloths\[0\]\.mesh: missing material coordinates"):
+    with pytest.raises(ValueError, match=r"cloths\[0\]\.mesh 'meshes/square\.obj': missing "
+                                         r"material coordinates"):
         load_scene(path)
+
+
+def test_json_errors_name_the_scene_entry(tmp_path):
+    """A bad multiplier is the scene's fault, not the preset file's; a directory is not "not
+    found"; JSON nested too deeply is a ValueError, not a RecursionError."""
+    path = write_scene(tmp_path, cloth_entry={"materials": [{"data": "gray-interlock",
+                                                             "density_mult": -1}]})
+    with pytest.raises(ValueError, match=r"^cloths\[0\]\.materials\[0\]\.density_mult must be "
+                                         r"finite and > 0\.0, got -1\.0$"):
+        load_scene(path)
+    path = write_scene(tmp_path, cloth_entry={"mesh": "meshes"})
+    with pytest.raises(IsADirectoryError, match=r"cloths\[0\]\.mesh: mesh file 'meshes' is a "
+                                                r"directory"):
+        load_scene(path)
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(ValueError, match="is nested too deeply to read"):
+        load_scene(deep)
 
 
 def test_json_values_as_in_the_api(tmp_path):
@@ -402,7 +425,7 @@ def test_measured_fabrics_pass_the_material_checks():
     for name in list_presets():
         cloth(material=Material.preset(name))
     s = stretching_with(3, 3, -50.0)
-    s[2, 1] = 1e4
+    s[2, 1] = 9.9 * (s[2, 0] * s[2, 2]).sqrt()  # strong coupling below the limit of 10
     cloth(material=material(s))
 
 
