@@ -42,6 +42,13 @@ def float_tensor(value, name: str, shape: tuple) -> torch.Tensor:
     check_device(value, name)
     if isinstance(value, bool) or (shape == () and isinstance(value, (str, bytes, type(None)))):
         raise ValueError(f"{name} must be a number, got {value!r}")
+    kind = (str(value.dtype).replace("torch.", "") if isinstance(value, torch.Tensor)
+            and not (value.is_floating_point() or value.is_complex()) else None)
+    if kind is None and hasattr(value, "dtype") and getattr(value.dtype, "kind", "f") in "iub":
+        kind = str(value.dtype)
+    if kind is not None:  # a float32 tensor is converted; an integer one is a mistake
+        raise ValueError(f"{name} must hold floating-point numbers, got a {kind} "
+                         f"{'tensor' if isinstance(value, torch.Tensor) else 'array'}")
     try:
         t = torch.as_tensor(value, dtype=DTYPE)
     except (TypeError, ValueError, RuntimeError) as e:

@@ -89,6 +89,13 @@ API_CASES = [
     (lambda: Magic(repulsion_thickness=0.0), r"magic\.repulsion_thickness must be positive"),
     (lambda: Scene(frame_time=float("nan")), r"frame_time must be finite and positive, got nan"),
     (lambda: Scene(end_time=-1.0), r"end_time must be None or finite and >= 0, got -1\.0"),
+    # integer tensors where floats are needed (float32 is converted)
+    (lambda: Scene(gravity=torch.tensor([0, 0, -10])),
+     r"gravity must hold floating-point numbers, got a int64 tensor"),
+    (lambda: Wind(velocity=np.array([0, 5, 0])),
+     r"wind\.velocity must hold floating-point numbers, got a int64 array"),
+    (lambda: Wind(density=torch.tensor(True)),
+     r"wind\.density must hold floating-point numbers, got a bool tensor"),
     # tensors off the CPU
     (lambda: Scene(gravity=META), r"gravity must be a CPU tensor, got a tensor on meta"),
     (lambda: Wind(velocity=META), r"wind\.velocity must be a CPU tensor, got a tensor on meta"),
@@ -166,6 +173,13 @@ API_CASES = [
 def test_api_rejects(make, message):
     with pytest.raises(ValueError, match=message):
         make()
+
+
+def test_float32_scene_values_are_converted():
+    scene = Scene(gravity=torch.tensor([0.0, 0.0, -9.8], dtype=torch.float32),
+                  wind=Wind(velocity=torch.tensor([0.0, 5.0, 0.0], dtype=torch.float32)))
+    assert scene.gravity.dtype == D and scene.wind.velocity.dtype == D
+    assert float(scene.gravity[2]) == pytest.approx(-9.8, rel=1e-7)
 
 
 def test_obstacle_generators_take_their_documented_forms():
