@@ -73,7 +73,8 @@ class _FactorRef:
 
 @torch.library.register_fake("diffcloth::implicit_step")
 def _implicit_step_fake(x, v, *args):
-    return torch.empty_like(x), torch.empty_like(v), x.new_empty((), dtype=torch.long)
+    return (torch.empty_like(x), torch.empty_like(v), x.new_empty((), dtype=torch.long),
+            x.new_empty((2,)))
 
 
 @torch.library.register_fake("diffcloth::implicit_step_backward")
@@ -88,13 +89,13 @@ def _implicit_step_backward_fake(grad_x_new, grad_v_new, v_new, *args):
 
 
 def _setup_context(ctx, inputs, output):
-    x_new, v_new, factor_id = output
+    x_new, v_new, factor_id, _info = output
     ctx.save_for_backward(*inputs[:_NUM_TENSORS], v_new, factor_id)
     ctx.scalars = tuple(inputs[_NUM_TENSORS:_NUM_TENSORS + _NUM_SCALARS])
     ctx.factor = _FactorRef(factor_id) if type(factor_id) is torch.Tensor else None
 
 
-def _backward(ctx, grad_x_new, grad_v_new, _grad_factor):
+def _backward(ctx, grad_x_new, grad_v_new, _grad_factor, _grad_info):
     saved = ctx.saved_tensors
     tensors, v_new, factor_id = saved[:_NUM_TENSORS], saved[_NUM_TENSORS], saved[-1]
     x = tensors[0]
@@ -119,14 +120,22 @@ torch.library.register_autograd(
 )
 
 
-def implicit_step(*, keep_factor: bool | None = None, **inputs):
-    """One linearized implicit Euler step; returns ``(x_new, v_new)``, both ``(n, 3)`` float64.
+# Scalar inputs that may be left out: the linearized step alone.
+STEP_SCALAR_DEFAULTS = {"newton_iterations": 1, "newton_tol": 0.0}
+
+
+def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False, **inputs):
+    """One implicit Euler step; returns ``(x_new, v_new)``, both ``(n, 3)`` float64.
 
     Keyword arguments: every name of :data:`STEP_TENSORS` and :data:`STEP_SCALARS` (shapes and
-    units in ``csrc/ops/step_inputs.h``). ``keep_factor`` keeps the step's Cholesky factor for
-    the backward (default: when autograd will need it); ``False`` trades that memory for a
-    refactorization in the backward.
+    units in ``csrc/ops/step_inputs.h``); ``newton_iterations`` (default 1: the linearized
+    step) and ``newton_tol`` may be left out. ``keep_factor`` keeps the step's Cholesky factor
+    for the backward (default: when autograd will need it); ``False`` trades that memory for a
+    refactorization in the backward. ``return_info`` adds a third result, ``(iterations,
+    residual)``: the Newton iterations taken and the relative residual reached (-1 for the
+    linearized step).
     """
+    inputs = {**STEP_SCALAR_DEFAULTS, **inputs}
     missing = [k for k in STEP_TENSORS + STEP_SCALARS if k not in inputs]
     unknown = [k for k in inputs if k not in STEP_TENSORS and k not in STEP_SCALARS]
     if missing or unknown:
@@ -138,16 +147,21 @@ def implicit_step(*, keep_factor: bool | None = None, **inputs):
     needs_grad = torch.is_grad_enabled() and any(
         a.requires_grad for a in args if isinstance(a, torch.Tensor)
     )
-    x_new, v_new, _ = _ops.implicit_step(*args, *scalars, bool(keep_factor and needs_grad))
+    x_new, v_new, _, info = _ops.implicit_step(*args, *scalars,
+                                               bool(keep_factor and needs_grad))
+    if return_info:
+        return x_new, v_new, (int(info[0]), float(info[1]))
     return x_new, v_new
 
 
 def _scalar(name: str, value):
-    return int(value) if name in ("topology_key", "model_flags") else float(value)
+    return (int(value) if name in ("topology_key", "model_flags", "newton_iterations")
+            else float(value))
 
 
 def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]:
     """Seconds for the parts of one forward step: assembly, factorization, one solve."""
+    step_arguments = {**STEP_SCALAR_DEFAULTS, **step_arguments}
     args = [step_arguments[k] for k in STEP_TENSORS]
     scalars = [_scalar(k, step_arguments[k]) for k in STEP_SCALARS]
     return _ops.implicit_step_profile(*args, *scalars, int(repeats))

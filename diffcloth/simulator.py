@@ -10,6 +10,7 @@ so every step can sit on the autograd tape.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 import warnings
 
@@ -49,6 +50,22 @@ class Simulator:
         check_intersections: after every step, count the edges that cross a triangle
             (:func:`diffcloth.collision.intersections`, cloth-cloth and cloth-obstacle) into
             ``StepStatus.intersections`` (a few ms at 64x64; default off, -1 there).
+        newton_iterations: at most this many iterations of each step's implicit solve. 1 (the
+            default) is the linearized implicit Euler step (ArcSim's: one sparse solve). More
+            iterations go on from it to solve the implicit Euler equations with all forces
+            at the end of the step (the wind, the explicit forces and the friction's
+            coefficient stay at the start), Newton-like (the linearized step's matrix,
+            factored once more at the first end positions, as preconditioner; Anderson
+            acceleration), until the residual is below ``newton_tol``; the backward is then
+            the exact gradient of the converged solution (implicit function theorem, solved
+            the same way). ``StepStatus.newton_iterations`` and ``newton_residual`` report
+            each step; a step that does not converge keeps its last iterate (its gradient
+            is then that of the nearby exact solution, not exact). The model's stiffness
+            tables make the equations only piecewise smooth: expect tens of iterations at
+            dt 0.02 s (docs/accuracy.md).
+        newton_tol: the relative residual at which the iterations stop, ``|R| / max(|M (v' -
+            v)|, dt |M g|)`` with ``R`` the implicit Euler equations' residual (default
+            1e-8).
 
     :meth:`reset` warns (``RuntimeWarning``) when collision handling is on and the scene starts
     with edges crossing triangles: continuous collision detection keeps what it is given and
@@ -56,8 +73,17 @@ class Simulator:
     """
 
     def __init__(self, scene: Scene, keep_factors: bool = True, collision_backward: str = "qr",
-                 max_collision_iterations: int | None = None, check_intersections: bool = False):
+                 max_collision_iterations: int | None = None, check_intersections: bool = False,
+                 newton_iterations: int = 1, newton_tol: float = 1e-8):
         self.scene = scene
+        if (isinstance(newton_iterations, bool) or not isinstance(newton_iterations, int)
+                or newton_iterations < 1):
+            raise ValueError(f"newton_iterations must be a positive integer, got "
+                             f"{newton_iterations!r}")
+        if (isinstance(newton_tol, bool) or not isinstance(newton_tol, (int, float))
+                or not math.isfinite(newton_tol) or newton_tol < 0):
+            raise ValueError(f"newton_tol must be a finite number >= 0, got {newton_tol!r}")
+        self.newton_iterations, self.newton_tol = int(newton_iterations), float(newton_tol)
         self.check_intersections = bool(check_intersections)
         # The model's rest shapes carry each cloth's transform scale (Cloth.rest_mesh).
         self.model = ClothModel(scene.replace(cloths=[
@@ -264,7 +290,8 @@ class Simulator:
         obs_end = self._obstacle_end(state, control, t_next)
         args = self._step_arguments(state, control, params, obs_end)
         t1 = time.perf_counter()
-        x_new, v_new = ops.implicit_step(**args, keep_factor=self.keep_factors)
+        x_new, v_new, (newton_its, newton_res) = ops.implicit_step(
+            **args, keep_factor=self.keep_factors, return_info=True)
         t2 = time.perf_counter()
         status = StepStatus()
         lagged = self.scene.model.lagged_geometry
@@ -281,6 +308,7 @@ class Simulator:
         status.proximity = int(args["proximity_kind"].shape[0])
         status.proximity_seconds = self._last_proximity_seconds if self.proximity_enabled else 0.0
         status.solve_seconds = t2 - t1
+        status.newton_iterations, status.newton_residual = newton_its, newton_res
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
                     status=status, geometry_x=geometry)
         if self.check_intersections:
@@ -412,6 +440,7 @@ class Simulator:
             repulsion_thickness=float(magic.repulsion_thickness),
             projection_thickness=float(magic.projection_thickness),
             friction_cap=options.friction_cap,
+            newton_iterations=self.newton_iterations, newton_tol=self.newton_tol,
         )
 
     def _geometry(self, state: State) -> torch.Tensor:

@@ -41,6 +41,10 @@ class StepStatus:
     rounds: tuple = ()
     proximity_seconds: float = 0.0  # finding the proximity constraints
     solve_seconds: float = 0.0  # the implicit step (assembly, factorization, solve)
+    # iterations of the implicit solve (1: the linearized step) and the relative residual of
+    # the implicit Euler equations reached (-1: not computed, Simulator(newton_iterations=1))
+    newton_iterations: int = 1
+    newton_residual: float = -1.0
     message: str = ""
     # edge-triangle crossings at the end of the step (Simulator(check_intersections=True));
     # -1: not checked

@@ -72,6 +72,7 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         proximity_stiffness=torch.zeros(0, dtype=D),
         obstacle_x=torch.zeros(0, 3, dtype=D), obstacle_v=torch.zeros(0, 3, dtype=D),
         model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4, friction_cap=1.0,
+        newton_iterations=1, newton_tol=0.0,
     )
     kw.update(friction=torch.tensor(0.0, dtype=D), obstacle_friction=torch.tensor(0.0, dtype=D))
     if model == "no_handle_velocity":

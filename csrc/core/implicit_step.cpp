@@ -2,8 +2,10 @@
 // a loop over the energies of core/energies/ (energy.h), and the projection after the solve.
 #include "core/implicit_step.h"
 
+#include <Eigen/Dense>
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <stdexcept>
 
 #include "core/energies/energy.h"
@@ -128,9 +130,97 @@ std::shared_ptr<const SystemPattern> ClothTopology::system_with(
   return sp;
 }
 
+namespace {
+
+double norm_of(const std::vector<double>& a) {
+  double s = 0.0;
+  for (double x : a) s += x * x;
+  return std::sqrt(s);
+}
+
+// The residual system of the implicit Euler equations at end velocity w: the energies in
+// residual mode (energy.h, position_lead) at x_e = x + dt w, with b - A (w - v) = -R(w).
+struct Residual {
+  std::vector<double> xe;  // x + dt w
+  System sys;              // A' and b' at x_e
+  std::vector<double> r;   // -R(w)
+  // |R| / max(|M (w - v)|, dt |M g|): relative to the momentum change or, where the cloth
+  // hardly moves, to the weight's impulse (|R| itself with neither)
+  double relative = 0.0;
+};
+
+void residual_at(const ClothTopology& t, const SystemPattern& sp, const StepParameters& p,
+                 const double* x, const double* v, const double* w, Residual* out,
+                 const ParallelFor& pfor) {
+  const int64_t nd = 3 * t.num_vertices;
+  StepParameters q = p;
+  q.residual_mode = true;
+  out->xe.resize(nd);
+  std::vector<double> dw(nd), Adw(nd), mdw(nd), mg(nd);
+  for (int64_t k = 0; k < nd; ++k) out->xe[k] = x[k] + p.dt * w[k], dw[k] = w[k] - v[k];
+  assemble(t, sp, q, out->xe.data(), v, &out->sys, pfor);
+  sp.pattern->multiply(out->sys.blocks.data(), dw.data(), Adw.data());
+  out->r.resize(nd);
+  for (int64_t k = 0; k < nd; ++k) {
+    out->r[k] = out->sys.rhs[k] - Adw[k];
+    mdw[k] = out->sys.mass[k / 3] * dw[k];
+    mg[k] = p.dt * out->sys.mass[k / 3] * p.gravity[k % 3];
+  }
+  const double scale = std::max(norm_of(mdw), norm_of(mg));
+  out->relative = norm_of(out->r) / (scale > 0.0 ? scale : 1.0);
+}
+
+// dL/d(density) from dL/d(vertex mass): m_i = sum over faces of density area / 3.
+void add_density_gradient(const ClothTopology& t, const std::vector<double>& g_mass,
+                          const StepGradients& g) {
+  if (!g.density) return;
+  for (int64_t f = 0; f < t.num_faces; ++f) {
+    double s = 0.0;
+    for (int a = 0; a < 3; ++a) s += g_mass[t.faces[3 * f + a]];
+    g.density[t.face_material[f]] += s * t.face_area[f] / 3.0;
+  }
+}
+
+// Anderson acceleration (type II, a window of the last `window` iterates) of a fixed-point
+// iteration w <- w + f(w), f a preconditioned residual: each call takes the current iterate
+// and its f and returns the next iterate, the combination of the window's iterates whose
+// residuals cancel best in the least-squares sense.
+class Anderson {
+ public:
+  explicit Anderson(int window) : window_(window) {}
+  void next(std::vector<double>& w, const std::vector<double>& f) {
+    const Eigen::Map<const Eigen::VectorXd> wv(w.data(), w.size()), fv(f.data(), f.size());
+    if (!w_prev_.size()) {
+      w_prev_ = wv, f_prev_ = fv;
+      for (size_t k = 0; k < w.size(); ++k) w[k] += f[k];
+      return;
+    }
+    dw_.push_back(wv - w_prev_), df_.push_back(fv - f_prev_);
+    if (static_cast<int>(dw_.size()) > window_) dw_.erase(dw_.begin()), df_.erase(df_.begin());
+    w_prev_ = wv, f_prev_ = fv;
+    const int k = static_cast<int>(df_.size());
+    Eigen::MatrixXd F(fv.size(), k), W(fv.size(), k);
+    for (int j = 0; j < k; ++j) F.col(j) = df_[j], W.col(j) = dw_[j];
+    const Eigen::VectorXd gamma = F.colPivHouseholderQr().solve(fv);
+    const Eigen::VectorXd out = wv + fv - (W + F) * gamma;
+    for (size_t q = 0; q < w.size(); ++q) w[q] = out[q];
+  }
+
+ private:
+  int window_;
+  Eigen::VectorXd w_prev_, f_prev_;
+  std::vector<Eigen::VectorXd> dw_, df_;
+};
+
+constexpr int kAndersonWindow = 20;
+constexpr int kMaxBackwardIterations = 500;
+
+}  // namespace
+
 void implicit_step_forward(const ClothTopology& t, const StepParameters& p, const double* x,
                            const double* v, double* x_new, double* v_new,
-                           std::shared_ptr<CholeskyFactor>* factor_out, const ParallelFor& pfor) {
+                           std::shared_ptr<CholeskyFactor>* factor_out, const ParallelFor& pfor,
+                           NewtonReport* report) {
   const auto sp = system_for(t, p);
   System sys;
   assemble(t, *sp, p, x, v, &sys, pfor);
@@ -138,18 +228,168 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
   const int64_t nd = 3 * t.num_vertices;
   std::vector<double> dv(nd), delta(nd, 0.0);
   L->solve(sys.rhs.data(), dv.data());
-  projection(p, t.num_vertices, x, sys.mass.data(), delta.data());
-  for (int64_t k = 0; k < nd; ++k) {
-    v_new[k] = v[k] + dv[k];
-    x_new[k] = x[k] + delta[k] + p.dt * v_new[k];
+  for (int64_t k = 0; k < nd; ++k) v_new[k] = v[k] + dv[k];
+  NewtonReport rep;
+  if (p.newton_iterations > 1) {
+    // Newton-like iterations from the linearized step: the preconditioned residual
+    // P^-1 (-R(w)), P the linearized step's matrix at the first end positions, accelerated
+    // (Anderson): the model's matrix leaves out the stiffness tables' slope and the
+    // compressive terms, so the plain iteration converges only linearly.
+    Residual res;
+    std::vector<double> step(nd);
+    Anderson accel(kAndersonWindow);
+    for (;;) {
+      residual_at(t, *sp, p, x, v, v_new, &res, pfor);
+      rep.residual = res.relative;
+      if (!std::isfinite(res.relative))
+        throw std::runtime_error("the Newton iterations of the step diverged (residual " +
+                                 std::to_string(res.relative) + " after " +
+                                 std::to_string(rep.iterations) + " iterations)");
+      if (res.relative <= p.newton_tol || rep.iterations >= p.newton_iterations) break;
+      if (rep.iterations == 1) {
+        System ns;  // the iteration matrix at the first end positions
+        assemble(t, *sp, p, res.xe.data(), v_new, &ns, pfor);
+        L = factor_system(t, p, *sp, ns, res.xe.data(), v_new);
+      }
+      L->solve(res.r.data(), step.data());
+      std::vector<double> w(v_new, v_new + nd);
+      accel.next(w, step);
+      std::copy(w.begin(), w.end(), v_new);
+      ++rep.iterations;
+    }
   }
-  if (factor_out) *factor_out = std::move(L);
+  projection(p, t.num_vertices, x, sys.mass.data(), delta.data());
+  for (int64_t k = 0; k < nd; ++k) x_new[k] = x[k] + delta[k] + p.dt * v_new[k];
+  if (report) *report = rep;
+  // The Newton step's backward factors its own preconditioner at the converged end positions
+  // (the same on every call: a second backward gives the same bits).
+  if (factor_out) *factor_out = p.newton_iterations > 1 ? nullptr : std::move(L);
 }
+
+namespace {
+
+// The backward of the Newton step: the implicit function theorem at the root w of R. With
+// -R(w) = phi(x_e, v, w - v) (the residual system, x_e = x + dt w), J_R = A' - dt dphi/dx_e, and
+// dL/d(input) = y^T dphi/d(input) for J_R^T y = dL/dw.
+void newton_backward(const ClothTopology& t, const StepParameters& p, const double* x,
+                     const double* v, const double* w, const double* gx_new, const double* gv_new,
+                     const CholeskyFactor* factor, const StepGradients& g,
+                     const ParallelFor& pfor) {
+  const int64_t n = t.num_vertices, nd = 3 * n;
+  const double dt = p.dt;
+  const auto sp = system_for(t, p);
+  Residual res;
+  residual_at(t, *sp, p, x, v, w, &res, pfor);
+  StepParameters q = p;
+  q.residual_mode = true;
+  (void)factor;  // not kept by the forward: the preconditioner at the converged positions
+  System ns;
+  assemble(t, *sp, p, res.xe.data(), w, &ns, pfor);
+  const std::shared_ptr<CholeskyFactor> precond = factor_system(t, p, *sp, ns, res.xe.data(), w);
+  std::vector<double> gw(nd), dw(nd);
+  for (int64_t k = 0; k < nd; ++k) gw[k] = gv_new[k] + dt * gx_new[k], dw[k] = w[k] - v[k];
+  const bool lagged = p.geometry_x != nullptr;
+  std::vector<double> g_mass(n, 0.0), scratch_mass(n, 0.0);
+  // y^T dphi/dx_e (3n), the positions' part of J_R^T y (with the geometry when it is x_e).
+  auto phi_x = [&](const std::vector<double>& y, std::vector<double>* out) {
+    out->assign(nd, 0.0);
+    std::fill(scratch_mass.begin(), scratch_mass.end(), 0.0);
+    StepGradients gx;
+    gx.x = out->data();
+    const AdjointContext ctx{t,
+                             q,
+                             res.xe.data(),
+                             v,
+                             geometry_of(q, res.xe.data()),
+                             lagged,
+                             res.sys.mass.data(),
+                             y.data(),
+                             dw.data(),
+                             w,
+                             w,
+                             gx,
+                             lagged ? nullptr : out->data(),
+                             scratch_mass.data(),
+                             pfor};
+    int count = 0;
+    const Energy* const* energies = step_energies(&count);
+    for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
+  };
+  // The fixed-point iteration y <- y + P^-1 (gw - J_R^T y), P the kept iteration matrix,
+  // accelerated as the forward's (for a linear map, Anderson's method is GMRES).
+  std::vector<double> y(nd, 0.0), r = gw, corr(nd), Ay(nd), px;
+  const double target = 1e-13 * norm_of(gw);
+  double rnorm = norm_of(r);
+  Anderson accel(kAndersonWindow);
+  for (int it = 0; rnorm > target; ++it) {
+    if (it == kMaxBackwardIterations || !std::isfinite(rnorm))
+      throw std::runtime_error(
+          "the backward of the Newton step did not converge (relative residual " +
+          std::to_string(rnorm / norm_of(gw)) + " after " + std::to_string(kMaxBackwardIterations) +
+          " iterations): the step's iteration matrix is too far from the Jacobian of the "
+          "implicit Euler equations");
+    precond->solve(r.data(), corr.data());
+    accel.next(y, corr);
+    sp->pattern->multiply(res.sys.blocks.data(), y.data(), Ay.data());
+    phi_x(y, &px);
+    for (int64_t k = 0; k < nd; ++k) r[k] = gw[k] - (Ay[k] - dt * px[k]);
+    rnorm = norm_of(r);
+  }
+  // x' = x + P(x) + dt w: the direct term and the projection's (at the start positions); v
+  // enters through dw = w - v (A' y) and the energies' start velocity.
+  if (g.x)
+    for (int64_t k = 0; k < nd; ++k) g.x[k] += gx_new[k];
+  if (g.v) {
+    sp->pattern->multiply(res.sys.blocks.data(), y.data(), Ay.data());
+    for (int64_t k = 0; k < nd; ++k) g.v[k] += Ay[k];
+  }
+  const AdjointContext ctx{t,
+                           q,
+                           res.xe.data(),
+                           v,
+                           geometry_of(q, res.xe.data()),
+                           lagged,
+                           res.sys.mass.data(),
+                           y.data(),
+                           dw.data(),
+                           w,
+                           w,
+                           g,
+                           lagged ? g.geometry_x : g.x,
+                           g_mass.data(),
+                           pfor};
+  int count = 0;
+  const Energy* const* energies = step_energies(&count);
+  for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
+  const AdjointContext start{t,
+                             p,
+                             x,
+                             v,
+                             geometry_of(p, x),
+                             lagged,
+                             res.sys.mass.data(),
+                             y.data(),
+                             dw.data(),
+                             w,
+                             w,
+                             g,
+                             lagged ? g.geometry_x : g.x,
+                             g_mass.data(),
+                             pfor};
+  projection_adjoint(start, gx_new);
+  add_density_gradient(t, g_mass, g);
+}
+
+}  // namespace
 
 void implicit_step_backward(const ClothTopology& t, const StepParameters& p, const double* x,
                             const double* v, const double* v_new, const double* gx_new,
                             const double* gv_new, const CholeskyFactor* factor,
                             const StepGradients& g, const ParallelFor& pfor) {
+  if (p.newton_iterations > 1) {
+    newton_backward(t, p, x, v, v_new, gx_new, gv_new, factor, g, pfor);
+    return;
+  }
   const int64_t n = t.num_vertices, nd = 3 * n;
   const double dt = p.dt;
   std::vector<double> gdv(nd), y(nd), dv(nd), w(nd);
@@ -198,12 +438,7 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
   for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
   projection_adjoint(ctx, gx_new);
 
-  if (g.density)
-    for (int64_t f = 0; f < t.num_faces; ++f) {
-      double s = 0.0;
-      for (int a = 0; a < 3; ++a) s += g_mass[t.faces[3 * f + a]];
-      g.density[t.face_material[f]] += s * t.face_area[f] / 3.0;
-    }
+  add_density_gradient(t, g_mass, g);
 }
 
 void implicit_step_profile(const ClothTopology& t, const StepParameters& p, const double* x,

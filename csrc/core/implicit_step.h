@@ -93,13 +93,36 @@ struct StepParameters {
   bool handle_velocity = true;      // the handles' dt^2 J v in b (false: REFERENCE's formula)
   bool proximity_absolute = false;  // ArcSim's absolute threshold of degenerate proximity pairs
   bool wind_explicit = false;       // ArcSim's explicit wind force (false: integrated, wind.cpp)
+  // The energies assemble the residual of the implicit Euler equations (energy.h,
+  // position_lead); set by the Newton iterations of the step, never an input.
+  bool residual_mode = false;
+};
+
+// How a step's nonlinear solve went: the iterations taken (1: the linearized step alone) and
+// the residual reached, |R(v')| / max(|M (v' - v)|, dt |M g|) of the implicit Euler equations
+// (-1 when not computed: p.newton_iterations == 1).
+struct NewtonReport {
+  int iterations = 1;
+  double residual = -1.0;
 };
 
 // Forward. Writes x' and v' (n x 3). If `factor` is non-null the numeric factor of A is
 // returned through it for reuse by the backward.
+//
+// With p.newton_iterations == 1 this is the linearized implicit Euler step (ArcSim's):
+// (M - sum_e c_e J_e) dv = dt f + sum_e c_e J_e v at x. With more, the step goes on to solve
+// the implicit Euler equations R(w) = M (w - v) - dt F(x + dt w, w) = 0 (F: every force at the
+// end positions, damping and friction at the end velocity; the wind, the explicit forces and
+// the friction's coefficient at the start) by Newton iterations from the linearized step,
+// until the relative residual (NewtonReport) is at most newton_tol or newton_iterations in
+// all. Each iteration applies P^-1 to the residual, P the linearized step's A at the first end
+// positions (one more factorization), accelerated by Anderson's method over the last 20
+// iterates; without the stiffness tables' slope and the compressive terms in P the plain
+// iteration would converge only linearly.
 void implicit_step_forward(const ClothTopology& topo, const StepParameters& p, const double* x,
                            const double* v, double* x_new, double* v_new,
-                           std::shared_ptr<CholeskyFactor>* factor, const ParallelFor& pfor);
+                           std::shared_ptr<CholeskyFactor>* factor, const ParallelFor& pfor,
+                           NewtonReport* report = nullptr);
 
 // Gradients, one per differentiable input, named as the inputs; a null pointer means "not
 // wanted" and skips that work. The buffers must be zero on entry: the backward adds into them.
@@ -108,7 +131,11 @@ struct StepGradients {
 };
 
 // Backward from dL/dx' and dL/dv'. `v_new` is the forward's output (dv = v_new - v). `factor`
-// may be null, in which case A is assembled and factored again.
+// may be null, in which case A is assembled and factored again. With p.newton_iterations > 1
+// it is the implicit function theorem's gradient at the forward's end velocity, as the root of
+// R: J_R^T y = dL/dw, solved to 1e-13 as the forward solves R = 0, with the linearized step's
+// matrix at the converged end positions as preconditioner (factored here: the forward keeps
+// no factor for it), exact for the converged root.
 void implicit_step_backward(const ClothTopology& topo, const StepParameters& p, const double* x,
                             const double* v, const double* v_new, const double* grad_x_new,
                             const double* grad_v_new, const CholeskyFactor* factor,

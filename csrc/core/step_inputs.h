@@ -57,13 +57,15 @@
 
 // Scalar inputs: X(name, ctype, schema type, kind, check, doc); kind Param: a StepParameters
 // field, Op: read by the op only. Checks as above.
-#define DC_STEP_SCALARS(X)                                                               \
-  X(dt, double, "float", Param, Positive, "s")                                           \
-  X(topology_key, int64_t, "int", Op, Any, "key of the cached ClothTopology")            \
-  X(model_flags, int64_t, "int", Op, Any, "bits DC_FLAG_*")                              \
-  X(repulsion_thickness, double, "float", Param, Any, "r, m (> 0 with proximity pairs)") \
-  X(projection_thickness, double, "float", Param, NonNegative, "m")                      \
-  X(friction_cap, double, "float", Param, Positive, "K: |f|/|v_t| <= K / (dt sum w^2/m)")
+#define DC_STEP_SCALARS(X)                                                                    \
+  X(dt, double, "float", Param, Positive, "s")                                                \
+  X(topology_key, int64_t, "int", Op, Any, "key of the cached ClothTopology")                 \
+  X(model_flags, int64_t, "int", Op, Any, "bits DC_FLAG_*")                                   \
+  X(repulsion_thickness, double, "float", Param, Any, "r, m (> 0 with proximity pairs)")      \
+  X(projection_thickness, double, "float", Param, NonNegative, "m")                           \
+  X(friction_cap, double, "float", Param, Positive, "K: |f|/|v_t| <= K / (dt sum w^2/m)")     \
+  X(newton_iterations, int64_t, "int", Param, Positive, "most iterations of the step (>= 1)") \
+  X(newton_tol, double, "float", Param, NonNegative, "relative residual to stop at")
 
 // Bits of model_flags.
 #define DC_FLAG_STRETCHING_GRID 1

@@ -6,8 +6,9 @@
 
 TORCH_LIBRARY(diffcloth, m) {
   // One implicit Euler step; the inputs are declared in ops/step_inputs.h. Returns x', v'
-  // (n,3) and the id of the factor kept for the backward (-1 if none).
-  m.def("implicit_step(" DC_STEP_SCHEMA "bool keep_factor) -> (Tensor, Tensor, Tensor)");
+  // (n,3), the id of the factor kept for the backward (-1 if none) and (2,) float64: the
+  // Newton iterations taken and the residual reached (-1 for the linearized step).
+  m.def("implicit_step(" DC_STEP_SCHEMA "bool keep_factor) -> (Tensor, Tensor, Tensor, Tensor)");
   // Backward of implicit_step: output_mask selects the differentiable inputs, in order;
   // unselected outputs are empty tensors.
   m.def("implicit_step_backward(Tensor grad_x_new, Tensor grad_v_new, Tensor v_new, " DC_STEP_SCHEMA

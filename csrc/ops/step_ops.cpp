@@ -285,16 +285,18 @@ StepParameters make_params(const Args& a) {
   Args a{DC_STEP_TENSORS(DC_INIT_TENSOR) DC_STEP_SCALARS(DC_INIT_SCALAR)}; \
   check_args(a)
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor> implicit_step(DC_STEP_PARAMS bool keep_factor) {
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_step(
+    DC_STEP_PARAMS bool keep_factor) {
   DC_MAKE_ARGS;
   auto topo = get_topology(topology_key, a);
   const StepParameters p = make_params(a);
   at::Tensor x_new = at::empty_like(a.x), v_new = at::empty_like(a.v);
   std::shared_ptr<CholeskyFactor> L;
+  NewtonReport report;
   try {
     implicit_step_forward(*topo, p, a.x.data_ptr<double>(), a.v.data_ptr<double>(),
                           x_new.data_ptr<double>(), v_new.data_ptr<double>(),
-                          keep_factor ? &L : nullptr, torch_parallel_for());
+                          keep_factor ? &L : nullptr, torch_parallel_for(), &report);
   } catch (const std::exception& e) {
     TORCH_CHECK(false, "implicit_step: ", e.what());
   }
@@ -308,7 +310,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> implicit_step(DC_STEP_PARAMS bool
                   "reduce dt");
   }
   const int64_t id = (keep_factor && L) ? store_factor(std::move(L)) : -1;
-  return {x_new, v_new, at::full({}, id, at::kLong)};
+  at::Tensor info = at::empty({2}, a.x.options());
+  info[0] = static_cast<double>(report.iterations);
+  info[1] = report.residual;
+  return {x_new, v_new, at::full({}, id, at::kLong), info};
 }
 
 // Gradients of the differentiable inputs, in declaration order (zero where not reached).

@@ -108,7 +108,7 @@ void assemble(const AssemblyContext& ctx) {
   ctx.pfor(t.num_hinges, [&](int64_t begin, int64_t end) {
     for (int64_t h = begin; h < end; ++h) {
       const HingeConst hc = hinge_const(t, p, h);
-      const double c = dt * (dt + hinge_damping(t, p, h));
+      const double c = dt * (position_lead(p) + hinge_damping(t, p, h));
       double force[12];
       double* K = &hK[144 * h];
       const int64_t* vi = &t.hinges[4 * h];
@@ -138,7 +138,7 @@ void adjoint(const AdjointContext& ctx) {
       [&](int64_t h, HingeOut& o) {
         const int64_t* vi = &t.hinges[4 * h];
         const HingeConst hc = hinge_const(t, p, h);
-        const double c = dt * (dt + hinge_damping(t, p, h));
+        const double c = dt * (position_lead(p) + hinge_damping(t, p, h));
         V ys[4], ws[4], gu[4];
         for (int a = 0; a < 4; ++a) ys[a] = load3(ctx.y, vi[a]), ws[a] = load3(ctx.w, vi[a]);
         using D = Dual<12>;

@@ -76,6 +76,13 @@ const Energy* const* step_energies(int* count);
 // ---- helpers shared by the modules ----------------------------------------------------------
 using V = V3<double>;
 
+// How far ahead of x the position-dependent forces are linearized, in time: the coefficient
+// c_e = dt (lead + d_e) of the elastic terms and dt lead of the handles and the repulsion.
+// lead = dt in the linearized step (forces at x + dt v'); lead = 0 when the energies assemble
+// the residual of the implicit Euler equations at given end positions (core/implicit_step.cpp,
+// Newton iterations): then b - A dv = dt f(x_end) + dt d J (v + dv) - M dv.
+inline double position_lead(const StepParameters& p) { return p.residual_mode ? 0.0 : p.dt; }
+
 inline V load3(const double* p, int64_t i) { return V(p[3 * i], p[3 * i + 1], p[3 * i + 2]); }
 inline void add3(double* p, int64_t i, const V& a) {
   p[3 * i] += a.x, p[3 * i + 1] += a.y, p[3 * i + 2] += a.z;

@@ -11,11 +11,12 @@ void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
   const double dt = p.dt;
   const double kh = p.handle_stiffness;
-  const double kv = p.handle_velocity ? dt * dt * kh : 0.0;
+  const double c = dt * position_lead(p) * kh;  // dt^2 kh (0 for the residual, energy.h)
+  const double kv = p.handle_velocity ? c : 0.0;
   for (int64_t k = 0; k < p.num_handles; ++k) {
     const int64_t i = p.handle_nodes[k];
     double* dst = ctx.blocks + 9 * ctx.system.diag_block[i];
-    dst[0] += dt * dt * kh, dst[4] += dt * dt * kh, dst[8] += dt * dt * kh;
+    dst[0] += c, dst[4] += c, dst[8] += c;
     for (int q = 0; q < 3; ++q)
       ctx.rhs[3 * i + q] +=
           -dt * kh * (ctx.x[3 * i + q] - p.handle_targets[3 * k + q]) - kv * ctx.v[3 * i + q];
@@ -29,17 +30,18 @@ void adjoint(const AdjointContext& ctx) {
   const StepGradients& g = ctx.g;
   const double dt = p.dt;
   const double kh = p.handle_stiffness;
+  const double lead = position_lead(p);
   const double* vel = p.handle_velocity ? ctx.v_new : ctx.dv;
   for (int64_t k = 0; k < p.num_handles; ++k) {
     const int64_t i = p.handle_nodes[k];
     for (int q = 0; q < 3; ++q) {
       const double yi = ctx.y[3 * i + q];
       if (g.x) g.x[3 * i + q] += -dt * kh * yi;
-      if (g.v && p.handle_velocity) g.v[3 * i + q] += -dt * dt * kh * yi;
+      if (g.v && p.handle_velocity) g.v[3 * i + q] += -dt * lead * kh * yi;
       if (g.handle_targets) g.handle_targets[3 * k + q] += dt * kh * yi;
       if (g.handle_stiffness)
         *g.handle_stiffness += yi * (-dt * (ctx.x[3 * i + q] - p.handle_targets[3 * k + q]) -
-                                     dt * dt * vel[3 * i + q]);
+                                     dt * lead * vel[3 * i + q]);
     }
   }
 }

@@ -11,7 +11,7 @@ namespace {
 
 void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
-  const double dt = p.dt;
+  const double dt = p.dt, lead = position_lead(p);
   for_each_active(p, ctx.x, [&](const ProximityTerm& term) {
     const int64_t* vi = term.verts;
     const V& nrm = term.geo.n;
@@ -23,8 +23,8 @@ void assemble(const AssemblyContext& ctx) {
     outer_normal(nrm, nn);
     for (int a = 0; a < 4; ++a)
       if (is_free(p, vi[a]))
-        add3(ctx.rhs, vi[a], nrm * (-dt * (term.g + dt * term.hh * vdg) * w[a]));
-    add_constraint_blocks(ctx, vi, w, nn, dt * dt * term.hh);
+        add3(ctx.rhs, vi[a], nrm * (-dt * (term.g + lead * term.hh * vdg) * w[a]));
+    add_constraint_blocks(ctx, vi, w, nn, dt * lead * term.hh);
   });
 }
 
@@ -32,7 +32,7 @@ void adjoint(const AdjointContext& ctx) {
   const StepParameters& p = ctx.p;
   const StepGradients& g = ctx.g;
   if (!(g.x || g.v || g.obstacle_x)) return;
-  const double dt = p.dt, r = p.repulsion_thickness;
+  const double dt = p.dt, r = p.repulsion_thickness, lead = position_lead(p);
   for_each_active(p, ctx.x, [&](const ProximityTerm& term) {
     const int64_t* vi = term.verts;
     using D = Dual<12>;
@@ -47,12 +47,12 @@ void adjoint(const AdjointContext& ctx) {
       Y += geo.w[a] * dotc(geo.n, load3(ctx.y, vi[a]));
       W += geo.w[a] * dotc(geo.n, load3(ctx.w, vi[a]));
     }
-    const D s = (-dt) * gD * Y - (dt * dt) * hD * Y * W;
+    const D s = (-dt) * gD * Y - (dt * lead) * hD * Y * W;
     add_node_grads<12>(p, g.x, g.obstacle_x, vi, 0, s);
     if (g.v)
       for (int a = 0; a < 4; ++a)
         if (is_free(p, vi[a]))
-          add3(g.v, vi[a], term.geo.n * (-dt * dt * term.hh * Y.v * term.geo.w[a]));
+          add3(g.v, vi[a], term.geo.n * (-dt * lead * term.hh * Y.v * term.geo.w[a]));
   });
 }
 

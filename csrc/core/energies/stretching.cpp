@@ -137,7 +137,7 @@ void assemble(const AssemblyContext& ctx) {
       V xu, xv;
       face_strain_inputs(t, x, f, &xu, &xv);
       const int64_t mat = t.face_material[f];
-      const double c = dt * (dt + p.damping[mat]);
+      const double c = dt * (position_lead(p) + p.damping[mat]);
       double force[9];
       double* K = &fK[81 * f];
       stretch_element(&t.face_du[3 * f], &t.face_dv[3 * f], t.face_area[f], xu, xv,
@@ -166,7 +166,7 @@ void adjoint(const AdjointContext& ctx) {
         const double* du = &t.face_du[3 * f];
         const double* dv_ = &t.face_dv[3 * f];
         const int64_t mat = t.face_material[f];
-        const double c = dt * (dt + p.damping[mat]);
+        const double c = dt * (position_lead(p) + p.damping[mat]);
         const double area = t.face_area[f];
         V Yu, Yv, Wu, Wv, xu, xv;
         for (int a = 0; a < 3; ++a) {
