@@ -109,6 +109,11 @@ class Simulator:
         self._handle_rest = self.model.x0[self._handle_nodes]
         self._last_proximity_seconds = 0.0
         self._warn_thick_collisions()
+        # The divergence guard (_check_divergence): the cloths' size, their mass, one warning.
+        x0 = self.model.x0
+        self._size = float((x0.max(0).values - x0.min(0).values).norm())
+        self._mass = float(self.vertex_masses().detach().sum())
+        self._warned_divergence = False
 
     # --- basic facts ---------------------------------------------------------------------------
     @property
@@ -311,9 +316,45 @@ class Simulator:
         status.newton_iterations, status.newton_residual = newton_its, newton_res
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
                     status=status, geometry_x=geometry)
+        self._check_divergence(state, new, params)
         if self.check_intersections:
             status.intersections = len(self.intersections(new))
         return new
+
+    def _check_divergence(self, state: State, new: State, params: Parameters) -> None:
+        """The divergence guard: a step in which a vertex moves farther than the cloths' size,
+        or the kinetic energy grows a thousandfold past the energy of a fall through that size,
+        sets ``status.diverging`` and, the first time, warns with the likely causes."""
+        with torch.no_grad():
+            moved = float((new.x - state.x).norm(dim=1).max())
+            m = self.vertex_masses(params)
+            ke0 = 0.5 * float((m[:, None] * state.v**2).sum())
+            ke1 = 0.5 * float((m[:, None] * new.v**2).sum())
+        floor = self._mass * 9.8 * max(self._size, 1e-3)
+        far = moved > max(self._size, 1e-3)
+        jump = ke1 > 1e3 * max(ke0, floor)
+        if not (far or jump):
+            return
+        new.status.diverging = True
+        if self._warned_divergence:
+            return
+        self._warned_divergence = True
+        what = (f"a vertex moved {moved:.3g} m in one step of {self.dt:g} s, more than the "
+                f"cloth's size ({self._size:.3g} m)" if far else
+                f"its kinetic energy jumped from {ke0:.3g} J to {ke1:.3g} J")
+        causes = [f"dt = {self.dt:g} s too large for the material's stiffness (raise "
+                  "frame_steps)"]
+        speed = float(torch.as_tensor(params.wind_velocity).detach().norm())
+        if float(params.wind_density) > 0 and speed > 0:
+            causes.append(f"the wind at {speed:.3g} m/s" + (
+                " with the explicit wind force (ModelOptions(wind='integrated') cannot "
+                "overshoot)" if self.scene.model.wind == "explicit" else ""))
+        if self.scene.handles:
+            causes.append("stiff or fast handles")
+        causes.append("large external forces or a very stiff material")
+        warnings.warn(f"step {new.step}: the simulation is diverging: {what}. Likely causes: "
+                      + "; ".join(causes) + ". StepStatus.diverging marks such steps (this "
+                      "warning is given once per Simulator).", RuntimeWarning, stacklevel=4)
 
     def _response_velocity(self, state: State, x_new, z, obs_end, status: StepStatus):
         """The velocity change of the collision response, ``(z - x_new) / dt``. Under

@@ -45,6 +45,9 @@ class StepStatus:
     # the implicit Euler equations reached (-1: not computed, Simulator(newton_iterations=1))
     newton_iterations: int = 1
     newton_residual: float = -1.0
+    # the divergence guard: a vertex moved farther than the cloths' size in this step, or the
+    # kinetic energy jumped a thousandfold (a warning names the likely causes, once)
+    diverging: bool = False
     message: str = ""
     # edge-triangle crossings at the end of the step (Simulator(check_intersections=True));
     # -1: not checked

@@ -207,6 +207,7 @@ def test_indefinite_stiffness_is_named_when_the_step_fails():
     assert "likely cause: the material" in msg
 
 
+@pytest.mark.filterwarnings("ignore:step [0-9]+. the simulation is diverging:RuntimeWarning")
 def test_a_diverged_state_is_named_when_the_step_fails():
     """ArcSim's explicit wind at 100 m/s overshoots until the step matrix breaks; the error says
     that the cloth diverged, how far, and names the explicit wind force and its alternative."""

@@ -33,6 +33,7 @@ def areal_density():
     return float(dc.Material.preset("gray-interlock").density)
 
 
+@pytest.mark.filterwarnings("ignore:step [0-9]+. the simulation is diverging:RuntimeWarning")
 @pytest.mark.parametrize("v0", [-50.0, -500.0])
 def test_thrown_cloth_decelerates_as_the_exact_solution(v0):
     """dv/dt = -k |v| v, k = rho / sigma, has v(dt) = v0 / (1 + k |v0| dt): the integrated force
@@ -97,6 +98,7 @@ def test_integrated_equals_explicit_as_dt_vanishes():
         assert 8 < a / b < 12
 
 
+@pytest.mark.filterwarnings("ignore:step [0-9]+. the simulation is diverging:RuntimeWarning")
 def test_hurricane_stays_bounded():
     """The material-estimation scene (hanging from two corners) in a 100 m/s wind, 200 steps:
     the explicit force diverges (its step matrix breaks within 10 steps); the integrated one
@@ -159,3 +161,34 @@ def test_gradcheck_strong_wind(name, flags):
     eps = 1e-7 if name == "density" else 1e-6
     assert torch.autograd.gradcheck(f, (t0.requires_grad_(True),), eps=eps, atol=1e-7,
                                     rtol=1e-5)
+
+
+def test_divergence_guard_warns_once_and_flags_the_steps():
+    """The hanging cloth with frame_time 0.2 s in a 30 m/s wind under ArcSim's explicit force
+    runs away (metres per step) long before its step matrix breaks: the first such step warns,
+    naming dt and the explicit wind force, and every such step is flagged."""
+    scene = dc.load_scene(wind_config_path())
+    scene = scene.replace(frame_time=0.2, wind=dc.Wind(velocity=[0.0, 30.0, 0.0]),
+                          model=dc.ModelOptions(wind="explicit"))
+    sim = dc.Simulator(scene)
+    state = sim.reset()
+    with pytest.warns(RuntimeWarning, match="the simulation is diverging") as caught:
+        flagged = 0
+        for _ in range(8):
+            state = sim.step(state)
+            flagged += state.status.diverging
+    messages = [str(w.message) for w in caught if "diverging" in str(w.message)]
+    assert len(messages) == 1 and flagged >= 2
+    assert "dt = 0.1 s too large" in messages[0] and "explicit wind force" in messages[0]
+
+
+def test_divergence_guard_is_quiet_on_the_default_scene():
+    sim = dc.Simulator(dc.load_scene(wind_config_path()))
+    state = sim.reset()
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for _ in range(50):
+            state = sim.step(state)
+            assert not state.status.diverging
