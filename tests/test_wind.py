@@ -192,3 +192,13 @@ def test_divergence_guard_is_quiet_on_the_default_scene():
         for _ in range(50):
             state = sim.step(state)
             assert not state.status.diverging
+
+
+def test_huge_drag_stays_bounded():
+    """A drag coefficient of 1e30 (ArcSim's explicit form: 4e26 m after two steps) makes the
+    cloth's tangential motion follow the air's, nothing more."""
+    scene = dc.load_scene(wind_config_path())
+    sim = dc.Simulator(scene.replace(wind=dc.Wind(velocity=[0.0, 5.0, 0.0], drag=1e30)))
+    X = sim.rollout(50)
+    assert torch.isfinite(X).all() and float(X.abs().max()) < 1.5
+    assert float(sim.last_state.v.norm(dim=1).max()) < 5.0
