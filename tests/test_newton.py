@@ -38,6 +38,20 @@ def no_wind_case():
     return kw, sim
 
 
+def jacobian_error(kw, name):
+    """max |analytic - central FD| / max |FD| of the step's outputs with respect to ``name``."""
+
+    def f(t):
+        x1, v1 = run_op(kw, **{name: t})
+        return torch.cat([x1.reshape(-1), v1.reshape(-1)])
+
+    t0 = kw[name].detach().clone()
+    analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
+    numeric = _central_jacobian(lambda t: f(t).detach(), t0, NEWTON_EPS.get(name, 1e-6))
+    assert numeric.abs().max() > 0  # the input acts on the step
+    return rel(analytic, numeric)
+
+
 def test_one_iteration_is_the_linearized_step():
     kw, _ = make_case("one")
     x1, v1, info = ops.implicit_step(**kw, return_info=True)
@@ -74,17 +88,8 @@ def test_residual_decreases_with_iterations():
 def test_gradient_of_the_converged_step(name):
     kw, _ = make_case("one", model="paper" if name == "geometry_x" else "plain")
     kw.update(CONVERGED)
-
-    def f(t):
-        x1, v1 = run_op(kw, **{name: t})
-        return torch.cat([x1.reshape(-1), v1.reshape(-1)])
-
-    t0 = kw[name].detach().clone()
-    analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
-    numeric = _central_jacobian(lambda t: f(t).detach(), t0, NEWTON_EPS.get(name, 1e-6))
-    err = rel(analytic, numeric)
+    err = jacobian_error(kw, name)
     record(SUMMARY, f"gradient of the converged step vs central FD: {name:16s} {err:.2e}")
-    assert numeric.abs().max() > 0
     assert err < 1e-6
 
 
@@ -95,15 +100,7 @@ def test_gradient_of_the_converged_step_with_an_obstacle(name):
     kw, _ = make_case("obstacle")
     kw.update(CONVERGED)
     assert ops.implicit_step(**kw, return_info=True)[2][1] <= 1e-12
-
-    def f(t):
-        x1, v1 = run_op(kw, **{name: t})
-        return torch.cat([x1.reshape(-1), v1.reshape(-1)])
-
-    t0 = kw[name].detach().clone()
-    analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
-    numeric = _central_jacobian(lambda t: f(t).detach(), t0, NEWTON_EPS.get(name, 1e-6))
-    assert rel(analytic, numeric) < 1e-5
+    assert jacobian_error(kw, name) < 1e-5
 
 
 def test_gradcheck_converged_step():

@@ -170,6 +170,12 @@ void residual_at(const ClothTopology& t, const SystemPattern& sp, const StepPara
   out->relative = norm_of(out->r) / (scale > 0.0 ? scale : 1.0);
 }
 
+void run_adjoints(const AdjointContext& ctx) {
+  int count = 0;
+  const Energy* const* energies = step_energies(&count);
+  for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
+}
+
 // dL/d(density) from dL/d(vertex mass): m_i = sum over faces of density area / 3.
 void add_density_gradient(const ClothTopology& t, const std::vector<double>& g_mass,
                           const StepGradients& g) {
@@ -290,32 +296,35 @@ void newton_backward(const ClothTopology& t, const StepParameters& p, const doub
   for (int64_t k = 0; k < nd; ++k) gw[k] = gv_new[k] + dt * gx_new[k], dw[k] = w[k] - v[k];
   const bool lagged = p.geometry_x != nullptr;
   std::vector<double> g_mass(n, 0.0), scratch_mass(n, 0.0);
+  // The adjoint context of the residual system (or, `start`, of the start positions).
+  auto context = [&](const StepParameters& prm, const double* xpos, const std::vector<double>& y,
+                     const StepGradients& gg, double* g_geometry, double* gm) {
+    return AdjointContext{t,
+                          prm,
+                          xpos,
+                          v,
+                          geometry_of(prm, xpos),
+                          lagged,
+                          res.sys.mass.data(),
+                          y.data(),
+                          dw.data(),
+                          w,
+                          w,
+                          gg,
+                          g_geometry,
+                          gm,
+                          pfor};
+  };
   // y^T dphi/dx_e (3n), the positions' part of J_R^T y (with the geometry when it is x_e).
   auto phi_x = [&](const std::vector<double>& y, std::vector<double>* out) {
     out->assign(nd, 0.0);
     std::fill(scratch_mass.begin(), scratch_mass.end(), 0.0);
     StepGradients gx;
     gx.x = out->data();
-    const AdjointContext ctx{t,
-                             q,
-                             res.xe.data(),
-                             v,
-                             geometry_of(q, res.xe.data()),
-                             lagged,
-                             res.sys.mass.data(),
-                             y.data(),
-                             dw.data(),
-                             w,
-                             w,
-                             gx,
-                             lagged ? nullptr : out->data(),
-                             scratch_mass.data(),
-                             pfor};
-    int count = 0;
-    const Energy* const* energies = step_energies(&count);
-    for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
+    run_adjoints(
+        context(q, res.xe.data(), y, gx, lagged ? nullptr : out->data(), scratch_mass.data()));
   };
-  // The fixed-point iteration y <- y + P^-1 (gw - J_R^T y), P the kept iteration matrix,
+  // The fixed-point iteration y <- y + P^-1 (gw - J_R^T y), P the preconditioner,
   // accelerated as the forward's (for a linear map, Anderson's method is GMRES).
   std::vector<double> y(nd, 0.0), r = gw, corr(nd), Ay(nd), px;
   const double target = 1e-13 * norm_of(gw);
@@ -343,40 +352,8 @@ void newton_backward(const ClothTopology& t, const StepParameters& p, const doub
     sp->pattern->multiply(res.sys.blocks.data(), y.data(), Ay.data());
     for (int64_t k = 0; k < nd; ++k) g.v[k] += Ay[k];
   }
-  const AdjointContext ctx{t,
-                           q,
-                           res.xe.data(),
-                           v,
-                           geometry_of(q, res.xe.data()),
-                           lagged,
-                           res.sys.mass.data(),
-                           y.data(),
-                           dw.data(),
-                           w,
-                           w,
-                           g,
-                           lagged ? g.geometry_x : g.x,
-                           g_mass.data(),
-                           pfor};
-  int count = 0;
-  const Energy* const* energies = step_energies(&count);
-  for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
-  const AdjointContext start{t,
-                             p,
-                             x,
-                             v,
-                             geometry_of(p, x),
-                             lagged,
-                             res.sys.mass.data(),
-                             y.data(),
-                             dw.data(),
-                             w,
-                             w,
-                             g,
-                             lagged ? g.geometry_x : g.x,
-                             g_mass.data(),
-                             pfor};
-  projection_adjoint(start, gx_new);
+  run_adjoints(context(q, res.xe.data(), y, g, lagged ? g.geometry_x : g.x, g_mass.data()));
+  projection_adjoint(context(p, x, y, g, lagged ? g.geometry_x : g.x, g_mass.data()), gx_new);
   add_density_gradient(t, g_mass, g);
 }
 
@@ -433,9 +410,7 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
                            lagged ? g.geometry_x : g.x,
                            g_mass.data(),
                            pfor};
-  int count = 0;
-  const Energy* const* energies = step_energies(&count);
-  for (int e = 0; e < count; ++e) energies[e]->adjoint(ctx);
+  run_adjoints(ctx);
   projection_adjoint(ctx, gx_new);
 
   add_density_gradient(t, g_mass, g);
