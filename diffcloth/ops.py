@@ -8,6 +8,7 @@ underneath, documented for those who build their own loop.
 from __future__ import annotations
 
 import itertools
+from typing import NamedTuple
 
 import torch
 
@@ -74,7 +75,7 @@ class _FactorRef:
 @torch.library.register_fake("diffcloth::implicit_step")
 def _implicit_step_fake(x, v, *args):
     return (torch.empty_like(x), torch.empty_like(v), x.new_empty((), dtype=torch.long),
-            x.new_empty((2,)))
+            x.new_empty((2 + len(STEP_ENERGIES),)))
 
 
 @torch.library.register_fake("diffcloth::implicit_step_backward")
@@ -120,6 +121,21 @@ torch.library.register_autograd(
 )
 
 
+# The step's energies, in the order of its report (StepReport).
+STEP_ENERGIES = tuple(_ops.implicit_step_energies())
+
+
+class StepReport(NamedTuple):
+    """What :func:`implicit_step` reports with ``return_info=True``."""
+
+    iterations: int  # Newton iterations taken (1: the linearized step)
+    residual: float  # relative residual of the implicit Euler equations (-1: not computed)
+    factor_seconds: float  # the factorizations
+    solve_seconds: float  # the solves with the factors
+    assembly_seconds: dict  # per energy (STEP_ENERGIES): its assembly, summed over the step
+    assembly_elements: dict  # per energy: the elements assembled (0: not needed, not run)
+
+
 # Scalar inputs that may be left out: the linearized step alone.
 STEP_SCALAR_DEFAULTS = {"newton_iterations": 1, "newton_tol": 0.0}
 
@@ -131,9 +147,9 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
     units in ``csrc/ops/step_inputs.h``); ``newton_iterations`` (default 1: the linearized
     step) and ``newton_tol`` may be left out. ``keep_factor`` keeps the step's Cholesky factor
     for the backward (default: when autograd will need it); ``False`` trades that memory for a
-    refactorization in the backward. ``return_info`` adds a third result, ``(iterations,
-    residual)``: the Newton iterations taken and the relative residual reached (-1 for the
-    linearized step).
+    refactorization in the backward. ``return_info`` adds a third result, a
+    :class:`StepReport`: the Newton iterations taken, the relative residual reached (-1 for the
+    linearized step) and where the time went.
     """
     inputs = {**STEP_SCALAR_DEFAULTS, **inputs}
     missing = [k for k in STEP_TENSORS + STEP_SCALARS if k not in inputs]
@@ -150,7 +166,11 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
     x_new, v_new, _, info = _ops.implicit_step(*args, *scalars,
                                                bool(keep_factor and needs_grad))
     if return_info:
-        return x_new, v_new, (int(info[0]), float(info[1]))
+        r = info.tolist()
+        t = _ops.implicit_step_last_seconds()
+        seconds = dict(zip(STEP_ENERGIES, t[2:], strict=True))
+        elements = {k: int(c) for k, c in zip(STEP_ENERGIES, r[2:], strict=True)}
+        return x_new, v_new, StepReport(int(r[0]), r[1], t[0], t[1], seconds, elements)
     return x_new, v_new
 
 

@@ -295,8 +295,8 @@ class Simulator:
         obs_end = self._obstacle_end(state, control, t_next)
         args = self._step_arguments(state, control, params, obs_end)
         t1 = time.perf_counter()
-        x_new, v_new, (newton_its, newton_res) = ops.implicit_step(
-            **args, keep_factor=self.keep_factors, return_info=True)
+        x_new, v_new, report = ops.implicit_step(**args, keep_factor=self.keep_factors,
+                                                 return_info=True)
         t2 = time.perf_counter()
         status = StepStatus()
         lagged = self.scene.model.lagged_geometry
@@ -313,7 +313,14 @@ class Simulator:
         status.proximity = int(args["proximity_kind"].shape[0])
         status.proximity_seconds = self._last_proximity_seconds if self.proximity_enabled else 0.0
         status.solve_seconds = t2 - t1
-        status.newton_iterations, status.newton_residual = newton_its, newton_res
+        status.newton_iterations, status.newton_residual = report.iterations, report.residual
+        status.stage_seconds = {**report.assembly_seconds, "factorization": report.factor_seconds,
+                                "solve": report.solve_seconds,
+                                "proximity pairs": status.proximity_seconds,
+                                "collision detection": status.detection_seconds,
+                                "collision response": status.response_seconds}
+        status.stage_counts = {**report.assembly_elements,
+                               "proximity pairs": status.proximity, "impacts": status.impacts}
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
                     status=status, geometry_x=geometry)
         self._check_divergence(state, new, params)

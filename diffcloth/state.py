@@ -45,6 +45,13 @@ class StepStatus:
     # the implicit Euler equations reached (-1: not computed, Simulator(newton_iterations=1))
     newton_iterations: int = 1
     newton_residual: float = -1.0
+    # where the step's time went, per stage (seconds): the assembly of each energy
+    # (diffcloth.ops.STEP_ENERGIES; summed over a Newton step's assemblies), "factorization",
+    # "solve", "proximity pairs", "collision detection", "collision response"; and the elements
+    # each stage worked on (energies: faces, hinges, vertices, handles or pairs; "proximity
+    # pairs"; "impacts"). A stage the scene does not need does not run: 0 seconds, 0 elements.
+    stage_seconds: dict = dataclasses.field(default_factory=dict)
+    stage_counts: dict = dataclasses.field(default_factory=dict)
     # the divergence guard: a vertex moved farther than the cloths' size in this step, or the
     # kinetic energy jumped a thousandfold (a warning names the likely causes, once)
     diverging: bool = False

@@ -55,7 +55,7 @@ def jacobian_error(kw, name):
 def test_one_iteration_is_the_linearized_step():
     kw, _ = make_case("one")
     x1, v1, info = ops.implicit_step(**kw, return_info=True)
-    assert info == (1, -1.0)
+    assert (info.iterations, info.residual) == (1, -1.0)
     x2, v2 = ops.implicit_step(**{k: v for k, v in kw.items()
                                   if k not in ("newton_iterations", "newton_tol")})
     assert torch.equal(x1, x2) and torch.equal(v1, v2)
@@ -64,7 +64,8 @@ def test_one_iteration_is_the_linearized_step():
 def test_converged_step_solves_the_implicit_euler_equations():
     kw, _ = no_wind_case()
     _, v_lin = run_op(kw)
-    _, v1, (iterations, res) = ops.implicit_step(**dict(kw, **CONVERGED), return_info=True)
+    _, v1, report = ops.implicit_step(**dict(kw, **CONVERGED), return_info=True)
+    iterations, res = report.iterations, report.residual
     r_lin, m = residual(kw, v_lin.detach())
     r, _ = residual(kw, v1.detach())
     scale = (m[:, None] * (v1.detach() - kw["v"].detach())).norm()

@@ -36,8 +36,36 @@ inline const double* geometry_of(const StepParameters& p, const double* x) {
   return p.geometry_x ? p.geometry_x : x;
 }
 
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+bool has_bending(const StepParameters& p) {
+  for (int64_t k = 0; k < 15 * p.num_materials; ++k)
+    if (p.bending[k] != 0.0) return true;
+  return false;
+}
+
+// The elements an energy assembles in this step; 0: the scene does not need it, and its
+// assembly does not run (its adjoint still runs: a gradient can be wanted at a zero value).
+int64_t energy_elements(const std::string& e, const ClothTopology& t, const StepParameters& p) {
+  if (e == "stretching") return t.num_faces;
+  if (e == "wind") return p.wind_density != 0.0 || p.wind_drag != 0.0 ? t.num_faces : 0;
+  if (e == "bending") return has_bending(p) ? t.num_hinges : 0;
+  if (e == "inertia" || e == "explicit_forces") return t.num_vertices;
+  if (e == "handles") return p.num_handles;
+  if (e == "proximity_repulsion") return p.num_proximity;
+  if (e == "proximity_friction")
+    return p.friction > 0.0 || p.obstacle_friction > 0.0 ? p.num_proximity : 0;
+  return 1;  // an energy without a rule here always runs
+}
+
+// Assembles A and b; `report` (if given) accumulates each energy's seconds and elements.
 void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParameters& p,
-              const double* x, const double* v, System* sys, const ParallelFor& pfor) {
+              const double* x, const double* v, System* sys, const ParallelFor& pfor,
+              NewtonReport* report = nullptr) {
   vertex_masses(t, p, &sys->mass);
   sys->blocks.assign(9 * sp.pattern->num_blocks(), 0.0);
   sys->rhs.assign(3 * t.num_vertices, 0.0);
@@ -46,7 +74,16 @@ void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParamet
       pfor};
   int count = 0;
   const Energy* const* energies = step_energies(&count);
-  for (int e = 0; e < count; ++e) energies[e]->assemble(ctx);
+  if (report && report->energy_seconds.empty())
+    report->energy_seconds.assign(count, 0.0), report->energy_elements.assign(count, 0);
+  for (int e = 0; e < count; ++e) {
+    const int64_t elements = energy_elements(energies[e]->name, t, p);
+    if (elements == 0) continue;
+    const auto t0 = Clock::now();
+    energies[e]->assemble(ctx);
+    if (report)
+      report->energy_seconds[e] += seconds_since(t0), report->energy_elements[e] += elements;
+  }
 }
 
 std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const StepParameters& p) {
@@ -62,10 +99,19 @@ std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const St
 }
 
 // The numeric factor of the assembled A; if A is not positive definite, an error that says why
-// (core/step_diagnosis.h).
+// (core/step_diagnosis.h). `report` (if given) accumulates the seconds.
 std::shared_ptr<CholeskyFactor> factor_system(const ClothTopology& t, const StepParameters& p,
                                               const SystemPattern& sp, const System& sys,
-                                              const double* x, const double* v) {
+                                              const double* x, const double* v,
+                                              NewtonReport* report = nullptr) {
+  const auto t0 = Clock::now();
+  struct Timer {
+    NewtonReport* r;
+    Clock::time_point t0;
+    ~Timer() {
+      if (r) r->factor_seconds += seconds_since(t0);
+    }
+  } timer{report, t0};
   std::vector<double> values(sp.pattern->entry_source().size());
   sp.pattern->to_csc(sys.blocks.data(), values.data());
   try {
@@ -107,6 +153,14 @@ void build_system_pattern(const ClothTopology& t,
 }
 
 }  // namespace
+
+std::vector<std::string> step_energy_names() {
+  int count = 0;
+  const Energy* const* energies = step_energies(&count);
+  std::vector<std::string> names;
+  for (int e = 0; e < count; ++e) names.emplace_back(energies[e]->name);
+  return names;
+}
 
 // ---------------------------------------------------------------------------------------------
 void ClothTopology::finalize() { build_system_pattern(*this, {}, false, &system); }
@@ -151,14 +205,14 @@ struct Residual {
 
 void residual_at(const ClothTopology& t, const SystemPattern& sp, const StepParameters& p,
                  const double* x, const double* v, const double* w, Residual* out,
-                 const ParallelFor& pfor) {
+                 const ParallelFor& pfor, NewtonReport* report = nullptr) {
   const int64_t nd = 3 * t.num_vertices;
   StepParameters q = p;
   q.residual_mode = true;
   out->xe.resize(nd);
   std::vector<double> dw(nd), Adw(nd), mdw(nd), mg(nd);
   for (int64_t k = 0; k < nd; ++k) out->xe[k] = x[k] + p.dt * w[k], dw[k] = w[k] - v[k];
-  assemble(t, sp, q, out->xe.data(), v, &out->sys, pfor);
+  assemble(t, sp, q, out->xe.data(), v, &out->sys, pfor, report);
   sp.pattern->multiply(out->sys.blocks.data(), dw.data(), Adw.data());
   out->r.resize(nd);
   for (int64_t k = 0; k < nd; ++k) {
@@ -227,15 +281,20 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
                            const double* v, double* x_new, double* v_new,
                            std::shared_ptr<CholeskyFactor>* factor_out, const ParallelFor& pfor,
                            NewtonReport* report) {
+  NewtonReport rep;
+  auto solve = [&rep](const CholeskyFactor& f, const double* b, double* out) {
+    const auto t0 = Clock::now();
+    f.solve(b, out);
+    rep.solve_seconds += seconds_since(t0);
+  };
   const auto sp = system_for(t, p);
   System sys;
-  assemble(t, *sp, p, x, v, &sys, pfor);
-  std::shared_ptr<CholeskyFactor> L = factor_system(t, p, *sp, sys, x, v);
+  assemble(t, *sp, p, x, v, &sys, pfor, &rep);
+  std::shared_ptr<CholeskyFactor> L = factor_system(t, p, *sp, sys, x, v, &rep);
   const int64_t nd = 3 * t.num_vertices;
   std::vector<double> dv(nd), delta(nd, 0.0);
-  L->solve(sys.rhs.data(), dv.data());
+  solve(*L, sys.rhs.data(), dv.data());
   for (int64_t k = 0; k < nd; ++k) v_new[k] = v[k] + dv[k];
-  NewtonReport rep;
   if (p.newton_iterations > 1) {
     // Newton-like iterations from the linearized step: the preconditioned residual
     // P^-1 (-R(w)), P the linearized step's matrix at the first end positions, accelerated
@@ -245,7 +304,7 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
     std::vector<double> step(nd);
     Anderson accel(kAndersonWindow);
     for (;;) {
-      residual_at(t, *sp, p, x, v, v_new, &res, pfor);
+      residual_at(t, *sp, p, x, v, v_new, &res, pfor, &rep);
       rep.residual = res.relative;
       if (!std::isfinite(res.relative))
         throw std::runtime_error("the Newton iterations of the step diverged (residual " +
@@ -254,10 +313,10 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
       if (res.relative <= p.newton_tol || rep.iterations >= p.newton_iterations) break;
       if (rep.iterations == 1) {
         System ns;  // the iteration matrix at the first end positions
-        assemble(t, *sp, p, res.xe.data(), v_new, &ns, pfor);
-        L = factor_system(t, p, *sp, ns, res.xe.data(), v_new);
+        assemble(t, *sp, p, res.xe.data(), v_new, &ns, pfor, &rep);
+        L = factor_system(t, p, *sp, ns, res.xe.data(), v_new, &rep);
       }
-      L->solve(res.r.data(), step.data());
+      solve(*L, res.r.data(), step.data());
       std::vector<double> w(v_new, v_new + nd);
       accel.next(w, step);
       std::copy(w.begin(), w.end(), v_new);

@@ -21,6 +21,7 @@
 #include <functional>
 #include <memory>
 #include <mutex>
+#include <string>
 #include <vector>
 
 #include "core/cholmod_solver.h"
@@ -98,13 +99,23 @@ struct StepParameters {
   bool residual_mode = false;
 };
 
-// How a step's nonlinear solve went: the iterations taken (1: the linearized step alone) and
-// the residual reached, |R(v')| / max(|M (v' - v)|, dt |M g|) of the implicit Euler equations
-// (-1 when not computed: p.newton_iterations == 1).
+// How a step went: the iterations taken (1: the linearized step alone) and the residual
+// reached, |R(v')| / max(|M (v' - v)|, dt |M g|) of the implicit Euler equations (-1 when not
+// computed: p.newton_iterations == 1); and where its time went: per energy (in the order of
+// step_energies) the seconds of its assembly and the elements it assembled, summed over the
+// step's assemblies (0 and 0 for an energy the scene does not need, which is not run), the
+// factorizations and the solves.
 struct NewtonReport {
   int iterations = 1;
   double residual = -1.0;
+  std::vector<double> energy_seconds;    // per energy
+  std::vector<int64_t> energy_elements;  // per energy
+  double factor_seconds = 0.0;
+  double solve_seconds = 0.0;
 };
+
+// The names of the step's energies, in order (the entries of NewtonReport's per-energy lists).
+std::vector<std::string> step_energy_names();
 
 // Forward. Writes x' and v' (n x 3). If `factor` is non-null the numeric factor of A is
 // returned through it for reuse by the backward.

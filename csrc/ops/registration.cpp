@@ -6,8 +6,9 @@
 
 TORCH_LIBRARY(diffcloth, m) {
   // One implicit Euler step; the inputs are declared in ops/step_inputs.h. Returns x', v'
-  // (n,3), the id of the factor kept for the backward (-1 if none) and (2,) float64: the
-  // Newton iterations taken and the residual reached (-1 for the linearized step).
+  // (n,3), the id of the factor kept for the backward (-1 if none) and a float64 report: the
+  // Newton iterations taken, the residual reached (-1 for the linearized step), then per
+  // energy (implicit_step_energies) the elements it assembled (0: not run).
   m.def("implicit_step(" DC_STEP_SCHEMA "bool keep_factor) -> (Tensor, Tensor, Tensor, Tensor)");
   // Backward of implicit_step: output_mask selects the differentiable inputs, in order;
   // unselected outputs are empty tensors.
@@ -18,6 +19,11 @@ TORCH_LIBRARY(diffcloth, m) {
   m.def("implicit_step_profile(" DC_STEP_SCHEMA "int repeats) -> float[]");
   // The names of the step's tensor inputs, whether each is differentiable, its scalar inputs.
   m.def("implicit_step_inputs() -> (str[], int[], str[], str[])");
+  // The names of the step's energies, in the order of implicit_step's report.
+  m.def("implicit_step_energies() -> str[]");
+  // The seconds of this thread's last implicit_step: factorizations, solves, then each
+  // energy's assembly (0: not run).
+  m.def("implicit_step_last_seconds() -> float[]");
   // Factor and topology bookkeeping.
   m.def("release_factor(Tensor factor_id) -> ()");
   m.def("release_topology(int topology_key) -> ()");

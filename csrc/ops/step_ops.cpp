@@ -285,6 +285,11 @@ StepParameters make_params(const Args& a) {
   Args a{DC_STEP_TENSORS(DC_INIT_TENSOR) DC_STEP_SCALARS(DC_INIT_SCALAR)}; \
   check_args(a)
 
+// The seconds of this thread's last forward step (implicit_step_last_seconds).
+thread_local std::vector<double> g_last_seconds;
+
+std::vector<double> implicit_step_last_seconds() { return g_last_seconds; }
+
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_step(
     DC_STEP_PARAMS bool keep_factor) {
   DC_MAKE_ARGS;
@@ -310,9 +315,16 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_step(
                   "reduce dt");
   }
   const int64_t id = (keep_factor && L) ? store_factor(std::move(L)) : -1;
-  at::Tensor info = at::empty({2}, a.x.options());
-  info[0] = static_cast<double>(report.iterations);
-  info[1] = report.residual;
+  // iterations, residual, then the elements of each energy; the seconds, which differ from
+  // run to run, are not an output: implicit_step_last_seconds reads them.
+  const int64_t E = static_cast<int64_t>(report.energy_elements.size());
+  at::Tensor info = at::empty({2 + E}, a.x.options());
+  double* ip = info.data_ptr<double>();
+  ip[0] = static_cast<double>(report.iterations), ip[1] = report.residual;
+  for (int64_t e = 0; e < E; ++e) ip[2 + e] = static_cast<double>(report.energy_elements[e]);
+  g_last_seconds.assign({report.factor_seconds, report.solve_seconds});
+  g_last_seconds.insert(g_last_seconds.end(), report.energy_seconds.begin(),
+                        report.energy_seconds.end());
   return {x_new, v_new, at::full({}, id, at::kLong), info};
 }
 
@@ -410,6 +422,8 @@ TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {
 TORCH_LIBRARY_IMPL(diffcloth, CompositeExplicitAutograd, m) {
   m.impl("release_topology", &release_topology);
   m.impl("implicit_step_inputs", &implicit_step_inputs);
+  m.impl("implicit_step_energies", &step_energy_names);
+  m.impl("implicit_step_last_seconds", &implicit_step_last_seconds);
 }
 
 }  // namespace diffcloth
