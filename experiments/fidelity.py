@@ -27,11 +27,11 @@ import sys
 import time
 from pathlib import Path
 
-import estimation_runner as ex
 import numpy as np
 import torch
 
 import diffcloth as dc
+from diffcloth.estimation import experiment as ex
 from diffcloth.estimation import scene_size
 from diffcloth.runinfo import ArgumentParser, machine_info, output_dir, positive_int, save_json
 

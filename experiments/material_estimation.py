@@ -30,12 +30,12 @@ import argparse
 import sys
 from pathlib import Path
 
-import estimation_runner as ex
 import torch
 
 from diffcloth import MeshError, list_presets, load_scene
 from diffcloth.builtin_scenes import wind_config_path
-from diffcloth.estimation import load_observed
+from diffcloth.estimation import check_observed, load_observed
+from diffcloth.estimation import experiment as ex
 from diffcloth.runinfo import (
     ArgumentParser,
     nonnegative_float,
@@ -198,13 +198,10 @@ def _check_sources(p: ArgumentParser, args):
         p.error(f"--observed: {_os_message(e)}")
     except ValueError as e:
         p.error(f"--observed: {e}")
-    n = scene.cloths[0].mesh.num_vertices
-    if tuple(observed.shape[1:]) != (n, 3) or observed.shape[0] < 2:
-        p.error(f"--observed: expected at least 2 frames of ({n}, 3) positions (the scene's "
-                f"cloth), got shape {tuple(observed.shape)}")
-    if not bool(torch.isfinite(observed).all()):
-        p.error(f"--observed: '{args.observed}' holds NaN or Inf")
-    return observed
+    try:
+        return check_observed(observed, scene, args.observed)
+    except ValueError as e:
+        p.error(f"--observed: {e}")
 
 
 def main(argv=None) -> dict:

@@ -230,7 +230,7 @@ def test_estimation_user_errors_before_any_work(monkeypatch, capsys, tmp_path):
 
 def fake_fabric(fabric, methods=(), on_method=None, stop_at=None, **kwargs):
     """A stand-in for run_fabric: one row per method at once; interrupted at ``stop_at``."""
-    from estimation_runner import COLUMNS, METHOD_LABELS
+    from diffcloth.estimation.experiment import COLUMNS, METHOD_LABELS
 
     out = {"fabric": fabric or "observed", "methods": {}}
     for k, m in enumerate(methods):

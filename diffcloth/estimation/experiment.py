@@ -4,8 +4,9 @@
 trajectory), runs the chosen methods of :mod:`diffcloth.estimation`, scores them and returns a
 JSON-serializable dict; :func:`run_reference` does the same on the paper's own sequences;
 :func:`write_report` writes ``<stem>.md`` / ``.json`` and the figures
-(:mod:`estimation_plots`). Used by ``material_estimation.py``, ``fidelity.py`` and
-``demo.py`` in this folder.
+(:mod:`diffcloth.estimation.plots`). Used by ``diffcloth demo``, ``diffcloth estimate``
+(:mod:`diffcloth.demo`, :mod:`diffcloth.cli`) and the scripts ``material_estimation.py`` and
+``fidelity.py`` in ``experiments/``.
 """
 
 from __future__ import annotations
@@ -16,18 +17,19 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from estimation_plots import plot_histories
 
-from diffcloth import estimation as est
-from diffcloth import load_scene
-from diffcloth.builtin_scenes import wind_config_path
-from diffcloth.estimation import load_observed_files, start_material
-from diffcloth.material import Material, list_presets
-from diffcloth.runinfo import machine_info, output_dir, save_json
-from diffcloth.tensors import DTYPE
+from .. import estimation as est
+from ..builtin_scenes import wind_config_path
+from ..material import Material, list_presets
+from ..runinfo import machine_info, output_dir, save_json
+from ..scene_config import load_scene
+from ..tensors import DTYPE
+from .observed import load_observed_files
+from .parametrization import start_material
+from .plots import plot_histories
 
 __all__ = ["METHODS", "PAPER_TABLE", "format_table", "reference_sequences", "run_experiment",
-           "run_reference", "summarize", "write_report"]
+           "run_reference", "summarize", "write_fitted", "write_material", "write_report"]
 
 METHODS = ("physical", "lbfgs_fd", "sgd")
 METHOD_LABELS = {"physical": "baseline (force/accel.)", "lbfgs_fd": "L-BFGS, finite diff.",
@@ -45,10 +47,11 @@ PAPER_TABLE = {
 
 
 def summarize(values):
+    """``{"mean", "std", "n"}`` of the values that are not None (None when all are)."""
     v = [x for x in values if x is not None]
     if not v:
         return None
-    return {"mean": float(np.mean(v)), "std": float(np.std(v))}
+    return {"mean": float(np.mean(v)), "std": float(np.std(v)), "n": len(v)}
 
 
 def _history_errors(result: est.FitResult, truth: Material | None, scene, observed,
@@ -327,20 +330,23 @@ def merge_results(parts: list[dict]) -> dict:
 
 
 def _cell(s, percent=True):
+    """``mean (std)``; the mean alone for a single value (no std to speak of)."""
     if s is None:
         return "-"
-    if percent:
-        return f"{100 * s['mean']:.3g} ({100 * s['std']:.2g})"
-    return f"{s['mean']:.3g} ({s['std']:.2g})"
+    scale = 100 if percent else 1
+    if s.get("n") == 1:
+        return f"{scale * s['mean']:.3g}"
+    return f"{scale * s['mean']:.3g} ({scale * s['std']:.2g})"
 
 
-def format_table(results: dict) -> str:
-    """The markdown table in the paper's layout, measured rows first, then the paper's."""
+def format_table(results: dict, paper: bool = True) -> str:
+    """The markdown table in the paper's layout, measured rows first, then (``paper``) the
+    paper's."""
     lines = ["| method | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
     for entry in results["methods"].values():
         cells = [_cell(entry[c], percent=(c != "runtime_per_step_iter")) for c in COLUMNS]
         lines.append(f"| {entry['label']} (measured) | " + " | ".join(cells) + " |")
-    for label, vals in PAPER_TABLE.items():
+    for label, vals in PAPER_TABLE.items() if paper else ():
         cells = ["-" if v is None else f"{v[0]:g} ({v[1]:g})" for v in vals]
         lines.append(f"| {label} (paper) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -362,21 +368,30 @@ def write_partial(results: dict, out_dir, stem: str = "material_estimation") -> 
 
 
 def write_report(results: dict, out_dir, stem: str = "material_estimation",
-                 title: str = "Material estimation (paper, Table 2)") -> dict:
+                 title: str = "Material estimation (paper, Table 2)", paper: bool = True
+                 ) -> dict:
     """Write ``<stem>.md``, ``<stem>.json`` and the figures (``<prefix>loss.png``,
     ``<prefix>errors_vs_time.png``, the prefix empty for the default stem, else
-    ``<stem>_``) into ``out_dir``; returns the paths."""
+    ``<stem>_``) into ``out_dir``; returns the paths. ``paper``: the paper's rows in the
+    table."""
     out = output_dir(out_dir)
-    table = format_table(results)
+    table = format_table(results, paper=paper)
     s = results["settings"]
     mach = results["machine"]
-    source = (f"Observed: the paper's own sequences in {s['reference']} (its modified ArcSim, "
-              "true Wang material of each fabric); errors against that material." if
-              s.get("reference") else "Observed: simulated by diffcloth from each fabric's "
-              "material (synthetic targets).")
+    if s.get("reference"):
+        source = (f"Observed: the paper's own sequences in {s['reference']} (its modified "
+                  "ArcSim, true Wang material of each fabric); errors against that material.")
+    elif s.get("observed"):
+        source = (f"Observed: the trajectory in {s['observed']} (scene {s.get('config')}); "
+                  "its material is unknown, so only the trajectory error E(X) is measured.")
+    else:
+        source = ("Observed: simulated by diffcloth from each fabric's material (synthetic "
+                  "targets).")
+    runs = len(results["fabrics"])
     md = [f"# {title}", "", source, "",
-          f"Fabrics: {', '.join(s['fabrics'])} ({len(results['fabrics'])} runs); mean (std) "
-          "over fabrics. Errors in percent, runtime in seconds per iteration per time step "
+          f"Fabrics: {', '.join(s['fabrics'])} ({runs} run{'s' if runs != 1 else ''})"
+          + ("; mean (std) over fabrics. " if runs > 1 else ". ")
+          + "Errors in percent, runtime in seconds per iteration per time step "
           "of the fitted window (wall time / (iterations x steps)).", "", table, "",
           f"Settings: fit frames {s.get('frames')}, scored frames {s.get('score_frames')}; "
           f"SGD {s.get('iterations')} iterations, lr {s.get('lr')} (table scales and entries; "
@@ -388,9 +403,10 @@ def write_report(results: dict, out_dir, stem: str = "material_estimation",
              ", from the mean material")
           + (" (the run with the lowest fit loss is kept; all runs and the search counted in "
              "the runtime)" if s.get("restarts") or s.get("starts", 1) > 1 else "")
-          + f", curriculum threshold {s.get('threshold')}; L-BFGS with "
-          f"central finite differences (eps {s.get('fd_eps')}), {s.get('fd_iterations')} "
-          "iterations (each gradient is 91 rollouts).",
+          + f", curriculum threshold {s.get('threshold')}"
+          + (f"; L-BFGS with central finite differences (eps {s.get('fd_eps')}), "
+             f"{s.get('fd_iterations')} iterations (each gradient is 91 rollouts)"
+             if "lbfgs_fd" in s.get("methods", METHODS) else "") + ".",
           f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['platform']}, torch "
           f"{mach['torch']}, {mach['torch_threads']} torch thread(s) per process, "
           f"{s.get('jobs')} process(es) in parallel. Total wall time "
@@ -403,3 +419,38 @@ def write_report(results: dict, out_dir, stem: str = "material_estimation",
     return paths
 
 
+
+
+def write_fitted(per: dict, method: str, out_dir, title: str) -> list[str]:
+    """The fitted simulation of ``method`` in ``per`` (a :func:`run_fabric` result with
+    ``keep_trajectories``) into ``out_dir``: ``observed_vs_fitted.png`` (the cloth at a few
+    frames) and ``fitted_frames/frame_NNNN.obj``, one per frame. Returns the names written
+    (none when the method's material could not be simulated over the scored frames)."""
+    from ..mesh_io import save_obj
+    from .plots import plot_cloth
+
+    fitted = per["methods"][method].get("_trajectory")
+    if fitted is None:
+        return []
+    out = Path(out_dir)
+    scene = per["_scene"]
+    mesh = scene.cloths[0].mesh
+    plot_cloth(per["_observed"], fitted, mesh.faces, out / "observed_vs_fitted.png",
+               frame_time=scene.frame_time, title=title)
+    frames_dir = out / "fitted_frames"
+    frames_dir.mkdir(exist_ok=True)
+    for f in range(fitted.shape[0]):
+        save_obj(frames_dir / f"frame_{f:04d}.obj", mesh, fitted[f])
+    return ["observed_vs_fitted.png", "fitted_frames/*.obj"]
+
+
+def write_material(material: dict | Material, path, description: str = "") -> Path:
+    """Write a material (a :class:`Material` or its :meth:`Material.to_dict`) as an ArcSim
+    material file: ``density`` (kg/m^2), ``stretching`` (6x4, N/m), ``bending`` (3x5, N m),
+    the scalar factors and ``description``. :meth:`Material.from_json` reads it back, and
+    :func:`diffcloth.load_scene` as the ``data`` of a scene's material."""
+    data = material.to_dict() if isinstance(material, Material) else dict(material)
+    Material.from_json(data)  # what is written reads back
+    if description:
+        data["description"] = description
+    return save_json(path, data)
