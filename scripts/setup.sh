@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build cmake libgtest-dev"
 # the package's dependencies and its test extra (pyproject.toml)
-PY_PACKAGES="numpy tqdm matplotlib imageio pytest scipy osqp hypothesis gymnasium stable-baselines3 ruff==0.17.7 clang-format==18.1.8"
+PY_PACKAGES="numpy tqdm matplotlib imageio imageio-ffmpeg pytest scipy osqp hypothesis gymnasium stable-baselines3 ruff==0.17.7 clang-format==18.1.8"
 VENV="$PWD/.venv"
 PY="$VENV/bin/python"
 

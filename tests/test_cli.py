@@ -1,4 +1,5 @@
-"""The command line (``diffcloth``) and the demo script's argument handling."""
+"""The command line (``diffcloth``): every command, its outputs and its one-line user errors;
+the demo script of ``make demo`` (a wrapper of ``diffcloth demo``)."""
 
 import json
 import subprocess
@@ -182,14 +183,40 @@ def test_gif_without_matplotlib_names_the_extra(tmp_path, capsys, monkeypatch):
     assert not out.exists()
 
 
-def demo_script(monkeypatch):
-    import importlib.util
+def test_simulate_writes_an_mp4(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("imageio_ffmpeg")
+    import imageio.v2 as imageio
 
-    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
-    spec = importlib.util.spec_from_file_location("_demo_cli", ROOT / "experiments" / "demo.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    out = tmp_path / "box"
+    code, stdout, err = run_cli(["simulate", BOX, "--out", out, "--frames", 3, "--mp4"], capsys)
+    assert code == 0, err
+    assert "animation.mp4" in stdout and not (out / "animation.gif").exists()
+    with imageio.get_reader(str(out / "animation.mp4")) as video:
+        meta = video.get_meta_data()
+        frames = [f for f in video]
+    assert meta["codec"] == "h264" and len(frames) == 4
+    assert frames[0].shape == (400, 480, 3)
+    assert not (frames[0] == frames[-1]).all()  # the cloth has moved
+
+
+def test_mp4_without_ffmpeg_names_the_package(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
+    out = tmp_path / "out"
+    code, _, err = run_cli(["simulate", BOX, "--out", out, "--frames", 1, "--mp4"], capsys)
+    assert_user_error(code, err, "imageio-ffmpeg")
+    assert 'pip install "diffcloth[experiments]"' in err and not out.exists()
+
+
+# --- diffcloth demo and experiments/demo.py ---------------------------------------------------
+
+def test_demo_script_rejects_an_unknown_fabric_before_any_work(tmp_path):
+    out = tmp_path / "demo"
+    run = subprocess.run([sys.executable, str(ROOT / "experiments" / "demo.py"), "--fabric",
+                          "velvet", "--out", str(out)], capture_output=True, text=True)
+    assert run.returncode == 2
+    assert run.stderr.startswith("demo.py: error: ") and "invalid choice: 'velvet'" in run.stderr
+    assert "Traceback" not in run.stderr and not out.exists()
 
 
 @pytest.mark.parametrize("argv, text", [
@@ -199,39 +226,244 @@ def demo_script(monkeypatch):
     (["--fabric", "velvet"], "invalid choice: 'velvet'"),
     (["--out", "{file}/out"], "cannot write to output folder '{file}/out'"),
 ])
-def test_demo_user_errors_before_any_work(monkeypatch, capsys, tmp_path, argv, text):
-    mod = demo_script(monkeypatch)
-    monkeypatch.setattr(mod, "run_fabric", lambda *a, **k: pytest.fail("the run started"))
+@pytest.mark.parametrize("entry", ["cli", "script"])
+def test_demo_user_errors_before_any_work(monkeypatch, capsys, tmp_path, argv, text, entry):
+    import diffcloth.demo
+
+    monkeypatch.setattr(diffcloth.demo, "run_fabric", lambda *a, **k: pytest.fail("started"))
     (tmp_path / "file").write_text("")
     argv = [a.format(file=tmp_path / "file") for a in argv]
     if "--out" not in argv:
         argv += ["--out", str(tmp_path / "out")]
-    with pytest.raises(SystemExit) as e:
-        mod.main(argv)
-    assert e.value.code == 2
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
-    assert text.format(file=tmp_path / "file") in err
+    if entry == "cli":
+        code, _, err = run_cli(["demo", *argv], capsys)
+        assert_user_error(code, err, text.format(file=tmp_path / "file"))
+    else:
+        with pytest.raises(SystemExit) as e:
+            diffcloth.demo.main(argv, prog="demo.py")
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert err.startswith("demo.py: error: ") and len(err.strip().splitlines()) == 1, err
+        assert text.format(file=tmp_path / "file") in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
 
 
-def test_demo_saves_each_method(monkeypatch, tmp_path):
+def test_demo_saves_each_method(monkeypatch, tmp_path, capsys):
     """Interrupted in its third method, the demo has left the first two in
-    material_estimation.json, marked partial."""
-    mod = demo_script(monkeypatch)
-    from estimation_runner import COLUMNS, METHOD_LABELS
+    material_estimation.json, marked partial, with the quick run's sizes."""
+    import diffcloth.demo
+    from diffcloth.estimation.experiment import COLUMNS, METHOD_LABELS, METHODS
 
-    def fake_fabric(fabric, methods=(), on_method=None, **kwargs):
+    def interrupted(fabric, methods=(), on_method=None, **kwargs):
+        assert (kwargs["frames"], kwargs["score_frames"]) == (10, 25)
         out = {"fabric": fabric, "methods": {}}
         for m in methods[:2]:
             out["methods"][m] = {"label": METHOD_LABELS[m], **{c: 0.5 for c in COLUMNS}}
             on_method(out)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(mod, "run_fabric", fake_fabric)
+    monkeypatch.setattr(diffcloth.demo, "run_fabric", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        mod.main(["--out", str(tmp_path)])
+        cli.main(["demo", "--quick", "--out", str(tmp_path)])
     data = json.loads((tmp_path / "material_estimation.json").read_text())
     assert data["partial"] is True and data["settings"]["fabrics"] == ["gray-interlock"]
-    assert list(data["methods"]) == list(mod.METHODS[:2])
-    assert data["methods"][mod.METHODS[0]]["density_err"] == {"mean": 0.5, "std": 0.0}
+    assert data["settings"]["quick"] is True and data["settings"]["iterations"] == 30
+    assert list(data["methods"]) == list(METHODS[:2])
+    assert data["methods"][METHODS[0]]["density_err"] == {"mean": 0.5, "std": 0.0, "n": 1}
+
+
+def test_demo_help_has_examples(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["demo", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    assert "diffcloth demo --quick --out demo" in text and "results/demo" in text
+
+
+@pytest.mark.slow
+def test_demo_quick_end_to_end(tmp_path, capsys, monkeypatch):
+    """``diffcloth demo --quick`` from another folder: results under ./results/demo, a
+    table without a std column for one fabric, the fitted frames and the figures."""
+    pytest.importorskip("matplotlib")
+    monkeypatch.chdir(tmp_path)
+    code, stdout, err = run_cli(["demo", "--quick"], capsys)
+    assert code == 0, err
+    out = tmp_path / "results" / "demo"
+    data = json.loads((out / "material_estimation.json").read_text())
+    assert data["partial"] is False and data["settings"]["quick"] is True
+    sgd = data["fabrics"][0]["methods"]["sgd"]
+    assert sgd["density_err"] < data["fabrics"][0]["start_errors"]["density_err"]
+    assert len(list((out / "fitted_frames").glob("frame_*.obj"))) == 26
+    for name in ("loss.png", "errors_vs_time.png", "observed_vs_fitted.png",
+                 "material_estimation.md"):
+        assert (out / name).stat().st_size > 1000, name
+    row = next(line for line in stdout.splitlines() if line.startswith("| ours (SGD"))
+    assert "(" not in row.split("|", 2)[2]  # one fabric: means only, no "(0)" std
+
+
+# --- diffcloth estimate -----------------------------------------------------------------------
+
+WIND = ROOT / "diffcloth" / "configs" / "wind.json"
+
+
+@pytest.fixture(scope="module")
+def observed(tmp_path_factory):
+    """7 frames (0-6) of the embedded wind scene with camel-ponte-roma: a .npy file and a
+    folder of OBJ frames, and the trajectory."""
+    import numpy as np
+    import torch
+
+    import diffcloth as dc
+    from diffcloth import estimation as est
+
+    folder = tmp_path_factory.mktemp("observed")
+    scene = est.with_material(dc.load_scene(WIND), dc.Material.preset("camel-ponte-roma"))
+    with torch.no_grad():
+        X = est.simulate_frames(scene, 6)
+    np.save(folder / "frames.npy", X.numpy())
+    (folder / "objs").mkdir()
+    for k in range(X.shape[0]):
+        dc.save_obj(folder / "objs" / f"frame_{k:04d}.obj", scene.cloths[0].mesh, X[k])
+    return folder, X
+
+
+FAST_FIT = ["--frames", "4", "--iterations", "6", "--search-frames", "2"]
+
+
+def test_estimate_writes_a_material_that_reads_back(observed, tmp_path, capsys):
+    import torch
+
+    import diffcloth as dc
+    from diffcloth import estimation as est
+
+    folder, X = observed
+    out = tmp_path / "fit"
+    code, stdout, err = run_cli(["estimate", "--observed", folder / "frames.npy", "--config",
+                                 WIND, "--out", out, *FAST_FIT], capsys)
+    assert code == 0, err
+    assert "material.json" in stdout and "E(X)" in stdout
+    report = json.loads((out / "material_estimation.json").read_text())
+    assert report["partial"] is False and report["settings"]["material_method"] == "sgd"
+    assert report["settings"]["frames"] == 4 and report["settings"]["score_frames"] == 6
+    fitted = report["fabrics"][0]["methods"]["sgd"]["material"]
+    for name in ("loss.png", "errors_vs_time.png", "observed_vs_fitted.png",
+                 "material_estimation.md"):
+        assert (out / name).stat().st_size > 1000, name
+    assert len(list((out / "fitted_frames").glob("*.obj"))) == 7
+
+    # the material file: Material.from_json and a scene's material "data" read it back
+    material = dc.Material.from_json(out / "material.json")
+    assert float(material.density) == fitted["density"]
+    assert material.stretching.tolist() == fitted["stretching"]
+    assert material.bending.tolist() == fitted["bending"]
+    scene_data = json.loads(WIND.read_text())
+    scene_data["cloths"][0]["mesh"] = str(WIND.parent / "square16.obj")
+    scene_data["cloths"][0]["materials"] = [{"data": str(out / "material.json")}]
+    scene = dc.load_scene(scene_data)
+    loaded = scene.cloths[0].material
+    assert torch.equal(loaded.effective_stretching(), material.stretching)
+    assert torch.equal(loaded.effective_bending(), material.bending)
+    assert float(loaded.effective_density()) == float(material.density)
+    # ... and simulates the fitted frames: better than the fit's start, the mean material
+    with torch.no_grad():
+        fit_frames = dc.Simulator(scene).rollout(6 * scene.frame_steps)[:: scene.frame_steps]
+        start = est.simulate_frames(dc.load_scene(WIND), 6,
+                                    est.start_material(dc.load_scene(WIND)))
+    size = est.scene_size(scene)
+    err_fit = est.trajectory_error(fit_frames, X, size)
+    assert err_fit == pytest.approx(report["fabrics"][0]["methods"]["sgd"]["trajectory_err"],
+                                    rel=1e-9)
+    assert err_fit < 0.5 * est.trajectory_error(start, X, size)
+    saved = dc.load_obj(out / "fitted_frames" / "frame_0006.obj").vertices
+    assert torch.allclose(saved, fit_frames[6], atol=1e-6)
+
+
+def test_estimate_from_obj_frames_with_two_methods(observed, tmp_path, capsys):
+    import diffcloth as dc
+
+    folder, _ = observed
+    out = tmp_path / "fit"
+    code, stdout, err = run_cli(["estimate", "--observed", folder / "objs", "--config", WIND,
+                                 "--out", out, "--methods", "physical", "sgd", *FAST_FIT],
+                                capsys)
+    assert code == 0, err
+    report = json.loads((out / "material_estimation.json").read_text())
+    rows = report["fabrics"][0]["methods"]
+    best = min(rows, key=lambda m: rows[m]["trajectory_err"])
+    assert report["settings"]["material_method"] == best
+    for m in ("physical", "sgd"):
+        assert dc.Material.from_json(out / f"material_{m}.json").to_dict()["density"] == \
+            rows[m]["material"]["density"]
+    assert json.loads((out / "material.json").read_text())["density"] == \
+        rows[best]["material"]["density"]
+
+
+def test_estimate_user_errors(observed, tmp_path, capsys):
+    import numpy as np
+
+    folder, X = observed
+    out = tmp_path / "out"
+    npy = folder / "frames.npy"
+    wrong_n = tmp_path / "wrong_n.npy"
+    np.save(wrong_n, X.numpy()[:, :100])
+    flat = tmp_path / "flat.npy"
+    np.save(flat, X.numpy().reshape(7, -1))
+    one = tmp_path / "one.npy"
+    np.save(one, X.numpy()[:1])
+    nan = tmp_path / "nan.npy"
+    bad = X.numpy().copy()
+    bad[3, 5, 1] = np.nan
+    np.save(nan, bad)
+    text = tmp_path / "frames.txt"
+    text.write_text("1 2 3")
+    garbage = tmp_path / "garbage.npy"
+    garbage.write_text("not an array")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    import shutil
+
+    shutil.copy(folder / "objs" / "frame_0000.obj", mixed / "a.obj")
+    shutil.copy(ROOT / "configs" / "box.obj", mixed / "b.obj")
+    base = ["estimate", "--config", WIND, "--out", out]
+    cases = [
+        ([*base, "--observed", tmp_path / "missing.npy"], "--observed: observed trajectory "
+                                                          "not found"),
+        ([*base, "--observed", tmp_path / "missing_dir"], "--observed: observed trajectory "
+                                                          "not found"),
+        ([*base, "--observed", empty], "no .obj frames"),
+        ([*base, "--observed", text], "a .npy file or a folder of OBJ frames"),
+        ([*base, "--observed", garbage], "is not a NumPy array file"),
+        ([*base, "--observed", wrong_n], "expected at least 2 frames of (289, 3) positions"),
+        ([*base, "--observed", flat], "must have shape (T, n, 3), got (7, 867)"),
+        ([*base, "--observed", one], "got shape (1, 289, 3)"),
+        ([*base, "--observed", nan], "holds NaN or Inf"),
+        ([*base, "--observed", mixed], "has 8 vertices"),
+        ([*base, "--observed", npy, "--frames", "7"],
+         "--frames 7: the observed trajectory has 7 frames (0 to 6), so at most 6"),
+        ([*base, "--observed", npy, "--score-frames", "9"], "--score-frames 9"),
+        ([*base, "--observed", npy, "--frames", "5", "--score-frames", "3"],
+         "--frames 5: more than the 3 frames scored"),
+        ([*base, "--observed", npy, "--frames", "0"], "--frames: expected a positive integer"),
+        ([*base, "--observed", npy, "--methods", "newton"], "invalid choice: 'newton'"),
+        (["estimate", "--observed", npy, "--out", out], "the following arguments are "
+                                                        "required: --config"),
+        (["estimate", "--observed", npy, "--config", tmp_path / "nowhere.json", "--out", out],
+         "--config: scene file not found"),
+        (["estimate", "--observed", npy, "--config", WIND, "--out", text / "sub"],
+         "is not a folder"),
+    ]
+    for args, message in cases:
+        code, stdout, err = run_cli(args, capsys)
+        assert_user_error(code, err, message)
+        assert not out.exists(), args
+
+
+def test_estimate_help_has_examples(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["estimate", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    assert "diffcloth estimate --observed frames/ --config scene.json --out fit" in text
+    assert "material.json" in text

@@ -56,12 +56,13 @@ iteration on finite differences is 2 x 45 + 1 rollouts and its line search.
 from .baselines import fit_material_lbfgs_fd, physical_estimate
 from .fit import fit_material, scale_search
 from .metrics import ERROR_KEYS, parameter_errors, scene_size, trajectory_error, trajectory_loss
-from .observed import load_observed, load_observed_files
+from .observed import check_observed, load_observed, load_observed_files
 from .parametrization import LogMaterial, mean_material, start_material
 from .rollout import FitResult, simulate_frames, with_material
 
 __all__ = [
-    "ERROR_KEYS", "FitResult", "LogMaterial", "fit_material", "fit_material_lbfgs_fd",
+    "ERROR_KEYS", "FitResult", "LogMaterial", "check_observed", "fit_material",
+    "fit_material_lbfgs_fd",
     "load_observed", "load_observed_files", "mean_material", "parameter_errors",
     "physical_estimate", "scale_search", "scene_size", "simulate_frames", "start_material",
     "trajectory_error", "trajectory_loss", "with_material",
