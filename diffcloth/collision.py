@@ -52,6 +52,7 @@ from ._collision_stats import (  # noqa: F401  (public API)
     recording_stats,
     reset_collision_stats,
 )
+from .tensors import as_float64, caller_dtype
 
 _BACKWARDS = ("qr", "kkt")
 # Collision rules and the bits of the collide op's `arcsim_rules` (1: independent impacts per
@@ -66,11 +67,15 @@ def project(x, mass, G, h, backward: str = "qr"):
     exactly (active set), and differentiates the solution.
 
     Args:
-        x: positions of any shape, N = x.numel() (e.g. (n, 3) in m), float64.
+        x: positions of any shape, N = x.numel() (e.g. (n, 3) in m).
         mass: (N,) positive diagonal of W (kg; repeat vertex masses over xyz). Treated as a
             constant: no gradient flows to it.
-        G: (m, N) constraint matrix, float64.
-        h: (m,) constraint offsets, float64.
+        G: (m, N) constraint matrix.
+        h: (m,) constraint offsets.
+
+    The tensors are float64, or float32 (any floating-point dtype), converted: the projection
+    is computed in float64 and ``z`` returned in the dtype of ``x``, ``G`` and ``h``
+    (promoted), gradients reaching each in its own dtype.
         backward: ``"qr"`` (QR of W^-1/2 G_A^T with SPQR) or ``"kkt"`` (dense KKT baseline).
 
     Returns:
@@ -82,11 +87,14 @@ def project(x, mass, G, h, backward: str = "qr"):
     """
     if backward not in _BACKWARDS:
         raise ValueError(f"backward: expected one of {_BACKWARDS}, got {backward!r}")
+    dtype = caller_dtype(x, G, h)
+    x, mass, G, h = (as_float64(t, name) for t, name in ((x, "x"), (mass, "mass"), (G, "G"),
+                                                          (h, "h")))
     cops.check_tensor(x, "x")
     cops.check_tensor(mass, "mass", 1)
     cops.check_tensor(G, "G", 2)
     cops.check_tensor(h, "h", 1)
-    return cops._ops.project(x, mass, G, h, backward == "qr")[0]
+    return cops._ops.project(x, mass, G, h, backward == "qr")[0].to(dtype)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from .cloth_model import ClothModel, arcsim_edges
 from .scene import Scene
 from .scene_checks import check_disable, check_nodes
 from .state import Control, Parameters, State, StepStatus
-from .tensors import DTYPE, check_tensor
+from .tensors import DTYPE, as_float64, caller_dtype
 
 __all__ = ["ClothModel", "Control", "Parameters", "Simulator", "State", "StepStatus"]
 
@@ -228,17 +228,40 @@ class Simulator:
                 mask[sl] = True
         return mask
 
-    def _check_state(self, state: State):
+    def _state64(self, state: State) -> State:
+        """``state`` with float64 tensors (a float32 state converted), shapes and values
+        checked."""
+        if not isinstance(state, State):
+            raise TypeError(f"state must be a State, got {type(state).__name__}")
         n = self.num_vertices
-        for name in ("x", "v"):
-            t = getattr(state, name)
-            if not isinstance(t, torch.Tensor):
-                raise TypeError(f"state.{name} must be a torch.Tensor, got {type(t).__name__}")
-            if t.dtype != DTYPE:
-                raise TypeError(f"state.{name} must be float64, got {t.dtype}")
-            check_tensor(t, f"state.{name}", (n, 3), finite=True)
+        x = as_float64(state.x, "state.x", (n, 3), finite=True)
+        v = as_float64(state.v, "state.v", (n, 3), finite=True)
+        g = state.geometry_x
+        if g is not None:
+            g = as_float64(g, "state.geometry_x", (n, 3), finite=True)
+        obs = state.obstacle_x
+        if obs is not None:
+            obs = as_float64(obs, "state.obstacle_x", (self.num_obstacle_vertices, 3),
+                             finite=True)
+        if x is state.x and v is state.v and g is state.geometry_x and obs is state.obstacle_x:
+            return state
+        return dataclasses.replace(state, x=x, v=v, geometry_x=g, obstacle_x=obs)
 
-    def _control(self, control) -> Control:
+    @staticmethod
+    def _cast(state: State, dtype: torch.dtype) -> State:
+        """``state`` with its tensors in ``dtype`` (the caller's), differentiably."""
+        if dtype == DTYPE:
+            return state
+
+        def cast(t):
+            return None if t is None else t.to(dtype)
+
+        return dataclasses.replace(state, x=cast(state.x), v=cast(state.v),
+                                   geometry_x=cast(state.geometry_x),
+                                   obstacle_x=cast(state.obstacle_x))
+
+    @staticmethod
+    def _as_control(control) -> Control:
         if control is None:
             return Control()
         if isinstance(control, torch.Tensor):
@@ -248,18 +271,60 @@ class Simulator:
         raise TypeError("control must be None, a (n, 3) force tensor or a Control, got "
                         f"{type(control).__name__}")
 
+    def _control(self, control) -> Control:
+        """The step's :class:`Control` with float64 tensors (float32 ones converted), each of
+        its shape and finite: checked here, before the solve."""
+        c = self._as_control(control)
+        force, targets, obstacles = c.external_force, c.handle_targets, c.obstacle_positions
+        if force is not None:
+            force = as_float64(force, "external_force", (self.num_vertices, 3), finite=True)
+        if targets is not None:
+            targets = as_float64(targets, "handle_targets", (self.num_handle_nodes, 3),
+                                 finite=True)
+        if obstacles is not None:
+            if self.num_obstacle_vertices == 0:
+                raise ValueError("obstacle_positions given, but the scene has no obstacles")
+            obstacles = as_float64(obstacles, "obstacle_positions",
+                                   (self.num_obstacle_vertices, 3), finite=True)
+        return Control(external_force=force, handle_targets=targets,
+                       obstacle_positions=obstacles)
+
+    def _caller_dtype(self, state: State | None, controls) -> torch.dtype:
+        """The dtype of the caller's state and controls (a tensor, a Control or a list of
+        them), promoted; float64 when there are none."""
+        tensors = [] if state is None else [state.x, state.v]
+        if isinstance(controls, torch.Tensor):
+            tensors.append(controls)
+        elif controls is not None:
+            for c in controls if isinstance(controls, (list, tuple)) else [controls]:
+                if isinstance(c, Control):
+                    tensors += [c.external_force, c.handle_targets, c.obstacle_positions]
+                else:
+                    tensors.append(c)
+        return caller_dtype(*tensors)
+
     # --- stepping ------------------------------------------------------------------------------
+    @torch.compiler.disable  # run eagerly inside a compiled model (see diffcloth.nn)
     def step(self, state: State, control: Control | torch.Tensor | None = None,
              params: Parameters | None = None) -> State:
         """Advance one time step; returns a new :class:`State` (inputs are not modified).
 
         ``control``: ``None``, an ``(n, 3)`` external force tensor (N per vertex), or a
         :class:`Control`. ``params``: the step's :class:`Parameters` (default: the scene's).
+
+        The state, the control and the parameters may hold float32 tensors (any
+        floating-point dtype): the step is computed in float64 and the new state is returned
+        in the dtype of the state and control given (promoted as PyTorch does), so gradients
+        reach float32 inputs as float32. Integer tensors raise ``TypeError``, tensors on
+        another device ``ValueError`` naming it.
         """
-        return self._advance(state, self._control(control), self._params(params))
+        dtype = self._caller_dtype(state, control)
+        new = self._advance(state, self._control(control), self._params(params))
+        return self._cast(new, dtype)
 
     def _advance(self, state: State, control: Control, params: Parameters) -> State:
-        """:meth:`step` with the control and parameters already checked."""
+        """:meth:`step` with the control and parameters already checked and in float64."""
+        state = self._state64(state)
         t_next = state.time + self.dt
         obs_end = self._obstacle_end(state, control, t_next)
         args = self._step_arguments(state, control, params, obs_end)
@@ -310,11 +375,8 @@ class Simulator:
     def _obstacle_end(self, state: State, control: Control, t_next: float):
         if self.num_obstacle_vertices == 0:
             return None
-        pos = control.obstacle_positions
-        if pos is None:
-            return self.obstacle_positions(t_next)
-        return check_tensor(pos, "obstacle_positions", (self.num_obstacle_vertices, 3),
-                            finite=True)
+        pos = control.obstacle_positions  # checked by _control
+        return self.obstacle_positions(t_next) if pos is None else pos
 
     def _collide(self, state: State, x_new: torch.Tensor, obs_end, params: Parameters):
         from . import collision
@@ -334,7 +396,7 @@ class Simulator:
 
     def profile_step(self, state: State | None = None, repeats: int = 10) -> dict:
         """Seconds spent in the parts of one forward step (assembly, factorization, solve)."""
-        state = self.reset() if state is None else state
+        state = self.reset() if state is None else self._state64(state)
         with torch.no_grad():
             args = self._step_arguments(state, Control(), self._params(None),
                                         self._obstacle_end(state, Control(),
@@ -359,24 +421,13 @@ class Simulator:
 
     def _step_arguments(self, state: State, control: Control, params: Parameters,
                         obs_end=None) -> dict:
-        self._check_state(state)
         m = self.model
-        n = m.num_vertices
-        force = control.external_force
+        force = control.external_force  # the control and state checked by their callers
         if force is None:
             force = self._zero_force
-        else:
-            check_tensor(force, "external_force", (n, 3), finite=True)
         targets = control.handle_targets
         if targets is None:
             targets = self.handle_targets(state.time + self.dt)
-        else:
-            check_tensor(targets, "handle_targets", (self.num_handle_nodes, 3), finite=True)
-        if control.obstacle_positions is not None:  # checked here, before the solve
-            if self.num_obstacle_vertices == 0:
-                raise ValueError("obstacle_positions given, but the scene has no obstacles")
-            check_tensor(control.obstacle_positions, "obstacle_positions",
-                         (self.num_obstacle_vertices, 3), finite=True)
         active = self._active_handles(state.time)
         nodes = self._handle_nodes
         if active is not None:
@@ -419,11 +470,10 @@ class Simulator:
         state's own positions when it has none), else an empty ``(0, 3)`` tensor."""
         if not self.scene.model.lagged_geometry:
             return self._no_geometry
-        g = state.geometry_x
-        if g is None:
-            return state.x
-        return check_tensor(g, "state.geometry_x", tuple(state.x.shape), finite=True)
+        g = state.geometry_x  # checked by _state64
+        return state.x if g is None else g
 
+    @torch.compiler.disable
     def rollout(self, num_steps: int | None = None, state: State | None = None, controls=None,
                 progress: bool = False, params: Parameters | None = None) -> torch.Tensor:
         """Simulate ``num_steps`` steps (default: up to ``scene.end_time``).
@@ -432,6 +482,12 @@ class Simulator:
         per-step controls (see :meth:`step`). ``params``: the :class:`Parameters` of every
         step (default: the scene's, read once). Returns positions ``(num_steps + 1, n, 3)``,
         the initial state first; the last state is kept in ``last_state``.
+
+        float32 controls, initial state or parameters are welcome: the rollout runs in
+        float64 throughout (no rounding between steps), and the trajectory and
+        ``last_state`` come back in the dtype of the ``state`` and ``controls`` given
+        (promoted; float64 when neither is given), gradients flowing back to each input in
+        its own dtype.
         """
         if num_steps is None:
             if self.scene.end_time is None:
@@ -441,7 +497,8 @@ class Simulator:
             raise ValueError(f"num_steps must be a non-negative integer, got {num_steps}")
         if controls is not None and len(controls) != num_steps:
             raise ValueError(f"controls must have {num_steps} entries, got {len(controls)}")
-        state = self.reset() if state is None else state
+        dtype = self._caller_dtype(state, controls)
+        state = self.reset() if state is None else self._state64(state)
         params = self._params(params)
         frames = [state.x]
         steps = range(num_steps)
@@ -453,5 +510,5 @@ class Simulator:
             state = self._advance(
                 state, self._control(None if controls is None else controls[k]), params)
             frames.append(state.x)
-        self.last_state = state
-        return torch.stack(frames)
+        self.last_state = self._cast(state, dtype)
+        return torch.stack(frames).to(dtype)

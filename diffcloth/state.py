@@ -13,7 +13,7 @@ from . import ops
 from .material import Material
 from .scene import Scene
 from .scene_checks import check_device
-from .tensors import DTYPE, check_tensor
+from .tensors import DTYPE, as_float64
 
 __all__ = ["Control", "Parameters", "State", "StepStatus"]
 
@@ -63,7 +63,9 @@ class StepStatus:
 
 @dataclass
 class State:
-    """Positions ``x`` and velocities ``v``, both ``(n, 3)`` float64 (m, m/s), at ``time`` (s).
+    """Positions ``x`` and velocities ``v``, both ``(n, 3)`` (m, m/s), at ``time`` (s): float64
+    from the simulator, or float32 when the caller's state and controls are (see
+    :meth:`Simulator.step`).
 
     ``obstacle_x`` holds the obstacles' vertex positions ``(m, 3)`` (all obstacles
     concatenated), or ``None`` when the scene has none. ``geometry_x`` ``(n, 3)`` holds the
@@ -90,6 +92,9 @@ class Control:
       in scene order), overriding the targets from the scene's handles and motions;
     * ``obstacle_positions`` ``(m, 3)`` m, where the obstacles' vertices are at the end of the
       step, overriding their motions (may require grad).
+
+    Each is a floating-point tensor: float64, or float32 (converted for the step, its gradient
+    returned as float32).
     """
 
     external_force: torch.Tensor | None = None
@@ -162,14 +167,21 @@ class Parameters:
         return dataclasses.replace(self, **changes)
 
     def check(self, num_materials: int) -> Parameters:
-        """Raise ``ValueError`` naming the first field of the wrong dtype, shape or device, or
-        with NaN or Inf; returns ``self``."""
+        """The parameters in float64: ``self`` when every field is a float64 tensor, else a
+        copy with the float32 (or other floating-point) fields converted, their gradients
+        flowing back in their own dtype. Raises ``TypeError`` for a field that is not a
+        floating-point tensor, ``ValueError`` naming the first field of the wrong shape or
+        device, or with NaN or Inf."""
         sizes = {"M": num_materials}
+        changes = {}
         for f in dataclasses.fields(self):
             spec = ops.STEP_SHAPES[f.name]  # the step's table: "M,6,4", "3", "" ...
             shape = tuple(int(s) if s.isdigit() else sizes[s] for s in spec.split(",") if s)
-            check_tensor(getattr(self, f.name), f"params.{f.name}", shape, finite=True)
-        return self
+            t = getattr(self, f.name)
+            t64 = as_float64(t, f"params.{f.name}", shape, finite=True)
+            if t64 is not t:
+                changes[f.name] = t64
+        return self.replace(**changes) if changes else self
 
     def as_dict(self) -> dict:
         """``{field name: tensor}``, the step's inputs of these names."""

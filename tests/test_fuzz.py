@@ -438,8 +438,8 @@ def control_specs(f: Fields, n: int, k: int, obstacles: bool):
     for step in range(STEPS):
         c = f.draw(st.integers(0, 5), label="control")
         if c == 2 or f.target == "control.obstacles" and step == 1:
-            kind = f("control.obstacles", st.just("ok"),
-                     bad=st.sampled_from(["shape (m+1, 3)", "NaN", "float32"]),
+            kind = f("control.obstacles", st.sampled_from(["ok", "float32"]),
+                     bad=st.sampled_from(["shape (m+1, 3)", "NaN", "int64"]),
                      names=("obstacle_positions",))
             if not obstacles:
                 f.invalid("control.obstacles", names=("obstacle_positions",))
@@ -447,15 +447,15 @@ def control_specs(f: Fields, n: int, k: int, obstacles: bool):
             continue
         if c == 0 or f.target == "control.force" and step == 1:
             # NaN or Inf forces: not drawn (tests/test_validation.py has them).
-            bad = st.sampled_from(["shape (n+1, 3)", "shape (3n,)", "float32", "int64",
-                                   "a list", "Control(list)"])
-            kind = f("control.force", st.just("ok"), bad=bad,
+            bad = st.sampled_from(["shape (n+1, 3)", "shape (3n,)", "int64", "a list",
+                                   "Control(list)"])
+            kind = f("control.force", st.sampled_from(["ok", "float32"]), bad=bad,
                      names=("external_force", "control"))
             out.append(("force", kind, f.draw(floats(0.0, 2.0)), f.draw(st.integers(0, 99))))
         elif k and (c == 1 or f.target == "control.targets" and step == 1):
             # NaN or Inf targets: as for forces.
-            kind = f("control.targets", st.just("ok"),
-                     bad=st.sampled_from(["shape (k+1, 3)", "float32"]),
+            kind = f("control.targets", st.sampled_from(["ok", "float32"]),
+                     bad=st.sampled_from(["shape (k+1, 3)", "int64"]),
                      names=("handle_targets",))
             out.append(("targets", kind, f.draw(floats(0.0, 0.5)), f.draw(st.integers(0, 99))))
         else:
@@ -566,6 +566,11 @@ def build_json(ex, folder: Path) -> dc.Scene:
     return dc.load_scene(scene_path)
 
 
+def _dtype(t: torch.Tensor, kind: str) -> torch.Tensor:
+    """A control tensor as drawn: float32 (accepted, computed in float64), int64 (rejected)."""
+    return {"float32": t.float(), "int64": t.long()}.get(kind, t)
+
+
 def make_control(spec, sim: dc.Simulator, step: int):
     if spec is None:
         return None
@@ -582,14 +587,12 @@ def make_control(spec, sim: dc.Simulator, step: int):
             x = torch.cat([x, x[:1]])
         elif kind == "NaN":
             x[0, 1] = NAN
-        return dc.Control(obstacle_positions=x.float() if kind == "float32" else x)
+        return dc.Control(obstacle_positions=_dtype(x, kind))
     if what == "force":
         shape = {"shape (n+1, 3)": (n + 1, 3), "shape (3n,)": (3 * n,)}.get(kind, (n, 3))
         force = scale * torch.randn(shape, generator=gen, dtype=D)
-        if kind == "float32":
-            return force.float()
-        if kind == "int64":
-            return force.long()
+        if kind in ("float32", "int64"):
+            return _dtype(force, kind)
         if kind == "a list":
             return force.tolist()
         if kind == "Control(list)":
@@ -601,7 +604,7 @@ def make_control(spec, sim: dc.Simulator, step: int):
     base = sim.handle_targets(0.0)
     targets = torch.cat([base, base[:1]]) if shape[0] > k else base.clone()
     targets = targets + scale * torch.rand(shape, generator=gen, dtype=D)
-    return dc.Control(handle_targets=targets.float() if kind == "float32" else targets)
+    return dc.Control(handle_targets=_dtype(targets, kind))
 
 
 # --- the bound ------------------------------------------------------------------------------------

@@ -155,8 +155,8 @@ def test_opcheck():
 
 def test_validation_errors():
     x, mass, G, h = random_problem(0)
-    with pytest.raises(TypeError, match="x"):
-        collision.project(x.float(), mass, G, h)
+    with pytest.raises(TypeError, match="x must be a floating-point tensor"):
+        collision.project(x.long(), mass, G, h)
     with pytest.raises(ValueError, match="mass"):
         collision.project(x, mass[:-1], G, h)
     with pytest.raises(ValueError, match="G"):

@@ -276,10 +276,10 @@ def test_bad_state(small_sim):
     sim = small_sim
     s = sim.reset()
     n = sim.num_vertices
-    with pytest.raises(TypeError, match=r"state\.x"):
-        sim.step(State(x=s.x.float(), v=s.v))
-    with pytest.raises(TypeError, match=r"state\.v"):
-        sim.step(State(x=s.x, v=s.v.float()))
+    with pytest.raises(TypeError, match=r"state\.x must be a floating-point tensor"):
+        sim.step(State(x=s.x.long(), v=s.v))
+    with pytest.raises(TypeError, match=r"state\.v must be a floating-point tensor"):
+        sim.step(State(x=s.x, v=s.v.int()))
     with pytest.raises(ValueError, match=r"state\.x"):
         sim.step(State(x=s.x[:-1], v=s.v))
     with pytest.raises(ValueError, match=r"state\.v"):
@@ -302,8 +302,8 @@ def test_bad_control(small_sim):
     n = sim.num_vertices
     with pytest.raises(ValueError, match="external_force"):
         sim.step(s, torch.zeros(n + 1, 3, dtype=D))
-    with pytest.raises(ValueError, match="external_force"):
-        sim.step(s, torch.zeros(n, 3, dtype=torch.float32))
+    with pytest.raises(TypeError, match="external_force must be a floating-point tensor"):
+        sim.step(s, torch.zeros(n, 3, dtype=torch.int64))
     from diffcloth import Control
 
     with pytest.raises(ValueError, match="handle_targets"):
@@ -345,7 +345,7 @@ def test_explicit_parameters_leave_the_scene_alone():
     assert torch.equal(scene.gravity, before.gravity) and float(scene.gravity[2]) == -9.8
     scene2 = scene.replace(gravity=torch.tensor([0.0, 0.0, -5.0], dtype=torch.float64))
     assert torch.allclose(X.detach(), Simulator(scene2).rollout(3), atol=1e-14, rtol=0)
-    with pytest.raises(ValueError, match=r"params\.wind_drag must be a float64 CPU tensor"):
+    with pytest.raises(ValueError, match=r"params\.wind_drag must have shape \(\), got \(2,\)"):
         sim.rollout(1, params=before.replace(wind_drag=torch.zeros(2, dtype=torch.float64)))
     with pytest.raises(ValueError, match=r"params\.density contains NaN"):
         sim.step(sim.reset(), params=before.replace(density=before.density * float("nan")))

@@ -261,13 +261,13 @@ def test_step_controls_checked_before_the_solve():
         sim.rollout(1, controls=meta.unsqueeze(0))
     with pytest.raises(ValueError, match="obstacle_positions given, but the scene has no obstac"):
         sim.step(state, Control(obstacle_positions=torch.zeros(4, 3, dtype=D)))
-    with pytest.raises(ValueError, match=r"handle_targets must be a float64 CPU tensor of shape "
-                                         r"\(2, 3\)"):
+    with pytest.raises(ValueError, match=r"handle_targets must have shape \(2, 3\), got "
+                                         r"\(3, 3\)"):
         sim.step(state, Control(handle_targets=torch.zeros(3, 3, dtype=D)))
     floor = grid(1, 1, size=1.0, origin=(-0.5, -0.5, -1.0))
     sim = Simulator(small_scene(obstacles=[Obstacle(floor)]))
-    with pytest.raises(ValueError, match=r"obstacle_positions must be a float64 CPU tensor of "
-                                         r"shape \(4, 3\), got float64 \(3, 3\)"):
+    with pytest.raises(ValueError, match=r"obstacle_positions must have shape \(4, 3\), got "
+                                         r"\(3, 3\)"):
         sim.step(sim.reset(), Control(obstacle_positions=torch.zeros(3, 3, dtype=D)))
     scene = small_scene()
     scene.gravity = META
