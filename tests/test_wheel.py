@@ -1,6 +1,7 @@
 """The installed package, not the checkout: build the wheel, install it into a fresh virtual
-environment and run the bundled scene, and ``diffcloth simulate`` on a copy of
-configs/cloth_on_box.json, from a folder that has nothing of the repository."""
+environment and run the bundled scene, ``diffcloth simulate --gif`` on a copy of
+configs/cloth_on_box.json and ``diffcloth demo --quick``, from a folder that has nothing of the
+repository."""
 
 import json
 import os
@@ -68,10 +69,22 @@ def test_wheel_installs_and_runs(tmp_path):
     for name in ("cloth_on_box.json", "box.obj", "flat_square16.obj"):
         shutil.copy(ROOT / "configs" / name, elsewhere / name)
     sim = subprocess.run([str(venv / "bin" / "diffcloth"), "simulate", "cloth_on_box.json",
-                          "--out", "box", "--frames", "1"], cwd=elsewhere, capture_output=True,
-                         text=True)
+                          "--out", "box", "--frames", "2", "--gif"], cwd=elsewhere,
+                         capture_output=True, text=True)
     assert sim.returncode == 0, sim.stderr[-3000:]
     out = elsewhere / "box"
-    assert (out / "frame_0000.obj").is_file() and (out / "frame_0001.obj").is_file()
+    assert all((out / f"frame_{k:04d}.obj").is_file() for k in range(3))
     status = json.loads((out / "status.json").read_text())
-    assert len(status["steps"]) == status["frame_steps"]
+    assert len(status["steps"]) == 2 * status["frame_steps"]
+    assert (out / "animation.gif").read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+
+    # the demo from the installed package (its scene is package data), the reduced run
+    demo = subprocess.run([str(venv / "bin" / "diffcloth"), "demo", "--quick", "--out", "demo",
+                           "--iterations", "5"], cwd=elsewhere, capture_output=True, text=True)
+    assert demo.returncode == 0, demo.stderr[-3000:]
+    assert "ours (SGD, analytic grad.)" in demo.stdout
+    results = json.loads((elsewhere / "demo" / "material_estimation.json").read_text())
+    assert results["partial"] is False and results["settings"]["quick"] is True
+    assert set(results["methods"]) == {"physical", "lbfgs_fd", "sgd"}
+    assert (elsewhere / "demo" / "observed_vs_fitted.png").is_file()
+    assert len(list((elsewhere / "demo" / "fitted_frames").glob("*.obj"))) == 26
