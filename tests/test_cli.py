@@ -167,12 +167,18 @@ def test_simulate_error_from_the_installed_command(tmp_path):
     assert not out.exists()
 
 
-def test_simulate_help_has_an_example(capsys):
+@pytest.mark.parametrize("command, texts", [
+    ("simulate", ["diffcloth simulate configs/cloth_on_box.json --out", "--gif", "--mp4"]),
+    ("estimate", ["diffcloth estimate --observed frames/ --config scene.json --out fit",
+                  "material.json"]),
+    ("demo", ["diffcloth demo --quick --out demo", "results/demo"]),
+])
+def test_help_has_examples(capsys, command, texts):
     with pytest.raises(SystemExit) as exit_info:
-        cli.main(["simulate", "--help"])
+        cli.main([command, "--help"])
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
-    assert "diffcloth simulate configs/cloth_on_box.json --out" in text and "--gif" in text
+    assert all(t in text for t in texts), text
 
 
 def test_gif_without_matplotlib_names_the_extra(tmp_path, capsys, monkeypatch):
@@ -270,14 +276,6 @@ def test_demo_saves_each_method(monkeypatch, tmp_path, capsys):
     assert data["settings"]["quick"] is True and data["settings"]["iterations"] == 30
     assert list(data["methods"]) == list(METHODS[:2])
     assert data["methods"][METHODS[0]]["density_err"] == {"mean": 0.5, "std": 0.0, "n": 1}
-
-
-def test_demo_help_has_examples(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main(["demo", "--help"])
-    assert exit_info.value.code == 0
-    text = capsys.readouterr().out
-    assert "diffcloth demo --quick --out demo" in text and "results/demo" in text
 
 
 @pytest.mark.slow
@@ -458,12 +456,3 @@ def test_estimate_user_errors(observed, tmp_path, capsys):
         code, stdout, err = run_cli(args, capsys)
         assert_user_error(code, err, message)
         assert not out.exists(), args
-
-
-def test_estimate_help_has_examples(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main(["estimate", "--help"])
-    assert exit_info.value.code == 0
-    text = capsys.readouterr().out
-    assert "diffcloth estimate --observed frames/ --config scene.json --out fit" in text
-    assert "material.json" in text
