@@ -53,14 +53,19 @@ def test_wheel_installs_and_runs(tmp_path):
                     str(wheel)], check=True)
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    out = subprocess.run([str(py), "-c", SCRIPT], cwd=elsewhere, capture_output=True, text=True)
+    # nothing of the checkout on the installed package's path, whatever this run was given
+    clean = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+
+    def run(*args):
+        return subprocess.run(list(args), cwd=elsewhere, capture_output=True, text=True,
+                              env=clean)
+
+    out = run(str(py), "-c", SCRIPT)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.startswith("ok"), out.stdout
-    cli = subprocess.run([str(venv / "bin" / "diffcloth"), "--version"], cwd=elsewhere,
-                         capture_output=True, text=True)
+    cli = run(str(venv / "bin" / "diffcloth"), "--version")
     assert cli.returncode == 0 and "diffcloth" in cli.stdout, cli.stderr
-    info = subprocess.run([str(venv / "bin" / "diffcloth"), "info"], cwd=elsewhere,
-                          capture_output=True, text=True)
+    info = run(str(venv / "bin" / "diffcloth"), "info")
     assert info.returncode == 0, info.stderr[-3000:]
     # A wheel is portable unless DIFFCLOTH_NATIVE=1 asked for this machine's instructions.
     native = os.environ.get("DIFFCLOTH_NATIVE", "0") == "1"
@@ -68,9 +73,8 @@ def test_wheel_installs_and_runs(tmp_path):
 
     for name in ("cloth_on_box.json", "box.obj", "flat_square16.obj"):
         shutil.copy(ROOT / "configs" / name, elsewhere / name)
-    sim = subprocess.run([str(venv / "bin" / "diffcloth"), "simulate", "cloth_on_box.json",
-                          "--out", "box", "--frames", "2", "--gif"], cwd=elsewhere,
-                         capture_output=True, text=True)
+    sim = run(str(venv / "bin" / "diffcloth"), "simulate", "cloth_on_box.json", "--out", "box",
+              "--frames", "2", "--gif")
     assert sim.returncode == 0, sim.stderr[-3000:]
     out = elsewhere / "box"
     assert all((out / f"frame_{k:04d}.obj").is_file() for k in range(3))
@@ -79,8 +83,8 @@ def test_wheel_installs_and_runs(tmp_path):
     assert (out / "animation.gif").read_bytes()[:6] in (b"GIF87a", b"GIF89a")
 
     # the demo from the installed package (its scene is package data), the reduced run
-    demo = subprocess.run([str(venv / "bin" / "diffcloth"), "demo", "--quick", "--out", "demo",
-                           "--iterations", "5"], cwd=elsewhere, capture_output=True, text=True)
+    demo = run(str(venv / "bin" / "diffcloth"), "demo", "--quick", "--out", "demo",
+               "--iterations", "5")
     assert demo.returncode == 0, demo.stderr[-3000:]
     assert "ours (SGD, analytic grad.)" in demo.stdout
     results = json.loads((elsewhere / "demo" / "material_estimation.json").read_text())
