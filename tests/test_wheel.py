@@ -40,21 +40,22 @@ def test_wheel_installs_and_runs(tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-build-isolation",
                     "--no-deps", "-w", str(wheels), str(ROOT)], check=True, env=env)
     (wheel,) = wheels.glob("diffcloth-*.whl")
+    # nothing of the checkout on the fresh environment's path, whatever this run was given
+    # (pip would take the checkout for an installed diffcloth and skip the wheel)
+    clean = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, env=clean)
     py = venv / "bin" / "python"
     # The dependencies (torch, numpy, tqdm) come from this environment's site-packages, added
     # after the fresh one's, without its .pth files (so not the checkout's editable install).
     fresh_site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()"
                                  "['purelib'])"], check=True, capture_output=True,
-                                text=True).stdout.strip()
+                                text=True, env=clean).stdout.strip()
     Path(fresh_site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index",
-                    str(wheel)], check=True)
+                    str(wheel)], check=True, env=clean)
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    # nothing of the checkout on the installed package's path, whatever this run was given
-    clean = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
 
     def run(*args):
         return subprocess.run(list(args), cwd=elsewhere, capture_output=True, text=True,
