@@ -11,35 +11,43 @@ VENV="$PWD/.venv"
 PY="$VENV/bin/python"
 
 log() { echo "[setup] $*"; }
+# Each stage that runs: `begin "what"` ... `done_stage`, which prints the stage's time.
+stage_start=0
+begin() { log "$*"; stage_start=$SECONDS; }
+done_stage() { log "  done in $((SECONDS - stage_start)) s"; }
 
 missing=""
 for p in $APT_PACKAGES; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
 done
 if [ -n "$missing" ]; then
-  log "installing system packages:$missing"
+  begin "installing system packages:$missing"
   SUDO=""
   [ "$(id -u)" -ne 0 ] && SUDO="sudo"
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $missing >/dev/null
+  done_stage
 fi
 
 if [ ! -x "$PY" ]; then
-  log "creating $VENV"
+  begin "creating $VENV"
   python3 -m venv "$VENV"
+  done_stage
 fi
 
 if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') else 1)" 2>/dev/null; then
-  log "installing torch==2.13.0"
+  begin "installing torch==2.13.0"
   "$PY" -m pip install -q --upgrade pip setuptools wheel
   "$PY" -m pip install -q torch==2.13.0
+  done_stage
 fi
 
 stamp="$VENV/.py-packages"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$PY_PACKAGES" ]; then
-  log "installing Python packages: $PY_PACKAGES"
+  begin "installing Python packages: $PY_PACKAGES"
   "$PY" -m pip install -q --no-build-isolation $PY_PACKAGES
   echo "$PY_PACKAGES" > "$stamp"
+  done_stage
 fi
 
 # The extension is built in place (diffcloth/_C*.so, objects in build/, so a rebuild compiles
@@ -54,23 +62,30 @@ if [ -n "$so" ]; then
   [ -z "$newer" ] && need_build=0
 fi
 if [ "$need_build" = 1 ]; then
-  log "building the C++ extension in place (a few minutes the first time, on 2 cores; log in build/extension.log)"
-  # ninja's "[k/N]" lines as progress, the rest into the log (printed if the build fails)
-  if ! MAX_JOBS="${MAX_JOBS:-2}" "$PY" setup.py build_ext --inplace >build/extension.log 2>&1; then
+  begin "building the C++ extension in place (minutes the first time, on 2 cores; log in build/extension.log)"
+  # ninja's "[k/N]" line of each compiled file as it goes; everything into the log
+  set +e
+  MAX_JOBS="${MAX_JOBS:-2}" "$PY" setup.py build_ext --inplace 2>&1 | tee build/extension.log |
+    { grep --line-buffered -o '^\[[0-9]*/[0-9]*\] c++ .* -c [^ ]*' |
+      sed -u 's| -MMD.* -c | |; s|^|[setup]   |'; true; }
+  status=${PIPESTATUS[0]}
+  set -e
+  if [ "$status" -ne 0 ]; then
     tail -n 60 build/extension.log >&2
     echo "[setup] the extension did not build (full log: build/extension.log)" >&2
     exit 1
   fi
-  grep -o '^\[[0-9]*/[0-9]*\] c++ .* -c [^ ]*' build/extension.log | sed 's| -MMD.* -c | |; s|^|[setup]   compiled |' | tail -n 3 || true
+  done_stage
 fi
 here=$(cd / && "$PY" -c "import diffcloth, os; print(os.path.dirname(os.path.dirname(diffcloth.__file__)))" 2>/dev/null || true)
 if [ "$here" != "$PWD" ]; then
-  log "installing the package into $VENV (editable)"
+  begin "installing the package into $VENV (editable)"
   if ! DIFFCLOTH_SKIP_EXT=1 "$PY" -m pip install -q --no-build-isolation --no-deps -e . \
       >build/install.log 2>&1; then
     cat build/install.log >&2
     exit 1
   fi
+  done_stage
 fi
 (cd / && "$PY" -c "import diffcloth") || { echo "[setup] diffcloth does not import" >&2; exit 1; }
 
