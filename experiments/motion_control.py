@@ -23,7 +23,8 @@ methods:
 For both gradient methods, once a sample has put the cloth in the basket (error under 50%),
 a sample that does worse than the best so far goes back to the best controls and halves the
 step. Writes ``motion_control.json``, ``motion_control.md``, ``errors_vs_samples.png``,
-``best_throw_filmstrip.png``, ``best_throw.gif`` and ``best_throw_frames/*.obj`` into
+``best_throw_filmstrip.png``, ``best_throw.gif`` (side and 3-D views), ``best_throw_3d.gif``
+(diffcloth.viz's animation with the obstacles) and ``best_throw_frames/*.obj`` into
 ``--out``.
 
 Examples::
@@ -690,6 +691,23 @@ def save_gif(task: ThrowTask, frames, title: str, path: Path, every: int) -> Pat
     return path
 
 
+def save_scene_animation(task: ThrowTask, frames, title: str, path: Path, every: int) -> Path:
+    """The throw in the 3-D view of diffcloth.viz.save_animation: the cloth with the table,
+    the wall and the basket, every ``every``-th frame."""
+    from diffcloth.viz import save_animation
+
+    sel = list(range(0, len(frames), every))
+    if sel[-1] != len(frames) - 1:
+        sel.append(len(frames) - 1)
+    sim = task.sim
+    obstacles = sim.obstacle_positions(0.0)
+    save_animation(path, [frames[i][0] for i in sel], [sim.model.faces],
+                   [i * task.scene.frame_time for i in sel],
+                   obstacle_frames=[obstacles] * len(sel), obstacle_faces=sim.obstacle_faces,
+                   fps=1.0 / (every * task.scene.frame_time), title=title)
+    return path
+
+
 def write_best_throw(task: ThrowTask, method: str, forces: torch.Tensor, out: Path,
                      gif_every: int, log=print) -> dict:
     """Replays the best throw (recorded corner forces) and writes the filmstrip, the GIF and
@@ -704,14 +722,17 @@ def write_best_throw(task: ThrowTask, method: str, forces: torch.Tensor, out: Pa
     title = f"best throw: {LABELS[method]}, error {100 * ep.error:.1f}%"
     strip = plot_filmstrip(task, frames, title, out / "best_throw_filmstrip.png")
     gif = save_gif(task, frames, LABELS[method], out / "best_throw.gif", gif_every)
+    scene_gif = save_scene_animation(task, frames, LABELS[method], out / "best_throw_3d.gif",
+                                     gif_every)
     obj_dir = output_dir(out / "best_throw_frames")
     mesh = task.scene.cloths[0].rest_mesh()  # material coordinates: each frame can restart
     for i, (x, v) in enumerate(frames):
         dc.save_obj(obj_dir / f"frame_{i:04d}.obj", mesh, x, velocities=v)
     log(f"best throw ({method}) replayed: error {100 * ep.error:.1f}%; wrote {strip.name}, "
-        f"{gif.name}, {len(frames)} OBJ frames")
+        f"{gif.name}, {scene_gif.name}, {len(frames)} OBJ frames")
     return {"method": method, "error": 100 * ep.error, "filmstrip": strip.name,
-            "gif": gif.name, "obj_frames": f"{obj_dir.name}/frame_*.obj",
+            "gif": gif.name, "animation_3d": scene_gif.name,
+            "obj_frames": f"{obj_dir.name}/frame_*.obj",
             "frames": len(frames), "frame_time": task.scene.frame_time, **ep.stats()}
 
 

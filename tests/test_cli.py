@@ -293,7 +293,7 @@ def test_demo_quick_end_to_end(tmp_path, capsys, monkeypatch):
     assert sgd["density_err"] < data["fabrics"][0]["start_errors"]["density_err"]
     assert len(list((out / "fitted_frames").glob("frame_*.obj"))) == 26
     for name in ("loss.png", "errors_vs_time.png", "observed_vs_fitted.png",
-                 "material_estimation.md"):
+                 "observed_vs_fitted.gif", "material_estimation.md"):
         assert (out / name).stat().st_size > 1000, name
     row = next(line for line in stdout.splitlines() if line.startswith("| ours (SGD"))
     assert "(" not in row.split("|", 2)[2]  # one fabric: means only, no "(0)" std
@@ -345,7 +345,7 @@ def test_estimate_writes_a_material_that_reads_back(observed, tmp_path, capsys):
     assert report["settings"]["frames"] == 4 and report["settings"]["score_frames"] == 6
     fitted = report["fabrics"][0]["methods"]["sgd"]["material"]
     for name in ("loss.png", "errors_vs_time.png", "observed_vs_fitted.png",
-                 "material_estimation.md"):
+                 "observed_vs_fitted.gif", "material_estimation.md"):
         assert (out / name).stat().st_size > 1000, name
     assert len(list((out / "fitted_frames").glob("*.obj"))) == 7
 

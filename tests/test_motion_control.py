@@ -171,7 +171,7 @@ def test_quick_experiment_end_to_end(tmp_path):
     assert data["methods"]["ppo"]["episodes"] == len(data["methods"]["ppo"]["curve"])
     assert "variant_window_arrival" in data["methods"]["point_mass"]
     best = data["best_throw"]
-    for key in ("filmstrip", "gif"):
+    for key in ("filmstrip", "gif", "animation_3d"):
         assert (tmp_path / best[key]).stat().st_size > 0
     assert (tmp_path / "errors_vs_samples.png").stat().st_size > 0
     frames = sorted((tmp_path / "best_throw_frames").glob("frame_*.obj"))

@@ -424,9 +424,11 @@ def write_report(results: dict, out_dir, stem: str = "material_estimation",
 def write_fitted(per: dict, method: str, out_dir, title: str) -> list[str]:
     """The fitted simulation of ``method`` in ``per`` (a :func:`run_fabric` result with
     ``keep_trajectories``) into ``out_dir``: ``observed_vs_fitted.png`` (the cloth at a few
-    frames) and ``fitted_frames/frame_NNNN.obj``, one per frame. Returns the names written
+    frames), ``observed_vs_fitted.gif`` (the two in motion, :func:`diffcloth.viz.save_animation`)
+    and ``fitted_frames/frame_NNNN.obj``, one per frame. Returns the names written
     (none when the method's material could not be simulated over the scored frames)."""
     from ..mesh_io import save_obj
+    from ..viz import save_animation
     from .plots import plot_cloth
 
     fitted = per["methods"][method].get("_trajectory")
@@ -441,7 +443,14 @@ def write_fitted(per: dict, method: str, out_dir, title: str) -> list[str]:
     frames_dir.mkdir(exist_ok=True)
     for f in range(fitted.shape[0]):
         save_obj(frames_dir / f"frame_{f:04d}.obj", mesh, fitted[f])
-    return ["observed_vs_fitted.png", "fitted_frames/*.obj"]
+    # The animation: observed (first colour) and fitted (second), side by side in one scene.
+    observed = per["_observed"][: fitted.shape[0]]
+    n = observed.shape[1]
+    both = [torch.cat([observed[f], fitted[f]]) for f in range(observed.shape[0])]
+    save_animation(out / "observed_vs_fitted.gif", both, [mesh.faces, mesh.faces + n],
+                   [f * scene.frame_time for f in range(len(both))],
+                   fps=min(25.0, 1.0 / scene.frame_time), title="observed (blue), fitted (orange)")
+    return ["observed_vs_fitted.png", "observed_vs_fitted.gif", "fitted_frames/*.obj"]
 
 
 def write_material(material: dict | Material, path, description: str = "") -> Path:
