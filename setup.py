@@ -26,8 +26,11 @@ include_dirs = [
 # envelope Cholesky.
 # -g0 undoes Python's -g (debug information would make the module 90 MB); torch's headers use
 # a C++20 extension that g++ warns about under C++17.
+# -fopenmp: at::parallel_for (the core's parallel loops, csrc/ops/torch_parallel.h) runs on
+# torch's OpenMP threads only when the extension is compiled with OpenMP; it then links the
+# libgomp that torch has loaded (same soname), so torch.set_num_threads applies.
 extra_compile_args = ["-O3", "-fno-wrapv", "-g0", "-std=c++17", "-DEIGEN_NO_DEBUG",
-                      "-Wno-unused-parameter", "-Wno-c++20-extensions"]
+                      "-Wno-unused-parameter", "-Wno-c++20-extensions", "-fopenmp"]
 native = os.environ.get("DIFFCLOTH_NATIVE", "0") == "1"
 if native:
     extra_compile_args.append("-march=native")
@@ -38,6 +41,7 @@ extension = CppExtension(
     include_dirs=include_dirs,
     libraries=["cholmod", "spqr", "suitesparseconfig", "openblas"],
     extra_compile_args=extra_compile_args,
+    extra_link_args=["-fopenmp"],
 )
 # DIFFCLOTH_SKIP_EXT=1: the package without compiling, for an editable install over an
 # extension built in place (`python setup.py build_ext --inplace`, as scripts/setup.sh does).

@@ -24,13 +24,11 @@
 #include <vector>
 
 #include "core/cholmod_solver.h"
+#include "core/parallel.h"
 #include "core/sparse_system.h"
 #include "core/step_inputs.h"
 
 namespace diffcloth {
-
-// Runs fn(begin, end) over [0, n) in chunks, possibly in parallel.
-using ParallelFor = std::function<void(int64_t n, const std::function<void(int64_t, int64_t)>& fn)>;
 
 // The pattern of A, the block of every element's vertex pair and the CHOLMOD analysis.
 struct SystemPattern {

@@ -1,7 +1,6 @@
 // Torch kernels of the implicit step: argument checks and conversions generated from the input
 // tables (core/step_inputs.h), and the topology cache (pattern and CHOLMOD analysis, one per
 // mesh). The factors kept for the backward are in factor_registry.cpp.
-#include <ATen/Parallel.h>
 #include <torch/library.h>
 #include <torch/torch.h>
 
@@ -18,6 +17,7 @@
 #include "core/implicit_step.h"
 #include "ops/factor_registry.h"
 #include "ops/step_inputs.h"
+#include "ops/torch_parallel.h"
 
 namespace diffcloth {
 namespace {
@@ -246,12 +246,6 @@ void release_topology(int64_t key) {
 }
 
 // ---- kernels --------------------------------------------------------------------------------
-ParallelFor torch_parallel_for() {
-  return [](int64_t n, const std::function<void(int64_t, int64_t)>& fn) {
-    at::parallel_for(0, n, 64, fn);
-  };
-}
-
 // The core's parameters: one field per Array, Value and Param row of the tables.
 #define DC_CONVERT_State(name, ctype)
 #define DC_CONVERT_Topology(name, ctype)

@@ -105,7 +105,7 @@ void assemble(const AssemblyContext& ctx) {
   const double dt = p.dt;
   const double* v = ctx.v;
   std::vector<double> hK(144 * t.num_hinges), hr(12 * t.num_hinges);
-  ctx.pfor(t.num_hinges, [&](int64_t begin, int64_t end) {
+  ctx.pfor(t.num_hinges, kElementGrain, [&](int64_t begin, int64_t end) {
     for (int64_t h = begin; h < end; ++h) {
       const HingeConst hc = hinge_const(t, p, h);
       const double c = dt * (dt + hinge_damping(t, p, h));

@@ -127,12 +127,15 @@ inline void scatter_elements(int64_t count, const int64_t* verts, const int64_t*
   }
 }
 
+// Elements per chunk of the parallel loops over elements.
+constexpr int64_t kElementGrain = 64;
+
 // Evaluates compute(e, out) for every element e in parallel, each into its own zeroed Out, then
 // add(e, out) serially in element order (so that the sums do not depend on the threads).
 template <class Out, class Compute, class Add>
 void map_elements(const ParallelFor& pfor, int64_t count, const Compute& compute, const Add& add) {
   std::vector<Out> outs(count);
-  pfor(count, [&](int64_t begin, int64_t end) {
+  pfor(count, kElementGrain, [&](int64_t begin, int64_t end) {
     for (int64_t e = begin; e < end; ++e) compute(e, outs[e]);
   });
   for (int64_t e = 0; e < count; ++e) add(e, outs[e]);

@@ -132,7 +132,7 @@ void assemble(const AssemblyContext& ctx) {
   const double* x = ctx.x;
   const double* v = ctx.v;
   std::vector<double> fK(81 * t.num_faces), fr(9 * t.num_faces);
-  ctx.pfor(t.num_faces, [&](int64_t begin, int64_t end) {
+  ctx.pfor(t.num_faces, kElementGrain, [&](int64_t begin, int64_t end) {
     for (int64_t f = begin; f < end; ++f) {
       V xu, xv;
       face_strain_inputs(t, x, f, &xu, &xv);

@@ -30,7 +30,7 @@ void assemble(const AssemblyContext& ctx) {
   const double relax = wind_relax_time(p);
   const double* gx = ctx.geometry;
   std::vector<V> fw(t.num_faces);
-  ctx.pfor(t.num_faces, [&](int64_t begin, int64_t end) {
+  ctx.pfor(t.num_faces, kElementGrain, [&](int64_t begin, int64_t end) {
     for (int64_t f = begin; f < end; ++f) {
       const int64_t* vi = &t.faces[3 * f];
       const V x0 = load3(gx, vi[0]), x1 = load3(gx, vi[1]), x2 = load3(gx, vi[2]);
