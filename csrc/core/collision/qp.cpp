@@ -13,6 +13,12 @@ namespace diffcloth::collision {
 
 namespace {
 
+// Margins of QPResult::strict, relative to the problem's scale (multipliers to the largest,
+// slacks to the largest violation at x).
+constexpr double kStrictMargin = 1e-9;
+// Solves again from the violated constraints (see solve_projection_qp) at most this often.
+constexpr int kRepairs = 2;
+
 using SparseColMatrix = Eigen::SparseMatrix<double, Eigen::ColMajor, long>;
 
 // Cholesky factor of H[order, order] for the NNLS working set, updated as constraints enter
@@ -93,20 +99,28 @@ class WorkingSetCholesky {
 // non-positive coefficient are left out). Returns the number of outer iterations; `converged`
 // is false when the limit was hit, or when the residual |E y - f|^2 = 1 - g^T y, which only
 // falls, drops below `min_residual` (then the caller's problem counts as infeasible).
+// `work` counts what it did (NNLSWork).
+struct NNLSWork {
+  long changes = 0;  // constraints that entered or left the working set one at a time (the
+                     // warm set, factored as a block, is not counted)
+  long started = 0;  // warm-set members kept in the first working set
+};
 int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<long>& warm,
          int max_outer, double min_residual, Eigen::VectorXd& y, std::vector<char>& passive,
-         bool& converged) {
+         bool& converged, NNLSWork& work) {
   const long m = g.size();
   const double tol_w = 1e-13;
   y.setZero(m);
   passive.assign(m, 0);
   std::vector<char> barred(m, 0);       // dependent, or added with a non-positive step: keep out
+  std::vector<char> swapped(m, 0);      // entered once in place of a member it depended on
   std::vector<long> order, pos(m, -1);  // working set in factor order; position of each
   WorkingSetCholesky chol;
   converged = false;
   int outer = 0;
   const SparseColMatrix AC(A);  // column access: which constraints touch a variable
   auto remove_at = [&](long q) {
+    ++work.changes;
     const long i = order[q];
     chol.remove(q);
     order.erase(order.begin() + q);
@@ -150,6 +164,7 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
       for (long j : todo) pos[j] = -1;
       order.clear();
       for (long j : todo) {
+        ++work.changes;
         if (!chol.append(column(j), diag(j))) continue;
         passive[j] = 1;
         pos[j] = long(order.size());
@@ -166,6 +181,7 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
         break;
       }
     }
+    work.started = long(order.size());
   }
   Eigen::VectorXd u(A.cols());
   for (; outer < max_outer; ++outer) {
@@ -181,14 +197,38 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
       converged = true;
       break;
     }
-    const long p0 = long(order.size());
-    if (!chol.append(column(j), diag(j))) {
-      barred[j] = 1;
-      continue;
+    ++work.changes;
+    const Eigen::VectorXd hj = column(j);
+    double carried = 0;  // the coefficient j takes over from a member it replaces
+    if (!chol.append(hj, diag(j))) {
+      // j (nearly) depends on the working set, yet would lower the residual: mostly a nearly
+      // parallel constraint, tighter than the member it depends on. Swap it for that member
+      // (the one of largest coefficient in j's combination), which hands j its coefficient,
+      // once per constraint, so that the tighter one ends active whichever entered first;
+      // else keep j out.
+      long q = -1;
+      if (!swapped[j] && !order.empty()) {
+        const Eigen::VectorXd alpha = chol.solve(hj);
+        alpha.cwiseAbs().maxCoeff(&q);
+      }
+      if (q < 0) {
+        barred[j] = 1;
+        continue;
+      }
+      swapped[j] = 1;
+      carried = y[order[q]];
+      remove_at(q);
+      ++work.changes;
+      if (!chol.append(column(j), diag(j))) {
+        barred[j] = 1;
+        continue;
+      }
     }
+    const long p0 = long(order.size());
     passive[j] = 1;
     pos[j] = p0;
     order.push_back(j);
+    y[j] = carried;
     for (int inner = 0; inner < 4 * m + 10; ++inner) {
       const long p = long(order.size());
       const Eigen::VectorXd sp = chol.solve(working_rhs());
@@ -285,6 +325,82 @@ bool working_set_solve(const SparseRowMatrix& A, const Eigen::VectorXd& b,
   return ok;
 }
 
+// One solve of the normalized least-distance problem min |u| s.t. Ahat u >= bhat (NNLS from
+// `warm`, then the polish on its working set), in the numbering of Ahat's rows.
+struct Attempt {
+  Eigen::VectorXd u, lambda;  // the point and multipliers, normalized
+  Eigen::VectorXd slack;      // Ahat u - bhat
+  std::vector<char> passive;  // the final working set
+  bool feasible = true, converged = false, strict = false;
+  int iterations = 0;
+  long changes = 0, started = 0;
+  double max_violation = 0, max_complementarity = 0;
+};
+
+Attempt solve_from(const SparseRowMatrix& Ahat, const Eigen::VectorXd& bhat,
+                   const std::vector<long>& warm, int max_outer, double min_residual) {
+  const long k = Ahat.rows(), n = Ahat.cols();
+  Attempt at;
+  Eigen::VectorXd y;
+  NNLSWork work;
+  at.iterations =
+      nnls(Ahat, bhat, warm, max_outer, min_residual, y, at.passive, at.converged, work);
+  if (!at.converged && !warm.empty() && 1 - bhat.dot(y) > min_residual)  // the warm start is
+    at.iterations +=                                                     // only a hint: retry
+        nnls(Ahat, bhat, {}, max_outer, min_residual, y, at.passive, at.converged, work);
+  at.changes = work.changes;
+  at.started = work.started;
+  const double rr = 1 - bhat.dot(y);  // = |E y - f|^2 at the NNLS optimum
+  if (!(rr > min_residual)) {
+    at.feasible = false;
+    return at;
+  }
+  Eigen::VectorXd lam_hat = y / rr;
+  Eigen::VectorXd u_hat = Ahat.transpose() * lam_hat;
+
+  // Polish on the working set: the exact multipliers and min-norm point of A_P u = b_P.
+  std::vector<long> P;
+  for (long r = 0; r < k; ++r)
+    if (at.passive[r]) P.push_back(r);
+  Eigen::VectorXd lp, up;
+  bool polished = false;
+  if (!P.empty() && working_set_solve(Ahat, bhat, P, lp, up)) {
+    u_hat = up;
+    polished = lp.minCoeff() > kStrictMargin * lp.maxCoeff();
+    if (lp.minCoeff() >= 0) {
+      lam_hat.setZero();
+      for (size_t a = 0; a < P.size(); ++a) lam_hat[P[a]] = lp[long(a)];
+    }
+  } else if (!P.empty()) {
+    // Dependent working set: keep the NNLS multipliers, take the min-norm point of A_P u = b_P.
+    std::vector<long> col_of(n, -1), cols;
+    for (long r : P)
+      for (SparseRowMatrix::InnerIterator it(Ahat, r); it; ++it)
+        if (col_of[it.col()] < 0) col_of[it.col()] = long(cols.size()), cols.push_back(it.col());
+    const long p = long(P.size()), ne = long(cols.size());
+    Eigen::MatrixXd AP = Eigen::MatrixXd::Zero(p, ne);
+    Eigen::VectorXd bP(p);
+    for (long a = 0; a < p; ++a) {
+      bP[a] = bhat[P[a]];
+      for (SparseRowMatrix::InnerIterator it(Ahat, P[a]); it; ++it)
+        AP(a, col_of[it.col()]) = it.value();
+    }
+    const Eigen::VectorXd u_loc = AP.completeOrthogonalDecomposition().solve(bP);
+    u_hat.setZero(n);
+    for (long e = 0; e < ne; ++e) u_hat[cols[e]] = u_loc[e];
+  }
+  at.slack = Ahat * u_hat - bhat;
+  at.strict = at.converged && polished;
+  for (long r = 0; r < k; ++r) {
+    at.max_violation = std::max(at.max_violation, -at.slack[r]);
+    at.max_complementarity = std::max(at.max_complementarity, lam_hat[r] * std::abs(at.slack[r]));
+    if (!at.passive[r] && !(at.slack[r] > kStrictMargin)) at.strict = false;
+  }
+  at.u = std::move(u_hat);
+  at.lambda = std::move(lam_hat);
+  return at;
+}
+
 }  // namespace
 
 QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& mass,
@@ -309,6 +425,7 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
   res.z = x;
   res.lambda.setZero(m);
   res.converged = true;
+  res.strict = true;  // until the solve says otherwise: z = x does not depend on a start
   if (m == 0) return res;
 
   const Eigen::VectorXd inv_sqrt_m = mass.cwiseSqrt().cwiseInverse();
@@ -336,6 +453,7 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
     return res;
   }
   if (s <= 0) return res;  // x already satisfies every constraint
+  res.strict = false;
 
   const long k = static_cast<long>(rows.size());
   SparseRowMatrix Ahat(k, n);
@@ -349,8 +467,6 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
   Eigen::VectorXd bhat(k);
   for (long r = 0; r < k; ++r) bhat[r] = -c[rows[r]] / (nu[rows[r]] * s);
 
-  std::vector<char> passive;
-  Eigen::VectorXd lam_hat, u_hat;
   std::vector<long> warm;  // options.warm_start in the numbering of `rows`
   if (!options.warm_start.empty()) {
     std::vector<long> row_of(m, -1);
@@ -358,8 +474,6 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
     for (long i : options.warm_start)
       if (i >= 0 && i < m && row_of[i] >= 0) warm.push_back(row_of[i]);
   }
-  Eigen::VectorXd y;
-  bool converged = false;
   const int max_outer = options.max_iterations > 0 ? options.max_iterations : int(3 * k + 20);
   // |u| / s = sqrt((1 - rr) / rr) at the optimum, rr = |E y - f|^2 = 1 - bhat^T y.
   if (!(options.max_move_ratio > 0))
@@ -367,59 +481,44 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
                                 std::to_string(options.max_move_ratio));
   const double ratio2 = options.max_move_ratio * options.max_move_ratio;
   const double min_residual = 1 / (1 + ratio2);
-  res.iterations = nnls(Ahat, bhat, warm, max_outer, min_residual, y, passive, converged);
-  if (!converged && !warm.empty() && 1 - bhat.dot(y) > min_residual)  // the warm start is only
-    res.iterations +=                                                 // a hint: retry cold
-        nnls(Ahat, bhat, {}, max_outer, min_residual, y, passive, converged);
-  res.converged = converged;
-
-  const double rr = 1 - bhat.dot(y);  // = |E y - f|^2 at the NNLS optimum
-  if (!(rr > min_residual)) {
-    res.feasible = false;
+  Attempt best = solve_from(Ahat, bhat, warm, max_outer, min_residual);
+  // A constraint kept out of the working set as dependent on it may end violated (by the
+  // dependence tolerance), while the one it was found dependent on, nearly parallel and
+  // looser, is active: solve again from a start that takes the violated constraints first,
+  // then the working set, and keep that result if it is strict or violates less.
+  for (int repair = 0; repair < kRepairs && best.feasible && !best.strict; ++repair) {
+    std::vector<long> start;
+    for (long r = 0; r < k; ++r)
+      if (!best.passive[r] && best.slack[r] < -kStrictMargin) start.push_back(r);
+    if (start.empty()) break;
+    for (long r = 0; r < k; ++r)
+      if (best.passive[r]) start.push_back(r);
+    Attempt again = solve_from(Ahat, bhat, start, max_outer, min_residual);
+    again.iterations += best.iterations;
+    again.changes += best.changes;
+    again.started = best.started;
+    const bool better =
+        again.feasible && (again.strict || again.max_violation < best.max_violation);
+    if (!better) {
+      best.iterations = again.iterations, best.changes = again.changes;
+      break;
+    }
+    best = std::move(again);
+  }
+  res.iterations = best.iterations;
+  res.changes = best.changes;
+  res.started = best.started;
+  res.converged = best.converged;
+  res.feasible = best.feasible;
+  res.strict = best.strict;
+  if (!best.feasible) {
     res.converged = false;
     return res;
   }
-  lam_hat = y / rr;
-  u_hat = Ahat.transpose() * lam_hat;
-
-  // Polish on the working set: the exact multipliers and min-norm point of A_P u = b_P.
-  std::vector<long> P;
-  for (long r = 0; r < k; ++r)
-    if (passive[r]) P.push_back(r);
-  Eigen::VectorXd lp, up;
-  if (!P.empty() && working_set_solve(Ahat, bhat, P, lp, up)) {
-    u_hat = up;
-    if (lp.minCoeff() >= 0) {
-      lam_hat.setZero();
-      for (size_t a = 0; a < P.size(); ++a) lam_hat[P[a]] = lp[long(a)];
-    }
-  } else if (!P.empty()) {
-    // Dependent working set: keep the NNLS multipliers, take the min-norm point of A_P u = b_P.
-    std::vector<long> col_of(n, -1), cols;
-    for (long r : P)
-      for (SparseRowMatrix::InnerIterator it(Ahat, r); it; ++it)
-        if (col_of[it.col()] < 0) col_of[it.col()] = long(cols.size()), cols.push_back(it.col());
-    const long p = long(P.size()), ne = long(cols.size());
-    Eigen::MatrixXd AP = Eigen::MatrixXd::Zero(p, ne);
-    Eigen::VectorXd bP(p);
-    for (long a = 0; a < p; ++a) {
-      bP[a] = bhat[P[a]];
-      for (SparseRowMatrix::InnerIterator it(Ahat, P[a]); it; ++it)
-        AP(a, col_of[it.col()]) = it.value();
-    }
-    const Eigen::VectorXd u_loc = AP.completeOrthogonalDecomposition().solve(bP);
-    u_hat.setZero(n);
-    for (long e = 0; e < ne; ++e) u_hat[cols[e]] = u_loc[e];
-  }
-  res.z = x + s * u_hat.cwiseProduct(inv_sqrt_m);
-  for (long r = 0; r < k; ++r) res.lambda[rows[r]] = s * lam_hat[r] / nu[rows[r]];
-
-  const Eigen::VectorXd slack = G * res.z + h;
-  for (long r = 0; r < k; ++r) {
-    const double sl = slack[rows[r]] / (nu[rows[r]] * s);
-    res.max_violation = std::max(res.max_violation, -sl);
-    res.max_complementarity = std::max(res.max_complementarity, lam_hat[r] * std::abs(sl));
-  }
+  res.z = x + s * best.u.cwiseProduct(inv_sqrt_m);
+  for (long r = 0; r < k; ++r) res.lambda[rows[r]] = s * best.lambda[r] / nu[rows[r]];
+  res.max_violation = best.max_violation;
+  res.max_complementarity = best.max_complementarity;
   return res;
 }
 

@@ -36,7 +36,17 @@ struct QPResult {
   Eigen::VectorXd lambda;  // (m,), >= 0
   bool converged = false;
   bool feasible = true;
-  int iterations = 0;
+  // The solution is a strict optimum: the working set is independent (its polish is exact),
+  // its multipliers are positive and every other constraint is inactive, each by a margin.
+  // That working set is then the optimum's unique active set, which an active-set solve from
+  // any start ends on, and z and lambda (computed from that set alone) are the same to the
+  // bit. Otherwise (dependent constraints, some left out of the working set and violated by
+  // the solver's tolerance, or weakly active ones) the working set, hence the last digits of
+  // z, may depend on the start.
+  bool strict = false;
+  int iterations = 0;              // outer iterations of the active-set method
+  long changes = 0;                // constraints that entered or left its working set one at a time
+  long started = 0;                // warm-start constraints kept in the first working set
   double max_violation = 0;        // max(0, -(G z + h)) relative to the problem scale
   double max_complementarity = 0;  // max lambda_i |G z + h|_i relative to the problem scale
 };
