@@ -155,14 +155,16 @@ def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]
 
 def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
                     repulsion_thickness: float, obstacles=None, self_pairs: bool = True,
-                    absolute: bool = False):
+                    absolute: bool = False, reuse_trees: bool = True):
     """ArcSim's proximity constraints at positions ``x`` (see ``csrc/core/proximity.h``).
 
     ``obstacles``: ``None`` or ``(obstacle_x (O, 3), faces (G, 3), edges (E_o, 2),
     edge_faces (E_o, 2))`` (edges as :func:`diffcloth.cloth_model.arcsim_edges` gives them),
     for the cloth-obstacle pairs, in which obstacle vertex ``j`` is ``n + j``. ``self_pairs``:
     the cloth-cloth pairs. ``absolute``: ArcSim's absolute threshold of degenerate pairs
-    (``ModelOptions.degenerate_pairs``).
+    (``ModelOptions.degenerate_pairs``). ``reuse_trees``: the broad phase's trees kept from the
+    previous call (refitted to the cloth's new positions, kept as they are for an obstacle that
+    did not move); ``False`` builds them anew, for the same pairs.
 
     Returns ``(verts (P, 4) int64, kind (P,) int64 (0 vertex-face, 1 edge-edge), area (P,))``.
     Not differentiable: which pairs are close is a discrete choice.
@@ -176,4 +178,5 @@ def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_a
         ox, of, oe, oef = obstacles
     return _ops.proximity_pairs(x.detach(), geometry_x.detach(), faces, edges, edge_faces,
                                 face_area, vertex_area, edge_area, ox.detach(), of, oe, oef,
-                                float(repulsion_thickness), bool(self_pairs), bool(absolute))
+                                float(repulsion_thickness), bool(self_pairs), bool(absolute),
+                                bool(reuse_trees))

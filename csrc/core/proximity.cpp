@@ -5,6 +5,7 @@
 #include <stdexcept>
 
 #include "core/collision/bvh.h"
+#include "core/collision/mesh_trees.h"
 
 namespace diffcloth {
 
@@ -21,14 +22,33 @@ inline V unit(const V& a) {
   return l > 0 ? a * (1.0 / l) : a;
 }
 
-// The closest candidate per (primitive, side); ties keep the first one found.
+// The closest candidate per (primitive, side); of equally close ones, the lowest index (so
+// that the result does not depend on the order the candidates are found in).
 struct Closest {
   double d = std::numeric_limits<double>::infinity();
   int64_t other = -1;
   void add(double dist, int64_t o) {
-    if (dist < d) d = dist, other = o;
+    if (dist < d || (dist == d && o < other)) d = dist, other = o;
   }
 };
+
+// A candidate for one primitive's side: node_prox (0), face_prox (1) or edge_prox (2).
+struct Candidate {
+  int list;
+  int64_t slot;
+  double d;
+  int64_t other;
+};
+
+// The broad phase's trees, kept per thread from one call to the next (collision/mesh_trees.h).
+struct ProximityTrees {
+  collision::MeshTrees cloth, obstacle;
+};
+
+// Cloth trees are built anew after this many refits.
+constexpr int kMaxTreeRefits = 64;
+// Parts each query's traversal is cut into (BVH::split), the tasks of the pair tests.
+constexpr size_t kQueryParts = 64;
 
 // Cloth and obstacles as one mesh: vertices, faces and edges of the cloth first (the free
 // primitives), then the obstacles' (indices offset).
@@ -93,7 +113,8 @@ Combined combine(const ProximityTopology& t, const double* x, const double* gx,
 
 std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const double* x,
                                            const double* gx, const ObstacleTopology* ob,
-                                           bool self_pairs, double r, bool absolute) {
+                                           bool self_pairs, double r, bool absolute,
+                                           const ParallelFor& pfor, bool reuse_trees) {
   const int64_t n = t.num_vertices;
   const int64_t F = static_cast<int64_t>(t.faces.size() / 3);
   const int64_t E = static_cast<int64_t>(t.edges.size() / 2);
@@ -120,40 +141,23 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
 
   // Broad phase on boxes of the current positions, inflated by r: boxes overlap when the
   // primitives may be within 2 r. One tree per kind of primitive, cloth and obstacles apart.
-  auto box_of = [&](const int64_t* v, int count) {
-    AABB b;
-    for (int k = 0; k < count; ++k) b.expand(eig(load(X, v[k])));
-    b.inflate(r);
-    return b;
-  };
-  auto tree = [&](int64_t begin, int64_t end, const int64_t* idx, int count) {
-    std::vector<AABB> boxes;
-    boxes.reserve(end - begin);
-    for (int64_t i = begin; i < end; ++i) {
-      if (idx) {
-        boxes.push_back(box_of(idx + count * i, count));
-      } else {
-        boxes.push_back(box_of(&i, 1));
-      }
-    }
-    BVH b;
-    b.build(boxes);
-    return b;
-  };
-  const BVH vtree = tree(0, n, nullptr, 1), ftree = tree(0, F, c.faces.data(), 3),
-            etree = tree(0, E, c.edges.data(), 2);
   const bool with_obstacles = c.num_vertices() > n;
-  BVH ovtree, oftree, oetree;
-  if (with_obstacles) {
-    ovtree = tree(n, c.num_vertices(), nullptr, 1);
-    oftree = tree(F, c.num_faces(), c.faces.data(), 3);
-    oetree = tree(E, c.num_edges(), c.edges.data(), 2);
-  }
+  collision::ThreadKept<ProximityTrees> kept;
+  ProximityTrees& trees = kept.value;
+  trees.cloth.fit(X, X, n, t.faces.data(), F, t.edges.data(), E, r, kMaxTreeRefits, reuse_trees);
+  if (with_obstacles)
+    trees.obstacle.fit(ob->x, ob->x, ob->num_vertices, ob->faces.data(),
+                       static_cast<int64_t>(ob->faces.size() / 3), ob->edges.data(),
+                       static_cast<int64_t>(ob->edges.size() / 2), r, 0, reuse_trees);
+  const BVH &vtree = trees.cloth.vertices(), &ftree = trees.cloth.faces(),
+            &etree = trees.cloth.edges();
+  const BVH &ovtree = trees.obstacle.vertices(), &oftree = trees.obstacle.faces(),
+            &oetree = trees.obstacle.edges();
 
   std::vector<Closest> node_prox(2 * n), face_prox(2 * F), edge_prox(2 * E);
 
-  // A vertex and a face (global indices); the cloth's primitives record it.
-  auto vertex_face = [&](int64_t i, int64_t f) {
+  // A vertex and a face (global indices); the cloth's primitives record it in `out`.
+  auto vertex_face = [&](std::vector<Candidate>& out, int64_t i, int64_t f) {
     const int64_t* fv = &c.faces[3 * f];
     if (fv[0] == i || fv[1] == i || fv[2] == i) return;
     const V P[4] = {load(X, i), load(X, fv[0]), load(X, fv[1]), load(X, fv[2])};
@@ -163,8 +167,8 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
     if (!g.ok || g.d > thick) return;
     if (!(std::min({-g.w[1], -g.w[2], -g.w[3]}) >= -1e-6)) return;
     const V nu = unit(nf);
-    if (i < n) node_prox[2 * i + (dot(nu, node_n[i]) >= 0 ? 0 : 1)].add(g.d, f);
-    if (f < F) face_prox[2 * f + (dot(nu * -1.0, c.face_n[f]) >= 0 ? 0 : 1)].add(g.d, i);
+    if (i < n) out.push_back({0, 2 * i + (dot(nu, node_n[i]) >= 0 ? 0 : 1), g.d, f});
+    if (f < F) out.push_back({1, 2 * f + (dot(nu * -1.0, c.face_n[f]) >= 0 ? 0 : 1), g.d, i});
   };
 
   // Is the point at parameter s of edge a within the wedge of edge b's faces?
@@ -179,7 +183,7 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
     return true;
   };
   // Two edges (global indices, a a cloth edge).
-  auto edge_edge = [&](int64_t a, int64_t b) {
+  auto edge_edge = [&](std::vector<Candidate>& out, int64_t a, int64_t b) {
     const int64_t* ea = &c.edges[2 * a];
     const int64_t* eb = &c.edges[2 * b];
     if (ea[0] == eb[0] || ea[0] == eb[1] || ea[1] == eb[0] || ea[1] == eb[1]) return;
@@ -190,20 +194,61 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
     if (!in_wedge(g.w[1], a, b) || !in_wedge(-g.w[3], b, a)) return;
     // ArcSim's side labels use the normal of the two edge directions, before turning.
     const V nu = unit(cross(P[1] - P[0], P[3] - P[2]));
-    edge_prox[2 * a + (dot(nu, node_n[ea[0]] + node_n[ea[1]]) >= 0 ? 0 : 1)].add(g.d, b);
+    out.push_back({2, 2 * a + (dot(nu, node_n[ea[0]] + node_n[ea[1]]) >= 0 ? 0 : 1), g.d, b});
     if (b < E)
-      edge_prox[2 * b + (dot(nu * -1.0, node_n[eb[0]] + node_n[eb[1]]) >= 0 ? 0 : 1)].add(g.d, a);
+      out.push_back(
+          {2, 2 * b + (dot(nu * -1.0, node_n[eb[0]] + node_n[eb[1]]) >= 0 ? 0 : 1), g.d, a});
   };
 
+  // The queries, their traversals cut into parts (a fixed cut, whatever the threads) run as
+  // tasks, each collecting its candidates apart; the closest per primitive and side is then
+  // the same in any order.
+  struct Query {
+    const BVH *a, *b;
+    bool same;
+    int id;
+  };
+  std::vector<Query> queries;
   if (self_pairs) {
-    BVH::pairs(vtree, ftree, [&](int i, int f) { vertex_face(i, f); });
-    etree.self_pairs([&](int a, int b) { edge_edge(a, b); });
+    queries.push_back({&vtree, &ftree, false, 0});
+    queries.push_back({&etree, nullptr, true, 1});
   }
   if (with_obstacles) {
-    BVH::pairs(vtree, oftree, [&](int i, int f) { vertex_face(i, F + f); });
-    BVH::pairs(ovtree, ftree, [&](int i, int f) { vertex_face(n + i, f); });
-    BVH::pairs(etree, oetree, [&](int a, int b) { edge_edge(a, E + b); });
+    queries.push_back({&vtree, &oftree, false, 2});
+    queries.push_back({&ovtree, &ftree, false, 3});
+    queries.push_back({&etree, &oetree, false, 4});
   }
+  auto candidate = [&](std::vector<Candidate>& out, int q, int i, int j) {
+    switch (q) {
+      case 0:
+        return vertex_face(out, i, j);
+      case 1:
+        return edge_edge(out, i, j);
+      case 2:
+        return vertex_face(out, i, F + j);
+      case 3:
+        return vertex_face(out, n + i, j);
+      default:
+        return edge_edge(out, i, E + j);
+    }
+  };
+  struct Task {
+    const Query* q;
+    BVH::Part part;
+  };
+  std::vector<Task> tasks;
+  for (const Query& q : queries)
+    for (const BVH::Part& part : BVH::split(*q.a, q.b ? *q.b : *q.a, q.same, kQueryParts))
+      tasks.push_back({&q, part});
+  std::vector<std::vector<Candidate>> found(tasks.size());
+  run_tasks(pfor, static_cast<int64_t>(tasks.size()), [&](int64_t k) {
+    const Query& q = *tasks[k].q;
+    BVH::run_part(*q.a, q.b ? *q.b : *q.a, q.same, tasks[k].part,
+                  [&](int i, int j) { candidate(found[k], q.id, i, j); });
+  });
+  std::vector<Closest>* lists[3] = {&node_prox, &face_prox, &edge_prox};
+  for (const std::vector<Candidate>& part : found)
+    for (const Candidate& cd : part) (*lists[cd.list])[cd.slot].add(cd.d, cd.other);
 
   std::vector<ProximityPair> out;
   auto vf = [&](int64_t i, int64_t f) {

@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "core/parallel.h"
 #include "core/vec3.h"
 
 namespace diffcloth {
@@ -133,10 +134,15 @@ struct ObstacleTopology {
 // collisions). A pair found from both of its primitives yields two constraints, as there.
 // `self_pairs`: cloth-cloth pairs; `obstacles` (may be null): cloth-obstacle pairs (a cloth
 // vertex and an obstacle face, an obstacle vertex and a cloth face, a cloth and an obstacle
-// edge), whose area is the smaller of the two primitives'.
+// edge), whose area is the smaller of the two primitives'. Of equally close candidates the
+// one of lowest index is kept. The pair tests run as tasks of `pfor`; the broad phase's trees
+// are kept per thread from one call to the next (a static obstacle keeps its trees, a moving
+// one has them refitted; `reuse_trees` false builds them anew). Neither changes the pairs.
 std::vector<ProximityPair> proximity_pairs(const ProximityTopology& topo, const double* x,
                                            const double* geometry_x,
                                            const ObstacleTopology* obstacles, bool self_pairs,
-                                           double repulsion_thickness, bool absolute);
+                                           double repulsion_thickness, bool absolute,
+                                           const ParallelFor& pfor = serial_loop,
+                                           bool reuse_trees = true);
 
 }  // namespace diffcloth

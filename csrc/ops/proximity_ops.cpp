@@ -2,7 +2,7 @@
 //
 //  proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
 //                  obstacle_x, obstacle_faces, obstacle_edges, obstacle_edge_faces,
-//                  repulsion_thickness, self_pairs, absolute)
+//                  repulsion_thickness, self_pairs, absolute, reuse_trees=True)
 //      -> (verts (P, 4) int64, kind (P,) int64, area (P,))
 //      x, geometry_x (n, 3) float64; faces (F, 3), edges (E, 2) oriented as in their first
 //      face, edge_faces (E, 2) (the face running edges[e, 0] -> edges[e, 1], the other; -1 on
@@ -10,8 +10,11 @@
 //      obstacle_x (O, 3), obstacle_faces (G, 3), obstacle_edges (E_o, 2), obstacle_edge_faces
 //      (E_o, 2) the same for the obstacles (O = 0: none), whose vertices are n + j in `verts`;
 //      repulsion_thickness r > 0 (m); self_pairs: cloth-cloth pairs; absolute: ArcSim's
-//      absolute threshold of degenerate pairs. Pairs within 2 r. Not differentiable (a discrete
-//      choice).
+//      absolute threshold of degenerate pairs. Pairs within 2 r. reuse_trees: the broad phase's
+//      trees kept from the previous call on this thread (refitted, or kept as they are for an
+//      obstacle that did not move); false builds them anew (the same pairs). The pair tests
+//      run on torch's intra-op threads (the same pairs for any number). Not differentiable (a
+//      discrete choice).
 #include <torch/library.h>
 #include <torch/torch.h>
 
@@ -19,6 +22,7 @@
 #include <stdexcept>
 
 #include "core/proximity.h"
+#include "ops/torch_parallel.h"
 
 namespace diffcloth {
 namespace {
@@ -48,7 +52,7 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
     const Tensor& edge_faces, const Tensor& face_area, const Tensor& vertex_area,
     const Tensor& edge_area, const Tensor& obstacle_x, const Tensor& obstacle_faces,
     const Tensor& obstacle_edges, const Tensor& obstacle_edge_faces, double repulsion_thickness,
-    bool self_pairs, bool absolute) {
+    bool self_pairs, bool absolute, bool reuse_trees) {
   check(x, "x", at::kDouble, -1, 3);
   const int64_t n = x.size(0);
   check(geometry_x, "geometry_x", at::kDouble, n, 3);
@@ -106,7 +110,8 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
   std::vector<ProximityPair> pairs;
   try {
     pairs = proximity_pairs(t, xc.data_ptr<double>(), gc.data_ptr<double>(), O ? &ob : nullptr,
-                            self_pairs, repulsion_thickness, absolute);
+                            self_pairs, repulsion_thickness, absolute, torch_parallel_for(),
+                            reuse_trees);
   } catch (const std::invalid_argument& e) {
     TORCH_CHECK_VALUE(false, "proximity_pairs: ", e.what());
   }
@@ -131,8 +136,8 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
       "proximity_pairs(Tensor x, Tensor geometry_x, Tensor faces, Tensor edges, "
       "Tensor edge_faces, Tensor face_area, Tensor vertex_area, Tensor edge_area, "
       "Tensor obstacle_x, Tensor obstacle_faces, Tensor obstacle_edges, "
-      "Tensor obstacle_edge_faces, float repulsion_thickness, bool self_pairs, bool absolute) "
-      "-> (Tensor verts, Tensor kind, Tensor area)");
+      "Tensor obstacle_edge_faces, float repulsion_thickness, bool self_pairs, bool absolute, "
+      "bool reuse_trees=True) -> (Tensor verts, Tensor kind, Tensor area)");
 }
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) { m.impl("proximity_pairs", &proximity_pairs_op); }

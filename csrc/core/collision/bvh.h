@@ -56,6 +56,70 @@ class BVH {
   // above them, for the Marked queries; an empty vector unmarks everything.
   void mark(const std::vector<char>& leaf_marked);
 
+  // A part of a query's traversal: the pairs within subtree `a` (within, of a self query),
+  // or between subtree `a` of the first tree and subtree `b` of the second (of the tree
+  // itself in a self query).
+  struct Part {
+    int a, b;
+    bool within;
+  };
+  // The traversal of a.self_pairs() (same, b ignored) or of pairs(a, b), cut into parts by
+  // expanding it level by level until there are at least `parts` or nothing left to expand,
+  // in an order fixed by the trees: running every part (run_part) reports every pair of the
+  // query once. For running the parts in parallel.
+  template <bool Marked = false>
+  static std::vector<Part> split(const BVH& a, const BVH& b, bool same, size_t parts) {
+    const BVH& bb = same ? a : b;
+    std::vector<Part> cur, next;
+    if (same && !a.nodes_.empty()) cur.push_back({0, 0, true});
+    if (!same && !a.nodes_.empty() && !b.nodes_.empty()) cur.push_back({0, 0, false});
+    bool grew = true;
+    while (grew && cur.size() < parts) {
+      grew = false;
+      next.clear();
+      for (const Part& p : cur) {
+        const Node& A = a.nodes_[p.a];
+        if (p.within) {
+          grew = true;  // a leaf has no pairs; an internal node gives three parts
+          if (A.leaf >= 0 || (Marked && !A.marked)) continue;
+          next.push_back({p.a + 1, p.a + 1, true});
+          next.push_back({A.right, A.right, true});
+          next.push_back({p.a + 1, A.right, false});
+          continue;
+        }
+        const Node& B = bb.nodes_[p.b];
+        if ((Marked && !A.marked && !B.marked) || !A.overlaps(B)) {
+          grew = true;
+          continue;
+        }
+        if (A.leaf >= 0 && B.leaf >= 0) {
+          next.push_back(p);
+          continue;
+        }
+        grew = true;
+        if (B.leaf >= 0 || (A.leaf < 0 && A.diag2 >= B.diag2)) {  // as cross() descends
+          next.push_back({p.a + 1, p.b, false});
+          next.push_back({A.right, p.b, false});
+        } else {
+          next.push_back({p.a, p.b + 1, false});
+          next.push_back({p.a, B.right, false});
+        }
+      }
+      cur.swap(next);
+    }
+    return cur;
+  }
+  // Reports the pairs of one part of split(a, b, same, ...) to callback(int, int).
+  template <bool Marked = false, typename F>
+  static void run_part(const BVH& a, const BVH& b, bool same, const Part& part, F&& callback) {
+    if (part.within)
+      a.self_node<Marked>(part.a, callback);
+    else if (same)
+      cross<true, Marked>(a, part.a, a, part.b, callback);
+    else
+      cross<false, Marked>(a, part.a, b, part.b, callback);
+  }
+
  private:
   struct Node {
     double lo[3], hi[3];

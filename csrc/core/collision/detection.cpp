@@ -22,101 +22,45 @@ void check_indices(
                                 std::to_string(idx.maxCoeff()) + "]");
 }
 
-template <int K, typename Idx>
-std::vector<AABB> swept_boxes(const Positions& s, const Positions& e, const Idx& idx, double pad) {
-  std::vector<AABB> boxes(idx.rows());
-  for (long i = 0; i < idx.rows(); ++i) {
-    for (int k = 0; k < K; ++k) {
-      boxes[i].expand(Vec3(s.row(idx(i, k))));
-      boxes[i].expand(Vec3(e.row(idx(i, k))));
-    }
-    boxes[i].inflate(pad);
-  }
-  return boxes;
-}
+// Cloth trees are built anew after this many refits.
+constexpr int kMaxTreeRefits = 64;
 
-std::vector<AABB> vertex_boxes(const Positions& s, const Positions& e, double pad) {
-  std::vector<AABB> boxes(s.rows());
-  for (long i = 0; i < s.rows(); ++i) {
-    boxes[i].expand(Vec3(s.row(i)));
-    boxes[i].expand(Vec3(e.row(i)));
-    boxes[i].inflate(pad);
-  }
-  return boxes;
-}
-
-struct KeptTrees {
-  CollisionDetector::Trees trees;
-  bool leased = false;
-};
-
-thread_local KeptTrees kept;
-
-// Trees of the broad phase are rebuilt after this many detectors of refits.
-constexpr int kMaxTreeAge = 64;
-
-// Refit a kept tree to new boxes, or build it when the primitive count differs.
-void fit(BVH& tree, const std::vector<AABB>& boxes) {
-  if (tree.empty() || tree.leaf_count() != boxes.size())
-    tree.build(boxes);
-  else
-    tree.refit(boxes);
-}
+// Parts each query's traversal is cut into (BVH::split), the tasks of the narrow phase.
+constexpr size_t kQueryParts = 64;
 
 }  // namespace
 
-CollisionDetector::TreeLease::TreeLease() {
-  if (kept.leased) return;
-  trees = std::move(kept.trees);
-  kept.leased = leased_ = true;
-}
-
-CollisionDetector::TreeLease::~TreeLease() {
-  if (!leased_) return;
-  kept.trees = std::move(trees);
-  kept.leased = false;
-}
-
 CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle,
                                      bool self_collision, double thickness,
-                                     bool arcsim_narrow_phase)
+                                     bool arcsim_narrow_phase, const ParallelFor& pfor,
+                                     bool reuse_trees)
     : cloth_(cloth),
       obstacle_(obstacle),
       self_(self_collision),
       thickness_(thickness),
       arcsim_(arcsim_narrow_phase),
+      pfor_(pfor),
+      reuse_trees_(reuse_trees),
       n_(cloth.start.rows()),
-      trees_(lease_.trees) {
+      trees_(kept_.value) {
   check_indices(cloth.faces, n_, "faces");
   check_indices(cloth.edges, n_, "edges");
   check_indices(obstacle.faces, obstacle.start.rows(), "obs_faces");
   check_indices(obstacle.edges, obstacle.start.rows(), "obs_edges");
   if (obstacle.end.rows() != obstacle.start.rows())
     throw std::invalid_argument("obs_end: expected as many rows as obs_start");
-  const double pad = 0.5 * thickness + 1e-12;
-  obs_vbox_ = vertex_boxes(obstacle.start, obstacle.end, pad);
-  obs_fbox_ = swept_boxes<3>(obstacle.start, obstacle.end, obstacle.faces, pad);
-  obs_ebox_ = swept_boxes<2>(obstacle.start, obstacle.end, obstacle.edges, pad);
-  if (++trees_.age > kMaxTreeAge) trees_ = Trees();
-  fit(trees_.obs_vtree, obs_vbox_);
-  fit(trees_.obs_ftree, obs_fbox_);
-  fit(trees_.obs_etree, obs_ebox_);
-}
-
-void CollisionDetector::cloth_boxes(const Positions& end) {
-  const double pad = 0.5 * thickness_ + 1e-12;
-  vbox_ = vertex_boxes(cloth_.start, end, pad);
-  fbox_ = swept_boxes<3>(cloth_.start, end, cloth_.faces, pad);
-  ebox_ = swept_boxes<2>(cloth_.start, end, cloth_.edges, pad);
-  fit(trees_.vtree, vbox_);
-  fit(trees_.ftree, fbox_);
-  fit(trees_.etree, ebox_);
+  const SurfaceMesh& ob = obstacle;
+  obstacle_fit_ = trees_.obstacle.fit(ob.start.data(), ob.end.data(), ob.start.rows(),
+                                      ob.faces.data(), ob.faces.rows(), ob.edges.data(),
+                                      ob.edges.rows(), 0.5 * thickness + 1e-12, 0, reuse_trees);
 }
 
 std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int iteration) {
   if (cloth_end.rows() != n_)
     throw std::invalid_argument("detect: expected " + std::to_string(n_) + " end positions");
-  cloth_boxes(cloth_end);
+  trees_.cloth.fit(cloth_.start.data(), cloth_end.data(), n_, cloth_.faces.data(),
+                   cloth_.faces.rows(), cloth_.edges.data(), cloth_.edges.rows(),
+                   0.5 * thickness_ + 1e-12, kMaxTreeRefits, reuse_trees_ || iteration > 0);
   auto start_of = [&](long g) -> Vec3 {
     return g < n_ ? Vec3(cloth_.start.row(g)) : Vec3(obstacle_.start.row(g - n_));
   };
@@ -142,8 +86,9 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
         found.push_back(f);
         found.back().impact.iteration = iteration;
       }
-  int query = 0;
-  auto test = [&](PairKind kind, const std::array<long, 4>& v, int a, int b) {
+  // One candidate pair of primitives (a, b) of query `query`: narrow phase into `out`.
+  auto test = [&](std::vector<Found>& out, int query, PairKind kind, const std::array<long, 4>& v,
+                  int a, int b) {
     if (incremental && unmoved(v)) return;  // carried over above, or clean as before
     std::array<Vec3, 4> xs, xe, xe_step;
     for (int k = 0; k < 4; ++k) xs[k] = start_of(v[k]), xe[k] = end_of(v[k]);
@@ -152,7 +97,7 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
     const CCDResult r = arcsim_ ? continuous_collision_arcsim(kind, xs, xe)
                                 : continuous_collision(kind, xs, xe, thickness_, &xe_step);
     if (r.hit)
-      found.push_back(
+      out.push_back(
           {query, a, b, {kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration}});
   };
   const long o = n_;
@@ -167,43 +112,66 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
         for (long k = 0; k < idx.cols(); ++k) flag[i] = flag[i] || moved[idx(i, k)];
       return flag;
     };
-    trees_.vtree.mark(moved);
-    trees_.ftree.mark(touched(F));
-    trees_.etree.mark(touched(E));
-    for (BVH* t : {&trees_.obs_vtree, &trees_.obs_ftree, &trees_.obs_etree}) t->mark({});
+    trees_.cloth.mark(moved, touched(F), touched(E));
+    trees_.obstacle.mark({}, {}, {});
   }
-  auto queries = [&](auto marked) {
-    constexpr bool M = decltype(marked)::value;
-    // cloth vertex - obstacle face, obstacle vertex - cloth face, cloth edge - obstacle edge
-    BVH::pairs<M>(trees_.vtree, trees_.obs_ftree, [&](int v, int f) {
-      test(PairKind::VertexFace, {v, o + OF(f, 0), o + OF(f, 1), o + OF(f, 2)}, v, f);
-    });
-    ++query;
-    BVH::pairs<M>(trees_.obs_vtree, trees_.ftree, [&](int v, int f) {
-      test(PairKind::VertexFace, {o + v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
-    });
-    ++query;
-    BVH::pairs<M>(trees_.etree, trees_.obs_etree, [&](int e, int f) {
-      test(PairKind::EdgeEdge, {E(e, 0), E(e, 1), o + OE(f, 0), o + OE(f, 1)}, e, f);
-    });
-    ++query;
-    if (self_) {
-      BVH::pairs<M>(trees_.vtree, trees_.ftree, [&](int v, int f) {
-        if (F(f, 0) == v || F(f, 1) == v || F(f, 2) == v) return;
-        test(PairKind::VertexFace, {v, F(f, 0), F(f, 1), F(f, 2)}, v, f);
-      });
-      ++query;
-      trees_.etree.template self_pairs<M>([&](int a, int b) {
-        if (E(a, 0) == E(b, 0) || E(a, 0) == E(b, 1) || E(a, 1) == E(b, 0) || E(a, 1) == E(b, 1))
+  // The queries' traversals, cut into parts (a fixed cut, whatever the threads), run as tasks;
+  // each part collects its impacts apart, and the sort below orders them all.
+  struct Query {
+    const BVH *a, *b;
+    bool same;
+    int id;
+  };
+  const MeshTrees &ct = trees_.cloth, &ot = trees_.obstacle;
+  std::vector<Query> queries = {{&ct.vertices(), &ot.faces(), false, 0},
+                                {&ot.vertices(), &ct.faces(), false, 1},
+                                {&ct.edges(), &ot.edges(), false, 2}};
+  if (self_) {
+    queries.push_back({&ct.vertices(), &ct.faces(), false, 3});
+    queries.push_back({&ct.edges(), nullptr, true, 4});
+  }
+  // The candidate pair (i, j) of leaves of query q.
+  auto candidate = [&](std::vector<Found>& out, int q, int i, int j) {
+    switch (q) {
+      case 0:  // cloth vertex - obstacle face
+        return test(out, q, PairKind::VertexFace, {i, o + OF(j, 0), o + OF(j, 1), o + OF(j, 2)}, i,
+                    j);
+      case 1:  // obstacle vertex - cloth face
+        return test(out, q, PairKind::VertexFace, {o + i, F(j, 0), F(j, 1), F(j, 2)}, i, j);
+      case 2:  // cloth edge - obstacle edge
+        return test(out, q, PairKind::EdgeEdge, {E(i, 0), E(i, 1), o + OE(j, 0), o + OE(j, 1)}, i,
+                    j);
+      case 3:  // cloth vertex - cloth face
+        if (F(j, 0) == i || F(j, 1) == i || F(j, 2) == i) return;
+        return test(out, q, PairKind::VertexFace, {i, F(j, 0), F(j, 1), F(j, 2)}, i, j);
+      default:  // cloth edge - cloth edge
+        if (E(i, 0) == E(j, 0) || E(i, 0) == E(j, 1) || E(i, 1) == E(j, 0) || E(i, 1) == E(j, 1))
           return;
-        test(PairKind::EdgeEdge, {E(a, 0), E(a, 1), E(b, 0), E(b, 1)}, a, b);
-      });
+        return test(out, q, PairKind::EdgeEdge, {E(i, 0), E(i, 1), E(j, 0), E(j, 1)}, i, j);
     }
   };
+  auto run = [&](auto marked) {
+    constexpr bool M = decltype(marked)::value;
+    struct Task {
+      const Query* q;
+      BVH::Part part;
+    };
+    std::vector<Task> tasks;
+    for (const Query& q : queries)
+      for (const BVH::Part& part : BVH::split<M>(*q.a, q.b ? *q.b : *q.a, q.same, kQueryParts))
+        tasks.push_back({&q, part});
+    std::vector<std::vector<Found>> parts(tasks.size());
+    run_tasks(pfor_, long(tasks.size()), [&](int64_t t) {
+      const Query& q = *tasks[t].q;
+      BVH::run_part<M>(*q.a, q.b ? *q.b : *q.a, q.same, tasks[t].part,
+                       [&](int i, int j) { candidate(parts[t], q.id, i, j); });
+    });
+    for (std::vector<Found>& part : parts) found.insert(found.end(), part.begin(), part.end());
+  };
   if (incremental)
-    queries(std::true_type{});
+    run(std::true_type{});
   else
-    queries(std::false_type{});
+    run(std::false_type{});
   // A strict total order: a query reports a pair of primitives once.
   std::sort(found.begin(), found.end(), [](const Found& x, const Found& y) {
     if (x.query != y.query) return x.query < y.query;

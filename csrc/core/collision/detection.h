@@ -9,6 +9,8 @@
 
 #include "core/collision/bvh.h"
 #include "core/collision/ccd.h"
+#include "core/collision/mesh_trees.h"
+#include "core/parallel.h"
 
 namespace diffcloth::collision {
 
@@ -37,8 +39,10 @@ struct SurfaceMesh {
 class CollisionDetector {
  public:
   // Throws std::invalid_argument on indices out of range or mismatched shapes.
+  // reuse_trees false: the broad phase's trees are built anew (the same impacts).
   CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle, bool self_collision,
-                    double thickness, bool arcsim_narrow_phase = false);
+                    double thickness, bool arcsim_narrow_phase = false,
+                    const ParallelFor& pfor = serial_loop, bool reuse_trees = true);
   // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end), in an order
   // that depends on the pairs only (not on the trees): by query (cloth vertex - obstacle face,
   // obstacle vertex - cloth face, cloth edge - obstacle edge, cloth vertex - cloth face, cloth
@@ -51,27 +55,16 @@ class CollisionDetector {
   CollisionDetector(const CollisionDetector&) = delete;
   CollisionDetector& operator=(const CollisionDetector&) = delete;
 
+  // The broad phase's trees, kept per thread from one detector to the next
+  // (collision/mesh_trees.h): the cloth's refitted to each round's motion (built anew now and
+  // then), the obstacle's kept while it does not move and refitted while it moves.
   struct Trees {
-    BVH vtree, ftree, etree, obs_vtree, obs_ftree, obs_etree;
-    int age = 0;  // detectors since the trees were built
+    MeshTrees cloth, obstacle;
   };
-  // The trees the broad phase runs on, kept (per thread) from one detector to the next and
-  // refitted (rebuilt when the primitive count differs); fresh ones when another detector of
-  // the thread holds them.
-  class TreeLease {
-   public:
-    TreeLease();
-    ~TreeLease();
-    TreeLease(const TreeLease&) = delete;
-    TreeLease& operator=(const TreeLease&) = delete;
-    Trees trees;
-
-   private:
-    bool leased_ = false;
-  };
+  // How the obstacle's trees were met by this detector.
+  TreeFit obstacle_fit() const { return obstacle_fit_; }
 
  private:
-  void cloth_boxes(const Positions& end);
   // An impact with its query and the primitives (leaves) it was found on: the sort key.
   struct Found {
     int query, a, b;
@@ -85,11 +78,12 @@ class CollisionDetector {
   bool self_;
   double thickness_;
   bool arcsim_;  // ArcSim's narrow phase (continuous_collision_arcsim)
+  ParallelFor pfor_;
+  bool reuse_trees_;
   long n_;
-  std::vector<AABB> vbox_, fbox_, ebox_;  // cloth boxes of the current round
-  std::vector<AABB> obs_vbox_, obs_fbox_, obs_ebox_;
-  TreeLease lease_;
+  ThreadKept<Trees> kept_;
   Trees& trees_;
+  TreeFit obstacle_fit_ = TreeFit::Built;
 };
 
 }  // namespace diffcloth::collision
