@@ -52,13 +52,21 @@ class CollideResult(NamedTuple):
     lam: torch.Tensor  # (I,) multiplier (0 outside the QP)
     in_qp: torch.Tensor  # (I,) bool: its zone was solved by the QP
     frozen: torch.Tensor  # (n,) bool: kept at x_start by the rigid fallback
-    # (7,) int64: iterations, impacts, zones, converged, fallback, fallback_zones,
-    # bounded_zones
+    # (8,) int64: iterations, impacts, zones, converged, fallback, fallback_zones,
+    # bounded_zones, obstacle trees (0 built, 1 refitted, 2 kept as they were)
     status: torch.Tensor
     timing: torch.Tensor  # (2,) float64 seconds: detection, response
     # (R, 5) float64 per detection round: round (-1: the rigid fallback), impacts found,
     # zones solved, detection seconds, response seconds
     rounds: torch.Tensor
+    # (R, 8) int64 per detection round, the work of its QPs: QPs solved, active-set
+    # iterations, working-set changes, zones kept from the round before, constraints the QPs
+    # started from, hinted constraints in the zones solved, QPs solved from a guessed start,
+    # of those solved again from their own start
+    work: torch.Tensor
+    # (I,) bool: active in a zone whose QP solution is strict (the start a later QP reaches
+    # from anywhere): the impacts to hint in the next step
+    settled: torch.Tensor
 
 
 if tuple(_ops.collide_fields()) != CollideResult._fields:  # the C++ order is the reference

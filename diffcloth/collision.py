@@ -112,6 +112,30 @@ class CollisionStatus:
     # per detection round: (round, impacts found, zones solved, detection s, response s);
     # round -1 is the rigid fallback
     rounds: tuple = ()
+    # the work of the zones' QPs, all rounds: QPs solved, active-set iterations, working-set
+    # changes (constraints entering or leaving one at a time), zones kept unchanged from the
+    # round before (no QP), constraints the QPs started from (warm starts), constraints the
+    # hint marked active, QPs solved first from a guessed start (the hint, a merged zone's new
+    # impacts) and those of them solved again from their own start (the guess's solution was
+    # not strict, so it might have differed in its last digits)
+    qps: int = 0
+    qp_iterations: int = 0
+    qp_changes: int = 0
+    zones_kept: int = 0
+    qp_started: int = 0
+    hinted: int = 0
+    qp_guessed: int = 0
+    qp_retried: int = 0
+    # per detection round: (QPs, iterations, changes, zones kept, started, hinted, guessed,
+    # retried)
+    round_work: tuple = ()
+    # how the broad phase met the obstacle's trees: "built" (a new mesh, or reuse_trees off),
+    # "refitted" (it moved), "kept" (it did not move since the previous call on this thread)
+    obstacle_trees: str = "built"
+    # (K, 5) int64: kind and vertices of the impacts the response held active (lam > 0) in
+    # zones whose QP solution is strict (see CollideResult.settled), the ``hint`` of the next
+    # step's resolve
+    contacts: torch.Tensor | None = None
 
 
 def mesh_edges(faces):
@@ -158,6 +182,7 @@ def resolve(
     max_iterations=30,
     backward="qr",
     rules="thickness",
+    hint=None,
 ):
     """Resolve the collisions of one cloth step x_start -> x_end.
 
@@ -182,6 +207,10 @@ def resolve(
             (collision.cpp): only pairs that meet (the vertex inside the face, the edges
             crossing) are impacts, and a round resolves, earliest first, the impacts that share
             no cloth vertex with an earlier one.
+        hint: None or (K, 5) int64 rows (kind, the four global vertex indices) of impacts
+            expected to be active, e.g. ``status.contacts`` of the previous step: the first
+            round's QPs start from the impacts among them. The result does not depend on it,
+            only the work (``status.qp_iterations``, ``status.qp_changes``).
 
     Returns:
         (z, status): z (n, 3) differentiable with respect to x_end, x_start and the obstacle
@@ -205,6 +234,12 @@ def resolve(
         cops.check_tensor(obs_start, "obs_start")
         cops.check_tensor(obs_end, "obs_end")
         obs_edges = mesh_edges(obs_faces) if obs_faces.numel() else _EMPTY_E
+    if hint is not None:
+        if not isinstance(hint, torch.Tensor) or hint.dtype != torch.int64:
+            raise TypeError("hint: expected None or an int64 tensor, got "
+                            f"{getattr(hint, 'dtype', type(hint).__name__)}")
+        if hint.dim() != 2 or hint.shape[1] != 5:
+            raise ValueError(f"hint: expected shape (K, 5), got {tuple(hint.shape)}")
     out = cops.collide(
         x_start.detach(),
         x_end.detach(),
@@ -219,6 +254,7 @@ def resolve(
         float(thickness),
         int(max_iterations),
         _RULES[rules],
+        hint,
     )
     status = _status_of(out)
     for log in _STATUS_LOGS:
@@ -244,8 +280,16 @@ def _status_of(out: CollideResult) -> CollisionStatus:
     s = [int(v) for v in out.status]
     rounds = tuple((int(r[0]), int(r[1]), int(r[2]), float(r[3]), float(r[4]))
                    for r in out.rounds.tolist())
+    work = tuple(tuple(r) for r in out.work.tolist())
+    total = [sum(r[k] for r in work) for k in range(8)]
+    contacts = torch.cat([out.kind[out.settled, None], out.verts[out.settled]], dim=1)
     return CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5], s[6],
-                           float(out.timing[0]), float(out.timing[1]), rounds)
+                           float(out.timing[0]), float(out.timing[1]), rounds, *total,
+                           round_work=work, obstacle_trees=_TREE_FITS[s[7]],
+                           contacts=contacts)
+
+
+_TREE_FITS = ("built", "refitted", "kept")
 
 
 def _differentiable_response(out: CollideResult, x_start, x_end, mass, obs_start, obs_end,

@@ -271,8 +271,9 @@ class Simulator:
         # ArcSim refreshes its world-space data at the end of the implicit update, at the
         # (projected) start positions, and again after a collision response that moved the cloth.
         geometry = x_new - self.dt * v_new if lagged else None
+        contacts = None
         if self.collisions_enabled:
-            z, status = self._collide(state, x_new, obs_end, params)
+            z, status, contacts = self._collide(state, x_new, obs_end, params)
             if status.impacts:  # otherwise z is x_new and the solver's v_new is exact
                 v_new = v_new + self._response_velocity(state, x_new, z, obs_end, status)
                 x_new = z
@@ -282,7 +283,7 @@ class Simulator:
         status.proximity_seconds = self._last_proximity_seconds if self.proximity_enabled else 0.0
         status.solve_seconds = t2 - t1
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
-                    status=status, geometry_x=geometry)
+                    status=status, geometry_x=geometry, contacts=contacts)
         if self.check_intersections:
             status.intersections = len(self.intersections(new))
         return new
@@ -328,9 +329,9 @@ class Simulator:
             edges=self.model.edges, self_collision=self.handles_self_collision,
             thickness=self.scene.magic.projection_thickness,
             max_iterations=self.max_collision_iterations, backward=self.collision_backward,
-            rules=self.scene.model.impacts,
+            rules=self.scene.model.impacts, hint=state.contacts,
         )
-        return z, StepStatus.from_collision(cs)
+        return z, StepStatus.from_collision(cs), cs.contacts
 
     def profile_step(self, state: State | None = None, repeats: int = 10) -> dict:
         """Seconds spent in the parts of one forward step (assembly, factorization, solve)."""

@@ -41,6 +41,22 @@ class StepStatus:
     rounds: tuple = ()
     proximity_seconds: float = 0.0  # finding the proximity constraints
     solve_seconds: float = 0.0  # the implicit step (assembly, factorization, solve)
+    # the work of the impact zones' QPs (all rounds), as in
+    # :class:`diffcloth.collision.CollisionStatus`: QPs solved, active-set iterations,
+    # working-set changes, zones kept from the round before without a QP, constraints the QPs
+    # started from, constraints that were active in the previous step (State.contacts), QPs
+    # solved first from a guessed start and those of them solved again from their own start
+    qps: int = 0
+    qp_iterations: int = 0
+    qp_changes: int = 0
+    zones_kept: int = 0
+    qp_started: int = 0
+    hinted: int = 0
+    qp_guessed: int = 0
+    qp_retried: int = 0
+    # per detection round: (QPs, iterations, changes, zones kept, started, hinted, guessed,
+    # retried)
+    round_work: tuple = ()
     message: str = ""
     # edge-triangle crossings at the end of the step (Simulator(check_intersections=True));
     # -1: not checked
@@ -51,7 +67,7 @@ class StepStatus:
         """The status of a step whose collision handling returned ``cs``
         (:class:`diffcloth.collision.CollisionStatus`): its fields of the same names."""
         names = {f.name for f in dataclasses.fields(cls)}
-        shared = {k: v for k, v in dataclasses.asdict(cs).items() if k in names}
+        shared = {f.name: getattr(cs, f.name) for f in dataclasses.fields(cs) if f.name in names}
         message = ""
         if cs.fallback:
             message = f"{cs.fallback_zones} zone(s) fell back to rigid motion"
@@ -69,7 +85,10 @@ class State:
     concatenated), or ``None`` when the scene has none. ``geometry_x`` ``(n, 3)`` holds the
     positions at which the wind normals and the bending table's angle are read under
     ``ModelOptions.lagged_geometry`` (ArcSim's world-space data), else ``None``. ``status``
-    reports what the step that produced this state did (collision handling).
+    reports what the step that produced this state did (collision handling). ``contacts``
+    ``(K, 5)`` int64 holds the impacts that step's collision response held active (kind and
+    the four vertex indices), where the next step's impact-zone QPs start; ``None``: none.
+    It changes only the work of the next step's response, never its result.
     """
 
     x: torch.Tensor
@@ -79,6 +98,7 @@ class State:
     obstacle_x: torch.Tensor | None = None
     status: StepStatus = field(default_factory=StepStatus)
     geometry_x: torch.Tensor | None = None
+    contacts: torch.Tensor | None = None
 
 
 @dataclass

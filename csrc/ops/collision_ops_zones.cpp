@@ -10,7 +10,8 @@
 //  impact_projection_backward(grad_z, mass, verts, normal, weights, h, z, lam, use_qr)
 //      -> (grad_x (n, 3), grad_normal (I, 3), grad_weights (I, 4), grad_h (I,)).
 //  collide(x_start, x_end, faces, edges, mass, obs_start, obs_end, obs_faces, obs_edges,
-//          self_collision, thickness, max_iterations, arcsim_rules=0) -> Tensor[15]
+//          self_collision, thickness, max_iterations, arcsim_rules=0, hint=None, guess=True,
+//          reuse_trees=True) -> Tensor[18]
 //      Cloth x_start, x_end (n, 3), faces (F, 3), edges (E, 2), mass (n,) per vertex (kg);
 //      obstacle obs_start, obs_end (no, 3), obs_faces, obs_edges (may be empty). Runs
 //      detection -> impact zones -> QPs until no impact remains (or the rigid fallback).
@@ -19,16 +20,32 @@
 //      (I, 3), weights (I, 4), bary (I, 2), flags as for ccd; impact_x_end (I, 4, 3) end
 //      positions of the motion it was found on; iteration (I,) int64 (-1: found during the
 //      fallback); lam (I,); in_qp (I,) bool; frozen (n,) bool (vertices kept at x_start by the
-//      fallback); status (7,) int64 = (iterations, impacts, zones, converged, fallback,
-//      fallback_zones, bounded_zones); timing (2,) float64 seconds = (detection, response);
+//      fallback); status (8,) int64 = (iterations, impacts, zones, converged, fallback,
+//      fallback_zones, bounded_zones, obstacle trees: 0 built, 1 refitted, 2 kept as they
+//      were); timing (2,) float64 seconds = (detection, response);
 //      rounds (R, 5) float64, one row per detection round: (round, impacts found, zones
-//      solved, detection seconds, response seconds), the rigid fallback as round -1.
+//      solved, detection seconds, response seconds), the rigid fallback as round -1; work
+//      (R, 8) int64, the QP work of each round: (QPs solved, active-set iterations, working-set
+//      changes, zones kept from the round before, constraints the QPs started from, hinted
+//      constraints in the zones solved, QPs solved from a guessed start, of those solved again
+//      from their own start); settled (I,) bool: active (lam > 0) in a zone whose QP
+//      solution is strict, the rows to pass as the next step's hint.
 //      arcsim_rules: bit 0, a round keeps only the impacts that share no cloth vertex with an
 //      earlier one (by time of impact); bit 1, ArcSim's narrow phase (continuous_collision_arcsim:
-//      only pairs that meet). Not differentiable by itself.
+//      only pairs that meet). hint (K, 5) int64, optional: rows (kind, verts) of impacts expected
+//      to be active (the previous step's with lam > 0), where the first round's QPs start; z and
+//      lam do not depend on it, only the work. guess: QPs are first solved from a guessed
+//      start (the hint; a merged zone's new impacts) and keep that solution only when it is
+//      strict (the same to the bit); false solves each from its own start, for comparison.
+//      reuse_trees: the broad phase's trees kept from the previous call on this thread (an
+//      obstacle that did not move keeps its trees, one that moved has them refitted, a new
+//      mesh builds them); false builds them anew, the same impacts. Zones and detection run on
+//      torch's intra-op threads; the results do not depend on their number. Not
+//      differentiable by itself.
 //  collide_fields() -> str[]: the names of collide's outputs, in order.
 #include <torch/library.h>
 
+#include <algorithm>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -36,6 +53,7 @@
 
 #include "core/collision/impact_zones.h"
 #include "ops/collision_ops.h"
+#include "ops/torch_parallel.h"
 
 namespace diffcloth::ops {
 
@@ -46,8 +64,8 @@ namespace {
 
 // The names of collide's outputs, in order (diffcloth/_collision_ops.py: CollideResult).
 const std::vector<std::string> kCollideFields = {
-    "z",         "kind", "verts", "t",      "normal", "weights", "bary",  "flags", "impact_x_end",
-    "iteration", "lam",  "in_qp", "frozen", "status", "timing",  "rounds"};
+    "z",         "kind", "verts", "t",      "normal", "weights", "bary",   "flags", "impact_x_end",
+    "iteration", "lam",  "in_qp", "frozen", "status", "timing",  "rounds", "work",  "settled"};
 
 std::vector<ZoneConstraint> zone_constraints(const Tensor& verts, const Tensor& normal,
                                              const Tensor& weights, const Tensor& h, long n) {
@@ -104,7 +122,9 @@ std::tuple<Tensor, Tensor> impact_projection(const Tensor& x, const Tensor& mass
     const bool* p = a.data_ptr<bool>();
     hint.assign(p, p + cons.size());
   }
-  const ZoneSolution sol = solve_impact_zones(X, M, cons, nullptr, hint);
+  // The hint is trusted: the rebuild's forward values are replaced by collide's.
+  const ZoneSolution sol =
+      solve_impact_zones(X, M, cons, nullptr, hint, {}, torch_parallel_for(), false);
   for (size_t zi = 0; zi < sol.failed.size(); ++zi)
     TORCH_CHECK_VALUE(!sol.failed[zi], "impact_projection: the QP of impact zone ", zi,
                       " is infeasible or did not converge");
@@ -135,7 +155,8 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
                             const Tensor& edges, const Tensor& mass, const Tensor& obs_start,
                             const Tensor& obs_end, const Tensor& obs_faces, const Tensor& obs_edges,
                             bool self_collision, double thickness, int64_t max_iterations,
-                            int64_t arcsim_rules) {
+                            int64_t arcsim_rules, const std::optional<Tensor>& hint, bool guess,
+                            bool reuse_trees) {
   SurfaceMesh cloth{to_positions(x_start, "x_start"), to_positions(x_end, "x_end"),
                     to_indices<3>(faces, "faces"), to_indices<2>(edges, "edges")};
   const long n = cloth.start.rows();
@@ -150,8 +171,22 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   TORCH_CHECK_VALUE(thickness >= 0 && std::isfinite(thickness),
                     "thickness: expected a finite value >= 0, got ", thickness);
   TORCH_CHECK_VALUE(max_iterations >= 1, "max_iterations: expected >= 1, got ", max_iterations);
-  CollisionOptions opt{self_collision, thickness, int(max_iterations), (arcsim_rules & 1) != 0,
-                       (arcsim_rules & 2) != 0};
+  CollisionOptions opt;
+  opt.self_collision = self_collision;
+  opt.thickness = thickness;
+  opt.max_iterations = int(max_iterations);
+  opt.independent_impacts = (arcsim_rules & 1) != 0;
+  opt.arcsim_narrow_phase = (arcsim_rules & 2) != 0;
+  opt.pfor = torch_parallel_for();
+  opt.guess_starts = guess;
+  opt.reuse_trees = reuse_trees;
+  if (hint.has_value() && hint->defined()) {
+    const auto K = to_indices<5>(*hint, "hint");
+    opt.active_hint.resize(K.rows());
+    for (long i = 0; i < K.rows(); ++i)
+      for (int k = 0; k < 5; ++k) opt.active_hint[i][k] = K(i, k);
+    std::sort(opt.active_hint.begin(), opt.active_hint.end());
+  }
   CollisionResult res;
   try {
     res = resolve_collisions(cloth, M, obstacle, opt);
@@ -165,6 +200,7 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   Tensor nrm = at::empty({I, 3}, D), w = at::empty({I, 4}, D), bary = at::empty({I, 2}, D);
   Tensor flags = at::empty({I}, L), xe = at::empty({I, 4, 3}, D), iter = at::empty({I}, L);
   Tensor in_qp = at::empty({I}, at::dtype(at::kBool));
+  Tensor settled = at::empty({I}, at::dtype(at::kBool));
   Tensor frozen = at::empty({n}, at::dtype(at::kBool));
   for (long i = 0; i < I; ++i) {
     const Impact& imp = res.impacts[i];
@@ -173,6 +209,7 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
     flags[i] = imp.flags;
     iter[i] = imp.iteration;
     in_qp[i] = bool(res.in_qp[i]);
+    settled[i] = bool(res.settled[i]);
     auto pv = verts.data_ptr<int64_t>() + 4 * i;
     auto pw = w.data_ptr<double>() + 4 * i;
     auto px = xe.data_ptr<double>() + 12 * i;
@@ -187,9 +224,10 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   }
   for (long v = 0; v < n; ++v) frozen.data_ptr<bool>()[v] = bool(res.frozen[v]);
   const CollisionStatus& st = res.status;
-  Tensor status = at::tensor(std::vector<int64_t>{st.iterations, st.impacts, st.zones, st.converged,
-                                                  st.fallback, st.fallback_zones, st.bounded_zones},
-                             L);
+  Tensor status = at::tensor(
+      std::vector<int64_t>{st.iterations, st.impacts, st.zones, st.converged, st.fallback,
+                           st.fallback_zones, st.bounded_zones, int64_t(st.obstacle_trees)},
+      L);
   Tensor timing = at::tensor(std::vector<double>{st.detection_seconds, st.response_seconds}, D);
   Tensor rounds = at::empty({long(res.rounds.size()), 5}, D);
   for (size_t r = 0; r < res.rounds.size(); ++r) {
@@ -198,9 +236,16 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
     row[0] = cr.round, row[1] = double(cr.impacts), row[2] = double(cr.zones);
     row[3] = cr.detection_seconds, row[4] = cr.response_seconds;
   }
+  Tensor work = at::empty({long(res.rounds.size()), 8}, L);
+  for (size_t r = 0; r < res.rounds.size(); ++r) {
+    const ZoneWork& zw = res.rounds[r].work;
+    int64_t* row = work.data_ptr<int64_t>() + 8 * r;
+    row[0] = zw.qps, row[1] = zw.iterations, row[2] = zw.changes, row[3] = zw.kept;
+    row[4] = zw.started, row[5] = zw.hinted, row[6] = zw.guessed, row[7] = zw.retried;
+  }
   std::vector<Tensor> out = {
-      positions_tensor(res.z), kind,  verts,  t,      nrm,    w,     bary, flags, xe, iter,
-      to_tensor(res.lambda),   in_qp, frozen, status, timing, rounds};
+      positions_tensor(res.z), kind,  verts,  t,      nrm,    w,      bary, flags,  xe, iter,
+      to_tensor(res.lambda),   in_qp, frozen, status, timing, rounds, work, settled};
   TORCH_INTERNAL_ASSERT(out.size() == kCollideFields.size());
   return out;
 }
@@ -215,7 +260,8 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
       "collide(Tensor x_start, Tensor x_end, Tensor faces, Tensor edges, Tensor mass, "
       "Tensor obs_start, Tensor obs_end, Tensor obs_faces, Tensor obs_edges, "
       "bool self_collision, float thickness, int max_iterations, "
-      "int arcsim_rules=0) -> Tensor[]",
+      "int arcsim_rules=0, Tensor? hint=None, bool guess=True, bool reuse_trees=True) -> "
+      "Tensor[]",
       cpu_kernel(&collide));
   m.def("collide_fields() -> str[]", &collide_fields);
   m.def(

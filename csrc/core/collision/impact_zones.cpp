@@ -1,5 +1,6 @@
 #include "core/collision/impact_zones.h"
 
+#include <algorithm>
 #include <chrono>
 #include <limits>
 #include <numeric>
@@ -12,6 +13,9 @@
 namespace diffcloth::collision {
 
 namespace {
+
+// Zones holding fewer constraints than this in all are solved in the calling thread.
+constexpr long kParallelZoneConstraints = 256;
 
 struct Zone {
   std::vector<long> verts;  // cloth vertices, sorted
@@ -34,11 +38,15 @@ std::vector<Zone> zones_of(const std::vector<ZoneConstraint>& cons, long n,
   return zs;
 }
 
+// The position of cloth vertex v in the zone's (sorted) vertices.
+long local_of(const Zone& zone, long v) {
+  return long(std::lower_bound(zone.verts.begin(), zone.verts.end(), v) - zone.verts.begin());
+}
+
 // Local QP data of one zone: variables are the xyz of its vertices.
-void zone_qp(const Zone& zone, const std::vector<ZoneConstraint>& cons, long n,
-             std::vector<long>& local, SparseRowMatrix& G, Eigen::VectorXd& h) {
+void zone_qp(const Zone& zone, const std::vector<ZoneConstraint>& cons, SparseRowMatrix& G,
+             Eigen::VectorXd& h) {
   const long nv = long(zone.verts.size()), m = long(zone.cons.size());
-  for (long a = 0; a < nv; ++a) local[zone.verts[a]] = a;
   std::vector<Eigen::Triplet<double, long>> trip;
   h.resize(m);
   for (long r = 0; r < m; ++r) {
@@ -47,7 +55,7 @@ void zone_qp(const Zone& zone, const std::vector<ZoneConstraint>& cons, long n,
     for (int k = 0; k < 4; ++k) {
       if (c.verts[k] < 0 || c.weights[k] == 0) continue;
       for (int d = 0; d < 3; ++d)
-        trip.emplace_back(r, 3 * local[c.verts[k]] + d, c.weights[k] * c.normal[d]);
+        trip.emplace_back(r, 3 * local_of(zone, c.verts[k]) + d, c.weights[k] * c.normal[d]);
     }
   }
   G.resize(m, 3 * nv);
@@ -102,7 +110,8 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
                                 const std::vector<ZoneConstraint>& cons,
                                 const ZoneSolution* previous, const std::vector<char>& hint,
-                                const MoveBound& bound) {
+                                const MoveBound& bound, const ParallelFor& pfor, bool verify_guess,
+                                bool guess_starts) {
   const long n = x.rows();
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " vertex masses, got " +
@@ -114,10 +123,12 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
   sol.zones = long(zones.size());
   sol.failed.assign(zones.size(), 0);
   sol.bounded.assign(zones.size(), 0);
-  std::vector<long> local(n, -1);
+  sol.strict.assign(zones.size(), 0);
   const long prev_count = previous ? long(previous->zone.size()) : 0;
   std::vector<long> prev_size(previous ? previous->zones : 0, 0);
   for (long i = 0; i < prev_count; ++i) ++prev_size[previous->zone[i]];
+  // Zones unchanged since the previous round keep their solution; the others are QPs.
+  std::vector<long> todo;
   for (size_t zi = 0; zi < zones.size(); ++zi) {
     const Zone& zone = zones[zi];
     if (prev_count > 0) {
@@ -125,17 +136,33 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
       bool same = pz >= 0 && prev_size[pz] == long(zone.cons.size());
       for (size_t r = 0; same && r < zone.cons.size(); ++r)
         same = zone.cons[r] < prev_count && previous->zone[zone.cons[r]] == pz;
-      if (same) {  // unchanged since the previous round: same QP, same solution
+      if (same) {  // same QP, same solution
         sol.failed[zi] = previous->failed[pz];
         sol.bounded[zi] = previous->bounded[pz];
+        sol.strict[zi] = previous->strict[pz];
         for (long v : zone.verts) sol.z.row(v) = previous->z.row(v);
         for (long c : zone.cons) sol.lambda[c] = previous->lambda[c];
+        ++sol.work.kept;
         continue;
       }
     }
+    todo.push_back(long(zi));
+  }
+  // Largest first, so that the workers end together.
+  std::stable_sort(todo.begin(), todo.end(),
+                   [&](long a, long b) { return zones[a].cons.size() > zones[b].cons.size(); });
+  std::vector<QPResult> results(todo.size());
+  std::vector<long> hinted(todo.size(), 0);
+  std::vector<char> guessed(todo.size(), 0), retried(todo.size(), 0);
+  long total = 0;  // constraints to solve: few are not worth waking other threads for
+  for (long zi : todo) total += long(zones[zi].cons.size());
+  const ParallelFor serial = serial_loop;
+  run_tasks(total < kParallelZoneConstraints ? serial : pfor, long(todo.size()), [&](int64_t task) {
+    const long zi = todo[task];
+    const Zone& zone = zones[zi];
     SparseRowMatrix G;
     Eigen::VectorXd h;
-    zone_qp(zone, cons, n, local, G, h);
+    zone_qp(zone, cons, G, h);
     const long nv = long(zone.verts.size());
     Eigen::VectorXd xz(3 * nv), mz(3 * nv);
     for (long a = 0; a < nv; ++a)
@@ -143,16 +170,42 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
         xz[3 * a + d] = x(zone.verts[a], d);
         mz[3 * a + d] = vertex_mass[zone.verts[a]];
       }
-    QPOptions opt;
-    opt.max_move_ratio = kZoneMaxMoveRatio;
+    // The QP's own start: the constraints active in the previous round (none in the first).
+    // The guess: those, this round's new constraints (found at the previous solution, which
+    // violates them) and, in the first round, the hinted ones. A solve from the guess is kept
+    // when its solution is strict (QPResult::strict: the same as from the own start, to the
+    // bit), else the QP is solved again from its own start. A zone merged from a previous
+    // zone whose solution was not strict is not guessed (it would most likely be solved
+    // twice).
+    QPOptions own, guess;
+    own.max_move_ratio = guess.max_move_ratio = kZoneMaxMoveRatio;
+    bool merged_strict = true;
     for (size_t r = 0; r < zone.cons.size(); ++r) {
       const long c = zone.cons[r];
-      if (c < prev_count ? previous->lambda[c] > 0 : (c < long(hint.size()) && hint[c]))
-        opt.warm_start.push_back(long(r));
+      const bool hint_c = c < long(hint.size()) && hint[c];
+      hinted[task] += hint_c;
+      if (c < prev_count) merged_strict = merged_strict && previous->strict[previous->zone[c]];
+      if (c < prev_count ? previous->lambda[c] > 0 : false) own.warm_start.push_back(long(r));
+      if (c < prev_count ? previous->lambda[c] > 0 : (previous || hint_c))
+        guess.warm_start.push_back(long(r));
     }
-    const QPResult r = solve_projection_qp(xz, mz, G, h, opt);
+    QPResult& r = results[task];
+    if (!guess_starts || !merged_strict || guess.warm_start == own.warm_start) {
+      r = solve_projection_qp(xz, mz, G, h, own);
+    } else {
+      r = solve_projection_qp(xz, mz, G, h, guess);
+      guessed[task] = 1;
+      if (verify_guess && !r.strict) {
+        const QPResult first = r;
+        r = solve_projection_qp(xz, mz, G, h, own);
+        r.iterations += first.iterations;
+        r.changes += first.changes;
+        retried[task] = 1;
+      }
+    }
     if (!r.feasible || !r.converged) sol.failed[zi] = 1;
-    if (!r.feasible) continue;
+    sol.strict[zi] = r.strict;
+    if (!r.feasible) return;
     for (long a = 0; a < nv; ++a)
       for (int d = 0; d < 3; ++d) sol.z(zone.verts[a], d) = r.z[3 * a + d];
     for (size_t r_ = 0; r_ < zone.cons.size(); ++r_) sol.lambda[zone.cons[r_]] = r.lambda[r_];
@@ -164,6 +217,15 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
       }
       if (move > bound.factor * (step + bound.slack)) sol.failed[zi] = sol.bounded[zi] = 1;
     }
+  });
+  for (size_t k = 0; k < todo.size(); ++k) {
+    ++sol.work.qps;
+    sol.work.iterations += results[k].iterations;
+    sol.work.changes += results[k].changes;
+    sol.work.started += results[k].started;
+    sol.work.hinted += hinted[k];
+    sol.work.guessed += guessed[k];
+    sol.work.retried += retried[k];
   }
   return sol;
 }
@@ -184,7 +246,6 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
   out.grad_h.setZero(I);
   std::vector<long> zone_of;
   std::vector<Zone> zones = zones_of(cons, n, zone_of);
-  std::vector<long> local(n, -1);
   // The comparison (dense KKT on the same QPs, timed and unused) runs after every zone's QR,
   // only while its records are kept.
   const bool compare = use_qr && compare_backwards() && recording();
@@ -196,7 +257,7 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
   for (const Zone& zone : zones) {
     SparseRowMatrix G;
     Eigen::VectorXd h;
-    zone_qp(zone, cons, n, local, G, h);
+    zone_qp(zone, cons, G, h);
     const long nv = long(zone.verts.size()), m = long(zone.cons.size());
     Eigen::VectorXd zz(3 * nv), mz(3 * nv), gz(3 * nv), lz(m);
     for (long a = 0; a < nv; ++a)
@@ -219,7 +280,7 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
       out.grad_h[i] = -adj.mu[r];
       for (int k = 0; k < 4; ++k) {
         if (c.verts[k] < 0) continue;
-        const long a = local[c.verts[k]];
+        const long a = local_of(zone, c.verts[k]);
         const Vec3 dG =
             -adj.mu[r] * zz.segment<3>(3 * a) + adj.lambda_eff[r] * adj.d_z.segment<3>(3 * a);
         out.grad_weights(i, k) = c.normal.dot(dG);
@@ -236,6 +297,10 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
   }
   if (compare) pair_last_records(long(deferred.size()));
   return out;
+}
+
+ContactKey contact_key(const Impact& impact) {
+  return {long(impact.kind), impact.verts[0], impact.verts[1], impact.verts[2], impact.verts[3]};
 }
 
 ZoneConstraint zone_constraint(const Impact& impact, long n, const Positions& obstacle_end,
@@ -267,7 +332,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " entries");
   CollisionDetector detector(cloth, obstacle, options.self_collision, options.thickness,
-                             options.arcsim_narrow_phase);
+                             options.arcsim_narrow_phase, options.pfor, options.reuse_trees);
   detect_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
   auto timed_detect = [&](const Positions& end, int iteration) {
     const auto t0 = std::chrono::steady_clock::now();
@@ -276,6 +341,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
     return found;
   };
   CollisionResult res;
+  res.status.obstacle_trees = detector.obstacle_fit();
   res.z = cloth.end;
   res.frozen.assign(n, 0);
   MoveBound bound;
@@ -286,14 +352,23 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
         std::max(obstacle_motion, (obstacle.end.row(v) - obstacle.start.row(v)).norm());
   bound.slack = 2 * options.thickness + obstacle_motion;
   std::vector<ZoneConstraint> cons;
+  std::vector<char> hint;  // per constraint: its key is in options.active_hint
   ZoneSolution sol;
   bool clean = false, failed = false;
   std::vector<Impact> fresh;
+  const std::vector<ContactKey>& keys = options.active_hint;
   auto record = [&](const std::vector<Impact>& found) {  // impacts and their constraints
     for (const Impact& imp : found) {
       res.impacts.push_back(imp);
       cons.push_back(zone_constraint(imp, n, obstacle.end, options.thickness));
+      hint.push_back(!keys.empty() &&
+                     std::binary_search(keys.begin(), keys.end(), contact_key(imp)));
     }
+  };
+  auto add_work = [](ZoneWork& to, const ZoneWork& w) {
+    to.qps += w.qps, to.iterations += w.iterations, to.changes += w.changes;
+    to.kept += w.kept, to.started += w.started, to.hinted += w.hinted;
+    to.guessed += w.guessed, to.retried += w.retried;
   };
   using clock = std::chrono::steady_clock;
   for (int it = 0;; ++it) {
@@ -316,8 +391,11 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
     }
     res.status.iterations = it + 1;
     const auto t_solve = clock::now();
-    sol = solve_impact_zones(cloth.end, vertex_mass, cons, it > 0 ? &sol : nullptr, {}, bound);
+    sol = solve_impact_zones(cloth.end, vertex_mass, cons, it > 0 ? &sol : nullptr, hint, bound,
+                             options.pfor, true, options.guess_starts);
     round.zones = sol.zones;
+    round.work = sol.work;
+    add_work(res.status.work, sol.work);
     round.response_seconds = std::chrono::duration<double>(clock::now() - t_solve).count();
     res.rounds.push_back(round);
     res.z = sol.z;
@@ -387,11 +465,15 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
 
   res.lambda.setZero(long(res.impacts.size()));
   res.in_qp.assign(res.impacts.size(), 0);
+  res.settled.assign(res.impacts.size(), 0);
   for (size_t i = 0; i < res.impacts.size(); ++i) {
     bool frozen = false;
     for (long v : cons[i].verts) frozen = frozen || (v >= 0 && res.frozen[v]);
     res.in_qp[i] = !frozen;
-    if (!frozen && i < size_t(sol.lambda.size())) res.lambda[long(i)] = sol.lambda[long(i)];
+    if (!frozen && i < size_t(sol.lambda.size())) {
+      res.lambda[long(i)] = sol.lambda[long(i)];
+      res.settled[i] = sol.lambda[long(i)] > 0 && sol.strict[sol.zone[i]];
+    }
   }
   res.status.impacts = long(res.impacts.size());
   res.status.zones = zones;

@@ -12,6 +12,7 @@
 
 #include "core/collision/detection.h"
 #include "core/collision/qr_backward.h"
+#include "core/parallel.h"
 
 namespace diffcloth::collision {
 
@@ -28,6 +29,18 @@ struct ZoneConstraint {
 // thickness), and an exact answer would throw the cloth metres away.
 constexpr double kZoneMaxMoveRatio = 1e4;
 
+// The work of the zones' QPs (sums over zones).
+struct ZoneWork {
+  long qps = 0;         // QPs solved
+  long iterations = 0;  // outer iterations of their active-set method
+  long changes = 0;     // constraints that entered or left a working set one at a time
+  long kept = 0;        // zones unchanged since the previous round: solution kept, no QP
+  long started = 0;     // constraints the QPs started from (warm starts)
+  long hinted = 0;      // constraints with the hint set, in the zones solved
+  long guessed = 0;     // QPs solved first from a guessed start (new and hinted constraints)
+  long retried = 0;     // of those, solved again from their own start (not strict)
+};
+
 struct ZoneSolution {
   Positions z;
   Eigen::VectorXd lambda;  // (I,)
@@ -35,6 +48,8 @@ struct ZoneSolution {
   long zones = 0;
   std::vector<char> failed;   // per zone: infeasible, not converged, or over the move bound
   std::vector<char> bounded;  // per zone: its solution moved a vertex past the move bound
+  std::vector<char> strict;   // per zone: its solution is strict (QPResult::strict)
+  ZoneWork work;
 };
 
 // The move bound of a zone (no catapults): the response may move a zone's vertices from their
@@ -53,14 +68,21 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 
 // x (n, 3), vertex_mass (n,) > 0. Vertices in no constraint keep z = x.
 // `previous`: the solution for a prefix of `cons` (the previous detection round, same x). A
-// zone made of exactly one previous zone's constraints keeps that solution; other zones start
-// their QP from the constraints that were active before. `hint` (per constraint, or empty):
-// constraints expected to be active, where the QPs start otherwise. Neither changes z, only
-// the work to reach it (see QPOptions::warm_start).
+// zone made of exactly one previous zone's constraints keeps that solution; the QP of any
+// other zone starts from the constraints that were active in the previous round (its own
+// start). `hint` (per constraint, or empty): constraints expected to be active (e.g. the
+// previous step's). A zone's QP is first solved from a guess (its own start, the new
+// constraints of a merged zone, the hinted ones in the first round); with `verify_guess` the
+// result is kept only when it is strict (QPResult::strict), else the QP is solved again from
+// its own start, so that neither the hint nor the guess changes z or lambda, only the work.
+// The zones are independent QPs, solved as tasks of `pfor` (largest first); the result does
+// not depend on the threads. `guess_starts` false: every QP from its own start.
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
                                 const std::vector<ZoneConstraint>& cons,
                                 const ZoneSolution* previous = nullptr,
-                                const std::vector<char>& hint = {}, const MoveBound& bound = {});
+                                const std::vector<char>& hint = {}, const MoveBound& bound = {},
+                                const ParallelFor& pfor = serial_loop, bool verify_guess = true,
+                                bool guess_starts = true);
 
 struct ZoneGradients {
   Positions grad_x;                                                        // (n, 3)
@@ -75,6 +97,11 @@ ZoneGradients impact_zones_backward(const Eigen::VectorXd& vertex_mass,
                                     const Eigen::VectorXd& lambda, const Positions& grad_z,
                                     bool use_qr);
 
+// An impact's identity from one step to the next: its kind (PairKind) and its four global
+// vertex indices, in the order detection gives them (fixed by the primitives).
+using ContactKey = std::array<long, 5>;
+ContactKey contact_key(const Impact& impact);
+
 struct CollisionOptions {
   bool self_collision = true;
   double thickness = 1e-4;
@@ -84,6 +111,16 @@ struct CollisionOptions {
   // are found again in a later round if the projection has not resolved them.
   bool independent_impacts = false;
   bool arcsim_narrow_phase = false;  // see continuous_collision_arcsim
+  // Sorted keys of impacts expected to be active (the previous step's active ones): the QPs
+  // of the first round start from the impacts among them. Changes only the work.
+  std::vector<ContactKey> active_hint;
+  // QPs solved first from a guessed start (merged zones' new impacts, the hint), kept when
+  // strict (see solve_impact_zones); false: every QP from its own start (the same result).
+  bool guess_starts = true;
+  ParallelFor pfor = serial_loop;  // runs the detection's and the zones' tasks
+  // The broad phase's trees kept from the previous call (CollisionDetector::Trees); false
+  // builds them anew (the same impacts).
+  bool reuse_trees = true;
 };
 
 struct CollisionStatus {
@@ -96,6 +133,8 @@ struct CollisionStatus {
   long bounded_zones = 0;        // zones whose solution broke the move bound (then rigid)
   double detection_seconds = 0;  // broad + narrow phase, all rounds
   double response_seconds = 0;   // impact zones and QPs, the rigid fallback
+  ZoneWork work;                 // of all rounds' QPs
+  TreeFit obstacle_trees = TreeFit::Built;  // how the obstacle's trees were met
 };
 
 // One detection-and-response round of resolve_collisions (the last round of a clean step only
@@ -106,6 +145,7 @@ struct CollisionRound {
   long zones = 0;    // impact zones solved after it (0 for a detection-only round)
   double detection_seconds = 0;
   double response_seconds = 0;
+  ZoneWork work;  // of the QPs solved after it
 };
 
 struct CollisionResult {
@@ -115,6 +155,9 @@ struct CollisionResult {
   Eigen::VectorXd lambda;    // multiplier per impact (0 outside the QP)
   std::vector<char> frozen;  // per cloth vertex: kept at its start position
   std::vector<char> in_qp;   // per impact: its zone was solved by the QP
+  // per impact: active (lambda > 0) in a zone whose solution is strict: the impacts to hint
+  // in the next step (CollisionOptions::active_hint)
+  std::vector<char> settled;
   CollisionStatus status;
 };
 
