@@ -3,7 +3,10 @@
 // zones over shared vertices, QR against the dense KKT, rank-deficient active sets.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <functional>
+#include <thread>
 #include <vector>
 
 #include "core/collision/impact_zones.h"
@@ -99,6 +102,47 @@ TEST(ProjectionQP, WarmStartAndDuplicatesGiveTheSameSolution) {
   EXPECT_LT((dup.z - cold.z).norm(), 1e-10);
 }
 
+TEST(ProjectionQP, NearlyParallelConstraintsEndWithTheTighterOneActive) {
+  // z_3 >= 0.1 and a constraint 1e-9 tighter with its normal tilted by 1e-9: dependent to the
+  // solver's tolerance. Started from the looser one, the tighter one takes its place: both
+  // hold, and the solution is the cold solve's to the bit.
+  const Eigen::VectorXd x = Eigen::Vector3d(0.0, 0.0, 0.0);
+  const Eigen::VectorXd mass = Eigen::Vector3d(1.0, 1.0, 1.0);
+  Eigen::MatrixXd G(2, 3);
+  G << 0.0, 0.0, 1.0, 1e-9, 0.0, 1.0;
+  const Eigen::VectorXd h = Eigen::Vector2d(-0.1, -0.1 - 1e-9);
+  const QPResult cold = solve_projection_qp(x, mass, sparse(G), h);
+  QPOptions opt;
+  opt.warm_start = {0};
+  const QPResult warm = solve_projection_qp(x, mass, sparse(G), h, opt);
+  for (const QPResult* r : {&cold, &warm}) {
+    ASSERT_TRUE(r->feasible && r->converged && r->strict);
+    EXPECT_GE((G * r->z + h).minCoeff(), -1e-15);
+    EXPECT_EQ(r->lambda[0], 0.0);
+    EXPECT_GT(r->lambda[1], 0.0);
+  }
+  EXPECT_TRUE((warm.z.array() == cold.z.array()).all());
+  EXPECT_TRUE((warm.lambda.array() == cold.lambda.array()).all());
+  EXPECT_GT(warm.changes, 0);  // the swap
+}
+
+TEST(ProjectionQP, StrictSolutionsDoNotDependOnTheStart) {
+  for (unsigned seed = 0; seed < 10; ++seed) {
+    const Problem p = random_problem(seed, 12, 8);
+    const QPResult cold = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h);
+    ASSERT_TRUE(cold.strict) << "seed " << seed;
+    for (long first = 0; first < 8; ++first) {  // any one constraint, then every other one
+      QPOptions opt;
+      opt.warm_start = {first};
+      for (long i = 0; i < 8; i += 2) opt.warm_start.push_back(i);
+      const QPResult warm = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h, opt);
+      ASSERT_TRUE(warm.strict);
+      EXPECT_TRUE((warm.z.array() == cold.z.array()).all()) << "seed " << seed;
+      EXPECT_TRUE((warm.lambda.array() == cold.lambda.array()).all()) << "seed " << seed;
+    }
+  }
+}
+
 TEST(ImpactZones, ConstraintsSharingVerticesFormOneZone) {
   std::vector<ZoneConstraint> cons(3);
   cons[0].verts = {0, 1, -1, -1};
@@ -144,6 +188,49 @@ std::vector<ZoneConstraint> random_zone(test::Random& rng, const Positions& x) {
     c.h = -s - rng.uniform(0.05, 0.2);
   }
   return cons;
+}
+
+// Runs the chunks of a ParallelFor on their own threads, up to `threads` at a time.
+ParallelFor thread_loop(int threads) {
+  return [threads](int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)>& fn) {
+    const int64_t chunk = std::max(grain, (n + threads - 1) / threads);
+    std::vector<std::thread> pool;
+    for (int64_t b = 0; b < n; b += chunk)
+      pool.emplace_back([&fn, b, n, chunk] { fn(b, std::min(n, b + chunk)); });
+    for (std::thread& t : pool) t.join();
+  };
+}
+
+TEST(ImpactZones, ZonesOnThreadsAndFromHintsMatchTheSerialSolve) {
+  // 60 zones of 5 impacts among 6 vertices each.
+  test::Random rng(11);
+  const long zones = 60;
+  Positions x(6 * zones, 3);
+  for (long v = 0; v < x.rows(); ++v) x.row(v) = rng.vec3().transpose();
+  Eigen::VectorXd mass(x.rows());
+  for (long v = 0; v < x.rows(); ++v) mass[v] = rng.uniform(0.5, 1.5);
+  std::vector<ZoneConstraint> cons;
+  for (long z = 0; z < zones; ++z) {
+    const Positions local = x.middleRows(6 * z, 6);
+    for (ZoneConstraint c : random_zone(rng, local)) {
+      for (long& v : c.verts)
+        if (v >= 0) v += 6 * z;
+      cons.push_back(c);
+    }
+  }
+  const ZoneSolution serial = solve_impact_zones(x, mass, cons);
+  ASSERT_EQ(serial.zones, zones);
+  std::vector<char> hint(cons.size(), 0);
+  for (size_t i = 0; i < cons.size(); i += 3) hint[i] = 1;
+  for (const ZoneSolution& sol :
+       {solve_impact_zones(x, mass, cons, nullptr, {}, {}, thread_loop(2)),
+        solve_impact_zones(x, mass, cons, nullptr, {}, {}, thread_loop(3)),
+        solve_impact_zones(x, mass, cons, nullptr, hint, {}, thread_loop(2))}) {
+    EXPECT_TRUE((sol.z.array() == serial.z.array()).all());
+    EXPECT_TRUE((sol.lambda.array() == serial.lambda.array()).all());
+    EXPECT_EQ(sol.failed, serial.failed);
+  }
+  EXPECT_EQ(serial.work.qps, zones);
 }
 
 TEST(ImpactZones, QRBackwardMatchesTheDenseKKT) {
