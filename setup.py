@@ -29,8 +29,10 @@ include_dirs = [
 # -fopenmp: at::parallel_for (the core's parallel loops, csrc/ops/torch_parallel.h) runs on
 # torch's OpenMP threads only when the extension is compiled with OpenMP; it then links the
 # libgomp that torch has loaded (same soname), so torch.set_num_threads applies.
+# EIGEN_DONT_PARALLELIZE: Eigen's own OpenMP products would compete with those loops' threads.
 extra_compile_args = ["-O3", "-fno-wrapv", "-g0", "-std=c++17", "-DEIGEN_NO_DEBUG",
-                      "-Wno-unused-parameter", "-Wno-c++20-extensions", "-fopenmp"]
+                      "-DEIGEN_DONT_PARALLELIZE", "-Wno-unused-parameter",
+                      "-Wno-c++20-extensions", "-fopenmp"]
 native = os.environ.get("DIFFCLOTH_NATIVE", "0") == "1"
 if native:
     extra_compile_args.append("-march=native")

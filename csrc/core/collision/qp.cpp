@@ -16,8 +16,6 @@ namespace {
 // Margins of QPResult::strict, relative to the problem's scale (multipliers to the largest,
 // slacks to the largest violation at x).
 constexpr double kStrictMargin = 1e-9;
-// Solves again from the violated constraints (see solve_projection_qp) at most this often.
-constexpr int kRepairs = 2;
 
 using SparseColMatrix = Eigen::SparseMatrix<double, Eigen::ColMajor, long>;
 
@@ -481,30 +479,7 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
                                 std::to_string(options.max_move_ratio));
   const double ratio2 = options.max_move_ratio * options.max_move_ratio;
   const double min_residual = 1 / (1 + ratio2);
-  Attempt best = solve_from(Ahat, bhat, warm, max_outer, min_residual);
-  // A constraint kept out of the working set as dependent on it may end violated (by the
-  // dependence tolerance), while the one it was found dependent on, nearly parallel and
-  // looser, is active: solve again from a start that takes the violated constraints first,
-  // then the working set, and keep that result if it is strict or violates less.
-  for (int repair = 0; repair < kRepairs && best.feasible && !best.strict; ++repair) {
-    std::vector<long> start;
-    for (long r = 0; r < k; ++r)
-      if (!best.passive[r] && best.slack[r] < -kStrictMargin) start.push_back(r);
-    if (start.empty()) break;
-    for (long r = 0; r < k; ++r)
-      if (best.passive[r]) start.push_back(r);
-    Attempt again = solve_from(Ahat, bhat, start, max_outer, min_residual);
-    again.iterations += best.iterations;
-    again.changes += best.changes;
-    again.started = best.started;
-    const bool better =
-        again.feasible && (again.strict || again.max_violation < best.max_violation);
-    if (!better) {
-      best.iterations = again.iterations, best.changes = again.changes;
-      break;
-    }
-    best = std::move(again);
-  }
+  const Attempt best = solve_from(Ahat, bhat, warm, max_outer, min_residual);
   res.iterations = best.iterations;
   res.changes = best.changes;
   res.started = best.started;
