@@ -94,6 +94,25 @@ def project(x, mass, G, h, backward: str = "qr"):
 # ---------------------------------------------------------------------------------------------
 
 
+class QPWork(NamedTuple):
+    """The work of the impact zones' QPs in one detection round, or summed over a step's."""
+
+    qps: int  # QPs solved
+    iterations: int  # outer iterations of their active-set method
+    changes: int  # constraints that entered or left a working set one at a time
+    zones_kept: int  # zones unchanged since the round before: their solution kept, no QP
+    started: int  # constraints the QPs started from (warm starts)
+    hinted: int  # constraints that were active in the previous step (the hint), in them
+    # QPs solved first from a guessed start (the hint, a merged zone's new impacts), and those
+    # of them solved again from their own start: the guess's solution was not strict, so it
+    # might have differed in its last digits
+    guessed: int
+    retried: int
+
+
+NO_QP_WORK = QPWork(*(0,) * len(QPWork._fields))
+
+
 @dataclass
 class CollisionStatus:
     """Outcome of :func:`resolve`, returned as data (nothing is printed)."""
@@ -112,23 +131,9 @@ class CollisionStatus:
     # per detection round: (round, impacts found, zones solved, detection s, response s);
     # round -1 is the rigid fallback
     rounds: tuple = ()
-    # the work of the zones' QPs, all rounds: QPs solved, active-set iterations, working-set
-    # changes (constraints entering or leaving one at a time), zones kept unchanged from the
-    # round before (no QP), constraints the QPs started from (warm starts), constraints the
-    # hint marked active, QPs solved first from a guessed start (the hint, a merged zone's new
-    # impacts) and those of them solved again from their own start (the guess's solution was
-    # not strict, so it might have differed in its last digits)
-    qps: int = 0
-    qp_iterations: int = 0
-    qp_changes: int = 0
-    zones_kept: int = 0
-    qp_started: int = 0
-    hinted: int = 0
-    qp_guessed: int = 0
-    qp_retried: int = 0
-    # per detection round: (QPs, iterations, changes, zones kept, started, hinted, guessed,
-    # retried)
-    round_work: tuple = ()
+    # the work of the zones' QPs: their sums over the rounds, and per detection round
+    qp_work: QPWork = NO_QP_WORK
+    round_work: tuple = ()  # of QPWork
     # how the broad phase met the obstacle's trees: "built" (a new mesh, or reuse_trees off),
     # "refitted" (it moved), "kept" (it did not move since the previous call on this thread)
     obstacle_trees: str = "built"
@@ -280,12 +285,12 @@ def _status_of(out: CollideResult) -> CollisionStatus:
     s = [int(v) for v in out.status]
     rounds = tuple((int(r[0]), int(r[1]), int(r[2]), float(r[3]), float(r[4]))
                    for r in out.rounds.tolist())
-    work = tuple(tuple(r) for r in out.work.tolist())
-    total = [sum(r[k] for r in work) for k in range(8)]
+    work = tuple(QPWork(*r) for r in out.work.tolist())
+    total = QPWork(*(sum(column) for column in zip(*work))) if work else NO_QP_WORK
     contacts = torch.cat([out.kind[out.settled, None], out.verts[out.settled]], dim=1)
     return CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5], s[6],
-                           float(out.timing[0]), float(out.timing[1]), rounds, *total,
-                           round_work=work, obstacle_trees=_TREE_FITS[s[7]],
+                           float(out.timing[0]), float(out.timing[1]), rounds, total, work,
+                           obstacle_trees=_TREE_FITS[s[7]],
                            contacts=contacts)
 
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import torch
 
 from . import ops
+from .collision import NO_QP_WORK, QPWork
 from .material import Material
 from .scene import Scene
 from .scene_checks import check_device
@@ -41,21 +42,9 @@ class StepStatus:
     rounds: tuple = ()
     proximity_seconds: float = 0.0  # finding the proximity constraints
     solve_seconds: float = 0.0  # the implicit step (assembly, factorization, solve)
-    # the work of the impact zones' QPs (all rounds), as in
-    # :class:`diffcloth.collision.CollisionStatus`: QPs solved, active-set iterations,
-    # working-set changes, zones kept from the round before without a QP, constraints the QPs
-    # started from, constraints that were active in the previous step (State.contacts), QPs
-    # solved first from a guessed start and those of them solved again from their own start
-    qps: int = 0
-    qp_iterations: int = 0
-    qp_changes: int = 0
-    zones_kept: int = 0
-    qp_started: int = 0
-    hinted: int = 0
-    qp_guessed: int = 0
-    qp_retried: int = 0
-    # per detection round: (QPs, iterations, changes, zones kept, started, hinted, guessed,
-    # retried)
+    # the work of the impact zones' QPs (:class:`diffcloth.collision.QPWork`): summed over the
+    # step's detection rounds, and per round
+    qp_work: QPWork = NO_QP_WORK
     round_work: tuple = ()
     message: str = ""
     # edge-triangle crossings at the end of the step (Simulator(check_intersections=True));

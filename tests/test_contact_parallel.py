@@ -166,10 +166,10 @@ def test_previous_contacts_change_the_work_not_the_rollout():
             hinted = sim.step(hinted)
             plain = sim.step(dataclasses.replace(plain, contacts=None))
             assert torch.equal(hinted.x, plain.x) and torch.equal(hinted.v, plain.v)
-            work["hinted"] += hinted.status.qp_iterations
-            work["plain"] += plain.status.qp_iterations
-            used += hinted.status.hinted > 0 and hinted.status.qp_guessed > 0
-            assert plain.status.hinted == 0
+            work["hinted"] += hinted.status.qp_work.iterations
+            work["plain"] += plain.status.qp_work.iterations
+            used += hinted.status.qp_work.hinted > 0 and hinted.status.qp_work.guessed > 0
+            assert plain.status.qp_work.hinted == 0
     assert hinted.status.impacts > 1000 and hinted.contacts.shape[1] == 5
     assert used >= 10
     assert work["hinted"] < 0.7 * work["plain"], work
