@@ -18,21 +18,28 @@ Cases (all run in one process and reported together):
 * ``free``: the same cloth hanging by two corner handles, no obstacle, no self-collision (no
   collision handling at all): the reference of the ``x free`` ratios;
 * friction: the 32x32 sphere drape (self, prox) with obstacle_friction 0.3 (default) and 0;
-* threads: the 64x64 sphere drape (self, prox) forward with each ``--threads`` count (forward
-  only, no autograd tape; every other case runs its forward with the tape, the initial velocity
-  requiring grad, as a differentiable rollout does).
+* threads: forward only (no autograd tape), with each ``--threads`` count: the 64x64 sphere
+  drape (self, prox), and the ``--imp-grid`` (32) sphere drape with impacts only (self, imp),
+  where the impact zones' QPs dominate; that one also once without the previous step's contacts
+  as the QPs' warm start (``nohint``: each state's ``contacts`` dropped), with the first thread
+  count. Every other case runs its forward with the tape, the initial velocity requiring grad,
+  as a differentiable rollout does.
 
 Per case: forward ms per step over the run (and over steps 5-34 of the drapes, 0-based, where
 the cloth is settling on the obstacle), backward ms per step (one loss, the squared final
 positions, backward through the whole rollout, or its last ``--backward-steps`` steps), impacts
-per step (mean, max), proximity pairs per step, detection and response ms (from StepStatus),
-fallback steps, edge-triangle intersections (collision.intersections through
+per step (mean, max), proximity pairs per step, the profile from StepStatus (proximity pairs,
+implicit solve, detection and response ms), the impact zones' QP work per step (QPs,
+active-set iterations, working-set changes, QPs first solved from a guessed start and those
+solved again, constraints hinted by the previous step's contacts, zones kept from the round
+before), fallback steps, edge-triangle intersections (collision.intersections through
 Simulator.intersections: the kinds the scene handles) at the start, every 10 steps and at the end,
 the largest speed, and the ratios to the free step. A case whose forward passes
 ``--case-seconds`` of wall time stops there (``capped`` in the table and the JSON).
 
     python benchmarks/bench_contact.py [--quick] [--frames 50] [--grids 16 32 64]
-                                       [--threads 1 2] [--out results] [--no-backward]
+                                       [--threads 1 2] [--imp-grid 32] [--out results]
+                                       [--no-backward]
                                        [--backward-steps K] [--cases sphere box ...]
                                        [--basket-frames 100] [--case-seconds 240]
 
@@ -44,6 +51,7 @@ with ``--quick``) in the results folder (default ``results/``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import os
 import resource
@@ -156,7 +164,9 @@ def _intersections(sim: dc.Simulator, state: dc.State) -> int:
 def run_case(case: dict, frames: int, backward: bool, backward_steps: int | None,
              case_seconds: float, threads: int) -> dict:
     """Roll the case out, timing each step; then the backward of one loss on the final
-    positions."""
+    positions. ``case["hint"]`` False: each state's contacts (the next step's QP warm start)
+    are dropped."""
+    hint = case.get("hint", True)
     torch.set_num_threads(threads)
     frames = case.get("frames", frames)
     if backward_steps is not None and backward_steps >= frames:
@@ -184,6 +194,8 @@ def run_case(case: dict, frames: int, backward: bool, backward_steps: int | None
                                  time=state.time, step=state.step,
                                  obstacle_x=state.obstacle_x)
                 leaf, tracked, tracked_from = state.v, True, k
+            if not hint:
+                state = dataclasses.replace(state, contacts=None)
             with torch.set_grad_enabled(tracked):
                 t0 = time.perf_counter()
                 state = sim.step(state)
@@ -234,6 +246,12 @@ def run_case(case: dict, frames: int, backward: bool, backward_steps: int | None
         "iterations_max": max(st.iterations for st in stats),
         "detection_ms": 1e3 * statistics.mean(st.detection_seconds for st in stats),
         "response_ms": 1e3 * statistics.mean(st.response_seconds for st in stats),
+        "proximity_ms": 1e3 * statistics.mean(st.proximity_seconds for st in stats),
+        "solve_ms": 1e3 * statistics.mean(st.solve_seconds for st in stats),
+        "hint": hint,
+        # the QPs' work (StepStatus.qp_work) per step (mean), the guessed starts in all
+        "qp_work": {name: (sum if name in ("guessed", "retried") else statistics.mean)(
+            getattr(st.qp_work, name) for st in stats) for name in dc.collision.QPWork._fields},
         "fallback_steps": sum(int(st.fallback) for st in stats),
         "fallback_zones": sum(st.fallback_zones for st in stats),
         "unconverged_steps": sum(int(not st.converged) for st in stats),
@@ -248,7 +266,8 @@ def run_case(case: dict, frames: int, backward: bool, backward_steps: int | None
         "warnings": sorted({f"{w.category.__name__}: {w.message}"[:160] for w in caught}),
         "warning_count": len(caught),
         "per_step": {"forward_ms": [1e3 * t for t in fwd], "impacts": impacts,
-                     "proximity": prox, "max_speed": speeds},
+                     "proximity": prox, "max_speed": speeds,
+                     "qp_iterations": [st.qp_work.iterations for st in stats]},
         "_x": x,
     }
     return row
@@ -259,8 +278,8 @@ def fmt(value, spec, width):
 
 
 HEADER = (f"{'case':<26} {'verts':>5} {'steps':>5} {'fwd ms':>8} {'f5-35':>8} {'bwd ms':>8} "
-          f"{'imp avg':>7} {'imp max':>7} {'prox':>6} {'det ms':>7} {'resp ms':>7} {'fb':>3} "
-          f"{'isect':>5} {'vmax':>6} {'xfree f':>7} {'xfree b':>7} {'load':>4}")
+          f"{'imp avg':>7} {'imp max':>7} {'prox':>6} {'det ms':>7} {'resp ms':>7} {'qp it':>6} "
+          f"{'fb':>3} {'isect':>5} {'vmax':>6} {'xfree f':>7} {'xfree b':>7} {'load':>4}")
 
 
 def line(r: dict) -> str:
@@ -268,7 +287,8 @@ def line(r: dict) -> str:
     return (f"{name:<26} {r['vertices']:>5} {r['steps']:>5} {r['forward_ms']:8.2f} "
             f"{fmt(r['forward_window_ms'], '.2f', 8)} {fmt(r['backward_ms'], '.2f', 8)} "
             f"{r['impacts_mean']:7.0f} {r['impacts_max']:7d} {r['proximity_mean']:6.0f} "
-            f"{r['detection_ms']:7.2f} {r['response_ms']:7.2f} {r['fallback_steps']:>3} "
+            f"{r['detection_ms']:7.2f} {r['response_ms']:7.2f} "
+            f"{r['qp_work']['iterations']:6.0f} {r['fallback_steps']:>3} "
             f"{r['intersections_end']:>5} {r['max_speed']:6.2f} "
             f"{fmt(r.get('forward_x_free'), '.2f', 7)} {fmt(r.get('backward_x_free'), '.2f', 7)} "
             f"{r['load_average'][0]:4.1f}")
@@ -283,6 +303,8 @@ def main(argv=None):
                     help="cells per side of the 1 m cloth (16 32 64)")
     ap.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2],
                     help="torch threads: the first for every case, all for the 64x64 sweep")
+    ap.add_argument("--imp-grid", type=positive_int, default=32,
+                    help="cells per side of the impacts-only drape of the thread sweep (32)")
     ap.add_argument("--cases", nargs="+", choices=KINDS, default=list(KINDS),
                     help="which groups to run (the free references always run)")
     ap.add_argument("--no-backward", action="store_true", help="forward only")
@@ -327,18 +349,35 @@ def main(argv=None):
 
     sweep = []
     if "threads" in args.cases and 64 in args.grids and not args.quick:
-        n = 64
-        for th in args.threads:
-            case = {"name": f"sphere_{n}_self_prox_t{th}", "kind": "threads", "n": n,
-                    "scene": obstacle_scene("sphere", n, True, True), "free": None}
-            r = run_case(case, args.frames, False, None, args.case_seconds, th)
-            sweep.append(r)
-        print(f"\n64x64 sphere drape (self, prox), forward only (no tape), "
-              f"{sweep[0]['steps']} steps:")
+        m = args.imp_grid
+        groups = [(64, True, True), (m, False, True), (m, False, False)]
+        for n, prox, hint in groups:
+            counts = args.threads if hint else args.threads[:1]
+            for th in counts:
+                name = (f"sphere_{n}_self_{'prox' if prox else 'imp'}"
+                        f"{'' if hint else '_nohint'}_t{th}")
+                case = {"name": name, "kind": "threads", "n": n, "hint": hint,
+                        "scene": obstacle_scene("sphere", n, True, prox), "free": None}
+                sweep.append(run_case(case, args.frames, False, None, args.case_seconds, th))
+        print(f"\nthread sweep, forward only (no tape), {args.frames} steps (profile per "
+              "step: proximity pairs, implicit solve, detection, response, ms):")
         for r in sweep:
-            print(f"  {r['threads']} thread(s): {r['forward_ms']:.2f} ms/step, steps 5-34 "
-                  f"{fmt(r['forward_window_ms'], '.2f', 0)} ms/step, load after it "
+            w = r["qp_work"]
+            print(f"  {r['case']:<30} {r['forward_ms']:9.2f} ms/step, steps 5-34 "
+                  f"{fmt(r['forward_window_ms'], '.2f', 0)}; {r['proximity_ms']:.1f} / "
+                  f"{r['solve_ms']:.1f} / {r['detection_ms']:.1f} / {r['response_ms']:.1f}; "
+                  f"QP iterations {w['iterations']:.0f}, changes {w['changes']:.0f}, guessed "
+                  f"{w['guessed']} (again {w['retried']}); load after it "
                   f"{[round(v, 2) for v in r['load_average']]}")
+        by = {r["case"]: r for r in sweep}
+        for n, prox, _ in groups[:2]:
+            base = f"sphere_{n}_self_{'prox' if prox else 'imp'}"
+            runs = [by[f"{base}_t{th}"] for th in args.threads]
+            for r in runs[1:]:
+                if runs[0]["forward_window_ms"] and r["forward_window_ms"]:
+                    speedup = runs[0]["forward_window_ms"] / r["forward_window_ms"]
+                    print(f"  {base}: {r['threads']} threads {speedup:.2f}x as fast as "
+                          f"{runs[0]['threads']} over steps 5-34")
         torch.set_num_threads(args.threads[0])
 
     # proximity on vs off, per scene

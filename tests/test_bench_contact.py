@@ -12,7 +12,7 @@ ROW_KEYS = {
     "obstacle_friction", "steps", "capped", "forward_ms", "forward_window_ms", "backward_ms",
     "backward_steps", "impacts_mean", "impacts_max", "proximity_mean", "detection_ms",
     "response_ms", "fallback_steps", "intersections_end", "intersections_every_10", "max_speed",
-    "per_step", "free_case",
+    "per_step", "free_case", "proximity_ms", "solve_ms", "hint", "qp_work",
 }
 
 
