@@ -112,7 +112,8 @@ class Simulator:
         # The divergence guard (_check_divergence): the cloths' size, their mass, one warning.
         x0 = self.model.x0
         self._size = float((x0.max(0).values - x0.min(0).values).norm())
-        self._mass = float(self.vertex_masses().detach().sum())
+        self._guard_mass = self.vertex_masses().detach()[:, None]  # the scene's masses
+        self._mass = float(self._guard_mass.sum())
         self._warned_divergence = False
 
     # --- basic facts ---------------------------------------------------------------------------
@@ -400,9 +401,9 @@ class Simulator:
         sets ``status.diverging`` and, the first time, warns with the likely causes."""
         with torch.no_grad():
             moved = float((new.x - state.x).norm(dim=1).max())
-            m = self.vertex_masses(params)
-            ke0 = 0.5 * float((m[:, None] * state.v**2).sum())
-            ke1 = 0.5 * float((m[:, None] * new.v**2).sum())
+            # the scene's masses: a thousandfold jump does not hinge on the density's value
+            ke0 = 0.5 * float((self._guard_mass * state.v**2).sum())
+            ke1 = 0.5 * float((self._guard_mass * new.v**2).sum())
         floor = self._mass * 9.8 * max(self._size, 1e-3)
         far = moved > max(self._size, 1e-3)
         jump = ke1 > 1e3 * max(ke0, floor)
