@@ -16,6 +16,9 @@ namespace {
 // Margins of QPResult::strict, relative to the problem's scale (multipliers to the largest,
 // slacks to the largest violation at x).
 constexpr double kStrictMargin = 1e-9;
+// A dependent constraint is a member's near copy when the other members' coefficients in its
+// combination sum to at most this fraction of that member's.
+constexpr double kSwapOthers = 0.25;
 
 using SparseColMatrix = Eigen::SparseMatrix<double, Eigen::ColMajor, long>;
 
@@ -199,15 +202,16 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
     const Eigen::VectorXd hj = column(j);
     double carried = 0;  // the coefficient j takes over from a member it replaces
     if (!chol.append(hj, diag(j))) {
-      // j (nearly) depends on the working set, yet would lower the residual: mostly a nearly
-      // parallel constraint, tighter than the member it depends on. Swap it for that member
-      // (the one of largest coefficient in j's combination), which hands j its coefficient,
-      // once per constraint, so that the tighter one ends active whichever entered first;
-      // else keep j out.
+      // j (nearly) depends on the working set, yet would lower the residual. Where it is a
+      // near copy of one member (a nearly parallel constraint, and tighter: the coefficients
+      // of its combination are that member's but for kSwapOthers), swap it for that member,
+      // which hands j its coefficient, once per constraint, so that the tighter one ends
+      // active whichever entered first; else keep j out.
       long q = -1;
       if (!swapped[j] && !order.empty()) {
-        const Eigen::VectorXd alpha = chol.solve(hj);
-        alpha.cwiseAbs().maxCoeff(&q);
+        const Eigen::VectorXd alpha = chol.solve(hj).cwiseAbs();
+        const double top = alpha.maxCoeff(&q);
+        if (!(alpha.sum() - top <= kSwapOthers * top)) q = -1;  // not one member's near copy
       }
       if (q < 0) {
         barred[j] = 1;
