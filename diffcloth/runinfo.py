@@ -89,6 +89,17 @@ def save_json(path, payload: dict, indent: int = 2) -> Path:
     return path
 
 
+def save_study(out, stem: str, result: dict, plot=None) -> None:
+    """A study's outputs: ``<stem>.json`` under ``out`` and, with ``plot(result, path)``, the
+    picture ``<stem>.png``; prints where they went (and the run's ``seconds``)."""
+    out = Path(out)
+    save_json(out / f"{stem}.json", result)
+    if plot is not None:
+        plot(result, out / f"{stem}.png")
+        print(f"wrote {out / f'{stem}.png'}")
+    print(f"wrote {out / f'{stem}.json'} ({result.get('seconds', 0):.0f} s)")
+
+
 def _parsed(text: str, parse, ok, what: str, show_value: bool = False):
     """``parse(text)`` if it parses and ``ok`` holds of it; an argparse error naming ``what``
     (and the parsed value, or the text as given)."""

@@ -23,6 +23,14 @@ from .scene_checks import check_disable, check_nodes
 from .state import Control, Parameters, State, StepStatus
 from .tensors import DTYPE, as_float64, caller_dtype
 
+# Simulator(step_backward=...): the exact backward, or the approximation without the derivative
+# of the force Jacobian (bit 32 of the step op's model_flags, read by its backward only).
+STEP_BACKWARDS = ("exact", "no_jacobian_derivative")
+# The divergence warning's safe dt per wind speed: (largest wind speed in m/s, dt in s) where the
+# stability map (experiments/stability.py, docs/accuracy.md) finds the hanging cloth bounded.
+SAFE_DT_BY_WIND = ((5.0, 0.1), (20.0, 0.03), (100.0, 0.01))
+_NO_JACOBIAN_DERIVATIVE = 32
+
 __all__ = ["ClothModel", "Control", "Parameters", "Simulator", "State", "StepStatus"]
 
 
@@ -66,6 +74,13 @@ class Simulator:
         newton_tol: the relative residual at which the iterations stop, ``|R| / max(|M (v' -
             v)|, dt |M g|)`` with ``R`` the implicit Euler equations' residual (default
             1e-8).
+        step_backward: ``"exact"`` (the default: the exact gradient of the step) or
+            ``"no_jacobian_derivative"``, an approximation for comparison: the backward of the
+            linearized step without the derivative of the force Jacobian ``J`` (the terms
+            ``d(J w)/d(input)`` of ``dt (dt + d) J w``: their derivative in the positions, the
+            stiffness tables and the damping), what an implementation that differentiates only
+            the forces would compute. Its error is measured in docs/accuracy.md. The forward is
+            unchanged.
 
     :meth:`reset` warns (``RuntimeWarning``) when collision handling is on and the scene starts
     with edges crossing triangles: continuous collision detection keeps what it is given and
@@ -74,8 +89,17 @@ class Simulator:
 
     def __init__(self, scene: Scene, keep_factors: bool = True, collision_backward: str = "qr",
                  max_collision_iterations: int | None = None, check_intersections: bool = False,
-                 newton_iterations: int = 1, newton_tol: float = 1e-8):
+                 newton_iterations: int = 1, newton_tol: float = 1e-8,
+                 step_backward: str = "exact"):
         self.scene = scene
+        if step_backward not in STEP_BACKWARDS:
+            raise ValueError(f"step_backward must be one of {STEP_BACKWARDS}, got "
+                             f"{step_backward!r}")
+        if step_backward != "exact" and newton_iterations != 1:
+            raise ValueError("step_backward='no_jacobian_derivative' approximates the "
+                             "linearized step's backward; it needs newton_iterations=1")
+        self.step_backward = step_backward
+        self._backward_flag = _NO_JACOBIAN_DERIVATIVE if step_backward != "exact" else 0
         if (isinstance(newton_iterations, bool) or not isinstance(newton_iterations, int)
                 or newton_iterations < 1):
             raise ValueError(f"newton_iterations must be a positive integer, got "
@@ -198,6 +222,18 @@ class Simulator:
         face_mass = density[m.face_material] * m.face_area / 3
         return torch.zeros(m.num_vertices, dtype=DTYPE).index_add_(
             0, m.faces.reshape(-1), face_mass.repeat_interleave(3))
+
+    def energy(self, state: State, params: Parameters | None = None) -> dict[str, float]:
+        """The energies of ``state`` in J (:func:`diffcloth.energy.energies`): ``kinetic``,
+        ``stretching``, ``bending``, ``gravity`` (``-sum m g . x``) and ``elastic`` (stretching
+        plus bending), for ``params`` (default: the scene's)."""
+        from .energy import energies
+
+        s = self._state64(state)
+        with torch.no_grad():
+            e = {k: float(t) for k, t in energies(self, s.x, s.v, self._params(params)).items()}
+        e["elastic"] = e["stretching"] + e["bending"]
+        return e
 
     # --- state ---------------------------------------------------------------------------------
     def reset(self) -> State:
@@ -426,9 +462,23 @@ class Simulator:
         if self.scene.handles:
             causes.append("stiff or fast handles")
         causes.append("large external forces or a very stiff material")
+        advice = self._safe_setting(speed if float(params.wind_density) > 0 else 0.0)
         warnings.warn(f"step {new.step}: the simulation is diverging: {what}. Likely causes: "
-                      + "; ".join(causes) + ". StepStatus.diverging marks such steps (this "
-                      "warning is given once per Simulator).", RuntimeWarning, stacklevel=4)
+                      + "; ".join(causes) + ". " + advice
+                      + " StepStatus.diverging marks such steps (this warning is given once "
+                      "per Simulator).", RuntimeWarning, stacklevel=4)
+
+    def _safe_setting(self, wind_speed: float) -> str:
+        """The divergence warning's advice: the stability map's safe dt for this wind, and the
+        frame_steps that reaches it (half the dt where the step is already below it)."""
+        safe = next((dt for limit, dt in SAFE_DT_BY_WIND if wind_speed <= limit),
+                    SAFE_DT_BY_WIND[-1][1] * SAFE_DT_BY_WIND[-1][0] / max(wind_speed, 1e-300))
+        target = safe if self.dt > safe else self.dt / 2  # already below it: halve dt
+        steps = math.ceil(self.scene.frame_time / target - 1e-9)
+        return (f"Safe, in the stability map (docs/accuracy.md): dt <= {safe:g} s for a wind of "
+                f"{wind_speed:.3g} m/s (dt <= 0.01 s up to 100 m/s, 0.03 s up to 20 m/s, 0.1 s "
+                f"up to 5 m/s; stiffness up to 1e4 times a preset's at dt 0.02 s); frame_steps = "
+                f"{steps} (dt = {self.scene.frame_time / steps:.3g} s) here.")
 
     def _response_velocity(self, state: State, x_new, z, obs_end, status: StepStatus):
         """The velocity change of the collision response, ``(z - x_new) / dt``. Under
@@ -537,7 +587,8 @@ class Simulator:
             handle_nodes=nodes, handle_targets=targets,
             obstacle_x=obstacle_x, obstacle_v=obstacle_v,
             proximity_verts=pv, proximity_kind=pk, proximity_stiffness=ps,
-            dt=self.dt, topology_key=m.topology_key, model_flags=options.flags,
+            dt=self.dt, topology_key=m.topology_key,
+            model_flags=options.flags | self._backward_flag,
             repulsion_thickness=float(magic.repulsion_thickness),
             projection_thickness=float(magic.projection_thickness),
             friction_cap=options.friction_cap,

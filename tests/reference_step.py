@@ -36,106 +36,12 @@ here by double backward rather than the C++ closed form).
 
 from __future__ import annotations
 
-import math
-
 import torch
 
+from diffcloth.energy import bending_stiffness, stretching_stiffness, stretching_stiffness_grid
+from diffcloth.energy import dihedral_angles as _dihedral
+
 __all__ = ["reference_forces", "reference_step", "stretching_stiffness", "bending_stiffness"]
-
-
-def _safe_sqrt(z: torch.Tensor) -> torch.Tensor:
-    """sqrt with a zero derivative where the argument is not positive (as the C++ safe_sqrt)."""
-    pos = z > 0
-    safe = torch.where(pos, z, torch.ones_like(z))
-    return torch.where(pos, torch.sqrt(safe), torch.zeros_like(z))
-
-
-def stretching_stiffness(C00, C11, C01, table):
-    """``(F, 4)`` stiffness ``k`` at ``C = F^T F`` for per-face tables ``(F, 6, 4)``."""
-    diff = C00 - C11
-    root = _safe_sqrt(4 * C01 * C01 + diff * diff)
-    w = 0.5 * (C00 + C11 + root)
-    phi_general = torch.atan2(C01, w - C11).abs()
-    phi_axis = torch.where(C00 >= C11, torch.zeros_like(C00), torch.full_like(C00, math.pi / 2))
-    phi = torch.where(C01 == 0, phi_axis, phi_general)
-    s = (6 * (_safe_sqrt(w) - 1)).clamp(0.0, 1.0)
-    a = (phi * (8 / math.pi)).clamp(0.0, 4.0)
-    ia = a.detach().floor().clamp(max=3).long()
-    fa = a - ia.to(a.dtype)
-    w0, w1, w2 = 1 - s, s * (1 - fa), s * fa
-    rows = torch.arange(table.shape[0])
-    val = (w0[:, None] * table[:, 0] + w1[:, None] * table[rows, 1 + ia]
-           + w2[:, None] * table[rows, 2 + ia])
-    return torch.where(val > 0, 2 * val, torch.zeros_like(val))
-
-
-def stretching_samples(table):
-    """ArcSim's cache of the stiffness, ``(4, 30, 30, 30)``, for one ``(6, 4)`` table, built as
-    the paper's code builds it (dde.cpp, evaluate_stretching_samples): ``grid_sample`` of the
-    ``(4, 2, 5)`` table (row 0 at strain level 0, rows 1-5 at level 1) at each sample's
-    direction and strain level, then ``max(0, 2 .)``."""
-    n = 30
-    i, j, k = torch.meshgrid(*(torch.arange(n, dtype=table.dtype),) * 3, indexing="ij")
-    a, b, c = 0.5 + i * 2 / n, 0.5 + j * 2 / n, k * 2 / n
-    w = 0.5 * (a + b + torch.sqrt(4 * c * c + (a - b) ** 2))
-    v1, v0 = c, w - b
-    on_axis = k == 0
-    v1 = torch.where(on_axis, torch.where(i >= j, 0.0, 1.0).to(table.dtype), v1)
-    v0 = torch.where(on_axis, torch.where(i >= j, 1.0, 0.0).to(table.dtype), v0)
-    angle = (torch.atan2(v1, v0) / math.pi).abs() * 8
-    strain = (torch.sqrt(w) - 1) * 6
-    grid = torch.stack([angle / 2 - 1, strain * 2 - 1], -1).reshape(1, n * n, n, 2)
-    data = torch.cat([table[0][:, None, None].expand(4, 1, 5),
-                      table[1:].T[:, None, :]], dim=1)  # (4, 2, 5)
-    out = torch.nn.functional.grid_sample(data[None], grid, mode="bilinear",
-                                          padding_mode="border", align_corners=True)
-    return torch.relu(2 * out.reshape(4, n, n, n))
-
-
-def stretching_stiffness_grid(C00, C11, C01, tables, face_material):
-    """``(F, 4)`` stiffness read trilinearly from each face's material cache at (G00, G11,
-    |G01|), clamped to the grid (dde.cpp, stretching_stiffness)."""
-    n = 30
-    G00, G11, G01 = (C00 - 1) / 2, (C11 - 1) / 2, C01 / 2
-    coords = torch.stack([G01.abs(), G11 + 0.25, G00 + 0.25], -1) * (n * 2 / (n - 1.0)) - 1
-    k = torch.zeros(C00.shape[0], 4, dtype=C00.dtype)
-    for m in range(tables.shape[0]):
-        sel = face_material == m
-        if not sel.any():
-            continue
-        samples = stretching_samples(tables[m])
-        out = torch.nn.functional.grid_sample(samples[None], coords[sel].reshape(1, 1, 1, -1, 3),
-                                              mode="bilinear", padding_mode="border",
-                                              align_corners=True)
-        k = k.index_put((sel.nonzero().squeeze(1),), out.reshape(4, -1).T)
-    return k
-
-
-def bending_stiffness(kappa_index, bias, table):
-    """``(H,)`` ``ke`` for curvature index ``kappa / (10 1/m)``, direction ``bias`` in [0, 2]
-    (units of 45 degrees) and per-hinge tables ``(H, 3, 5)``."""
-    c = kappa_index.clamp(0.0, 4.0)
-    ic = c.detach().floor().clamp(max=3).long()
-    fc = c - ic.to(c.dtype)
-    b = bias.clamp(0.0, 2.0)
-    ib = b.floor().clamp(max=1).long()
-    fb = b - ib.to(b.dtype)
-    rows = torch.arange(table.shape[0])
-    val = ((1 - fb) * (1 - fc) * table[rows, ib, ic] + (1 - fb) * fc * table[rows, ib, ic + 1]
-           + fb * (1 - fc) * table[rows, ib + 1, ic] + fb * fc * table[rows, ib + 1, ic + 1])
-    return torch.where(val > 0, val, torch.zeros_like(val))
-
-
-def _dihedral(X: torch.Tensor) -> torch.Tensor:
-    """Signed dihedral angles ``(H,)`` of hinges ``(H, 4, 3)``: edge x0-x1, x2 in face A =
-    (x0, x1, x2), x3 in face B = (x1, x0, x3)."""
-    x0, x1, x2, x3 = X.unbind(1)
-    e = x1 - x0
-    nA = torch.linalg.cross(e, x2 - x0)
-    nB = torch.linalg.cross(x3 - x0, e)
-    el = e.norm(dim=1)
-    sin_part = (torch.linalg.cross(nA, nB) * e).sum(1) / el
-    return torch.atan2(sin_part, (nA * nB).sum(1))
 
 
 def _scatter_matrix(A, idx, blocks):

@@ -180,6 +180,9 @@ def test_divergence_guard_warns_once_and_flags_the_steps():
     messages = [str(w.message) for w in caught if "diverging" in str(w.message)]
     assert len(messages) == 1 and flagged >= 2
     assert "dt = 0.1 s too large" in messages[0] and "explicit wind force" in messages[0]
+    # the safe setting of the stability map: dt <= 0.01 s at 30 m/s, reached by frame_steps 20
+    assert "dt <= 0.01 s for a wind of 30 m/s" in messages[0]
+    assert "frame_steps = 20 (dt = 0.01 s) here" in messages[0]
 
 
 def test_divergence_guard_is_quiet_on_the_default_scene():

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 
 #include "core/energies/energy.h"
@@ -300,17 +301,29 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
     // P^-1 (-R(w)), P the linearized step's matrix at the first end positions, accelerated
     // (Anderson): the model's matrix leaves out the stiffness tables' slope and the
     // compressive terms, so the plain iteration converges only linearly.
+    // A step that stops unconverged returns the iterate of the smallest residual (the
+    // accelerated iteration need not decrease it monotonically, and with contact's kinks it
+    // can wander): never worse than the linearized step it started from.
     Residual res;
-    std::vector<double> step(nd);
+    std::vector<double> step(nd), best(v_new, v_new + nd);
+    double best_residual = std::numeric_limits<double>::infinity();
     Anderson accel(kAndersonWindow);
     for (;;) {
       residual_at(t, *sp, p, x, v, v_new, &res, pfor, &rep);
-      rep.residual = res.relative;
-      if (!std::isfinite(res.relative))
+      if (!std::isfinite(res.relative) && !std::isfinite(best_residual))
         throw std::runtime_error("the Newton iterations of the step diverged (residual " +
                                  std::to_string(res.relative) + " after " +
                                  std::to_string(rep.iterations) + " iterations)");
-      if (res.relative <= p.newton_tol || rep.iterations >= p.newton_iterations) break;
+      if (res.relative < best_residual) {
+        best_residual = res.relative;
+        std::copy(v_new, v_new + nd, best.begin());
+      }
+      if (res.relative <= p.newton_tol || rep.iterations >= p.newton_iterations ||
+          !std::isfinite(res.relative)) {
+        if (res.relative > best_residual) std::copy(best.begin(), best.end(), v_new);
+        rep.residual = best_residual;
+        break;
+      }
       if (rep.iterations == 1) {
         System ns;  // the iteration matrix at the first end positions
         assemble(t, *sp, p, res.xe.data(), v_new, &ns, pfor, &rep);
@@ -432,7 +445,9 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
   for (int64_t k = 0; k < nd; ++k) {
     gdv[k] = gv_new[k] + dt * gx_new[k];
     dv[k] = v_new[k] - v[k];
-    w[k] = v[k] + dv[k];
+    // With the approximate backward, J is applied to nothing: the adjoints keep y^T dt f and
+    // the J^T y of the velocity, and leave out every derivative of J w.
+    w[k] = p.backward_no_jacobian_derivative ? 0.0 : v[k] + dv[k];
   }
   std::shared_ptr<CholeskyFactor> refactored;
   if (!factor) {

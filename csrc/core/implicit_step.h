@@ -92,6 +92,9 @@ struct StepParameters {
   bool handle_velocity = true;      // the handles' dt^2 J v in b (false: REFERENCE's formula)
   bool proximity_absolute = false;  // ArcSim's absolute threshold of degenerate proximity pairs
   bool wind_explicit = false;       // ArcSim's explicit wind force (false: integrated, wind.cpp)
+  // The approximate backward of the linearized step: the derivative of the Jacobian (the
+  // d(J w)/d(input) terms of phi = b - A dv) left out; the forward is unchanged.
+  bool backward_no_jacobian_derivative = false;
   // The energies assemble the residual of the implicit Euler equations (energy.h,
   // position_lead); set by the Newton iterations of the step, never an input.
   bool residual_mode = false;

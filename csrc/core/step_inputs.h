@@ -73,6 +73,8 @@
 #define DC_FLAG_NO_HANDLE_VELOCITY 4  // b without the handles' dt^2 J v (REFERENCE's formula)
 #define DC_FLAG_PROXIMITY_ABSOLUTE 8  // ArcSim's absolute 1e-6 m^4 threshold of degenerate pairs
 #define DC_FLAG_WIND_EXPLICIT 16      // ArcSim's explicit wind force, not integrated over the step
+#define DC_FLAG_BACKWARD_NO_JACOBIAN_DERIVATIVE \
+  32  // approximate backward: d(J w)/d(input) left out
 
 namespace diffcloth {
 

@@ -139,9 +139,10 @@ void check_args(Args& a) {
 #undef DC_CHECK_SCALAR
   TORCH_CHECK(s.of['M'] >= 1, "density must hold at least one material");
   TORCH_CHECK(
-      a.model_flags >= 0 && a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
-                                              DC_FLAG_NO_HANDLE_VELOCITY |
-                                              DC_FLAG_PROXIMITY_ABSOLUTE | DC_FLAG_WIND_EXPLICIT),
+      a.model_flags >= 0 &&
+          a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
+                            DC_FLAG_NO_HANDLE_VELOCITY | DC_FLAG_PROXIMITY_ABSOLUTE |
+                            DC_FLAG_WIND_EXPLICIT | DC_FLAG_BACKWARD_NO_JACOBIAN_DERIVATIVE),
       "model_flags must be a combination of the model bits, got ", a.model_flags);
   const int64_t P = s.of['P'];
   TORCH_CHECK(P == 0 || (std::isfinite(a.repulsion_thickness) && a.repulsion_thickness > 0.0),
@@ -270,6 +271,8 @@ StepParameters make_params(const Args& a) {
   p.handle_velocity = (a.model_flags & DC_FLAG_NO_HANDLE_VELOCITY) == 0;
   p.proximity_absolute = (a.model_flags & DC_FLAG_PROXIMITY_ABSOLUTE) != 0;
   p.wind_explicit = (a.model_flags & DC_FLAG_WIND_EXPLICIT) != 0;
+  p.backward_no_jacobian_derivative =
+      (a.model_flags & DC_FLAG_BACKWARD_NO_JACOBIAN_DERIVATIVE) != 0;
   return p;
 }
 
