@@ -167,21 +167,30 @@ def _impact_projection_backward_fake(grad_z, mass, verts, normal, weights, h, z,
 # ---------------------------------------------------------------------------------------------
 
 
+def _mass_gradient(gx, z, x, mass):
+    """dL/d(mass) of a projection ``z = argmin 1/2 sum m (z - x)^2`` on its constraints, from
+    its dL/dx: with the active set's KKT system ``M (z - x) = G^T lam, G z = h``, the adjoint
+    ``a`` of ``z`` gives ``dL/dx = M a`` and ``dL/dm = -a (z - x)`` (coordinate by coordinate;
+    summed over a vertex's three when ``mass`` is per vertex)."""
+    g = -(gx / (mass if gx.dim() == 1 else mass[:, None])) * (z - x)
+    return g if g.dim() == 1 else g.sum(1)
+
+
 def _project_setup(ctx, inputs, output):
     x, mass, G, h, use_qr = inputs
     z, lam = output
     ctx.use_qr = use_qr
-    ctx.save_for_backward(mass, G, h, z, lam)
+    ctx.save_for_backward(x, mass, G, h, z, lam)
 
 
 def _project_backward(ctx, grad_z, grad_lam):
-    mass, G, h, z, lam = ctx.saved_tensors
+    x, mass, G, h, z, lam = ctx.saved_tensors
     if grad_z is None:
         grad_z = torch.zeros_like(z)
     op = _ops.project_backward_qr if ctx.use_qr else _ops.project_backward_kkt
     gx, gG, gh = op(grad_z.contiguous(), mass, G, h, z, lam)
-    # mass is treated as a constant: no gradient flows to it.
-    return gx, None, gG, gh, None
+    gm = _mass_gradient(gx, z, x, mass) if ctx.needs_input_grad[1] else None
+    return gx, gm, gG, gh, None
 
 
 torch.library.register_autograd(
@@ -222,18 +231,19 @@ ZONE_BACKWARD_LOGS: list[list[ZoneBackwardCall]] = []
 def _ip_setup(ctx, inputs, output):
     x, mass, verts, normal, weights, h, active, use_qr = inputs
     ctx.use_qr = use_qr
-    ctx.save_for_backward(mass, verts, normal, weights, h, *output)
+    ctx.save_for_backward(x, mass, verts, normal, weights, h, *output)
 
 
 def _ip_backward(ctx, grad_z, grad_lam):
-    mass, verts, normal, weights, h, z, lam = ctx.saved_tensors
+    x, mass, verts, normal, weights, h, z, lam = ctx.saved_tensors
     if grad_z is None:
         grad_z = torch.zeros_like(z)
     args = (grad_z.contiguous(), mass, verts, normal, weights, h, z, lam, ctx.use_qr)
     for log in ZONE_BACKWARD_LOGS:
         log.append(ZoneBackwardCall(args))
     gx, gn, gw, gh = _ops.impact_projection_backward(*args)
-    return gx, None, None, gn, gw, gh, None, None
+    gm = _mass_gradient(gx, z, x, mass) if ctx.needs_input_grad[1] else None
+    return gx, gm, None, gn, gw, gh, None, None
 
 
 torch.library.register_autograd(

@@ -68,8 +68,8 @@ def project(x, mass, G, h, backward: str = "qr"):
 
     Args:
         x: positions of any shape, N = x.numel() (e.g. (n, 3) in m).
-        mass: (N,) positive diagonal of W (kg; repeat vertex masses over xyz). Treated as a
-            constant: no gradient flows to it.
+        mass: (N,) positive diagonal of W (kg; repeat vertex masses over xyz), differentiable
+            like the others.
         G: (m, N) constraint matrix.
         h: (m,) constraint offsets.
 
@@ -210,7 +210,7 @@ def resolve(
     Args:
         x_start, x_end: (n, 3) float64 cloth positions (m) at the start and end of the step.
         faces: (F, 3) int64 cloth triangles. edges: (E, 2) int64, default from the faces.
-        mass: (n,) float64 vertex masses (kg), treated as constants.
+        mass: (n,) float64 vertex masses (kg), differentiable (the QPs' metric).
         obstacle: None or ``(obs_start, obs_end, obs_faces)`` (no, 3), (no, 3), (Fo, 3);
             obstacle vertices are fixed in the QP.
         thickness: collision thickness delta (m): each impact gives ``sum w n . z >= delta``.
@@ -226,8 +226,9 @@ def resolve(
             only the work (``status.qp_iterations``, ``status.qp_changes``).
 
     Returns:
-        (z, status): z (n, 3) differentiable with respect to x_end, x_start and the obstacle
-        positions (through the impact normals, weights, times of impact and obstacle offsets);
+        (z, status): z (n, 3) differentiable with respect to x_end, x_start, the masses and
+        the obstacle positions (through the impact normals, weights, times of impact and
+        obstacle offsets);
         status a :class:`CollisionStatus`. Impacts found on a later round (motion from
         x_start to an intermediate solution) take that intermediate end as a constant.
     """
@@ -279,7 +280,7 @@ def resolve(
             RuntimeWarning,
             stacklevel=2,
         )
-    tracked = (x_start, x_end, obs_start, obs_end)
+    tracked = (x_start, x_end, mass, obs_start, obs_end)
     if not (torch.is_grad_enabled() and any(v.requires_grad for v in tracked)):
         return out.z, status
     z = _differentiable_response(out, x_start, x_end, mass, obs_start, obs_end, thickness,
@@ -339,7 +340,7 @@ def _differentiable_response(out: CollideResult, x_start, x_end, mass, obs_start
     h = (wts * is_obs * (obs_end_pts * normals[:, None, :]).sum(-1)).sum(-1) - thickness
     cloth_verts = torch.where(is_obs, torch.full_like(verts, -1), verts)
     active = out.lam[sel] > 0  # the QPs were solved in collide: start from that active set
-    z_qp = cops._ops.impact_projection(x_end, mass.detach(), cloth_verts, normals, wts, h,
+    z_qp = cops._ops.impact_projection(x_end, mass, cloth_verts, normals, wts, h,
                                        active, use_qr)[0]
     return torch.where(keep, x_start, z_qp)
 

@@ -155,8 +155,7 @@ def energies(simulator, x: torch.Tensor, v: torch.Tensor | None = None,
         if v.shape != (n, 3):
             raise ValueError(f"v must have shape ({n}, 3), got {tuple(v.shape)}")
     options = simulator.scene.model
-    face_mass = params.density[model.face_material] * model.face_area / 3
-    mass = x.new_zeros(n).index_add(0, model.faces.reshape(-1), face_mass.repeat_interleave(3))
+    mass = simulator._masses(params)
     C00, C11, C01 = _strains(x, model.dm_inv, model.faces)
     if options.stretching_lookup == "grid":
         k = stretching_stiffness_grid(C00, C11, C01, params.stretching, model.face_material)

@@ -217,7 +217,11 @@ class Simulator:
 
     def vertex_masses(self, params: Parameters | None = None) -> torch.Tensor:
         """``(n,)`` lumped vertex masses (kg) of ``params``' densities (default: the scene's)."""
-        density = (params or self.parameters()).density.detach()
+        return self._masses(params).detach()
+
+    def _masses(self, params: Parameters | None) -> torch.Tensor:
+        """The vertex masses, differentiable in ``params.density``."""
+        density = (params or self.parameters()).density
         m = self.model
         face_mass = density[m.face_material] * m.face_area / 3
         return torch.zeros(m.num_vertices, dtype=DTYPE).index_add_(
@@ -514,7 +518,7 @@ class Simulator:
             obs_start = state.obstacle_x if state.obstacle_x is not None else obs_end
             obstacle = (obs_start, obs_end, self.obstacle_faces)
         z, cs = collision.resolve(
-            state.x, x_new, self.model.faces, self.vertex_masses(params), obstacle,
+            state.x, x_new, self.model.faces, self._masses(params), obstacle,
             edges=self.model.edges, self_collision=self.handles_self_collision,
             thickness=self.scene.magic.projection_thickness,
             max_iterations=self.max_collision_iterations, backward=self.collision_backward,

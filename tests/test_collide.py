@@ -202,6 +202,24 @@ def test_gradcheck_self_collision_scene():
     )
 
 
+def test_gradcheck_self_collision_masses():
+    """The response depends on the vertex masses (the QPs' metric) wherever an impact joins
+    vertices of unequal mass: gradchecked with respect to them, and the mass gradient is not
+    zero."""
+    xs = torch.tensor([[0, 0, 0.0], [1, 0, 0.0], [0, 1, 0.0], [0.25, 0.25, 0.1],
+                       [1.6, 0.3, 0.5], [0.3, 1.6, 0.5]], dtype=f64)
+    xe = xs.clone()
+    xe[3] += torch.tensor([0.02, 0.01, -0.2], dtype=f64)
+    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    mass = torch.tensor([1.0, 1.2, 0.8, 0.5, 1.0, 1.0], dtype=f64, requires_grad=True)
+    z = collision.resolve(xs, xe, faces, mass, thickness=1e-3)[0]
+    (g,) = torch.autograd.grad((z * torch.linspace(-1, 1, 18, dtype=f64).reshape(6, 3)).sum(),
+                               mass)
+    assert g[:4].abs().min() > 0 and torch.all(g[4:] == 0)
+    assert torch.autograd.gradcheck(
+        lambda m: collision.resolve(xs, xe, faces, m, thickness=1e-3)[0], (mass,))
+
+
 def _tiny_scene_collide():
     xs, xe, faces, mass, os_, oe, of = tiny_scene()
     return _collision_ops.collide(xs, xe, faces, collision.mesh_edges(faces), mass, os_, oe, of,

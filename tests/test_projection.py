@@ -107,6 +107,17 @@ def test_gradcheck(backward, seed):
     )
 
 
+@pytest.mark.parametrize("backward", ["qr", "kkt"])
+@pytest.mark.parametrize("seed", range(3))
+def test_gradcheck_mass(backward, seed):
+    """The projection's metric: the gradient reaches the masses too."""
+    x, mass, G, h = inputs_with_grad(seed)
+    mass = mass.clone().requires_grad_()
+    assert torch.autograd.gradcheck(
+        lambda x, m, G, h: collision.project(x, m, G, h, backward=backward), (x, mass, G, h)
+    )
+
+
 def grads(backward, x, mass, G, h, weights):
     for t in (x, G, h):
         t.grad = None
@@ -392,9 +403,9 @@ def impact_zone_problem():
 def test_impact_projection_gradcheck(use_qr):
     x, mass, verts, normal, weights, _ = impact_zone_problem()
     h = torch.tensor([-0.01, -0.55], dtype=f64)  # both impacts active (strictly)
-    fn = lambda x, n, w, h: torch.ops.diffcloth.impact_projection(  # noqa: E731
-        x, mass, verts, n, w, h, None, use_qr)[0]
-    inputs = tuple(t.requires_grad_() for t in (x, normal, weights, h))
+    fn = lambda x, m, n, w, h: torch.ops.diffcloth.impact_projection(  # noqa: E731
+        x, m, verts, n, w, h, None, use_qr)[0]
+    inputs = tuple(t.requires_grad_() for t in (x, mass, normal, weights, h))
     assert torch.autograd.gradcheck(fn, inputs)
 
 
