@@ -68,6 +68,9 @@ from diffcloth.mesh import grid_corners
 from diffcloth.runinfo import machine_info, output_dir, positive_int, save_json
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
+# The environment that sets how OpenMP's and OpenBLAS's threads wait (recorded with the results).
+THREAD_VARIABLES = ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                    "OPENBLAS_THREAD_TIMEOUT")
 KINDS = ("free", "sphere", "box", "basket", "friction", "threads")
 DRAPE_WINDOW = (5, 35)  # 0-based steps [5, 35): the cloth meets the obstacle at about step 5
 CHECK_EVERY = 10  # intersection check every 10 steps
@@ -238,6 +241,7 @@ def run_case(case: dict, frames: int, backward: bool, backward_steps: int | None
         "forward_ms": 1e3 * statistics.mean(fwd),
         "forward_median_ms": 1e3 * statistics.median(fwd), "forward_max_ms": 1e3 * max(fwd),
         "forward_window_ms": 1e3 * statistics.mean(window) if window else None,
+        "forward_window_median_ms": 1e3 * statistics.median(window) if window else None,
         "window_steps": [lo, min(hi, steps)] if window else None,
         "backward_ms": None if bwd_s is None else 1e3 * bwd_s,
         "backward_steps": grad_steps, "grad_finite": grad_finite,
@@ -376,8 +380,11 @@ def main(argv=None):
             for r in runs[1:]:
                 if runs[0]["forward_window_ms"] and r["forward_window_ms"]:
                     speedup = runs[0]["forward_window_ms"] / r["forward_window_ms"]
+                    median = (runs[0]["forward_window_median_ms"]
+                              / r["forward_window_median_ms"])
                     print(f"  {base}: {r['threads']} threads {speedup:.2f}x as fast as "
-                          f"{runs[0]['threads']} over steps 5-34")
+                          f"{runs[0]['threads']} over steps 5-34 (mean step), {median:.2f}x "
+                          "(median step)")
         torch.set_num_threads(args.threads[0])
 
     # proximity on vs off, per scene
@@ -431,6 +438,7 @@ def main(argv=None):
     name = "bench_contact_quick.json" if args.quick else "bench_contact.json"
     path = save_json(out / name, {
         "machine": info, "torch_threads": args.threads[0], "frames": args.frames,
+        "thread_environment": {k: os.environ.get(k) for k in THREAD_VARIABLES},
         "basket_frames": args.basket_frames, "dt": 0.02, "grids": args.grids,
         "backward": horizon, "quick": args.quick,
         "case_seconds": args.case_seconds, "drape_window": list(DRAPE_WINDOW),

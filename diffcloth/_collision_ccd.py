@@ -37,8 +37,10 @@ def impact_geometry(kind, x_start, x_end, t, normal, bary, flags):
 
     ``t`` (B,) must come from :func:`time_of_impact` (or be constant); ``normal``, ``bary``,
     ``flags`` are the detection results. Where the detection clamped the contact point to the
-    boundary, or fell back from the face normal (near-zero area, parallel edges), those values
-    are used as constants (they are piecewise constant or undefined there).
+    boundary (a vertex beside a face, edges meeting near an end), the point is recomputed on
+    that edge or end from the positions (:func:`_clamped_contact`); where it fell back from the
+    face normal (near-zero area, parallel edges), its normal and coordinates are used as
+    constants (they are undefined there).
     """
     P = x_start + t[:, None, None] * (x_end - x_start)
     generic = (flags & _GENERIC_NORMAL) != 0
@@ -64,7 +66,9 @@ def impact_geometry(kind, x_start, x_end, t, normal, bary, flags):
     sign = torch.sign(_dot(n_raw, normal)).detach()
     n_t = n_raw * (sign / _dot(n_raw, n_raw).clamp_min(1e-300).sqrt())[:, None]
     normal = torch.where(generic[:, None], n_t, normal)
-    bary = torch.where((interior & generic)[:, None], bary_t, bary)
+    clamped = _clamped_contact(kind, P, bary)
+    bary = torch.where((interior & generic)[:, None], bary_t,
+                       torch.where((generic & ~interior)[:, None], clamped, bary))
     one = torch.ones_like(bary[:, 0])
     if kind == VERTEX_FACE:
         v, w = bary.unbind(1)
@@ -73,6 +77,44 @@ def impact_geometry(kind, x_start, x_end, t, normal, bary, flags):
         s, q = bary.unbind(1)
         weights = torch.stack([1 - s, s, -(1 - q), -q], -1)
     return normal, weights, bary
+
+
+def _clamp01(x):
+    return x.clamp(0.0, 1.0)
+
+
+def _clamped_contact(kind, P, bary):
+    """The contact point on a primitive's boundary as the detection finds it (ccd.cpp,
+    ``point_triangle_closest`` and ``segment_segment_closest``), differentiable in the
+    positions ``P`` (B, 4, 3): the branch is read from the detection's values ``bary`` (which
+    edge of the face, which parameter is clamped), the coordinate along it recomputed. Only
+    its values matter where the contact is clamped; elsewhere the result is unused."""
+    if kind == VERTEX_FACE:
+        p, a, b, c = P.unbind(1)
+        v0, w0 = bary.unbind(1)
+
+        def along(x0, x1):  # the clamped parameter of p's projection on x0 -> x1
+            d = x1 - x0
+            return _clamp01(_dot(p - x0, d) / _dot(d, d).clamp_min(1e-300))
+
+        s_ab, s_bc, s_ca = along(a, b), along(b, c), along(c, a)
+        on_ab = (w0 == 0)[:, None]  # uvw = (1 - s, s, 0)
+        on_ca = (v0 == 0)[:, None]  # uvw = (s, 0, 1 - s)
+        zero = torch.zeros_like(s_ab)
+        return torch.where(on_ab, torch.stack([s_ab, zero], -1),
+                           torch.where(on_ca, torch.stack([zero, 1 - s_ca], -1),
+                                       torch.stack([1 - s_bc, s_bc], -1)))
+    p0, p1, q0, q1 = P.unbind(1)
+    e1, e2, r = p1 - p0, q1 - q0, p0 - q0
+    a11, a12, a22 = _dot(e1, e1), _dot(e1, e2), _dot(e2, e2)
+    s0, q0_ = bary.unbind(1)
+    r_clamped = (q0_ == 0) | (q0_ == 1)
+    # the second edge's end that is closest: the first edge's parameter from its projection
+    s_r = _clamp01((q0_ * a12 - _dot(e1, r)) / a11.clamp_min(1e-300))
+    # the first edge's parameter clamped (or the edges parallel): the second's is free
+    q_s = (s0 * a12 + _dot(e2, r)) / a22.clamp_min(1e-300)
+    return torch.where(r_clamped[:, None], torch.stack([s_r, q0_], -1),
+                       torch.stack([s0, q_s], -1))
 
 
 def time_of_impact(x_start, x_end, t):

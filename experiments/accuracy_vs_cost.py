@@ -16,7 +16,7 @@ the smallest residual where contact keeps them from converging; ``--quick``: dt 
 0.04 s (the paper's frame time; a run whose steps are longer is interpolated linearly between
 them): ``E(X)`` (the paper's trajectory error: the mean distance over those frames and over the
 material points shared by every resolution, over the cloth's size) and the error of the final
-state. The settings: dt from 1/20 to 5 times the default, 2 to 10 Newton iterations at the
+state. The settings: dt from 1/40 to 5 times the default, 2 to 10 Newton iterations at the
 default dt, and half and twice the default resolution (the reference is at the default
 resolution). The cost is wall seconds per simulated second (1 thread, forward without the
 autograd tape, the faster of two runs). The Pareto front, the default's place and the cheapest
@@ -59,7 +59,8 @@ CHUNK = 10 * DT  # a scene's duration is a multiple of this (every dt of the swe
 FULL = dict(resolution=16, resolutions=(8, 16, 32), ref_div=50, grad_resolution=8,
             durations=dict(wind=0.6, sphere=0.6, pyramid=0.4), grad_steps=dict(wind=100, sphere=60,
                                                                                pyramid=60),
-            windows=(10, 50), dt_factors=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0), newton=(2, 3, 5, 10))
+            windows=(10, 50), dt_factors=(0.025, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0),
+            newton=(2, 3, 5, 10))
 QUICK = dict(resolution=8, resolutions=(4, 8, 16), ref_div=10, grad_resolution=4,
              durations=dict(wind=0.4, sphere=0.4, pyramid=0.2), grad_steps=dict(wind=20, sphere=20,
                                                                                 pyramid=20),

@@ -220,6 +220,31 @@ def test_gradcheck_self_collision_masses():
         lambda m: collision.resolve(xs, xe, faces, m, thickness=1e-3)[0], (mass,))
 
 
+def test_gradcheck_clamped_contact():
+    """A vertex passing a tilting obstacle triangle just beyond its edge (within the thickness):
+    the contact point is clamped to that edge, and its place along it moves with the
+    positions (held constant, the gradient fails this check)."""
+    obs = torch.tensor([[0, 0, 0.0], [1, 0, 0.0], [0, 1, 0.0]], dtype=f64)
+    obs_end = obs.clone()
+    obs_end[1, 2], obs_end[2, 2] = 0.03, -0.02
+    of = torch.tensor([[0, 1, 2]])
+    xs = torch.tensor([[0.7002, 0.3002, 0.05], [0.9, 0.8, 0.3], [0.6, 0.9, 0.35]], dtype=f64)
+    xe = xs.clone()
+    xe[0, 2], xe[0, 0] = -0.05, xe[0, 0] + 0.001
+    faces = torch.tensor([[0, 1, 2]])
+    mass = torch.tensor([1.0, 1.3, 0.7], dtype=f64)
+
+    def fn(a, b, o1, o2):
+        return collision.resolve(a, b, faces, mass, (o1, o2, of), thickness=1e-3,
+                                 self_collision=False)[0]
+
+    z, status = collision.resolve(xs, xe, faces, mass, (obs, obs_end, of), thickness=1e-3,
+                                  self_collision=False)
+    assert status.impacts > 0 and z[0, 2] > 0  # held above the face's edge
+    inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, obs, obs_end))
+    assert torch.autograd.gradcheck(fn, inputs)
+
+
 def _tiny_scene_collide():
     xs, xe, faces, mass, os_, oe, of = tiny_scene()
     return _collision_ops.collide(xs, xe, faces, collision.mesh_edges(faces), mass, os_, oe, of,
