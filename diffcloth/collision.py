@@ -212,7 +212,8 @@ def resolve(
         faces: (F, 3) int64 cloth triangles. edges: (E, 2) int64, default from the faces.
         mass: (n,) float64 vertex masses (kg), differentiable (the QPs' metric).
         obstacle: None or ``(obs_start, obs_end, obs_faces)`` (no, 3), (no, 3), (Fo, 3);
-            obstacle vertices are fixed in the QP.
+            obstacle vertices are fixed in the QP. A fourth entry, ``mesh_edges(obs_faces)``,
+            saves computing the edges on every call.
         thickness: collision thickness delta (m): each impact gives ``sum w n . z >= delta``.
         backward: ``"qr"`` (SPQR per zone) or ``"kkt"`` (dense KKT baseline).
         rules: ``"thickness"``: a pair closer than the thickness at a coplanarity time is an
@@ -244,10 +245,13 @@ def resolve(
         obs_start = obs_end = x_start.new_zeros(0, 3)
         obs_faces, obs_edges = _EMPTY_F, _EMPTY_E
     else:
-        obs_start, obs_end, obs_faces = obstacle
+        if len(obstacle) == 4:  # the edges given (mesh_edges(obs_faces), kept by the caller)
+            obs_start, obs_end, obs_faces, obs_edges = obstacle
+        else:
+            obs_start, obs_end, obs_faces = obstacle
+            obs_edges = mesh_edges(obs_faces) if obs_faces.numel() else _EMPTY_E
         cops.check_tensor(obs_start, "obs_start")
         cops.check_tensor(obs_end, "obs_end")
-        obs_edges = mesh_edges(obs_faces) if obs_faces.numel() else _EMPTY_E
     if hint is not None:
         if not isinstance(hint, torch.Tensor) or hint.dtype != torch.int64:
             raise TypeError("hint: expected None or an int64 tensor, got "

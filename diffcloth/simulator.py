@@ -18,6 +18,7 @@ import torch
 
 from . import ops
 from .cloth_model import ClothModel, arcsim_edges
+from .collision import mesh_edges
 from .scene import Scene
 from .scene_checks import check_disable, check_nodes
 from .state import Control, Parameters, State, StepStatus
@@ -182,6 +183,7 @@ class Simulator:
         self.obstacle_faces = torch.cat(faces) if faces else torch.zeros((0, 3), dtype=torch.long)
         self.num_obstacle_vertices = offset
         self._obstacle_edges = arcsim_edges(self.obstacle_faces)
+        self._collision_edges = mesh_edges(self.obstacle_faces)  # the detection's, kept
         disabled = {d.lower() for d in check_disable(self.scene.disable, "scene.disable")}
         on = not ({"collision", "collisions"} & disabled)
         self.handles_obstacles = on and offset > 0
@@ -516,7 +518,7 @@ class Simulator:
         obstacle = None
         if self.handles_obstacles:
             obs_start = state.obstacle_x if state.obstacle_x is not None else obs_end
-            obstacle = (obs_start, obs_end, self.obstacle_faces)
+            obstacle = (obs_start, obs_end, self.obstacle_faces, self._collision_edges)
         z, cs = collision.resolve(
             state.x, x_new, self.model.faces, self._masses(params), obstacle,
             edges=self.model.edges, self_collision=self.handles_self_collision,
