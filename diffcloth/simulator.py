@@ -68,8 +68,9 @@ class Simulator:
             acceleration), until the residual is below ``newton_tol``; the backward is then
             the exact gradient of the converged solution (implicit function theorem, solved
             the same way). ``StepStatus.newton_iterations`` and ``newton_residual`` report
-            each step; a step that does not converge keeps its last iterate (its gradient
-            is then that of the nearby exact solution, not exact). The model's stiffness
+            each step; a step that does not converge keeps its iterate of the smallest
+            residual, never worse than the linearized step (its gradient is then that of the
+            nearby exact solution, not exact). The model's stiffness
             tables make the equations only piecewise smooth: expect tens of iterations at
             dt 0.02 s (docs/accuracy.md).
         newton_tol: the relative residual at which the iterations stop, ``|R| / max(|M (v' -
@@ -495,9 +496,10 @@ class Simulator:
         dz = z - x_new
         if self.scene.model.impact_velocity != "bounded":
             return dz / self.dt
-        limit = (x_new - state.x).detach().norm(dim=1, keepdim=True)
+        # the limit is differentiable too: the response of a bounded vertex scales with it
+        limit = (x_new - state.x).norm(dim=1, keepdim=True)
         if obs_end is not None and state.obstacle_x is not None:
-            limit = limit + float((obs_end - state.obstacle_x).detach().norm(dim=1).max())
+            limit = limit + (obs_end - state.obstacle_x).norm(dim=1).max()
         size = dz.norm(dim=1, keepdim=True)
         over = size > limit
         status.velocity_bounded = int(over.sum())

@@ -351,3 +351,30 @@ def test_explicit_parameters_leave_the_scene_alone():
         sim.step(sim.reset(), params=before.replace(density=before.density * float("nan")))
     with pytest.raises(TypeError, match="params must be a Parameters"):
         sim.step(sim.reset(), params={"gravity": g})
+
+
+def test_bounded_response_velocity_is_differentiable():
+    """ModelOptions(impact_velocity="bounded"): where the response would add more velocity than
+    undoes a vertex's own motion, its velocity change is scaled to that bound; the bound moves
+    with the positions, and the gradient follows it (gradchecked, bounded vertices included)."""
+    from diffcloth.state import StepStatus
+
+    sim = Simulator(Scene(cloths=[Cloth(grid(1, 1, size=0.1), Material.preset("gray-interlock"))]))
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(4, 3, generator=gen, dtype=torch.float64)
+    state = State(x=x, v=torch.zeros_like(x), time=0.0, step=0)
+    x_new = x + 0.01 * torch.randn(4, 3, generator=gen, dtype=torch.float64)
+    # two vertices pushed far (bounded), two a little (not)
+    push = torch.tensor([[0.0, 0, 0.05], [0.04, 0, 0], [0, 0.001, 0], [0, 0, -0.002]],
+                        dtype=torch.float64)
+    z = x_new + push
+    status = StepStatus()
+    sim._response_velocity(state, x_new, z, None, status)
+    assert status.velocity_bounded == 2
+
+    def dv(x0, x1, z1):
+        start = State(x=x0, v=torch.zeros_like(x0), time=0.0, step=0)
+        return sim._response_velocity(start, x1, z1, None, StepStatus())
+
+    inputs = tuple(t.clone().requires_grad_() for t in (x, x_new, z))
+    assert torch.autograd.gradcheck(dv, inputs)
