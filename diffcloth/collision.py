@@ -229,9 +229,9 @@ def resolve(
     Returns:
         (z, status): z (n, 3) differentiable with respect to x_end, x_start, the masses and
         the obstacle positions (through the impact normals, weights, times of impact and
-        obstacle offsets);
-        status a :class:`CollisionStatus`. Impacts found on a later round (motion from
-        x_start to an intermediate solution) take that intermediate end as a constant.
+        obstacle offsets, and, for impacts found on a later round, the intermediate solution
+        their motion ended at: the projection on the earlier rounds' impacts, rebuilt);
+        status a :class:`CollisionStatus`.
     """
     if backward not in _BACKWARDS:
         raise ValueError(f"backward: expected one of {_BACKWARDS}, got {backward!r}")
@@ -311,10 +311,16 @@ _TREE_FITS = ("built", "refitted", "kept")
 
 
 def _differentiable_response(out: CollideResult, x_start, x_end, mass, obs_start, obs_end,
-                             thickness, use_qr):
+                             thickness, use_qr, chain: bool = True):
     """The response of ``out`` again, differentiable: the impact geometry from the positions at
     the times of impact, then the impact-zone projection of x_end (started from the active set
-    found by ``collide``), with the rigid fallback's vertices at x_start."""
+    found by ``collide``), with the rigid fallback's vertices at x_start.
+
+    An impact found in a later detection round met the motion from x_start to the previous
+    round's solution. With ``chain``, that solution is rebuilt as the projection of x_end on the
+    impacts of the rounds before (the rounds' own QPs), so the gradient follows it too; where
+    the rebuild does not reproduce the detection's positions (to 1e-9 m), or where a rigid
+    fallback froze vertices, those ends are taken as constants (``chain=False``)."""
     n = x_start.shape[0]
     sel = out.in_qp.nonzero().squeeze(1)
     keep = out.frozen[:, None]
@@ -322,27 +328,60 @@ def _differentiable_response(out: CollideResult, x_start, x_end, mass, obs_start
         return torch.where(keep, x_start, x_end)
     verts, kind, t = out.verts[sel], out.kind[sel], out.t[sel]
     normal, bary, flags = out.normal[sel], out.bary[sel], out.flags[sel]
+    rounds = out.iteration[sel]
     all_start = torch.cat([x_start, obs_start])
-    all_end = torch.cat([x_end, obs_end])
-    Ps = all_start[verts]
-    Pe = all_end[verts]
-    later = (out.iteration[sel] != 0)[:, None, None] & (verts < n)[:, :, None]
-    Pe = torch.where(later, out.impact_x_end[sel], Pe)  # later rounds: their end is constant
-    normals = torch.zeros(sel.numel(), 3, dtype=torch.float64)
-    wts = torch.zeros(sel.numel(), 4, dtype=torch.float64)
-    for k in (VERTEX_FACE, EDGE_EDGE):
-        idx = (kind == k).nonzero().squeeze(1)
-        if idx.numel() == 0:
-            continue
-        t_k = time_of_impact(Ps[idx], Pe[idx], t[idx])
-        n_k, w_k, _ = impact_geometry(k, Ps[idx], Pe[idx], t_k, normal[idx], bary[idx],
-                                      flags[idx])
-        normals = normals.index_put((idx,), n_k)
-        wts = wts.index_put((idx,), w_k)
     is_obs = verts >= n
-    obs_end_pts = all_end[verts]  # the fixed obstacle positions at the end of the step
-    h = (wts * is_obs * (obs_end_pts * normals[:, None, :]).sum(-1)).sum(-1) - thickness
     cloth_verts = torch.where(is_obs, torch.full_like(verts, -1), verts)
+    obs_end_pts = torch.cat([x_end, obs_end])[verts]  # obstacle rows: their fixed end positions
+    found_ends = out.impact_x_end[sel]  # each impact's motion end as the detection saw it
+
+    def geometry(idx, end):
+        """Normals, weights and offsets of the impacts ``idx``; their cloth vertices' motion
+        ends at ``end`` (n, 3), or, with None, at the detection's ends (constants)."""
+        Ps = all_start[verts[idx]]
+        Pe = torch.cat([x_end if end is None else end, obs_end])[verts[idx]]
+        if end is None:
+            later = (rounds[idx] != 0)[:, None, None] & (verts[idx] < n)[:, :, None]
+            Pe = torch.where(later, found_ends[idx], Pe)
+        normals = torch.zeros(idx.numel(), 3, dtype=torch.float64)
+        wts = torch.zeros(idx.numel(), 4, dtype=torch.float64)
+        for k in (VERTEX_FACE, EDGE_EDGE):
+            sub = (kind[idx] == k).nonzero().squeeze(1)
+            if sub.numel() == 0:
+                continue
+            j = idx[sub]
+            t_k = time_of_impact(Ps[sub], Pe[sub], t[j])
+            n_k, w_k, _ = impact_geometry(k, Ps[sub], Pe[sub], t_k, normal[j], bary[j],
+                                          flags[j])
+            normals = normals.index_put((sub,), n_k)
+            wts = wts.index_put((sub,), w_k)
+        h = ((wts * is_obs[idx]) * (obs_end_pts[idx] * normals[:, None, :]).sum(-1)).sum(-1)
+        return normals, wts, h - thickness
+
+    last = int(rounds.max())
+    if not (chain and last > 0 and not bool(out.frozen.any())):
+        normals, wts, h = geometry(torch.arange(sel.numel()), None)
+    else:
+        parts, end = [], x_end
+        for r in range(last + 1):
+            idx = (rounds == r).nonzero().squeeze(1)
+            parts.append((idx, *geometry(idx, end)))
+            if r == last:
+                break
+            done = torch.cat([p[0] for p in parts])
+            nrm, w, hh = (torch.cat([p[i] for p in parts]) for i in (1, 2, 3))
+            # started from the final active set's members among them (a start, not a result)
+            end = cops._ops.impact_projection(x_end, mass, cloth_verts[done], nrm, w, hh,
+                                              out.lam[sel][done] > 0, use_qr)[0]
+            nxt = (rounds == r + 1).nonzero().squeeze(1)
+            rows = verts[nxt] < n
+            if (end.detach()[verts[nxt][rows]] - found_ends[nxt][rows]).abs().max() > 1e-9:
+                return _differentiable_response(out, x_start, x_end, mass, obs_start, obs_end,
+                                                thickness, use_qr, chain=False)
+        order = torch.cat([p[0] for p in parts])
+        inv = torch.empty_like(order)
+        inv[order] = torch.arange(order.numel())
+        normals, wts, h = (torch.cat([p[i] for p in parts])[inv] for i in (1, 2, 3))
     active = out.lam[sel] > 0  # the QPs were solved in collide: start from that active set
     z_qp = cops._ops.impact_projection(x_end, mass, cloth_verts, normals, wts, h,
                                        active, use_qr)[0]

@@ -245,6 +245,30 @@ def test_gradcheck_clamped_contact():
     assert torch.autograd.gradcheck(fn, inputs)
 
 
+def test_gradient_through_later_detection_rounds():
+    """A box drop whose response needs three detection rounds (68, 2 and 2 impacts): the
+    impacts of rounds 1 and 2 met the motion to the previous round's solution, and the gradient
+    follows that solution (the rounds' projections rebuilt); with those ends held constant it
+    was 16% off."""
+    rng = np.random.default_rng(5)
+    ov, of = OBSTACLES["box"]()
+    v, faces = grid(6, 0.7)
+    xs = v.numpy() @ random_rotation(rng, 0.4).T + np.array(
+        [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 0.0])
+    xs[:, 2] += 0.03 - xs[:, 2].min()
+    xe = xs + np.array([0.0, 0.0, -rng.uniform(0.15, 0.4)]) + rng.normal(0, 0.02, xs.shape)
+    xs, xe = torch.tensor(xs), torch.tensor(xe)
+    mass = torch.full((xs.shape[0],), 0.01, dtype=f64)
+
+    def fn(a, b):
+        return collision.resolve(a, b, faces, mass, (ov, ov, of), thickness=1e-3)[0]
+
+    status = collision.resolve(xs, xe, faces, mass, (ov, ov, of), thickness=1e-3)[1]
+    assert [r[1] for r in status.rounds] == [68, 2, 2, 0] and not status.fallback
+    assert torch.autograd.gradcheck(fn, (xs.clone().requires_grad_(),
+                                         xe.clone().requires_grad_()))
+
+
 def _tiny_scene_collide():
     xs, xe, faces, mass, os_, oe, of = tiny_scene()
     return _collision_ops.collide(xs, xe, faces, collision.mesh_edges(faces), mass, os_, oe, of,
