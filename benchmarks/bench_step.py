@@ -11,8 +11,14 @@ upside-down square pyramid, self-contact), a cloth dropped on a box, and the han
 self-collision on and nothing colliding; per step the physics, detection, response and
 backward times separately (detection and response from the collision status).
 
+With ``--newton``, the converged step against the linearized one on the same hanging cloth:
+``Simulator(newton_iterations=100, newton_tol=1e-8)``, steps 11-50 forward without the tape,
+mean and median ms per step, the iterations and the largest residual left
+(``results/bench_step_newton.json``).
+
     python benchmarks/bench_step.py [--sizes 16 32 64] [--threads 1 2] [--steps 20]
     python benchmarks/bench_step.py --collisions [--sizes 16 32] [--steps 20]
+    python benchmarks/bench_step.py --newton [--sizes 16 32]
 """
 
 from __future__ import annotations
@@ -171,6 +177,47 @@ def main_collisions(args):
     print(f"wrote {path}")
 
 
+NEWTON = {"newton_iterations": 100, "newton_tol": 1e-8}
+
+
+def measure_newton(n: int, options: dict, steps: int = 50, skip: int = 10) -> dict:
+    """ms per step of the hanging cloth with ``options`` (forward, no tape) over steps
+    ``skip``..``steps``; the Newton iterations and residuals of those steps."""
+    sim = dc.Simulator(wind_scene(n), **options)
+    state = sim.reset()
+    times, iterations, residuals = [], [], []
+    with torch.no_grad():
+        for k in range(steps):
+            t0 = time.perf_counter()
+            state = sim.step(state)
+            if k >= skip:
+                times.append(time.perf_counter() - t0)
+                iterations.append(state.status.newton_iterations)
+                residuals.append(state.status.newton_residual)
+    return {"mesh": f"{n}x{n}", "setting": "converged" if options else "linearized",
+            "mean_ms": 1e3 * statistics.mean(times), "median_ms": 1e3 * statistics.median(times),
+            "iterations_mean": statistics.mean(iterations), "iterations_max": max(iterations),
+            "largest_residual": max(residuals), "steps": f"{skip + 1}-{steps}"}
+
+
+def main_newton(args):
+    torch.set_num_threads(args.threads[0])
+    rows = []
+    for n in args.sizes:
+        pair = [measure_newton(n, {}), measure_newton(n, NEWTON)]
+        pair[1]["x_linearized"] = pair[1]["mean_ms"] / pair[0]["mean_ms"]
+        rows += pair
+        print(f"{n}x{n}: linearized {pair[0]['mean_ms']:.1f} ms (median "
+              f"{pair[0]['median_ms']:.1f}), converged to 1e-8 {pair[1]['mean_ms']:.1f} ms "
+              f"(median {pair[1]['median_ms']:.1f}; {pair[1]['x_linearized']:.1f}x), iterations "
+              f"{pair[1]['iterations_mean']:.1f} (at most {pair[1]['iterations_max']}), largest "
+              f"residual left {pair[1]['largest_residual']:.2g}", flush=True)
+    path = save_json((args.out or RESULTS) / "bench_step_newton.json",
+                     {"machine": machine_info(), "threads": args.threads[0], "options": NEWTON,
+                      "rows": rows})
+    print(f"wrote {path}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[16, 32, 64])
@@ -179,9 +226,13 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
     ap.add_argument("--collisions", action="store_true", help="the collision scenes instead")
+    ap.add_argument("--newton", action="store_true",
+                    help="the converged (Newton) step against the linearized one")
     args = ap.parse_args(argv)
     if args.collisions:
         return main_collisions(args)
+    if args.newton:
+        return main_newton(args)
 
     rows = []
     header = (f"{'mesh':>6} {'thr':>3} {'fwd ms':>8} {'bwd ms':>8} {'asm ms':>7} {'fact ms':>8} "
