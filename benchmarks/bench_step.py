@@ -172,12 +172,16 @@ def main_collisions(args):
                   f"{1e3 * r['physics_and_rest_s']:8.2f} {1e3 * r['backward_s']:8.2f} "
                   f"{1e3 * r['qp_backward_s']:8.2f} {r['impacts_per_step']:8.0f} "
                   f"{r['detection_fraction']:7.2f}", flush=True)
-    path = save_json((args.out or RESULTS) / "bench_step_collisions.json",
-                     {"machine": machine_info(), "steps": args.steps, "rows": rows})
-    print(f"wrote {path}")
+    _save(args, "bench_step_collisions.json", {"steps": args.steps, "rows": rows})
 
 
 NEWTON = {"newton_iterations": 100, "newton_tol": 1e-8}
+
+
+def _save(args, name: str, payload: dict) -> None:
+    """``payload`` with the machine's facts, as ``name`` in the results folder."""
+    path = save_json((args.out or RESULTS) / name, {"machine": machine_info(), **payload})
+    print(f"wrote {path}")
 
 
 def measure_newton(n: int, options: dict, steps: int = 50, skip: int = 10) -> dict:
@@ -212,10 +216,8 @@ def main_newton(args):
               f"(median {pair[1]['median_ms']:.1f}; {pair[1]['x_linearized']:.1f}x), iterations "
               f"{pair[1]['iterations_mean']:.1f} (at most {pair[1]['iterations_max']}), largest "
               f"residual left {pair[1]['largest_residual']:.2g}", flush=True)
-    path = save_json((args.out or RESULTS) / "bench_step_newton.json",
-                     {"machine": machine_info(), "threads": args.threads[0], "options": NEWTON,
-                      "rows": rows})
-    print(f"wrote {path}")
+    _save(args, "bench_step_newton.json",
+          {"threads": args.threads[0], "options": NEWTON, "rows": rows})
 
 
 def main(argv=None):
@@ -253,10 +255,7 @@ def main(argv=None):
             print(f"16x16, {r['threads']} thread(s): forward {lo:.0f}-{hi:.0f}x, backward "
                   f"{r['speedup_vs_paper_backward']:.0f}x, whole step "
                   f"{r['speedup_vs_paper_step']:.0f}x faster than the paper's code")
-    path = save_json((args.out or RESULTS) / "bench_step.json",
-                     {"machine": machine_info(), "steps": args.steps, "repeats": args.repeats,
-                      "rows": rows})
-    print(f"wrote {path}")
+    _save(args, "bench_step.json", {"steps": args.steps, "repeats": args.repeats, "rows": rows})
 
 
 if __name__ == "__main__":
