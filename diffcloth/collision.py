@@ -375,7 +375,8 @@ def _differentiable_response(out: CollideResult, x_start, x_end, mass, obs_start
                                               out.lam[sel][done] > 0, use_qr)[0]
             nxt = (rounds == r + 1).nonzero().squeeze(1)
             rows = verts[nxt] < n
-            if (end.detach()[verts[nxt][rows]] - found_ends[nxt][rows]).abs().max() > 1e-9:
+            gap = (end.detach()[verts[nxt][rows]] - found_ends[nxt][rows]).abs()
+            if gap.numel() and gap.max() > 1e-9:
                 return _differentiable_response(out, x_start, x_end, mass, obs_start, obs_end,
                                                 thickness, use_qr, chain=False)
         order = torch.cat([p[0] for p in parts])
