@@ -47,7 +47,6 @@ from diffcloth.builtin_scenes import pyramid_scene, wind_scene
 from diffcloth.runinfo import machine_info, output_dir, save_study
 
 F64 = torch.float64
-ZERO3 = (0.0, 0.0, 0.0)
 FULL = dict(stiffness=(1.0, 10.0, 100.0, 1e3, 1e4), stiff_n=16, stiff_steps=100,
             dts=(1e-3, 3e-3, 1e-2, 3e-2, 0.1), winds=(0.0, 5.0, 20.0, 50.0, 100.0), wind_n=16,
             wind_time=1.0, speeds=(1.0, 5.0, 10.0, 20.0, 50.0), throw_dts=(1e-3, 5e-3, 1e-2),
