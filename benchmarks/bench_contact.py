@@ -371,7 +371,8 @@ def main(argv=None):
                   f"{fmt(r['forward_window_ms'], '.2f', 0)}; {r['proximity_ms']:.1f} / "
                   f"{r['solve_ms']:.1f} / {r['detection_ms']:.1f} / {r['response_ms']:.1f}; "
                   f"QP iterations {w['iterations']:.0f}, changes {w['changes']:.0f}, guessed "
-                  f"{w['guessed']} (again {w['retried']}); load after it "
+                  f"{w['guessed']} (again {w['retried']}), from the round before's factor "
+                  f"{w['reused']:.0f}; load after it "
                   f"{[round(v, 2) for v in r['load_average']]}")
         by = {r["case"]: r for r in sweep}
         for n, prox, _ in groups[:2]:

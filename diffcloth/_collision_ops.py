@@ -59,10 +59,11 @@ class CollideResult(NamedTuple):
     # (R, 5) float64 per detection round: round (-1: the rigid fallback), impacts found,
     # zones solved, detection seconds, response seconds
     rounds: torch.Tensor
-    # (R, 8) int64 per detection round, the work of its QPs: QPs solved, active-set
+    # (R, 9) int64 per detection round, the work of its QPs: QPs solved, active-set
     # iterations, working-set changes, zones kept from the round before, constraints the QPs
     # started from, hinted constraints in the zones solved, QPs solved from a guessed start,
-    # of those solved again from their own start
+    # of those solved again from their own start, constraints started from the factor of
+    # the round before
     work: torch.Tensor
     # (I,) bool: active in a zone whose QP solution is strict (the start a later QP reaches
     # from anywhere): the impacts to hint in the next step

@@ -116,6 +116,9 @@ class QPWork(NamedTuple):
     # might have differed in its last digits
     guessed: int
     retried: int
+    # constraints whose start came factored from the round before (a merged zone's previous
+    # working set, updated in place instead of factored again)
+    reused: int
 
 
 NO_QP_WORK = QPWork(*(0,) * len(QPWork._fields))

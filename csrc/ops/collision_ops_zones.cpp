@@ -236,12 +236,13 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
     row[0] = cr.round, row[1] = double(cr.impacts), row[2] = double(cr.zones);
     row[3] = cr.detection_seconds, row[4] = cr.response_seconds;
   }
-  Tensor work = at::empty({long(res.rounds.size()), 8}, L);
+  Tensor work = at::empty({long(res.rounds.size()), 9}, L);
   for (size_t r = 0; r < res.rounds.size(); ++r) {
     const ZoneWork& zw = res.rounds[r].work;
-    int64_t* row = work.data_ptr<int64_t>() + 8 * r;
+    int64_t* row = work.data_ptr<int64_t>() + 9 * r;
     row[0] = zw.qps, row[1] = zw.iterations, row[2] = zw.changes, row[3] = zw.kept;
     row[4] = zw.started, row[5] = zw.hinted, row[6] = zw.guessed, row[7] = zw.retried;
+    row[8] = zw.reused;
   }
   std::vector<Tensor> out = {
       positions_tensor(res.z), kind,  verts,  t,      nrm,    w,      bary, flags,  xe, iter,

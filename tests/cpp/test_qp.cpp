@@ -143,6 +143,64 @@ TEST(ProjectionQP, StrictSolutionsDoNotDependOnTheStart) {
   }
 }
 
+// A solve of the first m0 constraints keeps its factor; the solve of all m starts from it
+// (its active set, updated for the deeper violation in place) and ends on the cold solution.
+TEST(ProjectionQP, AFactorKeptFromASmallerProblemStartsTheLargerOne) {
+  for (unsigned seed = 0; seed < 10; ++seed) {
+    const long n = 30, m0 = 12, m = 20;
+    Problem p = random_problem(100 + seed, n, m);
+    p.h.tail(m - m0).array() -= 1.0;  // the added constraints violated deeper: the scale grows
+    QPOptions first;
+    first.keep_factor = true;
+    const QPResult small =
+        solve_projection_qp(p.x, p.mass, sparse(p.G.topRows(m0)), p.h.head(m0), first);
+    ASSERT_TRUE(small.strict && small.factor) << "seed " << seed;
+    for (long i = 0; i < m0; ++i)  // the factor holds the active set
+      EXPECT_EQ(small.lambda[i] > 0,
+                std::count(small.factor->rows.begin(), small.factor->rows.end(), i) == 1);
+    const QPResult cold = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h);
+    ASSERT_TRUE(cold.strict) << "seed " << seed;
+    QPOptions own, guess;
+    for (long i = 0; i < m0; ++i)
+      if (small.lambda[i] > 0) own.warm_start.push_back(i);
+    guess.warm_start = own.warm_start;
+    guess.warm_prefix = long(own.warm_start.size());
+    for (long i = m0; i < m; ++i) guess.warm_start.push_back(i);
+    own.warm_factor = guess.warm_factor = small.factor.get();
+    for (const QPOptions* opt : {&own, &guess}) {
+      const QPResult warm = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h, *opt);
+      ASSERT_TRUE(warm.strict) << "seed " << seed;
+      EXPECT_EQ(warm.reused, long(own.warm_start.size())) << "seed " << seed;
+      EXPECT_TRUE((warm.z.array() == cold.z.array()).all()) << "seed " << seed;
+      EXPECT_TRUE((warm.lambda.array() == cold.lambda.array()).all()) << "seed " << seed;
+    }
+  }
+}
+
+// Members of the factor that are not in the warm start leave it; a factor of other
+// constraints than the problem's (a row out of range) is not used.
+TEST(ProjectionQP, AFactorIsUsedOnlyForItsWarmStartMembers) {
+  const long n = 30, m = 20;
+  const Problem p = random_problem(7, n, m);
+  QPOptions keep;
+  keep.keep_factor = true;
+  const QPResult full = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h, keep);
+  ASSERT_TRUE(full.strict && full.factor && full.factor->rows.size() >= 2);
+  QPOptions part;
+  part.warm_start = {full.factor->rows.front()};
+  part.warm_factor = full.factor.get();
+  const QPResult r = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h, part);
+  ASSERT_TRUE(r.strict);
+  EXPECT_EQ(r.reused, 1);
+  EXPECT_TRUE((r.z.array() == full.z.array()).all());
+  WorkingSetFactor wrong = *full.factor;
+  wrong.rows.back() = m + 5;
+  part.warm_factor = &wrong;
+  const QPResult r2 = solve_projection_qp(p.x, p.mass, sparse(p.G), p.h, part);
+  EXPECT_EQ(r2.reused, 0);
+  EXPECT_TRUE((r2.z.array() == full.z.array()).all());
+}
+
 TEST(ImpactZones, ConstraintsSharingVerticesFormOneZone) {
   std::vector<ZoneConstraint> cons(3);
   cons[0].verts = {0, 1, -1, -1};
@@ -231,6 +289,50 @@ TEST(ImpactZones, ZonesOnThreadsAndFromHintsMatchTheSerialSolve) {
     EXPECT_EQ(sol.failed, serial.failed);
   }
   EXPECT_EQ(serial.work.qps, zones);
+}
+
+// Two zones solved in one round merge in the next through new impacts: the merged zone's QP
+// starts from the larger previous zone's factor, and ends where a solve of the merged
+// constraints without a previous round ends.
+TEST(ImpactZones, AMergedZoneStartsFromThePreviousFactor) {
+  for (unsigned seed = 0; seed < 5; ++seed) {
+    test::Random rng(40 + seed);
+    Positions x(12, 3);
+    for (long v = 0; v < x.rows(); ++v) x.row(v) = rng.vec3().transpose();
+    Eigen::VectorXd mass(x.rows());
+    for (long v = 0; v < x.rows(); ++v) mass[v] = rng.uniform(0.5, 1.5);
+    std::vector<ZoneConstraint> cons = random_zone(rng, x.topRows(6));
+    for (ZoneConstraint c : random_zone(rng, x.bottomRows(6))) {
+      for (long& v : c.verts)
+        if (v >= 0) v += 6;
+      cons.push_back(c);
+    }
+    const ZoneSolution round0 = solve_impact_zones(x, mass, cons);
+    ASSERT_EQ(round0.zones, 2);
+    ASSERT_TRUE(round0.factors[0] && round0.factors[1]);
+    // New impacts, deeper than any before, joining the two zones.
+    std::vector<ZoneConstraint> all = cons;
+    for (int k = 0; k < 2; ++k) {
+      ZoneConstraint c;
+      c.verts = {long(k), 6 + long(k), -1, -1};
+      c.normal = rng.vec3().normalized();
+      c.weights = {1.0, -1.0, 0.0, 0.0};
+      c.h = -c.normal.dot(Vec3(x.row(k) - x.row(6 + k))) - 0.5;
+      all.push_back(c);
+    }
+    const ZoneSolution merged = solve_impact_zones(x, mass, all, &round0);
+    const ZoneSolution fresh = solve_impact_zones(x, mass, all);
+    ASSERT_EQ(merged.zones, 1);
+    ASSERT_FALSE(merged.failed[0]);
+    EXPECT_GT(merged.work.reused, 0) << "seed " << seed;
+    EXPECT_LE(merged.work.reused, long(cons.size()));
+    if (merged.strict[0] && fresh.strict[0]) {
+      EXPECT_TRUE((merged.z.array() == fresh.z.array()).all()) << "seed " << seed;
+      EXPECT_TRUE((merged.lambda.array() == fresh.lambda.array()).all()) << "seed " << seed;
+    } else {
+      EXPECT_LT((merged.z - fresh.z).norm(), 1e-10) << "seed " << seed;
+    }
+  }
 }
 
 TEST(ImpactZones, QRBackwardMatchesTheDenseKKT) {

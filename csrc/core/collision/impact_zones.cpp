@@ -124,6 +124,7 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
   sol.failed.assign(zones.size(), 0);
   sol.bounded.assign(zones.size(), 0);
   sol.strict.assign(zones.size(), 0);
+  sol.factors.assign(zones.size(), nullptr);
   const long prev_count = previous ? long(previous->zone.size()) : 0;
   std::vector<long> prev_size(previous ? previous->zones : 0, 0);
   for (long i = 0; i < prev_count; ++i) ++prev_size[previous->zone[i]];
@@ -142,6 +143,7 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
         sol.strict[zi] = previous->strict[pz];
         for (long v : zone.verts) sol.z.row(v) = previous->z.row(v);
         for (long c : zone.cons) sol.lambda[c] = previous->lambda[c];
+        if (pz < long(previous->factors.size())) sol.factors[zi] = previous->factors[pz];
         ++sol.work.kept;
         continue;
       }
@@ -177,17 +179,46 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
     // bit), else the QP is solved again from its own start. A zone merged from a previous
     // zone whose solution was not strict is not guessed (it would most likely be solved
     // twice).
+    // Both start from the factor of the largest previous zone's working set (in the zone's
+    // numbering), updated in place; the guess falls back to its own start (its leading
+    // members: zone.cons is in increasing order, the previous round's first) when its new
+    // constraints make a coefficient non-positive.
     QPOptions own, guess;
     own.max_move_ratio = guess.max_move_ratio = kZoneMaxMoveRatio;
+    own.keep_factor = guess.keep_factor = true;
     bool merged_strict = true;
+    long from_zone = -1;  // the previous zone with the largest factor
+    size_t from_size = 0;
     for (size_t r = 0; r < zone.cons.size(); ++r) {
       const long c = zone.cons[r];
       const bool hint_c = c < long(hint.size()) && hint[c];
       hinted[task] += hint_c;
-      if (c < prev_count) merged_strict = merged_strict && previous->strict[previous->zone[c]];
+      if (c < prev_count) {
+        const long pz = previous->zone[c];
+        merged_strict = merged_strict && previous->strict[pz];
+        const auto& f = pz < long(previous->factors.size()) ? previous->factors[pz] : nullptr;
+        if (f && f->rows.size() > from_size) from_zone = pz, from_size = f->rows.size();
+      }
       if (c < prev_count ? previous->lambda[c] > 0 : false) own.warm_start.push_back(long(r));
       if (c < prev_count ? previous->lambda[c] > 0 : (previous || hint_c))
         guess.warm_start.push_back(long(r));
+    }
+    guess.warm_prefix = long(own.warm_start.size());
+    WorkingSetFactor local;  // the previous factor, its rows in the zone's numbering
+    if (from_zone >= 0) {
+      const WorkingSetFactor& f = *previous->factors[from_zone];
+      bool inside = true;
+      for (long c : f.rows) {
+        const auto it = std::lower_bound(zone.cons.begin(), zone.cons.end(), c);
+        inside = inside && it != zone.cons.end() && *it == c;
+        if (!inside) break;
+        local.rows.push_back(long(it - zone.cons.begin()));
+      }
+      if (inside) {
+        local.L = f.L.topLeftCorner(long(f.rows.size()), long(f.rows.size()));
+        local.scale = f.scale;
+        own.warm_factor = guess.warm_factor = &local;
+      }
     }
     QPResult& r = results[task];
     if (!guess_starts || !merged_strict || guess.warm_start == own.warm_start) {
@@ -205,6 +236,10 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
     }
     if (!r.feasible || !r.converged) sol.failed[zi] = 1;
     sol.strict[zi] = r.strict;
+    if (r.factor) {  // rows to constraint indices, for the next round
+      for (long& row : r.factor->rows) row = zone.cons[row];
+      sol.factors[zi] = std::move(r.factor);
+    }
     if (!r.feasible) return;
     for (long a = 0; a < nv; ++a)
       for (int d = 0; d < 3; ++d) sol.z(zone.verts[a], d) = r.z[3 * a + d];
@@ -226,6 +261,7 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
     sol.work.hinted += hinted[k];
     sol.work.guessed += guessed[k];
     sol.work.retried += retried[k];
+    sol.work.reused += results[k].reused;
   }
   return sol;
 }
@@ -368,7 +404,7 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   auto add_work = [](ZoneWork& to, const ZoneWork& w) {
     to.qps += w.qps, to.iterations += w.iterations, to.changes += w.changes;
     to.kept += w.kept, to.started += w.started, to.hinted += w.hinted;
-    to.guessed += w.guessed, to.retried += w.retried;
+    to.guessed += w.guessed, to.retried += w.retried, to.reused += w.reused;
   };
   using clock = std::chrono::steady_clock;
   for (int it = 0;; ++it) {

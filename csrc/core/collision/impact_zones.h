@@ -8,9 +8,11 @@
 // outcome is reported in CollisionStatus, never by aborting.
 #pragma once
 
+#include <memory>
 #include <vector>
 
 #include "core/collision/detection.h"
+#include "core/collision/qp.h"
 #include "core/collision/qr_backward.h"
 #include "core/parallel.h"
 
@@ -39,6 +41,7 @@ struct ZoneWork {
   long hinted = 0;      // constraints with the hint set, in the zones solved
   long guessed = 0;     // QPs solved first from a guessed start (new and hinted constraints)
   long retried = 0;     // of those, solved again from their own start (not strict)
+  long reused = 0;      // constraints started from a previous round's factor (not factored)
 };
 
 struct ZoneSolution {
@@ -49,6 +52,9 @@ struct ZoneSolution {
   std::vector<char> failed;   // per zone: infeasible, not converged, or over the move bound
   std::vector<char> bounded;  // per zone: its solution moved a vertex past the move bound
   std::vector<char> strict;   // per zone: its solution is strict (QPResult::strict)
+  // per zone: the factor of its QP's final working set (rows: constraint indices), for the
+  // zones of the next round that contain it (null for a zone without a QP or working set)
+  std::vector<std::shared_ptr<const WorkingSetFactor>> factors;
   ZoneWork work;
 };
 
@@ -70,13 +76,15 @@ std::vector<long> impact_zone_ids(const std::vector<ZoneConstraint>& cons, long 
 // `previous`: the solution for a prefix of `cons` (the previous detection round, same x). A
 // zone made of exactly one previous zone's constraints keeps that solution; the QP of any
 // other zone starts from the constraints that were active in the previous round (its own
-// start). `hint` (per constraint, or empty): constraints expected to be active (e.g. the
-// previous step's). A zone's QP is first solved from a guess (its own start, the new
-// constraints of a merged zone, the hinted ones in the first round); with `verify_guess` the
-// result is kept only when it is strict (QPResult::strict), else the QP is solved again from
-// its own start, so that neither the hint nor the guess changes z or lambda, only the work.
-// The zones are independent QPs, solved as tasks of `pfor` (largest first); the result does
-// not depend on the threads. `guess_starts` false: every QP from its own start.
+// start), the largest previous zone's final working set taken from its factor, updated in
+// place (ZoneSolution::factors, QPOptions::warm_factor), not factored again. `hint` (per
+// constraint, or empty): constraints expected to be active (e.g. the previous step's). A zone's QP
+// is first solved from a guess (its own start, the new constraints of a merged zone, the hinted
+// ones in the first round); with `verify_guess` the result is kept only when it is strict
+// (QPResult::strict), else the QP is solved again from its own start, so that neither the hint nor
+// the guess changes z or lambda, only the work. The zones are independent QPs, solved as tasks of
+// `pfor` (largest first); the result does not depend on the threads. `guess_starts` false: every QP
+// from its own start.
 ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& vertex_mass,
                                 const std::vector<ZoneConstraint>& cons,
                                 const ZoneSolution* previous = nullptr,

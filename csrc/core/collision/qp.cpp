@@ -55,6 +55,44 @@ class WorkingSetCholesky {
     p_ = p;
     return true;
   }
+  // Takes over a factor of p rows (the leading block of L); false if its size is wrong.
+  bool adopt(Eigen::MatrixXd L, long p) {
+    if (L.rows() < p || L.cols() < p) return false;
+    L_.swap(L);
+    p_ = p;
+    return true;
+  }
+  // Hands the factor's storage over (the leading size() square block), leaving it empty.
+  Eigen::MatrixXd release() {
+    Eigen::MatrixXd out;
+    out.swap(L_);
+    p_ = 0;
+    return out;
+  }
+  // The factor of H + sigma v v^T (v in factor order): a rank-one update (sigma > 0) or
+  // downdate (sigma < 0); false, the factor then unusable, if a downdated pivot does not clear
+  // the dependence test of append.
+  bool rank_one(Eigen::VectorXd v, double sigma) {
+    if (sigma == 0) return true;
+    const double sign = sigma > 0 ? 1.0 : -1.0;
+    v *= std::sqrt(std::abs(sigma));
+    for (long k = 0; k < p_; ++k) {
+      const double Lkk = L_(k, k), r2 = Lkk * Lkk + sign * v[k] * v[k];
+      if (!(r2 > 1e-13 * (Lkk * Lkk + v[k] * v[k]))) return false;
+      const double r = std::sqrt(r2), c = r / Lkk, sn = v[k] / Lkk;
+      L_(k, k) = r;
+      for (long i = k + 1; i < p_; ++i) {
+        L_(i, k) = (L_(i, k) + sign * sn * v[i]) / c;
+        v[i] = c * v[i] - sn * L_(i, k);
+      }
+    }
+    return true;
+  }
+  // Keeps the first q members (the leading block of the factor is theirs).
+  void truncate(long q) {
+    for (long i = q; i < p_; ++i) L_.row(i).head(p_).setZero();
+    p_ = std::min(p_, q);
+  }
   void remove(long q) {
     const long t = p_ - q - 1;
     Eigen::VectorXd v = L_.block(q + 1, q, t, 1);
@@ -105,10 +143,22 @@ struct NNLSWork {
   long changes = 0;  // constraints that entered or left the working set one at a time (the
                      // warm set, factored as a block, is not counted)
   long started = 0;  // warm-set members kept in the first working set
+  long reused = 0;   // of those, taken from an earlier factor
+};
+// Where nnls starts beyond its warm set (QPOptions::warm_prefix and warm_factor, in the
+// numbering of A's rows); `factor_L` is taken over. `final_order` / `final_L` (if given)
+// receive the last working set and its factor.
+struct NNLSStart {
+  long prefix = 0;
+  const std::vector<long>* factor_rows = nullptr;
+  Eigen::MatrixXd* factor_L = nullptr;
+  double factor_sigma = 0;  // the factor is of H - sigma g g^T (restricted to its rows)
+  std::vector<long>* final_order = nullptr;
+  Eigen::MatrixXd* final_L = nullptr;
 };
 int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<long>& warm,
-         int max_outer, double min_residual, Eigen::VectorXd& y, std::vector<char>& passive,
-         bool& converged, NNLSWork& work) {
+         const NNLSStart& start, int max_outer, double min_residual, Eigen::VectorXd& y,
+         std::vector<char>& passive, bool& converged, NNLSWork& work) {
   const long m = g.size();
   const double tol_w = 1e-13;
   y.setZero(m);
@@ -148,23 +198,64 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
   if (!warm.empty()) {
     // Start from the warm set: append its independent members, then drop those with a
     // non-positive coefficient until the least-squares solution on the set is positive, which
-    // is a valid Lawson-Hanson iterate.
-    // All at once by a blocked Cholesky when the set is independent, else one at a time.
-    for (long j : warm) {
-      if (j < 0 || j >= m || pos[j] >= 0) continue;
-      pos[j] = long(order.size());
-      order.push_back(j);
+    // is a valid Lawson-Hanson iterate. The members the earlier factor holds come first, from
+    // it (corrected for the scale); the others all at once by a blocked Cholesky when there
+    // is no earlier factor and the set is independent, else one at a time.
+    std::vector<char> in_warm(m, 0), in_prefix(m, 0);
+    for (size_t a = 0; a < warm.size(); ++a) {
+      const long j = warm[a];
+      if (j < 0 || j >= m) continue;
+      in_warm[j] = 1;
+      if (long(a) < start.prefix) in_prefix[j] = 1;
     }
-    const long p0 = long(order.size());
-    Eigen::MatrixXd H(p0, p0);
-    for (long a = 0; a < p0; ++a) H.col(a) = column(order[a]);
-    if (chol.factor(H)) {
-      for (long j : order) passive[j] = 1;
+    if (start.factor_rows && !start.factor_rows->empty()) {
+      const std::vector<long>& fr = *start.factor_rows;
+      std::vector<char> seen(m, 0);
+      bool valid = true;
+      for (long j : fr) {
+        valid = valid && j >= 0 && j < m && !seen[j];
+        if (valid) seen[j] = 1;
+      }
+      if (valid && chol.adopt(std::move(*start.factor_L), long(fr.size()))) {
+        Eigen::VectorXd gp(fr.size());
+        for (size_t a = 0; a < fr.size(); ++a) gp[long(a)] = g[fr[a]];
+        if (chol.rank_one(gp, start.factor_sigma)) {
+          order = fr;
+          for (size_t a = 0; a < order.size(); ++a) pos[order[a]] = long(a), passive[order[a]] = 1;
+          for (long a = long(order.size()) - 1; a >= 0; --a)
+            if (!in_warm[order[a]]) remove_at(a), --work.changes;
+          work.reused = long(order.size());
+        } else {
+          chol.truncate(0);
+        }
+      }
+    }
+    if (order.empty()) {
+      for (long j : warm) {
+        if (j < 0 || j >= m || pos[j] >= 0) continue;
+        pos[j] = long(order.size());
+        order.push_back(j);
+      }
+      const long p0 = long(order.size());
+      Eigen::MatrixXd H(p0, p0);
+      for (long a = 0; a < p0; ++a) H.col(a) = column(order[a]);
+      if (chol.factor(H)) {
+        for (long j : order) passive[j] = 1;
+      } else {
+        const std::vector<long> todo = order;
+        for (long j : todo) pos[j] = -1;
+        order.clear();
+        for (long j : todo) {
+          ++work.changes;
+          if (!chol.append(column(j), diag(j))) continue;
+          passive[j] = 1;
+          pos[j] = long(order.size());
+          order.push_back(j);
+        }
+      }
     } else {
-      const std::vector<long> todo = order;
-      for (long j : todo) pos[j] = -1;
-      order.clear();
-      for (long j : todo) {
+      for (long j : warm) {
+        if (j < 0 || j >= m || pos[j] >= 0) continue;
         ++work.changes;
         if (!chol.append(column(j), diag(j))) continue;
         passive[j] = 1;
@@ -172,15 +263,31 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
         order.push_back(j);
       }
     }
+    // The leading members that are a start by themselves (start.prefix).
+    long lead = 0;
+    while (lead < long(order.size()) && in_prefix[order[lead]]) ++lead;
+    bool fell_back = false;
     while (!order.empty()) {
       const Eigen::VectorXd sp = chol.solve(working_rhs());
       bool all_positive = true;
-      for (long a = long(order.size()) - 1; a >= 0; --a)
-        if (!(sp[a] > 0)) all_positive = false, remove_at(a);
+      for (long a = 0; a < long(order.size()); ++a)
+        if (!(sp[a] > 0)) all_positive = false;
       if (all_positive) {
         for (size_t a = 0; a < order.size(); ++a) y[order[a]] = sp[long(a)];
         break;
       }
+      if (!fell_back && lead > 0 && lead < long(order.size())) {
+        fell_back = true;
+        for (long a = long(order.size()) - 1; a >= lead; --a) {
+          passive[order[a]] = 0;
+          pos[order[a]] = -1;
+        }
+        order.resize(lead);
+        chol.truncate(lead);
+        continue;
+      }
+      for (long a = long(order.size()) - 1; a >= 0; --a)
+        if (!(sp[a] > 0)) remove_at(a);
     }
     work.started = long(order.size());
   }
@@ -259,6 +366,8 @@ int nnls(const SparseRowMatrix& A, const Eigen::VectorXd& g, const std::vector<l
       if (order.empty()) break;
     }
   }
+  if (start.final_order) *start.final_order = order;
+  if (start.final_L) *start.final_L = chol.release();
   return outer;
 }
 
@@ -335,23 +444,31 @@ struct Attempt {
   std::vector<char> passive;  // the final working set
   bool feasible = true, converged = false, strict = false;
   int iterations = 0;
-  long changes = 0, started = 0;
+  long changes = 0, started = 0, reused = 0;
   double max_violation = 0, max_complementarity = 0;
+  std::vector<long> factor_order;  // the last working set, in factor order, and its factor
+  Eigen::MatrixXd factor_L;        // (when asked for)
 };
 
 Attempt solve_from(const SparseRowMatrix& Ahat, const Eigen::VectorXd& bhat,
-                   const std::vector<long>& warm, int max_outer, double min_residual) {
+                   const std::vector<long>& warm, NNLSStart start, int max_outer,
+                   double min_residual) {
   const long k = Ahat.rows(), n = Ahat.cols();
   Attempt at;
   Eigen::VectorXd y;
   NNLSWork work;
+  if (start.final_order) start.final_order = &at.factor_order, start.final_L = &at.factor_L;
   at.iterations =
-      nnls(Ahat, bhat, warm, max_outer, min_residual, y, at.passive, at.converged, work);
-  if (!at.converged && !warm.empty() && 1 - bhat.dot(y) > min_residual)  // the warm start is
-    at.iterations +=                                                     // only a hint: retry
-        nnls(Ahat, bhat, {}, max_outer, min_residual, y, at.passive, at.converged, work);
+      nnls(Ahat, bhat, warm, start, max_outer, min_residual, y, at.passive, at.converged, work);
+  if (!at.converged && !warm.empty() && 1 - bhat.dot(y) > min_residual) {  // the warm start
+    NNLSStart cold;                                                        // is only a hint:
+    cold.final_order = start.final_order, cold.final_L = start.final_L;    // retry
+    at.iterations +=
+        nnls(Ahat, bhat, {}, cold, max_outer, min_residual, y, at.passive, at.converged, work);
+  }
   at.changes = work.changes;
   at.started = work.started;
+  at.reused = work.reused;
   const double rr = 1 - bhat.dot(y);  // = |E y - f|^2 at the NNLS optimum
   if (!(rr > min_residual)) {
     at.feasible = false;
@@ -483,10 +600,42 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
                                 std::to_string(options.max_move_ratio));
   const double ratio2 = options.max_move_ratio * options.max_move_ratio;
   const double min_residual = 1 / (1 + ratio2);
-  const Attempt best = solve_from(Ahat, bhat, warm, max_outer, min_residual);
+  NNLSStart start;
+  start.prefix = options.warm_prefix;
+  std::vector<long> factor_rows;  // options.warm_factor's rows in the numbering of `rows`
+  Eigen::MatrixXd factor_L;
+  if (const WorkingSetFactor* wf = options.warm_factor; wf && !wf->rows.empty()) {
+    std::vector<long> row_of(m, -1);
+    for (long r = 0; r < k; ++r) row_of[rows[r]] = r;
+    bool usable = wf->scale > 0 && long(wf->L.rows()) >= long(wf->rows.size()) &&
+                  long(wf->L.cols()) >= long(wf->rows.size());
+    for (long i : wf->rows) {
+      usable = usable && i >= 0 && i < m && row_of[i] >= 0;
+      if (usable) factor_rows.push_back(row_of[i]);
+    }
+    if (usable) {
+      const long p = long(factor_rows.size());
+      factor_L = wf->L.topLeftCorner(p, p);
+      start.factor_rows = &factor_rows;
+      start.factor_L = &factor_L;
+      const double ratio = s / wf->scale;  // H = H_factor + (1 - ratio^2) g g^T
+      start.factor_sigma = 1 - ratio * ratio;
+    }
+  }
+  std::vector<long> final_order;
+  Eigen::MatrixXd final_L;
+  if (options.keep_factor) start.final_order = &final_order, start.final_L = &final_L;
+  Attempt best = solve_from(Ahat, bhat, warm, start, max_outer, min_residual);
   res.iterations = best.iterations;
   res.changes = best.changes;
   res.started = best.started;
+  res.reused = best.reused;
+  if (options.keep_factor && !best.factor_order.empty()) {
+    res.factor = std::make_shared<WorkingSetFactor>();
+    for (long r : best.factor_order) res.factor->rows.push_back(rows[r]);
+    res.factor->L = std::move(best.factor_L);
+    res.factor->scale = s;
+  }
   res.converged = best.converged;
   res.feasible = best.feasible;
   res.strict = best.strict;

@@ -11,11 +11,23 @@
 
 #include <Eigen/Dense>
 #include <Eigen/Sparse>
+#include <memory>
 #include <vector>
 
 namespace diffcloth::collision {
 
 using SparseRowMatrix = Eigen::SparseMatrix<double, Eigen::RowMajor, long>;
+
+// The Cholesky factor of an active-set solve's final working set, kept so that a later solve
+// of a larger problem (the same constraints and x, more constraints) starts from it in place
+// instead of factoring the set again: H = A_P A_P^T + g_P g_P^T of the normalized problem
+// (qp.cpp), whose only dependence on the other constraints is the scale s of g (the deepest
+// violation), corrected by a rank-one update.
+struct WorkingSetFactor {
+  std::vector<long> rows;  // the working set's constraints (rows of G), in factor order
+  Eigen::MatrixXd L;       // its leading rows.size() square block: the lower factor
+  double scale = 0;        // s of the solve that built it
+};
 
 struct QPOptions {
   int max_iterations = 0;  // outer NNLS iterations; 0 means 3 m + 20
@@ -24,6 +36,17 @@ struct QPOptions {
   // the same with or without it (the QP is strictly convex); only when the active constraints
   // are dependent may the multipliers be another valid set.
   std::vector<long> warm_start;
+  // The leading entries of warm_start that are a start by themselves (e.g. the previous
+  // solution's active set, before constraints guessed to join it): when the least-squares
+  // coefficients of the whole warm set are not all positive, the start falls back to these
+  // before members are dropped one by one.
+  long warm_prefix = 0;
+  // A factor of an earlier solve (same x, its constraints among these rows), used for the
+  // members of warm_start it holds; those it holds that are not in warm_start are ignored.
+  // Changes only the work (the start's working set is the same but for rounding in the
+  // dependence test).
+  const WorkingSetFactor* warm_factor = nullptr;
+  bool keep_factor = false;  // return the final working set's factor (QPResult::factor)
   // A problem whose exact solution would move z (in the W norm) by more than this many times
   // its largest violation (also in the W norm) is reported as infeasible, as soon as the
   // solver's monotone bound shows it: such constraints nearly contradict each other, and the
@@ -49,6 +72,8 @@ struct QPResult {
   long started = 0;                // warm-start constraints kept in the first working set
   double max_violation = 0;        // max(0, -(G z + h)) relative to the problem scale
   double max_complementarity = 0;  // max lambda_i |G z + h|_i relative to the problem scale
+  long reused = 0;  // working-set members taken from options.warm_factor (not factored again)
+  std::shared_ptr<WorkingSetFactor> factor;  // with options.keep_factor (null if none)
 };
 
 // Throws std::invalid_argument on malformed input. An infeasible problem is reported through
