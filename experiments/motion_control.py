@@ -13,10 +13,13 @@ methods:
   simulator. The variant that brings the point mass to rest at the goal at the end of the
   window is reported beside it.
 * ``ours``: the 36 corner forces optimized through the simulator (Adam on the loss's analytic
-  gradient, norm-clipped), starting from the forces that carry the cloth's weight.
+  gradient, norm-clipped), starting from the point-mass plan with one force per interval
+  (``--start point_mass``, the least-norm piecewise-constant force that takes the point mass
+  to the goal, found in closed form without a simulation) or from the forces that carry the
+  cloth's weight (``--start weight``).
 * ``ours_fc``: a two-layer fully connected network maps the mesh state (positions relative to
   the goal, velocities, the interval) at the start of each control interval to the corner
-  forces, trained through the simulator end to end, from the same start.
+  forces, trained through the simulator end to end; its output is added to the same start.
 * ``ppo``: PPO (stable-baselines3) on the Gymnasium environment ``diffcloth/BasketThrow-v0``
   (:mod:`diffcloth.envs`), one action per control interval.
 
@@ -320,19 +323,44 @@ def optimize(task: ThrowTask, name: str, params: list[torch.Tensor], controller,
     return rec
 
 
+def point_mass_interval_forces(task: ThrowTask) -> torch.Tensor:
+    """``(K, 4, 3)``: the per-interval corner forces of the point-mass plan: the cloth as one
+    point mass of its mass under gravity (obstacles ignored), at rest at its centre of mass,
+    and the least-norm piecewise-constant force (one per control interval, a quarter on each
+    corner) whose motion ends at the goal at the end of the episode. Analytic: no simulation.
+
+    With the simulator's semi-implicit Euler, ``x_N = x_0 + dt^2 sum_{i<N} (N - i) a_i``, and
+    a force constant over interval k adds ``dt^2 s_k c_k`` with ``s_k`` the sum of ``N - i``
+    over its steps; the least-norm ``c`` meeting ``x_N = goal`` is ``c_k = s_k r / |s|^2``.
+    """
+    dt, steps, n = task.sim.dt, task.num_steps, task.interval_steps
+    g = task.scene.gravity.detach().to(DTYPE)
+    x0 = task.centre_of_mass(task.sim.model.x0).to(DTYPE)
+    i = torch.arange(steps, dtype=DTYPE)
+    free = x0 + dt**2 * g * (steps - i).sum()
+    s = torch.stack([(steps - i[k * n:(k + 1) * n]).sum() for k in range(task.intervals)])
+    c = s[:, None] * (task.goal.to(DTYPE) - free) / (dt**2 * (s**2).sum())
+    return (task.total_mass * c / 4)[:, None, :].expand(-1, 4, 3).clone()
+
+
+STARTS = {"weight": weight_forces, "point_mass": point_mass_interval_forces}
+
+
 def run_ours(task: ThrowTask, samples: int, lr: float, clip: float, log=print,
-             memory: dict | None = None) -> dict:
-    u = weight_forces(task).requires_grad_(True)
+             memory: dict | None = None, start: str = "point_mass") -> dict:
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {sorted(STARTS)}, got {start!r}")
+    u = STARTS[start](task).requires_grad_(True)
     rec = optimize(task, "ours", [u], lambda: interval_controller(task, u), samples, lr, clip,
                    log, memory)
-    return rec.result(lr=lr, clip=clip, start="weight_forces"), rec
+    return rec.result(lr=lr, clip=clip, start=start), rec
 
 
 class CornerForceNet(torch.nn.Module):
     """Two fully connected layers from the mesh state to the corner forces: the input is the
     positions relative to the goal (over ``pos_scale``), the velocities (over ``vel_scale``) and
     the interval's index over the number of intervals; the output, times ``force_scale``,
-    is added to ``base`` ``(K, 4, 3)`` (the forces that carry the weight). The output layer
+    is added to ``base`` ``(K, 4, 3)`` (the start of ours). The output layer
     starts at zero, so the network starts at ``base``."""
 
     def __init__(self, num_vertices: int, base: torch.Tensor, hidden: int = 64,
@@ -355,9 +383,11 @@ class CornerForceNet(torch.nn.Module):
 
 
 def run_ours_fc(task: ThrowTask, samples: int, lr: float, clip: float, hidden: int,
-                seed: int, log=print) -> dict:
+                seed: int, log=print, start: str = "point_mass") -> dict:
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {sorted(STARTS)}, got {start!r}")
     torch.manual_seed(seed)
-    net = CornerForceNet(task.num_vertices, weight_forces(task), hidden=hidden)
+    net = CornerForceNet(task.num_vertices, STARTS[start](task), hidden=hidden)
 
     def controller():
         cache = {}
@@ -375,7 +405,7 @@ def run_ours_fc(task: ThrowTask, samples: int, lr: float, clip: float, hidden: i
     rec = optimize(task, "ours_fc", list(net.parameters()), controller, samples, lr, clip, log)
     return rec.result(lr=lr, clip=clip, hidden=hidden, seed=seed,
                       parameters=sum(p.numel() for p in net.parameters()),
-                      start="weight_forces"), rec
+                      start=start), rec
 
 
 def point_mass_forces(task: ThrowTask, arrival: str = "end") -> torch.Tensor:
@@ -771,6 +801,10 @@ def parse_args(argv=None):
     p.add_argument("--ppo-episodes", type=positive_int, default=300, help="PPO's budget")
     p.add_argument("--seed", type=int, default=0, help="seed of the network and of PPO")
     p.add_argument("--lr", type=float, default=0.01, help="Adam step of ours (N)")
+    p.add_argument("--start", default="point_mass", choices=sorted(STARTS),
+                   help="start of both gradient methods (ours' forces, ours + FC's base): the "
+                        "point-mass plan's per-interval forces, or the forces that carry the "
+                        "cloth's weight")
     p.add_argument("--fc-lr", type=float, default=5e-3, help="Adam step of ours + FC")
     p.add_argument("--clip", type=float, default=1.0, help="gradient norm clip")
     p.add_argument("--hidden", type=positive_int, default=64, help="hidden units of the FC")
@@ -853,10 +887,10 @@ def main(argv=None) -> dict:
             results[name], recs[name] = run_point_mass(task, log)
         elif name == "ours":
             results[name], recs[name] = run_ours(task, samples, args.lr, args.clip, log,
-                                                 memory)
+                                                 memory, start=args.start)
         elif name == "ours_fc":
             results[name], recs[name] = run_ours_fc(task, samples, args.fc_lr, args.clip,
-                                                    args.hidden, args.seed, log)
+                                                    args.hidden, args.seed, log, args.start)
         elif name == "ppo":
             results[name], recs[name] = run_ppo(task, ppo_episodes, args.seed,
                                                 args.ppo_max_force, log)

@@ -143,6 +143,25 @@ def test_throw_gradient_matches_finite_differences():
 
 
 @pytest.mark.slow
+def test_point_mass_interval_plan_reaches_the_goal():
+    """The start of ours: one force per control interval, integrated on the point-mass model
+    with the simulator's semi-implicit Euler, ends at the goal; a quarter on each corner."""
+    mc = _experiment()
+    task = ThrowTask(num_steps=120, interval_steps=20)
+    u = mc.point_mass_interval_forces(task)
+    assert u.shape == (3, 4, 3)
+    assert torch.equal(u[:, 0], u[:, 3])
+    x = task.centre_of_mass(task.sim.model.x0)
+    v = torch.zeros(3, dtype=f64)
+    for k in range(task.num_steps):
+        force = u[k // 20].sum(0) if k < 60 else torch.zeros(3, dtype=f64)
+        v = v + task.sim.dt * (task.scene.gravity + force / task.total_mass)
+        x = x + task.sim.dt * v
+    assert torch.allclose(x, task.goal, atol=1e-9)
+    with pytest.raises(ValueError, match="start must be one of"):
+        mc.run_ours(task, 1, 0.01, 1.0, start="zero")
+
+
 def test_quick_experiment_end_to_end(tmp_path):
     mc = _experiment()
     mc.main(["--quick", "--out", str(tmp_path)])
