@@ -147,7 +147,7 @@ struct NNLSWork {
 };
 // Where nnls starts beyond its warm set (QPOptions::warm_prefix and warm_factor, in the
 // numbering of A's rows); `factor_L` is taken over. `final_order` / `final_L` (if given)
-// receive the last working set and its factor.
+// receive the last working set and its factor (QPOptions::keep_factor).
 struct NNLSStart {
   long prefix = 0;
   const std::vector<long>* factor_rows = nullptr;
@@ -451,13 +451,13 @@ struct Attempt {
 };
 
 Attempt solve_from(const SparseRowMatrix& Ahat, const Eigen::VectorXd& bhat,
-                   const std::vector<long>& warm, NNLSStart start, int max_outer,
+                   const std::vector<long>& warm, NNLSStart start, bool keep_factor, int max_outer,
                    double min_residual) {
   const long k = Ahat.rows(), n = Ahat.cols();
   Attempt at;
   Eigen::VectorXd y;
   NNLSWork work;
-  if (start.final_order) start.final_order = &at.factor_order, start.final_L = &at.factor_L;
+  if (keep_factor) start.final_order = &at.factor_order, start.final_L = &at.factor_L;
   at.iterations =
       nnls(Ahat, bhat, warm, start, max_outer, min_residual, y, at.passive, at.converged, work);
   if (!at.converged && !warm.empty() && 1 - bhat.dot(y) > min_residual) {  // the warm start
@@ -622,10 +622,7 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
       start.factor_sigma = 1 - ratio * ratio;
     }
   }
-  std::vector<long> final_order;
-  Eigen::MatrixXd final_L;
-  if (options.keep_factor) start.final_order = &final_order, start.final_L = &final_L;
-  Attempt best = solve_from(Ahat, bhat, warm, start, max_outer, min_residual);
+  Attempt best = solve_from(Ahat, bhat, warm, start, options.keep_factor, max_outer, min_residual);
   res.iterations = best.iterations;
   res.changes = best.changes;
   res.started = best.started;
