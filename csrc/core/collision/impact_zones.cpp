@@ -215,7 +215,7 @@ ZoneSolution solve_impact_zones(const Positions& x, const Eigen::VectorXd& verte
         local.rows.push_back(long(it - zone.cons.begin()));
       }
       if (inside) {
-        local.L = f.L.topLeftCorner(long(f.rows.size()), long(f.rows.size()));
+        local.L = f.L;
         local.scale = f.scale;
         own.warm_factor = guess.warm_factor = &local;
       }

@@ -607,15 +607,15 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
   if (const WorkingSetFactor* wf = options.warm_factor; wf && !wf->rows.empty()) {
     std::vector<long> row_of(m, -1);
     for (long r = 0; r < k; ++r) row_of[rows[r]] = r;
-    bool usable = wf->scale > 0 && long(wf->L.rows()) >= long(wf->rows.size()) &&
-                  long(wf->L.cols()) >= long(wf->rows.size());
+    bool usable = wf->scale > 0 && wf->L && long(wf->L->rows()) >= long(wf->rows.size()) &&
+                  long(wf->L->cols()) >= long(wf->rows.size());
     for (long i : wf->rows) {
       usable = usable && i >= 0 && i < m && row_of[i] >= 0;
       if (usable) factor_rows.push_back(row_of[i]);
     }
     if (usable) {
       const long p = long(factor_rows.size());
-      factor_L = wf->L.topLeftCorner(p, p);
+      factor_L = wf->L->topLeftCorner(p, p);
       start.factor_rows = &factor_rows;
       start.factor_L = &factor_L;
       const double ratio = s / wf->scale;  // H = H_factor + (1 - ratio^2) g g^T
@@ -630,7 +630,7 @@ QPResult solve_projection_qp(const Eigen::VectorXd& x, const Eigen::VectorXd& ma
   if (options.keep_factor && !best.factor_order.empty()) {
     res.factor = std::make_shared<WorkingSetFactor>();
     for (long r : best.factor_order) res.factor->rows.push_back(rows[r]);
-    res.factor->L = std::move(best.factor_L);
+    res.factor->L = std::make_shared<const Eigen::MatrixXd>(std::move(best.factor_L));
     res.factor->scale = s;
   }
   res.converged = best.converged;

@@ -25,8 +25,10 @@ using SparseRowMatrix = Eigen::SparseMatrix<double, Eigen::RowMajor, long>;
 // violation), corrected by a rank-one update.
 struct WorkingSetFactor {
   std::vector<long> rows;  // the working set's constraints (rows of G), in factor order
-  Eigen::MatrixXd L;       // its leading rows.size() square block: the lower factor
-  double scale = 0;        // s of the solve that built it
+  // its leading rows.size() square block: the lower factor (shared: a later solve, and a
+  // view of the factor with its rows renumbered, read it without a copy)
+  std::shared_ptr<const Eigen::MatrixXd> L;
+  double scale = 0;  // s of the solve that built it
 };
 
 struct QPOptions {
