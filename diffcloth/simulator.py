@@ -138,6 +138,7 @@ class Simulator:
         # The divergence guard (_check_divergence): the cloths' size, their mass, one warning.
         x0 = self.model.x0
         self._size = float((x0.max(0).values - x0.min(0).values).norm())
+        self._kept_masses = None  # (densities, vertex masses) of the last step without grad
         self._guard_mass = self.vertex_masses().detach()[:, None]  # the scene's masses
         self._mass = float(self._guard_mass.sum())
         self._warned_divergence = False
@@ -220,15 +221,23 @@ class Simulator:
 
     def vertex_masses(self, params: Parameters | None = None) -> torch.Tensor:
         """``(n,)`` lumped vertex masses (kg) of ``params``' densities (default: the scene's)."""
-        return self._masses(params).detach()
+        return self._masses(params).detach().clone()
 
     def _masses(self, params: Parameters | None) -> torch.Tensor:
-        """The vertex masses, differentiable in ``params.density``."""
+        """The vertex masses, differentiable in ``params.density`` (where it requires grad;
+        otherwise the masses of the last densities seen are reused while they are equal)."""
         density = (params or self.parameters()).density
+        tracked = torch.is_grad_enabled() and density.requires_grad
+        kept = self._kept_masses
+        if not tracked and kept is not None and torch.equal(kept[0], density.detach()):
+            return kept[1]
         m = self.model
         face_mass = density[m.face_material] * m.face_area / 3
-        return torch.zeros(m.num_vertices, dtype=DTYPE).index_add_(
+        masses = torch.zeros(m.num_vertices, dtype=DTYPE).index_add_(
             0, m.faces.reshape(-1), face_mass.repeat_interleave(3))
+        if not tracked:
+            self._kept_masses = (density.detach().clone(), masses)
+        return masses
 
     def energy(self, state: State, params: Parameters | None = None) -> dict[str, float]:
         """The energies of ``state`` in J (:func:`diffcloth.energy.energies`): ``kinetic``,

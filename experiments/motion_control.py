@@ -473,65 +473,110 @@ def run_point_mass(task: ThrowTask, log=print) -> dict:
 
 
 # --- PPO ---------------------------------------------------------------------------------------
-def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=print):
+class EpisodeLog:
+    """A Gymnasium wrapper's work, kept apart so that it runs where the environment runs (in
+    a subprocess under ``--ppo-envs`` > 1): it sums the steps' counts and times and, when an
+    episode ends, puts its record into ``info["episode_log"]`` (plain numbers and lists, to
+    cross the process boundary)."""
+
+    @staticmethod
+    def wrapper():
+        import gymnasium as gym
+
+        class _Log(gym.Wrapper):
+            def reset(self, **kwargs):
+                self._actions = []
+                self._stats = dict.fromkeys(("fallback_steps", "bounded_zones",
+                                             "intersections_max", "intersection_checks",
+                                             "checks_intersected"), 0)
+                self._t = 0.0
+                return self.env.reset(**kwargs)
+
+            def step(self, action):
+                t0 = time.perf_counter()
+                obs, reward, term, trunc, info = self.env.step(action)
+                self._t += time.perf_counter() - t0
+                self._actions.append(np.clip(np.asarray(action, dtype=np.float64), -1, 1)
+                                     .reshape(4, 3).tolist())
+                s = self._stats
+                s["fallback_steps"] += info["fallbacks"]
+                s["bounded_zones"] += info["bounded_zones"]
+                s["intersections_max"] = max(s["intersections_max"], info["intersections_max"])
+                s["intersection_checks"] += info["intersection_checks"]
+                s["checks_intersected"] += info["checks_intersected"]
+                if term or trunc:
+                    env = self.env.unwrapped
+                    x = env._state.x.detach()
+                    info = {**info, "episode_log": {
+                        "final_x": x.tolist(), "error": info["error"], "steps": info["steps"],
+                        "forward_seconds": self._t, "actions": self._actions, **s}}
+                return obs, reward, term, trunc, info
+
+        return _Log
+
+
+def _ppo_env(kwargs: dict):
+    """An environment of PPO's run, with one torch thread (the factory a subprocess runs)."""
     import gymnasium as gym
-    from stable_baselines3 import PPO
 
     from diffcloth.envs import ENV_ID  # registers the environment
 
+    torch.set_num_threads(1)
+    return EpisodeLog.wrapper()(gym.make(ENV_ID, **kwargs))
+
+
+def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=print,
+            envs: int = 1, log_every: int = 10):
+    """PPO (stable-baselines3) on ``diffcloth/BasketThrow-v0`` for at least ``episodes``
+    episodes; ``envs`` > 1 runs that many environments in subprocesses (SubprocVecEnv), each
+    on one thread. Every finished episode goes into the recorder."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
     rec = Recorder("ppo")
+    kwargs = dict(max_force=max_force, check_intersections_every=CHECK_EVERY,
+                  interval_steps=task.interval_steps, intervals=task.intervals,
+                  episode_steps=task.num_steps)
+    fns = [lambda: _ppo_env(kwargs) for _ in range(envs)]
+    venv = SubprocVecEnv(fns) if envs > 1 else DummyVecEnv(fns)
 
-    class Record(gym.Wrapper):
-        """Puts every finished episode into the recorder (error, statuses, actions)."""
-
-        def reset(self, **kwargs):
-            self._actions, self._stats = [], dict.fromkeys(
-                ("fallback_steps", "bounded_zones", "intersections_max", "checks",
-                 "intersected"), 0)
-            self._t = 0.0
-            return self.env.reset(**kwargs)
-
-        def step(self, action):
-            t0 = time.perf_counter()
-            obs, reward, term, trunc, info = self.env.step(action)
-            self._t += time.perf_counter() - t0
-            self._actions.append(np.asarray(action, dtype=np.float64).reshape(4, 3))
-            s = self._stats
-            s["fallback_steps"] += info["fallbacks"]
-            s["bounded_zones"] += info["bounded_zones"]
-            s["intersections_max"] = max(s["intersections_max"], info["intersections_max"])
-            s["checks"] += info["intersection_checks"]
-            s["intersected"] += info["checks_intersected"]
-            if term or trunc:
-                env = self.env.unwrapped
-                ep = Episode(final_x=env._state.x.clone(), loss=torch.tensor(0.0),
-                             error=info["error"], forward_seconds=self._t,
-                             steps=info["steps"], fallback_steps=s["fallback_steps"],
-                             bounded_zones=s["bounded_zones"],
-                             intersections_max=s["intersections_max"],
-                             intersection_checks=s["checks"], checks_intersected=s["intersected"])
-                ep.com = env.task.centre_of_mass(ep.final_x).tolist()
-                acts = torch.tensor(np.clip(np.stack(self._actions), -1, 1)) * max_force
-                ep.corner_forces = acts.repeat_interleave(env.task.interval_steps, dim=0)
+    class Collect(BaseCallback):
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                e = info.get("episode_log")
+                if e is None:
+                    continue
+                x = torch.tensor(e["final_x"], dtype=DTYPE)
+                ep = Episode(final_x=x, loss=torch.tensor(0.0), error=e["error"],
+                             forward_seconds=e["forward_seconds"], steps=e["steps"],
+                             fallback_steps=e["fallback_steps"],
+                             bounded_zones=e["bounded_zones"],
+                             intersections_max=e["intersections_max"],
+                             intersection_checks=e["intersection_checks"],
+                             checks_intersected=e["checks_intersected"])
+                ep.com = task.centre_of_mass(x).tolist()
+                acts = torch.tensor(e["actions"], dtype=DTYPE) * max_force
+                ep.corner_forces = acts.repeat_interleave(task.interval_steps, dim=0)
                 row = rec.add(ep)
-                if row["sample"] % 10 == 0 or row["sample"] == 1:
+                if row["sample"] % log_every == 0 or row["sample"] == 1:
                     log(f"ppo episode {row['sample']}: error {row['error']:.1f}% "
-                        f"(best {row['best']:.1f}%)")
-            return obs, reward, term, trunc, info
+                        f"(best {row['best']:.1f}%), {row['wall']:.0f} s")
+            return True
 
-    env = Record(gym.make(ENV_ID, max_force=max_force, check_intersections_every=CHECK_EVERY,
-                          interval_steps=task.interval_steps, intervals=task.intervals,
-                          episode_steps=task.num_steps))
-    per_update = max(2, min(16, episodes // 4))  # episodes per PPO update
-    n_steps = per_update * task.intervals
-    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=n_steps, n_epochs=10,
-                learning_rate=3e-4, gamma=1.0, gae_lambda=0.95, seed=seed, verbose=0,
-                device="cpu")
-    model.learn(total_timesteps=episodes * task.intervals)
+    per_update = max(2, min(16, episodes // 4))  # episodes per PPO update, over all envs
+    n_steps = max(1, per_update // envs) * task.intervals  # per environment
+    try:
+        model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=n_steps * envs,
+                    n_epochs=10, learning_rate=3e-4, gamma=1.0, gae_lambda=0.95, seed=seed,
+                    verbose=0, device="cpu")
+        model.learn(total_timesteps=episodes * task.intervals, callback=Collect())
+    finally:
+        venv.close()
     return rec.result(episodes=len(rec.curve), env_steps=len(rec.curve) * task.intervals,
-                      simulator_steps=rec.steps, episodes_per_update=per_update,
-                      n_steps=n_steps, seed=seed, max_force=max_force,
-                      note="a small budget: the paper's PPO ran 10,000 episodes"), rec
+                      simulator_steps=rec.steps, episodes_per_update=n_steps * envs
+                      // task.intervals, n_steps=n_steps, envs=envs, seed=seed,
+                      max_force=max_force), rec
 
 
 # --- pictures ----------------------------------------------------------------------------------
@@ -808,6 +853,9 @@ def parse_args(argv=None):
     p.add_argument("--fc-lr", type=float, default=5e-3, help="Adam step of ours + FC")
     p.add_argument("--clip", type=float, default=1.0, help="gradient norm clip")
     p.add_argument("--hidden", type=positive_int, default=64, help="hidden units of the FC")
+    p.add_argument("--ppo-envs", type=positive_int, default=1,
+                   help="PPO's environments, each in a subprocess on one thread when more "
+                        "than one (stable-baselines3's SubprocVecEnv)")
     p.add_argument("--ppo-max-force", type=float, default=1.0,
                    help="N per corner and axis at PPO's action 1")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads")
@@ -893,7 +941,8 @@ def main(argv=None) -> dict:
                                                     args.hidden, args.seed, log, args.start)
         elif name == "ppo":
             results[name], recs[name] = run_ppo(task, ppo_episodes, args.seed,
-                                                args.ppo_max_force, log)
+                                                args.ppo_max_force, log, envs=args.ppo_envs,
+                                                log_every=10 if ppo_episodes < 2000 else 100)
     best_name = min(results, key=lambda k: results[k]["best_error"])
     best = write_best_throw(task, best_name, recs[best_name].best.corner_forces, out,
                             gif_every, log)
@@ -902,7 +951,7 @@ def main(argv=None) -> dict:
     curves = plot_curves(results, out / "errors_vs_samples.png")
     payload = {
         "settings": {"quick": args.quick, "methods": list(results), "samples": samples,
-                     "ppo_episodes": ppo_episodes, "seed": args.seed, "lr": args.lr,
+                     "ppo_episodes": ppo_episodes, "ppo_envs": args.ppo_envs, "seed": args.seed, "lr": args.lr,
                      "fc_lr": args.fc_lr, "clip": args.clip, "hidden": args.hidden,
                      "threads": args.threads, "dt": task.sim.dt, "num_steps": task.num_steps,
                      "interval_steps": task.interval_steps, "intervals": task.intervals,

@@ -58,9 +58,27 @@ CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh
 std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int iteration) {
   if (cloth_end.rows() != n_)
     throw std::invalid_argument("detect: expected " + std::to_string(n_) + " end positions");
+  const double pad = 0.5 * thickness_ + 1e-12;
   trees_.cloth.fit(cloth_.start.data(), cloth_end.data(), n_, cloth_.faces.data(),
-                   cloth_.faces.rows(), cloth_.edges.data(), cloth_.edges.rows(),
-                   0.5 * thickness_ + 1e-12, kMaxTreeRefits, reuse_trees_ || iteration > 0);
+                   cloth_.faces.rows(), cloth_.edges.data(), cloth_.edges.rows(), pad,
+                   kMaxTreeRefits, reuse_trees_ || iteration > 0);
+  // Cloth-cloth contact depends on the relative motion only: subtracting one displacement d,
+  // linearly in time, from every cloth vertex keeps each trajectory straight and every
+  // pair's distance at every time. So the self queries' boxes may sweep the motion
+  // start -> end - d, with d the mean displacement: a cloth flying fast sweeps boxes that all
+  // overlap one another, in its own frame small ones. The narrow phase still runs on the
+  // world positions (the same impacts: only pairs that cannot meet are culled earlier).
+  bool own_frame = false;
+  if (self_ && n_ > 0) {
+    const Vec3 d = (cloth_end - cloth_.start).colwise().mean().transpose();
+    own_frame = d.norm() > thickness_;
+    if (own_frame) {
+      moving_end_ = cloth_end.rowwise() - d.transpose();
+      trees_.own_frame.fit(cloth_.start.data(), moving_end_.data(), n_, cloth_.faces.data(),
+                           cloth_.faces.rows(), cloth_.edges.data(), cloth_.edges.rows(), pad,
+                           kMaxTreeRefits, reuse_trees_ || iteration > 0);
+    }
+  }
   auto start_of = [&](long g) -> Vec3 {
     return g < n_ ? Vec3(cloth_.start.row(g)) : Vec3(obstacle_.start.row(g - n_));
   };
@@ -112,7 +130,9 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
         for (long k = 0; k < idx.cols(); ++k) flag[i] = flag[i] || moved[idx(i, k)];
       return flag;
     };
-    trees_.cloth.mark(moved, touched(F), touched(E));
+    const std::vector<char> tf = touched(F), te = touched(E);
+    trees_.cloth.mark(moved, tf, te);
+    if (own_frame) trees_.own_frame.mark(moved, tf, te);
     trees_.obstacle.mark({}, {}, {});
   }
   // The queries' traversals, cut into parts (a fixed cut, whatever the threads), run as tasks;
@@ -123,12 +143,13 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
     int id;
   };
   const MeshTrees &ct = trees_.cloth, &ot = trees_.obstacle;
+  const MeshTrees& st = own_frame ? trees_.own_frame : trees_.cloth;
   std::vector<Query> queries = {{&ct.vertices(), &ot.faces(), false, 0},
                                 {&ot.vertices(), &ct.faces(), false, 1},
                                 {&ct.edges(), &ot.edges(), false, 2}};
   if (self_) {
-    queries.push_back({&ct.vertices(), &ct.faces(), false, 3});
-    queries.push_back({&ct.edges(), nullptr, true, 4});
+    queries.push_back({&st.vertices(), &st.faces(), false, 3});
+    queries.push_back({&st.edges(), nullptr, true, 4});
   }
   // The candidate pair (i, j) of leaves of query q.
   auto candidate = [&](std::vector<Found>& out, int q, int i, int j) {

@@ -58,8 +58,10 @@ class CollisionDetector {
   // The broad phase's trees, kept per thread from one detector to the next
   // (collision/mesh_trees.h): the cloth's refitted to each round's motion (built anew now and
   // then), the obstacle's kept while it does not move and refitted while it moves.
+  // own_frame: the cloth's trees for the self queries, over the motion less its mean
+  // displacement (when that is larger than the thickness).
   struct Trees {
-    MeshTrees cloth, obstacle;
+    MeshTrees cloth, obstacle, own_frame;
   };
   // How the obstacle's trees were met by this detector.
   TreeFit obstacle_fit() const { return obstacle_fit_; }
@@ -72,6 +74,7 @@ class CollisionDetector {
   };
   std::vector<Found> last_found_;  // the impacts of the previous call, its end positions
   Positions last_end_;
+  Positions moving_end_;  // the end positions less the mean displacement (self queries)
   int last_iteration_ = -2;
   const SurfaceMesh& cloth_;
   const SurfaceMesh& obstacle_;
