@@ -539,6 +539,11 @@ def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=pri
                   interval_steps=task.interval_steps, intervals=task.intervals,
                   episode_steps=task.num_steps)
     fns = [lambda: _ppo_env(kwargs) for _ in range(envs)]
+    if envs > 1 and __name__ != "__main__":
+        # The subprocesses cannot import this script by name: its functions go by value.
+        import cloudpickle
+
+        cloudpickle.register_pickle_by_value(sys.modules[__name__])
     venv = SubprocVecEnv(fns) if envs > 1 else DummyVecEnv(fns)
 
     class Collect(BaseCallback):
@@ -951,7 +956,8 @@ def main(argv=None) -> dict:
     curves = plot_curves(results, out / "errors_vs_samples.png")
     payload = {
         "settings": {"quick": args.quick, "methods": list(results), "samples": samples,
-                     "ppo_episodes": ppo_episodes, "ppo_envs": args.ppo_envs, "seed": args.seed, "lr": args.lr,
+                     "ppo_episodes": ppo_episodes, "ppo_envs": args.ppo_envs,
+                     "seed": args.seed, "lr": args.lr,
                      "fc_lr": args.fc_lr, "clip": args.clip, "hidden": args.hidden,
                      "threads": args.threads, "dt": task.sim.dt, "num_steps": task.num_steps,
                      "interval_steps": task.interval_steps, "intervals": task.intervals,

@@ -556,3 +556,21 @@ def test_arcsim_rules_leave_a_near_miss_to_the_repulsion():
     assert st.impacts == 0 and torch.equal(z, xe)
     with pytest.raises(ValueError, match="rules: expected one of"):
         collision.resolve(xs, xe, faces, m, rules="ArcSim")
+
+
+@pytest.mark.parametrize("shift", [0.0, 5.0])
+def test_self_impacts_depend_on_the_relative_motion_only(shift):
+    """The self queries' broad phase sweeps the motion less its mean displacement when that is
+    larger than the thickness (a fast-flying cloth): the same impacts as the motion with that
+    displacement taken out, which the world-frame trees handle, and the response moved by it."""
+    args = list(_collide_args("sheets"))
+    xs, xe = args[0], args[1]
+    xe = xe + torch.tensor([shift, -0.5 * shift, 0.0], dtype=f64)  # flying: 5 m in one step
+    d = (xe - xs).mean(0)
+    assert float(d.norm()) > 100 * args[10]  # the cloth's own frame
+    flying = _collision_ops.collide(*[xs, xe] + args[2:])
+    still = _collision_ops.collide(*[xs, xe - d] + args[2:])  # no mean displacement
+    assert still.status[1] > 0
+    assert _impacts(flying) == _impacts(still)
+    torch.testing.assert_close(flying.t, still.t, rtol=0, atol=1e-9)
+    torch.testing.assert_close(flying.z, still.z + d, rtol=0, atol=1e-9)

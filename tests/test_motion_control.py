@@ -162,6 +162,21 @@ def test_point_mass_interval_plan_reaches_the_goal():
         mc.run_ours(task, 1, 0.01, 1.0, start="zero")
 
 
+def test_ppo_in_subprocess_environments_records_every_episode():
+    mc = _experiment()
+    task = ThrowTask(num_steps=40, interval_steps=10)
+    res, rec = mc.run_ppo(task, 8, 0, 1.0, envs=2)
+    assert res["envs"] == 2 and res["episodes"] >= 8
+    assert res["episodes"] == len(res["curve"]) and res["simulator_steps"] == 40 * res["episodes"]
+    assert res["intersection_checks"] == 4 * res["episodes"]  # every 10 steps, in each process
+    assert res["best_error"] == min(r["error"] for r in res["curve"])
+    best = rec.best
+    assert best.corner_forces.shape == (3 * 10, 4, 3)
+    assert float(best.corner_forces.abs().max()) <= 1.0  # the actions, clipped, times 1 N
+    assert torch.allclose(torch.tensor(best.com, dtype=f64), task.centre_of_mass(best.final_x))
+    assert task.error(best.final_x) == pytest.approx(best.error)
+
+
 def test_quick_experiment_end_to_end(tmp_path):
     mc = _experiment()
     mc.main(["--quick", "--out", str(tmp_path)])
