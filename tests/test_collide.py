@@ -558,16 +558,20 @@ def test_arcsim_rules_leave_a_near_miss_to_the_repulsion():
         collision.resolve(xs, xe, faces, m, rules="ArcSim")
 
 
-@pytest.mark.parametrize("shift", [0.0, 5.0])
+@pytest.mark.parametrize("shift", [2.0, 5.0])
 def test_self_impacts_depend_on_the_relative_motion_only(shift):
     """The self queries' broad phase sweeps the motion less its mean displacement when that is
-    larger than the thickness (a fast-flying cloth): the same impacts as the motion with that
-    displacement taken out, which the world-frame trees handle, and the response moved by it."""
+    longer than two mean edges and halves the mean motion (a fast-flying cloth): the same
+    impacts as the motion with that displacement taken out, which the world-frame trees
+    handle, and the response moved by it."""
     args = list(_collide_args("sheets"))
     xs, xe = args[0], args[1]
     xe = xe + torch.tensor([shift, -0.5 * shift, 0.0], dtype=f64)  # flying: 5 m in one step
     d = (xe - xs).mean(0)
-    assert float(d.norm()) > 100 * args[10]  # the cloth's own frame
+    edges = args[3]
+    mean_edge = float((xs[edges[:, 0]] - xs[edges[:, 1]]).norm(dim=1).mean())
+    assert float(d.norm()) > 2 * mean_edge  # the cloth's own frame
+    assert float((xe - xs - d).norm(dim=1).mean()) < 0.5 * float((xe - xs).norm(dim=1).mean())
     flying = _collision_ops.collide(*[xs, xe] + args[2:])
     still = _collision_ops.collide(*[xs, xe - d] + args[2:])  # no mean displacement
     assert still.status[1] > 0

@@ -67,11 +67,23 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   // pair's distance at every time. So the self queries' boxes may sweep the motion
   // start -> end - d, with d the mean displacement: a cloth flying fast sweeps boxes that all
   // overlap one another, in its own frame small ones. The narrow phase still runs on the
-  // world positions (the same impacts: only pairs that cannot meet are culled earlier).
+  // world positions (the same impacts: only pairs that cannot meet are culled earlier). It
+  // pays where d is longer than two mean edges (shorter, the world's boxes grow by a cell or
+  // two, and a second set of trees costs more than it culls) and where it at least halves
+  // the vertices' mean motion (a cloth partly at rest would sweep its resting part by -d).
   bool own_frame = false;
-  if (self_ && n_ > 0) {
-    const Vec3 d = (cloth_end - cloth_.start).colwise().mean().transpose();
-    own_frame = d.norm() > thickness_;
+  if (self_ && n_ > 0 && cloth_.edges.rows() > 0) {
+    const Positions disp = cloth_end - cloth_.start;
+    const Vec3 d = disp.colwise().mean().transpose();
+    double edge = 0.0;
+    for (long e = 0; e < cloth_.edges.rows(); ++e)
+      edge += (cloth_.start.row(cloth_.edges(e, 0)) - cloth_.start.row(cloth_.edges(e, 1))).norm();
+    edge /= double(cloth_.edges.rows());
+    if (d.norm() > std::max(thickness_, 2.0 * edge)) {
+      const double world = disp.rowwise().norm().mean();
+      const double own = (disp.rowwise() - d.transpose()).rowwise().norm().mean();
+      own_frame = own < 0.5 * world;
+    }
     if (own_frame) {
       moving_end_ = cloth_end.rowwise() - d.transpose();
       trees_.own_frame.fit(cloth_.start.data(), moving_end_.data(), n_, cloth_.faces.data(),
