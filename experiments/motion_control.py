@@ -855,7 +855,7 @@ def parse_args(argv=None):
                    help="start of both gradient methods (ours' forces, ours + FC's base): the "
                         "point-mass plan's per-interval forces, or the forces that carry the "
                         "cloth's weight")
-    p.add_argument("--fc-lr", type=float, default=5e-3, help="Adam step of ours + FC")
+    p.add_argument("--fc-lr", type=float, default=1e-3, help="Adam step of ours + FC")
     p.add_argument("--clip", type=float, default=1.0, help="gradient norm clip")
     p.add_argument("--hidden", type=positive_int, default=64, help="hidden units of the FC")
     p.add_argument("--ppo-envs", type=positive_int, default=1,
