@@ -473,56 +473,44 @@ def run_point_mass(task: ThrowTask, log=print) -> dict:
 
 
 # --- PPO ---------------------------------------------------------------------------------------
-class EpisodeLog:
-    """A Gymnasium wrapper's work, kept apart so that it runs where the environment runs (in
-    a subprocess under ``--ppo-envs`` > 1): it sums the steps' counts and times and, when an
-    episode ends, puts its record into ``info["episode_log"]`` (plain numbers and lists, to
-    cross the process boundary)."""
-
-    @staticmethod
-    def wrapper():
-        import gymnasium as gym
-
-        class _Log(gym.Wrapper):
-            def reset(self, **kwargs):
-                self._actions = []
-                self._stats = dict.fromkeys(("fallback_steps", "bounded_zones",
-                                             "intersections_max", "intersection_checks",
-                                             "checks_intersected"), 0)
-                self._t = 0.0
-                return self.env.reset(**kwargs)
-
-            def step(self, action):
-                t0 = time.perf_counter()
-                obs, reward, term, trunc, info = self.env.step(action)
-                self._t += time.perf_counter() - t0
-                self._actions.append(np.clip(np.asarray(action, dtype=np.float64), -1, 1)
-                                     .reshape(4, 3).tolist())
-                s = self._stats
-                s["fallback_steps"] += info["fallbacks"]
-                s["bounded_zones"] += info["bounded_zones"]
-                s["intersections_max"] = max(s["intersections_max"], info["intersections_max"])
-                s["intersection_checks"] += info["intersection_checks"]
-                s["checks_intersected"] += info["checks_intersected"]
-                if term or trunc:
-                    env = self.env.unwrapped
-                    x = env._state.x.detach()
-                    info = {**info, "episode_log": {
-                        "final_x": x.tolist(), "error": info["error"], "steps": info["steps"],
-                        "forward_seconds": self._t, "actions": self._actions, **s}}
-                return obs, reward, term, trunc, info
-
-        return _Log
-
-
 def _ppo_env(kwargs: dict):
-    """An environment of PPO's run, with one torch thread (the factory a subprocess runs)."""
+    """An environment of PPO's run, with one torch thread (the factory a subprocess runs),
+    wrapped so that it sums the steps' counts and times and, when an episode ends, puts its
+    record into ``info["episode_log"]`` (plain numbers and lists, to cross the process
+    boundary under ``--ppo-envs`` > 1)."""
     import gymnasium as gym
 
     from diffcloth.envs import ENV_ID  # registers the environment
 
+    class EpisodeLog(gym.Wrapper):
+        def reset(self, **kw):
+            self._actions = []
+            self._stats = dict.fromkeys(("fallback_steps", "bounded_zones", "intersections_max",
+                                         "intersection_checks", "checks_intersected"), 0)
+            self._t = 0.0
+            return self.env.reset(**kw)
+
+        def step(self, action):
+            t0 = time.perf_counter()
+            obs, reward, term, trunc, info = self.env.step(action)
+            self._t += time.perf_counter() - t0
+            self._actions.append(np.clip(np.asarray(action, dtype=np.float64), -1, 1)
+                                 .reshape(4, 3).tolist())
+            s = self._stats
+            s["fallback_steps"] += info["fallbacks"]
+            s["bounded_zones"] += info["bounded_zones"]
+            s["intersections_max"] = max(s["intersections_max"], info["intersections_max"])
+            s["intersection_checks"] += info["intersection_checks"]
+            s["checks_intersected"] += info["checks_intersected"]
+            if term or trunc:
+                x = self.env.unwrapped._state.x.detach()
+                info = {**info, "episode_log": {
+                    "final_x": x.tolist(), "error": info["error"], "steps": info["steps"],
+                    "forward_seconds": self._t, "actions": self._actions, **s}}
+            return obs, reward, term, trunc, info
+
     torch.set_num_threads(1)
-    return EpisodeLog.wrapper()(gym.make(ENV_ID, **kwargs))
+    return EpisodeLog(gym.make(ENV_ID, **kwargs))
 
 
 def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=print,

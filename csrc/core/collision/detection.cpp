@@ -49,6 +49,10 @@ CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh
   check_indices(obstacle.edges, obstacle.start.rows(), "obs_edges");
   if (obstacle.end.rows() != obstacle.start.rows())
     throw std::invalid_argument("obs_end: expected as many rows as obs_start");
+  // The mean edge length at the start positions (the own frame's bound in detect).
+  for (long e = 0; e < cloth.edges.rows(); ++e)
+    mean_edge_ += (cloth.start.row(cloth.edges(e, 0)) - cloth.start.row(cloth.edges(e, 1))).norm();
+  if (cloth.edges.rows() > 0) mean_edge_ /= double(cloth.edges.rows());
   const SurfaceMesh& ob = obstacle;
   obstacle_fit_ = trees_.obstacle.fit(ob.start.data(), ob.end.data(), ob.start.rows(),
                                       ob.faces.data(), ob.faces.rows(), ob.edges.data(),
@@ -72,14 +76,10 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
   // two, and a second set of trees costs more than it culls) and where it at least halves
   // the vertices' mean motion (a cloth partly at rest would sweep its resting part by -d).
   bool own_frame = false;
-  if (self_ && n_ > 0 && cloth_.edges.rows() > 0) {
+  if (self_ && mean_edge_ > 0.0) {
     const Positions disp = cloth_end - cloth_.start;
     const Vec3 d = disp.colwise().mean().transpose();
-    double edge = 0.0;
-    for (long e = 0; e < cloth_.edges.rows(); ++e)
-      edge += (cloth_.start.row(cloth_.edges(e, 0)) - cloth_.start.row(cloth_.edges(e, 1))).norm();
-    edge /= double(cloth_.edges.rows());
-    if (d.norm() > std::max(thickness_, 2.0 * edge)) {
+    if (d.norm() > std::max(thickness_, 2.0 * mean_edge_)) {
       const double world = disp.rowwise().norm().mean();
       const double own = (disp.rowwise() - d.transpose()).rowwise().norm().mean();
       own_frame = own < 0.5 * world;

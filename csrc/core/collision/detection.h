@@ -59,7 +59,7 @@ class CollisionDetector {
   // (collision/mesh_trees.h): the cloth's refitted to each round's motion (built anew now and
   // then), the obstacle's kept while it does not move and refitted while it moves.
   // own_frame: the cloth's trees for the self queries, over the motion less its mean
-  // displacement (when that is larger than the thickness).
+  // displacement (where that is longer than two mean edges and halves the mean motion).
   struct Trees {
     MeshTrees cloth, obstacle, own_frame;
   };
@@ -74,7 +74,8 @@ class CollisionDetector {
   };
   std::vector<Found> last_found_;  // the impacts of the previous call, its end positions
   Positions last_end_;
-  Positions moving_end_;  // the end positions less the mean displacement (self queries)
+  Positions moving_end_;    // the end positions less the mean displacement (self queries)
+  double mean_edge_ = 0.0;  // the cloth's mean edge length at its start positions
   int last_iteration_ = -2;
   const SurfaceMesh& cloth_;
   const SurfaceMesh& obstacle_;
