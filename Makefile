@@ -1,14 +1,32 @@
 # The two commands: `make demo` (the main job on the embedded default) and `make test`.
-PY := .venv/bin/python
+# DIFFCLOTH_VENV picks the virtual environment (default .venv; CI builds a new one).
+DIFFCLOTH_VENV ?= .venv
+export DIFFCLOTH_VENV
+PY := $(DIFFCLOTH_VENV)/bin/python
+LATEST_VENV := .venv-latest
 CPP_SOURCES = $(shell git ls-files 'csrc/*.h' 'csrc/*.cpp' 'tests/cpp/*.h' 'tests/cpp/*.cpp' 2>/dev/null || find csrc tests/cpp -name '*.h' -o -name '*.cpp')
 
-.PHONY: setup test demo bench lint format clean
+.PHONY: setup test test-fast test-latest constraints demo bench lint format clean
 
 setup:
 	@bash scripts/setup.sh
 
 test: setup lint
 	$(PY) -m pytest -q tests
+
+# The suite without the tests marked slow (minutes instead of the full run).
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow" tests
+
+# The suite against the newest release of every Python package (a virtual environment of its
+# own, .venv-latest, upgraded each time): run it now and then to see a coming break early.
+test-latest:
+	DIFFCLOTH_VENV=$(LATEST_VENV) DIFFCLOTH_CONSTRAINTS= DIFFCLOTH_UPGRADE=1 bash scripts/setup.sh
+	$(LATEST_VENV)/bin/python -m pytest -q tests
+
+# Pin constraints.txt to the versions of .venv-latest (after `make test-latest` passed).
+constraints:
+	bash scripts/update_constraints.sh $(LATEST_VENV)
 
 demo: setup
 	$(PY) experiments/demo.py
@@ -20,11 +38,11 @@ bench: setup
 lint: setup
 	$(PY) -m ruff check diffcloth tests experiments benchmarks examples
 	@echo "clang-format --dry-run --Werror <the C++ sources>"
-	@.venv/bin/clang-format --dry-run --Werror $(CPP_SOURCES)
+	@$(DIFFCLOTH_VENV)/bin/clang-format --dry-run --Werror $(CPP_SOURCES)
 
 # Rewrite the C++ in the project's style.
 format: setup
-	.venv/bin/clang-format -i $(CPP_SOURCES)
+	$(DIFFCLOTH_VENV)/bin/clang-format -i $(CPP_SOURCES)
 
 clean:
 	rm -rf build *.egg-info diffcloth/_C*.so

@@ -1,14 +1,34 @@
 #!/usr/bin/env bash
-# Idempotent set-up: system packages, a virtual environment in .venv/, Python packages and the
-# C++ extension. Each stage is skipped when what it provides is already there.
+# Idempotent set-up: system packages, a virtual environment, Python packages and the C++
+# extension. Each stage is skipped when what it provides is already there.
+#
+# Environment:
+#   DIFFCLOTH_VENV         the virtual environment (default .venv)
+#   DIFFCLOTH_CONSTRAINTS  the pip constraints file that pins every Python package the set-up
+#                          installs (default constraints.txt, the versions the project is tested
+#                          with); empty: the newest versions (make test-latest)
+#   DIFFCLOTH_UPGRADE=1    upgrade the Python packages to the newest versions the constraints
+#                          allow, every time (make test-latest)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build cmake libgtest-dev"
-# the package's dependencies and its test extra (pyproject.toml)
-PY_PACKAGES="numpy tqdm matplotlib imageio imageio-ffmpeg pytest scipy osqp hypothesis gymnasium stable-baselines3 ruff==0.17.7 clang-format==18.1.8"
-VENV="$PWD/.venv"
+# the package's dependencies and its test extra (pyproject.toml); versions from the constraints
+PY_PACKAGES="numpy tqdm matplotlib imageio imageio-ffmpeg pytest scipy osqp hypothesis gymnasium stable-baselines3 cma ruff clang-format"
+VENV="${DIFFCLOTH_VENV:-.venv}"
+case "$VENV" in /*) ;; *) VENV="$PWD/$VENV" ;; esac
 PY="$VENV/bin/python"
+CONSTRAINTS="${DIFFCLOTH_CONSTRAINTS-constraints.txt}"
+PIP_CONSTRAINTS=()
+if [ -n "$CONSTRAINTS" ]; then
+  if [ ! -f "$CONSTRAINTS" ]; then
+    echo "[setup] the constraints file $CONSTRAINTS does not exist" >&2
+    exit 1
+  fi
+  PIP_CONSTRAINTS=(-c "$PWD/$CONSTRAINTS")
+fi
+UPGRADE=()
+[ "${DIFFCLOTH_UPGRADE:-0}" = 1 ] && UPGRADE=(--upgrade --upgrade-strategy eager)
 
 log() { echo "[setup] $*"; }
 # Each stage that runs: `begin "what"` ... `done_stage`, which prints the stage's time.
@@ -37,16 +57,18 @@ fi
 
 if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') else 1)" 2>/dev/null; then
   begin "installing torch==2.13.0"
-  "$PY" -m pip install -q --upgrade pip setuptools wheel
-  "$PY" -m pip install -q torch==2.13.0
+  "$PY" -m pip install -q --upgrade "${PIP_CONSTRAINTS[@]}" pip setuptools wheel
+  "$PY" -m pip install -q "${PIP_CONSTRAINTS[@]}" torch==2.13.0
   done_stage
 fi
 
+# The packages, and the constraints they were installed with: a change of either reinstalls.
 stamp="$VENV/.py-packages"
-if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$PY_PACKAGES" ]; then
-  begin "installing Python packages: $PY_PACKAGES"
-  "$PY" -m pip install -q --no-build-isolation $PY_PACKAGES
-  echo "$PY_PACKAGES" > "$stamp"
+want="$PY_PACKAGES | constraints: ${CONSTRAINTS:-none} $( [ -n "$CONSTRAINTS" ] && sha256sum "$CONSTRAINTS" | cut -c1-16)"
+if [ "${#UPGRADE[@]}" -gt 0 ] || [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  begin "installing Python packages${CONSTRAINTS:+ pinned by $CONSTRAINTS}: $PY_PACKAGES"
+  "$PY" -m pip install -q --no-build-isolation "${UPGRADE[@]}" "${PIP_CONSTRAINTS[@]}" $PY_PACKAGES
+  echo "$want" > "$stamp"
   done_stage
 fi
 

@@ -57,7 +57,7 @@ def _coords(vertex_idx: torch.Tensor) -> torch.Tensor:
     return (3 * vertex_idx[:, :, None] + torch.arange(3)).reshape(vertex_idx.shape[0], -1)
 
 
-def _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material, hinge_data,
+def internal_forces(x, faces, face_material, dm_inv, face_area, hinges, hinge_material, hinge_data,
               stretching, bending, damping, dt, model_flags=0, geometry_x=None):
     """Internal (stretching + bending) forces ``(n, 3)`` and ``sum_e c_e J_e`` ``(3n, 3n)``
     (``c_e = dt (dt + d_e)``; with ``dt = None`` the plain ``sum_e J_e``)."""
@@ -279,7 +279,7 @@ def _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_materia
             model_flags=0, geometry_x=None):
     """(total force (n, 3), internal force Jacobian term (None without dt), vertex masses)."""
     n = x.shape[0]
-    f_int, CJ = _internal(x, faces, face_material, dm_inv, face_area, hinges, hinge_material,
+    f_int, CJ = internal_forces(x, faces, face_material, dm_inv, face_area, hinges, hinge_material,
                           hinge_data, stretching, bending, damping, dt, model_flags, geometry_x)
     m = vertex_masses(n, faces, face_material, face_area, density)
     f = f_int + m[:, None] * gravity + external_force

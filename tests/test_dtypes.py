@@ -200,10 +200,9 @@ def test_cloth_rollout_rejects_integers_and_other_devices():
 
 
 def test_cloth_rollout_inside_torch_compile():
-    """A compiled float32 model around the layer: one graph break (the rollout runs eagerly),
+    """A compiled float32 model around the layer: one graph break (the rollout runs eagerly,
+    so the compiler hands its backend two graphs, neither with a step of the simulator),
     eager's outputs and gradients, and no Cholesky factor left behind."""
-    import torch._dynamo
-
     torch.manual_seed(0)
     model = layer()
     mat = model.scene.cloths[0].material
@@ -221,10 +220,17 @@ def test_cloth_rollout_inside_torch_compile():
 
     net = Net()
     x = torch.ones(3)
-    explained = torch._dynamo.explain(net)(x)
-    assert explained.graph_break_count == 1
-    assert "torch.compiler.disable" in explained.break_reasons[0].reason
-    torch._dynamo.reset()
+    graphs = []
+
+    def counting_backend(gm, example_inputs):  # a custom backend: torch.compile's public hook
+        graphs.append(gm)
+        return gm.forward
+
+    torch.compiler.reset()
+    torch.compile(net, backend=counting_backend)(x)
+    assert len(graphs) == 2
+    assert not [n for g in graphs for n in g.graph.nodes if "diffcloth" in str(n.target)]
+    torch.compiler.reset()
     eager = net(x)
     eager.backward()
     grad = net.mlp[0].weight.grad.clone()

@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 import torch
-from reference_step import _internal
+from reference_step import internal_forces
 from summary import record
 
 import diffcloth as dc
@@ -43,9 +43,9 @@ def test_the_elastic_forces_are_the_energies_gradient_at_fixed_stiffness(model):
     m = sim.model
     flags = 0 if model is None else model.flags
     geometry = x.detach() if model is not None and model.lagged_geometry else None
-    force, _ = _internal(x.detach(), m.faces, m.face_material, m.dm_inv, m.face_area, m.hinges,
-                         m.hinge_material, m.hinge_data, params.stretching, params.bending,
-                         params.damping, sim.dt, flags & 3, geometry)
+    force, _ = internal_forces(x.detach(), m.faces, m.face_material, m.dm_inv, m.face_area,
+                               m.hinges, m.hinge_material, m.hinge_data, params.stretching,
+                               params.bending, params.damping, sim.dt, flags & 3, geometry)
     err = float((grad + force).norm() / force.norm())
     record(SUMMARY, f"-dE/dx against the internal force ({'paper' if model else 'plain'}): "
            f"{err:.1e}")
