@@ -64,7 +64,8 @@ fi
 
 # The packages, and the constraints they were installed with: a change of either reinstalls.
 stamp="$VENV/.py-packages"
-want="$PY_PACKAGES | constraints: ${CONSTRAINTS:-none} $( [ -n "$CONSTRAINTS" ] && sha256sum "$CONSTRAINTS" | cut -c1-16)"
+want="$PY_PACKAGES | constraints: none"
+[ -n "$CONSTRAINTS" ] && want="$PY_PACKAGES | constraints: $(sha256sum "$CONSTRAINTS" | cut -c1-16)"
 if [ "${#UPGRADE[@]}" -gt 0 ] || [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   begin "installing Python packages${CONSTRAINTS:+ pinned by $CONSTRAINTS}: $PY_PACKAGES"
   "$PY" -m pip install -q --no-build-isolation "${UPGRADE[@]}" "${PIP_CONSTRAINTS[@]}" $PY_PACKAGES
