@@ -19,13 +19,19 @@ VENV="${DIFFCLOTH_VENV:-.venv}"
 case "$VENV" in /*) ;; *) VENV="$PWD/$VENV" ;; esac
 PY="$VENV/bin/python"
 CONSTRAINTS="${DIFFCLOTH_CONSTRAINTS-constraints.txt}"
-PIP_CONSTRAINTS=()
 if [ -n "$CONSTRAINTS" ]; then
   if [ ! -f "$CONSTRAINTS" ]; then
     echo "[setup] the constraints file $CONSTRAINTS does not exist" >&2
     exit 1
   fi
   PIP_CONSTRAINTS=(-c "$PWD/$CONSTRAINTS")
+else
+  # the newest of everything but torch: 2.13.0 is the CPU build the project is built against
+  # (a newer torch from PyPI is a CUDA build of several GB and needs another compiler standard)
+  torch_only="$(mktemp)"
+  trap 'rm -f "$torch_only"' EXIT
+  echo "torch==2.13.0" > "$torch_only"
+  PIP_CONSTRAINTS=(-c "$torch_only")
 fi
 UPGRADE=()
 [ "${DIFFCLOTH_UPGRADE:-0}" = 1 ] && UPGRADE=(--upgrade --upgrade-strategy eager)
