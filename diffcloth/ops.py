@@ -7,6 +7,7 @@ underneath, documented for those who build their own loop.
 
 from __future__ import annotations
 
+import enum
 import itertools
 from typing import NamedTuple
 
@@ -28,6 +29,16 @@ _DIFF_POSITION = tuple(STEP_TENSORS.index(name) for name in STEP_DIFFERENTIABLE)
 _NUM_TENSORS = len(STEP_TENSORS)
 _NUM_SCALARS = len(STEP_SCALARS)
 del _names, _differentiable, _scalars, _shapes
+
+# The bits of the step's model_flags, as declared once in csrc/core/step_inputs.h
+# (DC_MODEL_FLAGS): ModelOptions.flags combines them.
+_flag_names, _flag_bits, _flag_docs = _ops.implicit_step_model_flags()
+ModelFlag = enum.IntFlag("ModelFlag", {n.upper(): b for n, b in zip(_flag_names, _flag_bits,
+                                                                     strict=True)})
+ModelFlag.__doc__ = "The bits of the step operator's ``model_flags``:\n\n" + "\n".join(
+    f"* ``{n.upper()}`` ({b}): {d}" for n, b, d in zip(_flag_names, _flag_bits, _flag_docs,
+                                                       strict=True))
+del _flag_names, _flag_bits, _flag_docs
 
 _topology_keys = itertools.count()
 
@@ -136,8 +147,9 @@ class StepReport(NamedTuple):
     assembly_elements: dict  # per energy: the elements assembled (0: not needed, not run)
 
 
-# Scalar inputs that may be left out: the linearized step alone.
-STEP_SCALAR_DEFAULTS = {"newton_iterations": 1, "newton_tol": 0.0}
+# Scalar inputs that may be left out: the linearized step alone, the implicit contact's penalty
+# cubic throughout.
+STEP_SCALAR_DEFAULTS = {"newton_iterations": 1, "newton_tol": 0.0, "repulsion_linear_depth": 0.0}
 
 
 def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False, **inputs):
@@ -189,7 +201,7 @@ def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]
 
 def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
                     repulsion_thickness: float, obstacles=None, self_pairs: bool = True,
-                    absolute: bool = False, reuse_trees: bool = True):
+                    absolute: bool = False, reuse_trees: bool = True, continuous: bool = False):
     """ArcSim's proximity constraints at positions ``x`` (see ``csrc/core/proximity.h``).
 
     ``obstacles``: ``None`` or ``(obstacle_x (O, 3), faces (G, 3), edges (E_o, 2),
@@ -198,9 +210,14 @@ def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_a
     the cloth-cloth pairs. ``absolute``: ArcSim's absolute threshold of degenerate pairs
     (``ModelOptions.degenerate_pairs``). ``reuse_trees``: the broad phase's trees kept from the
     previous call (refitted to the cloth's new positions, kept as they are for an obstacle that
-    did not move); ``False`` builds them anew, for the same pairs.
+    did not move); ``False`` builds them anew, for the same pairs. ``continuous``: the
+    continuous rules (``ModelOptions(proximity_pairs="continuous")``, the default of the
+    simulator): every vertex-face and edge-edge pair within ``2 r`` at its true distance
+    (kinds 2, point-triangle, and 3, segment-segment), instead of ArcSim's closest pair per
+    primitive and side (kinds 0 and 1).
 
-    Returns ``(verts (P, 4) int64, kind (P,) int64 (0 vertex-face, 1 edge-edge), area (P,))``.
+    Returns ``(verts (P, 4) int64, kind (P,) int64 (0 vertex-face, 1 edge-edge, 2
+    point-triangle, 3 segment-segment), area (P,))``.
     Not differentiable: which pairs are close is a discrete choice.
     """
     if obstacles is None:
@@ -213,4 +230,4 @@ def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_a
     return _ops.proximity_pairs(x.detach(), geometry_x.detach(), faces, edges, edge_faces,
                                 face_area, vertex_area, edge_area, ox.detach(), of, oe, oef,
                                 float(repulsion_thickness), bool(self_pairs), bool(absolute),
-                                bool(reuse_trees))
+                                bool(reuse_trees), bool(continuous))

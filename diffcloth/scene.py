@@ -233,18 +233,28 @@ class Magic:
     * ``projection_thickness`` (m): the collision thickness of the impact-zone response, and
       the distance below which proximity pairs are projected apart; ``None`` gives ArcSim's
       default ``0.1 * repulsion_thickness``.
+    * ``repulsion_linear_depth`` (m): with ``ModelOptions(contact="implicit")``, the depth
+      beyond which the penalty's force grows linearly (its stiffness stays that of this
+      depth) instead of with the square of the depth; ``None`` gives ``0.01 *
+      repulsion_thickness``, deeper than resting cloth sits (a few micrometres with the
+      default stiffness), so that resting contact is ArcSim's penalty and only deep starts
+      (after an impact) see the linear force, which Newton's method solves without halving the
+      depth iteration after iteration. ``0``: ArcSim's cubic throughout.
     """
 
     handle_stiffness: float = 1e3
     collision_stiffness: float = 1e9
     repulsion_thickness: float = 1e-3
     projection_thickness: float | None = None
+    repulsion_linear_depth: float | None = None
 
     def __post_init__(self):
         if self.projection_thickness is None:
             self.projection_thickness = 0.1 * self.repulsion_thickness
+        if self.repulsion_linear_depth is None:
+            self.repulsion_linear_depth = 0.01 * self.repulsion_thickness
         for name in ("handle_stiffness", "collision_stiffness", "repulsion_thickness",
-                     "projection_thickness"):
+                     "projection_thickness", "repulsion_linear_depth"):
             value = getattr(self, name)
             checks.check_device(value, f"magic.{name}")
             if isinstance(value, str):
@@ -288,11 +298,31 @@ class ModelOptions:
       speed (a vertex pushed out to the collision thickness moves there without gaining
       further speed); ``"arcsim"``: ``(z - x) / dt`` in full, as ArcSim.
     * ``static_friction``: the cap of the proximity friction, ``|f| / |v_t| <= K / (dt sum
-      w^2 / m)``. ``"arcsim"`` (K = 1, ArcSim's): the friction stops the start velocity within
-      the step, and a load below the friction limit then moves the cloth again every step, a
-      creep at ``dt`` times its acceleration; ``"stick"`` (K = 1000): the cloth stays put (the
-      creep 1000 times smaller) as long as the load is below ``mu`` times the normal force, and
-      slides with kinetic friction above it.
+      w^2 / m)``, the slope of its static regime. ``"arcsim"`` (K = 1, ArcSim's): the friction
+      stops the start velocity within the step, and a load below the friction limit then
+      moves the cloth again every step, a creep at ``dt`` times its acceleration; ``"stick"``
+      (K = 1e4): the cloth stays put (the creep 1e4 times smaller, micrometres per second) as
+      long as the load is below ``mu`` times the normal force, and slides with kinetic
+      friction above it.
+    * ``proximity_pairs``: which pairs become proximity constraints. ``"continuous"``: every
+      vertex-face and edge-edge pair within ``2 r`` at its true distance (to the closest point
+      of the triangle, between the segments), near-parallel edges faded out (IPC's mollifier),
+      so that a pair's distance, normal and weights change continuously with the positions
+      and a pair enters or leaves only where its penalty is zero; ``"arcsim"``: ArcSim's, a
+      vertex over a face's interior or two edges whose lines' closest points lie within both,
+      the closest pair per primitive and side (a pair can appear with its full penalty, and
+      the step's result jumps there).
+    * ``contact``: how the proximity constraints enter the step. ``"implicit"``: the
+      repulsion and the friction act at the end of the step, on the end positions and
+      velocities (implicit Euler for the contact forces; the other forces stay linearized at
+      the start), solved to convergence by Newton iterations inside the step (a line search
+      on the step's convex potential); the friction is then Coulomb's on the end velocity
+      (``|f| = mu f_n`` while sliding, the static regime a stiff viscous one of slope ``K /
+      (dt sum w^2 / m)``, ``K`` from ``static_friction``, smoothed over the velocity at which
+      the two meet), with the normal force of the start of the step. ``"linearized"``:
+      ArcSim's, the penalty and the friction linearized at the start of the step (one solve;
+      a stiff penalty that switches on at the start makes the result, and its derivative,
+      jump by the step's whole motion: docs/contact.md).
     * ``degenerate_pairs``: which proximity pairs are too degenerate to repel. ``"relative"``:
       those whose triangle or edge-pair cross product is below 1e-3 of the product of its two
       lengths (nearly collinear or parallel); ``"absolute"``: ArcSim's squared norm below
@@ -316,6 +346,8 @@ class ModelOptions:
     impact_velocity: str = "bounded"
     static_friction: str = "stick"
     wind: str = "integrated"
+    proximity_pairs: str = "continuous"
+    contact: str = "implicit"
 
     def __post_init__(self):
         choices = {"stretching_lookup": ("direct", "grid"),
@@ -324,7 +356,9 @@ class ModelOptions:
                    "degenerate_pairs": ("relative", "absolute"),
                    "impact_velocity": ("bounded", "arcsim"),
                    "static_friction": ("stick", "arcsim"),
-                   "wind": ("integrated", "explicit")}
+                   "wind": ("integrated", "explicit"),
+                   "proximity_pairs": ("continuous", "arcsim"),
+                   "contact": ("implicit", "linearized")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"ModelOptions.{name} must be one of {allowed}, got "
@@ -339,21 +373,26 @@ class ModelOptions:
         """The model as the paper's code (its modified ArcSim) computes it."""
         return cls(stretching_lookup="grid", bending_angle="signed", lagged_geometry=True,
                    impacts="arcsim", degenerate_pairs="absolute", impact_velocity="arcsim",
-                   static_friction="arcsim", wind="explicit")
+                   static_friction="arcsim", wind="explicit", proximity_pairs="arcsim",
+                   contact="linearized")
 
     @property
     def friction_cap(self) -> float:
         """K of the proximity friction's cap (``static_friction``)."""
-        return 1.0 if self.static_friction == "arcsim" else 1000.0
+        return 1.0 if self.static_friction == "arcsim" else 1e4
 
     @property
     def flags(self) -> int:
-        """The bits of the step op's ``model_flags``."""
-        return ((1 if self.stretching_lookup == "grid" else 0)
-                | (2 if self.bending_angle == "signed" else 0)
-                | (0 if self.handle_velocity else 4)
-                | (8 if self.degenerate_pairs == "absolute" else 0)
-                | (16 if self.wind == "explicit" else 0))
+        """The bits of the step op's ``model_flags`` (:class:`diffcloth.ops.ModelFlag`)."""
+        from .ops import ModelFlag as F
+
+        on = {F.STRETCHING_GRID: self.stretching_lookup == "grid",
+              F.BENDING_SIGNED: self.bending_angle == "signed",
+              F.NO_HANDLE_VELOCITY: not self.handle_velocity,
+              F.PROXIMITY_ABSOLUTE: self.degenerate_pairs == "absolute",
+              F.WIND_EXPLICIT: self.wind == "explicit",
+              F.CONTACT_IMPLICIT: self.contact == "implicit"}
+        return int(sum((bit for bit, set_ in on.items() if set_), F(0)))
 
 
 @dataclass

@@ -428,10 +428,11 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
     if "magic" in data:
         m = data["magic"]
         _check_keys(m, "magic", "magic")
-        # projection_thickness null: ArcSim's default (0.1 repulsion_thickness), as None
+        # projection_thickness or repulsion_linear_depth null: the default, as None
         kwargs["magic"] = Magic(**{k: _number(v, f"magic.{k}") for k, v in m.items()
                                    if k in _KNOWN["magic"]
-                                   and not (k == "projection_thickness" and v is None)})
+                                   and not (k in ("projection_thickness", "repulsion_linear_depth")
+                                            and v is None)})
     if "disable" in data:
         kwargs["disable"] = checks.check_disable(data["disable"], "disable")
     for key, name in (("friction", "friction"), ("obs_friction", "obstacle_friction")):

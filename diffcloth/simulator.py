@@ -25,12 +25,12 @@ from .state import Control, Parameters, State, StepStatus
 from .tensors import DTYPE, as_float64, caller_dtype
 
 # Simulator(step_backward=...): the exact backward, or the approximation without the derivative
-# of the force Jacobian (bit 32 of the step op's model_flags, read by its backward only).
+# of the force Jacobian (ModelFlag.BACKWARD_NO_JACOBIAN_DERIVATIVE, read by the backward only).
 STEP_BACKWARDS = ("exact", "no_jacobian_derivative")
 # The divergence warning's safe dt per wind speed: (largest wind speed in m/s, dt in s) where the
 # stability map (experiments/stability.py, docs/accuracy.md) finds the hanging cloth bounded.
 SAFE_DT_BY_WIND = ((5.0, 0.1), (20.0, 0.03), (100.0, 0.01))
-_NO_JACOBIAN_DERIVATIVE = 32
+_NO_JACOBIAN_DERIVATIVE = int(ops.ModelFlag.BACKWARD_NO_JACOBIAN_DERIVATIVE)
 
 __all__ = ["ClothModel", "Control", "Parameters", "Simulator", "State", "StepStatus"]
 
@@ -591,7 +591,8 @@ class Simulator:
                 m.proximity_edge_faces, m.face_area, m.vertex_area, m.edge_area,
                 float(magic.repulsion_thickness), obstacles=obstacles,
                 self_pairs=self.handles_self_collision,
-                absolute=options.degenerate_pairs == "absolute")
+                absolute=options.degenerate_pairs == "absolute",
+                continuous=options.proximity_pairs == "continuous")
             ps = pa * float(magic.collision_stiffness)
             self._last_proximity_seconds = time.perf_counter() - tp
         else:
@@ -607,6 +608,7 @@ class Simulator:
             dt=self.dt, topology_key=m.topology_key,
             model_flags=options.flags | self._backward_flag,
             repulsion_thickness=float(magic.repulsion_thickness),
+            repulsion_linear_depth=float(magic.repulsion_linear_depth),
             projection_thickness=float(magic.projection_thickness),
             friction_cap=options.friction_cap,
             newton_iterations=self.newton_iterations, newton_tol=self.newton_tol,

@@ -37,6 +37,7 @@ here by double backward rather than the C++ closed form).
 from __future__ import annotations
 
 import torch
+from reference_contact import implicit_contact, pair_geometry
 
 from diffcloth.energy import bending_stiffness, stretching_stiffness, stretching_stiffness_grid
 from diffcloth.energy import dihedral_angles as _dihedral
@@ -211,7 +212,8 @@ def _proximity(x, v, mass, verts, kind, stiffness, r, mu, dt, cap_scale=1.0):
     Wf = torch.zeros((n3, n3), dtype=x.dtype)
     if verts.shape[0] == 0:
         return f, CJ, Wf
-    nrm, w, d = proximity_geometry(kind, x[verts])
+    nrm, w, d, mollifier = pair_geometry(kind, x[verts])
+    stiffness = stiffness * mollifier
     viol = (r - d).clamp(min=0)
     g = -stiffness * viol**2 / (2 * r)
     hh = stiffness * viol / r
@@ -242,7 +244,7 @@ def projection(x, mass, verts, kind, pt):
     """ArcSim's project_outside: the displacement (n, 3) of pairs closer than ``pt``."""
     if verts.shape[0] == 0:
         return torch.zeros_like(x)
-    nrm, w, d = proximity_geometry(kind, x[verts])
+    nrm, w, d, _ = pair_geometry(kind, x[verts])
     dd = d - pt
     close = dd < 0
     invm = (w**2 / mass[verts]).sum(1)
@@ -318,6 +320,7 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
             CJ = CJ - torch.diag(hd.repeat_interleave(3))
     Wf = torch.zeros_like(CJ)
     contact = proximity_verts is not None and proximity_verts.shape[0]
+    implicit = contact and model_flags & 64  # ModelFlag.CONTACT_IMPLICIT
     if contact:
         if obstacle_x is None:
             obstacle_x = obstacle_v = torch.zeros((0, 3), dtype=x.dtype)
@@ -326,12 +329,19 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
         with_obstacle = (proximity_verts >= n).any(1)
         mu = torch.where(with_obstacle, torch.as_tensor(obstacle_friction, dtype=x.dtype),
                          torch.as_tensor(friction, dtype=x.dtype))
+    if contact and not implicit:
         fp, CJp, Wf = _proximity(xa, va, ma, proximity_verts, proximity_kind, proximity_stiffness,
                                  repulsion_thickness, mu, dt, friction_cap)
         f, CJ, Wf = f + fp[:n], CJ + CJp[:3 * n, :3 * n], Wf[:3 * n, :3 * n]
     A = torch.diag(m.repeat_interleave(3)) - CJ + dt * Wf + A_extra
     b = dt * f.reshape(-1) + CJ @ v.reshape(-1)
-    dv = torch.linalg.solve(A, b).reshape(n, 3)
+    if implicit:
+        dv = implicit_contact(A, b, x, v, xa, va, ma, proximity_verts, proximity_kind,
+                              proximity_stiffness, repulsion_thickness,
+                              float(_ignored.get("repulsion_linear_depth", 0.0)), mu, dt,
+                              friction_cap)
+    else:
+        dv = torch.linalg.solve(A, b).reshape(n, 3)
     v_new = v + dv
     x_start = x
     if contact:

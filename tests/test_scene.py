@@ -208,14 +208,24 @@ def test_magic_defaults_are_arcsims():
 
 def test_model_options():
     from diffcloth import ModelOptions
+    from diffcloth.ops import ModelFlag
 
-    assert ModelOptions().flags == 0
+    implicit = int(ModelFlag.CONTACT_IMPLICIT)
+    assert ModelOptions().flags == implicit == 64
+    assert ModelOptions(contact="linearized").flags == 0
     p = ModelOptions.paper()
     assert (p.stretching_lookup, p.bending_angle, p.lagged_geometry, p.impacts,
-            p.degenerate_pairs, p.wind) == ("grid", "signed", True, "arcsim", "absolute",
-                                            "explicit")
-    assert p.flags == 27 and ModelOptions(handle_velocity=False).flags == 4
-    assert ModelOptions(wind="explicit").flags == 16 and ModelOptions().wind == "integrated"
+            p.degenerate_pairs, p.wind, p.proximity_pairs, p.contact) == (
+        "grid", "signed", True, "arcsim", "absolute", "explicit", "arcsim", "linearized")
+    assert p.flags == 27 and ModelOptions(handle_velocity=False).flags == 4 | implicit
+    assert ModelOptions(wind="explicit").flags == 16 | implicit
+    assert ModelOptions().wind == "integrated"
+    assert p.flags == (ModelFlag.STRETCHING_GRID | ModelFlag.BENDING_SIGNED
+                       | ModelFlag.PROXIMITY_ABSOLUTE | ModelFlag.WIND_EXPLICIT)
+    with pytest.raises(ValueError, match="contact must be one of"):
+        ModelOptions(contact="exact")
+    with pytest.raises(ValueError, match="proximity_pairs must be one of"):
+        ModelOptions(proximity_pairs="closest")
     with pytest.raises(ValueError, match="wind must be one of"):
         ModelOptions(wind="implicit")
     with pytest.raises(ValueError, match="degenerate_pairs must be one of"):

@@ -33,9 +33,12 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     closer than the projection thickness, with friction), ``"obstacle"`` (one cloth 3 mm over
     a perturbed, tilted, moving obstacle sheet: cloth-obstacle pairs of all three kinds, with
     obstacle friction).
-    model: ``"plain"`` (the default options), ``"paper"`` (the stretching cache, the signed
-    bending angle and separate geometry positions: ``ModelOptions.paper()``'s step),
-    ``"no_handle_velocity"`` (``ModelOptions(handle_velocity=False)``).
+    model: ``"plain"`` (the default options, the contact linearized with ArcSim's pairs),
+    ``"paper"`` (the stretching cache, the signed bending angle and separate geometry
+    positions: ``ModelOptions.paper()``'s step), ``"no_handle_velocity"``
+    (``ModelOptions(handle_velocity=False)``), ``"continuous"`` (the contact cases with the
+    continuous pairs, linearized) and ``"implicit"`` (the continuous pairs at the end of the
+    step, ``ModelFlag.CONTACT_IMPLICIT``, with a linear depth of the penalty).
     """
     gen = torch.Generator().manual_seed(seed)
     size = 0.3  # kappa index = |theta| (l = 0.1, aA + aB = 0.01)
@@ -72,7 +75,7 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         proximity_stiffness=torch.zeros(0, dtype=D),
         obstacle_x=torch.zeros(0, 3, dtype=D), obstacle_v=torch.zeros(0, 3, dtype=D),
         model_flags=0, repulsion_thickness=5e-3, projection_thickness=1e-4, friction_cap=1.0,
-        newton_iterations=1, newton_tol=0.0,
+        newton_iterations=1, newton_tol=0.0, repulsion_linear_depth=0.0,
     )
     kw.update(friction=torch.tensor(0.0, dtype=D), obstacle_friction=torch.tensor(0.0, dtype=D))
     if model == "no_handle_velocity":
@@ -80,10 +83,13 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     if model == "paper":
         kw["model_flags"] = 3 | 16  # the explicit wind force, as ModelOptions.paper()
         kw["geometry_x"] = x + 0.004 * torch.randn(n, 3, generator=gen, dtype=D)
+    continuous = model in ("continuous", "implicit")
+    if model == "implicit":
+        kw.update(model_flags=int(ops.ModelFlag.CONTACT_IMPLICIT), repulsion_linear_depth=5e-4)
     if kind == "contact":
         pv, pk, pa = ops.proximity_pairs(x, x, m.faces, m.proximity_edges,
                                          m.proximity_edge_faces, m.face_area, m.vertex_area,
-                                         m.edge_area, 5e-3)
+                                         m.edge_area, 5e-3, continuous=continuous)
         # Stiff and soft pairs: friction at its cap (1 / (dt sum w^2/m)) and below it.
         soft = torch.where(torch.arange(pv.shape[0]) % 2 == 1, 1e-3, 1.0).to(D)
         kw.update(proximity_verts=pv, proximity_kind=pk, proximity_stiffness=1e6 * pa * soft,
@@ -97,7 +103,7 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
         pv, pk, pa = ops.proximity_pairs(x, x, m.faces, m.proximity_edges,
                                          m.proximity_edge_faces, m.face_area, m.vertex_area,
                                          m.edge_area, 5e-3, obstacles=(ox, ob.faces, oe, oef),
-                                         self_pairs=False)
+                                         self_pairs=False, continuous=continuous)
         soft = torch.where(torch.arange(pv.shape[0]) % 2 == 1, 1e-3, 1.0).to(D)
         kw.update(proximity_verts=pv, proximity_kind=pk, proximity_stiffness=1e6 * pa * soft,
                   projection_thickness=1.5e-3, obstacle_x=ox,
@@ -132,6 +138,10 @@ def rel(a, b):
 
 CASES = ["one", "two", "mixed", "contact", "obstacle"]
 MODELS = ["plain", "paper", "no_handle_velocity"]
+# (kind, model) of every case compared with the reference: each model on each case, and the
+# contact cases with the continuous pairs, linearized and at the end of the step
+CASE_MODELS = ([(k, m) for m in MODELS for k in CASES]
+               + [(k, m) for m in ("continuous", "implicit") for k in ("contact", "obstacle")])
 
 
 # --- the case exercises the model -------------------------------------------------------------
@@ -191,21 +201,22 @@ def test_contact_case_exercises_every_regime():
 # --- C++ vs reference -------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("kind", CASES)
+@pytest.mark.parametrize("kind,model", CASE_MODELS)
 def test_forward_matches_reference(kind, model):
     kw, _ = make_case(kind, model=model)
     x1, v1 = run_op(kw)
     xr, vr = run_ref(kw)
     ex, ev = rel(x1, xr), rel(v1 - kw["v"], vr - kw["v"])
     record(REFERENCE, f"forward  {kind}/{model:6s} x' {ex:.2e}, v'-v {ev:.2e}")
-    assert ex < 1e-10
-    assert ev < 1e-10  # relative to the velocity change, a stricter measure than to v'
-    assert rel(v1, vr) < 1e-10
+    # the implicit contact: both solves converged to their tolerances (1e-11 and 1e-13 of the
+    # potential's gradient), not to the same bits
+    tol = 1e-9 if model == "implicit" else 1e-10
+    assert ex < tol
+    assert ev < tol  # relative to the velocity change, a stricter measure than to v'
+    assert rel(v1, vr) < tol
 
 
-@pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("kind", CASES)
+@pytest.mark.parametrize("kind,model", CASE_MODELS)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_backward_matches_reference(kind, seed, model):
     kw, _ = make_case(kind, seed=seed, model=model)
@@ -226,7 +237,7 @@ def test_backward_matches_reference(kind, seed, model):
         assert a.shape == b.shape
         e = rel(a, b)
         record(REFERENCE, f"backward {kind}/{model:6s} seed {seed} {k:16s} {e:.2e}")
-        assert e < 1e-8, (k, e)
+        assert e < (1e-8 if model != "implicit" else 3e-8), (k, e)
 
 
 # --- gradcheck --------------------------------------------------------------------------------
@@ -300,7 +311,11 @@ def _gradcheck_contact(kind, model, name):
     assert torch.autograd.gradcheck(f, (t0.clone().requires_grad_(True),), eps=eps / 10,
                                     atol=1e-6, rtol=1e-4)
     analytic = torch.autograd.functional.jacobian(f, t0.clone()).reshape(-1, t0.numel())
-    numeric = _richardson_jacobian(lambda t: f(t).detach(), t0, RICHARDSON_EPS.get(name, eps))
+    # the implicit contact's end-of-step penalty between two cloths is steeper still in the
+    # positions: smaller steps
+    steep = model == "implicit" and kind == "contact" and name == "x"
+    fd_eps = RICHARDSON_EPS.get(name, eps) / (10 if steep else 1)
+    numeric = _richardson_jacobian(lambda t: f(t).detach(), t0, fd_eps)
     assert numeric.abs().max() > 0  # the input acts on the step
     err = rel(analytic, numeric)
     record("implicit_step: gradcheck, max |analytic - central FD| / max |FD|",
@@ -321,6 +336,16 @@ def test_gradcheck_obstacle(name):
     """The step with cloth-obstacle proximity: repulsion, friction against a moving obstacle
     (its positions, velocities and coefficient), projection of the cloth alone."""
     _gradcheck_contact("obstacle", "plain", name)
+
+
+@pytest.mark.parametrize("kind,name", [("contact", n) for n in ("x", "v", "density", "friction")]
+                         + [("obstacle", n) for n in OBSTACLE_DIFF])
+def test_gradcheck_implicit_contact(kind, name):
+    """The step with the continuous pairs at the end of the step (ModelFlag.CONTACT_IMPLICIT):
+    the implicit function theorem's gradient of the converged contact solve, through the
+    pairs' clamped distances and the mollifier, the repulsion of the end positions and the
+    friction of the end velocities."""
+    _gradcheck_contact(kind, "implicit", name)
 
 
 # --- opcheck ----------------------------------------------------------------------------------

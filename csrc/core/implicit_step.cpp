@@ -9,6 +9,7 @@
 #include <limits>
 #include <stdexcept>
 
+#include "core/contact.h"
 #include "core/energies/energy.h"
 #include "core/energies/projection.h"
 #include "core/step_diagnosis.h"
@@ -101,9 +102,9 @@ std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const St
 
 // The numeric factor of the assembled A; if A is not positive definite, an error that says why
 // (core/step_diagnosis.h). `report` (if given) accumulates the seconds.
-std::shared_ptr<CholeskyFactor> factor_system(const ClothTopology& t, const StepParameters& p,
-                                              const SystemPattern& sp, const System& sys,
-                                              const double* x, const double* v,
+std::shared_ptr<CholeskyFactor> factor_blocks(const ClothTopology& t, const StepParameters& p,
+                                              const SystemPattern& sp, const double* blocks,
+                                              const double* mass, const double* x, const double* v,
                                               NewtonReport* report = nullptr) {
   const auto t0 = Clock::now();
   struct Timer {
@@ -114,13 +115,20 @@ std::shared_ptr<CholeskyFactor> factor_system(const ClothTopology& t, const Step
     }
   } timer{report, t0};
   std::vector<double> values(sp.pattern->entry_source().size());
-  sp.pattern->to_csc(sys.blocks.data(), values.data());
+  sp.pattern->to_csc(blocks, values.data());
   try {
     return sp.solver->factorize(values.data(), p.num_threads);
   } catch (const NotPositiveDefinite& e) {
     throw std::runtime_error(
-        diagnose_indefinite_step(t, p, x, v, sys.mass.data(), e.column >= 0 ? e.column / 3 : -1));
+        diagnose_indefinite_step(t, p, x, v, mass, e.column >= 0 ? e.column / 3 : -1));
   }
+}
+
+std::shared_ptr<CholeskyFactor> factor_system(const ClothTopology& t, const StepParameters& p,
+                                              const SystemPattern& sp, const System& sys,
+                                              const double* x, const double* v,
+                                              NewtonReport* report = nullptr) {
+  return factor_blocks(t, p, sp, sys.blocks.data(), sys.mass.data(), x, v, report);
 }
 
 void build_system_pattern(const ClothTopology& t,
@@ -291,10 +299,33 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
   const auto sp = system_for(t, p);
   System sys;
   assemble(t, *sp, p, x, v, &sys, pfor, &rep);
-  std::shared_ptr<CholeskyFactor> L = factor_system(t, p, *sp, sys, x, v, &rep);
   const int64_t nd = 3 * t.num_vertices;
-  std::vector<double> dv(nd), delta(nd, 0.0);
-  solve(*L, sys.rhs.data(), dv.data());
+  std::vector<double> dv(nd, 0.0), delta(nd, 0.0);
+  std::shared_ptr<CholeskyFactor> L;
+  if (contact_is_implicit(p)) {
+    // The proximity pairs at the end of the step (core/contact.h): Newton's method on the
+    // step's potential, from dv = 0.
+    const ContactSet contacts(p, x, v, sys.mass.data());
+    auto factorize = [&](const double* blocks) {
+      return factor_blocks(t, p, *sp, blocks, sys.mass.data(), x, v, &rep);
+    };
+    ContactReport cr;
+    rep.iterations =
+        contact_solve(p, *sp, contacts, sys.blocks, sys.rhs, v, &dv, &L, &cr, &rep, factorize);
+    rep.residual = cr.relative;
+    // The factor kept for the backward is the Hessian's at the solution (the implicit function
+    // theorem's matrix), as the backward would factor it anew: either gives the same bits.
+    if (factor_out) {
+      // at dv as the backward sees it, (v + dv) - v
+      std::vector<double> dv_seen(nd), hessian = sys.blocks;
+      for (int64_t k = 0; k < nd; ++k) dv_seen[k] = (v[k] + dv[k]) - v[k];
+      contacts.add_hessian(*sp, dv_seen.data(), hessian.data());
+      L = factorize(hessian.data());
+    }
+  } else {
+    L = factor_system(t, p, *sp, sys, x, v, &rep);
+    solve(*L, sys.rhs.data(), dv.data());
+  }
   for (int64_t k = 0; k < nd; ++k) v_new[k] = v[k] + dv[k];
   if (p.newton_iterations > 1) {
     // Newton-like iterations from the linearized step: the preconditioned residual
@@ -450,14 +481,28 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
     w[k] = p.backward_no_jacobian_derivative ? 0.0 : v[k] + dv[k];
   }
   std::shared_ptr<CholeskyFactor> refactored;
-  if (!factor) {
+  if (contact_is_implicit(p) && !factor) {
+    // The implicit function theorem at the forward's solution: the potential's Hessian there
+    // (core/contact.h), the matrix whose factor the forward keeps.
     const auto sp = system_for(t, p);
     System sys;
     assemble(t, *sp, p, x, v, &sys, pfor);
-    refactored = factor_system(t, p, *sp, sys, x, v);
+    const ContactSet contacts(p, x, v, sys.mass.data());
+    std::vector<double> hessian = sys.blocks;
+    contacts.add_hessian(*sp, dv.data(), hessian.data());
+    refactored = factor_blocks(t, p, *sp, hessian.data(), sys.mass.data(), x, v);
     factor = refactored.get();
+    factor->solve(gdv.data(), y.data());
+  } else {
+    if (!factor) {
+      const auto sp = system_for(t, p);
+      System sys;
+      assemble(t, *sp, p, x, v, &sys, pfor);
+      refactored = factor_system(t, p, *sp, sys, x, v);
+      factor = refactored.get();
+    }
+    factor->solve(gdv.data(), y.data());
   }
-  factor->solve(gdv.data(), y.data());
 
   // Direct dependence: x' = x + P(x) + dt (v + dv), v' = v + dv.
   if (g.x)
@@ -485,6 +530,7 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
                            g_mass.data(),
                            pfor};
   run_adjoints(ctx);
+  contact_adjoint(ctx);
   projection_adjoint(ctx, gx_new);
 
   add_density_gradient(t, g_mass, g);

@@ -86,15 +86,10 @@ struct StepParameters {
   int64_t num_obstacle_vertices = 0;  // O
   int num_threads = 1;
 
-  // Model options (ModelOptions in Python), from model_flags.
-  bool stretching_grid = false;     // ArcSim's 30^3 cache of the stretching stiffness
-  bool bending_signed = false;      // the bending table read at the signed angle (paper's code)
-  bool handle_velocity = true;      // the handles' dt^2 J v in b (false: REFERENCE's formula)
-  bool proximity_absolute = false;  // ArcSim's absolute threshold of degenerate proximity pairs
-  bool wind_explicit = false;       // ArcSim's explicit wind force (false: integrated, wind.cpp)
-  // The approximate backward of the linearized step: the derivative of the Jacobian (the
-  // d(J w)/d(input) terms of phi = b - A dv) left out; the forward is unchanged.
-  bool backward_no_jacobian_derivative = false;
+  // Model options (ModelOptions in Python), one per bit of model_flags (core/step_inputs.h).
+#define DC_FLAG_FIELD(name, bit, doc) bool name = false;
+  DC_MODEL_FLAGS(DC_FLAG_FIELD)
+#undef DC_FLAG_FIELD
   // The energies assemble the residual of the implicit Euler equations (energy.h,
   // position_lead); set by the Newton iterations of the step, never an input.
   bool residual_mode = false;

@@ -60,6 +60,9 @@ struct Combined {
   std::vector<int64_t> edge_faces;  // 2 (E + E_o)
   std::vector<double> vertex_area, face_area, edge_area;
   std::vector<V> face_n;  // at the geometry positions (cloth) or the positions (obstacles)
+  // obstacle edges between coplanar faces and obstacle vertices all of whose faces are
+  // coplanar (indices local to the obstacles): no feature of the surface
+  std::vector<char> flat_edge, flat_vertex;
   int64_t num_vertices() const { return static_cast<int64_t>(x.size() / 3); }
   int64_t num_faces() const { return static_cast<int64_t>(faces.size() / 3); }
   int64_t num_edges() const { return static_cast<int64_t>(edges.size() / 2); }
@@ -106,7 +109,118 @@ Combined combine(const ProximityTopology& t, const double* x, const double* gx,
     }
     c.edge_area.push_back(a);
   }
+  // Flat primitives: normals parallel to 1e-9 (rigid obstacles: the flags never change).
+  auto parallel = [](const V& a, const V& b) {
+    const V cr = cross(a, b);
+    return dot(a, b) > 0 && dot(cr, cr) < 1e-18;
+  };
+  c.flat_edge.assign(Eo, 0);
+  for (int64_t e = 0; e < Eo; ++e) {
+    const int64_t f0 = ob->edge_faces[2 * e], f1 = ob->edge_faces[2 * e + 1];
+    c.flat_edge[e] = f0 >= 0 && f1 >= 0 && parallel(c.face_n[c.F + f0], c.face_n[c.F + f1]);
+  }
+  c.flat_vertex.assign(O, 1);
+  std::vector<int64_t> first_face(O, -1);
+  for (int64_t f = 0; f < G; ++f)
+    for (int k = 0; k < 3; ++k) {
+      const int64_t v = ob->faces[3 * f + k];
+      if (first_face[v] < 0)
+        first_face[v] = f;
+      else if (!parallel(c.face_n[c.F + first_face[v]], c.face_n[c.F + f]))
+        c.flat_vertex[v] = 0;
+    }
+  // a vertex on the boundary of an open obstacle surface is a feature
+  for (int64_t e = 0; e < Eo; ++e)
+    if (ob->edge_faces[2 * e] < 0 || ob->edge_faces[2 * e + 1] < 0)
+      c.flat_vertex[ob->edges[2 * e]] = c.flat_vertex[ob->edges[2 * e + 1]] = 0;
   return c;
+}
+
+// The continuous rules (proximity.h): every pair within 2 r at its true distance, each once,
+// in a canonical order (kind, then the vertices).
+std::vector<ProximityPair> continuous_pairs(const ProximityTopology& t, const Combined& c,
+                                            const ObstacleTopology* ob, bool self_pairs, double r,
+                                            const ParallelFor& pfor, ProximityTrees& trees,
+                                            bool with_obstacles) {
+  const int64_t n = c.n, F = c.F, E = c.E;
+  const double* X = c.x.data();
+  const double thick = 2 * r;
+  auto vertex_face = [&](std::vector<ProximityPair>& out, int64_t i, int64_t f) {
+    const int64_t* fv = &c.faces[3 * f];
+    if (fv[0] == i || fv[1] == i || fv[2] == i) return;
+    const V P[4] = {load(X, i), load(X, fv[0]), load(X, fv[1]), load(X, fv[2])};
+    const ProximityGeometry<double> g = point_triangle_geometry(P);
+    if (!g.ok || !(g.d < thick)) return;
+    out.push_back({ProximityKind::PointTriangle,
+                   {i, fv[0], fv[1], fv[2]},
+                   std::min(c.vertex_area[i], c.face_area[f])});
+  };
+  auto edge_edge = [&](std::vector<ProximityPair>& out, int64_t a, int64_t b) {
+    const int64_t* ea = &c.edges[2 * a];
+    const int64_t* eb = &c.edges[2 * b];
+    if (ea[0] == eb[0] || ea[0] == eb[1] || ea[1] == eb[0] || ea[1] == eb[1]) return;
+    const V P[4] = {load(X, ea[0]), load(X, ea[1]), load(X, eb[0]), load(X, eb[1])};
+    const ProximityGeometry<double> g = segment_segment_geometry(P);
+    if (!g.ok || !(g.d < thick)) return;
+    out.push_back({ProximityKind::SegmentSegment,
+                   {ea[0], ea[1], eb[0], eb[1]},
+                   std::min(c.edge_area[a], c.edge_area[b])});
+  };
+  struct Query {
+    const BVH *a, *b;
+    bool same;
+    int id;
+  };
+  std::vector<Query> queries;
+  if (self_pairs) {
+    queries.push_back({&trees.cloth.vertices(), &trees.cloth.faces(), false, 0});
+    queries.push_back({&trees.cloth.edges(), nullptr, true, 1});
+  }
+  if (with_obstacles) {
+    queries.push_back({&trees.cloth.vertices(), &trees.obstacle.faces(), false, 2});
+    queries.push_back({&trees.obstacle.vertices(), &trees.cloth.faces(), false, 3});
+    queries.push_back({&trees.cloth.edges(), &trees.obstacle.edges(), false, 4});
+  }
+  auto candidate = [&](std::vector<ProximityPair>& out, int q, int i, int j) {
+    switch (q) {
+      case 0:
+        return vertex_face(out, i, j);
+      case 1:
+        return edge_edge(out, std::min(i, j), std::max(i, j));
+      case 2:
+        return vertex_face(out, i, F + j);
+      case 3:
+        if (c.flat_vertex[i]) return;
+        return vertex_face(out, n + i, j);
+      default:
+        if (c.flat_edge[j]) return;
+        return edge_edge(out, i, E + j);
+    }
+  };
+  struct Task {
+    const Query* q;
+    BVH::Part part;
+  };
+  std::vector<Task> tasks;
+  for (const Query& q : queries)
+    for (const BVH::Part& part : BVH::split(*q.a, q.b ? *q.b : *q.a, q.same, kQueryParts))
+      tasks.push_back({&q, part});
+  std::vector<std::vector<ProximityPair>> found(tasks.size());
+  run_tasks(pfor, static_cast<int64_t>(tasks.size()), [&](int64_t k) {
+    const Query& q = *tasks[k].q;
+    BVH::run_part(*q.a, q.b ? *q.b : *q.a, q.same, tasks[k].part,
+                  [&](int i, int j) { candidate(found[k], q.id, i, j); });
+  });
+  std::vector<ProximityPair> out;
+  for (const auto& part : found) out.insert(out.end(), part.begin(), part.end());
+  // A canonical order (the traversal's depends on the trees, which are rebuilt now and then):
+  // the sums over the pairs in the step then do not depend on them.
+  std::sort(out.begin(), out.end(), [](const ProximityPair& a, const ProximityPair& b) {
+    return a.kind != b.kind ? a.kind < b.kind : a.verts < b.verts;
+  });
+  (void)t;
+  (void)ob;
+  return out;
 }
 
 }  // namespace
@@ -114,7 +228,8 @@ Combined combine(const ProximityTopology& t, const double* x, const double* gx,
 std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const double* x,
                                            const double* gx, const ObstacleTopology* ob,
                                            bool self_pairs, double r, bool absolute,
-                                           const ParallelFor& pfor, bool reuse_trees) {
+                                           const ParallelFor& pfor, bool reuse_trees,
+                                           bool continuous) {
   const int64_t n = t.num_vertices;
   const int64_t F = static_cast<int64_t>(t.faces.size() / 3);
   const int64_t E = static_cast<int64_t>(t.edges.size() / 2);
@@ -149,6 +264,7 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
     trees.obstacle.fit(ob->x, ob->x, ob->num_vertices, ob->faces.data(),
                        static_cast<int64_t>(ob->faces.size() / 3), ob->edges.data(),
                        static_cast<int64_t>(ob->edges.size() / 2), r, 0, reuse_trees);
+  if (continuous) return continuous_pairs(t, c, ob, self_pairs, r, pfor, trees, with_obstacles);
   const BVH &vtree = trees.cloth.vertices(), &ftree = trees.cloth.faces(),
             &etree = trees.cloth.edges();
   const BVH &ovtree = trees.obstacle.vertices(), &oftree = trees.obstacle.faces(),

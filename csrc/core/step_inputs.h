@@ -21,7 +21,7 @@
 //          obstacle_friction: the coefficient of pairs with an obstacle vertex
 //   check  of every value: Any, Finite, Positive (finite > 0), NonNegative (finite >= 0),
 //          Vertex (index in [0, n)), Node (index in [0, n + O)), Material (index in [0, M)),
-//          Kind (0 VF or 1 EE)
+//          Kind (a ProximityKind: 0 VF, 1 EE, 2 PT, 3 SS; core/proximity.h)
 #pragma once
 
 #define DC_STEP_TENSORS(X)                                                                   \
@@ -50,7 +50,7 @@
   X(obstacle_x, 1, Array, double, "O,3", Finite, "(O, 3) obstacle vertices at the start, m") \
   X(obstacle_v, 1, Array, double, "O,3", Finite, "(O, 3) obstacle vertex velocities, m/s")   \
   X(proximity_verts, 0, Array, int64_t, "P,4", Node, "(P, 4) VF p a b c, EE p0 p1 q0 q1")    \
-  X(proximity_kind, 0, Array, int64_t, "P", Kind, "(P,) 0 VF, 1 EE")                         \
+  X(proximity_kind, 0, Array, int64_t, "P", Kind, "(P,) 0 VF, 1 EE, 2 PT, 3 SS")             \
   X(proximity_stiffness, 0, Array, double, "P", NonNegative, "(P,) stiffness * area, N/m")   \
   X(friction, 1, Value, double, "", NonNegative, "() Coulomb coefficient, cloth-cloth")      \
   X(obstacle_friction, 1, Value, double, "", NonNegative, "() Coulomb, cloth-obstacle")
@@ -60,21 +60,28 @@
 #define DC_STEP_SCALARS(X)                                                                    \
   X(dt, double, "float", Param, Positive, "s")                                                \
   X(topology_key, int64_t, "int", Op, Any, "key of the cached ClothTopology")                 \
-  X(model_flags, int64_t, "int", Op, Any, "bits DC_FLAG_*")                                   \
+  X(model_flags, int64_t, "int", Op, Any, "bits of DC_MODEL_FLAGS")                           \
   X(repulsion_thickness, double, "float", Param, Any, "r, m (> 0 with proximity pairs)")      \
+  X(repulsion_linear_depth, double, "float", Param, NonNegative,                              \
+    "h, m: the implicit contact's penalty force grows linearly beyond depth h (0: never)")    \
   X(projection_thickness, double, "float", Param, NonNegative, "m")                           \
   X(friction_cap, double, "float", Param, Positive, "K: |f|/|v_t| <= K / (dt sum w^2/m)")     \
   X(newton_iterations, int64_t, "int", Param, Positive, "most iterations of the step (>= 1)") \
   X(newton_tol, double, "float", Param, NonNegative, "relative residual to stop at")
 
-// Bits of model_flags.
-#define DC_FLAG_STRETCHING_GRID 1
-#define DC_FLAG_BENDING_SIGNED 2
-#define DC_FLAG_NO_HANDLE_VELOCITY 4  // b without the handles' dt^2 J v (REFERENCE's formula)
-#define DC_FLAG_PROXIMITY_ABSOLUTE 8  // ArcSim's absolute 1e-6 m^4 threshold of degenerate pairs
-#define DC_FLAG_WIND_EXPLICIT 16      // ArcSim's explicit wind force, not integrated over the step
-#define DC_FLAG_BACKWARD_NO_JACOBIAN_DERIVATIVE \
-  32  // approximate backward: d(J w)/d(input) left out
+// The model's options, the bits of model_flags, declared once: X(name, bit, doc). Each is a
+// bool field `name` of StepParameters, set from its bit by the op; Python reads the table as
+// the IntFlag diffcloth.ops.ModelFlag (ModelOptions.flags builds the bits).
+#define DC_MODEL_FLAGS(X)                                                                    \
+  X(stretching_grid, 1, "ArcSim's 30^3 cache of the stretching stiffness, read trilinearly") \
+  X(bending_signed, 2, "the bending table read at the signed angle (the paper's code)")      \
+  X(no_handle_velocity, 4, "b without the handles' dt^2 J v (the reference's formula)")      \
+  X(proximity_absolute, 8, "ArcSim's absolute 1e-6 m^4 threshold of degenerate pairs")       \
+  X(wind_explicit, 16, "ArcSim's explicit wind force, not integrated over the step")         \
+  X(backward_no_jacobian_derivative, 32,                                                     \
+    "the approximate backward: the derivative of the force Jacobian left out")               \
+  X(contact_implicit, 64,                                                                    \
+    "the proximity repulsion and friction at the end of the step, solved to convergence")
 
 namespace diffcloth {
 

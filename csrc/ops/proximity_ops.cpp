@@ -2,7 +2,8 @@
 //
 //  proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
 //                  obstacle_x, obstacle_faces, obstacle_edges, obstacle_edge_faces,
-//                  repulsion_thickness, self_pairs, absolute, reuse_trees=True)
+//                  repulsion_thickness, self_pairs, absolute, reuse_trees=True,
+//                  continuous=False)
 //      -> (verts (P, 4) int64, kind (P,) int64, area (P,))
 //      x, geometry_x (n, 3) float64; faces (F, 3), edges (E, 2) oriented as in their first
 //      face, edge_faces (E, 2) (the face running edges[e, 0] -> edges[e, 1], the other; -1 on
@@ -13,8 +14,9 @@
 //      absolute threshold of degenerate pairs. Pairs within 2 r. reuse_trees: the broad phase's
 //      trees kept from the previous call on this thread (refitted, or kept as they are for an
 //      obstacle that did not move); false builds them anew (the same pairs). The pair tests
-//      run on torch's intra-op threads (the same pairs for any number). Not differentiable (a
-//      discrete choice).
+//      run on torch's intra-op threads (the same pairs for any number). continuous: the
+//      continuous rules (every pair within 2 r at its true distance, kinds 2 and 3) instead of
+//      ArcSim's (kinds 0 and 1); see core/proximity.h. Not differentiable (a discrete choice).
 #include <torch/library.h>
 #include <torch/torch.h>
 
@@ -52,7 +54,7 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
     const Tensor& edge_faces, const Tensor& face_area, const Tensor& vertex_area,
     const Tensor& edge_area, const Tensor& obstacle_x, const Tensor& obstacle_faces,
     const Tensor& obstacle_edges, const Tensor& obstacle_edge_faces, double repulsion_thickness,
-    bool self_pairs, bool absolute, bool reuse_trees) {
+    bool self_pairs, bool absolute, bool reuse_trees, bool continuous) {
   check(x, "x", at::kDouble, -1, 3);
   const int64_t n = x.size(0);
   check(geometry_x, "geometry_x", at::kDouble, n, 3);
@@ -111,7 +113,7 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
   try {
     pairs = proximity_pairs(t, xc.data_ptr<double>(), gc.data_ptr<double>(), O ? &ob : nullptr,
                             self_pairs, repulsion_thickness, absolute, torch_parallel_for(),
-                            reuse_trees);
+                            reuse_trees, continuous);
   } catch (const std::invalid_argument& e) {
     TORCH_CHECK_VALUE(false, "proximity_pairs: ", e.what());
   }
@@ -137,7 +139,7 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
       "Tensor edge_faces, Tensor face_area, Tensor vertex_area, Tensor edge_area, "
       "Tensor obstacle_x, Tensor obstacle_faces, Tensor obstacle_edges, "
       "Tensor obstacle_edge_faces, float repulsion_thickness, bool self_pairs, bool absolute, "
-      "bool reuse_trees=True) -> (Tensor verts, Tensor kind, Tensor area)");
+      "bool reuse_trees=True, bool continuous=False) -> (Tensor verts, Tensor kind, Tensor area)");
 }
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) { m.impl("proximity_pairs", &proximity_pairs_op); }

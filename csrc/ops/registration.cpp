@@ -1,5 +1,6 @@
-// Every schema of the diffcloth operator library. Kernels are registered next to their code;
-// autograd formulas are registered from Python (diffcloth/ops.py).
+// The schemas of the step's operators (the collision and proximity operators declare theirs
+// beside their kernels, with TORCH_LIBRARY_FRAGMENT). Kernels are registered next to their
+// code; autograd formulas are registered from Python (diffcloth/ops.py).
 #include <torch/library.h>
 
 #include "ops/step_inputs.h"
@@ -19,6 +20,8 @@ TORCH_LIBRARY(diffcloth, m) {
   m.def("implicit_step_profile(" DC_STEP_SCHEMA "int repeats) -> float[]");
   // The names of the step's tensor inputs, whether each is differentiable, its scalar inputs.
   m.def("implicit_step_inputs() -> (str[], int[], str[], str[])");
+  // The bits of model_flags (core/step_inputs.h): names, bits, what each means.
+  m.def("implicit_step_model_flags() -> (str[], int[], str[])");
   // The names of the step's energies, in the order of implicit_step's report.
   m.def("implicit_step_energies() -> str[]");
   // The seconds of this thread's last implicit_step: factorizations, solves, then each

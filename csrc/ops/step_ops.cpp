@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "core/implicit_step.h"
+#include "core/proximity.h"
 #include "ops/factor_registry.h"
 #include "ops/step_inputs.h"
 #include "ops/torch_parallel.h"
@@ -103,11 +104,12 @@ void check_values(const at::Tensor& t, const char* name, InputCheck check, const
   const int64_t end = check == InputCheck::Vertex     ? s.of['n']
                       : check == InputCheck::Node     ? s.of['n'] + std::max<int64_t>(s.of['O'], 0)
                       : check == InputCheck::Material ? s.of['M']
-                      : check == InputCheck::Kind     ? 2
+                      : check == InputCheck::Kind     ? kNumProximityKinds
                                                       : -1;
   for (int64_t i = 0; end >= 0 && i < count; ++i)
     TORCH_CHECK(p[i] >= 0 && p[i] < end, name, " has index ", p[i], " out of range [0, ", end,
-                ") at flat index ", i, check == InputCheck::Kind ? " (0 VF or 1 EE)" : "");
+                ") at flat index ", i,
+                check == InputCheck::Kind ? " (0 VF, 1 EE, 2 PT or 3 SS)" : "");
 }
 
 void check_scalar(double value, const char* name, InputCheck check) {
@@ -138,12 +140,12 @@ void check_args(Args& a) {
 #undef DC_CHECK_TENSOR
 #undef DC_CHECK_SCALAR
   TORCH_CHECK(s.of['M'] >= 1, "density must hold at least one material");
-  TORCH_CHECK(
-      a.model_flags >= 0 &&
-          a.model_flags <= (DC_FLAG_STRETCHING_GRID | DC_FLAG_BENDING_SIGNED |
-                            DC_FLAG_NO_HANDLE_VELOCITY | DC_FLAG_PROXIMITY_ABSOLUTE |
-                            DC_FLAG_WIND_EXPLICIT | DC_FLAG_BACKWARD_NO_JACOBIAN_DERIVATIVE),
-      "model_flags must be a combination of the model bits, got ", a.model_flags);
+#define DC_FLAG_BIT(name, bit, doc) | (bit)
+  constexpr int64_t all_flags = 0 DC_MODEL_FLAGS(DC_FLAG_BIT);
+#undef DC_FLAG_BIT
+  TORCH_CHECK(a.model_flags >= 0 && (a.model_flags & ~all_flags) == 0,
+              "model_flags must be a combination of the model bits (diffcloth.ops.ModelFlag), got ",
+              a.model_flags);
   const int64_t P = s.of['P'];
   TORCH_CHECK(P == 0 || (std::isfinite(a.repulsion_thickness) && a.repulsion_thickness > 0.0),
               "repulsion_thickness must be positive and finite with proximity constraints, got ",
@@ -266,13 +268,9 @@ StepParameters make_params(const Args& a) {
   p.num_vertices = a.x.size(0);
   p.num_obstacle_vertices = a.obstacle_x.size(0);
   p.num_threads = at::get_num_threads();
-  p.stretching_grid = (a.model_flags & DC_FLAG_STRETCHING_GRID) != 0;
-  p.bending_signed = (a.model_flags & DC_FLAG_BENDING_SIGNED) != 0;
-  p.handle_velocity = (a.model_flags & DC_FLAG_NO_HANDLE_VELOCITY) == 0;
-  p.proximity_absolute = (a.model_flags & DC_FLAG_PROXIMITY_ABSOLUTE) != 0;
-  p.wind_explicit = (a.model_flags & DC_FLAG_WIND_EXPLICIT) != 0;
-  p.backward_no_jacobian_derivative =
-      (a.model_flags & DC_FLAG_BACKWARD_NO_JACOBIAN_DERIVATIVE) != 0;
+#define DC_SET_FLAG(name, bit, doc) p.name = (a.model_flags & (bit)) != 0;
+  DC_MODEL_FLAGS(DC_SET_FLAG)
+#undef DC_SET_FLAG
   return p;
 }
 
@@ -408,6 +406,18 @@ implicit_step_inputs() {
   return {names, diff, scalars, shapes};
 }
 
+// The bits of model_flags for Python: names, bits and what each means.
+std::tuple<std::vector<std::string>, std::vector<int64_t>, std::vector<std::string>>
+implicit_step_model_flags() {
+  std::vector<std::string> names, docs;
+  std::vector<int64_t> bits;
+#define DC_NAME_FLAG(name, bit, doc) \
+  names.push_back(#name), bits.push_back(bit), docs.push_back(doc);
+  DC_MODEL_FLAGS(DC_NAME_FLAG)
+#undef DC_NAME_FLAG
+  return {names, bits, docs};
+}
+
 }  // namespace
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {
@@ -419,6 +429,7 @@ TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {
 TORCH_LIBRARY_IMPL(diffcloth, CompositeExplicitAutograd, m) {
   m.impl("release_topology", &release_topology);
   m.impl("implicit_step_inputs", &implicit_step_inputs);
+  m.impl("implicit_step_model_flags", &implicit_step_model_flags);
   m.impl("implicit_step_energies", &step_energy_names);
   m.impl("implicit_step_last_seconds", &implicit_step_last_seconds);
 }

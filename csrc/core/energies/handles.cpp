@@ -1,7 +1,7 @@
 // Handles: springs of stiffness kh from the handle nodes to their targets,
 // E = kh/2 |x - target|^2, implicit as ArcSim's EqCon (add_constraint_forces):
 // A += dt^2 kh I, b += dt (f + dt J v) (without the dt^2 J v term when
-// !p.handle_velocity, REFERENCE's formula).
+// !!p.no_handle_velocity, REFERENCE's formula).
 #include "core/energies/energy.h"
 
 namespace diffcloth {
@@ -12,7 +12,7 @@ void assemble(const AssemblyContext& ctx) {
   const double dt = p.dt;
   const double kh = p.handle_stiffness;
   const double c = dt * position_lead(p) * kh;  // dt^2 kh (0 for the residual, energy.h)
-  const double kv = p.handle_velocity ? c : 0.0;
+  const double kv = !p.no_handle_velocity ? c : 0.0;
   for (int64_t k = 0; k < p.num_handles; ++k) {
     const int64_t i = p.handle_nodes[k];
     double* dst = ctx.blocks + 9 * ctx.system.diag_block[i];
@@ -31,13 +31,13 @@ void adjoint(const AdjointContext& ctx) {
   const double dt = p.dt;
   const double kh = p.handle_stiffness;
   const double lead = position_lead(p);
-  const double* vel = p.handle_velocity ? ctx.v_new : ctx.dv;
+  const double* vel = !p.no_handle_velocity ? ctx.v_new : ctx.dv;
   for (int64_t k = 0; k < p.num_handles; ++k) {
     const int64_t i = p.handle_nodes[k];
     for (int q = 0; q < 3; ++q) {
       const double yi = ctx.y[3 * i + q];
       if (g.x) g.x[3 * i + q] += -dt * kh * yi;
-      if (g.v && p.handle_velocity) g.v[3 * i + q] += -dt * lead * kh * yi;
+      if (g.v && !p.no_handle_velocity) g.v[3 * i + q] += -dt * lead * kh * yi;
       if (g.handle_targets) g.handle_targets[3 * k + q] += dt * kh * yi;
       if (g.handle_stiffness)
         *g.handle_stiffness += yi * (-dt * (ctx.x[3 * i + q] - p.handle_targets[3 * k + q]) -

@@ -13,6 +13,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "core/contact.h"
 #include "core/energies/proximity_term.h"
 
 namespace diffcloth {
@@ -20,6 +21,7 @@ namespace {
 
 void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
+  if (contact_is_implicit(p)) return;  // core/contact.h takes the pairs at the end of the step
   if (!(p.friction > 0) && !(p.obstacle_friction > 0)) return;
   const double dt = p.dt;
   for_each_active(p, ctx.x, [&](const ProximityTerm& term) {
@@ -50,6 +52,7 @@ void assemble(const AssemblyContext& ctx) {
 
 void adjoint(const AdjointContext& ctx) {
   const StepParameters& p = ctx.p;
+  if (contact_is_implicit(p)) return;
   const StepGradients& g = ctx.g;
   const bool want_mu = g.friction || g.obstacle_friction;
   if (!(p.friction > 0) && !(p.obstacle_friction > 0) && !want_mu) return;
@@ -61,14 +64,13 @@ void adjoint(const AdjointContext& ctx) {
     const double mu = obstacle ? p.obstacle_friction : p.friction;
     double* g_mu = obstacle ? g.obstacle_friction : g.friction;
     if (!(mu > 0) && !g_mu) return;
-    const double k = term.k;
     using D = Dual<24>;
     V3<D> X[4], Vs[4];
     load_nodes_dual<24>(p, ctx.x, false, vi, 0, X);
     load_nodes_dual<24>(p, ctx.v, true, vi, 12, Vs);
     const ProximityGeometry<D> geo = proximity_geometry(term.kind, X, p.proximity_absolute);
     const D viol = r - geo.d;
-    const D fn = (k / (2 * r)) * viol * viol;
+    const D fn = term.k0 * geo.m * (1.0 / (2 * r)) * viol * viol;
     V3<D> vrel, vnew, ysum;
     double inv_m = 0;
     D invm(0.0);

@@ -4,6 +4,7 @@
 // adjoint, s = -dt g Y - dt^2 h Y W with Y = sum w_k n . y_k and W = sum w_k n . v'_k (cloth
 // vertices), is differentiated through n, w and d, also in the obstacle positions, with dual
 // numbers (few constraints: serial).
+#include "core/contact.h"
 #include "core/energies/proximity_term.h"
 
 namespace diffcloth {
@@ -11,6 +12,7 @@ namespace {
 
 void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
+  if (contact_is_implicit(p)) return;  // core/contact.h takes the pairs at the end of the step
   const double dt = p.dt, lead = position_lead(p);
   for_each_active(p, ctx.x, [&](const ProximityTerm& term) {
     const int64_t* vi = term.verts;
@@ -30,6 +32,7 @@ void assemble(const AssemblyContext& ctx) {
 
 void adjoint(const AdjointContext& ctx) {
   const StepParameters& p = ctx.p;
+  if (contact_is_implicit(p)) return;
   const StepGradients& g = ctx.g;
   if (!(g.x || g.v || g.obstacle_x)) return;
   const double dt = p.dt, r = p.repulsion_thickness, lead = position_lead(p);
@@ -39,8 +42,8 @@ void adjoint(const AdjointContext& ctx) {
     V3<D> X[4];
     load_nodes_dual<12>(p, ctx.x, false, vi, 0, X);
     const ProximityGeometry<D> geo = proximity_geometry(term.kind, X, p.proximity_absolute);
-    const D viol = r - geo.d;
-    const D gD = (-term.k / (2 * r)) * viol * viol, hD = (term.k / r) * viol;
+    const D viol = r - geo.d, k = term.k0 * geo.m;
+    const D gD = k * (-1.0 / (2 * r)) * viol * viol, hD = k * (1.0 / r) * viol;
     D Y(0.0), W(0.0);
     for (int a = 0; a < 4; ++a) {
       if (!is_free(p, vi[a])) continue;

@@ -14,7 +14,8 @@ namespace diffcloth {
 struct ProximityTerm {
   const int64_t* verts;  // its four vertices
   ProximityKind kind;
-  double k;  // stiffness
+  double k0;  // the stiffness input (collision stiffness times area)
+  double k;   // k0 times the pair's mollifier (geo.m): the penalty's stiffness
   ProximityGeometry<double> geo;
   double g = 0, hh = 0;  // dE/dd and d^2E/dd^2
   bool active = false;   // r - d > 0
@@ -78,11 +79,12 @@ inline ProximityTerm proximity_term(const StepParameters& p, const double* x, in
   ProximityTerm t;
   t.verts = p.proximity_verts + 4 * c;
   t.kind = static_cast<ProximityKind>(p.proximity_kind[c]);
-  t.k = p.proximity_stiffness[c];
+  t.k0 = t.k = p.proximity_stiffness[c];
   V X[4];
   for (int a = 0; a < 4; ++a) X[a] = node_x(p, x, t.verts[a]);
   t.geo = proximity_geometry(t.kind, X, p.proximity_absolute);
   if (!t.geo.ok) return t;
+  t.k *= t.geo.m;
   const double r = p.repulsion_thickness, k = t.k;
   const double viol = r - t.geo.d;
   if (!(viol > 0)) return t;
