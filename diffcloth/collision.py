@@ -9,7 +9,7 @@ The public API, by part:
   * continuous collision detection: :func:`vertex_face_ccd`, :func:`edge_edge_ccd`,
     :class:`CCDResult`, :func:`impact_geometry`, :func:`time_of_impact`;
   * one cloth step's detection and response: :func:`resolve`, :class:`CollisionStatus`,
-    :func:`record_status`, :func:`mesh_edges`;
+    :func:`record_status`, :func:`mesh_edges`, :func:`feature_edges`;
   * static intersection check of one configuration: :func:`intersections`,
     :class:`Intersections`;
   * per-QP backward records (off by default): :func:`record_stats`,
@@ -163,6 +163,32 @@ def mesh_edges(faces):
     base = int(e.max()) + 1
     keys = torch.unique(e[:, 0] * base + e[:, 1])
     return torch.stack([keys // base, keys % base], dim=1)
+
+
+def feature_edges(vertices, faces, tol: float = 1e-9):
+    """The edges (E, 2) of :func:`mesh_edges` less the flat ones: an edge between exactly two
+    faces whose unit normals agree to ``tol`` (the diagonal of a box's side, of a plane's quad)
+    is no feature of the surface, and the vertex-face contacts of the faces around it hold
+    everything that meets it, where an edge-edge contact with it would take its normal from the
+    cross product of two nearly parallel lines of that plane."""
+    edges = mesh_edges(faces)
+    if edges.numel() == 0:
+        return edges
+    x = vertices.detach().to(torch.float64)
+    n = torch.linalg.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]])
+    n = n / n.norm(dim=1, keepdim=True).clamp(min=1e-300)
+    base = int(faces.max()) + 1
+    sides = torch.sort(torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), dim=1)
+    keys = sides.values[:, 0] * base + sides.values[:, 1]
+    keys, order = torch.sort(keys, stable=True)
+    owner = torch.arange(faces.shape[0]).repeat(3)[order]
+    unique, counts = torch.unique_consecutive(keys, return_counts=True)
+    first = torch.cumsum(counts, 0) - counts  # each edge's first side in the sorted keys
+    two = counts == 2
+    f0, f1 = owner[first[two]], owner[first[two] + 1]
+    flat = ((n[f0] * n[f1]).sum(1) > 0) & (torch.linalg.cross(n[f0], n[f1]).norm(dim=1) < tol)
+    flat_keys = unique[two][flat]
+    return edges[~torch.isin(edges[:, 0] * base + edges[:, 1], flat_keys)]
 
 
 _STATUS_LOGS: list[list] = []

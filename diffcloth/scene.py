@@ -301,9 +301,9 @@ class ModelOptions:
       w^2 / m)``, the slope of its static regime. ``"arcsim"`` (K = 1, ArcSim's): the friction
       stops the start velocity within the step, and a load below the friction limit then
       moves the cloth again every step, a creep at ``dt`` times its acceleration; ``"stick"``
-      (K = 1e4): the cloth stays put (the creep 1e4 times smaller, micrometres per second) as
-      long as the load is below ``mu`` times the normal force, and slides with kinetic
-      friction above it.
+      (K = 1000): the cloth stays put (the creep 1000 times smaller, tens of micrometres per
+      second) as long as the load is below ``mu`` times the normal force, and slides with
+      kinetic friction above it.
     * ``proximity_pairs``: which pairs become proximity constraints. ``"continuous"``: every
       vertex-face and edge-edge pair within ``2 r`` at its true distance (to the closest point
       of the triangle, between the segments), near-parallel edges faded out (IPC's mollifier),
@@ -379,7 +379,7 @@ class ModelOptions:
     @property
     def friction_cap(self) -> float:
         """K of the proximity friction's cap (``static_friction``)."""
-        return 1.0 if self.static_friction == "arcsim" else 1e4
+        return 1.0 if self.static_friction == "arcsim" else 1000.0
 
     @property
     def flags(self) -> int:

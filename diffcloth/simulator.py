@@ -18,7 +18,7 @@ import torch
 
 from . import ops
 from .cloth_model import ClothModel, arcsim_edges
-from .collision import mesh_edges
+from .collision import feature_edges, mesh_edges
 from .scene import Scene
 from .scene_checks import check_disable, check_nodes
 from .state import Control, Parameters, State, StepStatus
@@ -185,7 +185,17 @@ class Simulator:
         self.obstacle_faces = torch.cat(faces) if faces else torch.zeros((0, 3), dtype=torch.long)
         self.num_obstacle_vertices = offset
         self._obstacle_edges = arcsim_edges(self.obstacle_faces)
-        self._collision_edges = mesh_edges(self.obstacle_faces)  # the detection's, kept
+        # The detection's obstacle edges, kept: without ArcSim's impact rules their feature
+        # edges only (a flat edge makes no edge-edge impact: the vertex-face impacts of the
+        # faces around it hold the contact, and the impact of a cloth edge parallel to it in
+        # that plane would take an ill-defined normal and contact point; the scene's shapes
+        # decide, and rigid motions keep a flat edge flat).
+        if self.scene.model.impacts == "arcsim":
+            self._collision_edges = mesh_edges(self.obstacle_faces)
+        else:
+            base = (torch.cat(self._obstacle_base) if self._obstacle_base
+                    else torch.zeros((0, 3), dtype=DTYPE))
+            self._collision_edges = feature_edges(base, self.obstacle_faces)
         disabled = {d.lower() for d in check_disable(self.scene.disable, "scene.disable")}
         on = not ({"collision", "collisions"} & disabled)
         self.handles_obstacles = on and offset > 0

@@ -7,7 +7,7 @@ contact against central finite differences.
 The default model (``ModelOptions(contact="implicit")``, csrc/core/contact.h) takes the
 friction at the end of the step: ``|f| = mu f_n`` against the end's tangential velocity while
 it slides, a stiff viscous force of slope ``K / (dt sum w^2 / m)`` in the static regime (K =
-1e4, ``static_friction="stick"``), joined smoothly, with the normal force of the start of the
+1000, ``static_friction="stick"``), joined smoothly, with the normal force of the start of the
 step: Coulomb's law, measured here without the lag of a friction taken at the start velocity.
 ArcSim's form (``ModelOptions.paper()``'s: the friction linearized at the start velocity and
 capped at K = 1) is measured at the end, as the paper's code behaves: a creep at ``dt`` times
@@ -142,7 +142,7 @@ def test_slope_below_the_friction_angle_holds(mu, ratio):
     disp = float(_mean(sim, states[-1].x - states[0].x)[0])
     accel = (float(v[-1]) - float(v[50])) / 0.5
     summary.record(SECTION, f"slope from rest mu {mu}, tan/mu {ratio:.2f}: speed after 1 s "
-                   f"{float(v[-1]):.2e} m/s (dt g sin / K {dt * G * math.sin(theta) / 1e4:.2e}), "
+                   f"{float(v[-1]):.2e} m/s (dt g sin / K {dt * G * math.sin(theta) / 1e3:.2e}), "
                    f"displacement {disp:.2e} m, accel (0.5-1 s) {accel:+.1e} m/s^2")
     assert float(v.abs().max()) < 1e-4
     assert abs(accel) < 1e-9 and disp < 1e-4

@@ -223,15 +223,19 @@ int contact_solve(const StepParameters& p, const SystemPattern& sp, const Contac
   const double scale = std::max(norm_of(rhs), 1e-300);
   int iterations = 0, last_cg = 0;
   double moved = std::numeric_limits<double>::infinity();  // the last iteration's largest move
+  double g_prev1 = moved, g_prev2 = moved;
   for (;;) {
     const double gnorm = norm_of(G);
     out->relative = gnorm / std::max(scale, norm_of(Adv));
-    // Converged when the gradient is at rounding level or a full Newton step moved no vertex
+    // Converged when the gradient is at rounding level, or a full Newton step moved no vertex
     // by more than kContactMove (Newton's quadratic convergence: the error after it is far
-    // smaller still); at most kContactMaxNewton iterations.
-    if (iterations > 0 && (out->relative <= kContactTolerance || moved <= kContactMove ||
+    // smaller still), or the gradient, small, no longer falls (rounding); at most
+    // kContactMaxNewton iterations.
+    const bool stalled = iterations >= 3 && out->relative < kContactStall && gnorm > 0.1 * g_prev2;
+    if (iterations > 0 && (out->relative <= kContactTolerance || moved <= kContactMove || stalled ||
                            iterations >= kContactMaxNewton))
       break;
+    g_prev2 = g_prev1, g_prev1 = gnorm;
     // The Newton direction, H step = -G: the conjugate gradients preconditioned with the last
     // factor while they converge quickly, else a factorization of this H.
     H = blocks;

@@ -108,10 +108,13 @@ class ContactSet {
 
 // The Newton iterations' limits: the relative gradient |grad Phi| / max(|b|, |A dv|) at which
 // they stop, the largest move of a vertex (m) by a full Newton step at which they stop, the
-// most iterations, the conjugate gradients' most iterations per Newton direction, and the
-// conjugate gradients' count past which the next direction refactors instead.
-constexpr double kContactTolerance = 1e-13;
+// relative gradient below which they also stop when it no longer falls tenfold in two
+// iterations (rounding), the most iterations, the conjugate gradients' most iterations per
+// Newton direction, and the conjugate gradients' count past which the next direction
+// refactors instead.
+constexpr double kContactTolerance = 1e-12;
 constexpr double kContactMove = 1e-13;
+constexpr double kContactStall = 1e-9;
 constexpr int kContactMaxNewton = 60;
 constexpr int kContactMaxCG = 30;
 constexpr int kContactRefactorAfter = 12;
