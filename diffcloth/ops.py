@@ -14,6 +14,7 @@ from typing import NamedTuple
 import torch
 
 from . import _C  # noqa: F401  (loads the operator library)
+from .gradient_monitor import current as _current_monitor
 
 _ops = torch.ops.diffcloth
 
@@ -104,6 +105,7 @@ def _setup_context(ctx, inputs, output):
     x_new, v_new, factor_id, _info = output
     ctx.save_for_backward(*inputs[:_NUM_TENSORS], v_new, factor_id)
     ctx.scalars = tuple(inputs[_NUM_TENSORS:_NUM_TENSORS + _NUM_SCALARS])
+    ctx.monitor = _current_monitor()  # (GradientMonitor, step) of a Simulator's step
     ctx.factor = _FactorRef(factor_id) if type(factor_id) is torch.Tensor else None
 
 
@@ -124,6 +126,11 @@ def _backward(ctx, grad_x_new, grad_v_new, _grad_factor, _grad_info):
     for pos, want, g in zip(_DIFF_POSITION, mask, grads, strict=True):
         if want:
             result[pos] = g
+    if ctx.monitor is not None:  # the gradient passed to the step's start state
+        monitor, step = ctx.monitor
+        start = [g for g in result[:2] if g is not None]
+        if start:
+            monitor.record(step, float(torch.stack([g.norm() for g in start]).norm()))
     return tuple(result)
 
 

@@ -16,7 +16,7 @@ import warnings
 
 import torch
 
-from . import ops
+from . import gradient_monitor, ops
 from .cloth_model import ClothModel, arcsim_edges
 from .collision import feature_edges, mesh_edges
 from .scene import Scene
@@ -142,6 +142,8 @@ class Simulator:
         self._guard_mass = self.vertex_masses().detach()[:, None]  # the scene's masses
         self._mass = float(self._guard_mass.sum())
         self._warned_divergence = False
+        # the gradient's growth backwards through this simulator's steps (a warning past 1e6)
+        self.gradient_monitor = gradient_monitor.GradientMonitor()
 
     # --- basic facts ---------------------------------------------------------------------------
     @property
@@ -423,8 +425,9 @@ class Simulator:
         obs_end = self._obstacle_end(state, control, t_next)
         args = self._step_arguments(state, control, params, obs_end)
         t1 = time.perf_counter()
-        x_new, v_new, report = ops.implicit_step(**args, keep_factor=self.keep_factors,
-                                                 return_info=True)
+        with gradient_monitor.stepping(self.gradient_monitor, state.step):
+            x_new, v_new, report = ops.implicit_step(**args, keep_factor=self.keep_factors,
+                                                     return_info=True)
         t2 = time.perf_counter()
         status = StepStatus()
         lagged = self.scene.model.lagged_geometry
@@ -634,13 +637,25 @@ class Simulator:
 
     @torch.compiler.disable
     def rollout(self, num_steps: int | None = None, state: State | None = None, controls=None,
-                progress: bool = False, params: Parameters | None = None) -> torch.Tensor:
+                progress: bool = False, params: Parameters | None = None,
+                gradient_horizon: int | None = None) -> torch.Tensor:
         """Simulate ``num_steps`` steps (default: up to ``scene.end_time``).
 
         ``controls``: ``None``, a ``(num_steps, n, 3)`` external force tensor, or a list of
         per-step controls (see :meth:`step`). ``params``: the :class:`Parameters` of every
         step (default: the scene's, read once). Returns positions ``(num_steps + 1, n, 3)``,
         the initial state first; the last state is kept in ``last_state``.
+
+        ``gradient_horizon`` (default ``None``: the exact gradient through the whole rollout):
+        truncated backpropagation through time. The state is cut from the graph every
+        ``gradient_horizon`` steps (its positions and velocities detached, after the frame
+        that the trajectory returns), so the gradient of a loss reaches the parameters and
+        controls through at most that many steps of the state's own dynamics, each window's
+        sensitivity added up, and the initial state through the first window only. The
+        forward is unchanged. An approximation, for rollouts too sensitive to their early
+        states for the exact gradient to be useful (the simulator warns when the gradient
+        grows a millionfold backwards, :mod:`diffcloth.gradient_monitor`); its error against
+        finite differences is measured in docs/contact.md.
 
         float32 controls, initial state or parameters are welcome: the rollout runs in
         float64 throughout (no rounding between steps), and the trajectory and
@@ -656,6 +671,11 @@ class Simulator:
             raise ValueError(f"num_steps must be a non-negative integer, got {num_steps}")
         if controls is not None and len(controls) != num_steps:
             raise ValueError(f"controls must have {num_steps} entries, got {len(controls)}")
+        if gradient_horizon is not None and (isinstance(gradient_horizon, bool)
+                                             or int(gradient_horizon) != gradient_horizon
+                                             or gradient_horizon < 1):
+            raise ValueError(f"gradient_horizon must be a positive integer or None, got "
+                             f"{gradient_horizon!r}")
         dtype = self._caller_dtype(state, controls)
         state = self.reset() if state is None else self._state64(state)
         params = self._params(params)
@@ -669,5 +689,9 @@ class Simulator:
             state = self._advance(
                 state, self._control(None if controls is None else controls[k]), params)
             frames.append(state.x)
+            if gradient_horizon is not None and (k + 1) % gradient_horizon == 0:
+                state = dataclasses.replace(
+                    state, x=state.x.detach(), v=state.v.detach(),
+                    geometry_x=None if state.geometry_x is None else state.geometry_x.detach())
         self.last_state = self._cast(state, dtype)
         return torch.stack(frames).to(dtype)
