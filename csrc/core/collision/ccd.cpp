@@ -197,7 +197,7 @@ bool may_collide(PairKind kind, const std::array<Vec3, 4>& xs, const std::array<
 
 CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
                                const std::array<Vec3, 4>& xe, double thickness,
-                               const std::array<Vec3, 4>* xe_step) {
+                               const std::array<Vec3, 4>* xe_step, bool mesh_rules) {
   CCDResult res;
   if (!may_collide(kind, xs, xe, thickness)) return res;
   bool flat = false;
@@ -250,12 +250,10 @@ CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
     res.flags = interior ? kInteriorContact : 0;
     const double tiny = 1e-12 * std::max(L, 1e-300);
     const double s0 = sep_0.norm();
-    // The edges' cross product is the normal of a generic edge-edge contact; for nearly
-    // parallel edges (sine below 1e-3) its direction rests on the edges' last digits (two
-    // parallel edges of a flat region give a normal in that region's plane), and the
-    // direction between the contact points is taken instead.
-    const double face_floor = kind == PairKind::EdgeEdge ? 1e-3 : 1e-9;
-    const bool face_ok = face_norm > face_floor * face_ref && face_norm > 0;
+    const bool face_ok = face_norm > 1e-9 * face_ref && face_norm > 0;
+    // Between meshes, nearly parallel edges make no edge-edge impact (ccd.h, mesh_rules).
+    if (mesh_rules && kind == PairKind::EdgeEdge && !(face_norm > kParallelSine * face_ref))
+      continue;
     // A contact point clamped to the boundary (a vertex beside a face, edges meeting near an
     // endpoint) whose face normal or edge cross product is far (over 60 degrees) from the
     // direction that separated the two points at the start is no impact of this pair: edges

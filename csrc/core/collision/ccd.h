@@ -47,9 +47,16 @@ bool may_collide(PairKind kind, const std::array<Vec3, 4>& xs, const std::array<
 
 // `xe_step`: where the pair is at the end of the whole step when `xe` is the end of a later
 // response round (orients a pair that touches at t = 0); nullptr when `xe` is that end.
+// `mesh_rules`: the pair is part of meshes whose vertex-face pairs are tested too, and an
+// edge-edge pair that is nearly parallel at its contact (sine below kParallelSine) is no
+// impact: its contact point slides along the overlap with the edges' last digits, so its
+// constraint would jump with them, while the vertex-face impacts of its end points, which a
+// crossing of the surfaces passes through, hold the contact.
+constexpr double kParallelSine = 1e-3;
 CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
                                const std::array<Vec3, 4>& xe, double thickness,
-                               const std::array<Vec3, 4>* xe_step = nullptr);
+                               const std::array<Vec3, 4>* xe_step = nullptr,
+                               bool mesh_rules = false);
 
 // ArcSim's narrow phase (collision.cpp, collision_test): the earliest coplanarity time in
 // [0, 1] at which the pair actually meets: the vertex projects inside the triangle (VF), or

@@ -125,7 +125,7 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
     if (!may_collide(kind, xs, xe, thickness_)) return;
     for (int k = 0; k < 4; ++k) xe_step[k] = v[k] < n_ ? Vec3(cloth_.end.row(v[k])) : xe[k];
     const CCDResult r = arcsim_ ? continuous_collision_arcsim(kind, xs, xe)
-                                : continuous_collision(kind, xs, xe, thickness_, &xe_step);
+                                : continuous_collision(kind, xs, xe, thickness_, &xe_step, true);
     if (r.hit)
       out.push_back(
           {query, a, b, {kind, v, r.t, r.normal, r.weights, r.bary, r.flags, xe, iteration}});
