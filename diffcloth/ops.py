@@ -87,7 +87,7 @@ class _FactorRef:
 @torch.library.register_fake("diffcloth::implicit_step")
 def _implicit_step_fake(x, v, *args):
     return (torch.empty_like(x), torch.empty_like(v), x.new_empty((), dtype=torch.long),
-            x.new_empty((2 + len(STEP_ENERGIES),)))
+            x.new_empty((4 + len(STEP_ENERGIES),)))
 
 
 @torch.library.register_fake("diffcloth::implicit_step_backward")
@@ -147,11 +147,16 @@ class StepReport(NamedTuple):
     """What :func:`implicit_step` reports with ``return_info=True``."""
 
     iterations: int  # Newton iterations taken (1: the linearized step)
-    residual: float  # relative residual of the implicit Euler equations (-1: not computed)
+    # relative residual reached: of the implicit Euler equations (Newton iterations of the
+    # step), of the implicit contact's potential (its Newton iterations), -1: not computed
+    residual: float
     factor_seconds: float  # the factorizations
     solve_seconds: float  # the solves with the factors
     assembly_seconds: dict  # per energy (STEP_ENERGIES): its assembly, summed over the step
     assembly_elements: dict  # per energy: the elements assembled (0: not needed, not run)
+    contact_seconds: float = 0.0  # the implicit contact's own work (csrc/core/contact.h)
+    contact_pairs: int = 0  # its proximity pairs, and those with friction
+    contact_friction_pairs: int = 0
 
 
 # Scalar inputs that may be left out: the linearized step alone, the implicit contact's penalty
@@ -187,9 +192,10 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
     if return_info:
         r = info.tolist()
         t = _ops.implicit_step_last_seconds()
-        seconds = dict(zip(STEP_ENERGIES, t[2:], strict=True))
-        elements = {k: int(c) for k, c in zip(STEP_ENERGIES, r[2:], strict=True)}
-        return x_new, v_new, StepReport(int(r[0]), r[1], t[0], t[1], seconds, elements)
+        seconds = dict(zip(STEP_ENERGIES, t[3:], strict=True))
+        elements = {k: int(c) for k, c in zip(STEP_ENERGIES, r[4:], strict=True)}
+        return x_new, v_new, StepReport(int(r[0]), r[1], t[0], t[1], seconds, elements, t[2],
+                                        int(r[2]), int(r[3]))
     return x_new, v_new
 
 

@@ -447,11 +447,12 @@ class Simulator:
         status.solve_seconds = t2 - t1
         status.newton_iterations, status.newton_residual = report.iterations, report.residual
         status.stage_seconds = {**report.assembly_seconds, "factorization": report.factor_seconds,
-                                "solve": report.solve_seconds,
+                                "solve": report.solve_seconds, "contact": report.contact_seconds,
                                 "proximity pairs": status.proximity_seconds,
                                 "collision detection": status.detection_seconds,
                                 "collision response": status.response_seconds}
-        status.stage_counts = {**report.assembly_elements,
+        status.stage_counts = {**report.assembly_elements, "contact": report.contact_pairs,
+                               "contact friction": report.contact_friction_pairs,
                                "proximity pairs": status.proximity, "impacts": status.impacts}
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
                     status=status, geometry_x=geometry, contacts=contacts)

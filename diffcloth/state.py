@@ -48,7 +48,8 @@ class StepStatus:
     newton_residual: float = -1.0
     # where the step's time went, per stage (seconds): the assembly of each energy
     # (diffcloth.ops.STEP_ENERGIES; summed over a Newton step's assemblies), "factorization",
-    # "solve", "proximity pairs", "collision detection", "collision response"; and the elements
+    # "solve", "contact" (the implicit contact's own work), "proximity pairs", "collision
+    # detection", "collision response"; and the elements
     # each stage worked on (energies: faces, hinges, vertices, handles or pairs; "proximity
     # pairs"; "impacts"). A stage the scene does not need does not run: 0 seconds, 0 elements.
     stage_seconds: dict = dataclasses.field(default_factory=dict)

@@ -33,7 +33,7 @@ def assert_run(status, *stages):
 def test_every_stage_is_reported():
     cloth = dc.Cloth(grid(4, 4), dc.Material.preset("camel-ponte-roma"))
     status = status_of(dc.Scene(cloths=[cloth]))
-    expected = set(STEP_ENERGIES) | {"factorization", "solve", "proximity pairs",
+    expected = set(STEP_ENERGIES) | {"factorization", "solve", "contact", "proximity pairs",
                                      "collision detection", "collision response"}
     assert set(status.stage_seconds) == expected
     assert status.stage_counts["stretching"] == 32 and status.stage_counts["inertia"] == 25
@@ -48,7 +48,7 @@ def test_a_bare_cloth_runs_no_optional_stage():
                      disable=["collisions"])
     status = status_of(scene)
     assert_not_run(status, "wind", "bending", "handles", "proximity_repulsion",
-                   "proximity_friction", "proximity pairs", "collision detection",
+                   "proximity_friction", "contact", "proximity pairs", "collision detection",
                    "collision response")
     assert status.stage_counts["impacts"] == 0
     assert_run(status, "stretching", "factorization", "solve")
@@ -68,11 +68,18 @@ def test_each_optional_stage_runs_when_needed():
 
 
 def test_no_friction_runs_no_friction_stage():
-    """Cloth resting on a plane with both friction coefficients 0: repulsion runs, friction
-    does not."""
+    """Cloth resting on a plane with both friction coefficients 0: the contact's repulsion
+    runs, its friction does not (no pair with friction); under the linearized contact, the
+    repulsion energy runs and the friction energy does not."""
     cloth = dc.Cloth(grid(4, 4, size=0.5), dc.Material.preset("gray-interlock"))
     plane = dc.Obstacle(dc.Mesh(*dc.obstacles.plane(size=2.0, center=(0.25, 0.25, -0.003))))
     scene = dc.Scene(cloths=[cloth], obstacles=[plane], friction=0.0, obstacle_friction=0.0)
     status = status_of(scene, steps=3)
-    assert status.stage_counts["proximity_repulsion"] > 0
-    assert_not_run(status, "proximity_friction")
+    assert status.stage_counts["contact"] > 0 and status.stage_seconds["contact"] > 0
+    assert status.stage_counts["contact friction"] == 0
+    assert_not_run(status, "proximity_repulsion", "proximity_friction")
+    with_friction = status_of(scene.replace(obstacle_friction=0.3), steps=8)
+    assert with_friction.stage_counts["contact friction"] > 0
+    linearized = status_of(scene.replace(model=dc.ModelOptions(contact="linearized")), steps=3)
+    assert linearized.stage_counts["proximity_repulsion"] > 0
+    assert_not_run(linearized, "proximity_friction", "contact")

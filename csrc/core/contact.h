@@ -90,6 +90,13 @@ class ContactSet {
   // The pairs of the step at the start positions x, velocities v and vertex masses.
   ContactSet(const StepParameters& p, const double* x, const double* v, const double* mass);
   bool empty() const { return pairs_.empty(); }
+  int64_t size() const { return static_cast<int64_t>(pairs_.size()); }
+  // the pairs with friction (a normal force at the start and a coefficient above 0)
+  int64_t friction_pairs() const {
+    int64_t k = 0;
+    for (const ContactPair& cp : pairs_) k += cp.mu_fn > 0;
+    return k;
+  }
   // sum_c E_c + dt sum_c D_c at dv (3n).
   double energy(const double* dv) const;
   // Adds the gradient of energy() to g (3n).

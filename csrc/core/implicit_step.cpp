@@ -44,26 +44,6 @@ double seconds_since(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
 }
 
-bool has_bending(const StepParameters& p) {
-  for (int64_t k = 0; k < 15 * p.num_materials; ++k)
-    if (p.bending[k] != 0.0) return true;
-  return false;
-}
-
-// The elements an energy assembles in this step; 0: the scene does not need it, and its
-// assembly does not run (its adjoint still runs: a gradient can be wanted at a zero value).
-int64_t energy_elements(const std::string& e, const ClothTopology& t, const StepParameters& p) {
-  if (e == "stretching") return t.num_faces;
-  if (e == "wind") return p.wind_density != 0.0 || p.wind_drag != 0.0 ? t.num_faces : 0;
-  if (e == "bending") return has_bending(p) ? t.num_hinges : 0;
-  if (e == "inertia" || e == "explicit_forces") return t.num_vertices;
-  if (e == "handles") return p.num_handles;
-  if (e == "proximity_repulsion") return p.num_proximity;
-  if (e == "proximity_friction")
-    return p.friction > 0.0 || p.obstacle_friction > 0.0 ? p.num_proximity : 0;
-  return 1;  // an energy without a rule here always runs
-}
-
 // Assembles A and b; `report` (if given) accumulates each energy's seconds and elements.
 void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParameters& p,
               const double* x, const double* v, System* sys, const ParallelFor& pfor,
@@ -79,7 +59,7 @@ void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParamet
   if (report && report->energy_seconds.empty())
     report->energy_seconds.assign(count, 0.0), report->energy_elements.assign(count, 0);
   for (int e = 0; e < count; ++e) {
-    const int64_t elements = energy_elements(energies[e]->name, t, p);
+    const int64_t elements = energies[e]->elements(t, p);
     if (elements == 0) continue;
     const auto t0 = Clock::now();
     energies[e]->assemble(ctx);
@@ -310,9 +290,15 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
       return factor_blocks(t, p, *sp, blocks, sys.mass.data(), x, v, &rep);
     };
     ContactReport cr;
+    const auto t0 = Clock::now();
+    const double factor_before = rep.factor_seconds, solve_before = rep.solve_seconds;
     rep.iterations =
         contact_solve(p, *sp, contacts, sys.blocks, sys.rhs, v, &dv, &L, &cr, &rep, factorize);
     rep.residual = cr.relative;
+    rep.contact_seconds = seconds_since(t0) - (rep.factor_seconds - factor_before) -
+                          (rep.solve_seconds - solve_before);
+    rep.contact_pairs = contacts.size();
+    rep.contact_friction_pairs = contacts.friction_pairs();
     // The factor kept for the backward is the Hessian's at the solution (the implicit function
     // theorem's matrix), as the backward would factor it anew: either gives the same bits.
     if (factor_out) {

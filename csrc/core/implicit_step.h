@@ -106,6 +106,12 @@ struct NewtonReport {
   double residual = -1.0;
   std::vector<double> energy_seconds;    // per energy
   std::vector<int64_t> energy_elements;  // per energy
+  // the implicit contact (core/contact.h): its pairs, those with friction, and the seconds of
+  // its own work (the pairs' terms and the line searches; its factorizations and solves are
+  // counted with the others)
+  int64_t contact_pairs = 0;
+  int64_t contact_friction_pairs = 0;
+  double contact_seconds = 0.0;
   double factor_seconds = 0.0;
   double solve_seconds = 0.0;
 };

@@ -8,8 +8,9 @@
 TORCH_LIBRARY(diffcloth, m) {
   // One implicit Euler step; the inputs are declared in ops/step_inputs.h. Returns x', v'
   // (n,3), the id of the factor kept for the backward (-1 if none) and a float64 report: the
-  // Newton iterations taken, the residual reached (-1 for the linearized step), then per
-  // energy (implicit_step_energies) the elements it assembled (0: not run).
+  // Newton iterations taken, the residual reached (-1 for the linearized step), the implicit
+  // contact's pairs and those with friction, then per energy (implicit_step_energies) the
+  // elements it assembled (0: not run).
   m.def("implicit_step(" DC_STEP_SCHEMA "bool keep_factor) -> (Tensor, Tensor, Tensor, Tensor)");
   // Backward of implicit_step: output_mask selects the differentiable inputs, in order;
   // unselected outputs are empty tensors.
@@ -24,8 +25,8 @@ TORCH_LIBRARY(diffcloth, m) {
   m.def("implicit_step_model_flags() -> (str[], int[], str[])");
   // The names of the step's energies, in the order of implicit_step's report.
   m.def("implicit_step_energies() -> str[]");
-  // The seconds of this thread's last implicit_step: factorizations, solves, then each
-  // energy's assembly (0: not run).
+  // The seconds of this thread's last implicit_step: factorizations, solves, the implicit
+  // contact's own work, then each energy's assembly (0: not run).
   m.def("implicit_step_last_seconds() -> float[]");
   // Factor and topology bookkeeping.
   m.def("release_factor(Tensor factor_id) -> ()");

@@ -310,14 +310,17 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_step(
                   "reduce dt");
   }
   const int64_t id = (keep_factor && L) ? store_factor(std::move(L)) : -1;
-  // iterations, residual, then the elements of each energy; the seconds, which differ from
-  // run to run, are not an output: implicit_step_last_seconds reads them.
+  // iterations, residual, the implicit contact's pairs and those with friction, then the
+  // elements of each energy; the seconds, which differ from run to run, are not an output:
+  // implicit_step_last_seconds reads them.
   const int64_t E = static_cast<int64_t>(report.energy_elements.size());
-  at::Tensor info = at::empty({2 + E}, a.x.options());
+  at::Tensor info = at::empty({4 + E}, a.x.options());
   double* ip = info.data_ptr<double>();
   ip[0] = static_cast<double>(report.iterations), ip[1] = report.residual;
-  for (int64_t e = 0; e < E; ++e) ip[2 + e] = static_cast<double>(report.energy_elements[e]);
-  g_last_seconds.assign({report.factor_seconds, report.solve_seconds});
+  ip[2] = static_cast<double>(report.contact_pairs);
+  ip[3] = static_cast<double>(report.contact_friction_pairs);
+  for (int64_t e = 0; e < E; ++e) ip[4 + e] = static_cast<double>(report.energy_elements[e]);
+  g_last_seconds.assign({report.factor_seconds, report.solve_seconds, report.contact_seconds});
   g_last_seconds.insert(g_last_seconds.end(), report.energy_seconds.begin(),
                         report.energy_seconds.end());
   return {x_new, v_new, at::full({}, id, at::kLong), info};

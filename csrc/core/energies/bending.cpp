@@ -99,6 +99,13 @@ double hinge_damping(const ClothTopology& t, const StepParameters& p, int64_t h)
   return 0.5 * (p.damping[t.hinge_material[2 * h]] + p.damping[t.hinge_material[2 * h + 1]]);
 }
 
+// The hinges of a material that bends.
+int64_t elements(const ClothTopology& t, const StepParameters& p) {
+  for (int64_t k = 0; k < 15 * p.num_materials; ++k)
+    if (p.bending[k] != 0.0) return t.num_hinges;
+  return 0;
+}
+
 void assemble(const AssemblyContext& ctx) {
   const ClothTopology& t = ctx.topo;
   const StepParameters& p = ctx.p;
@@ -201,6 +208,6 @@ void adjoint(const AdjointContext& ctx) {
 
 }  // namespace
 
-const Energy bending_energy{"bending", assemble, adjoint};
+const Energy bending_energy{"bending", elements, assemble, adjoint};
 
 }  // namespace diffcloth

@@ -5,7 +5,8 @@
 //             (dv held fixed), with respect to x, v, the geometry positions, the vertex masses
 //             and its own parameters, including the derivative of its Jacobian.
 // The step (core/implicit_step.cpp) loops over `step_energies()`. Adding an energy is one file
-// that defines `const Energy NAME_energy` and one entry in DC_STEP_ENERGIES below.
+// that defines `const Energy NAME_energy` (its name, elements, assemble and adjoint) and one
+// entry in DC_STEP_ENERGIES below.
 #pragma once
 
 #include <cstdint>
@@ -62,6 +63,10 @@ struct AdjointContext {
 
 struct Energy {
   const char* name;
+  // The elements the energy assembles in this step (faces, hinges, vertices, handles or
+  // pairs); 0: the scene does not need it, and its assembly does not run (its adjoint still
+  // runs: a gradient can be wanted at a zero value).
+  int64_t (*elements)(const ClothTopology&, const StepParameters&);
   void (*assemble)(const AssemblyContext&);
   void (*adjoint)(const AdjointContext&);
 };

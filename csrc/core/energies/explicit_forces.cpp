@@ -4,6 +4,9 @@
 namespace diffcloth {
 namespace {
 
+// The vertices.
+int64_t elements(const ClothTopology& t, const StepParameters& p) { return t.num_vertices; }
+
 void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
   for (int64_t i = 0; i < ctx.topo.num_vertices; ++i)
@@ -34,6 +37,6 @@ void adjoint(const AdjointContext& ctx) {
 
 }  // namespace
 
-const Energy explicit_forces_energy{"explicit_forces", assemble, adjoint};
+const Energy explicit_forces_energy{"explicit_forces", elements, assemble, adjoint};
 
 }  // namespace diffcloth

@@ -7,6 +7,9 @@
 namespace diffcloth {
 namespace {
 
+// The handle nodes.
+int64_t elements(const ClothTopology& t, const StepParameters& p) { return p.num_handles; }
+
 void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
   const double dt = p.dt;
@@ -48,6 +51,6 @@ void adjoint(const AdjointContext& ctx) {
 
 }  // namespace
 
-const Energy handles_energy{"handles", assemble, adjoint};
+const Energy handles_energy{"handles", elements, assemble, adjoint};
 
 }  // namespace diffcloth

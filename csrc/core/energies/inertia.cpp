@@ -5,6 +5,9 @@
 namespace diffcloth {
 namespace {
 
+// The vertices.
+int64_t elements(const ClothTopology& t, const StepParameters& p) { return t.num_vertices; }
+
 void assemble(const AssemblyContext& ctx) {
   for (int64_t i = 0; i < ctx.topo.num_vertices; ++i) {
     double* dst = ctx.blocks + 9 * ctx.system.diag_block[i];
@@ -24,6 +27,6 @@ void adjoint(const AdjointContext& ctx) {
 
 }  // namespace
 
-const Energy inertia_energy{"inertia", assemble, adjoint};
+const Energy inertia_energy{"inertia", elements, assemble, adjoint};
 
 }  // namespace diffcloth

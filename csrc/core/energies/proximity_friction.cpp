@@ -19,6 +19,13 @@
 namespace diffcloth {
 namespace {
 
+// The pairs with friction (none with the implicit contact).
+int64_t elements(const ClothTopology& t, const StepParameters& p) {
+  return !contact_is_implicit(p) && (p.friction > 0.0 || p.obstacle_friction > 0.0)
+             ? p.num_proximity
+             : 0;
+}
+
 void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
   if (contact_is_implicit(p)) return;  // core/contact.h takes the pairs at the end of the step
@@ -109,6 +116,6 @@ void adjoint(const AdjointContext& ctx) {
 
 }  // namespace
 
-const Energy proximity_friction_energy{"proximity_friction", assemble, adjoint};
+const Energy proximity_friction_energy{"proximity_friction", elements, assemble, adjoint};
 
 }  // namespace diffcloth

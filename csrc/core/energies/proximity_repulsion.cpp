@@ -10,6 +10,11 @@
 namespace diffcloth {
 namespace {
 
+// The pairs (none with the implicit contact, core/contact.h).
+int64_t elements(const ClothTopology& t, const StepParameters& p) {
+  return contact_is_implicit(p) ? 0 : p.num_proximity;
+}
+
 void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
   if (contact_is_implicit(p)) return;  // core/contact.h takes the pairs at the end of the step
@@ -61,6 +66,6 @@ void adjoint(const AdjointContext& ctx) {
 
 }  // namespace
 
-const Energy proximity_repulsion_energy{"proximity_repulsion", assemble, adjoint};
+const Energy proximity_repulsion_energy{"proximity_repulsion", elements, assemble, adjoint};
 
 }  // namespace diffcloth

@@ -125,6 +125,9 @@ void face_strain_inputs(const ClothTopology& t, const double* x, int64_t f, V* x
 }
 
 // Per face in parallel into local storage, scattered serially.
+// The faces.
+int64_t elements(const ClothTopology& t, const StepParameters& p) { return t.num_faces; }
+
 void assemble(const AssemblyContext& ctx) {
   const ClothTopology& t = ctx.topo;
   const StepParameters& p = ctx.p;
@@ -228,6 +231,6 @@ void adjoint(const AdjointContext& ctx) {
 
 }  // namespace
 
-const Energy stretching_energy{"stretching", assemble, adjoint};
+const Energy stretching_energy{"stretching", elements, assemble, adjoint};
 
 }  // namespace diffcloth

@@ -22,6 +22,11 @@ V relative_velocity(const StepParameters& p, const double* v, const int64_t* vi)
   return V(p.wind_velocity[0], p.wind_velocity[1], p.wind_velocity[2]) - vmean;
 }
 
+// The faces with air.
+int64_t elements(const ClothTopology& t, const StepParameters& p) {
+  return p.wind_density != 0.0 || p.wind_drag != 0.0 ? t.num_faces : 0;
+}
+
 void assemble(const AssemblyContext& ctx) {
   const ClothTopology& t = ctx.topo;
   const StepParameters& p = ctx.p;
@@ -90,6 +95,6 @@ void adjoint(const AdjointContext& ctx) {
 
 }  // namespace
 
-const Energy wind_energy{"wind", assemble, adjoint};
+const Energy wind_energy{"wind", elements, assemble, adjoint};
 
 }  // namespace diffcloth
