@@ -1,5 +1,7 @@
 """Pictures of a simulation: an animation of the cloths and obstacles (matplotlib), as an
-animated GIF or an MP4 video.
+animated GIF or an MP4 video; a filmstrip of a cloth's flight through a scene (a side view of
+the whole flight and 3-D panels) and its animation (:func:`save_filmstrip`,
+:func:`save_side_gif`).
 
 matplotlib, imageio and its ffmpeg plugin (imageio-ffmpeg, which carries an ffmpeg binary) are
 optional dependencies (``pip install "diffcloth[experiments]"``); they are imported when a
@@ -13,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FORMATS", "require_ffmpeg", "require_matplotlib", "save_animation"]
+__all__ = ["FORMATS", "require_ffmpeg", "require_matplotlib", "save_animation",
+           "save_filmstrip", "save_side_gif", "scene_bounds"]
 
 INSTALL_HINT = 'pip install "diffcloth[experiments]"'
 FORMATS = (".gif", ".mp4")
@@ -158,3 +161,150 @@ def save_animation(path, cloth_frames, cloth_faces, times, obstacle_frames=None,
             draw(k)
             canvas.draw()
             video.append_data(np.asarray(canvas.buffer_rgba())[..., :3])
+
+
+# --- a cloth's flight through a scene: side view and 3-D panels ------------------------------
+def _pyplot():
+    require_matplotlib("the filmstrip")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _obstacle_edges(sim) -> np.ndarray:
+    """The obstacles' edges ``(E, 2, 3)`` along one axis (a box's quad diagonals left out)."""
+    x = sim.obstacle_positions(0.0).numpy()
+    e = _edges(sim.obstacle_faces.numpy())
+    d = np.abs(x[e[:, 0]] - x[e[:, 1]])
+    e = e[(d > 1e-9).sum(axis=1) == 1]
+    return x[e]
+
+
+def scene_bounds(sim, headroom: float = 1.0):
+    """Obstacle edges ``(E, 2, 3)`` of simulator ``sim`` and the bounds ``lo, hi`` of its
+    obstacles and its cloths' initial positions, 5 cm out, ``headroom`` (m) more above."""
+    segs = _obstacle_edges(sim)
+    pts = np.concatenate([segs.reshape(-1, 3), sim.model.x0.numpy()])
+    lo, hi = pts.min(0) - 0.05, pts.max(0) + 0.05
+    hi[2] += headroom  # room above the start, for a throw's beginning
+    return segs, lo, hi
+
+
+def _draw_3d(ax, segs, faces, x, lo, hi, title):
+    """The scene in 3D within its bounds; a cloth outside them is not drawn (mplot3d does
+    not clip) and the title says where it is."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    ax.add_collection3d(Line3DCollection(segs, colors="0.4", linewidths=0.6))
+    inside = bool(((x >= lo) & (x <= hi)).all())
+    if inside:
+        ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=faces, color="tab:blue",
+                        linewidth=0.2, edgecolor=(0, 0, 0, 0.3))
+    else:
+        c = x.mean(0)
+        title += f" (cloth out of view, at x {c[0]:.1f}, z {c[2]:.1f} m)"
+    for a, l, h in zip("xyz", lo, hi):
+        getattr(ax, f"set_{a}lim")(l, h)
+    ax.set_box_aspect(tuple(hi - lo), zoom=1.3)
+    ax.view_init(elev=14, azim=-70)
+    ax.set_title(title, fontsize=8)
+    ax.tick_params(labelsize=6)
+
+
+def _draw_side(ax, segs, faces, xs, labels, path_xz=None, limits=None):
+    """Side view (x, z) of the obstacles and of the cloth at each of ``xs``, labelled;
+    ``limits`` ``((x0, x1), (z0, z1))`` fixes the view (else it holds everything). The axes
+    are not to the same scale: a lob is much higher than the scene is long."""
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    ax.add_collection(LineCollection(segs[:, :, [0, 2]], colors="0.4", linewidths=0.8))
+    if path_xz is not None:
+        ax.plot(path_xz[:, 0], path_xz[:, 1], "-", color="tab:orange", lw=0.8,
+                label="centre of mass")
+    for x, label in zip(xs, labels):
+        ax.add_collection(PolyCollection(x[faces][:, :, [0, 2]], facecolors="tab:blue",
+                                         edgecolors=(0, 0, 0, 0.3), linewidths=0.2))
+        if label:
+            c = x.mean(0)
+            ax.annotate(label, (c[0], c[2]), xytext=(4, 4), textcoords="offset points",
+                        fontsize=7)
+    if limits is None:
+        ax.autoscale_view()
+    else:
+        ax.set_xlim(*limits[0])
+        ax.set_ylim(*limits[1])
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    ax.grid(True, alpha=0.3)
+
+
+def save_filmstrip(path, sim, frames, panels: Sequence[int], centres, frame_time: float,
+                   title: str = "") -> Path:
+    """A filmstrip of one cloth's flight through ``sim``'s scene: a side view (x, z) of the
+    obstacles, the cloth at each frame of ``panels`` and the path of ``centres`` (``(F, 3)``,
+    e.g. its centre of mass in every frame), above 3-D panels of the scene at those frames.
+
+    Args:
+        frames: per frame, the cloth's positions ``(n, 3)`` (or ``(x, v)`` pairs).
+        panels: the indices of the frames drawn.
+        frame_time: seconds between frames (the panels' times).
+    """
+    plt = _pyplot()
+    xs_all = [_as_array(f[0] if isinstance(f, tuple) else f) for f in frames]
+    faces = sim.model.faces.numpy()
+    xs = [xs_all[i] for i in panels]
+    segs, lo, hi = scene_bounds(sim)
+    com = _as_array(centres)
+    cols = 4
+    rows = 1 + -(-len(panels) // cols)
+    fig = plt.figure(figsize=(4.4 * cols, 3.4 * rows))
+    side = fig.add_subplot(rows, 1, 1)
+    _draw_side(side, segs, faces, xs, [f"{i * frame_time:.1f} s" for i in panels],
+               com[:, [0, 2]])
+    side.set_title("side view")
+    side.legend(fontsize=7, loc="upper right")
+    for j, (i, x) in enumerate(zip(panels, xs)):
+        ax = fig.add_subplot(rows, cols, cols + j + 1, projection="3d")
+        _draw_3d(ax, segs, faces, x, lo, hi, f"t = {i * frame_time:.2f} s")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return Path(path)
+
+
+def save_side_gif(path, sim, frames, frame_time: float, title: str = "",
+                  every: int = 1) -> Path:
+    """An animated GIF (imageio) of every ``every``-th frame (and the last) of one cloth's
+    flight through ``sim``'s scene: the side view of the whole flight beside the 3-D view of
+    the scene. ``frames`` as in :func:`save_filmstrip`."""
+    import imageio.v3 as iio
+
+    plt = _pyplot()
+    xs_all = [_as_array(f[0] if isinstance(f, tuple) else f) for f in frames]
+    sel = list(range(0, len(xs_all), every))
+    if sel[-1] != len(xs_all) - 1:
+        sel.append(len(xs_all) - 1)
+    faces = sim.model.faces.numpy()
+    segs, lo, hi = scene_bounds(sim)
+    allx = np.concatenate([xs_all[i] for i in sel])
+    slo = np.minimum(allx.min(0), lo) - 0.1
+    shi = np.maximum(allx.max(0), hi) + 0.1
+    fig = plt.figure(figsize=(9, 4.2))
+    images = []
+    for i in sel:
+        x = xs_all[i]
+        fig.clf()
+        side = fig.add_subplot(1, 2, 1)
+        _draw_side(side, segs, faces, [x], [""], limits=((slo[0], shi[0]), (slo[2], shi[2])))
+        ax = fig.add_subplot(1, 2, 2, projection="3d")
+        _draw_3d(ax, segs, faces, x, lo, hi, "")
+        fig.suptitle(f"{title}  t = {i * frame_time:.2f} s")
+        fig.canvas.draw()
+        images.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+    plt.close(fig)
+    iio.imwrite(path, np.stack(images), duration=1000 * every * frame_time, loop=0)
+    return Path(path)

@@ -117,3 +117,35 @@ def test_diffcloth_imports_without_gymnasium():
             "else:\n"
             "    raise AssertionError('no ImportError')\n")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_env_runs_the_experiments_episode_loop():
+    """The environment and the experiment's episodes step through the same loop
+    (diffcloth.control.episode.simulate): the same actions give the same final state to the
+    bit, and the episode's counts are the sum of the steps' infos."""
+    import torch
+
+    from diffcloth.control import StepCounts, replay_controller, run_episode
+
+    env = BasketThrowEnv(**SMALL, max_force=0.5, check_intersections_every=5)
+    env.reset()
+    actions = np.random.default_rng(4).uniform(-1, 1, (3, 12)).astype(np.float32)
+    total = StepCounts()
+    for a in actions:
+        *_, info = env.step(a)
+        total.add(StepCounts(fallback_steps=info["fallbacks"],
+                             fallback_zones=info["fallback_zones"],
+                             bounded_zones=info["bounded_zones"],
+                             intersections_max=info["intersections_max"],
+                             intersection_checks=info["intersection_checks"],
+                             checks_intersected=info["checks_intersected"]))
+    assert env.episode_counts.stats() == total.stats()
+    assert total.intersection_checks == 6
+    task = env.task
+    forces = torch.zeros((task.num_steps, 4, 3), dtype=torch.float64)
+    per_interval = torch.from_numpy(np.clip(actions.astype(np.float64), -1, 1) * 0.5)
+    forces[:15] = per_interval.reshape(3, 4, 3).repeat_interleave(5, dim=0)
+    with torch.no_grad():
+        ep = run_episode(task, replay_controller(forces), check_every=5)
+    assert torch.equal(ep.final_x, env._state.x)
+    assert ep.stats() == total.stats()

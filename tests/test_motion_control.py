@@ -1,8 +1,8 @@
 """The basket throw (paper, Table 3): the scene, the corner forces, the point-mass plan, the
 gradient of the throw loss against finite differences, and the --quick experiment."""
 
-import importlib.util
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -11,6 +11,8 @@ import torch
 from summary import record
 
 from diffcloth import Material
+from diffcloth.control import METHODS, point_mass_forces, point_mass_interval_forces, run_ours
+from diffcloth.control.ppo import run_ppo
 from diffcloth.envs.basket_throw import (
     BASKET_BOTTOM,
     ThrowTask,
@@ -25,13 +27,12 @@ ROOT = Path(__file__).resolve().parents[1]
 f64 = torch.float64
 
 
-def _experiment():
-    spec = importlib.util.spec_from_file_location(
-        "motion_control", ROOT / "experiments" / "motion_control.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["motion_control"] = mod  # its dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+SCRIPT = ROOT / "experiments" / "motion_control.py"
+
+
+def _script(*args):
+    """Runs the experiment's script with ``args`` (one torch thread)."""
+    subprocess.run([sys.executable, str(SCRIPT), *args], check=True, cwd=ROOT)
 
 
 def test_scene_facts():
@@ -86,11 +87,10 @@ def test_corner_forces_and_loss():
 def test_point_mass_plans_reach_the_goal():
     """Integrated on the point-mass model, both plans end at the goal (at the end of the
     episode, or at rest at the end of the control window)."""
-    mc = _experiment()
     task = ThrowTask(num_steps=120, interval_steps=20)
     g = task.scene.gravity
     for arrival in ("end", "window"):
-        F = mc.point_mass_forces(task, arrival)
+        F = point_mass_forces(task, arrival)
         assert F.shape == (60, 3)
         x = task.centre_of_mass(task.sim.model.x0)
         v = torch.zeros(3, dtype=f64)
@@ -146,9 +146,8 @@ def test_throw_gradient_matches_finite_differences():
 def test_point_mass_interval_plan_reaches_the_goal():
     """The start of ours: one force per control interval, integrated on the point-mass model
     with the simulator's semi-implicit Euler, ends at the goal; a quarter on each corner."""
-    mc = _experiment()
     task = ThrowTask(num_steps=120, interval_steps=20)
-    u = mc.point_mass_interval_forces(task)
+    u = point_mass_interval_forces(task)
     assert u.shape == (3, 4, 3)
     assert torch.equal(u[:, 0], u[:, 3])
     x = task.centre_of_mass(task.sim.model.x0)
@@ -159,13 +158,12 @@ def test_point_mass_interval_plan_reaches_the_goal():
         x = x + task.sim.dt * v
     assert torch.allclose(x, task.goal, atol=1e-9)
     with pytest.raises(ValueError, match="start must be one of"):
-        mc.run_ours(task, 1, 0.01, 1.0, start="zero")
+        run_ours(task, 1, 0.01, 1.0, start="zero")
 
 
 def test_ppo_in_subprocess_environments_records_every_episode():
-    mc = _experiment()
     task = ThrowTask(num_steps=40, interval_steps=10)
-    res, rec = mc.run_ppo(task, 8, 0, 1.0, envs=2)
+    res, rec = run_ppo(task, 8, 0, 1.0, envs=2)
     assert res["envs"] == 2 and res["episodes"] >= 8
     assert res["episodes"] == len(res["curve"]) and res["simulator_steps"] == 40 * res["episodes"]
     assert res["intersection_checks"] == 4 * res["episodes"]  # every 10 steps, in each process
@@ -178,14 +176,13 @@ def test_ppo_in_subprocess_environments_records_every_episode():
 
 
 def test_quick_experiment_end_to_end(tmp_path):
-    mc = _experiment()
-    mc.main(["--quick", "--out", str(tmp_path)])
+    _script("--quick", "--out", str(tmp_path))
     data = json.loads((tmp_path / "motion_control.json").read_text())
     assert {"settings", "machine", "wall_time", "memory", "methods", "paper", "best_throw",
             "figures"} <= set(data)
     assert data["settings"]["quick"] is True
     assert {"rss_after_forward_mb", "peak_rss_mb", "keep_factors"} <= set(data["memory"])
-    assert set(data["methods"]) == set(mc.METHODS)
+    assert set(data["methods"]) == set(METHODS)
     keys = {"best_error", "samples_to_best", "first_in_basket", "samples", "wall_time",
             "seconds_per_step_forward", "seconds_per_step_forward_backward", "fallback_steps",
             "fallback_zones", "bounded_zones", "intersections_max", "intersection_checks",
@@ -212,8 +209,9 @@ def test_quick_experiment_end_to_end(tmp_path):
     assert len(frames) == best["frames"] == 51
     assert (tmp_path / "motion_control.md").read_text().count("|") > 20
     # --merge: one table and one plot of the methods of several runs
-    merged = mc.main(["--merge", str(tmp_path / "motion_control.json"),
-                      str(tmp_path / "motion_control.json"), "--out", str(tmp_path / "m")])
-    assert set(merged["methods"]) == set(mc.METHODS)
+    _script("--merge", str(tmp_path / "motion_control.json"),
+            str(tmp_path / "motion_control.json"), "--out", str(tmp_path / "m"))
+    merged = json.loads((tmp_path / "m" / "motion_control.json").read_text())
+    assert set(merged["methods"]) == set(METHODS)
     assert merged["best_throw"]["folder"] == str(tmp_path)
     assert (tmp_path / "m" / "errors_vs_samples.png").stat().st_size > 0

@@ -14,11 +14,14 @@ after ``import diffcloth.envs``).
 * **Reward**: after each action, minus the distance (m) between the cloth's centre of mass
   and the goal; the last reward is the task's final distance.
 * ``info``: ``distance`` (m), ``error`` (distance over the cloth size), ``steps`` (simulator
-  steps so far); for the last action's steps: ``fallbacks`` (steps with a rigid fallback
-  zone), ``bounded_zones`` (zones that fell back because their response broke the move
-  bound), and with ``check_intersections_every`` = N > 0 the library's intersection check
-  (:meth:`Simulator.intersections`) every N steps: ``intersections_max`` (the most
-  edge-triangle crossings seen), ``intersection_checks``, ``checks_intersected``.
+  steps so far); for the last action's steps (counted by the throw's episode loop,
+  :func:`diffcloth.control.episode.simulate`): ``fallbacks`` (steps with a rigid fallback
+  zone), ``fallback_zones`` (the zones that fell back), ``bounded_zones`` (zones that fell
+  back because their response broke the move bound), and with ``check_intersections_every``
+  = N > 0 the library's intersection check (:meth:`Simulator.intersections`) every N steps:
+  ``intersections_max`` (the most edge-triangle crossings seen), ``intersection_checks``,
+  ``checks_intersected``. The episode's counts so far are in the attribute
+  ``episode_counts`` (a :class:`~diffcloth.control.episode.StepCounts`).
 
 The simulation is deterministic: ``reset`` always returns the cloth flat on the table (the
 seed only seeds the action space's sampling).
@@ -26,12 +29,11 @@ seed only seeds the action space's sampling).
 
 from __future__ import annotations
 
-import warnings
-
 import gymnasium as gym
 import numpy as np
 import torch
 
+from ..control.episode import StepCounts, simulate
 from ..tensors import DTYPE
 from .basket_throw import (
     CLOTH_SIZE,
@@ -42,9 +44,6 @@ from .basket_throw import (
 )
 
 __all__ = ["BasketThrowEnv"]
-
-_COUNTS = ("fallbacks", "bounded_zones", "intersections_max", "intersection_checks",
-           "checks_intersected")
 
 
 class BasketThrowEnv(gym.Env):
@@ -80,6 +79,7 @@ class BasketThrowEnv(gym.Env):
                                                 dtype=np.float32)
         self._state = None
         self._interval = 0
+        self.episode_counts = StepCounts()  # the counts of the episode so far
 
     def _observation(self) -> np.ndarray:
         s = self._state
@@ -87,17 +87,21 @@ class BasketThrowEnv(gym.Env):
         frac = torch.tensor([s.step / self.task.num_steps], dtype=DTYPE)
         return torch.cat([rel, s.v.reshape(-1), frac]).numpy().astype(np.float32)
 
-    def _info(self, counts: dict | None = None) -> dict:
+    def _info(self, counts: StepCounts | None = None) -> dict:
         com = self.task.centre_of_mass(self._state.x)
         dist = float((com - self.task.goal).norm())
-        info = {"distance": dist, "error": dist / CLOTH_SIZE, "steps": self._state.step}
-        info.update(counts or dict.fromkeys(_COUNTS, 0))
-        return info
+        c = StepCounts() if counts is None else counts
+        return {"distance": dist, "error": dist / CLOTH_SIZE, "steps": self._state.step,
+                "fallbacks": c.fallback_steps, "fallback_zones": c.fallback_zones,
+                "bounded_zones": c.bounded_zones, "intersections_max": c.intersections_max,
+                "intersection_checks": c.intersection_checks,
+                "checks_intersected": c.checks_intersected}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._state = self.task.sim.reset()
         self._interval = 0
+        self.episode_counts = StepCounts()
         return self._observation(), self._info()
 
     def step(self, action):
@@ -107,23 +111,19 @@ class BasketThrowEnv(gym.Env):
             raise RuntimeError("the episode has terminated; call reset()")
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(4, 3), -1.0, 1.0)
         task = self.task
-        force = torch.zeros((task.num_vertices, 3), dtype=DTYPE)
-        force[task.corners] = torch.from_numpy(a * self.max_force)
+        force = torch.from_numpy(a * self.max_force)
         self._interval += 1
         last = self._interval == task.intervals
         steps = task.num_steps - self._state.step if last else task.interval_steps
-        counts = dict.fromkeys(_COUNTS, 0)
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # fallbacks are counted in info
-            for k in range(steps):
-                push = k < task.interval_steps
-                self._state = task.sim.step(self._state, force if push else None)
-                counts["fallbacks"] += int(self._state.status.fallback)
-                counts["bounded_zones"] += self._state.status.bounded_zones
-                if self.check_every and self._state.step % self.check_every == 0:
-                    hits = len(task.sim.intersections(self._state))
-                    counts["intersection_checks"] += 1
-                    counts["checks_intersected"] += int(hits > 0)
-                    counts["intersections_max"] = max(counts["intersections_max"], hits)
+        push_end = self._state.step + task.interval_steps  # the action's forces stop here
+
+        def control(step, state):
+            return force if step < push_end else None
+
+        counts = StepCounts()
+        with torch.no_grad():
+            self._state = simulate(task.sim, self._state, steps, task.corners, control, counts,
+                                   self.check_every)
+        self.episode_counts.add(counts)
         info = self._info(counts)
         return self._observation(), -info["distance"], last, False, info
