@@ -152,6 +152,9 @@ class CollisionStatus:
     # zones whose QP solution is strict (see CollideResult.settled), the ``hint`` of the next
     # step's resolve
     contacts: torch.Tensor | None = None
+    # (n,) bool: the cloth vertices the rigid fallback kept at their start positions (None when
+    # it did not act)
+    frozen: torch.Tensor | None = None
 
 
 def mesh_edges(faces):
@@ -333,7 +336,7 @@ def _status_of(out: CollideResult) -> CollisionStatus:
     return CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5], s[6],
                            float(out.timing[0]), float(out.timing[1]), rounds, total, work,
                            obstacle_trees=_TREE_FITS[s[7]],
-                           contacts=contacts)
+                           contacts=contacts, frozen=out.frozen if bool(s[4]) else None)
 
 
 _TREE_FITS = ("built", "refitted", "kept")

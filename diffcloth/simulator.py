@@ -436,9 +436,11 @@ class Simulator:
         geometry = x_new - self.dt * v_new if lagged else None
         contacts = None
         if self.collisions_enabled:
-            z, status, contacts = self._collide(state, x_new, obs_end, params)
+            z, status, contacts, frozen = self._collide(state, x_new, obs_end, params)
             if status.impacts:  # otherwise z is x_new and the solver's v_new is exact
-                v_new = v_new + self._response_velocity(state, x_new, z, obs_end, status)
+                v_new = v_new + self._response_velocity(state, v_new, x_new, z, obs_end, status)
+                if frozen is not None:  # held at their start positions: at rest
+                    v_new = torch.where(frozen[:, None], torch.zeros_like(v_new), v_new)
                 x_new = z
                 if lagged:
                     geometry = z
@@ -510,17 +512,18 @@ class Simulator:
                 f"up to 5 m/s; stiffness up to 1e4 times a preset's at dt 0.02 s); frame_steps = "
                 f"{steps} (dt = {self.scene.frame_time / steps:.3g} s) here.")
 
-    def _response_velocity(self, state: State, x_new, z, obs_end, status: StepStatus):
+    def _response_velocity(self, state: State, v_new, x_new, z, obs_end, status: StepStatus):
         """The velocity change of the collision response, ``(z - x_new) / dt``. Under
         ``ModelOptions(impact_velocity="bounded")`` a vertex's change is at most the speed that
-        undoes its own motion over the step plus the obstacles' largest speed: pushing cloth
-        out to the thickness moves it but adds no further velocity (no catapults from a thick
-        collision layer); ``status.velocity_bounded`` counts the vertices this limited."""
+        undoes its own motion over the step (``dt v_new``; the projection's displacement is no
+        motion) plus the obstacles' largest speed: pushing cloth out to the thickness moves it
+        but adds no further velocity (no catapults from a thick collision layer);
+        ``status.velocity_bounded`` counts the vertices this limited."""
         dz = z - x_new
         if self.scene.model.impact_velocity != "bounded":
             return dz / self.dt
         # the limit is differentiable too: the response of a bounded vertex scales with it
-        limit = (x_new - state.x).norm(dim=1, keepdim=True)
+        limit = self.dt * v_new.norm(dim=1, keepdim=True)
         if obs_end is not None and state.obstacle_x is not None:
             limit = limit + (obs_end - state.obstacle_x).norm(dim=1).max()
         size = dz.norm(dim=1, keepdim=True)
@@ -551,7 +554,7 @@ class Simulator:
             max_iterations=self.max_collision_iterations, backward=self.collision_backward,
             rules=self.scene.model.impacts, hint=state.contacts,
         )
-        return z, StepStatus.from_collision(cs), cs.contacts
+        return z, StepStatus.from_collision(cs), cs.contacts, cs.frozen
 
     def profile_step(self, state: State | None = None, repeats: int = 10) -> dict:
         """Seconds spent in the parts of one forward step (assembly, factorization, solve)."""

@@ -369,12 +369,12 @@ def test_bounded_response_velocity_is_differentiable():
                         dtype=torch.float64)
     z = x_new + push
     status = StepStatus()
-    sim._response_velocity(state, x_new, z, None, status)
+    sim._response_velocity(state, (x_new - x) / sim.dt, x_new, z, None, status)
     assert status.velocity_bounded == 2
 
     def dv(x0, x1, z1):
         start = State(x=x0, v=torch.zeros_like(x0), time=0.0, step=0)
-        return sim._response_velocity(start, x1, z1, None, StepStatus())
+        return sim._response_velocity(start, (x1 - x0) / sim.dt, x1, z1, None, StepStatus())
 
     inputs = tuple(t.clone().requires_grad_() for t in (x, x_new, z))
     assert torch.autograd.gradcheck(dv, inputs)
