@@ -26,9 +26,10 @@ include_dirs = [
 # envelope Cholesky.
 # -g0 undoes Python's -g (debug information would make the module 90 MB); torch's headers use
 # a C++20 extension that g++ warns about under C++17.
-# -fopenmp: at::parallel_for (the core's parallel loops, csrc/ops/torch_parallel.h) runs on
-# torch's OpenMP threads only when the extension is compiled with OpenMP; it then links the
-# libgomp that torch has loaded (same soname), so torch.set_num_threads applies.
+# -fopenmp: at::parallel_for (the batched continuous-collision ops, csrc/ops/collision_ops_ccd.cpp)
+# runs on torch's OpenMP threads only when the extension is compiled with OpenMP; it then links
+# the libgomp that torch has loaded (same soname), so torch.set_num_threads applies. The core's
+# own loops run on torch's inter-op pool instead (csrc/ops/torch_parallel.h).
 # EIGEN_DONT_PARALLELIZE: Eigen's own OpenMP products would compete with those loops' threads.
 extra_compile_args = ["-O3", "-fno-wrapv", "-g0", "-std=c++17", "-DEIGEN_NO_DEBUG",
                       "-DEIGEN_DONT_PARALLELIZE", "-Wno-unused-parameter",

@@ -242,10 +242,14 @@ def _estimate(args) -> int:
     from .scene_config import load_scene
     from .viz import require_matplotlib
 
-    try:
-        require_matplotlib("the report's figures")
-    except ImportError as e:
-        raise UserError(str(e)) from None
+    figures = not args.no_figures
+    if figures:
+        try:
+            require_matplotlib("the report's figures")
+        except ImportError as e:
+            figures = False
+            print(f"{e}; writing the material and the report without figures "
+                  "(--no-figures says so at once)")
     _check_writable(args.out)
     try:
         scene = load_scene(args.config, convention=args.convention)
@@ -274,7 +278,7 @@ def _estimate(args) -> int:
     results["settings"].update(observed=str(args.observed), config=str(args.config),
                                material_method=best)
     paths = ex.write_report(results, args.out, paper=False,
-                            title="Material fitted to an observed trajectory")
+                            title="Material fitted to an observed trajectory", figures=figures)
     written = ["material.json"] + [p.name for p in paths.values()]
 
     def describe(m):
@@ -290,7 +294,7 @@ def _estimate(args) -> int:
                               describe(m))
             written.append(f"material_{m}.json")
     written += ex.write_fitted(per, best, args.out, title=f"{Path(args.observed).name}: "
-                               "observed (gray) vs fitted (blue)")
+                               "observed (gray) vs fitted (blue)", figures=figures)
     for m in args.methods:
         r, err = rows[m], rows[m]["trajectory_err"]
         print(f"{r['label']}: E(X) "
@@ -366,6 +370,10 @@ def _add_estimate(sub) -> None:
                         "the one with the lowest E(X)")
     e.add_argument("--threads", type=positive_int, default=1,
                    help="torch threads (default: 1)")
+    e.add_argument("--no-figures", action="store_true",
+                   help="write the material, the report and the fitted frames without the "
+                        "figures (no matplotlib needed; without matplotlib this is the "
+                        "default)")
     _add_convention(e)
 
 
@@ -388,6 +396,10 @@ COMMANDS = {"simulate": _simulate, "estimate": _estimate, "demo": _demo}
 def main(argv=None) -> int:
     from . import __version__
 
+    # --version first, before the commands' parsers import their modules (and torch)
+    first = argparse.ArgumentParser(prog="diffcloth", add_help=False)
+    first.add_argument("--version", action="version", version=f"diffcloth {__version__}")
+    first.parse_known_args(argv)
     p = _Parser(prog="diffcloth", description="diffcloth command line")
     p.add_argument("--version", action="version", version=f"diffcloth {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -403,6 +415,13 @@ def main(argv=None) -> int:
     except UserError as e:
         _report(e)
         return 2
+    except KeyboardInterrupt:
+        # one line, no traceback; what the command wrote so far stays (estimate and demo
+        # write their partial results as they go)
+        out = getattr(args, "out", None)
+        print(f"diffcloth {args.command}: interrupted"
+              + (f"; the results so far are in {out}" if out else ""), file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ _ops = torch.ops.diffcloth
 
 # The step's inputs, as declared once in csrc/core/step_inputs.h: tensor names in schema
 # order, which of them are differentiable, the scalar inputs after them.
-_names, _differentiable, _scalars, _shapes = _ops.implicit_step_inputs()
+_names, _differentiable, _scalars, _shapes, _scalar_types = _ops.implicit_step_inputs()
 STEP_TENSORS = tuple(_names)
 STEP_DIFFERENTIABLE = tuple(n for n, d in zip(_names, _differentiable, strict=True) if d)
 STEP_SCALARS = tuple(_scalars)
@@ -29,7 +29,9 @@ STEP_SHAPES = dict(zip(_names, _shapes, strict=True))
 _DIFF_POSITION = tuple(STEP_TENSORS.index(name) for name in STEP_DIFFERENTIABLE)
 _NUM_TENSORS = len(STEP_TENSORS)
 _NUM_SCALARS = len(STEP_SCALARS)
-del _names, _differentiable, _scalars, _shapes
+# Each scalar input's schema type ("float" or "int"), as the table declares it.
+STEP_SCALAR_TYPES = dict(zip(_scalars, _scalar_types, strict=True))
+del _names, _differentiable, _scalars, _shapes, _scalar_types
 
 # The bits of the step's model_flags, as declared once in csrc/core/step_inputs.h
 # (DC_MODEL_FLAGS): ModelOptions.flags combines them.
@@ -168,7 +170,7 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
     """One implicit Euler step; returns ``(x_new, v_new)``, both ``(n, 3)`` float64.
 
     Keyword arguments: every name of :data:`STEP_TENSORS` and :data:`STEP_SCALARS` (shapes and
-    units in ``csrc/ops/step_inputs.h``); ``newton_iterations`` (default 1: the linearized
+    units in ``csrc/core/step_inputs.h``); ``newton_iterations`` (default 1: the linearized
     step) and ``newton_tol`` may be left out. ``keep_factor`` keeps the step's Cholesky factor
     for the backward (default: when autograd will need it); ``False`` trades that memory for a
     refactorization in the backward. ``return_info`` adds a third result, a
@@ -200,8 +202,7 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
 
 
 def _scalar(name: str, value):
-    return (int(value) if name in ("topology_key", "model_flags", "newton_iterations")
-            else float(value))
+    return int(value) if STEP_SCALAR_TYPES[name] == "int" else float(value)
 
 
 def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]:

@@ -15,8 +15,6 @@ import platform
 import subprocess
 from pathlib import Path
 
-import torch
-
 __all__ = ["ArgumentParser", "machine_info", "nonnegative_float", "nonnegative_int",
            "output_dir", "positive_float", "positive_int", "save_json"]
 
@@ -50,6 +48,12 @@ def _commit() -> str:
     return out.stdout.strip() if out.returncode == 0 else ""
 
 
+def _torch():
+    import torch  # here, not at import: the command line's --version needs no torch
+
+    return torch
+
+
 def machine_info() -> dict:
     """Platform, CPU model, core count, torch version and threads, load average, Python
     version and (in a git checkout) the commit of the package."""
@@ -58,7 +62,7 @@ def machine_info() -> dict:
     except OSError:
         load = None
     return {"platform": platform.platform(), "cpu": _cpu_model(), "cores": os.cpu_count(),
-            "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "torch": _torch().__version__, "torch_threads": _torch().get_num_threads(),
             "python": platform.python_version(), "load_average": load, "commit": _commit()}
 
 

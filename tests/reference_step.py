@@ -258,16 +258,46 @@ def projection(x, mass, verts, kind, pt):
     return torch.where(wsum[:, None] > 0, avg, torch.zeros_like(x))
 
 
+# The model flags whose effect on the step's forward the reference models (stretching grid,
+# signed bending, no handle velocity, explicit wind, implicit contact), and those that do not
+# change it (the degenerate pairs' threshold acts where the pairs are found, the approximate
+# backward on the backward only).
+MODELLED_FLAGS = 1 | 2 | 4 | 16 | 64
+FORWARD_NEUTRAL_FLAGS = 8 | 32
+# Inputs of the op that carry no physics: a cache key and the Newton iterations' stop.
+NO_PHYSICS = {"topology_key", "newton_tol"}
+# The step's contact and time inputs, which the forces alone do not take.
+STEP_ONLY = {"dt", "proximity_verts", "proximity_kind", "proximity_stiffness",
+             "repulsion_thickness", "repulsion_linear_depth", "projection_thickness",
+             "friction", "obstacle_friction", "obstacle_x", "obstacle_v", "friction_cap",
+             "newton_iterations"}
+
+
+def _refuse_unmodelled(where, rest, model_flags, allowed):
+    """The reference computes what it models or nothing: an input it does not know, a model
+    flag it does not model and Newton iterations past the linearized step raise."""
+    unknown = sorted(set(rest) - allowed)
+    if unknown:
+        raise TypeError(f"{where}: inputs it does not model: {', '.join(unknown)}")
+    extra = int(model_flags) & ~(MODELLED_FLAGS | FORWARD_NEUTRAL_FLAGS)
+    if extra:
+        raise ValueError(f"{where}: model flags it does not model: {extra:#x}")
+    if int(rest.get("newton_iterations", 1)) != 1:
+        raise ValueError(f"{where}: models the linearized step only (newton_iterations 1), got "
+                         f"{rest['newton_iterations']}")
+
+
 def reference_forces(*, x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
                      hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
                      wind_density, wind_drag, external_force, handle_nodes, handle_targets,
-                     handle_stiffness, **_ignored):
-    """Total force ``(n, 3)`` per vertex: internal + gravity + wind + external + handles."""
+                     handle_stiffness, model_flags=0, geometry_x=None, **rest):
+    """Total force ``(n, 3)`` per vertex: internal + gravity + wind + external + handles (the
+    step's other inputs are accepted and left out; unknown ones raise)."""
+    _refuse_unmodelled("reference_forces", rest, model_flags, NO_PHYSICS | STEP_ONLY)
     f, _, _ = _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
                       hinge_data, density, stretching, bending, damping, gravity, wind_velocity,
                       wind_density, wind_drag, external_force, handle_nodes, handle_targets,
-                      handle_stiffness, None, _ignored.get("model_flags", 0),
-                      _geometry(_ignored.get("geometry_x"), x))
+                      handle_stiffness, None, model_flags, _geometry(geometry_x, x))
     return f
 
 
@@ -300,10 +330,13 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
                    handle_stiffness, dt, geometry_x=None, model_flags=0, proximity_verts=None,
                    proximity_kind=None, proximity_stiffness=None, repulsion_thickness=1e-3,
                    projection_thickness=0.0, friction=0.0, obstacle_friction=0.0,
-                   obstacle_x=None, obstacle_v=None, friction_cap=1.0, **_ignored):
+                   obstacle_x=None, obstacle_v=None, friction_cap=1.0,
+                   repulsion_linear_depth=0.0, **rest):
     """One step, same arguments as :func:`diffcloth.ops.implicit_step`; returns ``(x', v')``.
     Proximity indices from n on are obstacle vertices (rows of ``obstacle_x``, ``obstacle_v``),
-    fixed and without mass in the solve."""
+    fixed and without mass in the solve. Inputs, model flags or Newton iterations it does not
+    model raise."""
+    _refuse_unmodelled("reference_step", rest, model_flags, NO_PHYSICS | {"newton_iterations"})
     n = x.shape[0]
     geometry_x = _geometry(geometry_x, x)
     f, CJ, m = _forces(x, v, faces, face_material, dm_inv, face_area, hinges, hinge_material,
@@ -338,7 +371,7 @@ def reference_step(*, x, v, faces, face_material, dm_inv, face_area, hinges, hin
     if implicit:
         dv = implicit_contact(A, b, x, v, xa, va, ma, proximity_verts, proximity_kind,
                               proximity_stiffness, repulsion_thickness,
-                              float(_ignored.get("repulsion_linear_depth", 0.0)), mu, dt,
+                              float(repulsion_linear_depth), mu, dt,
                               friction_cap)
     else:
         dv = torch.linalg.solve(A, b).reshape(n, 3)

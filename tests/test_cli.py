@@ -24,6 +24,29 @@ def test_version_and_info(capsys):
     assert info["machine"]["cores"] >= 1 and info["machine"]["torch"]
 
 
+def test_version_imports_no_torch():
+    """``diffcloth --version`` answers without importing torch or the operators."""
+    code = ("import sys\nfrom diffcloth import cli\ntry:\n    cli.main(['--version'])\n"
+            "except SystemExit as e:\n    assert e.code == 0\n"
+            "print('torch' in sys.modules, 'diffcloth.ops' in sys.modules)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines() == [f"diffcloth {__version__}", "False False"], run.stdout
+
+
+def test_interrupt_is_one_line(monkeypatch, capsys, tmp_path):
+    """Ctrl-C during a command: one line naming where the results so far are, exit 130."""
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(cli.COMMANDS, "simulate", interrupted)
+    code = cli.main(["simulate", str(BOX), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 130
+    assert err.strip().splitlines() == [f"diffcloth simulate: interrupted; the results so far "
+                                        f"are in {tmp_path / 'o'}"]
+
+
 def test_demo_rejects_an_unknown_fabric_before_any_work(tmp_path):
     out = tmp_path / "demo"
     run = subprocess.run([sys.executable, str(ROOT / "experiments" / "demo.py"), "--fabric",
@@ -374,6 +397,27 @@ def test_estimate_writes_a_material_that_reads_back(observed, tmp_path, capsys):
     assert err_fit < 0.5 * est.trajectory_error(start, X, size)
     saved = dc.load_obj(out / "fitted_frames" / "frame_0006.obj").vertices
     assert torch.allclose(saved, fit_frames[6], atol=1e-6)
+
+
+@pytest.mark.parametrize("missing", [False, True])
+def test_estimate_without_figures(observed, tmp_path, capsys, monkeypatch, missing):
+    """``--no-figures``, or matplotlib not installed: the material, the report and the fitted
+    frames, no figures (without matplotlib, one line says so)."""
+    import diffcloth as dc
+
+    if missing:
+        monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib fails
+    folder, _ = observed
+    out = tmp_path / "fit"
+    code, stdout, err = run_cli(["estimate", "--observed", folder / "frames.npy", "--config",
+                                 WIND, "--out", out, *FAST_FIT,
+                                 *([] if missing else ["--no-figures"])], capsys)
+    assert code == 0, err
+    assert ("needs matplotlib" in stdout) == missing
+    assert dc.Material.from_json(out / "material.json")
+    assert (out / "material_estimation.md").stat().st_size > 100
+    assert len(list((out / "fitted_frames").glob("*.obj"))) == 7
+    assert not list(out.glob("*.png")) and not list(out.glob("*.gif"))
 
 
 def test_estimate_from_obj_frames_with_two_methods(observed, tmp_path, capsys):

@@ -100,6 +100,9 @@ def _wind_loss(step_backward, steps=6):
     return x[-1].detach(), dict(zip(leaves, grads, strict=True))
 
 
+APPROXIMATION_ERROR = {"density": 1.99e-2, "stretching": 3.61e-1, "wind_velocity": 2.97e-2}
+
+
 def test_the_backward_without_the_jacobians_derivative():
     """The forward is the same; the gradients differ from the exact ones by a measurable
     amount (the terms left out), and stay finite."""
@@ -111,7 +114,10 @@ def test_the_backward_without_the_jacobians_derivative():
         record(SUMMARY, f"relative error of the approximate gradient, {name} (6 steps, 4x4): "
                f"{err:.2e}")
         assert torch.isfinite(dropped[name]).all()
-        assert 1e-8 < err < 1.0, name
+        # the terms left out matter, by an amount of their own per input (measured 1.99e-2,
+        # 3.61e-1 and 2.97e-2): within a factor of 3 of it
+        low, high = APPROXIMATION_ERROR[name] / 3, APPROXIMATION_ERROR[name] * 3
+        assert low < err < high, (name, err)
 
 
 def test_step_backward_bad_settings():

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from diffcloth.collision import record_status
 from diffcloth.envs import ENV_ID, BasketThrowEnv
 
 # A small version of the task: a 4x4 cloth, three actions of 5 steps, 30 steps in all.
@@ -48,13 +49,18 @@ def test_random_steps_rewards_and_termination():
     obs, info = env.reset(seed=3)
     assert env.observation_space.contains(obs)
     env.action_space.seed(3)
-    for k in range(3):
-        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-        assert env.observation_space.contains(obs)
-        assert reward <= 0 and reward == pytest.approx(-info["distance"])
-        assert info["error"] == pytest.approx(info["distance"] / 0.7)
-        assert terminated == (k == 2) and not truncated
-        assert info["fallbacks"] >= 0 and info["bounded_zones"] >= 0
+    with record_status() as log:  # every collision response of the episode, counted apart
+        for k in range(3):
+            obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+            assert env.observation_space.contains(obs)
+            assert reward <= 0 and reward == pytest.approx(-info["distance"])
+            assert info["error"] == pytest.approx(info["distance"] / 0.7)
+            assert terminated == (k == 2) and not truncated
+    # the episode's counts are those of its steps' collision responses
+    assert len(log) == info["steps"]
+    assert info["fallbacks"] == sum(s.fallback for s in log)
+    assert info["fallback_zones"] == sum(s.fallback_zones for s in log)
+    assert info["bounded_zones"] == sum(s.bounded_zones for s in log)
     assert info["steps"] == 30
     assert obs[-1] == pytest.approx(1.0)
     with pytest.raises(RuntimeError, match="terminated"):

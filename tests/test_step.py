@@ -216,6 +216,19 @@ def test_forward_matches_reference(kind, model):
     assert rel(v1, vr) < tol
 
 
+def test_reference_refuses_what_it_does_not_model():
+    """The dense reference computes what it models or raises: an unknown input, a model flag
+    outside its set, or Newton iterations past the linearized step."""
+    kw, _ = make_case("one", model="plain")
+    with pytest.raises(TypeError, match="inputs it does not model: surface_tension"):
+        run_ref(kw, surface_tension=1.0)
+    with pytest.raises(ValueError, match="model flags it does not model: 0x100"):
+        run_ref(kw, model_flags=256)
+    with pytest.raises(ValueError, match="linearized step only"):
+        run_ref(kw, newton_iterations=3)
+    run_ref(kw, newton_iterations=1, newton_tol=1e-12)  # no physics: accepted
+
+
 @pytest.mark.parametrize("kind,model", CASE_MODELS)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_backward_matches_reference(kind, seed, model):

@@ -1,7 +1,8 @@
 // Parallel loops for the torch-free core. The caller supplies the runner (the ops pass
-// torch's intra-op threads, at::parallel_for, so torch.set_num_threads applies); the default
-// runs serially. Work is split into chunks or tasks that do not depend on the thread count,
-// and results are combined in a fixed order, so that they are the same for any thread count.
+// ops/torch_parallel.h's: the calling thread and torch's inter-op pool, as many chunks as
+// torch.get_num_threads() allows); the default runs serially. Work is split into chunks or tasks
+// that do not depend on the thread count, and results are combined in a fixed order, so that they
+// are the same for any thread count.
 #pragma once
 
 #include <algorithm>

@@ -6,7 +6,7 @@
 #include "ops/step_inputs.h"
 
 TORCH_LIBRARY(diffcloth, m) {
-  // One implicit Euler step; the inputs are declared in ops/step_inputs.h. Returns x', v'
+  // One implicit Euler step; the inputs are declared in core/step_inputs.h. Returns x', v'
   // (n,3), the id of the factor kept for the backward (-1 if none) and a float64 report: the
   // Newton iterations taken, the residual reached (-1 for the linearized step), the implicit
   // contact's pairs and those with friction, then per energy (implicit_step_energies) the
@@ -19,8 +19,9 @@ TORCH_LIBRARY(diffcloth, m) {
   // Benchmark helper: the forward's parts timed separately (seconds: assembly, factorization,
   // one solve), averaged over `repeats`.
   m.def("implicit_step_profile(" DC_STEP_SCHEMA "int repeats) -> float[]");
-  // The names of the step's tensor inputs, whether each is differentiable, its scalar inputs.
-  m.def("implicit_step_inputs() -> (str[], int[], str[], str[])");
+  // The names of the step's tensor inputs, whether each is differentiable, its scalar inputs,
+  // the tensors' shapes and the scalars' schema types.
+  m.def("implicit_step_inputs() -> (str[], int[], str[], str[], str[])");
   // The bits of model_flags (core/step_inputs.h): names, bits, what each means.
   m.def("implicit_step_model_flags() -> (str[], int[], str[])");
   // The names of the step's energies, in the order of implicit_step's report.

@@ -392,21 +392,23 @@ std::vector<double> implicit_step_profile_op(DC_STEP_PARAMS int64_t repeats) {
   return {s[0], s[1], s[2]};
 }
 
-// The step's inputs for Python: tensor names, which are differentiable, scalar names, and the
-// tensors' shapes as the table writes them ("M,6,4").
+// The step's inputs for Python: tensor names, which are differentiable, scalar names, the
+// tensors' shapes as the table writes them ("M,6,4") and the scalars' schema types ("float",
+// "int").
 std::tuple<std::vector<std::string>, std::vector<int64_t>, std::vector<std::string>,
-           std::vector<std::string>>
+           std::vector<std::string>, std::vector<std::string>>
 implicit_step_inputs() {
-  std::vector<std::string> names, scalars, shapes;
+  std::vector<std::string> names, scalars, shapes, scalar_types;
   std::vector<int64_t> diff;
 #define DC_NAME_TENSOR(name, d, kind, ctype, shape, check, doc) \
   names.push_back(#name), diff.push_back(d), shapes.push_back(shape);
-#define DC_NAME_SCALAR(name, ctype, stype, kind, check, doc) scalars.push_back(#name);
+#define DC_NAME_SCALAR(name, ctype, stype, kind, check, doc) \
+  scalars.push_back(#name), scalar_types.push_back(stype);
   DC_STEP_TENSORS(DC_NAME_TENSOR)
   DC_STEP_SCALARS(DC_NAME_SCALAR)
 #undef DC_NAME_TENSOR
 #undef DC_NAME_SCALAR
-  return {names, diff, scalars, shapes};
+  return {names, diff, scalars, shapes, scalar_types};
 }
 
 // The bits of model_flags for Python: names, bits and what each means.

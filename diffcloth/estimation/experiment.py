@@ -368,12 +368,12 @@ def write_partial(results: dict, out_dir, stem: str = "material_estimation") -> 
 
 
 def write_report(results: dict, out_dir, stem: str = "material_estimation",
-                 title: str = "Material estimation (paper, Table 2)", paper: bool = True
-                 ) -> dict:
-    """Write ``<stem>.md``, ``<stem>.json`` and the figures (``<prefix>loss.png``,
-    ``<prefix>errors_vs_time.png``, the prefix empty for the default stem, else
-    ``<stem>_``) into ``out_dir``; returns the paths. ``paper``: the paper's rows in the
-    table."""
+                 title: str = "Material estimation (paper, Table 2)", paper: bool = True,
+                 figures: bool = True) -> dict:
+    """Write ``<stem>.md``, ``<stem>.json`` and, with ``figures``, the figures
+    (``<prefix>loss.png``, ``<prefix>errors_vs_time.png``, the prefix empty for the default
+    stem, else ``<stem>_``; matplotlib) into ``out_dir``; returns the paths. ``paper``: the
+    paper's rows in the table."""
     out = output_dir(out_dir)
     table = format_table(results, paper=paper)
     s = results["settings"]
@@ -414,22 +414,23 @@ def write_report(results: dict, out_dir, stem: str = "material_estimation",
     (out / f"{stem}.md").write_text("\n".join(md), encoding="utf-8")
     save_json(out / f"{stem}.json", _strip(results), indent=1)
     paths = {"markdown": out / f"{stem}.md", "json": out / f"{stem}.json"}
-    prefix = "" if stem == "material_estimation" else f"{stem}_"
-    paths.update(plot_histories(results, out, prefix))
+    if figures:
+        prefix = "" if stem == "material_estimation" else f"{stem}_"
+        paths.update(plot_histories(results, out, prefix))
     return paths
 
 
 
 
-def write_fitted(per: dict, method: str, out_dir, title: str) -> list[str]:
+def write_fitted(per: dict, method: str, out_dir, title: str, figures: bool = True
+                 ) -> list[str]:
     """The fitted simulation of ``method`` in ``per`` (a :func:`run_fabric` result with
-    ``keep_trajectories``) into ``out_dir``: ``observed_vs_fitted.png`` (the cloth at a few
-    frames), ``observed_vs_fitted.gif`` (the two in motion, :func:`diffcloth.viz.save_animation`)
-    and ``fitted_frames/frame_NNNN.obj``, one per frame. Returns the names written
-    (none when the method's material could not be simulated over the scored frames)."""
+    ``keep_trajectories``) into ``out_dir``: ``fitted_frames/frame_NNNN.obj``, one per frame,
+    and, with ``figures`` (matplotlib), ``observed_vs_fitted.png`` (the cloth at a few frames)
+    and ``observed_vs_fitted.gif`` (the two in motion, :func:`diffcloth.viz.save_animation`).
+    Returns the names written (none when the method's material could not be simulated over
+    the scored frames)."""
     from ..mesh_io import save_obj
-    from ..viz import save_animation
-    from .plots import plot_cloth
 
     fitted = per["methods"][method].get("_trajectory")
     if fitted is None:
@@ -437,12 +438,17 @@ def write_fitted(per: dict, method: str, out_dir, title: str) -> list[str]:
     out = Path(out_dir)
     scene = per["_scene"]
     mesh = scene.cloths[0].mesh
-    plot_cloth(per["_observed"], fitted, mesh.faces, out / "observed_vs_fitted.png",
-               frame_time=scene.frame_time, title=title)
     frames_dir = out / "fitted_frames"
     frames_dir.mkdir(exist_ok=True)
     for f in range(fitted.shape[0]):
         save_obj(frames_dir / f"frame_{f:04d}.obj", mesh, fitted[f])
+    if not figures:
+        return ["fitted_frames/*.obj"]
+    from ..viz import save_animation
+    from .plots import plot_cloth
+
+    plot_cloth(per["_observed"], fitted, mesh.faces, out / "observed_vs_fitted.png",
+               frame_time=scene.frame_time, title=title)
     # The animation: observed (first colour) and fitted (second), side by side in one scene.
     observed = per["_observed"][: fitted.shape[0]]
     n = observed.shape[1]
