@@ -141,7 +141,7 @@ def _toi_backward_fake(grad_t, x_start, x_end, t):
 
 
 @torch.library.register_fake("diffcloth::intersections")
-def _intersections_fake(x, faces, edges, obstacle_x, obstacle_faces):
+def _intersections_fake(x, faces, edges, obstacle_x, obstacle_faces, aliases=None):
     # The number of crossings depends on the data.
     ctx = torch.library.get_ctx()
     count = ctx.new_dynamic_size()

@@ -9,7 +9,9 @@ import weakref
 import torch
 
 from . import ops
+from .mesh_checks import coincident_tolerance
 from .scene import Scene
+from .seams import alias_map
 from .tensors import DTYPE
 
 __all__ = ["ClothModel"]
@@ -39,13 +41,19 @@ class ClothModel:
             ``l^2 / (4 (aA + aB))``, ``l / (10 (aA + aB))``, direction bias, rest angle.
         vertex_offsets: first vertex of each cloth (list of ints), plus the total.
         edges ``(E, 2)`` of the merged mesh.
+        seams: the groups of coincident vertices that share no edge of each cloth's mesh
+            (:meth:`Mesh.coincident_vertices`, merged indices): a list of ``(k,)`` tensors.
+        aliases: ``(n,)`` int64, each vertex's representative (the first of its seam group,
+            itself when in none), :func:`diffcloth.seams.alias_map`; None without seams.
+        alias_tolerance: the distance (m) within which a seam's vertices still touch (the
+            smallest of the cloths' coincidence tolerances).
     """
 
     def __init__(self, scene: Scene):
         if not scene.cloths:
             raise ValueError("the scene has no cloth")
         xs, vs, faces, fmat, fuv, hinges, hmat, hdata = [], [], [], [], [], [], [], []
-        edges = []
+        edges, seams, tolerances = [], [], []
         offset = 0
         self.vertex_offsets = []
         for ci, cloth in enumerate(scene.cloths):
@@ -75,6 +83,10 @@ class ClothModel:
                 hd[:, 3] = _dihedral_angles(cloth.transform.apply(mesh.plastic)[h])
             hdata.append(hd)
             edges.append(mesh.edges + offset)
+            groups = mesh.coincident_vertices()
+            if groups:
+                seams += [g + offset for g in groups]
+                tolerances.append(coincident_tolerance(x, mesh.faces))
             self.vertex_offsets.append(offset)
             offset += n
         self.vertex_offsets.append(offset)
@@ -89,6 +101,9 @@ class ClothModel:
         self.hinge_material = torch.cat(hmat)
         self.edges = torch.cat(edges)
         self.hinge_data = torch.cat(hdata)
+        self.seams = seams
+        self.aliases = alias_map(offset, seams)
+        self.alias_tolerance = min(tolerances, default=0.0)
         self._proximity_topology()
         self.topology_key = ops.new_topology_key()
         weakref.finalize(self, ops.release_topology, self.topology_key)

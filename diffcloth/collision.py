@@ -228,6 +228,7 @@ def resolve(
     backward="qr",
     rules="thickness",
     hint=None,
+    aliases=None,
 ):
     """Resolve the collisions of one cloth step x_start -> x_end.
 
@@ -257,6 +258,8 @@ def resolve(
             expected to be active, e.g. ``status.contacts`` of the previous step: the first
             round's QPs start from the impacts among them. The result does not depend on it,
             only the work (``status.qp_iterations``, ``status.qp_changes``).
+        aliases: None or (n,) int64, each cloth vertex's representative (the collision aliases
+            of a seam, ``ClothModel.aliases``): cloth pairs sharing one are skipped.
 
     Returns:
         (z, status): z (n, 3) differentiable with respect to x_end, x_start, the masses and
@@ -305,6 +308,9 @@ def resolve(
         int(max_iterations),
         _RULES[rules],
         hint,
+        True,
+        True,
+        aliases,
     )
     status = _status_of(out)
     for log in _STATUS_LOGS:
@@ -493,7 +499,7 @@ def _check_indices(t, name, k, n):
     return t
 
 
-def intersections(x, faces, obstacles=None, edges=None) -> Intersections:
+def intersections(x, faces, obstacles=None, edges=None, aliases=None) -> Intersections:
     """Every edge that properly crosses a triangle in one configuration (no motion).
 
     Checks cloth edges against cloth triangles (pairs that share a vertex are skipped), cloth
@@ -511,6 +517,9 @@ def intersections(x, faces, obstacles=None, edges=None) -> Intersections:
             mesh, or several concatenated).
         edges: (E, 2) int64 cloth edges; default :func:`mesh_edges` of ``faces``. The obstacle
             edges are always ``mesh_edges(obstacle faces)``.
+        aliases: None or (n,) int64, each cloth vertex's representative (a seam's collision
+            aliases, ``ClothModel.aliases``): a cloth edge and a cloth face that share one touch
+            at it, like a pair sharing a vertex, and are no crossing.
 
     Returns:
         An :class:`Intersections` (edge, face, kind), sorted by kind, edge, face.
@@ -531,4 +540,4 @@ def intersections(x, faces, obstacles=None, edges=None) -> Intersections:
             raise ValueError("obstacles: expected None or a pair (positions, faces)")
         obs_x = _check_positions(obstacles[0], "obstacle positions")
         obs_faces = _check_indices(obstacles[1], "obstacle faces", 3, obs_x.shape[0])
-    return Intersections(*cops._ops.intersections(x, faces, edges, obs_x, obs_faces))
+    return Intersections(*cops._ops.intersections(x, faces, edges, obs_x, obs_faces, aliases))

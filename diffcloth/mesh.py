@@ -19,6 +19,7 @@ from .mesh_checks import (
     _as_float_tensor,
     _as_index_tensor,
     check_indices,
+    coincident_vertex_groups,
     edge_topology,
     validate_mesh,
 )
@@ -267,6 +268,42 @@ class Mesh:
         """
         validate_mesh(self)
         return self
+
+    # --- seams ---------------------------------------------------------------------------------
+
+    def coincident_vertices(self, tol: float | None = None) -> list[torch.Tensor]:
+        """Groups of vertices at the same position that share no edge: the two (or more) sides
+        of a seam left unwelded, a duplicated rim (what pattern tools export before welding).
+
+        ``tol`` (m): the largest distance between two vertices of a group; default 1e-9 times
+        the mean edge length. Returns a list of sorted ``(k,)`` int64 tensors, ``k >= 2``,
+        ordered by their first vertex (empty for a mesh without seams). A simulator keeps the
+        sides apart as one vertex for collisions only (docs/contact.md, "Seams"); :meth:`weld`
+        merges them.
+        """
+        return [torch.as_tensor(g, dtype=ITYPE)
+                for g in coincident_vertex_groups(self._vertices, self._faces, tol)]
+
+    def weld(self, tol: float | None = None) -> Mesh:
+        """A new mesh with each group of :meth:`coincident_vertices` merged into one vertex.
+
+        The merged vertex takes the group's first index (the others removed, the later
+        vertices renumbered down, faces renumbered); its position, velocity and plastic
+        embedding are the group's mean (exactly the shared value when they agree; autograd
+        flows through the positions). The material coordinates stay per face corner
+        (``face_uv``, an OBJ's ``vt``): a welded seam keeps both panels' coordinates, now a
+        seam of the material space only (:attr:`has_seams`). A mesh without coincident
+        vertices comes back as an equal copy, so welding twice is welding once.
+
+        Raises:
+            MeshError: when merging would make a face degenerate (two of its corners within
+                ``tol``), a non-manifold edge (three panels sewn along one edge), duplicate
+                faces (a doubled layer), an inconsistently oriented seam (one panel flipped)
+                or any other invalid mesh; the message names the face or edge.
+        """
+        from .mesh_weld import weld
+
+        return weld(self, tol)
 
     # --- copies --------------------------------------------------------------------------------
 

@@ -308,3 +308,110 @@ def validate_mesh(mesh) -> None:
             f"({int((~used).sum())} unreferenced in all)"
         )
     return
+
+
+# Vertices closer than this fraction of the mean edge length count as coincident (seams).
+COINCIDENT_TOLERANCE = 1e-9
+
+
+def _groups_from_pairs(n: int, pairs: np.ndarray) -> list[np.ndarray]:
+    """The connected components (size >= 2, each sorted, ordered by their first vertex) of the
+    graph of ``pairs`` (P, 2) on n vertices."""
+    if len(pairs) == 0:
+        return []
+    label = np.arange(n)
+    while True:  # min-label propagation: groups are small, a few sweeps
+        a, b = label[pairs[:, 0]], label[pairs[:, 1]]
+        low = np.minimum(a, b)
+        new = label.copy()
+        np.minimum.at(new, pairs[:, 0], low)
+        np.minimum.at(new, pairs[:, 1], low)
+        new = new[new]
+        if np.array_equal(new, label):
+            break
+        label = new
+    members = np.nonzero(label != np.arange(n))[0]
+    roots = np.unique(label[members])
+    order = np.argsort(label, kind="stable")
+    sorted_labels = label[order]
+    out = []
+    for r in roots:
+        lo, hi = np.searchsorted(sorted_labels, [r, r + 1])
+        out.append(np.sort(order[lo:hi]))
+    return out
+
+
+def coincident_tolerance(x, faces) -> float:
+    """The default distance (m) within which two vertices of the mesh ``x`` (n, 3), ``faces``
+    (F, 3) count as coincident: :data:`COINCIDENT_TOLERANCE` times its mean edge length (over
+    the faces' sides; its extent without faces)."""
+    xn = x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+    fn = faces.cpu().numpy() if isinstance(faces, torch.Tensor) else np.asarray(faces)
+    if len(fn):
+        p = xn[fn]
+        return COINCIDENT_TOLERANCE * float(np.linalg.norm(p - p[:, [1, 2, 0]], axis=2).mean())
+    return COINCIDENT_TOLERANCE * math.sqrt(_extent_squared(xn))
+
+
+def coincident_vertex_groups(x, faces, tol: float | None = None) -> list[np.ndarray]:
+    """Groups of vertices of the mesh ``x`` (n, 3), ``faces`` (F, 3) that lie within ``tol`` (m)
+    of each other and share no edge: the two sides of a seam left unwelded, a duplicated rim.
+
+    ``tol`` defaults to :data:`COINCIDENT_TOLERANCE` (1e-9) times the mean edge length. Found
+    with a hash grid of cell ``tol`` (a sort, not all pairs): vertices in the same or a
+    neighbouring cell are compared. Two vertices joined by an edge are never grouped (that is a
+    degenerate edge, not a seam); a group is a connected set of such pairs. Returns a list of
+    sorted int64 arrays of at least two vertices, ordered by their first vertex.
+
+    Raises:
+        MeshError: a negative or non-finite ``tol``.
+    """
+    xn = _as_float_tensor(x, "vertices", (3,)).detach().cpu().numpy()
+    fn = _as_index_tensor(faces, "faces").cpu().numpy()
+    n = len(xn)
+    if n < 2:
+        return []
+    tol = float(coincident_tolerance(xn, fn) if tol is None else tol)
+    if not (math.isfinite(tol) and tol >= 0):
+        raise MeshError(f"tol must be a finite distance >= 0 (m), got {tol!r}")
+    if not np.isfinite(xn).all():
+        raise MeshError("vertices must be finite to find coincident ones")
+    cell = tol if tol > 0 else 1.0
+    keys = np.floor(xn / cell).astype(np.int64) if tol > 0 else None
+    if tol == 0:  # exact duplicates only
+        _, inv = np.unique(xn, axis=0, return_inverse=True)
+        keys = np.stack([inv.reshape(-1), np.zeros(n, np.int64), np.zeros(n, np.int64)], 1)
+    # Sorted cells; each vertex's neighbour cells found by a lexicographic search.
+    order = np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0]))
+    rows = np.ascontiguousarray(keys[order])
+    kind = np.dtype([("a", np.int64), ("b", np.int64), ("c", np.int64)])
+    table = rows.view(kind).reshape(-1)
+    pairs = []
+    offsets = [(0, 0, 0)] if tol == 0 else [
+        (i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]
+    for off in offsets:
+        target = np.ascontiguousarray(keys + np.array(off, dtype=np.int64)).view(kind).reshape(-1)
+        lo = np.searchsorted(table, target, side="left")
+        hi = np.searchsorted(table, target, side="right")
+        count = hi - lo
+        if not count.any():
+            continue
+        src = np.repeat(np.arange(n), count)
+        start = np.repeat(lo, count)
+        step = np.arange(len(src)) - np.repeat(np.cumsum(count) - count, count)
+        dst = order[start + step]
+        keep = src < dst
+        pairs.append(np.stack([src[keep], dst[keep]], 1))
+    pairs = np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64)
+    if len(pairs):
+        pairs = np.unique(pairs, axis=0)
+        d = np.linalg.norm(xn[pairs[:, 0]] - xn[pairs[:, 1]], axis=1)
+        pairs = pairs[d <= tol]
+    if len(pairs) and len(fn):  # not joined by an edge
+        e = np.concatenate([fn[:, [0, 1]], fn[:, [1, 2]], fn[:, [2, 0]]])
+        e = np.sort(e, axis=1)
+        base = np.int64(n)
+        edge_keys = np.unique(e[:, 0] * base + e[:, 1])
+        pairs = pairs[~np.isin(pairs[:, 0] * base + pairs[:, 1], edge_keys)]
+    return _groups_from_pairs(n, pairs)
+

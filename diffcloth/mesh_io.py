@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +35,7 @@ def _obj_index(token: str, count: int, what: str, where: str) -> int:
     return idx
 
 
-def load_obj(path) -> Mesh:
+def load_obj(path, weld: bool = False) -> Mesh:
     """Read a triangle mesh from a Wavefront OBJ file.
 
     Reads ``v x y z`` (meters), ``vt u v`` (material coordinates, meters) and ``f`` lines in the
@@ -46,6 +47,11 @@ def load_obj(path) -> Mesh:
     ``g``, ``s``, ``usemtl``, ArcSim's labels ...) are skipped. When every face has ``vt``
     indices the mesh gets per-corner material coordinates ``face_uv``; when none has, it
     has none (an obstacle).
+
+    Coincident vertices that share no edge (:meth:`Mesh.coincident_vertices`: a seam or a
+    duplicated rim left unwelded, as pattern tools export garments) give a ``UserWarning``
+    naming the file and their count; ``weld=True`` merges them instead (:meth:`Mesh.weld`;
+    the material coordinates stay per corner) and returns the welded mesh.
 
     Raises:
         FileNotFoundError: the file does not exist.
@@ -140,9 +146,21 @@ def load_obj(path) -> Mesh:
         t = torch.tensor(tex, dtype=DTYPE).reshape(-1, 2)
         face_uv = t[torch.tensor(fuv, dtype=ITYPE)]
     try:
-        return Mesh(v, f, face_uv=face_uv, velocities=velocities, plastic=plastic)
+        mesh = Mesh(v, f, face_uv=face_uv, velocities=velocities, plastic=plastic)
+        groups = mesh.coincident_vertices()
+        if groups and weld:
+            return mesh.weld()
     except MeshError as e:
         raise MeshError(f"{path}: {e}") from e
+    if groups:
+        count = sum(len(g) for g in groups)
+        warnings.warn(f"{path}: {count} vertices in {len(groups)} group(s) lie at the same "
+                      "position without sharing an edge (a seam or a duplicated rim left "
+                      "unwelded, e.g. vertices "
+                      f"{groups[0].tolist()}); the simulator keeps the sides apart as one vertex "
+                      "for collisions only. To merge them: load_obj(path, weld=True) or "
+                      "mesh.weld()", UserWarning, stacklevel=2)
+    return mesh
 
 
 def _fmt(x: float) -> str:

@@ -215,7 +215,8 @@ def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]
 
 def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
                     repulsion_thickness: float, obstacles=None, self_pairs: bool = True,
-                    absolute: bool = False, reuse_trees: bool = True, continuous: bool = False):
+                    absolute: bool = False, reuse_trees: bool = True, continuous: bool = False,
+                    aliases=None):
     """ArcSim's proximity constraints at positions ``x`` (see ``csrc/core/proximity.h``).
 
     ``obstacles``: ``None`` or ``(obstacle_x (O, 3), faces (G, 3), edges (E_o, 2),
@@ -228,7 +229,9 @@ def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_a
     continuous rules (``ModelOptions(proximity_pairs="continuous")``, the default of the
     simulator): every vertex-face and edge-edge pair within ``2 r`` at its true distance
     (kinds 2, point-triangle, and 3, segment-segment), instead of ArcSim's closest pair per
-    primitive and side (kinds 0 and 1).
+    primitive and side (kinds 0 and 1). ``aliases``: ``None`` or ``(n,)`` int64, each cloth
+    vertex's representative (``ClothModel.aliases``, a seam's collision aliases): pairs whose
+    primitives share a representative are skipped, as pairs sharing a vertex are.
 
     Returns ``(verts (P, 4) int64, kind (P,) int64 (0 vertex-face, 1 edge-edge, 2
     point-triangle, 3 segment-segment), area (P,))``.
@@ -244,4 +247,4 @@ def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_a
     return _ops.proximity_pairs(x.detach(), geometry_x.detach(), faces, edges, edge_faces,
                                 face_area, vertex_area, edge_area, ox.detach(), of, oe, oef,
                                 float(repulsion_thickness), bool(self_pairs), bool(absolute),
-                                bool(reuse_trees), bool(continuous))
+                                bool(reuse_trees), bool(continuous), aliases)

@@ -16,7 +16,7 @@ import warnings
 
 import torch
 
-from . import gradient_monitor, ops
+from . import gradient_monitor, ops, seams
 from .cloth_model import ClothModel, arcsim_edges
 from .collision import feature_edges, mesh_edges
 from .scene import Scene
@@ -127,6 +127,12 @@ class Simulator:
                              f"{max_collision_iterations!r}")
         self.max_collision_iterations = int(max_collision_iterations)
         self._setup_obstacles()
+        if self.handles_self_collision and self.model.seams:
+            # unwelded seams open by a hairline, so that their sides have a contact distance
+            gap = 2 * max(float(scene.magic.projection_thickness),
+                          0.1 * float(scene.magic.repulsion_thickness))
+            self.model.x0 = seams.open_seams(self.model.x0, self.model.edges, self.model.seams,
+                                             gap)
         self._handle_nodes, self._handle_slices = self._collect_handles()
         self._zero_force = torch.zeros((self.model.num_vertices, 3), dtype=DTYPE)
         self._no_geometry = torch.zeros((0, 3), dtype=DTYPE)
@@ -289,11 +295,20 @@ class Simulator:
         obstacles = None
         if self.handles_obstacles and state.obstacle_x is not None:
             obstacles = (state.obstacle_x.detach(), self.obstacle_faces)
-        hits = collision.intersections(state.x.detach(), m.faces, obstacles, edges=m.edges)
+        hits = collision.intersections(state.x.detach(), m.faces, obstacles, edges=m.edges,
+                                       aliases=self.collision_aliases(state.x))
         if not self.handles_self_collision:
             keep = hits.kind != collision.CLOTH_CLOTH
             hits = type(hits)(hits.edge[keep], hits.face[keep], hits.kind[keep])
         return hits
+
+    def collision_aliases(self, x: torch.Tensor) -> torch.Tensor | None:
+        """The collision aliases at positions ``x`` (n, 3), passed to the proximity pairs, the
+        collision response and the crossing check: ``ClothModel.aliases`` (each vertex's
+        representative in its seam) for the seam vertices that still touch their representative
+        (within ``ClothModel.alias_tolerance``); None when none does (:mod:`diffcloth.seams`;
+        docs/contact.md, "Seams")."""
+        return seams.collision_aliases(x, self.model.aliases, self.model.alias_tolerance)
 
     def parameters(self, materials=None) -> Parameters:
         """The scene's :class:`Parameters` (sharing its tensors); ``materials`` (one per cloth)
@@ -553,6 +568,7 @@ class Simulator:
             thickness=self.scene.magic.projection_thickness,
             max_iterations=self.max_collision_iterations, backward=self.collision_backward,
             rules=self.scene.model.impacts, hint=state.contacts,
+            aliases=self.collision_aliases(state.x),
         )
         return z, StepStatus.from_collision(cs), cs.contacts, cs.frozen
 
@@ -609,7 +625,8 @@ class Simulator:
                 float(magic.repulsion_thickness), obstacles=obstacles,
                 self_pairs=self.handles_self_collision,
                 absolute=options.degenerate_pairs == "absolute",
-                continuous=options.proximity_pairs == "continuous")
+                continuous=options.proximity_pairs == "continuous",
+                aliases=self.collision_aliases(state.x))
             ps = pa * float(magic.collision_stiffness)
             self._last_proximity_seconds = time.perf_counter() - tp
         else:

@@ -578,3 +578,45 @@ def test_self_impacts_depend_on_the_relative_motion_only(shift):
     assert _impacts(flying) == _impacts(still)
     torch.testing.assert_close(flying.t, still.t, rtol=0, atol=1e-9)
     torch.testing.assert_close(flying.z, still.z + d, rtol=0, atol=1e-9)
+
+
+# --- collision aliases (seams) -------------------------------------------------------------------
+
+
+def test_collide_skips_impacts_sharing_an_alias():
+    """The cut grid of tests/seam_meshes.py, its right side 5e-5 m above the left (closer than
+    the thickness), falling onto itself folded: without the aliases the seam's sides make
+    impacts with each other, with them none shares a representative, and the identity map is
+    no map at all."""
+    from seam_meshes import seam_grid
+
+    mesh = seam_grid()
+    m_aliases = torch.arange(90)
+    m_aliases[81:] = torch.arange(9) * 9 + 4
+    xs = mesh.vertices.clone()
+    xs[81:, 2] += 5e-5
+    xe = xs + torch.tensor([0.0, 0.0, -0.01], dtype=f64)
+    xe[81:, 2] -= 1e-4  # the right side's seam passes through the left's
+    faces, edges = mesh.faces, collision.mesh_edges(mesh.faces)
+    mass = torch.full((90,), 1e-3, dtype=f64)
+    none = torch.zeros(0, 3, dtype=f64)
+    args = [xs, xe, faces, edges, mass, none, none, torch.zeros(0, 3, dtype=torch.int64),
+            torch.zeros(0, 2, dtype=torch.int64), True, 1e-4, 30, 0, None, True, True]
+    plain = _collision_ops.collide(*args, None)
+    same = _collision_ops.collide(*args, torch.arange(90))
+    assert torch.equal(plain.z, same.z) and torch.equal(plain.verts, same.verts)
+    rep = m_aliases[plain.verts]
+
+    def shared(rep, kind):
+        vf = kind == collision.VERTEX_FACE
+        return torch.where(vf, (rep[:, :1] == rep[:, 1:]).any(1),
+                           (rep[:, :2, None] == rep[:, None, 2:]).any((1, 2)))
+
+    assert shared(rep, plain.kind).any()
+    aliased = _collision_ops.collide(*args, m_aliases)
+    assert not shared(m_aliases[aliased.verts], aliased.kind).any()
+    with pytest.raises(ValueError, match=r"collide: aliases: expected shape \(90,\)"):
+        _collision_ops.collide(*args, torch.arange(89))
+    z, status = collision.resolve(xs, xe, faces, mass, edges=edges, thickness=1e-4,
+                                  aliases=m_aliases)
+    assert torch.equal(z, aliased.z) and status.impacts == int(aliased.status[1])

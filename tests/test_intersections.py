@@ -313,3 +313,43 @@ def test_simulator_reports_intersections_and_warns_on_an_intersected_start():
                                             r"triangle \(0 cloth-cloth, \d+ cloth-obstacle\)"):
         state = through.reset()
     assert len(through.intersections(state)) > 0
+
+
+# --- collision aliases (seams; the scenes are in test_seams.py) --------------------------------
+
+
+def test_aliases_skip_the_pairs_that_touch_at_an_alias():
+    """Two triangles of a seam (vertices 1 and 3 coincident at the apex of the first, unjoined):
+    the second's edge from 3 that dips through the first is a crossing of a pair sharing no
+    vertex, and, with 3 an alias of 1, of a pair touching at it; the map's identity changes
+    nothing, and a crossing of a pair without the alias is still found."""
+    x = torch.tensor([[0, 0, 0], [0.5, 0.5, 0.0], [1, 0, 0], [0.5, 0.5, 1e-9],
+                      [0.3, 0.2, -0.1], [0.1, 0.1, -1.0]], dtype=f64)
+    faces = torch.tensor([[0, 2, 1], [3, 4, 5]])
+    edges = torch.tensor([[3, 4], [4, 5]])
+    plain = collision.intersections(x, faces, edges=edges)
+    assert plain.edge.tolist() == [0]  # [3, 4] through face 0, near its corner 1
+    same = collision.intersections(x, faces, edges=edges, aliases=torch.arange(6))
+    assert torch.equal(same.edge, plain.edge)
+    alias = torch.tensor([0, 1, 2, 1, 4, 5])
+    assert len(collision.intersections(x, faces, edges=edges, aliases=alias)) == 0
+    x2 = x.clone()
+    x2[5] = torch.tensor([0.4, 0.3, 1.0], dtype=f64)  # [4, 5] through face 0 as well
+    hits = collision.intersections(x2, faces, edges=edges, aliases=alias)
+    assert hits.edge.tolist() == [1]
+
+
+def test_aliases_are_checked():
+    x, faces = _crumpled(2, 2, 0, 0.0)
+    n = x.shape[0]
+    not_own = torch.arange(n)
+    not_own[0], not_own[1] = 1, 2
+    for a, err, msg in [(torch.arange(n).float(), TypeError, "expected dtype int64"),
+                        (torch.arange(n)[None], ValueError, r"aliases: expected shape \(9,\)"),
+                        (torch.full((n,), -1), ValueError, "entry 0 is -1"),
+                        (not_own, ValueError, "representative 1 of vertex 0 is not its own")]:
+        with pytest.raises(err, match=msg):
+            collision.intersections(x, faces, aliases=a)
+    op = torch.ops.diffcloth.intersections.default
+    torch.library.opcheck(op, (x, faces, collision.mesh_edges(faces), x.new_zeros(0, 3),
+                               torch.zeros(0, 3, dtype=torch.int64), torch.arange(n)))

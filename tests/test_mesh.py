@@ -384,3 +384,145 @@ def test_mesh_velocities_shape_is_checked():
     g = grid(2, 2)
     with pytest.raises(MeshError, match=r"velocities must have shape \(9, 3\)"):
         Mesh(g.vertices, g.faces, face_uv=g.face_uv, velocities=torch.zeros(8, 3, dtype=D))
+
+
+# --- seams: coincident vertices, weld ------------------------------------------------------------
+
+
+def _seam_grid(**kw):
+    import seam_meshes
+
+    return seam_meshes.seam_grid(**kw)
+
+
+def test_coincident_vertices_of_a_cut_grid():
+    m = _seam_grid()
+    groups = m.coincident_vertices()
+    assert [g.tolist() for g in groups] == [[9 * j + 4, 81 + j] for j in range(9)]
+    assert grid(8, 8).coincident_vertices() == []
+    # the tolerance: 1e-9 of the mean edge by default, or given in metres
+    x = m.vertices.clone()
+    x[81:] += torch.tensor([1e-6, 0.0, 0.0], dtype=D)
+    moved = m.with_vertices(x)
+    assert moved.coincident_vertices() == []
+    assert len(moved.coincident_vertices(tol=1e-5)) == 9
+    with pytest.raises(MeshError, match="tol must be a finite distance"):
+        m.coincident_vertices(tol=-1.0)
+
+
+def test_coincident_vertices_joined_by_an_edge_are_no_seam():
+    from diffcloth.mesh_checks import coincident_vertex_groups
+
+    x = torch.tensor([[0, 0, 0], [0, 0, 0], [1, 0, 0]], dtype=D)
+    assert coincident_vertex_groups(x, torch.tensor([[0, 1, 2]])) == []
+    # three at one point, two of them joined: one group through the third
+    x = torch.tensor([[0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 1, 0], [1, 1, 0]],
+                     dtype=D)
+    groups = coincident_vertex_groups(x, torch.tensor([[0, 1, 2], [3, 5, 4]]))
+    assert [g.tolist() for g in groups] == [[0, 1, 3]]
+
+
+def test_coincident_vertices_in_cells_of_the_hash_grid():
+    """Vertices within the tolerance across a cell boundary of the hash grid are found, any
+    scale, and a large mesh without seams has none."""
+    from diffcloth.mesh_checks import coincident_vertex_groups
+
+    g = grid(40, 40)
+    x = torch.cat([g.vertices, g.vertices[:3] + torch.tensor([0.3e-10, -0.2e-10, 0.1e-10],
+                                                            dtype=D)])
+    faces = torch.cat([g.faces, torch.tensor([[1681, 1682, 1683]])])
+    groups = coincident_vertex_groups(x, faces, tol=1e-10)
+    assert [gr.tolist() for gr in groups] == [[0, 1681], [1, 1682], [2, 1683]]
+    scaled = coincident_vertex_groups(x * 1e4, faces, tol=1e-6)
+    assert [gr.tolist() for gr in scaled] == [gr.tolist() for gr in groups]
+    assert coincident_vertex_groups(g.vertices, g.faces) == []
+
+
+def test_weld_a_cut_grid():
+    m = _seam_grid()
+    w = m.weld()
+    g = grid(8, 8, size=0.6, origin=(-0.3, -0.3, 0.05))
+    assert (m.num_vertices, w.num_vertices, w.num_faces) == (90, 81, 128)
+    assert torch.equal(w.vertices, g.vertices)  # the duplicates were the last vertices
+    assert torch.equal(w.faces, g.faces)
+    assert torch.equal(w.face_uv, m.face_uv)  # per corner, as they were
+    assert w.coincident_vertices() == []
+    again = w.weld()  # idempotent
+    assert torch.equal(again.vertices, w.vertices) and torch.equal(again.faces, w.faces)
+    assert torch.equal(again.face_uv, w.face_uv)
+    assert w.hinges.shape[0] == g.hinges.shape[0] > m.hinges.shape[0]  # the seam bends again
+
+
+def test_weld_keeps_material_seams_and_merges_node_data():
+    """Two panels of different material coordinates sewn along a line: the welded mesh has a
+    seam of its material space only; velocities and plastic positions take the group mean."""
+    x = torch.tensor([[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 0, 0], [2, 0, 0], [1, 1, 0]],
+                     dtype=D)
+    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    face_uv = torch.tensor([[[0, 0], [1, 0], [1, 1]], [[5, 0], [6, 0], [5, 1]]], dtype=D)
+    vel = torch.zeros(6, 3, dtype=D)
+    vel[1], vel[3] = torch.tensor([1.0, 0, 0]), torch.tensor([3.0, 0, 0])
+    m = Mesh(x, faces, face_uv=face_uv, velocities=vel, plastic=x + 0.5)
+    assert [g.tolist() for g in m.coincident_vertices()] == [[1, 3], [2, 5]]
+    w = m.weld()
+    assert w.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
+    assert torch.equal(w.face_uv, face_uv) and w.has_seams
+    assert w.velocities[1].tolist() == [2.0, 0.0, 0.0]
+    assert torch.equal(w.plastic, w.vertices + 0.5)
+    assert w.hinges.tolist() == [[1, 2, 0, 3]]
+
+
+def test_weld_tolerance_and_gradient():
+    m = _seam_grid()
+    x = m.vertices.clone()
+    x[81:] += torch.tensor([0.0, 0.0, 1e-6], dtype=D)
+    apart = m.with_vertices(x)
+    assert apart.weld().num_vertices == 90  # 1 um apart: not coincident at 1e-9 of an edge
+    w = apart.weld(tol=1e-5)
+    assert w.num_vertices == 81
+    assert float(w.vertices[4, 2] - x[4, 2]) == pytest.approx(0.5e-6, rel=1e-6)  # the mean
+    xg = x.clone().requires_grad_()
+    m.with_vertices(xg).weld(tol=1e-5).vertices[4, 2].backward()
+    assert xg.grad[4, 2] == 0.5 and xg.grad[81, 2] == 0.5
+
+
+def test_weld_errors():
+    # a doubled layer: the same triangle twice
+    x = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=D)
+    doubled = Mesh(torch.cat([x, x]), torch.tensor([[0, 1, 2], [3, 4, 5]]),
+                   uv=torch.cat([x, x])[:, :2])
+    with pytest.raises(MeshError, match=r"weld would make an invalid mesh .*duplicate faces"):
+        doubled.weld()
+    # three panels sewn along one line: a non-manifold edge
+    p = torch.tensor([[0, 0, 0], [0, 1, 0]], dtype=D)
+    wings = torch.tensor([[1, 0.5, 0], [-1, 0.5, 0], [0, 0.5, 1]], dtype=D)
+    xs = torch.cat([p, wings[:1], p, wings[1:2], p, wings[2:]])
+    faces = torch.tensor([[0, 2, 1], [3, 4, 5][::-1], [6, 7, 8]])
+    corner_uv = torch.tensor([[0, 0], [1, 0], [0, 1]], dtype=D)
+    three = Mesh(xs, faces, face_uv=corner_uv.expand(3, 3, 2), validate=False)
+    with pytest.raises(MeshError, match=r"weld would make an invalid mesh .*non-manifold edge"):
+        three.weld()
+    # a face whose two corners are coincident through a third vertex
+    x = torch.tensor([[0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 1, 0], [1, 1, 0]],
+                     dtype=D)
+    bad = Mesh(x, torch.tensor([[0, 1, 2], [3, 5, 4]]), validate=False)
+    with pytest.raises(MeshError, match=r"weld would make face 0 .* degenerate"):
+        bad.weld()
+
+
+def test_obj_with_an_unwelded_seam_warns(tmp_path):
+    p = tmp_path / "panels.obj"
+    save_obj(p, _seam_grid())
+    with pytest.warns(UserWarning, match=r"panels\.obj: 18 vertices in 9 group\(s\) lie at the "
+                                         r"same position without sharing an edge .*"
+                                         r"load_obj\(path, weld=True\) or mesh\.weld\(\)"):
+        m = load_obj(p)
+    assert m.num_vertices == 90
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        w = load_obj(p, weld=True)
+        save_obj(tmp_path / "plain.obj", grid(3, 3))
+        load_obj(tmp_path / "plain.obj")
+    assert w.num_vertices == 81 and torch.equal(w.face_uv, m.face_uv)

@@ -183,3 +183,67 @@ def test_repulsion_keeps_layers_apart():
         if prox:
             assert state.status.proximity > 0
     assert gaps[True] > 3e-3 > 1e-3 > gaps[False]
+
+
+# --- collision aliases (seams) -------------------------------------------------------------------
+
+
+def _seam_pairs(aliases, continuous):
+    """The proximity pairs of the cut grid (seam_meshes.seam_grid) with its seam slightly
+    crossed (the right side 0.2 mm up and 1 mm over the left) and a sheet 1 mm above its left
+    half."""
+    from seam_meshes import seam_grid
+
+    mesh = seam_grid()
+    top = dc.grid(4, 8, size=(0.3, 0.6), origin=(-0.3, -0.3, 0.051))
+    sim = dc.Simulator(dc.Scene(cloths=[dc.Cloth(mesh, dc.Material.preset("gray-interlock")),
+                                        dc.Cloth(top, dc.Material.preset("gray-interlock"))]))
+    m = sim.model
+    x = m.x0.clone()
+    x[81:90] += torch.tensor([-1e-3, 0.0, 2e-4], dtype=torch.float64)
+    a = {None: None, "identity": torch.arange(m.num_vertices), "model": m.aliases}[aliases]
+    verts, kind, area = ops.proximity_pairs(x, x, m.faces, m.proximity_edges,
+                                            m.proximity_edge_faces, m.face_area, m.vertex_area,
+                                            m.edge_area, 1e-3, continuous=continuous, aliases=a)
+    return m, verts, kind, area
+
+
+def _share_a_representative(aliases, verts, kind):
+    """(P,) bool: the pair's two primitives (vertex | face, or edge | edge) have a common
+    representative."""
+    rep = aliases[verts]
+    vf = (kind == 0) | (kind == 2)
+    return torch.where(vf, (rep[:, :1] == rep[:, 1:]).any(1),
+                       (rep[:, :2, None] == rep[:, None, 2:]).any((1, 2)))
+
+
+@pytest.mark.parametrize("continuous", [True, False], ids=["continuous", "arcsim"])
+def test_pairs_sharing_an_alias_are_skipped(continuous):
+    m, v0, k0, a0 = _seam_pairs(None, continuous)
+    _, v1, k1, a1 = _seam_pairs("identity", continuous)
+    assert torch.equal(v0, v1) and torch.equal(k0, k1) and torch.equal(a0, a1)
+    _, va, ka, aa = _seam_pairs("model", continuous)
+    assert not _share_a_representative(m.aliases, va, ka).any()
+    seam0 = _share_a_representative(m.aliases, v0, k0)
+    assert seam0.any()  # without the aliases the seam's sides repel each other
+    if not continuous:
+        return  # ArcSim's closest pair per primitive may then be another one
+    keep = [tuple(r) for r in v0[~seam0].tolist()]
+    assert [tuple(r) for r in va.tolist()] == keep  # the others are the same pairs
+    assert (ka != k0[~seam0]).sum() == 0 and torch.equal(aa, a0[~seam0])
+
+
+def test_proximity_aliases_are_checked():
+    m, *_ = _seam_pairs(None, True)
+    x = m.x0
+    args = (x, x, m.faces, m.proximity_edges, m.proximity_edge_faces, m.face_area,
+            m.vertex_area, m.edge_area, 1e-3)
+    n = m.num_vertices
+    bad_rep = torch.arange(n)
+    bad_rep[5], bad_rep[6] = 6, 7  # 6 maps to 7: not a representative
+    for a, err, msg in [(torch.arange(n).int(), TypeError, "aliases: expected dtype int64"),
+                        (torch.arange(n - 1), ValueError, rf"aliases: expected shape \({n},\)"),
+                        (torch.full((n,), n), ValueError, "entry 0 is"),
+                        (bad_rep, ValueError, "representative 6 of vertex 5 is not its own")]:
+        with pytest.raises(err, match=msg):
+            ops.proximity_pairs(*args, aliases=a)

@@ -145,9 +145,12 @@ std::vector<ProximityPair> continuous_pairs(const ProximityTopology& t, const Co
   const int64_t n = c.n, F = c.F, E = c.E;
   const double* X = c.x.data();
   const double thick = 2 * r;
+  const AliasMap alias(t.aliases);  // cloth vertices only: obstacle vertices are their own
+  const bool aliased = !alias.empty();
   auto vertex_face = [&](std::vector<ProximityPair>& out, int64_t i, int64_t f) {
     const int64_t* fv = &c.faces[3 * f];
     if (fv[0] == i || fv[1] == i || fv[2] == i) return;
+    if (aliased && alias.shares(i, fv, 3)) return;
     const V P[4] = {load(X, i), load(X, fv[0]), load(X, fv[1]), load(X, fv[2])};
     const ProximityGeometry<double> g = point_triangle_geometry(P);
     if (!g.ok || !(g.d < thick)) return;
@@ -159,6 +162,7 @@ std::vector<ProximityPair> continuous_pairs(const ProximityTopology& t, const Co
     const int64_t* ea = &c.edges[2 * a];
     const int64_t* eb = &c.edges[2 * b];
     if (ea[0] == eb[0] || ea[0] == eb[1] || ea[1] == eb[0] || ea[1] == eb[1]) return;
+    if (aliased && (alias.shares(ea[0], eb, 2) || alias.shares(ea[1], eb, 2))) return;
     const V P[4] = {load(X, ea[0]), load(X, ea[1]), load(X, eb[0]), load(X, eb[1])};
     const ProximityGeometry<double> g = segment_segment_geometry(P);
     if (!g.ok || !(g.d < thick)) return;
@@ -218,7 +222,6 @@ std::vector<ProximityPair> continuous_pairs(const ProximityTopology& t, const Co
   std::sort(out.begin(), out.end(), [](const ProximityPair& a, const ProximityPair& b) {
     return a.kind != b.kind ? a.kind < b.kind : a.verts < b.verts;
   });
-  (void)t;
   (void)ob;
   return out;
 }
@@ -238,6 +241,7 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
       static_cast<int64_t>(t.vertex_area.size()) != n ||
       static_cast<int64_t>(t.edge_area.size()) != E)
     throw std::invalid_argument("proximity topology: inconsistent sizes");
+  check_aliases(t.aliases, n);
   const Combined c = combine(t, x, gx, ob);
   const double* X = c.x.data();
   const double thick = 2 * r;
@@ -271,11 +275,14 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
             &oetree = trees.obstacle.edges();
 
   std::vector<Closest> node_prox(2 * n), face_prox(2 * F), edge_prox(2 * E);
+  const AliasMap alias(t.aliases);
+  const bool aliased = !alias.empty();
 
   // A vertex and a face (global indices); the cloth's primitives record it in `out`.
   auto vertex_face = [&](std::vector<Candidate>& out, int64_t i, int64_t f) {
     const int64_t* fv = &c.faces[3 * f];
     if (fv[0] == i || fv[1] == i || fv[2] == i) return;
+    if (aliased && alias.shares(i, fv, 3)) return;
     const V P[4] = {load(X, i), load(X, fv[0]), load(X, fv[1]), load(X, fv[2])};
     // The face normal of the pair before it is turned towards the vertex decides the sides.
     const V nf = cross(P[2] - P[1], P[3] - P[1]);
@@ -303,6 +310,7 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
     const int64_t* ea = &c.edges[2 * a];
     const int64_t* eb = &c.edges[2 * b];
     if (ea[0] == eb[0] || ea[0] == eb[1] || ea[1] == eb[0] || ea[1] == eb[1]) return;
+    if (aliased && (alias.shares(ea[0], eb, 2) || alias.shares(ea[1], eb, 2))) return;
     const V P[4] = {load(X, ea[0]), load(X, ea[1]), load(X, eb[0]), load(X, eb[1])};
     const ProximityGeometry<double> g = proximity_geometry(ProximityKind::EdgeEdge, P, absolute);
     if (!g.ok || g.d > thick) return;

@@ -29,6 +29,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "core/aliases.h"
 #include "core/parallel.h"
 #include "core/vec3.h"
 
@@ -241,6 +242,9 @@ struct ProximityTopology {
   std::vector<double> face_area;    // F, rest
   std::vector<double> vertex_area;  // n: a third of the adjacent rest faces
   std::vector<double> edge_area;    // E: a third of the adjacent rest faces
+  // n representatives of the collision aliases (core/aliases.h), or empty (none): pairs whose
+  // primitives share a representative are skipped as pairs sharing a vertex are
+  std::vector<int64_t> aliases;
 };
 
 // Obstacle meshes for the cloth-obstacle pairs: their positions at the start of the step and
@@ -258,21 +262,21 @@ struct ObstacleTopology {
 // The constraints at positions x, by the rules of `continuous`.
 //
 // ArcSim's (proximity.cpp, proximity_constraints; `continuous` false): every vertex-face and
-// edge-edge pair that shares no vertex, is within 2 r of each other with the vertex over the
-// face (the closest points of the lines on both edges, within the wedges of the edges' faces),
-// and is not degenerate (`absolute`: see proximity_geometry); of these, per cloth vertex, edge
-// and face and per side (the sign of the pair's normal against the primitive's normal), the
-// closest one. The normals of cloth vertices, faces and edges are those at `geometry_x`
-// (ArcSim's world-space data, refreshed only after the implicit solve and after collisions).
-// A pair found from both of its primitives yields two constraints, as there. Of equally close
-// candidates the one of lowest index is kept.
+// edge-edge pair that shares no vertex (nor an alias, topo.aliases), is within 2 r of each other
+// with the vertex over the face (the closest points of the lines on both edges, within the wedges
+// of the edges' faces), and is not degenerate (`absolute`: see proximity_geometry); of these, per
+// cloth vertex, edge and face and per side (the sign of the pair's normal against the primitive's
+// normal), the closest one. The normals of cloth vertices, faces and edges are those at
+// `geometry_x` (ArcSim's world-space data, refreshed only after the implicit solve and after
+// collisions). A pair found from both of its primitives yields two constraints, as there. Of
+// equally close candidates the one of lowest index is kept.
 //
 // The continuous rules (`continuous` true): every vertex-face pair (PointTriangle) and every
-// edge-edge pair (SegmentSegment) that shares no vertex, at a true distance below 2 r, each
-// once, not degenerate and, for edges, not parallel (mollifier > 0); an obstacle's flat
-// primitives (an edge between coplanar faces, a vertex all of whose faces are coplanar) make
-// no pairs: they are no feature of its surface, and the pairs of the faces around them hold
-// the contact. `geometry_x` and `absolute` are not used.
+// edge-edge pair (SegmentSegment) that shares no vertex (nor an alias, topo.aliases), at a true
+// distance below 2 r, each once, not degenerate and, for edges, not parallel (mollifier > 0); an
+// obstacle's flat primitives (an edge between coplanar faces, a vertex all of whose faces are
+// coplanar) make no pairs: they are no feature of its surface, and the pairs of the faces around
+// them hold the contact. `geometry_x` and `absolute` are not used.
 //
 // `self_pairs`: cloth-cloth pairs; `obstacles` (may be null): cloth-obstacle pairs (a cloth
 // vertex and an obstacle face, an obstacle vertex and a cloth face, a cloth and an obstacle

@@ -53,4 +53,23 @@ Eigen::VectorXd vertex_masses(const Tensor& mass, long n) {
   return to_vector(mass);
 }
 
+std::vector<int64_t> to_aliases(const std::optional<Tensor>& aliases, long n, const char* op) {
+  if (!aliases.has_value() || !aliases->defined()) return {};
+  const Tensor& a = *aliases;
+  TORCH_CHECK_TYPE(a.scalar_type() == at::kLong, op, ": aliases: expected dtype int64, got ",
+                   a.scalar_type());
+  TORCH_CHECK_VALUE(a.device().is_cpu(), op, ": aliases: expected a CPU tensor, got device ",
+                    a.device());
+  TORCH_CHECK_VALUE(a.dim() == 1 && (a.size(0) == n || a.size(0) == 0), op,
+                    ": aliases: expected shape (", n, ",) (or (0,) for none), got ", a.sizes());
+  const Tensor c = a.contiguous();
+  std::vector<int64_t> out(c.data_ptr<int64_t>(), c.data_ptr<int64_t>() + c.numel());
+  try {
+    check_aliases(out, n);
+  } catch (const std::invalid_argument& e) {
+    TORCH_CHECK_VALUE(false, op, ": ", e.what());
+  }
+  return out;
+}
+
 }  // namespace diffcloth::ops

@@ -20,6 +20,8 @@
 
 #include <Eigen/Dense>
 #include <Eigen/Sparse>
+#include <optional>
+#include <vector>
 
 #include "core/collision/detection.h"
 #include "core/collision/qp.h"
@@ -60,5 +62,10 @@ Eigen::Matrix<long, Eigen::Dynamic, K, Eigen::RowMajor> to_indices(const at::Ten
 
 // A checked (n,) vector of positive finite vertex masses.
 Eigen::VectorXd vertex_masses(const at::Tensor& mass, long n);
+
+// The collision aliases of n cloth vertices (core/aliases.h): None or an empty tensor for
+// none, else a CPU int64 (n,) tensor of representatives; else a TypeError / ValueError naming
+// the problem (`op` names the op).
+std::vector<int64_t> to_aliases(const std::optional<at::Tensor>& aliases, long n, const char* op);
 
 }  // namespace diffcloth::ops

@@ -11,7 +11,7 @@
 //      -> (grad_x (n, 3), grad_normal (I, 3), grad_weights (I, 4), grad_h (I,)).
 //  collide(x_start, x_end, faces, edges, mass, obs_start, obs_end, obs_faces, obs_edges,
 //          self_collision, thickness, max_iterations, arcsim_rules=0, hint=None, guess=True,
-//          reuse_trees=True) -> Tensor[18]
+//          reuse_trees=True, aliases=None) -> Tensor[18]
 //      Cloth x_start, x_end (n, 3), faces (F, 3), edges (E, 2), mass (n,) per vertex (kg);
 //      obstacle obs_start, obs_end (no, 3), obs_faces, obs_edges (may be empty). Runs
 //      detection -> impact zones -> QPs until no impact remains (or the rigid fallback).
@@ -39,7 +39,9 @@
 //      strict (the same to the bit); false solves each from its own start, for comparison.
 //      reuse_trees: the broad phase's trees kept from the previous call on this thread (an
 //      obstacle that did not move keeps its trees, one that moved has them refitted, a new
-//      mesh builds them); false builds them anew, the same impacts. Zones and detection run on
+//      mesh builds them); false builds them anew, the same impacts. aliases None or (n,)
+//      int64: each cloth vertex's representative, the collision aliases of a seam
+//      (core/aliases.h): cloth pairs sharing one are skipped. Zones and detection run on
 //      torch's intra-op threads; the results do not depend on their number. Not
 //      differentiable by itself.
 //  collide_fields() -> str[]: the names of collide's outputs, in order.
@@ -156,7 +158,7 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
                             const Tensor& obs_end, const Tensor& obs_faces, const Tensor& obs_edges,
                             bool self_collision, double thickness, int64_t max_iterations,
                             int64_t arcsim_rules, const std::optional<Tensor>& hint, bool guess,
-                            bool reuse_trees) {
+                            bool reuse_trees, const std::optional<Tensor>& aliases) {
   SurfaceMesh cloth{to_positions(x_start, "x_start"), to_positions(x_end, "x_end"),
                     to_indices<3>(faces, "faces"), to_indices<2>(edges, "edges")};
   const long n = cloth.start.rows();
@@ -180,6 +182,7 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   opt.pfor = torch_parallel_for();
   opt.guess_starts = guess;
   opt.reuse_trees = reuse_trees;
+  opt.aliases = to_aliases(aliases, n, "collide");
   if (hint.has_value() && hint->defined()) {
     const auto K = to_indices<5>(*hint, "hint");
     opt.active_hint.resize(K.rows());
@@ -261,8 +264,8 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
       "collide(Tensor x_start, Tensor x_end, Tensor faces, Tensor edges, Tensor mass, "
       "Tensor obs_start, Tensor obs_end, Tensor obs_faces, Tensor obs_edges, "
       "bool self_collision, float thickness, int max_iterations, "
-      "int arcsim_rules=0, Tensor? hint=None, bool guess=True, bool reuse_trees=True) -> "
-      "Tensor[]",
+      "int arcsim_rules=0, Tensor? hint=None, bool guess=True, bool reuse_trees=True, "
+      "Tensor? aliases=None) -> Tensor[]",
       cpu_kernel(&collide));
   m.def("collide_fields() -> str[]", &collide_fields);
   m.def(

@@ -3,7 +3,7 @@
 //  proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
 //                  obstacle_x, obstacle_faces, obstacle_edges, obstacle_edge_faces,
 //                  repulsion_thickness, self_pairs, absolute, reuse_trees=True,
-//                  continuous=False)
+//                  continuous=False, aliases=None)
 //      -> (verts (P, 4) int64, kind (P,) int64, area (P,))
 //      x, geometry_x (n, 3) float64; faces (F, 3), edges (E, 2) oriented as in their first
 //      face, edge_faces (E, 2) (the face running edges[e, 0] -> edges[e, 1], the other; -1 on
@@ -16,7 +16,9 @@
 //      obstacle that did not move); false builds them anew (the same pairs). The pair tests
 //      run on torch's intra-op threads (the same pairs for any number). continuous: the
 //      continuous rules (every pair within 2 r at its true distance, kinds 2 and 3) instead of
-//      ArcSim's (kinds 0 and 1); see core/proximity.h. Not differentiable (a discrete choice).
+//      ArcSim's (kinds 0 and 1); see core/proximity.h. aliases None or (n,) int64: each cloth
+//      vertex's representative, the collision aliases of a seam (core/aliases.h): pairs of
+//      primitives sharing one are skipped. Not differentiable (a discrete choice).
 #include <torch/library.h>
 #include <torch/torch.h>
 
@@ -24,6 +26,7 @@
 #include <stdexcept>
 
 #include "core/proximity.h"
+#include "ops/collision_ops.h"
 #include "ops/torch_parallel.h"
 
 namespace diffcloth {
@@ -54,7 +57,8 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
     const Tensor& edge_faces, const Tensor& face_area, const Tensor& vertex_area,
     const Tensor& edge_area, const Tensor& obstacle_x, const Tensor& obstacle_faces,
     const Tensor& obstacle_edges, const Tensor& obstacle_edge_faces, double repulsion_thickness,
-    bool self_pairs, bool absolute, bool reuse_trees, bool continuous) {
+    bool self_pairs, bool absolute, bool reuse_trees, bool continuous,
+    const std::optional<Tensor>& aliases) {
   check(x, "x", at::kDouble, -1, 3);
   const int64_t n = x.size(0);
   check(geometry_x, "geometry_x", at::kDouble, n, 3);
@@ -78,6 +82,7 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
   t.face_area = copy<double>(face_area);
   t.vertex_area = copy<double>(vertex_area);
   t.edge_area = copy<double>(edge_area);
+  t.aliases = ops::to_aliases(aliases, n, "proximity_pairs");
   for (int64_t v : t.faces)
     TORCH_CHECK_VALUE(v >= 0 && v < n, "faces: vertex index ", v, " out of range [0, ", n, ")");
   for (int64_t v : t.edges)
@@ -139,7 +144,8 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
       "Tensor edge_faces, Tensor face_area, Tensor vertex_area, Tensor edge_area, "
       "Tensor obstacle_x, Tensor obstacle_faces, Tensor obstacle_edges, "
       "Tensor obstacle_edge_faces, float repulsion_thickness, bool self_pairs, bool absolute, "
-      "bool reuse_trees=True, bool continuous=False) -> (Tensor verts, Tensor kind, Tensor area)");
+      "bool reuse_trees=True, bool continuous=False, Tensor? aliases=None) -> (Tensor verts, "
+      "Tensor kind, Tensor area)");
 }
 
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) { m.impl("proximity_pairs", &proximity_pairs_op); }

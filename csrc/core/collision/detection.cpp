@@ -33,7 +33,7 @@ constexpr size_t kQueryParts = 64;
 CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle,
                                      bool self_collision, double thickness,
                                      bool arcsim_narrow_phase, const ParallelFor& pfor,
-                                     bool reuse_trees)
+                                     bool reuse_trees, std::vector<int64_t> aliases)
     : cloth_(cloth),
       obstacle_(obstacle),
       self_(self_collision),
@@ -41,12 +41,14 @@ CollisionDetector::CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh
       arcsim_(arcsim_narrow_phase),
       pfor_(pfor),
       reuse_trees_(reuse_trees),
+      aliases_(std::move(aliases)),
       n_(cloth.start.rows()),
       trees_(kept_.value) {
   check_indices(cloth.faces, n_, "faces");
   check_indices(cloth.edges, n_, "edges");
   check_indices(obstacle.faces, obstacle.start.rows(), "obs_faces");
   check_indices(obstacle.edges, obstacle.start.rows(), "obs_edges");
+  check_aliases(aliases_, n_);
   if (obstacle.end.rows() != obstacle.start.rows())
     throw std::invalid_argument("obs_end: expected as many rows as obs_start");
   // The mean edge length at the start positions (the own frame's bound in detect).
@@ -163,6 +165,9 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
     queries.push_back({&st.vertices(), &st.faces(), false, 3});
     queries.push_back({&st.edges(), nullptr, true, 4});
   }
+  // Collision aliases (core/aliases.h): primitives sharing a representative share that vertex.
+  const AliasMap alias(aliases_);
+  const bool aliased = !alias.empty();
   // The candidate pair (i, j) of leaves of query q.
   auto candidate = [&](std::vector<Found>& out, int q, int i, int j) {
     switch (q) {
@@ -176,9 +181,12 @@ std::vector<Impact> CollisionDetector::detect(const Positions& cloth_end, int it
                     j);
       case 3:  // cloth vertex - cloth face
         if (F(j, 0) == i || F(j, 1) == i || F(j, 2) == i) return;
+        if (aliased && alias.shares(i, &F(j, 0), 3)) return;
         return test(out, q, PairKind::VertexFace, {i, F(j, 0), F(j, 1), F(j, 2)}, i, j);
       default:  // cloth edge - cloth edge
         if (E(i, 0) == E(j, 0) || E(i, 0) == E(j, 1) || E(i, 1) == E(j, 0) || E(i, 1) == E(j, 1))
+          return;
+        if (aliased && (alias.shares(E(i, 0), &E(j, 0), 2) || alias.shares(E(i, 1), &E(j, 0), 2)))
           return;
         return test(out, q, PairKind::EdgeEdge, {E(i, 0), E(i, 1), E(j, 0), E(j, 1)}, i, j);
     }

@@ -1,12 +1,16 @@
 // Broad phase (BVH over swept primitives) + narrow phase (CCD) for one time step of a cloth
 // against itself and against obstacles. Vertex indices of impacts are global: cloth vertices
 // 0..n-1, obstacle vertex j is n + j.
+//
+// Collision aliases (core/aliases.h): cloth primitives whose vertices share a representative
+// count as sharing that vertex, and their pair is skipped, as a pair sharing a vertex is.
 #pragma once
 
 #include <Eigen/Core>
 #include <array>
 #include <vector>
 
+#include "core/aliases.h"
 #include "core/collision/bvh.h"
 #include "core/collision/ccd.h"
 #include "core/collision/mesh_trees.h"
@@ -40,9 +44,11 @@ class CollisionDetector {
  public:
   // Throws std::invalid_argument on indices out of range or mismatched shapes.
   // reuse_trees false: the broad phase's trees are built anew (the same impacts).
+  // aliases: empty (none) or n representatives (check_aliases, core/aliases.h).
   CollisionDetector(const SurfaceMesh& cloth, const SurfaceMesh& obstacle, bool self_collision,
                     double thickness, bool arcsim_narrow_phase = false,
-                    const ParallelFor& pfor = serial_loop, bool reuse_trees = true);
+                    const ParallelFor& pfor = serial_loop, bool reuse_trees = true,
+                    std::vector<int64_t> aliases = {});
   // Impacts of the motion cloth.start -> cloth_end (obstacles move start -> end), in an order
   // that depends on the pairs only (not on the trees): by query (cloth vertex - obstacle face,
   // obstacle vertex - cloth face, cloth edge - obstacle edge, cloth vertex - cloth face, cloth
@@ -84,6 +90,7 @@ class CollisionDetector {
   bool arcsim_;  // ArcSim's narrow phase (continuous_collision_arcsim)
   ParallelFor pfor_;
   bool reuse_trees_;
+  std::vector<int64_t> aliases_;  // the cloth vertices' representatives, or empty
   long n_;
   ThreadKept<Trees> kept_;
   Trees& trees_;

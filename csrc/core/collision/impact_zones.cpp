@@ -368,7 +368,8 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
   if (vertex_mass.size() != n)
     throw std::invalid_argument("mass: expected " + std::to_string(n) + " entries");
   CollisionDetector detector(cloth, obstacle, options.self_collision, options.thickness,
-                             options.arcsim_narrow_phase, options.pfor, options.reuse_trees);
+                             options.arcsim_narrow_phase, options.pfor, options.reuse_trees,
+                             options.aliases);
   detect_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
   auto timed_detect = [&](const Positions& end, int iteration) {
     const auto t0 = std::chrono::steady_clock::now();

@@ -129,6 +129,8 @@ struct CollisionOptions {
   // The broad phase's trees kept from the previous call (CollisionDetector::Trees); false
   // builds them anew (the same impacts).
   bool reuse_trees = true;
+  // Collision aliases (detection.h): each cloth vertex's representative, or empty (none).
+  std::vector<int64_t> aliases;
 };
 
 struct CollisionStatus {

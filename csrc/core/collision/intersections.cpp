@@ -83,8 +83,11 @@ Edges obstacle_edges(const Faces& faces) {
 
 std::vector<Intersection> find_intersections(const Positions& x, const Faces& faces,
                                              const Edges& edges, const Positions& obs_x,
-                                             const Faces& obs_faces, double tolerance) {
+                                             const Faces& obs_faces, double tolerance,
+                                             const std::vector<int64_t>& aliases) {
   check_indices(faces, x.rows(), "faces");
+  check_aliases(aliases, x.rows());
+  const AliasMap alias(aliases);
   check_indices(edges, x.rows(), "edges");
   check_indices(obs_faces, obs_x.rows(), "obstacle_faces");
   const Edges obs_edges = obstacle_edges(obs_faces);
@@ -104,6 +107,9 @@ std::vector<Intersection> find_intersections(const Positions& x, const Faces& fa
     for (int i = 0; i < 2; ++i)
       for (int k = 0; k < 3; ++k)
         if (edges(e, i) == faces(f, k)) return;
+    if (!alias.empty() &&
+        (alias.shares(edges(e, 0), &faces(f, 0), 3) || alias.shares(edges(e, 1), &faces(f, 0), 3)))
+      return;  // they touch at the aliased vertex (see intersections.h)
     test(x, edges, e, x, faces, f, IntersectionKind::kClothCloth);
   });
   if (obs_faces.rows() > 0) {

@@ -4,8 +4,14 @@
 //
 // Pairs tested: cloth edge - cloth triangle (pairs sharing a vertex skipped: they can only
 // touch at that vertex, which the predicate does not count), cloth edge - obstacle triangle,
-// obstacle edge - cloth triangle. The broad phase is the BVH of bvh.h over the primitives'
-// boxes; the narrow phase is segment_crosses_triangle.
+// obstacle edge - cloth triangle. With collision aliases (core/aliases.h), a cloth edge and a
+// cloth triangle that share an aliased vertex (an end point of the edge and a corner of the
+// triangle with one representative: the two sides of a seam) touch at it as well: the edge is
+// judged from the triangle's corner, where a segment cannot properly cross the triangle, so the
+// pair is skipped like one sharing the vertex. An edge lying on its seam twin, a sheet touching
+// the other along the seam, is then no crossing; a sheet passing through the other beside the
+// seam (edges and faces without a common representative) still is. The broad phase is the BVH of
+// bvh.h over the primitives' boxes; the narrow phase is segment_crosses_triangle.
 //
 // Predicate: five orientation determinants, each counted as zero when its magnitude is at most
 // kIntersectionTolerance times the product of the lengths of its three edge vectors (the
@@ -20,6 +26,7 @@
 
 #include <vector>
 
+#include "core/aliases.h"
 #include "core/collision/detection.h"
 
 namespace diffcloth::collision {
@@ -48,10 +55,12 @@ bool segment_crosses_triangle(const Vec3& p0, const Vec3& p1, const Vec3& a, con
 Edges obstacle_edges(const Faces& faces);
 
 // Every crossing of cloth (x, faces, edges) and obstacle (obs_x, obs_faces; may be empty),
-// sorted by kind, then edge, then face. Throws std::invalid_argument on indices out of range.
+// sorted by kind, then edge, then face; aliases: the cloth's collision aliases, empty for none.
+// Throws std::invalid_argument on indices out of range or an invalid alias map.
 std::vector<Intersection> find_intersections(const Positions& x, const Faces& faces,
                                              const Edges& edges, const Positions& obs_x,
                                              const Faces& obs_faces,
-                                             double tolerance = kIntersectionTolerance);
+                                             double tolerance = kIntersectionTolerance,
+                                             const std::vector<int64_t>& aliases = {});
 
 }  // namespace diffcloth::collision
