@@ -214,36 +214,46 @@ def _draw_3d(ax, segs, faces, x, lo, hi, title):
     ax.tick_params(labelsize=6)
 
 
-def _draw_side(ax, segs, faces, xs, labels, path_xz=None, limits=None):
-    """Side view (x, z) of the obstacles and of the cloth at each of ``xs``, labelled;
-    ``limits`` ``((x0, x1), (z0, z1))`` fixes the view (else it holds everything). The axes
+SIDE_AXES = {"x": 0, "y": 1}
+
+
+def _side_axis(side: str) -> int:
+    if side not in SIDE_AXES:
+        raise ValueError(f"side must be one of {sorted(SIDE_AXES)}, got {side!r}")
+    return SIDE_AXES[side]
+
+
+def _draw_side(ax, segs, faces, xs, labels, path_xz=None, limits=None, side: str = "x"):
+    """Side view (``side``, z) of the obstacles and of the cloth at each of ``xs``, labelled;
+    ``limits`` ``((h0, h1), (z0, z1))`` fixes the view (else it holds everything). The axes
     are not to the same scale: a lob is much higher than the scene is long."""
     from matplotlib.collections import LineCollection, PolyCollection
 
-    ax.add_collection(LineCollection(segs[:, :, [0, 2]], colors="0.4", linewidths=0.8))
+    h = _side_axis(side)
+    ax.add_collection(LineCollection(segs[:, :, [h, 2]], colors="0.4", linewidths=0.8))
     if path_xz is not None:
         ax.plot(path_xz[:, 0], path_xz[:, 1], "-", color="tab:orange", lw=0.8,
                 label="centre of mass")
     for x, label in zip(xs, labels):
-        ax.add_collection(PolyCollection(x[faces][:, :, [0, 2]], facecolors="tab:blue",
+        ax.add_collection(PolyCollection(x[faces][:, :, [h, 2]], facecolors="tab:blue",
                                          edgecolors=(0, 0, 0, 0.3), linewidths=0.2))
         if label:
             c = x.mean(0)
-            ax.annotate(label, (c[0], c[2]), xytext=(4, 4), textcoords="offset points",
+            ax.annotate(label, (c[h], c[2]), xytext=(4, 4), textcoords="offset points",
                         fontsize=7)
     if limits is None:
         ax.autoscale_view()
     else:
         ax.set_xlim(*limits[0])
         ax.set_ylim(*limits[1])
-    ax.set_xlabel("x (m)")
+    ax.set_xlabel(f"{side} (m)")
     ax.set_ylabel("z (m)")
     ax.grid(True, alpha=0.3)
 
 
 def save_filmstrip(path, sim, frames, panels: Sequence[int], centres, frame_time: float,
-                   title: str = "") -> Path:
-    """A filmstrip of one cloth's flight through ``sim``'s scene: a side view (x, z) of the
+                   title: str = "", side: str = "x", headroom: float = 1.0) -> Path:
+    """A filmstrip of one cloth's flight through ``sim``'s scene: a side view (x or y, z) of the
     obstacles, the cloth at each frame of ``panels`` and the path of ``centres`` (``(F, 3)``,
     e.g. its centre of mass in every frame), above 3-D panels of the scene at those frames.
 
@@ -251,21 +261,24 @@ def save_filmstrip(path, sim, frames, panels: Sequence[int], centres, frame_time
         frames: per frame, the cloth's positions ``(n, 3)`` (or ``(x, v)`` pairs).
         panels: the indices of the frames drawn.
         frame_time: seconds between frames (the panels' times).
+        side: ``"x"`` or ``"y"``, the horizontal axis of the side view.
+        headroom: metres of view above the start in the 3-D panels (:func:`scene_bounds`).
     """
+    h = _side_axis(side)
     plt = _pyplot()
     xs_all = [_as_array(f[0] if isinstance(f, tuple) else f) for f in frames]
     faces = sim.model.faces.numpy()
     xs = [xs_all[i] for i in panels]
-    segs, lo, hi = scene_bounds(sim)
+    segs, lo, hi = scene_bounds(sim, headroom)
     com = _as_array(centres)
     cols = 4
     rows = 1 + -(-len(panels) // cols)
     fig = plt.figure(figsize=(4.4 * cols, 3.4 * rows))
-    side = fig.add_subplot(rows, 1, 1)
-    _draw_side(side, segs, faces, xs, [f"{i * frame_time:.1f} s" for i in panels],
-               com[:, [0, 2]])
-    side.set_title("side view")
-    side.legend(fontsize=7, loc="upper right")
+    view = fig.add_subplot(rows, 1, 1)
+    _draw_side(view, segs, faces, xs, [f"{i * frame_time:.1f} s" for i in panels],
+               com[:, [h, 2]], side=side)
+    view.set_title("side view")
+    view.legend(fontsize=7, loc="upper right")
     for j, (i, x) in enumerate(zip(panels, xs)):
         ax = fig.add_subplot(rows, cols, cols + j + 1, projection="3d")
         _draw_3d(ax, segs, faces, x, lo, hi, f"t = {i * frame_time:.2f} s")
@@ -277,10 +290,11 @@ def save_filmstrip(path, sim, frames, panels: Sequence[int], centres, frame_time
 
 
 def save_side_gif(path, sim, frames, frame_time: float, title: str = "",
-                  every: int = 1) -> Path:
+                  every: int = 1, side: str = "x", headroom: float = 1.0) -> Path:
     """An animated GIF (imageio) of every ``every``-th frame (and the last) of one cloth's
     flight through ``sim``'s scene: the side view of the whole flight beside the 3-D view of
-    the scene. ``frames`` as in :func:`save_filmstrip`."""
+    the scene. ``frames``, ``side`` and ``headroom`` as in :func:`save_filmstrip`."""
+    h = _side_axis(side)
     import imageio.v3 as iio
 
     plt = _pyplot()
@@ -289,7 +303,7 @@ def save_side_gif(path, sim, frames, frame_time: float, title: str = "",
     if sel[-1] != len(xs_all) - 1:
         sel.append(len(xs_all) - 1)
     faces = sim.model.faces.numpy()
-    segs, lo, hi = scene_bounds(sim)
+    segs, lo, hi = scene_bounds(sim, headroom)
     allx = np.concatenate([xs_all[i] for i in sel])
     slo = np.minimum(allx.min(0), lo) - 0.1
     shi = np.maximum(allx.max(0), hi) + 0.1
@@ -298,8 +312,8 @@ def save_side_gif(path, sim, frames, frame_time: float, title: str = "",
     for i in sel:
         x = xs_all[i]
         fig.clf()
-        side = fig.add_subplot(1, 2, 1)
-        _draw_side(side, segs, faces, [x], [""], limits=((slo[0], shi[0]), (slo[2], shi[2])))
+        _draw_side(fig.add_subplot(1, 2, 1), segs, faces, [x], [""],
+                   limits=((slo[h], shi[h]), (slo[2], shi[2])), side=side)
         ax = fig.add_subplot(1, 2, 2, projection="3d")
         _draw_3d(ax, segs, faces, x, lo, hi, "")
         fig.suptitle(f"{title}  t = {i * frame_time:.2f} s")

@@ -1,0 +1,487 @@
+"""Cloth folding: fold a cloth in half on a table, corners on corners, by two of its corners.
+
+The task is :class:`diffcloth.tasks.fold.FoldTask`: a 0.5 m square cloth (32x32 cells,
+gray-interlock) lies flat on a table (a box obstacle, friction 0.3; cloth-cloth 0.6,
+self-collision on) at the repulsion's equilibrium; a handle holds the two corners of the edge
+``y = 0.25`` for the first 2 s (200 steps of 0.01 s) along targets given per step, then lets
+go, and the cloth settles until 3 s (300 steps).
+
+**The mirror target and the fold error.** The fold line is ``y = 0`` (grid row ``j = 16``).
+Vertex ``(i, j)`` of the moving half (``j > 16``) has as target the final position of vertex
+``(i, 32 - j)`` of the fixed half (``j < 16``), its mirror image across the fold line, raised
+by one repulsion thickness (1 mm along z, where the upper layer rests on the lower one). The
+fold error is the mean distance of the moving half's vertices to their targets at the end,
+in % of the cloth's size (0.5 m).
+
+**Parameters.** Each corner's target is the semicircle lift (the corner turned about the fold
+line on a half circle, smoothstep-timed, from rest to rest) plus a cubic Hermite offset spline
+through 4 keyframe offsets per corner (at 0.5, 1, 1.5, 2 s; zero at 0 s; zero velocity at both
+ends): ``(4, 2, 3)`` = 24 numbers in metres; zero is the scripted fold.
+
+**Loss.** The mean squared distance of the moving half to its targets over the size squared,
+plus the final kinetic energy over ``M g size`` (M the cloth's mass): the cloth must be folded
+and at rest.
+
+**Methods** (the same parameters, the same start, zero; one full simulation = one sample):
+
+* ``scripted``: the semicircle lift itself (one sample).
+* ``ours``: gradient descent through the simulator on the loss's exact gradient through all
+  300 steps (a gradient sample is a forward with the tape plus the backward):
+  ``--optimizer ngd`` (default) steps ``--step`` metres along the normalized gradient from the
+  best parameters so far and halves the step after a sample worse than the best;
+  ``--optimizer adam`` is Adam (``--lr``).
+* ``cmaes``: CMA-ES (the ``cma`` package) on the loss, ``--sigma`` metres, its default
+  population (13 for 24 parameters).
+* ``--horizons K ...``: ours again with truncated backpropagation
+  (``Simulator.rollout(gradient_horizon=K)``'s cut: the state detached every K steps),
+  reported as ``ours_hK``.
+
+Every episode counts the edge-triangle intersections (``Simulator.intersections``) every 10
+steps and at the end. Writes ``fold.json`` (settings, machine, threads, per method the curve
+and totals, the goals, the figures), ``fold.md`` (the table), ``errors_vs_samples.png``,
+``best_fold_filmstrip.png`` and ``best_fold.gif`` (drawn by :mod:`diffcloth.viz`) into ``--out``
+(default ``results/fold``); ``fold.json`` and ``fold.md`` after every sample too, so a run cut
+short keeps its samples. ``--resolution``, ``--steps``, ``--fold-steps`` and ``--keyframes``
+change the task (docs/fold.md reports a 16x16 run).
+
+Examples::
+
+    python experiments/fold.py --quick
+    python experiments/fold.py --samples 20 --cma-samples 60 --horizons 150
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import diffcloth as dc
+from diffcloth import viz
+from diffcloth.runinfo import machine_info, output_dir, positive_float, positive_int, save_json
+from diffcloth.tasks.fold import FOLD_STEPS, KEYFRAMES, NUM_STEPS, RESOLUTION, FoldTask
+
+METHODS = ("scripted", "ours", "cmaes")
+GOAL_ERROR = 2.0  # %
+CHECK_EVERY = 10  # steps between intersection checks
+
+
+@dataclass
+class Episode:
+    """One full simulation: the loss and error of its end state and what its steps reported."""
+
+    loss: torch.Tensor
+    error: float  # fraction of the size
+    kinetic_energy: float  # J, at the end
+    max_speed: float  # m/s, at the end
+    fixed_drift: float  # m
+    forward_seconds: float
+    backward_seconds: float = 0.0
+    intersections_max: int = 0
+    intersection_checks: int = 0
+    checks_intersected: int = 0
+    fallback_steps: int = 0
+    newton_iterations: int = 0
+    gradient_growth: float | None = None
+    frames: list = field(default_factory=list)
+
+    def stats(self) -> dict:
+        return {k: getattr(self, k) for k in (
+            "kinetic_energy", "max_speed", "fixed_drift", "forward_seconds",
+            "backward_seconds", "intersections_max", "intersection_checks",
+            "checks_intersected", "fallback_steps", "newton_iterations", "gradient_growth")}
+
+
+def run_episode(task: FoldTask, params: torch.Tensor, gradient_horizon: int | None = None,
+                check_every: int = CHECK_EVERY, ke_weight: float = 1.0) -> Episode:
+    """Simulate the fold of ``params`` ``(K, 2, 3)`` (taped where they require grad), keeping
+    a frame every ``frame_steps`` steps. ``gradient_horizon``: the state is cut from the graph
+    every that many steps, as ``Simulator.rollout(gradient_horizon=...)`` cuts it."""
+    sim = task.sim
+    targets = task.targets(params)
+    state = sim.reset()
+    frames = [state.x.detach().clone()]
+    c = dict(intersections_max=0, intersection_checks=0, checks_intersected=0,
+             fallback_steps=0, newton_iterations=0)
+    check_s = 0.0
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # fallbacks are counted instead
+        for k in range(task.num_steps):
+            control = dc.Control(handle_targets=targets[k]) if k < task.fold_steps else None
+            state = sim.step(state, control)
+            c["fallback_steps"] += int(state.status.fallback)
+            c["newton_iterations"] += state.status.newton_iterations
+            if (gradient_horizon is not None and (k + 1) % gradient_horizon == 0
+                    and k + 1 < task.num_steps):
+                state = dataclasses.replace(state, x=state.x.detach(), v=state.v.detach())
+            if check_every and ((k + 1) % check_every == 0 or k + 1 == task.num_steps):
+                c0 = time.perf_counter()
+                hits = len(sim.intersections(state))
+                check_s += time.perf_counter() - c0
+                c["intersection_checks"] += 1
+                c["checks_intersected"] += int(hits > 0)
+                c["intersections_max"] = max(c["intersections_max"], hits)
+            if (k + 1) % task.scene.frame_steps == 0:
+                frames.append(state.x.detach().clone())
+    x, v = state.x, state.v
+    return Episode(loss=task.loss(x, v, ke_weight), error=task.error(x),
+                   kinetic_energy=float(task.kinetic_energy(v.detach())),
+                   max_speed=float(v.detach().norm(dim=1).max()),
+                   fixed_drift=task.fixed_drift(x),
+                   forward_seconds=time.perf_counter() - t0 - check_s, frames=frames, **c)
+
+
+class Recorder:
+    """The learning curve and totals of one method; keeps its best episode and parameters.
+    ``on_add(recorder)`` is called after each sample (the report written as it goes)."""
+
+    def __init__(self, name: str, label: str, on_add=None):
+        self.name, self.label, self.on_add = name, label, on_add
+        self.t0 = time.perf_counter()
+        self.curve: list[dict] = []
+        self.best: Episode | None = None
+        self.best_params = None
+        self.best_sample = 0
+
+    def add(self, ep: Episode, params: torch.Tensor, log=print, **extra) -> dict:
+        sample = len(self.curve) + 1
+        if self.best is None or ep.error < self.best.error:
+            self.best, self.best_sample = ep, sample
+            self.best_params = params.detach().clone()
+        row = {"sample": sample, "error": 100 * ep.error, "best": 100 * self.best.error,
+               "loss": float(ep.loss.detach()), "wall": time.perf_counter() - self.t0,
+               **ep.stats(), **extra}
+        self.curve.append(row)
+        log(f"{self.name} sample {sample}: error {row['error']:.2f}% (best {row['best']:.2f}%)"
+            f", KE {ep.kinetic_energy:.1e} J, intersections {ep.intersections_max}, "
+            f"{ep.forward_seconds:.1f} s + {ep.backward_seconds:.1f} s"
+            + "".join(f", {k} {v:.3g}" for k, v in extra.items() if isinstance(v, float)))
+        if self.on_add is not None:
+            self.on_add(self)
+        return row
+
+    def result(self, **extra) -> dict:
+        c = self.curve
+        first = next((r["sample"] for r in c if r["error"] <= GOAL_ERROR), None)
+        grad = [r for r in c if r["backward_seconds"] > 0]
+        fwd = [r for r in c if r["backward_seconds"] == 0]
+        mean = lambda rows, k: (sum(r[k] for r in rows) / len(rows)) if rows else None  # noqa: E731
+        b = self.best
+        return {"label": self.label, "best_error": 100 * b.error, "samples_to_best":
+                self.best_sample, "samples": len(c), f"samples_to_{GOAL_ERROR:g}pct": first,
+                "wall_time": c[-1]["wall"],
+                "forward_seconds_per_sample": mean(fwd, "forward_seconds"),
+                "gradient_sample_forward_seconds": mean(grad, "forward_seconds"),
+                "gradient_sample_backward_seconds": mean(grad, "backward_seconds"),
+                "intersections_max": max(r["intersections_max"] for r in c),
+                "intersection_checks": sum(r["intersection_checks"] for r in c),
+                "checks_intersected": sum(r["checks_intersected"] for r in c),
+                "fallback_steps": sum(r["fallback_steps"] for r in c),
+                "best_episode": {"error": 100 * b.error, **b.stats()},
+                "best_parameters": self.best_params.tolist(), "curve": c, **extra}
+
+
+# --- the methods -------------------------------------------------------------------------------
+def run_scripted(task: FoldTask, log=print, on_add=None) -> Recorder:
+    rec = Recorder("scripted", "scripted fold (semicircle)", on_add)
+    p = task.zero_parameters()
+    with torch.no_grad():
+        rec.add(run_episode(task, p), p, log)
+    return rec
+
+
+def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: float,
+             horizon: int | None = None, log=print, on_add=None) -> Recorder:
+    """Gradient descent on the loss through the simulator (see the module's text)."""
+    name = "ours" if horizon is None else f"ours_h{horizon}"
+    label = "ours" if horizon is None else f"ours, gradient_horizon={horizon}"
+    rec = Recorder(name, label, on_add)
+    p = task.zero_parameters().requires_grad_(True)
+    adam = torch.optim.Adam([p], lr=lr) if optimizer == "adam" else None
+    best = (math.inf, None, None)  # loss, parameters, gradient
+    for _ in range(samples):
+        ep = run_episode(task, p, gradient_horizon=horizon)
+        loss = float(ep.loss.detach())
+        t0 = time.perf_counter()
+        p.grad = None
+        if ep.loss.requires_grad:  # a truncated gradient can miss the handle's steps
+            ep.loss.backward()
+        ep.backward_seconds = time.perf_counter() - t0
+        ep.gradient_growth = task.sim.gradient_monitor.growth
+        ep.loss = ep.loss.detach()
+        g = torch.zeros_like(p) if p.grad is None else p.grad.detach().clone()
+        rec.add(ep, p, log, grad_norm=float(g.norm()), step=step if adam is None else lr)
+        with torch.no_grad():
+            if adam is not None:
+                adam.step()
+                continue
+            if loss < best[0]:
+                best = (loss, p.detach().clone(), g)
+            else:
+                step /= 2  # worse than the best: halve the step, from the best
+            gb = best[2]
+            p.copy_(best[1] - step * gb / gb.norm().clamp_min(1e-300))
+    return rec
+
+
+def run_cmaes(task: FoldTask, samples: int, sigma: float, seed: int, popsize: int | None,
+              log=print, on_add=None) -> Recorder:
+    """CMA-ES on the loss, from zero, at most ``samples`` simulations."""
+    import cma
+
+    rec = Recorder("cmaes", "CMA-ES", on_add)
+    shape = task.zero_parameters().shape
+    opts = {"seed": seed + 1, "verbose": -9, "maxfevals": samples}
+    if popsize is not None:
+        opts["popsize"] = popsize
+    es = cma.CMAEvolutionStrategy(np.zeros(task.num_parameters), sigma, opts)
+    while len(rec.curve) < samples:
+        xs = es.ask()
+        fs = []
+        for x in xs[: samples - len(rec.curve)]:
+            p = torch.tensor(x, dtype=torch.float64).reshape(shape)
+            with torch.no_grad():
+                ep = run_episode(task, p)
+            rec.add(ep, p, log, sigma=float(es.sigma))
+            fs.append(float(ep.loss))
+        if len(fs) < len(xs):
+            break
+        es.tell(xs, fs)
+    return rec
+
+
+# --- pictures ----------------------------------------------------------------------------------
+COLOURS = {"scripted": "tab:gray", "ours": "tab:blue", "cmaes": "tab:red"}  # ours_hK: the cycle
+
+
+def plot_curves(results: dict, path: Path) -> Path:
+    import matplotlib
+
+    viz.require_matplotlib("the plot")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for name, res in results.items():
+        c = res["curve"]
+        col = COLOURS.get(name)
+        for ax, key in ((axes[0], "sample"), (axes[1], "wall")):
+            xs = [max(r[key], 1e-3) for r in c]
+            ax.plot(xs, [r["error"] for r in c], ".", color=col, alpha=0.35, ms=4)
+            ax.plot(xs, [r["best"] for r in c], "-", color=col, marker="o" if len(c) == 1
+                    else None, label=f"{res['label']} ({res['best_error']:.2f}%)")
+    for ax, label in ((axes[0], "samples (full simulations)"), (axes[1], "wall time (s)")):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())  # log axes: the decades only
+        ax.axhline(GOAL_ERROR, color="k", lw=0.6, ls="--")
+        ax.set_xlabel(label)
+        ax.set_ylabel("fold error (% of the cloth size)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_title("best so far (line), each sample (dots); dashed: 2%")
+    axes[1].set_title("against wall time")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+PANELS = (0, 0.2, 0.35, 0.5, 0.6, 0.75, 1.0)  # the filmstrip's frames, fractions of the episode
+
+
+def write_best_fold(task: FoldTask, frames, label: str, error: float, out: Path,
+                    gif_every: int) -> dict:
+    """The best fold's filmstrip (side view along y and 3-D panels) and GIF, drawn by
+    :func:`diffcloth.viz.save_filmstrip` and :func:`diffcloth.viz.save_side_gif`."""
+    last = len(frames) - 1
+    panels = sorted({min(last, round(f * last)) for f in PANELS})
+    com = torch.stack([(task.masses[:, None] * x).sum(0) / task.total_mass for x in frames])
+    ft = task.scene.frame_time
+    strip = viz.save_filmstrip(out / "best_fold_filmstrip.png", task.sim, frames, panels, com,
+                               ft, f"best fold: {label}, error {100 * error:.2f}%", side="y",
+                               headroom=0.6 * task.size)
+    gif = viz.save_side_gif(out / "best_fold.gif", task.sim, frames, ft, label, gif_every,
+                            side="y", headroom=0.6 * task.size)
+    return {"best_fold_filmstrip": strip.name, "best_fold_gif": gif.name}
+
+
+# --- report ------------------------------------------------------------------------------------
+def _fmt(v, spec=".3g"):
+    return "-" if v is None else format(v, spec)
+
+
+def format_table(results: dict) -> str:
+    lines = ["| method | fold error % | samples (to best; to <= 2%) | wall s | s per sample "
+             "(fwd; fwd + bwd) | intersections (max; checks hit / checks) | final KE J | "
+             "fixed half drift mm |", "|" + "---|" * 8]
+    for r in results.values():
+        b = r["best_episode"]
+        fb = (f"{_fmt(r['gradient_sample_forward_seconds'], '.1f')} + "
+              f"{_fmt(r['gradient_sample_backward_seconds'], '.1f')}"
+              if r["gradient_sample_forward_seconds"] else "-")
+        lines.append(
+            f"| {r['label']} | {r['best_error']:.2f} | {r['samples_to_best']} of "
+            f"{r['samples']}; {_fmt(r[f'samples_to_{GOAL_ERROR:g}pct'], 'd')} | "
+            f"{r['wall_time']:.0f} | {_fmt(r['forward_seconds_per_sample'], '.1f')}; {fb} | "
+            f"{r['intersections_max']}; {r['checks_intersected']} / "
+            f"{r['intersection_checks']} | {b['kinetic_energy']:.1e} | "
+            f"{1e3 * b['fixed_drift']:.1f} |")
+    return "\n".join(lines)
+
+
+def goals(results: dict) -> dict:
+    """Ours within 2% in at most 100 samples and in at most a third of CMA-ES's samples to
+    the same error; no intersection in any episode."""
+    key = f"samples_to_{GOAL_ERROR:g}pct"
+    ours = results.get("ours", {}).get(key)
+    out = {"ours_samples_to_2pct": ours, "ours_within_100": ours is not None and ours <= 100}
+    if "cmaes" in results:
+        c = results["cmaes"]
+        cma_s = c[key]
+        out["cmaes_samples_to_2pct"] = cma_s
+        out["cmaes_samples"] = c["samples"]
+        # a CMA-ES run that never got there needs more than its budget
+        need = cma_s if cma_s is not None else c["samples"] + 1
+        out["ratio_at_least"] = None if ours is None else need / ours
+        out["ratio_3x"] = ours is not None and need >= 3 * ours
+    out["zero_intersections"] = all(r["intersections_max"] == 0 for r in results.values())
+    return out
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--resolution", type=positive_int, default=RESOLUTION,
+                   help="cells per side of the cloth (even)")
+    p.add_argument("--steps", type=positive_int, default=NUM_STEPS, help="steps of 0.01 s")
+    p.add_argument("--fold-steps", type=positive_int, default=FOLD_STEPS,
+                   help="steps the handle holds the corners")
+    p.add_argument("--keyframes", type=positive_int, default=KEYFRAMES,
+                   help="keyframe offsets per corner")
+    p.add_argument("--samples", type=positive_int, default=20, help="ours' simulations")
+    p.add_argument("--cma-samples", type=positive_int, default=60, help="CMA-ES's simulations")
+    p.add_argument("--horizons", type=positive_int, nargs="*", default=[],
+                   help="gradient horizons K: ours again with truncated backpropagation")
+    p.add_argument("--horizon-samples", type=positive_int, default=None,
+                   help="simulations of each truncated run (default: --samples)")
+    p.add_argument("--optimizer", default="ngd", choices=("ngd", "adam"))
+    p.add_argument("--step", type=positive_float, default=0.05,
+                   help="ngd: the first step along the normalized gradient (m)")
+    p.add_argument("--lr", type=positive_float, default=0.01, help="adam: its step (m)")
+    p.add_argument("--sigma", type=positive_float, default=0.02, help="CMA-ES sigma0 (m)")
+    p.add_argument("--popsize", type=positive_int, default=None, help="CMA-ES population")
+    p.add_argument("--seed", type=int, default=0, help="CMA-ES's seed")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads")
+    p.add_argument("--gif-every", type=positive_int, default=2, help="frames per GIF frame")
+    p.add_argument("--out", default="results/fold", help="results folder")
+    p.add_argument("--quick", action="store_true",
+                   help="8x8 cloth, 60 steps, 3 samples per method: the pipeline in seconds")
+    return p.parse_args(argv)
+
+
+def write_report(args, task: FoldTask, recs: dict, out: Path, t0: float, final: bool,
+                 plots: bool = True, **settings) -> dict:
+    """Writes ``fold.json`` and ``fold.md`` of the methods run so far, with ``plots`` their
+    curves, with ``final`` the best fold's filmstrip and GIF too."""
+    results = {k: r.result() for k, r in recs.items()}
+    figures = {}
+    if plots or final:
+        figures["errors_vs_samples"] = plot_curves(results, out / "errors_vs_samples.png").name
+    best_name = min(recs, key=lambda k: recs[k].best.error)
+    best = recs[best_name].best
+    if final:
+        figures.update(write_best_fold(task, best.frames, results[best_name]["label"],
+                                       best.error, out, args.gif_every))
+    table = format_table(results)
+    g = goals(results)
+    payload = {
+        "settings": {**{k: v for k, v in vars(args).items() if k != "out"}, **settings,
+                     "resolution": task.resolution, "num_steps": task.num_steps,
+                     "fold_steps": task.fold_steps, "keyframes": task.keyframes,
+                     "dt": task.sim.dt, "size": task.size, "cloth_mass": task.total_mass,
+                     "check_every": CHECK_EVERY},
+        "machine": machine_info(), "threads": torch.get_num_threads(),
+        "wall_time": time.perf_counter() - t0, "complete": final, "methods": results,
+        "goals": g, "best_fold": {"method": best_name, "error": 100 * best.error,
+                                  **best.stats()},
+        "figures": figures, "table": table,
+    }
+    save_json(out / "fold.json", payload)
+    (out / "fold.md").write_text("# Cloth folding\n\n" + table + "\n\ngoals: " + ", ".join(
+        f"{k} {v}" for k, v in g.items()) + "\n", encoding="utf-8")
+    return payload
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    out = output_dir(args.out)  # fail now rather than after the run
+    torch.set_num_threads(args.threads)
+    samples, cma_samples = args.samples, args.cma_samples
+    h_samples = args.horizon_samples or samples
+    task_kw = {"resolution": args.resolution, "num_steps": args.steps,
+               "fold_steps": args.fold_steps, "keyframes": args.keyframes}
+    horizons = list(args.horizons)
+    if args.quick:
+        task_kw.update(resolution=8, num_steps=60, fold_steps=40)
+        samples, cma_samples, h_samples = (min(s, 3) for s in (samples, cma_samples, h_samples))
+        horizons = [h for h in horizons if h < 60] or [30]
+    if task_kw["fold_steps"] > task_kw["num_steps"]:
+        raise SystemExit(f"--fold-steps ({task_kw['fold_steps']}) must not exceed --steps "
+                         f"({task_kw['num_steps']})")
+    if task_kw["resolution"] % 2:
+        raise SystemExit(f"--resolution must be even (a row of vertices on the fold line), "
+                         f"got {task_kw['resolution']}")
+    bad = [h for h in horizons if h >= task_kw["num_steps"]]
+    if bad:
+        raise SystemExit(f"--horizons must be below --steps ({task_kw['num_steps']}), got {bad}")
+    task = FoldTask(**task_kw)
+    log = lambda s: print(s, flush=True)  # noqa: E731
+    t0 = time.perf_counter()
+    settings = {"samples": samples, "cma_samples": cma_samples, "horizons": horizons,
+                "horizon_samples": h_samples}
+    recs = {}
+
+    def on_add(rec):  # the report as it goes: a run cut short keeps its samples
+        write_report(args, task, {**recs, rec.name: rec}, out, t0, False, plots=False,
+                     **settings)
+
+    runs = [m for m in METHODS if m in args.methods]
+    if "ours" in runs:
+        runs += [f"ours_h{h}" for h in horizons]  # the truncated gradients last
+    for name in runs:
+        if name == "scripted":
+            recs[name] = run_scripted(task, log, on_add)
+        elif name == "ours":
+            recs[name] = run_ours(task, samples, args.optimizer, args.step, args.lr, log=log,
+                                  on_add=on_add)
+        elif name == "cmaes":
+            popsize = min(args.popsize or 99, cma_samples) if args.quick else args.popsize
+            recs[name] = run_cmaes(task, cma_samples, args.sigma, args.seed, popsize, log,
+                                   on_add)
+        else:
+            h = int(name.removeprefix("ours_h"))
+            recs[name] = run_ours(task, h_samples, args.optimizer, args.step, args.lr,
+                                  horizon=h, log=log, on_add=on_add)
+        if name != runs[-1]:
+            write_report(args, task, recs, out, t0, False, **settings)
+    payload = write_report(args, task, recs, out, t0, True, **settings)
+    print(payload["table"])
+    print("goals:", payload["goals"])
+    print(f"wall time {payload['wall_time']:.0f} s; wrote {out / 'fold.json'}")
+    return payload
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,190 @@
+"""The cloth fold (experiments/fold.py, diffcloth.tasks.fold): the scene, the trajectories, the
+mirror targets, the truncated gradient against Simulator.rollout's, and the --quick run."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import diffcloth as dc
+from diffcloth.tasks.fold import FoldTask, hermite_basis
+
+ROOT = Path(__file__).resolve().parents[1]
+f64 = torch.float64
+
+
+def _experiment():
+    spec = importlib.util.spec_from_file_location("fold_experiment",
+                                                  ROOT / "experiments" / "fold.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["fold_experiment"] = mod  # its dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_hermite_basis():
+    W = hermite_basis(40, 4)
+    assert W.shape == (40, 4)
+    # the knots at u = k / 4 (rows 9, 19, 29, 39) are the keyframes themselves
+    assert torch.allclose(W[[9, 19, 29, 39]], torch.eye(4, dtype=f64))
+    # zero offset and zero velocity at u = 0, zero velocity at u = 1
+    assert float(W[0].abs().max()) < 0.03
+    assert torch.allclose(W[-1], W[-2], atol=0.03)
+    # equal offsets at every keyframe give that offset from the second keyframe on
+    assert torch.allclose(W[19:].sum(1), torch.ones(21, dtype=f64))
+
+
+def test_scene_targets_and_mirror():
+    task = FoldTask(resolution=8, num_steps=20, fold_steps=10)
+    x0 = task.x0
+    r = task.thickness
+    assert task.sim.handles_self_collision and task.sim.proximity_enabled
+    # the cloth rests just under one repulsion thickness above the table top (z = 0)
+    assert 0.99 * r < float(x0[:, 2].min()) == float(x0[:, 2].max()) < r
+    corners = x0[task.corners]
+    assert torch.allclose(corners[:, :2], torch.tensor([[-0.25, 0.25], [0.25, 0.25]], dtype=f64))
+    # every moving vertex's mirror is its reflection across y = 0
+    m, mi = x0[task.moving], x0[task.mirror]
+    assert torch.allclose(m[:, 0], mi[:, 0]) and torch.allclose(m[:, 1], -mi[:, 1])
+    assert bool((m[:, 1] > 0).all()) and task.moving.numel() == task.fixed.numel() == 36
+    # the scripted path (zero parameters) ends on the mirror corners, raised by r
+    t = task.targets(task.zero_parameters())
+    assert t.shape == (10, 2, 3)
+    end = corners.clone()
+    end[:, 1] *= -1
+    end[:, 2] += r
+    assert torch.allclose(t[-1], end)
+    assert float(t[4, :, 2].min()) > 0.2  # over the top of the semicircle mid-way
+    # a folded copy of the cloth (each moving vertex on its target) has zero error
+    folded = x0.clone()
+    folded[task.moving] = task.mirror_targets(x0)
+    assert task.error(folded) == 0.0 and task.error(x0) > 0.5
+
+
+def test_fold_error_of_known_configurations():
+    """The flat cloth: each moving vertex at height z, its target at (x, -y, z + r), so its
+    distance is sqrt((2 y)^2 + r^2); a folded copy moved 1 cm along x: 1 cm everywhere."""
+    task = FoldTask(resolution=8, num_steps=20, fold_steps=10)
+    r, n, size = task.thickness, task.resolution, task.size
+    ys = [-size / 2 + j * size / n for j in range(n // 2 + 1, n + 1)]
+    flat = sum((n + 1) * ((2 * y) ** 2 + r**2) ** 0.5 for y in ys) / ((n + 1) * len(ys))
+    assert task.error(task.x0) == pytest.approx(flat / size, rel=1e-12)
+    folded = task.x0.clone()
+    folded[task.moving] = task.mirror_targets(task.x0) + torch.tensor([0.01, 0, 0], dtype=f64)
+    assert task.error(folded) == pytest.approx(0.01 / size, rel=1e-12)
+    # and the loss of that copy: the squared distance over size^2, nothing moving
+    loss = task.loss(folded, torch.zeros_like(folded))
+    assert float(loss) == pytest.approx((0.01 / size) ** 2, rel=1e-12)
+
+
+def test_resting_cloth_stays_put():
+    task = FoldTask(resolution=8, num_steps=20, fold_steps=10)
+    sim = task.sim
+    state = sim.reset()
+    hold = dc.Control(handle_targets=task.x0[task.corners])
+    for _ in range(10):
+        state = sim.step(state, hold)
+    assert float((state.x - task.x0).norm(dim=1).max()) < 1e-6
+    assert float(task.kinetic_energy(state.v)) < 1e-12
+
+
+def test_scripted_fold_beats_doing_nothing():
+    """The semicircle lift (zero parameters) on the --quick task: less than half the error of
+    the cloth left flat (which stays put, above), without intersections."""
+    fold = _experiment()
+    task = FoldTask(resolution=8, num_steps=60, fold_steps=40)
+    with torch.no_grad():
+        ep = fold.run_episode(task, task.zero_parameters())
+    assert ep.error < 0.5 * task.error(task.x0)
+    assert ep.intersections_max == 0 and ep.intersection_checks == 6
+
+
+def test_gradient_against_finite_differences():
+    """The loss's gradient through a short fold (taped contact with the table and the cloth)
+    against central differences of 1e-6 m (float64), for three parameters. Larger steps
+    cross contact events: at 1e-4 m the difference quotient is off by a factor of ten."""
+    fold = _experiment()
+    task = FoldTask(resolution=4, num_steps=30, fold_steps=20, keyframes=2)
+    torch.manual_seed(0)
+    p0 = 0.01 * torch.randn(2, 2, 3, dtype=f64)
+    p = p0.clone().requires_grad_(True)
+    fold.run_episode(task, p, check_every=0).loss.backward()
+    h = 1e-6
+    for idx in [(0, 0, 1), (1, 1, 2), (0, 1, 0)]:
+        e = torch.zeros_like(p0)
+        e[idx] = h
+        with torch.no_grad():
+            lp = float(fold.run_episode(task, p0 + e, check_every=0).loss)
+            lm = float(fold.run_episode(task, p0 - e, check_every=0).loss)
+        fd = (lp - lm) / (2 * h)
+        assert abs(float(p.grad[idx])) > 0.01, idx
+        assert float(p.grad[idx]) == pytest.approx(fd, rel=2e-3), idx
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fold")
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "fold.py"), "--quick", "--samples", "2",
+         "--cma-samples", "2", "--horizon-samples", "2", "--out", str(out)],
+        capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def test_quick_run_writes_everything(quick_run):
+    out = quick_run
+    for name in ("fold.json", "fold.md", "errors_vs_samples.png", "best_fold_filmstrip.png",
+                 "best_fold.gif"):
+        assert (out / name).stat().st_size > 0, name
+    data = json.loads((out / "fold.json").read_text())
+    assert data["complete"] is True
+    assert set(data["methods"]) == {"scripted", "ours", "ours_h30", "cmaes"}
+    assert data["threads"] == 1 and data["machine"]["cores"] >= 1
+    assert data["settings"]["resolution"] == 8 and data["settings"]["num_steps"] == 60
+    for name, res in data["methods"].items():
+        assert res["samples"] == len(res["curve"]) == (1 if name == "scripted" else 2)
+        assert res["intersection_checks"] > 0 and res["intersections_max"] == 0
+        assert res["best_error"] == min(r["error"] for r in res["curve"])
+    # ours starts from the scripted fold: its first sample is the scripted episode
+    assert data["methods"]["ours"]["curve"][0]["error"] == pytest.approx(
+        data["methods"]["scripted"]["best_error"], rel=1e-9)
+    assert set(data["figures"].values()) == {"errors_vs_samples.png",
+                                              "best_fold_filmstrip.png", "best_fold.gif"}
+    assert data["goals"]["zero_intersections"] is True
+    assert "| ours |" in (out / "fold.md").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--resolution", "7"], "--resolution must be even"),
+    (["--steps", "50", "--fold-steps", "60"], "must not exceed --steps"),
+    (["--steps", "50", "--fold-steps", "40", "--horizons", "50"], "--horizons must be below"),
+    (["--samples", "0"], "samples"),
+])
+def test_bad_arguments(args, message, tmp_path, capsys):
+    """Clear errors before anything runs: argparse's for a bad number, the experiment's for
+    settings that do not fit together."""
+    with pytest.raises(SystemExit) as exit_:
+        _experiment().main([*args, "--out", str(tmp_path)])
+    assert message in str(exit_.value.code) + capsys.readouterr().err
+
+
+def test_filmstrip_side_views(tmp_path):
+    """diffcloth.viz draws the side view along x (the throw's) or y (the fold's), nothing else."""
+    from diffcloth import viz
+
+    pytest.importorskip("matplotlib")
+    task = FoldTask(resolution=4, num_steps=4, fold_steps=2)
+    frames = [task.x0, task.x0 + 0.01]
+    for side in ("x", "y"):
+        path = viz.save_filmstrip(tmp_path / f"{side}.png", task.sim, frames, [0, 1],
+                                  torch.stack([f.mean(0) for f in frames]), 0.04, side=side,
+                                  headroom=0.3)
+        assert path.stat().st_size > 0
+    with pytest.raises(ValueError, match="side must be one of"):
+        viz.save_side_gif(tmp_path / "z.gif", task.sim, frames, 0.04, side="z")
