@@ -278,8 +278,8 @@ def test_demo_user_errors_before_any_work(monkeypatch, capsys, tmp_path, argv, t
 
 
 def test_demo_saves_each_method(monkeypatch, tmp_path, capsys):
-    """Interrupted in its third method, the demo has left the first two in
-    material_estimation.json, marked partial, with the quick run's sizes."""
+    """Interrupted in its third method, the demo ends with one line (exit 130) and has left
+    the first two in material_estimation.json, marked partial, with the quick run's sizes."""
     import diffcloth.demo
     from diffcloth.estimation.experiment import COLUMNS, METHOD_LABELS, METHODS
 
@@ -292,8 +292,9 @@ def test_demo_saves_each_method(monkeypatch, tmp_path, capsys):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(diffcloth.demo, "run_fabric", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        cli.main(["demo", "--quick", "--out", str(tmp_path)])
+    assert cli.main(["demo", "--quick", "--out", str(tmp_path)]) == 130
+    assert capsys.readouterr().err.strip() == (f"diffcloth demo: interrupted; the results so "
+                                               f"far are in {tmp_path}")
     data = json.loads((tmp_path / "material_estimation.json").read_text())
     assert data["partial"] is True and data["settings"]["fabrics"] == ["gray-interlock"]
     assert data["settings"]["quick"] is True and data["settings"]["iterations"] == 30
