@@ -107,8 +107,24 @@ class ClothModel:
         self._proximity_topology()
         self.topology_key = ops.new_topology_key()
         weakref.finalize(self, ops.release_topology, self.topology_key)
+        self._kept_masses = None  # (densities, vertex masses) of the last masses without grad
 
-
+    def vertex_masses(self, density: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` lumped vertex masses (kg): a third of each face's mass (``density`` ``(M,)``
+        kg/m^2 per material, times the face's rest area) on each of its vertices.
+        Differentiable in ``density`` where it requires grad; otherwise the masses of the last
+        densities seen are reused while they are equal (a shared tensor: do not modify it in
+        place)."""
+        tracked = torch.is_grad_enabled() and density.requires_grad
+        kept = self._kept_masses
+        if not tracked and kept is not None and torch.equal(kept[0], density.detach()):
+            return kept[1]
+        face_mass = density[self.face_material] * self.face_area / 3
+        masses = torch.zeros(self.num_vertices, dtype=DTYPE).index_add_(
+            0, self.faces.reshape(-1), face_mass.repeat_interleave(3))
+        if not tracked:
+            self._kept_masses = (density.detach().clone(), masses)
+        return masses
 
     def _proximity_topology(self):
         """Edges as ArcSim holds them (:func:`arcsim_edges`) and the areas of vertices and

@@ -16,14 +16,15 @@ The public API, by part:
     :func:`recording_stats`, :func:`collision_stats`, :func:`collision_stats_info`,
     :func:`reset_collision_stats`, :func:`compare_backwards`, :func:`capture_zone_backwards`.
 The ops underneath, their autograd formulas and named results are in
-``diffcloth._collision_ops``.
+``diffcloth._collision_ops``; the status of a :func:`resolve` call is read from its result in
+``diffcloth._collision_status``, and its response rebuilt differentiably in
+``diffcloth._collision_response``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import warnings
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
@@ -39,6 +40,7 @@ from ._collision_ccd import (  # noqa: F401  (public API)
     vertex_face_ccd,
 )
 from ._collision_ops import CollideResult  # noqa: F401  (public API)
+from ._collision_response import differentiable_response
 from ._collision_stats import (  # noqa: F401  (public API)
     COMPARE_MAX_SIZE,
     DEFAULT_STATS_CAPACITY,
@@ -51,6 +53,12 @@ from ._collision_stats import (  # noqa: F401  (public API)
     record_stats,
     recording_stats,
     reset_collision_stats,
+)
+from ._collision_status import (  # noqa: F401  (public API)
+    NO_QP_WORK,
+    CollisionStatus,
+    QPWork,
+    status_of,
 )
 from .tensors import as_float64, caller_dtype
 
@@ -100,61 +108,6 @@ def project(x, mass, G, h, backward: str = "qr"):
 # ---------------------------------------------------------------------------------------------
 # Detection and response for one cloth step
 # ---------------------------------------------------------------------------------------------
-
-
-class QPWork(NamedTuple):
-    """The work of the impact zones' QPs in one detection round, or summed over a step's."""
-
-    qps: int  # QPs solved
-    iterations: int  # outer iterations of their active-set method
-    changes: int  # constraints that entered or left a working set one at a time
-    zones_kept: int  # zones unchanged since the round before: their solution kept, no QP
-    started: int  # constraints the QPs started from (warm starts)
-    hinted: int  # constraints that were active in the previous step (the hint), in them
-    # QPs solved first from a guessed start (the hint, a merged zone's new impacts), and those
-    # of them solved again from their own start: the guess's solution was not strict, so it
-    # might have differed in its last digits
-    guessed: int
-    retried: int
-    # constraints whose start came factored from the round before (a merged zone's previous
-    # working set, updated in place instead of factored again)
-    reused: int
-
-
-NO_QP_WORK = QPWork(*(0,) * len(QPWork._fields))
-
-
-@dataclass
-class CollisionStatus:
-    """Outcome of :func:`resolve`, returned as data (nothing is printed)."""
-
-    iterations: int  # detection-and-solve rounds
-    impacts: int  # impacts found in all rounds
-    zones: int  # impact zones at the end
-    converged: bool  # the QPs resolved every impact
-    fallback: bool  # some zones fell back to rigid zones kept at their start positions
-    fallback_zones: int
-    # zones whose QP solution moved a vertex past the move bound (twice the zone's motion over
-    # the step plus twice the thickness and the obstacles' motion), made rigid instead
-    bounded_zones: int = 0
-    detection_seconds: float = 0.0  # broad and narrow phase, all rounds (wall time)
-    response_seconds: float = 0.0  # impact zones, QPs and the rigid fallback (wall time)
-    # per detection round: (round, impacts found, zones solved, detection s, response s);
-    # round -1 is the rigid fallback
-    rounds: tuple = ()
-    # the work of the zones' QPs: their sums over the rounds, and per detection round
-    qp_work: QPWork = NO_QP_WORK
-    round_work: tuple = ()  # of QPWork
-    # how the broad phase met the obstacle's trees: "built" (a new mesh, or reuse_trees off),
-    # "refitted" (it moved), "kept" (it did not move since the previous call on this thread)
-    obstacle_trees: str = "built"
-    # (K, 5) int64: kind and vertices of the impacts the response held active (lam > 0) in
-    # zones whose QP solution is strict (see CollideResult.settled), the ``hint`` of the next
-    # step's resolve
-    contacts: torch.Tensor | None = None
-    # (n,) bool: the cloth vertices the rigid fallback kept at their start positions (None when
-    # it did not act)
-    frozen: torch.Tensor | None = None
 
 
 def mesh_edges(faces):
@@ -312,7 +265,7 @@ def resolve(
         True,
         aliases,
     )
-    status = _status_of(out)
+    status = status_of(out)
     for log in _STATUS_LOGS:
         log.append(status)
     if status.fallback:
@@ -325,106 +278,11 @@ def resolve(
     tracked = (x_start, x_end, mass, obs_start, obs_end)
     if not (torch.is_grad_enabled() and any(v.requires_grad for v in tracked)):
         return out.z, status
-    z = _differentiable_response(out, x_start, x_end, mass, obs_start, obs_end, thickness,
-                                 backward == "qr")
+    z = differentiable_response(out, x_start, x_end, mass, obs_start, obs_end, thickness,
+                                backward == "qr")
     # The same values as without autograd (the rebuild can differ in the last bit, which
     # contact thresholds would amplify over a rollout), with the rebuild's gradient.
     return z + (out.z - z).detach(), status
-
-
-def _status_of(out: CollideResult) -> CollisionStatus:
-    s = [int(v) for v in out.status]
-    rounds = tuple((int(r[0]), int(r[1]), int(r[2]), float(r[3]), float(r[4]))
-                   for r in out.rounds.tolist())
-    work = tuple(QPWork(*r) for r in out.work.tolist())
-    total = QPWork(*(sum(column) for column in zip(*work))) if work else NO_QP_WORK
-    contacts = torch.cat([out.kind[out.settled, None], out.verts[out.settled]], dim=1)
-    return CollisionStatus(s[0], s[1], s[2], bool(s[3]), bool(s[4]), s[5], s[6],
-                           float(out.timing[0]), float(out.timing[1]), rounds, total, work,
-                           obstacle_trees=_TREE_FITS[s[7]],
-                           contacts=contacts, frozen=out.frozen if bool(s[4]) else None)
-
-
-_TREE_FITS = ("built", "refitted", "kept")
-
-
-def _differentiable_response(out: CollideResult, x_start, x_end, mass, obs_start, obs_end,
-                             thickness, use_qr, chain: bool = True):
-    """The response of ``out`` again, differentiable: the impact geometry from the positions at
-    the times of impact, then the impact-zone projection of x_end (started from the active set
-    found by ``collide``), with the rigid fallback's vertices at x_start.
-
-    An impact found in a later detection round met the motion from x_start to the previous
-    round's solution. With ``chain``, that solution is rebuilt as the projection of x_end on the
-    impacts of the rounds before (the rounds' own QPs), so the gradient follows it too; where
-    the rebuild does not reproduce the detection's positions (to 1e-9 m), or where a rigid
-    fallback froze vertices, those ends are taken as constants (``chain=False``)."""
-    n = x_start.shape[0]
-    sel = out.in_qp.nonzero().squeeze(1)
-    keep = out.frozen[:, None]
-    if sel.numel() == 0:
-        return torch.where(keep, x_start, x_end)
-    verts, kind, t = out.verts[sel], out.kind[sel], out.t[sel]
-    normal, bary, flags = out.normal[sel], out.bary[sel], out.flags[sel]
-    rounds = out.iteration[sel]
-    all_start = torch.cat([x_start, obs_start])
-    is_obs = verts >= n
-    cloth_verts = torch.where(is_obs, torch.full_like(verts, -1), verts)
-    obs_end_pts = torch.cat([x_end, obs_end])[verts]  # obstacle rows: their fixed end positions
-    found_ends = out.impact_x_end[sel]  # each impact's motion end as the detection saw it
-
-    def geometry(idx, end):
-        """Normals, weights and offsets of the impacts ``idx``; their cloth vertices' motion
-        ends at ``end`` (n, 3), or, with None, at the detection's ends (constants)."""
-        Ps = all_start[verts[idx]]
-        Pe = torch.cat([x_end if end is None else end, obs_end])[verts[idx]]
-        if end is None:
-            later = (rounds[idx] != 0)[:, None, None] & (verts[idx] < n)[:, :, None]
-            Pe = torch.where(later, found_ends[idx], Pe)
-        normals = torch.zeros(idx.numel(), 3, dtype=torch.float64)
-        wts = torch.zeros(idx.numel(), 4, dtype=torch.float64)
-        for k in (VERTEX_FACE, EDGE_EDGE):
-            sub = (kind[idx] == k).nonzero().squeeze(1)
-            if sub.numel() == 0:
-                continue
-            j = idx[sub]
-            t_k = time_of_impact(Ps[sub], Pe[sub], t[j])
-            n_k, w_k, _ = impact_geometry(k, Ps[sub], Pe[sub], t_k, normal[j], bary[j],
-                                          flags[j])
-            normals = normals.index_put((sub,), n_k)
-            wts = wts.index_put((sub,), w_k)
-        h = ((wts * is_obs[idx]) * (obs_end_pts[idx] * normals[:, None, :]).sum(-1)).sum(-1)
-        return normals, wts, h - thickness
-
-    last = int(rounds.max())
-    if not (chain and last > 0 and not bool(out.frozen.any())):
-        normals, wts, h = geometry(torch.arange(sel.numel()), None)
-    else:
-        parts, end = [], x_end
-        for r in range(last + 1):
-            idx = (rounds == r).nonzero().squeeze(1)
-            parts.append((idx, *geometry(idx, end)))
-            if r == last:
-                break
-            done = torch.cat([p[0] for p in parts])
-            nrm, w, hh = (torch.cat([p[i] for p in parts]) for i in (1, 2, 3))
-            # started from the final active set's members among them (a start, not a result)
-            end = cops._ops.impact_projection(x_end, mass, cloth_verts[done], nrm, w, hh,
-                                              out.lam[sel][done] > 0, use_qr)[0]
-            nxt = (rounds == r + 1).nonzero().squeeze(1)
-            rows = verts[nxt] < n
-            gap = (end.detach()[verts[nxt][rows]] - found_ends[nxt][rows]).abs()
-            if gap.numel() and gap.max() > 1e-9:
-                return _differentiable_response(out, x_start, x_end, mass, obs_start, obs_end,
-                                                thickness, use_qr, chain=False)
-        order = torch.cat([p[0] for p in parts])
-        inv = torch.empty_like(order)
-        inv[order] = torch.arange(order.numel())
-        normals, wts, h = (torch.cat([p[i] for p in parts])[inv] for i in (1, 2, 3))
-    active = out.lam[sel] > 0  # the QPs were solved in collide: start from that active set
-    z_qp = cops._ops.impact_projection(x_end, mass, cloth_verts, normals, wts, h,
-                                       active, use_qr)[0]
-    return torch.where(keep, x_start, z_qp)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -155,7 +155,7 @@ def energies(simulator, x: torch.Tensor, v: torch.Tensor | None = None,
         if v.shape != (n, 3):
             raise ValueError(f"v must have shape ({n}, 3), got {tuple(v.shape)}")
     options = simulator.scene.model
-    mass = simulator._masses(params)
+    mass = simulator.masses(params)
     C00, C11, C01 = _strains(x, model.dm_inv, model.faces)
     if options.stretching_lookup == "grid":
         k = stretching_stiffness_grid(C00, C11, C01, params.stretching, model.face_material)
@@ -177,3 +177,12 @@ def energies(simulator, x: torch.Tensor, v: torch.Tensor | None = None,
     kinetic = x.new_zeros(()) if v is None else 0.5 * (mass[:, None] * v * v).sum()
     gravity = -(mass[:, None] * x * params.gravity).sum()
     return dict(kinetic=kinetic, stretching=stretch.sum(), bending=bend, gravity=gravity)
+
+
+def energy_values(simulator, state, params) -> dict[str, float]:
+    """:meth:`Simulator.energy`: the :func:`energies` of ``state`` (float64, checked) for
+    ``params`` as floats (J), with ``elastic``, stretching plus bending."""
+    with torch.no_grad():
+        e = {k: float(t) for k, t in energies(simulator, state.x, state.v, params).items()}
+    e["elastic"] = e["stretching"] + e["bending"]
+    return e

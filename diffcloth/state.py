@@ -14,7 +14,7 @@ from .collision import NO_QP_WORK, QPWork
 from .material import Material
 from .scene import Scene
 from .scene_checks import check_device
-from .tensors import DTYPE, as_float64
+from .tensors import DTYPE, as_float64, caller_dtype
 
 __all__ = ["Control", "Parameters", "State", "StepStatus"]
 
@@ -79,6 +79,25 @@ class StepStatus:
                 message += (f", {cs.bounded_zones} of them because their response would have "
                             "moved the cloth past the move bound")
         return cls(collisions=True, message=message, **shared)
+
+    def record_solve(self, report, proximity: int, proximity_seconds: float,
+                     solve_seconds: float) -> None:
+        """Fill in the implicit solve's part of the status from ``report`` (the information
+        :func:`diffcloth.ops.implicit_step` returns): its ``proximity`` constraints, the
+        seconds spent finding them and in the solve, the Newton iterations and the per-stage
+        seconds and counts (the collision stages from this status' own fields)."""
+        self.proximity = proximity
+        self.proximity_seconds = proximity_seconds
+        self.solve_seconds = solve_seconds
+        self.newton_iterations, self.newton_residual = report.iterations, report.residual
+        self.stage_seconds = {**report.assembly_seconds, "factorization": report.factor_seconds,
+                              "solve": report.solve_seconds, "contact": report.contact_seconds,
+                              "proximity pairs": self.proximity_seconds,
+                              "collision detection": self.detection_seconds,
+                              "collision response": self.response_seconds}
+        self.stage_counts = {**report.assembly_elements, "contact": report.contact_pairs,
+                             "contact friction": report.contact_friction_pairs,
+                             "proximity pairs": self.proximity, "impacts": self.impacts}
 
 
 @dataclass
@@ -210,3 +229,120 @@ class Parameters:
     def as_dict(self) -> dict:
         """``{field name: tensor}``, the step's inputs of these names."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+# --- coercion: the caller's state and controls, in float64 and checked, and back ---------------
+def state64(state: State, num_vertices: int, num_obstacle_vertices: int) -> State:
+    """``state`` with float64 tensors (a float32 state converted), shapes and values checked
+    (``num_vertices`` cloth and ``num_obstacle_vertices`` obstacle vertices); ``state`` itself
+    when nothing changes."""
+    if not isinstance(state, State):
+        raise TypeError(f"state must be a State, got {type(state).__name__}")
+    n = num_vertices
+    x = as_float64(state.x, "state.x", (n, 3), finite=True)
+    v = as_float64(state.v, "state.v", (n, 3), finite=True)
+    g = state.geometry_x
+    if g is not None:
+        g = as_float64(g, "state.geometry_x", (n, 3), finite=True)
+    obs = state.obstacle_x
+    if obs is not None:
+        obs = as_float64(obs, "state.obstacle_x", (num_obstacle_vertices, 3), finite=True)
+    if x is state.x and v is state.v and g is state.geometry_x and obs is state.obstacle_x:
+        return state
+    return dataclasses.replace(state, x=x, v=v, geometry_x=g, obstacle_x=obs)
+
+
+def cast_state(state: State, dtype: torch.dtype) -> State:
+    """``state`` with its tensors in ``dtype`` (the caller's), differentiably."""
+    if dtype == DTYPE:
+        return state
+
+    def cast(t):
+        return None if t is None else t.to(dtype)
+
+    return dataclasses.replace(state, x=cast(state.x), v=cast(state.v),
+                               geometry_x=cast(state.geometry_x),
+                               obstacle_x=cast(state.obstacle_x))
+
+
+def as_control(control) -> Control:
+    """``control`` as a :class:`Control`: ``None`` (no inputs), an ``(n, 3)`` force tensor or a
+    :class:`Control`; ``TypeError`` otherwise."""
+    if control is None:
+        return Control()
+    if isinstance(control, torch.Tensor):
+        return Control(external_force=control)
+    if isinstance(control, Control):
+        return control
+    raise TypeError("control must be None, a (n, 3) force tensor or a Control, got "
+                    f"{type(control).__name__}")
+
+
+def control64(control, num_vertices: int, num_handle_nodes: int,
+              num_obstacle_vertices: int) -> Control:
+    """The step's :class:`Control` (:func:`as_control`) with float64 tensors (float32 ones
+    converted), each of its shape and finite: checked before the solve."""
+    c = as_control(control)
+    force, targets, obstacles = c.external_force, c.handle_targets, c.obstacle_positions
+    if force is not None:
+        force = as_float64(force, "external_force", (num_vertices, 3), finite=True)
+    if targets is not None:
+        targets = as_float64(targets, "handle_targets", (num_handle_nodes, 3), finite=True)
+    if obstacles is not None:
+        if num_obstacle_vertices == 0:
+            raise ValueError("obstacle_positions given, but the scene has no obstacles")
+        obstacles = as_float64(obstacles, "obstacle_positions", (num_obstacle_vertices, 3),
+                               finite=True)
+    return Control(external_force=force, handle_targets=targets, obstacle_positions=obstacles)
+
+
+def inputs_dtype(state: State | None, controls) -> torch.dtype:
+    """The dtype of the caller's state and controls (a tensor, a Control or a list of them),
+    promoted; float64 when there are none."""
+    tensors = [] if state is None else [state.x, state.v]
+    if isinstance(controls, torch.Tensor):
+        tensors.append(controls)
+    elif controls is not None:
+        for c in controls if isinstance(controls, (list, tuple)) else [controls]:
+            if isinstance(c, Control):
+                tensors += [c.external_force, c.handle_targets, c.obstacle_positions]
+            else:
+                tensors.append(c)
+    return caller_dtype(*tensors)
+
+
+def parameters64(params: Parameters | None, scene: Scene) -> Parameters:
+    """The step's :class:`Parameters`: the scene's for None, else ``params`` checked and in
+    float64 (:meth:`Parameters.check`)."""
+    if params is None:
+        return Parameters.from_scene(scene)
+    if not isinstance(params, Parameters):
+        raise TypeError(f"params must be a Parameters, got {type(params).__name__}")
+    return params.check(len(scene.cloths))
+
+
+def rollout_steps(scene: Scene, num_steps, controls, gradient_horizon) -> int:
+    """The number of steps of :meth:`Simulator.rollout` (default: up to ``scene.end_time``),
+    with its ``controls`` and ``gradient_horizon`` checked."""
+    if num_steps is None:
+        if scene.end_time is None:
+            raise ValueError("num_steps is required when the scene has no end_time")
+        num_steps = int(round(scene.end_time / scene.dt))
+    if int(num_steps) != num_steps or num_steps < 0:
+        raise ValueError(f"num_steps must be a non-negative integer, got {num_steps}")
+    if controls is not None and len(controls) != num_steps:
+        raise ValueError(f"controls must have {num_steps} entries, got {len(controls)}")
+    if gradient_horizon is not None and (isinstance(gradient_horizon, bool)
+                                         or int(gradient_horizon) != gradient_horizon
+                                         or gradient_horizon < 1):
+        raise ValueError(f"gradient_horizon must be a positive integer or None, got "
+                         f"{gradient_horizon!r}")
+    return num_steps
+
+
+def detached(state: State) -> State:
+    """``state`` cut from the autograd graph: its positions, velocities and geometry
+    detached."""
+    return dataclasses.replace(
+        state, x=state.x.detach(), v=state.v.detach(),
+        geometry_x=None if state.geometry_x is None else state.geometry_x.detach())

@@ -246,7 +246,7 @@ def test_proximity_pairs_with_kept_trees_and_two_threads_match_fresh_trees(threa
     with torch.no_grad():
         for step in range(20):
             obstacle_x = base + (0.002 * step if moving else 0.0)
-            obs = (obstacle_x, sim.obstacle_faces, *sim._obstacle_edges)
+            obs = (obstacle_x, sim.obstacle_faces, *sim.obstacles.edges)
             results = []
             for n, reuse in ((1, True), (2, True), (1, False)):
                 threads(n)

@@ -34,7 +34,7 @@ def step_kwargs(sim, state):
         x=state.x, v=state.v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
         face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,
         hinge_data=m.hinge_data, **sim.parameters().as_dict(),
-        external_force=torch.zeros_like(state.x), handle_nodes=sim._handle_nodes,
+        external_force=torch.zeros_like(state.x), handle_nodes=sim.handle_nodes,
         handle_targets=sim.handle_targets(state.time))
 
 
@@ -358,6 +358,7 @@ def test_bounded_response_velocity_is_differentiable():
     undoes a vertex's own motion, its velocity change is scaled to that bound; the bound moves
     with the positions, and the gradient follows it (gradchecked, bounded vertices included)."""
     from diffcloth.state import StepStatus
+    from diffcloth.step_collision import response_velocity
 
     sim = Simulator(Scene(cloths=[Cloth(grid(1, 1, size=0.1), Material.preset("gray-interlock"))]))
     gen = torch.Generator().manual_seed(0)
@@ -369,12 +370,25 @@ def test_bounded_response_velocity_is_differentiable():
                         dtype=torch.float64)
     z = x_new + push
     status = StepStatus()
-    sim._response_velocity(state, (x_new - x) / sim.dt, x_new, z, None, status)
+    response_velocity(state, (x_new - x) / sim.dt, x_new, z, None, status, sim.dt, bounded=True)
     assert status.velocity_bounded == 2
 
     def dv(x0, x1, z1):
         start = State(x=x0, v=torch.zeros_like(x0), time=0.0, step=0)
-        return sim._response_velocity(start, (x1 - x0) / sim.dt, x1, z1, None, StepStatus())
+        return response_velocity(start, (x1 - x0) / sim.dt, x1, z1, None, StepStatus(), sim.dt,
+                                 bounded=True)
 
     inputs = tuple(t.clone().requires_grad_() for t in (x, x_new, z))
     assert torch.autograd.gradcheck(dv, inputs)
+
+
+def test_masses_are_differentiable_in_the_density():
+    """Simulator.masses(params): the lumped vertex masses, on the tape of params.density; their
+    sum is the density times the cloth's area."""
+    sim = Simulator(Scene(cloths=[Cloth(grid(2, 2, size=0.2), Material.preset("gray-interlock"))]))
+    p = sim.parameters()
+    d = p.density.detach().clone().requires_grad_()
+    m = sim.masses(p.replace(density=d))
+    assert m.requires_grad and torch.equal(m.detach(), sim.vertex_masses())
+    (g,) = torch.autograd.grad(m.sum(), d)
+    assert torch.allclose(g, sim.model.face_area.sum().reshape(1))

@@ -58,7 +58,7 @@ def make_case(kind: str = "one", seed: int = 0, dt: float = 0.01, model: str = "
     x = (m.x0 * torch.tensor([1.03, 1.0, 1.0], dtype=D)
          + noise * torch.randn(n, 3, generator=gen, dtype=D))
     v = 0.3 * torch.randn(n, 3, generator=gen, dtype=D)
-    nodes = sim._handle_nodes.clone()
+    nodes = sim.handle_nodes.clone()
     kw = dict(
         x=x, v=v, faces=m.faces, face_material=m.face_material, dm_inv=m.dm_inv,
         face_area=m.face_area, hinges=m.hinges, hinge_material=m.hinge_material,

@@ -36,7 +36,7 @@ def physical_estimate(scene: Scene, observed: torch.Tensor, frames: int = 25,
     m = sim.model
     h = scene.frame_time
     free = torch.ones(m.num_vertices, dtype=torch.bool)
-    free[sim._handle_nodes] = False
+    free[sim.handle_nodes] = False
     area = torch.zeros(m.num_vertices, dtype=DTYPE)
     area.index_add_(0, m.faces.reshape(-1), (m.face_area / 3).repeat_interleave(3))
     g = scene.gravity.detach()
