@@ -176,26 +176,41 @@ def _simulate(args) -> int:
     xs, obs, times = [state.x], [state.obstacle_x], [state.time]
     steps = []
     start = time.perf_counter()
+    done, failure = 0, None
     with torch.no_grad():
         _save_frame(args.out, 0, scene, offsets, state)
-        for frame in range(1, frames + 1):
-            for _ in range(scene.frame_steps):
-                t0 = time.perf_counter()
-                state = sim.step(state)
-                wall = time.perf_counter() - t0
-                steps.append({"step": state.step, "time": state.time, "wall_seconds": wall,
-                              **dataclasses.asdict(state.status)})
-            _save_frame(args.out, frame, scene, offsets, state)
-            xs.append(state.x)
-            obs.append(state.obstacle_x)
-            times.append(state.time)
+        try:
+            for frame in range(1, frames + 1):
+                for _ in range(scene.frame_steps):
+                    t0 = time.perf_counter()
+                    next_state = sim.step(state)
+                    wall = time.perf_counter() - t0
+                    state = next_state
+                    steps.append({"step": state.step, "time": state.time, "wall_seconds": wall,
+                                  **dataclasses.asdict(state.status)})
+                _save_frame(args.out, frame, scene, offsets, state)
+                done = frame
+                xs.append(state.x)
+                obs.append(state.obstacle_x)
+                times.append(state.time)
+        except (RuntimeError, ValueError, ArithmeticError, OSError) as e:
+            # the step (or writing its frame) failed: the frames so far stay, status.json says
+            # where it stopped and why
+            failure = {"step": state.step + 1, "time": state.time,
+                       "error": " ".join(str(e).splitlines()),
+                       "error_type": type(e).__name__}
     sim_seconds = time.perf_counter() - start
     report = {"diffcloth": __version__, "scene": str(args.scene), "convention": args.convention,
-              "frames": frames, "frame_steps": scene.frame_steps, "dt": scene.dt,
-              "vertices": sim.num_vertices, "cloths": len(scene.cloths),
+              "frames": frames, "frames_done": done, "frame_steps": scene.frame_steps,
+              "dt": scene.dt, "vertices": sim.num_vertices, "cloths": len(scene.cloths),
               "torch_threads": torch.get_num_threads(), "wall_seconds": sim_seconds,
-              "steps": steps}
+              "failed": failure, "steps": steps}
     (args.out / "status.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
+    if failure is not None:
+        _report(f"step {failure['step']} (t = {failure['time']:.6g} s) failed after "
+                f"{done} of {frames} frames: {failure['error']} (frames 0-{done} and "
+                f"status.json are in {args.out})")
+        return 1
     message = (f"wrote {frames + 1} frames ({len(steps)} steps, {sim_seconds:.2f} s) "
                f"to {args.out}")
     from .viz import save_animation

@@ -66,9 +66,10 @@ def _table(value, name: str, shape: tuple[int, ...]) -> torch.Tensor:
     return t
 
 
-# The scalar fields' ranges: (minimum, strict): thicken and density_mult > 0, the rest >= 0.
+# The scalar fields' ranges: (minimum, strict): thicken, density_mult and stretching_mult > 0
+# (a cloth without mass or without in-plane stiffness), damping and bending_mult >= 0.
 SCALAR_LIMITS = {"thicken": (0.0, True), "damping": (0.0, False), "density_mult": (0.0, True),
-                 "stretching_mult": (0.0, False), "bending_mult": (0.0, False)}
+                 "stretching_mult": (0.0, True), "bending_mult": (0.0, False)}
 
 
 def check_scalar(value, field_name: str, name: str | None = None) -> float:
@@ -104,7 +105,7 @@ class Material:
         thicken: float > 0 (default 1); multiplies density, stretching and bending.
         damping: float >= 0, stiffness-proportional damping coefficient in seconds (default 0).
         density_mult, stretching_mult, bending_mult: floats (default 1) multiplying the
-            respective quantity.
+            respective quantity (density_mult and stretching_mult > 0, bending_mult >= 0).
         name: optional label.
 
     Tensors given as float64 tensors are stored as the same objects, so ``requires_grad`` set

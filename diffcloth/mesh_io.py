@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import warnings
@@ -55,12 +56,18 @@ def load_obj(path, weld: bool = False) -> Mesh:
 
     Raises:
         FileNotFoundError: the file does not exist.
-        MeshError: a malformed line (with path and line number), faces mixing corners with
-            and without ``vt``, or a mesh that fails :meth:`Mesh.validate`.
+        IsADirectoryError: the path is a directory.
+        OSError: the file cannot be read (the message names the path and the cause).
+        MeshError: a binary file, a file without a vertex (``v``) or face (``f``) line, a
+            malformed line (with path and line number), faces mixing corners with and without
+            ``vt``, or a mesh that fails :meth:`Mesh.validate`.
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"OBJ file '{path}' is a directory, expected a file")
     if not path.is_file():
         raise FileNotFoundError(f"OBJ file not found: '{path}'")
+    text = _read_text(path)
     verts: list[list[float]] = []
     node_v: dict[int, list[float]] = {}
     node_y: dict[int, list[float]] = {}
@@ -68,68 +75,71 @@ def load_obj(path, weld: bool = False) -> Mesh:
     faces: list[list[int]] = []
     fuv: list[list[int]] = []
     with_vt = without_vt = 0
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for lineno, raw in enumerate(fh, start=1):
-            line = raw.split("#", 1)[0].strip()
-            if not line:
-                continue
-            parts = line.split()
-            tag, args = parts[0], parts[1:]
-            where = f"{path}:{lineno}"
-            if tag in ("v", "vt"):
-                need = 3 if tag == "v" else 2
-                if len(args) < need:
-                    raise MeshError(
-                        f"{where}: '{tag}' needs {need} numbers, got {len(args)}: {raw.strip()!r}"
-                    )
-                try:
-                    nums = [float(a) for a in args[:need]]
-                except ValueError:
-                    raise MeshError(f"{where}: malformed '{tag}' line {raw.strip()!r}") from None
-                (verts if tag == "v" else tex).append(nums)
-            elif tag in ("nv", "ny"):
-                if not verts:
-                    raise MeshError(f"{where}: '{tag}' before any 'v' line")
-                if len(args) < 3:
-                    raise MeshError(
-                        f"{where}: '{tag}' needs 3 numbers, got {len(args)}: {raw.strip()!r}"
-                    )
-                try:
-                    nums = [float(a) for a in args[:3]]
-                except ValueError:
-                    raise MeshError(f"{where}: malformed '{tag}' line {raw.strip()!r}") from None
-                if not all(math.isfinite(a) for a in nums):
-                    raise MeshError(f"{where}: '{tag}' must be finite, got {raw.strip()!r}")
-                (node_v if tag == "nv" else node_y)[len(verts) - 1] = nums
-            elif tag == "f":
-                if len(args) < 3:
-                    raise MeshError(
-                        f"{where}: a face needs at least 3 corners, got {len(args)}: "
-                        f"{raw.strip()!r}"
-                    )
-                vi, ti = [], []
-                for tok in args:
-                    sub = tok.split("/")
-                    if len(sub) > 3 or sub[0] == "":
-                        raise MeshError(f"{where}: malformed face corner {tok!r}")
-                    vi.append(_obj_index(sub[0], len(verts), "vertex", where))
-                    if len(sub) >= 2 and sub[1] != "":
-                        ti.append(_obj_index(sub[1], len(tex), "texture", where))
-                if ti and len(ti) != len(vi):
-                    raise MeshError(f"{where}: some corners of this face have vt, some do not")
+    for lineno, raw in enumerate(io.StringIO(text, newline=None), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        tag, args = parts[0], parts[1:]
+        where = f"{path}:{lineno}"
+        if tag in ("v", "vt"):
+            need = 3 if tag == "v" else 2
+            if len(args) < need:
+                raise MeshError(
+                    f"{where}: '{tag}' needs {need} numbers, got {len(args)}: {raw.strip()!r}"
+                )
+            try:
+                nums = [float(a) for a in args[:need]]
+            except ValueError:
+                raise MeshError(f"{where}: malformed '{tag}' line {raw.strip()!r}") from None
+            (verts if tag == "v" else tex).append(nums)
+        elif tag in ("nv", "ny"):
+            if not verts:
+                raise MeshError(f"{where}: '{tag}' before any 'v' line")
+            if len(args) < 3:
+                raise MeshError(
+                    f"{where}: '{tag}' needs 3 numbers, got {len(args)}: {raw.strip()!r}"
+                )
+            try:
+                nums = [float(a) for a in args[:3]]
+            except ValueError:
+                raise MeshError(f"{where}: malformed '{tag}' line {raw.strip()!r}") from None
+            if not all(math.isfinite(a) for a in nums):
+                raise MeshError(f"{where}: '{tag}' must be finite, got {raw.strip()!r}")
+            (node_v if tag == "nv" else node_y)[len(verts) - 1] = nums
+        elif tag == "f":
+            if len(args) < 3:
+                raise MeshError(
+                    f"{where}: a face needs at least 3 corners, got {len(args)}: "
+                    f"{raw.strip()!r}"
+                )
+            vi, ti = [], []
+            for tok in args:
+                sub = tok.split("/")
+                if len(sub) > 3 or sub[0] == "":
+                    raise MeshError(f"{where}: malformed face corner {tok!r}")
+                vi.append(_obj_index(sub[0], len(verts), "vertex", where))
+                if len(sub) >= 2 and sub[1] != "":
+                    ti.append(_obj_index(sub[1], len(tex), "texture", where))
+            if ti and len(ti) != len(vi):
+                raise MeshError(f"{where}: some corners of this face have vt, some do not")
+            if ti:
+                with_vt += 1
+            else:
+                without_vt += 1
+            if with_vt and without_vt:
+                raise MeshError(
+                    f"{where}: faces mix corners with and without texture (vt) indices; "
+                    "expected all or none"
+                )
+            for k in range(1, len(vi) - 1):
+                faces.append([vi[0], vi[k], vi[k + 1]])
                 if ti:
-                    with_vt += 1
-                else:
-                    without_vt += 1
-                if with_vt and without_vt:
-                    raise MeshError(
-                        f"{where}: faces mix corners with and without texture (vt) indices; "
-                        "expected all or none"
-                    )
-                for k in range(1, len(vi) - 1):
-                    faces.append([vi[0], vi[k], vi[k + 1]])
-                    if ti:
-                        fuv.append([ti[0], ti[k], ti[k + 1]])
+                    fuv.append([ti[0], ti[k], ti[k + 1]])
+    if not verts or not faces:
+        missing = "vertex ('v')" if not verts else "face ('f')"
+        raise MeshError(f"{path}: no {missing} line: not an OBJ mesh (a mesh needs 'v x y z' "
+                        "and 'f a b c' lines)")
     v = torch.tensor(verts, dtype=DTYPE).reshape(-1, 3)
     f = torch.tensor(faces, dtype=ITYPE).reshape(-1, 3)
     velocities = plastic = None
@@ -163,6 +173,22 @@ def load_obj(path, weld: bool = False) -> Mesh:
     return mesh
 
 
+def _read_text(path: Path) -> str:
+    """The text of an OBJ file (UTF-8, undecodable bytes replaced); ``MeshError`` for a
+    binary file (a NUL byte, or mostly bytes that are not text), ``OSError`` naming the path
+    when it cannot be read."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise type(e)(e.errno, f"cannot read OBJ file '{path}': {e.strerror or e}") from e
+    text = data.decode("utf-8", errors="replace")
+    bad = text.count("\ufffd") + sum(1 for ch in text if ch < " " and ch not in "\t\n\r\f\v")
+    if b"\x00" in data or (text and bad > 0.1 * len(text)):
+        raise MeshError(f"{path}: not a text file (binary data): an OBJ mesh is text with "
+                        "'v' and 'f' lines")
+    return text
+
+
 def _fmt(x: float) -> str:
     return repr(float(x))  # shortest text that reads back to the same float64
 
@@ -175,7 +201,9 @@ def save_obj(path, mesh: Mesh, vertices=None, velocities=None) -> None:
     has one) and ``nv`` line (``velocities`` (n, 3) m/s if given, else ``mesh.velocities``,
     when there is one), ``vt`` lines for the distinct per-corner material coordinates (when
     the mesh has them) and ``f v/vt`` lines (1-based; ``f v`` without material coordinates).
-    A state saved with its velocities is the start of a new simulation.
+    A state saved with its velocities is the start of a new simulation. Non-finite
+    positions, velocities or plastic embeddings raise ``MeshError`` (the file would not read
+    back).
     """
     x = mesh.vertices if vertices is None else _as_float_tensor(vertices, "vertices", (3,))
     if x.shape[0] != mesh.num_vertices:
@@ -188,6 +216,11 @@ def save_obj(path, mesh: Mesh, vertices=None, velocities=None) -> None:
     xn = x.detach().cpu().numpy()
     yn = None if mesh.plastic is None else mesh.plastic.detach().cpu().numpy()
     vn = None if vel is None else vel.detach().cpu().numpy()
+    for name, a in (("vertices", xn), ("velocities", vn), ("mesh.plastic", yn)):
+        if a is not None and not np.isfinite(a).all():
+            i = int(np.nonzero(~np.isfinite(a).all(axis=1))[0][0])
+            raise MeshError(f"{name} must be finite to be saved, got {a[i].tolist()} at vertex "
+                            f"{i} (load_obj refuses NaN and Inf)")
     fn = mesh.faces.detach().cpu().numpy()
     lines = [f"# diffcloth mesh: {mesh.num_vertices} vertices, {mesh.num_faces} faces"]
     for i, p in enumerate(xn):

@@ -35,6 +35,7 @@ import torch
 from .scene import Scene
 from .simulator import Simulator, State
 from .tensors import as_float64, caller_dtype
+from .validation import PARAMETER_RULES, check_tensor_rule
 
 __all__ = ["ClothRollout"]
 
@@ -56,6 +57,10 @@ class ClothRollout(torch.nn.Module):
     - ``x0``, ``v0``: ``(n, 3)`` initial positions (m) and velocities (m/s).
     - ``num_steps``: steps to simulate (default: up to ``scene.end_time``).
 
+    Each is checked before the rollout (finite; the material's rules of
+    :data:`diffcloth.validation.PARAMETER_RULES`: ``density > 0``, the stretching table's
+    signs and definiteness, ``bending >= 0``), the error naming the argument.
+
     The tensors may be float32 (see the module's notes): the result is then float32 too.
 
     The scene is not modified permanently: the material tensors are swapped in for the call
@@ -74,7 +79,13 @@ class ClothRollout(torch.nn.Module):
 
     @staticmethod
     def _input(name, t, shape):
-        return None if t is None else as_float64(t, name, shape)
+        """``t`` in float64 of ``shape``, finite, its material rule
+        (:data:`diffcloth.validation.PARAMETER_RULES`) checked: errors name ``name``."""
+        if t is None:
+            return None
+        t = as_float64(t, name, shape, finite=True)
+        check_tensor_rule(t, PARAMETER_RULES.get(name, "finite"), name)
+        return t
 
     @torch.compiler.disable  # the simulator runs eagerly inside a compiled model
     def forward(self, density=None, stretching=None, bending=None, forces=None, x0=None,
@@ -93,7 +104,7 @@ class ClothRollout(torch.nn.Module):
         v0 = self._input("v0", v0, (n, 3))
         controls = None
         if forces is not None:
-            forces = as_float64(forces, "forces")
+            forces = as_float64(forces, "forces", finite=True)
             if tuple(forces.shape) == (n, 3):
                 forces = forces.expand(num_steps, n, 3)
             if tuple(forces.shape) != (num_steps, n, 3):

@@ -20,6 +20,7 @@ from . import scene_checks as checks
 from .material import Material
 from .mesh import Mesh
 from .mesh_checks import check_coordinates
+from .validation import check_keyframes, warn_thick_contact
 from .tensors import DTYPE
 
 
@@ -75,11 +76,16 @@ def _check_placed(mesh: Mesh, transform: Transform, what: str) -> None:
 class Motion:
     """Piecewise-linear keyframed rigid motion (ArcSim ``motions`` entry).
 
-    ``keyframes`` is a list of ``(time_s, Transform)`` sorted by time; before the first and
-    after the last keyframe the motion holds still.
+    ``keyframes`` is a list of ``(time_s, Transform)``, the times finite and strictly
+    increasing (:func:`diffcloth.validation.check_keyframes`: ``ValueError`` for unsorted or
+    repeated times, as the JSON reader gives for a file's); before the first and after the
+    last keyframe the motion holds still.
     """
 
     keyframes: list[tuple[float, Transform]] = field(default_factory=list)
+
+    def __post_init__(self):
+        self.keyframes = check_keyframes(self.keyframes, "motion.keyframes", Transform)
 
     def displace(self, points: torch.Tensor, time: float) -> torch.Tensor:
         """Where ``(n, 3)`` points rigidly attached to this motion are at ``time``."""
@@ -469,6 +475,7 @@ class Scene:
         if self.end_time is not None and not (math.isfinite(float(self.end_time))
                                               and self.end_time >= 0):
             raise ValueError(f"end_time must be None or finite and >= 0, got {self.end_time}")
+        warn_thick_contact(self, stacklevel=4)
 
     @property
     def dt(self) -> float:

@@ -154,39 +154,5 @@ def check_disable(values, name: str = "disable") -> list[str]:
     return list(values)
 
 
-# The largest |c12| / sqrt(c11 c22) a stretching table may have (check_stretching_table).
-MAX_COUPLING = 10.0
-
-
-def check_stretching_table(table: torch.Tensor, name: str) -> None:
-    """The sign pattern of a measured stretching table (rows of ``(c11, c12, c22, c33)``):
-    ``c11 > 0`` and ``c22 > 0`` at every sample row and ``c33 > 0`` at the zero-strain row 0.
-
-    Positive definiteness per row (``c33 > 0`` and ``c11 c22 > c12^2`` at every row) is not
-    required: Wang et al.'s measured fabrics do not have it. Seven of the ten presets have
-    ``c33 < 0`` at some strained row, and navy-sparkle-sweat has ``c11 c22 < c12^2`` at row 0
-    (``|c12| = 3.1 sqrt(c11 c22)``); the samples are combined over the strain, not used one by
-    one. What is required of the coupling is ``|c12| <= 10 sqrt(c11 c22)`` at every row:
-    beyond it the stretching energy is dominated by its indefinite cross term, and the step
-    matrix breaks or the cloth blows up (a table with ``|c12| = 3.1 sqrt(c11 c22)`` at every
-    row already breaks the first step of the hanging-cloth scene; the step's error then names
-    the material)."""
-    t = table.detach()
-    for r, (c11, c12, c22, c33) in enumerate(t.tolist()):
-        for col, v in (("c11", c11), ("c22", c22)) + ((("c33", c33),) if r == 0 else ()):
-            if not v > 0:
-                raise ValueError(f"{name} row {r}: {col} must be > 0, got {v}")
-        if not abs(c12) <= MAX_COUPLING * math.sqrt(c11 * c22):
-            raise ValueError(f"{name} row {r}: |c12| = {abs(c12):.4g} exceeds {MAX_COUPLING:g} "
-                             f"sqrt(c11 c22) = {MAX_COUPLING * math.sqrt(c11 * c22):.4g} (the "
-                             "stretching energy would be dominated by its indefinite cross "
-                             "term; measured fabrics stay below 3.2)")
-
-
-def check_bending_table(table: torch.Tensor, name: str) -> None:
-    """Every entry of a bending table is >= 0."""
-    t = table.detach()
-    for r, row in enumerate(t.tolist()):
-        for c, v in enumerate(row):
-            if not v >= 0:
-                raise ValueError(f"{name} row {r}, column {c} must be >= 0, got {v}")
+# The table rules live with the step's other rules (diffcloth.validation).
+from .validation import check_bending_table, check_stretching_table  # noqa: E402

@@ -178,6 +178,8 @@ def _load_mesh(entry, base: Path, where: str):
         return load_obj(path)
     except MeshError as e:
         raise MeshError(f"{where}.mesh '{path}': {e}") from e
+    except OSError as e:  # unreadable (a disk error, no permission): the entry and the path
+        raise type(e)(f"{where}.mesh: {e}") from e
 
 
 # The paper's modified ArcSim scales the tables of a material file in its loader (conf.cpp,

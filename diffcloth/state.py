@@ -5,6 +5,7 @@ inputs (:class:`Control`), what a step did (:class:`StepStatus`) and the differe
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass, field
 
 import torch
@@ -15,6 +16,7 @@ from .material import Material
 from .scene import Scene
 from .scene_checks import check_device
 from .tensors import DTYPE, as_float64, caller_dtype
+from .validation import check_parameter_values, check_time
 
 __all__ = ["Control", "Parameters", "State", "StepStatus"]
 
@@ -125,6 +127,23 @@ class State:
     geometry_x: torch.Tensor | None = None
     contacts: torch.Tensor | None = None
 
+    def __post_init__(self):
+        self.check()
+
+    def check(self) -> State:
+        """``self``, its ``time`` (finite, as a float) and ``step`` (an integer >= 0) checked:
+        ``ValueError`` or ``TypeError`` naming the field. Run on construction, and by the
+        simulator on the state it is given (a field may have been set since)."""
+        # The handles' active windows and the motions are read at ``time``: a NaN or infinite
+        # time would switch every handle off. Shapes are checked by the simulator.
+        self.time = check_time(self.time, "state.time")
+        if isinstance(self.step, bool) or not isinstance(self.step, numbers.Integral):
+            raise TypeError(f"state.step must be an integer, got {self.step!r}")
+        if self.step < 0:
+            raise ValueError(f"state.step must be >= 0, got {self.step}")
+        self.step = int(self.step)
+        return self
+
 
 @dataclass
 class Control:
@@ -214,7 +233,10 @@ class Parameters:
         copy with the float32 (or other floating-point) fields converted, their gradients
         flowing back in their own dtype. Raises ``TypeError`` for a field that is not a
         floating-point tensor, ``ValueError`` naming the first field of the wrong shape or
-        device, or with NaN or Inf."""
+        device, with NaN or Inf, or breaking its rule in
+        :data:`diffcloth.validation.PARAMETER_RULES` (a density <= 0, a stretching table with
+        a sign or definiteness error, a negative bending, damping, wind density or drag,
+        handle stiffness or friction)."""
         sizes = {"M": num_materials}
         changes = {}
         for f in dataclasses.fields(self):
@@ -224,7 +246,9 @@ class Parameters:
             t64 = as_float64(t, f"params.{f.name}", shape, finite=True)
             if t64 is not t:
                 changes[f.name] = t64
-        return self.replace(**changes) if changes else self
+        out = self.replace(**changes) if changes else self
+        check_parameter_values(out.as_dict())
+        return out
 
     def as_dict(self) -> dict:
         """``{field name: tensor}``, the step's inputs of these names."""

@@ -119,10 +119,11 @@ def material_spec(f: Fields, i: int):
                     names=("density",))
         s, b = m.stretching.clone(), m.bending.clone()
         flip = f.draw(st.booleans())
-        if flip:
-            s[:, 1] = -s[:, 1]  # c12 may have either sign
+        if flip:  # c12 may have either sign, a positive one up to sqrt(c11 c22)
+            s[:, 1] = torch.minimum(-s[:, 1], (s[:, 0] * s[:, 2]).sqrt())
         table = f("material.table", st.just(None), bad=st.sampled_from(
-            ["c11 <= 0", "c22 <= 0", "c33 row 0 <= 0", "bending < 0", "NaN", "shape"]),
+            ["c11 <= 0", "c22 <= 0", "c33 row 0 <= 0", "c12 indefinite", "bending < 0", "NaN",
+             "shape"]),
             names=("stretching", "bending"))
         row = f.draw(st.integers(0, 5))
         if table == "c11 <= 0":
@@ -131,6 +132,8 @@ def material_spec(f: Fields, i: int):
             s[row, 2] = -abs(float(s[row, 2]))
         elif table == "c33 row 0 <= 0":
             s[0, 3] = 0.0
+        elif table == "c12 indefinite":
+            s[row, 1] = f.draw(st.sampled_from([1.5, 5.0])) * (s[row, 0] * s[row, 2]).sqrt()
         elif table == "bending < 0":
             b[row % 3, row % 5] = -1e-5
         elif table == "NaN":

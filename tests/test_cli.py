@@ -501,3 +501,33 @@ def test_estimate_user_errors(observed, tmp_path, capsys):
         code, stdout, err = run_cli(args, capsys)
         assert_user_error(code, err, message)
         assert not out.exists(), args
+
+
+def test_simulate_step_failing_mid_run_writes_the_status(tmp_path, capsys, monkeypatch):
+    """A step that fails mid-run: one line, exit status 1, the frames so far and a status.json
+    naming the failure and the frames done."""
+    from diffcloth.simulator import Simulator
+
+    step = Simulator.step
+    calls = []
+
+    def failing(self, state, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 5:
+            raise RuntimeError("implicit_step: the step matrix is not positive definite\n"
+                               "likely cause: the material")
+        return step(self, state, *args, **kwargs)
+
+    monkeypatch.setattr(Simulator, "step", failing)
+    out = tmp_path / "o"
+    code, _, err = run_cli(["simulate", BOX, "--out", out, "--frames", "4"], capsys)
+    assert code == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("diffcloth: error: step 5 ") and "failed after 2 of 4 frames" \
+        in lines[0] and "not positive definite likely cause" in lines[0], err
+    status = json.loads((out / "status.json").read_text())
+    assert status["frames_done"] == 2 and len(status["steps"]) == 4
+    assert status["failed"]["step"] == 5
+    assert "not positive definite" in status["failed"]["error"]
+    assert sorted(p.name for p in out.glob("*.obj"))[-1].startswith("frame_0002")

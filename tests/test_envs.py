@@ -155,3 +155,16 @@ def test_env_runs_the_experiments_episode_loop():
         ep = run_episode(task, replay_controller(forces), check_every=5)
     assert torch.equal(ep.final_x, env._state.x)
     assert ep.stats() == total.stats()
+
+
+def test_action_shape_is_named():
+    env = BasketThrowEnv(**SMALL)
+    env.reset()
+    with pytest.raises(ValueError, match=r"action must have shape \(12,\) or \(4, 3\) \(the "
+                       r"forces on the four corners, x, y, z each\), got shape \(3,\)"):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match=r"action must be finite"):
+        env.step(np.full(12, np.nan))
+    with pytest.raises(ValueError, match=r"action must be numbers of shape \(12,\)"):
+        env.step("left")
+    env.step(np.zeros((4, 3)))  # both forms are accepted

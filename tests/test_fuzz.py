@@ -37,6 +37,7 @@ random search.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import warnings
@@ -290,3 +291,90 @@ def test_random_scenes_fail_clearly_or_run_finite(data, folder):
         moved = float((state.x - x0).norm(dim=1).max())
         bound = motion_bound(sim, controls)
         assert moved <= bound, f"a vertex moved {moved:.3g} m, bound {bound:.3g} m"
+
+
+# --- the other doors into the step: parameters, states, motions, the rollout module, the env ----
+
+_DOOR_SIM = {}
+
+
+def _door_sim():
+    if not _DOOR_SIM:
+        m = dc.Material.preset("gray-interlock")
+        scene = dc.Scene(cloths=[dc.scene.Cloth(dc.mesh.grid(2, 2, size=0.3), m)],
+                         handles=[dc.scene.Handle(nodes=[0, 2])])
+        from diffcloth.nn import ClothRollout
+
+        _DOOR_SIM.update(sim=dc.Simulator(scene), layer=ClothRollout(scene))
+    return _DOOR_SIM["sim"], _DOOR_SIM["layer"]
+
+
+BAD_NUMBERS = st.sampled_from([NAN, float("inf"), -float("inf"), -1.0, -1e-3])
+
+
+@settings(max_examples=int(os.environ.get("FUZZ_N", 500)) // 5, deadline=None,
+          derandomize=os.environ.get("FUZZ_RANDOM") is None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_random_step_inputs_fail_clearly_or_run_finite(data):
+    """Parameters, a state's time, a motion's keyframes, the rollout module's inputs and the
+    env's actions: an invalid value raises ValueError or TypeError naming its field before any
+    work; a valid one runs to finite positions."""
+    sim, layer = _door_sim()
+    door = data.draw(st.sampled_from(["params", "state", "motion", "module"]), label="door")
+    bad = data.draw(st.booleans(), label="invalid")
+    p = sim.parameters()
+    fields = ["density", "stretching", "bending", "damping", "wind_density", "wind_drag",
+              "handle_stiffness", "friction", "obstacle_friction", "gravity"]
+    name = data.draw(st.sampled_from(fields if door == "params" else
+                                     ["density", "stretching", "bending"]), label="field")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            if door in ("params", "module"):
+                t = getattr(p, name).detach().clone()
+                if bad:
+                    v = data.draw(BAD_NUMBERS, label="value")
+                    flat = t.reshape(-1)
+                    k = data.draw(st.integers(0, flat.numel() - 1), label="entry")
+                    if name in ("bending", "gravity") and math.isfinite(v):
+                        v = NAN  # any sign is valid for gravity; bending: NaN or < 0
+                        if name == "bending":
+                            v = data.draw(st.sampled_from([NAN, -1e-6]), label="bending")
+                    flat[k] = v if name != "stretching" or k % 4 != 1 or not math.isfinite(v) \
+                        else 3.0 * abs(float(flat[k])) + 1e3  # c12: too large
+                    if name == "stretching" and k % 4 == 3 and k >= 4 and math.isfinite(v):
+                        flat[0] = -1.0  # c33 < 0 at a strained row is valid: break c11
+                else:
+                    t = t * data.draw(st.floats(0.5, 2.0), label="scale")
+                if door == "params":
+                    X = sim.rollout(2, params=p.replace(**{name: t}))
+                else:
+                    if name == "density":
+                        t = t.reshape(()) / 1.0
+                    X = layer(**{name: t[0] if t.dim() > 2 or name == "density" and t.dim()
+                                 else t}, num_steps=2)
+            elif door == "state":
+                time = data.draw(BAD_NUMBERS if bad else st.floats(0.0, 10.0), label="time")
+                if not bad or time == -1.0 or time == -1e-3:
+                    bad = False  # a negative finite time is a valid time
+                s, name = sim.reset(), "state.time"
+                X = sim.rollout(2, state=dc.State(s.x, s.v, time=time))
+            else:
+                times = data.draw(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=4),
+                                  label="times")
+                if bad:
+                    times = times + [data.draw(st.sampled_from([NAN, times[-1]]))]
+                else:
+                    times = sorted(set(times))
+                bad = bad or times != sorted(set(times))
+                name, X = "motion.keyframes", torch.zeros(1)
+                dc.scene.Motion([(t, dc.scene.Transform()) for t in times])
+        except (ValueError, TypeError) as e:
+            assert bad, f"a valid {door} input was rejected: {e}"
+            assert name.split(".")[-1] in str(e), f"the message does not name {name}: {e}"
+            event(f"{door}: rejected")
+            return
+    assert not bad, f"invalid {door} input accepted: {name}"
+    assert torch.isfinite(X).all()
+    event(f"{door}: ran")

@@ -1,6 +1,7 @@
 """Bad scene input gets a clear error before any simulation, the same from the Python API and
 from a JSON scene; valid edge cases still work."""
 
+import dataclasses
 import importlib.util
 import json
 from pathlib import Path
@@ -16,7 +17,7 @@ from diffcloth.mesh_io import save_obj
 from diffcloth.scene import Cloth, Handle, Magic, Obstacle, Scene, Transform, Wind
 from diffcloth.scene_config import load_scene
 from diffcloth.simulator import Simulator
-from diffcloth.state import Control
+from diffcloth.state import Control, State
 
 D = torch.float64
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,7 +130,8 @@ API_CASES = [
     (lambda: cloth(material=material(stretching_with(2, 1, 50 * (
         Material.preset("gray-interlock").stretching[2, 0]
         * Material.preset("gray-interlock").stretching[2, 2]).sqrt()))),
-     r"material\.stretching row 2: \|c12\| = .* exceeds 10 sqrt\(c11 c22\)"),
+     r"material\.stretching row 2: c12 = .* exceeds sqrt\(c11 c22\) = .* the stretching "
+     r"stiffness is indefinite"),
     # meshes and transforms that float64 cannot resolve
     (lambda: Cloth(Mesh(torch.zeros(0, 3, dtype=D), torch.zeros(0, 3, dtype=torch.long),
                         uv=torch.zeros(0, 2, dtype=D)), material()),
@@ -189,22 +191,33 @@ def test_obstacle_generators_take_their_documented_forms():
     assert dc.obstacles.uv_sphere(rings=torch.tensor(4), segments=5)[0].shape == (17, 3)
 
 
-def test_indefinite_stiffness_is_named_when_the_step_fails():
-    """A stretching table whose c12 outweighs c11 c22 everywhere passes the sign checks (a
-    measured fabric, navy-sparkle-sweat, has c12^2 = 9.7 c11 c22 in one row), but its step
-    matrix is indefinite: the error names the faces, their stiffness and the material."""
+def test_indefinite_stiffness_is_refused_before_the_step_on_any_mesh():
+    """A stretching table whose c12 outweighs c11 c22 (c12 = 3.1 sqrt(c11 c22) at every row)
+    makes the stiffness indefinite: refused before the first step, on the 16x16 scene (where
+    the step matrix breaks) as on an 8x8 cloth (where its mass hides the indefinite stiffness
+    and the cloth blows up); the op's diagnosis stays as the last guard, reached through the
+    op directly."""
     from diffcloth.builtin_scenes import wind_config_path
 
     scene = load_scene(wind_config_path())
     s = Material.preset("gray-interlock").stretching.clone()
     s[:, 1] = 3.1 * (s[:, 0] * s[:, 2]).sqrt()
-    sim = Simulator(scene.replace(cloths=[Cloth(scene.cloths[0].mesh, material(s))]))
+    for mesh in (scene.cloths[0].mesh, grid(8, 8, size=0.7)):
+        with pytest.raises(ValueError, match=r"material\.stretching row 0: c12 = .* exceeds "
+                           r"sqrt\(c11 c22\) .* indefinite \(k1\^2 > k0 k2\)"):
+            Cloth(mesh, material(s))
+    # through the parameters of a valid scene
+    sim = Simulator(scene)
+    with pytest.raises(ValueError, match=r"params\.stretching\[0\] row 0: c12 = .* indefinite"):
+        sim.step(sim.reset(), params=sim.parameters().replace(stretching=s[None]))
+    # the op's own check, the last guard
+    args = sim._step_arguments(sim.reset(), Control(), sim.parameters().replace(
+        stretching=s[None]), None)
     with pytest.raises(RuntimeError) as err:
-        sim.step(sim.reset())
+        dc.ops.implicit_step(**args)
     msg = str(err.value)
     assert "the step matrix is not positive definite (the factorization stopped at vertex" in msg
     assert "the stretching stiffness is indefinite (k1^2 > k0 k2) at 512 of 512 faces" in msg
-    assert "likely cause: the material" in msg
 
 
 @pytest.mark.filterwarnings("ignore:step [0-9]+. the simulation is diverging:RuntimeWarning")
@@ -433,14 +446,16 @@ def test_scale_from_api_equals_json(tmp_path):
 
 
 def test_measured_fabrics_pass_the_material_checks():
-    """Every preset builds a cloth (their strained rows may have c33 < 0 and c12^2 > c11 c22,
-    which the checks allow)."""
+    """Every preset builds a cloth (their strained rows may have c33 < 0, and c12 may be
+    negative of any size, navy-sparkle-sweat's -3.1 sqrt(c11 c22) at row 0: the checks allow
+    both, the model clamps them to 0)."""
     from diffcloth.material import list_presets
 
     for name in list_presets():
         cloth(material=Material.preset(name))
     s = stretching_with(3, 3, -50.0)
-    s[2, 1] = 9.9 * (s[2, 0] * s[2, 2]).sqrt()  # strong coupling below the limit of 10
+    s[2, 1] = -9.9 * (s[2, 0] * s[2, 2]).sqrt()  # strong negative coupling (clamped to 0)
+    s[3, 1] = 0.999 * (s[3, 0] * s[3, 2]).sqrt()  # positive coupling up to sqrt(c11 c22)
     cloth(material=material(s))
 
 
@@ -554,3 +569,276 @@ def test_non_finite_controls_are_rejected_before_the_solve():
     with pytest.raises(ValueError, match="handle_targets"):
         sim.step(s, dc.Control(handle_targets=torch.full((1, 3), float("inf"),
                                                          dtype=torch.float64)))
+
+
+# --- every door into the step: the rules of diffcloth.validation --------------------------------
+
+def _small_scene(**kw) -> Scene:
+    return Scene(cloths=[Cloth(grid(3, 3, size=0.3), material())],
+                 handles=[Handle(nodes=[0, 3])], **kw)
+
+
+def _t(v):
+    return torch.tensor(v, dtype=D)
+
+
+GI = Material.preset("gray-interlock")
+COUPLED = GI.stretching.clone()
+COUPLED[:, 1] = 5 * (COUPLED[:, 0] * COUPLED[:, 2]).sqrt()
+
+# field of Parameters: (a bad value from the valid parameters, the scene door building that
+# value (None: the scene has no such door), what the parameters' error says, the scene's)
+RULE_CASES = {
+    "density < 0": ("density", lambda p: -p.density,
+                    lambda: Material(-0.1, GI.stretching, GI.bending),
+                    r"params\.density\[0\] must be finite and > 0 kg/m\^2, got -",
+                    r"density must be > 0 kg/m\^2, got -0\.1"),
+    "density = 0": ("density", lambda p: 0 * p.density,
+                    lambda: Material(0.0, GI.stretching, GI.bending),
+                    r"params\.density\[0\] must be finite and > 0", r"density must be > 0"),
+    "stretching = 0": ("stretching", lambda p: 0 * p.stretching,
+                       lambda: cloth(material=material(0 * GI.stretching)),
+                       r"params\.stretching\[0\] row 0: c11 must be > 0, got 0\.0",
+                       r"material\.stretching row 0: c11 must be > 0, got 0\.0"),
+    "stretching < 0": ("stretching", lambda p: -p.stretching,
+                       lambda: cloth(material=material(-GI.stretching)),
+                       r"params\.stretching\[0\] row 0: c11 must be > 0, got -",
+                       r"material\.stretching row 0: c11 must be > 0, got -"),
+    "stretching_mult = 0": ("stretching", lambda p: 0 * p.stretching,
+                            lambda: Material(GI.density, GI.stretching, GI.bending,
+                                             stretching_mult=0.0),
+                            r"c11 must be > 0", r"stretching_mult must be finite and > 0"),
+    "stretching indefinite": ("stretching", lambda p: COUPLED[None].clone(),
+                              lambda: cloth(material=material(COUPLED)),
+                              r"params\.stretching\[0\] row 0: c12 = .* exceeds sqrt\(c11 c22\)"
+                              r" .* indefinite", r"material\.stretching row 0: c12 = .* exceeds"),
+    "bending < 0": ("bending", lambda p: -100 * p.bending,
+                    lambda: cloth(material=material(bending=-100 * GI.bending)),
+                    r"params\.bending\[0\] row 0, column 0 must be >= 0, got -",
+                    r"material\.bending row 0, column 0 must be >= 0, got -"),
+    "damping < 0": ("damping", lambda p: p.damping - 1,
+                    lambda: Material(GI.density, GI.stretching, GI.bending, damping=-1.0),
+                    r"params\.damping\[0\] must be finite and >= 0, got -1",
+                    r"damping must be finite and >= 0(\.0)?, got -1\.0"),
+    "wind density < 0": ("wind_density", lambda p: _t(-1.2), lambda: Wind(density=-1.2),
+                         r"params\.wind_density must be finite and >= 0, got -1\.2",
+                         r"wind\.density must be finite and >= 0, got -1\.2"),
+    "wind drag < 0": ("wind_drag", lambda p: _t(-0.5), lambda: Wind(drag=-0.5),
+                      r"params\.wind_drag must be finite and >= 0, got -0\.5",
+                      r"wind\.drag must be finite and >= 0, got -0\.5"),
+    "handle stiffness < 0": ("handle_stiffness", lambda p: _t(-10.0),
+                             lambda: Magic(handle_stiffness=-10.0),
+                             r"params\.handle_stiffness must be finite and >= 0, got -10",
+                             r"magic\.handle_stiffness must be finite and >= 0"),
+    "friction < 0": ("friction", lambda p: _t(-0.1), lambda: Scene(friction=-0.1),
+                     r"params\.friction must be finite and >= 0, got -0\.1",
+                     r"friction must be finite and >= 0, got -0\.1"),
+    "obstacle friction < 0": ("obstacle_friction", lambda p: _t(-0.1),
+                              lambda: Scene(obstacle_friction=-0.1),
+                              r"params\.obstacle_friction must be finite and >= 0, got -0\.1",
+                              r"obstacle_friction must be finite and >= 0, got -0\.1"),
+    "gravity NaN": ("gravity", lambda p: _t([0.0, float("nan"), -9.8]),
+                    lambda: Scene(gravity=[0.0, float("nan"), -9.8]),
+                    r"params\.gravity contains NaN or Inf", r"gravity must be finite"),
+    "wind velocity Inf": ("wind_velocity", lambda p: _t([float("inf"), 0.0, 0.0]),
+                          lambda: Wind(velocity=[float("inf"), 0.0, 0.0]),
+                          r"params\.wind_velocity contains NaN or Inf",
+                          r"wind\.velocity must be finite"),
+}
+
+
+@pytest.fixture(scope="module")
+def small_sim():
+    return Simulator(_small_scene())
+
+
+@pytest.mark.parametrize("case", RULE_CASES)
+def test_every_rule_through_every_door(case, small_sim):
+    """One rule, every door: the scene's dataclasses, the parameters of step and rollout
+    (float64 and float32), and the rollout module for the material's fields; each a ValueError
+    naming the field, before any work."""
+    field_name, bad, scene_door, params_msg, scene_msg = RULE_CASES[case]
+    with pytest.raises(ValueError, match=scene_msg):
+        scene_door()
+    sim = small_sim
+    params = sim.parameters().replace(**{field_name: bad(sim.parameters())})
+    with pytest.raises(ValueError, match=params_msg):
+        sim.step(sim.reset(), params=params)
+    with pytest.raises(ValueError, match=params_msg):
+        sim.rollout(2, params=params)
+    p32 = params.replace(**{field_name: getattr(params, field_name).float()})
+    with pytest.raises(ValueError, match=params_msg.replace(r"\.2", "").replace(r"\.1", "")):
+        sim.rollout(1, params=p32)
+    if field_name in ("density", "stretching", "bending") and case != "stretching_mult = 0":
+        from diffcloth.nn import ClothRollout
+
+        value = bad(sim.parameters())[0]
+        if field_name == "density":  # the module takes the material's own density
+            value = value / (GI.density_mult * GI.thicken)
+        with pytest.raises(ValueError, match=rf"^{field_name}"):
+            ClothRollout(_small_scene())(**{field_name: value}, num_steps=2)
+
+
+@pytest.mark.xfail(reason="needs the simulator's call (Simulator._params(None) checking the "
+                   "scene's parameters)", strict=True)
+@pytest.mark.parametrize("case", ["density < 0", "stretching = 0", "bending < 0",
+                                  "wind density < 0", "obstacle friction < 0"])
+def test_rules_hold_for_the_scene_parameters_changed_in_place(case):
+    """A scene tensor changed in place after the build (an optimizer's step) is checked at the
+    step like explicit parameters."""
+    field_name, bad, _, params_msg, _ = RULE_CASES[case]
+    sim = Simulator(_small_scene())
+    p = sim.parameters()
+    with torch.no_grad():
+        getattr(p, field_name).copy_(bad(p).reshape(getattr(p, field_name).shape))
+    with pytest.raises(ValueError, match=params_msg):
+        sim.step(sim.reset())
+
+
+@pytest.mark.parametrize("time", [float("nan"), float("inf"), -float("inf")])
+def test_state_time_must_be_finite(time, small_sim):
+    """A state at time NaN or -inf would switch every handle off (start <= t < end false)."""
+    s = small_sim.reset()
+    with pytest.raises(ValueError, match=r"state\.time must be finite, got"):
+        small_sim.rollout(2, state=State(s.x, s.v, time=time))
+    with pytest.raises(ValueError, match=r"state\.time must be finite"):
+        dataclasses.replace(s, time=time)
+    with pytest.raises(TypeError, match=r"state\.time must be a number \(seconds\), got '0'"):
+        State(s.x, s.v, time="0")
+    with pytest.raises(TypeError, match=r"state\.step must be an integer, got 1\.5"):
+        State(s.x, s.v, step=1.5)
+    with pytest.raises(ValueError, match=r"state\.step must be >= 0, got -1"):
+        State(s.x, s.v, step=-1)
+    # a valid state at another time still runs, its handles held
+    X = small_sim.rollout(2, state=State(s.x, s.v, time=0.5))
+    assert torch.allclose(X[-1, [0, 3]], X[0, [0, 3]], atol=1e-3)
+
+
+def test_state_time_set_after_construction_is_checked(small_sim):
+    s = small_sim.reset()
+    s.time = float("nan")
+    with pytest.raises(ValueError, match=r"state\.time must be finite"):
+        small_sim.rollout(2, state=s)
+
+
+MOTION_CASES = [
+    ([(1.0, Transform(translate=(1.0, 0, 0))), (0.0, Transform())],
+     r"motion\.keyframes\[1\]: the keyframes are not sorted by time: time 0\.0 after 1\.0"),
+    ([(0.0, Transform()), (0.0, Transform(translate=(1.0, 0, 0)))],
+     r"motion\.keyframes\[1\]: two keyframes at the same time \(the motion would jump\)"),
+    ([(float("nan"), Transform())], r"motion\.keyframes\[0\] time must be finite, got nan"),
+    ([(0.0, Transform()), (float("inf"), Transform())],
+     r"motion\.keyframes\[1\] time must be finite, got inf"),
+]
+
+
+@pytest.mark.parametrize("keyframes, message", MOTION_CASES)
+def test_motion_keyframes_sorted_finite_distinct(keyframes, message):
+    from diffcloth.scene import Motion
+
+    with pytest.raises(ValueError, match=message):
+        Motion(keyframes)
+    with pytest.raises(ValueError, match=message):
+        Handle(nodes=[0], motion=Motion(keyframes))
+
+
+def test_motion_keyframe_kinds():
+    from diffcloth.scene import Motion
+
+    with pytest.raises(TypeError, match=r"motion\.keyframes\[0\] transform must be a Transform"):
+        Motion([(0.0, (1, 0, 0))])
+    with pytest.raises(TypeError, match=r"motion\.keyframes\[0\] must be a \(time, Transform\)"):
+        Motion([0.0])
+    with pytest.raises(TypeError, match=r"motion\.keyframes\[0\] time must be a number"):
+        Motion([("0", Transform())])
+    m = Motion([(0, Transform()), (1.0, Transform(translate=(1.0, 0, 0)))])
+    x = torch.zeros(1, 3, dtype=D)
+    assert float(m.displace(x, 0.5)[0, 0]) == pytest.approx(0.5)
+
+
+def test_control_and_rollout_inputs_must_be_finite(small_sim):
+    from diffcloth.nn import ClothRollout
+
+    n = small_sim.num_vertices
+    bad = torch.zeros(n, 3, dtype=D)
+    bad[1, 2] = float("nan")
+    with pytest.raises(ValueError, match=r"external_force contains NaN or Inf"):
+        small_sim.step(small_sim.reset(), Control(external_force=bad))
+    with pytest.raises(ValueError, match=r"handle_targets contains NaN or Inf"):
+        small_sim.step(small_sim.reset(), Control(handle_targets=bad[:2]))
+    layer = ClothRollout(_small_scene())
+    with pytest.raises(ValueError, match=r"^forces contains NaN or Inf"):
+        layer(forces=bad, num_steps=2)
+    with pytest.raises(ValueError, match=r"^x0 contains NaN or Inf"):
+        layer(x0=bad, num_steps=2)
+
+
+def test_thick_contact_warns_at_build_time():
+    """A repulsion thickness beyond the cloth's cells throws resting cloth: warned when the
+    scene is built, whatever the mesh."""
+    plane = Obstacle(Mesh(*dc.obstacles.plane()))
+    with pytest.warns(UserWarning, match=r"magic\.repulsion_thickness = 0\.5 m exceeds the size "
+                      r"of cloth 0 \(0\.3 m\)"):
+        _small_scene(obstacles=[plane], magic=Magic(repulsion_thickness=0.5))
+    with pytest.warns(UserWarning, match=r"magic\.repulsion_thickness = 0\.12 m exceeds the "
+                      r"shortest edge of cloth 0 \(0\.1 m\), its cells"):
+        _small_scene(obstacles=[plane], magic=Magic(repulsion_thickness=0.12))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _small_scene(obstacles=[plane])  # ArcSim's 1 mm
+        _small_scene(magic=Magic(repulsion_thickness=0.5), disable=["collisions"])
+
+
+# --- files ---------------------------------------------------------------------------------------
+
+def test_load_obj_refuses_what_is_not_a_mesh(tmp_path, monkeypatch):
+    from diffcloth.mesh_checks import MeshError
+    from diffcloth.mesh_io import load_obj
+
+    rng = np.random.default_rng(0)
+    (tmp_path / "random.obj").write_bytes(rng.integers(0, 256, 4096, dtype=np.uint8).tobytes())
+    with pytest.raises(MeshError, match=r"random\.obj: not a text file \(binary data\)"):
+        load_obj(tmp_path / "random.obj")
+    (tmp_path / "notes.obj").write_text("# a comment\nhello world\n")
+    with pytest.raises(MeshError, match=r"notes\.obj: no vertex \('v'\) line: not an OBJ mesh"):
+        load_obj(tmp_path / "notes.obj")
+    (tmp_path / "points.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    with pytest.raises(MeshError, match=r"points\.obj: no face \('f'\) line"):
+        load_obj(tmp_path / "points.obj")
+    (tmp_path / "dir.obj").mkdir()
+    with pytest.raises(IsADirectoryError, match=r"dir\.obj' is a directory, expected a file"):
+        load_obj(tmp_path / "dir.obj")
+    # an unreadable file: the error names it, and the scene entry through the scene reader
+    save_obj(tmp_path / "cloth.obj", grid(2, 2))
+
+    def unreadable(self):
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(Path, "read_bytes", unreadable)
+    with pytest.raises(OSError, match=r"cannot read OBJ file '.*cloth\.obj': Input/output error"):
+        load_obj(tmp_path / "cloth.obj")
+    (tmp_path / "scene.json").write_text(json.dumps({
+        "cloths": [{"mesh": "cloth.obj", "materials": [{"data": "gray-interlock"}]}]}))
+    with pytest.raises(OSError, match=r"cloths\[0\]\.mesh: .*cannot read OBJ file '.*cloth\.obj'"):
+        load_scene(tmp_path / "scene.json")
+
+
+def test_save_obj_refuses_non_finite_values(tmp_path):
+    from diffcloth.mesh_checks import MeshError
+    from diffcloth.mesh_io import load_obj
+
+    m = grid(2, 2)
+    x = m.vertices.clone()
+    x[3, 1] = float("nan")
+    with pytest.raises(MeshError, match=r"vertices must be finite to be saved, got \[.*nan.*\] "
+                       r"at vertex 3"):
+        save_obj(tmp_path / "a.obj", m, x)
+    v = torch.zeros_like(x)
+    v[0, 0] = float("inf")
+    with pytest.raises(MeshError, match=r"velocities must be finite to be saved"):
+        save_obj(tmp_path / "a.obj", m, velocities=v)
+    assert not (tmp_path / "a.obj").exists()
+    save_obj(tmp_path / "a.obj", m)
+    assert load_obj(tmp_path / "a.obj").num_vertices == m.num_vertices

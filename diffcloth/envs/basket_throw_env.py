@@ -5,7 +5,8 @@ after ``import diffcloth.envs``).
 
 * **Action** ``Box(-1, 1, (12,), float32)``: the forces on the cloth's four corners (near-left,
   far-left, near-right, far-right; x, y, z each) in units of ``max_force`` (N), held for one
-  control interval (``interval_steps`` simulator steps, 1 s by default).
+  control interval (``interval_steps`` simulator steps, 1 s by default). Given as 12 numbers
+  or as ``(4, 3)``, finite; another shape raises ``ValueError`` naming the expected one.
 * **Observation** ``Box(-inf, inf, (6 n + 1,), float32)``: the ``n`` vertex positions relative
   to the goal (the centre of the basket's bottom, m), then their velocities (m/s), each
   flattened vertex by vertex, then the fraction of the episode elapsed.
@@ -35,6 +36,7 @@ import torch
 
 from ..control.episode import StepCounts, simulate
 from ..tensors import DTYPE
+from ..validation import check_action
 from .basket_throw import (
     CLOTH_SIZE,
     CONTROL_INTERVALS,
@@ -109,7 +111,7 @@ class BasketThrowEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self._interval >= self.task.intervals:
             raise RuntimeError("the episode has terminated; call reset()")
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(4, 3), -1.0, 1.0)
+        a = np.clip(check_action(action, (4, 3), "the forces on the four corners, x, y, z each"), -1.0, 1.0)
         task = self.task
         force = torch.from_numpy(a * self.max_force)
         self._interval += 1
