@@ -20,8 +20,8 @@ from . import scene_checks as checks
 from .material import Material
 from .mesh import Mesh
 from .mesh_checks import check_coordinates
-from .validation import check_keyframes, warn_thick_contact
 from .tensors import DTYPE
+from .validation import check_keyframes, warn_thick_contact
 
 
 @dataclass

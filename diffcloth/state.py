@@ -262,6 +262,7 @@ def state64(state: State, num_vertices: int, num_obstacle_vertices: int) -> Stat
     when nothing changes."""
     if not isinstance(state, State):
         raise TypeError(f"state must be a State, got {type(state).__name__}")
+    state.check()  # its time and step (a field may have been set since it was built)
     n = num_vertices
     x = as_float64(state.x, "state.x", (n, 3), finite=True)
     v = as_float64(state.v, "state.v", (n, 3), finite=True)
@@ -338,8 +339,8 @@ def inputs_dtype(state: State | None, controls) -> torch.dtype:
 def parameters64(params: Parameters | None, scene: Scene) -> Parameters:
     """The step's :class:`Parameters`: the scene's for None, else ``params`` checked and in
     float64 (:meth:`Parameters.check`)."""
-    if params is None:
-        return Parameters.from_scene(scene)
+    if params is None:  # the scene's, checked too: its tensors may have changed in place
+        return Parameters.from_scene(scene).check(len(scene.cloths))
     if not isinstance(params, Parameters):
         raise TypeError(f"params must be a Parameters, got {type(params).__name__}")
     return params.check(len(scene.cloths))

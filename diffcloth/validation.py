@@ -77,8 +77,8 @@ def check_stretching_table(table: torch.Tensor, name: str) -> None:
     indefinite at that strain: the step matrix breaks on a fine mesh, and on a coarse one (its
     mass hiding the indefinite stiffness) the cloth blows up. Measured fabrics have a negative
     ``c12`` of any size (navy-sparkle-sweat: ``-3.1 sqrt(c11 c22)`` at row 0) and a positive
-    one up to ``1.0064 sqrt(c11 c22)`` (navy-sparkle-sweat, row 2); ``c33 < 0`` at strained rows is clamped the same way and
-    allowed."""
+    one up to ``1.0064 sqrt(c11 c22)`` (navy-sparkle-sweat, row 2); ``c33 < 0`` at strained
+    rows is clamped the same way and allowed."""
     t = table.detach()
     if not torch.isfinite(t).all():
         raise ValueError(f"{name} must be finite, got {t.tolist()}")

@@ -211,7 +211,7 @@ def test_indefinite_stiffness_is_refused_before_the_step_on_any_mesh():
     with pytest.raises(ValueError, match=r"params\.stretching\[0\] row 0: c12 = .* indefinite"):
         sim.step(sim.reset(), params=sim.parameters().replace(stretching=s[None]))
     # the op's own check, the last guard
-    args = sim._step_arguments(sim.reset(), Control(), sim.parameters().replace(
+    args, _ = sim.step_inputs.build(sim.reset(), Control(), sim.parameters().replace(
         stretching=s[None]), None)
     with pytest.raises(RuntimeError) as err:
         dc.ops.implicit_step(**args)
@@ -679,13 +679,11 @@ def test_every_rule_through_every_door(case, small_sim):
             ClothRollout(_small_scene())(**{field_name: value}, num_steps=2)
 
 
-@pytest.mark.xfail(reason="needs the simulator's call (Simulator._params(None) checking the "
-                   "scene's parameters)", strict=True)
-@pytest.mark.parametrize("case", ["density < 0", "stretching = 0", "bending < 0",
-                                  "wind density < 0", "obstacle friction < 0"])
+@pytest.mark.parametrize("case", ["wind density < 0", "obstacle friction < 0"])
 def test_rules_hold_for_the_scene_parameters_changed_in_place(case):
     """A scene tensor changed in place after the build (an optimizer's step) is checked at the
-    step like explicit parameters."""
+    step like explicit parameters (the fields that Simulator.parameters() shares with the
+    scene; the materials' below)."""
     field_name, bad, _, params_msg, _ = RULE_CASES[case]
     sim = Simulator(_small_scene())
     p = sim.parameters()
@@ -693,6 +691,17 @@ def test_rules_hold_for_the_scene_parameters_changed_in_place(case):
         getattr(p, field_name).copy_(bad(p).reshape(getattr(p, field_name).shape))
     with pytest.raises(ValueError, match=params_msg):
         sim.step(sim.reset())
+
+
+def test_rules_hold_for_a_material_changed_in_place():
+    """A cloth's material tensor changed in place after the build is checked at the step."""
+    scene = _small_scene()
+    sim = Simulator(scene)
+    state = sim.reset()
+    with torch.no_grad():
+        scene.cloths[0].material.bending.mul_(-1.0)
+    with pytest.raises(ValueError, match="bending"):
+        sim.step(state)
 
 
 @pytest.mark.parametrize("time", [float("nan"), float("inf"), -float("inf")])

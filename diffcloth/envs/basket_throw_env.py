@@ -111,7 +111,8 @@ class BasketThrowEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self._interval >= self.task.intervals:
             raise RuntimeError("the episode has terminated; call reset()")
-        a = np.clip(check_action(action, (4, 3), "the forces on the four corners, x, y, z each"), -1.0, 1.0)
+        a = np.clip(check_action(action, (4, 3), "the forces on the four corners, x, y, z each"),
+                    -1.0, 1.0)
         task = self.task
         force = torch.from_numpy(a * self.max_force)
         self._interval += 1
