@@ -39,23 +39,41 @@ def _safe_sqrt(z: torch.Tensor) -> torch.Tensor:
     return torch.where(pos, torch.sqrt(safe), torch.zeros_like(z))
 
 
+def _atan2(y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """atan2 with a zero derivative at the origin (as the C++ atan2_value)."""
+    origin = (y == 0) & (x == 0)
+    return torch.where(origin, torch.zeros_like(y),
+                       torch.atan2(torch.where(origin, torch.ones_like(y), y), x))
+
+
 def stretching_stiffness(C00, C11, C01, table):
     """``(F, 4)`` stiffness ``k`` at ``C = F^T F`` for per-face tables ``(F, 6, 4)``."""
     diff = C00 - C11
     root = _safe_sqrt(4 * C01 * C01 + diff * diff)
     w = 0.5 * (C00 + C11 + root)
-    phi_general = torch.atan2(C01, w - C11).abs()
-    phi_axis = torch.where(C00 >= C11, torch.zeros_like(C00), torch.full_like(C00, math.pi / 2))
-    phi = torch.where(C01 == 0, phi_axis, phi_general)
+    # the largest principal stretch's direction |atan2(C01, w - C11)| as the principal axis'
+    # angle (csrc/core/cloth_model.h): the same value, no cancellation in w - C11
+    phi = 0.5 * _atan2(2 * C01, diff).abs()
     s = (6 * (_safe_sqrt(w) - 1)).clamp(0.0, 1.0)
     a = (phi * (8 / math.pi)).clamp(0.0, 4.0)
     ia = _index(a, 3)
     fa = a - ia.to(a.dtype)
-    w0, w1, w2 = 1 - s, s * (1 - fa), s * fa
+    # near an isotropic strain the directional samples blend into their mean over directions
+    # (csrc/core/cloth_model.h, kIsotropyScale)
+    d2 = 4 * C01 * C01 + diff * diff
+    beta = d2 / (d2 + ISOTROPY_SCALE**2)
+    w0, w1, w2, wm = 1 - s, s * beta * (1 - fa), s * beta * fa, s * (1 - beta)
     rows = torch.arange(table.shape[0])
+    mean = (table[:, 1:] * _DIRECTION_MEAN[:, None].to(table.dtype)).sum(1)
     val = (w0[:, None] * table[:, 0] + w1[:, None] * table[rows, 1 + ia]
-           + w2[:, None] * table[rows, 2 + ia])
+           + w2[:, None] * table[rows, 2 + ia] + wm[:, None] * mean)
     return torch.where(val > 0, 2 * val, torch.zeros_like(val))
+
+
+# The stiffness's blend near an isotropic strain: its scale in lambda_1 - lambda_2 of C, and the
+# trapezoidal mean of the five directional rows over 0-90 degrees.
+ISOTROPY_SCALE = 1e-4
+_DIRECTION_MEAN = torch.tensor([0.125, 0.25, 0.25, 0.25, 0.125], dtype=torch.float64)
 
 
 def stretching_samples(table):

@@ -150,8 +150,8 @@ def material_spec(f: Fields, i: int):
     mult = pick(st.sampled_from([1.0]), floats(0.2, 5.0))
     for key, extreme, bad in (
             ("density_mult", st.just(1e3), pick(st.sampled_from([0.0, -1.0]), NONFINITE)),
-            ("stretching_mult", st.sampled_from([0.0, 1e3]),
-             pick(st.just(-0.5), NONFINITE)),
+            ("stretching_mult", st.just(1e3),  # 0: no in-plane stiffness, refused
+             pick(st.sampled_from([0.0, -0.5]), NONFINITE)),
             ("bending_mult", st.sampled_from([0.0, 1e3]), pick(st.just(-2.0), NONFINITE)),
             ("thicken", st.just(1e-3), pick(st.sampled_from([0.0, -1.0]), NONFINITE)),
             ("damping", st.just(1.0), pick(st.just(-1e-3), NONFINITE))):

@@ -172,3 +172,35 @@ def test_resting_gradient_is_bounded_and_agrees_with_finite_differences():
     assert max(each) - min(each) < 0.2 * abs(slope)
     assert growth < 1e3
     assert math.isfinite(grad)
+
+
+def test_gradient_through_a_landing_agrees_with_finite_differences():
+    """The gradient of the positions after a landing and 10 resting steps with respect to the
+    initial velocity, the cloth off the box's grid lines (shifted 1.3 mm, -0.7 mm), against
+    central differences: the stretching stiffness's direction is undefined at the isotropic
+    strain of a cloth lying flat, and without the blend near it (csrc/core/cloth_model.h,
+    kIsotropyScale) the gradient was 9.5e7 against a difference of -1.5."""
+    sim = _resting()
+    s0 = sim.reset()
+    s0 = dc.State(x=s0.x + torch.tensor([0.0013, -0.0007, 0.0], dtype=D), v=s0.v,
+                  obstacle_x=s0.obstacle_x)
+    gen = torch.Generator().manual_seed(0)
+    u = torch.randn(s0.v.shape, generator=gen, dtype=D)
+    weights = torch.linspace(0.5, 1.5, s0.x.numel(), dtype=D).reshape(s0.x.shape)
+
+    def loss(v0, grad=False):
+        with warnings.catch_warnings(), torch.set_grad_enabled(grad):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            x = sim.rollout(20, state=dc.State(x=s0.x, v=v0, obstacle_x=s0.obstacle_x))
+        return (x[-1] * weights).sum()
+
+    v = s0.v.clone().requires_grad_()
+    (g,) = torch.autograd.grad(loss(v, grad=True), v)
+    analytic = float((g * u).sum())
+    fd = [(float(loss(s0.v + e * u)) - float(loss(s0.v - e * u))) / (2 * e) for e in (1e-6, 1e-7)]
+    summary.record(SECTION, f"landing and 10 resting steps, off the grid lines: d(loss)/d(v0) . u "
+                   f"{analytic:.5f}, central differences {fd[0]:.5f} (1e-6), {fd[1]:.5f} (1e-7); "
+                   f"growth backwards {sim.gradient_monitor.growth:.3g}")
+    assert abs(fd[0] - fd[1]) < 0.02 * abs(fd[1])
+    assert abs(analytic - fd[1]) < 0.05 * abs(fd[1])
+    assert sim.gradient_monitor.growth < 1e3

@@ -18,7 +18,11 @@ SUMMARY = "Newton iterations: converged step and its gradient"
 CONVERGED = dict(newton_iterations=200, newton_tol=1e-12)
 # Finite-difference steps: the converged forward is exact to its tolerance only, so the steps
 # are larger than the linearized step's (about 1e-5 of each input's scale).
-NEWTON_EPS = {**GC_EPS, "gravity": 1e-4, "handle_stiffness": 1e-2, "stretching": 1e-3}
+# central-difference steps: the converged step's outputs carry the Newton tolerance's rounding,
+# so an input whose effect is small (the obstacle's velocity) takes a larger step (1e-5: 1.1e-6
+# against the analytic Jacobian, 1.2e-5 at 1e-6 and 8.2e-5 at 1e-7)
+NEWTON_EPS = {**GC_EPS, "gravity": 1e-4, "handle_stiffness": 1e-2, "stretching": 1e-3,
+              "obstacle_v": 1e-5}
 
 
 def residual(kw, v1):

@@ -38,12 +38,11 @@ inline void table_point(const T& C00, const T& C11, const T& C01, T* a_out, T* s
   const T diff = C00 - C11;
   const T root = safe_sqrt(4.0 * C01 * C01 + diff * diff);
   const T w = 0.5 * (C00 + C11 + root);  // largest eigenvalue
-  T phi;                                 // direction of the largest principal stretch
-  if (value(C01) == 0.0) {
-    phi = T(value(C00) >= value(C11) ? 0.0 : 0.5 * kPi);
-  } else {
-    phi = abs_value(atan2_value(C01, w - C11));
-  }
+  // The direction of the largest principal stretch, |atan2(C01, w - C11)| (ArcSim's), written
+  // as the principal axis' angle |atan2(2 C01, C00 - C11)| / 2: the same value, without the
+  // cancellation in w - C11 where C11 > C00 and C01 is near zero, whose derivative (a ratio of
+  // two rounding-level numbers) reached 1e8 on a cloth lying flat.
+  const T phi = 0.5 * abs_value(atan2_value(2.0 * C01, diff));
   T s = 6.0 * (safe_sqrt(w) - 1.0);  // strain level: 1 at the sampled strain 1/6
   // Clamps written so that a NaN lands inside the table, never indexes outside it.
   if (!(value(s) > 0.0)) s = T(0.0);
@@ -55,6 +54,15 @@ inline void table_point(const T& C00, const T& C11, const T& C01, T* a_out, T* s
   *s_out = s;
 }
 
+// The direction of the largest principal stretch is undefined where the two principal stretches
+// are equal, and its derivative grows as 1 / (lambda_1 - lambda_2) near there: a cloth resting flat
+// (strained alike in every direction, to rounding) would take the table's direction from rounding
+// noise, and its derivative from that noise too. Near an isotropic strain the directional samples
+// therefore blend into their mean over directions (the trapezoidal mean of rows 1-5 over 0-90
+// degrees) with weight 1 - beta, beta = D^2 / (D^2 + kIsotropyScale^2), D = lambda_1 - lambda_2 of
+// C (the table's own value where D >> kIsotropyScale: 1 - beta < 1e-4 from D = 1e-2 on).
+constexpr double kIsotropyScale = 1e-4;
+
 template <class T>
 inline void stretching_stiffness(const T& C00, const T& C11, const T& C01, const double* table,
                                  T k[4], StiffnessWeights* wts) {
@@ -63,21 +71,29 @@ inline void stretching_stiffness(const T& C00, const T& C11, const T& C01, const
   int ia = static_cast<int>(value(a));
   if (ia > 3) ia = 3;
   const T fa = a - double(ia);
+  const T diff = C00 - C11;
+  const T D2 = 4.0 * C01 * C01 + diff * diff;  // (lambda_1 - lambda_2)^2
+  const T beta = D2 / (D2 + kIsotropyScale * kIsotropyScale);
   const T w0 = 1.0 - s;
-  const T w1 = s * (1.0 - fa);
-  const T w2 = s * fa;
+  const T w1 = s * beta * (1.0 - fa);
+  const T w2 = s * beta * fa;
+  const T wm = s * (1.0 - beta);  // the mean over directions
+  static constexpr double kMean[6] = {0.0, 0.125, 0.25, 0.25, 0.25, 0.125};
   const double* r0 = table;
   const double* r1 = table + 4 * (1 + ia);
   const double* r2 = table + 4 * (2 + ia);
   if (wts) std::fill(&wts->dk[0][0], &wts->dk[0][0] + 24, 0.0);
   for (int c = 0; c < 4; ++c) {
-    const T val = w0 * r0[c] + w1 * r1[c] + w2 * r2[c];
+    double mean = 0.0;
+    for (int r = 1; r < 6; ++r) mean += kMean[r] * table[4 * r + c];
+    const T val = w0 * r0[c] + w1 * r1[c] + w2 * r2[c] + wm * mean;
     const bool pos = value(val) > 0.0;
     k[c] = pos ? 2.0 * val : T(0.0);
     if (wts && pos) {
       wts->dk[0][c] += 2.0 * value(w0);
       wts->dk[1 + ia][c] += 2.0 * value(w1);
       wts->dk[2 + ia][c] += 2.0 * value(w2);
+      for (int r = 1; r < 6; ++r) wts->dk[r][c] += 2.0 * value(wm) * kMean[r];
     }
   }
 }
