@@ -12,24 +12,34 @@ methods:
   on the point-mass model); that force, a quarter on each corner, drives the cloth in the
   simulator. The variant that brings the point mass to rest at the goal at the end of the
   window is reported beside it.
-* ``ours``: the 36 corner forces optimized through the simulator (Adam on the loss's analytic
-  gradient, norm-clipped), starting from the point-mass plan with one force per interval
+* ``ours``: the 36 corner forces optimized through the simulator, by a trust region on the
+  point-mass model of the throw (the loss's analytic gradient, the model's Gauss-Newton
+  curvature, the step cut to a trust radius that follows the ratio of the actual to the
+  predicted decrease; ``--optimizer adam``: the earlier method, Adam on the norm-clipped
+  gradient), starting from the point-mass plan with one force per interval
   (``--start point_mass``, the least-norm piecewise-constant force that takes the point mass
   to the goal, found in closed form without a simulation) or from the forces that carry the
   cloth's weight (``--start weight``).
 * ``ours_fc``: a two-layer fully connected network maps the mesh state (positions relative to
   the goal, velocities, the interval) at the start of each control interval to the corner
-  forces, trained through the simulator end to end; its output is added to the same start.
+  forces, trained through the simulator end to end (the same trust region, its steps on the
+  corner forces carried to the weights by the least-norm change); its output is added to the
+  same start.
 * ``ppo``: PPO (stable-baselines3) on the Gymnasium environment ``diffcloth/BasketThrow-v0``
   (:mod:`diffcloth.envs`), one action per control interval.
 
-For both gradient methods, once a sample has put the cloth in the basket (error under 50%),
-a sample that does worse than the best so far goes back to the best controls and halves the
-step. The methods, the episode loop and the pictures live in :mod:`diffcloth.control`; this
-script runs them, writes the table and merges runs. Writes ``motion_control.json``,
-``motion_control.md``, ``errors_vs_samples.png``, ``best_throw_filmstrip.png``,
-``best_throw.gif`` (side and 3-D views), ``best_throw_3d.gif`` (diffcloth.viz's animation
-with the obstacles) and ``best_throw_frames/*.obj`` into ``--out``.
+With ``--optimizer adam``, once a sample has put the cloth in the basket (error under 50%), a
+sample that does worse than the best so far goes back to the best controls and halves the
+step. ``--seed`` / ``--seeds S1 S2 ...``: the start of both gradient methods plus 0.01 N
+(``--noise``) of seeded Gaussian noise on each force, seed 0 the unperturbed start, and ours +
+FC's network initialized from the seed. ``--seeds`` runs ours and ours + FC once per seed and
+writes ``motion_control_seeds.json`` and
+``motion_control_seeds.md``, the samples to reach ``--target-ours`` / ``--target-fc`` (%)
+per seed and their median (no pictures). The methods, the episode loop and the pictures
+live in :mod:`diffcloth.control`; this script runs them, writes the table and merges runs.
+Writes ``motion_control.json``, ``motion_control.md``, ``errors_vs_samples.png``,
+``best_throw_filmstrip.png``, ``best_throw.gif`` (side and 3-D views), ``best_throw_3d.gif``
+(diffcloth.viz's animation with the obstacles) and ``best_throw_frames/*.obj`` into ``--out``.
 
 Examples::
 
@@ -38,12 +48,18 @@ Examples::
     python experiments/motion_control.py --methods ppo --ppo-episodes 300 --out results/ppo
     python experiments/motion_control.py --merge results/full/motion_control.json \
         results/ppo/motion_control.json --out results/table3
+    python experiments/motion_control.py --methods ours --seeds 0 1 2 3 4 --samples 53 \
+        --target-ours 17 --out results/seeds_ours
+    python experiments/motion_control.py --methods ours_fc --seeds 0 1 2 3 4 --samples 108 \
+        --target-fc 39 --out results/seeds_fc
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -53,7 +69,10 @@ import torch
 from diffcloth.control import (
     CHECK_EVERY,
     IN_BASKET,
+    LABELS,
     METHODS,
+    OPTIMIZERS,
+    START_NOISE,
     STARTS,
     run_ours,
     run_ours_fc,
@@ -155,16 +174,36 @@ def parse_args(argv=None):
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     p.add_argument("--samples", type=positive_int, default=100,
-                   help="full simulations for each gradient method")
+                   help="full simulations for each gradient method (the budget)")
+    p.add_argument("--fc-samples", type=positive_int, default=None,
+                   help="ours + FC's budget (default: --samples)")
+    p.add_argument("--optimizer", default="trust_region", choices=OPTIMIZERS,
+                   help="the gradient methods' optimizer: the trust region on the point-mass "
+                        "model, or Adam on the clipped gradient (the earlier method)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
+                   help="run ours and ours + FC once per seed (the start perturbed by seeded "
+                        "noise, seed 0 unperturbed; ours + FC's network initialized from it); "
+                        "the table: samples to the targets, median over the seeds")
+    p.add_argument("--noise", type=float, default=START_NOISE,
+                   help="N: the spread of the perturbed start on each force")
+    p.add_argument("--target-ours", type=float, default=None, metavar="PERCENT",
+                   help="ours stops at the first sample whose error is at or below it")
+    p.add_argument("--target-fc", type=float, default=None, metavar="PERCENT",
+                   help="ours + FC stops at the first sample whose error is at or below it")
     p.add_argument("--ppo-episodes", type=positive_int, default=300, help="PPO's budget")
-    p.add_argument("--seed", type=int, default=0, help="seed of the network and of PPO")
-    p.add_argument("--lr", type=float, default=0.01, help="Adam step of ours (N)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the gradient methods' start perturbation (0: none), of the "
+                        "network and of PPO")
+    p.add_argument("--lr", type=float, default=0.01,
+                   help="Adam step of ours (N; --optimizer adam)")
     p.add_argument("--start", default="point_mass", choices=sorted(STARTS),
                    help="start of both gradient methods (ours' forces, ours + FC's base): the "
                         "point-mass plan's per-interval forces, or the forces that carry the "
                         "cloth's weight")
-    p.add_argument("--fc-lr", type=float, default=1e-3, help="Adam step of ours + FC")
-    p.add_argument("--clip", type=float, default=1.0, help="gradient norm clip")
+    p.add_argument("--fc-lr", type=float, default=1e-3,
+                   help="Adam step of ours + FC (--optimizer adam)")
+    p.add_argument("--clip", type=float, default=1.0,
+                   help="gradient norm clip (--optimizer adam)")
     p.add_argument("--hidden", type=positive_int, default=64, help="hidden units of the FC")
     p.add_argument("--ppo-envs", type=positive_int, default=1,
                    help="PPO's environments, each in a subprocess on one thread when more "
@@ -239,7 +278,10 @@ def main(argv=None) -> dict:
     if args.quick:
         task_kw = {"num_steps": 200, "interval_steps": 50}
         samples, ppo_episodes, gif_every = min(samples, 5), min(ppo_episodes, 4), 5
+    fc_samples = samples if args.fc_samples is None or args.quick else args.fc_samples
     task = ThrowTask(**task_kw)
+    if args.seeds is not None:
+        return run_seeds(args, task, samples, fc_samples, out)
     t0 = time.perf_counter()
     results, recs, memory = {}, {}, {}
     log = lambda s: print(s, flush=True)  # noqa: E731
@@ -248,10 +290,14 @@ def main(argv=None) -> dict:
             results[name], recs[name] = run_point_mass(task, log)
         elif name == "ours":
             results[name], recs[name] = run_ours(task, samples, args.lr, args.clip, log,
-                                                 memory, start=args.start)
+                                                 memory, start=args.start, seed=args.seed,
+                                                 noise=args.noise, optimizer=args.optimizer,
+                                                 target=args.target_ours)
         elif name == "ours_fc":
-            results[name], recs[name] = run_ours_fc(task, samples, args.fc_lr, args.clip,
-                                                    args.hidden, args.seed, log, args.start)
+            results[name], recs[name] = run_ours_fc(task, fc_samples, args.fc_lr, args.clip,
+                                                    args.hidden, args.seed, log, args.start,
+                                                    optimizer=args.optimizer,
+                                                    target=args.target_fc, noise=args.noise)
         elif name == "ppo":
             results[name], recs[name] = run_ppo(task, ppo_episodes, args.seed,
                                                 args.ppo_max_force, log, envs=args.ppo_envs,
@@ -264,8 +310,10 @@ def main(argv=None) -> dict:
     curves = plot_curves(results, out / "errors_vs_samples.png")
     payload = {
         "settings": {"quick": args.quick, "methods": list(results), "samples": samples,
+                     "fc_samples": fc_samples, "optimizer": args.optimizer,
+                     "target_ours": args.target_ours, "target_fc": args.target_fc,
                      "ppo_episodes": ppo_episodes, "ppo_envs": args.ppo_envs,
-                     "seed": args.seed, "lr": args.lr,
+                     "seed": args.seed, "noise": args.noise, "lr": args.lr,
                      "fc_lr": args.fc_lr, "clip": args.clip, "hidden": args.hidden,
                      "threads": args.threads, "dt": task.sim.dt, "num_steps": task.num_steps,
                      "interval_steps": task.interval_steps, "intervals": task.intervals,
@@ -283,6 +331,98 @@ def main(argv=None) -> dict:
     }
     _write_results(out, payload, results)
     print(f"wall time {payload['wall_time']:.0f} s; wrote {out / 'motion_control.json'}")
+    return payload
+
+
+# --- several seeds: samples to the target ------------------------------------------------------
+SEED_METHODS = ("ours", "ours_fc")
+
+
+def seed_summary(entry: dict) -> dict:
+    """The median over the seeds of ``entry["seeds"]`` (one result per seed): of the samples
+    to the target (a seed that did not reach it counts as more than its budget; the median is
+    ``None`` when the middle seed did not reach it) and of the best error."""
+    runs = list(entry["seeds"].values())
+    to = [math.inf if r["samples_to_target"] is None else r["samples_to_target"] for r in runs]
+    med = statistics.median(to) if to else math.inf
+    return {"samples_to_target": {k: r["samples_to_target"] for k, r in entry["seeds"].items()},
+            "median_samples_to_target": None if math.isinf(med) else med,
+            "reached": sum(not math.isinf(t) for t in to),
+            "best_error": {k: r["best_error"] for k, r in entry["seeds"].items()},
+            "median_best_error": statistics.median(r["best_error"] for r in runs)
+            if runs else None,
+            "samples_run": sum(r["samples"] for r in runs),
+            "wall_time": sum(r["wall_time"] for r in runs)}
+
+
+def format_seed_table(methods: dict) -> str:
+    head = ("| method | optimizer | target % | budget | samples to target, per seed | median "
+            "| best error %, per seed | median best % | samples run | wall s | paper |")
+    lines = [head, "|" + "---|" * 11]
+    for name in SEED_METHODS:
+        if name not in methods:
+            continue
+        e = methods[name]
+        s = seed_summary(e)
+        budget = e["budget"]
+        per = ", ".join(f"{k}: {'>' + str(budget) if v is None else v}"
+                        for k, v in s["samples_to_target"].items())
+        best = ", ".join(f"{k}: {v:.1f}" for k, v in s["best_error"].items())
+        med = s["median_samples_to_target"]
+        p = PAPER_TABLE[name]
+        lines.append(
+            f"| {LABELS[name]} | {e['optimizer']} | {_fmt(e['target'], 'g')} | {budget} | "
+            f"{per} | {'>' + str(budget) if med is None else format(med, 'g')} | {best} | "
+            f"{_fmt(s['median_best_error'], '.1f')} | {s['samples_run']} | "
+            f"{s['wall_time']:.0f} | {p[0]}% in {p[1]} |")
+    return "\n".join(lines)
+
+
+def run_seeds(args, task: ThrowTask, samples: int, fc_samples: int, out: Path) -> dict:
+    """``--seeds``: ours and ours + FC (those of ``--methods``) once per seed, each stopping at
+    its target; ``motion_control_seeds.json`` and ``.md`` rewritten after every run."""
+    t0 = time.perf_counter()
+    log = lambda s: print(s, flush=True)  # noqa: E731
+    payload = {
+        "settings": {"quick": args.quick, "seeds": args.seeds, "optimizer": args.optimizer,
+                     "samples": samples, "fc_samples": fc_samples, "noise": args.noise,
+                     "target_ours": args.target_ours, "target_fc": args.target_fc,
+                     "start": args.start, "hidden": args.hidden, "lr": args.lr,
+                     "fc_lr": args.fc_lr, "clip": args.clip, "num_steps": task.num_steps,
+                     "interval_steps": task.interval_steps},
+        "threads": torch.get_num_threads(),
+        "machine": machine_info(),
+        "methods": {},
+        "paper": {k: {"error": v[0], "samples": v[1]} for k, v in PAPER_TABLE.items()},
+    }
+    for name in [m for m in SEED_METHODS if m in args.methods]:
+        target = args.target_ours if name == "ours" else args.target_fc
+        budget = samples if name == "ours" else fc_samples
+        entry = payload["methods"][name] = {"optimizer": args.optimizer, "target": target,
+                                            "budget": budget, "seeds": {}}
+        for seed in args.seeds:
+            log(f"--- {name}, seed {seed} (budget {budget}, target {target})")
+            if name == "ours":
+                res, _ = run_ours(task, budget, args.lr, args.clip, log, start=args.start,
+                                  seed=seed, noise=args.noise, optimizer=args.optimizer,
+                                  target=target)
+            else:
+                res, _ = run_ours_fc(task, budget, args.fc_lr, args.clip, args.hidden, seed,
+                                     log, args.start, optimizer=args.optimizer, target=target,
+                                     noise=args.noise)
+            entry["seeds"][str(seed)] = res
+            entry.update(seed_summary(entry))
+            payload["wall_time"] = time.perf_counter() - t0
+            save_json(out / "motion_control_seeds.json", payload)
+            table = format_seed_table(payload["methods"])
+            (out / "motion_control_seeds.md").write_text(
+                "# Motion control (paper, Table 3): samples to the target over seeds\n\n"
+                + table + "\n", encoding="utf-8")
+            log(f"{name} seed {seed}: samples to target {res['samples_to_target']}, best "
+                f"{res['best_error']:.1f}% in {res['samples']} samples")
+    print(format_seed_table(payload["methods"]))
+    print(f"wall time {time.perf_counter() - t0:.0f} s; wrote "
+          f"{out / 'motion_control_seeds.json'}")
     return payload
 
 

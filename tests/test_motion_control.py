@@ -11,7 +11,18 @@ import torch
 from summary import record
 
 from diffcloth import Material
-from diffcloth.control import METHODS, point_mass_forces, point_mass_interval_forces, run_ours
+from diffcloth.control import (
+    METHODS,
+    ForceParameters,
+    TrustRegion,
+    optimize_trust_region,
+    perturbed,
+    point_mass_curvature,
+    point_mass_forces,
+    point_mass_interval_forces,
+    run_ours,
+)
+from diffcloth.control.optimizer import _Point, _proposal, trust_region_update
 from diffcloth.control.ppo import run_ppo
 from diffcloth.envs.basket_throw import (
     BASKET_BOTTOM,
@@ -175,6 +186,151 @@ def test_ppo_in_subprocess_environments_records_every_episode():
     assert task.error(best.final_x) == pytest.approx(best.error)
 
 
+def _point_mass_landing(task, u):
+    """The centre of mass at the end of the episode on the point-mass model: the corner
+    forces ``u`` ``(K, 4, 3)`` summed, one per interval, integrated with the simulator's
+    semi-implicit Euler (v += dt a, x += dt v)."""
+    x = task.centre_of_mass(task.sim.model.x0)
+    v = torch.zeros(3, dtype=f64)
+    n = task.interval_steps
+    for k in range(task.num_steps):
+        force = u[k // n].sum(0) if k < task.intervals * n else torch.zeros(3, dtype=f64)
+        v = v + task.sim.dt * (task.scene.gravity + force / task.total_mass)
+        x = x + task.sim.dt * v
+    return x
+
+
+def test_point_mass_curvature_is_the_landing_jacobian():
+    """a^2 of :func:`point_mass_curvature`: the landing's Jacobian A (3 x 12 K, from finite
+    differences of the integrated point mass) has A A^T = a^2 I, so the Gauss-Newton Hessian
+    of |c - goal|^2 / 2 along any gradient g = A^T r is a^2."""
+    for steps, interval in ((120, 20), (700, 100)):
+        task = ThrowTask(num_steps=steps, interval_steps=interval)
+        a2 = point_mass_curvature(task)
+        u0 = point_mass_interval_forces(task)
+        eps = 1e-3
+        cols = []
+        for i in range(u0.numel()):
+            d = torch.zeros(u0.numel(), dtype=f64)
+            d[i] = eps
+            d = d.reshape(u0.shape)
+            cols.append((_point_mass_landing(task, u0 + d) - _point_mass_landing(task, u0 - d))
+                        / (2 * eps))
+        A = torch.stack(cols, 1)
+        assert torch.allclose(A @ A.T, a2 * torch.eye(3, dtype=f64), rtol=1e-8, atol=0), steps
+    assert point_mass_curvature(ThrowTask()) == pytest.approx(11066.513258, rel=1e-9)
+
+
+def test_trust_region_update_rules():
+    tr = TrustRegion()
+    # a good step that reached the radius: accepted, the radius doubles (up to the largest)
+    r, rho, acc = trust_region_update(tr, 0.02, 0.02, predicted=1.0, current=2.0, loss=1.1)
+    assert acc and rho == pytest.approx(0.9) and r == pytest.approx(0.04)
+    r, _, _ = trust_region_update(tr, 0.05, 0.05, 1.0, 2.0, 1.0)
+    assert r == pytest.approx(tr.max_radius)
+    # a good step shorter than the radius: the radius stays
+    r, _, acc = trust_region_update(tr, 0.02, 0.01, 1.0, 2.0, 1.0)
+    assert acc and r == pytest.approx(0.02)
+    # a middling step: accepted, the radius stays
+    r, rho, acc = trust_region_update(tr, 0.02, 0.02, 1.0, 2.0, 1.5)
+    assert acc and rho == pytest.approx(0.5) and r == pytest.approx(0.02)
+    # a little better than the current point but much less than predicted: accepted, shrinks
+    r, rho, acc = trust_region_update(tr, 0.02, 0.02, 1.0, 2.0, 1.9)
+    assert acc and rho == pytest.approx(0.1) and r == pytest.approx(0.005)
+    # worse: rejected, the radius falls to a quarter of the step, not below the smallest
+    r, rho, acc = trust_region_update(tr, 0.02, 0.012, 1.0, 2.0, 3.0)
+    assert not acc and rho == pytest.approx(-1.0) and r == pytest.approx(0.003)
+    r, _, acc = trust_region_update(tr, 2e-4, 2e-4, 1.0, 2.0, 3.0)
+    assert not acc and r == pytest.approx(tr.min_radius)
+    # worse at the smallest radius: stepped from all the same
+    r, _, acc = trust_region_update(tr, tr.min_radius, tr.min_radius, 1.0, 2.0, 3.0)
+    assert acc and r == pytest.approx(tr.min_radius)
+    # nothing predicted: a failure
+    r, rho, acc = trust_region_update(tr, 0.02, 0.02, 0.0, 2.0, 1.0)
+    assert rho is None and acc and r == pytest.approx(0.005)
+
+
+def test_trust_region_proposal_on_a_quadratic():
+    """On the point-mass model's own quadratic |A u - r|^2 / 2 the proposal is its Newton
+    step (the minimizer, one step) inside the radius and the Cauchy-like cut outside it; the
+    predicted decrease is the model's exact one."""
+    tr = TrustRegion()
+    a2 = 4.0
+    A = torch.tensor([[1.0, 1.0, 1.0, 1.0], [1.0, -1.0, 1.0, -1.0], [1.0, 1.0, -1.0, -1.0]],
+                     dtype=f64)  # A A^T = 4 I
+    r = torch.tensor([0.3, -0.1, 0.2], dtype=f64)
+    u = torch.zeros(4, dtype=f64)
+
+    def loss(u):
+        return 0.5 * float(((A @ u - r) ** 2).sum())
+
+    g = A.T @ (A @ u - r)
+    point = _Point([u], loss(u), g, float(r.norm()))
+    p, pn, predicted = _proposal(point, a2, 1.0, tr)
+    assert loss(u + p) == pytest.approx(0.0, abs=1e-15)
+    assert predicted == pytest.approx(loss(u) - loss(u + p))
+    p, pn, predicted = _proposal(point, a2, 0.01, tr)
+    assert pn == pytest.approx(0.01) and float(p.norm()) == pytest.approx(0.01)
+    assert predicted == pytest.approx(loss(u) - loss(u + p))
+    assert float((p * g).sum()) < 0
+    # the relative clip caps a spiking gradient at the model's norm a |r|
+    spike = _Point([u], loss(u), 1e6 * g, float(r.norm()))
+    p, pn, _ = _proposal(spike, a2, 1.0, TrustRegion(relative_clip=1.0))
+    assert pn == pytest.approx(float(r.norm()) / 2.0)
+
+
+def test_trust_region_on_a_short_throw():
+    """Six samples of a 40-step throw: the current point's loss never rises (no step at the
+    smallest radius), a rejected trial puts the forces back, the radius stays in its bounds,
+    and the target stops the run."""
+    task = ThrowTask(num_steps=40, interval_steps=10)
+    u0 = perturbed(point_mass_interval_forces(task), 3)
+    assert not torch.equal(u0, point_mass_interval_forces(task))
+    assert torch.equal(perturbed(u0, 0), u0)
+    par = ForceParameters(task, u0)
+    tr = TrustRegion()
+    rec = optimize_trust_region(task, "ours", par, 6, tr, log=lambda s: None)
+    rows = rec.curve
+    assert len(rows) == 6 and rows[0]["accepted"]
+    current = rows[0]["error"]
+    for row in rows[1:]:
+        assert tr.min_radius <= row["radius"] <= tr.max_radius
+        assert row["step"] <= row["radius"] * (1 + 1e-9)
+        if row["accepted"]:
+            assert row["error"] < current or row["step"] <= tr.min_radius * (1 + 1e-9)
+            current = row["error"]
+    assert min(r["error"] for r in rows[1:]) < rows[0]["error"]
+    stop = rows[0]["error"] + 1e-9
+    rec = optimize_trust_region(task, "ours", ForceParameters(task, u0), 6, tr,
+                                log=lambda s: None, target=stop)
+    assert len(rec.curve) == 1 and rec.samples_to(stop) == 1
+
+
+def test_seed_runs_write_samples_to_target(tmp_path):
+    _script("--quick", "--methods", "ours", "ours_fc", "--seeds", "0", "1", "--samples", "3",
+            "--target-ours", "1e9", "--target-fc", "0", "--out", str(tmp_path))
+    data = json.loads((tmp_path / "motion_control_seeds.json").read_text())
+    assert {"settings", "machine", "threads", "methods", "wall_time"} <= set(data)
+    assert data["threads"] == 1 and data["settings"]["seeds"] == [0, 1]
+    ours, fc = data["methods"]["ours"], data["methods"]["ours_fc"]
+    assert set(ours["seeds"]) == {"0", "1"} == set(fc["seeds"])
+    # any error is at or below 1e9 %: ours stops at its first sample; no error is 0 %
+    assert ours["samples_to_target"] == {"0": 1, "1": 1} and ours["median_samples_to_target"] == 1
+    for run in ours["seeds"].values():
+        assert run["samples"] == 1 and run["optimizer"] == "trust_region"
+    for entry in (ours, fc):
+        assert entry["seeds"]["0"]["start_noise"] == 0
+        assert entry["seeds"]["1"]["start_noise"] == 0.01
+    assert ours["seeds"]["0"]["curve"][0]["error"] != ours["seeds"]["1"]["curve"][0]["error"]
+    assert fc["samples_to_target"] == {"0": None, "1": None}
+    assert fc["median_samples_to_target"] is None
+    assert all(len(r["curve"]) == 3 for r in fc["seeds"].values())
+    table = (tmp_path / "motion_control_seeds.md").read_text()
+    assert "| ours | trust_region | 1e+09 | 3 | 0: 1, 1: 1 | 1 |" in table
+    assert "0: >3, 1: >3 | >3 |" in table
+
+
+@pytest.mark.slow
 def test_quick_experiment_end_to_end(tmp_path):
     _script("--quick", "--out", str(tmp_path))
     data = json.loads((tmp_path / "motion_control.json").read_text())

@@ -26,11 +26,19 @@ from .episode import (
     run_episode,
     simulate,
 )
-from .methods import run_ours, run_ours_fc, run_point_mass
-from .network import CornerForceNet, network_controller
-from .optimizer import optimize
+from .methods import OPTIMIZERS, run_ours, run_ours_fc, run_point_mass
+from .network import CornerForceNet, NetworkParameters, network_controller
+from .optimizer import (
+    ForceParameters,
+    TrustRegion,
+    optimize,
+    optimize_trust_region,
+    point_mass_curvature,
+)
 from .planners import (
+    START_NOISE,
     STARTS,
+    perturbed,
     point_mass_forces,
     point_mass_interval_forces,
     start_forces,
@@ -38,8 +46,10 @@ from .planners import (
 )
 from .recorder import LABELS, METHODS, Recorder
 
-__all__ = ["CHECK_EVERY", "IN_BASKET", "LABELS", "METHODS", "STARTS", "CornerForceNet",
-           "Episode", "Recorder", "StepCounts", "interval_controller", "network_controller",
-           "optimize", "point_mass_forces", "point_mass_interval_forces", "replay_controller",
-           "run_episode", "run_ours", "run_ours_fc", "run_point_mass", "simulate",
-           "start_forces", "weight_forces"]
+__all__ = ["CHECK_EVERY", "IN_BASKET", "LABELS", "METHODS", "OPTIMIZERS", "STARTS",
+           "START_NOISE", "CornerForceNet", "Episode", "ForceParameters", "NetworkParameters",
+           "Recorder", "StepCounts", "TrustRegion", "interval_controller",
+           "network_controller", "optimize", "optimize_trust_region", "perturbed",
+           "point_mass_curvature", "point_mass_forces", "point_mass_interval_forces",
+           "replay_controller", "run_episode", "run_ours", "run_ours_fc", "run_point_mass",
+           "simulate", "start_forces", "weight_forces"]

@@ -9,8 +9,12 @@ import torch
 from ..envs.basket_throw import ThrowTask
 from ..tensors import DTYPE
 
-__all__ = ["STARTS", "point_mass_forces", "point_mass_interval_forces", "start_forces",
-           "weight_forces"]
+__all__ = ["START_NOISE", "STARTS", "perturbed", "point_mass_forces",
+           "point_mass_interval_forces", "start_forces", "weight_forces"]
+
+# N: the spread of a perturbed start, on each of the 36 forces (the earlier method's Adam step):
+# it moves the point-mass landing by about 1 m in each direction.
+START_NOISE = 0.01
 
 
 def weight_forces(task: ThrowTask) -> torch.Tensor:
@@ -49,6 +53,15 @@ def start_forces(task: ThrowTask, start: str) -> torch.Tensor:
     if start not in STARTS:
         raise ValueError(f"start must be one of {sorted(STARTS)}, got {start!r}")
     return STARTS[start](task)
+
+
+def perturbed(u: torch.Tensor, seed: int, noise: float = START_NOISE) -> torch.Tensor:
+    """``u`` plus seeded Gaussian noise of spread ``noise`` (N) on each force; seed 0 leaves
+    ``u`` as it is (the unperturbed start)."""
+    if seed == 0 or noise == 0:
+        return u.clone()
+    g = torch.Generator().manual_seed(int(seed))
+    return u + noise * torch.randn(u.shape, generator=g, dtype=u.dtype)
 
 
 def point_mass_forces(task: ThrowTask, arrival: str = "end") -> torch.Tensor:

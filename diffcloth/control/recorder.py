@@ -66,6 +66,13 @@ class Recorder:
         self.curve.append(row)
         return row
 
+    def samples_to(self, target: float | None) -> int | None:
+        """The first sample whose error (%) is at or below ``target``; ``None`` if none is
+        (or no target)."""
+        if target is None:
+            return None
+        return next((r["sample"] for r in self.curve if r["error"] <= target), None)
+
     def add_backward(self, seconds: float, steps: int):
         self.backward_seconds += seconds
         self.backward_steps += steps
