@@ -65,7 +65,7 @@ import torch
 import diffcloth as dc
 from diffcloth import obstacles
 from diffcloth.mesh import grid_corners
-from diffcloth.runinfo import machine_info, output_dir, positive_int, save_json
+from diffcloth.runinfo import machine_info, positive_int, save_json, script_output_dir
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 # The environment that sets how OpenMP's and OpenBLAS's threads wait (recorded with the results).
@@ -327,7 +327,7 @@ def main(argv=None):
         args.cases = [c for c in args.cases if c != "threads"]
     args.grids = args.grids or [16, 32, 64]
     args.frames = args.frames or 50
-    out = output_dir(args.out or RESULTS)
+    out = script_output_dir(args.out or RESULTS)
     backward = not args.no_backward
     horizon = ("none" if not backward else "whole rollout" if args.backward_steps is None
                else f"last {args.backward_steps} steps")

@@ -13,6 +13,7 @@ import math
 import os
 import platform
 import subprocess
+import sys
 from pathlib import Path
 
 __all__ = ["ArgumentParser", "machine_info", "nonnegative_float", "nonnegative_int",
@@ -78,6 +79,16 @@ def output_dir(path) -> Path:
     except OSError as e:
         raise OSError(f"cannot write to output folder '{out}': {e.strerror or e}") from e
     return out
+
+
+def script_output_dir(path) -> Path:
+    """:func:`output_dir` for a command-line script: a folder that cannot be written ends the
+    script before any work with one line on stderr and exit status 2."""
+    try:
+        return output_dir(path)
+    except OSError as e:
+        print(f"{Path(sys.argv[0]).name}: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def save_json(path, payload: dict, indent: int = 2) -> Path:

@@ -50,7 +50,7 @@ import torch
 import diffcloth as dc
 from diffcloth import obstacles
 from diffcloth.builtin_scenes import pyramid_scene, wind_scene
-from diffcloth.runinfo import machine_info, output_dir, save_study
+from diffcloth.runinfo import machine_info, save_study, script_output_dir
 
 F64 = torch.float64
 DT = 0.02  # the default dt of the three scenes
@@ -409,7 +409,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = QUICK if args.quick else FULL
-    out = output_dir(args.out)
+    out = script_output_dir(args.out)
     t0 = time.perf_counter()
     result = dict(machine=machine_info(), threads=torch.get_num_threads(), quick=args.quick,
                   settings=cfg, forward=[], gradients=[])

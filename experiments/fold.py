@@ -66,7 +66,13 @@ import torch
 
 import diffcloth as dc
 from diffcloth import viz
-from diffcloth.runinfo import machine_info, output_dir, positive_float, positive_int, save_json
+from diffcloth.runinfo import (
+    machine_info,
+    positive_float,
+    positive_int,
+    save_json,
+    script_output_dir,
+)
 from diffcloth.tasks.fold import FOLD_STEPS, KEYFRAMES, NUM_STEPS, RESOLUTION, FoldTask
 
 METHODS = ("scripted", "ours", "cmaes")
@@ -426,7 +432,7 @@ def write_report(args, task: FoldTask, recs: dict, out: Path, t0: float, final: 
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    out = output_dir(args.out)  # fail now rather than after the run
+    out = script_output_dir(args.out)  # fail now rather than after the run
     torch.set_num_threads(args.threads)
     samples, cma_samples = args.samples, args.cma_samples
     h_samples = args.horizon_samples or samples

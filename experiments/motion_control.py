@@ -81,7 +81,7 @@ from diffcloth.control import (
 from diffcloth.control.pictures import write_best_throw
 from diffcloth.control.recorder import peak_rss_mb
 from diffcloth.envs.basket_throw import BASKET_BOTTOM, CLOTH_SIZE, ThrowTask
-from diffcloth.runinfo import machine_info, output_dir, positive_int, save_json
+from diffcloth.runinfo import machine_info, positive_int, save_json, script_output_dir
 
 __all__ = ["METHODS", "PAPER_TABLE", "main"]
 
@@ -269,7 +269,7 @@ def _write_results(out, payload: dict, methods) -> None:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    out = output_dir(args.out)  # fail now rather than after the run
+    out = script_output_dir(args.out)  # fail now rather than after the run
     if args.merge:
         return merge_runs(args.merge, out)
     torch.set_num_threads(args.threads)

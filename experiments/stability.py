@@ -44,7 +44,7 @@ import torch
 import diffcloth as dc
 from diffcloth import obstacles
 from diffcloth.builtin_scenes import pyramid_scene, wind_scene
-from diffcloth.runinfo import machine_info, output_dir, save_study
+from diffcloth.runinfo import machine_info, save_study, script_output_dir
 
 F64 = torch.float64
 FULL = dict(stiffness=(1.0, 10.0, 100.0, 1e3, 1e4), stiff_n=16, stiff_steps=100,
@@ -276,7 +276,7 @@ def main(argv=None):
     torch.set_num_threads(1)
     WIND_FORCE[0] = args.wind
     cfg = QUICK if args.quick else FULL
-    out = output_dir(args.out)
+    out = script_output_dir(args.out)
     t0 = time.perf_counter()
     runners = dict(stiffness=sweep_stiffness, dt_wind=sweep_dt_wind, throw=sweep_throw,
                    crumple=sweep_crumple)

@@ -34,7 +34,7 @@ import torch
 
 import diffcloth as dc
 from diffcloth import obstacles
-from diffcloth.runinfo import machine_info, output_dir, positive_int, save_json
+from diffcloth.runinfo import machine_info, positive_int, save_json, script_output_dir
 
 F64 = torch.float64
 
@@ -266,7 +266,7 @@ def main(argv=None):
     ap.add_argument("--no-gradients", action="store_true", help="skip the gradient study")
     ap.add_argument("--out", default="results", help="folder for stress.json")
     args = ap.parse_args(argv)
-    out = output_dir(args.out)
+    out = script_output_dir(args.out)
     names = args.scenes or (QUICK if args.quick else list(SCENES))
     steps = args.steps or (40 if args.quick else None)
     rows = []

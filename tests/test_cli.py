@@ -531,3 +531,18 @@ def test_simulate_step_failing_mid_run_writes_the_status(tmp_path, capsys, monke
     assert status["failed"]["step"] == 5
     assert "not positive definite" in status["failed"]["error"]
     assert sorted(p.name for p in out.glob("*.obj"))[-1].startswith("frame_0002")
+
+
+@pytest.mark.parametrize("script", ["experiments/motion_control.py", "experiments/stress.py",
+                                    "experiments/fold.py", "experiments/stability.py",
+                                    "experiments/accuracy_vs_cost.py",
+                                    "benchmarks/bench_contact.py"])
+def test_scripts_refuse_an_unwritable_output_folder_in_one_line(script, tmp_path):
+    """--out naming a file: the script ends before any work with one line and exit 2."""
+    target = tmp_path / "a_file"
+    target.write_text("")
+    run = subprocess.run([sys.executable, str(ROOT / script), "--out", str(target)],
+                         capture_output=True, text=True)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().splitlines() == [
+        f"{Path(script).name}: error: cannot write to output folder '{target}': File exists"]
