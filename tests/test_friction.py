@@ -443,3 +443,24 @@ def test_gradient_through_sliding_contact_matches_finite_differences():
             assert err < 1e-5, name
     for line in lines:
         summary.record(SECTION, "gradient 50 sliding steps vs FD: " + line)
+
+
+@pytest.mark.parametrize("model", ["implicit", "arcsim"])
+def test_vanishing_friction_is_no_friction(model):
+    """A friction coefficient at the edge of underflow (3.8e-239, whose smoothing speed squared
+    is 0): finite, in the forward and the gradient; the implicit friction is then the
+    frictionless slide (ArcSim's is not: its cap acts on a cloth at rest whatever mu > 0)."""
+    options = dc.ModelOptions() if model == "implicit" else dc.ModelOptions.paper()
+    theta = math.radians(30)
+    tiny = _run(_sim(theta, mu=3.7554065132485033e-239, model=options), 5)
+    none = _run(_sim(theta, mu=0.0, model=options), 5)
+    for a, b in zip(tiny, none, strict=True):
+        assert torch.isfinite(a.x).all() and torch.isfinite(a.v).all()
+        if model == "implicit":
+            assert float((a.x - b.x).abs().max()) < 1e-12
+    sim = _sim(theta, mu=3.7554065132485033e-239, model=options)
+    mu = torch.tensor(3.7554065132485033e-239, dtype=f64, requires_grad=True)
+    params = sim.parameters().replace(obstacle_friction=mu)
+    x = sim.rollout(3, params=params)
+    (g,) = torch.autograd.grad(x[-1][:, 0].mean(), mu)
+    assert torch.isfinite(g) and float(g) < 0  # friction slows the slide down the slope

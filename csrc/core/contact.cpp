@@ -105,7 +105,9 @@ ContactSet::ContactSet(const StepParameters& p, const double* x, const double* v
       cp.mu_fn = mu * penalty_force(viol, term.k, r, p.repulsion_linear_depth);
       const double slope = p.friction_cap / (dt * inv_m);
       cp.eps = 2.0 * cp.mu_fn / slope;
-      if (!(cp.eps > 0)) cp.mu_fn = 0.0;
+      // a friction whose smoothing speed is below kMinFrictionSpeed (a coefficient or normal
+      // force at the edge of underflow: eps^2 would be 0) is no friction
+      if (!(cp.eps > kMinFrictionSpeed)) cp.mu_fn = 0.0;
     }
     pairs_.push_back(cp);
   }
@@ -368,9 +370,11 @@ void contact_adjoint(const AdjointContext& ctx) {
       const V3<D> ut = u - geo.n * dot(geo.n, u);
       const D sl = safe_sqrt(dot(ut, ut));
       // phi(u) = mu f_n f1(s) / s u, with f1(s) / s = 2 / e - s / e^2 below e (at mu = 0,
-      // e = 0: the sliding force's derivative in mu)
-      if (eps.v > 0 || sl.v > 0) {
-        const D ratio = sl.v >= eps.v ? 1.0 / sl : 2.0 / eps - sl / (eps * eps);
+      // or e below kMinFrictionSpeed where the forward has no friction: the sliding force,
+      // whose derivative in mu the gradient takes)
+      const bool smoothed = eps.v > kMinFrictionSpeed && sl.v < eps.v;
+      if (smoothed || sl.v > 0) {
+        const D ratio = smoothed ? 2.0 / eps - sl / (eps * eps) : 1.0 / sl;
         s -= dt * mu_fn * ratio * dot(ut, Y);
       }
     }

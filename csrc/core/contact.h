@@ -125,6 +125,9 @@ constexpr double kContactStall = 1e-9;
 constexpr int kContactMaxNewton = 60;
 constexpr int kContactMaxCG = 30;
 constexpr int kContactRefactorAfter = 12;
+// The smallest smoothing speed e (m/s) of a pair's friction: below it (a friction coefficient
+// or normal force at the edge of underflow, e^2 = 0) the pair has none.
+constexpr double kMinFrictionSpeed = 1e-100;
 
 // What a contact solve did.
 struct ContactReport {
