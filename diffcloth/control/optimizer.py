@@ -20,6 +20,24 @@ __all__ = ["ForceParameters", "TrustRegion", "gradient_jump", "optimize",
            "optimize_trust_region", "point_mass_curvature", "trust_region_update"]
 
 
+def _timed_backward(task: ThrowTask, ep, rec: Recorder, rss0: float, memory: dict | None):
+    """The episode's backward, timed into ``ep`` and ``rec``; the first one also fills
+    ``memory`` (when given and empty) with the process's memory around it and the factors
+    kept for it."""
+    rss_graph = rss_mb()
+    factors = ops.factor_memory()
+    t0 = time.perf_counter()
+    ep.loss.backward()
+    ep.backward_seconds = time.perf_counter() - t0
+    rec.add_backward(ep.backward_seconds, ep.steps)
+    if memory is not None and not memory:
+        memory.update({"rss_before_mb": rss0, "rss_after_forward_mb": rss_graph,
+                       "rss_after_backward_mb": rss_mb(), "peak_rss_mb": peak_rss_mb(),
+                       "graph_mb": rss_graph - rss0, "keep_factors": task.keep_factors,
+                       "factors_kept": factors["factors"],
+                       "factor_memory_mb": factors["bytes"] / 2**20})
+
+
 def optimize(task: ThrowTask, name: str, params: list[torch.Tensor], controller, samples: int,
              lr: float, clip: float, log=print, memory: dict | None = None,
              max_halvings: int = 6, target: float | None = None) -> Recorder:
@@ -58,19 +76,8 @@ def optimize(task: ThrowTask, name: str, params: list[torch.Tensor], controller,
             log(f"{name} sample {i + 1}: error {100 * ep.error:.1f}% (worse than the best, "
                 f"{100 * rec.best.error:.1f}%): back to the best, step {step_lr / 2:.3g}")
             continue
-        rss_graph = rss_mb()
-        factors = ops.factor_memory()
         opt.zero_grad()
-        t0 = time.perf_counter()
-        ep.loss.backward()
-        ep.backward_seconds = time.perf_counter() - t0
-        rec.add_backward(ep.backward_seconds, ep.steps)
-        if memory is not None and not memory:
-            memory.update({"rss_before_mb": rss0, "rss_after_forward_mb": rss_graph,
-                           "rss_after_backward_mb": rss_mb(), "peak_rss_mb": peak_rss_mb(),
-                           "graph_mb": rss_graph - rss0, "keep_factors": task.keep_factors,
-                           "factors_kept": factors["factors"],
-                           "factor_memory_mb": factors["bytes"] / 2**20})
+        _timed_backward(task, ep, rec, rss0, memory)
         gnorm = float(torch.nn.utils.clip_grad_norm_(params, clip))
         ep.loss, ep.final_x = ep.loss.detach(), ep.final_x.detach()
         row = rec.add(ep, {"lr": step_lr, "grad_norm": gnorm})
@@ -227,20 +234,8 @@ def optimize_trust_region(task: ThrowTask, name: str, par, samples: int,
             log(f"{name} sample {i + 1}: error {row['error']:.1f}% (best {row['best']:.1f}%): "
                 f"worse, back; radius {radius:.3g} N")
         else:
-            rss_graph = rss_mb()
-            factors = ops.factor_memory()
             par.zero_grad()
-            t0 = time.perf_counter()
-            ep.loss.backward()
-            ep.backward_seconds = time.perf_counter() - t0
-            rec.add_backward(ep.backward_seconds, ep.steps)
-            if memory is not None and not memory:
-                memory.update({"rss_before_mb": rss0, "rss_after_forward_mb": rss_graph,
-                               "rss_after_backward_mb": rss_mb(), "peak_rss_mb": peak_rss_mb(),
-                               "graph_mb": rss_graph - rss0,
-                               "keep_factors": task.keep_factors,
-                               "factors_kept": factors["factors"],
-                               "factor_memory_mb": factors["bytes"] / 2**20})
+            _timed_backward(task, ep, rec, rss0, memory)
             grad = par.force_grad()
             mon = task.sim.gradient_monitor
             extra.update(grad_norm=float(grad.norm()), model_grad_norm=math.sqrt(a2) * miss,
