@@ -52,29 +52,85 @@ class CollideResult(NamedTuple):
     lam: torch.Tensor  # (I,) multiplier (0 outside the QP)
     in_qp: torch.Tensor  # (I,) bool: its zone was solved by the QP
     frozen: torch.Tensor  # (n,) bool: kept at x_start by the rigid fallback
-    # (8,) int64: iterations, impacts, zones, converged, fallback, fallback_zones,
-    # bounded_zones, obstacle trees (0 built, 1 refitted, 2 kept as they were)
-    status: torch.Tensor
+    status: torch.Tensor  # int64, one value per field of CollideCounts (see counts())
     timing: torch.Tensor  # (2,) float64 seconds: detection, response
-    # (R, 5) float64 per detection round: round (-1: the rigid fallback), impacts found,
-    # zones solved, detection seconds, response seconds
+    # (R, fields of RoundRow) float64: one row per detection round (see round_rows())
     rounds: torch.Tensor
-    # (R, 9) int64 per detection round, the work of its QPs: QPs solved, active-set
-    # iterations, working-set changes, zones kept from the round before, constraints the QPs
-    # started from, hinted constraints in the zones solved, QPs solved from a guessed start,
-    # of those solved again from their own start, constraints started from the factor of
-    # the round before
+    # (R, fields of QPWork) int64: the work of each round's QPs (see work_rows())
     work: torch.Tensor
     # (I,) bool: active in a zone whose QP solution is strict (the start a later QP reaches
     # from anywhere): the impacts to hint in the next step
     settled: torch.Tensor
 
 
-if tuple(_ops.collide_fields()) != CollideResult._fields:  # the C++ order is the reference
-    raise ImportError(
-        f"diffcloth._C's collide outputs {tuple(_ops.collide_fields())} do not match "
-        f"CollideResult {CollideResult._fields}: rebuild the extension"
-    )
+    def counts(self) -> CollideCounts:
+        """``status``, named."""
+        return CollideCounts(*(int(v) for v in self.status.tolist()))
+
+    def round_rows(self) -> tuple:
+        """``rounds``, one :class:`RoundRow` per detection round."""
+        return tuple(RoundRow(int(r[0]), int(r[1]), int(r[2]), r[3], r[4])
+                     for r in self.rounds.tolist())
+
+    def work_rows(self) -> tuple:
+        """``work``, one :class:`QPWork` per detection round."""
+        return tuple(QPWork(*r) for r in self.work.tolist())
+
+
+class CollideCounts(NamedTuple):
+    """The ``status`` values of the ``collide`` op."""
+
+    iterations: int  # detection-and-solve rounds
+    impacts: int  # impacts found in all rounds
+    zones: int  # impact zones at the end
+    converged: int  # 1: the QPs resolved every impact
+    fallback: int  # 1: some zones fell back to rigid zones kept at their start positions
+    fallback_zones: int
+    bounded_zones: int  # zones whose QP solution broke the move bound (then rigid)
+    obstacle_trees: int  # 0 built, 1 refitted, 2 kept as they were
+
+
+class RoundRow(NamedTuple):
+    """One detection round of the ``collide`` op (a row of ``rounds``)."""
+
+    round: int  # -1: the rigid fallback
+    impacts: int  # impacts found by its detection
+    zones: int  # impact zones solved after it
+    detection_seconds: float  # its broad and narrow phase (wall time)
+    response_seconds: float  # its zones and QPs (wall time)
+
+
+class QPWork(NamedTuple):
+    """The work of the impact zones' QPs in one detection round, or summed over a step's."""
+
+    qps: int  # QPs solved
+    iterations: int  # outer iterations of their active-set method
+    changes: int  # constraints that entered or left a working set one at a time
+    kept: int  # zones unchanged since the round before: their solution kept, no QP
+    started: int  # constraints the QPs started from (warm starts)
+    hinted: int  # constraints that were active in the previous step (the hint), in them
+    # QPs solved first from a guessed start (the hint, a merged zone's new impacts), and those
+    # of them solved again from their own start: the guess's solution was not strict, so it
+    # might have differed in its last digits
+    guessed: int
+    retried: int
+    # constraints whose start came factored from the round before (a merged zone's previous
+    # working set, updated in place instead of factored again)
+    reused: int
+
+
+NO_QP_WORK = QPWork(*(0,) * len(QPWork._fields))
+
+
+def _check_fields(names, cls) -> None:  # the C++ tables are the reference
+    if tuple(names) != cls._fields:
+        raise ImportError(f"diffcloth._C's {cls.__name__} fields {tuple(names)} do not match "
+                          f"{cls._fields}: rebuild the extension")
+
+
+_check_fields(_ops.collide_fields(), CollideResult)
+for _names, _cls in zip(_ops.collide_row_fields(), (CollideCounts, RoundRow, QPWork)):
+    _check_fields(_names, _cls)
 
 
 def collide(*args) -> CollideResult:

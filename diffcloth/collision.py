@@ -39,7 +39,7 @@ from ._collision_ccd import (  # noqa: F401  (public API)
     time_of_impact,
     vertex_face_ccd,
 )
-from ._collision_ops import CollideResult  # noqa: F401  (public API)
+from ._collision_ops import CollideCounts, CollideResult, RoundRow  # noqa: F401  (public API)
 from ._collision_response import differentiable_response
 from ._collision_stats import (  # noqa: F401  (public API)
     COMPARE_MAX_SIZE,

@@ -69,13 +69,14 @@ def many_zones_args(cells=36, k=3):
 def assert_same_but_work(a, b):
     for name in OUTPUTS:
         assert torch.equal(getattr(a, name), getattr(b, name)), name
-    assert torch.equal(a.status[:7], b.status[:7])
-    assert torch.equal(a.rounds[:, :3], b.rounds[:, :3])  # counts (the rest are wall times)
+    assert a.counts()._replace(obstacle_trees=0) == b.counts()._replace(obstacle_trees=0)
+    # the rounds' counts (the rest are wall times)
+    assert [r[:3] for r in a.round_rows()] == [r[:3] for r in b.round_rows()]
 
 
 def assert_same(a, b):
     assert_same_but_work(a, b)
-    assert torch.equal(a.work, b.work)
+    assert a.work_rows() == b.work_rows()
 
 
 def test_zones_detection_and_work_are_the_same_with_one_and_two_threads(threads):
@@ -85,10 +86,10 @@ def test_zones_detection_and_work_are_the_same_with_one_and_two_threads(threads)
     threads(2)
     two = _collision_ops.collide(*args)
     assert_same(one, two)
-    assert int(one.status[3]) == 1  # converged
+    assert one.counts().converged == 1
     # many zones, and enough constraints for the parallel solve
-    assert int(one.status[2]) >= 50 and int(one.work[0, 0]) >= 50
-    assert int(one.rounds[0, 1]) >= 256
+    assert one.counts().zones >= 50 and one.work_rows()[0].qps >= 50
+    assert one.round_rows()[0].impacts >= 256
 
 
 def test_response_gradient_is_the_same_with_one_and_two_threads(threads):
@@ -180,9 +181,10 @@ def test_guessed_starts_of_merged_zones_change_nothing_but_the_work():
     guessed = _collision_ops.collide(*args, None, True)
     own = _collision_ops.collide(*args, None, False)
     assert_same_but_work(guessed, own)
-    assert int(guessed.work[:, 6].sum()) >= 1 and int(own.work[:, 6].sum()) == 0
+    assert sum(w.guessed for w in guessed.work_rows()) >= 1
+    assert sum(w.guessed for w in own.work_rows()) == 0
     # a later round found new impacts next to solved ones
-    assert guessed.rounds.shape[0] >= 3 and int(guessed.rounds[1, 1]) > 0
+    assert len(guessed.round_rows()) >= 3 and guessed.round_rows()[1].impacts > 0
 
 
 def test_hint_from_collide_gives_the_same_response():
@@ -195,8 +197,9 @@ def test_hint_from_collide_gives_the_same_response():
     again = _collision_ops.collide(*args, hint)
     assert_same_but_work(first, again)
     # the first round's QPs saw every settled impact of the first round as hinted
-    assert int(again.work[0, 5]) == int((first.settled & (first.iteration == 0)).sum())
-    assert int(again.work[0, 4]) > 0 and int(again.work[0, 6]) > 0
+    work = again.work_rows()[0]
+    assert work.hinted == int((first.settled & (first.iteration == 0)).sum())
+    assert work.started > 0 and work.guessed > 0
 
 
 def moving_box(step):
@@ -221,19 +224,19 @@ def test_obstacle_trees_kept_refitted_or_built_give_the_same_impacts():
         kept = collide(ov, ov, of, True)
         fresh = collide(ov, ov, of, False)
         assert_same_but_work(kept, fresh)
-        assert int(fresh.status[7]) == 0
-        fits.append(int(kept.status[7]))
-    assert fits[1:] == [2, 2, 2] and int(kept.status[1]) > 0  # kept as they were, with impacts
+        assert fresh.counts().obstacle_trees == 0
+        fits.append(kept.counts().obstacle_trees)
+    assert fits[1:] == [2, 2, 2] and kept.counts().impacts > 0  # kept as they were, with impacts
     fits = []
     for step in range(4):  # moving: a new position every call
         (o0, of), (o1, _) = moving_box(step), moving_box(step + 1)
         kept = collide(o0, o1, of, True)
-        fits.append(int(kept.status[7]))
+        fits.append(kept.counts().obstacle_trees)
         fresh = collide(o0, o1, of, False)
         assert_same_but_work(kept, fresh)
-    assert fits[1:] == [1, 1, 1] and int(kept.status[1]) > 0  # refitted
+    assert fits[1:] == [1, 1, 1] and kept.counts().impacts > 0  # refitted
     ov, of = obstacles.uv_sphere(0.3, rings=6, segments=10, center=(0.0, 0.0, -0.3))
-    assert int(collide(ov, ov, of, True).status[7]) == 0  # another mesh: built anew
+    assert collide(ov, ov, of, True).counts().obstacle_trees == 0  # another mesh: built anew
 
 
 @pytest.mark.parametrize("moving", [False, True])

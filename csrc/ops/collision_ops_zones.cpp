@@ -11,7 +11,7 @@
 //      -> (grad_x (n, 3), grad_normal (I, 3), grad_weights (I, 4), grad_h (I,)).
 //  collide(x_start, x_end, faces, edges, mass, obs_start, obs_end, obs_faces, obs_edges,
 //          self_collision, thickness, max_iterations, arcsim_rules=0, hint=None, guess=True,
-//          reuse_trees=True, aliases=None) -> Tensor[18]
+//          reuse_trees=True, aliases=None) -> Tensor[]
 //      Cloth x_start, x_end (n, 3), faces (F, 3), edges (E, 2), mass (n,) per vertex (kg);
 //      obstacle obs_start, obs_end (no, 3), obs_faces, obs_edges (may be empty). Runs
 //      detection -> impact zones -> QPs until no impact remains (or the rigid fallback).
@@ -20,16 +20,11 @@
 //      (I, 3), weights (I, 4), bary (I, 2), flags as for ccd; impact_x_end (I, 4, 3) end
 //      positions of the motion it was found on; iteration (I,) int64 (-1: found during the
 //      fallback); lam (I,); in_qp (I,) bool; frozen (n,) bool (vertices kept at x_start by the
-//      fallback); status (8,) int64 = (iterations, impacts, zones, converged, fallback,
-//      fallback_zones, bounded_zones, obstacle trees: 0 built, 1 refitted, 2 kept as they
-//      were); timing (2,) float64 seconds = (detection, response);
-//      rounds (R, 5) float64, one row per detection round: (round, impacts found, zones
-//      solved, detection seconds, response seconds), the rigid fallback as round -1; work
-//      (R, 8) int64, the QP work of each round: (QPs solved, active-set iterations, working-set
-//      changes, zones kept from the round before, constraints the QPs started from, hinted
-//      constraints in the zones solved, QPs solved from a guessed start, of those solved again
-//      from their own start); settled (I,) bool: active (lam > 0) in a zone whose QP
-//      solution is strict, the rows to pass as the next step's hint.
+//      fallback); status int64, one value per field of DC_COLLIDE_STATUS (below); timing (2,)
+//      float64 seconds = (detection, response); rounds (R, fields of DC_COLLIDE_ROUND)
+//      float64, one row per detection round, the rigid fallback as round -1; work (R, fields
+//      of DC_ZONE_WORK) int64, the QP work of each round; settled (I,) bool: active (lam > 0)
+//      in a zone whose QP solution is strict, the rows to pass as the next step's hint.
 //      arcsim_rules: bit 0, a round keeps only the impacts that share no cloth vertex with an
 //      earlier one (by time of impact); bit 1, ArcSim's narrow phase (continuous_collision_arcsim:
 //      only pairs that meet). hint (K, 5) int64, optional: rows (kind, verts) of impacts expected
@@ -45,12 +40,15 @@
 //      torch's intra-op threads; the results do not depend on their number. Not
 //      differentiable by itself.
 //  collide_fields() -> str[]: the names of collide's outputs, in order.
+//  collide_row_fields() -> (str[], str[], str[]): the names of the values of status, and of
+//      the columns of rounds and work, in order.
 #include <torch/library.h>
 
 #include <algorithm>
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "core/collision/impact_zones.h"
@@ -68,6 +66,34 @@ namespace {
 const std::vector<std::string> kCollideFields = {
     "z",         "kind", "verts", "t",      "normal", "weights", "bary",   "flags", "impact_x_end",
     "iteration", "lam",  "in_qp", "frozen", "status", "timing",  "rounds", "work",  "settled"};
+
+// The rows of collide's `status` (one value per field) and `rounds` (one row per detection
+// round), declared once: X(name, value, doc), `value` read from `st` (CollisionStatus) or `cr`
+// (CollisionRound). Python reads them by name (diffcloth/_collision_status.py); the columns
+// of `work` are DC_ZONE_WORK (core/collision/impact_zones.h).
+#define DC_COLLIDE_STATUS(X)                                                      \
+  X(iterations, st.iterations, "detection-and-solve rounds")                      \
+  X(impacts, st.impacts, "impacts found in all rounds")                           \
+  X(zones, st.zones, "impact zones at the end")                                   \
+  X(converged, st.converged, "the last detection found no impact")                \
+  X(fallback, st.fallback, "some zone fell back to a rigid zone")                 \
+  X(fallback_zones, st.fallback_zones, "zones of the rigid fallback")             \
+  X(bounded_zones, st.bounded_zones, "zones whose solution broke the move bound") \
+  X(obstacle_trees, st.obstacle_trees, "0 built, 1 refitted, 2 kept as they were")
+#define DC_COLLIDE_ROUND(X)                                                           \
+  X(round, cr.round, "the round, -1 for the rigid fallback")                          \
+  X(impacts, cr.impacts, "impacts found by its detection")                            \
+  X(zones, cr.zones, "impact zones solved after it")                                  \
+  X(detection_seconds, cr.detection_seconds, "its broad and narrow phase, wall time") \
+  X(response_seconds, cr.response_seconds, "its zones and QPs, wall time")
+
+#define DC_ROW_NAME(name, value, doc) #name,
+#define DC_WORK_NAME(name, doc) #name,
+const std::vector<std::string> kStatusFields = {DC_COLLIDE_STATUS(DC_ROW_NAME)};
+const std::vector<std::string> kRoundFields = {DC_COLLIDE_ROUND(DC_ROW_NAME)};
+const std::vector<std::string> kWorkFields = {DC_ZONE_WORK(DC_WORK_NAME)};
+#undef DC_ROW_NAME
+#undef DC_WORK_NAME
 
 std::vector<ZoneConstraint> zone_constraints(const Tensor& verts, const Tensor& normal,
                                              const Tensor& weights, const Tensor& h, long n) {
@@ -227,25 +253,25 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   }
   for (long v = 0; v < n; ++v) frozen.data_ptr<bool>()[v] = bool(res.frozen[v]);
   const CollisionStatus& st = res.status;
-  Tensor status = at::tensor(
-      std::vector<int64_t>{st.iterations, st.impacts, st.zones, st.converged, st.fallback,
-                           st.fallback_zones, st.bounded_zones, int64_t(st.obstacle_trees)},
-      L);
+  std::vector<int64_t> status_row;
+#define DC_STATUS_VALUE(name, value, doc) status_row.push_back(int64_t(value));
+  DC_COLLIDE_STATUS(DC_STATUS_VALUE)
+#undef DC_STATUS_VALUE
+  Tensor status = at::tensor(status_row, L);
   Tensor timing = at::tensor(std::vector<double>{st.detection_seconds, st.response_seconds}, D);
-  Tensor rounds = at::empty({long(res.rounds.size()), 5}, D);
-  for (size_t r = 0; r < res.rounds.size(); ++r) {
+  const long R = long(res.rounds.size());
+  Tensor rounds = at::empty({R, long(kRoundFields.size())}, D);
+  Tensor work = at::empty({R, long(kWorkFields.size())}, L);
+  for (long r = 0; r < R; ++r) {
     const CollisionRound& cr = res.rounds[r];
-    double* row = rounds.data_ptr<double>() + 5 * r;
-    row[0] = cr.round, row[1] = double(cr.impacts), row[2] = double(cr.zones);
-    row[3] = cr.detection_seconds, row[4] = cr.response_seconds;
-  }
-  Tensor work = at::empty({long(res.rounds.size()), 9}, L);
-  for (size_t r = 0; r < res.rounds.size(); ++r) {
-    const ZoneWork& zw = res.rounds[r].work;
-    int64_t* row = work.data_ptr<int64_t>() + 9 * r;
-    row[0] = zw.qps, row[1] = zw.iterations, row[2] = zw.changes, row[3] = zw.kept;
-    row[4] = zw.started, row[5] = zw.hinted, row[6] = zw.guessed, row[7] = zw.retried;
-    row[8] = zw.reused;
+    double* row = rounds.data_ptr<double>() + rounds.size(1) * r;
+#define DC_ROUND_VALUE(name, value, doc) *row++ = double(value);
+    DC_COLLIDE_ROUND(DC_ROUND_VALUE)
+#undef DC_ROUND_VALUE
+    int64_t* wrow = work.data_ptr<int64_t>() + work.size(1) * r;
+#define DC_WORK_VALUE(name, doc) *wrow++ = cr.work.name;
+    DC_ZONE_WORK(DC_WORK_VALUE)
+#undef DC_WORK_VALUE
   }
   std::vector<Tensor> out = {
       positions_tensor(res.z), kind,  verts,  t,      nrm,    w,      bary, flags,  xe, iter,
@@ -255,6 +281,11 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
 }
 
 std::vector<std::string> collide_fields() { return kCollideFields; }
+
+std::tuple<std::vector<std::string>, std::vector<std::string>, std::vector<std::string>>
+collide_row_fields() {
+  return {kStatusFields, kRoundFields, kWorkFields};
+}
 
 }  // namespace
 
@@ -268,6 +299,7 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
       "Tensor? aliases=None) -> Tensor[]",
       cpu_kernel(&collide));
   m.def("collide_fields() -> str[]", &collide_fields);
+  m.def("collide_row_fields() -> (str[], str[], str[])", &collide_row_fields);
   m.def(
       "impact_projection(Tensor x, Tensor mass, Tensor verts, Tensor normal, Tensor weights, "
       "Tensor h, Tensor? active=None, bool use_qr=True) -> (Tensor z, Tensor lam)",

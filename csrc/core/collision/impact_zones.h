@@ -31,17 +31,23 @@ struct ZoneConstraint {
 // thickness), and an exact answer would throw the cloth metres away.
 constexpr double kZoneMaxMoveRatio = 1e4;
 
-// The work of the zones' QPs (sums over zones).
+// The work of the zones' QPs (sums over zones), declared once: X(name, doc). The fields of
+// ZoneWork, and the columns of the collide op's `work` rows (diffcloth QPWork, by name).
+#define DC_ZONE_WORK(X)                                                            \
+  X(qps, "QPs solved")                                                             \
+  X(iterations, "outer iterations of their active-set method")                     \
+  X(changes, "constraints that entered or left a working set one at a time")       \
+  X(kept, "zones unchanged since the previous round: solution kept, no QP")        \
+  X(started, "constraints the QPs started from (warm starts)")                     \
+  X(hinted, "constraints with the hint set, in the zones solved")                  \
+  X(guessed, "QPs solved first from a guessed start (new and hinted constraints)") \
+  X(retried, "of those, solved again from their own start (not strict)")           \
+  X(reused, "constraints started from a previous round's factor (not factored)")
+
 struct ZoneWork {
-  long qps = 0;         // QPs solved
-  long iterations = 0;  // outer iterations of their active-set method
-  long changes = 0;     // constraints that entered or left a working set one at a time
-  long kept = 0;        // zones unchanged since the previous round: solution kept, no QP
-  long started = 0;     // constraints the QPs started from (warm starts)
-  long hinted = 0;      // constraints with the hint set, in the zones solved
-  long guessed = 0;     // QPs solved first from a guessed start (new and hinted constraints)
-  long retried = 0;     // of those, solved again from their own start (not strict)
-  long reused = 0;      // constraints started from a previous round's factor (not factored)
+#define DC_ZONE_WORK_FIELD(name, doc) long name = 0;
+  DC_ZONE_WORK(DC_ZONE_WORK_FIELD)
+#undef DC_ZONE_WORK_FIELD
 };
 
 struct ZoneSolution {
