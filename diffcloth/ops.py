@@ -31,7 +31,12 @@ _NUM_TENSORS = len(STEP_TENSORS)
 _NUM_SCALARS = len(STEP_SCALARS)
 # Each scalar input's schema type ("float" or "int"), as the table declares it.
 STEP_SCALAR_TYPES = dict(zip(_scalars, _scalar_types, strict=True))
-del _names, _differentiable, _scalars, _shapes, _scalar_types
+# Each tensor input's check (an InputCheck name: "Finite", "Positive", "NonNegative" ...) and
+# doc (shape and units), as the table declares them.
+_checks, _docs = _ops.implicit_step_input_docs()
+STEP_CHECKS = dict(zip(_names, _checks, strict=True))
+STEP_DOCS = dict(zip(_names, _docs, strict=True))
+del _names, _differentiable, _scalars, _shapes, _scalar_types, _checks, _docs
 
 # The bits of the step's model_flags, as declared once in csrc/core/step_inputs.h
 # (DC_MODEL_FLAGS): ModelOptions.flags combines them.

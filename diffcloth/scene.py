@@ -192,16 +192,20 @@ class Handle:
 
 @dataclass
 class Wind:
-    """Uniform wind: ``velocity`` (3,) m/s, air ``density`` kg/m^3, tangential ``drag``."""
+    """Uniform wind: ``velocity`` (3,) m/s, air ``density`` kg/m^3, tangential ``drag``.
+
+    Each field ``f`` is the step's parameter ``wind_f`` (a field of
+    :class:`~diffcloth.state.Parameters`, read by ``from_scene``) and the scene file's key
+    ``wind.f``, with that parameter's shape and rule (the step's table)."""
 
     velocity: torch.Tensor = field(default_factory=lambda: torch.zeros(3, dtype=DTYPE))
     density: torch.Tensor = field(default_factory=lambda: torch.tensor(1.0, dtype=DTYPE))
     drag: torch.Tensor = field(default_factory=lambda: torch.tensor(0.0, dtype=DTYPE))
 
     def __post_init__(self):
-        self.velocity = checks.check_vec3(self.velocity, "wind.velocity")
-        self.density = checks.check_nonnegative(self.density, "wind.density")
-        self.drag = checks.check_nonnegative(self.drag, "wind.drag")
+        for f in dataclasses.fields(self):
+            setattr(self, f.name, checks.check_parameter(getattr(self, f.name), f"wind_{f.name}",
+                                                         f"wind.{f.name}"))
 
 
 @dataclass

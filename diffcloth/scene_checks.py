@@ -154,5 +154,27 @@ def check_disable(values, name: str = "disable") -> list[str]:
     return list(values)
 
 
+def check_parameter(value, param: str, name: str) -> torch.Tensor:
+    """``value`` as the step's parameter ``param`` (a field of
+    :class:`~diffcloth.state.Parameters` of a fixed shape: ``(3,)`` or ``()``, by the step's
+    table), a float64 CPU tensor (same object for a float64 tensor) that keeps its rule in
+    :data:`~diffcloth.validation.PARAMETER_RULES`; errors name ``name``."""
+    shape = tuple(int(s) for s in ops.STEP_SHAPES[param].split(",") if s)
+    rule = PARAMETER_RULES[param]
+    if shape == () and rule == "nonnegative":
+        return check_nonnegative(value, name)
+    if shape == (3,) and rule == "finite":
+        return check_vec3(value, name)
+    t = float_tensor(value, name, shape)
+    check_tensor_rule(t, rule, name)
+    return t
+
+
 # The table rules live with the step's other rules (diffcloth.validation).
-from .validation import check_bending_table, check_stretching_table  # noqa: E402
+from . import ops  # noqa: E402
+from .validation import (  # noqa: E402
+    PARAMETER_RULES,
+    check_bending_table,
+    check_stretching_table,
+    check_tensor_rule,
+)

@@ -11,6 +11,7 @@ from typing import Any
 
 import torch
 
+from . import ops
 from . import scene_checks as checks
 from .material import Material, check_scalar, list_presets, read_json_object
 from .mesh import MeshError
@@ -45,7 +46,7 @@ _KNOWN = {
     "obstacle": {"mesh", "transform", "motion"},
     "keyframe": {"time", "transform"},
     "transform": {"translate", "rotate", "scale"},
-    "wind": {"velocity", "density", "drag"},
+    "wind": {f.name for f in dataclasses.fields(Wind)},
     "magic": {f.name for f in dataclasses.fields(Magic)},
 }
 
@@ -420,12 +421,11 @@ def load_scene(path_or_dict, materials_dir=None, base_dir=None, convention: str 
         w = data["wind"]
         _check_keys(w, "wind", "wind")
         wk: dict[str, Any] = {}
-        if "velocity" in w:
-            wk["velocity"] = checks.check_vec3(_floats(w["velocity"], 3, "wind.velocity",
-                                                finite=False), "wind.velocity")
-        for key in ("density", "drag"):
-            if key in w:
-                wk[key] = checks.check_nonnegative(_number(w[key], f"wind.{key}"), f"wind.{key}")
+        for key in _KNOWN["wind"] & set(w):  # a number or a list of 3, by the step's table
+            shape, where = ops.STEP_SHAPES[f"wind_{key}"], f"wind.{key}"
+            value = (_floats(w[key], int(shape), where, finite=False) if shape
+                     else _number(w[key], where))
+            wk[key] = checks.check_parameter(value, f"wind_{key}", where)
         kwargs["wind"] = Wind(**wk)
     if "magic" in data:
         m = data["magic"]

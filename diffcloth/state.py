@@ -183,11 +183,8 @@ class Parameters:
 
     Field names are those of the step's inputs (:data:`diffcloth.ops.STEP_TENSORS`). The
     materials' fields hold the effective values, one row per cloth (``thicken`` and the
-    multipliers applied): ``density (M,)`` kg/m^2, ``stretching (M, 6, 4)`` N/m,
-    ``bending (M, 3, 5)`` N m, ``damping (M,)`` s. Then ``gravity (3,)`` m/s^2,
-    ``wind_velocity (3,)`` m/s, ``wind_density ()`` kg/m^3, ``wind_drag ()``,
-    ``handle_stiffness ()`` N/m, and the Coulomb coefficients of the proximity constraints,
-    ``friction ()`` (cloth-cloth) and ``obstacle_friction ()`` (cloth-obstacle).
+    multipliers applied); the ``wind_`` fields are those of :class:`~diffcloth.scene.Wind`.
+    The fields, with the shapes and units of the step's table:
 
     Build them with :meth:`from_scene` (or :meth:`Simulator.parameters`) and change fields with
     :meth:`replace`.
@@ -218,8 +215,9 @@ class Parameters:
             stretching=torch.stack([m.effective_stretching() for m in mats]),
             bending=torch.stack([m.effective_bending() for m in mats]),
             damping=torch.stack([torch.as_tensor(m.damping, dtype=DTYPE) for m in mats]),
-            gravity=scene.gravity, wind_velocity=scene.wind.velocity,
-            wind_density=scene.wind.density, wind_drag=scene.wind.drag,
+            gravity=scene.gravity,
+            **{f"wind_{f.name}": getattr(scene.wind, f.name)
+               for f in dataclasses.fields(scene.wind)},
             handle_stiffness=torch.as_tensor(scene.magic.handle_stiffness, dtype=DTYPE),
             friction=torch.as_tensor(scene.friction, dtype=DTYPE).reshape(()),
             obstacle_friction=torch.as_tensor(scene.obstacle_friction, dtype=DTYPE).reshape(()))
@@ -253,6 +251,11 @@ class Parameters:
     def as_dict(self) -> dict:
         """``{field name: tensor}``, the step's inputs of these names."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+Parameters.__doc__ = Parameters.__doc__.replace("    Build them", "\n".join(
+    f"    * ``{f.name}`` {ops.STEP_DOCS[f.name]}" for f in dataclasses.fields(Parameters))
+    + "\n\n    Build them", 1)
 
 
 # --- coercion: the caller's state and controls, in float64 and checked, and back ---------------

@@ -7,8 +7,9 @@ dataclasses and the JSON reader (:mod:`diffcloth.scene`, :mod:`diffcloth.scene_c
 A broken rule is a ``ValueError`` (``TypeError`` for a value of the wrong kind) naming the
 field and the problem; the step's own checks in the C++ op stay as the last guard.
 
-:data:`PARAMETER_RULES` is the table of the step's parameters (the fields of
-:class:`~diffcloth.state.Parameters`, :data:`diffcloth.ops.STEP_TENSORS`):
+:data:`PARAMETER_RULES` is the table of the step's differentiable inputs (the fields of
+:class:`~diffcloth.state.Parameters`, the controls and the state): each input's check in the
+step's table (:data:`diffcloth.ops.STEP_CHECKS`), the material tables' rules added:
 
 * ``"finite"``: every entry finite;
 * ``"nonnegative"``: finite and >= 0;
@@ -30,23 +31,17 @@ import warnings
 import numpy as np
 import torch
 
+from . import ops
+
 __all__ = ["PARAMETER_RULES", "check_action", "check_keyframes", "check_parameter_values",
            "check_stretching_table", "check_bending_table", "check_tensor_rule", "check_time",
            "warn_thick_contact"]
 
-PARAMETER_RULES = {
-    "density": "positive",
-    "stretching": "stretching table",
-    "bending": "bending table",
-    "damping": "nonnegative",
-    "gravity": "finite",
-    "wind_velocity": "finite",
-    "wind_density": "nonnegative",
-    "wind_drag": "nonnegative",
-    "handle_stiffness": "nonnegative",
-    "friction": "nonnegative",
-    "obstacle_friction": "nonnegative",
-}
+# The rule of each differentiable input of the step: its check in the step's table
+# (csrc/core/step_inputs.h, diffcloth.ops.STEP_CHECKS), and the material tables' own rules.
+_TABLE_RULES = {"Finite": "finite", "Positive": "positive", "NonNegative": "nonnegative"}
+PARAMETER_RULES = {name: _TABLE_RULES[ops.STEP_CHECKS[name]] for name in ops.STEP_DIFFERENTIABLE}
+PARAMETER_RULES.update({"stretching": "stretching table", "bending": "bending table"})
 
 _UNITS = {"density": " kg/m^2"}
 

@@ -206,6 +206,7 @@ def test_cloth_rollout_inside_torch_compile():
     torch.manual_seed(0)
     model = layer()
     mat = model.scene.cloths[0].material
+    factors_before = dc.ops.factor_memory()["factors"]  # others' graphs may still hold some
 
     class Net(torch.nn.Module):
         def __init__(self):
@@ -240,7 +241,7 @@ def test_cloth_rollout_inside_torch_compile():
     out.backward()
     assert out.dtype == F and torch.equal(out, eager)
     assert torch.allclose(net.mlp[0].weight.grad, grad, rtol=1e-6, atol=0)
-    assert dc.ops.factor_memory()["factors"] == 0
+    assert dc.ops.factor_memory()["factors"] == factors_before
 
 
 def test_projection_layer_in_float32():

@@ -41,8 +41,8 @@
   X(damping, 1, Array, double, "M", NonNegative, "(M,) s")                                   \
   X(gravity, 1, Array, double, "3", Finite, "(3,) m/s^2")                                    \
   X(wind_velocity, 1, Array, double, "3", Finite, "(3,) m/s")                                \
-  X(wind_density, 1, Value, double, "", Finite, "() kg/m^3")                                 \
-  X(wind_drag, 1, Value, double, "", Finite, "()")                                           \
+  X(wind_density, 1, Value, double, "", NonNegative, "() kg/m^3")                            \
+  X(wind_drag, 1, Value, double, "", NonNegative, "()")                                      \
   X(external_force, 1, Array, double, "n,3", Finite, "(n, 3) N")                             \
   X(handle_nodes, 0, Array, int64_t, "K", Vertex, "(K,)")                                    \
   X(handle_targets, 1, Array, double, "K,3", Finite, "(K, 3) m")                             \

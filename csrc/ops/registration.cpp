@@ -22,6 +22,8 @@ TORCH_LIBRARY(diffcloth, m) {
   // The names of the step's tensor inputs, whether each is differentiable, its scalar inputs,
   // the tensors' shapes and the scalars' schema types.
   m.def("implicit_step_inputs() -> (str[], int[], str[], str[], str[])");
+  // Each tensor input's check (InputCheck's name) and doc, in the same order.
+  m.def("implicit_step_input_docs() -> (str[], str[])");
   // The bits of model_flags (core/step_inputs.h): names, bits, what each means.
   m.def("implicit_step_model_flags() -> (str[], int[], str[])");
   // The names of the step's energies, in the order of implicit_step's report.

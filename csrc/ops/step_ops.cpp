@@ -411,6 +411,17 @@ implicit_step_inputs() {
   return {names, diff, scalars, shapes, scalar_types};
 }
 
+// Each tensor input's check and doc, in the order of implicit_step_inputs (Python derives the
+// parameters' value rules and docs from them: diffcloth/validation.py, diffcloth/state.py).
+std::tuple<std::vector<std::string>, std::vector<std::string>> implicit_step_input_docs() {
+  std::vector<std::string> checks, docs;
+#define DC_DOC_TENSOR(name, d, kind, ctype, shape, check, doc) \
+  checks.push_back(#check), docs.push_back(doc);
+  DC_STEP_TENSORS(DC_DOC_TENSOR)
+#undef DC_DOC_TENSOR
+  return {checks, docs};
+}
+
 // The bits of model_flags for Python: names, bits and what each means.
 std::tuple<std::vector<std::string>, std::vector<int64_t>, std::vector<std::string>>
 implicit_step_model_flags() {
@@ -434,6 +445,7 @@ TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {
 TORCH_LIBRARY_IMPL(diffcloth, CompositeExplicitAutograd, m) {
   m.impl("release_topology", &release_topology);
   m.impl("implicit_step_inputs", &implicit_step_inputs);
+  m.impl("implicit_step_input_docs", &implicit_step_input_docs);
   m.impl("implicit_step_model_flags", &implicit_step_model_flags);
   m.impl("implicit_step_energies", &step_energy_names);
   m.impl("implicit_step_last_seconds", &implicit_step_last_seconds);
