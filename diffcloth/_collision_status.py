@@ -51,13 +51,14 @@ def status_of(out: CollideResult) -> CollisionStatus:
     """The :class:`CollisionStatus` of the ``collide`` op's result ``out``."""
     c = out.counts()
     work = out.work_rows()
+    seconds = out.timing.tolist()
     total = QPWork(*(sum(column) for column in zip(*work))) if work else NO_QP_WORK
     contacts = torch.cat([out.kind[out.settled, None], out.verts[out.settled]], dim=1)
     return CollisionStatus(
         iterations=c.iterations, impacts=c.impacts, zones=c.zones,
         converged=bool(c.converged), fallback=bool(c.fallback),
         fallback_zones=c.fallback_zones, bounded_zones=c.bounded_zones,
-        detection_seconds=float(out.timing[0]), response_seconds=float(out.timing[1]),
+        detection_seconds=seconds[0], response_seconds=seconds[1],
         rounds=out.round_rows(), qp_work=total, round_work=work,
         obstacle_trees=TREE_FITS[c.obstacle_trees], contacts=contacts,
         frozen=out.frozen if c.fallback else None)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import numpy as np
 import torch
 
 from .cloth_model import ClothModel
@@ -68,15 +69,18 @@ class DivergenceGuard:
         self.scene = scene
         self.size = float((x0.max(0).values - x0.min(0).values).norm())
         self.masses = masses.detach()[:, None]
+        self._masses = masses.detach().to(torch.float64).numpy()
         self.mass = float(self.masses.sum())
         self.warned = False
 
     def check(self, state: State, new: State, params: Parameters, stacklevel: int = 2) -> None:
         """Check the step from ``state`` to ``new`` (with ``params``), marking ``new.status``."""
-        with torch.no_grad():
-            moved = float((new.x - state.x).norm(dim=1).max())
-            ke0 = 0.5 * float((self.masses * state.v**2).sum())
-            ke1 = 0.5 * float((self.masses * new.v**2).sum())
+        # in NumPy: a few operations on small arrays, each far cheaper than a tensor operation
+        x0, x1 = state.x.detach().numpy(), new.x.detach().numpy()
+        v0, v1 = state.v.detach().numpy(), new.v.detach().numpy()
+        moved = math.sqrt(float(np.max(np.einsum("ij,ij->i", x1 - x0, x1 - x0))))
+        ke0 = 0.5 * float(np.einsum("i,ij,ij->", self._masses, v0, v0))
+        ke1 = 0.5 * float(np.einsum("i,ij,ij->", self._masses, v1, v1))
         floor = self.mass * 9.8 * max(self.size, 1e-3)
         far = moved > max(self.size, 1e-3)
         jump = ke1 > 1e3 * max(ke0, floor)

@@ -9,6 +9,7 @@ and gradients reach it through :meth:`Simulator.rollout`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 from dataclasses import dataclass, field
@@ -391,7 +392,7 @@ class ModelOptions:
         """K of the proximity friction's cap (``static_friction``)."""
         return 1.0 if self.static_friction == "arcsim" else 1000.0
 
-    @property
+    @functools.cached_property
     def flags(self) -> int:
         """The bits of the step op's ``model_flags`` (:class:`diffcloth.ops.ModelFlag`)."""
         from .ops import ModelFlag as F

@@ -248,7 +248,7 @@ class Simulator:
         self._divergence.check(state, new, params, stacklevel=3)
         if self.check_intersections:
             status.intersections = len(self.intersections(new))
-        return new
+        return states.trusted(new, self.num_vertices, self.num_obstacle_vertices)
 
     @torch.compiler.disable
     def rollout(self, num_steps: int | None = None, state: State | None = None, controls=None,

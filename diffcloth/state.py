@@ -5,7 +5,9 @@ inputs (:class:`Control`), what a step did (:class:`StepStatus`) and the differe
 from __future__ import annotations
 
 import dataclasses
+import functools
 import numbers
+import weakref
 from dataclasses import dataclass, field
 
 import torch
@@ -72,8 +74,7 @@ class StepStatus:
     def from_collision(cls, cs) -> StepStatus:
         """The status of a step whose collision handling returned ``cs``
         (:class:`diffcloth.collision.CollisionStatus`): its fields of the same names."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        shared = {f.name: getattr(cs, f.name) for f in dataclasses.fields(cs) if f.name in names}
+        shared = {name: getattr(cs, name) for name in _shared_fields(cls, type(cs))}
         message = ""
         if cs.fallback:
             message = f"{cs.fallback_zones} zone(s) fell back to rigid motion"
@@ -102,6 +103,17 @@ class StepStatus:
                              "proximity pairs": self.proximity, "impacts": self.impacts}
 
 
+@functools.cache
+def _field_names(cls) -> tuple:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+@functools.cache
+def _shared_fields(a, b) -> tuple:
+    names = {f.name for f in dataclasses.fields(a)}
+    return tuple(f.name for f in dataclasses.fields(b) if f.name in names)
+
+
 @dataclass
 class State:
     """Positions ``x`` and velocities ``v``, both ``(n, 3)`` (m, m/s), at ``time`` (s): float64
@@ -126,6 +138,8 @@ class State:
     status: StepStatus = field(default_factory=StepStatus)
     geometry_x: torch.Tensor | None = None
     contacts: torch.Tensor | None = None
+    # what the simulator checked (state64): its tensors and their versions, time and step
+    _checked: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         self.check()
@@ -250,7 +264,7 @@ class Parameters:
 
     def as_dict(self) -> dict:
         """``{field name: tensor}``, the step's inputs of these names."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return {name: getattr(self, name) for name in _field_names(Parameters)}
 
 
 Parameters.__doc__ = Parameters.__doc__.replace("    Build them", "\n".join(
@@ -265,6 +279,8 @@ def state64(state: State, num_vertices: int, num_obstacle_vertices: int) -> Stat
     when nothing changes."""
     if not isinstance(state, State):
         raise TypeError(f"state must be a State, got {type(state).__name__}")
+    if state._checked is not None and _unchanged(state, (num_vertices, num_obstacle_vertices)):
+        return state
     state.check()  # its time and step (a field may have been set since it was built)
     n = num_vertices
     x = as_float64(state.x, "state.x", (n, 3), finite=True)
@@ -278,6 +294,30 @@ def state64(state: State, num_vertices: int, num_obstacle_vertices: int) -> Stat
     if x is state.x and v is state.v and g is state.geometry_x and obs is state.obstacle_x:
         return state
     return dataclasses.replace(state, x=x, v=v, geometry_x=g, obstacle_x=obs)
+
+
+def _fingerprint(state: State, sizes: tuple) -> tuple:
+    tensors = (state.x, state.v, state.geometry_x, state.obstacle_x)
+    return (sizes, state.time, state.step, tensors,
+            tuple(None if t is None else t._version for t in tensors))
+
+
+def _unchanged(state: State, sizes: tuple) -> bool:
+    kept, time, step, tensors, versions = state._checked
+    return (kept == sizes and time == state.time and step == state.step
+            and all(a is b for a, b in zip(tensors, (state.x, state.v, state.geometry_x,
+                                                     state.obstacle_x)))
+            and versions == tuple(None if t is None else t._version for t in tensors))
+
+
+def trusted(state: State, num_vertices: int, num_obstacle_vertices: int) -> State:
+    """``state`` (float64, made by the simulator's step for these sizes) marked as checked:
+    :func:`state64` passes it through until one of its tensors, its time or its step changes
+    (a tensor changed in place too, by its version counter)."""
+    tensors = [t for t in (state.x, state.v, state.geometry_x, state.obstacle_x) if t is not None]
+    if all(t.dtype == DTYPE and not t.is_inference() for t in tensors):
+        state._checked = _fingerprint(state, (num_vertices, num_obstacle_vertices))
+    return state
 
 
 def cast_state(state: State, dtype: torch.dtype) -> State:
@@ -339,11 +379,55 @@ def inputs_dtype(state: State | None, controls) -> torch.dtype:
     return caller_dtype(*tensors)
 
 
+def _scene_sources(scene: Scene) -> list | None:
+    """The values :meth:`Parameters.from_scene` reads, each with its tensor version counter:
+    ``[(value, version)]``; ``None`` when one of them requires grad (its parameters carry a
+    graph, built anew for each step) or has no version counter (an inference tensor)."""
+    values = [scene.gravity, scene.magic.handle_stiffness, scene.friction,
+              scene.obstacle_friction]
+    for obj in [c.material for c in scene.cloths] + [scene.wind]:
+        values += [getattr(obj, name) for name in _field_names(type(obj))]
+    out = []
+    for value in values:
+        if isinstance(value, torch.Tensor):
+            if value.requires_grad or value.is_inference():
+                return None
+            out.append((value, value._version))
+        else:
+            out.append((value, None))
+    return out
+
+
+def _same_sources(a: list, b: list) -> bool:
+    return len(a) == len(b) and all(
+        (x is y or (not isinstance(x, torch.Tensor) and type(x) is type(y) and x == y))
+        and vx == vy for (x, vx), (y, vy) in zip(a, b))
+
+
+# The checked parameters of recent scenes: id(scene) -> (weak reference to the scene, sources,
+# parameters). Holding the sources keeps them alive while they are compared by identity.
+_SCENE_PARAMETERS: dict = {}
+
+
 def parameters64(params: Parameters | None, scene: Scene) -> Parameters:
     """The step's :class:`Parameters`: the scene's for None, else ``params`` checked and in
-    float64 (:meth:`Parameters.check`)."""
-    if params is None:  # the scene's, checked too: its tensors may have changed in place
-        return Parameters.from_scene(scene).check(len(scene.cloths))
+    float64 (:meth:`Parameters.check`).
+
+    The scene's are built and checked again only when a value they are read from changed
+    since the last call (another tensor, or the same one changed in place: its version
+    counter), and at every call while one of them requires grad."""
+    if params is None:
+        sources = _scene_sources(scene)
+        kept = _SCENE_PARAMETERS.get(id(scene))
+        if sources is not None and kept is not None and kept[0]() is scene and _same_sources(
+                kept[1], sources):
+            return kept[2]
+        checked = Parameters.from_scene(scene).check(len(scene.cloths))
+        if sources is not None:
+            if len(_SCENE_PARAMETERS) >= 16:
+                _SCENE_PARAMETERS.pop(next(iter(_SCENE_PARAMETERS)))
+            _SCENE_PARAMETERS[id(scene)] = (weakref.ref(scene), sources, checked)
+        return checked
     if not isinstance(params, Parameters):
         raise TypeError(f"params must be a Parameters, got {type(params).__name__}")
     return params.check(len(scene.cloths))

@@ -1,0 +1,77 @@
+"""Python overhead per step: the wall time of a step less the time its compiled parts report.
+
+The scene is the throw of the motion-control task (an 8x8-cell, 81-vertex cloth, corner forces
+of 0.3 N per axis for the first 100 steps, collisions with the basket, ``--steps`` steps (700,
+an episode), no autograd tape, one thread). For each step the overhead is its wall time less
+the sum of its ``StepStatus.stage_seconds`` (the step op's assembly, factorization, solve and
+contact work, the proximity pairs, the collision detection and response): argument checks,
+the step inputs, the statuses, the divergence check and the autograd wrapper. Each of
+``--repeats`` episodes reports its mean per step; the smallest is the figure (the least
+disturbed by other work on the machine).
+
+    python benchmarks/bench_overhead.py [--quick] [--steps 700] [--repeats 5] [--out results]
+
+``--quick``: 50 steps, 2 repeats. Writes ``bench_overhead.json`` (``bench_overhead_quick.json``)
+in the results folder (default ``results/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+import warnings
+
+import torch
+
+from diffcloth.envs.basket_throw import ThrowTask
+from diffcloth.runinfo import machine_info, positive_int, save_json, script_output_dir
+from diffcloth.tensors import DTYPE
+
+
+def episode(task: ThrowTask, steps: int) -> dict:
+    """One episode's mean wall time, compiled time and overhead per step (ms)."""
+    sim, n = task.sim, task.num_vertices
+    push = torch.zeros((n, 3), dtype=DTYPE).index_copy(
+        0, task.corners, torch.full((4, 3), 0.3, dtype=DTYPE))
+    wall = compiled = 0.0
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        state = sim.reset()
+        for k in range(steps):
+            t0 = time.perf_counter()
+            state = sim.step(state, push if k < 100 else None)
+            wall += time.perf_counter() - t0
+            compiled += sum(state.status.stage_seconds.values())
+    return {"wall_ms": 1e3 * wall / steps, "compiled_ms": 1e3 * compiled / steps,
+            "overhead_ms": 1e3 * (wall - compiled) / steps}
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--steps", type=positive_int, default=700)
+    p.add_argument("--repeats", type=positive_int, default=5)
+    p.add_argument("--out", default="results")
+    a = p.parse_args(argv)
+    out = script_output_dir(a.out)
+    steps, repeats = (50, 2) if a.quick else (a.steps, a.repeats)
+    torch.set_num_threads(1)
+    task = ThrowTask(resolution=8)
+    episode(task, min(steps, 20))  # warm-up: the topology's analysis, the trees
+    runs = [episode(task, steps) for _ in range(repeats)]
+    best = min(runs, key=lambda r: r["overhead_ms"])
+    print(f"throw, {task.num_vertices} vertices, {steps} steps, {repeats} episodes, 1 thread")
+    print(f"{'episode':>8} {'wall ms':>9} {'compiled ms':>12} {'overhead ms':>12}")
+    for i, r in enumerate(runs):
+        print(f"{i:>8} {r['wall_ms']:>9.3f} {r['compiled_ms']:>12.3f} {r['overhead_ms']:>12.3f}")
+    print(f"overhead per step: {best['overhead_ms']:.3f} ms (the least of the episodes)")
+    result = {"scene": "throw", "vertices": task.num_vertices, "steps": steps,
+              "threads": 1, "episodes": runs, "overhead_ms": best["overhead_ms"],
+              "load_average": list(os.getloadavg()), "machine": machine_info()}
+    save_json(out / ("bench_overhead_quick.json" if a.quick else "bench_overhead.json"), result)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""The step's checks run once per value, not once per step: a state the simulator made, and
+the scene's parameters, pass through unchecked until they change (a new tensor, or the same
+one changed in place), and are checked again then."""
+
+import math
+
+import pytest
+import torch
+
+import diffcloth as dc
+from diffcloth import state as states
+from diffcloth.builtin_scenes import wind_scene
+
+
+@pytest.fixture
+def sim():
+    return dc.Simulator(wind_scene(resolution=4))
+
+
+def test_a_state_the_simulator_made_is_checked_again_after_a_change_in_place(sim):
+    s1 = sim.step(sim.reset())
+    assert states.state64(s1, sim.num_vertices, sim.num_obstacle_vertices) is s1
+    s1.x[0, 0] = math.nan  # in place: the version counter moves
+    with pytest.raises(ValueError, match="state.x contains NaN or Inf"):
+        sim.step(s1)
+
+
+def test_a_state_with_a_field_set_since_is_checked_again(sim):
+    s1 = sim.step(sim.reset())
+    s1.v = torch.full_like(s1.v, math.inf)
+    with pytest.raises(ValueError, match="state.v contains NaN or Inf"):
+        sim.step(s1)
+    s2 = sim.step(sim.reset())
+    s2.time = math.nan
+    with pytest.raises(ValueError, match="state.time must be finite"):
+        sim.step(s2)
+
+
+def test_a_state_of_another_simulators_sizes_is_checked(sim):
+    other = dc.Simulator(wind_scene(resolution=3))
+    s1 = other.step(other.reset())
+    with pytest.raises(ValueError, match=r"state.x must have shape \(25, 3\)"):
+        sim.step(s1)
+
+
+def test_scene_parameters_follow_changes_in_place(sim):
+    s0 = sim.reset()
+    first = sim.step(s0)
+    again = sim.step(s0)
+    assert torch.equal(first.x, again.x)
+    sim.scene.wind.velocity[1] += 5.0  # in place (along the cloth's normal)
+    windier = sim.step(s0)
+    assert not torch.equal(first.x, windier.x)
+    params = sim.parameters()
+    assert torch.equal(params.wind_velocity, sim.scene.wind.velocity)
+    explicit = sim.step(s0, params=params)
+    assert torch.equal(explicit.x, windier.x)
+    sim.scene.cloths[0].material.density.fill_(-1.0)
+    with pytest.raises(ValueError, match="density"):
+        sim.step(s0)
+
+
+def test_scene_parameters_that_require_grad_are_read_at_every_step(sim):
+    density = sim.scene.cloths[0].material.density
+    density.requires_grad_(True)
+    s = sim.reset()
+    for _ in range(2):  # each step's parameters carry their own graph
+        s1 = sim.step(s)
+        s1.x.sum().backward()
+        assert density.grad is not None and torch.isfinite(density.grad).all()
+        density.grad = None
