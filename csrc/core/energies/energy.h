@@ -4,9 +4,9 @@
 //   adjoint:  its contribution to the backward, the derivative of y^T phi, phi = b - A dv
 //             (dv held fixed), with respect to x, v, the geometry positions, the vertex masses
 //             and its own parameters, including the derivative of its Jacobian.
-// The step (core/implicit_step.cpp) loops over `step_energies()`. Adding an energy is one file
-// that defines `const Energy NAME_energy` (its name, elements, assemble and adjoint) and one
-// entry in DC_STEP_ENERGIES below.
+// The step (core/implicit_step_system.cpp, core/implicit_step_backward.cpp) loops over
+// `step_energies()`. Adding an energy is one file that defines `const Energy NAME_energy` (its
+// name, elements, assemble and adjoint) and one entry in DC_STEP_ENERGIES below.
 #pragma once
 
 #include <cstdint>
@@ -84,8 +84,8 @@ using V = V3<double>;
 // How far ahead of x the position-dependent forces are linearized, in time: the coefficient
 // c_e = dt (lead + d_e) of the elastic terms and dt lead of the handles and the repulsion.
 // lead = dt in the linearized step (forces at x + dt v'); lead = 0 when the energies assemble
-// the residual of the implicit Euler equations at given end positions (core/implicit_step.cpp,
-// Newton iterations): then b - A dv = dt f(x_end) + dt d J (v + dv) - M dv.
+// the residual of the implicit Euler equations at given end positions (the Newton iterations,
+// core/implicit_step_system.cpp): then b - A dv = dt f(x_end) + dt d J (v + dv) - M dv.
 inline double position_lead(const StepParameters& p) { return p.residual_mode ? 0.0 : p.dt; }
 
 inline V load3(const double* p, int64_t i) { return V(p[3 * i], p[3 * i + 1], p[3 * i + 2]); }
