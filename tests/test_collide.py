@@ -1,6 +1,7 @@
 """Collision response for a cloth step: no penetration after random drops (checked by an
-independent segment-triangle intersection test), gradients on a tiny stable scene, status and
-fallback, op checks."""
+independent segment-triangle intersection test), status and fallback, op checks, the broad
+phase's trees kept across calls, the impact rules and collision aliases (the gradients:
+tests/test_collide_gradients.py)."""
 
 import threading
 import warnings
@@ -8,77 +9,17 @@ import warnings
 import numpy as np
 import pytest
 import torch
+from collide_scenes import (
+    OBSTACLES,
+    f64,
+    grid,
+    penetrations,
+    random_rotation,
+    segment_triangle_hits,
+    tiny_scene,
+)
 
 from diffcloth import _collision_ops, collision, obstacles
-
-f64 = torch.float64
-
-
-def grid(nx, size, z=0.0):
-    s = np.linspace(-size / 2, size / 2, nx)
-    X, Y = np.meshgrid(s, s, indexing="ij")
-    v = np.stack([X.ravel(), Y.ravel(), np.full(nx * nx, z)], 1)
-    faces = []
-    for i in range(nx - 1):
-        for j in range(nx - 1):
-            a, b, c, d = i * nx + j, (i + 1) * nx + j, (i + 1) * nx + j + 1, i * nx + j + 1
-            faces += [[a, b, c], [a, c, d]]
-    return torch.tensor(v), torch.tensor(faces)
-
-
-def edges_of(faces):
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    return np.unique(np.sort(e, 1), axis=0)
-
-
-def segment_triangle_hits(P, edges, Q, tris, skip_shared=False):
-    """Pairs (edge, triangle) whose segment crosses the triangle (Moller-Trumbore, numpy)."""
-    p0, p1 = P[edges[:, 0]][:, None], P[edges[:, 1]][:, None]
-    a, b, c = (Q[tris[:, k]][None] for k in range(3))
-    d = p1 - p0
-    e1, e2 = b - a, c - a
-    h = np.cross(d, e2)
-    det = (e1 * h).sum(-1)
-    ok = np.abs(det) > 1e-18
-    inv = np.where(ok, 1 / np.where(ok, det, 1), 0)
-    s = p0 - a
-    u = (s * h).sum(-1) * inv
-    q = np.cross(s, e1)
-    v = (d * q).sum(-1) * inv
-    t = (e2 * q).sum(-1) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t <= 1)
-    if skip_shared:
-        shared = (edges[:, None, :, None] == tris[None, :, None, :]).any((2, 3))
-        hit &= ~shared
-    return np.argwhere(hit)
-
-
-def penetrations(z, faces, obs=None):
-    z = np.asarray(z)
-    faces = np.asarray(faces)
-    edges = edges_of(faces)
-    count = len(segment_triangle_hits(z, edges, z, faces, skip_shared=True))
-    if obs is not None:
-        ov, of = (np.asarray(t) for t in obs)
-        count += len(segment_triangle_hits(z, edges, ov, of))
-        count += len(segment_triangle_hits(ov, edges_of(of), z, faces))
-    return count
-
-
-def random_rotation(rng, tilt):
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    angle = rng.uniform(-tilt, tilt)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
-
-
-OBSTACLES = {
-    "plane": lambda: obstacles.plane(2.0, resolution=3),
-    "box": lambda: obstacles.box((0.6, 0.6, 0.4), center=(0.0, 0.0, -0.2)),
-    "sphere": lambda: obstacles.uv_sphere(0.3, rings=6, segments=10, center=(0.0, 0.0, -0.3)),
-    "pyramid": lambda: obstacles.inverted_pyramid(0.9, 0.6, center=(0.0, 0.0, -0.6)),
-}
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -144,131 +85,6 @@ def test_sheet_falling_through_sheet_does_not_penetrate(seed):
     assert top_vertices_below_bottom(z) == 0
 
 
-def tiny_scene():
-    # Two cloth triangles falling onto a tilted, moving obstacle triangle: only vertex-face
-    # impacts, well inside the face, so the contact set is stable under small perturbations.
-    obs_start = torch.tensor([[-2, -2, 0.0], [2, -2, 0.05], [0, 2, -0.05]], dtype=f64)
-    obs_end = obs_start + torch.tensor([0, 0, 0.02], dtype=f64)
-    obs_faces = torch.tensor([[0, 1, 2]])
-    xs = torch.tensor(
-        [[-0.3, -0.3, 0.1], [0.3, -0.3, 0.11], [0.3, 0.3, 0.12], [-0.3, 0.3, 0.1]], dtype=f64
-    )
-    xe = xs.clone()
-    xe[:, 2] -= torch.tensor([0.2, 0.15, 0.3, 0.25], dtype=f64)
-    xe[:, 0] += 0.05
-    faces = torch.tensor([[0, 1, 2], [0, 2, 3]])
-    mass = torch.tensor([1.0, 2.0, 1.5, 1.0], dtype=f64)
-    return xs, xe, faces, mass, obs_start, obs_end, obs_faces
-
-
-@pytest.mark.parametrize("backward", ["qr", "kkt"])
-def test_gradcheck_tiny_scene(backward):
-    xs, xe, faces, mass, os_, oe, of = tiny_scene()
-    z, status = collision.resolve(xs, xe, faces, mass, (os_, oe, of), thickness=1e-3)
-    assert status.converged and status.impacts == 4
-    inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, os_, oe))
-
-    def fn(a, b, o1, o2):
-        return collision.resolve(
-            a, b, faces, mass, (o1, o2, of), thickness=1e-3, backward=backward
-        )[0]
-
-    assert torch.autograd.gradcheck(fn, inputs)
-
-
-def test_gradcheck_self_collision_scene():
-    # A single vertex (with its triangle) falling through a larger cloth triangle.
-    xs = torch.tensor(
-        [
-            [0, 0, 0.0],
-            [1, 0, 0.0],
-            [0, 1, 0.0],
-            [0.25, 0.25, 0.1],
-            [1.6, 0.3, 0.5],
-            [0.3, 1.6, 0.5],
-        ],
-        dtype=f64,
-    )
-    xe = xs.clone()
-    xe[3] += torch.tensor([0.02, 0.01, -0.2], dtype=f64)
-    xe[:3, 2] += torch.tensor([0.01, -0.02, 0.03], dtype=f64)
-    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
-    mass = torch.tensor([1.0, 1.2, 0.8, 0.5, 1.0, 1.0], dtype=f64)
-    z, status = collision.resolve(xs, xe, faces, mass, thickness=1e-3)
-    assert status.converged and status.impacts == 1
-    inputs = (xs.clone().requires_grad_(), xe.clone().requires_grad_())
-    assert torch.autograd.gradcheck(
-        lambda a, b: collision.resolve(a, b, faces, mass, thickness=1e-3)[0], inputs
-    )
-
-
-def test_gradcheck_self_collision_masses():
-    """The response depends on the vertex masses (the QPs' metric) wherever an impact joins
-    vertices of unequal mass: gradchecked with respect to them, and the mass gradient is not
-    zero."""
-    xs = torch.tensor([[0, 0, 0.0], [1, 0, 0.0], [0, 1, 0.0], [0.25, 0.25, 0.1],
-                       [1.6, 0.3, 0.5], [0.3, 1.6, 0.5]], dtype=f64)
-    xe = xs.clone()
-    xe[3] += torch.tensor([0.02, 0.01, -0.2], dtype=f64)
-    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
-    mass = torch.tensor([1.0, 1.2, 0.8, 0.5, 1.0, 1.0], dtype=f64, requires_grad=True)
-    z = collision.resolve(xs, xe, faces, mass, thickness=1e-3)[0]
-    (g,) = torch.autograd.grad((z * torch.linspace(-1, 1, 18, dtype=f64).reshape(6, 3)).sum(),
-                               mass)
-    assert g[:4].abs().min() > 0 and torch.all(g[4:] == 0)
-    assert torch.autograd.gradcheck(
-        lambda m: collision.resolve(xs, xe, faces, m, thickness=1e-3)[0], (mass,))
-
-
-def test_gradcheck_clamped_contact():
-    """A vertex passing a tilting obstacle triangle just beyond its edge (within the thickness):
-    the contact point is clamped to that edge, and its place along it moves with the
-    positions (held constant, the gradient fails this check)."""
-    obs = torch.tensor([[0, 0, 0.0], [1, 0, 0.0], [0, 1, 0.0]], dtype=f64)
-    obs_end = obs.clone()
-    obs_end[1, 2], obs_end[2, 2] = 0.03, -0.02
-    of = torch.tensor([[0, 1, 2]])
-    xs = torch.tensor([[0.7002, 0.3002, 0.05], [0.9, 0.8, 0.3], [0.6, 0.9, 0.35]], dtype=f64)
-    xe = xs.clone()
-    xe[0, 2], xe[0, 0] = -0.05, xe[0, 0] + 0.001
-    faces = torch.tensor([[0, 1, 2]])
-    mass = torch.tensor([1.0, 1.3, 0.7], dtype=f64)
-
-    def fn(a, b, o1, o2):
-        return collision.resolve(a, b, faces, mass, (o1, o2, of), thickness=1e-3,
-                                 self_collision=False)[0]
-
-    z, status = collision.resolve(xs, xe, faces, mass, (obs, obs_end, of), thickness=1e-3,
-                                  self_collision=False)
-    assert status.impacts > 0 and z[0, 2] > 0  # held above the face's edge
-    inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, obs, obs_end))
-    assert torch.autograd.gradcheck(fn, inputs)
-
-
-def test_gradient_through_later_detection_rounds():
-    """A box drop whose response needs three detection rounds (68, 2 and 2 impacts): the
-    impacts of rounds 1 and 2 met the motion to the previous round's solution, and the gradient
-    follows that solution (the rounds' projections rebuilt); with those ends held constant it
-    was 16% off."""
-    rng = np.random.default_rng(5)
-    ov, of = OBSTACLES["box"]()
-    v, faces = grid(6, 0.7)
-    xs = v.numpy() @ random_rotation(rng, 0.4).T + np.array(
-        [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 0.0])
-    xs[:, 2] += 0.03 - xs[:, 2].min()
-    xe = xs + np.array([0.0, 0.0, -rng.uniform(0.15, 0.4)]) + rng.normal(0, 0.02, xs.shape)
-    xs, xe = torch.tensor(xs), torch.tensor(xe)
-    mass = torch.full((xs.shape[0],), 0.01, dtype=f64)
-
-    def fn(a, b):
-        return collision.resolve(a, b, faces, mass, (ov, ov, of), thickness=1e-3)[0]
-
-    status = collision.resolve(xs, xe, faces, mass, (ov, ov, of), thickness=1e-3)[1]
-    assert [r[1] for r in status.rounds] == [68, 2, 2, 0] and not status.fallback
-    assert torch.autograd.gradcheck(fn, (xs.clone().requires_grad_(),
-                                         xe.clone().requires_grad_()))
-
-
 def _tiny_scene_collide():
     xs, xe, faces, mass, os_, oe, of = tiny_scene()
     return _collision_ops.collide(xs, xe, faces, collision.mesh_edges(faces), mass, os_, oe, of,
@@ -285,78 +101,6 @@ def test_collide_names_its_outputs():
     assert out.verts.shape == (4, 4) and out.impact_x_end.shape == (4, 4, 3)
     assert out.in_qp.all() and (out.lam > 0).any() and not out.frozen.any()
     assert out.kind.tolist() == [collision.VERTEX_FACE] * 4 and out.timing.shape == (2,)
-
-
-def test_compare_backwards_records_pairs_only_while_recording():
-    xs, xe, faces, mass, os_, oe, of = tiny_scene()
-
-    def backward():
-        xe_g = xe.clone().requires_grad_()
-        z, status = collision.resolve(xs, xe_g, faces, mass, (os_, oe, of), thickness=1e-3)
-        z.sum().backward()
-        return status.zones, xe_g.grad
-
-    collision.reset_collision_stats()
-    with collision.compare_backwards():
-        backward()
-    assert collision.collision_stats().shape == (0, 4)  # not recording: no comparison
-    with (collision.recording_stats(), collision.compare_backwards(),
-          collision.capture_zone_backwards() as calls):
-        zones, grad = backward()
-    rec = collision.collision_stats()
-    assert rec.shape == (2 * zones, 4) and len(calls) == 1
-    assert (rec[0::2, 0] == 0).all() and (rec[1::2, 0] == 1).all()  # QR, KKT on the same QP
-    assert torch.equal(rec[0::2, 2], rec[1::2, 2])
-    collision.reset_collision_stats()
-    with collision.recording_stats():
-        gx, _, _, _ = calls[0].replay()  # the same backward, timed again
-    torch.testing.assert_close(gx, grad)
-    assert torch.equal(collision.collision_stats()[:, 2], rec[0::2, 2])
-    collision.reset_collision_stats()
-
-
-def test_qr_and_kkt_gradients_agree_on_a_drop():
-    rng = np.random.default_rng(4)
-    ov, of = obstacles.plane(2.0, resolution=3)
-    v, faces = grid(5, 0.5)
-    xs = torch.tensor(v.numpy() + np.array([0.03, 0.02, 0.05]))
-    xe = (
-        xs + torch.tensor(rng.normal(0, 0.01, xs.shape)) - torch.tensor([0, 0, 0.1])
-    ).requires_grad_()
-    mass = torch.full((xs.shape[0],), 0.01, dtype=f64)
-    w = torch.randn(xs.shape, dtype=f64)
-    grads = []
-    for backward in ("qr", "kkt"):
-        z, status = collision.resolve(
-            xs, xe, faces, mass, (ov, ov, of), thickness=1e-3, backward=backward
-        )
-        (g,) = torch.autograd.grad((z * w).sum(), xe)
-        grads.append(g)
-    assert status.impacts > 0
-    torch.testing.assert_close(grads[0], grads[1], atol=1e-9, rtol=1e-9)
-
-
-def test_matches_the_forward_solution():
-    xs, xe, faces, mass, os_, oe, of = tiny_scene()
-    z0, _ = collision.resolve(xs, xe, faces, mass, (os_, oe, of), thickness=1e-3)
-    z1, _ = collision.resolve(
-        xs, xe.clone().requires_grad_(), faces, mass, (os_, oe, of), thickness=1e-3
-    )
-    torch.testing.assert_close(z0, z1.detach(), atol=1e-12, rtol=0)
-    # every vertex ends at least the thickness above the (moved) obstacle plane
-    n = torch.linalg.cross(oe[1] - oe[0], oe[2] - oe[0])
-    n = n / n.norm()
-    assert float(((z0 - oe[0]) @ n).min()) >= 1e-3 - 1e-12
-
-
-def test_no_impact_is_identity():
-    v, faces = grid(4, 0.5)
-    xs = v + torch.tensor([0, 0, 1.0], dtype=f64)
-    xe = (xs + 0.01).requires_grad_()
-    z, status = collision.resolve(xs, xe, faces, torch.ones(16, dtype=f64))
-    assert status.impacts == 0 and status.converged and not status.fallback
-    (g,) = torch.autograd.grad(z.sum(), xe)
-    torch.testing.assert_close(g, torch.ones_like(g))
 
 
 def test_infeasible_pinch_falls_back_with_a_warning():
@@ -411,41 +155,6 @@ def test_iteration_limit_falls_back_without_penetration(max_iterations, fallback
     assert status.fallback == any(issubclass(w.category, RuntimeWarning) for w in caught)
     assert status.converged != status.fallback
     assert status.fallback == fallback and status.impacts > 100
-
-
-def test_gradcheck_edge_edge_scene():
-    # A cloth triangle falls across the top edge of a vertical, moving obstacle triangle: two
-    # edge-edge impacts in one zone.
-    obs_start = torch.tensor([[0.0, -2, 0.0], [0.02, 2, 0.01], [0, 0, -1.0]], dtype=f64)
-    obs_end = obs_start + torch.tensor([0.01, 0, 0], dtype=f64)
-    obs_faces = torch.tensor([[0, 1, 2]])
-    xs = torch.tensor([[-0.3, -0.2, 0.1], [0.35, -0.25, 0.12], [0.05, 0.3, 0.11]], dtype=f64)
-    xe = xs - torch.tensor([[0, -0.02, 0.2], [0, -0.02, 0.25], [0, -0.02, 0.22]], dtype=f64)
-    faces = torch.tensor([[0, 1, 2]])
-    mass = torch.tensor([1.0, 2.0, 1.5], dtype=f64)
-    out = _collision_ops.collide(
-        xs,
-        xe,
-        faces,
-        collision.mesh_edges(faces),
-        mass,
-        obs_start,
-        obs_end,
-        obs_faces,
-        collision.mesh_edges(obs_faces),
-        True,
-        1e-3,
-        30,
-    )
-    assert out.kind.tolist() == [collision.EDGE_EDGE] * 2
-    inputs = tuple(t.clone().requires_grad_() for t in (xs, xe, obs_start, obs_end))
-    for backward in ("qr", "kkt"):
-        assert torch.autograd.gradcheck(
-            lambda a, b, o1, o2, backward=backward: collision.resolve(
-                a, b, faces, mass, (o1, o2, obs_faces), thickness=1e-3, backward=backward
-            )[0],
-            inputs,
-        )
 
 
 # --- regressions: fallback zone count ----------------------------------------------------------
