@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FORMATS", "require_ffmpeg", "require_matplotlib", "save_animation",
-           "save_filmstrip", "save_side_gif", "scene_bounds"]
+__all__ = ["FORMATS", "plot_progress", "require_ffmpeg", "require_matplotlib",
+           "save_animation", "save_filmstrip", "save_side_gif", "scene_bounds"]
 
 INSTALL_HINT = 'pip install "diffcloth[experiments]"'
 FORMATS = (".gif", ".mp4")
@@ -321,4 +321,47 @@ def save_side_gif(path, sim, frames, frame_time: float, title: str = "",
         images.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
     plt.close(fig)
     iio.imwrite(path, np.stack(images), duration=1000 * every * frame_time, loop=0)
+    return Path(path)
+
+
+def plot_progress(results: dict, path, *, colours: dict, goal: float, ylabel: str,
+                  title: str, decimals: int = 1, mark=None) -> Path:
+    """The progress of optimizers in two log-log panels, against samples and against wall
+    time: each sample's error (dots) and the best so far (a line) per method, the goal as a
+    dashed line; saved to ``path`` (PNG).
+
+    ``results``: ``{method: {"label", "best_error", "curve"}}``, ``curve`` a list of
+    ``{"sample", "wall", "error", "best"}`` (errors in %). ``colours``: ``{method: colour}``.
+    ``mark(axes, method, colour)``, if given, adds to the panels per method (a published
+    figure, say)."""
+    matplotlib = require_matplotlib("the plot")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for name, res in results.items():
+        curve, c = res["curve"], colours.get(name)
+        for ax, key in ((axes[0], "sample"), (axes[1], "wall")):
+            xs = [max(r[key], 1e-3) for r in curve]
+            ax.plot(xs, [r["error"] for r in curve], ".", color=c, alpha=0.3, ms=3)
+            ax.plot(xs, [r["best"] for r in curve], "-", color=c,
+                    marker="o" if len(xs) == 1 else None,
+                    label=f"{res['label']} ({res['best_error']:.{decimals}f}%)")
+        if mark is not None:
+            mark(axes, name, c)
+    for ax, label in ((axes[0], "samples (full simulations)"), (axes[1], "wall time (s)")):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())  # log axes: the decades only
+        ax.axhline(goal, color="k", lw=0.6, ls="--")
+        ax.set_xlabel(label)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_title(title)
+    axes[1].set_title("against wall time")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
     return Path(path)

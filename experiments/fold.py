@@ -270,37 +270,9 @@ COLOURS = {"scripted": "tab:gray", "ours": "tab:blue", "cmaes": "tab:red"}  # ou
 
 
 def plot_curves(results: dict, path: Path) -> Path:
-    import matplotlib
-
-    viz.require_matplotlib("the plot")
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for name, res in results.items():
-        c = res["curve"]
-        col = COLOURS.get(name)
-        for ax, key in ((axes[0], "sample"), (axes[1], "wall")):
-            xs = [max(r[key], 1e-3) for r in c]
-            ax.plot(xs, [r["error"] for r in c], ".", color=col, alpha=0.35, ms=4)
-            ax.plot(xs, [r["best"] for r in c], "-", color=col, marker="o" if len(c) == 1
-                    else None, label=f"{res['label']} ({res['best_error']:.2f}%)")
-    for ax, label in ((axes[0], "samples (full simulations)"), (axes[1], "wall time (s)")):
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())  # log axes: the decades only
-        ax.axhline(GOAL_ERROR, color="k", lw=0.6, ls="--")
-        ax.set_xlabel(label)
-        ax.set_ylabel("fold error (% of the cloth size)")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_title("best so far (line), each sample (dots); dashed: 2%")
-    axes[1].set_title("against wall time")
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return viz.plot_progress(results, path, colours=COLOURS, goal=GOAL_ERROR, decimals=2,
+                             ylabel="fold error (% of the cloth size)",
+                             title="best so far (line), each sample (dots); dashed: 2%")
 
 
 PANELS = (0, 0.2, 0.35, 0.5, 0.6, 0.75, 1.0)  # the filmstrip's frames, fractions of the episode

@@ -66,6 +66,7 @@ from pathlib import Path
 
 import torch
 
+from diffcloth import viz
 from diffcloth.control import (
     CHECK_EVERY,
     IN_BASKET,
@@ -98,48 +99,18 @@ def run_ppo(*args, **kwargs):
 
 
 # --- pictures ----------------------------------------------------------------------------------
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_curves(results: dict, path: Path) -> Path:
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     colours = {"point_mass": "tab:gray", "ours": "tab:blue", "ours_fc": "tab:green",
                "ppo": "tab:red"}
-    for name, res in results.items():
-        curve = res["curve"]
-        s = [r["sample"] for r in curve]
-        w = [max(r["wall"], 1e-3) for r in curve]
-        e = [r["error"] for r in curve]
-        b = [r["best"] for r in curve]
-        c = colours.get(name)
-        for ax, xs in ((axes[0], s), (axes[1], w)):
-            ax.plot(xs, e, ".", color=c, alpha=0.3, ms=3)
-            ax.plot(xs, b, "-", color=c, label=f"{res['label']} ({res['best_error']:.0f}%)",
-                    marker="o" if len(xs) == 1 else None)
+
+    def paper_mark(axes, name, colour):  # the paper's figure: a star
         paper = PAPER_TABLE[name]
         if paper[1] is not None:
-            axes[0].plot([paper[1]], [paper[0]], "*", color=c, ms=10)
-    for ax, label in ((axes[0], "samples (full simulations)"), (axes[1], "wall time (s)")):
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.axhline(100 * IN_BASKET, color="k", lw=0.6, ls="--")
-        ax.set_xlabel(label)
-        ax.set_ylabel("error (% of the cloth size)")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_title("best error so far (line), each sample (dots); * the paper")
-    axes[1].set_title("against wall time")
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+            axes[0].plot([paper[1]], [paper[0]], "*", color=colour, ms=10)
+
+    return viz.plot_progress(results, path, colours=colours, goal=100 * IN_BASKET, decimals=0,
+                             ylabel="error (% of the cloth size)", mark=paper_mark,
+                             title="best error so far (line), each sample (dots); * the paper")
 
 
 

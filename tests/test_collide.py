@@ -97,7 +97,7 @@ def test_collide_names_its_outputs():
     assert isinstance(out, collision.CollideResult)
     xs, xe, faces, mass, os_, oe, of = tiny_scene()
     z, status = collision.resolve(xs, xe, faces, mass, (os_, oe, of), thickness=1e-3)
-    assert torch.equal(out.z, z) and out.status.tolist()[:3] == [1, 4, status.zones]
+    assert torch.equal(out.z, z) and out.counts()[:3] == (1, 4, status.zones)
     assert out.verts.shape == (4, 4) and out.impact_x_end.shape == (4, 4, 3)
     assert out.in_qp.all() and (out.lam > 0).any() and not out.frozen.any()
     assert out.kind.tolist() == [collision.VERTEX_FACE] * 4 and out.timing.shape == (2,)
@@ -222,7 +222,7 @@ def test_two_meshes_alternating_on_one_thread_match_fresh_results():
         return box[0]
 
     expected = {s: fresh(s) for s in args}
-    assert all(expected[s].status[1] > 0 for s in args)  # impacts in both scenes
+    assert all(expected[s].counts().impacts > 0 for s in args)  # impacts in both scenes
     for scene in ["drop", "sheets"] * 3:
         out = _collision_ops.collide(*args[scene])
         assert _impacts(out) == _impacts(expected[scene])
@@ -230,7 +230,8 @@ def test_two_meshes_alternating_on_one_thread_match_fresh_results():
         for name in collision.CollideResult._fields:
             if name not in ("timing", "rounds"):  # wall times
                 assert torch.equal(getattr(out, name), getattr(expected[scene], name)), name
-        assert torch.equal(out.rounds[:, :3], expected[scene].rounds[:, :3])  # counts
+        counts = [r[:3] for r in out.round_rows()]  # the rest are wall times
+        assert counts == [r[:3] for r in expected[scene].round_rows()]
 
 
 def _vertex_past_triangle(px):
@@ -283,7 +284,7 @@ def test_self_impacts_depend_on_the_relative_motion_only(shift):
     assert float((xe - xs - d).norm(dim=1).mean()) < 0.5 * float((xe - xs).norm(dim=1).mean())
     flying = _collision_ops.collide(*[xs, xe] + args[2:])
     still = _collision_ops.collide(*[xs, xe - d] + args[2:])  # no mean displacement
-    assert still.status[1] > 0
+    assert still.counts().impacts > 0
     assert _impacts(flying) == _impacts(still)
     torch.testing.assert_close(flying.t, still.t, rtol=0, atol=1e-9)
     torch.testing.assert_close(flying.z, still.z + d, rtol=0, atol=1e-9)
@@ -328,4 +329,4 @@ def test_collide_skips_impacts_sharing_an_alias():
         _collision_ops.collide(*args, torch.arange(89))
     z, status = collision.resolve(xs, xe, faces, mass, edges=edges, thickness=1e-4,
                                   aliases=m_aliases)
-    assert torch.equal(z, aliased.z) and status.impacts == int(aliased.status[1])
+    assert torch.equal(z, aliased.z) and status.impacts == aliased.counts().impacts

@@ -50,6 +50,36 @@ constexpr int kMaxTreeRefits = 64;
 // Parts each query's traversal is cut into (BVH::split), the tasks of the pair tests.
 constexpr size_t kQueryParts = 64;
 
+// A tree query: the pairs of primitives of trees a and b (b null: a with itself, `same`) that
+// overlap; `id` tells the candidate function which primitives they are.
+struct Query {
+  const BVH *a, *b;
+  bool same;
+  int id;
+};
+
+// Runs the queries' traversals as parallel tasks (each query split into parts): each task's
+// candidate(list, query id, i, j) adds to its own list; the lists come back in task order.
+template <class T, class Visit>
+std::vector<std::vector<T>> run_queries(const std::vector<Query>& queries, const ParallelFor& pfor,
+                                        const Visit& candidate) {
+  struct Task {
+    const Query* q;
+    BVH::Part part;
+  };
+  std::vector<Task> tasks;
+  for (const Query& q : queries)
+    for (const BVH::Part& part : BVH::split(*q.a, q.b ? *q.b : *q.a, q.same, kQueryParts))
+      tasks.push_back({&q, part});
+  std::vector<std::vector<T>> found(tasks.size());
+  run_tasks(pfor, static_cast<int64_t>(tasks.size()), [&](int64_t k) {
+    const Query& q = *tasks[k].q;
+    BVH::run_part(*q.a, q.b ? *q.b : *q.a, q.same, tasks[k].part,
+                  [&](int i, int j) { candidate(found[k], q.id, i, j); });
+  });
+  return found;
+}
+
 // Cloth and obstacles as one mesh: vertices, faces and edges of the cloth first (the free
 // primitives), then the obstacles' (indices offset).
 struct Combined {
@@ -170,11 +200,6 @@ std::vector<ProximityPair> continuous_pairs(const ProximityTopology& t, const Co
                    {ea[0], ea[1], eb[0], eb[1]},
                    std::min(c.edge_area[a], c.edge_area[b])});
   };
-  struct Query {
-    const BVH *a, *b;
-    bool same;
-    int id;
-  };
   std::vector<Query> queries;
   if (self_pairs) {
     queries.push_back({&trees.cloth.vertices(), &trees.cloth.faces(), false, 0});
@@ -201,20 +226,7 @@ std::vector<ProximityPair> continuous_pairs(const ProximityTopology& t, const Co
         return edge_edge(out, i, E + j);
     }
   };
-  struct Task {
-    const Query* q;
-    BVH::Part part;
-  };
-  std::vector<Task> tasks;
-  for (const Query& q : queries)
-    for (const BVH::Part& part : BVH::split(*q.a, q.b ? *q.b : *q.a, q.same, kQueryParts))
-      tasks.push_back({&q, part});
-  std::vector<std::vector<ProximityPair>> found(tasks.size());
-  run_tasks(pfor, static_cast<int64_t>(tasks.size()), [&](int64_t k) {
-    const Query& q = *tasks[k].q;
-    BVH::run_part(*q.a, q.b ? *q.b : *q.a, q.same, tasks[k].part,
-                  [&](int i, int j) { candidate(found[k], q.id, i, j); });
-  });
+  const auto found = run_queries<ProximityPair>(queries, pfor, candidate);
   std::vector<ProximityPair> out;
   for (const auto& part : found) out.insert(out.end(), part.begin(), part.end());
   // A canonical order (the traversal's depends on the trees, which are rebuilt now and then):
@@ -327,11 +339,6 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
   // The queries, their traversals cut into parts (a fixed cut, whatever the threads) run as
   // tasks, each collecting its candidates apart; the closest per primitive and side is then
   // the same in any order.
-  struct Query {
-    const BVH *a, *b;
-    bool same;
-    int id;
-  };
   std::vector<Query> queries;
   if (self_pairs) {
     queries.push_back({&vtree, &ftree, false, 0});
@@ -356,20 +363,7 @@ std::vector<ProximityPair> proximity_pairs(const ProximityTopology& t, const dou
         return edge_edge(out, i, E + j);
     }
   };
-  struct Task {
-    const Query* q;
-    BVH::Part part;
-  };
-  std::vector<Task> tasks;
-  for (const Query& q : queries)
-    for (const BVH::Part& part : BVH::split(*q.a, q.b ? *q.b : *q.a, q.same, kQueryParts))
-      tasks.push_back({&q, part});
-  std::vector<std::vector<Candidate>> found(tasks.size());
-  run_tasks(pfor, static_cast<int64_t>(tasks.size()), [&](int64_t k) {
-    const Query& q = *tasks[k].q;
-    BVH::run_part(*q.a, q.b ? *q.b : *q.a, q.same, tasks[k].part,
-                  [&](int i, int j) { candidate(found[k], q.id, i, j); });
-  });
+  const auto found = run_queries<Candidate>(queries, pfor, candidate);
   std::vector<Closest>* lists[3] = {&node_prox, &face_prox, &edge_prox};
   for (const std::vector<Candidate>& part : found)
     for (const Candidate& cd : part) (*lists[cd.list])[cd.slot].add(cd.d, cd.other);

@@ -77,9 +77,9 @@ CollisionResult resolve_collisions(const SurfaceMesh& cloth, const Eigen::Vector
     }
   };
   auto add_work = [](ZoneWork& to, const ZoneWork& w) {
-    to.qps += w.qps, to.iterations += w.iterations, to.changes += w.changes;
-    to.kept += w.kept, to.started += w.started, to.hinted += w.hinted;
-    to.guessed += w.guessed, to.retried += w.retried, to.reused += w.reused;
+#define DC_ADD_WORK(name, doc) to.name += w.name;
+    DC_ZONE_WORK(DC_ADD_WORK)
+#undef DC_ADD_WORK
   };
   using clock = std::chrono::steady_clock;
   for (int it = 0;; ++it) {
