@@ -2,10 +2,14 @@
 
 :func:`wind_scene` is the material-estimation scene of the paper's Table 2 (the same scene as
 the embedded config ``diffcloth/configs/wind.json``, see :func:`wind_config_path`).
+:func:`table1_scene` is the collision scene of the paper's Table 1, read from the paper's conf
+and meshes (``diffcloth/configs/table1``, see :func:`table1_config_path`); :func:`pyramid_scene`
+is a cloth thrown into a pyramid built in Python.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import torch
@@ -14,9 +18,11 @@ from .material import Material
 from .mesh import Mesh, grid, grid_corners
 from .obstacles import inverted_pyramid
 from .scene import Cloth, Handle, Obstacle, Scene, Wind
+from .scene_config import load_scene
 from .tensors import DTYPE
 
-__all__ = ["CONFIG_DIR", "pyramid_scene", "wind_config_path", "wind_scene"]
+__all__ = ["CONFIG_DIR", "TABLE1_RESOLUTIONS", "pyramid_scene", "table1_config_path",
+           "table1_scene", "wind_config_path", "wind_scene"]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -24,6 +30,43 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 def wind_config_path() -> Path:
     """Path of the embedded default wind scene (ArcSim JSON), readable by ``load_scene``."""
     return CONFIG_DIR / "wind.json"
+
+
+TABLE1_RESOLUTIONS = (16, 32, 64)
+
+
+def table1_config_path() -> Path:
+    """Path of the embedded Table 1 scene (the paper's ``demo_collision.json``, ArcSim JSON):
+    its cloth and obstacle meshes lie in ``meshes/`` beside it; read it with
+    ``load_scene(path, convention="paper", check_units=False)``."""
+    return CONFIG_DIR / "table1" / "demo_collision.json"
+
+
+def table1_scene(resolution: int = 16) -> Scene:
+    """The collision scene of the paper's Table 1 (its ``demo_collision.json``), at
+    ``resolution`` x ``resolution`` cells (16, 32 or 64).
+
+    The cloth is the paper's saved frame ``demo_collision{r}x{r}.obj``: a 1 m square sheet of
+    gray-interlock (thickened 2) already crumpled inside an upside-down square pyramid
+    (``contain.obj``, rim 1 m square at z = -0.55, apex 0.67 m below, placed by the conf's
+    transform), with the frame's node velocities. Read in the paper's convention (its loader
+    scales the material file's stretching by 1e3 and its bending by 1e-4, so the sheet is
+    stiff in-plane and very limp in bending; :meth:`ModelOptions.paper` as the model); ``dt``
+    = 0.02 s (0.04 s frames of 2 steps), proximity repulsion thickness 5 mm and collision
+    stiffness 1e6 (the conf's ``magic``), self-collision on; remeshing (disabled in the conf)
+    is not modelled. The conf's ``end_time`` is 1 s (50 steps).
+
+    Raises:
+        ValueError: a resolution the paper has no mesh for.
+    """
+    if isinstance(resolution, bool) or resolution not in TABLE1_RESOLUTIONS:
+        raise ValueError(f"resolution must be one of {TABLE1_RESOLUTIONS} (the paper's "
+                         f"meshes), got {resolution!r}")
+    path = table1_config_path()
+    data = json.loads(path.read_text())
+    data["cloths"][0]["mesh"] = f"meshes/demo_collision{resolution}x{resolution}.obj"
+    data["cloths"][0].pop("remeshing", None)  # disabled in the conf, and not modelled
+    return load_scene(data, base_dir=path.parent, convention="paper", check_units=False)
 
 
 def wind_scene(material: str | Material = "gray-interlock", resolution: int = 16,

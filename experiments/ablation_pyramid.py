@@ -1,21 +1,30 @@
 """Table 1 ablation: the collision QP backward by QR (ours) vs the dense KKT (baseline).
 
-A square cloth falls into an upside-down square pyramid and crumples (heavy self-contact), at
-16x16, 32x32 and 64x64 cells. The rollout keeps gradients; a loss on the final positions and
-velocities is backpropagated with every impact zone's backward run both ways on the same QP
+``--scene paper`` (the default) is the paper's own Table 1 scene
+(:func:`diffcloth.builtin_scenes.table1_scene`: its conf ``demo_collision.json`` and its saved
+cloth frames at 16x16, 32x32 and 64x64 cells, a stiff, limp sheet inside an upside-down square
+pyramid, read in the paper's convention with :meth:`ModelOptions.paper`, its proximity and its
+impact rules); ``--scene pyramid`` is the project's grid cloth thrown into a pyramid (any n).
+The rollout keeps gradients; a loss on the final positions and velocities is backpropagated
+with every impact zone's backward run both ways on the same QP
 (:func:`diffcloth.collision.compare_backwards`). Per QP: the matrix size (KKT: n + m unknowns;
-QR: the active rank) and the wall time of each route. Also the whole step's forward (physics,
-detection, response) and backward times against the paper's code (measured on a 2-core
-machine like this one), and the per-QP QR backward time against zone size against the paper's
-per-QP figures. Each QP is timed once inside the backward; the same backward calls are then
-replayed twice (QR only) and each QP's best time is reported as well, a figure steadier against
-the slow spells of a shared machine.
+QR: the active rank) and the wall time of each route, over all QPs and over the QPs in the
+paper's regime (KKT size within a factor 2 of the paper's mean at that mesh). Also the whole
+step's forward (physics, detection, response) and backward times against the paper's code
+(measured on a 2-core machine like this one), and the per-QP QR backward time against zone
+size against the paper's per-QP figures. Each QP is timed once inside the backward; the same
+backward calls are then replayed twice (QR only) and each QP's best time is reported as well,
+a figure steadier against the slow spells of a shared machine.
 
-    python experiments/ablation_pyramid.py [--sizes 16 32 64] [--steps 60 26 11] [--quick]
+    python experiments/ablation_pyramid.py [--scene paper|pyramid] [--sizes 16 32 64]
+        [--steps 50 50 3] [--quick]
 
-The default step counts run each mesh into heavy crumpling; longer runs merge the impact
-zones further (at 32x32 about the 29th step has one zone of some 19000 impacts, which fails fast
-and falls back, see the README's limitations).
+The paper's demo (demo/demo_collision.py) times one step from the saved frame; the default
+here runs the conf's whole second (50 steps) at 16x16 and 32x32 for more QPs of each size, and
+3 steps at 64x64, whose frame is a sheet falling at 12 m/s (some 40 s a step). The pyramid's
+defaults (60 26 11) run each mesh into heavy crumpling; longer runs merge its impact zones
+further (at 32x32 about the 29th step has one zone of some 19000 impacts, which fails fast and
+falls back, see the README's limitations).
 
 Writes results/ablation.json (after every size, ``"partial": true`` until the end) and
 results/ablation.png; prints the table beside the paper's ("-" for sizes the paper has no
@@ -35,7 +44,7 @@ import torch
 
 import diffcloth as dc
 from diffcloth import collision
-from diffcloth.builtin_scenes import pyramid_scene
+from diffcloth.builtin_scenes import TABLE1_RESOLUTIONS, pyramid_scene, table1_scene
 from diffcloth.runinfo import ArgumentParser, machine_info, output_dir, positive_int, save_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,6 +66,8 @@ PAPER_STEP = {"16x16": ((40.0, 50.0), (1.0, 1.3)), "32x32": ((100.0, 100.0), (26
 PAPER_QP_MEAN_S = (0.4e-3, 0.45e-3)
 PAPER_QP_LARGE = dict(variables=(570, 1137), seconds=(4e-3, 6.5e-3))
 REPLAYS = 2  # extra QR-only timings of each QP, after the backward
+# The QPs "in the paper's regime": KKT systems within this factor of the paper's mean size
+REGIME = 2.0
 
 
 def _ms(x):
@@ -70,8 +81,11 @@ def _mean_std(values):
     return statistics.fmean(values), (statistics.pstdev(values) if len(values) > 1 else 0.0)
 
 
-def run(n: int, steps: int) -> dict:
-    sim = dc.Simulator(pyramid_scene(n))
+SCENES = {"paper": table1_scene, "pyramid": pyramid_scene}
+
+
+def run(n: int, steps: int, scene: str = "paper") -> dict:
+    sim = dc.Simulator(SCENES[scene](n))
     s0 = sim.reset()
     v0 = s0.v.clone().requires_grad_()
     state = dc.State(x=s0.x, v=v0, obstacle_x=s0.obstacle_x)
@@ -124,7 +138,7 @@ def run(n: int, steps: int) -> dict:
     kkt_total = float(rec[1::2, 3].nan_to_num().sum())
     mesh = f"{n}x{n}"
     row = {
-        "mesh": mesh, "vertices": sim.num_vertices, "steps": steps,
+        "mesh": mesh, "scene": scene, "vertices": sim.num_vertices, "steps": steps,
         "qp_count": int(len(qr)),
         "baseline_size_mean": base_size[0], "baseline_size_std": base_size[1],
         "ours_size_mean": ours_size[0], "ours_size_std": ours_size[1],
@@ -168,11 +182,43 @@ def run(n: int, steps: int) -> dict:
         row["large_zone_speedup_below_10x" + suffix] = sum(r < 10 for r in ratio)
     row["qp_qr_seconds_best_of_replays"] = best.tolist()
     row["replays"] = REPLAYS
+    row["qp_kkt_sizes"] = kkt[:, 1].tolist()
+    row["qp_qr_ranks"] = qr[:, 1].tolist()
+    row.update(_regime(mesh, kkt[:, 1], qr[:, 1], kkt[:, 3], qr[:, 3], best[~big]))
     if mesh in PAPER_STEP:
         (f_lo, f_hi), (b_lo, b_hi) = PAPER_STEP[mesh]
         ours = row["forward_per_step_s"] + row["backward_per_step_s"]
         row["step_speedup_vs_paper"] = [(f_lo + b_lo) / ours, (f_hi + b_hi) / ours]
     return row
+
+
+def _regime(mesh, kkt_size, qr_rank, kkt_s, qr_s, qr_best_s) -> dict:
+    """The QPs (timed both ways) whose KKT system lies within a factor REGIME of the paper's
+    mean KKT size for the mesh: their count, mean (std) sizes, mean times and speedups (the
+    mean times' ratio; the median of the per-QP ratios; the same with each QP's best QR
+    time). Empty for a mesh the paper has no entry for."""
+    p = PAPER.get(mesh)
+    if p is None:
+        return {}
+    target = p["baseline_size"][0]
+    sel = (kkt_size >= target / REGIME) & (kkt_size <= target * REGIME)
+    out = {"regime_kkt_size_range": [target / REGIME, target * REGIME],
+           "regime_qp_count": int(sel.sum())}
+    if not bool(sel.any()):
+        return out
+    k_size, q_rank = _mean_std(kkt_size[sel].tolist()), _mean_std(qr_rank[sel].tolist())
+    k_t, q_t = float(kkt_s[sel].mean()), float(qr_s[sel].mean())
+    q_best = float(qr_best_s[sel].mean())
+    out.update({
+        "regime_baseline_size_mean": k_size[0], "regime_baseline_size_std": k_size[1],
+        "regime_ours_size_mean": q_rank[0], "regime_ours_size_std": q_rank[1],
+        "regime_baseline_time_mean": k_t, "regime_ours_time_mean": q_t,
+        "regime_ours_best_time_mean": q_best,
+        "regime_speedup": k_t / q_t, "regime_speedup_best_of_replays": k_t / q_best,
+        "regime_speedup_median_per_qp": float((kkt_s[sel] / qr_s[sel]).median()),
+        "regime_speedup_min_per_qp": float((kkt_s[sel] / qr_s[sel]).min()),
+    })
+    return out
 
 
 def _paper(p, key, width, fmt="d", scale=1.0):
@@ -200,6 +246,28 @@ def print_table(rows):
               f"{_paper(p, 'ours_s', 3, '.0f', 1e3)} | {r['size_ratio']:5.1f} "
               f"{_paper(p, 'ratio', 4, '.1f')} | "
               f"{r['speedup']:5.0f} {_paper(p, 'speedup', 3)} | {r['qp_count']:5d}")
+    print(f"\nThe QPs in the paper's regime (KKT size within {REGIME:g}x of the paper's mean); "
+          "speedup: mean KKT time over mean QR time (best of the QR timings), median and "
+          "smallest per QP")
+    for r in rows:
+        if "regime_qp_count" not in r:
+            continue
+        lo, hi = r["regime_kkt_size_range"]
+        line = f"{r['mesh']:>6}: KKT {lo:.0f}-{hi:.0f}: {r['regime_qp_count']} QPs"
+        if r["regime_qp_count"]:
+            p = PAPER[r["mesh"]]
+            line += (f", KKT size {r['regime_baseline_size_mean']:.0f} "
+                     f"({r['regime_baseline_size_std']:.0f}) {_paper(p, 'baseline_size', 4)}, "
+                     f"QR rank {r['regime_ours_size_mean']:.0f} "
+                     f"({r['regime_ours_size_std']:.0f}) {_paper(p, 'ours_size', 3)}, KKT "
+                     f"{_ms(r['regime_baseline_time_mean']):.1f} ms "
+                     f"{_paper(p, 'baseline_s', 4, '.0f', 1e3)}, QR "
+                     f"{_ms(r['regime_ours_time_mean']):.3f} ms "
+                     f"{_paper(p, 'ours_s', 3, '.0f', 1e3)}, speedup "
+                     f"{r['regime_speedup']:.0f} ({r['regime_speedup_best_of_replays']:.0f}) "
+                     f"{_paper(p, 'speedup', 3)}, median {r['regime_speedup_median_per_qp']:.0f}, "
+                     f"min {r['regime_speedup_min_per_qp']:.0f}")
+        print(line)
     print("\nPer step (s): forward = physics + detection + response; backward as run with QR")
     for r in rows:
         line = (f"{r['mesh']:>6}: forward {r['forward_per_step_s']:.3f} (max "
@@ -235,7 +303,7 @@ def print_table(rows):
                                 f"10x)" if large else "none"))
 
 
-def plot(rows, path):
+def plot(rows, path, scene="paper"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -255,19 +323,32 @@ def plot(rows, path):
     ax.set_yscale("log")
     ax.set_xlabel("QP variables n (3 x zone vertices)")
     ax.set_ylabel("backward wall time per QP (s)")
-    ax.set_title("Collision QP backward: QR vs dense KKT, pyramid scene")
+    ax.set_title("Collision QP backward: QR vs dense KKT, "
+                 + ("the paper's Table 1 scene" if scene == "paper" else "pyramid scene"))
     ax.legend(fontsize=7, markerscale=2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
 
+# Steps per size by default: the paper's scene for the conf's whole second (50 steps) at 16x16
+# and 32x32 and for 3 steps at 64x64 (some 40 s a step); the project's pyramid into heavy
+# crumpling
+DEFAULT_STEPS = {"paper": [50, 50, 3], "pyramid": [60, 26, 11]}
+
+
 def build_parser() -> ArgumentParser:
     ap = ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--scene", choices=sorted(SCENES), default="paper",
+                    help="paper: the paper's Table 1 scene (its conf and saved cloth frames, "
+                         "meshes 16, 32, 64); pyramid: a grid cloth thrown into a pyramid "
+                         "(any n)")
     ap.add_argument("--sizes", type=positive_int, nargs="+", default=[16, 32, 64],
                     help="cloth meshes, n for n x n cells (the paper has 16, 32 and 64)")
-    ap.add_argument("--steps", type=positive_int, nargs="+", default=[60, 26, 11],
-                    help="steps per size (one value: all sizes)")
-    ap.add_argument("--quick", action="store_true", help="16x16, 12 steps (well under a minute)")
+    ap.add_argument("--steps", type=positive_int, nargs="+", default=None,
+                    help="steps per size (one value: all sizes); default: paper 50 50 3, "
+                         "pyramid 60 26 11")
+    ap.add_argument("--quick", action="store_true",
+                    help="16x16, 2 steps of the paper's scene (12 of the pyramid; seconds)")
     ap.add_argument("--threads", type=positive_int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "results")
     return ap
@@ -277,7 +358,16 @@ def parse_args(argv=None):
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.quick:
-        args.sizes, args.steps = [16], [12]
+        args.sizes, args.steps = [16], [2 if args.scene == "paper" else 12]
+    if args.scene == "paper":
+        bad = [n for n in args.sizes if n not in TABLE1_RESOLUTIONS]
+        if bad:
+            ap.error(f"--sizes: the paper's scene has the meshes "
+                     f"{', '.join(map(str, TABLE1_RESOLUTIONS))}, got {bad[0]} "
+                     f"(--scene pyramid takes any size)")
+    if args.steps is None:
+        default = dict(zip([16, 32, 64], DEFAULT_STEPS[args.scene], strict=True))
+        args.steps = [default.get(n, DEFAULT_STEPS[args.scene][0]) for n in args.sizes]
     if len(args.steps) == 1:
         args.steps = args.steps * len(args.sizes)
     if len(args.steps) != len(args.sizes):
@@ -295,18 +385,19 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     rows = []
     payload = {"machine": machine_info(), "threads": args.threads, "quick": args.quick,
+               "scene": args.scene,
                "sizes": args.sizes, "steps": args.steps, "partial": True, "paper": PAPER,
                "rows": rows}
     for n, k in zip(args.sizes, args.steps, strict=True):
         t0 = time.perf_counter()
-        rows.append(run(n, k))
+        rows.append(run(n, k, args.scene))
         save_json(out / "ablation.json", payload, indent=1)  # the sizes done so far
         print(f"{n}x{n}: {k} steps, {rows[-1]['qp_count']} QPs, {time.perf_counter() - t0:.0f} s",
               flush=True)
     payload["partial"] = False
     save_json(out / "ablation.json", payload, indent=1)
     print_table(rows)
-    plot(rows, out / "ablation.png")
+    plot(rows, out / "ablation.png", args.scene)
     print(f"wrote {out / 'ablation.json'} and {out / 'ablation.png'}")
     return rows
 

@@ -20,7 +20,7 @@ SCRIPT = textwrap.dedent("""
     import pathlib, sys
     import torch
     import diffcloth as dc
-    from diffcloth.builtin_scenes import wind_config_path
+    from diffcloth.builtin_scenes import table1_scene, wind_config_path
 
     assert "site-packages" in dc.__file__, dc.__file__
     scene = dc.load_scene(wind_config_path())
@@ -29,6 +29,7 @@ SCRIPT = textwrap.dedent("""
     assert X.shape == (5, scene.cloths[0].mesh.num_vertices, 3)
     assert torch.isfinite(X).all() and float((X[-1] - X[0]).abs().max()) > 1e-4
     assert len(dc.list_presets()) == 10
+    assert table1_scene(16).cloths[0].mesh.num_vertices == 289  # the Table 1 scene's files
     print("ok", dc.__version__, dc.__file__)
 """)
 
