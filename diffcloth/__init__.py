@@ -18,6 +18,7 @@ __version__ = "0.1.0"
 # public name -> the module that defines it (submodules map to themselves)
 _EXPORTS = {
     "collision": None, "obstacles": None, "ops": None,
+    "BatchSimulator": "batch",
     "Material": "material", "list_presets": "material",
     "Mesh": "mesh", "MeshError": "mesh", "grid": "mesh",
     "load_obj": "mesh_io", "save_obj": "mesh_io",

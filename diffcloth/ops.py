@@ -253,3 +253,126 @@ def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_a
                                 face_area, vertex_area, edge_area, ox.detach(), of, oe, oef,
                                 float(repulsion_thickness), bool(self_pairs), bool(absolute),
                                 bool(reuse_trees), bool(continuous), aliases)
+
+
+# --- the batched step ---------------------------------------------------------------------------
+# The statuses of a scene in implicit_step_batch, by code (0: "ok").
+BATCH_STATUSES = tuple(_ops.implicit_step_batch_statuses())
+# The step's tensor inputs shared by the scenes of a batch (no batch dimension): the mesh data.
+BATCH_SHARED = ("faces", "face_material", "dm_inv", "face_area", "hinges", "hinge_material",
+                "hinge_data")
+
+
+class BatchStepReport(NamedTuple):
+    """What :func:`implicit_step_batch` reports with ``return_info=True``."""
+
+    reports: list  # per scene, its StepReport
+    errors: list  # per scene, what went wrong ("" where the step succeeded)
+
+
+class _BatchFactorRef(_FactorRef):
+    """Frees the kept factorizations of a batched step (a ``(B,)`` tensor of ids)."""
+
+    __slots__ = ()
+
+    def release(self) -> None:
+        if self.factor_id is not None:
+            for i in self.factor_id.tolist():
+                if i >= 0:
+                    _ops.release_factor(torch.tensor(i))
+            self.factor_id = None
+
+
+@torch.library.register_fake("diffcloth::implicit_step_batch")
+def _implicit_step_batch_fake(x, v, *args):
+    b = x.shape[0]
+    return (torch.empty_like(x), torch.empty_like(v), x.new_empty((b,), dtype=torch.long),
+            x.new_empty((b, 4 + len(STEP_ENERGIES))), x.new_empty((b,), dtype=torch.long))
+
+
+# the gradients have the shapes of the (batched) inputs, as the single step's do
+torch.library.register_fake("diffcloth::implicit_step_batch_backward")(
+    _implicit_step_backward_fake)
+
+
+def _setup_batch_context(ctx, inputs, output):
+    _x_new, v_new, factor_ids, _info, _status = output
+    count = inputs[_NUM_TENSORS + _NUM_SCALARS]
+    ctx.save_for_backward(*inputs[:_NUM_TENSORS], v_new, count, factor_ids)
+    ctx.scalars = tuple(inputs[_NUM_TENSORS:_NUM_TENSORS + _NUM_SCALARS])
+    ctx.factor = _BatchFactorRef(factor_ids) if type(factor_ids) is torch.Tensor else None
+
+
+def _batch_backward(ctx, grad_x_new, grad_v_new, *_grad_rest):
+    saved = ctx.saved_tensors
+    tensors, (v_new, count, factor_ids) = saved[:_NUM_TENSORS], saved[_NUM_TENSORS:]
+    x = tensors[0]
+    grad_x_new = torch.zeros_like(x) if grad_x_new is None else grad_x_new
+    grad_v_new = torch.zeros_like(x) if grad_v_new is None else grad_v_new
+    mask = [bool(ctx.needs_input_grad[pos]) for pos in _DIFF_POSITION]
+    grads = _ops.implicit_step_batch_backward(grad_x_new, grad_v_new, v_new, *tensors,
+                                              *ctx.scalars, count, factor_ids, mask)
+    if ctx.factor is not None:
+        ctx.factor.release()  # a second backward (retain_graph) refactors
+    result = [None] * (_NUM_TENSORS + _NUM_SCALARS + 2)
+    for pos, want, g in zip(_DIFF_POSITION, mask, grads, strict=True):
+        if want:
+            result[pos] = g
+    return tuple(result)
+
+
+torch.library.register_autograd(
+    "diffcloth::implicit_step_batch", _batch_backward, setup_context=_setup_batch_context
+)
+
+
+def implicit_step_batch(*, keep_factor: bool | None = None, return_info: bool = False,
+                        proximity_count: torch.Tensor | None = None, **inputs):
+    """The implicit step of ``B`` scenes of one mesh in one call; returns ``(x_new, v_new,
+    status)``: ``(B, n, 3)`` float64 and a ``(B,)`` int64 tensor, each scene's code in
+    :data:`BATCH_STATUSES` (0, ``"ok"``).
+
+    Keyword arguments: those of :func:`implicit_step`, every tensor but the mesh data
+    (:data:`BATCH_SHARED`, one for all scenes) with the batch size ``B`` first (``(B, n, 3)``
+    states and forces, ``(B, M)`` densities, ``(B,)`` for a 0-dim value, ...); the scalars are
+    shared. The proximity rows (``proximity_verts`` ``(B, P, 4)``, ``proximity_kind`` and
+    ``proximity_stiffness`` ``(B, P)``) may be padded: ``proximity_count`` ``(B,)`` int64 says
+    how many rows are each scene's own (default: all ``P``). The scenes run in parallel on
+    torch's threads (``torch.set_num_threads``), each one's result bit for bit that of
+    :func:`implicit_step` on one thread. A scene whose step fails (its matrix not positive
+    definite, a non-finite result) does not fail the others: its status says so, its outputs
+    are NaN and its gradients zero. Invalid inputs raise, naming the scene.
+
+    ``return_info`` adds a fourth result, a :class:`BatchStepReport`: each scene's
+    :class:`StepReport` and what went wrong in each.
+    """
+    inputs = {**STEP_SCALAR_DEFAULTS, **inputs}
+    missing = [k for k in STEP_TENSORS + STEP_SCALARS if k not in inputs]
+    unknown = [k for k in inputs if k not in STEP_TENSORS and k not in STEP_SCALARS]
+    if missing or unknown:
+        raise TypeError(f"implicit_step_batch: missing inputs {missing}, unknown inputs "
+                        f"{unknown}")
+    args = [inputs[k] for k in STEP_TENSORS]
+    scalars = [_scalar(k, inputs[k]) for k in STEP_SCALARS]
+    if proximity_count is None:
+        pv, b = inputs["proximity_verts"], inputs["x"].shape[0]
+        proximity_count = torch.full((b,), pv.shape[1] if pv.dim() > 1 else 0,
+                                     dtype=torch.long)
+    needs_grad = torch.is_grad_enabled() and any(
+        a.requires_grad for a in args if isinstance(a, torch.Tensor))
+    keep = bool((True if keep_factor is None else keep_factor) and needs_grad)
+    x_new, v_new, _, info, status = _ops.implicit_step_batch(*args, *scalars, proximity_count,
+                                                             keep)
+    if not return_info:
+        return x_new, v_new, status
+    errors = list(_ops.implicit_step_batch_errors())
+    seconds = _ops.implicit_step_batch_last_seconds()
+    e = len(STEP_ENERGIES)
+    reports = []
+    for b, r in enumerate(info.tolist()):
+        t = seconds[b * (3 + e):(b + 1) * (3 + e)]
+        reports.append(StepReport(
+            int(r[0]), r[1], t[0], t[1], dict(zip(STEP_ENERGIES, t[3:], strict=True)),
+            {k: int(c) for k, c in zip(STEP_ENERGIES, r[4:], strict=True)}, t[2], int(r[2]),
+            int(r[3])))
+    return x_new, v_new, status, BatchStepReport(reports, errors)

@@ -67,6 +67,9 @@ class StepStatus:
     # edge-triangle crossings at the end of the step (Simulator(check_intersections=True));
     # -1: not checked
     intersections: int = -1
+    # the step failed (a scene of a batch, diffcloth.BatchSimulator): which status of
+    # diffcloth.ops.BATCH_STATUSES and why; the state's x and v are then NaN. "" when it did not.
+    error: str = ""
 
     @classmethod
     def from_collision(cls, cs) -> StepStatus:

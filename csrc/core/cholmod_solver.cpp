@@ -52,6 +52,25 @@ CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
                              ")");
 }
 
+CholmodSolver::CholmodSolver(ReplicaOf of)
+    : n_(of.source->n_),
+      col_ptr_(of.source->col_ptr_),
+      row_index_(of.source->row_index_),
+      values_(of.source->values_.size(), 0.0),
+      symbolic_(common_.own<cholmod_factor>()) {
+  common_->supernodal = CHOLMOD_AUTO;
+  common_->final_ll = 0;
+  std::lock_guard<std::mutex> lock(of.source->mutex_);
+  symbolic_.reset(cholmod_copy_factor(of.source->symbolic_.get(), common_.get()));
+  if (!symbolic_ || common_->status < CHOLMOD_OK)
+    throw std::runtime_error("CHOLMOD: could not copy the symbolic factor (status " +
+                             std::to_string(common_->status) + ")");
+}
+
+std::shared_ptr<CholmodSolver> CholmodSolver::replica() {
+  return std::shared_ptr<CholmodSolver>(new CholmodSolver(ReplicaOf{this}));
+}
+
 CholmodSolver::~CholmodSolver() = default;
 
 std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values, int num_threads) {

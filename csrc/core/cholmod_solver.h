@@ -58,11 +58,19 @@ class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
   // Factor the matrix with these values (in pattern order). Throws NotPositiveDefinite if the
   // matrix is not positive definite, std::runtime_error on other failures.
   std::shared_ptr<CholeskyFactor> factorize(const double* values, int num_threads);
+  // A solver of the same pattern and analysis (the symbolic factor copied, so its factors
+  // equal this one's bit for bit) with its own CHOLMOD workspace and lock: its
+  // factorizations and solves run in parallel with this one's.
+  std::shared_ptr<CholmodSolver> replica();
   int n() const { return n_; }
   int64_t nnz() const { return static_cast<int64_t>(row_index_.size()); }
 
  private:
   friend class CholeskyFactor;
+  struct ReplicaOf {
+    CholmodSolver* source;
+  };
+  explicit CholmodSolver(ReplicaOf of);
   int n_;
   std::vector<int> col_ptr_, row_index_;
   std::vector<double> values_;

@@ -1,0 +1,173 @@
+"""Benchmark of the batched step: throughput (scene-steps per second) of B hanging cloths in
+wind (``diffcloth.builtin_scenes.wind_scene``, wind speeds differing) stepped by one
+:class:`diffcloth.BatchSimulator`, against the loop over B separate :class:`diffcloth.Simulator`
+as the baseline, at several resolutions, batch sizes and torch thread counts; forward only
+(no tape) and forward + backward (a loss on the last positions, gradients to every scene's
+density). Prints a table and the goals' ratios, writes ``results/bench_batch.json`` (machine
+info and load average included) and, with matplotlib, ``results/bench_batch.png``.
+
+    python benchmarks/bench_batch.py [--sizes 16 32] [--batches 1 2 4 8] [--threads 1 2]
+                                     [--steps 5] [--repeats 3] [--quick] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+import diffcloth as dc
+from diffcloth.builtin_scenes import wind_scene
+from diffcloth.runinfo import ArgumentParser, machine_info, positive_int, save_json
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+
+def scenes(resolution: int, batch: int) -> list:
+    return [wind_scene(resolution=resolution, wind_speed=3.0 + 0.5 * b) for b in range(batch)]
+
+
+def _run_batch(bsim, steps, backward):
+    params = bsim.parameters()
+    if backward:
+        params = [p.replace(density=p.density.detach().clone().requires_grad_(True))
+                  for p in params]
+    with torch.set_grad_enabled(backward):
+        traj = bsim.rollout(steps, params=params)
+        if backward:
+            traj[:, -1].sum().backward()
+
+
+def _run_separate(sims, steps, backward):
+    for sim in sims:
+        params = sim.parameters()
+        if backward:
+            params = params.replace(density=params.density.detach().clone().requires_grad_(True))
+        with torch.set_grad_enabled(backward):
+            traj = sim.rollout(steps, params=params)
+            if backward:
+                traj[-1].sum().backward()
+
+
+def measure(resolution, batch, threads, steps, repeats, backward) -> dict:
+    """Median seconds of ``repeats`` runs of ``steps`` steps of the batch and of the separate
+    loop, as scene-steps per second."""
+    torch.set_num_threads(threads)
+    sc = scenes(resolution, batch)
+    bsim = dc.BatchSimulator(sc)
+    sims = [dc.Simulator(s) for s in sc]
+    _run_batch(bsim, 1, backward), _run_separate(sims, 1, backward)  # warm: analyses, trees
+    tb, ts = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _run_batch(bsim, steps, backward)
+        t1 = time.perf_counter()
+        _run_separate(sims, steps, backward)
+        t2 = time.perf_counter()
+        tb.append(t1 - t0), ts.append(t2 - t1)
+    b, s = statistics.median(tb), statistics.median(ts)
+    return {"resolution": resolution, "batch": batch, "threads": threads,
+            "mode": "forward+backward" if backward else "forward", "steps": steps,
+            "batch_s": b, "separate_s": s, "batch_throughput": batch * steps / b,
+            "separate_throughput": batch * steps / s}
+
+
+def goals(rows) -> list[dict]:
+    """The goals' ratios: at the largest batch, 2 threads' throughput over 1 thread's; on 1
+    thread, the largest batch's cost per scene over B = 1's."""
+    out = []
+    key = {(r["resolution"], r["batch"], r["threads"], r["mode"]): r for r in rows}
+    bmax = max(r["batch"] for r in rows)
+    for (res, b, th, mode), r in sorted(key.items()):
+        if b != bmax or th != 1:
+            continue
+        two = key.get((res, b, 2, mode))
+        one = key.get((res, 1, 1, mode))
+        if two:
+            out.append({"goal": f"B={b} 2 threads / 1 thread", "resolution": res, "mode": mode,
+                        "ratio": two["batch_throughput"] / r["batch_throughput"],
+                        "target": ">= 1.85"})
+        if one and b > 1:
+            out.append({"goal": f"1 thread: B={b} cost per scene / B=1", "resolution": res,
+                        "mode": mode, "ratio": one["batch_throughput"] / r["batch_throughput"],
+                        "target": "<= 0.9"})
+    return out
+
+
+def plot(rows, path) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    combos = sorted({(r["resolution"], r["mode"]) for r in rows})
+    fig, axes = plt.subplots(1, len(combos), figsize=(4 * len(combos), 3.2), squeeze=False)
+    for ax, (res, mode) in zip(axes[0], combos, strict=True):
+        for th in sorted({r["threads"] for r in rows}):
+            sel = sorted((r for r in rows if (r["resolution"], r["mode"], r["threads"])
+                          == (res, mode, th)), key=lambda r: r["batch"])
+            bs = [r["batch"] for r in sel]
+            ax.plot(bs, [r["batch_throughput"] for r in sel], "o-", label=f"batch, {th} thr")
+            ax.plot(bs, [r["separate_throughput"] for r in sel], "x--",
+                    label=f"separate, {th} thr")
+        ax.set_title(f"{res}x{res}, {mode}", fontsize=9)
+        ax.set_xlabel("B (scenes)")
+        ax.set_ylabel("scene-steps / s")
+        ax.set_xscale("log", base=2)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def main(argv=None):
+    ap = ArgumentParser(description=__doc__)
+    ap.add_argument("--sizes", type=positive_int, nargs="+", default=[16, 32])
+    ap.add_argument("--batches", type=positive_int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
+    ap.add_argument("--steps", type=positive_int, default=5, help="steps per timed rollout")
+    ap.add_argument("--repeats", type=positive_int, default=3)
+    ap.add_argument("--quick", action="store_true", help="a 4x4 cloth, B 1 and 2, 1 thread")
+    ap.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.sizes, args.batches, args.threads, args.steps, args.repeats = [4], [1, 2], [1], 2, 1
+    out = args.out or RESULTS
+    threads0 = torch.get_num_threads()
+    load_before = machine_info()["load_average"]
+    rows = []
+    print(f"{'mesh':>6} {'mode':>16} {'thr':>3} {'B':>3} {'batch/s':>9} {'separate/s':>10} "
+          f"{'speedup':>7}")
+    try:
+        for res in args.sizes:
+            for backward in (False, True):
+                for th in args.threads:
+                    for b in args.batches:
+                        r = measure(res, b, th, args.steps, args.repeats, backward)
+                        rows.append(r)
+                        print(f"{res:>3}x{res:<2} {r['mode']:>16} {th:>3} {b:>3} "
+                              f"{r['batch_throughput']:9.1f} {r['separate_throughput']:10.1f} "
+                              f"{r['batch_throughput'] / r['separate_throughput']:7.2f}")
+    finally:
+        torch.set_num_threads(threads0)
+    ratios = goals(rows)
+    for g in ratios:
+        print(f"{g['resolution']}x{g['resolution']} {g['mode']}: {g['goal']} = "
+              f"{g['ratio']:.2f} (goal {g['target']})")
+    info = machine_info()
+    info["load_average_before"] = load_before
+    path = save_json(out / "bench_batch.json", {"machine": info, "options": vars(args) | {
+        "out": str(out)}, "rows": rows, "goals": ratios})
+    print(f"wrote {path}")
+    if not args.quick and plot(rows, out / "bench_batch.png"):
+        print(f"wrote {out / 'bench_batch.png'}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,344 @@
+"""Batched simulation: ``B`` scenes that share their cloth mesh, handle nodes and obstacle
+meshes, stepped together (:class:`BatchSimulator`).
+
+The scenes may differ in everything else the step reads: materials and the other
+:class:`~diffcloth.Parameters`, states, controls, obstacle and handle motions, wind. Each step
+gathers the scenes' inputs as a :class:`~diffcloth.Simulator` does, solves all the implicit
+steps in one call of :func:`diffcloth.ops.implicit_step_batch` (the scenes in parallel on
+torch's threads, sharing the mesh's symbolic analysis), then runs each scene's collision
+response (in a thread pool when torch has more than one thread). Every scene's result, forward
+and gradient, is that of its own :class:`~diffcloth.Simulator` run on one thread, bit for bit.
+
+Representation: a batch of states is a list of ``B`` :class:`~diffcloth.State` (each with its
+own :class:`~diffcloth.StepStatus`, contacts and time); ``torch.stack([s.x for s in states])``
+is the ``(B, n, 3)`` tensor. Controls are ``None``, a ``(B, n, 3)`` external force tensor or a
+list of ``B`` controls (each what :meth:`Simulator.step` accepts); parameters ``None`` (each
+scene's own) or a list of ``B`` :class:`~diffcloth.Parameters`. :meth:`BatchSimulator.rollout`
+returns ``(B, num_steps + 1, n, 3)``, batch first.
+
+A scene whose implicit step fails (its matrix not positive definite, a non-finite result) does
+not stop the others: its new state has NaN positions and velocities and
+``status.error`` names the failure; the later steps leave it as it is (its time advances). A
+scene whose collision response falls back to rigid zones reports it in its status
+(``status.fallback``), as a single simulator does.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import time
+
+import torch
+
+from . import ops
+from . import state as states
+from .scene import Scene
+from .simulator import Simulator
+from .state import Control, Parameters, State, StepStatus
+
+__all__ = ["BatchSimulator"]
+
+# the model's tensors that make the cloth mesh (all must be equal across a batch)
+_MESH = ("faces", "face_material", "dm_inv", "face_area", "hinges", "hinge_material",
+         "hinge_data", "x0")
+
+
+def _differs(a, b) -> bool:
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) != len(b) or any(_differs(p, q) for p, q in zip(a, b, strict=True))
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        return not (isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor)
+                    and a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b))
+    return a != b
+
+
+def _check_shared(sims: list[Simulator]) -> None:
+    """``ValueError`` naming the first part that a scene does not share with scene 0."""
+    first = sims[0]
+    for i, sim in enumerate(sims[1:], start=1):
+        checks = [(f"cloth mesh ({name})", getattr(first.model, name), getattr(sim.model, name))
+                  for name in _MESH]
+        checks += [
+            ("handle nodes", first.handles.nodes, sim.handles.nodes),
+            ("handle active times", [(h.start_time, h.end_time) for h in first.scene.handles],
+             [(h.start_time, h.end_time) for h in sim.scene.handles]),
+            ("obstacle meshes", [(o.mesh.vertices, o.mesh.faces) for o in first.scene.obstacles],
+             [(o.mesh.vertices, o.mesh.faces) for o in sim.scene.obstacles]),
+            ("obstacle vertex count", first.num_obstacle_vertices, sim.num_obstacle_vertices),
+            ("time step (frame_time / frame_steps)", first.dt, sim.dt),
+            ("model options (Scene.model)", first.scene.model, sim.scene.model),
+            ("contact settings (Scene.magic)", first.scene.magic, sim.scene.magic),
+            ("collision handling (obstacles, self-collision, disable)",
+             (first.collisions_enabled, first.handles_obstacles, first.handles_self_collision,
+              first.proximity_enabled),
+             (sim.collisions_enabled, sim.handles_obstacles, sim.handles_self_collision,
+              sim.proximity_enabled)),
+        ]
+        for what, a, b in checks:
+            if _differs(a, b):
+                raise ValueError(f"BatchSimulator: scene {i} differs from scene 0 in its {what}; "
+                                 "the scenes of a batch must share it")
+
+
+def _failed(state: State) -> bool:
+    return bool(state.status.error)
+
+
+class BatchSimulator:
+    """``B`` scenes that share one cloth mesh stepped together (see :mod:`diffcloth.batch`).
+
+    Args:
+        scenes: the ``B >= 1`` scenes. They must share the cloth mesh(es) (topology, rest
+            shape, material indices), the handle nodes and their active times, the obstacle
+            meshes, the time step, the model options and contact settings and what collision
+            handling runs; ``ValueError`` names what differs.
+        The other arguments are :class:`~diffcloth.Simulator`'s, for every scene.
+
+    ``simulators`` holds one :class:`~diffcloth.Simulator` per scene (its parts gather the
+    scene's inputs and run its collision response; :meth:`reset`, :meth:`parameters` and the
+    like are theirs).
+    """
+
+    def __init__(self, scenes: list[Scene], keep_factors: bool = True,
+                 collision_backward: str = "qr", max_collision_iterations: int | None = None,
+                 check_intersections: bool = False, newton_iterations: int = 1,
+                 newton_tol: float = 1e-8, step_backward: str = "exact"):
+        scenes = list(scenes)
+        if not scenes:
+            raise ValueError("BatchSimulator needs at least one scene")
+        for i, s in enumerate(scenes):
+            if not isinstance(s, Scene):
+                raise TypeError(f"scenes[{i}] must be a Scene, got {type(s).__name__}")
+        self.keep_factors = keep_factors
+        self.simulators = [
+            Simulator(s, keep_factors=keep_factors, collision_backward=collision_backward,
+                      max_collision_iterations=max_collision_iterations,
+                      check_intersections=check_intersections,
+                      newton_iterations=newton_iterations, newton_tol=newton_tol,
+                      step_backward=step_backward) for s in scenes]
+        _check_shared(self.simulators)
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._pool_size = 0
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.simulators)
+
+    @property
+    def dt(self) -> float:
+        return self.simulators[0].dt
+
+    @property
+    def num_vertices(self) -> int:
+        return self.simulators[0].num_vertices
+
+    def reset(self) -> list[State]:
+        """Each scene's initial state (:meth:`Simulator.reset`)."""
+        return [sim.reset() for sim in self.simulators]
+
+    def parameters(self) -> list[Parameters]:
+        """Each scene's :class:`~diffcloth.Parameters` (sharing the scenes' tensors)."""
+        return [sim.parameters() for sim in self.simulators]
+
+    # --- the caller's batch, checked ------------------------------------------------------------
+    def _per_scene(self, items, what: str) -> list:
+        if items is None:
+            return [None] * self.batch_size
+        if isinstance(items, torch.Tensor):
+            if items.dim() == 0 or items.shape[0] != self.batch_size:
+                raise ValueError(f"{what} must have the batch size {self.batch_size} first, got "
+                                 f"shape {tuple(items.shape)}")
+            return list(items.unbind(0))
+        if not isinstance(items, (list, tuple)):
+            raise TypeError(f"{what} must be None, a tensor or a list of {self.batch_size}, got "
+                            f"{type(items).__name__}")
+        if len(items) != self.batch_size:
+            raise ValueError(f"{what} must hold one entry per scene ({self.batch_size}), got "
+                             f"{len(items)}")
+        return list(items)
+
+    @torch.compiler.disable
+    def step(self, states_: list[State], controls=None,
+             params: list[Parameters] | None = None) -> list[State]:
+        """Advance every scene one step; returns the ``B`` new states (inputs unchanged).
+
+        ``states_``: ``B`` states. ``controls``: ``None``, a ``(B, n, 3)`` external force
+        tensor, or ``B`` controls (each ``None``, an ``(n, 3)`` force or a
+        :class:`~diffcloth.Control`). ``params``: ``None`` (each scene's) or ``B``
+        :class:`~diffcloth.Parameters`. Dtypes as :meth:`Simulator.step`: float32 in, float32
+        out. Wrong batch sizes, shapes or types raise naming the input and the scene.
+        """
+        states_ = self._per_scene(states_, "states")
+        controls = self._per_scene(controls, "controls")
+        params = self._per_scene(params, "params")
+        dtypes, ctl, prm = [], [], []
+        for b, sim in enumerate(self.simulators):
+            try:
+                dtypes.append(states.inputs_dtype(states_[b], controls[b]))
+                ctl.append(sim._control(controls[b]))
+                prm.append(states.parameters64(params[b], sim.scene))
+            except (TypeError, ValueError) as e:
+                raise type(e)(f"scene {b}: {e}") from e
+        new = self._advance(states_, ctl, prm)
+        return [states.cast_state(s, d) for s, d in zip(new, dtypes, strict=True)]
+
+    def _advance(self, states_: list[State], controls: list[Control],
+                 params: list[Parameters]) -> list[State]:
+        """:meth:`step` with the controls and parameters checked and in float64."""
+        sims, out = self.simulators, [None] * self.batch_size
+        live, inputs = [], []
+        for b, (sim, state) in enumerate(zip(sims, states_, strict=True)):
+            if not isinstance(state, State):
+                raise TypeError(f"scene {b}: state must be a State, got {type(state).__name__}")
+            if _failed(state):  # a failed scene stays as it is
+                out[b] = dataclasses.replace(state, time=state.time + sim.dt,
+                                             step=state.step + 1)
+                continue
+            try:
+                state = sim._state64(state)
+            except (TypeError, ValueError) as e:
+                raise type(e)(f"scene {b}: {e}") from e
+            obs_end = sim.obstacles.end(controls[b], state.time + sim.dt)
+            args, seconds = sim.step_inputs.build(state, controls[b], params[b], obs_end)
+            live.append(b)
+            inputs.append((state, obs_end, args, seconds))
+        if not live:
+            return out
+        t1 = time.perf_counter()
+        x_new, v_new, codes, info = ops.implicit_step_batch(
+            **self._stack([a for _, _, a, _ in inputs]), keep_factor=self.keep_factors,
+            return_info=True)
+        solve_seconds = time.perf_counter() - t1
+        codes = codes.tolist()
+        responses = {}
+        tasks = [i for i, b in enumerate(live) if codes[i] == 0 and sims[b].collisions_enabled]
+        if tasks:
+            def respond(i):
+                b = live[i]
+                return sims[b].collision.respond(
+                    inputs[i][0], x_new[i], v_new[i], inputs[i][1], sims[b].masses(params[b]),
+                    max_iterations=sims[b].max_collision_iterations,
+                    backward=sims[b].collision_backward)
+
+            responses = dict(zip(tasks, self._map(respond, tasks), strict=True))
+        for i, b in enumerate(live):
+            state, obs_end, args, seconds = inputs[i]
+            out[b] = self._finish(b, i, state, obs_end, args, seconds, solve_seconds, codes[i],
+                                  info, x_new[i], v_new[i], responses.get(i), params[b])
+        return out
+
+    def _finish(self, b, i, state, obs_end, args, proximity_seconds, solve_seconds, code, info,
+                x_new, v_new, response, params) -> State:
+        """Scene ``b``'s new state (row ``i`` of the batched solve)."""
+        sim = self.simulators[b]
+        t_next = state.time + sim.dt
+        if code != 0:
+            status = StepStatus(error=f"{ops.BATCH_STATUSES[code]}: {info.errors[i]}")
+            return State(x=x_new, v=v_new, time=t_next, step=state.step + 1,
+                         obstacle_x=obs_end, status=status)
+        status, contacts = StepStatus(), None
+        lagged = sim.scene.model.lagged_geometry
+        geometry = x_new - sim.dt * v_new if lagged else None
+        if response is not None:
+            x_new, v_new, status, contacts, moved = response
+            if moved and lagged:
+                geometry = x_new
+        status.record_solve(info.reports[i], int(args["proximity_kind"].shape[0]),
+                            proximity_seconds, solve_seconds)
+        new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
+                    status=status, geometry_x=geometry, contacts=contacts)
+        sim._divergence.check(state, new, params, stacklevel=4)
+        if sim.check_intersections:
+            status.intersections = len(sim.intersections(new))
+        return new
+
+    def _map(self, fn, items: list) -> list:
+        """``fn`` over ``items``: in a thread pool of ``torch.get_num_threads()`` workers when
+        that is more than one (the collision operators release the GIL), each worker in the
+        caller's grad mode."""
+        workers = min(torch.get_num_threads(), len(items))
+        if workers <= 1:
+            return [fn(i) for i in items]
+        if self._pool is None or self._pool_size != workers:
+            if self._pool is not None:
+                self._pool.shutdown()
+            self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=workers)
+            self._pool_size = workers
+        grad = torch.is_grad_enabled()
+
+        def run(i):
+            with torch.set_grad_enabled(grad):
+                return fn(i)
+
+        return list(self._pool.map(run, items))
+
+    @staticmethod
+    def _stack(scene_args: list[dict]) -> dict:
+        """The arguments of :func:`diffcloth.ops.implicit_step_batch` from each scene's of
+        :func:`diffcloth.ops.implicit_step`: the mesh data once, the rest stacked, the
+        proximity rows padded (``proximity_count``)."""
+        first = scene_args[0]
+        for name in ops.STEP_SCALARS:
+            if name == "topology_key":  # each model's own key; the mesh is checked equal
+                continue
+            for b, a in enumerate(scene_args[1:], start=1):
+                if a[name] != first[name]:
+                    raise ValueError(f"scene {b}: its step's {name} ({a[name]}) differs from "
+                                     f"scene 0's ({first[name]})")
+        nodes = first["handle_nodes"]
+        for b, a in enumerate(scene_args[1:], start=1):
+            if _differs(a["handle_nodes"], nodes):
+                raise ValueError(f"scene {b}: its active handle nodes differ from scene 0's")
+        out = {name: first[name] for name in ops.STEP_SCALARS}
+        counts = [int(a["proximity_kind"].shape[0]) for a in scene_args]
+        top = max(counts)
+        for name in ops.STEP_TENSORS:
+            if name in ops.BATCH_SHARED:
+                out[name] = first[name]
+                continue
+            parts = [a[name] for a in scene_args]
+            if name.startswith("proximity_") and top:
+                parts = [torch.cat([p, p.new_zeros((top - p.shape[0], *p.shape[1:]))])
+                         if p.shape[0] < top else p for p in parts]
+            out[name] = torch.stack(parts)
+        out["proximity_count"] = torch.tensor(counts, dtype=torch.long)
+        return out
+
+    @torch.compiler.disable
+    def rollout(self, num_steps: int | None = None, states_: list[State] | None = None,
+                controls=None, params: list[Parameters] | None = None,
+                progress: bool = False) -> torch.Tensor:
+        """Simulate every scene ``num_steps`` steps (default: up to scene 0's ``end_time``).
+
+        ``states_``: the ``B`` start states (default: :meth:`reset`). ``controls``: ``None``,
+        a ``(B, num_steps, n, 3)`` external force tensor, or ``B`` per-scene control sequences
+        (each as :meth:`Simulator.rollout` takes them, or ``None``). ``params``: ``None`` or
+        ``B`` :class:`~diffcloth.Parameters`, for every step. Returns positions ``(B, num_steps
+        + 1, n, 3)`` in float64, the start first (NaN from a failed scene's failure on); the
+        last states are kept in ``last_states``.
+        """
+        scene0 = self.simulators[0].scene
+        controls = self._per_scene(controls, "controls")
+        for b, c in enumerate(controls):
+            try:
+                num_steps = states.rollout_steps(scene0, num_steps, c, None)
+            except ValueError as e:
+                raise ValueError(f"scene {b}: {e}") from e
+        num_steps = states.rollout_steps(scene0, num_steps, None, None)
+        current = self.reset() if states_ is None else self._per_scene(states_, "states")
+        params = [states.parameters64(p, sim.scene) for p, sim in
+                  zip(self._per_scene(params, "params"), self.simulators, strict=True)]
+        frames = [torch.stack([s.x.to(torch.float64) for s in current])]
+        steps = range(num_steps)
+        if progress:
+            from tqdm import tqdm
+
+            steps = tqdm(steps, desc="simulating", leave=False)
+        for k in steps:
+            ctl = [sim._control(None if c is None else c[k])
+                   for sim, c in zip(self.simulators, controls, strict=True)]
+            current = self._advance(current, ctl, params)
+            frames.append(torch.stack([s.x for s in current]))
+        self.last_states = current
+        return torch.stack(frames, dim=1)

@@ -1,0 +1,298 @@
+"""Tests of the batched step: the op ``implicit_step_batch`` (gradcheck, opcheck, per-scene
+failures) and :class:`diffcloth.BatchSimulator` (bit-for-bit equal to separate simulators,
+forward and gradients, with collisions and a fallback, bad inputs, finite differences)."""
+
+import dataclasses
+import gc
+import warnings
+
+import pytest
+import torch
+from summary import record
+from test_step import make_case
+
+import diffcloth as dc
+from diffcloth import obstacles, ops
+from diffcloth.builtin_scenes import wind_scene
+
+D = torch.float64
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Bit-for-bit comparisons on one thread (the batch's results do not depend on it, the
+    separate simulators' BLAS threads might)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+# --- the op -------------------------------------------------------------------------------------
+def batch_case(b=2, seed=0):
+    """Keyword arguments of ``ops.implicit_step_batch``: ``make_case("one")``'s mesh, ``b``
+    scenes of different seeds (states, forces, targets) and densities."""
+    cases = [make_case("one", seed=seed + k)[0] for k in range(b)]
+    kw = dict(cases[0])
+    for name in ops.STEP_TENSORS:
+        if name not in ops.BATCH_SHARED:
+            kw[name] = torch.stack([c[name] for c in cases])
+    kw["density"] = kw["density"] * torch.tensor([[1.0], [1.3]], dtype=D)[:b]
+    return kw, cases
+
+
+def scene_of(kw, b):
+    """Scene ``b``'s arguments of ``ops.implicit_step`` from a batch's."""
+    return {k: (v[b] if k in ops.STEP_TENSORS and k not in ops.BATCH_SHARED else v)
+            for k, v in kw.items()}
+
+
+def test_op_equals_single_steps():
+    kw, _ = batch_case()
+    x1, v1, status = ops.implicit_step_batch(**kw)
+    assert status.tolist() == [0, 0]
+    for b in range(2):
+        xs, vs = ops.implicit_step(**scene_of(kw, b))
+        assert torch.equal(x1[b], xs) and torch.equal(v1[b], vs)
+
+
+@pytest.mark.parametrize("name", ["x", "v", "density", "external_force"])
+def test_op_gradcheck(name):
+    kw, _ = batch_case()
+    eps = 1e-7 if name == "density" else 1e-6
+
+    def f(t):
+        x1, v1, _ = ops.implicit_step_batch(**{**kw, name: t})
+        return torch.cat([x1.reshape(-1), v1.reshape(-1)])
+
+    t0 = kw[name].detach().clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(f, (t0,), eps=eps, atol=1e-7, rtol=1e-5)
+
+
+def test_op_gradient_equals_single():
+    kw, _ = batch_case()
+    names = [k for k in ops.STEP_DIFFERENTIABLE if k not in ("obstacle_x", "obstacle_v")]
+    leaves = {k: kw[k].detach().clone().requires_grad_(True) for k in names}
+    w = torch.randn(2, kw["x"].shape[1], 3, generator=torch.Generator().manual_seed(3),
+                    dtype=D)
+    x1, v1, _ = ops.implicit_step_batch(**{**kw, **leaves})
+    grads = torch.autograd.grad((w * x1).sum() + (w * v1).sum(), list(leaves.values()),
+                                allow_unused=True)
+    for b in range(2):
+        single = {k: kw[k][b].detach().clone().requires_grad_(True) for k in names}
+        xs, vs = ops.implicit_step(**{**scene_of(kw, b), **single})
+        gs = torch.autograd.grad((w[b] * xs).sum() + (w[b] * vs).sum(), list(single.values()),
+                                 allow_unused=True)
+        for k, g, h in zip(names, grads, gs, strict=True):
+            if h is None:
+                continue
+            assert torch.equal(g[b], h), k
+
+
+def test_op_opcheck():
+    kw, _ = batch_case()
+    args = [kw[k].detach().clone().requires_grad_(True) if k in ops.STEP_DIFFERENTIABLE
+            else kw[k] for k in ops.STEP_TENSORS]
+    scalars = [kw[k] for k in ops.STEP_SCALARS]
+    gc.collect()
+    before = ops.factor_memory()["factors"]
+    count = torch.zeros(2, dtype=torch.long)
+    torch.library.opcheck(torch.ops.diffcloth.implicit_step_batch,
+                          (*args, *scalars, count, False))
+    gc.collect()
+    assert ops.factor_memory()["factors"] == before
+
+
+def test_op_scene_failure_is_reported():
+    """A negative damping is refused naming its scene; a scene whose step overflows fails
+    alone."""
+    kw, _ = batch_case()
+    damping = kw["damping"].clone()
+    damping[1] = -1e6
+    kw["damping"] = damping
+    # the table's check would refuse a negative damping: the op's own check names the scene
+    with pytest.raises(RuntimeError, match="scene 1: damping must be non-negative"):
+        ops.implicit_step_batch(**kw)
+    kw, _ = batch_case()
+    v = kw["v"].clone()
+    v[0] = 1e200  # scene 0's wind force (quadratic in v) overflows: a non-finite step
+    kw["v"] = v
+    x1, v1, status, info = ops.implicit_step_batch(**kw, return_info=True)
+    assert ops.BATCH_STATUSES[status[0]] != "ok" and status[1] == 0
+    assert info.errors[0] and not info.errors[1]
+    assert torch.isnan(x1[0]).all() and torch.equal(x1[1], ops.implicit_step(**scene_of(kw, 1))[0])
+    record("batch: failed scene's message", info.errors[0][:70])
+
+
+def test_op_bad_inputs():
+    kw, _ = batch_case()
+    with pytest.raises(RuntimeError, match="density must have the batch size first"):
+        ops.implicit_step_batch(**{**kw, "density": kw["density"][:1]})
+    with pytest.raises(RuntimeError, match="x must have shape \\(B, n, 3\\)"):
+        ops.implicit_step_batch(**{**kw, "x": kw["x"][0]})
+    with pytest.raises(RuntimeError, match="scene 0: v must have shape"):
+        ops.implicit_step_batch(**{**kw, "v": kw["v"][:, :-1]})
+    with pytest.raises(RuntimeError, match="faces must have shape"):
+        ops.implicit_step_batch(**{**kw, "faces": torch.stack([kw["faces"]] * 2)})
+    with pytest.raises(RuntimeError, match="proximity_count"):
+        ops.implicit_step_batch(**kw, proximity_count=torch.zeros(3, dtype=torch.long))
+
+
+# --- BatchSimulator -----------------------------------------------------------------------------
+MATERIALS = ["gray-interlock", "11oz-black-denim", "white-swim-solid"]
+
+
+def wind_batch(frames=2):
+    return [wind_scene(material=m, resolution=8, wind_speed=w, frames=frames)
+            for m, w in zip(MATERIALS, [5.0, 2.0, 8.0], strict=True)]
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_wind_batch_equals_separate_runs(threads):
+    """On 2 threads the scenes run at once, on the topology and a replica of its analysis."""
+    scenes = wind_batch()
+    batch = dc.BatchSimulator(scenes)
+    torch.set_num_threads(threads)
+    traj = batch.rollout(4)
+    torch.set_num_threads(1)
+    assert traj.shape == (3, 5, batch.num_vertices, 3)
+    for b, scene in enumerate(scenes):
+        sim = dc.Simulator(scene)
+        assert torch.equal(traj[b], sim.rollout(4))
+        assert torch.equal(batch.last_states[b].v, sim.last_state.v)
+
+
+def drop_scene():
+    """A 6x6 cloth 5 cm above a box, self-collision on; the scenes of a batch differ in their
+    start velocities (drop_states)."""
+    mesh = dc.grid(6, 6, size=0.5, origin=(-0.25, -0.25, 0.05))
+    box = dc.Obstacle(dc.Mesh(*obstacles.box((0.4, 0.4, 0.4), (0.0, 0.0, -0.2))))
+    return dc.Scene(cloths=[dc.Cloth(mesh, dc.Material.preset("gray-interlock"))],
+                    obstacles=[box], frame_time=0.01, frame_steps=1, self_collision=True)
+
+
+def drop_states(sim):
+    """At rest; landing on the box at 3 m/s; crumpling (shrinking at 40 /s with 60 m/s of
+    noise: its first response needs more rounds than the 2 allowed and falls back)."""
+    s0 = sim.reset()
+    noise = torch.randn(s0.v.shape, generator=torch.Generator().manual_seed(0), dtype=D)
+    crumple = -s0.x * torch.tensor([40.0, 40.0, 0.0], dtype=D) + 60.0 * noise
+    return [s0, dataclasses.replace(s0, v=s0.v + torch.tensor([0.0, 0.0, -3.0], dtype=D)),
+            dataclasses.replace(s0, v=crumple)]
+
+
+def _drop_run(sims, states, densities, steps, batch=None):
+    """The states after ``steps`` steps with these densities, and which scenes fell back."""
+    params = [sim.parameters().replace(density=d) for sim, d in zip(sims, densities,
+                                                                    strict=True)]
+    fell = [False] * len(sims)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for _ in range(steps):
+            if batch is not None:
+                states = batch.step(states, params=params)
+            else:
+                states = [sim.step(s, params=p) for sim, s, p in zip(sims, states, params,
+                                                                     strict=True)]
+            fell = [f or s.status.fallback for f, s in zip(fell, states, strict=True)]
+    return states, fell
+
+
+def test_collision_batch_equals_separate_runs_with_fallback():
+    scenes = [drop_scene() for _ in range(3)]
+    batch = dc.BatchSimulator(scenes, max_collision_iterations=2)
+    sims = [dc.Simulator(s, max_collision_iterations=2) for s in scenes]
+    start = drop_states(sims[0])
+    dens_b = [torch.tensor([0.2 + 0.05 * k], dtype=D, requires_grad=True) for k in range(3)]
+    dens_s = [d.detach().clone().requires_grad_(True) for d in dens_b]
+    torch.set_num_threads(2)  # the batch's results do not depend on it
+    out_b, fell_b = _drop_run(batch.simulators, start, dens_b, 3, batch=batch)
+    torch.set_num_threads(1)
+    out_s, fell_s = _drop_run(sims, start, dens_s, 3)
+    assert fell_b == fell_s == [False, False, True]
+    assert out_b[1].status.collisions
+    w = torch.randn(batch.num_vertices, 3, generator=torch.Generator().manual_seed(1), dtype=D)
+    for b in range(3):
+        assert torch.equal(out_b[b].x, out_s[b].x) and torch.equal(out_b[b].v, out_s[b].v)
+    loss_b = sum((w * s.x).sum() for s in out_b)
+    torch.set_num_threads(2)
+    grads_b = torch.autograd.grad(loss_b, dens_b)
+    torch.set_num_threads(1)
+    for b in range(3):
+        (g_s,) = torch.autograd.grad((w * out_s[b].x).sum(), dens_s[b])
+        err = float((grads_b[b] - g_s).abs().max() / g_s.abs().max())
+        record("batch: density gradient vs separate simulator, relative", f"scene {b}: {err:.1e}")
+        assert err <= 1e-12
+
+
+def test_failed_scene_leaves_the_others():
+    scenes = wind_batch()
+    batch = dc.BatchSimulator(scenes)
+    states = batch.reset()
+    states[1] = dataclasses.replace(states[1], v=torch.full_like(states[1].v, 1e200))
+    out = batch.step(states)
+    assert out[1].status.error and torch.isnan(out[1].x).all()
+    assert not out[0].status.error and not out[2].status.error
+    for b in (0, 2):
+        assert torch.equal(out[b].x, dc.Simulator(scenes[b]).step(states[b]).x)
+    again = batch.step(out)  # the failed scene stays failed, the others go on
+    assert again[1].status.error and again[1].step == 2 and torch.isfinite(again[0].x).all()
+
+
+def test_bad_inputs_name_the_problem():
+    scenes = wind_batch()
+    other_mesh = wind_scene(resolution=6)
+    with pytest.raises(ValueError, match="scene 1 differs from scene 0 in its cloth mesh"):
+        dc.BatchSimulator([scenes[0], other_mesh])
+    held = dataclasses.replace(scenes[1], handles=[dc.Handle(nodes=[0])])
+    with pytest.raises(ValueError, match="handle nodes"):
+        dc.BatchSimulator([scenes[0], held])
+    with pytest.raises(ValueError, match="obstacle"):
+        dc.BatchSimulator([drop_scene(), dataclasses.replace(drop_scene(), obstacles=[
+            dc.Obstacle(dc.Mesh(*obstacles.box((0.3, 0.4, 0.4), (0.0, 0.0, -0.2))))])])
+    batch = dc.BatchSimulator(scenes)
+    states = batch.reset()
+    with pytest.raises(ValueError, match="states must hold one entry per scene \\(3\\), got 2"):
+        batch.step(states[:2])
+    with pytest.raises(ValueError, match="controls must have the batch size 3 first"):
+        batch.step(states, torch.zeros(2, batch.num_vertices, 3, dtype=D))
+    with pytest.raises(ValueError, match="scene 2: external_force"):
+        batch.step(states, [None, None, torch.zeros(batch.num_vertices + 1, 3, dtype=D)])
+    with pytest.raises(ValueError, match="scene 1: state.x"):
+        batch.step([states[0], dc.State(x=states[1].x[:-1], v=states[1].v[:-1]), states[2]])
+
+
+def test_end_to_end_gradient_against_finite_differences():
+    """d/d(wind speed of scene 1) of a loss over all scenes' positions after 3 steps."""
+    scenes = wind_batch()
+    batch = dc.BatchSimulator(scenes)
+    base = batch.parameters()
+    w = torch.randn(3, batch.num_vertices, 3, generator=torch.Generator().manual_seed(2),
+                    dtype=D)
+
+    def loss(velocity):
+        params = list(base)
+        params[1] = params[1].replace(wind_velocity=velocity)
+        return (w * batch.rollout(3, params=params)[:, -1]).sum()
+
+    v0 = base[1].wind_velocity.detach().clone()
+    t = v0.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(loss(t), t)
+    eps = 1e-6
+    fd = torch.stack([(loss(v0 + eps * e) - loss(v0 - eps * e)) / (2 * eps)
+                      for e in torch.eye(3, dtype=D)])
+    err = float((g - fd).abs().max() / fd.abs().max())
+    record("batch: end-to-end wind gradient vs central FD, relative", f"{err:.1e}")
+    assert err < 1e-6
+
+
+def test_readme_batches_snippet_runs():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = text.split("### Batches", 1)[1].split("\n### ", 1)[0]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    namespace = {}
+    exec(compile(code, "README.md (Batches)", "exec"), namespace)
+    assert namespace["traj"].shape[:2] == (2, 4)
+    assert torch.isfinite(namespace["density"].grad).all()

@@ -1,0 +1,23 @@
+"""benchmarks/bench_batch.py --quick runs on a tiny cloth and writes the JSON it promises (no
+timing assertions)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_batch.py"
+
+
+def test_quick_mode_writes_expected_json(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("bench_batch", SCRIPT)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    bench.main(["--quick", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "bench_batch.json").read_text())
+    rows = data["rows"]
+    assert {(r["batch"], r["mode"]) for r in rows} == {
+        (b, m) for b in (1, 2) for m in ("forward", "forward+backward")}
+    assert all(r["batch_throughput"] > 0 and r["separate_throughput"] > 0 for r in rows)
+    assert "load_average" in data["machine"] and data["options"]["quick"]
+    assert [g["goal"] for g in data["goals"]] == ["1 thread: B=2 cost per scene / B=1"] * 2
+    assert "scene-steps" not in capsys.readouterr().err
