@@ -3,11 +3,14 @@ wind (``diffcloth.builtin_scenes.wind_scene``, wind speeds differing) stepped by
 :class:`diffcloth.BatchSimulator`, against the loop over B separate :class:`diffcloth.Simulator`
 as the baseline, at several resolutions, batch sizes and torch thread counts; forward only
 (no tape) and forward + backward (a loss on the last positions, gradients to every scene's
-density). Prints a table and the goals' ratios, writes ``results/bench_batch.json`` (machine
-info and load average included) and, with matplotlib, ``results/bench_batch.png``.
+density). Each figure is the best of ``--repeats`` runs, batch and baseline by turns (the
+machine may be shared: the load average before and after goes into the JSON, and the CPU
+seconds beside the wall seconds). Prints a table and the goals' ratios, writes
+``results/bench_batch.json`` (with machine info) and, with matplotlib,
+``results/bench_batch.png``.
 
     python benchmarks/bench_batch.py [--sizes 16 32] [--batches 1 2 4 8] [--threads 1 2]
-                                     [--steps 5] [--repeats 3] [--quick] [--out DIR]
+                                     [--steps 5] [--repeats 5] [--quick] [--out DIR]
 """
 
 from __future__ import annotations
@@ -51,27 +54,35 @@ def _run_separate(sims, steps, backward):
                 traj[-1].sum().backward()
 
 
+def _timed(fn):
+    w, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w, time.process_time() - c
+
+
 def measure(resolution, batch, threads, steps, repeats, backward) -> dict:
-    """Median seconds of ``repeats`` runs of ``steps`` steps of the batch and of the separate
-    loop, as scene-steps per second."""
+    """The best (least) wall seconds of ``repeats`` runs of ``steps`` steps of the batch and of
+    the separate loop, run by turns (the machine is shared: the best run is the one least
+    disturbed), as scene-steps per second; with the median and the best CPU seconds."""
     torch.set_num_threads(threads)
     sc = scenes(resolution, batch)
     bsim = dc.BatchSimulator(sc)
     sims = [dc.Simulator(s) for s in sc]
     _run_batch(bsim, 1, backward), _run_separate(sims, 1, backward)  # warm: analyses, trees
     tb, ts = [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        _run_batch(bsim, steps, backward)
-        t1 = time.perf_counter()
-        _run_separate(sims, steps, backward)
-        t2 = time.perf_counter()
-        tb.append(t1 - t0), ts.append(t2 - t1)
-    b, s = statistics.median(tb), statistics.median(ts)
+    for k in range(repeats):
+        runs = [(tb, lambda: _run_batch(bsim, steps, backward)),
+                (ts, lambda: _run_separate(sims, steps, backward))]
+        for out, fn in runs[::1 if k % 2 == 0 else -1]:
+            out.append(_timed(fn))
+    b, s = min(w for w, _ in tb), min(w for w, _ in ts)
     return {"resolution": resolution, "batch": batch, "threads": threads,
             "mode": "forward+backward" if backward else "forward", "steps": steps,
-            "batch_s": b, "separate_s": s, "batch_throughput": batch * steps / b,
-            "separate_throughput": batch * steps / s}
+            "repeats": repeats, "batch_s": b, "separate_s": s,
+            "batch_median_s": statistics.median(w for w, _ in tb),
+            "separate_median_s": statistics.median(w for w, _ in ts),
+            "batch_cpu_s": min(c for _, c in tb), "separate_cpu_s": min(c for _, c in ts),
+            "batch_throughput": batch * steps / b, "separate_throughput": batch * steps / s}
 
 
 def goals(rows) -> list[dict]:
@@ -131,7 +142,7 @@ def main(argv=None):
     ap.add_argument("--batches", type=positive_int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
     ap.add_argument("--steps", type=positive_int, default=5, help="steps per timed rollout")
-    ap.add_argument("--repeats", type=positive_int, default=3)
+    ap.add_argument("--repeats", type=positive_int, default=5)
     ap.add_argument("--quick", action="store_true", help="a 4x4 cloth, B 1 and 2, 1 thread")
     ap.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
     args = ap.parse_args(argv)

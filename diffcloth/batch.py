@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import math
 import time
 
 import torch
@@ -184,8 +185,9 @@ class BatchSimulator:
         return [states.cast_state(s, d) for s, d in zip(new, dtypes, strict=True)]
 
     def _advance(self, states_: list[State], controls: list[Control],
-                 params: list[Parameters]) -> list[State]:
-        """:meth:`step` with the controls and parameters checked and in float64."""
+                 params: list[Parameters], trusted: bool = False) -> list[State]:
+        """:meth:`step` with the controls and parameters checked and in float64;
+        ``trusted``: the states are this batch's own (a rollout's), not checked again."""
         sims, out = self.simulators, [None] * self.batch_size
         live, inputs = [], []
         for b, (sim, state) in enumerate(zip(sims, states_, strict=True)):
@@ -195,10 +197,11 @@ class BatchSimulator:
                 out[b] = dataclasses.replace(state, time=state.time + sim.dt,
                                              step=state.step + 1)
                 continue
-            try:
-                state = sim._state64(state)
-            except (TypeError, ValueError) as e:
-                raise type(e)(f"scene {b}: {e}") from e
+            if not trusted:
+                try:
+                    state = sim._state64(state)
+                except (TypeError, ValueError) as e:
+                    raise type(e)(f"scene {b}: {e}") from e
             obs_end = sim.obstacles.end(controls[b], state.time + sim.dt)
             args, seconds = sim.step_inputs.build(state, controls[b], params[b], obs_end)
             live.append(b)
@@ -225,11 +228,34 @@ class BatchSimulator:
         for i, b in enumerate(live):
             state, obs_end, args, seconds = inputs[i]
             out[b] = self._finish(b, i, state, obs_end, args, seconds, solve_seconds, codes[i],
-                                  info, x_new[i], v_new[i], responses.get(i), params[b])
+                                  info, x_new[i], v_new[i], responses.get(i))
+        self._check_divergence([(b, inputs[i][0]) for i, b in enumerate(live) if codes[i] == 0],
+                               out, params)
         return out
 
+    def _check_divergence(self, steps: list, out: list[State], params: list[Parameters]):
+        """Each scene's divergence guard (:class:`~diffcloth.diagnostics.DivergenceGuard`) on
+        its step ``(b, start state)`` to ``out[b]``, for the scenes that a batched estimate with
+        half the guard's thresholds flags."""
+        if not steps:
+            return
+        guards = [self.simulators[b]._divergence for b, _ in steps]
+        with torch.no_grad():
+            x0 = torch.stack([s.x for _, s in steps])
+            x1 = torch.stack([out[b].x for b, _ in steps])
+            masses = torch.stack([g.masses for g in guards])
+            moved = (x1 - x0).norm(dim=2).amax(dim=1).tolist()
+            ke0 = (0.5 * masses * torch.stack([s.v for _, s in steps]) ** 2).sum((1, 2))
+            ke1 = (0.5 * masses * torch.stack([out[b].v for b, _ in steps]) ** 2).sum((1, 2))
+        for (b, state), g, m, k0, k1 in zip(steps, guards, moved, ke0.tolist(), ke1.tolist(),
+                                            strict=True):
+            size = max(g.size, 1e-3)
+            if not math.isfinite(m + k1) or m > 0.5 * size or k1 > 500 * max(
+                    k0, g.mass * 9.8 * size):
+                g.check(state, out[b], params[b], stacklevel=5)
+
     def _finish(self, b, i, state, obs_end, args, proximity_seconds, solve_seconds, code, info,
-                x_new, v_new, response, params) -> State:
+                x_new, v_new, response) -> State:
         """Scene ``b``'s new state (row ``i`` of the batched solve)."""
         sim = self.simulators[b]
         t_next = state.time + sim.dt
@@ -248,7 +274,6 @@ class BatchSimulator:
                             proximity_seconds, solve_seconds)
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
                     status=status, geometry_x=geometry, contacts=contacts)
-        sim._divergence.check(state, new, params, stacklevel=4)
         if sim.check_intersections:
             status.intersections = len(sim.intersections(new))
         return new
@@ -338,7 +363,7 @@ class BatchSimulator:
         for k in steps:
             ctl = [sim._control(None if c is None else c[k])
                    for sim, c in zip(self.simulators, controls, strict=True)]
-            current = self._advance(current, ctl, params)
+            current = self._advance(current, ctl, params, trusted=k > 0)
             frames.append(torch.stack([s.x for s in current]))
         self.last_states = current
         return torch.stack(frames, dim=1)

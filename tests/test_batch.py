@@ -239,6 +239,19 @@ def test_failed_scene_leaves_the_others():
     assert again[1].status.error and again[1].step == 2 and torch.isfinite(again[0].x).all()
 
 
+def test_divergence_is_marked_per_scene():
+    scenes = wind_batch()
+    batch = dc.BatchSimulator(scenes)
+    states = batch.reset()
+    states[2] = dataclasses.replace(states[2], v=torch.full_like(states[2].v, 100.0))
+    with pytest.warns(RuntimeWarning, match="diverging"):
+        out = batch.step(states)
+    assert [s.status.diverging for s in out] == [False, False, True]
+    with pytest.warns(RuntimeWarning, match="diverging"):
+        single = dc.Simulator(scenes[2]).step(states[2])
+    assert single.status.diverging and torch.equal(single.x, out[2].x)
+
+
 def test_bad_inputs_name_the_problem():
     scenes = wind_batch()
     other_mesh = wind_scene(resolution=6)
