@@ -2,6 +2,10 @@
 
 #include <cstring>
 
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
 extern "C" {
 // OpenBLAS thread control (weak: absent if another BLAS provides the symbols).
 void openblas_set_num_threads(int) __attribute__((weak));
@@ -10,6 +14,32 @@ void openblas_set_num_threads(int) __attribute__((weak));
 namespace diffcloth {
 
 namespace {
+// CHOLMOD's supernodal factorization runs some of its loops (copies and scatters, whose
+// results do not depend on the team) in OpenMP teams of its compile-time size
+// (CHOLMOD_OMP_NUM_THREADS, 4), whatever the caller asked for. For a serial factorization
+// (num_threads 1: torch's single thread, or one scene of a batched step, whose scenes run on
+// the threads themselves) this makes the calling thread's OpenMP regions inactive for the
+// call (its own max-active-levels, restored after): on 2 cores the teams' waiting made a
+// 32x32 factorization several times slower, and two scenes' teams at once worse still.
+class SerialOpenMP {
+ public:
+  explicit SerialOpenMP(bool serial) {
+#ifdef _OPENMP
+    if (serial) saved_ = omp_get_max_active_levels(), omp_set_max_active_levels(0);
+#endif
+  }
+  ~SerialOpenMP() {
+#ifdef _OPENMP
+    if (saved_ >= 0) omp_set_max_active_levels(saved_);
+#endif
+  }
+  SerialOpenMP(const SerialOpenMP&) = delete;
+  SerialOpenMP& operator=(const SerialOpenMP&) = delete;
+
+ private:
+  int saved_ = -1;
+};
+
 cholmod_sparse make_shell(int n, std::vector<int>& col_ptr, std::vector<int>& row_index,
                           std::vector<double>& values) {
   cholmod_sparse A;
@@ -76,6 +106,7 @@ CholmodSolver::~CholmodSolver() = default;
 std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values, int num_threads) {
   std::lock_guard<std::mutex> lock(mutex_);
   if (openblas_set_num_threads && num_threads > 0) openblas_set_num_threads(num_threads);
+  const SerialOpenMP serial(num_threads == 1);
   std::memcpy(values_.data(), values, sizeof(double) * values_.size());
   cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
   auto L = common_.own(cholmod_copy_factor(symbolic_.get(), common_.get()));
