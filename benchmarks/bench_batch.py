@@ -3,7 +3,8 @@ wind (``diffcloth.builtin_scenes.wind_scene``, wind speeds differing) stepped by
 :class:`diffcloth.BatchSimulator`, against the loop over B separate :class:`diffcloth.Simulator`
 as the baseline, at several resolutions, batch sizes and torch thread counts; forward only
 (no tape) and forward + backward (a loss on the last positions, gradients to every scene's
-density). Each figure is the best of ``--repeats`` runs, batch and baseline by turns (the
+density). The cores the run could have (two processes spinning, before and after) are
+measured too. Each figure is the best of ``--repeats`` runs, batch and baseline by turns (the
 machine may be shared: the load average before and after goes into the JSON, and the CPU
 seconds beside the wall seconds). Prints a table and the goals' ratios, writes
 ``results/bench_batch.json`` (with machine info) and, with matplotlib,
@@ -15,6 +16,8 @@ seconds beside the wall seconds). Prints a table and the goals' ratios, writes
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import statistics
 import time
 from pathlib import Path
@@ -52,6 +55,29 @@ def _run_separate(sims, steps, backward):
             traj = sim.rollout(steps, params=params)
             if backward:
                 traj[-1].sum().backward()
+
+
+def _spin(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+def available_cores(workers: int = 2, seconds: float = 1.0) -> float:
+    """The cores this process can have at once now: ``workers`` processes spin for
+    ``seconds`` and their CPU seconds are divided by the wall seconds (2.0 on an idle 2-core
+    machine; other jobs' load lowers it, and with it the most that 2 threads can gain)."""
+    before = os.times()
+    start = time.perf_counter()
+    procs = [multiprocessing.Process(target=_spin, args=(seconds,)) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join()
+    after = os.times()
+    cpu = (after.children_user + after.children_system) - (before.children_user
+                                                           + before.children_system)
+    return cpu / (time.perf_counter() - start)
 
 
 def _timed(fn):
@@ -151,6 +177,8 @@ def main(argv=None):
     out = args.out or RESULTS
     threads0 = torch.get_num_threads()
     load_before = machine_info()["load_average"]
+    cores_before = available_cores(seconds=0.2 if args.quick else 1.0)
+    print(f"cores available to this run: {cores_before:.2f} (2 processes spinning)")
     rows = []
     print(f"{'mesh':>6} {'mode':>16} {'thr':>3} {'B':>3} {'batch/s':>9} {'separate/s':>10} "
           f"{'speedup':>7}")
@@ -172,6 +200,10 @@ def main(argv=None):
               f"{g['ratio']:.2f} (goal {g['target']})")
     info = machine_info()
     info["load_average_before"] = load_before
+    info["available_cores_before"] = cores_before
+    info["available_cores_after"] = available_cores(seconds=0.2 if args.quick else 1.0)
+    print(f"cores available after the run: {info['available_cores_after']:.2f}; load average "
+          f"before {load_before}, after {info['load_average']}")
     path = save_json(out / "bench_batch.json", {"machine": info, "options": vars(args) | {
         "out": str(out)}, "rows": rows, "goals": ratios})
     print(f"wrote {path}")

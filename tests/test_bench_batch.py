@@ -19,5 +19,6 @@ def test_quick_mode_writes_expected_json(tmp_path, capsys):
         (b, m) for b in (1, 2) for m in ("forward", "forward+backward")}
     assert all(r["batch_throughput"] > 0 and r["separate_throughput"] > 0 for r in rows)
     assert "load_average" in data["machine"] and data["options"]["quick"]
+    assert 0 < data["machine"]["available_cores_before"] <= 2.5
     assert [g["goal"] for g in data["goals"]] == ["1 thread: B=2 cost per scene / B=1"] * 2
     assert "scene-steps" not in capsys.readouterr().err

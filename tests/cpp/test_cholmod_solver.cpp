@@ -1,9 +1,11 @@
 // The sparse Cholesky of core/cholmod_solver.h: factor and solve, a matrix that is not
-// positive definite, factors that outlive the solver's last other owner.
+// positive definite, factors that outlive the solver's last other owner, replicas that factor
+// at once on several threads with the same results.
 #include <gtest/gtest.h>
 
 #include <memory>
 #include <stdexcept>
+#include <thread>
 #include <vector>
 
 #include "core/cholmod_solver.h"
@@ -69,6 +71,22 @@ TEST(CholmodSolver, FactorKeepsItsSolverAlive) {
   L->solve(b.data(), x.data());
   const std::vector<double> y = A.times(x);
   for (int i = 0; i < 8; ++i) EXPECT_NEAR(y[i], 1.0, 1e-12);
+}
+
+TEST(CholmodSolver, ReplicaFactorsAtOnceBitForBit) {
+  const Tridiagonal A(200, 2.5);
+  auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
+  auto replica = solver->replica();
+  EXPECT_EQ(replica->n(), 200);
+  EXPECT_EQ(replica->nnz(), solver->nnz());
+  std::vector<double> b(200), x_solver(200), x_replica(200);
+  for (int i = 0; i < 200; ++i) b[i] = 1.0 + 0.01 * i;
+  // both factor and solve at once, each on its own workspace
+  std::thread other(
+      [&] { replica->factorize(A.values.data(), 1)->solve(b.data(), x_replica.data()); });
+  solver->factorize(A.values.data(), 1)->solve(b.data(), x_solver.data());
+  other.join();
+  for (int i = 0; i < 200; ++i) EXPECT_EQ(x_solver[i], x_replica[i]) << i;
 }
 
 }  // namespace
