@@ -33,7 +33,7 @@ import time
 import torch
 
 from . import ops
-from . import state as states
+from . import state as _states
 from .scene import Scene
 from .simulator import Simulator
 from .state import Control, Parameters, State, StepStatus
@@ -124,14 +124,17 @@ class BatchSimulator:
 
     @property
     def batch_size(self) -> int:
+        """``B``, the number of scenes."""
         return len(self.simulators)
 
     @property
     def dt(self) -> float:
+        """The scenes' time step (s)."""
         return self.simulators[0].dt
 
     @property
     def num_vertices(self) -> int:
+        """``n``, the cloth vertices of each scene."""
         return self.simulators[0].num_vertices
 
     def reset(self) -> list[State]:
@@ -160,37 +163,37 @@ class BatchSimulator:
         return list(items)
 
     @torch.compiler.disable
-    def step(self, states_: list[State], controls=None,
+    def step(self, states: list[State], controls=None,
              params: list[Parameters] | None = None) -> list[State]:
         """Advance every scene one step; returns the ``B`` new states (inputs unchanged).
 
-        ``states_``: ``B`` states. ``controls``: ``None``, a ``(B, n, 3)`` external force
+        ``states``: ``B`` states. ``controls``: ``None``, a ``(B, n, 3)`` external force
         tensor, or ``B`` controls (each ``None``, an ``(n, 3)`` force or a
         :class:`~diffcloth.Control`). ``params``: ``None`` (each scene's) or ``B``
         :class:`~diffcloth.Parameters`. Dtypes as :meth:`Simulator.step`: float32 in, float32
         out. Wrong batch sizes, shapes or types raise naming the input and the scene.
         """
-        states_ = self._per_scene(states_, "states")
+        states = self._per_scene(states, "states")
         controls = self._per_scene(controls, "controls")
         params = self._per_scene(params, "params")
         dtypes, ctl, prm = [], [], []
         for b, sim in enumerate(self.simulators):
             try:
-                dtypes.append(states.inputs_dtype(states_[b], controls[b]))
+                dtypes.append(_states.inputs_dtype(states[b], controls[b]))
                 ctl.append(sim._control(controls[b]))
-                prm.append(states.parameters64(params[b], sim.scene))
+                prm.append(_states.parameters64(params[b], sim.scene))
             except (TypeError, ValueError) as e:
                 raise type(e)(f"scene {b}: {e}") from e
-        new = self._advance(states_, ctl, prm)
-        return [states.cast_state(s, d) for s, d in zip(new, dtypes, strict=True)]
+        new = self._advance(states, ctl, prm)
+        return [_states.cast_state(s, d) for s, d in zip(new, dtypes, strict=True)]
 
-    def _advance(self, states_: list[State], controls: list[Control],
+    def _advance(self, states: list[State], controls: list[Control],
                  params: list[Parameters], trusted: bool = False) -> list[State]:
         """:meth:`step` with the controls and parameters checked and in float64;
         ``trusted``: the states are this batch's own (a rollout's), not checked again."""
         sims, out = self.simulators, [None] * self.batch_size
         live, inputs = [], []
-        for b, (sim, state) in enumerate(zip(sims, states_, strict=True)):
+        for b, (sim, state) in enumerate(zip(sims, states, strict=True)):
             if not isinstance(state, State):
                 raise TypeError(f"scene {b}: state must be a State, got {type(state).__name__}")
             if _failed(state):  # a failed scene stays as it is
@@ -219,18 +222,22 @@ class BatchSimulator:
         if tasks:
             def respond(i):
                 b = live[i]
-                return sims[b].collision.respond(
-                    inputs[i][0], x_new[i], v_new[i], inputs[i][1], sims[b].masses(params[b]),
-                    max_iterations=sims[b].max_collision_iterations,
-                    backward=sims[b].collision_backward)
+                try:
+                    return sims[b].collision.respond(
+                        inputs[i][0], x_new[i], v_new[i], inputs[i][1],
+                        sims[b].masses(params[b]),
+                        max_iterations=sims[b].max_collision_iterations,
+                        backward=sims[b].collision_backward)
+                except RuntimeError as e:  # this scene's failure, not the batch's
+                    return e
 
             responses = dict(zip(tasks, self._map(respond, tasks), strict=True))
         for i, b in enumerate(live):
             state, obs_end, args, seconds = inputs[i]
             out[b] = self._finish(b, i, state, obs_end, args, seconds, solve_seconds, codes[i],
                                   info, x_new[i], v_new[i], responses.get(i))
-        self._check_divergence([(b, inputs[i][0]) for i, b in enumerate(live) if codes[i] == 0],
-                               out, params)
+        self._check_divergence([(b, inputs[i][0]) for i, b in enumerate(live)
+                                if not out[b].status.error], out, params)
         return out
 
     def _check_divergence(self, steps: list, out: list[State], params: list[Parameters]):
@@ -259,10 +266,12 @@ class BatchSimulator:
         """Scene ``b``'s new state (row ``i`` of the batched solve)."""
         sim = self.simulators[b]
         t_next = state.time + sim.dt
-        if code != 0:
-            status = StepStatus(error=f"{ops.BATCH_STATUSES[code]}: {info.errors[i]}")
-            return State(x=x_new, v=v_new, time=t_next, step=state.step + 1,
-                         obstacle_x=obs_end, status=status)
+        if code != 0 or isinstance(response, RuntimeError):
+            error = (f"{ops.BATCH_STATUSES[code]}: {info.errors[i]}" if code != 0 else
+                     f"failed: the collision response raised: {response}")
+            nan = torch.full_like(x_new.detach(), math.nan)
+            return State(x=nan, v=nan.clone(), time=t_next, step=state.step + 1,
+                         obstacle_x=obs_end, status=StepStatus(error=error))
         status, contacts = StepStatus(), None
         lagged = sim.scene.model.lagged_geometry
         geometry = x_new - sim.dt * v_new if lagged else None
@@ -331,12 +340,12 @@ class BatchSimulator:
         return out
 
     @torch.compiler.disable
-    def rollout(self, num_steps: int | None = None, states_: list[State] | None = None,
+    def rollout(self, num_steps: int | None = None, states: list[State] | None = None,
                 controls=None, params: list[Parameters] | None = None,
                 progress: bool = False) -> torch.Tensor:
         """Simulate every scene ``num_steps`` steps (default: up to scene 0's ``end_time``).
 
-        ``states_``: the ``B`` start states (default: :meth:`reset`). ``controls``: ``None``,
+        ``states``: the ``B`` start states (default: :meth:`reset`). ``controls``: ``None``,
         a ``(B, num_steps, n, 3)`` external force tensor, or ``B`` per-scene control sequences
         (each as :meth:`Simulator.rollout` takes them, or ``None``). ``params``: ``None`` or
         ``B`` :class:`~diffcloth.Parameters`, for every step. Returns positions ``(B, num_steps
@@ -347,12 +356,12 @@ class BatchSimulator:
         controls = self._per_scene(controls, "controls")
         for b, c in enumerate(controls):
             try:
-                num_steps = states.rollout_steps(scene0, num_steps, c, None)
+                num_steps = _states.rollout_steps(scene0, num_steps, c, None)
             except ValueError as e:
                 raise ValueError(f"scene {b}: {e}") from e
-        num_steps = states.rollout_steps(scene0, num_steps, None, None)
-        current = self.reset() if states_ is None else self._per_scene(states_, "states")
-        params = [states.parameters64(p, sim.scene) for p, sim in
+        num_steps = _states.rollout_steps(scene0, num_steps, None, None)
+        current = self.reset() if states is None else self._per_scene(states, "states")
+        params = [_states.parameters64(p, sim.scene) for p, sim in
                   zip(self._per_scene(params, "params"), self.simulators, strict=True)]
         frames = [torch.stack([s.x.to(torch.float64) for s in current])]
         steps = range(num_steps)

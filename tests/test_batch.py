@@ -239,6 +239,24 @@ def test_failed_scene_leaves_the_others():
     assert again[1].status.error and again[1].step == 2 and torch.isfinite(again[0].x).all()
 
 
+def test_failed_collision_response_leaves_the_others(monkeypatch):
+    scenes = [drop_scene() for _ in range(3)]
+    batch = dc.BatchSimulator(scenes)
+    start = drop_states(batch.simulators[0])
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("collide: out of memory")
+
+    monkeypatch.setattr(batch.simulators[1].collision, "respond", broken)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        out = batch.step(start)
+        for b in (0, 2):
+            assert torch.equal(out[b].x, dc.Simulator(scenes[b]).step(start[b]).x)
+    assert "collision response raised: collide: out of memory" in out[1].status.error
+    assert torch.isnan(out[1].x).all() and not out[0].status.error
+
+
 def test_divergence_is_marked_per_scene():
     scenes = wind_batch()
     batch = dc.BatchSimulator(scenes)
