@@ -6,9 +6,10 @@ as the baseline, at several resolutions, batch sizes and torch thread counts; fo
 density). The cores the run could have (two processes spinning, before and after) are
 measured too. Each figure is the best of ``--repeats`` runs, batch and baseline by turns (the
 machine may be shared: the load average before and after goes into the JSON, and the CPU
-seconds beside the wall seconds). Prints a table and the goals' ratios, writes
-``results/bench_batch.json`` (with machine info) and, with matplotlib,
-``results/bench_batch.png``.
+seconds beside the wall seconds: ``cpu/wall`` the cores the batch's run had, ``split`` its
+threads' CPU seconds over its busiest thread's, the most that free cores could speed it
+up). Prints a table and the goals' ratios, writes ``results/bench_batch.json`` (with machine
+info) and, with matplotlib, ``results/bench_batch.png``.
 
     python benchmarks/bench_batch.py [--sizes 16 32] [--batches 1 2 4 8] [--threads 1 2]
                                      [--steps 5] [--repeats 5] [--quick] [--out DIR]
@@ -80,10 +81,31 @@ def available_cores(workers: int = 2, seconds: float = 1.0) -> float:
     return cpu / (time.perf_counter() - start)
 
 
+def _thread_cpu() -> dict:
+    """CPU seconds of each of this process's threads (Linux; empty elsewhere)."""
+    out = {}
+    try:
+        tick = os.sysconf("SC_CLK_TCK")
+        for t in os.listdir("/proc/self/task"):
+            with open(f"/proc/self/task/{t}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            out[t] = (int(fields[11]) + int(fields[12])) / tick
+    except (OSError, ValueError, IndexError):
+        return {}
+    return out
+
+
 def _timed(fn):
+    """Wall and CPU seconds of ``fn()``, and the CPU seconds' split: all threads' over the
+    busiest thread's (the most that free cores could speed the run up; None without /proc)."""
+    before = _thread_cpu()
     w, c = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - w, time.process_time() - c
+    w, c = time.perf_counter() - w, time.process_time() - c
+    after = _thread_cpu()
+    spent = [after[t] - before.get(t, 0.0) for t in after]
+    split = sum(spent) / max(spent) if spent and max(spent) > 0 else None
+    return w, c, split
 
 
 def measure(resolution, batch, threads, steps, repeats, backward) -> dict:
@@ -101,13 +123,15 @@ def measure(resolution, batch, threads, steps, repeats, backward) -> dict:
                 (ts, lambda: _run_separate(sims, steps, backward))]
         for out, fn in runs[::1 if k % 2 == 0 else -1]:
             out.append(_timed(fn))
-    b, s = min(w for w, _ in tb), min(w for w, _ in ts)
+    best_b, best_s = min(tb), min(ts)
+    b, s = best_b[0], best_s[0]
     return {"resolution": resolution, "batch": batch, "threads": threads,
             "mode": "forward+backward" if backward else "forward", "steps": steps,
             "repeats": repeats, "batch_s": b, "separate_s": s,
-            "batch_median_s": statistics.median(w for w, _ in tb),
-            "separate_median_s": statistics.median(w for w, _ in ts),
-            "batch_cpu_s": min(c for _, c in tb), "separate_cpu_s": min(c for _, c in ts),
+            "batch_median_s": statistics.median(w for w, _, _ in tb),
+            "separate_median_s": statistics.median(w for w, _, _ in ts),
+            "batch_cpu_s": best_b[1], "separate_cpu_s": best_s[1],
+            "batch_thread_split": best_b[2], "separate_thread_split": best_s[2],
             "batch_throughput": batch * steps / b, "separate_throughput": batch * steps / s}
 
 
@@ -181,7 +205,7 @@ def main(argv=None):
     print(f"cores available to this run: {cores_before:.2f} (2 processes spinning)")
     rows = []
     print(f"{'mesh':>6} {'mode':>16} {'thr':>3} {'B':>3} {'batch/s':>9} {'separate/s':>10} "
-          f"{'speedup':>7}")
+          f"{'speedup':>7} {'cpu/wall':>8} {'split':>5}")
     try:
         for res in args.sizes:
             for backward in (False, True):
@@ -191,7 +215,9 @@ def main(argv=None):
                         rows.append(r)
                         print(f"{res:>3}x{res:<2} {r['mode']:>16} {th:>3} {b:>3} "
                               f"{r['batch_throughput']:9.1f} {r['separate_throughput']:10.1f} "
-                              f"{r['batch_throughput'] / r['separate_throughput']:7.2f}")
+                              f"{r['batch_throughput'] / r['separate_throughput']:7.2f} "
+                              f"{r['batch_cpu_s'] / r['batch_s']:8.2f} "
+                              f"{r['batch_thread_split'] or 0:5.2f}")
     finally:
         torch.set_num_threads(threads0)
     ratios = goals(rows)
