@@ -24,6 +24,7 @@ The ops underneath, their autograd formulas and named results are in
 from __future__ import annotations
 
 import contextlib
+import threading
 import warnings
 from typing import NamedTuple
 
@@ -148,6 +149,7 @@ def feature_edges(vertices, faces, tol: float = 1e-9):
 
 
 _STATUS_LOGS: list[list] = []
+_UNLOGGED = threading.local()  # .on: this thread's resolve calls go to no log
 
 
 @contextlib.contextmanager
@@ -161,6 +163,19 @@ def record_status():
         yield log
     finally:
         _STATUS_LOGS.remove(log)
+
+
+@contextlib.contextmanager
+def unlogged_status():
+    """Inside the block, :func:`resolve` calls on this thread go to no :func:`record_status`
+    log: for steps recomputed in the backward (:mod:`diffcloth.checkpointing`), whose
+    status the first run logged."""
+    previous = getattr(_UNLOGGED, "on", False)
+    _UNLOGGED.on = True
+    try:
+        yield
+    finally:
+        _UNLOGGED.on = previous
 
 
 _EMPTY_F = torch.zeros(0, 3, dtype=torch.int64)
@@ -266,7 +281,7 @@ def resolve(
         aliases,
     )
     status = status_of(out)
-    for log in _STATUS_LOGS:
+    for log in () if getattr(_UNLOGGED, "on", False) else _STATUS_LOGS:
         log.append(status)
     if status.fallback:
         warnings.warn(

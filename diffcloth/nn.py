@@ -32,6 +32,7 @@ import dataclasses
 
 import torch
 
+from .checkpointing import check_checkpoint_every
 from .scene import Scene
 from .simulator import Simulator, State
 from .tensors import as_float64, caller_dtype
@@ -70,12 +71,19 @@ class ClothRollout(torch.nn.Module):
     Args:
         scene: the scene.
         keep_factors: passed to :class:`Simulator`.
+        checkpoint_every: passed to :meth:`Simulator.rollout`: ``None`` (the default) keeps
+            the whole rollout's graph for the backward; ``k`` keeps only every k-th state
+            and recomputes the steps between in the backward (the same trajectory and
+            gradients in bounded memory, :mod:`diffcloth.checkpointing`). ``ValueError``
+            unless ``None`` or a positive integer.
     """
 
-    def __init__(self, scene: Scene, keep_factors: bool = True):
+    def __init__(self, scene: Scene, keep_factors: bool = True,
+                 checkpoint_every: int | None = None):
         super().__init__()
         self.scene = scene
         self.simulator = Simulator(scene, keep_factors=keep_factors)
+        self.checkpoint_every = check_checkpoint_every(checkpoint_every)
 
     @staticmethod
     def _input(name, t, shape):
@@ -120,5 +128,5 @@ class ClothRollout(torch.nn.Module):
         materials = [dataclasses.replace(material, **changes) if changes else material,
                      *(c.material for c in self.scene.cloths[1:])]
         X = sim.rollout(num_steps, state=state, controls=controls,
-                        params=sim.parameters(materials))
+                        params=sim.parameters(materials), checkpoint_every=self.checkpoint_every)
         return X.to(dtype)

@@ -7,8 +7,10 @@ underneath, documented for those who build their own loop.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import itertools
+import threading
 from typing import NamedTuple
 
 import torch
@@ -103,12 +105,45 @@ def _implicit_step_backward_fake(grad_x_new, grad_v_new, v_new, *args):
     ]
 
 
+# The factor recording of this thread (recording_factors): (owners list, keep factors) or None.
+_recording = threading.local()
+
+
+@contextlib.contextmanager
+def recording_factors(owners: list, keep: bool = True):
+    """Inside (on this thread), each :func:`implicit_step` that autograd records appends the
+    owner of its kept factor (the object whose release frees it, held by the step's backward)
+    to ``owners``, in order; ``keep=False`` keeps no factor (each backward refactors unless
+    :func:`hand_over_factors` gives it one). For recomputing steps in the backward
+    (:mod:`diffcloth.checkpointing`)."""
+    previous = getattr(_recording, "scope", None)
+    _recording.scope = (owners, bool(keep))
+    try:
+        yield
+    finally:
+        _recording.scope = previous
+
+
+def hand_over_factors(owners: list, recomputed: list) -> None:
+    """Give the factors of ``recomputed`` (owners recorded in a recomputation of the steps of
+    ``owners``, same order) to ``owners``, pair by pair: each original step's backward then
+    uses the recomputed step's factor and frees it, and a factor nobody takes is freed now."""
+    for owner, other in zip(owners, recomputed, strict=False):
+        owner.release()  # a factor handed over before and not yet used (a partial backward)
+        owner.factor_id, other.factor_id = other.factor_id, None
+    for other in recomputed[len(owners):]:
+        other.release()
+
+
 def _setup_context(ctx, inputs, output):
     x_new, v_new, factor_id, _info = output
     ctx.save_for_backward(*inputs[:_NUM_TENSORS], v_new, factor_id)
     ctx.scalars = tuple(inputs[_NUM_TENSORS:_NUM_TENSORS + _NUM_SCALARS])
     ctx.monitor = _current_monitor()  # (GradientMonitor, step) of a Simulator's step
     ctx.factor = _FactorRef(factor_id) if type(factor_id) is torch.Tensor else None
+    scope = getattr(_recording, "scope", None)
+    if scope is not None and ctx.factor is not None:
+        scope[0].append(ctx.factor)
 
 
 def _backward(ctx, grad_x_new, grad_v_new, _grad_factor, _grad_info):
@@ -173,7 +208,8 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
     units in ``csrc/core/step_inputs.h``); ``newton_iterations`` (default 1: the linearized
     step) and ``newton_tol`` may be left out. ``keep_factor`` keeps the step's Cholesky factor
     for the backward (default: when autograd will need it); ``False`` trades that memory for a
-    refactorization in the backward. ``return_info`` adds a third result, a
+    refactorization in the backward (inside :func:`recording_factors` with ``keep=False``:
+    never kept). ``return_info`` adds a third result, a
     :class:`StepReport`: the Newton iterations taken, the relative residual reached (-1 for the
     linearized step) and where the time went.
     """
@@ -186,6 +222,9 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
     scalars = [_scalar(k, inputs[k]) for k in STEP_SCALARS]
     if keep_factor is None:
         keep_factor = True
+    scope = getattr(_recording, "scope", None)
+    if scope is not None and not scope[1]:
+        keep_factor = False
     needs_grad = torch.is_grad_enabled() and any(
         a.requires_grad for a in args if isinstance(a, torch.Tensor)
     )

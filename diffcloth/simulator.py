@@ -22,6 +22,7 @@ import torch
 
 from . import gradient_monitor, ops
 from . import state as states
+from .checkpointing import check_checkpoint_every, run_rollout
 from .cloth_model import ClothModel
 from .diagnostics import DivergenceGuard, warn_intersected, warn_thick_collisions
 from .kinematics import Handles, Obstacles
@@ -253,13 +254,15 @@ class Simulator:
     @torch.compiler.disable
     def rollout(self, num_steps: int | None = None, state: State | None = None, controls=None,
                 progress: bool = False, params: Parameters | None = None,
-                gradient_horizon: int | None = None) -> torch.Tensor:
+                gradient_horizon: int | None = None, checkpoint_every: int | None = None,
+                return_state: bool = False):
         """Simulate ``num_steps`` steps (default: up to ``scene.end_time``).
 
         ``controls``: ``None``, a ``(num_steps, n, 3)`` external force tensor, or a list of
         per-step controls (see :meth:`step`). ``params``: the :class:`Parameters` of every
         step (default: the scene's, read once). Returns positions ``(num_steps + 1, n, 3)``,
-        the initial state first; the last state is kept in ``last_state``.
+        the initial state first (``return_state``: ``(positions, final State)``, the state on
+        the graph); ``last_state`` keeps the final state detached (it holds no graph).
 
         ``gradient_horizon`` (default ``None``: the exact gradient through the whole rollout):
         truncated backpropagation through time. The state is cut from the graph every
@@ -270,7 +273,9 @@ class Simulator:
         forward is unchanged. An approximation, for rollouts too sensitive to their early
         states for the exact gradient to be useful (the simulator warns when the gradient
         grows a millionfold backwards, :mod:`diffcloth.gradient_monitor`); its error against
-        finite differences is measured in docs/contact.md.
+        finite differences is measured in docs/contact.md. ``checkpoint_every=k``: only every
+        k-th state kept, the steps between recomputed in the backward (same values and
+        gradients, memory of k steps, about one more forward; :mod:`diffcloth.checkpointing`).
 
         float32 controls, initial state or parameters are welcome: the rollout runs in
         float64 throughout (no rounding between steps), and the trajectory and
@@ -279,21 +284,14 @@ class Simulator:
         its own dtype.
         """
         num_steps = states.rollout_steps(self.scene, num_steps, controls, gradient_horizon)
+        check_checkpoint_every(checkpoint_every)
         dtype = states.inputs_dtype(state, controls)
         state = self.reset() if state is None else self._state64(state)
         params = states.parameters64(params, self.scene)
-        frames = [state.x]
-        steps = range(num_steps)
-        if progress:
-            from tqdm import tqdm
-
-            steps = tqdm(steps, desc="simulating", leave=False)
-        for k in steps:
-            state = self._advance(
-                state, self._control(None if controls is None else controls[k]), params)
-            frames.append(state.x)
-            if gradient_horizon is not None and (k + 1) % gradient_horizon == 0:
-                state = states.detached(state)
-        self.last_state = states.cast_state(state, dtype)
-        return torch.stack(frames).to(dtype)
+        frames, state = run_rollout(self, state, controls, params, num_steps, progress=progress,
+                                    gradient_horizon=gradient_horizon,
+                                    checkpoint_every=checkpoint_every)
+        state, frames = states.cast_state(state, dtype), frames.to(dtype)
+        self.last_state = states.detached(state, obstacles=True)
+        return (frames, state) if return_state else frames
 

@@ -365,9 +365,12 @@ def rollout_steps(scene: Scene, num_steps, controls, gradient_horizon) -> int:
     return num_steps
 
 
-def detached(state: State) -> State:
+def detached(state: State, obstacles: bool = False) -> State:
     """``state`` cut from the autograd graph: its positions, velocities and geometry
-    detached."""
+    detached (``obstacles``: the obstacles' positions too, so that it holds no graph)."""
+    def cut(t):
+        return None if t is None else t.detach()
+
     return dataclasses.replace(
-        state, x=state.x.detach(), v=state.v.detach(),
-        geometry_x=None if state.geometry_x is None else state.geometry_x.detach())
+        state, x=state.x.detach(), v=state.v.detach(), geometry_x=cut(state.geometry_x),
+        obstacle_x=cut(state.obstacle_x) if obstacles else state.obstacle_x)

@@ -184,9 +184,9 @@ def _check_stable(sim, steps, state=None, max_extent=10.0, max_speed=100.0):
     mat.density.requires_grad_(True)
     s0 = sim.reset() if state is None else state
     v0 = s0.v.detach().clone().requires_grad_(True)
-    traj = sim.rollout(steps, state=State(x=s0.x, v=v0))
+    traj, last = sim.rollout(steps, state=State(x=s0.x, v=v0), return_state=True)
     assert torch.isfinite(traj).all()
-    v = sim.last_state.v
+    v = last.v
     assert torch.isfinite(v).all()
     assert float((traj - traj[0]).detach().abs().max()) < max_extent
     assert float(v.detach().norm(dim=1).max()) < max_speed
