@@ -6,7 +6,8 @@ positions, either with the whole graph kept (each step's Cholesky factor with it
 ``Simulator.rollout(checkpoint_every=k)``. Each configuration runs in a fresh Python process,
 which reports its peak resident set (``resource.getrusage(RUSAGE_SELF).ru_maxrss`` at the
 end) less the one after its set-up (scene, simulator, 10 steps without the tape), the forward
-and backward seconds, the factors' memory held after the forward
+and backward seconds (wall clock, and the process's CPU time, which other processes on the
+machine disturb less), the factors' memory held after the forward
 (:func:`diffcloth.ops.factor_memory`) and the density's gradient. A mesh's configurations run
 back to back (on a shared machine, compare times within a mesh); the table gives each
 checkpointed run's memory and time against the mesh's run without checkpointing. Writes
@@ -62,18 +63,19 @@ def child(n: int, steps: int, every: int, threads: int, keep: int = 1) -> dict:
     for t in (material.density, material.stretching, material.bending):
         t.requires_grad_(True)
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     traj = sim.rollout(steps, state=start, checkpoint_every=every or None)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     held = dc.ops.factor_memory()
     loss = traj.square().sum()
     loss.backward()
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"mesh": f"{n}x{n}", "vertices": sim.num_vertices, "steps": steps,
             "checkpoint_every": every or None, "keep_factors": bool(keep), "threads": threads,
             "peak_rss_mib": (peak - base) / 1024, "baseline_rss_mib": base / 1024,
             "forward_s": t1 - t0, "backward_s": t2 - t1, "total_s": t2 - t0,
+            "forward_cpu_s": c1 - c0, "backward_cpu_s": c2 - c1, "total_cpu_s": c2 - c0,
             "factors_after_forward": held["factors"],
             "factor_mib_after_forward": held["bytes"] / 2**20,
             "grad_density": float(material.density.grad)}
@@ -148,7 +150,7 @@ def main(argv=None):
               for n in args.sizes]
     meshes += [(n, [(args.large_every, 1)]) for n in args.large]
     print(f"{'mesh':>8} {'k':>12} {'peak MiB':>9} {'fwd s':>8} {'bwd s':>8} {'total s':>8} "
-          f"{'factors':>8} {'x memory':>9} {'x time':>7}", flush=True)
+          f"{'cpu s':>8} {'factors':>8} {'x memory':>9} {'x time':>7} {'x cpu':>6}", flush=True)
     rows = []
     for n, configs in meshes:
         for repeat in range(args.repeats):
@@ -163,16 +165,19 @@ def main(argv=None):
                     r["memory_over_plain"] = (r["peak_rss_mib"] / plain["peak_rss_mib"]
                                               if plain["peak_rss_mib"] > 0 else None)
                     r["time_over_plain"] = r["total_s"] / plain["total_s"]
+                    r["cpu_time_over_plain"] = r["total_cpu_s"] / plain["total_cpu_s"]
                     r["grad_density_relative_difference"] = (
                         abs(r["grad_density"] - plain["grad_density"])
                         / abs(plain["grad_density"]))
                 rows.append(r)
                 ratio = (f"{_ratio(r['memory_over_plain'], 9, 3)} "
-                         f"{_ratio(r['time_over_plain'], 7, 2)}"
-                         if "memory_over_plain" in r else f"{'':>9} {'':>7}")
+                         f"{_ratio(r['time_over_plain'], 7, 2)} "
+                         f"{_ratio(r['cpu_time_over_plain'], 6, 2)}"
+                         if "memory_over_plain" in r else "")
                 print(f"{r['mesh']:>8} {_label(r):>12} {r['peak_rss_mib']:9.1f} "
                       f"{r['forward_s']:8.2f} {r['backward_s']:8.2f} {r['total_s']:8.2f} "
-                      f"{r['factors_after_forward']:8d} {ratio}", flush=True)
+                      f"{r['total_cpu_s']:8.2f} {r['factors_after_forward']:8d} {ratio}",
+                      flush=True)
     summary = []
     for n, configs in meshes:
         for k, keep in configs:
@@ -181,8 +186,9 @@ def main(argv=None):
             entry = {"mesh": f"{n}x{n}", "checkpoint_every": k or None,
                      "keep_factors": bool(keep), "runs": len(runs),
                      "peak_rss_mib": _median([r["peak_rss_mib"] for r in runs]),
-                     "total_s": _median([r["total_s"] for r in runs])}
-            for key in ("memory_over_plain", "time_over_plain"):
+                     "total_s": _median([r["total_s"] for r in runs]),
+                     "total_cpu_s": _median([r["total_cpu_s"] for r in runs])}
+            for key in ("memory_over_plain", "time_over_plain", "cpu_time_over_plain"):
                 if all(r.get(key) is not None for r in runs):
                     entry[key] = _median([r[key] for r in runs])
             summary.append(entry)
@@ -190,9 +196,10 @@ def main(argv=None):
         print("medians over the repeats:")
         for e in summary:
             ratio = "".join(f", x{e[key]:.{d}f} {what}" for key, d, what in (
-                ("memory_over_plain", 3, "memory"), ("time_over_plain", 2, "time")) if key in e)
+                ("memory_over_plain", 3, "memory"), ("time_over_plain", 2, "time"),
+                ("cpu_time_over_plain", 2, "CPU time")) if key in e)
             print(f"  {e['mesh']} {_label(e)}: {e['peak_rss_mib']:.1f} MiB, "
-                  f"{e['total_s']:.2f} s{ratio}")
+                  f"{e['total_s']:.2f} s ({e['total_cpu_s']:.2f} s CPU){ratio}")
     name = "bench_memory_quick.json" if args.quick else "bench_memory.json"
     path = save_json(out / name, {"machine": machine_info(), "steps": args.steps,
                                   "threads": args.threads, "repeats": args.repeats,
