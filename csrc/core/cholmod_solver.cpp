@@ -14,18 +14,21 @@ void openblas_set_num_threads(int) __attribute__((weak));
 namespace diffcloth {
 
 namespace {
-// CHOLMOD's supernodal factorization runs some of its loops (copies and scatters, whose
-// results do not depend on the team) in OpenMP teams of its compile-time size
-// (CHOLMOD_OMP_NUM_THREADS, 4), whatever the caller asked for. For a serial factorization
-// (num_threads 1: torch's single thread, or one scene of a batched step, whose scenes run on
-// the threads themselves) this makes the calling thread's OpenMP regions inactive for the
-// call (its own max-active-levels, restored after): on 2 cores the teams' waiting made a
-// 32x32 factorization several times slower, and two scenes' teams at once worse still.
+// The factorization runs on the calling thread alone. CHOLMOD's supernodal factorization runs
+// some of its loops (copies and scatters, whose results do not depend on the team) in OpenMP
+// teams of its compile-time size (CHOLMOD_OMP_NUM_THREADS, 4), whatever the caller asked for;
+// this makes the calling thread's OpenMP regions inactive for the call (its own
+// max-active-levels, restored after), and the BLAS serial. Measured on 2 cores
+// (benchmarks/bench_step.py, the wind scene, forward ms per step, 1 / 2 torch threads): with
+// the teams and the BLAS on torch's threads 21.1 / 19.4 at 32x32, 87 / 103 at 64x64; with the
+// teams off 10.7 / 18.3 and 46 / 80 (the BLAS's second thread costs more than it gives); all
+// serial 9.4 / 9.6, 53 / 54 and 336 / 329 at 128x128. A batched step's scenes run on the
+// threads themselves.
 class SerialOpenMP {
  public:
-  explicit SerialOpenMP(bool serial) {
+  SerialOpenMP() {
 #ifdef _OPENMP
-    if (serial) saved_ = omp_get_max_active_levels(), omp_set_max_active_levels(0);
+    saved_ = omp_get_max_active_levels(), omp_set_max_active_levels(0);
 #endif
   }
   ~SerialOpenMP() {
@@ -103,10 +106,10 @@ std::shared_ptr<CholmodSolver> CholmodSolver::replica() {
 
 CholmodSolver::~CholmodSolver() = default;
 
-std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values, int num_threads) {
+std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values) {
   std::lock_guard<std::mutex> lock(mutex_);
-  if (openblas_set_num_threads && num_threads > 0) openblas_set_num_threads(num_threads);
-  const SerialOpenMP serial(num_threads == 1);
+  if (openblas_set_num_threads) openblas_set_num_threads(1);
+  const SerialOpenMP serial;
   std::memcpy(values_.data(), values, sizeof(double) * values_.size());
   cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
   auto L = common_.own(cholmod_copy_factor(symbolic_.get(), common_.get()));

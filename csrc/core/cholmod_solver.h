@@ -56,8 +56,9 @@ class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
   CholmodSolver& operator=(const CholmodSolver&) = delete;
 
   // Factor the matrix with these values (in pattern order). Throws NotPositiveDefinite if the
-  // matrix is not positive definite, std::runtime_error on other failures.
-  std::shared_ptr<CholeskyFactor> factorize(const double* values, int num_threads);
+  // matrix is not positive definite, std::runtime_error on other failures. Runs on the
+  // calling thread alone (cholmod_solver.cpp says why).
+  std::shared_ptr<CholeskyFactor> factorize(const double* values);
   // A solver of the same pattern and analysis (the symbolic factor copied, so its factors
   // equal this one's bit for bit) with its own CHOLMOD workspace and lock: its
   // factorizations and solves run in parallel with this one's.

@@ -84,7 +84,6 @@ struct StepParameters {
   int64_t num_proximity = 0;          // P (see core/proximity.h)
   int64_t num_vertices = 0;           // n: proximity indices from n on are obstacle vertices
   int64_t num_obstacle_vertices = 0;  // O
-  int num_threads = 1;
 
   // Model options (ModelOptions in Python), one per bit of model_flags (core/step_inputs.h).
 #define DC_FLAG_FIELD(name, bit, doc) bool name = false;

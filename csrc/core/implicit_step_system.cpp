@@ -72,7 +72,7 @@ std::shared_ptr<CholeskyFactor> factor_blocks(const ClothTopology& t, const Step
   std::vector<double> values(sp.pattern->entry_source().size());
   sp.pattern->to_csc(blocks, values.data());
   try {
-    return sp.solver->factorize(values.data(), p.num_threads);
+    return sp.solver->factorize(values.data());
   } catch (const NotPositiveDefinite& e) {
     throw std::runtime_error(
         diagnose_indefinite_step(t, p, x, v, mass, e.column >= 0 ? e.column / 3 : -1));

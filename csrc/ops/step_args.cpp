@@ -277,7 +277,6 @@ StepParameters make_params(const Args& a) {
   p.num_proximity = a.proximity_verts.size(0);
   p.num_vertices = a.x.size(0);
   p.num_obstacle_vertices = a.obstacle_x.size(0);
-  p.num_threads = at::get_num_threads();
 #define DC_SET_FLAG(name, bit, doc) p.name = (a.model_flags & (bit)) != 0;
   DC_MODEL_FLAGS(DC_SET_FLAG)
 #undef DC_SET_FLAG

@@ -107,10 +107,7 @@ std::vector<Args> scene_args(DC_STEP_PARAMS const at::Tensor& proximity_count, c
 // Each scene's parameters, its own loops serial (the batch runs the scenes in parallel).
 std::vector<StepParameters> scene_params(const std::vector<Args>& scenes) {
   std::vector<StepParameters> params;
-  for (const Args& s : scenes) {
-    params.push_back(make_params(s));
-    params.back().num_threads = 1;
-  }
+  for (const Args& s : scenes) params.push_back(make_params(s));
   return params;
 }
 

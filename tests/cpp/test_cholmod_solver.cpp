@@ -40,7 +40,7 @@ TEST(CholmodSolver, FactorsAndSolvesSeveralRightHandSides) {
   auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
   EXPECT_EQ(solver->n(), 50);
   EXPECT_EQ(solver->nnz(), 99);
-  const std::shared_ptr<CholeskyFactor> L = solver->factorize(A.values.data(), 1);
+  const std::shared_ptr<CholeskyFactor> L = solver->factorize(A.values.data());
   EXPECT_GT(L->bytes(), 0);
   std::vector<double> b(100), x(100);
   for (int i = 0; i < 100; ++i) b[i] = 1.0 + 0.1 * i;
@@ -55,9 +55,9 @@ TEST(CholmodSolver, FactorsAndSolvesSeveralRightHandSides) {
 TEST(CholmodSolver, MatrixThatIsNotPositiveDefiniteThrows) {
   const Tridiagonal A(10, 1.0);  // eigenvalues 1 - 2 cos(k pi / 11) < 0 for small k
   auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index, true);
-  EXPECT_THROW(solver->factorize(A.values.data(), 1), std::runtime_error);
+  EXPECT_THROW(solver->factorize(A.values.data()), std::runtime_error);
   const Tridiagonal B(10, 3.0);  // the same pattern, positive definite: the solver still works
-  EXPECT_NO_THROW(solver->factorize(B.values.data(), 1));
+  EXPECT_NO_THROW(solver->factorize(B.values.data()));
 }
 
 TEST(CholmodSolver, FactorKeepsItsSolverAlive) {
@@ -65,7 +65,7 @@ TEST(CholmodSolver, FactorKeepsItsSolverAlive) {
   std::shared_ptr<CholeskyFactor> L;
   {
     auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
-    L = solver->factorize(A.values.data(), 1);
+    L = solver->factorize(A.values.data());
   }
   std::vector<double> b(8, 1.0), x(8);
   L->solve(b.data(), x.data());
@@ -83,8 +83,8 @@ TEST(CholmodSolver, ReplicaFactorsAtOnceBitForBit) {
   for (int i = 0; i < 200; ++i) b[i] = 1.0 + 0.01 * i;
   // both factor and solve at once, each on its own workspace
   std::thread other(
-      [&] { replica->factorize(A.values.data(), 1)->solve(b.data(), x_replica.data()); });
-  solver->factorize(A.values.data(), 1)->solve(b.data(), x_solver.data());
+      [&] { replica->factorize(A.values.data())->solve(b.data(), x_replica.data()); });
+  solver->factorize(A.values.data())->solve(b.data(), x_solver.data());
   other.join();
   for (int i = 0; i < 200; ++i) EXPECT_EQ(x_solver[i], x_replica[i]) << i;
 }
