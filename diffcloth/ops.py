@@ -151,6 +151,17 @@ def _setup_context(ctx, inputs, output):
         scope[0].append(ctx.factor)
 
 
+def _input_gradients(mask, grads, num_inputs: int) -> list:
+    """The backward's result for an op of ``num_inputs`` inputs: the gradient op's outputs
+    ``grads`` (one per differentiable input) at their inputs' places where ``mask`` wanted
+    them, None elsewhere."""
+    result = [None] * num_inputs
+    for pos, want, g in zip(_DIFF_POSITION, mask, grads, strict=True):
+        if want:
+            result[pos] = g
+    return result
+
+
 def _backward(ctx, grad_x_new, grad_v_new, _grad_factor, _grad_info):
     saved = ctx.saved_tensors
     tensors, v_new, factor_id = saved[:_NUM_TENSORS], saved[_NUM_TENSORS], saved[-1]
@@ -164,10 +175,7 @@ def _backward(ctx, grad_x_new, grad_v_new, _grad_factor, _grad_info):
                                         factor_id, mask)
     if ctx.factor is not None:
         ctx.factor.release()  # a second backward (retain_graph) refactors
-    result = [None] * (_NUM_TENSORS + _NUM_SCALARS + 1)
-    for pos, want, g in zip(_DIFF_POSITION, mask, grads, strict=True):
-        if want:
-            result[pos] = g
+    result = _input_gradients(mask, grads, _NUM_TENSORS + _NUM_SCALARS + 1)
     if ctx.monitor is not None:  # the gradient passed to the step's start state
         monitor, step = ctx.monitor
         start = [g for g in result[:2] if g is not None]
@@ -353,10 +361,7 @@ def _batch_backward(ctx, grad_x_new, grad_v_new, *_grad_rest):
                                               *ctx.scalars, count, factor_ids, mask)
     if ctx.factor is not None:
         ctx.factor.release()  # a second backward (retain_graph) refactors
-    result = [None] * (_NUM_TENSORS + _NUM_SCALARS + 2)
-    for pos, want, g in zip(_DIFF_POSITION, mask, grads, strict=True):
-        if want:
-            result[pos] = g
+    result = _input_gradients(mask, grads, _NUM_TENSORS + _NUM_SCALARS + 2)
     return tuple(result)
 
 
