@@ -242,24 +242,9 @@ class BatchSimulator:
 
     def _check_divergence(self, steps: list, out: list[State], params: list[Parameters]):
         """Each scene's divergence guard (:class:`~diffcloth.diagnostics.DivergenceGuard`) on
-        its step ``(b, start state)`` to ``out[b]``, for the scenes that a batched estimate with
-        half the guard's thresholds flags."""
-        if not steps:
-            return
-        guards = [self.simulators[b]._divergence for b, _ in steps]
-        with torch.no_grad():
-            x0 = torch.stack([s.x for _, s in steps])
-            x1 = torch.stack([out[b].x for b, _ in steps])
-            masses = torch.stack([g.masses for g in guards])
-            moved = (x1 - x0).norm(dim=2).amax(dim=1).tolist()
-            ke0 = (0.5 * masses * torch.stack([s.v for _, s in steps]) ** 2).sum((1, 2))
-            ke1 = (0.5 * masses * torch.stack([out[b].v for b, _ in steps]) ** 2).sum((1, 2))
-        for (b, state), g, m, k0, k1 in zip(steps, guards, moved, ke0.tolist(), ke1.tolist(),
-                                            strict=True):
-            size = max(g.size, 1e-3)
-            if not math.isfinite(m + k1) or m > 0.5 * size or k1 > 500 * max(
-                    k0, g.mass * 9.8 * size):
-                g.check(state, out[b], params[b], stacklevel=5)
+        its step ``(b, start state)`` to ``out[b]``."""
+        for b, state in steps:
+            self.simulators[b]._divergence.check(state, out[b], params[b], stacklevel=5)
 
     def _finish(self, b, i, state, obs_end, args, proximity_seconds, solve_seconds, code, info,
                 x_new, v_new, response) -> State:
