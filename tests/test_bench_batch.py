@@ -1,17 +1,13 @@
 """benchmarks/bench_batch.py --quick runs on a tiny cloth and writes the JSON it promises (no
 timing assertions)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_batch.py"
+from scripts import load_script
 
 
 def test_quick_mode_writes_expected_json(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("bench_batch", SCRIPT)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("benchmarks", "bench_batch")
     bench.main(["--quick", "--out", str(tmp_path)])
     data = json.loads((tmp_path / "bench_batch.json").read_text())
     rows = data["rows"]

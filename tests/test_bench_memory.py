@@ -1,17 +1,13 @@
 """benchmarks/bench_memory.py --quick runs its configurations in subprocesses and writes the
 JSON it promises (no timing or memory assertions: those depend on the machine)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_memory.py"
+from scripts import load_script
 
 
 def test_quick_mode_writes_expected_json(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("bench_memory", SCRIPT)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("benchmarks", "bench_memory")
     bench.main(["--quick", "--out", str(tmp_path)])
     data = json.loads((tmp_path / "bench_memory_quick.json").read_text())
     assert data["steps"] == 10 and data["machine"]["cores"] >= 1

@@ -1,19 +1,15 @@
 """benchmarks/bench_overhead.py --quick runs the throw and writes the JSON it promises (no
 timing assertions)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import torch
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_overhead.py"
+from scripts import load_script
 
 
 def test_quick_mode_writes_expected_json(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("bench_overhead", SCRIPT)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("benchmarks", "bench_overhead")
     threads = torch.get_num_threads()
     try:
         bench.main(["--quick", "--out", str(tmp_path)])

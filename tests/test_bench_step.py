@@ -1,17 +1,13 @@
 """benchmarks/bench_step.py --newton runs on a tiny cloth and writes the JSON it promises (no
 timing assertions)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_step.py"
+from scripts import load_script
 
 
 def test_newton_mode_writes_expected_json(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("bench_step", SCRIPT)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("benchmarks", "bench_step")
     bench.main(["--newton", "--sizes", "3", "--threads", "1", "--out", str(tmp_path)])
     data = json.loads((tmp_path / "bench_step_newton.json").read_text())
     linearized, converged = data["rows"]
