@@ -9,7 +9,10 @@ Methods:
 - :func:`fit_material`: the paper's method. Gradient descent (SGD with momentum) through the
   differentiable simulator on the squared position error of the first ``frames`` frames, with
   a curriculum: the fit starts on a few frames and adds one frame each time the loss falls
-  below a threshold. Starts from the mean of the ten Wang 2011 fabrics.
+  below a threshold. Starts from the mean of the ten Wang 2011 fabrics. ``batch=True`` fits
+  its SGD starts as one batch (:class:`~diffcloth.BatchSimulator`); :func:`fit_materials`
+  fits several sequences of one cloth mesh as one batch, with the same numbers as each fit
+  alone.
 - :func:`physical_estimate`: the simple physical baseline. Density from the total external
   force over the observed acceleration at the start, an isotropic stretching stiffness from the
   largest vertical deformation at the end, the mean bending table.
@@ -54,7 +57,7 @@ iteration on finite differences is 2 x 45 + 1 rollouts and its line search.
 """
 
 from .baselines import fit_material_lbfgs_fd, physical_estimate
-from .fit import fit_material, scale_search
+from .fit import fit_material, fit_materials, scale_search
 from .metrics import ERROR_KEYS, parameter_errors, scene_size, trajectory_error, trajectory_loss
 from .observed import check_observed, load_observed, load_observed_files
 from .parametrization import LogMaterial, mean_material, start_material
@@ -62,7 +65,7 @@ from .rollout import FitResult, simulate_frames, with_material
 
 __all__ = [
     "ERROR_KEYS", "FitResult", "LogMaterial", "check_observed", "fit_material",
-    "fit_material_lbfgs_fd",
+    "fit_material_lbfgs_fd", "fit_materials",
     "load_observed", "load_observed_files", "mean_material", "parameter_errors",
     "physical_estimate", "scale_search", "scene_size", "simulate_frames", "start_material",
     "trajectory_error", "trajectory_loss", "with_material",

@@ -14,7 +14,8 @@ from ..simulator import Simulator
 from ..tensors import DTYPE
 from .metrics import scene_size, trajectory_loss
 from .parametrization import LogMaterial, mean_material
-from .rollout import FitResult, _check_observed, _progress, simulate_frames
+from .rollout import FitResult, _check_observed, simulate_frames
+from .sgd import BatchLosses, SGDRun, run_alone, run_batch
 
 
 def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterations: int = 150,
@@ -25,7 +26,8 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
                  final_lr: float = 0.05, restarts: Sequence[float] = (),
                  search_frames: int = 8, starts: int = 1,
                  progress: bool = True,
-                 callback: Callable[[int, dict], None] | None = None) -> FitResult:
+                 callback: Callable[[int, dict], None] | None = None,
+                 batch: bool = False) -> FitResult:
     """Estimate the material by SGD with momentum through the simulator (paper, Table 2).
 
     The optimizer is ``torch.optim.SGD`` (momentum) on the :class:`LogMaterial` parameters,
@@ -72,7 +74,14 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
         starts: how many distinct search points to start SGD runs from (each with
             ``momentum`` and every ``restarts`` momentum).
         progress: show a tqdm progress bar (only when stdout and stderr are terminals).
-        callback: called as ``callback(iteration, record)`` after each iteration.
+        callback: called as ``callback(iteration, record)`` after each iteration (of each
+            run).
+        batch: fit all the runs (every start, every momentum) as one batch: each SGD
+            iteration is one :class:`~diffcloth.BatchSimulator` rollout and one backward for
+            all of them, and the scale search's grid one batched rollout
+            (:func:`fit_materials`). The same numbers as ``batch=False`` (the fitted material,
+            every run's history, losses and steps); only the times differ, each run's
+            ``wall_time`` being its share of the batch's.
 
     Returns:
         :class:`FitResult` with the best material seen (lowest loss on all ``frames``; the last
@@ -81,6 +90,15 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
         start, initial vector, momentum, best loss, wall time and steps; ``search`` is
         :func:`scale_search`'s result (None without a search).
     """
+    if batch:
+        return fit_materials([(scene, observed)], frames=frames, iterations=iterations, lr=lr,
+                             momentum=momentum, start=start, start_frames=start_frames,
+                             threshold=threshold, entries_lr=entries_lr,
+                             entries_from=entries_from, regularization=regularization,
+                             density_lr=density_lr, final_lr=final_lr, restarts=restarts,
+                             search_frames=search_frames, starts=starts, progress=progress,
+                             callback=None if callback is None else
+                             (lambda p, r, it, rec: callback(it, rec)))[0]
     t_start = time.perf_counter()
     runs, steps_total = [], 0
     search = None
@@ -89,29 +107,118 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
         search = scale_search(scene, observed, frames=min(search_frames, frames), start=start,
                               keep=max(1, starts))
         steps_total += search["steps"]
-        inits = [torch.tensor(c["params"], dtype=DTYPE) for c in search["candidates"]]
+        inits = _inits(search)
     plan = [(j, v, mom) for j, v in enumerate(inits) for mom in (momentum, *restarts)]
+    settings = dict(frames=frames, iterations=iterations, lr=lr, start=start,
+                    start_frames=start_frames, threshold=threshold, entries_lr=entries_lr,
+                    entries_from=entries_from, regularization=regularization,
+                    density_lr=density_lr, final_lr=final_lr)
     for i, (j, init, mom) in enumerate(plan):
         offset = time.perf_counter() - t_start
-        vec, best_loss, history, steps = _fit_sgd_run(
-            scene, observed, frames=frames, iterations=iterations, lr=lr, momentum=mom,
-            start=start, start_frames=start_frames, threshold=threshold, entries_lr=entries_lr,
-            entries_from=entries_from, regularization=regularization, density_lr=density_lr,
-            final_lr=final_lr, progress=progress, callback=callback, wall_offset=offset,
-            desc="fit (SGD)" if len(plan) == 1 else f"fit (SGD, run {i + 1})", init=init)
+        run = SGDRun(scene, observed, momentum=mom, wall_offset=offset, init=init, **settings)
+        vec, best_loss, history, steps = run_alone(
+            run, progress, callback, "fit (SGD)" if len(plan) == 1 else f"fit (SGD, run {i + 1})")
         steps_total += steps
-        runs.append({"run": i, "start": j, "momentum": mom, "best_loss": best_loss,
-                     "steps": steps, "wall_time": time.perf_counter() - t_start - offset,
-                     "init": None if init is None else init.tolist(), "_vec": vec,
-                     "_history": history})
-    chosen = min(runs, key=lambda r: r["best_loss"])  # ties (and all inf): the first run
+        runs.append(_run_record(i, j, mom, best_loss, steps,
+                                time.perf_counter() - t_start - offset, init, vec, history))
+    return _fit_result(scene, start, runs, search, steps_total, iterations, frames,
+                       time.perf_counter() - t_start)
+
+
+def fit_materials(problems, frames: int = 25, iterations: int = 150, lr: float = 0.05,
+                  momentum: float = 0.9, start: Material | Sequence[Material] | None = None,
+                  start_frames: int = 5,
+                  threshold: float = 1.0, entries_lr: float = 1.0, entries_from: float = 0.25,
+                  regularization: float = 0.1, density_lr: float = 0.01,
+                  final_lr: float = 0.05, restarts: Sequence[float] = (),
+                  search_frames: int = 8, starts: int = 1, progress: bool = True,
+                  callback: Callable[[int, int, int, dict], None] | None = None
+                  ) -> list[FitResult]:
+    """:func:`fit_material` of several observed sequences, all their SGD runs fitted as one
+    batch: each iteration is one :class:`~diffcloth.BatchSimulator` rollout of every run of
+    every sequence and one backward; the scale searches' grids and refinements are batched
+    rollouts too (:class:`~diffcloth.estimation.sgd.BatchLosses`).
+
+    Args:
+        problems: ``(scene, observed)`` pairs, each as :func:`fit_material` takes them. The
+            scenes must share the cloth mesh, handles, obstacles, time step and
+            ``frame_steps`` (:class:`~diffcloth.BatchSimulator`; ``ValueError`` names what
+            differs); they may differ in materials, wind and the like.
+        start: the start material of every sequence, or a list of one per sequence.
+        callback: called as ``callback(problem, run, iteration, record)``.
+        The other arguments are :func:`fit_material`'s, for every sequence.
+
+    Returns:
+        one :class:`FitResult` per problem, the numbers of ``fit_material(scene, observed,
+        ...)`` on its own (materials, histories, losses, steps). The batch's wall time is
+        shared out: each problem's ``wall_time`` is the whole batch's over the number of
+        problems, each run's its share of the SGD batch's.
+    """
+    problems = [(s, _check_observed(s, o, frames)) for s, o in problems]
+    if not problems:
+        raise ValueError("fit_materials needs at least one (scene, observed) problem")
+    begin = list(start) if isinstance(start, (list, tuple)) else [start] * len(problems)
+    if len(begin) != len(problems):
+        raise ValueError(f"start: one material per problem ({len(problems)}), got "
+                         f"{len(begin)}")
+    t_start = time.perf_counter()
+    searches = [None] * len(problems)
+    inits = [[None]] * len(problems)
+    if search_frames > 0:
+        searches = _search(problems, min(search_frames, frames), begin, SEARCH_DENSITY,
+                           SEARCH_STRETCH, max(1, starts), 2, batch=True)
+        inits = [_inits(s) for s in searches]
+    settings = dict(frames=frames, iterations=iterations, lr=lr, start_frames=start_frames,
+                    threshold=threshold, entries_lr=entries_lr, entries_from=entries_from,
+                    regularization=regularization, density_lr=density_lr, final_lr=final_lr)
+    plan = [(p, i, j, v, mom) for p in range(len(problems))
+            for i, (j, v, mom) in enumerate((j, v, mom) for j, v in enumerate(inits[p])
+                                            for mom in (momentum, *restarts))]
+    offset = time.perf_counter() - t_start
+    runs = [SGDRun(*problems[p], momentum=mom, start=begin[p], wall_offset=offset, init=v,
+                   **settings)
+            for p, _, _, v, mom in plan]
+    t1 = time.perf_counter()
+    done = run_batch(runs, progress, None if callback is None else
+                     (lambda b, it, rec: callback(plan[b][0], plan[b][1], it, rec)))
+    share = (time.perf_counter() - t1) / len(runs)
+    wall = (time.perf_counter() - t_start) / len(problems)
+    out = []
+    for p, (scene, _) in enumerate(problems):
+        records, steps_total = [], searches[p]["steps"] if searches[p] else 0
+        for (q, i, j, init, mom), (vec, best_loss, history, steps) in zip(plan, done,
+                                                                           strict=True):
+            if q == p:
+                steps_total += steps
+                records.append(_run_record(i, j, mom, best_loss, steps, share, init, vec,
+                                           history))
+        out.append(_fit_result(scene, begin[p], records, searches[p], steps_total, iterations,
+                               frames, wall))
+    return out
+
+
+def _inits(search: dict) -> list[torch.Tensor]:
+    return [torch.tensor(c["params"], dtype=DTYPE) for c in search["candidates"]]
+
+
+def _run_record(i, j, momentum, best_loss, steps, wall_time, init, vec, history) -> dict:
+    return {"run": i, "start": j, "momentum": momentum, "best_loss": best_loss,
+            "steps": steps, "wall_time": wall_time,
+            "init": None if init is None else init.tolist(), "_vec": vec, "_history": history}
+
+
+def _fit_result(scene, start, runs, search, steps_total, iterations, frames, wall
+                ) -> FitResult:
+    """The :class:`FitResult` of a fit's runs: the run with the lowest loss on the fitted
+    frames (ties, and all inf: the first)."""
+    chosen = min(runs, key=lambda r: r["best_loss"])
     param = LogMaterial(start if start is not None else mean_material())
     param.set_vector(chosen["_vec"])
     material = param.material().clone()
     summary = [{k: v for k, v in r.items() if not k.startswith("_")} | {"chosen": r is chosen}
                for r in runs]
-    return FitResult("paper (SGD)", material, time.perf_counter() - t_start, steps_total,
-                     iterations * len(runs), chosen["_history"], summary, search,
+    return FitResult("paper (SGD)", material, wall, steps_total, iterations * len(runs),
+                     chosen["_history"], summary, search,
                      window_steps=frames * scene.frame_steps)
 
 
@@ -128,7 +235,7 @@ SEARCH_REFINE = ((0, 0.1), (1, 0.25), (3, 0.25), (4, 0.25), (29, 0.5))
 def scale_search(scene: Scene, observed: torch.Tensor, frames: int = 8,
                  start: Material | None = None, density: Sequence[float] = SEARCH_DENSITY,
                  stretch: Sequence[float] = SEARCH_STRETCH, keep: int = 1,
-                 refine_rounds: int = 2) -> dict:
+                 refine_rounds: int = 2, batch: bool = False) -> dict:
     """A forward-only grid search over the two dominant log-scales, before the SGD fit.
 
     For every pair ``(a, t)`` of ``density`` x ``stretch`` the :class:`LogMaterial` of
@@ -142,145 +249,95 @@ def scale_search(scene: Scene, observed: torch.Tensor, frames: int = 8,
     "candidates": [{"params" (45-vector), "loss", "a", "t"}, ...]}``: the ``keep`` lowest
     grid points, each at least two grid cells from the ones before it (``keep`` > 1 gives
     distinct starts). Candidates use only the observed frames 0..``frames``.
+
+    ``batch``: the grid's rollouts as one batch (:class:`~diffcloth.BatchSimulator`), and
+    each refinement trial of every candidate together; the same result but the wall time.
     """
     observed = _check_observed(scene, observed, frames)
-    size = scene_size(scene)
-    param = LogMaterial(start if start is not None else mean_material())
-    sim = Simulator(scene)
+    return _search([(scene, observed)], frames, [start], density, stretch, keep, refine_rounds,
+                   batch)[0]
+
+
+def _search(problems, frames, begin, density, stretch, keep, refine_rounds, batch) -> list:
+    """:func:`scale_search` of every ``(scene, observed)`` problem (checked) from its start
+    material in ``begin``, its rollouts one at a time or (``batch``) in batches over the grid
+    points, problems and candidates."""
+    params = [LogMaterial(s if s is not None else mean_material()) for s in begin]
+    param = params[0]  # the grid's vectors (every start's parameters are zero there)
     t0 = time.perf_counter()
-    grid, steps = [], 0
+    steps = [0] * len(problems)
+    if batch:
+        batched = BatchLosses(problems, params, frames)
+    else:
+        sims = [Simulator(s) for s, _ in problems]
 
-    def loss_at(vec):
-        nonlocal steps
-        steps += frames * scene.frame_steps
-        try:
-            with torch.no_grad():
-                X = simulate_frames(scene, frames, param.material(param.unflatten(vec)),
-                                    simulator=sim)
-            loss = float(trajectory_loss(X, observed[: frames + 1], size))
-        except RuntimeError:  # outside the positive-definite range
-            return math.inf
-        return loss if math.isfinite(loss) else math.inf
+    def losses(items):
+        """The loss of each ``(problem, vector)``; inf outside the positive-definite range."""
+        for p, _ in items:
+            steps[p] += frames * problems[p][0].frame_steps
+        if batch:
+            return batched(items)
+        return [_loss_at(problems[p], sims[p], params[p], frames, vec) for p, vec in items]
 
+    grid = []
     for a in density:
         for t in stretch:
             vec = param.vector().clone()
             vec[0], vec[1], vec[3] = a, t, t  # a, sigma_11, sigma_22
-            grid.append((a, t, loss_at(vec), vec))
+            grid.append((a, t, vec))
+    items = [(p, vec) for p in range(len(problems)) for _, _, vec in grid]
+    scores = iter(losses(items))
+    grids = [[(a, t, next(scores), vec) for a, t, vec in grid] for _ in problems]
     da, dt = (min((abs(x - y) for x, y in zip(v[1:], v[:-1], strict=False)), default=1.0)
               for v in (density, stretch))
-    chosen = []
-    for a, t, loss, vec in sorted(grid, key=lambda g: g[2]):
-        if len(chosen) >= keep:
-            break
-        if all(abs(a - c[0]) > 1.5 * da or abs(t - c[1]) > 1.5 * dt for c in chosen):
-            chosen.append((a, t, loss, vec))
-    out = []
-    for a, t, loss, vec in chosen:
-        grid_loss = loss
-        for r in range(refine_rounds):
-            for i, step in SEARCH_REFINE:
-                for sign in (1.0, -1.0):
-                    trial = vec.clone()
+    # the candidates of every problem: [problem, a, t, grid loss, loss, vec]
+    cands = []
+    for p, pgrid in enumerate(grids):
+        chosen = []
+        for a, t, loss, vec in sorted(pgrid, key=lambda g: g[2]):
+            if len(chosen) >= keep:
+                break
+            if all(abs(a - c[1]) > 1.5 * da or abs(t - c[2]) > 1.5 * dt for c in chosen):
+                chosen.append([p, a, t, loss, loss, vec])
+        cands += chosen
+    # Coordinate refinement: per coordinate, +step first and -step only where it did not
+    # lower the loss (each candidate's trials are those of a search of it alone).
+    for r in range(refine_rounds):
+        for i, step in SEARCH_REFINE:
+            pending = list(range(len(cands)))
+            for sign in (1.0, -1.0):
+                trials = []
+                for c in pending:
+                    trial = cands[c][5].clone()
                     trial[i] += sign * step * 0.5**r
-                    lt = loss_at(trial)
-                    if lt < loss:
-                        vec, loss = trial, lt
-                        break
-        out.append({"a": a, "t": t, "grid_loss": grid_loss, "loss": loss,
-                    "params": vec.tolist()})
-    return {"frames": frames, "steps": steps, "wall_time": time.perf_counter() - t0,
-            "grid": [[a, t, loss] for a, t, loss, _ in grid], "candidates": out}
+                    trials.append(trial)
+                lts = losses([(cands[c][0], trial) for c, trial in zip(pending, trials,
+                                                                       strict=True)])
+                still = []
+                for c, trial, lt in zip(pending, trials, lts, strict=True):
+                    if lt < cands[c][4]:
+                        cands[c][4], cands[c][5] = lt, trial
+                    else:
+                        still.append(c)
+                pending = still
+    wall = (time.perf_counter() - t0) / len(problems)
+    return [{"frames": frames, "steps": steps[p], "wall_time": wall,
+             "grid": [[a, t, loss] for a, t, loss, _ in grids[p]],
+             "candidates": [{"a": a, "t": t, "grid_loss": gl, "loss": loss,
+                             "params": vec.tolist()}
+                            for q, a, t, gl, loss, vec in cands if q == p]}
+            for p in range(len(problems))]
 
 
-def _fit_sgd_run(scene, observed, frames, iterations, lr, momentum, start, start_frames,
-                 threshold, entries_lr, entries_from, regularization, density_lr, final_lr,
-                 progress, callback, wall_offset=0.0, desc="fit (SGD)", init=None):
-    """One SGD run of :func:`fit_material` from the parameter vector ``init`` (default: zero,
-    the start material itself); returns ``(best vector, best loss on all frames (inf if never
-    reached), history, steps simulated)``."""
-    observed = _check_observed(scene, observed, frames)
-    size = scene_size(scene)
-    param = LogMaterial(start if start is not None else mean_material())
-    if init is not None:
-        param.set_vector(torch.as_tensor(init, dtype=DTYPE))
-    g = param.groups
-    groups = [{"params": g["density"], "lr": density_lr, "name": "density"},
-              {"params": g["scales"], "lr": lr, "name": "scales"},
-              {"params": g["entries"], "lr": lr * entries_lr, "name": "entries"}]
-    opt = torch.optim.SGD(groups, lr=lr, momentum=momentum)
-    base = [grp["lr"] for grp in opt.param_groups]
-    scale = 1.0  # halved at each failure
-    sim = Simulator(scene)
-    k = min(max(1, start_frames), frames)
-    patience = max(1, (2 * iterations) // (3 * max(1, frames)))
-    unfreeze = int(entries_from * iterations)
-    since_added = 0
-    history, steps, failures = [], 0, 0
-    stage_best = (math.inf, None)
-    best = (math.inf, None)
-    t0 = time.perf_counter()
-    bar = _progress(iterations, desc, progress)
-    prev = param.vector().clone()
-
-    def fail(to):
-        nonlocal scale, failures
-        param.set_vector(to)
-        opt.state.clear()
-        scale *= 0.5
-        failures += 1
-
-    for it in range(iterations):
-        cos = final_lr + (1 - final_lr) * 0.5 * (1 + math.cos(math.pi * it / max(1, iterations)))
-        for grp, b0 in zip(opt.param_groups, base, strict=True):
-            grp["lr"] = b0 * cos * scale * (0.0 if grp["name"] == "entries" and it < unfreeze
-                                            else 1.0)
-        opt.zero_grad()
-        try:
-            X = simulate_frames(scene, k, param.material(), simulator=sim)
-        except RuntimeError:
-            # The step left the range where the implicit system is positive definite: back to
-            # the previous iterate, no momentum, half the learning rate.
-            fail(prev)
-            X = simulate_frames(scene, k, param.material(), simulator=sim)
-        prev = param.vector().clone()
-        loss = trajectory_loss(X, observed[: k + 1], size)
-        lv = float(loss.detach())
-        total = loss
-        if regularization > 0:
-            total = total + regularization * sum((p**2).sum() for p in g["entries"])
-        total.backward()
-        steps += k * scene.frame_steps
-        for grp in opt.param_groups:  # per-group normalized gradient
-            norm = torch.sqrt(sum((p.grad**2).sum() for p in grp["params"]))
-            if norm > 0:
-                for p in grp["params"]:
-                    p.grad /= norm
-        reverted = lv > 2 * stage_best[0] and stage_best[1] is not None
-        if reverted:
-            # Diverging on the current frames: back to the best iterate of this stage.
-            fail(stage_best[1])
-            prev = stage_best[1].clone()
-            for p in param.params:
-                p.grad = None
-        elif lv < stage_best[0]:
-            stage_best = (lv, param.vector().clone())
-        rec = {"iteration": it, "loss": lv, "frames": k,
-               "wall": wall_offset + time.perf_counter() - t0,
-               "params": param.vector().tolist(), "failures": failures}
-        if k == frames and lv < best[0] and not reverted:
-            best = (lv, param.vector().clone())
-        opt.step()
-        history.append(rec)
-        since_added += 1
-        if k < frames and (lv < threshold or since_added >= patience):
-            k += 1
-            since_added = 0
-            stage_best = (math.inf, None)
-        bar.update(1)
-        bar.set_postfix(loss=f"{lv:.3g}", frames=k)
-        if callback is not None:
-            callback(it, rec)
-    bar.close()
-    vec = best[1] if best[1] is not None else param.vector().clone()
-    return vec, best[0], history, steps
+def _loss_at(problem, sim, param, frames, vec) -> float:
+    """The fit loss over ``frames`` frames of the material at ``vec`` (forward only); inf
+    outside the positive-definite range."""
+    scene, observed = problem
+    try:
+        with torch.no_grad():
+            X = simulate_frames(scene, frames, param.material(param.unflatten(vec)),
+                                simulator=sim)
+        loss = float(trajectory_loss(X, observed[: frames + 1], scene_size(scene)))
+    except RuntimeError:  # outside the positive-definite range
+        return math.inf
+    return loss if math.isfinite(loss) else math.inf
