@@ -361,3 +361,32 @@ class BatchSimulator:
             frames.append(torch.stack([s.x for s in current]))
         self.last_states = current
         return torch.stack(frames, dim=1)
+
+    @classmethod
+    def from_simulators(cls, simulators: list[Simulator]) -> BatchSimulator:
+        """A batch of existing :class:`~diffcloth.Simulator` objects, one per scene (no new
+        simulator is made: a simulator's construction costs more than a few steps of a small
+        mesh, and a caller may compose many batches from one pool of them). Each stays usable
+        on its own; a simulator appears at most once in a batch. The simulators must share
+        what the scenes of :class:`BatchSimulator` share (``ValueError`` naming it) and
+        their ``keep_factors``; the batch's collision settings are each simulator's own.
+        """
+        sims = list(simulators)
+        if not sims:
+            raise ValueError("BatchSimulator.from_simulators needs at least one simulator")
+        for i, sim in enumerate(sims):
+            if not isinstance(sim, Simulator):
+                raise TypeError(f"simulators[{i}] must be a Simulator, got "
+                                f"{type(sim).__name__}")
+        if len({id(s) for s in sims}) != len(sims):
+            raise ValueError("BatchSimulator.from_simulators: a simulator appears more than "
+                             "once (each scene of a batch needs its own)")
+        if len({s.keep_factors for s in sims}) != 1:
+            raise ValueError("BatchSimulator.from_simulators: the simulators' keep_factors "
+                             "differ")
+        _check_shared(sims)
+        batch = cls.__new__(cls)
+        batch.keep_factors = sims[0].keep_factors
+        batch.simulators = sims
+        batch._pool, batch._pool_size = None, 0
+        return batch

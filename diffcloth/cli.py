@@ -35,6 +35,7 @@ examples:
   diffcloth estimate --observed frames/ --config scene.json --out fit
   diffcloth estimate --observed frames.npy --config scene.json --out fit --frames 15 \\
       --methods sgd physical
+  diffcloth estimate --observed frames.npy --config scene.json --out fit --starts 4 --batch
 
 --observed is a folder of OBJ frames (sorted by name, frame 0 first, each with the vertices of
 the scene's first cloth) or a .npy array (T, n, 3) of positions in m, one frame every
@@ -283,7 +284,8 @@ def _estimate(args) -> int:
     results = ex.run_experiment(
         methods=args.methods, threads=args.threads, observed=observed, frames=frames,
         score_frames=score, iterations=args.iterations, search_frames=args.search_frames,
-        lr=0.05, momentum=0.9, threshold=1.0, fd_iterations=2, fd_eps=1e-4,
+        starts=args.starts, batch=args.batch, lr=0.05, momentum=0.9, threshold=1.0,
+        fd_iterations=2, fd_eps=1e-4,
         config=str(args.config), convention=args.convention, keep_trajectories=True,
         on_progress=lambda partial: ex.write_partial(partial, args.out))
     per = results["fabrics"][0]
@@ -380,6 +382,12 @@ def _add_estimate(sub) -> None:
     e.add_argument("--search-frames", type=nonnegative_int, default=8,
                    help="frames of the forward-only scale search before SGD (0: none; "
                         "default: 8)")
+    e.add_argument("--starts", type=positive_int, default=1,
+                   help="SGD runs from that many distinct points of the scale search; the "
+                        "run with the lowest fit loss is kept (default: 1)")
+    e.add_argument("--batch", action="store_true",
+                   help="fit the SGD runs of all starts as one batch (one batched rollout "
+                        "per iteration; the same material, the time shared)")
     e.add_argument("--methods", nargs="+", choices=METHODS, default=["sgd"],
                    help="methods to run (default: sgd); material.json is the material of "
                         "the one with the lowest E(X)")

@@ -22,6 +22,7 @@ Examples::
     python experiments/material_estimation.py --quick
     python experiments/material_estimation.py --fabrics all --jobs 2 --iterations 100
     python experiments/material_estimation.py --observed frames.npy --methods sgd
+    python experiments/material_estimation.py --reference --methods sgd --batch
 """
 
 from __future__ import annotations
@@ -107,6 +108,11 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads per process")
     p.add_argument("--jobs", type=positive_int, default=1,
                    help="fabrics run in parallel (processes)")
+    p.add_argument("--batch", action="store_true",
+                   help="fit the SGD runs of all fabrics or sequences (every start and "
+                        "momentum) as one batch, one batched rollout per iteration (the same "
+                        "numbers; each fit's wall time is its share of the batch's); one "
+                        "process, no --jobs")
     p.add_argument("--out", default="results", help="results folder")
     p.add_argument("--config", default=None, help="scene JSON (default: the embedded one)")
     p.add_argument("--observed", default=None,
@@ -161,6 +167,9 @@ def check_inputs(p: ArgumentParser, args):
 def _check_sources(p: ArgumentParser, args):
     if args.sequences and args.reference is None:
         p.error("--sequences needs --reference")
+    if args.batch and args.jobs != 1:
+        p.error(f"--batch fits every sequence in one process: it takes no --jobs "
+                f"(got --jobs {args.jobs})")
     if args.reference is not None:
         if args.observed or args.config:
             p.error("--reference fits the paper's own sequences: it takes no --observed or "
@@ -234,7 +243,7 @@ def main(argv=None) -> dict:
         momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
         fd_eps=args.fd_eps, config=args.config, restarts=list(args.restarts),
         starts=args.starts, search_frames=args.search_frames, convention=args.convention,
-        on_progress=_saver(args, "material_estimation"))
+        batch=args.batch, on_progress=_saver(args, "material_estimation"))
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out))
     print(ex.format_table(results))
@@ -258,7 +267,7 @@ def run_reference(args) -> dict:
         names=names, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
         momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
         fd_eps=args.fd_eps, restarts=list(args.restarts), starts=args.starts,
-        search_frames=args.search_frames, on_progress=_saver(args, stem))
+        search_frames=args.search_frames, batch=args.batch, on_progress=_saver(args, stem))
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out), stem=stem,
                             title="Material estimation on the paper's own sequences "

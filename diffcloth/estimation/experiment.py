@@ -24,6 +24,7 @@ from ..material import Material, list_presets
 from ..runinfo import machine_info, output_dir, save_json
 from ..scene_config import load_scene
 from ..tensors import DTYPE
+from .batch_jobs import batch_sgd
 from .observed import load_observed_files
 from .parametrization import start_material
 from .plots import plot_histories
@@ -89,7 +90,7 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
                observed: torch.Tensor | None = None, config=None, progress: bool = True,
                keep_trajectories: bool = False, restarts=(), starts: int = 1,
                search_frames: int = 8, scene=None, truth: Material | None = None,
-               convention: str = "arcsim", on_method=None) -> dict:
+               convention: str = "arcsim", on_method=None, sgd_result=None) -> dict:
     """One fabric (or one observed trajectory when ``observed`` is given): all ``methods``.
 
     ``scene`` (default: loaded from ``config``, in ``convention``, or the embedded wind
@@ -104,7 +105,8 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
     SGD from the mean material).
 
     ``on_method``: called with the fabric's result so far after each method (to save
-    partial results).
+    partial results). ``sgd_result``: the ``sgd`` method's fit, made beforehand (a batch of
+    fits, :mod:`diffcloth.estimation.batch_jobs`).
 
     Returns ``{"fabric", "methods": {method: {errors..., runtime_per_step_iter, wall_time,
     steps_simulated, iterations, material, history}}}``.
@@ -128,6 +130,8 @@ def run_fabric(fabric: str | None, methods=METHODS, frames: int = 25, score_fram
     for method in methods:
         if method == "physical":
             res = est.physical_estimate(scene, observed, frames=frames, start=start)
+        elif method == "sgd" and sgd_result is not None:
+            res = sgd_result
         elif method == "sgd":
             res = est.fit_material(scene, observed, frames=frames, iterations=iterations, lr=lr,
                                    momentum=momentum, threshold=threshold, start=start,
@@ -215,15 +219,18 @@ def _indexed(item):
 
 
 def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 1,
-                   observed=None, on_progress=None, **kwargs) -> dict:
+                   observed=None, on_progress=None, batch: bool = False, **kwargs) -> dict:
     """Run :func:`run_fabric` for each fabric (default all ten), ``jobs`` processes in
     parallel with ``threads`` torch threads each, and aggregate mean/std per method.
     ``on_progress``: called with the results so far (``"partial": True``) after each fabric,
-    and in a single process after each method, e.g. to save them as the run goes."""
+    and in a single process after each method, e.g. to save them as the run goes.
+    ``batch``: the ``sgd`` fits of all fabrics (every start and momentum) as one batch first
+    (:func:`~diffcloth.estimation.batch_jobs.batch_sgd`; one process, ``jobs`` 1)."""
     torch.set_num_threads(threads)
     fabrics = list(fabrics or list_presets())
+    _check_batch(batch, jobs)
     settings = {"fabrics": fabrics, "methods": list(methods), "jobs": jobs, "threads": threads,
-                **{k: v for k, v in kwargs.items() if k not in ("config",)}}
+                "batch": batch, **{k: v for k, v in kwargs.items() if k not in ("config",)}}
     if observed is not None:
         settings["fabrics"] = ["observed"]
         jobs_args = [dict(fabric=None, methods=methods, observed=observed, threads=threads,
@@ -233,6 +240,8 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
             kwargs["progress"] = False  # no progress bars from the pool's processes
         jobs_args = [dict(fabric=f, methods=methods, threads=threads, **kwargs)
                      for f in fabrics]
+    if batch and "sgd" in methods:
+        jobs_args = batch_sgd(jobs_args, run_fabric)
     return _run_all(_run_fabric_job, jobs_args, jobs, settings, methods, on_progress)
 
 
@@ -281,11 +290,12 @@ def load_reference_sequence(conf, frames_path, name: str):
 
 
 def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, names=None,
-                  on_progress=None, **kwargs) -> dict:
+                  on_progress=None, batch: bool = False, **kwargs) -> dict:
     """Table 2 on the paper's own data: every sequence of ``folder``
     (:func:`reference_sequences`) fitted by each method from :func:`start_material`, its
     parameter errors against the conf's material, ``jobs`` processes in parallel.
-    ``on_progress``: as for :func:`run_experiment`."""
+    ``on_progress``, ``batch``: as for :func:`run_experiment`."""
+    _check_batch(batch, jobs)
     torch.set_num_threads(threads)
     seqs = reference_sequences(folder)
     if names:
@@ -294,10 +304,27 @@ def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, name
             raise ValueError(f"unknown sequence {unknown[0]!r}; available: {', '.join(seqs)}")
         seqs = {n: seqs[n] for n in names}
     settings = {"reference": str(folder), "fabrics": list(seqs), "methods": list(methods),
-                "jobs": jobs, "threads": threads, **kwargs}
+                "jobs": jobs, "threads": threads, "batch": batch, **kwargs}
     jobs_args = [dict(name=n, conf=c, frames_path=f, methods=methods, threads=threads,
                       progress=jobs == 1, **kwargs) for n, (c, f) in seqs.items()]
+    if batch and "sgd" in methods:
+        jobs_args = batch_sgd([_reference_args(a) for a in jobs_args], run_fabric)
+        return _run_all(_run_fabric_job, jobs_args, jobs, settings, methods, on_progress)
     return _run_all(_run_reference_job, jobs_args, jobs, settings, methods, on_progress)
+
+
+def _reference_args(kwargs: dict) -> dict:
+    """A reference job's arguments as :func:`run_fabric`'s, its sequence read."""
+    a = dict(kwargs)
+    scene, frames, truth = load_reference_sequence(a.pop("conf"), a.pop("frames_path"),
+                                                   a["name"])
+    return {"fabric": a.pop("name"), "observed": frames, "scene": scene, "truth": truth, **a}
+
+
+def _check_batch(batch: bool, jobs: int) -> None:
+    if batch and jobs != 1:
+        raise ValueError(f"batch fits every sequence in one process: jobs must be 1, got "
+                         f"{jobs}")
 
 
 def _summarize(per: list[dict], methods) -> dict:
@@ -418,8 +445,6 @@ def write_report(results: dict, out_dir, stem: str = "material_estimation",
         prefix = "" if stem == "material_estimation" else f"{stem}_"
         paths.update(plot_histories(results, out, prefix))
     return paths
-
-
 
 
 def write_fitted(per: dict, method: str, out_dir, title: str, figures: bool = True

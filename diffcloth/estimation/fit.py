@@ -8,6 +8,7 @@ from collections.abc import Callable, Sequence
 
 import torch
 
+from ..batch import BatchSimulator
 from ..material import Material
 from ..scene import Scene
 from ..simulator import Simulator
@@ -15,7 +16,7 @@ from ..tensors import DTYPE
 from .metrics import scene_size, trajectory_loss
 from .parametrization import LogMaterial, mean_material
 from .rollout import FitResult, _check_observed, simulate_frames
-from .sgd import BatchLosses, SGDRun, run_alone, run_batch
+from .sgd import BatchLosses, SGDRun, check_batchable, run_alone, run_batch
 
 
 def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterations: int = 150,
@@ -162,6 +163,9 @@ def fit_materials(problems, frames: int = 25, iterations: int = 150, lr: float =
         raise ValueError(f"start: one material per problem ({len(problems)}), got "
                          f"{len(begin)}")
     t_start = time.perf_counter()
+    check_batchable([s for s, _ in problems])
+    if len(problems) > 1:  # what the scenes must share, checked before any work
+        BatchSimulator([s for s, _ in problems])
     searches = [None] * len(problems)
     inits = [[None]] * len(problems)
     if search_frames > 0:

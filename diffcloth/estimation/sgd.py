@@ -193,7 +193,7 @@ def run_batch(runs: list[SGDRun], progress: bool, callback, desc: str = "fit (SG
     if len(iterations) != 1:
         raise ValueError(f"the runs of a batch need one number of iterations, got "
                          f"{sorted(iterations)}")
-    bsim = BatchSimulator([r.scene for r in runs])
+    bsim = BatchSimulator.from_simulators([r.simulator for r in runs])
     iterations = iterations.pop()
     bar = _progress(iterations, desc, progress)
     for it in range(iterations):
@@ -218,21 +218,29 @@ def run_batch(runs: list[SGDRun], progress: bool, callback, desc: str = "fit (SG
     return [r.result() for r in runs]
 
 
+# BatchLosses' largest batch: per scene, a batch of 8 steps a 16x16 or 32x32 mesh in 0.78-0.85
+# of the time of one scene alone (bench_batch); larger batches gain little more, and each
+# slot costs a simulator.
+MAX_BATCH = 8
+
+
 class BatchLosses:
     """Forward-only fit losses of many ``(problem, parameter vector)`` items, in batched
     rollouts of at most ``max_batch`` scenes. ``problems``: ``(scene, observed)`` pairs on
     one cloth mesh; ``params``: each problem's :class:`LogMaterial` (what its vectors
-    parameterize); ``frames``:
-    the frames simulated and scored. A scene that fails (or is not finite) scores ``inf``,
-    as a failing single rollout does in the scale search. The batch simulators are kept for
-    the next call with the same scenes."""
+    parameterize); ``frames``: the frames simulated and scored. A scene that fails (or is
+    not finite) scores ``inf``, as a failing single rollout does in the scale search. The
+    batches are composed from a pool of simulators per problem
+    (:meth:`~diffcloth.BatchSimulator.from_simulators`), made as a batch first needs them."""
 
-    def __init__(self, problems, params: list[LogMaterial], frames: int, max_batch: int = 80):
+    def __init__(self, problems, params: list[LogMaterial], frames: int,
+                 max_batch: int = MAX_BATCH):
         self.problems, self.params, self.frames = problems, params, frames
         self.fs = check_batchable([s for s, _ in problems])
         self.size = [scene_size(s) for s, _ in problems]
         self.max_batch = max_batch
-        self._sims: dict[tuple, BatchSimulator] = {}
+        self.pools: list[list[Simulator]] = [[Simulator(s)] for s, _ in problems]
+        BatchSimulator.from_simulators([pool[0] for pool in self.pools])  # shared: checked
 
     def __call__(self, items: list[tuple[int, torch.Tensor]]) -> list[float]:
         out = []
@@ -241,10 +249,14 @@ class BatchLosses:
         return out
 
     def _chunk(self, items) -> list[float]:
-        key = tuple(p for p, _ in items)
-        if key not in self._sims:
-            self._sims[key] = BatchSimulator([self.problems[p][0] for p in key])
-        bsim = self._sims[key]
+        sims, used = [], [0] * len(self.problems)
+        for p, _ in items:  # the j-th item of problem p on its j-th simulator
+            pool = self.pools[p]
+            if used[p] == len(pool):
+                pool.append(Simulator(self.problems[p][0]))
+            sims.append(pool[used[p]])
+            used[p] += 1
+        bsim = BatchSimulator.from_simulators(sims)
         fs, frames = self.fs, self.frames
         with torch.no_grad():
             params = [_parameters(sim, self.params[p].material(self.params[p].unflatten(v)))
