@@ -441,6 +441,27 @@ def test_estimate_from_obj_frames_with_two_methods(observed, tmp_path, capsys):
         rows[best]["material"]["density"]
 
 
+def test_estimate_batch_fits_the_same_material(observed, tmp_path, capsys):
+    """--batch (the two starts' SGD runs as one batch) writes the material of the run
+    without it, and the same fit history."""
+    folder, _ = observed
+    reports = []
+    for flags in ([], ["--batch"]):
+        out = tmp_path / ("batch" if flags else "alone")
+        code, _, err = run_cli(["estimate", "--observed", folder / "frames.npy", "--config",
+                                WIND, "--out", out, "--no-figures", "--starts", "2", *flags,
+                                *FAST_FIT], capsys)
+        assert code == 0, err
+        reports.append(json.loads((out / "material_estimation.json").read_text()))
+        reports[-1]["material"] = json.loads((out / "material.json").read_text())
+    alone, batch = reports
+    assert batch["settings"]["batch"] is True and alone["settings"]["batch"] is False
+    assert batch["material"] == alone["material"]
+    ra, rb = (r["fabrics"][0]["methods"]["sgd"] for r in reports)
+    assert len(rb["restarts"]) == 2
+    assert [h["loss"] for h in ra["history"]] == [h["loss"] for h in rb["history"]]
+
+
 def test_estimate_user_errors(observed, tmp_path, capsys):
     import numpy as np
 

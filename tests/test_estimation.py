@@ -220,6 +220,8 @@ def test_estimation_user_errors_before_any_work(monkeypatch, capsys, tmp_path):
         (["--search-frames", "-1"], ["--search-frames: expected a non-negative integer"]),
         (["--starts", "0"], ["--starts: expected a positive integer"]),
         (["--frames", "30", "--score-frames", "20"], ["--frames 30: more than the frames scored"]),
+        (["--batch", "--jobs", "2"], ["--batch fits every sequence in one process",
+                                      "--jobs 2"]),
     ]
     for argv, texts in cases:
         argv = argv if "--out" in argv else [*argv, "--out", str(out)]

@@ -135,3 +135,18 @@ def test_bad_inputs_raise_naming_them():
     other = wind_scene(mean_material(), resolution=3)
     with pytest.raises(ValueError, match="scene 1 differs from scene 0"):
         BatchClothRollout([scene, other])
+
+
+def test_readme_example_runs():
+    """README's Batches section: its second example (the layer) runs after the first."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = text.split("### Batches", 1)[1].split("\n### ", 1)[0]
+    blocks = [b.split("```", 1)[0] for b in section.split("```python\n")[1:]]
+    namespace = {}
+    for i, code in enumerate(blocks[:2]):
+        exec(compile(code, f"README.md (Batches, example {i + 1})", "exec"), namespace)
+    assert namespace["X"].shape == (3, 5, 81, 3) and namespace["X"].dtype == F64
+    assert namespace["density"].grad.shape == (3,)
+    assert torch.isfinite(namespace["density"].grad).all()
