@@ -105,14 +105,19 @@ def main(argv=None) -> dict:
                     t0 = time.perf_counter()
                     results[mode] = fit()
                     wall = time.perf_counter() - t0
-                    runs[mode].append({"wall_s": wall, "load_before": list(load),
+                    search = sum(r.search["wall_time"] for r in results[mode] if r.search)
+                    runs[mode].append({"wall_s": wall, "search_s": search,
+                                       "load_before": list(load),
                                        "load_after": list(os.getloadavg())})
             diff = max(_rel(_numbers(x), _numbers(y)) for x, y in
                        zip(results["unbatched"], results["batched"], strict=True))
-            best = {m: min(r["wall_s"] for r in v) for m, v in runs.items()}
-            rows.append({"threads": threads, "runs": runs, "unbatched_s": best["unbatched"],
-                         "batched_s": best["batched"],
-                         "speedup": best["unbatched"] / best["batched"],
+            best = {m: min(v, key=lambda r: r["wall_s"]) for m, v in runs.items()}
+            rows.append({"threads": threads, "runs": runs,
+                         "unbatched_s": best["unbatched"]["wall_s"],
+                         "batched_s": best["batched"]["wall_s"],
+                         "unbatched_search_s": best["unbatched"]["search_s"],
+                         "batched_search_s": best["batched"]["search_s"],
+                         "speedup": best["unbatched"]["wall_s"] / best["batched"]["wall_s"],
                          "max_relative_difference": diff,
                          "sgd_runs": len(results["batched"][0].restarts) * len(problems)})
     finally:
@@ -121,12 +126,13 @@ def main(argv=None) -> dict:
     print(f"fit of {len(problems)} fabric(s), {n} vertices, {a.frames} frames, "
           f"{a.iterations} iterations, {rows[0]['sgd_runs']} SGD runs in all, search on "
           f"{a.search_frames} frames; least of {a.repeats} runs")
-    print(f"{'threads':>7} {'unbatched s':>12} {'batched s':>10} {'speedup':>8} "
-          f"{'max rel diff':>13} {'load (1 min)':>13}")
+    print(f"{'threads':>7} {'unbatched s (search)':>21} {'batched s (search)':>19} "
+          f"{'speedup':>8} {'max rel diff':>13} {'load (1 min)':>13}")
     for r in rows:
         load = r["runs"]["batched"][-1]["load_after"][0]
-        print(f"{r['threads']:>7} {r['unbatched_s']:>12.2f} {r['batched_s']:>10.2f} "
-              f"{r['speedup']:>8.2f} {r['max_relative_difference']:>13.1e} {load:>13.2f}")
+        print(f"{r['threads']:>7} {r['unbatched_s']:>12.2f} ({r['unbatched_search_s']:>5.2f}) "
+              f"{r['batched_s']:>10.2f} ({r['batched_search_s']:>5.2f}) {r['speedup']:>8.2f} "
+              f"{r['max_relative_difference']:>13.1e} {load:>13.2f}")
     result = {"options": vars(a), "vertices": n, "rows": rows, "machine": machine_info()}
     save_json(out / ("bench_estimation_batch_quick.json" if a.quick else
                      "bench_estimation_batch.json"), result)
