@@ -205,8 +205,8 @@ class BatchClothRollout(torch.nn.Module):
             if batch_size is not None and batch_size != len(scenes):
                 raise ValueError(f"batch_size {batch_size} disagrees with the {len(scenes)} "
                                  "scenes given")
-            self.scenes, self.scene, self.batch_size = scenes, scenes[0] if scenes else None, \
-                len(scenes)
+            self.scenes, self.batch_size = scenes, len(scenes)
+            self.scene = scenes[0] if scenes else None
             self._simulator(len(scenes))  # checks the scenes at once
         self.last_states = None
 
