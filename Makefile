@@ -6,7 +6,7 @@ PY := $(DIFFCLOTH_VENV)/bin/python
 LATEST_VENV := .venv-latest
 CPP_SOURCES = $(shell git ls-files 'csrc/*.h' 'csrc/*.cpp' 'tests/cpp/*.h' 'tests/cpp/*.cpp' 2>/dev/null || find csrc tests/cpp -name '*.h' -o -name '*.cpp')
 
-.PHONY: setup test test-fast test-latest constraints demo bench lint format clean
+.PHONY: setup test test-fast test-latest constraints demo bench reproduce reproduce-quick lint format clean
 
 setup:
 	@bash scripts/setup.sh
@@ -33,6 +33,16 @@ demo: setup
 
 bench: setup
 	$(PY) benchmarks/bench_step.py
+
+# Rerun every experiment and benchmark that README.md and docs/ quote into results/reproduce/
+# (one JSON per part, reproduce.json with the machine and the commit; ARGS=--quick for the
+# reduced run, ARGS="--only NAME ..." for some parts). Then
+# `$(PY) experiments/reproduce.py --update-docs --from results/reproduce` rewrites the tables.
+reproduce: setup
+	$(PY) experiments/reproduce.py $(ARGS)
+
+reproduce-quick: setup
+	$(PY) experiments/reproduce.py --quick $(ARGS)
 
 # Style: ruff on the Python, clang-format (check mode) on the C++.
 lint: setup

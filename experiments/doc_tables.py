@@ -1,0 +1,302 @@
+"""The figure tables of README.md and docs/*.md, rendered from JSON.
+
+Every figure table in the documentation sits between two markers,
+
+    <!-- table:NAME source=docs/FILE.json -->
+    | ... the table ... |
+    <!-- /table:NAME -->
+
+and its text is a function of the JSON named by ``source``: :func:`render` gives it, and
+:func:`update_text` rewrites every table of a document from its source. Two kinds of source:
+
+* a run's own JSON, written by an experiment or benchmark script (the fold, the throw over five
+  seeds): the table is computed from the run's results by a function of :data:`RENDERERS`;
+* a table file (``docs/tables/*.json``, ``{"tables": {NAME: {"header", "rule", "rows"}}}``)
+  holding the cells of tables whose run's JSON was not kept: the figures as measured, each
+  table with the command that measured it where the document names one.
+
+Tables that hold no figures (option lists, file lists, scene descriptions) need no marker;
+their header rows are listed in :data:`NON_FIGURE_HEADERS`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BEGIN = re.compile(r"^<!-- table:(?P<name>[A-Za-z0-9_.-]+) source=(?P<source>\S+) -->$")
+END = "<!-- /table:{name} -->"
+
+# Header rows of the tables that hold no figures: they need no marker.
+NON_FIGURE_HEADERS = frozenset({
+    "| name | what it is |",
+    "| layer | folder | knows about |",
+    "| use | setting | why |",
+    "| group | parameters | lr |",
+    "| module | what it holds |",
+    "| | |",
+    "| value | rule |",
+    "| key | unit | default | meaning; ArcSim compatibility |",
+})
+
+
+def documents(root: Path = ROOT) -> list[Path]:
+    """README.md and docs/*.md (not the tutorials)."""
+    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+
+
+@dataclass
+class Block:
+    """One marked table: its name, its source (relative to the repository root) and the
+    lines between its markers (``start`` and ``end`` index the marker lines)."""
+
+    name: str
+    source: str
+    start: int
+    end: int
+    body: list[str]
+
+
+def blocks(text: str) -> list[Block]:
+    """The marked tables of a document, in order; a marker without its end, an end without
+    its start, a name used twice or a marker inside another raise ``ValueError``."""
+    lines = text.split("\n")
+    found, names, open_block = [], set(), None
+    for i, line in enumerate(lines):
+        m = BEGIN.match(line.strip())
+        if m:
+            if open_block is not None:
+                raise ValueError(f"line {i + 1}: table marker {m['name']!r} inside "
+                                 f"{open_block[0]!r}")
+            if m["name"] in names:
+                raise ValueError(f"line {i + 1}: table name {m['name']!r} used twice")
+            names.add(m["name"])
+            open_block = (m["name"], m["source"], i)
+        elif line.strip().startswith("<!-- /table:"):
+            if open_block is None or line.strip() != END.format(name=open_block[0]):
+                raise ValueError(f"line {i + 1}: {line.strip()} without its start")
+            name, source, start = open_block
+            found.append(Block(name, source, start, i, lines[start + 1:i]))
+            open_block = None
+    if open_block is not None:
+        raise ValueError(f"table {open_block[0]!r} has no end marker")
+    return found
+
+
+def tables(text: str) -> list[tuple[int, list[str]]]:
+    """Every Markdown table outside code fences: (index of its first line, its lines)."""
+    lines, found, fence, i = text.split("\n"), [], False, 0
+    while i < len(lines):
+        if lines[i].lstrip().startswith("```"):
+            fence = not fence
+        if not fence and lines[i].startswith("|"):
+            j = i
+            while j < len(lines) and lines[j].startswith("|"):
+                j += 1
+            found.append((i, lines[i:j]))
+            i = j
+            continue
+        i += 1
+    return found
+
+
+def unmarked_figure_tables(text: str) -> list[str]:
+    """The header rows of the figure tables of a document that sit between no markers."""
+    inside = set()
+    for b in blocks(text):
+        inside.update(range(b.start, b.end + 1))
+    return [rows[0] for start, rows in tables(text)
+            if start not in inside and rows[0].strip() not in NON_FIGURE_HEADERS]
+
+
+# --- cells --------------------------------------------------------------------------------
+
+def split_row(line: str) -> list[str]:
+    """The cells of one table row (``|`` inside backticks or escaped as ``\\|`` is text)."""
+    line = line.strip()
+    if not (line.startswith("|") and line.endswith("|")):
+        raise ValueError(f"not a table row: {line!r}")
+    cells, cell, code, i = [], "", False, 1
+    body = line[1:-1]
+    for i, ch in enumerate(body):
+        if ch == "`":
+            code = not code
+        if ch == "|" and not code and (i == 0 or body[i - 1] != "\\"):
+            cells.append(cell)
+            cell = ""
+        else:
+            cell += ch
+    cells.append(cell)
+    return [c.strip() for c in cells]
+
+
+def join_row(cells: list[str]) -> str:
+    """A table row of ``cells`` (an empty cell is one space)."""
+    return "|" + "|".join(f" {c} " if c else " " for c in cells) + "|"
+
+
+def render_cells(table: dict) -> list[str]:
+    """A table file's table: its header, rule (the alignment row, as written) and rows."""
+    return [join_row(table["header"]), table["rule"], *(join_row(r) for r in table["rows"])]
+
+
+def table_from_lines(lines: list[str]) -> dict:
+    """The table-file form of a Markdown table (its cells), checked to render back exactly."""
+    table = {"header": split_row(lines[0]), "rule": lines[1],
+             "rows": [split_row(line) for line in lines[2:]]}
+    if render_cells(table) != lines:
+        raise ValueError(f"table {lines[0]!r} does not render back to its text")
+    return table
+
+
+# --- tables computed from a run's JSON ----------------------------------------------------
+
+def _fold(data: dict) -> list[str]:
+    """docs/fold.md's table: the one experiments/fold.py writes into its JSON."""
+    return data["table"].strip().split("\n")
+
+
+def _spread(values, fmt) -> str:
+    """``median (min-max)`` of the values, each through ``fmt``."""
+    return f"{fmt(statistics.median(values))} ({fmt(min(values))}-{fmt(max(values))})"
+
+
+def _samples(v) -> str:
+    return f"{v:g}"
+
+
+def _error(v) -> str:
+    return f"{v:.1f}"
+
+
+def _seed_rows(run: dict, name: str, label: str, optimizer: str) -> list[str]:
+    """The rows of one ``motion_control.py --seeds`` run (its JSON ``motion_control_seeds``)."""
+    method = run["methods"][name]
+    seeds = sorted(method["seeds"], key=int)
+    budget = method["budget"]
+    reached = [method["samples_to_target"][s] for s in seeds]
+    best = [method["best_error"][s] for s in seeds]
+    shown = [str(h) if h is not None else f">{budget}" for h in reached]
+    counted = [h if h is not None else budget + 1 for h in reached]
+    med = statistics.median(counted)
+    med_text = _samples(med) if med <= budget else f">{budget}"
+    lo, hi = min(counted), max(counted)
+    span = f"{lo}-{hi}" if hi <= budget else f"{lo}->{budget}"
+    samples_run, wall = method["samples_run"], method["wall_time"]
+    within = sum(h is not None for h in reached)
+    return [f"| {label} | {optimizer} | {method['target']:g} / {budget} | {', '.join(shown)} | "
+            f"**{med_text}** ({span}) | {within} of {len(seeds)} | "
+            f"{', '.join(_error(b) for b in best)} | {_spread(best, _error)} | {samples_run} | "
+            f"{wall:.0f} |"]
+
+
+def _throw_seeds(data: dict) -> list[str]:
+    """docs/motion_control.md's five-seed table: ours and ours + FC from their runs' JSON
+    (``data["runs"]``), then the earlier method's rows kept as cells (``data["earlier"]``)."""
+    lines = ["| method | optimizer | target % / budget | samples to the target, seeds 0-4 | "
+             "median (min-max) | seeds within the budget | best error % (at the stop), "
+             "seeds 0-4 | median (min-max) | samples run (all seeds) | wall s (all seeds) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for run, name, label in ((data["runs"]["ours"], "ours", "ours"),
+                             (data["runs"]["ours_fc"], "ours_fc", "ours + FC")):
+        lines += _seed_rows(run, name, label, run["settings"]["optimizer"].replace("_", " "))
+    lines += [join_row(r) for r in data.get("earlier", [])]
+    return lines
+
+
+def throw_seeds_source(ours: dict, ours_fc: dict, earlier: list | None = None) -> dict:
+    """The throw table's source from the two runs' ``motion_control_seeds.json``."""
+    for run, name in ((ours, "ours"), (ours_fc, "ours_fc")):
+        if name not in run.get("methods", {}) or run["settings"].get("seeds") is None:
+            raise ValueError(f"not a --seeds run of {name}")
+    return {"runs": {"ours": ours, "ours_fc": ours_fc}, "earlier": earlier or []}
+
+
+def _scene(items: list[dict], scene: str) -> dict:
+    try:
+        return next(x for x in items if x["scene"] == scene)
+    except StopIteration:
+        raise ValueError(f"no scene {scene!r} in the accuracy study") from None
+
+
+def _cost(scene: str):
+    """docs/accuracy.md's accuracy-against-cost table of one scene, from
+    experiments/accuracy_vs_cost.py's JSON: the settings by cost, the Pareto front marked."""
+    def table(data: dict) -> list[str]:
+        sc = _scene(data["forward"], scene)
+        default = next(r for r in sc["settings"] if r["default"])["cost"]
+        lines = ["| setting | E(X) % | final state % | s per simulated s | x the default's cost "
+                 "| on the front |", "|---|---|---|---|---|---|"]
+        for r in sorted(sc["settings"], key=lambda r: r["cost"]):
+            front = "yes" if r["label"] in sc["pareto"] else ""
+            lines.append(f"| {r['label']} | {100 * r['ex']:.2f} | {100 * r['final']:.2f} | "
+                         f"{r['cost']:.3f} | {r['cost'] / default:.2f} | {front} |")
+        return lines
+    return table
+
+
+def _backward(scene: str):
+    """docs/accuracy.md's gradient table of one scene, from accuracy_vs_cost.py's JSON."""
+    def table(data: dict) -> list[str]:
+        g = _scene(data["gradients"], scene)
+        lines = ["| backward | error against central FD | against the exact backward | "
+                 "backward ms |", "|---|---|---|---|"]
+        lines += [f"| {m['method']} | {m['error_vs_fd']:.2e} | {m['error_vs_exact']:.2e} | "
+                  f"{1000 * m['backward_s']:.1f} |" for m in g["methods"]]
+        return lines
+    return table
+
+
+# name: (render, result files of a reproduce run it is made of, relative to its folder)
+RENDERERS = {
+    "fold": (_fold, ("fold/fold.json",)),
+    **{f"cost-{sc}": (_cost(sc), ("accuracy/accuracy_vs_cost.json",))
+       for sc in ("wind", "sphere", "pyramid")},
+    **{f"backward-{sc}": (_backward(sc), ("accuracy/accuracy_vs_cost.json",))
+       for sc in ("wind", "sphere", "pyramid")},
+    "throw-seeds": (_throw_seeds, ("table3_seeds_ours/motion_control_seeds.json",
+                                   "table3_seeds_fc/motion_control_seeds.json")),
+}
+
+
+def render(name: str, data: dict) -> list[str]:
+    """The lines of table ``name`` from its source's JSON ``data``."""
+    if name in RENDERERS:
+        return RENDERERS[name][0](data)
+    try:
+        table = data["tables"][name]
+    except (KeyError, TypeError):
+        raise ValueError(f"table {name!r}: its source holds no table of that name") from None
+    return render_cells(table)
+
+
+def load_source(source: str, root: Path = ROOT) -> dict:
+    path = root / source
+    if not path.is_file():
+        raise ValueError(f"table source {source} does not exist")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def update_text(text: str, root: Path = ROOT) -> str:
+    """``text`` with every marked table rendered from its source."""
+    lines = text.split("\n")
+    for b in reversed(blocks(text)):
+        lines[b.start + 1:b.end] = render(b.name, load_source(b.source, root))
+    return "\n".join(lines)
+
+
+def source_from_results(name: str, source: dict, results: Path) -> dict:
+    """Table ``name``'s new source from a reproduce run's folder ``results``: its result files
+    read from there (the earlier rows of the throw kept from ``source``)."""
+    files = [results / f for f in RENDERERS[name][1]]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        raise ValueError(f"table {name!r}: {', '.join(missing)} not found")
+    runs = [json.loads(f.read_text(encoding="utf-8")) for f in files]
+    if name == "throw-seeds":
+        return throw_seeds_source(*runs, earlier=source.get("earlier"))
+    return runs[0]
