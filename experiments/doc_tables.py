@@ -251,9 +251,76 @@ def _backward(scene: str):
     return table
 
 
+def _estimation(data: dict) -> list[str]:
+    """A Table 2 table, mean (std) over fabrics: material_estimation.py's own formatter."""
+    from diffcloth.estimation.experiment import format_table
+
+    return format_table(data).split("\n")
+
+
+def _estimation_per_fabric(first: str):
+    """Table 2 per fabric (or sequence, the first column's name): each method's errors."""
+    def table(data: dict) -> list[str]:
+        from diffcloth.estimation.experiment import COLUMNS, HEADERS
+
+        lines = [f"| {first} | method | " + " | ".join(HEADERS[1:]) + " |",
+                 "|---" * (len(HEADERS) + 1) + "|"]
+        for fabric in data["fabrics"]:
+            for entry in fabric["methods"].values():
+                cells = ["-" if entry.get(c) is None else f"{100 * entry[c]:.3g}"
+                         for c in COLUMNS[1:]]
+                lines.append(f"| {fabric['fabric']} | {entry['label']} | " + " | ".join(cells)
+                             + " |")
+        return lines
+    return table
+
+
+def _memory(data: dict) -> list[str]:
+    """README's checkpointing table from benchmarks/bench_memory.py's JSON: the medians over
+    its rounds, the ratios to the whole graph's (medians of each round's ratios)."""
+    summary = {(s["mesh"], s["checkpoint_every"], s["keep_factors"]): s
+               for s in data["summary"]}
+    configs = ((10, True), (None, False), (10, False))
+    lines = ["| 100 steps with backward | whole graph | `checkpoint_every=10` | "
+             "`keep_factors=False` | both |", "|---|---|---|---|---|"]
+    meshes = sorted({s["mesh"] for s in data["summary"]}, key=lambda m: int(m.split("x")[0]))
+    for mesh in meshes:
+        plain = summary.get((mesh, None, True))
+        if plain is None:
+            continue
+        cells = [summary.get((mesh, *c)) for c in configs]
+        lines.append(f"| {mesh} peak memory | {plain['peak_rss_mib']:.0f} MiB | " + " | ".join(
+            f"{c['peak_rss_mib']:.0f} MiB (x{c['memory_over_plain']:.2g})" if c else ""
+            for c in cells) + " |")
+        lines.append(f"| {mesh} time, CPU time | {plain['total_s']:.2f} s, "
+                     f"{plain['total_cpu_s']:.2f} s | " + " | ".join(
+                         f"x{c['time_over_plain']:.2f}, x{c['cpu_time_over_plain']:.2f}"
+                         if c else "" for c in cells) + " |")
+    for mesh in meshes:
+        if (mesh, None, True) in summary:
+            continue
+        rows = [r for r in data["rows"] if r["mesh"] == mesh]
+        factor_gib = max(r["factor_mib_after_forward"] / r["factors_after_forward"]
+                         for r in rows) * data["steps"] / 1024
+        got = [summary.get((mesh, *c)) for c in configs]
+        lines.append(join_row([f"{mesh} peak memory, time",
+                               f"not run (factors alone {factor_gib:.1f} GiB)",
+                               *(f"{c['peak_rss_mib']:.0f} MiB, {c['total_s']:.1f} s" if c
+                                 else "" for c in got)]))
+    return lines
+
+
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
+    "memory-checkpointing": (_memory, ("bench_memory/bench_memory.json",)),
+    "table2-fabrics": (_estimation, ("table2/material_estimation.json",)),
+    "table2-per-fabric": (_estimation_per_fabric("fabric"),
+                          ("table2/material_estimation.json",)),
+    "table2-reference": (_estimation,
+                         ("table2_reference/material_estimation_reference.json",)),
+    "table2-reference-sequences": (_estimation_per_fabric("sequence"), (
+        "table2_reference/material_estimation_reference.json",)),
     **{f"cost-{sc}": (_cost(sc), ("accuracy/accuracy_vs_cost.json",))
        for sc in ("wind", "sphere", "pyramid")},
     **{f"backward-{sc}": (_backward(sc), ("accuracy/accuracy_vs_cost.json",))
@@ -289,13 +356,13 @@ def update_text(text: str, root: Path = ROOT) -> str:
     return "\n".join(lines)
 
 
-def source_from_results(name: str, source: dict, results: Path) -> dict:
+def source_from_results(name: str, source: dict, results: Path) -> dict | None:
     """Table ``name``'s new source from a reproduce run's folder ``results``: its result files
-    read from there (the earlier rows of the throw kept from ``source``)."""
+    read from there (the earlier rows of the throw kept from ``source``); None when the run
+    did not make them (a run of some parts)."""
     files = [results / f for f in RENDERERS[name][1]]
-    missing = [str(f) for f in files if not f.is_file()]
-    if missing:
-        raise ValueError(f"table {name!r}: {', '.join(missing)} not found")
+    if not all(f.is_file() for f in files):
+        return None
     runs = [json.loads(f.read_text(encoding="utf-8")) for f in files]
     if name == "throw-seeds":
         return throw_seeds_source(*runs, earlier=source.get("earlier"))

@@ -41,7 +41,7 @@ PARTS = {
     "table2": ("experiments/material_estimation.py", ["--fabrics", "all", "--jobs", "2"],
                ["--quick"], "Table 2 over the ten fabrics (docs/material_estimation.md)"),
     "table2_reference": ("experiments/material_estimation.py", ["--reference", "--jobs", "2"],
-                         ["--reference", "--sequences", "camel", "--quick"],
+                         ["--reference", "--quick"],
                          "Table 2 on the paper's data (docs/material_estimation.md)"),
     "table3": ("experiments/motion_control.py", [], ["--quick", "--methods", "point_mass", "ours"],
                "Table 3, one run of each method (docs/motion_control.md)"),
@@ -128,10 +128,15 @@ def update_docs(results: Path | None, root: Path = ROOT, log=print) -> list[str]
             raise ValueError(f"{results} is a --quick run: its figures are not the documents'")
         for doc in doc_tables.documents(root):
             for b in doc_tables.blocks(doc.read_text(encoding="utf-8")):
-                if b.name in doc_tables.RENDERERS:
-                    old = doc_tables.load_source(b.source, root)
-                    new = doc_tables.source_from_results(b.name, old, results)
+                if b.name not in doc_tables.RENDERERS:
+                    continue
+                old = doc_tables.load_source(b.source, root)
+                new = doc_tables.source_from_results(b.name, old, results)
+                if new is None:
+                    log(f"[reproduce] {b.name}: not in {results}, kept")
+                elif new != old:
                     save_json(root / b.source, new, indent=1)
+                    log(f"[reproduce] {b.name}: {b.source} from {results}")
     changed = []
     for doc in doc_tables.documents(root):
         text = doc.read_text(encoding="utf-8")
@@ -144,7 +149,7 @@ def update_docs(results: Path | None, root: Path = ROOT, log=print) -> list[str]
 
 
 def build_parser() -> ArgumentParser:
-    p = ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="reproduce.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true",
                    help="each part in a reduced configuration (minutes in all)")
     p.add_argument("--only", nargs="+", metavar="NAME", default=None,

@@ -1,0 +1,169 @@
+"""The documents' figure tables come from JSON, and experiments/reproduce.py reruns them.
+
+Every figure table of README.md and docs/*.md sits between markers naming an existing source
+JSON, and rendering it from that JSON gives the committed text: a figure typed into a table by
+hand, without its JSON, fails here.
+"""
+
+import json
+import shutil
+import sys
+
+import pytest
+
+from scripts import ROOT, load_script
+
+reproduce = load_script("experiments", "reproduce")
+doc_tables = sys.modules["doc_tables"]
+
+DOCS = doc_tables.documents(ROOT)
+
+
+def _ids(paths):
+    return [str(p.relative_to(ROOT)) for p in paths]
+
+
+def test_the_documents_are_found():
+    names = _ids(DOCS)
+    assert "README.md" in names and "docs/motion_control.md" in names
+    assert sum(len(doc_tables.blocks(p.read_text())) for p in DOCS) >= 38
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=_ids(DOCS))
+def test_every_figure_table_is_marked_with_an_existing_source(doc):
+    text = doc.read_text(encoding="utf-8")
+    assert doc_tables.unmarked_figure_tables(text) == []
+    for b in doc_tables.blocks(text):
+        assert (ROOT / b.source).is_file(), f"{b.name}: {b.source} does not exist"
+        assert b.source.startswith("docs/") and b.source.endswith(".json")
+        assert b.body and all(line.startswith("|") for line in b.body), b.name
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=_ids(DOCS))
+def test_each_table_renders_from_its_committed_json_to_the_committed_text(doc):
+    text = doc.read_text(encoding="utf-8")
+    for b in doc_tables.blocks(text):
+        got = doc_tables.render(b.name, doc_tables.load_source(b.source, ROOT))
+        assert got == b.body, f"{doc.name}: table {b.name} differs from its JSON"
+    assert doc_tables.update_text(text, ROOT) == text
+
+
+def test_a_hand_typed_figure_is_found():
+    text = (ROOT / "docs" / "motion_control.md").read_text(encoding="utf-8")
+    edited = text.replace("| ours | trust region | 17 / 53 | 2, 3, 2, 3, 4 |",
+                          "| ours | trust region | 17 / 53 | 2, 3, 2, 3, 3 |")
+    assert edited != text
+    assert doc_tables.update_text(edited, ROOT) == text
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    b = next(b for b in doc_tables.blocks(readme) if b.name == "table1-all-qps")
+    typed = readme.replace(b.body[2], b.body[2].replace("5034", "5035"))
+    assert doc_tables.update_text(typed, ROOT) == readme
+
+
+def test_an_unmarked_figure_table_and_broken_markers_are_found():
+    table = "| mesh | ms |\n|---|---|\n| 16x16 | 2.5 |\n"
+    text = f"Intro.\n\n{table}\n| value | rule |\n|---|---|\n| a | b |\n"
+    assert doc_tables.unmarked_figure_tables(text) == ["| mesh | ms |"]
+    assert doc_tables.unmarked_figure_tables(f"```\n{table}```\n") == []
+    marked = f"<!-- table:t source=docs/x.json -->\n{table}<!-- /table:t -->\n"
+    assert doc_tables.unmarked_figure_tables(marked) == []
+    with pytest.raises(ValueError, match="no end marker"):
+        doc_tables.blocks(f"<!-- table:t source=docs/x.json -->\n{table}")
+    with pytest.raises(ValueError, match="without its start"):
+        doc_tables.blocks(f"{table}<!-- /table:t -->\n")
+    with pytest.raises(ValueError, match="used twice"):
+        doc_tables.blocks(marked + marked)
+    with pytest.raises(ValueError, match="does not exist"):
+        doc_tables.update_text(marked, ROOT)
+    with pytest.raises(ValueError, match="no table of that name"):
+        doc_tables.render("t", {"tables": {}})
+
+
+def test_cells_round_trip_with_code_and_empty_cells():
+    lines = ["| a | `x|y` | b \\| c |", "|---|---|---|", "| | 1 | |"]
+    table = doc_tables.table_from_lines(lines)
+    assert table["header"] == ["a", "`x|y`", "b \\| c"]
+    assert table["rows"] == [["", "1", ""]]
+    assert doc_tables.render_cells(table) == lines
+
+
+def test_the_throw_table_states_the_spread_over_five_seeds():
+    data = json.loads((ROOT / "docs" / "motion_control_seeds.json").read_text())
+    assert data["runs"]["ours"]["settings"]["seeds"] == [0, 1, 2, 3, 4]
+    assert data["runs"]["ours_fc"]["settings"]["seeds"] == [0, 1, 2, 3, 4]
+    lines = doc_tables.render("throw-seeds", data)
+    ours = next(line for line in lines if line.startswith("| ours | trust region"))
+    cells = doc_tables.split_row(ours)
+    per_seed = [int(c) for c in cells[3].split(", ")]
+    assert len(per_seed) == 5
+    assert cells[4] == f"**{sorted(per_seed)[2]}** ({min(per_seed)}-{max(per_seed)})"
+
+
+def test_quick_driver_runs_its_parts_and_goes_on_past_a_failing_one(tmp_path, monkeypatch,
+                                                                     capsys):
+    parts = dict(reproduce.PARTS)
+    parts["broken"] = ("experiments/no_such_script.py", [], [], "a part that fails")
+    monkeypatch.setattr(reproduce, "PARTS", parts)
+    rc = reproduce.main(["--quick", "--only", "broken", "fidelity", "--out", str(tmp_path)])
+    assert rc == 1
+    report = json.loads((tmp_path / "reproduce.json").read_text())
+    assert report["quick"] is True and report["failed"] == ["broken"]
+    assert report["machine"]["commit"] is not None and report["machine"]["cores"] >= 1
+    assert not report["parts"]["broken"]["ok"] and report["parts"]["broken"]["returncode"] != 0
+    fid = report["parts"]["fidelity"]
+    assert fid["ok"] and fid["returncode"] == 0 and "--quick" in fid["command"]
+    assert fid["json"] == ["fidelity/fidelity.json"]
+    result = json.loads((tmp_path / "fidelity" / "fidelity.json").read_text())
+    assert result["frames"] == 10
+    assert "failed: broken" in capsys.readouterr().err
+
+
+def _copy_docs(root):
+    shutil.copy(ROOT / "README.md", root / "README.md")
+    shutil.copytree(ROOT / "docs", root / "docs")
+
+
+def test_update_docs_from_a_run_rewrites_its_tables_and_their_sources(tmp_path):
+    root, results = tmp_path / "repo", tmp_path / "run"
+    root.mkdir()
+    _copy_docs(root)
+    (results / "fold").mkdir(parents=True)
+    fold = json.loads((ROOT / "docs" / "fold.json").read_text())
+    fold["table"] = fold["table"].replace("| scripted fold (semicircle) | 12.54 |",
+                                          "| scripted fold (semicircle) | 11.11 |")
+    assert "11.11" in fold["table"]
+    (results / "fold" / "fold.json").write_text(json.dumps(fold))
+    (results / "reproduce.json").write_text(json.dumps({"quick": False}))
+    changed = reproduce.update_docs(results, root=root, log=lambda *_: None)
+    assert changed == ["docs/fold.md"]
+    assert "| scripted fold (semicircle) | 11.11 |" in (root / "docs" / "fold.md").read_text()
+    assert json.loads((root / "docs" / "fold.json").read_text())["table"] == fold["table"]
+    assert reproduce.update_docs(None, root=root, log=lambda *_: None) == []
+    (results / "reproduce.json").write_text(json.dumps({"quick": True}))
+    with pytest.raises(ValueError, match="--quick run"):
+        reproduce.update_docs(results, root=root)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--only", "nosuch"], "unknown part"),
+    (["--only", "fidelity", "fidelity"], "twice"),
+    (["--from", "results"], "--from needs --update-docs"),
+    (["--update-docs", "--quick"], "runs nothing"),
+    (["--update-docs", "--from", "/nonexistent/run"], "holds no reproduce.json"),
+    (["--quick", "--out", "/proc/no/such/folder"], "cannot write"),
+    (["--bogus"], "unrecognized arguments"),
+])
+def test_bad_arguments_are_refused(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("reproduce.py: error:") and message in err
+
+
+def test_list_names_every_part_and_the_quick_commands(capsys, tmp_path):
+    assert reproduce.main(["--list", "--quick", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    for name, (script, *_rest) in reproduce.PARTS.items():
+        assert f"{name}: {ROOT / script}" in out
+    assert all(len(part[2]) > 0 for part in reproduce.PARTS.values())
