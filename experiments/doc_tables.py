@@ -251,6 +251,52 @@ def _backward(scene: str):
     return table
 
 
+def _stages(data: dict) -> list[str]:
+    """docs/accuracy.md's stage table: the default step's ``stage_ms`` of each scene of
+    accuracy_vs_cost.py (those of at least 0.005 ms by size; those that did not run)."""
+    lines = ["| scene | ms per default step, by stage | stages that did not run |",
+             "|---|---|---|"]
+    for sc in data["forward"]:
+        stages = next(r for r in sc["settings"] if r["default"])["stage_ms"]
+        ran = sorted(((v, k) for k, v in stages.items() if f"{v:.2f}" != "0.00"), reverse=True)
+        idle = [k for k, v in stages.items() if v == 0]
+        lines.append(f"| {sc['scene']} | {', '.join(f'{k} {v:.2f}' for v, k in ran)} | "
+                     f"{', '.join(idle)} |")
+    return lines
+
+
+FIDELITY_LABELS = {
+    "paper model": "the paper's model",
+    "direct stretching": "direct stretching stiffness (1)",
+    "absolute bending angle": "bending table at the absolute angle (2)",
+    "fresh geometry": "fresh geometry (3)",
+    "thickness impacts": "thickness impact rule (7)",
+    "no handle velocity term": "no handle velocity term (4)",
+    "no friction": "no friction (5)",
+    "no repulsion": "no repulsion (5)",
+    "integrated wind": "integrated wind force (13)",
+    "plain model": "plain model (defaults, no repulsion)",
+    "initial nv velocities": "start from demo_wind.obj's nv (6)",
+}
+
+
+def _fidelity(data: dict) -> list[str]:
+    """docs/arcsim_differences.md's ablation from experiments/fidelity.py's JSON: E(X) in % at
+    frame 1 / over 1-25 / over 1-50 per sequence, and the mean over 1-50."""
+    names = list(data["sequences"])
+    lines = ["| variant | " + " | ".join(names) + " | mean 1-50 % |",
+             "|---" * (len(names) + 2) + "|"]
+    for v in data["sequences"][names[0]]:
+        rows = [data["sequences"][n][v] for n in names]
+        cells = [f"{100 * r['frame1']:.5f} / {100 * r['e_1_25']:.4f} / {100 * r['e_1_50']:.4f}"
+                 for r in rows]
+        mean = 100 * statistics.mean(r["e_1_50"] for r in rows)
+        mean_text = f"{mean:.3g}" if mean >= 1 else f"{mean:.2g}"
+        lines.append(f"| {FIDELITY_LABELS.get(v, v)} | " + " | ".join(cells)
+                     + f" | {mean_text} |")
+    return lines
+
+
 def _estimation(data: dict) -> list[str]:
     """A Table 2 table, mean (std) over fabrics: material_estimation.py's own formatter."""
     from diffcloth.estimation.experiment import format_table
@@ -310,9 +356,26 @@ def _memory(data: dict) -> list[str]:
     return lines
 
 
+def _reproduce_times(data: dict) -> list[str]:
+    """README's table of a ``reproduce.py`` run's parts: wall and CPU seconds, the load."""
+    lines = ["| part | arguments | wall s | CPU s | load average at its start | result |",
+             "|---|---|---|---|---|---|"]
+    for name, part in data["parts"].items():
+        args = " ".join(a for a in part["command"][1:-2])
+        lines.append(f"| {name} | `{args}` | {part['wall_s']:.1f} | {part['cpu_s']:.1f} | "
+                     f"{part['load_average'][0]:.1f} | {'ok' if part['ok'] else 'failed'} |")
+    parts = data["parts"].values()
+    lines.append(f"| all | | {sum(p['wall_s'] for p in parts):.0f} | "
+                 f"{sum(p['cpu_s'] for p in parts):.0f} | | {len(data['failed'])} failed |")
+    return lines
+
+
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
+    "fidelity-ablation": (_fidelity, ("fidelity/fidelity.json",)),
+    "reproduce-quick": (_reproduce_times, ()),
+    "stage-times": (_stages, ("accuracy/accuracy_vs_cost.json",)),
     "memory-checkpointing": (_memory, ("bench_memory/bench_memory.json",)),
     "table2-fabrics": (_estimation, ("table2/material_estimation.json",)),
     "table2-per-fabric": (_estimation_per_fabric("fabric"),
@@ -361,7 +424,7 @@ def source_from_results(name: str, source: dict, results: Path) -> dict | None:
     read from there (the earlier rows of the throw kept from ``source``); None when the run
     did not make them (a run of some parts)."""
     files = [results / f for f in RENDERERS[name][1]]
-    if not all(f.is_file() for f in files):
+    if not files or not all(f.is_file() for f in files):
         return None
     runs = [json.loads(f.read_text(encoding="utf-8")) for f in files]
     if name == "throw-seeds":

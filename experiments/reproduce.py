@@ -19,6 +19,8 @@ copied to the committed source.
 from __future__ import annotations
 
 import json
+import os
+import resource
 import subprocess
 import sys
 import time
@@ -82,22 +84,32 @@ def command(name: str, quick: bool, out: Path) -> list[str]:
             "--out", str(out / name)]
 
 
+def _children_cpu() -> float:
+    """CPU seconds (user and system) of the finished subprocesses so far: with the wall time,
+    what a part would take on an idle machine (one that runs on one core at a time)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def run_part(name: str, quick: bool, out: Path, log) -> dict:
     """Run one part; its record (command, exit status, wall time, JSON files, error tail)."""
     cmd = command(name, quick, out)
     folder = output_dir(out / name)
     log(f"[reproduce] {name}: {' '.join(cmd[1:])}")
-    start = time.perf_counter()
+    load = [round(v, 2) for v in os.getloadavg()]
+    start, cpu = time.perf_counter(), _children_cpu()
     with open(folder / "stdout.txt", "w") as so, open(folder / "stderr.txt", "w") as se:
         rc = subprocess.run(cmd, cwd=ROOT, stdout=so, stderr=se).returncode
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, _children_cpu() - cpu
     files = sorted(str(p.relative_to(out)) for p in folder.rglob("*.json"))
-    record = {"command": cmd[1:], "returncode": rc, "wall_s": round(wall, 2), "json": files,
+    record = {"command": cmd[1:], "returncode": rc, "wall_s": round(wall, 2),
+              "cpu_s": round(cpu, 2), "load_average": load, "json": files,
               "ok": rc == 0 and bool(files)}
     if not record["ok"]:
         tail = (folder / "stderr.txt").read_text(errors="replace").strip().splitlines()[-5:]
         record["error"] = "\n".join(tail) or ("no JSON written" if rc == 0 else f"exit {rc}")
-    log(f"[reproduce] {name}: {'ok' if record['ok'] else 'FAILED'} in {wall:.1f} s")
+    log(f"[reproduce] {name}: {'ok' if record['ok'] else 'FAILED'} in {wall:.1f} s "
+        f"({cpu:.1f} CPU s)")
     return record
 
 
