@@ -297,6 +297,31 @@ def _fidelity(data: dict) -> list[str]:
     return lines
 
 
+def _resting_gradients(data: dict) -> list[str]:
+    """docs/contact.md's gradients through resting contact from experiments/stress.py's JSON
+    (``--perturb``): per damping and horizon the median [min, max] over the start and its
+    perturbations, and the free fall's gradient."""
+    base = data["gradient_growth"]
+    horizons = sorted({r["steps"] for r in base})
+    dampings = sorted({r["damping"] for r in base})
+    starts = 1 + len({r["seed"] for r in data.get("gradient_growth_perturbed", [])})
+    lines = ["| damping (s) | " + " | ".join([f"{horizons[0]} steps", *map(str, horizons[1:])])
+             + " |", "|---" * (len(horizons) + 1) + "|"]
+    for damping in dampings:
+        cells = []
+        for steps in horizons:
+            runs = [r["gradient"] for r in base + data.get("gradient_growth_perturbed", [])
+                    if r["steps"] == steps and r["damping"] == damping]
+            cells.append(f"{statistics.median(runs):.3g} [{min(runs):.3g}, {max(runs):.3g}]"
+                         if len(runs) > 1 else f"{runs[0]:.3g}")
+        label = "0 (the preset)" if damping == 0 else f"{damping:g}"
+        lines.append(f"| {label}, {starts} starts | " + " | ".join(cells) + " |")
+    free = {r["steps"]: r["gradient_collisions_off"] for r in base if r["damping"] == 0}
+    lines.append("| collisions off (free fall) | "
+                 + " | ".join(f"{free[h]:.3g}" for h in horizons) + " |")
+    return lines
+
+
 def _estimation(data: dict) -> list[str]:
     """A Table 2 table, mean (std) over fabrics: material_estimation.py's own formatter."""
     from diffcloth.estimation.experiment import format_table
@@ -373,6 +398,7 @@ def _reproduce_times(data: dict) -> list[str]:
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
+    "damping-sweep": (_resting_gradients, ("stress/stress.json",)),
     "fidelity-ablation": (_fidelity, ("fidelity/fidelity.json",)),
     "reproduce-quick": (_reproduce_times, ()),
     "stage-times": (_stages, ("accuracy/accuracy_vs_cost.json",)),

@@ -61,7 +61,7 @@ PARTS = {
                  "accuracy against cost (docs/accuracy.md)"),
     "stability": ("experiments/stability.py", [], ["--quick"],
                   "stability over dt, stiffness and wind (docs/accuracy.md)"),
-    "stress": ("experiments/stress.py", [], ["--quick"],
+    "stress": ("experiments/stress.py", ["--perturb", "4"], ["--quick", "--perturb", "1"],
                "the contact stress scenes (docs/contact.md)"),
     "bench_contact": ("benchmarks/bench_contact.py", [], ["--quick"],
                       "contact and friction timings (docs/contact.md)"),

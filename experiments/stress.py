@@ -34,7 +34,14 @@ import torch
 
 import diffcloth as dc
 from diffcloth import obstacles
-from diffcloth.runinfo import machine_info, positive_int, save_json, script_output_dir
+from diffcloth.runinfo import (
+    machine_info,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+    save_json,
+    script_output_dir,
+)
 
 F64 = torch.float64
 
@@ -201,9 +208,15 @@ def run(name: str, steps: int | None = None, check_every: int = 1) -> dict:
     return row
 
 
-def _resting_on_box(damping: float, collisions: bool) -> dc.Simulator:
-    cloth = dc.Cloth(dc.grid(10, 10, size=0.5, origin=(-0.25, -0.25, 0.05)),
-                     dc.Material.preset("gray-interlock", damping=damping))
+def _resting_on_box(damping: float, collisions: bool, perturbation: float = 0.0,
+                    seed: int = 0) -> dc.Simulator:
+    mesh = dc.grid(10, 10, size=0.5, origin=(-0.25, -0.25, 0.05))
+    velocity = None
+    if perturbation:  # seeded noise on every vertex's initial velocity
+        gen = torch.Generator().manual_seed(seed)
+        velocity = perturbation * torch.randn(mesh.vertices.shape, generator=gen, dtype=F64)
+    cloth = dc.Cloth(mesh, dc.Material.preset("gray-interlock", damping=damping),
+                     velocity=velocity)
     scene = dc.Scene(cloths=[cloth],
                      obstacles=[_obstacle(obstacles.box((0.4, 0.4, 0.4), (0.0, 0.0, -0.2)))],
                      frame_time=0.01, frame_steps=1, self_collision=False,
@@ -211,10 +224,12 @@ def _resting_on_box(damping: float, collisions: bool) -> dc.Simulator:
     return dc.Simulator(scene)
 
 
-def resting_gradient(steps: int, damping: float, collisions: bool = True) -> dict:
+def resting_gradient(steps: int, damping: float, collisions: bool = True,
+                     perturbation: float = 0.0, seed: int = 0) -> dict:
     """d(mean final height)/d(density) after ``steps`` steps of a 0.5 m cloth dropped 5 cm onto
-    a 0.4 m box and left resting (or falling freely with collisions disabled)."""
-    sim = _resting_on_box(damping, collisions)
+    a 0.4 m box and left resting (or falling freely with collisions disabled); with
+    ``perturbation`` (m/s), each vertex starts at a seeded normal velocity of that spread."""
+    sim = _resting_on_box(damping, collisions, perturbation, seed)
     params = sim.parameters()
     rho = params.density.detach().clone().requires_grad_()
     with warnings.catch_warnings():
@@ -223,7 +238,7 @@ def resting_gradient(steps: int, damping: float, collisions: bool = True) -> dic
     height = x[-1][:, 2].mean()
     (grad,) = torch.autograd.grad(height, rho)
     return dict(steps=steps, damping=damping, collisions=collisions, gradient=float(grad),
-                height=float(height.detach()))
+                height=float(height.detach()), perturbation=perturbation, seed=seed)
 
 
 def gradient_growth(horizons, dampings=(0.0, 0.01)) -> list[dict]:
@@ -236,6 +251,13 @@ def gradient_growth(horizons, dampings=(0.0, 0.01)) -> list[dict]:
             on["ratio"] = abs(on["gradient"]) / max(abs(off["gradient"]), 1e-300)
             rows.append(on)
     return rows
+
+
+def perturbed_gradients(horizons, seeds, perturbation: float,
+                        dampings=(0.0, 0.01)) -> list[dict]:
+    """The resting contact's gradients (collisions on) from perturbed starts, one per seed."""
+    return [resting_gradient(steps, damping, perturbation=perturbation, seed=seed)
+            for seed in seeds for damping in dampings for steps in horizons]
 
 
 def print_table(rows, grads):
@@ -261,25 +283,33 @@ def print_table(rows, grads):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small scenes, 40 steps each")
-    ap.add_argument("--scenes", nargs="+", choices=list(SCENES), default=None)
+    ap.add_argument("--scenes", nargs="*", choices=list(SCENES), default=None,
+                    help="the scenes (default: all; none with an empty list)")
     ap.add_argument("--steps", type=positive_int, default=None, help="steps per scene")
     ap.add_argument("--no-gradients", action="store_true", help="skip the gradient study")
+    ap.add_argument("--perturb", type=nonnegative_int, default=0, metavar="N",
+                    help="the gradient study also from N perturbed starts (seeds 1..N)")
+    ap.add_argument("--perturb-size", type=positive_float, default=1e-12, metavar="M/S",
+                    help="the spread of each vertex's initial velocity in a perturbed start")
     ap.add_argument("--out", default="results", help="folder for stress.json")
     args = ap.parse_args(argv)
     out = script_output_dir(args.out)
-    names = args.scenes or (QUICK if args.quick else list(SCENES))
+    names = args.scenes if args.scenes is not None else (QUICK if args.quick else list(SCENES))
     steps = args.steps or (40 if args.quick else None)
     rows = []
     for name in names:
         rows.append(run(name, steps))
         print(f"  {name}: done in {rows[-1]['seconds_per_step'] * rows[-1]['steps']:.1f} s",
               flush=True)
-    grads = []
+    grads, perturbed = [], []
+    horizons = (100, 200) if args.quick else (200, 300, 400, 1000)
     if not args.no_gradients:
-        grads = gradient_growth((100, 200) if args.quick else (200, 300, 400, 1000))
+        grads = gradient_growth(horizons)
+        perturbed = perturbed_gradients(horizons, range(1, args.perturb + 1), args.perturb_size)
     print_table(rows, grads)
     save_json(out / "stress.json", dict(machine=machine_info(), threads=torch.get_num_threads(),
-                                        scenes=rows, gradient_growth=grads))
+                                        scenes=rows, gradient_growth=grads,
+                                        gradient_growth_perturbed=perturbed))
     print(f"wrote {out / 'stress.json'}")
     return rows, grads
 

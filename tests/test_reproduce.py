@@ -99,6 +99,17 @@ def test_the_throw_table_states_the_spread_over_five_seeds():
     assert cells[4] == f"**{sorted(per_seed)[2]}** ({min(per_seed)}-{max(per_seed)})"
 
 
+def test_stress_perturbed_starts_are_seeded_and_move_the_contact():
+    stress = load_script("experiments", "stress")
+    base = stress.resting_gradient(3, 0.0)
+    again = stress.resting_gradient(3, 0.0, perturbation=1e-6, seed=1)
+    rows = stress.perturbed_gradients([3], [1, 2], 1e-6, dampings=(0.0,))
+    assert [r["seed"] for r in rows] == [1, 2]
+    assert rows[0]["gradient"] == again["gradient"] and rows[0]["height"] == again["height"]
+    assert rows[0]["height"] != base["height"] and rows[1]["height"] != rows[0]["height"]
+    assert base["perturbation"] == 0.0
+
+
 def test_quick_driver_runs_its_parts_and_goes_on_past_a_failing_one(tmp_path, monkeypatch,
                                                                      capsys):
     parts = dict(reproduce.PARTS)
