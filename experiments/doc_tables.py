@@ -421,13 +421,18 @@ RENDERERS = {
 
 def render(name: str, data: dict) -> list[str]:
     """The lines of table ``name`` from its source's JSON ``data``."""
-    if name in RENDERERS:
-        return RENDERERS[name][0](data)
-    try:
-        table = data["tables"][name]
-    except (KeyError, TypeError):
-        raise ValueError(f"table {name!r}: its source holds no table of that name") from None
-    return render_cells(table)
+    if is_table_file(data):
+        if name not in data["tables"]:
+            raise ValueError(f"table {name!r}: its source holds no table of that name")
+        return render_cells(data["tables"][name])
+    if name not in RENDERERS:
+        raise ValueError(f"table {name!r}: its source holds no table of that name")
+    return RENDERERS[name][0](data)
+
+
+def is_table_file(data: dict) -> bool:
+    """Whether ``data`` is a table file (cells), not a run's JSON."""
+    return isinstance(data, dict) and isinstance(data.get("tables"), dict)
 
 
 def load_source(source: str, root: Path = ROOT) -> dict:

@@ -143,6 +143,8 @@ def update_docs(results: Path | None, root: Path = ROOT, log=print) -> list[str]
                 if b.name not in doc_tables.RENDERERS:
                     continue
                 old = doc_tables.load_source(b.source, root)
+                if doc_tables.is_table_file(old):  # its cells, from no run's JSON
+                    continue
                 new = doc_tables.source_from_results(b.name, old, results)
                 if new is None:
                     log(f"[reproduce] {b.name}: not in {results}, kept")
