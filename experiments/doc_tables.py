@@ -9,11 +9,12 @@ Every figure table in the documentation sits between two markers,
 and its text is a function of the JSON named by ``source``: :func:`render` gives it, and
 :func:`update_text` rewrites every table of a document from its source. Two kinds of source:
 
-* a run's own JSON, written by an experiment or benchmark script (the fold, the throw over five
-  seeds): the table is computed from the run's results by a function of :data:`RENDERERS`;
+* a run's own JSON, written by an experiment or benchmark script (fidelity, Table 2, accuracy
+  against cost, memory, the fold, the throw over five seeds, resting contact): the table is
+  computed from the run's results by a function of :data:`RENDERERS`;
 * a table file (``docs/tables/*.json``, ``{"tables": {NAME: {"header", "rule", "rows"}}}``)
-  holding the cells of tables whose run's JSON was not kept: the figures as measured, each
-  table with the command that measured it where the document names one.
+  holding the cells of tables whose run's JSON was not kept: the figures as measured (the
+  document names the command beside each table).
 
 Tables that hold no figures (option lists, file lists, scene descriptions) need no marker;
 their header rows are listed in :data:`NON_FIGURE_HEADERS`.

@@ -99,6 +99,19 @@ def test_the_throw_table_states_the_spread_over_five_seeds():
     assert cells[4] == f"**{sorted(per_seed)[2]}** ({min(per_seed)}-{max(per_seed)})"
 
 
+def test_the_resting_contact_table_states_the_spread_over_the_starts():
+    base = [dict(steps=h, damping=d, gradient=-1.0 - h / 1000, gradient_collisions_off=-h / 10,
+                 seed=0) for d in (0.0, 0.01) for h in (200, 400)]
+    perturbed = [dict(steps=h, damping=d, gradient=-1.0 - h / 1000 + s / 100, seed=s)
+                 for s in (1, 2, 3, 4) for d in (0.0, 0.01) for h in (200, 400)]
+    lines = doc_tables.render("damping-sweep", {"gradient_growth": base,
+                                                "gradient_growth_perturbed": perturbed})
+    assert lines[0] == "| damping (s) | 200 steps | 400 |"
+    assert lines[2] == "| 0 (the preset), 5 starts | -1.18 [-1.2, -1.16] | -1.38 [-1.4, -1.36] |"
+    assert lines[3].startswith("| 0.01, 5 starts | -1.18 [-1.2, -1.16] |")
+    assert lines[4] == "| collisions off (free fall) | -20 | -40 |"
+
+
 def test_stress_perturbed_starts_are_seeded_and_move_the_contact():
     stress = load_script("experiments", "stress")
     base = stress.resting_gradient(3, 0.0)
