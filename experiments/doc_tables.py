@@ -301,7 +301,8 @@ def _fidelity(data: dict) -> list[str]:
 def _resting_gradients(data: dict) -> list[str]:
     """docs/contact.md's gradients through resting contact from experiments/stress.py's JSON
     (``--perturb``): per damping and horizon the median [min, max] over the start and its
-    perturbations, and the free fall's gradient."""
+    perturbations with their spread (max - min over the median's size), and the free fall's
+    gradient."""
     base = data["gradient_growth"]
     horizons = sorted({r["steps"] for r in base})
     dampings = sorted({r["damping"] for r in base})
@@ -313,13 +314,14 @@ def _resting_gradients(data: dict) -> list[str]:
         for steps in horizons:
             runs = [r["gradient"] for r in base + data.get("gradient_growth_perturbed", [])
                     if r["steps"] == steps and r["damping"] == damping]
-            cells.append(f"{statistics.median(runs):.3g} [{min(runs):.3g}, {max(runs):.3g}]"
-                         if len(runs) > 1 else f"{runs[0]:.3g}")
+            med, lo, hi = statistics.median(runs), min(runs), max(runs)
+            cells.append(f"{med:#.3g} [{lo:#.3g}, {hi:#.3g}], spread {(hi - lo) / abs(med):.0e}"
+                         if len(runs) > 1 else f"{med:#.3g}")
         label = "0 (the preset)" if damping == 0 else f"{damping:g}"
         lines.append(f"| {label}, {starts} starts | " + " | ".join(cells) + " |")
     free = {r["steps"]: r["gradient_collisions_off"] for r in base if r["damping"] == 0}
     lines.append("| collisions off (free fall) | "
-                 + " | ".join(f"{free[h]:.3g}" for h in horizons) + " |")
+                 + " | ".join(f"{free[h]:.2f}" for h in horizons) + " |")
     return lines
 
 

@@ -107,9 +107,10 @@ def test_the_resting_contact_table_states_the_spread_over_the_starts():
     lines = doc_tables.render("damping-sweep", {"gradient_growth": base,
                                                 "gradient_growth_perturbed": perturbed})
     assert lines[0] == "| damping (s) | 200 steps | 400 |"
-    assert lines[2] == "| 0 (the preset), 5 starts | -1.18 [-1.2, -1.16] | -1.38 [-1.4, -1.36] |"
-    assert lines[3].startswith("| 0.01, 5 starts | -1.18 [-1.2, -1.16] |")
-    assert lines[4] == "| collisions off (free fall) | -20 | -40 |"
+    assert lines[2] == ("| 0 (the preset), 5 starts | -1.18 [-1.20, -1.16], spread 3e-02 | "
+                        "-1.38 [-1.40, -1.36], spread 3e-02 |")
+    assert lines[3].startswith("| 0.01, 5 starts | -1.18 [-1.20, -1.16], spread 3e-02 |")
+    assert lines[4] == "| collisions off (free fall) | -20.00 | -40.00 |"
 
 
 def test_stress_perturbed_starts_are_seeded_and_move_the_contact():
