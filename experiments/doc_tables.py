@@ -389,7 +389,7 @@ def _reproduce_times(data: dict) -> list[str]:
     lines = ["| part | arguments | wall s | CPU s | load average at its start | result |",
              "|---|---|---|---|---|---|"]
     for name, part in data["parts"].items():
-        args = " ".join(a for a in part["command"][1:-2])
+        args = " ".join(part["command"][1:])
         lines.append(f"| {name} | `{args}` | {part['wall_s']:.1f} | {part['cpu_s']:.1f} | "
                      f"{part['load_average'][0]:.1f} | {'ok' if part['ok'] else 'failed'} |")
     parts = data["parts"].values()

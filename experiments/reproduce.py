@@ -92,7 +92,8 @@ def _children_cpu() -> float:
 
 
 def run_part(name: str, quick: bool, out: Path, log) -> dict:
-    """Run one part; its record (command, exit status, wall time, JSON files, error tail)."""
+    """Run one part; its record (the script and its arguments before ``--out OUT/name``, exit
+    status, wall and CPU time, load average, JSON files, error tail)."""
     cmd = command(name, quick, out)
     folder = output_dir(out / name)
     log(f"[reproduce] {name}: {' '.join(cmd[1:])}")
@@ -102,7 +103,7 @@ def run_part(name: str, quick: bool, out: Path, log) -> dict:
         rc = subprocess.run(cmd, cwd=ROOT, stdout=so, stderr=se).returncode
     wall, cpu = time.perf_counter() - start, _children_cpu() - cpu
     files = sorted(str(p.relative_to(out)) for p in folder.rglob("*.json"))
-    record = {"command": cmd[1:], "returncode": rc, "wall_s": round(wall, 2),
+    record = {"command": [PARTS[name][0], *cmd[2:-2]], "returncode": rc, "wall_s": round(wall, 2),
               "cpu_s": round(cpu, 2), "load_average": load, "json": files,
               "ok": rc == 0 and bool(files)}
     if not record["ok"]:

@@ -136,7 +136,8 @@ def test_quick_driver_runs_its_parts_and_goes_on_past_a_failing_one(tmp_path, mo
     assert report["machine"]["commit"] is not None and report["machine"]["cores"] >= 1
     assert not report["parts"]["broken"]["ok"] and report["parts"]["broken"]["returncode"] != 0
     fid = report["parts"]["fidelity"]
-    assert fid["ok"] and fid["returncode"] == 0 and "--quick" in fid["command"]
+    assert fid["ok"] and fid["returncode"] == 0
+    assert fid["command"] == ["experiments/fidelity.py", "--quick"]
     assert fid["json"] == ["fidelity/fidelity.json"]
     result = json.loads((tmp_path / "fidelity" / "fidelity.json").read_text())
     assert result["frames"] == 10
