@@ -13,11 +13,15 @@ against the fabric's true material; it writes ``material_estimation_reference.md
 The inputs (scene, observed trajectory, reference sequences) and the output folder are checked
 before any work: a mistake is one line on stderr and exit status 2. The JSON is rewritten after
 every method of every fabric, marked ``"partial": true`` until the run ends, so an interrupted
-run keeps what it finished; the report and figures come at the end.
+run keeps what it finished (``--resume`` runs only the rest); the report and figures come at the
+end. ``--backend ray`` runs the fabrics (or sequences) as Ray tasks (:mod:`diffcloth.distributed`,
+``docs/distributed.md``), on this machine or on the cluster of ``--address``.
 
 Examples::
 
     python experiments/material_estimation.py --reference --jobs 2
+    python experiments/material_estimation.py --reference --backend ray --address HOST:6379
+    python experiments/material_estimation.py --reference --backend ray --resume
     python experiments/material_estimation.py --reference --quick
     python experiments/material_estimation.py --quick
     python experiments/material_estimation.py --fabrics all --jobs 2 --iterations 100
@@ -32,7 +36,7 @@ from pathlib import Path
 
 import torch
 
-from diffcloth import MeshError, list_presets, load_scene
+from diffcloth import MeshError, distributed, list_presets, load_scene
 from diffcloth.builtin_scenes import wind_config_path
 from diffcloth.estimation import check_observed, load_observed
 from diffcloth.estimation import experiment as ex
@@ -107,6 +111,7 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads per process")
     p.add_argument("--jobs", type=positive_int, default=1,
                    help="fabrics run in parallel (processes)")
+    distributed.add_arguments(p, "fabrics (or sequences)")
     p.add_argument("--out", default="results", help="results folder")
     p.add_argument("--config", default=None, help="scene JSON (default: the embedded one)")
     p.add_argument("--observed", default=None,
@@ -137,6 +142,44 @@ def _saver(args, stem: str):
         results["settings"]["quick"] = args.quick
         ex.write_partial(results, Path(args.out), stem)
     return save
+
+
+def _runner(p: ArgumentParser, args, stem: str, kind: str, fit: dict):
+    """The job dispatch of ``--backend`` and ``--resume`` (None: ``--jobs``'s own): each
+    fabric (``kind`` "fabric") or sequence a task, labelled ``"<kind> <name>"``; with
+    ``--resume``, the records of ``<stem>.json`` in ``--out`` that have every method."""
+    if args.backend == "local" and not args.resume:
+        return None
+    done = {}
+    if args.resume:
+        try:
+            data = distributed.read_partial(Path(args.out) / f"{stem}.json",
+                                            {**fit, "methods": list(args.methods)})
+        except ValueError as e:
+            p.error(str(e))
+        for rec in (data or {}).get("fabrics", []):
+            if all(m in rec.get("methods", {}) for m in args.methods):
+                done[f"{kind} {rec['fabric']}"] = rec
+        print(f"--resume: {len(done)} finished ({', '.join(done) or 'none'})", flush=True)
+
+    def label(job):
+        return f"{kind} {job.get('name') or job.get('fabric') or 'observed'}"
+
+    try:
+        return distributed.make_runner(args.backend, label=label, done=done, jobs=args.jobs,
+                                       threads=args.threads, address=args.address,
+                                       max_retries=args.max_retries)
+    except ImportError as e:
+        p.error(str(e))
+
+
+def _dispatched(run):
+    """``run()``, a failed task's error (its fabric or sequence named) as the exit message."""
+    try:
+        return run()
+    except distributed.TaskError as e:
+        raise SystemExit(f"material_estimation.py: error: {e} (the finished ones are in the "
+                         "partial JSON; --resume runs the rest)") from None
 
 
 def _os_message(e: OSError) -> str:
@@ -219,7 +262,7 @@ def main(argv=None) -> dict:
         return results
     observed = check_inputs(p, args)
     if args.reference is not None:
-        return run_reference(args)
+        return run_reference(args, p)
     fabrics = list_presets() if args.fabrics == ["all"] else args.fabrics
     frames, score, iters, fd_iters = args.frames, args.score_frames, args.iterations, \
         args.fd_iterations
@@ -228,13 +271,15 @@ def main(argv=None) -> dict:
         frames, score, iters, fd_iters = 10, 25, 30, 1
         args.restarts, args.starts = [], 1
     torch.set_num_threads(args.threads)
-    results = ex.run_experiment(
+    fit = dict(frames=frames, score_frames=score, iterations=iters, lr=args.lr,
+               momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
+               fd_eps=args.fd_eps, restarts=list(args.restarts), starts=args.starts,
+               search_frames=args.search_frames)
+    runner = _runner(p, args, "material_estimation", "fabric", fit)
+    results = _dispatched(lambda: ex.run_experiment(
         fabrics=fabrics, methods=args.methods, jobs=args.jobs, threads=args.threads,
-        observed=observed, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
-        momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
-        fd_eps=args.fd_eps, config=args.config, restarts=list(args.restarts),
-        starts=args.starts, search_frames=args.search_frames, convention=args.convention,
-        on_progress=_saver(args, "material_estimation"))
+        observed=observed, config=args.config, convention=args.convention,
+        on_progress=_saver(args, "material_estimation"), runner=runner, **fit))
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out))
     print(ex.format_table(results))
@@ -243,7 +288,7 @@ def main(argv=None) -> dict:
     return results
 
 
-def run_reference(args) -> dict:
+def run_reference(args, p=None) -> dict:
     frames, score, iters, fd_iters = args.frames, args.score_frames, args.iterations, \
         args.fd_iterations
     names = args.sequences
@@ -253,12 +298,14 @@ def run_reference(args) -> dict:
         args.restarts, args.starts = [], 1
     torch.set_num_threads(args.threads)
     stem = "material_estimation_reference"
-    results = ex.run_reference(
+    fit = dict(frames=frames, score_frames=score, iterations=iters, lr=args.lr,
+               momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
+               fd_eps=args.fd_eps, restarts=list(args.restarts), starts=args.starts,
+               search_frames=args.search_frames)
+    runner = _runner(p or build_parser(), args, stem, "sequence", fit)
+    results = _dispatched(lambda: ex.run_reference(
         args.reference, methods=args.methods, jobs=args.jobs, threads=args.threads,
-        names=names, frames=frames, score_frames=score, iterations=iters, lr=args.lr,
-        momentum=args.momentum, threshold=args.threshold, fd_iterations=fd_iters,
-        fd_eps=args.fd_eps, restarts=list(args.restarts), starts=args.starts,
-        search_frames=args.search_frames, on_progress=_saver(args, stem))
+        names=names, on_progress=_saver(args, stem), runner=runner, **fit))
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out), stem=stem,
                             title="Material estimation on the paper's own sequences "

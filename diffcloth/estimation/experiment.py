@@ -180,8 +180,10 @@ def _results(settings: dict, per: list[dict], methods, t0: float, partial: bool)
             "start_errors": {p["fabric"]: p.get("start_errors") for p in per}, "fabrics": per}
 
 
-def _run_all(job, jobs_args: list[dict], jobs: int, settings: dict, methods, on_progress):
-    """``job`` over ``jobs_args`` (``jobs`` processes in parallel), the results in order.
+def _run_all(job, jobs_args: list[dict], jobs: int, settings: dict, methods, on_progress,
+             runner=None):
+    """``job`` over ``jobs_args`` (``jobs`` processes in parallel, or ``runner(job, jobs_args,
+    progress)``, e.g. :func:`diffcloth.distributed.make_runner`), the results in order.
     ``on_progress`` (if given) gets the partial results dict after every finished fabric, and
     in a single process also after every method of the fabric under way."""
     t0 = time.perf_counter()
@@ -192,7 +194,13 @@ def _run_all(job, jobs_args: list[dict], jobs: int, settings: dict, methods, on_
             on_progress(_results(settings, per + ([current] if current else []), methods, t0,
                                  partial=True))
 
-    if jobs > 1 and len(jobs_args) > 1:
+    if runner is not None:
+        def finished(done):
+            per[:] = done
+            report()
+
+        per = runner(job, jobs_args, finished)
+    elif jobs > 1 and len(jobs_args) > 1:
         import multiprocessing as mp
 
         done = {}
@@ -215,11 +223,12 @@ def _indexed(item):
 
 
 def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 1,
-                   observed=None, on_progress=None, **kwargs) -> dict:
+                   observed=None, on_progress=None, runner=None, **kwargs) -> dict:
     """Run :func:`run_fabric` for each fabric (default all ten), ``jobs`` processes in
     parallel with ``threads`` torch threads each, and aggregate mean/std per method.
     ``on_progress``: called with the results so far (``"partial": True``) after each fabric,
-    and in a single process after each method, e.g. to save them as the run goes."""
+    and in a single process after each method, e.g. to save them as the run goes.
+    ``runner``: dispatches the fabrics instead of ``jobs`` (:mod:`diffcloth.distributed`)."""
     torch.set_num_threads(threads)
     fabrics = list(fabrics or list_presets())
     settings = {"fabrics": fabrics, "methods": list(methods), "jobs": jobs, "threads": threads,
@@ -233,7 +242,7 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
             kwargs["progress"] = False  # no progress bars from the pool's processes
         jobs_args = [dict(fabric=f, methods=methods, threads=threads, **kwargs)
                      for f in fabrics]
-    return _run_all(_run_fabric_job, jobs_args, jobs, settings, methods, on_progress)
+    return _run_all(_run_fabric_job, jobs_args, jobs, settings, methods, on_progress, runner)
 
 
 def _run_reference_job(kwargs):
@@ -281,11 +290,11 @@ def load_reference_sequence(conf, frames_path, name: str):
 
 
 def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, names=None,
-                  on_progress=None, **kwargs) -> dict:
+                  on_progress=None, runner=None, **kwargs) -> dict:
     """Table 2 on the paper's own data: every sequence of ``folder``
     (:func:`reference_sequences`) fitted by each method from :func:`start_material`, its
     parameter errors against the conf's material, ``jobs`` processes in parallel.
-    ``on_progress``: as for :func:`run_experiment`."""
+    ``on_progress``, ``runner``: as for :func:`run_experiment`."""
     torch.set_num_threads(threads)
     seqs = reference_sequences(folder)
     if names:
@@ -297,7 +306,8 @@ def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, name
                 "jobs": jobs, "threads": threads, **kwargs}
     jobs_args = [dict(name=n, conf=c, frames_path=f, methods=methods, threads=threads,
                       progress=jobs == 1, **kwargs) for n, (c, f) in seqs.items()]
-    return _run_all(_run_reference_job, jobs_args, jobs, settings, methods, on_progress)
+    return _run_all(_run_reference_job, jobs_args, jobs, settings, methods, on_progress,
+                    runner)
 
 
 def _summarize(per: list[dict], methods) -> dict:
