@@ -51,13 +51,15 @@ class TaskError(RuntimeError):
 
 @dataclass
 class TaskTiming:
-    """Where and how long one task ran: ``seconds`` inside the worker (the job, after its
-    arguments arrived), ``latency`` from submission to the result back in the driver."""
+    """Where and how long one task ran: ``seconds`` of the job inside the worker, ``setup``
+    the worker's import of torch and diffcloth before it (nearly 0 in a worker that ran a task
+    before), ``latency`` from the submission to the result back in the driver."""
 
     label: str
     node: str
     pid: int
     seconds: float
+    setup: float
     latency: float
 
 
@@ -89,20 +91,23 @@ def connect(address: str | None = None, **init_kwargs):
     return ray
 
 
-def _run_job(fn, kwargs: dict, threads: int):
-    """In the worker: torch's threads, the extension, then the job; returns its result and
+def _run_job(job: bytes, kwargs: dict, threads: int):
+    """In the worker: torch's threads, the extension, the job function (unpickled here, so
+    that the import of its module counts in the setup), then the job; returns its result and
     where and how long it ran."""
     t0 = time.perf_counter()
+    import ray
     import torch
+    from ray import cloudpickle
 
     import diffcloth  # noqa: F401  (loads the compiled extension in this worker)
 
     torch.set_num_threads(threads)
+    fn = cloudpickle.loads(job)
+    t1 = time.perf_counter()
     result = fn(kwargs)
-    import ray
-
     node = ray.get_runtime_context().get_node_id()
-    return result, node, os.getpid(), time.perf_counter() - t0
+    return result, (node, os.getpid(), time.perf_counter() - t1, t1 - t0)
 
 
 def _by_value(fn) -> None:
@@ -149,12 +154,15 @@ def run_tasks(fn: Callable[[dict], object], tasks: Sequence[dict], labels: Seque
                          f"{max_retries}")
     ray = connect(address)
     _by_value(fn)
+    from ray import cloudpickle
+
+    job = ray.put(cloudpickle.dumps(fn))
     remote = ray.remote(_run_job)
     refs = {}
     sent = time.perf_counter()
     for i, (task, label) in enumerate(zip(tasks, labels)):
         ref = remote.options(num_cpus=threads, max_retries=max_retries, retry_exceptions=False,
-                             name=f"diffcloth: {label}").remote(fn, task, threads)
+                             name=f"diffcloth: {label}").remote(job, task, threads)
         refs[ref] = i
     results, failures, pending = {}, [], list(refs)
     try:
@@ -163,7 +171,7 @@ def run_tasks(fn: Callable[[dict], object], tasks: Sequence[dict], labels: Seque
             for ref in ready:
                 i = refs[ref]
                 try:
-                    result, node, pid, seconds = ray.get(ref)
+                    result, where = ray.get(ref)
                 except ray.exceptions.RayTaskError as e:  # the job raised
                     failures.append((i, e.cause if e.cause is not None else e))
                     continue
@@ -172,8 +180,7 @@ def run_tasks(fn: Callable[[dict], object], tasks: Sequence[dict], labels: Seque
                     continue
                 results[i] = result
                 if timings is not None:
-                    timings.append(TaskTiming(labels[i], node, pid, seconds,
-                                              time.perf_counter() - sent))
+                    timings.append(TaskTiming(labels[i], *where, time.perf_counter() - sent))
                 if on_result is not None:
                     on_result(i, result)
     except KeyboardInterrupt:
