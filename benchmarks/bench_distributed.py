@@ -107,6 +107,7 @@ def run(est_argv: list[str], nodes: int, address: str | None, noop: int) -> dict
                                                for p in local["fabrics"]}}
     cluster = None
     ray = distributed.require_ray()
+    joined = ray.is_initialized()  # a connection made before stays
     if address is None:
         from ray.cluster_utils import Cluster
 
@@ -142,7 +143,8 @@ def run(est_argv: list[str], nodes: int, address: str | None, noop: int) -> dict
                               [f"noop {i}" for i in range(noop)])
         out["noop_round_trip"] = (time.perf_counter() - t0) / noop
     finally:
-        ray.shutdown()
+        if not joined:
+            ray.shutdown()
         if cluster is not None:
             cluster.shutdown()
     out["largest_difference"] = largest_difference(

@@ -1,7 +1,13 @@
 """Error against run time: the step's accuracy settings on three scenes.
 
 Usage: python experiments/accuracy_vs_cost.py [--quick] [--scenes wind sphere pyramid]
-                                              [--out DIR] [--no-plot]
+                                              [--out DIR] [--no-plot] [--backend ray]
+                                              [--address HOST:PORT] [--resume]
+
+With ``--backend ray`` each scene's forward and gradient studies are Ray tasks
+(:mod:`diffcloth.distributed`; their costs are then measured side by side with the other
+tasks); the JSON is saved as each study ends (``"partial": true``), and ``--resume`` skips the
+studies it holds.
 
 Scenes: ``wind``, the cloth of the material estimation hanging in a 5 m/s wind (no contact);
 ``sphere``, a 1 m cloth dropped from 5 cm onto a sphere of radius 0.25 m (contact with an
@@ -48,9 +54,9 @@ import warnings
 import torch
 
 import diffcloth as dc
-from diffcloth import obstacles
+from diffcloth import distributed, obstacles
 from diffcloth.builtin_scenes import pyramid_scene, wind_scene
-from diffcloth.runinfo import machine_info, save_study, script_output_dir
+from diffcloth.runinfo import machine_info, save_json, save_study, script_output_dir
 
 F64 = torch.float64
 DT = 0.02  # the default dt of the three scenes
@@ -400,12 +406,34 @@ def print_tables(result):
             if v > 0))
 
 
+def _study_job(job: dict) -> dict:
+    """One scene's forward or gradient study (a task of its own), on one thread."""
+    torch.set_num_threads(1)
+    study = forward_study if job["study"] == "forward" else gradient_study
+    return study(job["scene"], job["cfg"])
+
+
+def _finished_studies(path, cfg) -> dict:
+    """``--resume``: ``{(study, scene): result}`` of the studies saved in ``path``."""
+    import json
+
+    try:
+        data = distributed.read_partial(path, json.loads(json.dumps(cfg)))
+    except ValueError as e:
+        raise SystemExit(f"accuracy_vs_cost.py: error: {e}") from None
+    done = {(study, r["scene"]): r for study in ("forward", "gradients")
+            for r in (data or {}).get(study, [])}
+    print(f"--resume: {len(done)} finished", flush=True)
+    return done
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small cloths, short runs")
     ap.add_argument("--scenes", nargs="+", choices=SCENES, default=list(SCENES))
     ap.add_argument("--out", default="results", help="folder for the JSON and the PNG")
     ap.add_argument("--no-plot", action="store_true", help="skip the picture")
+    distributed.add_arguments(ap, "scenes' forward and gradient studies")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = QUICK if args.quick else FULL
@@ -413,11 +441,33 @@ def main(argv=None):
     t0 = time.perf_counter()
     result = dict(machine=machine_info(), threads=torch.get_num_threads(), quick=args.quick,
                   settings=cfg, forward=[], gradients=[])
-    for name in args.scenes:
-        print(f"{name}: forward", flush=True)
-        result["forward"].append(forward_study(name, cfg))
-        print(f"{name}: gradients", flush=True)
-        result["gradients"].append(gradient_study(name, cfg))
+    # each scene's two studies are independent jobs; the JSON is saved (partial) as they end
+    jobs = [dict(study=study, scene=name) for name in args.scenes
+            for study in ("forward", "gradients")]
+    done = _finished_studies(out / "accuracy_vs_cost.json", cfg) if args.resume else {}
+
+    def finished(job, res):
+        done[job["study"], job["scene"]] = res
+        for study in ("forward", "gradients"):
+            result[study] = [done[study, n] for n in args.scenes if (study, n) in done]
+        save_json(out / "accuracy_vs_cost.json", {**result, "partial": True})
+
+    todo = [j for j in jobs if (j["study"], j["scene"]) not in done]
+    if args.backend == "ray":
+        try:
+            distributed.run_tasks(_study_job, [dict(j, cfg=cfg) for j in todo],
+                                  [f"{j['scene']} {j['study']}" for j in todo],
+                                  address=args.address, max_retries=args.max_retries,
+                                  on_result=lambda i, res: finished(todo[i], res))
+        except distributed.TaskError as e:
+            raise SystemExit(f"accuracy_vs_cost.py: error: {e} (--resume runs the rest)"
+                             ) from None
+    else:
+        for j in todo:
+            print(f"{j['scene']}: {j['study']}", flush=True)
+            finished(j, _study_job(dict(j, cfg=cfg)))
+    for study in ("forward", "gradients"):
+        result[study] = [done[study, n] for n in args.scenes]
     result["seconds"] = time.perf_counter() - t0
     print_tables(result)
     save_study(out, "accuracy_vs_cost", result, None if args.no_plot else plot)

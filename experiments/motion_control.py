@@ -66,7 +66,7 @@ from pathlib import Path
 
 import torch
 
-from diffcloth import viz
+from diffcloth import distributed, viz
 from diffcloth.control import (
     CHECK_EVERY,
     IN_BASKET,
@@ -191,7 +191,11 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true",
                    help="a 2 s episode (three 0.5 s intervals), few samples, a few PPO "
                         "episodes: the pipeline in about a minute")
-    return p.parse_args(argv)
+    distributed.add_arguments(p, "--seeds runs (each method and seed a task)")
+    args = p.parse_args(argv)
+    if (args.backend == "ray" or args.resume) and args.seeds is None:
+        p.error("--backend ray and --resume run --seeds (each method and seed a task)")
+    return args
 
 
 def merge_runs(paths, out: Path) -> dict:
@@ -252,7 +256,7 @@ def main(argv=None) -> dict:
     fc_samples = samples if args.fc_samples is None or args.quick else args.fc_samples
     task = ThrowTask(**task_kw)
     if args.seeds is not None:
-        return run_seeds(args, task, samples, fc_samples, out)
+        return run_seeds(args, task, samples, fc_samples, out, task_kw)
     t0 = time.perf_counter()
     results, recs, memory = {}, {}, {}
     log = lambda s: print(s, flush=True)  # noqa: E731
@@ -349,9 +353,42 @@ def format_seed_table(methods: dict) -> str:
     return "\n".join(lines)
 
 
-def run_seeds(args, task: ThrowTask, samples: int, fc_samples: int, out: Path) -> dict:
+def _seed_job(job: dict) -> dict:
+    """One method and seed of ``--seeds`` (a task of its own): the method's result."""
+    args, name, seed = job["args"], job["name"], job["seed"]
+    torch.set_num_threads(args.threads)
+    task = job["task"] if "task" in job else ThrowTask(**job["task_kw"])
+    log = job.get("log") or (lambda s: None)
+    log(f"--- {name}, seed {seed} (budget {job['budget']}, target {job['target']})")
+    if name == "ours":
+        res, _ = run_ours(task, job["budget"], args.lr, args.clip, log, start=args.start,
+                          seed=seed, noise=args.noise, optimizer=args.optimizer,
+                          target=job["target"])
+    else:
+        res, _ = run_ours_fc(task, job["budget"], args.fc_lr, args.clip, args.hidden, seed,
+                             log, args.start, optimizer=args.optimizer, target=job["target"],
+                             noise=args.noise)
+    return res
+
+
+def _finished_seeds(args, path: Path, settings: dict) -> dict:
+    """``--resume``: ``{(method, seed): result}`` of the runs in ``path``."""
+    try:
+        data = distributed.read_partial(path, settings)
+    except ValueError as e:
+        raise SystemExit(f"motion_control.py: error: {e}") from None
+    done = {(name, int(seed)): res for name, entry in (data or {}).get("methods", {}).items()
+            for seed, res in entry.get("seeds", {}).items()}
+    print(f"--resume: {len(done)} finished", flush=True)
+    return done
+
+
+def run_seeds(args, task: ThrowTask, samples: int, fc_samples: int, out: Path,
+              task_kw: dict | None = None) -> dict:
     """``--seeds``: ours and ours + FC (those of ``--methods``) once per seed, each stopping at
-    its target; ``motion_control_seeds.json`` and ``.md`` rewritten after every run."""
+    its target; ``motion_control_seeds.json`` and ``.md`` rewritten after every run. With
+    ``--backend ray`` each method and seed is a Ray task; ``--resume`` skips the runs in
+    ``--out``'s JSON."""
     t0 = time.perf_counter()
     log = lambda s: print(s, flush=True)  # noqa: E731
     payload = {
@@ -366,31 +403,56 @@ def run_seeds(args, task: ThrowTask, samples: int, fc_samples: int, out: Path) -
         "methods": {},
         "paper": {k: {"error": v[0], "samples": v[1]} for k, v in PAPER_TABLE.items()},
     }
+    jobs = []
     for name in [m for m in SEED_METHODS if m in args.methods]:
         target = args.target_ours if name == "ours" else args.target_fc
         budget = samples if name == "ours" else fc_samples
-        entry = payload["methods"][name] = {"optimizer": args.optimizer, "target": target,
-                                            "budget": budget, "seeds": {}}
-        for seed in args.seeds:
-            log(f"--- {name}, seed {seed} (budget {budget}, target {target})")
-            if name == "ours":
-                res, _ = run_ours(task, budget, args.lr, args.clip, log, start=args.start,
-                                  seed=seed, noise=args.noise, optimizer=args.optimizer,
-                                  target=target)
-            else:
-                res, _ = run_ours_fc(task, budget, args.fc_lr, args.clip, args.hidden, seed,
-                                     log, args.start, optimizer=args.optimizer, target=target,
-                                     noise=args.noise)
-            entry["seeds"][str(seed)] = res
-            entry.update(seed_summary(entry))
-            payload["wall_time"] = time.perf_counter() - t0
-            save_json(out / "motion_control_seeds.json", payload)
-            table = format_seed_table(payload["methods"])
-            (out / "motion_control_seeds.md").write_text(
-                "# Motion control (paper, Table 3): samples to the target over seeds\n\n"
-                + table + "\n", encoding="utf-8")
-            log(f"{name} seed {seed}: samples to target {res['samples_to_target']}, best "
-                f"{res['best_error']:.1f}% in {res['samples']} samples")
+        payload["methods"][name] = {"optimizer": args.optimizer, "target": target,
+                                    "budget": budget, "seeds": {}}
+        jobs += [dict(name=name, seed=seed, target=target, budget=budget) for seed in args.seeds]
+    settings = {k: v for k, v in payload["settings"].items() if k != "seeds"}
+    done = (_finished_seeds(args, out / "motion_control_seeds.json", settings) if args.resume
+            else {})
+    runs = {}
+
+    def finished(job, res):
+        name, seed = job["name"], job["seed"]
+        runs[name, seed] = res
+        for j in jobs:  # in the order of the plan, whatever order the tasks end in
+            entry = payload["methods"][j["name"]]
+            if (j["name"], j["seed"]) in runs:
+                entry["seeds"][str(j["seed"])] = runs[j["name"], j["seed"]]
+        for entry in payload["methods"].values():
+            if entry["seeds"]:
+                entry.update(seed_summary(entry))
+        payload["wall_time"] = time.perf_counter() - t0
+        save_json(out / "motion_control_seeds.json", payload)
+        table = format_seed_table(payload["methods"])
+        (out / "motion_control_seeds.md").write_text(
+            "# Motion control (paper, Table 3): samples to the target over seeds\n\n"
+            + table + "\n", encoding="utf-8")
+        log(f"{name} seed {seed}: samples to target {res['samples_to_target']}, best "
+            f"{res['best_error']:.1f}% in {res['samples']} samples")
+
+    for j in jobs:
+        if (j["name"], j["seed"]) in done:
+            finished(j, done[j["name"], j["seed"]])
+    todo = [j for j in jobs if (j["name"], j["seed"]) not in done]
+    if args.backend == "ray":
+        tasks = [dict(j, args=args, task_kw=task_kw or {}) for j in todo]
+        try:
+            distributed.run_tasks(_seed_job, tasks,
+                                  [f"{LABELS[j['name']]}, seed {j['seed']}" for j in todo],
+                                  threads=args.threads, address=args.address,
+                                  max_retries=args.max_retries,
+                                  on_result=lambda i, res: finished(todo[i], res))
+        except distributed.TaskError as e:
+            raise SystemExit(f"motion_control.py: error: {e} (the finished runs are in "
+                             f"{out / 'motion_control_seeds.json'}; --resume runs the rest)"
+                             ) from None
+    else:
+        for j in todo:
+            finished(j, _seed_job(dict(j, args=args, task=task, log=log)))
     print(format_seed_table(payload["methods"]))
     print(f"wall time {time.perf_counter() - t0:.0f} s; wrote "
           f"{out / 'motion_control_seeds.json'}")

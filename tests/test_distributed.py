@@ -1,0 +1,181 @@
+"""diffcloth.distributed on a real Ray cluster: two local nodes of one CPU each
+(ray.cluster_utils.Cluster), started once for the module. The material estimation through Ray
+equals its one-process run, a task whose worker is killed runs again without a result lost or
+duplicated, a failing job is named, and an interrupted run resumes without redoing what
+finished."""
+
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+import ray
+from ray.cluster_utils import Cluster
+
+from diffcloth import distributed
+from scripts import load_script
+
+# a small run of the paper's Table 2 on two of its sequences (a few seconds each)
+SMALL = ["--reference", "--sequences", "camel", "navy", "--methods", "sgd", "--frames", "3",
+         "--score-frames", "5", "--iterations", "3", "--starts", "1", "--search-frames", "2"]
+STEM = "material_estimation_reference"
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    nodes = Cluster(initialize_head=True, head_node_args={
+        "num_cpus": 1, "object_store_memory": 80 * 2**20})
+    nodes.add_node(num_cpus=1, object_store_memory=80 * 2**20)
+    distributed.connect(nodes.address)
+    yield nodes
+    ray.shutdown()
+    nodes.shutdown()
+
+
+@pytest.fixture(scope="module")
+def estimation():
+    return load_script("experiments", "material_estimation")
+
+
+@pytest.fixture(scope="module")
+def one_process(estimation, tmp_path_factory):
+    """The small run with ``--jobs 1`` (today's path), its JSON."""
+    out = tmp_path_factory.mktemp("jobs1")
+    estimation.main([*SMALL, "--jobs", "1", "--out", str(out)])
+    return json.loads((out / f"{STEM}.json").read_text())
+
+
+def _largest_difference(a, b):
+    return load_script("benchmarks", "bench_distributed").largest_difference(a, b)
+
+
+def _methods(data):
+    return [p["methods"] for p in data["fabrics"]]
+
+
+def test_estimation_through_ray_equals_one_process(cluster, estimation, one_process, tmp_path):
+    estimation.main([*SMALL, "--backend", "ray", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / f"{STEM}.json").read_text())
+    assert data["partial"] is False
+    assert [p["fabric"] for p in data["fabrics"]] == ["camel", "navy"]
+    assert data["settings"] == one_process["settings"]
+    assert _largest_difference(_methods(data), _methods(one_process)) <= 1e-12
+    assert _largest_difference(data["methods"], one_process["methods"]) <= 1e-12
+    assert {p.name for p in tmp_path.iterdir()} == {
+        f"{STEM}.json", f"{STEM}.md", f"{STEM}_loss.png", f"{STEM}_errors_vs_time.png"}
+
+
+def _dies_once(task):
+    """A job whose first attempt kills its own worker process (SIGKILL), marked by a file."""
+    marker = Path(task["marker"])
+    if task["die"] and not marker.exists():
+        marker.write_text(str(os.getpid()))
+        os.kill(os.getpid(), signal.SIGKILL)
+    import diffcloth
+
+    ops = isinstance(diffcloth.ops.factor_memory(), dict)  # a call into the extension
+    return {"i": task["i"], "square": task["i"] ** 2, "ops": ops}
+
+
+def test_a_killed_worker_is_retried_with_no_result_lost_or_duplicated(cluster, tmp_path):
+    tasks = [{"i": i, "die": i == 2, "marker": str(tmp_path / "died")} for i in range(4)]
+    seen, timings = [], []
+    out = distributed.run_tasks(_dies_once, tasks, [f"seed {i}" for i in range(4)],
+                                max_retries=1, on_result=lambda i, r: seen.append((i, r)),
+                                timings=timings)
+    assert [r["square"] for r in out] == [0, 1, 4, 9]
+    assert all(r["ops"] for r in out)  # the extension answers in every worker
+    assert sorted(i for i, _ in seen) == [0, 1, 2, 3]  # each once
+    assert all(out[i] == r for i, r in seen)
+    died = int((tmp_path / "died").read_text())
+    (again,) = [t for t in timings if t.label == "seed 2"]
+    assert again.pid != died  # the second attempt, in a new worker
+
+
+def test_a_worker_that_dies_every_time_is_an_error_naming_its_job(cluster, tmp_path):
+    tasks = [{"i": 0, "die": False, "marker": str(tmp_path / "m0")},
+             {"i": 1, "die": True, "marker": str(tmp_path / "m1")}]
+    seen = []
+    with pytest.raises(distributed.TaskError, match="seed 1: WorkerCrashedError"):
+        distributed.run_tasks(_dies_once, tasks, ["seed 0", "seed 1"], max_retries=0,
+                              on_result=lambda i, r: seen.append(i))
+    assert seen == [0]
+
+
+def _fails_on(task):
+    if task["i"] == task["bad"]:
+        raise ValueError(f"no material for sample {task['i']}")
+    return task["i"]
+
+
+def test_a_failing_job_is_named_and_the_others_finish(cluster):
+    tasks = [{"i": i, "bad": 1} for i in range(3)]
+    seen = []
+    with pytest.raises(distributed.TaskError) as e:
+        distributed.run_tasks(_fails_on, tasks, ["fabric a", "fabric b", "fabric c"],
+                              on_result=lambda i, r: seen.append(r))
+    assert "fabric b: ValueError: no material for sample 1" in str(e.value)
+    assert [label for label, _ in e.value.failures] == ["fabric b"]
+    assert sorted(seen) == [0, 2]
+
+
+def test_resume_after_an_interruption_skips_what_finished(cluster, estimation, one_process,
+                                                          tmp_path, monkeypatch):
+    write = estimation.ex.write_partial
+
+    def interrupted(results, out, stem):  # Ctrl-C once the first sequence is saved
+        path = write(results, out, stem)
+        if results["fabrics"]:
+            raise KeyboardInterrupt
+        return path
+
+    monkeypatch.setattr(estimation.ex, "write_partial", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        estimation.main([*SMALL, "--backend", "ray", "--out", str(tmp_path)])
+    monkeypatch.undo()
+    partial = json.loads((tmp_path / f"{STEM}.json").read_text())
+    assert partial["partial"] is True and len(partial["fabrics"]) == 1
+    (first,) = partial["fabrics"]
+    estimation.main([*SMALL, "--backend", "ray", "--resume", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / f"{STEM}.json").read_text())
+    assert data["partial"] is False
+    assert [p["fabric"] for p in data["fabrics"]] == ["camel", "navy"]
+    # the finished sequence was not run again: its record, timings included, is the saved one
+    assert next(p for p in data["fabrics"] if p["fabric"] == first["fabric"]) == first
+    assert _largest_difference(_methods(data), _methods(one_process)) <= 1e-12
+    # the local backend resumes the same way; a complete file leaves nothing to run
+    estimation.main([*SMALL, "--resume", "--out", str(tmp_path)])
+    again = json.loads((tmp_path / f"{STEM}.json").read_text())
+    assert again["fabrics"] == data["fabrics"]
+
+
+def test_resume_with_other_settings_is_a_usage_error(estimation, tmp_path, capsys):
+    (tmp_path / f"{STEM}.json").write_text(json.dumps({"settings": {"iterations": 7}}))
+    with pytest.raises(SystemExit) as e:
+        estimation.main([*SMALL, "--resume", "--out", str(tmp_path)])
+    assert e.value.code == 2
+    assert "made with iterations = 7, this run has 3" in capsys.readouterr().err
+
+
+def test_without_ray_the_error_says_how_to_install_it(estimation, monkeypatch, tmp_path,
+                                                      capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(ImportError, match=r'pip install "diffcloth\[ray\]"'):
+        distributed.require_ray()
+    with pytest.raises(SystemExit) as e:
+        estimation.main([*SMALL, "--backend", "ray", "--out", str(tmp_path)])
+    assert e.value.code == 2 and 'pip install "diffcloth[ray]"' in capsys.readouterr().err
+
+
+def test_bench_distributed_quick_writes_its_json(cluster, tmp_path, capsys):
+    bench = load_script("benchmarks", "bench_distributed")
+    bench.main(["--quick", "--address", cluster.address, "--noop", "2", "--out",
+                str(tmp_path), "--", "--sequences", "camel"])
+    data = json.loads((tmp_path / "bench_distributed_quick.json").read_text())
+    assert data["largest_difference"] <= 1e-12
+    assert data["ray"]["job_seconds"].keys() == {"sequence camel"}
+    assert data["throughput_ratio"] > 0 and len(data["one_process"]["load_before"]) == 3
+    assert "throughput ratio" in capsys.readouterr().out
+    assert ray.is_initialized()  # a cluster it joined stays connected
