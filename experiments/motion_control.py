@@ -418,11 +418,8 @@ def run_seeds(args, task: ThrowTask, samples: int, fc_samples: int, out: Path,
     def finished(job, res):
         name, seed = job["name"], job["seed"]
         runs[name, seed] = res
-        for j in jobs:  # in the order of the plan, whatever order the tasks end in
-            entry = payload["methods"][j["name"]]
-            if (j["name"], j["seed"]) in runs:
-                entry["seeds"][str(j["seed"])] = runs[j["name"], j["seed"]]
-        for entry in payload["methods"].values():
+        for m, entry in payload["methods"].items():  # in the plan's order, whatever the end's
+            entry["seeds"] = {str(s): runs[m, s] for s in args.seeds if (m, s) in runs}
             if entry["seeds"]:
                 entry.update(seed_summary(entry))
         payload["wall_time"] = time.perf_counter() - t0

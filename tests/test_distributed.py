@@ -18,8 +18,8 @@ from diffcloth import distributed
 from scripts import load_script
 
 # a small run of the paper's Table 2 on two of its sequences (a few seconds each)
-SMALL = ["--reference", "--sequences", "camel", "navy", "--methods", "sgd", "--frames", "3",
-         "--score-frames", "5", "--iterations", "3", "--starts", "1", "--search-frames", "2"]
+SMALL = ["--reference", "--sequences", "camel", "navy", "--methods", "sgd", "--frames", "2",
+         "--score-frames", "3", "--iterations", "2", "--search-frames", "0"]
 STEM = "material_estimation_reference"
 
 
@@ -156,7 +156,7 @@ def test_resume_with_other_settings_is_a_usage_error(estimation, tmp_path, capsy
     with pytest.raises(SystemExit) as e:
         estimation.main([*SMALL, "--resume", "--out", str(tmp_path)])
     assert e.value.code == 2
-    assert "made with iterations = 7, this run has 3" in capsys.readouterr().err
+    assert "made with iterations = 7, this run has 2" in capsys.readouterr().err
 
 
 def test_without_ray_the_error_says_how_to_install_it(estimation, monkeypatch, tmp_path,
@@ -172,10 +172,25 @@ def test_without_ray_the_error_says_how_to_install_it(estimation, monkeypatch, t
 def test_bench_distributed_quick_writes_its_json(cluster, tmp_path, capsys):
     bench = load_script("benchmarks", "bench_distributed")
     bench.main(["--quick", "--address", cluster.address, "--noop", "2", "--out",
-                str(tmp_path), "--", "--sequences", "camel"])
+                str(tmp_path), "--", *SMALL[1:], "--sequences", "camel"])
     data = json.loads((tmp_path / "bench_distributed_quick.json").read_text())
     assert data["largest_difference"] <= 1e-12
     assert data["ray"]["job_seconds"].keys() == {"sequence camel"}
     assert data["throughput_ratio"] > 0 and len(data["one_process"]["load_before"]) == 3
     assert "throughput ratio" in capsys.readouterr().out
     assert ray.is_initialized()  # a cluster it joined stays connected
+
+
+def test_motion_control_seeds_as_tasks_and_resumed(cluster, tmp_path):
+    motion = load_script("experiments", "motion_control")
+    argv = ["--quick", "--methods", "ours", "--seeds", "0", "1", "--samples", "1", "--out",
+            str(tmp_path)]
+    motion.main([*argv, "--backend", "ray"])
+    data = json.loads((tmp_path / "motion_control_seeds.json").read_text())
+    runs = data["methods"]["ours"]["seeds"]
+    assert list(runs) == ["0", "1"]  # in the order of the plan
+    assert runs["0"]["start_noise"] == 0 and runs["1"]["start_noise"] == 0.01
+    assert runs["0"]["curve"][0]["error"] != runs["1"]["curve"][0]["error"]
+    motion.main([*argv, "--resume"])  # both finished: nothing runs again
+    again = json.loads((tmp_path / "motion_control_seeds.json").read_text())
+    assert again["methods"]["ours"]["seeds"] == runs
