@@ -194,3 +194,34 @@ def test_motion_control_seeds_as_tasks_and_resumed(cluster, tmp_path):
     motion.main([*argv, "--resume"])  # both finished: nothing runs again
     again = json.loads((tmp_path / "motion_control_seeds.json").read_text())
     assert again["methods"]["ours"]["seeds"] == runs
+
+
+def test_local_resume_runs_only_the_fabrics_missing(estimation, monkeypatch, tmp_path):
+    """--resume without Ray: the fabrics of the partial JSON are not run again (a stand-in
+    for run_fabric records the calls; the second fabric is interrupted the first time)."""
+    from diffcloth.estimation.experiment import COLUMNS, METHOD_LABELS
+
+    calls = []
+
+    def fake_fabric(fabric, methods=(), on_method=None, **kwargs):
+        calls.append(fabric)
+        if fabric == "camel-ponte-roma" and calls.count(fabric) == 1:
+            raise KeyboardInterrupt
+        out = {"fabric": fabric, "methods": {m: {"label": METHOD_LABELS[m], "history": [],
+                                                 **{c: 0.5 for c in COLUMNS}}
+                                             for m in methods}}
+        if on_method is not None:  # as run_fabric: the partial JSON saved after each method
+            on_method(out)
+        return out
+
+    monkeypatch.setattr(estimation.ex, "run_fabric", fake_fabric)
+    monkeypatch.setattr(estimation.ex, "plot_histories", lambda *a, **k: {})
+    argv = ["--fabrics", "gray-interlock", "camel-ponte-roma", "--methods", "physical",
+            "--out", str(tmp_path)]
+    with pytest.raises(KeyboardInterrupt):
+        estimation.main(argv)
+    estimation.main([*argv, "--resume"])
+    assert calls == ["gray-interlock", "camel-ponte-roma", "camel-ponte-roma"]
+    data = json.loads((tmp_path / "material_estimation.json").read_text())
+    assert data["partial"] is False
+    assert [p["fabric"] for p in data["fabrics"]] == ["gray-interlock", "camel-ponte-roma"]
