@@ -42,6 +42,7 @@ NON_FIGURE_HEADERS = frozenset({
     "| | |",
     "| value | rule |",
     "| key | unit | default | meaning; ArcSim compatibility |",
+    "| script | a task's arguments | its result |",
 })
 
 
