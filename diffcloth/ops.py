@@ -257,6 +257,17 @@ def _scalar(name: str, value):
     return int(value) if STEP_SCALAR_TYPES[name] == "int" else float(value)
 
 
+SOLVER_COUNTS = ("factorizations", "pcg_solves", "cg_iterations", "fallbacks")
+
+
+def solver_totals(backward: bool = False) -> dict[str, int]:
+    """This thread's totals of the implicit steps' linear solves so far (``backward``: of their
+    backwards): factorizations, solves by the conjugate gradients with a recent factor
+    (``ModelOptions(linear_solver="reuse")``), their iterations, and those of them that did not
+    converge and refactored. The difference of two readings counts the steps between."""
+    return dict(zip(SOLVER_COUNTS, _ops.implicit_step_solver_totals(bool(backward)), strict=True))
+
+
 def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]:
     """Seconds for the parts of one forward step: assembly, factorization, one solve."""
     step_arguments = {**STEP_SCALAR_DEFAULTS, **step_arguments}

@@ -346,6 +346,9 @@ class ModelOptions:
       motion relative to the air, at any speed or step; ``"explicit"``: the force at the start
       of the step (ArcSim's), which overshoots once ``rho |v_n| dt / sigma`` nears 1 (a cloth
       thrown at 50 m/s through still air comes back up).
+    * ``linear_solver``: ``"direct"`` factors the step's matrix for every solve; ``"reuse"``
+      solves it by conjugate gradients preconditioned with a recent step's factor, to 1e-13 of
+      the solution (csrc/core/factor_reuse.h; docs/factor_reuse.md says where it pays).
     """
 
     stretching_lookup: str = "direct"
@@ -359,6 +362,7 @@ class ModelOptions:
     wind: str = "integrated"
     proximity_pairs: str = "continuous"
     contact: str = "implicit"
+    linear_solver: str = "direct"
 
     def __post_init__(self):
         choices = {"stretching_lookup": ("direct", "grid"),
@@ -369,7 +373,8 @@ class ModelOptions:
                    "static_friction": ("stick", "arcsim"),
                    "wind": ("integrated", "explicit"),
                    "proximity_pairs": ("continuous", "arcsim"),
-                   "contact": ("implicit", "linearized")}
+                   "contact": ("implicit", "linearized"),
+                   "linear_solver": ("direct", "reuse")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"ModelOptions.{name} must be one of {allowed}, got "
@@ -402,7 +407,8 @@ class ModelOptions:
               F.NO_HANDLE_VELOCITY: not self.handle_velocity,
               F.PROXIMITY_ABSOLUTE: self.degenerate_pairs == "absolute",
               F.WIND_EXPLICIT: self.wind == "explicit",
-              F.CONTACT_IMPLICIT: self.contact == "implicit"}
+              F.CONTACT_IMPLICIT: self.contact == "implicit",
+              F.LINEAR_SOLVER_REUSE: self.linear_solver == "reuse"}
         return int(sum((bit for bit, set_ in on.items() if set_), F(0)))
 
 

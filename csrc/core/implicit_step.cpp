@@ -30,8 +30,8 @@ using detail::system_for;
 
 void implicit_step_forward(const ClothTopology& t, const StepParameters& p, const double* x,
                            const double* v, double* x_new, double* v_new,
-                           std::shared_ptr<CholeskyFactor>* factor_out, const ParallelFor& pfor,
-                           NewtonReport* report) {
+                           std::shared_ptr<StepFactor>* factor_out, const ParallelFor& pfor,
+                           NewtonReport* report, int64_t scene) {
   NewtonReport rep;
   auto solve = [&rep](const CholeskyFactor& f, const double* b, double* out) {
     const auto t0 = Clock::now();
@@ -44,6 +44,10 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
   const int64_t nd = 3 * t.num_vertices;
   std::vector<double> dv(nd, 0.0), delta(nd, 0.0);
   std::shared_ptr<CholeskyFactor> L;
+  std::shared_ptr<StepFactor> kept;  // for the backward
+  // Factor reuse (core/factor_reuse.h): the scene's recent factor, if of this pattern.
+  const bool reuse = p.linear_solver_reuse && p.newton_iterations == 1;
+  if (reuse) L = t.recent_factors->take(scene, sp->id);
   if (contact_is_implicit(p)) {
     // The proximity pairs at the end of the step (core/contact.h): Newton's method on the
     // step's potential, from dv = 0.
@@ -57,22 +61,50 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
     rep.iterations =
         contact_solve(p, *sp, contacts, sys.blocks, sys.rhs, v, &dv, &L, &cr, &rep, factorize);
     rep.residual = cr.relative;
+    rep.solver.cg_iterations += cr.cg_iterations;
     rep.contact_seconds = seconds_since(t0) - (rep.factor_seconds - factor_before) -
                           (rep.solve_seconds - solve_before);
     rep.contact_pairs = contacts.size();
     rep.contact_friction_pairs = contacts.friction_pairs();
+    if (reuse) t.recent_factors->keep(scene, {L, sp->id, false});
     // The factor kept for the backward is the Hessian's at the solution (the implicit function
     // theorem's matrix), as the backward would factor it anew: either gives the same bits.
+    // With factor reuse, the Hessian itself with the last factor as preconditioner.
     if (factor_out) {
       // at dv as the backward sees it, (v + dv) - v
       std::vector<double> dv_seen(nd), hessian = sys.blocks;
       for (int64_t k = 0; k < nd; ++k) dv_seen[k] = (v[k] + dv[k]) - v[k];
       contacts.add_hessian(*sp, dv_seen.data(), hessian.data());
-      L = factorize(hessian.data());
+      kept = reuse && L
+                 ? std::make_shared<StepFactor>(L, sp->solver, sp->pattern, std::move(hessian))
+                 : std::make_shared<StepFactor>(factorize(hessian.data()));
     }
+  } else if (reuse) {
+    int it = -1;
+    const bool tried = L != nullptr;
+    if (tried) {
+      const auto t0 = Clock::now();
+      it = reuse_cg(*sp->pattern, sys.blocks.data(), *L, sys.rhs.data(), dv.data(), kReuseTolerance,
+                    kReuseMaxIterations);
+      rep.solve_seconds += seconds_since(t0);
+      ++rep.solver.pcg_solves, rep.solver.cg_iterations += it < 0 ? kReuseMaxIterations : it;
+      if (it < 0) ++rep.solver.fallbacks;
+    }
+    if (it < 0) {
+      L = factor_system(t, p, *sp, sys, x, v, &rep);
+      solve(*L, sys.rhs.data(), dv.data());
+    }
+    // A solve that took long, or did not converge (the matrix changes too fast for reuse),
+    // makes the next step refactor directly.
+    const bool slow = it > kReuseRefactorAfter || (tried && it < 0);
+    t.recent_factors->keep(scene, {L, sp->id, slow});
+    if (factor_out)
+      kept = it < 0 ? std::make_shared<StepFactor>(L)
+                    : std::make_shared<StepFactor>(L, sp->solver, sp->pattern, sys.blocks);
   } else {
     L = factor_system(t, p, *sp, sys, x, v, &rep);
     solve(*L, sys.rhs.data(), dv.data());
+    if (factor_out) kept = std::make_shared<StepFactor>(L);
   }
   for (int64_t k = 0; k < nd; ++k) v_new[k] = v[k] + dv[k];
   if (p.newton_iterations > 1) {
@@ -120,7 +152,7 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
   if (report) *report = rep;
   // The Newton step's backward factors its own preconditioner at the converged end positions
   // (the same on every call: a second backward gives the same bits).
-  if (factor_out) *factor_out = p.newton_iterations > 1 ? nullptr : std::move(L);
+  if (factor_out) *factor_out = p.newton_iterations > 1 ? nullptr : std::move(kept);
 }
 
 void implicit_step_profile(const ClothTopology& t, const StepParameters& p, const double* x,

@@ -25,6 +25,7 @@
 #include <vector>
 
 #include "core/cholmod_solver.h"
+#include "core/factor_reuse.h"
 #include "core/parallel.h"
 #include "core/sparse_system.h"
 #include "core/step_inputs.h"
@@ -33,11 +34,13 @@ namespace diffcloth {
 
 // The pattern of A, the block of every element's vertex pair and the CHOLMOD analysis.
 struct SystemPattern {
-  std::unique_ptr<BlockPattern> pattern;
+  std::shared_ptr<const BlockPattern> pattern;
   std::vector<int64_t> face_block;   // 9F: block of local pair (k, l), -1 where row > col
   std::vector<int64_t> hinge_block;  // 16H
   std::vector<int64_t> diag_block;   // n
   std::shared_ptr<CholmodSolver> solver;
+  // Unique per pattern built (a replica's is its source's): what a recent factor is checked by.
+  uint64_t id = 0;
 };
 
 // Static description of a (possibly multi-cloth) mesh: topology, rest shape, material indices,
@@ -57,6 +60,8 @@ struct ClothTopology {
   std::vector<double> hinge_bias;        // H: edge direction in material space, [0, 2] x 45 deg
   std::vector<double> hinge_theta0;      // H: rest angle
   SystemPattern system;                  // the mesh's own pattern
+  // The scenes' recent factors (core/factor_reuse.h), shared with the replicas.
+  std::shared_ptr<RecentFactors> recent_factors = std::make_shared<RecentFactors>();
 
   // Builds the pattern, block maps and the CHOLMOD analysis from the fields above.
   void finalize();
@@ -113,13 +118,15 @@ struct NewtonReport {
   double contact_seconds = 0.0;
   double factor_seconds = 0.0;
   double solve_seconds = 0.0;
+  SolveCounts solver;  // the linear solves (core/factor_reuse.h)
 };
 
 // The names of the step's energies, in order (the entries of NewtonReport's per-energy lists).
 std::vector<std::string> step_energy_names();
 
-// Forward. Writes x' and v' (n x 3). If `factor` is non-null the numeric factor of A is
-// returned through it for reuse by the backward.
+// Forward. Writes x' and v' (n x 3). If `factor` is non-null the solve of A is returned
+// through it for reuse by the backward. With p.linear_solver_reuse (and newton_iterations 1)
+// the systems are solved with scene `scene`'s recent factor (core/factor_reuse.h).
 //
 // With p.newton_iterations == 1 this is the linearized implicit Euler step (ArcSim's):
 // (M - sum_e c_e J_e) dv = dt f + sum_e c_e J_e v at x. With more, the step goes on to solve
@@ -133,8 +140,8 @@ std::vector<std::string> step_energy_names();
 // iteration would converge only linearly.
 void implicit_step_forward(const ClothTopology& topo, const StepParameters& p, const double* x,
                            const double* v, double* x_new, double* v_new,
-                           std::shared_ptr<CholeskyFactor>* factor, const ParallelFor& pfor,
-                           NewtonReport* report = nullptr);
+                           std::shared_ptr<StepFactor>* factor, const ParallelFor& pfor,
+                           NewtonReport* report = nullptr, int64_t scene = 0);
 
 // Gradients, one per differentiable input, named as the inputs; a null pointer means "not
 // wanted" and skips that work. The buffers must be zero on entry: the backward adds into them.
@@ -143,15 +150,17 @@ struct StepGradients {
 };
 
 // Backward from dL/dx' and dL/dv'. `v_new` is the forward's output (dv = v_new - v). `factor`
-// may be null, in which case A is assembled and factored again. With p.newton_iterations > 1
+// may be null, in which case A is assembled and factored again; `counts` (if given) receives
+// what its solves did. With p.newton_iterations > 1
 // it is the implicit function theorem's gradient at the forward's end velocity, as the root of
 // R: J_R^T y = dL/dw, solved to 1e-13 as the forward solves R = 0, with the linearized step's
 // matrix at the converged end positions as preconditioner (factored here: the forward keeps
 // no factor for it), exact for the converged root.
 void implicit_step_backward(const ClothTopology& topo, const StepParameters& p, const double* x,
                             const double* v, const double* v_new, const double* grad_x_new,
-                            const double* grad_v_new, const CholeskyFactor* factor,
-                            const StepGradients& g, const ParallelFor& pfor);
+                            const double* grad_v_new, const StepFactor* factor,
+                            const StepGradients& g, const ParallelFor& pfor,
+                            SolveCounts* counts = nullptr);
 
 // Times the parts of a forward step, averaged over `repeats`: seconds[0] assembly of A and b,
 // seconds[1] numeric factorization, seconds[2] one solve with the factor.

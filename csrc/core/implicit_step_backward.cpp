@@ -52,8 +52,7 @@ constexpr int kMaxBackwardIterations = 500;
 // dL/d(input) = y^T dphi/d(input) for J_R^T y = dL/dw.
 void newton_backward(const ClothTopology& t, const StepParameters& p, const double* x,
                      const double* v, const double* w, const double* gx_new, const double* gv_new,
-                     const CholeskyFactor* factor, const StepGradients& g,
-                     const ParallelFor& pfor) {
+                     const StepFactor* factor, const StepGradients& g, const ParallelFor& pfor) {
   const int64_t n = t.num_vertices, nd = 3 * n;
   const double dt = p.dt;
   const auto sp = system_for(t, p);
@@ -134,8 +133,8 @@ void newton_backward(const ClothTopology& t, const StepParameters& p, const doub
 
 void implicit_step_backward(const ClothTopology& t, const StepParameters& p, const double* x,
                             const double* v, const double* v_new, const double* gx_new,
-                            const double* gv_new, const CholeskyFactor* factor,
-                            const StepGradients& g, const ParallelFor& pfor) {
+                            const double* gv_new, const StepFactor* factor, const StepGradients& g,
+                            const ParallelFor& pfor, SolveCounts* counts) {
   if (p.newton_iterations > 1) {
     newton_backward(t, p, x, v, v_new, gx_new, gv_new, factor, g, pfor);
     return;
@@ -151,7 +150,9 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
     w[k] = p.backward_no_jacobian_derivative ? 0.0 : v[k] + dv[k];
   }
   std::shared_ptr<CholeskyFactor> refactored;
-  if (contact_is_implicit(p) && !factor) {
+  if (factor) {
+    factor->solve(gdv.data(), y.data(), counts);
+  } else if (contact_is_implicit(p)) {
     // The implicit function theorem at the forward's solution: the potential's Hessian there
     // (core/contact.h), the matrix whose factor the forward keeps.
     const auto sp = system_for(t, p);
@@ -161,17 +162,15 @@ void implicit_step_backward(const ClothTopology& t, const StepParameters& p, con
     std::vector<double> hessian = sys.blocks;
     contacts.add_hessian(*sp, dv.data(), hessian.data());
     refactored = factor_blocks(t, p, *sp, hessian.data(), sys.mass.data(), x, v);
-    factor = refactored.get();
-    factor->solve(gdv.data(), y.data());
+    refactored->solve(gdv.data(), y.data());
+    if (counts) ++counts->factorizations;
   } else {
-    if (!factor) {
-      const auto sp = system_for(t, p);
-      System sys;
-      assemble(t, *sp, p, x, v, &sys, pfor);
-      refactored = factor_system(t, p, *sp, sys, x, v);
-      factor = refactored.get();
-    }
-    factor->solve(gdv.data(), y.data());
+    const auto sp = system_for(t, p);
+    System sys;
+    assemble(t, *sp, p, x, v, &sys, pfor);
+    refactored = factor_system(t, p, *sp, sys, x, v);
+    refactored->solve(gdv.data(), y.data());
+    if (counts) ++counts->factorizations;
   }
 
   // Direct dependence: x' = x + P(x) + dt (v + dv), v' = v + dv.

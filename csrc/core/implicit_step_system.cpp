@@ -2,6 +2,7 @@
 // pairs), the assembly of (A, b) as a loop over the energies of core/energies/ (energy.h), its
 // factor, and the residual system of the implicit Euler equations.
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <stdexcept>
@@ -66,7 +67,7 @@ std::shared_ptr<CholeskyFactor> factor_blocks(const ClothTopology& t, const Step
     NewtonReport* r;
     Clock::time_point t0;
     ~Timer() {
-      if (r) r->factor_seconds += seconds_since(t0);
+      if (r) r->factor_seconds += seconds_since(t0), ++r->solver.factorizations;
     }
   } timer{report, t0};
   std::vector<double> values(sp.pattern->entry_source().size());
@@ -145,6 +146,8 @@ void build_system_pattern(const ClothTopology& t,
   for (int64_t i = 0; i < t.num_vertices; ++i) sp->diag_block[i] = pat.block(i, i);
   sp->solver = std::make_shared<CholmodSolver>(static_cast<int>(3 * t.num_vertices), pat.col_ptr(),
                                                pat.row_index(), quick);
+  static std::atomic<uint64_t> next_id{1};
+  sp->id = next_id++;
 }
 
 }  // namespace

@@ -81,7 +81,9 @@
   X(backward_no_jacobian_derivative, 32,                                                     \
     "the approximate backward: the derivative of the force Jacobian left out")               \
   X(contact_implicit, 64,                                                                    \
-    "the proximity repulsion and friction at the end of the step, solved to convergence")
+    "the proximity repulsion and friction at the end of the step, solved to convergence")    \
+  X(linear_solver_reuse, 128,                                                                \
+    "the step's systems solved by conjugate gradients preconditioned with a recent factor")
 
 namespace diffcloth {
 

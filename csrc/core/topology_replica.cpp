@@ -19,6 +19,8 @@ std::shared_ptr<ClothTopology> replicate_topology(const ClothTopology& t) {
   r->system.hinge_block = t.system.hinge_block;
   r->system.diag_block = t.system.diag_block;
   r->system.solver = t.system.solver->replica();
+  r->system.id = t.system.id;
+  r->recent_factors = t.recent_factors;  // each scene's own, whichever copy steps it
   return r;
 }
 

@@ -13,14 +13,14 @@ namespace diffcloth {
 namespace {
 
 std::mutex g_factor_mutex;
-std::map<int64_t, std::shared_ptr<CholeskyFactor>> g_factors;
+std::map<int64_t, std::shared_ptr<StepFactor>> g_factors;
 int64_t g_factor_bytes = 0;
 int64_t g_factor_limit = int64_t(4) << 30;
 int64_t g_next_factor = 0;
 
 }  // namespace
 
-int64_t store_factor(std::shared_ptr<CholeskyFactor> L) {
+int64_t store_factor(std::shared_ptr<StepFactor> L) {
   std::lock_guard<std::mutex> lock(g_factor_mutex);
   const int64_t bytes = L->bytes();
   if (g_factor_bytes + bytes > g_factor_limit) return -1;  // the backward will refactor
@@ -30,7 +30,7 @@ int64_t store_factor(std::shared_ptr<CholeskyFactor> L) {
   return id;
 }
 
-std::shared_ptr<CholeskyFactor> find_factor(int64_t id) {
+std::shared_ptr<StepFactor> find_factor(int64_t id) {
   std::lock_guard<std::mutex> lock(g_factor_mutex);
   auto it = g_factors.find(id);
   return it == g_factors.end() ? nullptr : it->second;

@@ -31,6 +31,10 @@ TORCH_LIBRARY(diffcloth, m) {
   // The seconds of this thread's last implicit_step: factorizations, solves, the implicit
   // contact's own work, then each energy's assembly (0: not run).
   m.def("implicit_step_last_seconds() -> float[]");
+  // The linear solves of this thread's implicit steps so far (backward: of their backwards),
+  // single and batched: factorizations, preconditioned solves, their iterations, fallbacks
+  // (core/factor_reuse.h).
+  m.def("implicit_step_solver_totals(bool backward) -> int[]");
   // Factor and topology bookkeeping.
   m.def("release_factor(Tensor factor_id) -> ()");
   m.def("release_topology(int topology_key) -> ()");

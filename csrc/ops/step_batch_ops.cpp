@@ -158,7 +158,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_
   at::Tensor x_new = at::empty({B, x.size(1), 3}, f64), v_new = at::empty({B, x.size(1), 3}, f64);
   double* xn = x_new.data_ptr<double>();
   double* vn = v_new.data_ptr<double>();
-  std::vector<std::shared_ptr<CholeskyFactor>> factors(B);
+  std::vector<std::shared_ptr<StepFactor>> factors(B);
   std::vector<NewtonReport> reports(B);
   std::vector<int64_t> status(B, ok);
   std::vector<std::string> errors(B);
@@ -167,7 +167,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_
     try {
       implicit_step_forward(topo, params[b], scenes[b].x.data_ptr<double>(),
                             scenes[b].v.data_ptr<double>(), xb, vb,
-                            keep_factor ? &factors[b] : nullptr, serial_loop, &reports[b]);
+                            keep_factor ? &factors[b] : nullptr, serial_loop, &reports[b], b);
       for (int64_t k = 0; k < nd && status[b] == ok; ++k)
         if (!std::isfinite(xb[k]) || !std::isfinite(vb[k])) {
           status[b] = non_finite;
@@ -204,6 +204,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_
     ip[3] = static_cast<double>(r.contact_friction_pairs);
     double* sp = g_batch_seconds.data() + b * (3 + E);
     sp[0] = r.factor_seconds, sp[1] = r.solve_seconds, sp[2] = r.contact_seconds;
+    solver_totals(false) += r.solver;
     for (int64_t e = 0; e < E && e < static_cast<int64_t>(r.energy_elements.size()); ++e)
       ip[4 + e] = static_cast<double>(r.energy_elements[e]), sp[3 + e] = r.energy_seconds[e];
   }
@@ -256,7 +257,7 @@ std::vector<at::Tensor> implicit_step_batch_backward(
   TORCH_CHECK(slot == output_mask.size(), op, ": output_mask must have ", slot, " entries, got ",
               output_mask.size());
   if (!any) return out;
-  std::vector<std::shared_ptr<CholeskyFactor>> factors(B);
+  std::vector<std::shared_ptr<StepFactor>> factors(B);
   std::vector<char> skip(B, 0);
   const at::Tensor ids = factor_ids.contiguous();
   const int64_t* id = ids.data_ptr<int64_t>();
@@ -267,19 +268,22 @@ std::vector<at::Tensor> implicit_step_batch_backward(
     for (int64_t k = 0; k < nd && !skip[b]; ++k) skip[b] = !std::isfinite(vp[b * nd + k]);
   }
   std::vector<std::string> errors(B);
+  std::vector<SolveCounts> counts(B);
   for_each_scene(B, topology_key, primary, &errors, [&](int64_t b, const ClothTopology& topo) {
     if (skip[b]) return;
     try {
       implicit_step_backward(topo, params[b], scenes[b].x.data_ptr<double>(),
                              scenes[b].v.data_ptr<double>(), vp + b * nd,
                              gxn.data_ptr<double>() + b * nd, gvn.data_ptr<double>() + b * nd,
-                             factors[b].get(), g[b], serial_loop);
+                             factors[b].get(), g[b], serial_loop, &counts[b]);
     } catch (const std::exception& e) {
       errors[b] = e.what();
     }
   });
-  for (int64_t b = 0; b < B; ++b)
+  for (int64_t b = 0; b < B; ++b) {
     TORCH_CHECK(errors[b].empty(), op, ": scene ", b, ": ", errors[b]);
+    solver_totals(true) += counts[b];
+  }
   return out;
 }
 #undef DC_PASS_TENSOR

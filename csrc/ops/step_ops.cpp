@@ -22,13 +22,18 @@ thread_local std::vector<double> g_last_seconds;
 
 std::vector<double> implicit_step_last_seconds() { return g_last_seconds; }
 
+std::vector<int64_t> implicit_step_solver_totals(bool backward) {
+  const SolveCounts& c = solver_totals(backward);
+  return {c.factorizations, c.pcg_solves, c.cg_iterations, c.fallbacks};
+}
+
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_step(
     DC_STEP_PARAMS bool keep_factor) {
   DC_MAKE_ARGS;
   auto topo = get_topology(topology_key, a);
   const StepParameters p = make_params(a);
   at::Tensor x_new = at::empty_like(a.x), v_new = at::empty_like(a.v);
-  std::shared_ptr<CholeskyFactor> L;
+  std::shared_ptr<StepFactor> L;
   NewtonReport report;
   try {
     implicit_step_forward(*topo, p, a.x.data_ptr<double>(), a.v.data_ptr<double>(),
@@ -57,6 +62,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_step(
   ip[2] = static_cast<double>(report.contact_pairs);
   ip[3] = static_cast<double>(report.contact_friction_pairs);
   for (int64_t e = 0; e < E; ++e) ip[4 + e] = static_cast<double>(report.energy_elements[e]);
+  solver_totals(false) += report.solver;
   g_last_seconds.assign({report.factor_seconds, report.solve_seconds, report.contact_seconds});
   g_last_seconds.insert(g_last_seconds.end(), report.energy_seconds.begin(),
                         report.energy_seconds.end());
@@ -103,14 +109,16 @@ std::vector<at::Tensor> implicit_step_backward_impl(const at::Tensor& grad_x_new
               output_mask.size());
   if (!p.geometry_x) g.geometry_x = nullptr;
   if (!any) return out;
-  std::shared_ptr<CholeskyFactor> L = find_factor(factor_id.item<int64_t>());
+  std::shared_ptr<StepFactor> L = find_factor(factor_id.item<int64_t>());
+  SolveCounts counts;
   try {
     implicit_step_backward(*topo, p, a.x.data_ptr<double>(), a.v.data_ptr<double>(),
                            vn.data_ptr<double>(), gxn.data_ptr<double>(), gvn.data_ptr<double>(),
-                           L.get(), g, torch_parallel_for());
+                           L.get(), g, torch_parallel_for(), &counts);
   } catch (const std::exception& e) {
     TORCH_CHECK(false, "implicit_step_backward: ", e.what());
   }
+  solver_totals(true) += counts;
   return out;
 }
 
@@ -173,6 +181,11 @@ implicit_step_model_flags() {
 
 }  // namespace
 
+SolveCounts& solver_totals(bool backward) {
+  thread_local SolveCounts totals[2];
+  return totals[backward ? 1 : 0];
+}
+
 TORCH_LIBRARY_IMPL(diffcloth, CPU, m) {
   m.impl("implicit_step_profile", &implicit_step_profile_op);
   m.impl("implicit_step", &implicit_step);
@@ -186,6 +199,7 @@ TORCH_LIBRARY_IMPL(diffcloth, CompositeExplicitAutograd, m) {
   m.impl("implicit_step_model_flags", &implicit_step_model_flags);
   m.impl("implicit_step_energies", &step_energy_names);
   m.impl("implicit_step_last_seconds", &implicit_step_last_seconds);
+  m.impl("implicit_step_solver_totals", &implicit_step_solver_totals);
 }
 
 }  // namespace diffcloth

@@ -1,6 +1,7 @@
-# GoogleTest suite of the torch-free collision core (csrc/core/collision) and the CHOLMOD
-# solver (csrc/core/cholmod_solver.cpp). Built by scripts/build_cpp_tests.sh into
-# build/cpp_tests/diffcloth_cpp_tests; run by tests/test_cpp_units.py.
+# GoogleTest suite of the torch-free collision core (csrc/core/collision), the CHOLMOD
+# solver (csrc/core/cholmod_solver.cpp) and its reuse (csrc/core/factor_reuse.cpp). Built by
+# scripts/build_cpp_tests.sh into build/cpp_tests/diffcloth_cpp_tests; run by
+# tests/test_cpp_units.py.
 cmake_minimum_required(VERSION 3.16)
 project(diffcloth_cpp_tests CXX)
 
@@ -12,7 +13,8 @@ endif()
 
 get_filename_component(ROOT "${CMAKE_CURRENT_SOURCE_DIR}/../.." ABSOLUTE)
 file(GLOB CORE_SOURCES CONFIGURE_DEPENDS "${ROOT}/csrc/core/collision/*.cpp")
-list(APPEND CORE_SOURCES "${ROOT}/csrc/core/cholmod_solver.cpp")
+list(APPEND CORE_SOURCES "${ROOT}/csrc/core/cholmod_solver.cpp"
+  "${ROOT}/csrc/core/sparse_system.cpp" "${ROOT}/csrc/core/factor_reuse.cpp")
 file(GLOB TEST_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.cpp")
 
 find_package(GTest REQUIRED)
