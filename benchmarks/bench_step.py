@@ -11,12 +11,21 @@ upside-down square pyramid, self-contact), a cloth dropped on a box, and the han
 self-collision on and nothing colliding; per step the physics, detection, response and
 backward times separately (detection and response from the collision status).
 
+``--solvers direct reuse`` (the default both, in the same run) measures each with
+``ModelOptions(linear_solver=...)``: the conjugate gradients' iterations per solve and the
+factorizations per step, forward and backward, beside the times. With ``--drape``, the sphere
+drape of benchmarks/bench_contact.py instead (cloth of NxN cells falling onto a sphere,
+self-collision and proximity on, the implicit contact): per solver, ms per step forward (with
+the tape) and backward over steps 11-20.
+
 With ``--newton``, the converged step against the linearized one on the same hanging cloth:
 ``Simulator(newton_iterations=100, newton_tol=1e-8)``, steps 11-50 forward without the tape,
 mean and median ms per step, the iterations and the largest residual left
 (``results/bench_step_newton.json``).
 
     python benchmarks/bench_step.py [--sizes 16 32 64] [--threads 1 2] [--steps 20]
+                                    [--solvers direct reuse]
+    python benchmarks/bench_step.py --drape [--sizes 32 64] [--steps 10]
     python benchmarks/bench_step.py --collisions [--sizes 16 32] [--steps 20]
     python benchmarks/bench_step.py --newton [--sizes 16 32]
 """
@@ -24,6 +33,7 @@ mean and median ms per step, the iterations and the largest residual left
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import statistics
 import time
@@ -53,9 +63,26 @@ def wind_scene(n: int) -> dc.Scene:
     )
 
 
-def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
+def with_solver(scene: dc.Scene, solver: str) -> dc.Scene:
+    return dataclasses.replace(scene, model=dataclasses.replace(scene.model,
+                                                                linear_solver=solver))
+
+
+def counts_since(before: dict, backward: bool, steps: int) -> dict:
+    """Per step: factorizations, preconditioned solves and their iterations since ``before``."""
+    now = dc.ops.solver_totals(backward)
+    d = {k: now[k] - before[k] for k in now}
+    side = "backward" if backward else "forward"
+    return {f"{side}_factorizations_per_step": d["factorizations"] / steps,
+            f"{side}_cg_per_solve": d["cg_iterations"] / max(d["pcg_solves"], 1),
+            # the implicit contact's Newton directions count their iterations, not solves
+            f"{side}_cg_per_step": d["cg_iterations"] / steps,
+            f"{side}_fallbacks": d["fallbacks"]}
+
+
+def measure(n: int, threads: int, steps: int, repeats: int, solver: str = "direct") -> dict:
     torch.set_num_threads(threads)
-    scene = wind_scene(n)
+    scene = with_solver(wind_scene(n), solver)
     material = scene.cloths[0].material
     sim = dc.Simulator(scene)
     state = sim.reset()
@@ -67,7 +94,7 @@ def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
     # with, so that a change of machine speed between the two (shared hosts) cancels out.
     part_runs = []
 
-    fwd, bwd, held = [], [], []
+    fwd, bwd, held, counts = [], [], [], {}
     for _ in range(repeats):
         part_runs.append(sim.profile_step(start, repeats=steps))
         material.density.requires_grad_(True)
@@ -75,6 +102,7 @@ def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
         material.bending.requires_grad_(True)
         gc.collect()
         base = dc.ops.factor_memory()["bytes"]
+        totals = dc.ops.solver_totals(False), dc.ops.solver_totals(True)
         t0 = time.perf_counter()
         traj = sim.rollout(steps, state=start)
         t1 = time.perf_counter()
@@ -83,6 +111,7 @@ def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
         t2 = time.perf_counter()
         loss.backward()
         t3 = time.perf_counter()
+        counts = {**counts_since(totals[0], False, steps), **counts_since(totals[1], True, steps)}
         fwd.append((t1 - t0) / steps)
         bwd.append((t3 - t2) / steps)
         for p in (material.density, material.stretching, material.bending):
@@ -93,12 +122,14 @@ def measure(n: int, threads: int, steps: int, repeats: int) -> dict:
         "mesh": f"{n}x{n}",
         "vertices": sim.num_vertices,
         "threads": threads,
+        "solver": solver,
         "forward_s": statistics.median(fwd),
         "backward_s": statistics.median(bwd),
         "assembly_s": statistics.median(p["assembly"] for p in part_runs),
         "factorization_s": statistics.median(p["factorization"] for p in part_runs),
         "solve_s": statistics.median(p["solve"] for p in part_runs),
         "factor_bytes_per_step": statistics.median(held),
+        **counts,
     }
     row["forward_over_factorization"] = row["forward_s"] / row["factorization_s"]
     row["backward_over_forward"] = row["backward_s"] / row["forward_s"]
@@ -175,6 +206,73 @@ def main_collisions(args):
     _save(args, "bench_step_collisions.json", {"steps": args.steps, "rows": rows})
 
 
+def drape_scene(n: int) -> dc.Scene:
+    """bench_contact.py's sphere drape: a 1 m cloth 5 cm above a sphere of radius 0.25 m."""
+    sphere = dc.obstacles.uv_sphere(radius=0.25, rings=16, segments=32)
+    cloth = dc.Cloth(dc.grid(n, n, size=1.0, origin=(-0.5, -0.5, 0.30)),
+                     dc.Material.preset("gray-interlock"))
+    return dc.Scene(cloths=[cloth], obstacles=[dc.Obstacle(dc.Mesh(*sphere))], frame_time=0.02,
+                    frame_steps=1, self_collision=True, proximity=True)
+
+
+def measure_drape(n: int, solver: str, steps: int, skip: int = 10) -> dict:
+    """ms per step of the sphere drape, forward with the tape and backward, after ``skip``
+    untaped steps (the cloth on the sphere by then)."""
+    import warnings
+
+    sim = dc.Simulator(with_solver(drape_scene(n), solver))
+    state = sim.reset()
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for _ in range(skip):
+            state = sim.step(state)
+        start_v = state.v.clone().requires_grad_()
+        state = dataclasses.replace(state, v=start_v)
+    totals = dc.ops.solver_totals(False), dc.ops.solver_totals(True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            state = sim.step(state)
+        t1 = time.perf_counter()
+        loss = state.x.square().sum()
+        loss.backward()
+        t2 = time.perf_counter()
+    return {"mesh": f"{n}x{n}", "solver": solver, "steps": f"{skip + 1}-{skip + steps}",
+            "forward_s": (t1 - t0) / steps, "backward_s": (t2 - t1) / steps,
+            "x_sum": float(state.x.detach().sum()), "grad_sum": float(start_v.grad.sum()),
+            **counts_since(totals[0], False, steps), **counts_since(totals[1], True, steps)}
+
+
+def main_drape(args):
+    torch.set_num_threads(args.threads[0])
+    rows = []
+    for n in args.sizes:
+        for solver in args.solvers:
+            r = measure_drape(n, solver, args.steps)
+            rows.append(r)
+            print(f"drape {r['mesh']} {solver:>6}: forward {1e3 * r['forward_s']:.1f} ms, "
+                  f"backward {1e3 * r['backward_s']:.1f} ms; factorizations per step "
+                  f"{r['forward_factorizations_per_step']:.2f} / "
+                  f"{r['backward_factorizations_per_step']:.2f}, CG iterations per step "
+                  f"{r['forward_cg_per_step']:.1f} / {r['backward_cg_per_step']:.1f}",
+                  flush=True)
+    _ratios(rows)
+    _save(args, "bench_step_drape.json", {"threads": args.threads[0], "rows": rows})
+
+
+def _ratios(rows: list[dict]) -> None:
+    """Prints and records each reuse row's times over its direct row's (same run)."""
+    direct = {(r["mesh"], r.get("threads")): r for r in rows if r["solver"] == "direct"}
+    for r in rows:
+        d = direct.get((r["mesh"], r.get("threads")))
+        if r["solver"] != "direct" and d:
+            r["forward_x_direct"] = r["forward_s"] / d["forward_s"]
+            r["backward_x_direct"] = r["backward_s"] / d["backward_s"]
+            print(f"{r['mesh']} {r['solver']} / direct: forward {r['forward_x_direct']:.2f}x, "
+                  f"backward {r['backward_x_direct']:.2f}x")
+
+
 NEWTON = {"newton_iterations": 100, "newton_tol": 1e-8}
 
 
@@ -230,25 +328,36 @@ def main(argv=None):
     ap.add_argument("--collisions", action="store_true", help="the collision scenes instead")
     ap.add_argument("--newton", action="store_true",
                     help="the converged (Newton) step against the linearized one")
+    ap.add_argument("--solvers", nargs="+", default=["direct", "reuse"],
+                    choices=["direct", "reuse"], help="ModelOptions.linear_solver values")
+    ap.add_argument("--drape", action="store_true", help="the sphere drape instead")
     args = ap.parse_args(argv)
     if args.collisions:
         return main_collisions(args)
+    if args.drape:
+        return main_drape(args)
     if args.newton:
         return main_newton(args)
 
     rows = []
-    header = (f"{'mesh':>6} {'thr':>3} {'fwd ms':>8} {'bwd ms':>8} {'asm ms':>7} {'fact ms':>8} "
-              f"{'solve ms':>8} {'fwd/fact':>8} {'bwd/fwd':>7} {'MB/step':>8}")
+    header = (f"{'mesh':>6} {'thr':>3} {'solver':>6} {'fwd ms':>8} {'bwd ms':>8} {'asm ms':>7} "
+              f"{'fact ms':>8} {'solve ms':>8} {'fwd/fact':>8} {'bwd/fwd':>7} {'MB/step':>8} "
+              f"{'fact/step':>9} {'CG/solve':>8}")
     print(header)
     for n in args.sizes:
         for th in args.threads:
-            r = measure(n, th, args.steps, args.repeats)
-            rows.append(r)
-            print(f"{r['mesh']:>6} {th:>3} {1e3 * r['forward_s']:8.2f} "
-                  f"{1e3 * r['backward_s']:8.2f} "
-                  f"{1e3 * r['assembly_s']:7.2f} {1e3 * r['factorization_s']:8.2f} "
-                  f"{1e3 * r['solve_s']:8.3f} {r['forward_over_factorization']:8.2f} "
-                  f"{r['backward_over_forward']:7.2f} {r['factor_bytes_per_step'] / 2**20:8.2f}")
+            for solver in args.solvers:
+                r = measure(n, th, args.steps, args.repeats, solver)
+                rows.append(r)
+                print(f"{r['mesh']:>6} {th:>3} {solver:>6} {1e3 * r['forward_s']:8.2f} "
+                      f"{1e3 * r['backward_s']:8.2f} "
+                      f"{1e3 * r['assembly_s']:7.2f} {1e3 * r['factorization_s']:8.2f} "
+                      f"{1e3 * r['solve_s']:8.3f} {r['forward_over_factorization']:8.2f} "
+                      f"{r['backward_over_forward']:7.2f} "
+                      f"{r['factor_bytes_per_step'] / 2**20:8.2f} "
+                      f"{r['forward_factorizations_per_step']:9.2f} "
+                      f"{r['forward_cg_per_solve']:8.1f}", flush=True)
+    _ratios(rows)
     for r in rows:
         if "speedup_vs_paper_step" in r:
             lo, hi = r["speedup_vs_paper_forward"]
