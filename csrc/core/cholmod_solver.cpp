@@ -69,8 +69,8 @@ CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
       row_index_(row_index),
       values_(row_index.size(), 0.0),
       symbolic_(common_.own<cholmod_factor>()) {
-  // CHOLMOD's choice by the factor's flops per entry; it takes the supernodal factorization
-  // from the 16x16 wind scene on (289 vertices), measured there faster than the simplicial
+  // CHOLMOD's choice by the factor's flops per entry: at the 16x16 wind scene (289 vertices)
+  // it takes the supernodal factorization, measured there faster than the simplicial
   // (factorization 3.5 against 6.5 ms, best of 15 on a loaded machine; docs/factor_reuse.md).
   common_->supernodal = CHOLMOD_AUTO;
   common_->final_ll = 0;
