@@ -24,6 +24,13 @@ from .parametrization import start_material
 from .rollout import simulate_frames, with_material
 
 
+def check_batch(batch: bool, jobs: int) -> None:
+    """``ValueError`` for a batch asked of more than one process."""
+    if batch and jobs != 1:
+        raise ValueError(f"batch fits every sequence in one process: jobs must be 1, got "
+                         f"{jobs}")
+
+
 def batch_sgd(jobs_args: list[dict], run_fabric) -> list[dict]:
     """Each job's arguments for ``run_fabric`` with ``observed``, ``scene``, ``truth`` and
     ``sgd_result`` set (the input dicts are not changed). The jobs' scenes must share their

@@ -24,7 +24,7 @@ from ..material import Material, list_presets
 from ..runinfo import machine_info, output_dir, save_json
 from ..scene_config import load_scene
 from ..tensors import DTYPE
-from .batch_jobs import batch_sgd
+from .batch_jobs import batch_sgd, check_batch
 from .observed import load_observed_files
 from .parametrization import start_material
 from .plots import plot_histories
@@ -238,7 +238,7 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
     ``runner``: dispatches the fabrics instead of ``jobs`` (:mod:`diffcloth.distributed`)."""
     torch.set_num_threads(threads)
     fabrics = list(fabrics or list_presets())
-    _check_batch(batch, jobs)
+    check_batch(batch, jobs)
     settings = {"fabrics": fabrics, "methods": list(methods), "jobs": jobs, "threads": threads,
                 "batch": batch, **{k: v for k, v in kwargs.items() if k not in ("config",)}}
     if observed is not None:
@@ -256,10 +256,8 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
 
 
 def _run_reference_job(kwargs):
-    torch.set_num_threads(kwargs.pop("threads"))
-    name, conf = kwargs.pop("name"), kwargs.pop("conf")
-    scene, frames, truth = load_reference_sequence(conf, kwargs.pop("frames_path"), name)
-    return run_fabric(name, observed=frames, scene=scene, truth=truth, **kwargs)
+    """A reference job in its process: its sequence read there (:func:`_reference_args`)."""
+    return _run_fabric_job(_reference_args(kwargs))
 
 
 def reference_sequences(folder) -> dict:
@@ -305,7 +303,7 @@ def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, name
     (:func:`reference_sequences`) fitted by each method from :func:`start_material`, its
     parameter errors against the conf's material, ``jobs`` processes in parallel.
     ``on_progress``, ``batch``, ``runner``: as for :func:`run_experiment`."""
-    _check_batch(batch, jobs)
+    check_batch(batch, jobs)
     torch.set_num_threads(threads)
     seqs = reference_sequences(folder)
     if names:
@@ -317,12 +315,11 @@ def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, name
                 "jobs": jobs, "threads": threads, "batch": batch, **kwargs}
     jobs_args = [dict(name=n, conf=c, frames_path=f, methods=methods, threads=threads,
                       progress=jobs == 1, **kwargs) for n, (c, f) in seqs.items()]
+    job = _run_reference_job
     if batch and "sgd" in methods:
-        jobs_args = batch_sgd([_reference_args(a) for a in jobs_args], run_fabric)
-        return _run_all(_run_fabric_job, jobs_args, jobs, settings, methods, on_progress,
-                        runner)
-    return _run_all(_run_reference_job, jobs_args, jobs, settings, methods, on_progress,
-                    runner)
+        jobs_args, job = batch_sgd([_reference_args(a) for a in jobs_args], run_fabric), \
+            _run_fabric_job
+    return _run_all(job, jobs_args, jobs, settings, methods, on_progress, runner)
 
 
 def _reference_args(kwargs: dict) -> dict:
@@ -331,12 +328,6 @@ def _reference_args(kwargs: dict) -> dict:
     scene, frames, truth = load_reference_sequence(a.pop("conf"), a.pop("frames_path"),
                                                    a["name"])
     return {"fabric": a.pop("name"), "observed": frames, "scene": scene, "truth": truth, **a}
-
-
-def _check_batch(batch: bool, jobs: int) -> None:
-    if batch and jobs != 1:
-        raise ValueError(f"batch fits every sequence in one process: jobs must be 1, got "
-                         f"{jobs}")
 
 
 def _summarize(per: list[dict], methods) -> dict:
