@@ -1,17 +1,12 @@
 """diffcloth beside NVIDIA Newton's cloth solvers (semi-implicit, XPBD, Style3D, VBD) on the CPU.
 
-Scenes (1 m square cloth, the grid of :func:`diffcloth.grid` with its alternating diagonals, one
-frame = 0.02 s, gravity 9.8 m/s^2, no damping anywhere):
-
-* ``hanging``: the cloth lies flat (z = 0) with two adjacent corners pinned and swings down,
-  at each ``--sizes`` N x N cells;
-* ``sphere``: a 32x32 cloth 5 cm above a sphere of radius 0.25 m falls onto it (no pins,
-  no self-collision; diffcloth with its continuous collisions and proximity, obstacle friction
-  0.3, against a 16x32 UV-sphere mesh; Newton with its soft contacts against an analytic
-  sphere, friction 0.3);
-* ``gradient``: the hanging cloth, ``--grad-frames`` frames forward on the tape and the
-  backward of ``|x_T|^2`` to the initial velocities: diffcloth against Newton's semi-implicit
-  solver under ``wp.Tape``.
+Scenes (a 1 m square cloth, :func:`diffcloth.grid`'s mesh, frames of 0.02 s, g = 9.8 m/s^2,
+no damping, no self-contact): ``hanging``, the flat cloth (z = 0) held by two adjacent corners
+swings down, N x N cells for each ``--sizes``; ``sphere``, a 32x32 cloth 5 cm above a sphere of
+radius 0.25 m falls onto it (diffcloth: continuous collisions and proximity against a 16x32
+UV-sphere mesh; Newton: soft contacts with an analytic sphere; friction 0.3); ``gradient``, the
+hanging cloth ``--grad-frames`` frames forward on the tape and the backward of ``|x_T|^2`` to
+the initial velocities, diffcloth against Newton's semi-implicit solver under ``wp.Tape``.
 
 diffcloth takes one implicit step per frame. Each peer runs at its fewest stable substeps per
 frame: ``--scan-frames`` frames are simulated for each count on ``SUBSTEPS`` in turn and the
@@ -42,16 +37,14 @@ Each peer gets the same density and the stiffness that gives the same small-stra
 * hinge stiffness per edge from the solver's own energy: semi-implicit
   ``ke_dc l / (4 S^2)``, XPBD ``ke_dc l^2 / (4 S^2)``, VBD ``ke_dc l / (4 S)`` (S = aA + aB).
 
-Pins: diffcloth's handles (springs of 1e3 N/m); Newton's pinned particles have no mass.
-Warp runs its CPU kernels on one thread; ``--threads`` sets torch's threads for diffcloth.
-Prints a table and writes ``results/bench_peers.json``. A peer that is not installed
-(``pip install ".[bench]"``) is skipped with a line saying so; diffcloth always runs.
+Pins: diffcloth's handles (springs of 1e3 N/m), Newton's massless particles. Warp runs its CPU
+kernels on one thread; ``--threads`` sets torch's for diffcloth. Prints a table, writes
+``results/bench_peers.json``; without Newton (``pip install ".[bench]"``) diffcloth runs alone.
 
     python benchmarks/bench_peers.py [--sizes 16 32 64] [--frames 20] [--repeats 3]
         [--threads 1] [--peers semi_implicit xpbd style3d vbd] [--out results] [--quick]
 """
 
-import importlib.util
 import math
 import statistics
 import time
@@ -61,15 +54,15 @@ import numpy as np
 import torch
 
 import diffcloth as dc
-from diffcloth import obstacles
+from diffcloth import obstacles, runinfo
 from diffcloth.mesh import grid_corners
-from diffcloth.runinfo import (
-    ArgumentParser,
-    machine_info,
-    positive_int,
-    save_json,
-    script_output_dir,
-)
+
+try:  # the peers: pip install ".[bench]"
+    import newton
+    import warp as wp
+except ImportError as e:
+    newton = wp = None
+    MISSING = f"{e.name} is not installed (pip install '.[bench]')"
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 PRESET = "royal-target"
@@ -86,8 +79,6 @@ CRITERION = (f"finite; no edge longer than max({STRETCH_BOUND}, {STRETCH_MARGIN}
              f"gravitational energy relative to the start at most {ENERGY_TOL} m g L (L = 1 m) "
              "in every frame")
 
-
-# --- material --------------------------------------------------------------------------------
 
 def membrane_fit(stretching) -> dict:
     """The isotropic membrane closest to the zero-strain row of ``stretching`` ((6, 4), N/m):
@@ -107,11 +98,6 @@ def membrane_fit(stretching) -> dict:
             "poisson": float(lam / (2.0 * mu + lam))}
 
 
-def bending_stiffness(bending) -> list[float]:
-    """diffcloth's hinge stiffness (N m) at curvature 0 for bend directions 0, 45, 90 degrees."""
-    return [float(b) for b in np.asarray(bending, dtype=float)[:, 0]]
-
-
 def hinge_stiffness(solver: str, ke: float, length: float, area_sum: float) -> float:
     """A peer's edge_ke giving diffcloth's small-angle hinge energy ke l^2 / (8 S) theta^2 for
     a hinge of rest length ``length`` and rest areas ``area_sum`` (S = aA + aB, equal halves)."""
@@ -129,7 +115,7 @@ def peer_parameters(material: dc.Material) -> dict:
     s = material.effective_stretching().detach().numpy()
     c11, c12, c22, c33 = (float(c) for c in s[0])
     fit = membrane_fit(s)
-    ke = bending_stiffness(material.effective_bending().detach().numpy())
+    ke = [float(b) for b in material.effective_bending().detach()[:, 0]]  # 0, 45, 90 degrees
     axis = [max(2.0 * c - c33 / 2.0, 0.1 * c) for c in (c11, c22)]
     return {
         "density": float(material.effective_density()),
@@ -145,8 +131,6 @@ def peer_parameters(material: dc.Material) -> dict:
                                       ke[1] / 12.0 - (ke[0] + ke[2]) / (12.0 * 64.0)]},
     }
 
-
-# --- scenes and checks -----------------------------------------------------------------------
 
 def material() -> dc.Material:
     return dc.Material.preset(PRESET)
@@ -178,10 +162,8 @@ class Checker:
     """The stability criterion's three tests on one frame's positions and velocities."""
 
     def __init__(self, x0, edges, masses, bound: float = STRETCH_BOUND):
-        self.bound = bound
-        self.edges, self.m = np.asarray(edges), np.asarray(masses, dtype=float)
-        self.z0 = np.asarray(x0, dtype=float)[:, 2].copy()
-        self.rest = self._lengths(np.asarray(x0, dtype=float))
+        x0, self.bound, self.edges = np.asarray(x0, dtype=float), bound, np.asarray(edges)
+        self.m, self.z0, self.rest = np.asarray(masses, dtype=float), x0[:, 2], self._lengths(x0)
         self.mgl = float(self.m.sum()) * GRAVITY  # L = 1 m
         self.max_stretch, self.max_energy, self.ok = 1.0, -math.inf, True
 
@@ -192,7 +174,7 @@ class Checker:
         x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
         if not (np.isfinite(x).all() and np.isfinite(v).all()):
             self.ok = False
-            return False
+            return self.ok
         stretch = float((self._lengths(x) / self.rest).max())
         energy = float(0.5 * self.m @ (v * v).sum(1) + GRAVITY * self.m @ (x[:, 2] - self.z0))
         self.max_stretch = max(self.max_stretch, stretch)
@@ -201,11 +183,9 @@ class Checker:
         return self.ok
 
     def summary(self) -> dict:
-        return {"stable": self.ok, "max_stretch": self.max_stretch,
-                "max_energy_over_mgL": self.max_energy}
+        return {"stable": self.ok, "max_stretch": self.max_stretch, "max_energy_over_mgL":
+                self.max_energy}
 
-
-# --- diffcloth -------------------------------------------------------------------------------
 
 def diffcloth_forward(scene: dc.Scene, frames: int, repeats: int) -> dict:
     sim, cloth = dc.Simulator(scene), scene.cloths[0]
@@ -230,35 +210,32 @@ def diffcloth_forward(scene: dc.Scene, frames: int, repeats: int) -> dict:
 
 
 def diffcloth_gradient(n: int, frames: int, repeats: int) -> dict:
-    sim = dc.Simulator(hanging_scene(n))
-    times = []
+    sim, times = dc.Simulator(hanging_scene(n)), []
     for _ in range(repeats):
         s0 = sim.reset()
         v0 = s0.v.clone().requires_grad_()
         t0 = time.perf_counter()
         traj = sim.rollout(frames, state=dc.State(x=s0.x, v=v0, time=s0.time))
-        loss = traj[-1].square().sum()
-        loss.backward()
+        traj[-1].square().sum().backward()
         times.append((time.perf_counter() - t0) / frames)
     return {"solver": "diffcloth", "substeps": 1, "median_ms": 1e3 * statistics.median(times),
             "gradient_norm": float(v0.grad.norm())}
 
 
-# --- Newton ----------------------------------------------------------------------------------
+if wp is not None:
+    @wp.kernel
+    def square_sum(q: wp.array(dtype=wp.vec3), loss: wp.array(dtype=float)):
+        i = wp.tid()
+        wp.atomic_add(loss, 0, wp.dot(q[i], q[i]))
+
 
 def available_peers() -> str | None:
     """None when newton and warp import, else the reason they do not."""
-    for name in ("warp", "newton"):
-        if importlib.util.find_spec(name) is None:
-            return f"{name} is not installed (pip install '.[bench]')"
-    return None
+    return None if newton is not None else MISSING
 
 
 def newton_model(solver: str, scene: str, n: int, params: dict, requires_grad: bool = False):
     """Newton's model of ``scene`` (hanging or sphere) for ``solver``, diffcloth's mesh."""
-    import newton
-    import warp as wp
-
     mesh = (hanging_scene(n) if scene != "sphere" else sphere_scene(n)).cloths[0].mesh
     x, faces, uv = mesh.vertices.numpy(), mesh.faces.numpy(), mesh.uv.numpy()
     builder = newton.ModelBuilder(gravity=(0.0, 0.0, -GRAVITY))
@@ -267,14 +244,11 @@ def newton_model(solver: str, scene: str, n: int, params: dict, requires_grad: b
               "density": params["density"], "tri_kd": 0.0, "edge_kd": 0.0,
               "particle_radius": 0.005}
     if solver == "style3d":
-        from newton.solvers import style3d
-
         newton.solvers.SolverStyle3D.register_custom_attributes(builder)
-        style3d.add_cloth_mesh(builder, panel_verts=[wp.vec2(*p) for p in uv],
-                               panel_indices=faces.reshape(-1).tolist(),
-                               tri_aniso_ke=wp.vec3(*params["style3d"]["tri_aniso_ke"]),
-                               edge_aniso_ke=wp.vec3(*params["style3d"]["edge_aniso_ke"]),
-                               **common)
+        p = {k: wp.vec3(*v) for k, v in params["style3d"].items()}
+        newton.solvers.style3d.add_cloth_mesh(
+            builder, panel_verts=[wp.vec2(*q) for q in uv],
+            panel_indices=faces.reshape(-1).tolist(), **p, **common)
     else:
         p = params.get(solver, {})
         builder.add_cloth_mesh(scale=1.0, tri_ke=p.get("tri_ke", 0.0),
@@ -293,12 +267,11 @@ def newton_model(solver: str, scene: str, n: int, params: dict, requires_grad: b
                 builder.add_spring(int(i), int(j), params["xpbd"][f"spring_ke_{kind}"], 0.0,
                                    control=0.0)
     if scene != "sphere":
-        c = grid_corners(n, n)
-        for i in (c["top_left"], c["top_right"]):
-            builder.particle_mass[i] = 0.0
+        for corner in ("top_left", "top_right"):
+            builder.particle_mass[grid_corners(n, n)[corner]] = 0.0
     else:
-        cfg = newton.ModelBuilder.ShapeConfig(mu=0.3)
-        builder.add_shape_sphere(-1, radius=SPHERE_RADIUS, cfg=cfg)
+        builder.add_shape_sphere(-1, radius=SPHERE_RADIUS,
+                                 cfg=newton.ModelBuilder.ShapeConfig(mu=0.3))
     if solver == "vbd":
         builder.color(include_bending=True)
     model = builder.finalize(device="cpu", requires_grad=requires_grad)
@@ -309,8 +282,6 @@ def newton_model(solver: str, scene: str, n: int, params: dict, requires_grad: b
 
 
 def newton_solver(solver: str, model):
-    import newton
-
     if solver == "semi_implicit":
         return newton.solvers.SolverSemiImplicit(model, enable_tri_contact=False)
     if solver == "xpbd":
@@ -325,22 +296,17 @@ class NewtonRun:
     """One Newton cloth at ``substeps`` per frame; ``frame()`` advances 0.02 s."""
 
     def __init__(self, solver: str, scene: str, n: int, params: dict, substeps: int):
-        import newton
-
         self.model, self.mesh = newton_model(solver, scene, n, params)
         self.solver = newton_solver(solver, self.model)
         if solver == "style3d" and scene != "sphere":
             self.solver.collision = None  # its contact handling, as diffcloth's, off here
         self.substeps, self.dt = substeps, FRAME_DT / substeps
-        self.a, self.b = self.model.state(), self.model.state()
-        self.control = self.model.control()
+        self.a, self.b, self.control = self.model.state(), self.model.state(), self.model.control()
         self.pipeline = newton.CollisionPipeline(self.model) if scene == "sphere" else None
         self.contacts = self.pipeline.contacts() if self.pipeline else None
         self.graph, self.use_graph = None, solver != "style3d"
 
     def _substeps(self):
-        import warp as wp
-
         a = self.a
         for _ in range(self.substeps):
             self.a.clear_forces()
@@ -356,8 +322,6 @@ class NewtonRun:
     def frame(self):
         """One frame: its launches recorded once as a CPU graph and replayed (Style3D's host
         calls cannot be recorded: launched one by one)."""
-        import warp as wp
-
         if self.graph is None and self.use_graph:
             try:
                 with wp.ScopedCapture(device="cpu") as capture:
@@ -365,10 +329,7 @@ class NewtonRun:
                 self.graph = capture.graph
             except Exception:  # noqa: BLE001 - a solver whose step cannot be recorded
                 self.use_graph = False
-        if self.graph is not None:
-            wp.capture_launch(self.graph)
-        else:
-            self._substeps()
+        wp.capture_launch(self.graph) if self.graph is not None else self._substeps()
         wp.synchronize()
 
     def xv(self):
@@ -413,13 +374,6 @@ def newton_forward(solver, scene, n, params, substeps, frames, repeats, bound) -
 
 def newton_gradient(n, params, substeps, frames, repeats) -> dict:
     """Semi-implicit under wp.Tape: |x_T|^2 and its gradient to the initial velocities."""
-    import warp as wp
-
-    @wp.kernel
-    def square_sum(q: wp.array(dtype=wp.vec3), loss: wp.array(dtype=float)):
-        i = wp.tid()
-        wp.atomic_add(loss, 0, wp.dot(q[i], q[i]))
-
     model, _ = newton_model("semi_implicit", "hanging", n, params, requires_grad=True)
     solver = newton_solver("semi_implicit", model)
     control, dt, times = model.control(), FRAME_DT / substeps, []
@@ -437,13 +391,9 @@ def newton_gradient(n, params, substeps, frames, repeats) -> dict:
         wp.synchronize()
         times.append((time.perf_counter() - t0) / frames)
     grad = states[0].particle_qd.grad.numpy()
-    return {"solver": "semi_implicit", "substeps": substeps,
-            "median_ms": 1e3 * statistics.median(times),
-            "gradient_norm": float(np.linalg.norm(grad)), "gradient_finite": bool(
-                np.isfinite(grad).all())}
+    return {"solver": "semi_implicit", "substeps": substeps, "gradient_norm": float(
+        np.linalg.norm(grad)), "median_ms": 1e3 * statistics.median(times)}
 
-
-# --- the run ---------------------------------------------------------------------------------
 
 def diffcloth_row(scene, n, make, args) -> dict:
     """diffcloth's forward on the scene, with the stretch bound its peers are held to."""
@@ -476,17 +426,16 @@ def show(r: dict) -> None:
 
 
 def main(argv=None):
-    ap = ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", type=positive_int, nargs="+", default=[16, 32, 64])
-    ap.add_argument("--frames", type=positive_int, default=20, help="timed frames per repeat")
-    ap.add_argument("--repeats", type=positive_int, default=3)
-    ap.add_argument("--threads", type=positive_int, default=1, help="torch threads (diffcloth)")
+    ap, pos = runinfo.ArgumentParser(description=__doc__.split("\n\n")[0]), runinfo.positive_int
+    ap.add_argument("--sizes", type=pos, nargs="+", default=[16, 32, 64])
+    ap.add_argument("--frames", type=pos, default=20, help="timed frames per repeat")
+    ap.add_argument("--repeats", type=pos, default=3)
+    ap.add_argument("--threads", type=pos, default=1, help="torch threads (diffcloth)")
     ap.add_argument("--peers", nargs="*", choices=PEERS, default=list(PEERS))
-    ap.add_argument("--scan-frames", type=positive_int, default=25,
-                    help="frames of each run of the stability scan")
-    ap.add_argument("--grad-frames", type=positive_int, default=10)
-    ap.add_argument("--grad-sizes", type=positive_int, nargs="*", default=[16, 32])
-    ap.add_argument("--sphere-size", type=positive_int, default=SPHERE_N)
+    ap.add_argument("--scan-frames", type=pos, default=25, help="per scan run")
+    ap.add_argument("--grad-frames", type=pos, default=10)
+    ap.add_argument("--grad-sizes", type=pos, nargs="*", default=[16, 32])
+    ap.add_argument("--sphere-size", type=pos, default=SPHERE_N)
     ap.add_argument("--no-sphere", action="store_true", help="leave out the sphere drape")
     ap.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
     ap.add_argument("--quick", action="store_true",
@@ -495,40 +444,32 @@ def main(argv=None):
     if args.quick:
         args.sizes, args.grad_sizes, args.sphere_size = [4], [4], 4
         args.frames, args.repeats, args.scan_frames, args.grad_frames = 2, 1, 2, 2
-    out = script_output_dir(args.out or RESULTS)
+    out = runinfo.script_output_dir(args.out or RESULTS)
     torch.set_num_threads(args.threads)
     params = peer_parameters(material())
     missing = available_peers() if args.peers else None
-    skipped = {p: missing for p in args.peers} if missing else {}
     if missing:
         print(f"skipping {', '.join(args.peers)}: {missing}")
-    peers = [] if missing else args.peers
-    versions = {}
+    skipped = {p: missing for p in args.peers} if missing else {}
+    peers = args.peers = [] if missing else args.peers
+    versions = {"newton": newton.__version__, "warp": wp.config.version} if peers else {}
     if peers:
-        import newton
-        import warp as wp
-
-        wp.config.quiet = True
-        wp.init()
         wp.set_device("cpu")
-        versions = {"newton": newton.__version__, "warp": wp.config.version}
-    args.peers = peers
     rows, grads, scans = [], [], {}
     print(f"{'scene':>9} {'mesh':>6} {'solver':>14} {'steps':>7} {'ms/frame':>10} "
           f"{'stretch':>9} {'E/mgL':>9} {'mean z':>8}")
 
     def save():
-        save_json(out / "bench_peers.json", {
-            "machine": machine_info(), "threads": args.threads, "peer_versions": versions,
+        runinfo.save_json(out / "bench_peers.json", {
+            "machine": runinfo.machine_info(), "threads": args.threads, "peer_versions": versions,
             "warp_device": "cpu (one thread)" if peers else None,
             "frames": args.frames, "repeats": args.repeats, "scan_frames": args.scan_frames,
             "frame_dt": FRAME_DT, "preset": PRESET, "material": params,
             "material_derivation": __doc__.split("Material: ")[1].split("\n\nPins")[0],
             "stability_criterion": CRITERION, "stretch_bound": STRETCH_BOUND,
-            "stretch_margin": STRETCH_MARGIN,
-            "energy_tolerance": ENERGY_TOL, "substep_ladder": list(SUBSTEPS),
-            "iterations": ITERATIONS, "skipped": skipped, "rows": rows, "gradient": grads,
-            "scans": scans})
+            "stretch_margin": STRETCH_MARGIN, "energy_tolerance": ENERGY_TOL,
+            "substep_ladder": list(SUBSTEPS), "iterations": ITERATIONS, "skipped": skipped,
+            "rows": rows, "gradient": grads, "scans": scans})
 
     cases = [("hanging", n, hanging_scene) for n in args.sizes]
     if not args.no_sphere:
@@ -544,15 +485,13 @@ def main(argv=None):
         show(grads[-1])
         if "semi_implicit" in peers:
             k = scans.get(f"hanging/{n}x{n}/semi_implicit", {}).get("chosen")
-            if k is None:
-                bound = diffcloth_row("hanging", n, hanging_scene, args)["peer_stretch_bound"]
-                k, _ = scan("semi_implicit", "hanging", n, params, args.scan_frames, bound)
-            if k is not None:
+            if k is None:  # the hanging scene's scan found none or did not run
+                print(f"gradient {n}x{n}: no stable semi-implicit substep count from --sizes")
+            else:
                 grads.append({"scene": "gradient", "mesh": f"{n}x{n}",
                               **newton_gradient(n, params, k, args.grad_frames, args.repeats)})
                 show(grads[-1])
         save()
-    save()
     print(f"wrote {out / 'bench_peers.json'}")
 
 
