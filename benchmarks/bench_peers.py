@@ -66,18 +66,14 @@ except ImportError as e:
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 PRESET = "royal-target"
-FRAME_DT = 0.02
-GRAVITY = 9.8
-STRETCH_BOUND, STRETCH_MARGIN = 1.15, 1.05
-ENERGY_TOL = 0.01
-ITERATIONS = 10
+FRAME_DT, GRAVITY, ITERATIONS = 0.02, 9.8, 10
+STRETCH_BOUND, STRETCH_MARGIN, ENERGY_TOL = 1.15, 1.05, 0.01
 SUBSTEPS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024)
 PEERS = ("semi_implicit", "xpbd", "style3d", "vbd")
 SPHERE_RADIUS, SPHERE_N, CLOTH_Z = 0.25, 32, 0.30
 CRITERION = (f"finite; no edge longer than max({STRETCH_BOUND}, {STRETCH_MARGIN} x diffcloth's "
-             "largest stretch on the scene) x its rest length; kinetic + "
-             f"gravitational energy relative to the start at most {ENERGY_TOL} m g L (L = 1 m) "
-             "in every frame")
+             "largest stretch on the scene) x its rest length; kinetic + gravitational energy "
+             f"relative to the start at most {ENERGY_TOL} m g L (L = 1 m) in every frame")
 
 
 def membrane_fit(stretching) -> dict:
@@ -194,7 +190,7 @@ def diffcloth_forward(scene: dc.Scene, frames: int, repeats: int) -> dict:
     for k in range(3):  # lumped, a third of each face to each corner
         np.add.at(masses, f[:, k], area(uv[f[:, 0]], uv[f[:, 1]], uv[f[:, 2]])
                   * float(cloth.material.effective_density()) / 3.0)
-    times, check = [], None
+    times = []
     with torch.no_grad():
         for _ in range(repeats):
             state = sim.reset()
@@ -204,9 +200,8 @@ def diffcloth_forward(scene: dc.Scene, frames: int, repeats: int) -> dict:
                 state = sim.step(state)
                 times.append(time.perf_counter() - t0)
                 check(state.x.numpy(), state.v.numpy())
-    return {"solver": "diffcloth", "substeps": 1, "iterations": None,
-            "median_ms": 1e3 * statistics.median(times), "mean_z_end": float(state.x[:, 2].mean()),
-            **check.summary()}
+    return {"solver": "diffcloth", "substeps": 1, "median_ms": 1e3 * statistics.median(times),
+            "mean_z_end": float(state.x[:, 2].mean()), **check.summary()}
 
 
 def diffcloth_gradient(n: int, frames: int, repeats: int) -> dict:
@@ -293,10 +288,15 @@ def newton_solver(solver: str, model):
 
 
 class NewtonRun:
-    """One Newton cloth at ``substeps`` per frame; ``frame()`` advances 0.02 s."""
+    """One Newton cloth at ``substeps`` per frame (the last model built is reused by the next)."""
+
+    models = {}
 
     def __init__(self, solver: str, scene: str, n: int, params: dict, substeps: int):
-        self.model, self.mesh = newton_model(solver, scene, n, params)
+        if (solver, scene, n) not in self.models:
+            self.models.clear()
+            self.models[solver, scene, n] = newton_model(solver, scene, n, params)
+        self.model, self.mesh = self.models[solver, scene, n]
         self.solver = newton_solver(solver, self.model)
         if solver == "style3d" and scene != "sphere":
             self.solver.collision = None  # its contact handling, as diffcloth's, off here
