@@ -11,12 +11,11 @@ the initial velocities, diffcloth against Newton's semi-implicit solver under ``
 diffcloth takes one implicit step per frame. Each peer runs at its fewest stable substeps per
 frame: ``--scan-frames`` frames are simulated for each count on ``SUBSTEPS`` in turn and the
 first stable count is kept (the iterative solvers at 10 iterations per substep). A run is stable
-when every frame (1) stays finite, (2) has no edge longer than its rest length times a bound:
-``STRETCH_BOUND``, or ``STRETCH_MARGIN`` times the largest stretch diffcloth's own run of the
-scene shows where that is more (the pinned corners concentrate the load), and (3) its kinetic
-plus gravitational energy (relative to the start, at rest) stays under ``ENERGY_TOL`` m g L
-(total mass m, L = 1 m): elastic energy is never negative and nothing drives the cloth, so a
-gain beyond that is energy the integrator made.
+when every frame (1) stays finite, (2) has no edge (but those at a pin, where the point load's
+stress is singular) longer than its rest length times ``STRETCH_BOUND``, or ``STRETCH_MARGIN``
+times the largest stretch of diffcloth's own run where that is more, and (3) its kinetic plus
+gravitational energy (from the start, at rest) stays under ``ENERGY_TOL`` m g L (mass m, L = 1
+m): elastic energy is never negative and nothing drives the cloth, so a gain is the integrator's.
 
 Material: diffcloth's preset ``PRESET`` (a Wang 2011 fabric: areal density, 6x4 stretching
 table c11 c12 c22 c33 in N/m, 3x5 bending table in N m). diffcloth's membrane energy per area is
@@ -41,8 +40,7 @@ Pins: diffcloth's handles (springs of 1e3 N/m), Newton's massless particles. War
 kernels on one thread; ``--threads`` sets torch's for diffcloth. Prints a table, writes
 ``results/bench_peers.json``; without Newton (``pip install ".[bench]"``) diffcloth runs alone.
 
-    python benchmarks/bench_peers.py [--sizes 16 32 64] [--frames 20] [--repeats 3]
-        [--threads 1] [--peers semi_implicit xpbd style3d vbd] [--out results] [--quick]
+    python benchmarks/bench_peers.py [--sizes 16 32 64] [--frames 20] [--peers vbd] [--quick]
 """
 
 import math
@@ -71,9 +69,9 @@ STRETCH_BOUND, STRETCH_MARGIN, ENERGY_TOL = 1.15, 1.05, 0.01
 SUBSTEPS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024)
 PEERS = ("semi_implicit", "xpbd", "style3d", "vbd")
 SPHERE_RADIUS, SPHERE_N, CLOTH_Z = 0.25, 32, 0.30
-CRITERION = (f"finite; no edge longer than max({STRETCH_BOUND}, {STRETCH_MARGIN} x diffcloth's "
-             "largest stretch on the scene) x its rest length; kinetic + gravitational energy "
-             f"relative to the start at most {ENERGY_TOL} m g L (L = 1 m) in every frame")
+CRITERION = (f"finite; no edge (but at the pins) over max({STRETCH_BOUND}, {STRETCH_MARGIN} x "
+             "diffcloth's largest) x its rest length; kinetic + gravitational energy relative to "
+             f"the start at most {ENERGY_TOL} m g L (L = 1 m) in every frame")
 
 
 def membrane_fit(stretching) -> dict:
@@ -157,8 +155,9 @@ def area(p, q, r):
 class Checker:
     """The stability criterion's three tests on one frame's positions and velocities."""
 
-    def __init__(self, x0, edges, masses, bound: float = STRETCH_BOUND):
+    def __init__(self, x0, edges, masses, bound: float = STRETCH_BOUND, pinned=()):
         x0, self.bound, self.edges = np.asarray(x0, dtype=float), bound, np.asarray(edges)
+        self.edges = self.edges[~np.isin(self.edges, list(pinned)).any(1)]
         self.m, self.z0, self.rest = np.asarray(masses, dtype=float), x0[:, 2], self._lengths(x0)
         self.mgl = float(self.m.sum()) * GRAVITY  # L = 1 m
         self.max_stretch, self.max_energy, self.ok = 1.0, -math.inf, True
@@ -194,7 +193,8 @@ def diffcloth_forward(scene: dc.Scene, frames: int, repeats: int) -> dict:
     with torch.no_grad():
         for _ in range(repeats):
             state = sim.reset()
-            check = Checker(state.x.numpy(), cloth.mesh.edges.numpy(), masses, math.inf)
+            pins = [i for h in scene.handles for i in h.nodes]
+            check = Checker(state.x.numpy(), cloth.mesh.edges.numpy(), masses, math.inf, pins)
             for _ in range(frames):
                 t0 = time.perf_counter()
                 state = sim.step(state)
@@ -335,9 +335,9 @@ class NewtonRun:
     def xv(self):
         return self.a.particle_q.numpy(), self.a.particle_qd.numpy()
 
-    def checker(self, bound: float) -> Checker:
-        return Checker(self.a.particle_q.numpy(), self.mesh.edges.numpy(),
-                       self.model.particle_mass.numpy(), bound)
+    def checker(self, bound: float) -> Checker:  # pinned: the massless particles
+        m = self.model.particle_mass.numpy()
+        return Checker(self.xv()[0], self.mesh.edges.numpy(), m, bound, np.flatnonzero(m == 0))
 
 
 def scan(solver, scene, n, params, frames, bound) -> tuple[int | None, list]:

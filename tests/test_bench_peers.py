@@ -96,3 +96,17 @@ def test_xpbd_springs_store_diffcloth_membrane_energy(strain):
     # the boundary edges belong to one cell only: 1/32 of the lattice is missing there
     assert _spring_energy(mesh, params, x) == pytest.approx(energy, rel=0.05)
     assert torch.is_tensor(material.density)
+
+
+def test_checker_leaves_out_the_pins_and_catches_stretch_energy_and_nan():
+    x0 = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    edges, masses, rest = [[0, 1], [1, 2]], np.ones(3), np.zeros((3, 3))
+    pulled = x0 + [[-0.5, 0, 0], [0, 0, 0], [0, 0, 0]]  # the edge at pinned vertex 0 at 1.5x
+    check = bench.Checker(x0, edges, masses, 1.15, pinned=[0])
+    assert check(pulled, rest) and check.max_stretch == 1.0
+    assert not bench.Checker(x0, edges, masses, 1.15)(pulled, rest)
+    up = x0 + [0, 0, 0.1]  # 0.1 m higher at rest: m g 0.1 gained, over 0.01 m g L
+    check = bench.Checker(x0, edges, masses)
+    assert not check(up, rest) and check.max_energy == pytest.approx(0.1)
+    check = bench.Checker(x0, edges, masses)
+    assert not check(np.full((3, 3), np.nan), rest) and not check(x0, rest)  # stays unstable
