@@ -399,9 +399,33 @@ def _reproduce_times(data: dict) -> list[str]:
     return lines
 
 
+def _peers(data: dict) -> list[str]:
+    """The README's table of benchmarks/bench_peers.py: median ms per frame of each solver, the
+    peer's substeps (x iterations) in brackets, "-" where it did not run or found no stable
+    count; diffcloth's figure from the first run of each row."""
+    solvers = ("diffcloth", "semi_implicit", "xpbd", "style3d", "vbd")
+    scenes = {"hanging": "hanging, forward", "sphere": "sphere drape, forward",
+              "gradient": "hanging, forward on the tape + backward"}
+    cells: dict = {}
+    for r in [*data["rows"], *data["gradient"]]:
+        if r.get("median_ms") is None or r.get("stable") is False:
+            continue
+        ms = f"{r['median_ms']:.1f}"
+        if r["solver"] != "diffcloth":
+            ms += f" ({r['substeps']}" + (f"x{r['iterations']})" if r.get("iterations")
+                                          else ")")
+        cells.setdefault((r["scene"], r["mesh"]), {}).setdefault(r["solver"], ms)
+    lines = ["| scene | mesh | diffcloth | semi-implicit | XPBD | Style3D | VBD |",
+             "|---|---|---|---|---|---|---|"]
+    for (scene, mesh), row in cells.items():
+        lines.append(join_row([scenes[scene], mesh, *(row.get(s, "–") for s in solvers)]))
+    return lines
+
+
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
+    "bench_peers": (_peers, ()),
     "damping-sweep": (_resting_gradients, ("stress/stress.json",)),
     "fidelity-ablation": (_fidelity, ("fidelity/fidelity.json",)),
     "reproduce-quick": (_reproduce_times, ()),
