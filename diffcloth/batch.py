@@ -164,7 +164,7 @@ class BatchSimulator:
 
     @torch.compiler.disable
     def step(self, states: list[State], controls=None,
-             params: list[Parameters] | None = None) -> list[State]:
+             params: list[Parameters] | None = None, active=None) -> list[State]:
         """Advance every scene one step; returns the ``B`` new states (inputs unchanged).
 
         ``states``: ``B`` states. ``controls``: ``None``, a ``(B, n, 3)`` external force
@@ -172,28 +172,57 @@ class BatchSimulator:
         :class:`~diffcloth.Control`). ``params``: ``None`` (each scene's) or ``B``
         :class:`~diffcloth.Parameters`. Dtypes as :meth:`Simulator.step`: float32 in, float32
         out. Wrong batch sizes, shapes or types raise naming the input and the scene.
+        ``active``: ``B`` booleans (default all true); a scene that is not active is not
+        stepped, its state returned as given (its control and parameters not read).
         """
         states = self._per_scene(states, "states")
         controls = self._per_scene(controls, "controls")
         params = self._per_scene(params, "params")
+        active = self._active(active)
         dtypes, ctl, prm = [], [], []
         for b, sim in enumerate(self.simulators):
+            if not active[b]:
+                dtypes.append(None)
+                ctl.append(None)
+                prm.append(None)
+                continue
             try:
                 dtypes.append(_states.inputs_dtype(states[b], controls[b]))
                 ctl.append(sim._control(controls[b]))
                 prm.append(_states.parameters64(params[b], sim.scene))
             except (TypeError, ValueError) as e:
                 raise type(e)(f"scene {b}: {e}") from e
-        new = self._advance(states, ctl, prm)
-        return [_states.cast_state(s, d) for s, d in zip(new, dtypes, strict=True)]
+        new = self._advance(states, ctl, prm, active=active)
+        return [s if d is None else _states.cast_state(s, d)
+                for s, d in zip(new, dtypes, strict=True)]
+
+    def _active(self, active) -> list[bool]:
+        if active is None:
+            return [True] * self.batch_size
+        if isinstance(active, torch.Tensor):
+            active = active.tolist()
+        try:
+            flags = [bool(a) for a in active]
+        except TypeError as e:
+            raise TypeError(f"active must be {self.batch_size} booleans, got "
+                            f"{type(active).__name__}") from e
+        if len(flags) != self.batch_size:
+            raise ValueError(f"active must hold one boolean per scene ({self.batch_size}), got "
+                             f"{len(flags)}")
+        return flags
 
     def _advance(self, states: list[State], controls: list[Control],
-                 params: list[Parameters], trusted: bool = False) -> list[State]:
+                 params: list[Parameters], trusted: bool = False,
+                 active: list[bool] | None = None) -> list[State]:
         """:meth:`step` with the controls and parameters checked and in float64;
-        ``trusted``: the states are this batch's own (a rollout's), not checked again."""
+        ``trusted``: the states are this batch's own (a rollout's), not checked again;
+        ``active``: the scenes stepped (default all), the others' states returned as given."""
         sims, out = self.simulators, [None] * self.batch_size
         live, inputs = [], []
         for b, (sim, state) in enumerate(zip(sims, states, strict=True)):
+            if active is not None and not active[b]:
+                out[b] = state
+                continue
             if not isinstance(state, State):
                 raise TypeError(f"scene {b}: state must be a State, got {type(state).__name__}")
             if _failed(state):  # a failed scene stays as it is

@@ -45,7 +45,35 @@ from .basket_throw import (
     ThrowTask,
 )
 
-__all__ = ["BasketThrowEnv"]
+__all__ = ["BasketThrowEnv", "check_arguments", "observation", "step_info"]
+
+
+def check_arguments(max_force, interval_steps, intervals, episode_steps) -> None:
+    """``ValueError`` naming the first of the environment's arguments that is out of range."""
+    if not max_force > 0:
+        raise ValueError(f"max_force must be positive, got {max_force}")
+    if intervals * interval_steps > episode_steps:
+        raise ValueError("the control window (intervals * interval_steps) is longer than "
+                         "the episode")
+
+
+def observation(task: ThrowTask, state) -> np.ndarray:
+    """The observation of ``state`` (see the module's text), float32."""
+    rel = (state.x - task.goal).reshape(-1)
+    frac = torch.tensor([state.step / task.num_steps], dtype=DTYPE)
+    return torch.cat([rel, state.v.reshape(-1), frac]).numpy().astype(np.float32)
+
+
+def step_info(task: ThrowTask, state, counts: StepCounts | None = None) -> dict:
+    """The ``info`` of ``state`` after steps that reported ``counts`` (see the module's text)."""
+    com = task.centre_of_mass(state.x)
+    dist = float((com - task.goal).norm())
+    c = StepCounts() if counts is None else counts
+    return {"distance": dist, "error": dist / CLOTH_SIZE, "steps": state.step,
+            "fallbacks": c.fallback_steps, "fallback_zones": c.fallback_zones,
+            "bounded_zones": c.bounded_zones, "intersections_max": c.intersections_max,
+            "intersection_checks": c.intersection_checks,
+            "checks_intersected": c.checks_intersected}
 
 
 class BasketThrowEnv(gym.Env):
@@ -66,11 +94,7 @@ class BasketThrowEnv(gym.Env):
                  interval_steps: int = CONTROL_STEPS, intervals: int = CONTROL_INTERVALS,
                  episode_steps: int = EPISODE_STEPS, check_intersections_every: int = 0):
         super().__init__()
-        if not max_force > 0:
-            raise ValueError(f"max_force must be positive, got {max_force}")
-        if intervals * interval_steps > episode_steps:
-            raise ValueError("the control window (intervals * interval_steps) is longer than "
-                             "the episode")
+        check_arguments(max_force, interval_steps, intervals, episode_steps)
         self.task = ThrowTask(resolution=resolution, num_steps=episode_steps,
                               interval_steps=interval_steps, intervals=intervals)
         self.max_force = float(max_force)
@@ -84,20 +108,10 @@ class BasketThrowEnv(gym.Env):
         self.episode_counts = StepCounts()  # the counts of the episode so far
 
     def _observation(self) -> np.ndarray:
-        s = self._state
-        rel = (s.x - self.task.goal).reshape(-1)
-        frac = torch.tensor([s.step / self.task.num_steps], dtype=DTYPE)
-        return torch.cat([rel, s.v.reshape(-1), frac]).numpy().astype(np.float32)
+        return observation(self.task, self._state)
 
     def _info(self, counts: StepCounts | None = None) -> dict:
-        com = self.task.centre_of_mass(self._state.x)
-        dist = float((com - self.task.goal).norm())
-        c = StepCounts() if counts is None else counts
-        return {"distance": dist, "error": dist / CLOTH_SIZE, "steps": self._state.step,
-                "fallbacks": c.fallback_steps, "fallback_zones": c.fallback_zones,
-                "bounded_zones": c.bounded_zones, "intersections_max": c.intersections_max,
-                "intersection_checks": c.intersection_checks,
-                "checks_intersected": c.checks_intersected}
+        return step_info(self.task, self._state, counts)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
