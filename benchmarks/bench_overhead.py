@@ -9,10 +9,15 @@ the step inputs, the statuses, the divergence check and the autograd wrapper. Ea
 ``--repeats`` episodes reports its mean per step; the smallest is the figure (the least
 disturbed by other work on the machine).
 
-    python benchmarks/bench_overhead.py [--quick] [--steps 700] [--repeats 5] [--out results]
+``--batch B`` (default 8; 0: none) measures the same for a :class:`~diffcloth.BatchSimulator`
+of ``B`` throw scenes stepped together on one thread: the overhead per scene and step is the
+batch's wall time less the sum of its scenes' compiled stages, over ``B``.
 
-``--quick``: 50 steps, 2 repeats. Writes ``bench_overhead.json`` (``bench_overhead_quick.json``)
-in the results folder (default ``results/``).
+    python benchmarks/bench_overhead.py [--quick] [--steps 700] [--repeats 5] [--batch 8]
+        [--out results]
+
+``--quick``: 50 steps, 2 repeats, a batch of 2. Writes ``bench_overhead.json``
+(``bench_overhead_quick.json``) in the results folder (default ``results/``).
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ import warnings
 
 import torch
 
-from diffcloth.envs.basket_throw import ThrowTask
+from diffcloth.batch import BatchSimulator
+from diffcloth.envs.basket_throw import ThrowTask, build_scene
 from diffcloth.runinfo import machine_info, positive_int, save_json, script_output_dir
 from diffcloth.tensors import DTYPE
 
@@ -47,28 +53,65 @@ def episode(task: ThrowTask, steps: int) -> dict:
             "overhead_ms": 1e3 * (wall - compiled) / steps}
 
 
+def batch_episode(task: ThrowTask, batch: BatchSimulator, steps: int) -> dict:
+    """:func:`episode` for the ``B`` scenes of ``batch``: mean milliseconds per scene and step."""
+    b, n = batch.batch_size, task.num_vertices
+    push = torch.zeros((n, 3), dtype=DTYPE).index_copy(
+        0, task.corners, torch.full((4, 3), 0.3, dtype=DTYPE))
+    wall = compiled = 0.0
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        states = batch.reset()
+        for k in range(steps):
+            t0 = time.perf_counter()
+            states = batch.step(states, [push if k < 100 else None] * b)
+            wall += time.perf_counter() - t0
+            compiled += sum(sum(s.status.stage_seconds.values()) for s in states)
+    per = 1e3 / (steps * b)
+    return {"wall_ms": per * wall, "compiled_ms": per * compiled,
+            "overhead_ms": per * (wall - compiled)}
+
+
+def _table(runs: list[dict]) -> None:
+    print(f"{'episode':>8} {'wall ms':>9} {'compiled ms':>12} {'overhead ms':>12}")
+    for i, r in enumerate(runs):
+        print(f"{i:>8} {r['wall_ms']:>9.3f} {r['compiled_ms']:>12.3f} {r['overhead_ms']:>12.3f}")
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--steps", type=positive_int, default=700)
     p.add_argument("--repeats", type=positive_int, default=5)
+    p.add_argument("--batch", type=int, default=8, help="scenes of the batch (0: none)")
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
+    if a.batch < 0:
+        p.error(f"--batch must be >= 0, got {a.batch}")
     out = script_output_dir(a.out)
     steps, repeats = (50, 2) if a.quick else (a.steps, a.repeats)
+    size = min(a.batch, 2) if a.quick else a.batch
     torch.set_num_threads(1)
     task = ThrowTask(resolution=8)
     episode(task, min(steps, 20))  # warm-up: the topology's analysis, the trees
     runs = [episode(task, steps) for _ in range(repeats)]
     best = min(runs, key=lambda r: r["overhead_ms"])
     print(f"throw, {task.num_vertices} vertices, {steps} steps, {repeats} episodes, 1 thread")
-    print(f"{'episode':>8} {'wall ms':>9} {'compiled ms':>12} {'overhead ms':>12}")
-    for i, r in enumerate(runs):
-        print(f"{i:>8} {r['wall_ms']:>9.3f} {r['compiled_ms']:>12.3f} {r['overhead_ms']:>12.3f}")
+    _table(runs)
     print(f"overhead per step: {best['overhead_ms']:.3f} ms (the least of the episodes)")
     result = {"scene": "throw", "vertices": task.num_vertices, "steps": steps,
               "threads": 1, "episodes": runs, "overhead_ms": best["overhead_ms"],
+              "batch": size, "batch_episodes": [], "batch_overhead_ms": None,
               "load_average": list(os.getloadavg()), "machine": machine_info()}
+    if size:
+        batch = BatchSimulator([build_scene(8) for _ in range(size)])
+        batch_episode(task, batch, min(steps, 20))
+        bruns = [batch_episode(task, batch, steps) for _ in range(repeats)]
+        bbest = min(bruns, key=lambda r: r["overhead_ms"])
+        print(f"batch of {size}, per scene and step:")
+        _table(bruns)
+        print(f"batch overhead per scene and step: {bbest['overhead_ms']:.3f} ms")
+        result.update(batch_episodes=bruns, batch_overhead_ms=bbest["overhead_ms"])
     save_json(out / ("bench_overhead_quick.json" if a.quick else "bench_overhead.json"), result)
     return result
 

@@ -177,8 +177,8 @@ def parse_args(argv=None):
                    help="gradient norm clip (--optimizer adam)")
     p.add_argument("--hidden", type=positive_int, default=64, help="hidden units of the FC")
     p.add_argument("--ppo-envs", type=positive_int, default=1,
-                   help="PPO's environments, each in a subprocess on one thread when more "
-                        "than one (stable-baselines3's SubprocVecEnv)")
+                   help="PPO's environments, stepped together as one vector environment "
+                        "(diffcloth/BasketThrow-v0's, on --threads torch threads)")
     p.add_argument("--ppo-max-force", type=float, default=1.0,
                    help="N per corner and axis at PPO's action 1")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads")

@@ -21,5 +21,11 @@ def test_quick_mode_writes_expected_json(tmp_path, capsys):
         assert run["compiled_ms"] > 0
         assert abs(run["wall_ms"] - run["compiled_ms"] - run["overhead_ms"]) < 1e-9
     assert data["overhead_ms"] == min(r["overhead_ms"] for r in data["episodes"])
+    assert data["batch"] == 2 and len(data["batch_episodes"]) == 2
+    for run in data["batch_episodes"]:
+        assert run["compiled_ms"] > 0
+        assert abs(run["wall_ms"] - run["compiled_ms"] - run["overhead_ms"]) < 1e-9
+    assert data["batch_overhead_ms"] == min(r["overhead_ms"] for r in data["batch_episodes"])
     assert "cpu" in json.dumps(data["machine"]).lower()
-    assert "overhead per step" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "overhead per step" in printed and "batch overhead per scene and step" in printed

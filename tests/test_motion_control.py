@@ -172,18 +172,23 @@ def test_point_mass_interval_plan_reaches_the_goal():
         run_ours(task, 1, 0.01, 1.0, start="zero")
 
 
-def test_ppo_in_subprocess_environments_records_every_episode():
+def test_ppo_on_the_vector_env_records_every_episode():
+    """PPO's environments are one vector environment (diffcloth.envs.sb3_vec_env): 3 of them,
+    at least 8 episodes of 40 simulator steps (over 300 in all), each episode recorded."""
     task = ThrowTask(num_steps=40, interval_steps=10)
-    res, rec = run_ppo(task, 8, 0, 1.0, envs=2)
-    assert res["envs"] == 2 and res["episodes"] >= 8
+    res, rec = run_ppo(task, 8, 0, 1.0, envs=3)
+    assert res["envs"] == 3 and res["episodes"] >= 8
     assert res["episodes"] == len(res["curve"]) and res["simulator_steps"] == 40 * res["episodes"]
-    assert res["intersection_checks"] == 4 * res["episodes"]  # every 10 steps, in each process
+    assert res["intersection_checks"] == 4 * res["episodes"]  # every 10 steps, in each env
     assert res["best_error"] == min(r["error"] for r in res["curve"])
     best = rec.best
     assert best.corner_forces.shape == (3 * 10, 4, 3)
     assert float(best.corner_forces.abs().max()) <= 1.0  # the actions, clipped, times 1 N
     assert torch.allclose(torch.tensor(best.com, dtype=f64), task.centre_of_mass(best.final_x))
     assert task.error(best.final_x) == pytest.approx(best.error)
+    for envs in (0, 1.5):
+        with pytest.raises(ValueError, match="envs must be a positive integer"):
+            run_ppo(task, 8, 0, 1.0, envs=envs)
 
 
 def _point_mass_landing(task, u):

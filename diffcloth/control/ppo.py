@@ -1,12 +1,12 @@
 """The PPO baseline of the throw: stable-baselines3's PPO on the Gymnasium environment
-``diffcloth/BasketThrow-v0``, each finished episode recorded as a sample. Needs the ``rl``
-extra (``pip install "diffcloth[rl]"``), imported when :func:`run_ppo` is called."""
+``diffcloth/BasketThrow-v0``, its ``envs`` environments one vector environment
+(:class:`~diffcloth.envs.basket_throw_vector.BasketThrowVectorEnv`, all stepped in one batched
+call, through stable-baselines3's ``VecEnv`` interface: :class:`~diffcloth.envs.sb3_vec_env.
+ThrowVecEnv`), each finished episode recorded as a sample. Needs the ``rl`` extra
+(``pip install "diffcloth[rl]"``), imported when :func:`run_ppo` is called."""
 
 from __future__ import annotations
 
-import time
-
-import numpy as np
 import torch
 
 from ..envs.basket_throw import ThrowTask
@@ -17,54 +17,22 @@ from .recorder import Recorder
 __all__ = ["run_ppo"]
 
 
-def _ppo_env(kwargs: dict):
-    """An environment of PPO's run, with one torch thread (the factory a subprocess runs),
-    wrapped so that, when an episode ends, it puts the episode's record into
-    ``info["episode_log"]`` (plain numbers and lists, to cross the process boundary when the
-    environments run in subprocesses)."""
-    import gymnasium as gym
-
-    from ..envs import ENV_ID  # registers the environment
-
-    class EpisodeLog(gym.Wrapper):
-        def reset(self, **kw):
-            self._actions = []
-            self._t = 0.0
-            return self.env.reset(**kw)
-
-        def step(self, action):
-            t0 = time.perf_counter()
-            obs, reward, term, trunc, info = self.env.step(action)
-            self._t += time.perf_counter() - t0
-            self._actions.append(np.clip(np.asarray(action, dtype=np.float64), -1, 1)
-                                 .reshape(4, 3).tolist())
-            if term or trunc:
-                env = self.env.unwrapped
-                info = {**info, "episode_log": {
-                    "final_x": env._state.x.detach().tolist(), "error": info["error"],
-                    "steps": info["steps"], "forward_seconds": self._t,
-                    "actions": self._actions, "counts": env.episode_counts.stats()}}
-            return obs, reward, term, trunc, info
-
-    torch.set_num_threads(1)
-    return EpisodeLog(gym.make(ENV_ID, **kwargs))
-
-
 def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=print,
             envs: int = 1, log_every: int = 10) -> tuple[dict, Recorder]:
     """PPO (stable-baselines3) on ``diffcloth/BasketThrow-v0`` for at least ``episodes``
-    episodes; ``envs`` > 1 runs that many environments in subprocesses (SubprocVecEnv), each
-    on one thread. Every finished episode goes into the recorder."""
+    episodes; ``envs`` (>= 1) environments stepped together as one vector environment (on
+    torch's threads). Every finished episode goes into the recorder."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    from ..envs.sb3_vec_env import ThrowVecEnv
+
+    if isinstance(envs, bool) or not isinstance(envs, int) or envs < 1:
+        raise ValueError(f"envs must be a positive integer, got {envs!r}")
     rec = Recorder("ppo")
-    kwargs = dict(max_force=max_force, check_intersections_every=CHECK_EVERY,
-                  interval_steps=task.interval_steps, intervals=task.intervals,
-                  episode_steps=task.num_steps)
-    fns = [lambda: _ppo_env(kwargs) for _ in range(envs)]
-    venv = SubprocVecEnv(fns) if envs > 1 else DummyVecEnv(fns)
+    venv = ThrowVecEnv(num_envs=envs, resolution=task.resolution, max_force=max_force,
+                       check_intersections_every=CHECK_EVERY, interval_steps=task.interval_steps,
+                       intervals=task.intervals, episode_steps=task.num_steps)
 
     class Collect(BaseCallback):
         def _on_step(self) -> bool:
@@ -72,10 +40,10 @@ def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=pri
                 e = info.get("episode_log")
                 if e is None:
                     continue
-                x = torch.tensor(e["final_x"], dtype=DTYPE)
+                x = e["final_x"]
                 ep = Episode(final_x=x, loss=torch.tensor(0.0), error=e["error"],
                              forward_seconds=e["forward_seconds"], steps=e["steps"],
-                             counts=StepCounts(**e["counts"]))
+                             counts=StepCounts(**e["counts"].stats()))
                 ep.com = task.centre_of_mass(x).tolist()
                 acts = torch.tensor(e["actions"], dtype=DTYPE) * max_force
                 ep.corner_forces = acts.repeat_interleave(task.interval_steps, dim=0)
