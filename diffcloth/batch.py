@@ -299,7 +299,8 @@ class BatchSimulator:
                     status=status, geometry_x=geometry, contacts=contacts)
         if sim.check_intersections:
             status.intersections = len(sim.intersections(new))
-        return new
+        # the next step's checks pass it through (state64), as a Simulator's own state
+        return _states.trusted(new, sim.num_vertices, sim.num_obstacle_vertices)
 
     def _map(self, fn, items: list) -> list:
         """``fn`` over ``items``: in a thread pool of ``torch.get_num_threads()`` workers when

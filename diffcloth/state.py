@@ -10,6 +10,7 @@ import numbers
 import weakref
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from . import ops
@@ -182,14 +183,14 @@ class Control:
 
     def __post_init__(self):
         # Shapes are checked by the simulator, which knows the sizes; type and device here.
-        for f in dataclasses.fields(self):
-            t = getattr(self, f.name)
+        for name in _field_names(Control):
+            t = getattr(self, name)
             if t is None:
                 continue
             if not isinstance(t, torch.Tensor):
-                raise TypeError(f"{f.name} must be a torch.Tensor or None, got "
+                raise TypeError(f"{name} must be a torch.Tensor or None, got "
                                 f"{type(t).__name__}")
-            check_device(t, f.name)
+            check_device(t, name)
 
 
 @dataclass(frozen=True)
@@ -355,16 +356,31 @@ def control64(control, num_vertices: int, num_handle_nodes: int,
     converted), each of its shape and finite: checked before the solve."""
     c = as_control(control)
     force, targets, obstacles = c.external_force, c.handle_targets, c.obstacle_positions
+    if force is None and targets is None and obstacles is None:
+        return c
     if force is not None:
-        force = as_float64(force, "external_force", (num_vertices, 3), finite=True)
+        force = _finite64(force, "external_force", (num_vertices, 3))
     if targets is not None:
-        targets = as_float64(targets, "handle_targets", (num_handle_nodes, 3), finite=True)
+        targets = _finite64(targets, "handle_targets", (num_handle_nodes, 3))
     if obstacles is not None:
         if num_obstacle_vertices == 0:
             raise ValueError("obstacle_positions given, but the scene has no obstacles")
-        obstacles = as_float64(obstacles, "obstacle_positions", (num_obstacle_vertices, 3),
-                               finite=True)
+        obstacles = _finite64(obstacles, "obstacle_positions", (num_obstacle_vertices, 3))
+    if (force is c.external_force and targets is c.handle_targets
+            and obstacles is c.obstacle_positions):
+        return c
     return Control(external_force=force, handle_targets=targets, obstacle_positions=obstacles)
+
+
+def _finite64(t, name: str, shape: tuple) -> torch.Tensor:
+    """:func:`as_float64` with ``finite``; a float64 CPU tensor of ``shape`` is checked in
+    NumPy (one call, far cheaper than a tensor operation on a small tensor), same message."""
+    if (type(t) is torch.Tensor and t.dtype == DTYPE and t.device.type == "cpu"
+            and t.shape == shape and not t.is_conj() and not t.is_neg()):
+        if not np.isfinite(t.detach().numpy()).all():
+            raise ValueError(f"{name} contains NaN or Inf")
+        return t
+    return as_float64(t, name, shape, finite=True)
 
 
 def inputs_dtype(state: State | None, controls) -> torch.dtype:

@@ -69,3 +69,20 @@ def test_scene_parameters_that_require_grad_are_read_at_every_step(sim):
         s1.x.sum().backward()
         assert density.grad is not None and torch.isfinite(density.grad).all()
         density.grad = None
+
+
+def test_a_batchs_states_pass_through_until_changed():
+    batch = dc.BatchSimulator([wind_scene(resolution=4) for _ in range(2)])
+    out = batch.step(batch.reset())
+    sim = batch.simulators[0]
+    for s in out:
+        assert states.state64(s, sim.num_vertices, sim.num_obstacle_vertices) is s
+    out[1].v[0, 0] = math.inf  # in place: checked again, naming the scene
+    with pytest.raises(ValueError, match="scene 1: state.v contains NaN or Inf"):
+        batch.step(out)
+    controls = [torch.zeros((sim.num_vertices, 3), dtype=torch.float64), None]
+    controls[0][0, 0] = math.nan
+    with pytest.raises(ValueError, match="scene 0: external_force contains NaN or Inf"):
+        batch.step(batch.reset(), controls)
+    with pytest.raises(ValueError, match="external_force must have shape"):
+        sim.step(sim.reset(), torch.zeros((3, 3), dtype=torch.float64))

@@ -251,3 +251,15 @@ def test_sb3_vec_env_and_ppo_through_it():
     assert venv.get_attr("render_mode") == [None] * 4
     assert venv.env_is_wrapped(gym.Wrapper) == [False] * 4
     venv.close()
+
+
+def test_readme_vector_env_snippet_runs():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = text.split("### The vector environment", 1)[1].split("\n### ", 1)[0]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    namespace = {}
+    exec(compile(code, "README.md (The vector environment)", "exec"), namespace)
+    assert namespace["obs"].shape == (4, 151) and namespace["reward"].shape == (4,)
+    assert np.array_equal(namespace["reward"], -namespace["info"]["distance"])
