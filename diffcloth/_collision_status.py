@@ -53,7 +53,10 @@ def status_of(out: CollideResult) -> CollisionStatus:
     work = out.work_rows()
     seconds = out.timing.tolist()
     total = QPWork(*(sum(column) for column in zip(*work))) if work else NO_QP_WORK
-    contacts = torch.cat([out.kind[out.settled, None], out.verts[out.settled]], dim=1)
+    if out.settled.numpy().any():
+        contacts = torch.cat([out.kind[out.settled, None], out.verts[out.settled]], dim=1)
+    else:  # the same (0, 5) tensor, without three tensor operations
+        contacts = torch.zeros((0, 5), dtype=out.verts.dtype)
     return CollisionStatus(
         iterations=c.iterations, impacts=c.impacts, zones=c.zones,
         converged=bool(c.converged), fallback=bool(c.fallback),

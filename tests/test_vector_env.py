@@ -220,7 +220,7 @@ def test_bad_arguments_are_named():
     venv.step(np.zeros((2, 4, 3)))  # both action forms are accepted
 
 
-def test_sb3_vec_env_and_ppo_through_it():
+def test_sb3_vec_env_and_ppo_through_it(one_thread):
     """stable-baselines3's PPO learns on the adapter for 240 environment steps (80 episodes of
     30 simulator steps, 4 sub-environments); every episode ends with its record."""
     from stable_baselines3 import PPO
