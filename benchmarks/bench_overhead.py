@@ -35,41 +35,37 @@ from diffcloth.runinfo import machine_info, positive_int, save_json, script_outp
 from diffcloth.tensors import DTYPE
 
 
-def episode(task: ThrowTask, steps: int) -> dict:
-    """One episode's mean wall time, compiled time and overhead per step (ms)."""
-    sim, n = task.sim, task.num_vertices
-    push = torch.zeros((n, 3), dtype=DTYPE).index_copy(
+def _timed(task: ThrowTask, steps: int, reset, advance, scenes: int) -> dict:
+    """Mean wall time, compiled time and overhead per scene and step (ms) of ``steps`` calls
+    of ``advance(states, push or None)`` from ``reset()`` (``scenes`` states per call)."""
+    push = torch.zeros((task.num_vertices, 3), dtype=DTYPE).index_copy(
         0, task.corners, torch.full((4, 3), 0.3, dtype=DTYPE))
     wall = compiled = 0.0
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        state = sim.reset()
+        states = reset()
         for k in range(steps):
             t0 = time.perf_counter()
-            state = sim.step(state, push if k < 100 else None)
+            states = advance(states, push if k < 100 else None)
             wall += time.perf_counter() - t0
-            compiled += sum(state.status.stage_seconds.values())
-    return {"wall_ms": 1e3 * wall / steps, "compiled_ms": 1e3 * compiled / steps,
-            "overhead_ms": 1e3 * (wall - compiled) / steps}
+            compiled += sum(sum(s.status.stage_seconds.values()) for s in states)
+    per = 1e3 / (steps * scenes)
+    return {"wall_ms": per * wall, "compiled_ms": per * compiled,
+            "overhead_ms": per * (wall - compiled)}
+
+
+def episode(task: ThrowTask, steps: int) -> dict:
+    """One episode's mean wall time, compiled time and overhead per step (ms)."""
+    sim = task.sim
+    return _timed(task, steps, lambda: [sim.reset()],
+                  lambda states, push: [sim.step(states[0], push)], 1)
 
 
 def batch_episode(task: ThrowTask, batch: BatchSimulator, steps: int) -> dict:
     """:func:`episode` for the ``B`` scenes of ``batch``: mean milliseconds per scene and step."""
-    b, n = batch.batch_size, task.num_vertices
-    push = torch.zeros((n, 3), dtype=DTYPE).index_copy(
-        0, task.corners, torch.full((4, 3), 0.3, dtype=DTYPE))
-    wall = compiled = 0.0
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        states = batch.reset()
-        for k in range(steps):
-            t0 = time.perf_counter()
-            states = batch.step(states, [push if k < 100 else None] * b)
-            wall += time.perf_counter() - t0
-            compiled += sum(sum(s.status.stage_seconds.values()) for s in states)
-    per = 1e3 / (steps * b)
-    return {"wall_ms": per * wall, "compiled_ms": per * compiled,
-            "overhead_ms": per * (wall - compiled)}
+    b = batch.batch_size
+    return _timed(task, steps, batch.reset,
+                  lambda states, push: batch.step(states, [push] * b), b)
 
 
 def _table(runs: list[dict]) -> None:
