@@ -179,6 +179,9 @@ def parse_args(argv=None):
     p.add_argument("--ppo-envs", type=positive_int, default=1,
                    help="PPO's environments, stepped together as one vector environment "
                         "(diffcloth/BasketThrow-v0's, on --threads torch threads)")
+    p.add_argument("--ppo-subprocesses", action="store_true",
+                   help="run each of PPO's environments in its own process instead "
+                        "(stable-baselines3's SubprocVecEnv, one thread each)")
     p.add_argument("--ppo-max-force", type=float, default=1.0,
                    help="N per corner and axis at PPO's action 1")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads")
@@ -276,7 +279,8 @@ def main(argv=None) -> dict:
         elif name == "ppo":
             results[name], recs[name] = run_ppo(task, ppo_episodes, args.seed,
                                                 args.ppo_max_force, log, envs=args.ppo_envs,
-                                                log_every=10 if ppo_episodes < 2000 else 100)
+                                                log_every=10 if ppo_episodes < 2000 else 100,
+                                                subprocesses=args.ppo_subprocesses)
     best_name = min(results, key=lambda k: results[k]["best_error"])
     best = write_best_throw(task, best_name, recs[best_name].best.corner_forces, out,
                             gif_every, log)
@@ -288,6 +292,7 @@ def main(argv=None) -> dict:
                      "fc_samples": fc_samples, "optimizer": args.optimizer,
                      "target_ours": args.target_ours, "target_fc": args.target_fc,
                      "ppo_episodes": ppo_episodes, "ppo_envs": args.ppo_envs,
+                     "ppo_subprocesses": args.ppo_subprocesses,
                      "seed": args.seed, "noise": args.noise, "lr": args.lr,
                      "fc_lr": args.fc_lr, "clip": args.clip, "hidden": args.hidden,
                      "threads": args.threads, "dt": task.sim.dt, "num_steps": task.num_steps,

@@ -172,12 +172,13 @@ def test_point_mass_interval_plan_reaches_the_goal():
         run_ours(task, 1, 0.01, 1.0, start="zero")
 
 
-def test_ppo_on_the_vector_env_records_every_episode():
-    """PPO's environments are one vector environment (diffcloth.envs.sb3_vec_env): 3 of them,
-    at least 8 episodes of 40 simulator steps (over 300 in all), each episode recorded."""
+@pytest.mark.parametrize("subprocesses", [False, True], ids=["vector-env", "subprocesses"])
+def test_ppo_records_every_episode(subprocesses):
+    """PPO's environments as one vector environment (diffcloth.envs.sb3_vec_env), or each in
+    its own process: 3 of them, at least 8 episodes of 40 simulator steps, each recorded."""
     task = ThrowTask(num_steps=40, interval_steps=10)
-    res, rec = run_ppo(task, 8, 0, 1.0, envs=3)
-    assert res["envs"] == 3 and res["episodes"] >= 8
+    res, rec = run_ppo(task, 8, 0, 1.0, envs=3, subprocesses=subprocesses)
+    assert res["envs"] == 3 and res["episodes"] >= 8 and res["subprocesses"] == subprocesses
     assert res["episodes"] == len(res["curve"]) and res["simulator_steps"] == 40 * res["episodes"]
     assert res["intersection_checks"] == 4 * res["episodes"]  # every 10 steps, in each env
     assert res["best_error"] == min(r["error"] for r in res["curve"])

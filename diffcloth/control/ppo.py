@@ -3,10 +3,16 @@
 (:class:`~diffcloth.envs.basket_throw_vector.BasketThrowVectorEnv`, all stepped in one batched
 call, through stable-baselines3's ``VecEnv`` interface: :class:`~diffcloth.envs.sb3_vec_env.
 ThrowVecEnv`), each finished episode recorded as a sample. Needs the ``rl`` extra
-(``pip install "diffcloth[rl]"``), imported when :func:`run_ppo` is called."""
+(``pip install "diffcloth[rl]"``), imported when :func:`run_ppo` is called. With
+``subprocesses`` each environment runs in its own process instead (stable-baselines3's
+``SubprocVecEnv``, one torch thread each), which keeps every core busy with the per-step Python
+that a batch runs serially."""
 
 from __future__ import annotations
 
+import time
+
+import numpy as np
 import torch
 
 from ..envs.basket_throw import ThrowTask
@@ -17,11 +23,44 @@ from .recorder import Recorder
 __all__ = ["run_ppo"]
 
 
+def _ppo_env(kwargs: dict):
+    """One environment of a subprocess run, on one torch thread, wrapped so that, when an
+    episode ends, its record is in ``info["episode_log"]`` as the vector environment gives it
+    (plain numbers and lists, to cross the process boundary)."""
+    import gymnasium as gym
+
+    from ..envs import ENV_ID  # registers the environment
+
+    class EpisodeLog(gym.Wrapper):
+        def reset(self, **kw):
+            self._actions, self._t = [], 0.0
+            return self.env.reset(**kw)
+
+        def step(self, action):
+            t0 = time.perf_counter()
+            obs, reward, term, trunc, info = self.env.step(action)
+            self._t += time.perf_counter() - t0
+            self._actions.append(np.clip(np.asarray(action, dtype=np.float64), -1, 1)
+                                 .reshape(4, 3).tolist())
+            if term or trunc:
+                env = self.env.unwrapped
+                info = {**info, "episode_log": {
+                    "final_x": env._state.x.detach().tolist(), "error": info["error"],
+                    "steps": info["steps"], "forward_seconds": self._t,
+                    "actions": self._actions, "counts": env.episode_counts.stats()}}
+            return obs, reward, term, trunc, info
+
+    torch.set_num_threads(1)
+    return EpisodeLog(gym.make(ENV_ID, **kwargs))
+
+
 def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=print,
-            envs: int = 1, log_every: int = 10) -> tuple[dict, Recorder]:
+            envs: int = 1, log_every: int = 10,
+            subprocesses: bool = False) -> tuple[dict, Recorder]:
     """PPO (stable-baselines3) on ``diffcloth/BasketThrow-v0`` for at least ``episodes``
     episodes; ``envs`` (>= 1) environments stepped together as one vector environment (on
-    torch's threads). Every finished episode goes into the recorder."""
+    torch's threads), or, with ``subprocesses``, each in its own process. Every finished
+    episode goes into the recorder."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -30,9 +69,15 @@ def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=pri
     if isinstance(envs, bool) or not isinstance(envs, int) or envs < 1:
         raise ValueError(f"envs must be a positive integer, got {envs!r}")
     rec = Recorder("ppo")
-    venv = ThrowVecEnv(num_envs=envs, resolution=task.resolution, max_force=max_force,
-                       check_intersections_every=CHECK_EVERY, interval_steps=task.interval_steps,
-                       intervals=task.intervals, episode_steps=task.num_steps)
+    kwargs = dict(resolution=task.resolution, max_force=max_force,
+                  check_intersections_every=CHECK_EVERY, interval_steps=task.interval_steps,
+                  intervals=task.intervals, episode_steps=task.num_steps)
+    if subprocesses:
+        from stable_baselines3.common.vec_env import SubprocVecEnv
+
+        venv = SubprocVecEnv([lambda: _ppo_env(kwargs) for _ in range(envs)])
+    else:
+        venv = ThrowVecEnv(num_envs=envs, **kwargs)
 
     class Collect(BaseCallback):
         def _on_step(self) -> bool:
@@ -40,10 +85,11 @@ def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=pri
                 e = info.get("episode_log")
                 if e is None:
                     continue
-                x = e["final_x"]
+                x = torch.as_tensor(e["final_x"], dtype=DTYPE)
+                counts = e["counts"] if isinstance(e["counts"], dict) else e["counts"].stats()
                 ep = Episode(final_x=x, loss=torch.tensor(0.0), error=e["error"],
                              forward_seconds=e["forward_seconds"], steps=e["steps"],
-                             counts=StepCounts(**e["counts"].stats()))
+                             counts=StepCounts(**counts))
                 ep.com = task.centre_of_mass(x).tolist()
                 acts = torch.tensor(e["actions"], dtype=DTYPE) * max_force
                 ep.corner_forces = acts.repeat_interleave(task.interval_steps, dim=0)
@@ -65,4 +111,4 @@ def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=pri
     return rec.result(episodes=len(rec.curve), env_steps=len(rec.curve) * task.intervals,
                       simulator_steps=rec.steps, episodes_per_update=n_steps * envs
                       // task.intervals, n_steps=n_steps, envs=envs, seed=seed,
-                      max_force=max_force), rec
+                      max_force=max_force, subprocesses=subprocesses), rec
