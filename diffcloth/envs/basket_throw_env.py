@@ -57,6 +57,14 @@ def check_arguments(max_force, interval_steps, intervals, episode_steps) -> None
                          "the episode")
 
 
+def spaces(task: ThrowTask) -> tuple:
+    """One environment's action space (12 corner forces in [-1, 1]) and observation space
+    (the positions, the velocities and the elapsed fraction)."""
+    return (gym.spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32),
+            gym.spaces.Box(-np.inf, np.inf, shape=(6 * task.num_vertices + 1,),
+                           dtype=np.float32))
+
+
 def observation(task: ThrowTask, state) -> np.ndarray:
     """The observation of ``state`` (see the module's text), float32."""
     rel = (state.x - task.goal).reshape(-1)
@@ -99,10 +107,7 @@ class BasketThrowEnv(gym.Env):
                               interval_steps=interval_steps, intervals=intervals)
         self.max_force = float(max_force)
         self.check_every = int(check_intersections_every)
-        n = self.task.num_vertices
-        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(6 * n + 1,),
-                                                dtype=np.float32)
+        self.action_space, self.observation_space = spaces(self.task)
         self._state = None
         self._interval = 0
         self.episode_counts = StepCounts()  # the counts of the episode so far

@@ -50,7 +50,7 @@ from .basket_throw import (
     ThrowTask,
     build_scene,
 )
-from .basket_throw_env import BasketThrowEnv, check_arguments, observation, step_info
+from .basket_throw_env import BasketThrowEnv, check_arguments, observation, spaces, step_info
 
 __all__ = ["BasketThrowVectorEnv"]
 
@@ -95,10 +95,7 @@ class BasketThrowVectorEnv(gym.vector.VectorEnv):
         self.batch = BatchSimulator([build_scene(resolution) for _ in range(self.num_envs)])
         self.max_force = float(max_force)
         self.check_every = int(check_intersections_every)
-        n = self.task.num_vertices
-        self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(6 * n + 1,),
-                                                       dtype=np.float32)
+        self.single_action_space, self.single_observation_space = spaces(self.task)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._states = [None] * self.num_envs
