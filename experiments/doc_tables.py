@@ -425,6 +425,8 @@ def _peers(data: dict) -> list[str]:
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
+    "fold-half": (_fold, ("fold_half/fold.json",)),
+    "fold-16": (_fold, ("fold16/fold.json",)),
     "bench_peers": (_peers, ()),
     "damping-sweep": (_resting_gradients, ("stress/stress.json",)),
     "fidelity-ablation": (_fidelity, ("fidelity/fidelity.json",)),

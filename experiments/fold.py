@@ -22,7 +22,9 @@ ends): ``(4, 2, 3)`` = 24 numbers in metres; zero is the scripted fold.
 plus the final kinetic energy over ``M g size`` (M the cloth's mass): the cloth must be folded
 and at rest.
 
-**Methods** (the same parameters, the same start, zero; one full simulation = one sample):
+**Methods** (the same parameters, the same start, ``--start``: ``scripted``, zero, the
+default, or ``half``, the fold that goes half-way (:meth:`FoldTask.start_parameters`); one full
+simulation = one sample):
 
 * ``scripted``: the semicircle lift itself (one sample).
 * ``ours``: gradient descent through the simulator on the loss's exact gradient through all
@@ -44,10 +46,15 @@ and totals, the goals, the figures), ``fold.md`` (the table), ``errors_vs_sample
 short keeps its samples. ``--resolution``, ``--steps``, ``--fold-steps`` and ``--keyframes``
 change the task (docs/fold.md reports a 16x16 run).
 
+``--jobs N`` runs the methods side by side, each in its own process of this script (into
+``OUT/parts/METHOD``, at most N at once), and merges their results into ``OUT`` (the best fold's
+pictures from re-simulating its parameters); ``--merge DIR ...`` merges runs made apart.
+
 Examples::
 
     python experiments/fold.py --quick
     python experiments/fold.py --samples 20 --cma-samples 60 --horizons 150
+    python experiments/fold.py --jobs 2 --samples 15 --cma-samples 26
 """
 
 from __future__ import annotations
@@ -55,13 +62,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import subprocess
 import sys
 import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
 import diffcloth as dc
@@ -73,7 +80,14 @@ from diffcloth.runinfo import (
     save_json,
     script_output_dir,
 )
-from diffcloth.tasks.fold import FOLD_STEPS, KEYFRAMES, NUM_STEPS, RESOLUTION, FoldTask
+from diffcloth.tasks.fold import (
+    FOLD_STEPS,
+    KEYFRAMES,
+    NUM_STEPS,
+    RESOLUTION,
+    STARTS,
+    FoldTask,
+)
 
 METHODS = ("scripted", "ours", "cmaes")
 GOAL_ERROR = 2.0  # %
@@ -206,12 +220,13 @@ def run_scripted(task: FoldTask, log=print, on_add=None) -> Recorder:
 
 
 def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: float,
-             horizon: int | None = None, log=print, on_add=None) -> Recorder:
+             horizon: int | None = None, log=print, on_add=None,
+             start: str = "scripted", backtrack: bool = False) -> Recorder:
     """Gradient descent on the loss through the simulator (see the module's text)."""
     name = "ours" if horizon is None else f"ours_h{horizon}"
     label = "ours" if horizon is None else f"ours, gradient_horizon={horizon}"
     rec = Recorder(name, label, on_add)
-    p = task.zero_parameters().requires_grad_(True)
+    p = task.start_parameters(start).requires_grad_(True)
     adam = torch.optim.Adam([p], lr=lr) if optimizer == "adam" else None
     best = (math.inf, None, None)  # loss, parameters, gradient
     for _ in range(samples):
@@ -225,31 +240,42 @@ def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: floa
         ep.gradient_growth = task.sim.gradient_monitor.growth
         ep.loss = ep.loss.detach()
         g = torch.zeros_like(p) if p.grad is None else p.grad.detach().clone()
-        rec.add(ep, p, log, grad_norm=float(g.norm()), step=step if adam is None else lr)
+        extra = {"step": step} if optimizer == "ngd" else {"lr": lr}
+        rec.add(ep, p, log, grad_norm=float(g.norm()), **extra)
         with torch.no_grad():
-            if adam is not None:
+            if adam is not None and not backtrack:
                 adam.step()
                 continue
             if loss < best[0]:
                 best = (loss, p.detach().clone(), g)
+            elif adam is not None:
+                for group in adam.param_groups:  # worse: back to the best, half the step
+                    group["lr"] /= 2
+                lr /= 2
             else:
                 step /= 2  # worse than the best: halve the step, from the best
             gb = best[2]
+            if adam is not None:  # on from the best, along its gradient
+                p.copy_(best[1])
+                p.grad = gb.clone()
+                adam.step()
+                continue
             p.copy_(best[1] - step * gb / gb.norm().clamp_min(1e-300))
     return rec
 
 
 def run_cmaes(task: FoldTask, samples: int, sigma: float, seed: int, popsize: int | None,
-              log=print, on_add=None) -> Recorder:
-    """CMA-ES on the loss, from zero, at most ``samples`` simulations."""
+              log=print, on_add=None, start: str = "scripted") -> Recorder:
+    """CMA-ES on the loss, from ``start``, at most ``samples`` simulations."""
     import cma
 
     rec = Recorder("cmaes", "CMA-ES", on_add)
-    shape = task.zero_parameters().shape
+    x0 = task.start_parameters(start)
+    shape = x0.shape
     opts = {"seed": seed + 1, "verbose": -9, "maxfevals": samples}
     if popsize is not None:
         opts["popsize"] = popsize
-    es = cma.CMAEvolutionStrategy(np.zeros(task.num_parameters), sigma, opts)
+    es = cma.CMAEvolutionStrategy(x0.reshape(-1).numpy(), sigma, opts)
     while len(rec.curve) < samples:
         xs = es.ask()
         fs = []
@@ -320,7 +346,8 @@ def format_table(results: dict) -> str:
 
 def goals(results: dict) -> dict:
     """Ours within 2% in at most 100 samples and in at most a third of CMA-ES's samples to
-    the same error; no intersection in any episode."""
+    the same error; the same ratio at the error CMA-ES reached (its samples to its best over
+    ours' first sample at or under it); no intersection in any episode."""
     key = f"samples_to_{GOAL_ERROR:g}pct"
     ours = results.get("ours", {}).get(key)
     out = {"ours_samples_to_2pct": ours, "ours_within_100": ours is not None and ours <= 100}
@@ -333,6 +360,16 @@ def goals(results: dict) -> dict:
         need = cma_s if cma_s is not None else c["samples"] + 1
         out["ratio_at_least"] = None if ours is None else need / ours
         out["ratio_3x"] = ours is not None and need >= 3 * ours
+        # the same comparison at the error CMA-ES reached: ours' samples to CMA-ES's best
+        if "ours" in results:
+            level = c["best_error"]
+            first = next((r["sample"] for r in results["ours"]["curve"]
+                          if r["error"] <= level), None)
+            out["cmaes_best_error"] = level
+            out["cmaes_samples_to_best"] = c["samples_to_best"]
+            out["ours_samples_to_cmaes_best"] = first
+            out["ratio_at_cmaes_best"] = (None if first is None
+                                          else c["samples_to_best"] / first)
     out["zero_intersections"] = all(r["intersections_max"] == 0 for r in results.values())
     return out
 
@@ -354,52 +391,165 @@ def parse_args(argv=None):
                    help="gradient horizons K: ours again with truncated backpropagation")
     p.add_argument("--horizon-samples", type=positive_int, default=None,
                    help="simulations of each truncated run (default: --samples)")
+    p.add_argument("--start", default="scripted", choices=STARTS,
+                   help="where ours and CMA-ES start: the scripted fold (zero) or the fold "
+                        "that goes half-way")
     p.add_argument("--optimizer", default="ngd", choices=("ngd", "adam"))
+    p.add_argument("--backtrack", action="store_true",
+                   help="adam: after a sample worse than the best, on from the best with the "
+                        "step halved (ngd always does)")
     p.add_argument("--step", type=positive_float, default=0.05,
                    help="ngd: the first step along the normalized gradient (m)")
-    p.add_argument("--lr", type=positive_float, default=0.01, help="adam: its step (m)")
+    p.add_argument("--lr", type=positive_float, default=0.01,
+                   help="adam: its step (m)")
     p.add_argument("--sigma", type=positive_float, default=0.02, help="CMA-ES sigma0 (m)")
     p.add_argument("--popsize", type=positive_int, default=None, help="CMA-ES population")
     p.add_argument("--seed", type=int, default=0, help="CMA-ES's seed")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     p.add_argument("--gif-every", type=positive_int, default=2, help="frames per GIF frame")
     p.add_argument("--out", default="results/fold", help="results folder")
+    p.add_argument("--jobs", type=positive_int, default=1,
+                   help="methods run side by side, each in its own process (into "
+                        "OUT/parts/METHOD), merged into OUT at the end")
+    p.add_argument("--merge", nargs="+", metavar="DIR", default=None,
+                   help="merge the results folders of runs made apart (one task, different "
+                        "methods) into --out, and draw the pictures; runs nothing else")
+    p.add_argument("--no-figures", action="store_true",
+                   help="write fold.json and fold.md only (the parts of --jobs)")
     p.add_argument("--quick", action="store_true",
                    help="8x8 cloth, 60 steps, 3 samples per method: the pipeline in seconds")
     return p.parse_args(argv)
 
 
-def write_report(args, task: FoldTask, recs: dict, out: Path, t0: float, final: bool,
-                 plots: bool = True, **settings) -> dict:
-    """Writes ``fold.json`` and ``fold.md`` of the methods run so far, with ``plots`` their
-    curves, with ``final`` the best fold's filmstrip and GIF too."""
-    results = {k: r.result() for k, r in recs.items()}
+def write_report(args, task: FoldTask, results: dict, best: tuple, out: Path, wall: float,
+                 final: bool, plots: bool = True, **settings) -> dict:
+    """Writes ``fold.json`` and ``fold.md`` of the methods' ``results`` (name: the
+    :meth:`Recorder.result` dict), with ``plots`` their curves, with ``final`` the best fold's
+    filmstrip and GIF too; ``best`` is ``(method name, Episode)``, the best episode with its
+    frames."""
     figures = {}
     if plots or final:
         figures["errors_vs_samples"] = plot_curves(results, out / "errors_vs_samples.png").name
-    best_name = min(recs, key=lambda k: recs[k].best.error)
-    best = recs[best_name].best
+    best_name, ep = best
     if final:
-        figures.update(write_best_fold(task, best.frames, results[best_name]["label"],
-                                       best.error, out, args.gif_every))
+        figures.update(write_best_fold(task, ep.frames, results[best_name]["label"], ep.error,
+                                       out, args.gif_every))
     table = format_table(results)
     g = goals(results)
     payload = {
-        "settings": {**{k: v for k, v in vars(args).items() if k != "out"}, **settings,
-                     "resolution": task.resolution, "num_steps": task.num_steps,
+        "settings": {**{k: v for k, v in vars(args).items() if k not in ("out", "merge")},
+                     **settings, "resolution": task.resolution, "num_steps": task.num_steps,
                      "fold_steps": task.fold_steps, "keyframes": task.keyframes,
                      "dt": task.sim.dt, "size": task.size, "cloth_mass": task.total_mass,
                      "check_every": CHECK_EVERY},
         "machine": machine_info(), "threads": torch.get_num_threads(),
-        "wall_time": time.perf_counter() - t0, "complete": final, "methods": results,
-        "goals": g, "best_fold": {"method": best_name, "error": 100 * best.error,
-                                  **best.stats()},
+        "wall_time": wall, "complete": final, "methods": results,
+        "goals": g, "best_fold": {"method": best_name, "error": 100 * ep.error,
+                                  **ep.stats()},
         "figures": figures, "table": table,
     }
     save_json(out / "fold.json", payload)
     (out / "fold.md").write_text("# Cloth folding\n\n" + table + "\n\ngoals: " + ", ".join(
         f"{k} {v}" for k, v in g.items()) + "\n", encoding="utf-8")
     return payload
+
+
+def report_recorders(args, task: FoldTask, recs: dict, out: Path, t0: float, final: bool,
+                     plots: bool = True, **settings) -> dict:
+    """:func:`write_report` of the recorders of this process."""
+    results = {k: r.result() for k, r in recs.items()}
+    best_name = min(recs, key=lambda k: recs[k].best.error)
+    return write_report(args, task, results, (best_name, recs[best_name].best), out,
+                        time.perf_counter() - t0, final, plots, **settings)
+
+
+# --- methods side by side: one process each, merged -----------------------------------------
+TASK_SETTINGS = ("resolution", "num_steps", "fold_steps", "keyframes", "start")
+
+
+def part_arguments(args, method: str, out: Path) -> list[str]:
+    """The command line of one method's own process (every setting of ``args``)."""
+    a = ["--methods", method, "--out", str(out), "--resolution", str(args.resolution),
+         "--steps", str(args.steps), "--fold-steps", str(args.fold_steps),
+         "--keyframes", str(args.keyframes), "--samples", str(args.samples),
+         "--cma-samples", str(args.cma_samples), "--start", args.start,
+         "--optimizer", args.optimizer, *(["--backtrack"] if args.backtrack else []),
+         "--step", repr(args.step), "--lr", repr(args.lr),
+         "--sigma", repr(args.sigma), "--seed", str(args.seed), "--threads", str(args.threads),
+         "--gif-every", str(args.gif_every), "--no-figures"]
+    if args.horizons and method == "ours":
+        a += ["--horizons", *map(str, args.horizons)]
+    if args.horizon_samples is not None:
+        a += ["--horizon-samples", str(args.horizon_samples)]
+    if args.popsize is not None:
+        a += ["--popsize", str(args.popsize)]
+    if args.quick:
+        a.append("--quick")
+    return a
+
+
+def run_parts(args, out: Path) -> list[Path]:
+    """Runs each method of ``args.methods`` as its own process of this script, ``args.jobs``
+    at a time, into ``out/parts/<method>``; returns the part folders that finished."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    methods = [m for m in METHODS if m in args.methods]
+    folders = {m: out / "parts" / m for m in methods}
+
+    def run(m):
+        cmd = [sys.executable, str(Path(__file__).resolve()), *part_arguments(args, m,
+                                                                              folders[m])]
+        return m, subprocess.run(cmd, check=False).returncode
+
+    with ThreadPoolExecutor(args.jobs) as pool:
+        codes = dict(pool.map(run, methods))
+    failed = [f"{m} (exit status {c})" for m, c in codes.items() if c != 0]
+    done = [folders[m] for m in methods if codes[m] == 0]
+    if failed:
+        print(f"fold.py: these methods failed: {', '.join(failed)}; merging the others",
+              file=sys.stderr)
+    return done
+
+
+def merge_parts(args, folders: list[Path], out: Path, wall: float | None = None) -> dict:
+    """Merges the ``fold.json`` of runs made apart (the same task, different methods) into
+    one report in ``out``; the best fold's pictures come from re-simulating its parameters."""
+    import json
+
+    parts = []
+    for f in folders:
+        path = Path(f) / "fold.json"
+        try:
+            parts.append(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"fold.py: cannot read {path}: {e}") from None
+    if not parts:
+        raise SystemExit("fold.py: no method finished: nothing to merge")
+    ref = parts[0]["settings"]
+    for f, p in zip(folders, parts):
+        diff = [k for k in TASK_SETTINGS if p["settings"].get(k) != ref.get(k)]
+        if diff:
+            raise SystemExit(f"fold.py: {f} ran another task ({', '.join(diff)} differ from "
+                             f"{folders[0]}); only runs of one task merge")
+    results = {}
+    for f, p in zip(folders, parts):
+        for name, r in p["methods"].items():
+            if name in results:
+                raise SystemExit(f"fold.py: method {name} appears twice ({f})")
+            results[name] = r
+    for k in ("resolution", "steps", "fold_steps", "keyframes", "start"):
+        setattr(args, k, ref["num_steps"] if k == "steps" else ref[k])
+    task = FoldTask(resolution=ref["resolution"], num_steps=ref["num_steps"],
+                    fold_steps=ref["fold_steps"], keyframes=ref["keyframes"])
+    best_name = min(results, key=lambda k: results[k]["best_error"])
+    params = torch.tensor(results[best_name]["best_parameters"], dtype=torch.float64)
+    with torch.no_grad():
+        ep = run_episode(task, params)
+    wall = wall if wall is not None else max(p["wall_time"] for p in parts)
+    settings = {k: ref[k] for k in ("samples", "cma_samples", "horizons", "horizon_samples")
+                if k in ref}
+    settings["parts"] = [str(f) for f in folders]
+    return write_report(args, task, results, (best_name, ep), out, wall, True, **settings)
 
 
 def main(argv=None) -> dict:
@@ -424,6 +574,17 @@ def main(argv=None) -> dict:
     bad = [h for h in horizons if h >= task_kw["num_steps"]]
     if bad:
         raise SystemExit(f"--horizons must be below --steps ({task_kw['num_steps']}), got {bad}")
+    if args.merge:
+        payload = merge_parts(args, [Path(d) for d in args.merge], out)
+        return _finish(payload, out)
+    if args.jobs > 1:
+        t0 = time.perf_counter()
+        done = run_parts(args, out)
+        payload = merge_parts(args, done, out, wall=time.perf_counter() - t0)
+        if len(done) < len(args.methods):
+            _finish(payload, out)
+            raise SystemExit(1)
+        return _finish(payload, out)
     task = FoldTask(**task_kw)
     log = lambda s: print(s, flush=True)  # noqa: E731
     t0 = time.perf_counter()
@@ -432,8 +593,8 @@ def main(argv=None) -> dict:
     recs = {}
 
     def on_add(rec):  # the report as it goes: a run cut short keeps its samples
-        write_report(args, task, {**recs, rec.name: rec}, out, t0, False, plots=False,
-                     **settings)
+        report_recorders(args, task, {**recs, rec.name: rec}, out, t0, False, plots=False,
+                         **settings)
 
     runs = [m for m in METHODS if m in args.methods]
     if "ours" in runs:
@@ -443,18 +604,28 @@ def main(argv=None) -> dict:
             recs[name] = run_scripted(task, log, on_add)
         elif name == "ours":
             recs[name] = run_ours(task, samples, args.optimizer, args.step, args.lr, log=log,
-                                  on_add=on_add)
+                                  on_add=on_add, start=args.start, backtrack=args.backtrack)
         elif name == "cmaes":
             popsize = min(args.popsize or 99, cma_samples) if args.quick else args.popsize
             recs[name] = run_cmaes(task, cma_samples, args.sigma, args.seed, popsize, log,
-                                   on_add)
+                                   on_add, start=args.start)
         else:
             h = int(name.removeprefix("ours_h"))
             recs[name] = run_ours(task, h_samples, args.optimizer, args.step, args.lr,
-                                  horizon=h, log=log, on_add=on_add)
+                                  horizon=h, log=log, on_add=on_add, start=args.start,
+                                  backtrack=args.backtrack)
         if name != runs[-1]:
-            write_report(args, task, recs, out, t0, False, **settings)
-    payload = write_report(args, task, recs, out, t0, True, **settings)
+            report_recorders(args, task, recs, out, t0, False, plots=not args.no_figures,
+                             **settings)
+    payload = report_recorders(args, task, recs, out, t0, not args.no_figures,
+                               plots=not args.no_figures, **settings)
+    if args.no_figures:  # a part of a --jobs run: complete, its pictures drawn by the merge
+        payload["complete"] = True
+        save_json(out / "fold.json", payload)
+    return _finish(payload, out)
+
+
+def _finish(payload: dict, out: Path) -> dict:
     print(payload["table"])
     print("goals:", payload["goals"])
     print(f"wall time {payload['wall_time']:.0f} s; wrote {out / 'fold.json'}")

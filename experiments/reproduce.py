@@ -74,7 +74,18 @@ PARTS = {
                       "3", "--large", "128"], ["--quick"], "memory of a rollout (README)"),
     "bench_overhead": ("benchmarks/bench_overhead.py", [], ["--quick"],
                        "the Python around the step (README)"),
-    "fold": ("experiments/fold.py", [], ["--quick"], "the fold (docs/fold.md)"),
+    "fold": ("experiments/fold.py", ["--jobs", "2", "--samples", "15", "--cma-samples", "26"],
+             ["--quick"], "the fold (docs/fold.md)"),
+    "fold_half": ("experiments/fold.py",
+                  ["--jobs", "2", "--resolution", "16", "--start", "half", "--optimizer", "adam",
+                   "--backtrack", "--lr", "0.02", "--samples", "14", "--cma-samples", "39"],
+                  ["--quick", "--start", "half", "--optimizer", "adam", "--backtrack",
+                   "--methods", "ours", "cmaes"],
+                  "the fold from the half-way start (docs/fold.md)"),
+    "fold16": ("experiments/fold.py",
+               ["--resolution", "16", "--samples", "12", "--cma-samples", "26", "--horizons",
+                "150", "--horizon-samples", "5"], ["--quick", "--horizons", "30"],
+               "the fold at 16x16 with a truncated gradient (docs/fold.md)"),
 }
 
 

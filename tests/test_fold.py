@@ -160,6 +160,91 @@ def test_quick_run_writes_everything(quick_run):
     assert "| ours |" in (out / "fold.md").read_text()
 
 
+def test_half_start():
+    """The fold that goes half-way: at each keyframe the corners are half the way from their
+    start to the semicircle's point, so they end on the fold line; an unknown start is named."""
+    task = FoldTask(resolution=8, num_steps=20, fold_steps=8, keyframes=4)
+    assert torch.equal(task.start_parameters("scripted"), task.zero_parameters())
+    p = task.start_parameters("half")
+    t, base, c = task.targets(p), task.targets(task.zero_parameters()), task.x0[task.corners]
+    for k in (1, 3, 5, 7):  # the knots u = 1/4 .. 1
+        assert torch.allclose(t[k], c + 0.5 * (base[k] - c), atol=1e-15)
+    assert torch.allclose(t[-1, :, 1], torch.zeros(2, dtype=f64), atol=1e-15)
+    with pytest.raises(ValueError, match="start must be 'scripted' or 'half', got 'flat'"):
+        task.start_parameters("flat")
+
+
+@pytest.fixture(scope="module")
+def jobs_run(tmp_path_factory):
+    """--jobs 2: ours (Adam, backtracking) and CMA-ES from the half start, each in its own
+    process."""
+    out = tmp_path_factory.mktemp("fold_jobs")
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "fold.py"), "--quick", "--jobs", "2",
+         "--methods", "ours", "cmaes", "--start", "half", "--optimizer", "adam",
+         "--backtrack",
+         "--samples", "2", "--cma-samples", "2", "--out", str(out)],
+        capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def test_jobs_run_merges_its_parts(jobs_run, quick_run, tmp_path, capsys):
+    out = jobs_run
+    data = json.loads((out / "fold.json").read_text())
+    # --quick adds the truncated gradient (ours_h30), run in ours' process after it
+    assert data["complete"] is True and set(data["methods"]) == {"ours", "ours_h30", "cmaes"}
+    for name, methods in (("ours", {"ours", "ours_h30"}), ("cmaes", {"cmaes"})):
+        part = json.loads((out / "parts" / name / "fold.json").read_text())
+        assert set(part["methods"]) == methods and part["settings"]["start"] == "half"
+        for m in methods:
+            assert part["methods"][m] == data["methods"][m]
+            assert data["methods"][m]["samples"] == 2
+    for name in ("fold.md", "errors_vs_samples.png", "best_fold_filmstrip.png", "best_fold.gif"):
+        assert (out / name).stat().st_size > 0, name
+    # ours' first sample is the half start's episode; the merge re-simulates the best one
+    exp = _experiment()
+    task = FoldTask(resolution=8, num_steps=60, fold_steps=40)
+    with torch.no_grad():
+        first = exp.run_episode(task, task.start_parameters("half"))
+    assert data["methods"]["ours"]["curve"][0]["error"] == pytest.approx(100 * first.error,
+                                                                         rel=1e-12)
+    best = min(data["methods"].values(), key=lambda r: r["best_error"])
+    assert data["best_fold"]["error"] == pytest.approx(best["best_error"], rel=1e-12)
+    # --merge of the parts again gives the same methods; runs of another task do not merge
+    again = exp.main(["--merge", str(out / "parts" / "ours"), str(out / "parts" / "cmaes"),
+                      "--out", str(tmp_path / "merged")])
+    assert again["methods"] == data["methods"]
+    with pytest.raises(SystemExit, match="ran another task \\(start differ"):
+        exp.main(["--merge", str(quick_run), str(out / "parts" / "cmaes"),
+                  "--out", str(tmp_path / "bad")])
+    with pytest.raises(SystemExit, match="cannot read"):
+        exp.main(["--merge", str(tmp_path / "none"), "--out", str(tmp_path / "bad")])
+    capsys.readouterr()
+
+
+def test_goals_compare_samples_to_the_same_error():
+    """goals(): ours' samples to 2% against CMA-ES's (a CMA-ES run that never got there needs
+    more than its budget), and ours' samples to the best error CMA-ES reached."""
+    def method(errors):
+        first = next((i + 1 for i, e in enumerate(errors) if e <= 2.0), None)
+        best = min(range(len(errors)), key=errors.__getitem__)
+        return {"samples_to_2pct": first, "samples": len(errors), "best_error": errors[best],
+                "samples_to_best": best + 1, "intersections_max": 0,
+                "curve": [{"sample": i + 1, "error": e} for i, e in enumerate(errors)]}
+
+    g = _experiment().goals({"ours": method([40.0, 20.0, 9.0, 1.5]),
+                             "cmaes": method([40.0, 35.0, 12.0, 30.0, 9.5, 8.0])})
+    assert g["ours_samples_to_2pct"] == 4 and g["ours_within_100"]
+    assert g["cmaes_samples_to_2pct"] is None and g["ratio_at_least"] == 7 / 4
+    assert not g["ratio_3x"]
+    assert g["cmaes_best_error"] == 8.0 and g["cmaes_samples_to_best"] == 6
+    assert g["ours_samples_to_cmaes_best"] == 4 and g["ratio_at_cmaes_best"] == 1.5
+    g = _experiment().goals({"ours": method([40.0, 30.0]), "cmaes": method([40.0, 9.0])})
+    assert g["ours_samples_to_cmaes_best"] is None and g["ratio_at_cmaes_best"] is None
+    assert g["ours_samples_to_2pct"] is None and not g["ratio_3x"]
+
+
 @pytest.mark.parametrize("args, message", [
     (["--resolution", "7"], "--resolution must be even"),
     (["--steps", "50", "--fold-steps", "60"], "must not exceed --steps"),

@@ -173,11 +173,18 @@ def test_point_mass_interval_plan_reaches_the_goal():
 
 
 @pytest.mark.parametrize("subprocesses", [False, True], ids=["vector-env", "subprocesses"])
-def test_ppo_records_every_episode(subprocesses):
+def test_ppo_records_every_episode(subprocesses, tmp_path, monkeypatch):
     """PPO's environments as one vector environment (diffcloth.envs.sb3_vec_env), or each in
-    its own process: 3 of them, at least 8 episodes of 40 simulator steps, each recorded."""
+    its own process: 3 of them, at least 8 episodes of 40 simulator steps, each recorded; the
+    run leaves nothing in the temporary directory (SB3's default logger makes a folder
+    there)."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
     task = ThrowTask(num_steps=40, interval_steps=10)
     res, rec = run_ppo(task, 8, 0, 1.0, envs=3, subprocesses=subprocesses)
+    assert list(tmp_path.iterdir()) == []
     assert res["envs"] == 3 and res["episodes"] >= 8 and res["subprocesses"] == subprocesses
     assert res["episodes"] == len(res["curve"]) and res["simulator_steps"] == 40 * res["episodes"]
     assert res["intersection_checks"] == 4 * res["episodes"]  # every 10 steps, in each env

@@ -155,7 +155,7 @@ def test_update_docs_from_a_run_rewrites_its_tables_and_their_sources(tmp_path):
     _copy_docs(root)
     (results / "fold").mkdir(parents=True)
     fold = json.loads((ROOT / "docs" / "fold.json").read_text())
-    fold["table"] = fold["table"].replace("| scripted fold (semicircle) | 12.54 |",
+    fold["table"] = fold["table"].replace("| scripted fold (semicircle) | 11.82 |",
                                           "| scripted fold (semicircle) | 11.11 |")
     assert "11.11" in fold["table"]
     (results / "fold" / "fold.json").write_text(json.dumps(fold))

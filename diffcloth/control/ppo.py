@@ -63,6 +63,7 @@ def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=pri
     episode goes into the recorder."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     from ..envs.sb3_vec_env import ThrowVecEnv
 
@@ -105,6 +106,9 @@ def run_ppo(task: ThrowTask, episodes: int, seed: int, max_force: float, log=pri
         model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=n_steps * envs,
                     n_epochs=10, learning_rate=3e-4, gamma=1.0, gae_lambda=0.95, seed=seed,
                     verbose=0, device="cpu")
+        # a logger with no outputs: SB3's default one creates a folder in the temporary
+        # directory per run even when it writes nothing there
+        model.set_logger(Logger(folder=None, output_formats=[]))
         model.learn(total_timesteps=episodes * task.intervals, callback=Collect())
     finally:
         venv.close()

@@ -50,7 +50,7 @@ from ..scene import Cloth, Handle, Magic, Obstacle, Scene
 from ..simulator import Simulator
 from ..tensors import DTYPE
 
-__all__ = ["FoldTask", "build_scene", "hermite_basis"]
+__all__ = ["STARTS", "FoldTask", "build_scene", "hermite_basis"]
 
 CLOTH_SIZE = 0.5  # m
 RESOLUTION = 32  # cells per side
@@ -60,6 +60,7 @@ FOLD_STEPS = 200  # the handle holds the corners for the first 2 s
 KEYFRAMES = 4
 TABLE_SIZE = (0.8, 0.8, 0.1)  # m, a box centred under the cloth, its top at z = 0
 MATERIAL = "gray-interlock"
+STARTS = ("scripted", "half")  # FoldTask.start_parameters
 
 
 def rest_height(material: Material, magic: Magic, gravity: float = 9.8) -> float:
@@ -154,6 +155,20 @@ class FoldTask:
     def zero_parameters(self) -> torch.Tensor:
         """``(K, 2, 3)`` zeros: the scripted semicircle fold."""
         return torch.zeros((self.keyframes, 2, 3), dtype=DTYPE)
+
+    def start_parameters(self, start: str = "scripted") -> torch.Tensor:
+        """``(K, 2, 3)``: where an optimization starts. ``"scripted"``: zero, the semicircle
+        fold. ``"half"``: the fold that goes half-way, each keyframe offset taking the
+        corner back half the way from the semicircle to its start, ``p_k = -(b(u_k) - c) / 2``
+        (``b`` the semicircle, ``c`` the corner's start, ``u_k = k / K``): the corners end on
+        the fold line, the moving half doubled over on itself, a large error to correct."""
+        if start == "scripted":
+            return self.zero_parameters()
+        if start == "half":
+            knots = [round(k * self.fold_steps / self.keyframes) - 1
+                     for k in range(1, self.keyframes + 1)]
+            return -0.5 * (self._base[knots] - self.x0[self.corners])
+        raise ValueError(f"start must be 'scripted' or 'half', got {start!r}")
 
     def _semicircle(self) -> torch.Tensor:
         """``(fold_steps, 2, 3)``: the base path, each corner on the half circle about the fold
