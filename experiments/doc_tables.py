@@ -422,12 +422,43 @@ def _peers(data: dict) -> list[str]:
     return lines
 
 
+def _distributed(data: dict) -> list[str]:
+    """docs/distributed.md's table: per run of benchmarks/bench_distributed.py (``runs``, each
+    ``{"label": ..., "data": its JSON}``), the one process against the Ray cluster."""
+    runs = data["runs"]
+    head = [""]
+    for r in runs:
+        nodes = r["data"]["nodes"]
+        head += [f"{r['label']}: one process (`--jobs 1`)",
+                 f"{r['label']}: Ray, {nodes} nodes x {r['data']['cpus_per_node']} CPU"]
+    rows = {k: [k] for k in ("wall time", "load average, before -> after",
+                             "each job's own time: {}", "throughput ratio (one process / Ray)",
+                             "overhead per task (node time)")}
+    names = None
+    for r in runs:
+        d = r["data"]
+        one, ray = d["one_process"], d["ray"]
+        names = names or list(one["sequence_seconds"])
+        rows["wall time"] += [f"{one['wall']:.0f} s", f"{ray['wall']:.0f} s"]
+        rows["load average, before -> after"] += [
+            f"{run['load_before'][0]:.1f} -> {run['load_after'][0]:.1f}" for run in (one, ray)]
+        rows["each job's own time: {}"] += [
+            ", ".join(f"{one['sequence_seconds'][n]:.0f}" for n in names) + " s (SGD)",
+            ", ".join(f"{ray['job_seconds'][f'sequence {n}']:.0f}" for n in names)
+            + " s (whole job)"]
+        rows["throughput ratio (one process / Ray)"] += ["", f"{d['throughput_ratio']:.2f}x"]
+        rows["overhead per task (node time)"] += ["", f"{ray['overhead_per_task']:.3g} s"]
+    rows["each job's own time: {}"][0] = "each job's own time: " + ", ".join(names)
+    return [join_row(head), "|" + "---|" * len(head), *(join_row(r) for r in rows.values())]
+
+
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
     "fold-half": (_fold, ("fold_half/fold.json",)),
     "fold-16": (_fold, ("fold16/fold.json",)),
     "bench_peers": (_peers, ()),
+    "distributed-runs": (_distributed, ()),
     "damping-sweep": (_resting_gradients, ("stress/stress.json",)),
     "fidelity-ablation": (_fidelity, ("fidelity/fidelity.json",)),
     "reproduce-quick": (_reproduce_times, ()),

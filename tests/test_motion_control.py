@@ -176,7 +176,7 @@ def test_point_mass_interval_plan_reaches_the_goal():
 def test_ppo_records_every_episode(subprocesses, tmp_path, monkeypatch):
     """PPO's environments as one vector environment (diffcloth.envs.sb3_vec_env), or each in
     its own process: 3 of them, at least 8 episodes of 40 simulator steps, each recorded; the
-    run leaves nothing in the temporary directory (SB3's default logger makes a folder
+    run leaves no logger folder in the temporary directory (SB3's default logger makes one
     there)."""
     import tempfile
 
@@ -184,7 +184,7 @@ def test_ppo_records_every_episode(subprocesses, tmp_path, monkeypatch):
     monkeypatch.delenv("SB3_LOGDIR", raising=False)
     task = ThrowTask(num_steps=40, interval_steps=10)
     res, rec = run_ppo(task, 8, 0, 1.0, envs=3, subprocesses=subprocesses)
-    assert list(tmp_path.iterdir()) == []
+    assert not list(tmp_path.glob("SB3-*"))  # (multiprocessing keeps its own pymp-* there)
     assert res["envs"] == 3 and res["episodes"] >= 8 and res["subprocesses"] == subprocesses
     assert res["episodes"] == len(res["curve"]) and res["simulator_steps"] == 40 * res["episodes"]
     assert res["intersection_checks"] == 4 * res["episodes"]  # every 10 steps, in each env
