@@ -11,18 +11,23 @@ CPP_SOURCES = $(shell git ls-files 'csrc/*.h' 'csrc/*.cpp' 'tests/cpp/*.h' 'test
 setup:
 	@bash scripts/setup.sh
 
+# The suite runs its test files on TEST_WORKERS processes (pytest-xdist; the cores, at most 4;
+# TEST_WORKERS=0 runs it in this process alone).
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
+PYTEST_WORKERS = $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+
 test: setup lint
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q $(PYTEST_WORKERS) tests
 
 # The suite without the tests marked slow (minutes instead of the full run).
 test-fast: setup
-	$(PY) -m pytest -q -m "not slow" tests
+	$(PY) -m pytest -q $(PYTEST_WORKERS) -m "not slow" tests
 
 # The suite against the newest release of every Python package (a virtual environment of its
 # own, .venv-latest, upgraded each time): run it now and then to see a coming break early.
 test-latest:
 	DIFFCLOTH_VENV=$(LATEST_VENV) DIFFCLOTH_CONSTRAINTS= DIFFCLOTH_UPGRADE=1 bash scripts/setup.sh
-	$(LATEST_VENV)/bin/python -m pytest -q tests
+	$(LATEST_VENV)/bin/python -m pytest -q $(PYTEST_WORKERS) tests
 
 # Pin constraints.txt to the versions of .venv-latest (after `make test-latest` passed).
 constraints:

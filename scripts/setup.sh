@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build cmake libgtest-dev"
 # the package's dependencies and its test extra (pyproject.toml); versions from the constraints
-PY_PACKAGES="numpy tqdm matplotlib imageio imageio-ffmpeg pytest scipy osqp hypothesis gymnasium stable-baselines3 cma ray ruff clang-format"
+PY_PACKAGES="numpy tqdm matplotlib imageio imageio-ffmpeg pytest pytest-xdist scipy osqp hypothesis gymnasium stable-baselines3 cma ray ruff clang-format"
 VENV="${DIFFCLOTH_VENV:-.venv}"
 case "$VENV" in /*) ;; *) VENV="$PWD/$VENV" ;; esac
 PY="$VENV/bin/python"
