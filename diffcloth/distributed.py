@@ -227,8 +227,9 @@ def make_runner(backend: str = "ray", *, label: Callable[[dict], str], done: dic
 
     ``label(kwargs)`` names a job (also in errors); ``done`` maps the labels of jobs finished
     before (``--resume``: read from the partial JSON) to their records, which are returned in
-    their places without running again. ``progress(records)`` is called with the records
-    finished so far, in task order, after each one. ``backend``: ``"ray"``
+    their places without running again (``runner.done``; ``runner.label`` is ``label``).
+    ``progress(records)`` is called with the records finished so far, in task order, after
+    each one. ``backend``: ``"ray"``
     (:func:`run_tasks`) or ``"local"`` (``jobs`` processes on this machine)."""
     if backend not in ("ray", "local"):
         raise ValueError(f"backend: expected 'ray' or 'local', got {backend!r}")
@@ -255,6 +256,7 @@ def make_runner(backend: str = "ray", *, label: Callable[[dict], str], done: dic
             _run_local(job, args, labels, jobs, finished)
         return [records[i] for i in range(len(jobs_args))]
 
+    runner.done, runner.label = done, label  # the jobs it skips, and how it names them
     return runner
 
 

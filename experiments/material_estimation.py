@@ -117,6 +117,11 @@ def build_parser() -> ArgumentParser:
                         "momentum) as one batch, one batched rollout per iteration (the same "
                         "numbers; each fit's wall time is its share of the batch's); one "
                         "process, no --jobs")
+    p.add_argument("--split-starts", action="store_true",
+                   help="each SGD run (start and momentum) of each fabric or sequence its own "
+                        "task, after a task of its scale search; the scoring after (the same "
+                        "numbers, more and shorter tasks); with --backend ray or --jobs N; not "
+                        "with --batch")
     distributed.add_arguments(p, "fabrics (or sequences)")
     p.add_argument("--out", default="results", help="results folder")
     p.add_argument("--config", default=None, help="scene JSON (default: the embedded one)")
@@ -154,7 +159,7 @@ def _runner(p: ArgumentParser, args, stem: str, kind: str, fit: dict):
     """The job dispatch of ``--backend`` and ``--resume`` (None: ``--jobs``'s own): each
     fabric (``kind`` "fabric") or sequence a task, labelled ``"<kind> <name>"``; with
     ``--resume``, the records of ``<stem>.json`` in ``--out`` that have every method."""
-    if args.backend == "local" and not args.resume:
+    if args.backend == "local" and not args.resume and not args.split_starts:
         return None
     done = {}
     if args.resume:
@@ -168,11 +173,9 @@ def _runner(p: ArgumentParser, args, stem: str, kind: str, fit: dict):
                 done[f"{kind} {rec['fabric']}"] = rec
         print(f"--resume: {len(done)} finished ({', '.join(done) or 'none'})", flush=True)
 
-    def label(job):
-        return f"{kind} {job.get('name') or job.get('fabric') or 'observed'}"
-
     try:
-        return distributed.make_runner(args.backend, label=label, done=done, jobs=args.jobs,
+        return distributed.make_runner(args.backend, label=ex.job_label(kind), done=done,
+                                       jobs=args.jobs,
                                        threads=args.threads, address=args.address,
                                        max_retries=args.max_retries)
     except ImportError as e:
@@ -199,6 +202,9 @@ def check_inputs(p: ArgumentParser, args):
     trajectory or the reference sequences, and the output folder (made and checked for
     writing last). A problem is a one-line usage error (exit status 2). Returns the observed
     trajectory (or None)."""
+    if args.split_starts and args.batch:
+        p.error("--split-starts and --batch exclude each other (a batch fits every start in "
+                "one process)")
     observed = _check_sources(p, args)
     try:
         output_dir(args.out)  # fail now rather than after the run
@@ -289,7 +295,7 @@ def main(argv=None) -> dict:
         fabrics=fabrics, methods=args.methods, jobs=args.jobs, threads=args.threads,
         observed=observed, config=args.config, convention=args.convention,
         batch=args.batch, on_progress=_saver(args, "material_estimation"), runner=runner,
-        **fit))
+        split_starts=args.split_starts, **fit))
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out))
     print(ex.format_table(results))
@@ -316,7 +322,7 @@ def run_reference(args, p=None) -> dict:
     results = _dispatched(lambda: ex.run_reference(
         args.reference, methods=args.methods, jobs=args.jobs, threads=args.threads,
         names=names, batch=args.batch, on_progress=_saver(args, stem), runner=runner,
-        **fit))
+        split_starts=args.split_starts, **fit))
     results["settings"]["quick"] = args.quick
     paths = ex.write_report(results, Path(args.out), stem=stem,
                             title="Material estimation on the paper's own sequences "

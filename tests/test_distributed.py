@@ -67,6 +67,52 @@ def test_estimation_through_ray_equals_one_process(cluster, estimation, one_proc
         f"{STEM}.json", f"{STEM}.md", f"{STEM}_loss.png", f"{STEM}_errors_vs_time.png"}
 
 
+# the same with a scale search, 2 starts and a second momentum: 4 SGD runs per sequence
+SPLIT = [*SMALL[:-2], "--search-frames", "2", "--starts", "2", "--restarts", "0.95"]
+
+
+def test_split_starts_through_ray_equal_one_process(cluster, estimation, tmp_path,
+                                                     monkeypatch):
+    """--split-starts: each sequence's scale search a task, then each of its 4 SGD runs a
+    task, the scoring after; the records equal those of the one process."""
+    estimation.main([*SPLIT, "--jobs", "1", "--out", str(tmp_path / "one")])
+    one = json.loads((tmp_path / "one" / f"{STEM}.json").read_text())
+    timings = []
+    original = distributed.run_tasks
+
+    def recording(*args, **kwargs):
+        return original(*args, **{**kwargs, "timings": timings})
+
+    monkeypatch.setattr(distributed, "run_tasks", recording)
+    estimation.main([*SPLIT, "--backend", "ray", "--split-starts",
+                     "--out", str(tmp_path / "ray")])
+    data = json.loads((tmp_path / "ray" / f"{STEM}.json").read_text())
+    assert data["settings"].pop("split_starts") is True
+    assert data["settings"] == one["settings"]
+    assert _largest_difference(_methods(data), _methods(one)) == 0
+    assert _largest_difference(data["methods"], one["methods"]) == 0
+    for rec in data["fabrics"]:
+        runs = rec["methods"]["sgd"]["restarts"]
+        assert [(r["start"], r["momentum"]) for r in runs] == [(0, 0.9), (0, 0.95), (1, 0.9),
+                                                                (1, 0.95)]
+        assert sum(r["chosen"] for r in runs) == 1
+    labels = sorted(t.label for t in timings)  # (in the order they finished)
+    assert labels == sorted(["sequence camel search", "sequence navy search",
+                             *[f"sequence {s} run {k}" for s in ("camel", "navy")
+                               for k in (1, 2, 3, 4)], "sequence camel", "sequence navy"])
+    assert len({t.node for t in timings}) == 2  # both nodes took tasks
+
+
+def test_split_starts_refuses_batch_and_a_missing_dispatcher(estimation, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        estimation.main([*SPLIT, "--split-starts", "--batch", "--out", str(tmp_path)])
+    assert "--split-starts and --batch exclude each other" in capsys.readouterr().err
+    from diffcloth.estimation import experiment
+
+    with pytest.raises(ValueError, match="split_starts needs a job dispatcher"):
+        experiment.run_experiment(fabrics=["gray-interlock"], split_starts=True)
+
+
 def _dies_once(task):
     """A job whose first attempt kills its own worker process (SIGKILL), marked by a file."""
     marker = Path(task["marker"])

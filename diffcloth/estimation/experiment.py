@@ -24,7 +24,7 @@ from ..material import Material, list_presets
 from ..runinfo import machine_info, output_dir, save_json
 from ..scene_config import load_scene
 from ..tensors import DTYPE
-from .batch_jobs import batch_sgd, check_batch
+from .batch_jobs import batch_sgd, check_batch, split_sgd
 from .observed import load_observed_files
 from .parametrization import start_material
 from .plots import plot_histories
@@ -228,17 +228,21 @@ def _indexed(item):
 
 def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 1,
                    observed=None, on_progress=None, batch: bool = False, runner=None,
-                   **kwargs) -> dict:
+                   split_starts: bool = False, **kwargs) -> dict:
     """Run :func:`run_fabric` for each fabric (default all ten), ``jobs`` processes in
     parallel with ``threads`` torch threads each, and aggregate mean/std per method.
     ``on_progress``: called with the results so far (``"partial": True``) after each fabric,
     and in a single process after each method, e.g. to save them as the run goes.
     ``batch``: the ``sgd`` fits of all fabrics (every start and momentum) as one batch first
     (:func:`~diffcloth.estimation.batch_jobs.batch_sgd`; one process, ``jobs`` 1).
-    ``runner``: dispatches the fabrics instead of ``jobs`` (:mod:`diffcloth.distributed`)."""
+    ``runner``: dispatches the fabrics instead of ``jobs`` (:mod:`diffcloth.distributed`).
+    ``split_starts``: each fabric's ``sgd`` fit made by ``runner`` first, its scale search and
+    then each of its runs (start and momentum) a task (:func:`~diffcloth.estimation.batch_jobs.
+    split_sgd`); the same numbers, in more and shorter tasks."""
     torch.set_num_threads(threads)
     fabrics = list(fabrics or list_presets())
     check_batch(batch, jobs)
+    check_split(split_starts, batch, runner)
     settings = {"fabrics": fabrics, "methods": list(methods), "jobs": jobs, "threads": threads,
                 "batch": batch, **{k: v for k, v in kwargs.items() if k not in ("config",)}}
     if observed is not None:
@@ -252,7 +256,27 @@ def run_experiment(fabrics=None, methods=METHODS, jobs: int = 1, threads: int = 
                      for f in fabrics]
     if batch and "sgd" in methods:
         jobs_args = batch_sgd(jobs_args, run_fabric)
+    if split_starts and "sgd" in methods:
+        settings["split_starts"] = True
+        jobs_args = split_sgd(jobs_args, run_fabric, runner, job_label("fabric"))
     return _run_all(_run_fabric_job, jobs_args, jobs, settings, methods, on_progress, runner)
+
+
+def job_label(kind: str):
+    """The experiments' name of a job: ``"<kind> <name>"`` (a fabric or a sequence)."""
+    def label(job: dict) -> str:
+        return job.get("label") or f"{kind} {job.get('name') or job.get('fabric') or 'observed'}"
+    return label
+
+
+def check_split(split_starts: bool, batch: bool, runner) -> None:
+    """``ValueError`` for ``split_starts`` with ``batch`` or without a job dispatcher."""
+    if split_starts and batch:
+        raise ValueError("split_starts and batch exclude each other: a batch fits every start "
+                         "in one process")
+    if split_starts and runner is None:
+        raise ValueError("split_starts needs a job dispatcher (runner): "
+                         "diffcloth.distributed.make_runner")
 
 
 def _run_reference_job(kwargs):
@@ -298,12 +322,14 @@ def load_reference_sequence(conf, frames_path, name: str):
 
 
 def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, names=None,
-                  on_progress=None, batch: bool = False, runner=None, **kwargs) -> dict:
+                  on_progress=None, batch: bool = False, runner=None,
+                  split_starts: bool = False, **kwargs) -> dict:
     """Table 2 on the paper's own data: every sequence of ``folder``
     (:func:`reference_sequences`) fitted by each method from :func:`start_material`, its
     parameter errors against the conf's material, ``jobs`` processes in parallel.
-    ``on_progress``, ``batch``, ``runner``: as for :func:`run_experiment`."""
+    ``on_progress``, ``batch``, ``runner``, ``split_starts``: as for :func:`run_experiment`."""
     check_batch(batch, jobs)
+    check_split(split_starts, batch, runner)
     torch.set_num_threads(threads)
     seqs = reference_sequences(folder)
     if names:
@@ -319,6 +345,10 @@ def run_reference(folder, methods=METHODS, jobs: int = 1, threads: int = 1, name
     if batch and "sgd" in methods:
         jobs_args, job = batch_sgd([_reference_args(a) for a in jobs_args], run_fabric), \
             _run_fabric_job
+    if split_starts and "sgd" in methods:
+        settings["split_starts"] = True
+        jobs_args = split_sgd(jobs_args, run_fabric, runner, job_label("sequence"),
+                              prepare=_reference_args)
     return _run_all(job, jobs_args, jobs, settings, methods, on_progress, runner)
 
 

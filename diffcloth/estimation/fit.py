@@ -101,29 +101,61 @@ def fit_material(scene: Scene, observed: torch.Tensor, frames: int = 25, iterati
                              callback=None if callback is None else
                              (lambda p, r, it, rec: callback(it, rec)))[0]
     t_start = time.perf_counter()
-    runs, steps_total = [], 0
-    search = None
-    inits = [None]
-    if search_frames > 0:
-        search = scale_search(scene, observed, frames=min(search_frames, frames), start=start,
-                              keep=max(1, starts))
-        steps_total += search["steps"]
-        inits = _inits(search)
-    plan = [(j, v, mom) for j, v in enumerate(inits) for mom in (momentum, *restarts)]
+    search, plan, steps_total = fit_plan(scene, observed, frames=frames, start=start,
+                                         search_frames=search_frames, starts=starts,
+                                         momentum=momentum, restarts=restarts)
     settings = dict(frames=frames, iterations=iterations, lr=lr, start=start,
                     start_frames=start_frames, threshold=threshold, entries_lr=entries_lr,
                     entries_from=entries_from, regularization=regularization,
                     density_lr=density_lr, final_lr=final_lr)
+    runs = []
     for i, (j, init, mom) in enumerate(plan):
-        offset = time.perf_counter() - t_start
-        run = SGDRun(scene, observed, momentum=mom, wall_offset=offset, init=init, **settings)
-        vec, best_loss, history, steps = run_alone(
-            run, progress, callback, "fit (SGD)" if len(plan) == 1 else f"fit (SGD, run {i + 1})")
-        steps_total += steps
-        runs.append(_run_record(i, j, mom, best_loss, steps,
-                                time.perf_counter() - t_start - offset, init, vec, history))
-    return _fit_result(scene, start, runs, search, steps_total, iterations, frames,
+        rec = fit_run(scene, observed, i, j, init, mom, settings, progress=progress,
+                      callback=callback, wall_offset=time.perf_counter() - t_start,
+                      desc="fit (SGD)" if len(plan) == 1 else f"fit (SGD, run {i + 1})")
+        steps_total += rec["steps"]
+        runs.append(rec)
+    return _fit_result(scene.frame_steps, start, runs, search, steps_total, iterations, frames,
                        time.perf_counter() - t_start)
+
+
+def fit_plan(scene: Scene, observed: torch.Tensor, frames: int, start: Material | None,
+             search_frames: int, starts: int, momentum: float,
+             restarts: Sequence[float] = ()) -> tuple[dict | None, list, int]:
+    """:func:`fit_material`'s first part: the scale search (when ``search_frames`` > 0) and
+    the runs it plans, ``(search, [(start index, initial vector or None, momentum)], steps
+    the search simulated)``. With :func:`fit_run` for each planned run and
+    :func:`fit_combine`, the same fit run by run (the experiment's ``split_starts``)."""
+    search, inits, steps = None, [None], 0
+    if search_frames > 0:
+        search = scale_search(scene, observed, frames=min(search_frames, frames), start=start,
+                              keep=max(1, starts))
+        steps = search["steps"]
+        inits = _inits(search)
+    return search, [(j, v, mom) for j, v in enumerate(inits) for mom in (momentum, *restarts)], \
+        steps
+
+
+def fit_run(scene: Scene, observed: torch.Tensor, i: int, j: int, init, momentum: float,
+            settings: dict, progress: bool = False, callback=None, wall_offset: float = 0.0,
+            desc: str = "fit (SGD)") -> dict:
+    """Run ``i`` of a :func:`fit_plan` (from start ``j`` at ``init``, with ``momentum``):
+    the run's record (best loss, steps, wall time, and its vector and history)."""
+    t0 = time.perf_counter()
+    run = SGDRun(scene, observed, momentum=momentum, wall_offset=wall_offset, init=init,
+                 **settings)
+    vec, best_loss, history, steps = run_alone(run, progress, callback, desc)
+    return _run_record(i, j, momentum, best_loss, steps, time.perf_counter() - t0, init, vec,
+                       history)
+
+
+def fit_combine(frame_steps: int, start: Material | None, runs: list[dict],
+                search: dict | None, steps_total: int, iterations: int, frames: int,
+                wall: float) -> FitResult:
+    """The :class:`FitResult` of the runs of one fit (:func:`fit_run`'s records, in plan
+    order; ``frame_steps`` the scene's steps per frame): the run with the lowest loss on the
+    fitted frames."""
+    return _fit_result(frame_steps, start, runs, search, steps_total, iterations, frames, wall)
 
 
 def fit_materials(problems, frames: int = 25, iterations: int = 150, lr: float = 0.05,
@@ -196,8 +228,8 @@ def fit_materials(problems, frames: int = 25, iterations: int = 150, lr: float =
                 steps_total += steps
                 records.append(_run_record(i, j, mom, best_loss, steps, share, init, vec,
                                            history))
-        out.append(_fit_result(scene, begin[p], records, searches[p], steps_total, iterations,
-                               frames, wall))
+        out.append(_fit_result(scene.frame_steps, begin[p], records, searches[p], steps_total,
+                               iterations, frames, wall))
     return out
 
 
@@ -211,7 +243,7 @@ def _run_record(i, j, momentum, best_loss, steps, wall_time, init, vec, history)
             "init": None if init is None else init.tolist(), "_vec": vec, "_history": history}
 
 
-def _fit_result(scene, start, runs, search, steps_total, iterations, frames, wall
+def _fit_result(frame_steps, start, runs, search, steps_total, iterations, frames, wall
                 ) -> FitResult:
     """The :class:`FitResult` of a fit's runs: the run with the lowest loss on the fitted
     frames (ties, and all inf: the first)."""
@@ -223,7 +255,7 @@ def _fit_result(scene, start, runs, search, steps_total, iterations, frames, wal
                for r in runs]
     return FitResult("paper (SGD)", material, wall, steps_total, iterations * len(runs),
                      chosen["_history"], summary, search,
-                     window_steps=frames * scene.frame_steps)
+                     window_steps=frames * frame_steps)
 
 
 # The coarse grid of :func:`scale_search`: density log-scale ``a`` and one common log-scale
