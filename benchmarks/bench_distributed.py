@@ -12,6 +12,9 @@ a local cluster of ``--nodes`` nodes with one CPU each, against the same run in 
   of an empty task (``--noop`` of them).
 * Throughput: the one-process wall time over the cluster's.
 
+``--split-starts`` among the estimation's options splits the Ray run's jobs (each sequence's
+scale search and each SGD run a task, then the scoring); the one process runs as always.
+
 The load average of the machine before and after each run is saved with it (the work inside
 each task slows when other processes share the cores: ``job_seconds`` beside the one-process
 run's per-sequence times shows by how much).
@@ -97,7 +100,8 @@ def run(est_argv: list[str], nodes: int, address: str | None, noop: int) -> dict
                search_frames=args.search_frames)
     common = dict(methods=args.methods, threads=1, names=names, **fit)
     out = {"estimation": {"argv": ["--reference", "--methods", "sgd", *est_argv], **fit},
-           "nodes": nodes, "cpus_per_node": 1, "threads": 1}
+           "nodes": nodes, "cpus_per_node": 1, "threads": 1,
+           "split_starts": args.split_starts}
     load0 = _load()
     t0 = time.perf_counter()
     local = ex.run_reference(args.reference, jobs=1, **common)
@@ -126,11 +130,12 @@ def run(est_argv: list[str], nodes: int, address: str | None, noop: int) -> dict
                              "setup": [t.setup for t in warm],
                              "nodes_used": len({t.node for t in warm})}
         timings: list[distributed.TaskTiming] = []
-        runner = distributed.make_runner("ray", label=lambda a: f"sequence {a['name']}",
+        runner = distributed.make_runner("ray", label=ex.job_label("sequence"),
                                          timings=timings)
         load0 = _load()
         t0 = time.perf_counter()
-        remote = ex.run_reference(args.reference, jobs=1, runner=runner, **common)
+        remote = ex.run_reference(args.reference, jobs=1, runner=runner,
+                                  split_starts=args.split_starts, **common)
         wall = time.perf_counter() - t0
         work = sum(t.seconds for t in timings)
         out["ray"] = {"wall": wall, "load_before": load0, "load_after": _load(),

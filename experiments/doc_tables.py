@@ -442,10 +442,16 @@ def _distributed(data: dict) -> list[str]:
         rows["wall time"] += [f"{one['wall']:.0f} s", f"{ray['wall']:.0f} s"]
         rows["load average, before -> after"] += [
             f"{run['load_before'][0]:.1f} -> {run['load_after'][0]:.1f}" for run in (one, ray)]
+        split = d.get("split_starts", False)  # a sequence's search, runs and scoring, summed
+
+        def job(n, ray=ray, split=split):
+            return sum(v for k, v in ray["job_seconds"].items() if k == f"sequence {n}"
+                       or split and k.startswith(f"sequence {n} "))
+
         rows["each job's own time: {}"] += [
             ", ".join(f"{one['sequence_seconds'][n]:.0f}" for n in names) + " s (SGD)",
-            ", ".join(f"{ray['job_seconds'][f'sequence {n}']:.0f}" for n in names)
-            + " s (whole job)"]
+            ", ".join(f"{job(n):.0f}" for n in names)
+            + (" s (its tasks, --split-starts)" if split else " s (whole job)")]
         rows["throughput ratio (one process / Ray)"] += ["", f"{d['throughput_ratio']:.2f}x"]
         rows["overhead per task (node time)"] += ["", f"{ray['overhead_per_task']:.3g} s"]
     rows["each job's own time: {}"][0] = "each job's own time: " + ", ".join(names)
