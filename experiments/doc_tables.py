@@ -463,6 +463,7 @@ RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
     "fold-half": (_fold, ("fold_half/fold.json",)),
     "fold-16": (_fold, ("fold16/fold.json",)),
+    "fold-half-32": (_fold, ("fold_half32/fold.json",)),
     "bench_peers": (_peers, ()),
     "distributed-runs": (_distributed, ()),
     "damping-sweep": (_resting_gradients, ("stress/stress.json",)),
