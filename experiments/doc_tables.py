@@ -458,6 +458,24 @@ def _distributed(data: dict) -> list[str]:
     return [join_row(head), "|" + "---|" * len(head), *(join_row(r) for r in rows.values())]
 
 
+def _estimation_batch(data: dict) -> list[str]:
+    """docs/material_estimation.md's batched-fit table: the rows of each
+    benchmarks/bench_estimation_batch.py run in ``runs`` (its JSON as written)."""
+    lines = ["| fit | threads | unbatched s (search) | batched s (search) | speedup | "
+             "largest relative difference | load (1 min) |", "|" + "---|" * 7]
+    for run in data["runs"]:
+        fabrics = run["options"]["fabrics"]
+        for r in run["rows"]:
+            diff = r["max_relative_difference"]
+            lines.append(join_row([
+                f"{fabrics} fabric{'s' if fabrics > 1 else ''}, {r['sgd_runs']} SGD runs",
+                str(r["threads"]), f"{r['unbatched_s']:.2f} ({r['unbatched_search_s']:.2f})",
+                f"{r['batched_s']:.2f} ({r['batched_search_s']:.2f})", f"{r['speedup']:.2f}",
+                "0" if diff == 0 else f"{diff:.1e}",
+                f"{r['runs']['batched'][-1]['load_after'][0]:.1f}"]))
+    return lines
+
+
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
@@ -466,6 +484,7 @@ RENDERERS = {
     "fold-half-32": (_fold, ("fold_half32/fold.json",)),
     "bench_peers": (_peers, ()),
     "distributed-runs": (_distributed, ()),
+    "estimation-batch": (_estimation_batch, ()),
     "damping-sweep": (_resting_gradients, ("stress/stress.json",)),
     "fidelity-ablation": (_fidelity, ("fidelity/fidelity.json",)),
     "reproduce-quick": (_reproduce_times, ()),
