@@ -431,14 +431,14 @@ def _distributed(data: dict) -> list[str]:
         nodes = r["data"]["nodes"]
         head += [f"{r['label']}: one process (`--jobs 1`)",
                  f"{r['label']}: Ray, {nodes} nodes x {r['data']['cpus_per_node']} CPU"]
-    rows = {k: [k] for k in ("wall time", "load average, before -> after",
-                             "each job's own time: {}", "throughput ratio (one process / Ray)",
+    names = list(runs[0]["data"]["one_process"]["sequence_seconds"])
+    jobs = "each job's own time: " + ", ".join(names)
+    rows = {k: [k] for k in ("wall time", "load average, before -> after", jobs,
+                             "throughput ratio (one process / Ray)",
                              "overhead per task (node time)")}
-    names = None
     for r in runs:
         d = r["data"]
         one, ray = d["one_process"], d["ray"]
-        names = names or list(one["sequence_seconds"])
         rows["wall time"] += [f"{one['wall']:.0f} s", f"{ray['wall']:.0f} s"]
         rows["load average, before -> after"] += [
             f"{run['load_before'][0]:.1f} -> {run['load_after'][0]:.1f}" for run in (one, ray)]
@@ -448,13 +448,12 @@ def _distributed(data: dict) -> list[str]:
             return sum(v for k, v in ray["job_seconds"].items() if k == f"sequence {n}"
                        or split and k.startswith(f"sequence {n} "))
 
-        rows["each job's own time: {}"] += [
+        rows[jobs] += [
             ", ".join(f"{one['sequence_seconds'][n]:.0f}" for n in names) + " s (SGD)",
             ", ".join(f"{job(n):.0f}" for n in names)
             + (" s (its tasks, --split-starts)" if split else " s (whole job)")]
         rows["throughput ratio (one process / Ray)"] += ["", f"{d['throughput_ratio']:.2f}x"]
         rows["overhead per task (node time)"] += ["", f"{ray['overhead_per_task']:.3g} s"]
-    rows["each job's own time: {}"][0] = "each job's own time: " + ", ".join(names)
     return [join_row(head), "|" + "---|" * len(head), *(join_row(r) for r in rows.values())]
 
 

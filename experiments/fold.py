@@ -240,7 +240,7 @@ def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: floa
         ep.gradient_growth = task.sim.gradient_monitor.growth
         ep.loss = ep.loss.detach()
         g = torch.zeros_like(p) if p.grad is None else p.grad.detach().clone()
-        extra = {"step": step} if optimizer == "ngd" else {"lr": lr}
+        extra = {"step": step} if adam is None else {"lr": adam.param_groups[0]["lr"]}
         rec.add(ep, p, log, grad_norm=float(g.norm()), **extra)
         with torch.no_grad():
             if adam is not None and not backtrack:
@@ -251,7 +251,6 @@ def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: floa
             elif adam is not None:
                 for group in adam.param_groups:  # worse: back to the best, half the step
                     group["lr"] /= 2
-                lr /= 2
             else:
                 step /= 2  # worse than the best: halve the step, from the best
             gb = best[2]

@@ -40,8 +40,9 @@ def check_batch(batch: bool, jobs: int) -> None:
                          f"{jobs}")
 
 
-def _defaults(run_fabric) -> dict:
-    return {k: p.default for k, p in inspect.signature(run_fabric).parameters.items()}
+def _defaults(fn) -> dict:
+    """The default of each parameter of ``fn``."""
+    return {k: p.default for k, p in inspect.signature(fn).parameters.items()}
 
 
 def _problem(a: dict, defaults: dict) -> dict:
@@ -113,7 +114,7 @@ def _fit_arguments(task: dict):
     scene, observed = a["scene"], a["observed"]
     start = start_material(scene)
     frames = _fitted_frames(a, defaults)
-    fit_defaults = {k: p.default for k, p in inspect.signature(fit_material).parameters.items()}
+    fit_defaults = _defaults(fit_material)
     settings = {k: fit_defaults[k] for k in ("start_frames", "entries_lr", "entries_from",
                                              "regularization", "density_lr", "final_lr")}
     settings.update(frames=frames, iterations=get("iterations"), lr=get("lr"), start=start,
