@@ -16,18 +16,19 @@ backward times separately (detection and response from the collision status).
 factorizations per step, forward and backward, beside the times. With ``--drape``, the sphere
 drape of benchmarks/bench_contact.py instead (cloth of NxN cells falling onto a sphere,
 self-collision and proximity on, the implicit contact): per solver, ms per step forward (with
-the tape) and backward over steps 11-20.
+the tape) and backward over steps 11-20, the median of ``--repeats`` rounds run by turns.
 
 With ``--newton``, the converged step against the linearized one on the same hanging cloth:
-``Simulator(newton_iterations=100, newton_tol=1e-8)``, steps 11-50 forward without the tape,
-mean and median ms per step, the iterations and the largest residual left
+``Simulator(newton_iterations=N, newton_tol=tol)`` for each ``--newton-tols`` (default 1e-8)
+and ``--newton-iterations`` N (default 100), steps 11-50 forward without the tape, mean and
+median ms per step, the iterations and the largest residual left
 (``results/bench_step_newton.json``).
 
     python benchmarks/bench_step.py [--sizes 16 32 64] [--threads 1 2] [--steps 20]
                                     [--solvers direct reuse]
-    python benchmarks/bench_step.py --drape [--sizes 32 64] [--steps 10]
+    python benchmarks/bench_step.py --drape [--sizes 32 64] [--steps 10] [--repeats 3]
     python benchmarks/bench_step.py --collisions [--sizes 16 32] [--steps 20]
-    python benchmarks/bench_step.py --newton [--sizes 16 32]
+    python benchmarks/bench_step.py --newton [--sizes 16 32] [--newton-tols 1e-4 1e-8]
 """
 
 from __future__ import annotations
@@ -245,11 +246,20 @@ def measure_drape(n: int, solver: str, steps: int, skip: int = 10) -> dict:
 
 
 def main_drape(args):
+    """Each size: the solvers' rollouts by turns, ``--repeats`` rounds; the median times of
+    each solver's rounds (the counts are the same in every round)."""
     torch.set_num_threads(args.threads[0])
     rows = []
     for n in args.sizes:
-        for solver in args.solvers:
-            r = measure_drape(n, solver, args.steps)
+        rounds = {solver: [] for solver in args.solvers}
+        for _ in range(args.repeats):
+            for solver in args.solvers:
+                rounds[solver].append(measure_drape(n, solver, args.steps))
+        for solver, runs in rounds.items():
+            r = dict(runs[0])
+            for key in ("forward_s", "backward_s"):
+                r[key + "_rounds"] = [x[key] for x in runs]
+                r[key] = statistics.median(r[key + "_rounds"])
             rows.append(r)
             print(f"drape {r['mesh']} {solver:>6}: forward {1e3 * r['forward_s']:.1f} ms, "
                   f"backward {1e3 * r['backward_s']:.1f} ms; factorizations per step "
@@ -273,7 +283,7 @@ def _ratios(rows: list[dict]) -> None:
                   f"backward {r['backward_x_direct']:.2f}x")
 
 
-NEWTON = {"newton_iterations": 100, "newton_tol": 1e-8}
+NEWTON_ITERATIONS, NEWTON_TOL = 100, 1e-8  # the defaults of --newton
 
 
 def _save(args, name: str, payload: dict) -> None:
@@ -296,7 +306,7 @@ def measure_newton(n: int, options: dict, steps: int = 50, skip: int = 10) -> di
                 times.append(time.perf_counter() - t0)
                 iterations.append(state.status.newton_iterations)
                 residuals.append(state.status.newton_residual)
-    return {"mesh": f"{n}x{n}", "setting": "converged" if options else "linearized",
+    return {"mesh": f"{n}x{n}", "setting": "converged" if options else "linearized", **options,
             "mean_ms": 1e3 * statistics.mean(times), "median_ms": 1e3 * statistics.median(times),
             "iterations_mean": statistics.mean(iterations), "iterations_max": max(iterations),
             "largest_residual": max(residuals), "steps": f"{skip + 1}-{steps}"}
@@ -306,16 +316,22 @@ def main_newton(args):
     torch.set_num_threads(args.threads[0])
     rows = []
     for n in args.sizes:
-        pair = [measure_newton(n, {}), measure_newton(n, NEWTON)]
-        pair[1]["x_linearized"] = pair[1]["mean_ms"] / pair[0]["mean_ms"]
-        rows += pair
-        print(f"{n}x{n}: linearized {pair[0]['mean_ms']:.1f} ms (median "
-              f"{pair[0]['median_ms']:.1f}), converged to 1e-8 {pair[1]['mean_ms']:.1f} ms "
-              f"(median {pair[1]['median_ms']:.1f}; {pair[1]['x_linearized']:.1f}x), iterations "
-              f"{pair[1]['iterations_mean']:.1f} (at most {pair[1]['iterations_max']}), largest "
-              f"residual left {pair[1]['largest_residual']:.2g}", flush=True)
+        base = measure_newton(n, {})
+        rows.append(base)
+        print(f"{n}x{n}: linearized {base['mean_ms']:.1f} ms (median {base['median_ms']:.1f})",
+              flush=True)
+        for tol in args.newton_tols:
+            r = measure_newton(n, {"newton_iterations": args.newton_iterations,
+                                   "newton_tol": tol})
+            r["x_linearized"] = r["mean_ms"] / base["mean_ms"]
+            rows.append(r)
+            print(f"{n}x{n}: converged to {tol:g} {r['mean_ms']:.1f} ms (median "
+                  f"{r['median_ms']:.1f}; {r['x_linearized']:.1f}x), iterations "
+                  f"{r['iterations_mean']:.1f} (at most {r['iterations_max']}), largest "
+                  f"residual left {r['largest_residual']:.2g}", flush=True)
     _save(args, "bench_step_newton.json",
-          {"threads": args.threads[0], "options": NEWTON, "rows": rows})
+          {"threads": args.threads[0], "newton_iterations": args.newton_iterations,
+           "newton_tols": args.newton_tols, "rows": rows})
 
 
 def main(argv=None):
@@ -328,6 +344,10 @@ def main(argv=None):
     ap.add_argument("--collisions", action="store_true", help="the collision scenes instead")
     ap.add_argument("--newton", action="store_true",
                     help="the converged (Newton) step against the linearized one")
+    ap.add_argument("--newton-tols", type=float, nargs="+", default=[NEWTON_TOL],
+                    help="with --newton: the tolerances of the converged steps")
+    ap.add_argument("--newton-iterations", type=int, default=NEWTON_ITERATIONS,
+                    help="with --newton: the most iterations of a converged step")
     ap.add_argument("--solvers", nargs="+", default=["direct", "reuse"],
                     choices=["direct", "reuse"], help="ModelOptions.linear_solver values")
     ap.add_argument("--drape", action="store_true", help="the sphere drape instead")

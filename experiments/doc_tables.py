@@ -475,6 +475,298 @@ def _estimation_batch(data: dict) -> list[str]:
     return lines
 
 
+def _bracket(p: dict | None, key: str, fmt: str, scale: float = 1.0, std: bool = False) -> str:
+    """The paper's figure ``p[key]`` in brackets (its mean, or ``mean (std)``), ``[-]`` for a
+    mesh the paper has no entry for."""
+    if p is None:
+        return "[-]"
+    value = p[key]
+    if isinstance(value, list):
+        text = f"{value[0] * scale:{fmt}}" + (f" ({value[1] * scale:{fmt}})" if std else "")
+    else:
+        text = f"{value * scale:{fmt}}"
+    return f"[{text}]"
+
+
+def _table1_all(data: dict) -> list[str]:
+    """README's Table 1 over all of a run's QPs, from experiments/ablation_pyramid.py's JSON:
+    mean (std) sizes, mean ms per QP, the paper's figures in brackets."""
+    lines = ["| mesh (steps) | KKT size | KKT ms | QR rank | QR ms | speedup | QPs |",
+             "|---|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        p = data["paper"].get(r["mesh"])
+        lines.append(join_row([
+            f"{r['mesh']} ({r['steps']})",
+            f"{r['baseline_size_mean']:.0f} ({r['baseline_size_std']:.0f}) "
+            + _bracket(p, "baseline_size", ".0f"),
+            f"{1e3 * r['baseline_time_mean']:.3g} " + _bracket(p, "baseline_s", ".0f", 1e3),
+            f"{r['ours_size_mean']:.0f} ({r['ours_size_std']:.0f}) "
+            + _bracket(p, "ours_size", ".0f"),
+            f"{1e3 * r['ours_time_mean']:.3f} " + _bracket(p, "ours_s", ".0f", 1e3),
+            f"{r['speedup']:.0f} " + _bracket(p, "speedup", ".0f"), str(r["qp_count"])]))
+    return lines
+
+
+def _table1_regime(data: dict) -> list[str]:
+    """README's Table 1 over the QPs in the paper's regime (KKT size within 2x of the paper's
+    mean), from the same JSON; a mesh without such QPs says so."""
+    lines = ["| mesh | QPs | KKT size | QR rank | KKT ms | QR ms | speedup (best QR timing) | "
+             "median, min per QP |", "|---|---|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        p = data["paper"].get(r["mesh"])
+        if p is None:
+            continue
+        if not r.get("regime_qp_count"):
+            lines.append(join_row([r["mesh"], "0", *([""] * 6)]))
+            continue
+        lines.append(join_row([
+            r["mesh"], str(r["regime_qp_count"]),
+            f"{r['regime_baseline_size_mean']:.0f} ({r['regime_baseline_size_std']:.0f}) "
+            + _bracket(p, "baseline_size", ".0f", std=True),
+            f"{r['regime_ours_size_mean']:.0f} ({r['regime_ours_size_std']:.0f}) "
+            + _bracket(p, "ours_size", ".0f", std=True),
+            f"{1e3 * r['regime_baseline_time_mean']:.3g} "
+            + _bracket(p, "baseline_s", ".0f", 1e3),
+            f"{1e3 * r['regime_ours_time_mean']:.3f} " + _bracket(p, "ours_s", ".0f", 1e3),
+            f"{r['regime_speedup']:.0f} ({r['regime_speedup_best_of_replays']:.0f}) "
+            + _bracket(p, "speedup", ".0f"),
+            f"{r['regime_speedup_median_per_qp']:.0f}, {r['regime_speedup_min_per_qp']:.0f}"]))
+    return lines
+
+
+def _stability(data: dict) -> list[str]:
+    """docs/accuracy.md's stability table: per run of experiments/stability.py (``runs``, each
+    ``{"label": ..., "data": its JSON}``), its cells, failures and the worst figures."""
+    lines = ["| | cells | failing | NaN or an error | failing without a named cause | "
+             "largest unforced energy / start | penetrations | fallbacks |", "|" + "---|" * 8]
+    for run in data["runs"]:
+        d = run["data"]
+        cells = [c for sweep in d["sweeps"] for c in sweep["cells"]]
+        broken = [c for c in cells if not c["finite"] or c["error"]]
+        kinds = sorted({(c["error"] or "NaN").split(": ", 1)[-1].split(" (")[0]
+                        for c in broken})
+        energy = max((c["energy_ratio"] for c in cells if c["unforced"] and c["finite"]),
+                     default=float("nan"))
+        lines.append(join_row([
+            run["label"], str(len(cells)), str(len(d["failing"])),
+            f"{len(broken)}" + (f" ({'; '.join(kinds)})" if kinds else ""),
+            str(d["silent_failures"]), f"{energy:.1f}" if energy < 10 else f"{energy:.3g}",
+            str(sum(c["intersections"] for c in cells)),
+            str(sum(c["fallbacks"] for c in cells))]))
+    return lines
+
+
+def stability_source(data: dict, old: dict) -> dict:
+    """The stability table's new source: a full run of experiments/stability.py with the
+    default wind in place of the old source's run of the same wind force."""
+    if data.get("quick") or "sweeps" not in data:
+        raise ValueError("not a full run of experiments/stability.py")
+    force = data.get("wind_force", "integrated")
+    runs = [r if r["data"].get("wind_force", "integrated") != force else {**r, "data": data}
+            for r in old["runs"]]
+    return {**old, "runs": runs}
+
+
+def _solver_rows(data: dict) -> list[tuple[str, dict, dict]]:
+    """(mesh, direct row, reuse row) of a benchmarks/bench_step.py run on 1 thread."""
+    rows = {(r["mesh"], r["solver"]): r for r in data["rows"]
+            if r.get("threads", data.get("threads", 1)) == 1}
+    meshes = sorted({m for m, _ in rows}, key=lambda m: int(m.split("x")[0]))
+    return [(m, rows[m, "direct"], rows[m, "reuse"]) for m in meshes
+            if (m, "direct") in rows and (m, "reuse") in rows]
+
+
+def _ms_pair(r: dict) -> str:
+    return f"{1e3 * r['forward_s']:.3g} / {1e3 * r['backward_s']:.3g}"
+
+
+def _ratio_pair(d: dict, r: dict) -> str:
+    return f"{r['forward_s'] / d['forward_s']:.2f}x / {r['backward_s'] / d['backward_s']:.2f}x"
+
+
+def _reuse_wind(data: dict) -> list[str]:
+    """docs/factor_reuse.md's wind-scene table from benchmarks/bench_step.py's JSON (both
+    solvers, 1 thread): ms per step, the ratios, the reuse's factorizations and iterations."""
+    lines = ["| mesh | direct forward / backward | reuse forward / backward | "
+             "reuse / direct, forward / backward | factorizations per step (reuse) | "
+             "CG iterations per attempt |", "|" + "---|" * 6]
+    for mesh, d, r in _solver_rows(data):
+        lines.append(join_row([mesh, _ms_pair(d), _ms_pair(r), _ratio_pair(d, r),
+                               f"{r['forward_factorizations_per_step']:.2f}",
+                               f"{r['forward_cg_per_solve']:.3g}"]))
+    return lines
+
+
+def _reuse_drape(data: dict) -> list[str]:
+    """docs/factor_reuse.md's sphere-drape table from ``bench_step.py --drape``'s JSON."""
+    lines = ["| mesh | direct forward / backward ms | reuse forward / backward ms | "
+             "reuse / direct | factorizations per step, forward / backward: direct, reuse |",
+             "|" + "---|" * 5]
+    for mesh, d, r in _solver_rows(data):
+        counts = ", ".join(f"{x['forward_factorizations_per_step']:.1f} / "
+                           f"{x['backward_factorizations_per_step']:.1f}" for x in (d, r))
+        lines.append(join_row([mesh, _ms_pair(d), _ms_pair(r), _ratio_pair(d, r), counts]))
+    return lines
+
+
+def _figures(data: dict, table: str) -> dict:
+    """The cases of ``table`` that the tests kept (experiments/test_figures.py's JSON)."""
+    try:
+        return data["figures"][table]
+    except KeyError:
+        raise ValueError(f"the tests' figures hold no table {table!r}") from None
+
+
+def _both(a: float, b: float, fmt: str) -> str:
+    """``a / b``, or one figure where both print the same."""
+    x, y = f"{a:{fmt}}", f"{b:{fmt}}"
+    return x if x == y else f"{x} / {y}"
+
+
+def _friction(data: dict) -> list[str]:
+    """docs/contact.md's friction table from the figures of tests/test_friction.py."""
+    f = _figures(data, "friction-tests")
+    slopes = {tuple(k.split()[1:]): v for k, v in f.items() if k.startswith("slope ")}
+    first = [v for (mu, _, _), v in slopes.items() if mu == "0.3" and v["tan_over_mu"] < 1.95]
+    steep = [v for v in slopes.values() if abs(v["tan_over_mu"] - 2.0) < 1e-9]
+    hold = {k.split()[1]: v for k, v in f.items() if k.startswith("hold ")}
+    low, high = (min(v["low"] for k, v in f.items() if k.startswith("threshold ")),
+                 max(v["high"] for k, v in f.items() if k.startswith("threshold ")))
+    drop, below = f["friction drop"], f["pull 0.9 0.01"]
+    pulls = [f["pull 1.1 0.01"], f["pull 1.1 0.005"]]
+    drag = {m: max(abs(v["pull_over_coulomb"] / v["expected_over_coulomb"] - 1)
+                   for k, v in f.items() if k.startswith(f"drag {m} ")) for m in ("implicit",
+                                                                                 "arcsim")}
+    e = f["energy"]
+    grads = {k.removeprefix("gradient "): v["error"] for k, v in f.items()
+             if k.startswith("gradient ")}
+    a, b = first[0], first[1]
+    rows = [
+        (f"slope from rest, mu 0.3 at 30 degrees (tan / mu {a['tan_over_mu']:.2f}), dt 0.01 "
+         "and 0.005",
+         "speed at steps 1, 2, 5: " + ", ".join(f"{x:.6f}" for x in a["speeds"])
+         + " m/s, against `g (sin - mu cos) t` " + ", ".join(f"{x:.6f}" for x in a["expected"])
+         + f"; largest relative error over {a['seconds']:g} s {a['error']:.1e} / "
+         f"{b['error']:.1e}"),
+        ("the same at tan / mu 2.00, mu 0.3 and 0.6", ", ".join(f"{v['error']:.1e}"
+                                                               for v in steep)),
+        (f"slope at mu 0.8 (tan / mu {hold['0.8']['tan_over_mu']:.2f}), 1 s",
+         f"speed {hold['0.8']['speed']:.2e} m/s (the creep `dt g sin / K` "
+         f"{hold['0.8']['creep']:.1e}), acceleration {hold['0.8']['acceleration']:+.1e} m/s^2"),
+        ("slope just below the angle (tan / mu 0.95), mu 0.3 / 0.6",
+         f"{hold['0.3']['speed']:.2e} / {hold['0.6']['speed']:.2e} m/s after 1 s, acceleration "
+         f"{hold['0.3']['acceleration']:+.1e} / {hold['0.6']['acceleration']:+.1e} m/s^2"),
+        ("stick/slip threshold, mu 0.3 and 0.6, both contact models",
+         f"tan(theta) / mu in [{low:.4f}, {high:.4f}]"),
+        ("friction dropped from 0.8 to 0.3 on 30 degrees after settling",
+         f"{drop['speeds'][0]:.5f}, {drop['speeds'][1]:.5f} m/s after 1, 2 steps against "
+         f"{drop['expected'][0]:.5f}, {drop['expected'][1]:.5f} ({drop['error']:.1e} over 5 "
+         "steps)"),
+        ("uniform pull 1.1 mu M g, dt 0.01 / 0.005",
+         f"acceleration {pulls[0]['error']:+.1e} / {pulls[1]['error']:+.1e} from "
+         f"`(F - mu M g) / M`, first step {pulls[0]['first_step_error']:+.1e} / "
+         f"{pulls[1]['first_step_error']:+.1e}"),
+        ("uniform pull 0.9 mu M g, 1 s",
+         f"speed {below['speed']:.2e} m/s, acceleration {below['acceleration']:+.1e} m/s^2"),
+        ("handle dragging the cloth at 0.01-1 m/s",
+         f"pull = mu M g to {drag['implicit']:.0e} (ArcSim's cap: `M v / dt` below `mu g dt`,"
+         f" to {drag['arcsim']:.0e})"),
+        ("energy, sliding at tan / mu 2, 1 s",
+         f"largest change in a step {e['largest_step_change']:+.1e} J; the loss "
+         f"{e['loss']:.4e} J is Coulomb's work {e['coulomb_work']:.4e} J plus implicit Euler's"
+         f" own {e['euler_loss']:.1e} J, to {e['error']:+.0e}"),
+        ("gradient through 50 sliding steps, against central differences (Richardson)",
+         ", ".join(f"{k} {v:.0e}" for k, v in grads.items())),
+    ]
+    return ["| test | result |", "|---|---|", *(join_row(list(r)) for r in rows)]
+
+
+def _continuity(data: dict) -> list[str]:
+    """docs/contact.md's table of the response to perturbations of the landing's start, from
+    the figures of tests/test_contact_continuity.py."""
+    f = _figures(data, "contact-continuity")
+    on, off = f["perturbation self True"], f["perturbation self False"]
+    step = _both(on["first_contact_step"], off["first_contact_step"], "d")
+    rows = [
+        ("1e-12 m perturbation of every initial position, self-collision on / off",
+         f"{_both(on['tiny_at_first_contact'], off['tiny_at_first_contact'], '.2e')} m at the "
+         f"first contact step (step {step}), {_both(on['tiny_after'], off['tiny_after'], '.2e')}"
+         f" m after {on['steps']} steps, at most "
+         f"{_both(on['tiny_largest'], off['tiny_largest'], '.2e')} m at any step"),
+        ("1e-10 m perturbation, self-collision on / off",
+         f"at most {_both(on['small_largest'], off['small_largest'], '.2e')} m over "
+         f"{on['steps']} steps ("
+         f"{_both(on['small_largest'] / 1e-10, off['small_largest'] / 1e-10, '.0f')} times the"
+         " perturbation)"),
+        ("every face's winding reversed",
+         f"at most {f['winding']['largest']:.2e} m from the original over "
+         f"{f['winding']['steps']} steps"),
+        ("landing on a second cloth resting on the box, 1e-10 m",
+         f"at most {f['on a cloth']['largest']:.2e} m over {f['on a cloth']['steps']} steps"),
+        ('ArcSim\'s pairs and linearized contact (`proximity_pairs="arcsim"`, '
+         '`contact="linearized"`), 1e-12 m',
+         f"{f['arcsim rules']['at_first_contact']:.2e} m at the first contact step"),
+    ]
+    return ["| case | result |", "|---|---|", *(join_row(list(r)) for r in rows)]
+
+
+STRESS_LABELS = {
+    "pyramid 32x32": "pyramid 32x32, thicken 2, dropped 0.15 m",
+    "stacked on box": "two cloths stacked on a box",
+    "wall 20 m/s": "thrown edge-on into a wall, 20 m/s",
+    "box 50 m/s": "thrown onto a box, 50 m/s",
+    "twist": "twisted by two handles, opposite ways",
+    "thickness 0.0001": "thickness 1e-4, released 5 cm above a box",
+    "thickness 0.001": "thickness 1e-3",
+    "thickness 0.01": "thickness 1e-2",
+    "thickness 0.1": "thickness 1e-1",
+}
+
+
+def _stress_scenes(data: dict) -> list[str]:
+    """docs/contact.md's stress-scene table from experiments/stress.py's JSON (its scenes)."""
+    if not data.get("scenes"):
+        raise ValueError("the stress run holds no scenes")
+    lines = ["| scene | steps | intersections | max speed / limit (m/s) | fallbacks | "
+             "bounded zones | bounded velocities | impacts per step (max) |", "|" + "---|" * 8]
+    for r in data["scenes"]:
+        lines.append(join_row([
+            STRESS_LABELS.get(r["scene"], r["scene"]), str(r["steps"]), str(r["intersections"]),
+            f"{r['max_speed']:.2f} / {r['speed_limit']:.2f}", str(r["fallbacks"]),
+            str(r["bounded_zones"]), str(r["velocity_bounded"]),
+            f"{r['impacts_mean']:.0f} ({r['impacts_max']})"]))
+    return lines
+
+
+def _newton(data: dict) -> list[str]:
+    """docs/accuracy.md's converged-step table from ``bench_step.py --newton``'s JSON: each
+    mesh's linearized step, then the converged one at each tolerance."""
+    lines = ["| cloth | setting | ms per step | iterations per step (mean / max) | "
+             "residual reached (max) |", "|" + "---|" * 5]
+    for r in data["rows"]:
+        if r["setting"] == "linearized":
+            setting, residual = "linearized (default)", "-"
+        else:
+            tol = f"{r['newton_tol']:.0e}".replace("e-0", "e-")
+            setting = f"Newton, tol {tol}, at most {r['newton_iterations']}"
+            residual = f"{r['largest_residual']:.2g}"
+        lines.append(join_row([r["mesh"], setting, f"{r['mean_ms']:.3g}",
+                               f"{r['iterations_mean']:.3g} / {r['iterations_max']}",
+                               residual]))
+    return lines
+
+
+def table1_source(data: dict) -> dict:
+    """The committed source of README's Table 1: the run's JSON without its per-QP lists."""
+    if "rows" not in data or "paper" not in data:
+        raise ValueError("not experiments/ablation_pyramid.py's JSON")
+    if data.get("partial") or data.get("quick") or data.get("scene") != "paper":
+        raise ValueError("Table 1's source is a finished full run on the paper's scene")
+    rows = [{k: v for k, v in r.items() if not isinstance(v, list) or k.startswith("regime_")
+             or k == "step_speedup_vs_paper"} for r in data["rows"]]
+    return {**data, "rows": rows}
+
+
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
@@ -500,6 +792,15 @@ RENDERERS = {
        for sc in ("wind", "sphere", "pyramid")},
     **{f"backward-{sc}": (_backward(sc), ("accuracy/accuracy_vs_cost.json",))
        for sc in ("wind", "sphere", "pyramid")},
+    "reuse-wind": (_reuse_wind, ("reuse/bench_step.json",)),
+    "reuse-drape": (_reuse_drape, ("reuse_drape/bench_step_drape.json",)),
+    "friction-tests": (_friction, ("test_figures/test_figures.json",)),
+    "contact-continuity": (_continuity, ("test_figures/test_figures.json",)),
+    "stress-scenes": (_stress_scenes, ("stress/stress.json",)),
+    "newton-convergence": (_newton, ("newton/bench_step_newton.json",)),
+    "stability-sweeps": (_stability, ("stability/stability.json",)),
+    "table1-all-qps": (_table1_all, ("table1/ablation.json",)),
+    "table1-paper-regime": (_table1_regime, ("table1/ablation.json",)),
     "throw-seeds": (_throw_seeds, ("table3_seeds_ours/motion_control_seeds.json",
                                    "table3_seeds_fc/motion_control_seeds.json")),
 }
@@ -546,4 +847,8 @@ def source_from_results(name: str, source: dict, results: Path) -> dict | None:
     runs = [json.loads(f.read_text(encoding="utf-8")) for f in files]
     if name == "throw-seeds":
         return throw_seeds_source(*runs, earlier=source.get("earlier"))
+    if name.startswith("table1-"):
+        return table1_source(runs[0])
+    if name == "stability-sweeps":
+        return stability_source(runs[0], source)
     return runs[0]

@@ -21,6 +21,7 @@ from diffcloth import obstacles
 
 D = torch.float64
 SECTION = "contact as a function of the state: perturbations, winding, resting gradient"
+FIG = "contact-continuity"  # the table of docs/contact.md these figures fill
 
 
 def _landing(flip=False, self_collision=True, model=None, n=8, on_cloth=False):
@@ -79,6 +80,9 @@ def test_flat_landing_responds_in_proportion_to_a_perturbation(self_collision):
                    f"{first + 1}; a 1e-12 m perturbation moves it by {g_tiny[first]:.2e} m there "
                    f"and {g_tiny[-1]:.2e} m after 60 steps (largest {max(g_tiny):.2e}); 1e-10 m: "
                    f"largest {max(g_small):.2e} m ({max(g_small) / 1e-10:.0f}x)")
+    summary.figure(FIG, f"perturbation self {self_collision}", first_contact_step=first + 1,
+                   tiny_at_first_contact=g_tiny[first], tiny_after=g_tiny[-1],
+                   tiny_largest=max(g_tiny), small_largest=max(g_small), steps=60)
     assert first is not None and first >= 9
     assert g_tiny[first] <= 1e-9 and g_tiny[-1] <= 1e-9
     assert max(g_small) <= 1e-7
@@ -92,6 +96,7 @@ def test_flat_landing_does_not_depend_on_the_winding():
     gap = max(_gap(a, b))
     summary.record(SECTION, f"flat landing, reversed winding: largest difference over 60 steps "
                    f"{gap:.2e} m")
+    summary.figure(FIG, "winding", largest=gap, steps=60)
     assert gap <= 1e-12
 
 
@@ -103,6 +108,7 @@ def test_landing_on_a_cloth_responds_in_proportion_to_a_perturbation():
     gap = _gap(base, small)
     summary.record(SECTION, f"landing on a cloth: first contact step {first + 1}; a 1e-10 m "
                    f"perturbation moves the state by at most {max(gap):.2e} m over 40 steps")
+    summary.figure(FIG, "on a cloth", largest=max(gap), steps=40)
     assert max(gap) <= 1e-7
 
 
@@ -115,6 +121,7 @@ def test_arcsim_rules_jump():
     gap = _gap(base, tiny)
     summary.record(SECTION, f"flat landing under ArcSim's rules: a 1e-12 m perturbation moves "
                    f"it by {gap[first]:.2e} m at the first contact step")
+    summary.figure(FIG, "arcsim rules", at_first_contact=gap[first])
     assert gap[first] > 1e-4
 
 

@@ -31,6 +31,7 @@ from diffcloth import obstacles
 f64 = torch.float64
 G = 9.8
 SECTION = "friction: inclined plane, table pull, energy, gradients"
+FIG = "friction-tests"  # the table of docs/contact.md these figures fill
 NX = 6  # 6x6 cells, 49 vertices
 SIZE = 0.3  # m
 ORIGIN = (-4.0, 2.0)  # far from the plane's diagonal y = x; the cloth slides along +x
@@ -123,6 +124,9 @@ def test_slope_from_rest_slides_at_coulomb_from_the_first_step(mu, degrees, dt):
                    f"cos) t {float(expected[1]):.6f}, {float(expected[2]):.6f}, "
                    f"{float(expected[5]):.6f}; largest relative error over {steps} steps "
                    f"{err:.1e}")
+    summary.figure(FIG, f"slope {mu} {degrees:.2f} {dt}", tan_over_mu=math.tan(theta) / mu,
+                   speeds=[float(v[k]) for k in (1, 2, 5)],
+                   expected=[float(expected[k]) for k in (1, 2, 5)], error=err, seconds=0.5)
     assert err < 1e-6
     assert spread < 1e-9 and lift < 1e-7
 
@@ -144,6 +148,8 @@ def test_slope_below_the_friction_angle_holds(mu, ratio):
     summary.record(SECTION, f"slope from rest mu {mu}, tan/mu {ratio:.2f}: speed after 1 s "
                    f"{float(v[-1]):.2e} m/s (dt g sin / K {dt * G * math.sin(theta) / 1e3:.2e}), "
                    f"displacement {disp:.2e} m, accel (0.5-1 s) {accel:+.1e} m/s^2")
+    summary.figure(FIG, f"hold {mu} {ratio:.2f}", tan_over_mu=ratio, speed=float(v[-1]),
+                   creep=dt * G * math.sin(theta) / 1e3, acceleration=accel, displacement=disp)
     assert float(v.abs().max()) < 1e-4
     assert abs(accel) < 1e-9 and disp < 1e-4
 
@@ -171,6 +177,7 @@ def test_stick_slip_threshold_is_the_friction_angle(mu, model):
     name = "implicit" if model is None else "arcsim"
     summary.record(SECTION, f"stick/slip threshold ({name}) mu {mu} (dt 0.01): "
                    f"tan(theta)/mu in [{lo:.4f}, {hi:.4f}]")
+    summary.figure(FIG, f"threshold {name} {mu}", low=lo, high=hi)
     assert 0.995 < lo <= hi < 1.005
 
 
@@ -188,6 +195,8 @@ def test_friction_drop_breaks_away_at_once():
     summary.record(SECTION, f"friction drop 0.8 -> 0.3 on 30 deg: speeds {float(v[1]):.5f}, "
                    f"{float(v[2]):.5f} m/s after 1, 2 steps vs {a * dt:.5f}, {2 * a * dt:.5f} "
                    f"(largest relative error over 5 steps {max(errs):.1e})")
+    summary.figure(FIG, "friction drop", speeds=[float(v[1]), float(v[2])],
+                   expected=[a * dt, 2 * a * dt], error=max(errs))
     assert max(errs) < 0.01
 
 
@@ -223,6 +232,8 @@ def test_table_pull_above_friction_accelerates_at_coulomb():
         summary.record(SECTION, f"pull F = {ratio} mu M g, dt {dt}: displacement 1 s "
                        f"{float(x[-1] - x[0]):.5f} m, accel {accel:.6f} vs (F - mu M g)/M "
                        f"{pred:.6f} m/s^2 ({accel / pred - 1:+.1e}); first step {first:+.1e}")
+        summary.figure(FIG, f"pull {ratio} {dt}", acceleration=accel, expected=pred,
+                       error=accel / pred - 1, first_step_error=first)
         assert abs(accel / pred - 1) < 0.02 and abs(first) < 0.02
 
 
@@ -232,6 +243,8 @@ def test_table_pull_below_friction_holds():
     accel = (float(v[-1]) - float(v[50])) / 0.5
     summary.record(SECTION, f"pull F = 0.9 mu M g, dt 0.01: speed after 1 s {float(v[-1]):.2e} "
                    f"m/s, displacement {float(x[-1] - x[0]):.2e} m, accel {accel:+.1e} m/s^2")
+    summary.figure(FIG, "pull 0.9 0.01", speed=float(v[-1]), acceleration=accel,
+                   displacement=float(x[-1] - x[0]))
     assert float(v.abs().max()) < 1e-4 and abs(accel) < 1e-9
 
 
@@ -288,6 +301,9 @@ def test_handle_drag_force_is_kinetic_friction(model):
         summary.record(SECTION, f"handle drag ({name}) at {speed} m/s (dt {dt}): pull "
                        f"{float(pull[0]):.5e} N = {float(pull[0]) / coulomb:.6f} mu M g "
                        f"(expected {expected / coulomb:.6f})")
+        summary.figure(FIG, f"drag {name} {speed}", speed=speed,
+                       pull_over_coulomb=float(pull[0]) / coulomb,
+                       expected_over_coulomb=expected / coulomb)
         assert float(pull[0]) == pytest.approx(expected, rel=1e-4)
 
 
@@ -320,6 +336,8 @@ def test_sliding_friction_never_gains_energy():
                    f"{float(e.diff().max()):+.2e} J; loss over 1 s {loss:.6e} J vs Coulomb's "
                    f"work {work:.6e} J + implicit Euler's {euler:.2e} J "
                    f"({loss / (work + euler) - 1:+.1e})")
+    summary.figure(FIG, "energy", largest_step_change=float(e.diff().max()), loss=loss,
+                   coulomb_work=work, euler_loss=euler, error=loss / (work + euler) - 1)
     assert float(e.diff().max()) < 0
     assert loss == pytest.approx(work + euler, rel=1e-6)
 
@@ -438,6 +456,8 @@ def test_gradient_through_sliding_contact_matches_finite_differences():
             richardson = (4 * central[h / 2] - central[h]) / 3
             err = abs(richardson - analytic) / abs(analytic)
             err_h = abs(central[h / 2] - analytic) / abs(analytic)
+            summary.figure(FIG, f"gradient {name}", analytic=analytic, error=err,
+                           error_central=err_h, step=h)
             lines.append(f"{name} {analytic:+.6e}: rel err {err:.1e} (Richardson, h = {h:.0e}),"
                          f" {err_h:.1e} (central, h = {h / 2:.0e})")
             assert err < 1e-5, name

@@ -193,3 +193,32 @@ def test_list_names_every_part_and_the_quick_commands(capsys, tmp_path):
     for name, (script, *_rest) in reproduce.PARTS.items():
         assert f"{name}: {ROOT / script}" in out
     assert all(len(part[2]) > 0 for part in reproduce.PARTS.values())
+
+
+def test_the_tests_figures_script_keeps_what_the_tests_measured(tmp_path):
+    """experiments/test_figures.py --quick runs two tests and writes their kept figures, with
+    pytest's exit status: the source of docs/contact.md's friction and continuity tables."""
+    script = load_script("experiments", "test_figures")
+    assert script.main(["--quick", "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "test_figures.json").read_text())
+    assert data["exitstatus"] == 0 and data["machine"]["cores"] >= 1
+    winding = data["figures"]["contact-continuity"]["winding"]
+    assert winding["steps"] == 60 and 0.0 <= winding["largest"] <= 1e-12
+    drop = data["figures"]["friction-tests"]["friction drop"]
+    assert drop["error"] < 0.01 and len(drop["speeds"]) == 2
+
+
+def test_run_sources_refuse_a_partial_or_quick_run():
+    table1 = json.loads((ROOT / "docs" / "table1.json").read_text())
+    assert not any(isinstance(v, list) and not k.startswith("regime_")
+                   and k != "step_speedup_vs_paper" for r in table1["rows"] for k, v in r.items())
+    for change in ({"partial": True}, {"quick": True}, {"scene": "pyramid"}):
+        with pytest.raises(ValueError, match="full run on the paper's scene"):
+            doc_tables.table1_source({**table1, **change})
+    runs = json.loads((ROOT / "docs" / "stability_runs.json").read_text())
+    new = {**runs["runs"][1]["data"], "silent_failures": 3}
+    got = doc_tables.stability_source(new, runs)
+    assert got["runs"][0] == runs["runs"][0] and got["runs"][1]["data"] is new
+    assert doc_tables.render("stability-sweeps", got)[3].split(" | ")[4] == "3"
+    with pytest.raises(ValueError, match="not a full run"):
+        doc_tables.stability_source({**new, "quick": True}, runs)
