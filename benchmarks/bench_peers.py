@@ -41,10 +41,16 @@ kernels on one thread; ``--threads`` sets torch's for diffcloth. Prints a table,
 ``results/bench_peers.json``; without Newton (``pip install ".[bench]"``) diffcloth runs alone.
 
     python benchmarks/bench_peers.py [--sizes 16 32 64] [--frames 20] [--peers vbd] [--quick]
+    python benchmarks/bench_peers.py --merge RUN1/bench_peers.json RUN2/... --out OUT
+
+``--merge`` joins runs (say, the large sizes of one peer run apart) into one JSON whose
+``runs`` lists each run's command and machine, and whose rows name their run.
 """
 
+import json
 import math
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -425,6 +431,37 @@ def show(r: dict) -> None:
           f"{extra}", flush=True)
 
 
+# The fields of a run's JSON that are the same in the runs that --merge joins
+SHARED = ("threads", "peer_versions", "warp_device", "scan_frames", "frame_dt", "preset",
+          "material", "material_derivation", "stability_criterion", "stretch_bound",
+          "stretch_margin", "energy_tolerance", "substep_ladder", "iterations", "skipped")
+
+
+def merge(paths: list[Path]) -> dict:
+    """Runs of this script joined into one JSON: each run's command, machine (its load),
+    frames and repeats in ``runs``, its rows, gradients and scans marked with its index there.
+    The runs must share the material and the settings (``SHARED``)."""
+    datas = [json.loads(Path(f).read_text(encoding="utf-8")) for f in paths]
+    for f, d in zip(paths, datas, strict=True):
+        if "runs" in d or "rows" not in d:
+            raise ValueError(f"{f}: not the JSON of one run of bench_peers.py")
+        differ = [k for k in SHARED if k != "skipped" and d.get(k) != datas[0].get(k)]
+        if differ:
+            raise ValueError(f"{f}: its {', '.join(differ)} differ from {paths[0]}'s")
+    merged = {"note": "runs of benchmarks/bench_peers.py merged (--merge): each row's run "
+                      "indexes runs",
+              "runs": [{"command": d.get("command"), "machine": d["machine"],
+                        "frames": d["frames"], "repeats": d["repeats"]} for d in datas],
+              **{k: datas[0].get(k) for k in SHARED}, "rows": [], "gradient": [], "scans": {}}
+    merged["skipped"] = {k: v for d in datas for k, v in d.get("skipped", {}).items()}
+    for i, d in enumerate(datas):
+        merged["rows"] += [{**r, "run": i} for r in d["rows"]]
+        merged["gradient"] += [{**r, "run": i} for r in d["gradient"]]
+        for key, scan in d["scans"].items():
+            merged["scans"].setdefault(key, {**scan, "run": i})
+    return merged
+
+
 def main(argv=None):
     ap, pos = runinfo.ArgumentParser(description=__doc__.split("\n\n")[0]), runinfo.positive_int
     ap.add_argument("--sizes", type=pos, nargs="+", default=[16, 32, 64])
@@ -440,7 +477,20 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
     ap.add_argument("--quick", action="store_true",
                     help="4x4 cloths, 2 frames, 1 repeat, 2 scan frames (a smoke test)")
+    ap.add_argument("--merge", type=Path, nargs="+", metavar="JSON", default=None,
+                    help="run nothing: join these runs' bench_peers.json into OUT's")
     args = ap.parse_args(argv)
+    if args.merge:
+        out = runinfo.script_output_dir(args.out or RESULTS)
+        try:
+            merged = merge(args.merge)
+        except (OSError, ValueError) as e:
+            ap.error(str(e))
+        runinfo.save_json(out / "bench_peers.json", merged)
+        print(f"merged {len(args.merge)} runs into {out / 'bench_peers.json'}")
+        return
+    command = " ".join(["python benchmarks/bench_peers.py",
+                        *(sys.argv[1:] if argv is None else argv)])
     if args.quick:
         args.sizes, args.grad_sizes, args.sphere_size = [4], [4], 4
         args.frames, args.repeats, args.scan_frames, args.grad_frames = 2, 1, 2, 2
@@ -461,7 +511,8 @@ def main(argv=None):
 
     def save():
         runinfo.save_json(out / "bench_peers.json", {
-            "machine": runinfo.machine_info(), "threads": args.threads, "peer_versions": versions,
+            "command": command, "machine": runinfo.machine_info(), "threads": args.threads,
+            "peer_versions": versions,
             "warp_device": "cpu (one thread)" if peers else None,
             "frames": args.frames, "repeats": args.repeats, "scan_frames": args.scan_frames,
             "frame_dt": FRAME_DT, "preset": PRESET, "material": params,

@@ -417,7 +417,9 @@ def _peers(data: dict) -> list[str]:
         cells.setdefault((r["scene"], r["mesh"]), {}).setdefault(r["solver"], ms)
     lines = ["| scene | mesh | diffcloth | semi-implicit | XPBD | Style3D | VBD |",
              "|---|---|---|---|---|---|---|"]
-    for (scene, mesh), row in cells.items():
+    order = list(scenes)
+    for (scene, mesh), row in sorted(cells.items(), key=lambda c: (
+            order.index(c[0][0]), int(c[0][1].split("x")[0]))):
         lines.append(join_row([scenes[scene], mesh, *(row.get(s, "–") for s in solvers)]))
     return lines
 

@@ -31,6 +31,27 @@ def test_quick_run_without_peers_writes_diffcloth_rows(tmp_path, monkeypatch, ca
     assert "skipping semi_implicit, xpbd, style3d, vbd" in capsys.readouterr().out
 
 
+def test_merge_joins_runs_and_refuses_mismatched_ones(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(bench, "available_peers", lambda: "newton is not installed")
+    for name in ("a", "b"):
+        bench.main(["--quick", "--no-sphere", "--out", str(tmp_path / name)])
+    runs = [tmp_path / n / "bench_peers.json" for n in ("a", "b")]
+    bench.main(["--merge", *map(str, runs), "--out", str(tmp_path / "m")])
+    merged = json.loads((tmp_path / "m" / "bench_peers.json").read_text())
+    assert [r["command"] for r in merged["runs"]] == [
+        f"python benchmarks/bench_peers.py --quick --no-sphere --out {tmp_path / n}"
+        for n in ("a", "b")]
+    assert [r["run"] for r in merged["rows"]] == [0, 1]
+    assert [r["run"] for r in merged["gradient"]] == [0, 1]
+    assert merged["material"] == json.loads(runs[0].read_text())["material"]
+    bad = json.loads(runs[1].read_text())
+    bad["preset"] = "other"
+    runs[1].write_text(json.dumps(bad))
+    with pytest.raises(SystemExit):
+        bench.main(["--merge", *map(str, runs), "--out", str(tmp_path / "m")])
+    assert "its preset differ" in capsys.readouterr().err
+
+
 def test_membrane_fit_recovers_an_isotropic_table():
     mu, lam = 10.0, 5.0
     table = np.zeros((6, 4))
