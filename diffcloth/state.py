@@ -423,9 +423,18 @@ def _same_sources(a: list, b: list) -> bool:
         and vx == vy for (x, vx), (y, vy) in zip(a, b))
 
 
-# The checked parameters of recent scenes: id(scene) -> (weak reference to the scene, sources,
-# parameters). Holding the sources keeps them alive while they are compared by identity.
+# The checked parameters of the live scenes: id(scene) -> (weak reference to the scene,
+# sources, parameters). Holding the sources keeps them alive while they are compared by
+# identity. An entry goes when its scene does (the reference's callback), so any number of
+# scenes stepped in turn (a batch, a vector of environments) keep theirs.
 _SCENE_PARAMETERS: dict = {}
+
+
+def _forget_scene(key: int, ref: weakref.ref) -> None:
+    """Drop the entry of a scene that no longer exists (unless the key holds another's)."""
+    kept = _SCENE_PARAMETERS.get(key)
+    if kept is not None and kept[0] is ref:
+        del _SCENE_PARAMETERS[key]
 
 
 def parameters64(params: Parameters | None, scene: Scene) -> Parameters:
@@ -443,9 +452,9 @@ def parameters64(params: Parameters | None, scene: Scene) -> Parameters:
             return kept[2]
         checked = Parameters.from_scene(scene).check(len(scene.cloths))
         if sources is not None:
-            if len(_SCENE_PARAMETERS) >= 16:
-                _SCENE_PARAMETERS.pop(next(iter(_SCENE_PARAMETERS)))
-            _SCENE_PARAMETERS[id(scene)] = (weakref.ref(scene), sources, checked)
+            key = id(scene)
+            ref = weakref.ref(scene, lambda r, key=key: _forget_scene(key, r))
+            _SCENE_PARAMETERS[key] = (ref, sources, checked)
         return checked
     if not isinstance(params, Parameters):
         raise TypeError(f"params must be a Parameters, got {type(params).__name__}")

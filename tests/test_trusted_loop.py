@@ -86,3 +86,27 @@ def test_a_batchs_states_pass_through_until_changed():
         batch.step(batch.reset(), controls)
     with pytest.raises(ValueError, match="external_force must have shape"):
         sim.step(sim.reset(), torch.zeros((3, 3), dtype=torch.float64))
+
+
+def test_the_parameters_of_many_scenes_stepped_in_turn_are_kept(monkeypatch):
+    """A batch of more scenes than any fixed cache would hold (a vector of environments):
+    each scene's parameters are built once, not again at every step; an entry goes with its
+    scene."""
+    import gc
+
+    batch = dc.BatchSimulator([wind_scene(resolution=2) for _ in range(24)])
+    built = []
+    real = dc.Parameters.from_scene
+    monkeypatch.setattr(dc.Parameters, "from_scene",
+                        staticmethod(lambda scene: built.append(id(scene)) or real(scene)))
+    out = batch.step(batch.reset())
+    first = len(built)
+    assert first <= 24
+    for _ in range(3):
+        out = batch.step(out)
+    assert len(built) == first
+    keys = {id(sim.scene) for sim in batch.simulators}
+    assert keys <= set(states._SCENE_PARAMETERS)
+    del batch, out
+    gc.collect()
+    assert not keys & set(states._SCENE_PARAMETERS)
