@@ -157,6 +157,11 @@ def table_from_lines(lines: list[str]) -> dict:
 
 # --- tables computed from a run's JSON ----------------------------------------------------
 
+def _mesh_size(mesh: str) -> int:
+    """The cells along a side of a mesh label ``"NxN"``: the order of a table's rows."""
+    return int(mesh.split("x")[0])
+
+
 def _fold(data: dict) -> list[str]:
     """docs/fold.md's table: the one experiments/fold.py writes into its JSON."""
     return data["table"].strip().split("\n")
@@ -358,7 +363,7 @@ def _memory(data: dict) -> list[str]:
     configs = ((10, True), (None, False), (10, False))
     lines = ["| 100 steps with backward | whole graph | `checkpoint_every=10` | "
              "`keep_factors=False` | both |", "|---|---|---|---|---|"]
-    meshes = sorted({s["mesh"] for s in data["summary"]}, key=lambda m: int(m.split("x")[0]))
+    meshes = sorted({s["mesh"] for s in data["summary"]}, key=_mesh_size)
     for mesh in meshes:
         plain = summary.get((mesh, None, True))
         if plain is None:
@@ -419,7 +424,7 @@ def _peers(data: dict) -> list[str]:
              "|---|---|---|---|---|---|---|"]
     order = list(scenes)
     for (scene, mesh), row in sorted(cells.items(), key=lambda c: (
-            order.index(c[0][0]), int(c[0][1].split("x")[0]))):
+            order.index(c[0][0]), _mesh_size(c[0][1]))):
         lines.append(join_row([scenes[scene], mesh, *(row.get(s, "–") for s in solvers)]))
     return lines
 
@@ -573,7 +578,7 @@ def _solver_rows(data: dict) -> list[tuple[str, dict, dict]]:
     """(mesh, direct row, reuse row) of a benchmarks/bench_step.py run on 1 thread."""
     rows = {(r["mesh"], r["solver"]): r for r in data["rows"]
             if r.get("threads", data.get("threads", 1)) == 1}
-    meshes = sorted({m for m, _ in rows}, key=lambda m: int(m.split("x")[0]))
+    meshes = sorted({m for m, _ in rows}, key=_mesh_size)
     return [(m, rows[m, "direct"], rows[m, "reuse"]) for m in meshes
             if (m, "direct") in rows and (m, "reuse") in rows]
 
@@ -628,8 +633,7 @@ def _both(a: float, b: float, fmt: str) -> str:
 def _friction(data: dict) -> list[str]:
     """docs/contact.md's friction table from the figures of tests/test_friction.py."""
     f = _figures(data, "friction-tests")
-    slopes = {tuple(k.split()[1:]): v for k, v in f.items() if k.startswith("slope ")}
-    first = [v for (mu, _, _), v in slopes.items() if mu == "0.3" and v["tan_over_mu"] < 1.95]
+    slopes = {k: v for k, v in f.items() if k.startswith("slope ")}
     steep = [v for v in slopes.values() if abs(v["tan_over_mu"] - 2.0) < 1e-9]
     hold = {k.split()[1]: v for k, v in f.items() if k.startswith("hold ")}
     low, high = (min(v["low"] for k, v in f.items() if k.startswith("threshold ")),
@@ -637,12 +641,12 @@ def _friction(data: dict) -> list[str]:
     drop, below = f["friction drop"], f["pull 0.9 0.01"]
     pulls = [f["pull 1.1 0.01"], f["pull 1.1 0.005"]]
     drag = {m: max(abs(v["pull_over_coulomb"] / v["expected_over_coulomb"] - 1)
-                   for k, v in f.items() if k.startswith(f"drag {m} ")) for m in ("implicit",
-                                                                                 "arcsim")}
+                   for k, v in f.items() if k.startswith(f"drag {m} "))
+            for m in ("implicit", "arcsim")}
     e = f["energy"]
     grads = {k.removeprefix("gradient "): v["error"] for k, v in f.items()
              if k.startswith("gradient ")}
-    a, b = first[0], first[1]
+    a, b = slopes["slope 0.3 30.00 0.01"], slopes["slope 0.3 30.00 0.005"]
     rows = [
         (f"slope from rest, mu 0.3 at 30 degrees (tan / mu {a['tan_over_mu']:.2f}), dt 0.01 "
          "and 0.005",
@@ -808,6 +812,16 @@ RENDERERS = {
 }
 
 
+# name: how a table's new source is made from its result files' JSON (``runs``, in the order
+# of RENDERERS) and its old source; a table not named here takes its first file as it is.
+SOURCES = {
+    "throw-seeds": lambda runs, old: throw_seeds_source(*runs, earlier=old.get("earlier")),
+    "table1-all-qps": lambda runs, _old: table1_source(runs[0]),
+    "table1-paper-regime": lambda runs, _old: table1_source(runs[0]),
+    "stability-sweeps": lambda runs, old: stability_source(runs[0], old),
+}
+
+
 def render(name: str, data: dict) -> list[str]:
     """The lines of table ``name`` from its source's JSON ``data``."""
     if is_table_file(data):
@@ -847,10 +861,4 @@ def source_from_results(name: str, source: dict, results: Path) -> dict | None:
     if not files or not all(f.is_file() for f in files):
         return None
     runs = [json.loads(f.read_text(encoding="utf-8")) for f in files]
-    if name == "throw-seeds":
-        return throw_seeds_source(*runs, earlier=source.get("earlier"))
-    if name.startswith("table1-"):
-        return table1_source(runs[0])
-    if name == "stability-sweeps":
-        return stability_source(runs[0], source)
-    return runs[0]
+    return SOURCES.get(name, lambda runs, _old: runs[0])(runs, source)
