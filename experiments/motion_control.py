@@ -27,6 +27,9 @@ methods:
   same start.
 * ``ppo``: PPO (stable-baselines3) on the Gymnasium environment ``diffcloth/BasketThrow-v0``
   (:mod:`diffcloth.envs`), one action per control interval.
+* ``ppo_rllib`` (not run unless named): the same PPO on Ray RLlib, as the paper ran it, its
+  environments stepped by ``--rllib-env-runners`` env runners (Ray workers of a local
+  instance, or of the cluster of ``--address``); the ``rllib`` extra.
 
 With ``--optimizer adam``, once a sample has put the cloth in the basket (error under 50%), a
 sample that does worse than the best so far goes back to the best controls and halves the
@@ -46,6 +49,8 @@ Examples::
     python experiments/motion_control.py --quick
     python experiments/motion_control.py --methods point_mass ours ours_fc --samples 100
     python experiments/motion_control.py --methods ppo --ppo-episodes 300 --out results/ppo
+    python experiments/motion_control.py --methods ppo_rllib --ppo-episodes 10000 \
+        --out results/ppo_rllib
     python experiments/motion_control.py --merge results/full/motion_control.json \
         results/ppo/motion_control.json --out results/table3
     python experiments/motion_control.py --methods ours --seeds 0 1 2 3 4 --samples 53 \
@@ -87,8 +92,10 @@ from diffcloth.runinfo import machine_info, positive_int, save_json, script_outp
 __all__ = ["METHODS", "PAPER_TABLE", "main"]
 
 # The paper's Table 3: error (%) and samples (full simulations) to reach it; None = "-".
-PAPER_TABLE = {"point_mass": (111, None), "ppo": (432, 10000), "ours": (17, 53),
-               "ours_fc": (39, 108)}
+PAPER_TABLE = {"point_mass": (111, None), "ppo": (432, 10000), "ppo_rllib": (432, 10000),
+               "ours": (17, 53), "ours_fc": (39, 108)}
+# the methods a run without --methods runs (ppo_rllib needs the rllib extra: named only)
+DEFAULT_METHODS = ("point_mass", "ours", "ours_fc", "ppo")
 
 
 def run_ppo(*args, **kwargs):
@@ -98,10 +105,18 @@ def run_ppo(*args, **kwargs):
     return ppo(*args, **kwargs)
 
 
+def run_ppo_rllib(*args, **kwargs):
+    """PPO on Ray RLlib (:func:`diffcloth.control.ppo_rllib.run_ppo_rllib`; the ``rllib``
+    extra)."""
+    from diffcloth.control.ppo_rllib import run_ppo_rllib as ppo
+
+    return ppo(*args, **kwargs)
+
+
 # --- pictures ----------------------------------------------------------------------------------
 def plot_curves(results: dict, path: Path) -> Path:
     colours = {"point_mass": "tab:gray", "ours": "tab:blue", "ours_fc": "tab:green",
-               "ppo": "tab:red"}
+               "ppo": "tab:red", "ppo_rllib": "tab:purple"}
 
     def paper_mark(axes, name, colour):  # the paper's figure: a star
         paper = PAPER_TABLE[name]
@@ -143,7 +158,7 @@ def format_table(results: dict) -> str:
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=METHODS)
     p.add_argument("--samples", type=positive_int, default=100,
                    help="full simulations for each gradient method (the budget)")
     p.add_argument("--fc-samples", type=positive_int, default=None,
@@ -182,6 +197,9 @@ def parse_args(argv=None):
     p.add_argument("--ppo-subprocesses", action="store_true",
                    help="run each of PPO's environments in its own process instead "
                         "(stable-baselines3's SubprocVecEnv, one thread each)")
+    p.add_argument("--rllib-env-runners", type=positive_int, default=2,
+                   help="ppo_rllib's env runners (Ray workers of one CPU, one environment "
+                        "each)")
     p.add_argument("--ppo-max-force", type=float, default=1.0,
                    help="N per corner and axis at PPO's action 1")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads")
@@ -281,6 +299,11 @@ def main(argv=None) -> dict:
                                                 args.ppo_max_force, log, envs=args.ppo_envs,
                                                 log_every=10 if ppo_episodes < 2000 else 100,
                                                 subprocesses=args.ppo_subprocesses)
+        elif name == "ppo_rllib":
+            results[name], recs[name] = run_ppo_rllib(
+                task, ppo_episodes, args.seed, args.ppo_max_force, log,
+                env_runners=args.rllib_env_runners,
+                log_every=10 if ppo_episodes < 2000 else 100, address=args.address)
     best_name = min(results, key=lambda k: results[k]["best_error"])
     best = write_best_throw(task, best_name, recs[best_name].best.corner_forces, out,
                             gif_every, log)
@@ -293,6 +316,7 @@ def main(argv=None) -> dict:
                      "target_ours": args.target_ours, "target_fc": args.target_fc,
                      "ppo_episodes": ppo_episodes, "ppo_envs": args.ppo_envs,
                      "ppo_subprocesses": args.ppo_subprocesses,
+                     "rllib_env_runners": args.rllib_env_runners,
                      "seed": args.seed, "noise": args.noise, "lr": args.lr,
                      "fc_lr": args.fc_lr, "clip": args.clip, "hidden": args.hidden,
                      "threads": args.threads, "dt": task.sim.dt, "num_steps": task.num_steps,

@@ -14,7 +14,6 @@ from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.utils.passive_env_checker import (
     check_obs,
     check_space,
-    env_data_reuse_passive_checker,
     env_reset_passive_checker,
 )
 from gymnasium.vector import AutoresetMode
@@ -32,6 +31,26 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+def _arrays(data):
+    """The numpy arrays in an observation and info (nested dicts, lists and tuples)."""
+    if isinstance(data, np.ndarray):
+        yield data
+    elif isinstance(data, dict):
+        for v in data.values():
+            yield from _arrays(v)
+    elif isinstance(data, (list, tuple)):
+        for v in data:
+            yield from _arrays(v)
+
+
+def _no_shared_data(previous, data):
+    """Two calls' (observation, info) share no array memory: a caller that keeps every step's
+    data (a rollout buffer) does not see it change under it."""
+    for a in _arrays(data):
+        for b in _arrays(previous):
+            assert not np.shares_memory(a, b)
 
 
 def _actions(steps, b, seed=0):
@@ -70,7 +89,7 @@ def test_gymnasium_checks():
         obs, info = env_reset_passive_checker(venv, seed=1)
         again = venv.reset(seed=1)
         assert data_equivalence((obs, info), again, exact=True)  # deterministic resets
-        env_data_reuse_passive_checker((obs, info), again, "reset", "reset")
+        _no_shared_data((obs, info), again)
         venv.action_space.seed(1)
         previous = again
         for _ in range(4):
@@ -78,7 +97,7 @@ def test_gymnasium_checks():
             check_obs(out[0], venv.observation_space, "step")
             assert out[1].dtype == np.float64 and out[1].shape == (2,)
             assert out[2].dtype == np.bool_ and out[3].dtype == np.bool_
-            env_data_reuse_passive_checker(previous, (out[0], out[4]), "step", "step")
+            _no_shared_data(previous, (out[0], out[4]))
             previous = (out[0], out[4])
         assert venv.observation_space.contains(out[0])
 

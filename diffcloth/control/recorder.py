@@ -11,8 +11,9 @@ from .episode import IN_BASKET, Episode, StepCounts
 
 __all__ = ["LABELS", "METHODS", "Recorder", "peak_rss_mb", "rss_mb"]
 
-METHODS = ("point_mass", "ours", "ours_fc", "ppo")
-LABELS = {"point_mass": "point mass", "ours": "ours", "ours_fc": "ours + FC", "ppo": "PPO"}
+METHODS = ("point_mass", "ours", "ours_fc", "ppo", "ppo_rllib")
+LABELS = {"point_mass": "point mass", "ours": "ours", "ours_fc": "ours + FC", "ppo": "PPO",
+          "ppo_rllib": "PPO (RLlib)"}
 
 
 def rss_mb() -> float:
