@@ -29,7 +29,9 @@ methods:
   (:mod:`diffcloth.envs`), one action per control interval.
 * ``ppo_rllib`` (not run unless named): the same PPO on Ray RLlib, as the paper ran it, its
   environments stepped by ``--rllib-env-runners`` env runners (Ray workers of a local
-  instance, or of the cluster of ``--address``); the ``rllib`` extra.
+  instance, or of the cluster of ``--address``); the ``rllib`` extra. Its checkpoint is kept in
+  ``--out``'s ``ppo_rllib_checkpoint`` every 25 training iterations: ``--resume`` continues
+  an interrupted run from it.
 
 With ``--optimizer adam``, once a sample has put the cloth in the basket (error under 50%), a
 sample that does worse than the best so far goes back to the best controls and halves the
@@ -214,8 +216,10 @@ def parse_args(argv=None):
                         "episodes: the pipeline in about a minute")
     distributed.add_arguments(p, "--seeds runs (each method and seed a task)")
     args = p.parse_args(argv)
-    if (args.backend == "ray" or args.resume) and args.seeds is None:
-        p.error("--backend ray and --resume run --seeds (each method and seed a task)")
+    rllib_resume = args.resume and args.methods == ["ppo_rllib"] and args.seeds is None
+    if (args.backend == "ray" or args.resume) and args.seeds is None and not rllib_resume:
+        p.error("--backend ray and --resume run --seeds (each method and seed a task); "
+                "--resume also continues --methods ppo_rllib alone from its checkpoint")
     return args
 
 
@@ -303,7 +307,8 @@ def main(argv=None) -> dict:
             results[name], recs[name] = run_ppo_rllib(
                 task, ppo_episodes, args.seed, args.ppo_max_force, log,
                 env_runners=args.rllib_env_runners,
-                log_every=10 if ppo_episodes < 2000 else 100, address=args.address)
+                log_every=10 if ppo_episodes < 2000 else 100, address=args.address,
+                checkpoint=out / "ppo_rllib_checkpoint", resume=args.resume)
     best_name = min(results, key=lambda k: results[k]["best_error"])
     best = write_best_throw(task, best_name, recs[best_name].best.corner_forces, out,
                             gif_every, log)

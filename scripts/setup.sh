@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libeigen3-dev libsuitesparse-dev libopenblas-dev ninja-build cmake libgtest-dev"
 # the package's dependencies and its test extra (pyproject.toml); versions from the constraints
-PY_PACKAGES="numpy tqdm matplotlib imageio imageio-ffmpeg pytest pytest-xdist scipy osqp hypothesis gymnasium stable-baselines3 cma ray ruff clang-format"
+PY_PACKAGES="numpy tqdm matplotlib imageio imageio-ffmpeg pytest pytest-xdist scipy osqp hypothesis gymnasium stable-baselines3 cma ray[rllib] ruff clang-format"
 VENV="${DIFFCLOTH_VENV:-.venv}"
 case "$VENV" in /*) ;; *) VENV="$PWD/$VENV" ;; esac
 PY="$VENV/bin/python"
@@ -74,7 +74,9 @@ want="$PY_PACKAGES | constraints: none"
 [ -n "$CONSTRAINTS" ] && want="$PY_PACKAGES | constraints: $(sha256sum "$CONSTRAINTS" | cut -c1-16)"
 if [ "${#UPGRADE[@]}" -gt 0 ] || [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   begin "installing Python packages${CONSTRAINTS:+ pinned by $CONSTRAINTS}: $PY_PACKAGES"
+  set -f  # the names split into words, their brackets (extras) not read as patterns
   "$PY" -m pip install -q --no-build-isolation "${UPGRADE[@]}" "${PIP_CONSTRAINTS[@]}" $PY_PACKAGES
+  set +f
   echo "$want" > "$stamp"
   done_stage
 fi

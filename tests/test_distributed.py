@@ -271,3 +271,77 @@ def test_local_resume_runs_only_the_fabrics_missing(estimation, monkeypatch, tmp
     data = json.loads((tmp_path / "material_estimation.json").read_text())
     assert data["partial"] is False
     assert [p["fabric"] for p in data["fabrics"]] == ["gray-interlock", "camel-ponte-roma"]
+
+
+def test_ppo_on_rllib_records_every_episode_of_its_env_runners(cluster, tmp_path):
+    """RLlib's PPO on the throw (experiments/motion_control.py --methods ppo_rllib), its two
+    env runners Ray workers of the two-node cluster: every episode they play is recorded once,
+    with its actions, steps and checks; the best episode's record is its final state's."""
+    import torch
+
+    from diffcloth.control.ppo_rllib import run_ppo_rllib
+    from diffcloth.envs.basket_throw import ThrowTask
+
+    task = ThrowTask(num_steps=40, interval_steps=10)
+    res, rec = run_ppo_rllib(task, 8, 0, 1.0, env_runners=2)
+    assert ray.is_initialized()  # a connection made before is kept
+    assert res["framework"] == "rllib" and res["env_runners"] == 2
+    # 2 episodes per update for a budget of 8, so updates of 6 environment steps
+    assert res["episodes_per_update"] == 2 and res["train_batch_size"] == 6
+    assert res["episodes"] >= 8 and res["episodes"] == len(res["curve"])
+    assert [r["sample"] for r in res["curve"]] == list(range(1, res["episodes"] + 1))
+    assert res["simulator_steps"] == 40 * res["episodes"]
+    assert res["intersection_checks"] == 4 * res["episodes"]  # every 10 steps, in each env
+    assert res["best_error"] == min(r["error"] for r in res["curve"])
+    walls = [r["wall"] for r in res["curve"]]
+    assert walls == sorted(walls) and walls[0] > 0
+    best = rec.best
+    assert best.corner_forces.shape == (3 * 10, 4, 3)
+    assert float(best.corner_forces.abs().max()) <= 1.0  # the actions, clipped, times 1 N
+    assert task.error(best.final_x) == pytest.approx(best.error)
+    assert torch.allclose(torch.tensor(best.com, dtype=torch.float64),
+                          task.centre_of_mass(best.final_x))
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="env_runners must be a positive integer"):
+            run_ppo_rllib(task, 8, 0, 1.0, env_runners=bad)
+    with pytest.raises(ValueError, match="episodes must be a positive integer"):
+        run_ppo_rllib(task, 0, 0, 1.0)
+
+
+def test_without_rllib_the_error_says_how_to_install_it(monkeypatch):
+    from diffcloth.control.ppo_rllib import run_ppo_rllib
+    from diffcloth.envs.basket_throw import ThrowTask
+
+    monkeypatch.setitem(sys.modules, "ray.rllib.algorithms.ppo", None)  # import fails
+    with pytest.raises(ImportError, match=r'pip install "diffcloth\[rllib\]"'):
+        run_ppo_rllib(ThrowTask(num_steps=40, interval_steps=10), 8, 0, 1.0)
+
+
+def test_ppo_on_rllib_resumes_from_its_checkpoint(cluster, tmp_path):
+    """A run stopped at its budget (as an interrupted one stops at its last checkpoint)
+    continues from the checkpoint to a larger budget: its episodes kept, none counted twice,
+    its updates' size kept, the iterations and the wall time counted on; a checkpoint of
+    other settings is refused, as is resume without one."""
+    from diffcloth.control.ppo_rllib import run_ppo_rllib
+    from diffcloth.envs.basket_throw import ThrowTask
+
+    task = ThrowTask(num_steps=40, interval_steps=10)
+    first, _ = run_ppo_rllib(task, 8, 0, 1.0, checkpoint=tmp_path, checkpoint_every=2)
+    state = json.loads((tmp_path / "state.json").read_text())
+    assert state["episodes"] == first["episodes"] and state["iterations"] == first["iterations"]
+    assert (tmp_path / "algorithm").is_dir() and (tmp_path / "record.pt").is_file()
+    res, _ = run_ppo_rllib(task, 16, 0, 1.0, checkpoint=tmp_path, checkpoint_every=2,
+                           resume=True)
+    assert res["resumed_at"] == first["episodes"] and res["episodes"] >= 16
+    assert res["curve"][:first["episodes"]] == first["curve"]
+    assert [r["sample"] for r in res["curve"]] == list(range(1, res["episodes"] + 1))
+    assert res["episodes_per_update"] == first["episodes_per_update"] == 2
+    assert res["iterations"] > first["iterations"]
+    assert res["simulator_steps"] == 40 * res["episodes"]
+    assert res["curve"][first["episodes"]]["wall"] > first["curve"][-1]["wall"]
+    with pytest.raises(ValueError, match="other settings"):
+        run_ppo_rllib(task, 16, 1, 1.0, checkpoint=tmp_path, resume=True)
+    with pytest.raises(ValueError, match="no PPO checkpoint"):
+        run_ppo_rllib(task, 16, 0, 1.0, checkpoint=tmp_path / "none", resume=True)
+    with pytest.raises(ValueError, match="resume needs"):
+        run_ppo_rllib(task, 16, 0, 1.0, resume=True)

@@ -351,7 +351,8 @@ def test_quick_experiment_end_to_end(tmp_path):
             "figures"} <= set(data)
     assert data["settings"]["quick"] is True
     assert {"rss_after_forward_mb", "peak_rss_mb", "keep_factors"} <= set(data["memory"])
-    assert set(data["methods"]) == set(METHODS)
+    # every method but ppo_rllib, which runs only when named (tests/test_distributed.py)
+    assert set(data["methods"]) == set(METHODS) - {"ppo_rllib"}
     keys = {"best_error", "samples_to_best", "first_in_basket", "samples", "wall_time",
             "seconds_per_step_forward", "seconds_per_step_forward_backward", "fallback_steps",
             "fallback_zones", "bounded_zones", "intersections_max", "intersection_checks",
@@ -381,6 +382,6 @@ def test_quick_experiment_end_to_end(tmp_path):
     _script("--merge", str(tmp_path / "motion_control.json"),
             str(tmp_path / "motion_control.json"), "--out", str(tmp_path / "m"))
     merged = json.loads((tmp_path / "m" / "motion_control.json").read_text())
-    assert set(merged["methods"]) == set(METHODS)
+    assert set(merged["methods"]) == set(data["methods"])
     assert merged["best_throw"]["folder"] == str(tmp_path)
     assert (tmp_path / "m" / "errors_vs_samples.png").stat().st_size > 0

@@ -12,12 +12,23 @@ which the driver drains after each training iteration into the same
 :class:`~diffcloth.control.recorder.Recorder` as the other methods', so the table's row and
 the curves are those of every episode the runners played. Needs the ``rllib`` extra
 (``pip install "diffcloth[rllib]"``), imported when :func:`run_ppo_rllib` is called.
+
+With ``checkpoint`` (a folder) the run saves the algorithm (RLlib's checkpoint: the policy,
+the optimizer, the counters) and the record so far every ``checkpoint_every`` training
+iterations and at the end; ``resume=True`` continues from that folder's checkpoint (same
+task, seed, force and runners) up to the new budget, the wall time counted on from the
+saved one. A resumed run is not the same run to the bit as an uninterrupted one (the env
+runners' random streams restart), but no episode is lost or counted twice.
 """
 
 from __future__ import annotations
 
+import json
 import time
 import uuid
+from pathlib import Path
+
+import torch
 
 from ..envs.basket_throw import ThrowTask
 from .ppo import env_kwargs, episode_log_wrapper, episodes_per_update, record_episode
@@ -76,17 +87,66 @@ def _collector_class(ray):
     return EpisodeCollector
 
 
+_RECORDER_FIELDS = ("curve", "best", "best_sample", "first_in_basket", "forward_seconds",
+                    "steps", "totals")
+
+
+def _save_checkpoint(folder: Path, algo, rec: Recorder, settings: dict, per_update: int,
+                     iterations: int, wall: float) -> None:
+    """The algorithm and the record so far into ``folder`` (written beside and then swapped
+    in, so an interruption while saving keeps the previous checkpoint)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    algo.save_to_path(str((folder / "algorithm.new").resolve()))
+    torch.save({k: getattr(rec, k) for k in _RECORDER_FIELDS}, folder / "record.pt.new")
+    (folder / "state.json.new").write_text(json.dumps(
+        {"settings": settings, "episodes_per_update": per_update, "iterations": iterations,
+         "wall": wall, "episodes": len(rec.curve)}, indent=1))
+    old = folder / "algorithm.old"
+    if (folder / "algorithm").exists():
+        (folder / "algorithm").rename(old)
+    (folder / "algorithm.new").rename(folder / "algorithm")
+    (folder / "record.pt.new").replace(folder / "record.pt")
+    (folder / "state.json.new").replace(folder / "state.json")
+    if old.exists():
+        import shutil
+
+        shutil.rmtree(old)
+
+
+def _load_checkpoint(folder: Path, settings: dict) -> tuple[dict, dict]:
+    """The saved state and record of ``folder``; ``ValueError`` if there is none or it was
+    made with other settings."""
+    try:
+        state = json.loads((folder / "state.json").read_text())
+        record = torch.load(folder / "record.pt", weights_only=False)
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"no PPO checkpoint to resume in {folder}: {e}") from None
+    if state["settings"] != settings:
+        raise ValueError(f"the PPO checkpoint in {folder} was made with other settings "
+                         f"({state['settings']}, this run: {settings})")
+    return state, record
+
+
 def run_ppo_rllib(task: ThrowTask, episodes: int, seed: int, max_force: float, log=print,
-                  env_runners: int = 2, log_every: int = 10,
-                  address: str | None = None) -> tuple[dict, Recorder]:
+                  env_runners: int = 2, log_every: int = 10, address: str | None = None,
+                  checkpoint: str | Path | None = None, checkpoint_every: int = 25,
+                  resume: bool = False) -> tuple[dict, Recorder]:
     """RLlib's PPO on ``diffcloth/BasketThrow-v0`` for at least ``episodes`` episodes, on
     ``env_runners`` (>= 1) env runners of one CPU each (Ray workers, one environment each),
     connected to Ray at ``address`` (:func:`diffcloth.distributed.connect`: else
-    ``RAY_ADDRESS``, else a local instance). Every finished episode goes into the recorder."""
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    if isinstance(env_runners, bool) or not isinstance(env_runners, int) or env_runners < 1:
-        raise ValueError(f"env_runners must be a positive integer, got {env_runners!r}")
+    ``RAY_ADDRESS``, else a local instance). Every finished episode goes into the recorder.
+    ``checkpoint``, ``checkpoint_every`` and ``resume``: see the module's text."""
+    for name, value in (("episodes", episodes), ("env_runners", env_runners),
+                        ("checkpoint_every", checkpoint_every)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if resume and checkpoint is None:
+        raise ValueError("resume needs the checkpoint folder")
+    folder = None if checkpoint is None else Path(checkpoint)
+    settings = {"task": env_kwargs(task, max_force), "seed": seed, "env_runners": env_runners}
+    saved = _load_checkpoint(folder, settings) if resume else None
+    # a resumed run keeps its updates' size (that of its first budget)
+    per_update = episodes_per_update(episodes) if saved is None else saved[0]["episodes_per_update"]
     ray, PPOConfig = _require_rllib()
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.tune.registry import register_env
@@ -99,7 +159,6 @@ def run_ppo_rllib(task: ThrowTask, episodes: int, seed: int, max_force: float, l
     name = f"diffcloth-ppo-episodes-{uuid.uuid4().hex}"
     collector = _collector_class(ray).options(name=name).remote()
     register_env(ENV_NAME, _make_env)
-    per_update = episodes_per_update(episodes)
     batch = per_update * task.intervals  # environment steps per update, over all runners
     config = (
         PPOConfig()
@@ -119,15 +178,30 @@ def run_ppo_rllib(task: ThrowTask, episodes: int, seed: int, max_force: float, l
         .reporting(metrics_num_episodes_for_smoothing=1)
     )
     algo = None
-    iterations = 0
+    iterations, wall0 = 0, 0.0
+    if saved is not None:
+        state, record = saved
+        for k in _RECORDER_FIELDS:
+            setattr(rec, k, record[k])
+        iterations, wall0 = state["iterations"], state["wall"]
+        rec.t0 -= wall0
+        log(f"ppo_rllib: resuming at episode {len(rec.curve)}, iteration {iterations}, "
+            f"{wall0:.0f} s")
     t0 = time.time()
     try:
         algo = config.build_algo()
+        if saved is not None:
+            algo.restore_from_path(str((folder / "algorithm").resolve()))
         while len(rec.curve) < episodes:
             algo.train()
             iterations += 1
             for e in sorted(ray.get(collector.drain.remote()), key=lambda r: r["time"]):
-                record_episode(task, rec, e, max_force, log, log_every, wall=e["time"] - t0)
+                record_episode(task, rec, e, max_force, log, log_every,
+                               wall=wall0 + e["time"] - t0)
+            if folder is not None and (iterations % checkpoint_every == 0
+                                       or len(rec.curve) >= episodes):
+                _save_checkpoint(folder, algo, rec, settings, per_update, iterations,
+                                 wall0 + time.time() - t0)
     finally:
         if algo is not None:
             algo.stop()
@@ -138,4 +212,5 @@ def run_ppo_rllib(task: ThrowTask, episodes: int, seed: int, max_force: float, l
                       simulator_steps=rec.steps, episodes_per_update=per_update,
                       train_batch_size=batch, iterations=iterations, env_runners=env_runners,
                       seed=seed, max_force=max_force, framework="rllib",
-                      ray_version=ray.__version__), rec
+                      ray_version=ray.__version__, resumed_at=(
+                          None if saved is None else saved[0]["episodes"])), rec
