@@ -43,6 +43,7 @@ NON_FIGURE_HEADERS = frozenset({
     "| value | rule |",
     "| key | unit | default | meaning; ArcSim compatibility |",
     "| script | a task's arguments | its result |",
+    "| setting | value (stable-baselines3's name; RLlib's) |",
 })
 
 
