@@ -774,6 +774,45 @@ def table1_source(data: dict) -> dict:
     return {**data, "rows": rows}
 
 
+def ppo_rllib_source(data: dict) -> dict:
+    """docs/motion_control.md's RLlib PPO table's source: a finished full run of
+    ``motion_control.py --methods ppo_rllib`` (its JSON), its learning curve replaced by the
+    counts the table reads (the episodes in the basket; the best so far every 500 episodes)."""
+    methods = data.get("methods", {})
+    if "ppo_rllib" not in methods or data.get("settings", {}).get("quick", True):
+        raise ValueError("the RLlib PPO table's source is a full run of --methods ppo_rllib")
+    run = dict(methods["ppo_rllib"])
+    curve = run.pop("curve")
+    run["in_basket"] = sum(1 for r in curve if r["error"] < 50)
+    run["best_every_500"] = [{k: r[k] for k in ("sample", "best", "wall")}
+                             for r in curve if r["sample"] % 500 == 0]
+    return {"settings": data["settings"], "machine": data["machine"],
+            "memory": data["memory"], "paper": data["paper"], "methods": {"ppo_rllib": run}}
+
+
+def _ppo_rllib(data: dict) -> list[str]:
+    """docs/motion_control.md's RLlib PPO table (:func:`ppo_rllib_source`'s JSON)."""
+    r = data["methods"]["ppo_rllib"]
+    paper = data["paper"]["ppo"]
+    label = f"PPO on RLlib {r['ray_version']}"
+    if r.get("resumed_at"):
+        label += f" (resumed at episode {r['resumed_at']})"
+    first = "-" if r["first_in_basket"] is None else r["first_in_basket"]
+    return [
+        "| method | best error % | episodes to it (of all) | first in the basket | episodes "
+        "in the basket | wall s | s per episode | s/step fwd | env runners | fallback steps "
+        "/ bounded zones | intersections: most; checks that found any | paper error % / "
+        "episodes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        f"| {label} | **{r['best_error']:.1f}** | {r['samples_to_best']} (of "
+        f"{r['samples']:,}) | {first} | {r['in_basket']} | {r['wall_time']:.0f} | "
+        f"{r['wall_time'] / r['samples']:.2f} | {r['seconds_per_step_forward']:.2e} | "
+        f"{r['env_runners']} | {r['fallback_steps']} / {r['bounded_zones']} | "
+        f"{r['intersections_max']}; {r['checks_intersected']} of {r['intersection_checks']:,} "
+        f"| {paper['error']} / {paper['samples']:,} |",
+    ]
+
+
 # name: (render, result files of a reproduce run it is made of, relative to its folder)
 RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
@@ -810,6 +849,7 @@ RENDERERS = {
     "table1-paper-regime": (_table1_regime, ("table1/ablation.json",)),
     "throw-seeds": (_throw_seeds, ("table3_seeds_ours/motion_control_seeds.json",
                                    "table3_seeds_fc/motion_control_seeds.json")),
+    "ppo-rllib": (_ppo_rllib, ("ppo_rllib/motion_control.json",)),
 }
 
 
@@ -820,6 +860,7 @@ SOURCES = {
     "table1-all-qps": lambda runs, _old: table1_source(runs[0]),
     "table1-paper-regime": lambda runs, _old: table1_source(runs[0]),
     "stability-sweeps": lambda runs, old: stability_source(runs[0], old),
+    "ppo-rllib": lambda runs, _old: ppo_rllib_source(runs[0]),
 }
 
 

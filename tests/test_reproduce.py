@@ -222,3 +222,31 @@ def test_run_sources_refuse_a_partial_or_quick_run():
     assert doc_tables.render("stability-sweeps", got)[3].split(" | ")[4] == "3"
     with pytest.raises(ValueError, match="not a full run"):
         doc_tables.stability_source({**new, "quick": True}, runs)
+
+
+def test_the_rllib_ppo_source_counts_the_curve_and_refuses_other_runs():
+    """ppo_rllib_source: a full run's JSON without its learning curve, the episodes in the
+    basket counted and the best so far kept every 500 episodes; a quick run, or one without
+    ppo_rllib, is refused."""
+    curve = [{"sample": i, "error": 400.0 - i / 100, "best": 400.0 - i / 100,
+              "wall": 0.5 * i} for i in range(1, 1001)]
+    curve[10]["error"], curve[20]["error"] = 30.0, 49.9
+    run = {"label": "PPO (RLlib)", "best_error": 30.0, "samples_to_best": 11,
+           "first_in_basket": 11, "samples": 1000, "wall_time": 600.0,
+           "seconds_per_step_forward": 1.5e-3, "env_runners": 2, "fallback_steps": 0,
+           "bounded_zones": 0, "intersections_max": 0, "checks_intersected": 0,
+           "intersection_checks": 70000, "ray_version": "2.61.0", "resumed_at": 400,
+           "curve": curve}
+    data = {"settings": {"quick": False}, "machine": {}, "memory": {},
+            "paper": {"ppo": {"error": 432, "samples": 10000}}, "methods": {"ppo_rllib": run}}
+    src = doc_tables.ppo_rllib_source(data)
+    got = src["methods"]["ppo_rllib"]
+    assert "curve" not in got and got["in_basket"] == 2
+    assert [r["sample"] for r in got["best_every_500"]] == [500, 1000]
+    row = doc_tables.render("ppo-rllib", src)[2]
+    assert row.startswith("| PPO on RLlib 2.61.0 (resumed at episode 400) | **30.0** | 11 (of "
+                          "1,000) | 11 | 2 | 600 | 0.60 |")
+    assert "curve" in run  # the run's own JSON is left as it was
+    for bad in ({**data, "settings": {"quick": True}}, {**data, "methods": {}}):
+        with pytest.raises(ValueError, match="full run of --methods ppo_rllib"):
+            doc_tables.ppo_rllib_source(bad)
