@@ -345,3 +345,23 @@ def test_ppo_on_rllib_resumes_from_its_checkpoint(cluster, tmp_path):
         run_ppo_rllib(task, 16, 0, 1.0, checkpoint=tmp_path / "none", resume=True)
     with pytest.raises(ValueError, match="resume needs"):
         run_ppo_rllib(task, 16, 0, 1.0, resume=True)
+
+
+def test_motion_control_ppo_rllib_keeps_its_checkpoint_and_resumes_from_it(cluster, tmp_path,
+                                                                            capsys):
+    """--methods ppo_rllib writes its checkpoint into --out; --resume (ppo_rllib alone, no
+    --seeds) continues from it, here with the budget already played, so no episode runs
+    again; --resume of other methods without --seeds is a usage error."""
+    motion = load_script("experiments", "motion_control")
+    argv = ["--quick", "--methods", "ppo_rllib", "--out", str(tmp_path)]
+    motion.main(argv)
+    first = json.loads((tmp_path / "motion_control.json").read_text())["methods"]["ppo_rllib"]
+    state = json.loads((tmp_path / "ppo_rllib_checkpoint" / "state.json").read_text())
+    assert state["episodes"] == first["episodes"] >= 4 and first["resumed_at"] is None
+    motion.main([*argv, "--resume"])
+    again = json.loads((tmp_path / "motion_control.json").read_text())["methods"]["ppo_rllib"]
+    assert again["resumed_at"] == first["episodes"] and again["curve"] == first["curve"]
+    assert again["iterations"] == first["iterations"]
+    with pytest.raises(SystemExit) as e:
+        motion.main(["--quick", "--methods", "ppo", "--resume", "--out", str(tmp_path)])
+    assert e.value.code == 2 and "ppo_rllib alone" in capsys.readouterr().err
