@@ -774,10 +774,11 @@ def table1_source(data: dict) -> dict:
     return {**data, "rows": rows}
 
 
-def ppo_rllib_source(data: dict) -> dict:
-    """docs/motion_control.md's RLlib PPO table's source: a finished full run of
+def ppo_rllib_source(data: dict, beside: list | None = None) -> dict:
+    """docs/motion_control.md's PPO table's source: a finished full run of
     ``motion_control.py --methods ppo_rllib`` (its JSON), its learning curve replaced by the
-    counts the table reads (the episodes in the basket; the best so far every 500 episodes)."""
+    counts the table reads (the episodes in the basket; the best so far every 500 episodes),
+    and ``beside``, the rows of the other PPO run kept as cells."""
     methods = data.get("methods", {})
     if "ppo_rllib" not in methods or data.get("settings", {}).get("quick", True):
         raise ValueError("the RLlib PPO table's source is a full run of --methods ppo_rllib")
@@ -787,11 +788,13 @@ def ppo_rllib_source(data: dict) -> dict:
     run["best_every_500"] = [{k: r[k] for k in ("sample", "best", "wall")}
                              for r in curve if r["sample"] % 500 == 0]
     return {"settings": data["settings"], "machine": data["machine"],
-            "memory": data["memory"], "paper": data["paper"], "methods": {"ppo_rllib": run}}
+            "memory": data["memory"], "paper": data["paper"], "methods": {"ppo_rllib": run},
+            "beside": beside or []}
 
 
 def _ppo_rllib(data: dict) -> list[str]:
-    """docs/motion_control.md's RLlib PPO table (:func:`ppo_rllib_source`'s JSON)."""
+    """docs/motion_control.md's PPO table (:func:`ppo_rllib_source`'s JSON): the RLlib run,
+    then the rows kept beside it."""
     r = data["methods"]["ppo_rllib"]
     paper = data["paper"]["ppo"]
     label = f"PPO on RLlib {r['ray_version']}"
@@ -810,6 +813,7 @@ def _ppo_rllib(data: dict) -> list[str]:
         f"{r['env_runners']} | {r['fallback_steps']} / {r['bounded_zones']} | "
         f"{r['intersections_max']}; {r['checks_intersected']} of {r['intersection_checks']:,} "
         f"| {paper['error']} / {paper['samples']:,} |",
+        *(join_row(r) for r in data.get("beside", [])),
     ]
 
 
@@ -860,7 +864,7 @@ SOURCES = {
     "table1-all-qps": lambda runs, _old: table1_source(runs[0]),
     "table1-paper-regime": lambda runs, _old: table1_source(runs[0]),
     "stability-sweeps": lambda runs, old: stability_source(runs[0], old),
-    "ppo-rllib": lambda runs, _old: ppo_rllib_source(runs[0]),
+    "ppo-rllib": lambda runs, old: ppo_rllib_source(runs[0], beside=old.get("beside")),
 }
 
 

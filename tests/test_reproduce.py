@@ -239,11 +239,14 @@ def test_the_rllib_ppo_source_counts_the_curve_and_refuses_other_runs():
            "curve": curve}
     data = {"settings": {"quick": False}, "machine": {}, "memory": {},
             "paper": {"ppo": {"error": 432, "samples": 10000}}, "methods": {"ppo_rllib": run}}
-    src = doc_tables.ppo_rllib_source(data)
+    earlier = ["PPO, stable-baselines3", "21.6", "7399 (of 10,000)"] + ["-"] * 9
+    src = doc_tables.ppo_rllib_source(data, beside=[earlier])
     got = src["methods"]["ppo_rllib"]
     assert "curve" not in got and got["in_basket"] == 2
     assert [r["sample"] for r in got["best_every_500"]] == [500, 1000]
-    row = doc_tables.render("ppo-rllib", src)[2]
+    lines = doc_tables.render("ppo-rllib", src)
+    assert lines[3] == doc_tables.join_row(earlier) and len(lines) == 4
+    row = lines[2]
     assert row.startswith("| PPO on RLlib 2.61.0 (resumed at episode 400) | **30.0** | 11 (of "
                           "1,000) | 11 | 2 | 600 | 0.60 |")
     assert "curve" in run  # the run's own JSON is left as it was
