@@ -24,6 +24,7 @@ runners' random streams restart), but no episode is lost or counted twice.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 import uuid
 from pathlib import Path
@@ -108,8 +109,6 @@ def _save_checkpoint(folder: Path, algo, rec: Recorder, settings: dict, per_upda
     (folder / "record.pt.new").replace(folder / "record.pt")
     (folder / "state.json.new").replace(folder / "state.json")
     if old.exists():
-        import shutil
-
         shutil.rmtree(old)
 
 
@@ -143,7 +142,8 @@ def run_ppo_rllib(task: ThrowTask, episodes: int, seed: int, max_force: float, l
     if resume and checkpoint is None:
         raise ValueError("resume needs the checkpoint folder")
     folder = None if checkpoint is None else Path(checkpoint)
-    settings = {"task": env_kwargs(task, max_force), "seed": seed, "env_runners": env_runners}
+    env_config = env_kwargs(task, max_force)
+    settings = {"task": env_config, "seed": seed, "env_runners": env_runners}
     saved = _load_checkpoint(folder, settings) if resume else None
     # a resumed run keeps its updates' size (that of its first budget)
     per_update = episodes_per_update(episodes) if saved is None else saved[0]["episodes_per_update"]
@@ -162,7 +162,7 @@ def run_ppo_rllib(task: ThrowTask, episodes: int, seed: int, max_force: float, l
     batch = per_update * task.intervals  # environment steps per update, over all runners
     config = (
         PPOConfig()
-        .environment(ENV_NAME, env_config={**env_kwargs(task, max_force), "collector": name})
+        .environment(ENV_NAME, env_config={**env_config, "collector": name})
         .framework("torch")
         .env_runners(num_env_runners=env_runners, num_envs_per_env_runner=1,
                      num_cpus_per_env_runner=1, rollout_fragment_length="auto")
