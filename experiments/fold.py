@@ -75,6 +75,8 @@ import diffcloth as dc
 from diffcloth import viz
 from diffcloth.runinfo import (
     machine_info,
+    nonnegative_float,
+    output_dir,
     positive_float,
     positive_int,
     save_json,
@@ -219,14 +221,32 @@ def run_scripted(task: FoldTask, log=print, on_add=None) -> Recorder:
     return rec
 
 
+def start_point(task: FoldTask, start: str = "scripted", perturb: float = 0.0,
+                seed: int = 0) -> torch.Tensor:
+    """Where ours and CMA-ES start: :meth:`FoldTask.start_parameters` plus, with ``perturb``
+    > 0, a normal offset of that standard deviation (m) per parameter drawn with ``seed``."""
+    p = task.start_parameters(start)
+    if perturb > 0:
+        g = torch.Generator().manual_seed(seed)
+        p = p + perturb * torch.randn(p.shape, generator=g, dtype=p.dtype)
+    return p
+
+
+def _reached(rec: Recorder, stop_at: float | None) -> bool:
+    return stop_at is not None and 100 * rec.best.error <= stop_at
+
+
 def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: float,
              horizon: int | None = None, log=print, on_add=None,
-             start: str = "scripted", backtrack: bool = False) -> Recorder:
-    """Gradient descent on the loss through the simulator (see the module's text)."""
+             start: str = "scripted", backtrack: bool = False,
+             x0: torch.Tensor | None = None, stop_at: float | None = None) -> Recorder:
+    """Gradient descent on the loss through the simulator (see the module's text), from
+    ``x0`` (default: ``start``'s parameters), at most ``samples`` simulations, stopping once
+    the best fold error is at most ``stop_at`` (%)."""
     name = "ours" if horizon is None else f"ours_h{horizon}"
     label = "ours" if horizon is None else f"ours, gradient_horizon={horizon}"
     rec = Recorder(name, label, on_add)
-    p = task.start_parameters(start).requires_grad_(True)
+    p = (task.start_parameters(start) if x0 is None else x0.clone()).requires_grad_(True)
     adam = torch.optim.Adam([p], lr=lr) if optimizer == "adam" else None
     best = (math.inf, None, None)  # loss, parameters, gradient
     for _ in range(samples):
@@ -242,6 +262,8 @@ def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: floa
         g = torch.zeros_like(p) if p.grad is None else p.grad.detach().clone()
         extra = {"step": step} if adam is None else {"lr": adam.param_groups[0]["lr"]}
         rec.add(ep, p, log, grad_norm=float(g.norm()), **extra)
+        if _reached(rec, stop_at):
+            break
         with torch.no_grad():
             if adam is not None and not backtrack:
                 adam.step()
@@ -264,12 +286,14 @@ def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: floa
 
 
 def run_cmaes(task: FoldTask, samples: int, sigma: float, seed: int, popsize: int | None,
-              log=print, on_add=None, start: str = "scripted") -> Recorder:
-    """CMA-ES on the loss, from ``start``, at most ``samples`` simulations."""
+              log=print, on_add=None, start: str = "scripted",
+              x0: torch.Tensor | None = None, stop_at: float | None = None) -> Recorder:
+    """CMA-ES on the loss, from ``x0`` (default: ``start``'s parameters), at most ``samples``
+    simulations, stopping once the best fold error is at most ``stop_at`` (%)."""
     import cma
 
     rec = Recorder("cmaes", "CMA-ES", on_add)
-    x0 = task.start_parameters(start)
+    x0 = task.start_parameters(start) if x0 is None else x0
     shape = x0.shape
     opts = {"seed": seed + 1, "verbose": -9, "maxfevals": samples}
     if popsize is not None:
@@ -284,6 +308,8 @@ def run_cmaes(task: FoldTask, samples: int, sigma: float, seed: int, popsize: in
                 ep = run_episode(task, p)
             rec.add(ep, p, log, sigma=float(es.sigma))
             fs.append(float(ep.loss))
+            if _reached(rec, stop_at):
+                return rec
         if len(fs) < len(xs):
             break
         es.tell(xs, fs)
@@ -403,7 +429,21 @@ def parse_args(argv=None):
                    help="adam: its step (m)")
     p.add_argument("--sigma", type=positive_float, default=0.02, help="CMA-ES sigma0 (m)")
     p.add_argument("--popsize", type=positive_int, default=None, help="CMA-ES population")
-    p.add_argument("--seed", type=int, default=0, help="CMA-ES's seed")
+    p.add_argument("--seed", type=int, default=0,
+                   help="CMA-ES's seed, and the start offset's (--perturb)")
+    p.add_argument("--perturb", type=nonnegative_float, default=None, metavar="M",
+                   help="a normal offset of this standard deviation (m) added to the start of "
+                        "ours and CMA-ES, drawn with --seed (default: 0; with --seeds 0.001)")
+    p.add_argument("--stop-at", type=positive_float, default=None, metavar="PERCENT",
+                   help="stop each method once its best fold error is at most this (default: "
+                        "run the budget; with --seeds 2)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
+                   help="ours and CMA-ES (those of --methods) once per seed, each from the "
+                        "start plus the seed's --perturb offset and stopping at --stop-at: "
+                        "fold_seeds.json, the samples to the error, median over the seeds")
+    p.add_argument("--resume", action="store_true",
+                   help="--seeds: keep the runs of OUT/seeds/ that finished with the same "
+                        "settings")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     p.add_argument("--gif-every", type=positive_int, default=2, help="frames per GIF frame")
     p.add_argument("--out", default="results/fold", help="results folder")
@@ -476,6 +516,10 @@ def part_arguments(args, method: str, out: Path) -> list[str]:
          "--step", repr(args.step), "--lr", repr(args.lr),
          "--sigma", repr(args.sigma), "--seed", str(args.seed), "--threads", str(args.threads),
          "--gif-every", str(args.gif_every), "--no-figures"]
+    if args.perturb is not None:
+        a += ["--perturb", repr(args.perturb)]
+    if args.stop_at is not None:
+        a += ["--stop-at", repr(args.stop_at)]
     if args.horizons and method == "ours":
         a += ["--horizons", *map(str, args.horizons)]
     if args.horizon_samples is not None:
@@ -573,6 +617,15 @@ def main(argv=None) -> dict:
     bad = [h for h in horizons if h >= task_kw["num_steps"]]
     if bad:
         raise SystemExit(f"--horizons must be below --steps ({task_kw['num_steps']}), got {bad}")
+    if args.seeds is not None:
+        if args.merge or args.horizons or not set(args.methods) & {"ours", "cmaes"}:
+            raise SystemExit("--seeds runs ours and CMA-ES (--methods), without --merge or "
+                             "--horizons")
+        if len(set(args.seeds)) < len(args.seeds):
+            raise SystemExit(f"--seeds repeats a seed: {args.seeds}")
+        return run_seeds(args, out, task_kw)
+    if args.resume:
+        raise SystemExit("--resume continues a --seeds run")
     if args.merge:
         payload = merge_parts(args, [Path(d) for d in args.merge], out)
         return _finish(payload, out)
@@ -585,6 +638,7 @@ def main(argv=None) -> dict:
             raise SystemExit(1)
         return _finish(payload, out)
     task = FoldTask(**task_kw)
+    x0 = start_point(task, args.start, args.perturb or 0.0, args.seed)
     log = lambda s: print(s, flush=True)  # noqa: E731
     t0 = time.perf_counter()
     settings = {"samples": samples, "cma_samples": cma_samples, "horizons": horizons,
@@ -603,16 +657,17 @@ def main(argv=None) -> dict:
             recs[name] = run_scripted(task, log, on_add)
         elif name == "ours":
             recs[name] = run_ours(task, samples, args.optimizer, args.step, args.lr, log=log,
-                                  on_add=on_add, start=args.start, backtrack=args.backtrack)
+                                  on_add=on_add, backtrack=args.backtrack, x0=x0,
+                                  stop_at=args.stop_at)
         elif name == "cmaes":
             popsize = min(args.popsize or 99, cma_samples) if args.quick else args.popsize
             recs[name] = run_cmaes(task, cma_samples, args.sigma, args.seed, popsize, log,
-                                   on_add, start=args.start)
+                                   on_add, x0=x0, stop_at=args.stop_at)
         else:
             h = int(name.removeprefix("ours_h"))
             recs[name] = run_ours(task, h_samples, args.optimizer, args.step, args.lr,
-                                  horizon=h, log=log, on_add=on_add, start=args.start,
-                                  backtrack=args.backtrack)
+                                  horizon=h, log=log, on_add=on_add, backtrack=args.backtrack,
+                                  x0=x0, stop_at=args.stop_at)
         if name != runs[-1]:
             report_recorders(args, task, recs, out, t0, False, plots=not args.no_figures,
                              **settings)
@@ -622,6 +677,181 @@ def main(argv=None) -> dict:
         payload["complete"] = True
         save_json(out / "fold.json", payload)
     return _finish(payload, out)
+
+
+# --- several seeds: samples to the error ----------------------------------------------------
+SEED_SETTINGS = ("start", "perturb", "stop_at", "optimizer", "backtrack", "step", "lr", "sigma",
+                 "popsize", "threads", "quick")
+
+
+def _median(values: list) -> float | None:
+    """The median of ``values``, ``None`` (not reached) counting as more than any number;
+    ``None`` for no values."""
+    v = sorted(math.inf if x is None else x for x in values)
+    if not v:
+        return None
+    m = len(v) // 2
+    return v[m] if len(v) % 2 else (v[m - 1] + v[m]) / 2
+
+
+def seed_entry(run: dict, method: str, target: float) -> dict:
+    """One method and seed of ``--seeds``: from its run's ``fold.json``."""
+    r = run["methods"][method]
+    to = next((c["sample"] for c in r["curve"] if c["error"] <= target), None)
+    return {"samples_to_target": to, "best_error": r["best_error"], "samples": r["samples"],
+            "wall_time": r["wall_time"], "intersections_max": r["intersections_max"],
+            "checks_intersected": r["checks_intersected"],
+            "intersection_checks": r["intersection_checks"],
+            "fallback_steps": r["fallback_steps"],
+            "first_error": r["curve"][0]["error"]}
+
+
+def seeds_summary(methods: dict, target: float) -> dict:
+    """Per method the median, min and max over its seeds of the samples to ``target`` (a
+    seed that did not get there counts as more than its budget), and the goals: ours at most
+    ``target`` within 100 samples and in at most a third of CMA-ES's samples, on the medians
+    (a CMA-ES median not reached counts as its budget plus one)."""
+    goals = {}
+    for m in methods.values():
+        to = [e["samples_to_target"] for e in m["seeds"].values()]
+        med = _median(to) if to else math.inf
+        reached = [t for t in to if t is not None]
+        m["median_samples_to_target"] = None if math.isinf(med) else med
+        m["min_samples_to_target"] = min(reached) if reached else None
+        m["max_samples_to_target"] = (max(reached) if reached and len(reached) == len(to)
+                                      else None)
+        m["seeds_reached"] = len(reached)
+        m["median_best_error"] = _median([e["best_error"] for e in m["seeds"].values()])
+    ours, cma = methods.get("ours"), methods.get("cmaes")
+    if ours is not None:
+        o = ours["median_samples_to_target"]
+        goals["ours_median_samples"] = o
+        goals["ours_within_100"] = o is not None and o <= 100
+        if cma is not None:
+            c = cma["median_samples_to_target"]
+            need = c if c is not None else cma["budget"] + 1
+            goals["cmaes_median_samples"] = c
+            goals["ratio_of_medians_at_least"] = None if o is None else need / o
+            goals["ratio_3x"] = o is not None and need >= 3 * o
+    goals["zero_intersections"] = all(e["intersections_max"] == 0 for m in methods.values()
+                                      for e in m["seeds"].values())
+    goals["target"] = target
+    return goals
+
+
+def format_seeds_table(payload: dict) -> str:
+    target = payload["settings"]["stop_at"]
+    seeds = payload["settings"]["seeds"]
+    lines = [f"| method | budget | samples to {target:g}%, seeds {', '.join(map(str, seeds))} | "
+             "median (min-max) | best error %, per seed | intersections |",
+             "|---|---|---|---|---|---|"]
+    for m in payload["methods"].values():
+        per = [m["seeds"].get(str(s)) for s in seeds]
+        to = ", ".join("..." if e is None else "-" if e["samples_to_target"] is None
+                       else str(e["samples_to_target"]) for e in per)
+        err = ", ".join("..." if e is None else f"{e['best_error']:.2f}" for e in per)
+        med = m.get("median_samples_to_target")
+        span = (f"{m.get('min_samples_to_target')}-{m.get('max_samples_to_target')}"
+                if m.get("max_samples_to_target") is not None else "not all reached")
+        hits = sum(e["checks_intersected"] for e in m["seeds"].values())
+        checks = sum(e["intersection_checks"] for e in m["seeds"].values())
+        lines.append(f"| {m['label']} | {m['budget']} | {to} | "
+                     f"{'-' if med is None else f'{med:g}'} ({span}) | {err} | "
+                     f"{hits} of {checks} checks |")
+    return "\n".join(lines)
+
+
+def run_seeds(args, out: Path, task_kw: dict) -> dict:
+    """``--seeds``: ours and CMA-ES once per seed, each in its own process of this script
+    (``args.jobs`` at a time, into ``OUT/seeds/METHOD_SEED``), from the start plus the
+    seed's offset, stopping at the target; ``fold_seeds.json`` and ``.md`` rewritten after
+    every run."""
+    import json
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    args.perturb = 1e-3 if args.perturb is None else args.perturb
+    args.stop_at = GOAL_ERROR if args.stop_at is None else args.stop_at
+    methods = [m for m in ("ours", "cmaes") if m in args.methods]
+    budget = {"ours": args.samples, "cmaes": args.cma_samples}
+    if args.quick:
+        budget = {k: min(v, 3) for k, v in budget.items()}
+    # what a run's fold.json records (the task as run, its budgets): a kept run must match
+    settings = {**task_kw, **{k: getattr(args, k) for k in SEED_SETTINGS},
+                "samples": budget["ours"], "cma_samples": budget["cmaes"]}
+    labels = {"ours": "ours", "cmaes": "CMA-ES"}
+    payload = {"settings": {**settings, "seeds": args.seeds}, "machine": machine_info(),
+               "threads": args.threads, "complete": False, "wall_time": 0.0,
+               "methods": {m: {"label": labels[m], "budget": budget[m], "seeds": {}}
+                           for m in methods}}
+    lock, t0 = threading.Lock(), time.perf_counter()
+
+    def folder(m, seed):
+        return out / "seeds" / f"{m}_{seed}"
+
+    def finished(m, seed):
+        try:
+            run = json.loads((folder(m, seed) / "fold.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        same = all(run["settings"].get(k) == v for k, v in settings.items())
+        ok = (run.get("complete") and same and run["settings"].get("seed") == seed
+              and m in run["methods"])
+        return run if ok else None
+
+    def save():
+        for m in payload["methods"].values():
+            m["seeds"] = dict(sorted(m["seeds"].items(), key=lambda kv: int(kv[0])))
+        payload["goals"] = seeds_summary(payload["methods"], args.stop_at)
+        payload["wall_time"] = time.perf_counter() - t0
+        payload["table"] = format_seeds_table(payload)
+        save_json(out / "fold_seeds.json", payload)
+        (out / "fold_seeds.md").write_text(
+            "# Cloth folding over seeds\n\n" + payload["table"] + "\n\ngoals: " + ", ".join(
+                f"{k} {v}" for k, v in payload["goals"].items()) + "\n", encoding="utf-8")
+
+    def record(m, seed, run):
+        with lock:
+            payload["methods"][m]["seeds"][str(seed)] = seed_entry(run, m, args.stop_at)
+            save()
+
+    todo = []
+    for seed in args.seeds:
+        for m in methods:
+            run = finished(m, seed) if args.resume else None
+            if run is not None:
+                print(f"fold.py: {m}, seed {seed}: kept from {folder(m, seed)}", flush=True)
+                record(m, seed, run)
+            else:
+                todo.append((m, seed))
+
+    def one(job):
+        m, seed = job
+        f = output_dir(folder(m, seed))
+        a = argparse.Namespace(**{**vars(args), "seed": seed})
+        cmd = [sys.executable, str(Path(__file__).resolve()), *part_arguments(a, m, f)]
+        print(f"fold.py: {m}, seed {seed} -> {f}", flush=True)
+        with open(f / "log.txt", "w", encoding="utf-8") as logf:
+            rc = subprocess.run(cmd, stdout=logf, stderr=subprocess.STDOUT,
+                                check=False).returncode
+        run = finished(m, seed) if rc == 0 else None
+        if run is None:
+            return f"{m}, seed {seed} (exit status {rc}, see {f / 'log.txt'})"
+        record(m, seed, run)
+        return None
+
+    with lock:
+        save()
+    with ThreadPoolExecutor(args.jobs) as pool:
+        failed = [e for e in pool.map(one, todo) if e is not None]
+    payload["complete"] = not failed
+    save()
+    print(payload["table"])
+    print("goals:", payload["goals"])
+    print(f"wall time {payload['wall_time']:.0f} s; wrote {out / 'fold_seeds.json'}")
+    if failed:
+        raise SystemExit(f"fold.py: these runs failed: {'; '.join(failed)}")
+    return payload
 
 
 def _finish(payload: dict, out: Path) -> dict:
