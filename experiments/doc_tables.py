@@ -168,6 +168,47 @@ def _fold(data: dict) -> list[str]:
     return data["table"].strip().split("\n")
 
 
+def _fold_seeds(data: dict) -> list[str]:
+    """docs/fold.md's table over seeds: experiments/fold.py --seeds's JSON, per method the
+    samples to the target per seed (a seed that did not get there: more than the budget), their
+    median and range, and the best errors."""
+    target, seeds = data["settings"]["stop_at"], data["settings"]["seeds"]
+    lines = [f"| method | target % / budget | samples to the target, seeds "
+             f"{seeds[0]}-{seeds[-1]} | median (min-max) | seeds within the budget | best error "
+             "% (at the stop), per seed | median (min-max) | samples run | intersections |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for m in data["methods"].values():
+        runs = [m["seeds"][str(k)] for k in seeds]
+        budget = m["budget"]
+        reached = [r["samples_to_target"] for r in runs]
+        counted = [h if h is not None else budget + 1 for h in reached]
+        med = statistics.median(counted)
+        lo, hi = min(counted), max(counted)
+        span = (f"{lo}-{hi}" if hi <= budget else f"{lo}->{budget}" if lo <= budget
+                else f">{budget}")
+        best = [r["best_error"] for r in runs]
+        hits = sum(r["checks_intersected"] for r in runs)
+        checks = sum(r["intersection_checks"] for r in runs)
+        lines.append(
+            f"| {m['label']} | {target:g} / {budget} | "
+            f"{', '.join(str(h) if h is not None else f'>{budget}' for h in reached)} | "
+            f"**{_samples(med) if med <= budget else f'>{budget}'}** ({span}) | "
+            f"{sum(h is not None for h in reached)} of {len(seeds)} | "
+            f"{', '.join(f'{b:.2f}' for b in best)} | "
+            f"{_spread(best, lambda v: f'{v:.2f}')} | {sum(r['samples'] for r in runs)} | "
+            f"{hits} of {checks} checks |")
+    return lines
+
+
+def fold_seeds_source(data: dict) -> dict:
+    """docs/fold.md's table over seeds: a finished full ``fold.py --seeds`` run's JSON."""
+    s = data.get("settings", {})
+    if s.get("seeds") is None or s.get("quick", True) or not data.get("complete"):
+        raise ValueError("the fold's seeds table's source is a finished full run of "
+                         "fold.py --seeds")
+    return data
+
+
 def _spread(values, fmt) -> str:
     """``median (min-max)`` of the values, each through ``fmt``."""
     return f"{fmt(statistics.median(values))} ({fmt(min(values))}-{fmt(max(values))})"
@@ -823,6 +864,7 @@ RENDERERS = {
     "fold-half": (_fold, ("fold_half/fold.json",)),
     "fold-16": (_fold, ("fold16/fold.json",)),
     "fold-half-32": (_fold, ("fold_half32/fold.json",)),
+    "fold-seeds": (_fold_seeds, ("fold_seeds/fold_seeds.json",)),
     "bench_peers": (_peers, ()),
     "distributed-runs": (_distributed, ()),
     "estimation-batch": (_estimation_batch, ()),
@@ -865,6 +907,7 @@ SOURCES = {
     "table1-paper-regime": lambda runs, _old: table1_source(runs[0]),
     "stability-sweeps": lambda runs, old: stability_source(runs[0], old),
     "ppo-rllib": lambda runs, old: ppo_rllib_source(runs[0], beside=old.get("beside")),
+    "fold-seeds": lambda runs, _old: fold_seeds_source(runs[0]),
 }
 
 

@@ -245,11 +245,127 @@ def test_goals_compare_samples_to_the_same_error():
     assert g["ours_samples_to_2pct"] is None and not g["ratio_3x"]
 
 
+def test_start_point_offsets_by_the_seed():
+    """--perturb: the start plus a normal offset drawn with the seed (the same for a seed,
+    another for another seed; none without --perturb)."""
+    exp, task = _experiment(), FoldTask(resolution=8, num_steps=20, fold_steps=8)
+    assert torch.equal(exp.start_point(task, "half"), task.start_parameters("half"))
+    a, b = exp.start_point(task, perturb=1e-3, seed=3), exp.start_point(task, perturb=1e-3,
+                                                                          seed=4)
+    assert torch.equal(a, exp.start_point(task, perturb=1e-3, seed=3)) and not torch.equal(a, b)
+    assert 2e-4 < float(a.std()) < 5e-3 and a.shape == task.zero_parameters().shape
+
+
+@pytest.fixture(scope="module")
+def seeds_run(tmp_path_factory):
+    """--seeds 0 1, two processes, the target set high enough that a run stops early."""
+    out = tmp_path_factory.mktemp("fold_seeds")
+    cmd = [sys.executable, str(ROOT / "experiments" / "fold.py"), "--quick", "--seeds", "0",
+           "1", "--jobs", "2", "--stop-at", "30", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    return out, cmd
+
+
+def test_seeds_run_gives_the_samples_to_the_target_per_seed(seeds_run):
+    out, cmd = seeds_run
+    data = json.loads((out / "fold_seeds.json").read_text())
+    assert data["complete"] is True and data["settings"]["seeds"] == [0, 1]
+    assert data["settings"]["perturb"] == 1e-3 and data["settings"]["stop_at"] == 30
+    exp, task = _experiment(), FoldTask(resolution=8, num_steps=60, fold_steps=40)
+    for name in ("ours", "cmaes"):
+        m = data["methods"][name]
+        assert set(m["seeds"]) == {"0", "1"} and m["budget"] == 3
+        for seed, e in m["seeds"].items():
+            run = json.loads((out / "seeds" / f"{name}_{seed}" / "fold.json").read_text())
+            curve = run["methods"][name]["curve"]
+            errors = [c["error"] for c in curve]
+            to = next((i + 1 for i, v in enumerate(errors) if v <= 30), None)
+            assert e["samples_to_target"] == to and e["samples"] == len(curve)
+            # a run stops at the target: nothing after the first sample under it
+            assert to is None or len(curve) == to
+            assert e["best_error"] == min(errors) and e["intersections_max"] == 0
+        reached = [e["samples_to_target"] for e in m["seeds"].values()]
+        if None not in reached:
+            assert m["median_samples_to_target"] == sum(reached) / 2
+    # ours' first sample of a seed is the start plus that seed's offset
+    with torch.no_grad():
+        first = exp.run_episode(task, exp.start_point(task, perturb=1e-3, seed=1))
+    assert data["methods"]["ours"]["seeds"]["1"]["first_error"] == pytest.approx(
+        100 * first.error, rel=1e-12)
+    g = data["goals"]
+    assert g["target"] == 30 and g["zero_intersections"] is True
+    assert "| CMA-ES | 3 |" in (out / "fold_seeds.md").read_text()
+
+
+def test_seeds_resume_keeps_finished_runs(seeds_run, tmp_path):
+    """--resume keeps the runs of the same settings and reruns a missing one; a run of other
+    settings is not kept."""
+    import shutil
+
+    out, cmd = seeds_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    shutil.rmtree(copy / "seeds" / "cmaes_1")
+    before = json.loads((out / "fold_seeds.json").read_text())
+    args = [*cmd[2:-1], str(copy), "--resume"]
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "fold.py"), *args],
+                          capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("kept from") == 3 and "cmaes, seed 1 ->" in proc.stdout
+    after = json.loads((copy / "fold_seeds.json").read_text())
+    for name in ("ours", "cmaes"):  # the rerun seed gives the same figures (its time aside)
+        for seed, e in before["methods"][name]["seeds"].items():
+            again = after["methods"][name]["seeds"][seed]
+            assert {k: v for k, v in again.items() if k != "wall_time"} == {
+                k: v for k, v in e.items() if k != "wall_time"}
+    # another target: nothing kept
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "fold.py"),
+                           *[a if a != "30" else "25" for a in args]],
+                          capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0 and "kept from" not in proc.stdout
+
+
+def test_seeds_summary_medians():
+    """The median over the seeds counts a seed that never got there as more than any number;
+    the ratio of medians counts a CMA-ES median not reached as its budget plus one."""
+    exp = _experiment()
+
+    def entry(*to):
+        return {"budget": 20, "seeds": {str(i): {"samples_to_target": t, "best_error": 1.0,
+                                                 "intersections_max": 0}
+                                        for i, t in enumerate(to)}}
+
+    methods = {"ours": entry(3, 2, 4, None, 3), "cmaes": entry(9, None, None, 12, 1)}
+    g = exp.seeds_summary(methods, 2.0)
+    assert methods["ours"]["median_samples_to_target"] == 3
+    assert methods["ours"]["min_samples_to_target"] == 2
+    assert methods["ours"]["max_samples_to_target"] is None  # one seed did not get there
+    assert methods["cmaes"]["median_samples_to_target"] == 12
+    assert g["ratio_of_medians_at_least"] == 4 and g["ratio_3x"] and g["ours_within_100"]
+    methods = {"ours": entry(3, 2, 4, 5), "cmaes": entry(None, None, 5, None)}
+    g = exp.seeds_summary(methods, 2.0)
+    assert methods["ours"]["median_samples_to_target"] == 3.5
+    assert methods["cmaes"]["median_samples_to_target"] is None
+    assert g["ratio_of_medians_at_least"] == 21 / 3.5 and g["ratio_3x"]
+    methods = {"ours": entry(None, None, 1), "cmaes": entry(2, 2, 2)}
+    g = exp.seeds_summary(methods, 2.0)
+    assert g["ours_median_samples"] is None and not g["ratio_3x"] and not g["ours_within_100"]
+
+
 @pytest.mark.parametrize("args, message", [
     (["--resolution", "7"], "--resolution must be even"),
     (["--steps", "50", "--fold-steps", "60"], "must not exceed --steps"),
     (["--steps", "50", "--fold-steps", "40", "--horizons", "50"], "--horizons must be below"),
     (["--samples", "0"], "samples"),
+    (["--seeds", "1", "1"], "--seeds repeats a seed"),
+    (["--seeds", "1", "--methods", "scripted"], "--seeds runs ours and CMA-ES"),
+    (["--seeds", "1", "--horizons", "30"], "--seeds runs ours and CMA-ES"),
+    (["--resume"], "--resume continues a --seeds run"),
+    (["--perturb", "-1"], "perturb"),
 ])
 def test_bad_arguments(args, message, tmp_path, capsys):
     """Clear errors before anything runs: argparse's for a bad number, the experiment's for

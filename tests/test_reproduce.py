@@ -253,3 +253,30 @@ def test_the_rllib_ppo_source_counts_the_curve_and_refuses_other_runs():
     for bad in ({**data, "settings": {"quick": True}}, {**data, "methods": {}}):
         with pytest.raises(ValueError, match="full run of --methods ppo_rllib"):
             doc_tables.ppo_rllib_source(bad)
+
+
+def test_the_fold_table_over_seeds_states_the_spread_and_refuses_other_runs():
+    """The fold over seeds: per method the samples to the target per seed (more than the
+    budget where a seed did not get there), median (min-max); a quick, unfinished or
+    single-seed run is refused as its source."""
+    def run(*to):
+        return {str(k): {"samples_to_target": t, "best_error": 1.0 + k, "samples": t or 20,
+                         "checks_intersected": 0, "intersection_checks": 31}
+                for k, t in enumerate(to)}
+
+    data = {"settings": {"seeds": [0, 1, 2, 3, 4], "stop_at": 2.0, "quick": False},
+            "complete": True,
+            "methods": {"ours": {"label": "ours", "budget": 20, "seeds": run(3, 2, 4, 3, 5)},
+                        "cmaes": {"label": "CMA-ES", "budget": 20,
+                                  "seeds": run(1, None, 12, None, 9)}}}
+    assert doc_tables.fold_seeds_source(data) is data
+    lines = doc_tables.render("fold-seeds", data)
+    ours, cma = (doc_tables.split_row(line) for line in lines[2:])
+    assert ours[:5] == ["ours", "2 / 20", "3, 2, 4, 3, 5", "**3** (2-5)", "5 of 5"]
+    assert cma[:5] == ["CMA-ES", "2 / 20", "1, >20, 12, >20, 9", "**12** (1->20)", "3 of 5"]
+    assert ours[5:8] == ["1.00, 2.00, 3.00, 4.00, 5.00", "3.00 (1.00-5.00)", "17"]
+    assert ours[8] == "0 of 155 checks"
+    for bad in ({**data, "complete": False}, {**data, "settings": {"seeds": None}},
+                {**data, "settings": {**data["settings"], "quick": True}}):
+        with pytest.raises(ValueError, match="finished full run of fold.py --seeds"):
+            doc_tables.fold_seeds_source(bad)
