@@ -181,23 +181,31 @@ def _fold_seeds(data: dict) -> list[str]:
         runs = [m["seeds"][str(k)] for k in seeds]
         budget = m["budget"]
         reached = [r["samples_to_target"] for r in runs]
-        counted = [h if h is not None else budget + 1 for h in reached]
-        med = statistics.median(counted)
-        lo, hi = min(counted), max(counted)
-        span = (f"{lo}-{hi}" if hi <= budget else f"{lo}->{budget}" if lo <= budget
-                else f">{budget}")
+        med_text, span = _budget_spread(reached, budget)
         best = [r["best_error"] for r in runs]
         hits = sum(r["checks_intersected"] for r in runs)
         checks = sum(r["intersection_checks"] for r in runs)
         lines.append(
             f"| {m['label']} | {target:g} / {budget} | "
             f"{', '.join(str(h) if h is not None else f'>{budget}' for h in reached)} | "
-            f"**{_samples(med) if med <= budget else f'>{budget}'}** ({span}) | "
+            f"**{med_text}** ({span}) | "
             f"{sum(h is not None for h in reached)} of {len(seeds)} | "
             f"{', '.join(f'{b:.2f}' for b in best)} | "
             f"{_spread(best, lambda v: f'{v:.2f}')} | {sum(r['samples'] for r in runs)} | "
             f"{hits} of {checks} checks |")
     return lines
+
+
+def _budget_spread(reached: list, budget: int) -> tuple[str, str]:
+    """The median and the range of samples to a target over seeds (``None``: not reached
+    within ``budget``, more than it), as ``("3", "2-5")``, ``(">20", "1->20")`` or
+    ``(">20", ">20")``."""
+    counted = [h if h is not None else budget + 1 for h in reached]
+    med, lo, hi = statistics.median(counted), min(counted), max(counted)
+    med_text = _samples(med) if med <= budget else f">{budget}"
+    span = (f"{lo}-{hi}" if hi <= budget else f"{lo}->{budget}" if lo <= budget
+            else f">{budget}")
+    return med_text, span
 
 
 def fold_seeds_source(data: dict) -> dict:
@@ -230,11 +238,7 @@ def _seed_rows(run: dict, name: str, label: str, optimizer: str) -> list[str]:
     reached = [method["samples_to_target"][s] for s in seeds]
     best = [method["best_error"][s] for s in seeds]
     shown = [str(h) if h is not None else f">{budget}" for h in reached]
-    counted = [h if h is not None else budget + 1 for h in reached]
-    med = statistics.median(counted)
-    med_text = _samples(med) if med <= budget else f">{budget}"
-    lo, hi = min(counted), max(counted)
-    span = f"{lo}-{hi}" if hi <= budget else f"{lo}->{budget}"
+    med_text, span = _budget_spread(reached, budget)
     samples_run, wall = method["samples_run"], method["wall_time"]
     within = sum(h is not None for h in reached)
     return [f"| {label} | {optimizer} | {method['target']:g} / {budget} | {', '.join(shown)} | "

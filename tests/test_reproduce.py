@@ -276,6 +276,9 @@ def test_the_fold_table_over_seeds_states_the_spread_and_refuses_other_runs():
     assert cma[:5] == ["CMA-ES", "2 / 20", "1, >20, 12, >20, 9", "**12** (1->20)", "3 of 5"]
     assert ours[5:8] == ["1.00, 2.00, 3.00, 4.00, 5.00", "3.00 (1.00-5.00)", "17"]
     assert ours[8] == "0 of 155 checks"
+    data["methods"]["cmaes"]["seeds"] = run(None, None, None, None, None)
+    cma = doc_tables.split_row(doc_tables.render("fold-seeds", data)[3])
+    assert cma[2:5] == [">20, >20, >20, >20, >20", "**>20** (>20)", "0 of 5"]
     for bad in ({**data, "complete": False}, {**data, "settings": {"seeds": None}},
                 {**data, "settings": {**data["settings"], "quick": True}}):
         with pytest.raises(ValueError, match="finished full run of fold.py --seeds"):
