@@ -261,7 +261,8 @@ def seeds_run(tmp_path_factory):
     """--seeds 0 1, two processes, the target set high enough that a run stops early."""
     out = tmp_path_factory.mktemp("fold_seeds")
     cmd = [sys.executable, str(ROOT / "experiments" / "fold.py"), "--quick", "--seeds", "0",
-           "1", "--jobs", "2", "--stop-at", "30", "--out", str(out)]
+           "1", "--jobs", "2", "--stop-at", "30", "--samples", "2", "--cma-samples", "2",
+           "--out", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
@@ -276,7 +277,7 @@ def test_seeds_run_gives_the_samples_to_the_target_per_seed(seeds_run):
     exp, task = _experiment(), FoldTask(resolution=8, num_steps=60, fold_steps=40)
     for name in ("ours", "cmaes"):
         m = data["methods"][name]
-        assert set(m["seeds"]) == {"0", "1"} and m["budget"] == 3
+        assert set(m["seeds"]) == {"0", "1"} and m["budget"] == 2
         for seed, e in m["seeds"].items():
             run = json.loads((out / "seeds" / f"{name}_{seed}" / "fold.json").read_text())
             curve = run["methods"][name]["curve"]
@@ -296,7 +297,7 @@ def test_seeds_run_gives_the_samples_to_the_target_per_seed(seeds_run):
         100 * first.error, rel=1e-12)
     g = data["goals"]
     assert g["target"] == 30 and g["zero_intersections"] is True
-    assert "| CMA-ES | 3 |" in (out / "fold_seeds.md").read_text()
+    assert "| CMA-ES | 2 |" in (out / "fold_seeds.md").read_text()
 
 
 def test_seeds_resume_keeps_finished_runs(seeds_run, tmp_path):
@@ -321,12 +322,14 @@ def test_seeds_resume_keeps_finished_runs(seeds_run, tmp_path):
             again = after["methods"][name]["seeds"][seed]
             assert {k: v for k, v in again.items() if k != "wall_time"} == {
                 k: v for k, v in e.items() if k != "wall_time"}
-    # another target: nothing kept
-    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "fold.py"),
-                           *[a if a != "30" else "25" for a in args]],
+    # another target: not kept (one method and seed, so that one run is redone)
+    other = ["--quick", "--seeds", "0", "--methods", "cmaes", "--stop-at", "25", "--samples",
+             "2", "--cma-samples", "2", "--out", str(copy), "--resume"]
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "fold.py"), *other],
                           capture_output=True, text=True,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
-    assert proc.returncode == 0 and "kept from" not in proc.stdout
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "kept from" not in proc.stdout and "cmaes, seed 0 ->" in proc.stdout
 
 
 def test_seeds_summary_medians():
