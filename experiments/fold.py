@@ -237,16 +237,15 @@ def _reached(rec: Recorder, stop_at: float | None) -> bool:
 
 
 def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: float,
-             horizon: int | None = None, log=print, on_add=None,
-             start: str = "scripted", backtrack: bool = False,
-             x0: torch.Tensor | None = None, stop_at: float | None = None) -> Recorder:
+             horizon: int | None = None, log=print, on_add=None, backtrack: bool = False, *,
+             x0: torch.Tensor, stop_at: float | None = None) -> Recorder:
     """Gradient descent on the loss through the simulator (see the module's text), from
-    ``x0`` (default: ``start``'s parameters), at most ``samples`` simulations, stopping once
-    the best fold error is at most ``stop_at`` (%)."""
+    ``x0`` (:func:`start_point`), at most ``samples`` simulations, stopping once the best
+    fold error is at most ``stop_at`` (%)."""
     name = "ours" if horizon is None else f"ours_h{horizon}"
     label = "ours" if horizon is None else f"ours, gradient_horizon={horizon}"
     rec = Recorder(name, label, on_add)
-    p = (task.start_parameters(start) if x0 is None else x0.clone()).requires_grad_(True)
+    p = x0.clone().requires_grad_(True)
     adam = torch.optim.Adam([p], lr=lr) if optimizer == "adam" else None
     best = (math.inf, None, None)  # loss, parameters, gradient
     for _ in range(samples):
@@ -286,14 +285,13 @@ def run_ours(task: FoldTask, samples: int, optimizer: str, step: float, lr: floa
 
 
 def run_cmaes(task: FoldTask, samples: int, sigma: float, seed: int, popsize: int | None,
-              log=print, on_add=None, start: str = "scripted",
-              x0: torch.Tensor | None = None, stop_at: float | None = None) -> Recorder:
-    """CMA-ES on the loss, from ``x0`` (default: ``start``'s parameters), at most ``samples``
+              log=print, on_add=None, *, x0: torch.Tensor,
+              stop_at: float | None = None) -> Recorder:
+    """CMA-ES on the loss, from ``x0`` (:func:`start_point`), at most ``samples``
     simulations, stopping once the best fold error is at most ``stop_at`` (%)."""
     import cma
 
     rec = Recorder("cmaes", "CMA-ES", on_add)
-    x0 = task.start_parameters(start) if x0 is None else x0
     shape = x0.shape
     opts = {"seed": seed + 1, "verbose": -9, "maxfevals": samples}
     if popsize is not None:
@@ -714,9 +712,9 @@ def seeds_summary(methods: dict, target: float) -> dict:
     goals = {}
     for m in methods.values():
         to = [e["samples_to_target"] for e in m["seeds"].values()]
-        med = _median(to) if to else math.inf
+        med = _median(to)
         reached = [t for t in to if t is not None]
-        m["median_samples_to_target"] = None if math.isinf(med) else med
+        m["median_samples_to_target"] = None if med is None or math.isinf(med) else med
         m["min_samples_to_target"] = min(reached) if reached else None
         m["max_samples_to_target"] = (max(reached) if reached and len(reached) == len(to)
                                       else None)
