@@ -1,7 +1,8 @@
 """The C++ unit tests of the collision core (tests/cpp, GoogleTest): CCD, the projection QP and
 impact zones, the QR backward's blocks and envelope Cholesky, the backward records, the CHOLMOD
-solver. The binary is built by scripts/build_cpp_tests.sh when it is missing or older than a
-source; a failure lists the failing GoogleTest names."""
+solver and its reuse, the wind's and the bending angle's closed-form derivatives. The binary is
+built by scripts/build_cpp_tests.sh when it is missing or older than a source; a failure lists
+the failing GoogleTest names."""
 
 import subprocess
 import xml.etree.ElementTree as ET

@@ -271,4 +271,81 @@ inline V3<T> wind_force(const V3<T>& x0, const V3<T>& x1, const V3<T>& x2, const
   return n * pressure + tangential;
 }
 
+// The dihedral angle, its gradient g and the products of its Hessian H with two directions y, w
+// (4 vertices each): one pass of Dual<2> through the gradient, seeded with y and w, since
+// d(g . y)/dx = H y (H symmetric). Zero where the angle is undefined (dihedral_angle).
+inline double dihedral_hessian_products(const V3<double> xs[4], const V3<double> ys[4],
+                                        const V3<double> ws[4], V3<double> g[4], V3<double> Hy[4],
+                                        V3<double> Hw[4]) {
+  using D = Dual<2>;
+  auto seeded = [](double x, double y, double w) {
+    D r(x);
+    r.d[0] = y, r.d[1] = w;
+    return r;
+  };
+  V3<D> xd[4], gd[4];
+  for (int a = 0; a < 4; ++a)
+    xd[a] = V3<D>(seeded(xs[a].x, ys[a].x, ws[a].x), seeded(xs[a].y, ys[a].y, ws[a].y),
+                  seeded(xs[a].z, ys[a].z, ws[a].z));
+  const double theta = value(dihedral_angle(xd[0], xd[1], xd[2], xd[3], gd));
+  for (int a = 0; a < 4; ++a) {
+    g[a] = values(gd[a]);
+    Hy[a] = V3<double>(gd[a].x.d[0], gd[a].y.d[0], gd[a].z.d[0]);
+    Hw[a] = V3<double>(gd[a].x.d[1], gd[a].y.d[1], gd[a].z.d[1]);
+  }
+  return theta;
+}
+
+// The gradient of s = Y . f, f = wind_force(x0, x1, x2, vrel, area, rho, drag, sigma, dt), over
+// the 15 inputs (positions, relative velocity, air density, drag, areal density): wind_force's
+// steps backwards (a bar is ds/d of the quantity).
+struct WindGradient {
+  double x[9], vrel[3], rho, drag, sigma;
+};
+
+inline void wind_force_gradient(const V3<double>& x0, const V3<double>& x1, const V3<double>& x2,
+                                const V3<double>& vrel, double area, double rho, double drag,
+                                double sigma, double dt, const V3<double>& Y, WindGradient* o) {
+  *o = WindGradient{};
+  const V3<double> e1 = x1 - x0, e2 = x2 - x0;
+  const V3<double> nr = cross(e1, e2);
+  const double len = safe_sqrt(dot(nr, nr));
+  if (!(len > 0.0)) return;  // collapsed triangle: no force, no gradient
+  const V3<double> n = nr * (1.0 / len);
+  const double vn = dot(n, vrel);
+  const double a = std::fabs(vn), sign = vn < 0.0 ? -1.0 : 1.0;
+  const V3<double> u = vrel - n * vn;  // tangential = u drag area (times the decay's mean)
+  const double p0 = rho * (area * a * vn);
+  double pressure = p0, p0_bar = dot(Y, n), a_bar = 0.0;
+  double rho_bar = 0.0, drag_bar = dot(Y, u) * area, sigma_bar = 0.0;
+  V3<double> u_bar = Y * (drag * area);
+  if (dt > 0.0) {
+    const double den = 1.0 + rho / sigma * a * dt;
+    pressure = p0 / den;
+    const double den_bar = -p0_bar * p0 / (den * den);
+    p0_bar /= den;
+    rho_bar += den_bar * a * dt / sigma;
+    a_bar += den_bar * rho * dt / sigma;
+    sigma_bar -= den_bar * rho * a * dt / (sigma * sigma);
+    const double k = drag / sigma * dt, mean = decay_mean_value(k);
+    const double k_bar = dot(Y, u) * (drag * area) * decay_mean_slope(k);
+    u_bar = u_bar * mean;
+    drag_bar = drag_bar * mean + k_bar * dt / sigma;
+    sigma_bar -= k_bar * drag * dt / (sigma * sigma);
+  }
+  rho_bar += p0_bar * area * a * vn;
+  a_bar += p0_bar * rho * area * vn;
+  const double vn_bar = p0_bar * rho * area * a + a_bar * sign - dot(u_bar, n);
+  const V3<double> n_bar = Y * pressure - u_bar * vn + vrel * vn_bar;
+  const V3<double> vrel_bar = u_bar + n * vn_bar;
+  const V3<double> nr_bar = (n_bar - n * dot(n, n_bar)) * (1.0 / len);
+  const V3<double> e1_bar = cross(e2, nr_bar), e2_bar = cross(nr_bar, e1);
+  const V3<double> x0_bar = (e1_bar + e2_bar) * -1.0;
+  const V3<double> xb[3] = {x0_bar, e1_bar, e2_bar};
+  for (int v = 0; v < 3; ++v)
+    o->x[3 * v] = xb[v].x, o->x[3 * v + 1] = xb[v].y, o->x[3 * v + 2] = xb[v].z;
+  o->vrel[0] = vrel_bar.x, o->vrel[1] = vrel_bar.y, o->vrel[2] = vrel_bar.z;
+  o->rho = rho_bar, o->drag = drag_bar, o->sigma = sigma_bar;
+}
+
 }  // namespace diffcloth

@@ -2,8 +2,9 @@
 //
 // The exact backward of the implicit step needs the derivative of the force Jacobian (third
 // derivatives of the energy). Per element the functions involved are small, so they are written
-// once as templates over the scalar type and evaluated with Dual<N> over the element's
-// coordinates: one pass gives the value and all N partial derivatives.
+// once as templates over the scalar type and evaluated with Dual<N>: one pass gives the value
+// and N directional derivatives (all partials over an element's coordinates, or, seeded with
+// given directions, products with a Jacobian, as the bending angle's Hessian times y and w).
 #pragma once
 
 #include <cmath>

@@ -1,7 +1,7 @@
-# GoogleTest suite of the torch-free collision core (csrc/core/collision), the CHOLMOD
-# solver (csrc/core/cholmod_solver.cpp) and its reuse (csrc/core/factor_reuse.cpp). Built by
-# scripts/build_cpp_tests.sh into build/cpp_tests/diffcloth_cpp_tests; run by
-# tests/test_cpp_units.py.
+# GoogleTest suite of the torch-free collision core (csrc/core/collision), the element kernels
+# of csrc/core/cloth_model.h (header only), the CHOLMOD solver (csrc/core/cholmod_solver.cpp)
+# and its reuse (csrc/core/factor_reuse.cpp). Built by scripts/build_cpp_tests.sh into
+# build/cpp_tests/diffcloth_cpp_tests; run by tests/test_cpp_units.py.
 cmake_minimum_required(VERSION 3.16)
 project(diffcloth_cpp_tests CXX)
 

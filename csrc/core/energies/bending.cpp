@@ -1,7 +1,8 @@
 // Bending: dihedral-angle hinges, stiffness ke from the 3x5 bending tables of the two faces'
 // materials (the smaller one), read at the angle at x or at the geometry positions, signed or
 // not (cloth_model.h); c_e = dt (dt + d) with d the mean damping of the two faces. The adjoint
-// uses dual numbers over the hinge's 12 coordinates (and the geometry positions' 12).
+// takes the angle's Hessian times y and times w from one pass of two-direction dual numbers
+// through its gradient, and the stiffness's slope in the angle from one of a single direction.
 // clang-format off (this include must stay first)
 #include "core/energies/no_avx512.h"  // first: applies to everything below
 // clang-format on
@@ -83,6 +84,34 @@ inline T bend_per(const V3<T> xs[4], const HingeConst& h, const V ys[4], const V
   return (-h.coeff) * (dt * (*theta - h.theta0) * gy + c * gy * gw);
 }
 
+// The same per with its gradient over the hinge's 12 coordinates. With H the angle's Hessian,
+// d(g.y)/dx = H y and d(g.w)/dx = H w (dihedral_hessian_products):
+//   d per/dx = -coeff (dt ((g.y) g + (theta - theta0) H y) + c ((g.w) H y + (g.y) H w)).
+inline double bend_per_gradient(const V xs[4], const HingeConst& h, const V ys[4], const V ws[4],
+                                double dt, double c, double* theta, double* gy_v, double* gw_v,
+                                V g_v[4], double grad[12]) {
+  V Hy[4], Hw[4];
+  *theta = dihedral_hessian_products(xs, ys, ws, g_v, Hy, Hw);
+  double gy = 0.0, gw = 0.0;
+  for (int a = 0; a < 4; ++a) gy += dotc(g_v[a], ys[a]), gw += dotc(g_v[a], ws[a]);
+  *gy_v = gy, *gw_v = gw;
+  const double bend = *theta - h.theta0;
+  for (int a = 0; a < 4; ++a) {
+    const V ga = (g_v[a] * gy + Hy[a] * bend) * dt + (Hy[a] * gw + Hw[a] * gy) * c;
+    grad[3 * a] = -h.coeff * ga.x, grad[3 * a + 1] = -h.coeff * ga.y,
+             grad[3 * a + 2] = -h.coeff * ga.z;
+  }
+  return (-h.coeff) * (dt * bend * gy + c * gy * gw);
+}
+
+// ke and its slope in the angle.
+inline double hinge_stiffness_slope(double theta, const HingeConst& h, BendingWeights* w, int* side,
+                                    double* slope) {
+  const Dual<1> ke = hinge_stiffness(Dual<1>::variable(theta, 0), h, w, side);
+  *slope = ke.d[0];
+  return ke.v;
+}
+
 HingeConst hinge_const(const ClothTopology& t, const StepParameters& p, int64_t h) {
   HingeConst hc;
   hc.coeff = t.hinge_coeff[h];
@@ -133,8 +162,8 @@ void adjoint(const AdjointContext& ctx) {
   const ClothTopology& t = ctx.topo;
   const StepParameters& p = ctx.p;
   const double dt = p.dt;
-  // Hinges: bending, dual numbers over the 12 coordinates (and over the geometry positions'
-  // 12 when the table's angle is read there).
+  // Hinges: s = ke per, its gradient over the 12 coordinates (bend_per_gradient), and over the
+  // geometry positions' 12 when the table's angle is read there.
   struct HingeOut {
     double gx[12], gg[12], gv[12], dsdke, yJw;
     BendingWeights wts;
@@ -146,43 +175,40 @@ void adjoint(const AdjointContext& ctx) {
         const int64_t* vi = &t.hinges[4 * h];
         const HingeConst hc = hinge_const(t, p, h);
         const double c = dt * (position_lead(p) + hinge_damping(t, p, h));
-        V ys[4], ws[4], gu[4];
-        for (int a = 0; a < 4; ++a) ys[a] = load3(ctx.y, vi[a]), ws[a] = load3(ctx.w, vi[a]);
-        using D = Dual<12>;
-        double gy, gw, ke;
-        D per, theta;  // dual over x when its gradient is wanted, else constants
-        if (want_elastic_x) {
-          V3<D> xs[4];
-          load_dual<12>(ctx.x, vi, 4, 0, xs);
+        V xs[4], ys[4], ws[4], gu[4];
+        for (int a = 0; a < 4; ++a)
+          xs[a] = load3(ctx.x, vi[a]), ys[a] = load3(ctx.y, vi[a]), ws[a] = load3(ctx.w, vi[a]);
+        double gy, gw, theta, per, ke;
+        double dper[12];  // d per/dx, when the gradient with respect to x is wanted
+        if (want_elastic_x)
+          per = bend_per_gradient(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu, dper);
+        else
           per = bend_per(xs, hc, ys, ws, dt, c, &theta, &gy, &gw, gu);
-        } else {
-          V xs[4];
-          for (int a = 0; a < 4; ++a) xs[a] = load3(ctx.x, vi[a]);
-          double th;
-          per = D(bend_per(xs, hc, ys, ws, dt, c, &th, &gy, &gw, gu));
-          theta = D(th);
-        }
         if (!ctx.lagged) {
-          // ke depends on the angle at x: s = ke(x) per(x).
-          const D keD = hinge_stiffness(theta, hc, &o.wts, &o.side);
-          const D s = keD * per;
-          for (int k = 0; k < 12; ++k) o.gx[k] = s.d[k];
-          ke = keD.v;
+          // ke depends on the angle at x: ds/dx = ke d per/dx + per ke'(theta) g.
+          double slope;
+          ke = hinge_stiffness_slope(theta, hc, &o.wts, &o.side, &slope);
+          if (want_elastic_x)
+            for (int a = 0; a < 4; ++a)
+              for (int q = 0; q < 3; ++q)
+                o.gx[3 * a + q] = ke * dper[3 * a + q] + per * slope * (&gu[a].x)[q];
         } else {
           // ke depends on the geometry positions only: s = ke(x_g) per(x).
           if (want_geom) {
-            V3<D> xg[4];
-            load_dual<12>(ctx.geometry, vi, 4, 0, xg);
-            const D look = dihedral_angle(xg[0], xg[1], xg[2], xg[3], static_cast<V3<D>*>(nullptr));
-            const D keD = hinge_stiffness(look, hc, &o.wts, &o.side);
-            ke = keD.v;
-            for (int k = 0; k < 12; ++k) o.gg[k] = per.v * keD.d[k];
+            V xg[4], gg[4];
+            for (int a = 0; a < 4; ++a) xg[a] = load3(ctx.geometry, vi[a]);
+            const double look = dihedral_angle(xg[0], xg[1], xg[2], xg[3], gg);
+            double slope;
+            ke = hinge_stiffness_slope(look, hc, &o.wts, &o.side, &slope);
+            for (int a = 0; a < 4; ++a)
+              for (int q = 0; q < 3; ++q) o.gg[3 * a + q] = per * slope * (&gg[a].x)[q];
           } else {
             ke = hinge_stiffness(hinge_angle(ctx.geometry, vi), hc, &o.wts, &o.side);
           }
-          for (int k = 0; k < 12; ++k) o.gx[k] = ke * per.d[k];
+          if (want_elastic_x)
+            for (int k = 0; k < 12; ++k) o.gx[k] = ke * dper[k];
         }
-        o.dsdke = per.v;
+        o.dsdke = per;
         o.yJw = -ke * hc.coeff * gy * gw;
         // c J y = -c ke coeff g (g . y): the gradient with respect to v.
         const double sv = -c * ke * hc.coeff * gy;

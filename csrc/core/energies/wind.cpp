@@ -1,8 +1,8 @@
 // Wind: per-face pressure on the normal component of the air velocity relative to the face and
 // tangential drag (cloth_model.h, wind_force), a third per vertex, with the normals at the
 // geometry positions; explicit (ArcSim's) or integrated over the step (the default). The adjoint
-// differentiates y^T dt f with dual numbers over the face's three geometry positions, the
-// relative velocity, the air density, the drag and the face's areal density.
+// differentiates y^T dt f over the face's three geometry positions, the relative velocity, the
+// air density, the drag and the face's areal density by wind_force's reverse mode, written out.
 #include <cstring>
 #include <vector>
 
@@ -63,21 +63,16 @@ void adjoint(const AdjointContext& ctx) {
       ctx.pfor, t.num_faces,
       [&](int64_t f, FaceOut& o) {
         const int64_t* vi = &t.faces[3 * f];
-        using D = Dual<15>;
-        V3<D> xs[3];
-        load_dual<15>(ctx.geometry, vi, 3, 0, xs);
-        const V vr = relative_velocity(p, ctx.v, vi);
-        const V3<D> vrel(D::variable(vr.x, 9), D::variable(vr.y, 10), D::variable(vr.z, 11));
-        const D rho = D::variable(p.wind_density, 12), drag = D::variable(p.wind_drag, 13);
-        const D sigma = D::variable(p.density[t.face_material[f]], 14);
-        const V3<D> fw =
-            wind_force(xs[0], xs[1], xs[2], vrel, t.face_area[f], rho, drag, sigma, relax);
         const V ysum =
             (load3(ctx.y, vi[0]) + load3(ctx.y, vi[1]) + load3(ctx.y, vi[2])) * (dt / 3.0);
-        const D s = dotc(fw, ysum);
-        for (int k = 0; k < 9; ++k) o.gg[k] = s.d[k];
-        for (int q = 0; q < 3; ++q) o.vrel[q] = s.d[9 + q];
-        for (int q = 0; q < 3; ++q) o.pd[q] = s.d[12 + q];
+        WindGradient wg;
+        wind_force_gradient(load3(ctx.geometry, vi[0]), load3(ctx.geometry, vi[1]),
+                            load3(ctx.geometry, vi[2]), relative_velocity(p, ctx.v, vi),
+                            t.face_area[f], p.wind_density, p.wind_drag,
+                            p.density[t.face_material[f]], relax, ysum, &wg);
+        std::memcpy(o.gg, wg.x, sizeof o.gg);
+        std::memcpy(o.vrel, wg.vrel, sizeof o.vrel);
+        o.pd[0] = wg.rho, o.pd[1] = wg.drag, o.pd[2] = wg.sigma;
       },
       [&](int64_t f, const FaceOut& o) {
         const int64_t* vi = &t.faces[3 * f];
