@@ -662,6 +662,26 @@ def _reuse_drape(data: dict) -> list[str]:
     return lines
 
 
+def _builds(data: dict) -> list[str]:
+    """benchmarks/bench_builds.py's table: per mesh, the baseline build's and this build's
+    median forward and backward ms per step, and their ratio with its range over the rounds."""
+    def ratio(r: dict, part: str) -> str:
+        low, high = min(r[f"{part}_ratios"]), max(r[f"{part}_ratios"])
+        return f"**{r[f'{part}_ratio']:.2f}x** ({low:.2f}-{high:.2f})"
+
+    lines = [f"| mesh | forward ms, {data['baseline_commit']} / {data['current_commit']} | "
+             "forward ratio (rounds) | backward ms, both | backward ratio (rounds) |",
+             "|" + "---|" * 5]
+    for r in data["rows"]:
+        lines.append(join_row([
+            r["mesh"],
+            f"{1e3 * r['baseline_forward_s']:.3g} / {1e3 * r['current_forward_s']:.3g}",
+            ratio(r, "forward"),
+            f"{1e3 * r['baseline_backward_s']:.3g} / {1e3 * r['current_backward_s']:.3g}",
+            ratio(r, "backward")]))
+    return lines
+
+
 def _figures(data: dict, table: str) -> dict:
     """The cases of ``table`` that the tests kept (experiments/test_figures.py's JSON)."""
     try:
@@ -870,6 +890,7 @@ RENDERERS = {
     "fold-half-32": (_fold, ("fold_half32/fold.json",)),
     "fold-seeds": (_fold_seeds, ("fold_seeds/fold_seeds.json",)),
     "bench_peers": (_peers, ()),
+    "bench-builds": (_builds, ()),
     "distributed-runs": (_distributed, ()),
     "estimation-batch": (_estimation_batch, ()),
     "damping-sweep": (_resting_gradients, ("stress/stress.json",)),
