@@ -23,6 +23,7 @@ their header rows are listed in :data:`NON_FIGURE_HEADERS`.
 from __future__ import annotations
 
 import json
+import math
 import re
 import statistics
 from dataclasses import dataclass
@@ -669,16 +670,17 @@ def _builds(data: dict) -> list[str]:
         low, high = min(r[f"{part}_ratios"]), max(r[f"{part}_ratios"])
         return f"**{r[f'{part}_ratio']:.2f}x** ({low:.2f}-{high:.2f})"
 
-    lines = [f"| mesh | forward ms, {data['baseline_commit']} / {data['current_commit']} | "
-             "forward ratio (rounds) | backward ms, both | backward ratio (rounds) |",
-             "|" + "---|" * 5]
+    def ms(r: dict, part: str) -> str:  # three significant digits, trailing zeros kept
+        def one(x: float) -> str:
+            return f"{x:.{max(0, 2 - math.floor(math.log10(x)))}f}"
+        return f"{one(1e3 * r[f'baseline_{part}_s'])} / {one(1e3 * r[f'current_{part}_s'])}"
+
+    builds = f"{data['baseline_commit']} / {data['current_commit']}"
+    lines = [f"| mesh | forward ms, {builds} | forward ratio (rounds) | backward ms, {builds} | "
+             "backward ratio (rounds) |", "|" + "---|" * 5]
     for r in data["rows"]:
-        lines.append(join_row([
-            r["mesh"],
-            f"{1e3 * r['baseline_forward_s']:.3g} / {1e3 * r['current_forward_s']:.3g}",
-            ratio(r, "forward"),
-            f"{1e3 * r['baseline_backward_s']:.3g} / {1e3 * r['current_backward_s']:.3g}",
-            ratio(r, "backward")]))
+        lines.append(join_row([r["mesh"], ms(r, "forward"), ratio(r, "forward"),
+                               ms(r, "backward"), ratio(r, "backward")]))
     return lines
 
 
