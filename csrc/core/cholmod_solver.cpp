@@ -1,5 +1,6 @@
 #include "core/cholmod_solver.h"
 
+#include <atomic>
 #include <cstring>
 
 #ifdef _OPENMP
@@ -42,6 +43,21 @@ class SerialOpenMP {
  private:
   int saved_ = -1;
 };
+
+// A factor that a rollout's backward has used is released when the graph is freed, and the
+// next rollout's factorizations need as many of the same pattern. Factoring into a released
+// numeric factor (CHOLMOD refactors a numeric L in place, clearing each supernode first; the
+// same bits as into a copy of the symbolic one) saves allocating and paging in its memory:
+// on the wind scene at 32x32 (2.9 MB a factor) the forward on the tape took 10.9 ms a step
+// with fresh memory and 9.8 with memory reused. The spares of all solvers hold at most this
+// many bytes; a solver's are freed with it.
+constexpr int64_t kSpareFactorBytes = int64_t{256} << 20;
+std::atomic<int64_t> spare_factor_bytes{0};
+
+int64_t numeric_bytes(const cholmod_factor* L) {
+  if (L->is_super) return static_cast<int64_t>(L->xsize) * 8 + static_cast<int64_t>(L->ssize) * 4;
+  return static_cast<int64_t>(L->nzmax) * 12 + static_cast<int64_t>(L->n) * 16;
+}
 
 cholmod_sparse make_shell(int n, std::vector<int>& col_ptr, std::vector<int>& row_index,
                           std::vector<double>& values) {
@@ -107,7 +123,19 @@ std::shared_ptr<CholmodSolver> CholmodSolver::replica() {
   return std::shared_ptr<CholmodSolver>(new CholmodSolver(ReplicaOf{this}));
 }
 
-CholmodSolver::~CholmodSolver() = default;
+CholmodSolver::~CholmodSolver() {
+  for (const auto& L : spare_) spare_factor_bytes -= numeric_bytes(L.get());
+}
+
+void CholmodSolver::release(cholmod::Ptr<cholmod_factor, cholmod::Index::Int> L) {
+  if (!L || L->xtype == CHOLMOD_PATTERN) return;
+  const int64_t bytes = numeric_bytes(L.get());
+  if (spare_factor_bytes.fetch_add(bytes) + bytes > kSpareFactorBytes) {
+    spare_factor_bytes -= bytes;
+    return;  // freed here
+  }
+  spare_.push_back(std::move(L));
+}
 
 std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values) {
   std::lock_guard<std::mutex> lock(mutex_);
@@ -115,8 +143,15 @@ std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values) {
   const SerialOpenMP serial;
   std::memcpy(values_.data(), values, sizeof(double) * values_.size());
   cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
-  auto L = common_.own(cholmod_copy_factor(symbolic_.get(), common_.get()));
-  if (!L) throw std::runtime_error("CHOLMOD: out of memory copying the symbolic factor");
+  auto L = common_.own<cholmod_factor>();
+  if (!spare_.empty()) {
+    L = std::move(spare_.back());
+    spare_.pop_back();
+    spare_factor_bytes -= numeric_bytes(L.get());
+  } else {
+    L.reset(cholmod_copy_factor(symbolic_.get(), common_.get()));
+    if (!L) throw std::runtime_error("CHOLMOD: out of memory copying the symbolic factor");
+  }
   const int ok = cholmod_factorize(&A, L.get(), common_.get());
   if (!ok || common_->status != CHOLMOD_OK || L->minor < static_cast<size_t>(n_)) {
     const bool not_pd = common_->status == CHOLMOD_NOT_POSDEF || L->minor < static_cast<size_t>(n_);
@@ -141,7 +176,7 @@ CholeskyFactor::CholeskyFactor(std::shared_ptr<CholmodSolver> solver, cholmod_fa
 
 CholeskyFactor::~CholeskyFactor() {
   std::lock_guard<std::mutex> lock(solver_->mutex_);
-  L_.reset();
+  solver_->release(std::move(L_));
 }
 
 void CholeskyFactor::solve(const double* b, double* x, int nrhs) const {
@@ -162,10 +197,8 @@ void CholeskyFactor::solve(const double* b, double* x, int nrhs) const {
   std::memcpy(x, X->x, sizeof(double) * B.nzmax);
 }
 
-int64_t CholeskyFactor::bytes() const {
-  if (L_->is_super)
-    return static_cast<int64_t>(L_->xsize) * 8 + static_cast<int64_t>(L_->ssize) * 4;
-  return static_cast<int64_t>(L_->nzmax) * 12 + static_cast<int64_t>(L_->n) * 16;
-}
+int64_t CholeskyFactor::bytes() const { return numeric_bytes(L_.get()); }
+
+bool CholeskyFactor::supernodal() const { return L_->is_super != 0; }
 
 }  // namespace diffcloth

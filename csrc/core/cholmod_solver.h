@@ -38,6 +38,8 @@ class CholeskyFactor {
   void solve(const double* b, double* x, int nrhs = 1) const;
   // Bytes held by the numeric factor.
   int64_t bytes() const;
+  // Whether CHOLMOD took the supernodal factorization (else the simplicial one).
+  bool supernodal() const;
 
  private:
   std::shared_ptr<CholmodSolver> solver_;
@@ -64,6 +66,11 @@ class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
   // factorizations and solves run in parallel with this one's.
   std::shared_ptr<CholmodSolver> replica();
   int n() const { return n_; }
+  // Released numeric factors kept for the next factorizations (cholmod_solver.cpp).
+  int spare_factors() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return static_cast<int>(spare_.size());
+  }
   int64_t nnz() const { return static_cast<int64_t>(row_index_.size()); }
 
  private:
@@ -77,7 +84,12 @@ class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
   std::vector<double> values_;
   cholmod::Common<cholmod::Index::Int> common_;  // declared before the objects it frees
   cholmod::Ptr<cholmod_factor, cholmod::Index::Int> symbolic_;
+  // Numeric factors of released CholeskyFactors, factored into again by factorize (see
+  // kSpareFactorBytes in cholmod_solver.cpp).
+  std::vector<cholmod::Ptr<cholmod_factor, cholmod::Index::Int>> spare_;
   mutable std::mutex mutex_;  // CHOLMOD's common workspace is not reentrant
+  // Under mutex_: keeps L as a spare if the bound allows, else frees it.
+  void release(cholmod::Ptr<cholmod_factor, cholmod::Index::Int> L);
 };
 
 }  // namespace diffcloth

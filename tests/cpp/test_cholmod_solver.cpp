@@ -1,8 +1,10 @@
 // The sparse Cholesky of core/cholmod_solver.h: factor and solve, a matrix that is not
 // positive definite, factors that outlive the solver's last other owner, replicas that factor
-// at once on several threads with the same results.
+// at once on several threads with the same results, released factors factored into again with
+// the same bits as fresh ones.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <memory>
 #include <stdexcept>
 #include <thread>
@@ -34,6 +36,74 @@ struct Tridiagonal {
     return y;
   }
 };
+
+// A grid of m x m nodes with 3 unknowns each (as the cloth's systems), every node coupled to
+// its 8 neighbours by a full 3x3 block: diagonal blocks d I + 0.3 (1 - I), the others
+// -I - 0.1 (1 - I); positive definite for d > 10.2 (Gershgorin). Upper triangle by columns.
+// Its 27 entries per column take CHOLMOD's supernodal factorization at m = 20, the simplicial
+// one at m = 3.
+struct BlockGrid {
+  int n;
+  std::vector<int> col_ptr, row_index;
+  std::vector<double> values;
+  BlockGrid(int m, double d) : n(3 * m * m) {
+    col_ptr.push_back(0);
+    for (int j = 0; j < n; ++j) {
+      const int node = j / 3, jx = node % m, jy = node / m;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int ix = jx + dx, iy = jy + dy;
+          if (ix < 0 || ix >= m || iy < 0 || iy >= m) continue;
+          const int other = iy * m + ix;
+          for (int q = 0; q < 3; ++q) {
+            const int i = 3 * other + q;
+            if (i > j) continue;
+            const bool same = i % 3 == j % 3;
+            row_index.push_back(i);
+            values.push_back(other == node ? (same ? d : 0.3) : (same ? -1.0 : -0.1));
+          }
+        }
+      col_ptr.push_back(int(row_index.size()));
+    }
+  }
+};
+
+std::vector<double> solve_with(const std::shared_ptr<CholeskyFactor>& L, int n) {
+  std::vector<double> b(n), x(n);
+  for (int i = 0; i < n; ++i) b[i] = std::sin(0.37 * i) + 0.5;
+  L->solve(b.data(), x.data());
+  return x;
+}
+
+TEST(CholmodSolver, ReleasedFactorsAreFactoredIntoAgainWithTheSameBits) {
+  for (const int m : {3, 20}) {  // simplicial and supernodal
+    const BlockGrid A(m, 11.0), B(m, 15.0);
+    auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
+    auto fresh = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
+    auto first = solver->factorize(A.values.data());
+    EXPECT_EQ(first->supernodal(), m == 20);
+    EXPECT_EQ(solver->spare_factors(), 0);
+    first.reset();
+    EXPECT_EQ(solver->spare_factors(), 1);
+    const auto again = solver->factorize(B.values.data());  // into the released factor
+    EXPECT_EQ(solver->spare_factors(), 0);
+    EXPECT_EQ(solve_with(again, A.n), solve_with(fresh->factorize(B.values.data()), A.n));
+    EXPECT_EQ(solve_with(solver->factorize(A.values.data()), A.n),
+              solve_with(fresh->factorize(A.values.data()), A.n));
+  }
+}
+
+TEST(CholmodSolver, AReleasedFactorThatAFailedFactorizationTookIsFreed) {
+  const Tridiagonal bad(10, 1.0), good(10, 3.0);  // as in MatrixThatIsNotPositiveDefiniteThrows
+  auto solver = std::make_shared<CholmodSolver>(bad.n, bad.col_ptr, bad.row_index, true);
+  solver->factorize(good.values.data()).reset();
+  EXPECT_EQ(solver->spare_factors(), 1);
+  EXPECT_THROW(solver->factorize(bad.values.data()), std::runtime_error);
+  EXPECT_EQ(solver->spare_factors(), 0);
+  auto fresh = std::make_shared<CholmodSolver>(bad.n, bad.col_ptr, bad.row_index, true);
+  EXPECT_EQ(solve_with(solver->factorize(good.values.data()), good.n),
+            solve_with(fresh->factorize(good.values.data()), good.n));
+}
 
 TEST(CholmodSolver, FactorsAndSolvesSeveralRightHandSides) {
   const Tridiagonal A(50, 2.5);
