@@ -92,16 +92,6 @@ inline V load3(const double* p, int64_t i) { return V(p[3 * i], p[3 * i + 1], p[
 inline void add3(double* p, int64_t i, const V& a) {
   p[3 * i] += a.x, p[3 * i + 1] += a.y, p[3 * i + 2] += a.z;
 }
-// The coordinates of `count` vertices as dual variables offset.. offset + 3 count - 1.
-template <int N>
-inline void load_dual(const double* p, const int64_t* idx, int count, int offset,
-                      V3<Dual<N>>* out) {
-  for (int a = 0; a < count; ++a)
-    out[a] = V3<Dual<N>>(Dual<N>::variable(p[3 * idx[a]], offset + 3 * a),
-                         Dual<N>::variable(p[3 * idx[a] + 1], offset + 3 * a + 1),
-                         Dual<N>::variable(p[3 * idx[a] + 2], offset + 3 * a + 2));
-}
-
 // r = dt f - K v = dt f + c J v for one element of NV vertices: the element's part of b, with
 // K = -c J its local matrix (3 NV square, row-major).
 template <int NV>
