@@ -48,9 +48,10 @@ class SerialOpenMP {
 // next rollout's factorizations need as many of the same pattern. Factoring into a released
 // numeric factor (CHOLMOD refactors a numeric L in place, clearing each supernode first; the
 // same bits as into a copy of the symbolic one) saves allocating and paging in its memory:
-// on the wind scene at 32x32 (2.9 MB a factor) the forward on the tape took 10.9 ms a step
-// with fresh memory and 9.8 with memory reused. The spares of all solvers hold at most this
-// many bytes; a solver's are freed with it.
+// on the wind scene the forward on the tape took 0.83x (32x32, 2.9 MB a factor) and 0.90x
+// (64x64) of the time without it, the medians of benchmarks/bench_builds.py's 5 rounds
+// (docs/bench_builds_spares.json). The spares of all solvers hold at most this many bytes; a
+// solver's are freed with it.
 constexpr int64_t kSpareFactorBytes = int64_t{256} << 20;
 std::atomic<int64_t> spare_factor_bytes{0};
 
