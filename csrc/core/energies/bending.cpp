@@ -140,20 +140,15 @@ void assemble(const AssemblyContext& ctx) {
   const StepParameters& p = ctx.p;
   const double dt = p.dt;
   const double* v = ctx.v;
-  std::vector<double> hK(144 * t.num_hinges), hr(12 * t.num_hinges);
-  ctx.pfor(t.num_hinges, kElementGrain, [&](int64_t begin, int64_t end) {
-    for (int64_t h = begin; h < end; ++h) {
-      const HingeConst hc = hinge_const(t, p, h);
-      const double c = dt * (position_lead(p) + hinge_damping(t, p, h));
-      double force[12];
-      double* K = &hK[144 * h];
-      const int64_t* vi = &t.hinges[4 * h];
-      bend_element(ctx.x, ctx.geometry, vi, hc, c, force, K);
-      element_rhs<4>(K, force, vi, v, dt, &hr[12 * h]);
-    }
-  });
-  scatter_elements<4>(t.num_hinges, t.hinges.data(), ctx.system.hinge_block.data(), hK.data(),
-                      hr.data(), ctx.blocks, ctx.rhs);
+  assemble_elements<4>(ctx.pfor, t.num_hinges, t.hinges.data(), ctx.system.hinge_block.data(),
+                       ctx.blocks, ctx.rhs, [&](int64_t h, double* K, double* r) {
+                         const HingeConst hc = hinge_const(t, p, h);
+                         const double c = dt * (position_lead(p) + hinge_damping(t, p, h));
+                         double force[12];
+                         const int64_t* vi = &t.hinges[4 * h];
+                         bend_element(ctx.x, ctx.geometry, vi, hc, c, force, K);
+                         element_rhs<4>(K, force, vi, v, dt, r);
+                       });
 }
 
 void adjoint(const AdjointContext& ctx) {

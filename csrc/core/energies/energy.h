@@ -9,6 +9,7 @@
 // name, elements, assemble and adjoint) and one entry in DC_STEP_ENERGIES below.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <vector>
 
@@ -132,15 +133,56 @@ inline void scatter_elements(int64_t count, const int64_t* verts, const int64_t*
 // Elements per chunk of the parallel loops over elements.
 constexpr int64_t kElementGrain = 64;
 
+// The element loops below run in blocks of elements whose local results take about this many
+// bytes: a block is evaluated in parallel and added serially while its results are still in
+// cache, and the storage is one block's, not every element's. Kept for all elements, the
+// hinges' local matrices alone were 56 MB at 128x128, paged in afresh at every step: the wind
+// scene's assembly took 51-53 ms there, now 18-19 ms (Simulator.profile_step, 1 thread, both
+// builds by turns, 3 rounds; unchanged at 64x64).
+constexpr int64_t kElementBlockBytes = int64_t{512} << 10;
+
+inline int64_t elements_per_block(int64_t bytes_per_element) {
+  const int64_t chunks =
+      std::max<int64_t>(1, kElementBlockBytes / (bytes_per_element * kElementGrain));
+  return chunks * kElementGrain;
+}
+
 // Evaluates compute(e, out) for every element e in parallel, each into its own zeroed Out, then
-// add(e, out) serially in element order (so that the sums do not depend on the threads).
+// add(e, out) serially in element order (so that the sums do not depend on the threads), block
+// by block.
 template <class Out, class Compute, class Add>
 void map_elements(const ParallelFor& pfor, int64_t count, const Compute& compute, const Add& add) {
-  std::vector<Out> outs(count);
-  pfor(count, kElementGrain, [&](int64_t begin, int64_t end) {
-    for (int64_t e = begin; e < end; ++e) compute(e, outs[e]);
-  });
-  for (int64_t e = 0; e < count; ++e) add(e, outs[e]);
+  if (count <= 0) return;
+  const int64_t block = std::min(count, elements_per_block(sizeof(Out)));
+  std::vector<Out> outs(block);
+  for (int64_t first = 0; first < count; first += block) {
+    const int64_t n = std::min(block, count - first);
+    if (first > 0) std::fill(outs.begin(), outs.begin() + n, Out{});
+    pfor(n, kElementGrain, [&](int64_t begin, int64_t end) {
+      for (int64_t e = begin; e < end; ++e) compute(first + e, outs[e]);
+    });
+    for (int64_t e = 0; e < n; ++e) add(first + e, outs[e]);
+  }
+}
+
+// The assembly of an energy of NV-vertex elements: compute(e, K, r) writes element e's local
+// matrix K (3 NV square, row-major, every entry) and local vector r (3 NV) in parallel, and
+// scatter_elements adds them to A and b serially in element order, block by block.
+template <int NV, class Compute>
+void assemble_elements(const ParallelFor& pfor, int64_t count, const int64_t* verts,
+                       const int64_t* blk, double* blocks, double* rhs, const Compute& compute) {
+  if (count <= 0) return;
+  constexpr int64_t nd = 3 * NV;
+  const int64_t block = std::min(count, elements_per_block(8 * (nd * nd + nd)));
+  std::vector<double> K(nd * nd * block), r(nd * block);
+  for (int64_t first = 0; first < count; first += block) {
+    const int64_t n = std::min(block, count - first);
+    pfor(n, kElementGrain, [&](int64_t begin, int64_t end) {
+      for (int64_t e = begin; e < end; ++e) compute(first + e, &K[nd * nd * e], &r[nd * e]);
+    });
+    scatter_elements<NV>(n, verts + NV * first, blk + NV * NV * first, K.data(), r.data(), blocks,
+                         rhs);
+  }
 }
 
 // g[vi[a]] += local[a] over an element's NV vertices (3 coordinates each); nothing if g is null.

@@ -124,7 +124,6 @@ void face_strain_inputs(const ClothTopology& t, const double* x, int64_t f, V* x
   }
 }
 
-// Per face in parallel into local storage, scattered serially.
 // The faces.
 int64_t elements(const ClothTopology& t, const StepParameters& p) { return t.num_faces; }
 
@@ -134,22 +133,18 @@ void assemble(const AssemblyContext& ctx) {
   const double dt = p.dt;
   const double* x = ctx.x;
   const double* v = ctx.v;
-  std::vector<double> fK(81 * t.num_faces), fr(9 * t.num_faces);
-  ctx.pfor(t.num_faces, kElementGrain, [&](int64_t begin, int64_t end) {
-    for (int64_t f = begin; f < end; ++f) {
-      V xu, xv;
-      face_strain_inputs(t, x, f, &xu, &xv);
-      const int64_t mat = t.face_material[f];
-      const double c = dt * (position_lead(p) + p.damping[mat]);
-      double force[9];
-      double* K = &fK[81 * f];
-      stretch_element(&t.face_du[3 * f], &t.face_dv[3 * f], t.face_area[f], xu, xv,
-                      p.stretching + 24 * mat, p.stretching_grid, c, force, K);
-      element_rhs<3>(K, force, &t.faces[3 * f], v, dt, &fr[9 * f]);
-    }
-  });
-  scatter_elements<3>(t.num_faces, t.faces.data(), ctx.system.face_block.data(), fK.data(),
-                      fr.data(), ctx.blocks, ctx.rhs);
+  assemble_elements<3>(ctx.pfor, t.num_faces, t.faces.data(), ctx.system.face_block.data(),
+                       ctx.blocks, ctx.rhs, [&](int64_t f, double* K, double* r) {
+                         V xu, xv;
+                         face_strain_inputs(t, x, f, &xu, &xv);
+                         const int64_t mat = t.face_material[f];
+                         const double c = dt * (position_lead(p) + p.damping[mat]);
+                         double force[9];
+                         stretch_element(&t.face_du[3 * f], &t.face_dv[3 * f], t.face_area[f], xu,
+                                         xv, p.stretching + 24 * mat, p.stretching_grid, c, force,
+                                         K);
+                         element_rhs<3>(K, force, &t.faces[3 * f], v, dt, r);
+                       });
 }
 
 void adjoint(const AdjointContext& ctx) {
