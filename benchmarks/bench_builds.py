@@ -54,18 +54,25 @@ def check_checkout(checkout: Path) -> None:
 
 
 def run_bench_step(checkout: Path, sizes: list[int], steps: int, repeats: int,
-                   extra: list[str]) -> dict:
-    """One run of ``checkout``'s bench_step.py: its rows by mesh."""
+                   extra: list[str], drape: bool = False) -> dict:
+    """One run of ``checkout``'s bench_step.py (of this checkout's, importing ``checkout``'s
+    diffcloth, for the drape): its rows by mesh."""
+    script = (ROOT if drape else checkout) / "benchmarks" / "bench_step.py"
+    if drape:
+        extra = [*extra, "--drape", "--solvers", "direct"]
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, str(checkout / "benchmarks" / "bench_step.py"),
+        cmd = [sys.executable, str(script),
                "--sizes", *map(str, sizes), "--threads", "1", "--steps", str(steps),
                "--repeats", str(repeats), "--out", out, *extra]
         env = {**os.environ, "PYTHONPATH": str(checkout)}
         proc = subprocess.run(cmd, cwd=checkout, env=env, capture_output=True, text=True)
         if proc.returncode != 0:
             raise SystemExit(f"bench_step.py of {checkout} failed:\n{proc.stderr[-4000:]}")
-        rows = json.loads((Path(out) / "bench_step.json").read_text())["rows"]
-    return {r["mesh"]: {"forward_s": r["forward_s"], "backward_s": r["backward_s"]}
+        name = "bench_step_drape.json" if drape else "bench_step.json"
+        rows = json.loads((Path(out) / name).read_text())["rows"]
+    # the drape's end positions and gradient, summed: the two builds simulate the same motion
+    keep = ("forward_s", "backward_s", "x_sum", "grad_sum")
+    return {r["mesh"]: {k: r[k] for k in keep if k in r}
             for r in rows if r.get("solver", "direct") == "direct"}
 
 
@@ -82,6 +89,10 @@ def summarize(rounds: list[dict]) -> list[dict]:
             # the ratio per round, to show its spread
             row[f"{part}_ratios"] = [r["current"][mesh][f"{part}_s"] /
                                      r["baseline"][mesh][f"{part}_s"] for r in rounds]
+        for key in ("x_sum", "grad_sum"):
+            for build in ("baseline", "current"):
+                if key in rounds[0][build][mesh]:
+                    row[f"{build}_{key}"] = rounds[0][build][mesh][key]
         rows.append(row)
     return rows
 
@@ -95,19 +106,24 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3, help="bench_step's repeats per round")
     ap.add_argument("--rounds", type=int, default=3, help="runs of each build, by turns")
     ap.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
+    ap.add_argument("--drape", action="store_true",
+                    help="the sphere drape (forward with the tape and backward of steps 11 on) "
+                         "instead of the wind; this checkout's bench_step.py runs it on both "
+                         "builds, so the baseline needs no drape benchmark of its own")
     args = ap.parse_args(argv)
     baseline = args.baseline.resolve()
     for checkout in (baseline, ROOT):
         check_checkout(checkout)
     # this build's bench_step measures both linear solvers unless told; the baseline may have
     # only the direct one
-    current_extra = ["--solvers", "direct"]
+    current_extra = [] if args.drape else ["--solvers", "direct"]
     rounds = []
     for k in range(args.rounds):
         rounds.append({
-            "baseline": run_bench_step(baseline, args.sizes, args.steps, args.repeats, []),
+            "baseline": run_bench_step(baseline, args.sizes, args.steps, args.repeats, [],
+                                       args.drape),
             "current": run_bench_step(ROOT, args.sizes, args.steps, args.repeats,
-                                      current_extra)})
+                                      current_extra, args.drape)})
         print(f"round {k + 1} of {args.rounds} done", flush=True)
     rows = summarize(rounds)
     print(f"{'mesh':>8} {'fwd base':>9} {'fwd now':>8} {'ratio':>6} "
@@ -117,11 +133,17 @@ def main(argv=None):
               f"{1e3 * r['current_forward_s']:8.2f} {r['forward_ratio']:6.2f} "
               f"{1e3 * r['baseline_backward_s']:9.2f} {1e3 * r['current_backward_s']:8.2f} "
               f"{r['backward_ratio']:6.2f}")
+        if "current_x_sum" in r and "baseline_x_sum" in r:
+            print(f"{'':>8} end positions' sum {r['baseline_x_sum']:.12g} / "
+                  f"{r['current_x_sum']:.12g}, gradient's sum {r['baseline_grad_sum']:.6g} / "
+                  f"{r['current_grad_sum']:.6g} (baseline / this build)")
     payload = {"machine": machine_info(), "baseline": str(baseline),
                "baseline_commit": commit_of(baseline), "current_commit": commit_of(ROOT),
-               "steps": args.steps, "repeats": args.repeats, "threads": 1, "rows": rows,
+               "scene": "drape" if args.drape else "wind", "steps": args.steps,
+               "repeats": args.repeats, "threads": 1, "rows": rows,
                "rounds": rounds}
-    path = save_json((args.out or RESULTS) / "bench_builds.json", payload)
+    name = "bench_builds_drape.json" if args.drape else "bench_builds.json"
+    path = save_json((args.out or RESULTS) / name, payload)
     print(f"wrote {path}")
     return payload
 

@@ -65,12 +65,17 @@ def wind_scene(n: int) -> dc.Scene:
 
 
 def with_solver(scene: dc.Scene, solver: str) -> dc.Scene:
+    if solver == "direct":  # the default (and the only solve of builds before the setting)
+        return scene
     return dataclasses.replace(scene, model=dataclasses.replace(scene.model,
                                                                 linear_solver=solver))
 
 
 def counts_since(before: dict, backward: bool, steps: int) -> dict:
-    """Per step: factorizations, preconditioned solves and their iterations since ``before``."""
+    """Per step: factorizations, preconditioned solves and their iterations since ``before``
+    (nothing with a build that does not count them: ``before`` None)."""
+    if before is None:
+        return {}
     now = dc.ops.solver_totals(backward)
     d = {k: now[k] - before[k] for k in now}
     side = "backward" if backward else "forward"
@@ -79,6 +84,14 @@ def counts_since(before: dict, backward: bool, steps: int) -> dict:
             # the implicit contact's Newton directions count their iterations, not solves
             f"{side}_cg_per_step": d["cg_iterations"] / steps,
             f"{side}_fallbacks": d["fallbacks"]}
+
+
+def solver_totals():
+    """The solver counts forward and backward, or None from a build without them (the drape
+    runs on earlier builds too: benchmarks/bench_builds.py --drape)."""
+    if not hasattr(dc.ops, "solver_totals"):
+        return None, None
+    return dc.ops.solver_totals(False), dc.ops.solver_totals(True)
 
 
 def measure(n: int, threads: int, steps: int, repeats: int, solver: str = "direct") -> dict:
@@ -229,7 +242,7 @@ def measure_drape(n: int, solver: str, steps: int, skip: int = 10) -> dict:
             state = sim.step(state)
         start_v = state.v.clone().requires_grad_()
         state = dataclasses.replace(state, v=start_v)
-    totals = dc.ops.solver_totals(False), dc.ops.solver_totals(True)
+    totals = solver_totals()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         t0 = time.perf_counter()
@@ -261,12 +274,13 @@ def main_drape(args):
                 r[key + "_rounds"] = [x[key] for x in runs]
                 r[key] = statistics.median(r[key + "_rounds"])
             rows.append(r)
+            nan = float("nan")
             print(f"drape {r['mesh']} {solver:>6}: forward {1e3 * r['forward_s']:.1f} ms, "
                   f"backward {1e3 * r['backward_s']:.1f} ms; factorizations per step "
-                  f"{r['forward_factorizations_per_step']:.2f} / "
-                  f"{r['backward_factorizations_per_step']:.2f}, CG iterations per step "
-                  f"{r['forward_cg_per_step']:.1f} / {r['backward_cg_per_step']:.1f}",
-                  flush=True)
+                  f"{r.get('forward_factorizations_per_step', nan):.2f} / "
+                  f"{r.get('backward_factorizations_per_step', nan):.2f}, CG iterations per "
+                  f"step {r.get('forward_cg_per_step', nan):.1f} / "
+                  f"{r.get('backward_cg_per_step', nan):.1f}", flush=True)
     _ratios(rows)
     _save(args, "bench_step_drape.json", {"threads": args.threads[0], "rows": rows})
 

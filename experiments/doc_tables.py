@@ -893,6 +893,7 @@ RENDERERS = {
     "fold-seeds": (_fold_seeds, ("fold_seeds/fold_seeds.json",)),
     "bench_peers": (_peers, ()),
     "bench-builds": (_builds, ()),
+    "bench-builds-drape": (_builds, ()),
     "distributed-runs": (_distributed, ()),
     "estimation-batch": (_estimation_batch, ()),
     "damping-sweep": (_resting_gradients, ("stress/stress.json",)),

@@ -26,6 +26,29 @@ def test_this_checkout_against_itself_writes_both_builds_per_round(tmp_path, cap
     assert "4x4" in capsys.readouterr().out
 
 
+def test_the_drape_runs_this_checkouts_script_on_both_builds_and_keeps_the_motion(tmp_path,
+                                                                                   capsys):
+    bench = load_script("benchmarks", "bench_builds")
+    payload = bench.main(["--baseline", str(ROOT), "--drape", "--sizes", "4", "--steps", "1",
+                          "--repeats", "1", "--rounds", "1", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "bench_builds_drape.json").read_text())
+    assert data["scene"] == "drape" and data["rows"] == payload["rows"]
+    (row,) = data["rows"]
+    # the same code on both sides: the same motion and gradient
+    assert row["baseline_x_sum"] == row["current_x_sum"]
+    assert row["baseline_grad_sum"] == row["current_grad_sum"]
+    assert row["forward_ratio"] > 0 and row["backward_ratio"] > 0
+    assert "end positions' sum" in capsys.readouterr().out
+
+
+def test_the_drape_times_a_build_without_solver_counts(monkeypatch):
+    step = load_script("benchmarks", "bench_step")
+    monkeypatch.delattr(step.dc.ops, "solver_totals")
+    assert step.solver_totals() == (None, None)
+    row = step.measure_drape(4, "direct", steps=1, skip=1)
+    assert row["forward_s"] > 0 and "forward_factorizations_per_step" not in row
+
+
 def test_a_baseline_that_is_no_built_checkout_is_refused(tmp_path):
     bench = load_script("benchmarks", "bench_builds")
     with pytest.raises(SystemExit, match="not a diffcloth checkout"):
