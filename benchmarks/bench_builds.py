@@ -58,8 +58,8 @@ def run_bench_step(checkout: Path, sizes: list[int], steps: int, repeats: int,
     """One run of ``checkout``'s bench_step.py (of this checkout's, importing ``checkout``'s
     diffcloth, for the drape): its rows by mesh."""
     script = (ROOT if drape else checkout) / "benchmarks" / "bench_step.py"
-    if drape:
-        extra = [*extra, "--drape", "--solvers", "direct"]
+    if drape:  # this checkout's script on both builds: the same options for both
+        extra = ["--drape", "--solvers", "direct"]
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, str(script),
                "--sizes", *map(str, sizes), "--threads", "1", "--steps", str(steps),
@@ -116,7 +116,7 @@ def main(argv=None):
         check_checkout(checkout)
     # this build's bench_step measures both linear solvers unless told; the baseline may have
     # only the direct one
-    current_extra = [] if args.drape else ["--solvers", "direct"]
+    current_extra = ["--solvers", "direct"]
     rounds = []
     for k in range(args.rounds):
         rounds.append({

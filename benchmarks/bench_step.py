@@ -116,7 +116,7 @@ def measure(n: int, threads: int, steps: int, repeats: int, solver: str = "direc
         material.bending.requires_grad_(True)
         gc.collect()
         base = dc.ops.factor_memory()["bytes"]
-        totals = dc.ops.solver_totals(False), dc.ops.solver_totals(True)
+        totals = solver_totals()
         t0 = time.perf_counter()
         traj = sim.rollout(steps, state=start)
         t1 = time.perf_counter()

@@ -147,6 +147,14 @@ inline int64_t elements_per_block(int64_t bytes_per_element) {
   return chunks * kElementGrain;
 }
 
+// Runs body(first, n) over the consecutive blocks [first, first + n) of at most `block`
+// elements that cover [0, count), in order.
+template <class Body>
+void for_each_block(int64_t count, int64_t block, const Body& body) {
+  for (int64_t first = 0; first < count; first += block)
+    body(first, std::min(block, count - first));
+}
+
 // Evaluates compute(e, out) for every element e in parallel, each into its own zeroed Out, then
 // add(e, out) serially in element order (so that the sums do not depend on the threads), block
 // by block.
@@ -155,14 +163,13 @@ void map_elements(const ParallelFor& pfor, int64_t count, const Compute& compute
   if (count <= 0) return;
   const int64_t block = std::min(count, elements_per_block(sizeof(Out)));
   std::vector<Out> outs(block);
-  for (int64_t first = 0; first < count; first += block) {
-    const int64_t n = std::min(block, count - first);
+  for_each_block(count, block, [&](int64_t first, int64_t n) {
     if (first > 0) std::fill(outs.begin(), outs.begin() + n, Out{});
     pfor(n, kElementGrain, [&](int64_t begin, int64_t end) {
       for (int64_t e = begin; e < end; ++e) compute(first + e, outs[e]);
     });
     for (int64_t e = 0; e < n; ++e) add(first + e, outs[e]);
-  }
+  });
 }
 
 // The assembly of an energy of NV-vertex elements: compute(e, K, r) writes element e's local
@@ -175,14 +182,13 @@ void assemble_elements(const ParallelFor& pfor, int64_t count, const int64_t* ve
   constexpr int64_t nd = 3 * NV;
   const int64_t block = std::min(count, elements_per_block(8 * (nd * nd + nd)));
   std::vector<double> K(nd * nd * block), r(nd * block);
-  for (int64_t first = 0; first < count; first += block) {
-    const int64_t n = std::min(block, count - first);
+  for_each_block(count, block, [&](int64_t first, int64_t n) {
     pfor(n, kElementGrain, [&](int64_t begin, int64_t end) {
       for (int64_t e = begin; e < end; ++e) compute(first + e, &K[nd * nd * e], &r[nd * e]);
     });
     scatter_elements<NV>(n, verts + NV * first, blk + NV * NV * first, K.data(), r.data(), blocks,
                          rhs);
-  }
+  });
 }
 
 // g[vi[a]] += local[a] over an element's NV vertices (3 coordinates each); nothing if g is null.
