@@ -3,10 +3,11 @@ meshes, stepped together (:class:`BatchSimulator`).
 
 The scenes may differ in everything else the step reads: materials and the other
 :class:`~diffcloth.Parameters`, states, controls, obstacle and handle motions, wind. Each step
-gathers the scenes' inputs as a :class:`~diffcloth.Simulator` does, solves all the implicit
-steps in one call of :func:`diffcloth.ops.implicit_step_batch` (the scenes in parallel on
-torch's threads, sharing the mesh's symbolic analysis), then runs each scene's collision
-response (in a thread pool when torch has more than one thread). Every scene's result, forward
+gathers the scenes' inputs as a :class:`~diffcloth.Simulator` does, finds all the scenes'
+proximity pairs in one call of :func:`diffcloth.ops.proximity_pairs_batch` and solves all the
+implicit steps in one call of :func:`diffcloth.ops.implicit_step_batch` (in both the scenes
+run in parallel on torch's threads; the steps share the mesh's symbolic analysis), then runs
+each scene's collision response (in a thread pool when torch has more than one thread). Every scene's result, forward
 and gradient, is that of its own :class:`~diffcloth.Simulator` run on one thread, bit for bit.
 
 Representation: a batch of states is a list of ``B`` :class:`~diffcloth.State` (each with its
@@ -34,6 +35,7 @@ import torch
 
 from . import ops
 from . import state as _states
+from .diagnostics import DivergenceGuard
 from .scene import Scene
 from .simulator import Simulator
 from .state import Control, Parameters, State, StepStatus
@@ -43,6 +45,44 @@ __all__ = ["BatchSimulator"]
 # the model's tensors that make the cloth mesh (all must be equal across a batch)
 _MESH = ("faces", "face_material", "dm_inv", "face_area", "hinges", "hinge_material",
          "hinge_data", "x0")
+
+
+# the scalars of the step that the scenes of a batch must share (each model has its own key)
+_CHECKED_SCALARS = tuple(n for n in ops.STEP_SCALARS if n != "topology_key")
+
+
+def _rows_of(parts: list[torch.Tensor]) -> torch.Tensor | None:
+    """The ``(B, ...)`` tensor whose rows ``parts`` are, in order, or ``None``."""
+    base = parts[0]._base
+    if (base is None or base.shape[0] != len(parts) or not base.is_contiguous()
+            or base.shape[1:] != parts[0].shape):
+        return None
+    step = base.stride(0)
+    for i, p in enumerate(parts):
+        if p._base is not base or p.storage_offset() != base.storage_offset() + i * step:
+            return None
+    return base
+
+
+def _stacked(parts: list[torch.Tensor], name: str, cache: dict | None) -> torch.Tensor:
+    """``torch.stack(parts)``, or the same values without the copy (see ``_stack``)."""
+    if cache is None:
+        return torch.stack(parts)
+    if name in ("x", "v") and not parts[0].requires_grad:
+        rows = _rows_of(parts)  # no graph: the gradients' sums keep the order of a stack
+        if rows is not None:
+            return rows
+    kept = cache.get(name)
+    if (kept is not None and len(kept[0]) == len(parts)
+            and all(p is q and p._version == w and not p.requires_grad
+                    for p, q, w in zip(parts, kept[0], kept[1]))):
+        return kept[2]
+    out = torch.stack(parts)
+    if out.requires_grad:  # a graph of this step: not reused
+        cache.pop(name, None)
+    else:
+        cache[name] = (parts, [p._version for p in parts], out)
+    return out
 
 
 def _differs(a, b) -> bool:
@@ -121,6 +161,7 @@ class BatchSimulator:
         _check_shared(self.simulators)
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
         self._pool_size = 0
+        self._stack_cache: dict = {}  # the last step's stacked inputs (_stack)
 
     @property
     def batch_size(self) -> int:
@@ -235,15 +276,24 @@ class BatchSimulator:
                 except (TypeError, ValueError) as e:
                     raise type(e)(f"scene {b}: {e}") from e
             obs_end = sim.obstacles.end(controls[b], state.time + sim.dt)
-            args, seconds = sim.step_inputs.build(state, controls[b], params[b], obs_end)
+            args, _ = sim.step_inputs.build(state, controls[b], params[b], obs_end,
+                                            find_proximity=False)
             live.append(b)
-            inputs.append((state, obs_end, args, seconds))
+            inputs.append((state, obs_end, args))
         if not live:
             return out
+        scene_args = [a for _, _, a in inputs]
+        stacked = self._stack(scene_args, self._stack_cache)
+        found = [0] * len(live), [0.0] * len(live)
+        if sims[live[0]].step_inputs.proximity:  # all scenes' pairs in one call
+            pv, pk, ps, count, seconds = sims[live[0]].step_inputs.batch_proximity(
+                stacked["x"], scene_args)
+            stacked.update(proximity_verts=pv, proximity_kind=pk, proximity_stiffness=ps,
+                           proximity_count=count)
+            found = count.tolist(), seconds.tolist()
         t1 = time.perf_counter()
         x_new, v_new, codes, info = ops.implicit_step_batch(
-            **self._stack([a for _, _, a, _ in inputs]), keep_factor=self.keep_factors,
-            return_info=True)
+            **stacked, keep_factor=self.keep_factors, return_info=True)
         solve_seconds = time.perf_counter() - t1
         codes = codes.tolist()
         responses = {}
@@ -262,9 +312,10 @@ class BatchSimulator:
 
             responses = dict(zip(tasks, self._map(respond, tasks), strict=True))
         for i, b in enumerate(live):
-            state, obs_end, args, seconds = inputs[i]
-            out[b] = self._finish(b, i, state, obs_end, args, seconds, solve_seconds, codes[i],
-                                  info, x_new[i], v_new[i], responses.get(i))
+            state, obs_end, args = inputs[i]
+            out[b] = self._finish(b, i, state, obs_end, args, found[0][i], found[1][i],
+                                  solve_seconds, codes[i], info, x_new[i], v_new[i],
+                                  responses.get(i))
         self._check_divergence([(b, inputs[i][0]) for i, b in enumerate(live)
                                 if not out[b].status.error], out, params)
         return out
@@ -272,12 +323,14 @@ class BatchSimulator:
     def _check_divergence(self, steps: list, out: list[State], params: list[Parameters]):
         """Each scene's divergence guard (:class:`~diffcloth.diagnostics.DivergenceGuard`) on
         its step ``(b, start state)`` to ``out[b]``."""
-        for b, state in steps:
-            self.simulators[b]._divergence.check(state, out[b], params[b], stacklevel=5)
+        guards = [self.simulators[b]._divergence for b, _ in steps]
+        DivergenceGuard.check_batch(guards, [(state, out[b]) for b, state in steps],
+                                    [params[b] for b, _ in steps], stacklevel=5)
 
-    def _finish(self, b, i, state, obs_end, args, proximity_seconds, solve_seconds, code, info,
-                x_new, v_new, response) -> State:
-        """Scene ``b``'s new state (row ``i`` of the batched solve)."""
+    def _finish(self, b, i, state, obs_end, args, proximity, proximity_seconds, solve_seconds,
+                code, info, x_new, v_new, response) -> State:
+        """Scene ``b``'s new state (row ``i`` of the batched solve, with ``proximity``
+        constraints found in ``proximity_seconds``)."""
         sim = self.simulators[b]
         t_next = state.time + sim.dt
         if code != 0 or isinstance(response, RuntimeError):
@@ -293,8 +346,7 @@ class BatchSimulator:
             x_new, v_new, status, contacts, moved = response
             if moved and lagged:
                 geometry = x_new
-        status.record_solve(info.reports[i], int(args["proximity_kind"].shape[0]),
-                            proximity_seconds, solve_seconds)
+        status.record_solve(info.reports[i], proximity, proximity_seconds, solve_seconds)
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
                     status=status, geometry_x=geometry, contacts=contacts)
         if sim.check_intersections:
@@ -323,21 +375,24 @@ class BatchSimulator:
         return list(self._pool.map(run, items))
 
     @staticmethod
-    def _stack(scene_args: list[dict]) -> dict:
+    def _stack(scene_args: list[dict], cache: dict | None = None) -> dict:
         """The arguments of :func:`diffcloth.ops.implicit_step_batch` from each scene's of
         :func:`diffcloth.ops.implicit_step`: the mesh data once, the rest stacked, the
-        proximity rows padded (``proximity_count``)."""
+        proximity rows padded (``proximity_count``). With a ``cache`` (a dict kept between
+        calls), an input whose scenes pass the very tensors of the last call, unchanged and
+        without a graph (the parameters, a resting obstacle, no force), reuses its stack, and
+        positions without a graph that are the rows of one ``(B, n, 3)`` tensor (the last
+        batched step's) are that tensor."""
         first = scene_args[0]
-        for name in ops.STEP_SCALARS:
-            if name == "topology_key":  # each model's own key; the mesh is checked equal
-                continue
-            for b, a in enumerate(scene_args[1:], start=1):
-                if a[name] != first[name]:
-                    raise ValueError(f"scene {b}: its step's {name} ({a[name]}) differs from "
-                                     f"scene 0's ({first[name]})")
+        scalars = tuple(first[name] for name in _CHECKED_SCALARS)
+        for b, a in enumerate(scene_args[1:], start=1):
+            if tuple(a[name] for name in _CHECKED_SCALARS) != scalars:
+                name = next(n for n in _CHECKED_SCALARS if a[n] != first[n])
+                raise ValueError(f"scene {b}: its step's {name} ({a[name]}) differs from "
+                                 f"scene 0's ({first[name]})")
         nodes = first["handle_nodes"]
         for b, a in enumerate(scene_args[1:], start=1):
-            if _differs(a["handle_nodes"], nodes):
+            if a["handle_nodes"] is not nodes and _differs(a["handle_nodes"], nodes):
                 raise ValueError(f"scene {b}: its active handle nodes differ from scene 0's")
         out = {name: first[name] for name in ops.STEP_SCALARS}
         counts = [int(a["proximity_kind"].shape[0]) for a in scene_args]
@@ -350,7 +405,7 @@ class BatchSimulator:
             if name.startswith("proximity_") and top:
                 parts = [torch.cat([p, p.new_zeros((top - p.shape[0], *p.shape[1:]))])
                          if p.shape[0] < top else p for p in parts]
-            out[name] = torch.stack(parts)
+            out[name] = _stacked(parts, name, cache)
         out["proximity_count"] = torch.tensor(counts, dtype=torch.long)
         return out
 
@@ -419,4 +474,5 @@ class BatchSimulator:
         batch.keep_factors = sims[0].keep_factors
         batch.simulators = sims
         batch._pool, batch._pool_size = None, 0
+        batch._stack_cache = {}
         return batch

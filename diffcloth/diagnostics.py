@@ -73,6 +73,29 @@ class DivergenceGuard:
         self.mass = float(self.masses.sum())
         self.warned = False
 
+    @staticmethod
+    def check_batch(guards: list[DivergenceGuard], steps: list, params: list[Parameters],
+                    stacklevel: int = 2) -> None:
+        """:meth:`check` of several simulators' steps (``steps``: ``(start, new)`` state pairs,
+        one per guard, all of one mesh; ``params`` theirs): the motions and kinetic energies of
+        all of them in one pass, and :meth:`check` itself for the steps that come within half
+        of a limit (so the decision is :meth:`check`'s, to the last bit)."""
+        if not steps:
+            return
+        arrays = [np.stack([getattr(pair[k], name).detach().numpy() for pair in steps])
+                  for k, name in ((0, "x"), (1, "x"), (0, "v"), (1, "v"))]
+        x0, x1, v0, v1 = arrays
+        masses = np.stack([g._masses for g in guards])
+        d = x1 - x0
+        moved = np.sqrt(np.max(np.einsum("bij,bij->bi", d, d), axis=1))
+        ke0 = 0.5 * np.einsum("bi,bij,bij->b", masses, v0, v0)
+        ke1 = 0.5 * np.einsum("bi,bij,bij->b", masses, v1, v1)
+        size = np.maximum([g.size for g in guards], 1e-3)
+        floor = np.array([g.mass for g in guards]) * 9.8 * size
+        near = (moved > 0.5 * size) | (ke1 > 0.5e3 * np.maximum(ke0, floor))
+        for i in np.flatnonzero(near | ~np.isfinite(moved) | ~np.isfinite(ke1)):
+            guards[i].check(*steps[i], params[i], stacklevel=stacklevel + 1)
+
     def check(self, state: State, new: State, params: Parameters, stacklevel: int = 2) -> None:
         """Check the step from ``state`` to ``new`` (with ``params``), marking ``new.status``."""
         # in NumPy: a few operations on small arrays, each far cheaper than a tensor operation

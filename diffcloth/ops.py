@@ -313,6 +313,50 @@ def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_a
                                 bool(reuse_trees), bool(continuous), aliases)
 
 
+
+@torch.library.register_fake("diffcloth::proximity_pairs")
+def _proximity_pairs_fake(x, *args):
+    # The number of pairs depends on the positions.
+    count = torch.library.get_ctx().new_dynamic_size()
+    return (x.new_empty((count, 4), dtype=torch.long), x.new_empty((count,), dtype=torch.long),
+            x.new_empty((count,)))
+
+
+@torch.library.register_fake("diffcloth::proximity_pairs_batch")
+def _proximity_pairs_batch_fake(x, *args):
+    b, count = x.shape[0], torch.library.get_ctx().new_dynamic_size()
+    return (x.new_empty((b, count, 4), dtype=torch.long),
+            x.new_empty((b, count), dtype=torch.long), x.new_empty((b, count)),
+            x.new_empty((b,), dtype=torch.long))
+
+def proximity_pairs_batch(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area,
+                          edge_area, repulsion_thickness: float, obstacles=None,
+                          self_pairs: bool = True, absolute: bool = False,
+                          reuse_trees: bool = True, continuous: bool = False, aliases=None):
+    """:func:`proximity_pairs` of ``B`` scenes of one mesh in one call: ``x`` and
+    ``geometry_x`` ``(B, n, 3)``, ``obstacles`` ``None`` or ``(obstacle_x (B, O, 3), faces,
+    edges, edge_faces)``, ``aliases`` ``None`` or ``(B, n)`` (a row ``0, 1, ..., n - 1``: that
+    scene has none); the mesh data and the options shared. The scenes run in parallel on
+    torch's threads.
+
+    Returns ``(verts (B, P, 4), kind (B, P), area (B, P), count (B,) int64, seconds (B,))``:
+    scene ``b``'s rows ``[:count[b]]`` are what :func:`proximity_pairs` gives it, the rest
+    zero padding (``P`` the most pairs of a scene); ``seconds`` each scene's search time.
+    """
+    if obstacles is None:
+        ox = torch.zeros((x.shape[0] if x.dim() == 3 else 1, 0, 3), dtype=x.dtype)
+        of = torch.zeros((0, 3), dtype=torch.long)
+        oe = torch.zeros((0, 2), dtype=torch.long)
+        oef = torch.zeros((0, 2), dtype=torch.long)
+    else:
+        ox, of, oe, oef = obstacles
+    out = _ops.proximity_pairs_batch(x.detach(), geometry_x.detach(), faces, edges, edge_faces,
+                                     face_area, vertex_area, edge_area, ox.detach(), of, oe, oef,
+                                     float(repulsion_thickness), bool(self_pairs),
+                                     bool(absolute), bool(reuse_trees), bool(continuous), aliases)
+    seconds = torch.tensor(_ops.proximity_pairs_batch_last_seconds(), dtype=torch.float64)
+    return (*out, seconds)
+
 # --- the batched step ---------------------------------------------------------------------------
 # The statuses of a scene in implicit_step_batch, by code (0: "ok").
 BATCH_STATUSES = tuple(_ops.implicit_step_batch_statuses())

@@ -91,11 +91,13 @@ class StepInputs:
         return {"assembly": asm, "factorization": fac, "solve": sol}
 
     def build(self, state: State, control: Control, params: Parameters,
-              obs_end: torch.Tensor | None = None) -> tuple[dict, float]:
+              obs_end: torch.Tensor | None = None,
+              find_proximity: bool = True) -> tuple[dict, float]:
         """The keyword arguments of :func:`diffcloth.ops.implicit_step` for a step from
         ``state`` (float64, checked, like ``control`` and ``params``) with the obstacles at
         ``obs_end`` at its end, and the seconds spent finding the proximity pairs (0 without
-        them)."""
+        them). ``find_proximity=False`` leaves the proximity rows empty (a batch finds them
+        for all its scenes in one call, :meth:`batch_proximity`)."""
         m, dt = self.model, self.scene.dt
         force = control.external_force
         if force is None:
@@ -112,7 +114,7 @@ class StepInputs:
         geometry = self.geometry(state)
         obstacle_x, obstacle_v = self.obstacles.motion(state, obs_end, dt)
         seconds = 0.0
-        if self.proximity:
+        if self.proximity and find_proximity:
             obstacles = None
             if self.obstacle_pairs:
                 obstacles = (obstacle_x, self.obstacles.faces, *self.obstacles.edges)
@@ -146,3 +148,31 @@ class StepInputs:
             newton_iterations=self.newton_iterations, newton_tol=self.newton_tol,
         )
         return args, seconds
+
+    def batch_proximity(self, x: torch.Tensor, scene_args: list[dict]):
+        """The proximity rows of the steps of a batch of scenes that share this one's mesh,
+        options and contact settings (:class:`~diffcloth.BatchSimulator`): ``x`` ``(B, n, 3)``
+        their positions and ``scene_args`` their :meth:`build` arguments (without the rows).
+        Returns ``(verts (B, P, 4), kind (B, P), stiffness (B, P), count (B,), seconds (B,))``,
+        each scene's rows those :meth:`build` finds for it, padded
+        (:func:`diffcloth.ops.proximity_pairs_batch`)."""
+        m, magic, options = self.model, self.scene.magic, self.scene.model
+        geometry = torch.stack([a["geometry_x"] if a["geometry_x"].shape[0] else a["x"]
+                                for a in scene_args]) if options.lagged_geometry else x
+        obstacles = None
+        if self.obstacle_pairs:
+            obstacles = (torch.stack([a["obstacle_x"] for a in scene_args]),
+                         self.obstacles.faces, *self.obstacles.edges)
+        aliases = None
+        if m.aliases is not None:
+            rows = [seams.collision_aliases(a["x"], m.aliases, m.alias_tolerance)
+                    for a in scene_args]
+            if any(r is not None for r in rows):
+                identity = torch.arange(m.num_vertices)
+                aliases = torch.stack([identity if r is None else r for r in rows])
+        pv, pk, pa, count, seconds = ops.proximity_pairs_batch(
+            x, geometry, m.faces, m.proximity_edges, m.proximity_edge_faces, m.face_area,
+            m.vertex_area, m.edge_area, float(magic.repulsion_thickness), obstacles=obstacles,
+            self_pairs=self.self_pairs, absolute=options.degenerate_pairs == "absolute",
+            continuous=options.proximity_pairs == "continuous", aliases=aliases)
+        return pv, pk, pa * float(magic.collision_stiffness), count, seconds

@@ -327,3 +327,195 @@ def test_readme_batches_snippet_runs():
     exec(compile(code, "README.md (Batches)", "exec"), namespace)
     assert namespace["traj"].shape[:2] == (2, 4)
     assert torch.isfinite(namespace["density"].grad).all()
+
+
+# --- the batched proximity pairs ----------------------------------------------------------------
+def _throw_states(count=3, steps=12):
+    """``count`` states of the throw scene (its cloth on the table, pushed differently)."""
+    from diffcloth.envs.basket_throw import build_scene
+
+    sim = dc.Simulator(build_scene(8))
+    out = []
+    for k in range(count):
+        state = sim.reset()
+        push = torch.zeros(sim.num_vertices, 3, dtype=D)
+        push[:, 0] = -0.02 * k  # the cloth slides on the table, within its repulsion
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            for _ in range(steps + 4 * k):
+                state = sim.step(state, push)
+        out.append(state)
+    return sim, out
+
+
+def _proximity_inputs(sim, states):
+    m = sim.model
+    ox = states[0].obstacle_x  # the obstacles do not move
+    return m, ox, dict(faces=m.faces, edges=m.proximity_edges, edge_faces=m.proximity_edge_faces,
+                       face_area=m.face_area, vertex_area=m.vertex_area, edge_area=m.edge_area,
+                       repulsion_thickness=5e-3)
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_proximity_batch_op_equals_single_calls(continuous):
+    sim, states = _throw_states()
+    m, ox, kw = _proximity_inputs(sim, states)
+    obstacles = (ox, sim.obstacles.faces, *sim.obstacles.edges)
+    n = m.num_vertices
+    aliases = [None, None, torch.arange(n)]
+    aliases[1] = torch.arange(n)
+    aliases[1][1] = 0  # vertex 1 an alias of vertex 0 in scene 1 alone
+    x = torch.stack([s.x for s in states])
+    torch.set_num_threads(2)  # the scenes in parallel: the same pairs
+    pv, pk, pa, count, seconds = ops.proximity_pairs_batch(
+        x, x, **kw, obstacles=(ox.expand(3, -1, -1), *obstacles[1:]), continuous=continuous,
+        aliases=torch.stack([torch.arange(n) if a is None else a for a in aliases]))
+    torch.set_num_threads(1)
+    assert pv.shape[:2] == pk.shape == pa.shape and count.dtype == torch.long
+    assert bool((seconds >= 0).all())
+    for b, s in enumerate(states):
+        one = ops.proximity_pairs(s.x, s.x, **kw, obstacles=obstacles, continuous=continuous,
+                                  aliases=aliases[b])
+        c = int(count[b])
+        assert c == one[0].shape[0] and c > 0
+        assert torch.equal(pv[b, :c], one[0]) and torch.equal(pk[b, :c], one[1])
+        assert torch.equal(pa[b, :c], one[2])
+        assert not bool(pa[b, c:].any())  # the padding
+    assert len(set(count.tolist())) > 1  # scenes of different pair counts
+
+
+def test_proximity_batch_op_bad_inputs():
+    sim, states = _throw_states(count=2, steps=2)
+    m, ox, kw = _proximity_inputs(sim, states)
+    x = torch.stack([s.x for s in states])
+    obstacles = (ox.expand(2, -1, -1), sim.obstacles.faces, *sim.obstacles.edges)
+    with pytest.raises(ValueError, match=r"x: expected shape \(B, n, 3\)"):
+        ops.proximity_pairs_batch(x[0], x[0], **kw)
+    with pytest.raises(ValueError, match=r"geometry_x: expected shape \(2, 81, 3\)"):
+        ops.proximity_pairs_batch(x, x[:1], **kw)
+    with pytest.raises(ValueError, match=r"obstacle_x: expected shape \(2, \*, 3\)"):
+        ops.proximity_pairs_batch(x, x, **kw, obstacles=(ox, *obstacles[1:]))
+    bad = x.clone()
+    bad[1, 3, 0] = float("nan")
+    with pytest.raises(ValueError, match="x contains NaN or Inf"):
+        ops.proximity_pairs_batch(bad, x, **kw)
+    with pytest.raises(TypeError, match="x: expected dtype Double"):
+        ops.proximity_pairs_batch(x.float(), x, **kw)
+    with pytest.raises(ValueError, match=r"aliases: expected shape \(2, 81\)"):
+        ops.proximity_pairs_batch(x, x, **kw, aliases=torch.arange(81))
+    rows = torch.arange(81).repeat(2, 1)
+    rows[1, 5] = 200
+    with pytest.raises(ValueError, match="aliases: entry 5 is 200"):
+        ops.proximity_pairs_batch(x, x, **kw, aliases=rows)
+    with pytest.raises(ValueError, match="repulsion_thickness"):
+        ops.proximity_pairs_batch(x, x, **{**kw, "repulsion_thickness": 0.0})
+
+
+def test_throw_batch_equals_separate_runs():
+    """The throw (proximity pairs, obstacles, self-collision): the batch's pairs, found in one
+    call for all scenes, give each scene the steps of its own simulator, bit for bit."""
+    from diffcloth.envs.basket_throw import build_scene
+
+    scenes = [build_scene(8) for _ in range(3)]
+    batch = dc.BatchSimulator(scenes)
+    sims = [dc.Simulator(s) for s in scenes]
+    pushes = []
+    for k in range(3):
+        p = torch.zeros(batch.num_vertices, 3, dtype=D)
+        p[:, 2], p[:, 1] = 0.25 + 0.1 * k, 0.05 * k
+        pushes.append(p)
+    states_b, states_s = batch.reset(), [s.reset() for s in sims]
+    pairs = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for k in range(40):
+            ctl = pushes if k < 20 else None
+            torch.set_num_threads(2)
+            states_b = batch.step(states_b, ctl)
+            torch.set_num_threads(1)
+            states_s = [sim.step(s, None if ctl is None else ctl[b])
+                        for b, (sim, s) in enumerate(zip(sims, states_s, strict=True))]
+            for sb, ss in zip(states_b, states_s, strict=True):
+                assert torch.equal(sb.x, ss.x) and torch.equal(sb.v, ss.v)
+                assert sb.status.proximity == ss.status.proximity
+                pairs += sb.status.proximity
+    assert pairs > 0
+
+
+def test_divergence_check_batch_decides_as_check():
+    """DivergenceGuard.check_batch marks exactly the steps that check marks, near the limits
+    too (a vertex moved just under and just over the cloth's size, a kinetic energy just
+    under and over a thousandfold)."""
+    from diffcloth.diagnostics import DivergenceGuard
+
+    sims = [dc.Simulator(s) for s in wind_batch()]
+    start = sims[0].reset()
+    g = sims[0]._divergence
+    steps = []
+    for moved in (0.0, 0.99 * g.size, 1.01 * g.size):
+        x = start.x.clone()
+        x[0, 0] += moved
+        steps.append((start, dataclasses.replace(start, x=x)))
+    floor = g.mass * 9.8 * max(g.size, 1e-3)
+    for factor in (0.99e3, 1.01e3):
+        speed = (2 * factor * floor / g.mass) ** 0.5  # kinetic energy factor * floor
+        v = torch.full_like(start.v, speed / 3 ** 0.5)
+        steps.append((start, dataclasses.replace(start, v=v)))
+    bad = start.x.clone()
+    bad[1, 1] = float("nan")
+    steps.append((start, dataclasses.replace(start, x=bad)))
+    params = [sims[0].parameters()] * len(steps)
+
+    def marks(run):
+        out = [(a, dataclasses.replace(b, status=dc.StepStatus())) for a, b in steps]
+        guards = [DivergenceGuard(sims[0].scene, sims[0].model.x0, sims[0].vertex_masses())
+                  for _ in steps]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            run(guards, out)
+        return [b.status.diverging for _, b in out]
+
+    single = marks(lambda gs, out: [gd.check(a, b, p) for gd, (a, b), p in
+                                    zip(gs, out, params, strict=True)])
+    batched = marks(lambda gs, out: DivergenceGuard.check_batch(gs, out, params))
+    assert single == [False, False, True, False, True, False] == batched
+
+
+def test_stack_reuses_only_unchanged_inputs():
+    """The batch's stacked inputs kept between steps: reused for the same tensors unchanged,
+    stacked anew after an in-place change or once a tensor requires grad (its gradient
+    reaches it), and positions that are one tensor's rows passed as that tensor."""
+    from diffcloth.batch import _stacked
+
+    cache = {}
+    a, b = torch.ones(3, dtype=D), torch.zeros(3, dtype=D)
+    first = _stacked([a, b], "density", cache)
+    assert _stacked([a, b], "density", cache) is first
+    assert _stacked([a, b.clone()], "density", cache) is not first  # another tensor
+    again = _stacked([a, b], "density", cache)
+    b.add_(1.0)  # changed in place
+    changed = _stacked([a, b], "density", cache)
+    assert changed is not again and torch.equal(changed[1], b)
+    b.requires_grad_(True)
+    with_grad = _stacked([a, b], "density", cache)
+    assert with_grad.requires_grad
+    (g,) = torch.autograd.grad(with_grad.sum(), b)
+    assert torch.equal(g, torch.ones(3, dtype=D))
+    rows = torch.randn(2, 4, 3, dtype=D)
+    assert _stacked([rows[0], rows[1]], "x", cache) is rows
+    assert _stacked([rows[1], rows[0]], "x", cache) is not rows  # not in order
+    assert torch.equal(_stacked([rows[1], rows[0]], "x", cache), rows.flip(0))
+
+
+def test_proximity_ops_opcheck():
+    sim, states = _throw_states(count=2, steps=2)
+    m, ox, kw = _proximity_inputs(sim, states)
+    of, oe, oef = sim.obstacles.faces, *sim.obstacles.edges
+    x = torch.stack([s.x for s in states])
+    mesh = (kw["faces"], kw["edges"], kw["edge_faces"], kw["face_area"], kw["vertex_area"],
+            kw["edge_area"])
+    torch.library.opcheck(torch.ops.diffcloth.proximity_pairs.default,
+                          (x[0], x[0], *mesh, ox, of, oe, oef, 5e-3, True, False))
+    torch.library.opcheck(torch.ops.diffcloth.proximity_pairs_batch.default,
+                          (x, x, *mesh, ox.expand(2, -1, -1).contiguous(), of, oe, oef, 5e-3,
+                           True, False))

@@ -111,11 +111,16 @@ void check_scalar(double value, const char* name, InputCheck check) {
 
 }  // namespace
 
-void check_args(Args& a) {
+#define DC_TOPOLOGY_KIND_State false
+#define DC_TOPOLOGY_KIND_Topology true
+#define DC_TOPOLOGY_KIND_Array false
+#define DC_TOPOLOGY_KIND_Value false
+void check_args(Args& a, bool topology_values) {
   Sizes s;
 #define DC_CHECK_TENSOR(name, diff, kind, ctype, shape, check, doc)               \
   check_tensor(a.name, #name, c10::CppTypeToScalarType<ctype>::value, shape, &s); \
-  check_values(a.name, #name, InputCheck::check, s);
+  if (topology_values || !DC_TOPOLOGY_KIND_##kind)                                \
+    check_values(a.name, #name, InputCheck::check, s);
 #define DC_CHECK_SCALAR(name, ctype, stype, kind, check, doc) \
   check_scalar(static_cast<double>(a.name), #name, InputCheck::check);
   DC_STEP_TENSORS(DC_CHECK_TENSOR)

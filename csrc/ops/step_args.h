@@ -36,8 +36,9 @@ struct Args {
 #undef DC_FIELD_SCALAR
 
 // Every input against its row (device, dtype, shape, values) and the rules between them;
-// makes the tensors contiguous.
-void check_args(Args& a);
+// makes the tensors contiguous. `topology_values` false: the values of the mesh's tensors
+// (Topology rows) are not checked again (a batch's later scenes share scene 0's, checked).
+void check_args(Args& a, bool topology_values = true);
 
 // The cached topology of `key` (built from a's static inputs on first use; key < 0: built,
 // not cached); raises if the key was registered for another mesh.

@@ -93,7 +93,7 @@ std::vector<Args> scene_args(DC_STEP_PARAMS const at::Tensor& proximity_count, c
       s.proximity_stiffness = s.proximity_stiffness.narrow(0, 0, count[b]);
     }
     try {
-      check_args(s);
+      check_args(s, b == 0);  // the mesh's values once: every scene shares scene 0's tensors
     } catch (const c10::Error& e) {
       TORCH_CHECK(false, op, ": scene ", b, ": ", e.msg());
     }
