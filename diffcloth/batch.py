@@ -7,8 +7,9 @@ gathers the scenes' inputs as a :class:`~diffcloth.Simulator` does, finds all th
 proximity pairs in one call of :func:`diffcloth.ops.proximity_pairs_batch` and solves all the
 implicit steps in one call of :func:`diffcloth.ops.implicit_step_batch` (in both the scenes
 run in parallel on torch's threads; the steps share the mesh's symbolic analysis), then runs
-each scene's collision response (in a thread pool when torch has more than one thread). Every scene's result, forward
-and gradient, is that of its own :class:`~diffcloth.Simulator` run on one thread, bit for bit.
+each scene's collision response (in a thread pool when torch has more than one thread). Every
+scene's result, forward and gradient, is that of its own :class:`~diffcloth.Simulator` run on
+one thread, bit for bit.
 
 Representation: a batch of states is a list of ``B`` :class:`~diffcloth.State` (each with its
 own :class:`~diffcloth.StepStatus`, contacts and time); ``torch.stack([s.x for s in states])``

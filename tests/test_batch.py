@@ -136,6 +136,20 @@ def test_op_bad_inputs():
         ops.implicit_step_batch(**{**kw, "faces": torch.stack([kw["faces"]] * 2)})
     with pytest.raises(RuntimeError, match="proximity_count"):
         ops.implicit_step_batch(**kw, proximity_count=torch.zeros(3, dtype=torch.long))
+    with pytest.raises(RuntimeError, match=r"proximity_count\[1\] = 5 is outside \[0, 0\]"):
+        ops.implicit_step_batch(**kw, proximity_count=torch.tensor([0, 5]))
+    # a later scene's bad value, checked on torch's threads: named, the first such scene
+    torch.set_num_threads(2)
+    for bad in ([1], [1, 0], [0]):
+        v = kw["v"].clone()
+        for b in bad:
+            v[b, 2, 1] = float("nan")
+        with pytest.raises(RuntimeError, match=f"scene {min(bad)}: v contains a non-finite"):
+            ops.implicit_step_batch(**{**kw, "v": v})
+    density = kw["density"].clone()
+    density[1, 0] = -1.0
+    with pytest.raises(RuntimeError, match="scene 1: density must be positive"):
+        ops.implicit_step_batch(**{**kw, "density": density})
 
 
 # --- BatchSimulator -----------------------------------------------------------------------------

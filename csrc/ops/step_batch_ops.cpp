@@ -81,12 +81,16 @@ std::vector<Args> scene_args(DC_STEP_PARAMS const at::Tensor& proximity_count, c
   const at::Tensor counts = proximity_count.contiguous();
   const int64_t* count = counts.data_ptr<int64_t>();
   std::vector<Args> scenes(B);
-  for (int64_t b = 0; b < B; ++b) {
+  // Scene b's slices, checked; "" or what is wrong. Scene 0 first, alone (the mesh's values
+  // are checked with it), then the others as tasks on torch's threads.
+  auto prepare = [&](int64_t b) -> std::string {
     Args& s = scenes[b];
     DC_STEP_TENSORS(DC_SLICE_TENSOR)
     DC_STEP_SCALARS(DC_COPY_SCALAR)
-    TORCH_CHECK(count[b] >= 0 && count[b] <= P, op, ": proximity_count[", b, "] = ", count[b],
-                " is outside [0, ", P, "] (P, the proximity rows of each scene)");
+    if (count[b] < 0 || count[b] > P)
+      return std::string(op) + ": proximity_count[" + std::to_string(b) +
+             "] = " + std::to_string(count[b]) + " is outside [0, " + std::to_string(P) +
+             "] (P, the proximity rows of each scene)";
     if (count[b] < P && s.proximity_kind.dim() >= 1 && s.proximity_stiffness.dim() >= 1) {
       s.proximity_verts = s.proximity_verts.narrow(0, 0, count[b]);
       s.proximity_kind = s.proximity_kind.narrow(0, 0, count[b]);
@@ -95,9 +99,21 @@ std::vector<Args> scene_args(DC_STEP_PARAMS const at::Tensor& proximity_count, c
     try {
       check_args(s, b == 0);  // the mesh's values once: every scene shares scene 0's tensors
     } catch (const c10::Error& e) {
-      TORCH_CHECK(false, op, ": scene ", b, ": ", e.msg());
+      return std::string(op) + ": scene " + std::to_string(b) + ": " + e.msg();
     }
-  }
+    return "";
+  };
+  std::vector<std::string> errors(B);
+  errors[0] = prepare(0);
+  TORCH_CHECK(errors[0].empty(), errors[0]);
+  run_tasks(torch_parallel_for(), B - 1, [&](int64_t k) {
+    try {
+      errors[k + 1] = prepare(k + 1);
+    } catch (const std::exception& e) {
+      errors[k + 1] = std::string(op) + ": scene " + std::to_string(k + 1) + ": " + e.what();
+    }
+  });
+  for (int64_t b = 1; b < B; ++b) TORCH_CHECK(errors[b].empty(), errors[b]);
   return scenes;
 }
 #undef DC_BATCH_TENSOR
