@@ -8,11 +8,16 @@ measured too. Each figure is the best of ``--repeats`` runs, batch and baseline 
 machine may be shared: the load average before and after goes into the JSON, and the CPU
 seconds beside the wall seconds: ``cpu/wall`` the cores the batch's run had, ``split`` its
 threads' CPU seconds over its busiest thread's, the most that free cores could speed it
-up). Prints a table and the goals' ratios, writes ``results/bench_batch.json`` (with machine
-info) and, with matplotlib, ``results/bench_batch.png``.
+up). The goal's 2-thread ratio is also measured by turns (``--turns R``, default 5: one batch
+at each size and the largest B, each round timing it on 1 thread and on 2, so that a drift of
+the machine's speed between the table's rows does not enter the ratio; each round's ratio
+and their median, min and max). Prints a table and the goals' ratios, writes
+``results/bench_batch.json`` (with machine info) and, with matplotlib,
+``results/bench_batch.png``.
 
     python benchmarks/bench_batch.py [--sizes 16 32] [--batches 1 2 4 8] [--threads 1 2]
-                                     [--steps 5] [--repeats 5] [--quick] [--out DIR]
+                                     [--steps 5] [--repeats 5] [--turns 5] [--quick]
+                                     [--out DIR]
 """
 
 from __future__ import annotations
@@ -135,6 +140,29 @@ def measure(resolution, batch, threads, steps, repeats, backward) -> dict:
             "batch_throughput": batch * steps / b, "separate_throughput": batch * steps / s}
 
 
+def threads_by_turns(resolution, batch, steps, rounds, backward) -> dict:
+    """The goal's ratio measured by turns: one batch of ``batch`` scenes, each of ``rounds``
+    rounds timing its rollout on 1 thread and on 2 (in alternating order), so that both
+    figures of a round meet the same state of a shared machine; returns each round's ratio of
+    2 threads' throughput over 1 thread's, their median, min and max, and the ratio of the
+    best times."""
+    sc = scenes(resolution, batch)
+    bsim = dc.BatchSimulator(sc)
+    for th in (1, 2):
+        torch.set_num_threads(th)
+        _run_batch(bsim, 1, backward)  # warm: analyses, the replicas of the topology
+    times = {1: [], 2: []}
+    for k in range(rounds):
+        for th in (1, 2)[::1 if k % 2 == 0 else -1]:
+            torch.set_num_threads(th)
+            times[th].append(_timed(lambda: _run_batch(bsim, steps, backward))[0])
+    ratios = [one / two for one, two in zip(times[1], times[2], strict=True)]
+    return {"resolution": resolution, "batch": batch, "mode":
+            "forward+backward" if backward else "forward", "steps": steps, "rounds": rounds,
+            "seconds_1_thread": times[1], "seconds_2_threads": times[2], "ratios": ratios,
+            "median": statistics.median(ratios), "min": min(ratios), "max": max(ratios),
+            "best": min(times[1]) / min(times[2])}
+
 def goals(rows) -> list[dict]:
     """The goals' ratios: at the largest batch, 2 threads' throughput over 1 thread's; on 1
     thread, the largest batch's cost per scene over B = 1's."""
@@ -193,9 +221,14 @@ def main(argv=None):
     ap.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
     ap.add_argument("--steps", type=positive_int, default=5, help="steps per timed rollout")
     ap.add_argument("--repeats", type=positive_int, default=5)
+    ap.add_argument("--turns", type=int, default=5, metavar="R",
+                    help="rounds of the 2-thread goal measured by turns, 1 and 2 threads in "
+                         "each round, at each size and the largest batch (0: none)")
     ap.add_argument("--quick", action="store_true", help="a 4x4 cloth, B 1 and 2, 1 thread")
     ap.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
     args = ap.parse_args(argv)
+    if args.turns < 0:
+        ap.error(f"--turns must be >= 0, got {args.turns}")
     if args.quick:
         args.sizes, args.batches, args.threads, args.steps, args.repeats = [4], [1, 2], [1], 2, 1
     out = args.out or RESULTS
@@ -203,7 +236,7 @@ def main(argv=None):
     load_before = machine_info()["load_average"]
     cores_before = available_cores(seconds=0.2 if args.quick else 1.0)
     print(f"cores available to this run: {cores_before:.2f} (2 processes spinning)")
-    rows = []
+    rows, turns = [], []
     print(f"{'mesh':>6} {'mode':>16} {'thr':>3} {'B':>3} {'batch/s':>9} {'separate/s':>10} "
           f"{'speedup':>7} {'cpu/wall':>8} {'split':>5}")
     try:
@@ -218,12 +251,21 @@ def main(argv=None):
                               f"{r['batch_throughput'] / r['separate_throughput']:7.2f} "
                               f"{r['batch_cpu_s'] / r['batch_s']:8.2f} "
                               f"{r['batch_thread_split'] or 0:5.2f}")
+        if args.turns and 2 in args.threads and max(args.batches) > 1:
+            for res in args.sizes:
+                for backward in (False, True):
+                    turns.append(threads_by_turns(res, max(args.batches), args.steps,
+                                                  args.turns, backward))
     finally:
         torch.set_num_threads(threads0)
     ratios = goals(rows)
     for g in ratios:
         print(f"{g['resolution']}x{g['resolution']} {g['mode']}: {g['goal']} = "
               f"{g['ratio']:.2f} (goal {g['target']})")
+    for t in turns:
+        print(f"{t['resolution']}x{t['resolution']} {t['mode']}: B={t['batch']} 2 threads / 1 "
+              f"thread by turns, {t['rounds']} rounds: median {t['median']:.2f} (min "
+              f"{t['min']:.2f}, max {t['max']:.2f}; best times {t['best']:.2f}; goal >= 1.85)")
     info = machine_info()
     info["load_average_before"] = load_before
     info["available_cores_before"] = cores_before
@@ -231,7 +273,7 @@ def main(argv=None):
     print(f"cores available after the run: {info['available_cores_after']:.2f}; load average "
           f"before {load_before}, after {info['load_average']}")
     path = save_json(out / "bench_batch.json", {"machine": info, "options": vars(args) | {
-        "out": str(out)}, "rows": rows, "goals": ratios})
+        "out": str(out)}, "rows": rows, "goals": ratios, "threads_by_turns": turns})
     print(f"wrote {path}")
     if not args.quick and plot(rows, out / "bench_batch.png"):
         print(f"wrote {out / 'bench_batch.png'}")

@@ -3,6 +3,8 @@ timing assertions)."""
 
 import json
 
+import pytest
+
 from scripts import load_script
 
 
@@ -18,3 +20,22 @@ def test_quick_mode_writes_expected_json(tmp_path, capsys):
     assert 0 < data["machine"]["available_cores_before"] <= 2.5
     assert [g["goal"] for g in data["goals"]] == ["1 thread: B=2 cost per scene / B=1"] * 2
     assert "scene-steps" not in capsys.readouterr().err
+
+
+def test_threads_by_turns(tmp_path, capsys):
+    """--turns: the 2-thread ratio of the largest batch, 1 and 2 threads timed in each round."""
+    bench = load_script("benchmarks", "bench_batch")
+    bench.main(["--sizes", "4", "--batches", "1", "2", "--threads", "1", "2", "--steps", "1",
+                "--repeats", "1", "--turns", "3", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "bench_batch.json").read_text())
+    turns = data["threads_by_turns"]
+    assert [(t["resolution"], t["batch"], t["mode"]) for t in turns] == [
+        (4, 2, "forward"), (4, 2, "forward+backward")]
+    for t in turns:
+        assert len(t["ratios"]) == len(t["seconds_1_thread"]) == len(t["seconds_2_threads"]) == 3
+        assert t["min"] <= t["median"] <= t["max"] and t["best"] > 0
+        assert t["ratios"] == [a / b for a, b in zip(t["seconds_1_thread"],
+                                                     t["seconds_2_threads"], strict=True)]
+    assert "2 threads / 1 thread by turns, 3 rounds" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        bench.main(["--turns", "-1"])
