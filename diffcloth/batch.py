@@ -285,13 +285,13 @@ class BatchSimulator:
             return out
         scene_args = [a for _, _, a in inputs]
         stacked = self._stack(scene_args, self._stack_cache)
-        found = [0] * len(live), [0.0] * len(live)
+        pairs, pair_seconds = [0] * len(live), [0.0] * len(live)
         if sims[live[0]].step_inputs.proximity:  # all scenes' pairs in one call
             pv, pk, ps, count, seconds = sims[live[0]].step_inputs.batch_proximity(
                 stacked["x"], scene_args)
             stacked.update(proximity_verts=pv, proximity_kind=pk, proximity_stiffness=ps,
                            proximity_count=count)
-            found = count.tolist(), seconds.tolist()
+            pairs, pair_seconds = count.tolist(), seconds.tolist()
         t1 = time.perf_counter()
         x_new, v_new, codes, info = ops.implicit_step_batch(
             **stacked, keep_factor=self.keep_factors, return_info=True)
@@ -314,7 +314,7 @@ class BatchSimulator:
             responses = dict(zip(tasks, self._map(respond, tasks), strict=True))
         for i, b in enumerate(live):
             state, obs_end, args = inputs[i]
-            out[b] = self._finish(b, i, state, obs_end, args, found[0][i], found[1][i],
+            out[b] = self._finish(b, i, state, obs_end, args, pairs[i], pair_seconds[i],
                                   solve_seconds, codes[i], info, x_new[i], v_new[i],
                                   responses.get(i))
         self._check_divergence([(b, inputs[i][0]) for i, b in enumerate(live)

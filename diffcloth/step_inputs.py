@@ -117,16 +117,11 @@ class StepInputs:
         if self.proximity and find_proximity:
             obstacles = None
             if self.obstacle_pairs:
-                obstacles = (obstacle_x, self.obstacles.faces, *self.obstacles.edges)
+                obstacles = (obstacle_x, *self._obstacle_mesh())
             tp = time.perf_counter()
             pv, pk, pa = ops.proximity_pairs(
-                state.x, geometry if geometry.shape[0] else state.x, m.faces, m.proximity_edges,
-                m.proximity_edge_faces, m.face_area, m.vertex_area, m.edge_area,
-                float(magic.repulsion_thickness), obstacles=obstacles,
-                self_pairs=self.self_pairs,
-                absolute=options.degenerate_pairs == "absolute",
-                continuous=options.proximity_pairs == "continuous",
-                aliases=seams.collision_aliases(state.x, m.aliases, m.alias_tolerance))
+                state.x, geometry if geometry.shape[0] else state.x, *self._pair_mesh(),
+                obstacles=obstacles, aliases=self._aliases(state.x), **self._pair_options())
             ps = pa * float(magic.collision_stiffness)
             seconds = time.perf_counter() - tp
         else:
@@ -156,23 +151,37 @@ class StepInputs:
         Returns ``(verts (B, P, 4), kind (B, P), stiffness (B, P), count (B,), seconds (B,))``,
         each scene's rows those :meth:`build` finds for it, padded
         (:func:`diffcloth.ops.proximity_pairs_batch`)."""
-        m, magic, options = self.model, self.scene.magic, self.scene.model
         geometry = torch.stack([a["geometry_x"] if a["geometry_x"].shape[0] else a["x"]
-                                for a in scene_args]) if options.lagged_geometry else x
+                                for a in scene_args]) if self.scene.model.lagged_geometry else x
         obstacles = None
         if self.obstacle_pairs:
             obstacles = (torch.stack([a["obstacle_x"] for a in scene_args]),
-                         self.obstacles.faces, *self.obstacles.edges)
+                         *self._obstacle_mesh())
         aliases = None
-        if m.aliases is not None:
-            rows = [seams.collision_aliases(a["x"], m.aliases, m.alias_tolerance)
-                    for a in scene_args]
+        if self.model.aliases is not None:
+            rows = [self._aliases(a["x"]) for a in scene_args]
             if any(r is not None for r in rows):
-                identity = torch.arange(m.num_vertices)
+                identity = torch.arange(self.model.num_vertices)
                 aliases = torch.stack([identity if r is None else r for r in rows])
         pv, pk, pa, count, seconds = ops.proximity_pairs_batch(
-            x, geometry, m.faces, m.proximity_edges, m.proximity_edge_faces, m.face_area,
-            m.vertex_area, m.edge_area, float(magic.repulsion_thickness), obstacles=obstacles,
-            self_pairs=self.self_pairs, absolute=options.degenerate_pairs == "absolute",
-            continuous=options.proximity_pairs == "continuous", aliases=aliases)
-        return pv, pk, pa * float(magic.collision_stiffness), count, seconds
+            x, geometry, *self._pair_mesh(), obstacles=obstacles, aliases=aliases,
+            **self._pair_options())
+        return pv, pk, pa * float(self.scene.magic.collision_stiffness), count, seconds
+
+    # the proximity operators' inputs, the same for one scene and a batch
+    def _pair_mesh(self) -> tuple:
+        m = self.model
+        return (m.faces, m.proximity_edges, m.proximity_edge_faces, m.face_area, m.vertex_area,
+                m.edge_area, float(self.scene.magic.repulsion_thickness))
+
+    def _pair_options(self) -> dict:
+        options = self.scene.model
+        return dict(self_pairs=self.self_pairs, absolute=options.degenerate_pairs == "absolute",
+                    continuous=options.proximity_pairs == "continuous")
+
+    def _obstacle_mesh(self) -> tuple:
+        return (self.obstacles.faces, *self.obstacles.edges)
+
+    def _aliases(self, x: torch.Tensor):
+        m = self.model
+        return seams.collision_aliases(x, m.aliases, m.alias_tolerance)
