@@ -6,6 +6,14 @@ Each part is one script run as a subprocess with its own results folder
 wall time and JSON files. ``--quick`` runs each part in a reduced configuration (the
 pipeline, not the documented figures); ``--only NAME ...`` runs some parts.
 
+``--resume`` continues a run in ``OUT`` (a full run takes hours): the parts that finished
+keep their records, the others run again, and a part whose script can continue (``--resume``
+of its own: the estimation, the throw over seeds, PPO on RLlib, accuracy against cost, the
+fold over seeds) continues from what it saved. While a part runs, its record is saved every
+minute, so a run that is killed keeps the time it spent; each part's record sums its attempts
+(``attempts``, ``wall_s``, ``cpu_s``, each attempt's commit), and ``parts_wall_s`` is the run's
+wall time over all of them.
+
 ``--update-docs`` rewrites every marked figure table of README.md and docs/*.md from its
 source JSON (experiments/doc_tables.py); with ``--from OUT`` the tables computed from a run
 (the fold, the throw over five seeds) take their JSON from that run's folder first, which is
@@ -13,6 +21,7 @@ copied to the committed source.
 
     python experiments/reproduce.py --quick --out results/reproduce-quick
     python experiments/reproduce.py --only fidelity table3_seeds_ours table3_seeds_fc
+    python experiments/reproduce.py --resume            # after an interruption
     python experiments/reproduce.py --update-docs --from results/reproduce
 """
 
@@ -119,10 +128,19 @@ PARTS = {
 }
 
 
-def command(name: str, quick: bool, out: Path) -> list[str]:
+# the parts whose script continues an interrupted run of the same command (its --resume)
+RESUMABLE = frozenset({"table2", "table2_reference", "table3_seeds_ours", "table3_seeds_fc",
+                       "ppo_rllib", "accuracy", "fold_seeds"})
+
+# seconds between the saves of a running part's record
+HEARTBEAT_S = 60.0
+
+
+def command(name: str, quick: bool, out: Path, resume: bool = False) -> list[str]:
+    """The part's command line; ``resume``: with its script's own ``--resume``."""
     script, full, reduced, _ = PARTS[name]
     return [sys.executable, str(ROOT / script), *(reduced if quick else full),
-            "--out", str(out / name)]
+            *(["--resume"] if resume else []), "--out", str(out / name)]
 
 
 def _children_cpu() -> float:
@@ -132,21 +150,48 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def run_part(name: str, quick: bool, out: Path, log) -> dict:
+def run_part(name: str, quick: bool, out: Path, log, earlier: dict | None = None,
+             save=lambda record: None) -> dict:
     """Run one part; its record (the script and its arguments before ``--out OUT/name``, exit
-    status, wall and CPU time, load average, JSON files, error tail)."""
-    cmd = command(name, quick, out)
+    status, wall and CPU time, load average, JSON files, error tail). ``earlier``: the part's
+    record from an interrupted or failed attempt (``--resume``), whose times and attempts the
+    new record adds to; a part in :data:`RESUMABLE` then continues with its own ``--resume``.
+    ``save(record)`` is called with the record so far every :data:`HEARTBEAT_S` seconds."""
+    resume = earlier is not None and name in RESUMABLE
+    cmd = command(name, quick, out, resume)
     folder = output_dir(out / name)
     log(f"[reproduce] {name}: {' '.join(cmd[1:])}")
     load = [round(v, 2) for v in os.getloadavg()]
+    before = earlier or {}
+    attempts = [*before.get("attempts", []), {"commit": machine_info()["commit"],
+                                              "resumed": resume, "wall_s": 0.0}]
+    record = {"command": [PARTS[name][0], *cmd[2:-2]], "returncode": None,
+              "wall_s": before.get("wall_s", 0.0), "cpu_s": before.get("cpu_s", 0.0),
+              "load_average": load, "json": [], "ok": False, "running": True,
+              "attempts": attempts}
     start, cpu = time.perf_counter(), _children_cpu()
-    with open(folder / "stdout.txt", "w") as so, open(folder / "stderr.txt", "w") as se:
-        rc = subprocess.run(cmd, cwd=ROOT, stdout=so, stderr=se).returncode
+    mode = "a" if resume else "w"
+    with open(folder / "stdout.txt", mode) as so, open(folder / "stderr.txt", mode) as se:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=so, stderr=se)
+        while True:
+            try:
+                rc = proc.wait(timeout=HEARTBEAT_S)
+                break
+            except subprocess.TimeoutExpired:
+                attempts[-1]["wall_s"] = round(time.perf_counter() - start, 2)
+                record["wall_s"] = round(before.get("wall_s", 0.0) + attempts[-1]["wall_s"], 2)
+                save(record)
+            except BaseException:
+                proc.kill()
+                proc.wait()
+                raise
     wall, cpu = time.perf_counter() - start, _children_cpu() - cpu
+    attempts[-1].update(wall_s=round(wall, 2), cpu_s=round(cpu, 2), returncode=rc)
     files = sorted(str(p.relative_to(out)) for p in folder.rglob("*.json"))
-    record = {"command": [PARTS[name][0], *cmd[2:-2]], "returncode": rc, "wall_s": round(wall, 2),
-              "cpu_s": round(cpu, 2), "load_average": load, "json": files,
-              "ok": rc == 0 and bool(files)}
+    record.update(returncode=rc, wall_s=round(before.get("wall_s", 0.0) + wall, 2),
+                  cpu_s=round(before.get("cpu_s", 0.0) + cpu, 2), json=files,
+                  ok=rc == 0 and bool(files))
+    del record["running"]
     if not record["ok"]:
         tail = (folder / "stderr.txt").read_text(errors="replace").strip().splitlines()[-5:]
         record["error"] = "\n".join(tail) or ("no JSON written" if rc == 0 else f"exit {rc}")
@@ -155,18 +200,60 @@ def run_part(name: str, quick: bool, out: Path, log) -> dict:
     return record
 
 
-def run(names: list[str], quick: bool, out: Path, log=print) -> dict:
-    """Run the parts ``names`` into ``out``; write and return ``out/reproduce.json``."""
+def _earlier_run(out: Path, quick: bool) -> dict:
+    """``--resume``: the parts' records of the run in ``out`` (``ValueError`` when it is of the
+    other kind, quick or full, or unreadable); ``{}`` when there is none."""
+    path = out / "reproduce.json"
+    if not path.is_file():
+        return {}
+    try:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"--resume: cannot read {path}: {e}") from None
+    if not isinstance(report, dict) or not isinstance(report.get("parts"), dict):
+        raise ValueError(f"--resume: {path} is not a reproduce.json")
+    if bool(report.get("quick")) != quick:
+        kind = "--quick" if report.get("quick") else "full"
+        raise ValueError(f"--resume: {path} is a {kind} run; resume it with"
+                         f"{'' if report.get('quick') else 'out'} --quick")
+    return report["parts"]
+
+
+def run(names: list[str], quick: bool, out: Path, log=print, resume: bool = False) -> dict:
+    """Run the parts ``names`` into ``out``; write and return ``out/reproduce.json``. With
+    ``resume``, the parts that finished in the run already in ``out`` are kept (``"kept"``)
+    and the others run again, adding to their earlier attempts."""
+    earlier = _earlier_run(out, quick) if resume else {}
     report = {"machine": machine_info(), "quick": quick, "parts": {}, "failed": []}
     start = time.perf_counter()
+
+    def save():
+        report["wall_s"] = round(time.perf_counter() - start, 2)
+        report["parts_wall_s"] = round(sum(r.get("wall_s", 0.0)
+                                           for r in report["parts"].values()), 2)
+        save_json(out / "reproduce.json", report)
+
+    for name, record in earlier.items():  # parts of the earlier run not named now stay
+        if name not in names:
+            report["parts"][name] = record
     for name in names:
-        report["parts"][name] = run_part(name, quick, out, log)
+        before = earlier.get(name)
+        if before is not None and before.get("ok"):
+            report["parts"][name] = {**before, "kept": True}
+            log(f"[reproduce] {name}: kept (finished in {before.get('wall_s', 0):.0f} s)")
+            save()
+            continue
+
+        def heartbeat(record, name=name):
+            report["parts"][name] = record
+            save()
+
+        report["parts"][name] = run_part(name, quick, out, log, before, heartbeat)
         if not report["parts"][name]["ok"]:
             report["failed"].append(name)
-        report["wall_s"] = round(time.perf_counter() - start, 2)
-        save_json(out / "reproduce.json", report)
+        save()
     report["machine_after"] = {"load_average": machine_info()["load_average"]}
-    save_json(out / "reproduce.json", report)
+    save()
     return report
 
 
@@ -213,6 +300,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--out", type=Path, default=None,
                    help="results folder (default results/reproduce, or -quick)")
     p.add_argument("--list", action="store_true", help="print the parts and their commands")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out: keep the finished parts, run the others "
+                        "(the resumable ones from what they saved)")
     p.add_argument("--update-docs", action="store_true",
                    help="rewrite the documents' marked tables from their JSON, run nothing")
     p.add_argument("--from", dest="from_", type=Path, default=None, metavar="OUT",
@@ -226,8 +316,8 @@ def main(argv=None) -> int:
     if args.from_ is not None and not args.update_docs:
         p.error("--from needs --update-docs")
     if args.update_docs:
-        if args.only or args.quick:
-            p.error("--update-docs runs nothing: it takes neither --only nor --quick")
+        if args.only or args.quick or args.resume:
+            p.error("--update-docs runs nothing: it takes neither --only, --quick nor --resume")
         try:
             update_docs(args.from_)
         except ValueError as e:
@@ -248,9 +338,13 @@ def main(argv=None) -> int:
         output_dir(out)
     except OSError as e:
         p.error(str(e))
-    report = run(names, args.quick, out)
+    try:
+        report = run(names, args.quick, out, resume=args.resume)
+    except ValueError as e:
+        p.error(str(e))
     print(f"[reproduce] {len(names) - len(report['failed'])} of {len(names)} parts ok in "
-          f"{report['wall_s']:.0f} s; wrote {out / 'reproduce.json'}")
+          f"{report['wall_s']:.0f} s ({report['parts_wall_s']:.0f} s over all attempts); "
+          f"wrote {out / 'reproduce.json'}")
     if report["failed"]:
         print(f"[reproduce] failed: {', '.join(report['failed'])}", file=sys.stderr)
         return 1

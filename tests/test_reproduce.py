@@ -7,6 +7,7 @@ hand, without its JSON, fails here.
 
 import json
 import shutil
+import subprocess
 import sys
 
 import pytest
@@ -144,6 +145,125 @@ def test_quick_driver_runs_its_parts_and_goes_on_past_a_failing_one(tmp_path, mo
     assert "failed: broken" in capsys.readouterr().err
 
 
+_PART_SCRIPT = """
+import json, pathlib, sys, time
+out = pathlib.Path(sys.argv[sys.argv.index("--out") + 1])
+out.mkdir(parents=True, exist_ok=True)
+with open(out / "calls.txt", "a") as f:
+    f.write(" ".join(sys.argv[1:]) + "\\n")
+time.sleep(float(sys.argv[1]))
+marker = out / "tried"
+if sys.argv[2] == "flaky" and not marker.exists():
+    marker.write_text("once")
+    raise SystemExit(3)
+(out / "result.json").write_text(json.dumps({"ok": True}))
+"""
+
+
+def _fake_parts(tmp_path, monkeypatch, resumable=("flaky",)):
+    script = tmp_path / "part.py"
+    script.write_text(_PART_SCRIPT)
+    parts = {"good": (str(script), ["0", "good"], ["0", "good"], "a part that works"),
+             "flaky": (str(script), ["0.2", "flaky"], ["0.2", "flaky"],
+                       "a part that fails once")}
+    monkeypatch.setattr(reproduce, "PARTS", parts)
+    monkeypatch.setattr(reproduce, "RESUMABLE", frozenset(resumable))
+    return tmp_path / "run"
+
+
+def _calls(out, name):
+    return (out / name / "calls.txt").read_text().splitlines()
+
+
+def test_resume_keeps_the_finished_parts_and_adds_up_the_attempts(tmp_path, monkeypatch,
+                                                                 capsys):
+    out = _fake_parts(tmp_path, monkeypatch)
+    assert reproduce.main(["--out", str(out)]) == 1
+    first = json.loads((out / "reproduce.json").read_text())
+    assert first["failed"] == ["flaky"] and first["parts"]["good"]["ok"]
+    assert reproduce.main(["--resume", "--out", str(out)]) == 0
+    report = json.loads((out / "reproduce.json").read_text())
+    good, flaky = report["parts"]["good"], report["parts"]["flaky"]
+    assert good["kept"] and len(_calls(out, "good")) == 1  # not run again
+    assert good["wall_s"] == first["parts"]["good"]["wall_s"]
+    assert flaky["ok"] and report["failed"] == []
+    # the second attempt continued with the script's own --resume, and its time adds up
+    assert [c.split()[2:] for c in _calls(out, "flaky")] == [
+        ["--out", str(out / "flaky")], ["--resume", "--out", str(out / "flaky")]]
+    attempts = flaky["attempts"]
+    assert [a["returncode"] for a in attempts] == [3, 0]
+    assert [a["resumed"] for a in attempts] == [False, True]
+    assert all(a["commit"] == report["machine"]["commit"] for a in attempts)
+    assert flaky["wall_s"] == pytest.approx(sum(a["wall_s"] for a in attempts), abs=0.02)
+    assert min(a["wall_s"] for a in attempts) >= 0.2
+    assert report["parts_wall_s"] == pytest.approx(good["wall_s"] + flaky["wall_s"], abs=0.02)
+    assert "kept (finished in" in capsys.readouterr().out
+    # nothing left to run: both kept
+    assert reproduce.main(["--resume", "--out", str(out)]) == 0
+    assert len(_calls(out, "flaky")) == 2
+
+
+def test_resume_reruns_a_killed_part_and_keeps_its_time(tmp_path, monkeypatch):
+    out = _fake_parts(tmp_path, monkeypatch, resumable=())
+    monkeypatch.setattr(reproduce, "HEARTBEAT_S", 0.05)
+    saved = []
+    record = reproduce.run_part("good", False, out, lambda *_: None, None,
+                                lambda r: saved.append(json.loads(json.dumps(r))))
+    assert record["ok"] and "running" not in record
+    out.mkdir(exist_ok=True)
+    killed = {"command": ["part.py"], "returncode": None, "wall_s": 12.5, "cpu_s": 0.0,
+              "json": [], "ok": False, "running": True,
+              "attempts": [{"commit": "abc", "resumed": False, "wall_s": 12.5}]}
+    (out / "reproduce.json").write_text(json.dumps({"quick": False, "parts": {
+        "flaky": killed, "elsewhere": {"ok": True, "wall_s": 3.0}}}))
+    (out / "flaky").mkdir()
+    (out / "flaky" / "tried").write_text("once")
+    assert reproduce.main(["--resume", "--only", "flaky", "--out", str(out)]) == 0
+    report = json.loads((out / "reproduce.json").read_text())
+    flaky = report["parts"]["flaky"]
+    assert [a["commit"] for a in flaky["attempts"]][0] == "abc"
+    assert flaky["wall_s"] == pytest.approx(12.5 + flaky["attempts"][1]["wall_s"], abs=0.02)
+    assert "--resume" not in _calls(out, "flaky")[0]  # not a resumable script
+    assert report["parts"]["elsewhere"] == {"ok": True, "wall_s": 3.0}  # not named: kept
+    assert report["parts_wall_s"] == pytest.approx(flaky["wall_s"] + 3.0, abs=0.02)
+
+
+def test_the_running_record_is_saved_while_a_part_runs(tmp_path, monkeypatch):
+    out = _fake_parts(tmp_path, monkeypatch)
+    monkeypatch.setattr(reproduce, "HEARTBEAT_S", 0.05)
+    saved = []
+    (out / "flaky").mkdir(parents=True)
+    (out / "flaky" / "tried").write_text("once")
+    record = reproduce.run_part("flaky", False, out, lambda *_: None, None,
+                                lambda r: saved.append(json.loads(json.dumps(r))))
+    assert record["ok"] and saved
+    assert all(r["running"] and r["returncode"] is None for r in saved)
+    assert saved[-1]["wall_s"] > 0 and saved[-1]["wall_s"] <= record["wall_s"]
+
+
+def test_resume_refuses_a_run_of_the_other_kind(tmp_path, monkeypatch, capsys):
+    out = _fake_parts(tmp_path, monkeypatch)
+    out.mkdir()
+    (out / "reproduce.json").write_text(json.dumps({"quick": True, "parts": {}}))
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(["--resume", "--out", str(out)])
+    assert e.value.code == 2
+    assert "is a --quick run; resume it with --quick" in capsys.readouterr().err
+    (out / "reproduce.json").write_text("{not json")
+    with pytest.raises(SystemExit):
+        reproduce.main(["--resume", "--out", str(out)])
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_the_resumable_parts_take_their_scripts_resume():
+    scripts = {reproduce.PARTS[name][0] for name in reproduce.RESUMABLE}
+    assert len(scripts) == 4
+    for script in scripts:
+        usage = subprocess.run([sys.executable, str(ROOT / script), "--help"], cwd=ROOT,
+                               capture_output=True, text=True, check=True).stdout
+        assert "--resume" in usage, script
+
+
 def _copy_docs(root):
     shutil.copy(ROOT / "README.md", root / "README.md")
     shutil.copytree(ROOT / "docs", root / "docs")
@@ -175,6 +295,7 @@ def test_update_docs_from_a_run_rewrites_its_tables_and_their_sources(tmp_path):
     (["--only", "fidelity", "fidelity"], "twice"),
     (["--from", "results"], "--from needs --update-docs"),
     (["--update-docs", "--quick"], "runs nothing"),
+    (["--update-docs", "--resume"], "runs nothing"),
     (["--update-docs", "--from", "/nonexistent/run"], "holds no reproduce.json"),
     (["--quick", "--out", "/proc/no/such/folder"], "cannot write"),
     (["--bogus"], "unrecognized arguments"),
