@@ -5,9 +5,9 @@ The scenes may differ in everything else the step reads: materials and the other
 :class:`~diffcloth.Parameters`, states, controls, obstacle and handle motions, wind. Each step
 gathers the scenes' inputs as a :class:`~diffcloth.Simulator` does, finds all the scenes'
 proximity pairs in one call of :func:`diffcloth.ops.proximity_pairs_batch` and solves all the
-implicit steps in one call of :func:`diffcloth.ops.implicit_step_batch` (in both the scenes
-run in parallel on torch's threads; the steps share the mesh's symbolic analysis), then runs
-each scene's collision response (in a thread pool when torch has more than one thread). Every
+implicit steps in one call of :func:`diffcloth.ops.implicit_step_batch` and all their collision
+responses in one call of the ``collide_batch`` op (in all three the scenes run in parallel on
+torch's threads; the steps share the mesh's symbolic analysis). Every
 scene's result, forward and gradient, is that of its own :class:`~diffcloth.Simulator` run on
 one thread, bit for bit.
 
@@ -27,7 +27,6 @@ scene whose collision response falls back to rigid zones reports it in its statu
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import math
 import time
@@ -40,6 +39,7 @@ from .diagnostics import DivergenceGuard
 from .scene import Scene
 from .simulator import Simulator
 from .state import Control, Parameters, State, StepStatus
+from .step_collision import respond_batch
 
 __all__ = ["BatchSimulator"]
 
@@ -160,8 +160,6 @@ class BatchSimulator:
                       newton_iterations=newton_iterations, newton_tol=newton_tol,
                       step_backward=step_backward) for s in scenes]
         _check_shared(self.simulators)
-        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
-        self._pool_size = 0
         self._stack_cache: dict = {}  # the last step's stacked inputs (_stack)
 
     @property
@@ -297,21 +295,9 @@ class BatchSimulator:
             **stacked, keep_factor=self.keep_factors, return_info=True)
         solve_seconds = time.perf_counter() - t1
         codes = codes.tolist()
-        responses = {}
         tasks = [i for i, b in enumerate(live) if codes[i] == 0 and sims[b].collisions_enabled]
-        if tasks:
-            def respond(i):
-                b = live[i]
-                try:
-                    return sims[b].collision.respond(
-                        inputs[i][0], x_new[i], v_new[i], inputs[i][1],
-                        sims[b].masses(params[b]),
-                        max_iterations=sims[b].max_collision_iterations,
-                        backward=sims[b].collision_backward)
-                except RuntimeError as e:  # this scene's failure, not the batch's
-                    return e
-
-            responses = dict(zip(tasks, self._map(respond, tasks), strict=True))
+        responses = self._respond(tasks, live, inputs, x_new, v_new, params,
+                                  stacked["x"]) if tasks else {}
         for i, b in enumerate(live):
             state, obs_end, args = inputs[i]
             out[b] = self._finish(b, i, state, obs_end, args, pairs[i], pair_seconds[i],
@@ -320,6 +306,28 @@ class BatchSimulator:
         self._check_divergence([(b, inputs[i][0]) for i, b in enumerate(live)
                                 if not out[b].status.error], out, params)
         return out
+
+    def _respond(self, tasks: list[int], live: list[int], inputs: list, x_new, v_new, params,
+                 x_start) -> dict:
+        """The collision responses of the rows ``tasks`` of the batched solve (scenes
+        ``live[i]``), all in one call (:func:`diffcloth.step_collision.respond_batch`):
+        ``{row: respond's tuple, or the RuntimeError of a scene whose response failed}``.
+        ``x_start``: the solve's stacked start positions, rows as ``live``."""
+        sims = [self.simulators[live[i]] for i in tasks]
+        if len(tasks) < len(live):
+            rows = torch.tensor(tasks)
+            x_new, v_new, x_start = (t.index_select(0, rows) for t in (x_new, v_new, x_start))
+        try:
+            results = respond_batch(
+                [sim.collision for sim in sims], [inputs[i][0] for i in tasks], x_new, v_new,
+                [inputs[i][1] for i in tasks],
+                [sim.masses(params[live[i]]) for sim, i in zip(sims, tasks, strict=True)],
+                max_iterations=[sim.max_collision_iterations for sim in sims],
+                backward=[sim.collision_backward for sim in sims], x_start_stack=x_start)
+        except (TypeError, ValueError) as e:  # its "scene k" is the k-th of these
+            raise type(e)(f"{e} (the collision responses of scenes "
+                          f"{[live[i] for i in tasks]})") from e
+        return dict(zip(tasks, results, strict=True))
 
     def _check_divergence(self, steps: list, out: list[State], params: list[Parameters]):
         """Each scene's divergence guard (:class:`~diffcloth.diagnostics.DivergenceGuard`) on
@@ -354,26 +362,6 @@ class BatchSimulator:
             status.intersections = len(sim.intersections(new))
         # the next step's checks pass it through (state64), as a Simulator's own state
         return _states.trusted(new, sim.num_vertices, sim.num_obstacle_vertices)
-
-    def _map(self, fn, items: list) -> list:
-        """``fn`` over ``items``: in a thread pool of ``torch.get_num_threads()`` workers when
-        that is more than one (the collision operators release the GIL), each worker in the
-        caller's grad mode."""
-        workers = min(torch.get_num_threads(), len(items))
-        if workers <= 1:
-            return [fn(i) for i in items]
-        if self._pool is None or self._pool_size != workers:
-            if self._pool is not None:
-                self._pool.shutdown()
-            self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=workers)
-            self._pool_size = workers
-        grad = torch.is_grad_enabled()
-
-        def run(i):
-            with torch.set_grad_enabled(grad):
-                return fn(i)
-
-        return list(self._pool.map(run, items))
 
     @staticmethod
     def _stack(scene_args: list[dict], cache: dict | None = None) -> dict:
@@ -474,6 +462,5 @@ class BatchSimulator:
         batch = cls.__new__(cls)
         batch.keep_factors = sims[0].keep_factors
         batch.simulators = sims
-        batch._pool, batch._pool_size = None, 0
         batch._stack_cache = {}
         return batch

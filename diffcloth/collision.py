@@ -280,6 +280,13 @@ def resolve(
         True,
         aliases,
     )
+    return _resolved(out, x_start, x_end, mass, obs_start, obs_end, thickness, backward)
+
+
+def _resolved(out, x_start, x_end, mass, obs_start, obs_end, thickness, backward,
+              stacklevel: int = 3):
+    """:func:`resolve`'s result from the ``collide`` op's ``out``: the status (logged, a
+    fallback warned of) and z, differentiable where an input requires grad."""
     status = status_of(out)
     for log in () if getattr(_UNLOGGED, "on", False) else _STATUS_LOGS:
         log.append(status)
@@ -288,7 +295,7 @@ def resolve(
             f"collision response fell back to {status.fallback_zones} rigid impact zone(s) "
             f"after {status.iterations} iteration(s) ({status.impacts} impacts)",
             RuntimeWarning,
-            stacklevel=2,
+            stacklevel=stacklevel,
         )
     tracked = (x_start, x_end, mass, obs_start, obs_end)
     if not (torch.is_grad_enabled() and any(v.requires_grad for v in tracked)):
@@ -298,6 +305,106 @@ def resolve(
     # The same values as without autograd (the rebuild can differ in the last bit, which
     # contact thresholds would amplify over a rollout), with the rebuild's gradient.
     return z + (out.z - z).detach(), status
+
+
+def resolve_batch(x_start, x_end, faces, mass, obstacles=None, *, edges=None,
+                  self_collision=True, thickness=1e-4, max_iterations=30, backward="qr",
+                  rules="thickness", hints=None, aliases=None, x_start_stack=None,
+                  x_end_stack=None):
+    """:func:`resolve` for ``B`` scenes of one cloth mesh (and one obstacle mesh), their
+    detection and responses in one call of the ``collide_batch`` op (the scenes in parallel on
+    torch's threads): scene ``b``'s ``(z, status)`` is ``resolve``'s on its inputs, bit for bit.
+
+    Args:
+        x_start, x_end, mass: ``B`` tensors each, as for :func:`resolve`.
+        obstacles: None or ``(obs_faces, obs_edges, [(obs_start, obs_end)] * B)``.
+        max_iterations, backward: one value for all or ``B`` values.
+        hints, aliases: None or ``B`` entries (each None or as for :func:`resolve`).
+        x_start_stack, x_end_stack: optional ``(B, n, 3)`` tensors of the positions already
+            stacked (their values those of ``x_start`` and ``x_end``), to save the copy.
+
+    Returns ``B`` entries: ``(z, status)``, or a ``RuntimeError`` for a scene whose response
+    failed (the others go on). Input errors raise ``ValueError``/``TypeError`` naming the
+    scene.
+    """
+    count = len(x_start)
+    if not (len(x_end) == len(mass) == count >= 1):
+        raise ValueError(f"resolve_batch: x_start, x_end and mass must hold the same number "
+                         f"(>= 1) of scenes, got {count}, {len(x_end)} and {len(mass)}")
+    per = {}
+    for name, value in (("max_iterations", max_iterations), ("backward", backward),
+                        ("hints", hints), ("aliases", aliases)):
+        per[name] = list(value) if isinstance(value, (list, tuple)) else [value] * count
+        if len(per[name]) != count:
+            raise ValueError(f"resolve_batch: {name} must hold {count} entries, got "
+                             f"{len(per[name])}")
+    for b in per["backward"]:
+        if b not in _BACKWARDS:
+            raise ValueError(f"backward: expected one of {_BACKWARDS}, got {b!r}")
+    if rules not in _RULES:
+        raise ValueError(f"rules: expected one of {tuple(_RULES)}, got {rules!r}")
+    iterations = []
+    for b, it in enumerate(per["max_iterations"]):
+        if isinstance(it, bool) or int(it) != it or it < 1:
+            raise ValueError(f"scene {b}: max_iterations: expected a positive integer, got "
+                             f"{it!r}")
+        iterations.append(int(it))
+    for b, (xs, xe, m) in enumerate(zip(x_start, x_end, mass, strict=True)):
+        try:
+            for t, name in ((xs, "x_start"), (xe, "x_end"), (m, "mass")):
+                cops.check_tensor(t, name)
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"scene {b}: {e}") from e
+    if edges is None:
+        edges = mesh_edges(faces)
+    n = x_start[0].shape[0] if x_start[0].dim() else 0
+    if obstacles is None:
+        obs_faces, obs_edges = _EMPTY_F, _EMPTY_E
+        starts = ends = [x_start[0].new_zeros(0, 3)] * count
+        obs_s = obs_e = x_start[0].new_zeros(count, 0, 3)
+    else:
+        obs_faces, obs_edges, motions = obstacles
+        if len(motions) != count:
+            raise ValueError(f"resolve_batch: obstacles must hold {count} motions, got "
+                             f"{len(motions)}")
+        starts, ends = [m[0] for m in motions], [m[1] for m in motions]
+        for b, (os_, oe) in enumerate(motions):
+            try:
+                cops.check_tensor(os_, "obs_start")
+                cops.check_tensor(oe, "obs_end")
+            except (TypeError, ValueError) as e:
+                raise type(e)(f"scene {b}: {e}") from e
+        obs_s = torch.stack([t.detach() for t in starts])
+        obs_e = torch.stack([t.detach() for t in ends])
+    for b, hint in enumerate(per["hints"]):
+        if hint is not None and (not isinstance(hint, torch.Tensor) or hint.dtype != torch.int64
+                                 or hint.dim() != 2 or hint.shape[1] != 5):
+            raise ValueError(f"scene {b}: hint: expected None or an int64 tensor of shape "
+                             f"(K, 5), got {getattr(hint, 'dtype', type(hint).__name__)} "
+                             f"{tuple(getattr(hint, 'shape', ()))}")
+    for b, (xs, xe, m) in enumerate(zip(x_start, x_end, mass, strict=True)):
+        if xs.shape != (n, 3) or xe.shape != (n, 3) or m.shape != (n,):
+            raise ValueError(f"scene {b}: resolve_batch: every scene's positions must have "
+                             f"shape ({n}, 3) and its masses ({n},), got {tuple(xs.shape)}, "
+                             f"{tuple(xe.shape)} and {tuple(m.shape)}")
+    xs = (x_start_stack if x_start_stack is not None
+          else torch.stack([t.detach() for t in x_start])).detach()
+    xe = (x_end_stack if x_end_stack is not None
+          else torch.stack([t.detach() for t in x_end])).detach()
+    outputs, errors = cops._ops.collide_batch(
+        xs, xe, faces, edges, torch.stack([m.detach() for m in mass]), obs_s, obs_e, obs_faces,
+        obs_edges, bool(self_collision), float(thickness), iterations, _RULES[rules],
+        per["hints"], True, True, per["aliases"])
+    k = len(cops.CollideResult._fields)
+    results = []
+    for b in range(count):
+        if errors[b]:
+            results.append(RuntimeError(f"collide: {errors[b]}"))
+            continue
+        out = cops.CollideResult(*outputs[k * b:k * (b + 1)])
+        results.append(_resolved(out, x_start[b], x_end[b], mass[b], starts[b], ends[b],
+                                 thickness, per["backward"][b]))
+    return results
 
 
 # ---------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from .scene import Scene
 from .scene_checks import check_disable
 from .state import State, StepStatus
 
-__all__ = ["StepCollision", "check_collision_options", "response_velocity"]
+__all__ = ["StepCollision", "check_collision_options", "respond_batch", "response_velocity"]
 
 
 def check_collision_options(scene: Scene, collision_backward, max_collision_iterations):
@@ -94,8 +94,7 @@ class StepCollision:
         """
         obstacle = None
         if self.handles_obstacles:
-            obs_start = state.obstacle_x if state.obstacle_x is not None else obs_end
-            obstacle = (obs_start, obs_end, self.obstacles.faces,
+            obstacle = (self._obstacle_start(state, obs_end), obs_end, self.obstacles.faces,
                         self.obstacles.collision_edges)
         z, cs = collision.resolve(
             state.x, x_new, self.model.faces, masses, obstacle,
@@ -105,6 +104,14 @@ class StepCollision:
             rules=self.scene.model.impacts, hint=state.contacts,
             aliases=self.aliases(state.x),
         )
+        return self._responded(state, x_new, v_new, obs_end, z, cs)
+
+    @staticmethod
+    def _obstacle_start(state: State, obs_end):
+        return state.obstacle_x if state.obstacle_x is not None else obs_end
+
+    def _responded(self, state: State, x_new, v_new, obs_end, z, cs):
+        """:meth:`respond`'s result from the collision response's ``(z, cs)``."""
         status, frozen = StepStatus.from_collision(cs), cs.frozen
         if not status.impacts:  # z is x_new and the solver's v_new is exact
             return x_new, v_new, status, cs.contacts, False
@@ -114,6 +121,35 @@ class StepCollision:
         if frozen is not None:  # held at their start positions: at rest
             v_new = torch.where(frozen[:, None], torch.zeros_like(v_new), v_new)
         return z, v_new, status, cs.contacts, True
+
+
+def respond_batch(handlers: list[StepCollision], states: list[State], x_new, v_new,
+                  obs_end: list, masses: list, *, max_iterations: list, backward: list,
+                  x_start_stack=None):
+    """:meth:`StepCollision.respond` of ``B`` scenes that share their meshes and collision
+    settings (those of ``handlers[0]``; a :class:`~diffcloth.BatchSimulator`'s), their
+    detection and responses in one call (:func:`diffcloth.collision.resolve_batch`): the
+    implicit solves' ``x_new``, ``v_new`` ``(B, n, 3)``, each scene's obstacle end, masses,
+    iterations and backward; ``x_start_stack`` the states' positions stacked, if at hand.
+    Returns per scene :meth:`StepCollision.respond`'s tuple, or the ``RuntimeError`` of a scene
+    whose response failed."""
+    first = handlers[0]
+    obstacles = None
+    if first.handles_obstacles:
+        obstacles = (first.obstacles.faces, first.obstacles.collision_edges,
+                     [(StepCollision._obstacle_start(s, e), e)
+                      for s, e in zip(states, obs_end, strict=True)])
+    ends = list(x_new.unbind(0))
+    results = collision.resolve_batch(
+        [s.x for s in states], ends, first.model.faces, masses, obstacles,
+        edges=first.model.edges, self_collision=first.handles_self_collision,
+        thickness=first.scene.magic.projection_thickness, max_iterations=max_iterations,
+        backward=backward, rules=first.scene.model.impacts, hints=[s.contacts for s in states],
+        aliases=[h.aliases(s.x) for h, s in zip(handlers, states, strict=True)],
+        x_start_stack=x_start_stack, x_end_stack=x_new)
+    return [r if isinstance(r, RuntimeError) else
+            h._responded(s, ends[i], v_new[i], obs_end[i], *r)
+            for i, (h, s, r) in enumerate(zip(handlers, states, results, strict=True))]
 
 
 def response_velocity(state: State, v_new, x_new, z, obs_end, status: StepStatus, dt: float,

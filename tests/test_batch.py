@@ -12,6 +12,7 @@ from summary import record
 from test_step import make_case
 
 import diffcloth as dc
+from diffcloth import batch as batch_module
 from diffcloth import obstacles, ops
 from diffcloth.builtin_scenes import wind_scene
 
@@ -253,15 +254,26 @@ def test_failed_scene_leaves_the_others():
     assert again[1].status.error and again[1].step == 2 and torch.isfinite(again[0].x).all()
 
 
+def fail_collision_response(monkeypatch, sim: dc.Simulator, message: str):
+    """Make the batched collision response fail for the scene of ``sim`` with a
+    ``RuntimeError(message)``, as :func:`diffcloth.step_collision.respond_batch` reports a
+    scene whose ``collide_batch`` response failed; undone with ``monkeypatch.undo()``."""
+    real = batch_module.respond_batch
+
+    def failing(handlers, *args, **kwargs):
+        results = real(handlers, *args, **kwargs)
+        return [RuntimeError(message) if h is sim.collision else r
+                for h, r in zip(handlers, results, strict=True)]
+
+    monkeypatch.setattr(batch_module, "respond_batch", failing)
+
+
 def test_failed_collision_response_leaves_the_others(monkeypatch):
     scenes = [drop_scene() for _ in range(3)]
     batch = dc.BatchSimulator(scenes)
     start = drop_states(batch.simulators[0])
 
-    def broken(*args, **kwargs):
-        raise RuntimeError("collide: out of memory")
-
-    monkeypatch.setattr(batch.simulators[1].collision, "respond", broken)
+    fail_collision_response(monkeypatch, batch.simulators[1], "collide: out of memory")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         out = batch.step(start)

@@ -18,6 +18,7 @@ from gymnasium.utils.passive_env_checker import (
 )
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
+from test_batch import fail_collision_response
 
 from diffcloth.envs import ENV_ID, BasketThrowEnv, BasketThrowVectorEnv
 
@@ -183,13 +184,7 @@ def test_a_failing_env_leaves_the_others(one_thread, monkeypatch):
     acts = _actions(3, 3, seed=2)
     out = venv.step(acts[0])
     kept = venv._states[1]
-    sim = venv.batch.simulators[1]
-    respond = sim.collision.respond
-
-    def broken(*args, **kwargs):
-        raise RuntimeError("collide: out of memory")
-
-    monkeypatch.setattr(sim.collision, "respond", broken)
+    fail_collision_response(monkeypatch, venv.batch.simulators[1], "collide: out of memory")
     out = venv.step(acts[1])
     assert out[3][1] and not out[2][1] and not out[3][0] and not out[3][2]
     assert "collide: out of memory" in out[4]["failure"][1]
@@ -199,7 +194,7 @@ def test_a_failing_env_leaves_the_others(one_thread, monkeypatch):
     for i in (0, 2):
         singles[i].step(acts[0][i])
         _same(out, i, singles[i].step(acts[1][i]))
-    monkeypatch.setattr(sim.collision, "respond", respond)
+    monkeypatch.undo()
     out = venv.step(acts[2])  # NEXT_STEP: the failed one resets, the others end
     assert out[4]["steps"][1] == 0 and out[1][1] == 0.0
     assert list(out[2]) == [True, False, True]

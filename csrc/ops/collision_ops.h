@@ -6,7 +6,7 @@
 //  collision_ops_projection.cpp  project, project_backward_qr, project_backward_kkt
 //  collision_ops_ccd.cpp         ccd, time_of_impact, time_of_impact_backward
 //  collision_ops_zones.cpp       impact_projection, impact_projection_backward, collide,
-//                                collide_fields
+//                                collide_batch, collide_fields
 //  collision_ops_stats.cpp       collision_stats, collision_stats_reset,
 //                                collision_stats_configure, collision_stats_info,
 //                                collision_compare_backwards

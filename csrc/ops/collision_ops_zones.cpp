@@ -39,6 +39,17 @@
 //      (core/aliases.h): cloth pairs sharing one are skipped. Zones and detection run on
 //      torch's intra-op threads; the results do not depend on their number. Not
 //      differentiable by itself.
+//  collide_batch(x_start, x_end, faces, edges, mass, obs_start, obs_end, obs_faces, obs_edges,
+//                self_collision, thickness, max_iterations, arcsim_rules, hints, guess,
+//                reuse_trees, aliases) -> (Tensor[] outputs, str[] errors)
+//      collide for B scenes of one cloth and obstacle mesh: x_start, x_end (B, n, 3), mass
+//      (B, n), obs_start, obs_end (B, no, 3); max_iterations int[B]; hints and aliases B
+//      entries each (None or as for collide). The scenes run in parallel on torch's threads,
+//      each scene's detection and zones serial, so that each scene's outputs are collide's on
+//      its rows bit for bit: outputs[18 b : 18 b + 18] in collide_fields() order. A scene
+//      whose input is invalid is a ValueError naming it; one whose response fails otherwise
+//      has its message in errors[b] ("" when it succeeded) and empty outputs, and the others
+//      go on.
 //  collide_fields() -> str[]: the names of collide's outputs, in order.
 //  collide_row_fields() -> (str[], str[], str[]): the names of the values of status, and of
 //      the columns of rounds and work, in order.
@@ -179,23 +190,9 @@ std::tuple<Tensor, Tensor, Tensor, Tensor> impact_projection_backward(
   return {positions_tensor(g.grad_x), gn, gw, to_tensor(g.grad_h)};
 }
 
-std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Tensor& faces,
-                            const Tensor& edges, const Tensor& mass, const Tensor& obs_start,
-                            const Tensor& obs_end, const Tensor& obs_faces, const Tensor& obs_edges,
-                            bool self_collision, double thickness, int64_t max_iterations,
-                            int64_t arcsim_rules, const std::optional<Tensor>& hint, bool guess,
-                            bool reuse_trees, const std::optional<Tensor>& aliases) {
-  SurfaceMesh cloth{to_positions(x_start, "x_start"), to_positions(x_end, "x_end"),
-                    to_indices<3>(faces, "faces"), to_indices<2>(edges, "edges")};
-  const long n = cloth.start.rows();
-  TORCH_CHECK_VALUE(cloth.end.rows() == n, "x_end: expected shape (", n, ", 3), got ",
-                    x_end.sizes());
-  SurfaceMesh obstacle{to_positions(obs_start, "obs_start"), to_positions(obs_end, "obs_end"),
-                       to_indices<3>(obs_faces, "obs_faces"),
-                       to_indices<2>(obs_edges, "obs_edges")};
-  TORCH_CHECK_VALUE(obstacle.end.rows() == obstacle.start.rows(), "obs_end: expected shape (",
-                    obstacle.start.rows(), ", 3), got ", obs_end.sizes());
-  const Eigen::VectorXd M = vertex_masses(mass, n);
+// collide's options, but for the hint (the shared part of collide and collide_batch).
+CollisionOptions collide_options(bool self_collision, double thickness, int64_t max_iterations,
+                                 int64_t arcsim_rules, bool guess, bool reuse_trees) {
   TORCH_CHECK_VALUE(thickness >= 0 && std::isfinite(thickness),
                     "thickness: expected a finite value >= 0, got ", thickness);
   TORCH_CHECK_VALUE(max_iterations >= 1, "max_iterations: expected >= 1, got ", max_iterations);
@@ -208,20 +205,21 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   opt.pfor = torch_parallel_for();
   opt.guess_starts = guess;
   opt.reuse_trees = reuse_trees;
-  opt.aliases = to_aliases(aliases, n, "collide");
-  if (hint.has_value() && hint->defined()) {
-    const auto K = to_indices<5>(*hint, "hint");
-    opt.active_hint.resize(K.rows());
-    for (long i = 0; i < K.rows(); ++i)
-      for (int k = 0; k < 5; ++k) opt.active_hint[i][k] = K(i, k);
-    std::sort(opt.active_hint.begin(), opt.active_hint.end());
-  }
-  CollisionResult res;
-  try {
-    res = resolve_collisions(cloth, M, obstacle, opt);
-  } catch (const std::invalid_argument& e) {
-    TORCH_CHECK_VALUE(false, "collide: ", e.what());
-  }
+  return opt;
+}
+
+// The hint's rows (kind, verts), sorted.
+std::vector<ContactKey> hint_rows(const Tensor& hint) {
+  const auto K = to_indices<5>(hint, "hint");
+  std::vector<ContactKey> rows(K.rows());
+  for (long i = 0; i < K.rows(); ++i)
+    for (int k = 0; k < 5; ++k) rows[i][k] = K(i, k);
+  std::sort(rows.begin(), rows.end());
+  return rows;
+}
+
+// collide's outputs (kCollideFields) of the result `res` for n cloth vertices.
+std::vector<Tensor> collide_outputs(const CollisionResult& res, long n) {
   const long I = long(res.impacts.size());
   auto L = at::dtype(at::kLong);
   auto D = at::dtype(at::kDouble);
@@ -280,6 +278,128 @@ std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Te
   return out;
 }
 
+std::vector<Tensor> collide(const Tensor& x_start, const Tensor& x_end, const Tensor& faces,
+                            const Tensor& edges, const Tensor& mass, const Tensor& obs_start,
+                            const Tensor& obs_end, const Tensor& obs_faces, const Tensor& obs_edges,
+                            bool self_collision, double thickness, int64_t max_iterations,
+                            int64_t arcsim_rules, const std::optional<Tensor>& hint, bool guess,
+                            bool reuse_trees, const std::optional<Tensor>& aliases) {
+  SurfaceMesh cloth{to_positions(x_start, "x_start"), to_positions(x_end, "x_end"),
+                    to_indices<3>(faces, "faces"), to_indices<2>(edges, "edges")};
+  const long n = cloth.start.rows();
+  TORCH_CHECK_VALUE(cloth.end.rows() == n, "x_end: expected shape (", n, ", 3), got ",
+                    x_end.sizes());
+  SurfaceMesh obstacle{to_positions(obs_start, "obs_start"), to_positions(obs_end, "obs_end"),
+                       to_indices<3>(obs_faces, "obs_faces"),
+                       to_indices<2>(obs_edges, "obs_edges")};
+  TORCH_CHECK_VALUE(obstacle.end.rows() == obstacle.start.rows(), "obs_end: expected shape (",
+                    obstacle.start.rows(), ", 3), got ", obs_end.sizes());
+  const Eigen::VectorXd M = vertex_masses(mass, n);
+  CollisionOptions opt =
+      collide_options(self_collision, thickness, max_iterations, arcsim_rules, guess, reuse_trees);
+  opt.aliases = to_aliases(aliases, n, "collide");
+  if (hint.has_value() && hint->defined()) opt.active_hint = hint_rows(*hint);
+  CollisionResult res;
+  try {
+    res = resolve_collisions(cloth, M, obstacle, opt);
+  } catch (const std::invalid_argument& e) {
+    TORCH_CHECK_VALUE(false, "collide: ", e.what());
+  }
+  return collide_outputs(res, n);
+}
+
+// collide for B scenes of one cloth and obstacle mesh, in parallel on torch's threads (each
+// scene's own detection and zones serial): scene b's outputs are collide's on row b of the
+// batched inputs, as outputs[18 b : 18 b + 18]. A scene whose response fails (other than by
+// its input) gets its message in errors[b] (else "") and empty outputs; the others go on.
+std::tuple<std::vector<Tensor>, std::vector<std::string>> collide_batch(
+    const Tensor& x_start, const Tensor& x_end, const Tensor& faces, const Tensor& edges,
+    const Tensor& mass, const Tensor& obs_start, const Tensor& obs_end, const Tensor& obs_faces,
+    const Tensor& obs_edges, bool self_collision, double thickness,
+    std::vector<int64_t> max_iterations, int64_t arcsim_rules,
+    const c10::List<std::optional<Tensor>>& hints, bool guess, bool reuse_trees,
+    const c10::List<std::optional<Tensor>>& aliases) {
+  const char* op = "collide_batch";
+  check_f64(x_start, "x_start");
+  TORCH_CHECK_VALUE(x_start.dim() == 3 && x_start.size(0) >= 1 && x_start.size(2) == 3, op,
+                    ": x_start: expected shape (B, n, 3) with B >= 1, got ", x_start.sizes());
+  const int64_t B = x_start.size(0), n = x_start.size(1);
+  const int64_t O = obs_start.dim() == 3 ? obs_start.size(1) : -1;
+  auto batched = [&](const Tensor& t, const char* name, int64_t rows) {
+    check_f64(t, name);
+    TORCH_CHECK_VALUE(t.dim() == 3 && t.size(0) == B && t.size(1) == rows && t.size(2) == 3, op,
+                      ": ", name, ": expected shape (", B, ", ", rows, ", 3), got ", t.sizes());
+    check_finite(t, name);
+    return t.contiguous();
+  };
+  const Tensor xs = batched(x_start, "x_start", n), xe = batched(x_end, "x_end", n);
+  TORCH_CHECK_VALUE(O >= 0, op, ": obs_start: expected shape (", B, ", O, 3), got ",
+                    obs_start.sizes());
+  const Tensor os = batched(obs_start, "obs_start", O), oe = batched(obs_end, "obs_end", O);
+  check_f64(mass, "mass");
+  TORCH_CHECK_VALUE(mass.dim() == 2 && mass.size(0) == B && mass.size(1) == n, op,
+                    ": mass: expected shape (", B, ", ", n, "), got ", mass.sizes());
+  check_finite(mass, "mass");
+  TORCH_CHECK_VALUE(mass.numel() == 0 || mass.min().item<double>() > 0, op,
+                    ": mass: expected positive entries, got minimum ", mass.min().item<double>());
+  const Tensor ms = mass.contiguous();
+  TORCH_CHECK_VALUE(int64_t(max_iterations.size()) == B, op, ": max_iterations: expected ", B,
+                    " values, got ", max_iterations.size());
+  TORCH_CHECK_VALUE(int64_t(hints.size()) == B && int64_t(aliases.size()) == B, op,
+                    ": hints and aliases: expected ", B, " entries each, got ", hints.size(),
+                    " and ", aliases.size());
+  const auto F = to_indices<3>(faces, "faces");
+  const auto E = to_indices<2>(edges, "edges");
+  const auto OF = to_indices<3>(obs_faces, "obs_faces");
+  const auto OE = to_indices<2>(obs_edges, "obs_edges");
+  std::vector<CollisionOptions> options(B);
+  for (int64_t b = 0; b < B; ++b) {
+    const std::string scene = std::string(op) + ": scene " + std::to_string(b);
+    options[b].aliases = to_aliases(aliases.get(b), n, scene.c_str());
+    try {
+      CollisionOptions o = collide_options(self_collision, thickness, max_iterations[b],
+                                           arcsim_rules, guess, reuse_trees);
+      const std::optional<Tensor> h = hints.get(b);
+      if (h.has_value() && h->defined()) o.active_hint = hint_rows(*h);
+      o.aliases = std::move(options[b].aliases);
+      o.pfor = serial_loop;
+      options[b] = std::move(o);
+    } catch (const c10::TypeError& e) {
+      TORCH_CHECK_TYPE(false, scene, ": ", e.what_without_backtrace());
+    } catch (const c10::Error& e) {
+      TORCH_CHECK_VALUE(false, scene, ": ", e.what_without_backtrace());
+    }
+  }
+  const double *pxs = xs.data_ptr<double>(), *pxe = xe.data_ptr<double>();
+  const double *pos = os.data_ptr<double>(), *poe = oe.data_ptr<double>();
+  const double* pm = ms.data_ptr<double>();
+  using Rows = Eigen::Map<const Positions>;
+  std::vector<std::vector<Tensor>> outputs(B);
+  std::vector<std::string> errors(B), invalid(B);
+  run_tasks(torch_parallel_for(), B, [&](int64_t b) {
+    try {
+      const SurfaceMesh cloth{Rows(pxs + 3 * n * b, n, 3), Rows(pxe + 3 * n * b, n, 3), F, E};
+      const SurfaceMesh obstacle{Rows(pos + 3 * O * b, O, 3), Rows(poe + 3 * O * b, O, 3), OF, OE};
+      const Eigen::VectorXd M = Eigen::Map<const Eigen::VectorXd>(pm + n * b, n);
+      outputs[b] = collide_outputs(resolve_collisions(cloth, M, obstacle, options[b]), n);
+    } catch (const std::invalid_argument& e) {
+      invalid[b] = e.what();
+    } catch (const std::exception& e) {
+      errors[b] = e.what();
+    }
+  });
+  std::vector<Tensor> flat;
+  flat.reserve(B * kCollideFields.size());
+  for (int64_t b = 0; b < B; ++b) {
+    TORCH_CHECK_VALUE(invalid[b].empty(), op, ": scene ", b, ": ", invalid[b]);
+    if (!errors[b].empty())
+      for (size_t k = 0; k < kCollideFields.size(); ++k) flat.push_back(at::empty({0}));
+    else
+      for (Tensor& t : outputs[b]) flat.push_back(std::move(t));
+  }
+  return {flat, errors};
+}
+
 std::vector<std::string> collide_fields() { return kCollideFields; }
 
 std::tuple<std::vector<std::string>, std::vector<std::string>, std::vector<std::string>>
@@ -298,6 +418,13 @@ TORCH_LIBRARY_FRAGMENT(diffcloth, m) {
       "int arcsim_rules=0, Tensor? hint=None, bool guess=True, bool reuse_trees=True, "
       "Tensor? aliases=None) -> Tensor[]",
       cpu_kernel(&collide));
+  m.def(
+      "collide_batch(Tensor x_start, Tensor x_end, Tensor faces, Tensor edges, Tensor mass, "
+      "Tensor obs_start, Tensor obs_end, Tensor obs_faces, Tensor obs_edges, "
+      "bool self_collision, float thickness, int[] max_iterations, int arcsim_rules, "
+      "Tensor?[] hints, bool guess, bool reuse_trees, Tensor?[] aliases) "
+      "-> (Tensor[] outputs, str[] errors)",
+      cpu_kernel(&collide_batch));
   m.def("collide_fields() -> str[]", &collide_fields);
   m.def("collide_row_fields() -> (str[], str[], str[])", &collide_row_fields);
   m.def(
