@@ -3,7 +3,9 @@
 // time of impact, closest-point queries.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <random>
 
 #include "core/collision/ccd.h"
 #include "test_helpers.h"
@@ -210,6 +212,43 @@ TEST(MayCollide, FarPairsAreRejectedNearOnesKept) {
   xs[0].z() = 10.0;
   xe[0].z() = 9.9;
   EXPECT_FALSE(may_collide(PairKind::VertexFace, xs, xe, 1e-3));
+}
+
+// may_collide's cheap ball bound rejects no pair that its exact start distance keeps: random
+// pairs (neighbours in a plane, near misses, tiny and huge scales) around the reach, against the
+// exact test written out here.
+TEST(MayCollide, BallBoundKeepsEveryPairTheExactDistanceKeeps) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  int kept = 0, rejected = 0;
+  for (int trial = 0; trial < 200000; ++trial) {
+    const double scale = std::pow(10.0, -6 + trial % 9);
+    const PairKind kind = trial % 2 ? PairKind::VertexFace : PairKind::EdgeEdge;
+    Pair xs, xe;
+    for (int k = 0; k < 4; ++k) {
+      xs[k] = scale * Vec3(u(rng), u(rng), (trial % 3 ? 0.05 : 1.0) * u(rng));
+      xe[k] = xs[k] + scale * 0.05 * std::abs(u(rng)) * Vec3(u(rng), u(rng), u(rng));
+    }
+    const double thickness = scale * 0.02 * std::abs(u(rng));
+    double move = 0, size = 0;
+    for (int k = 1; k < 4; ++k) {
+      move = std::max(move, ((xe[k] - xs[k]) - (xe[0] - xs[0])).norm());
+      size = std::max(size, (xs[k] - xs[0]).norm());
+    }
+    std::array<double, 3> uvw;
+    double s, r;
+    bool interior;
+    const double d0 =
+        std::sqrt(kind == PairKind::VertexFace
+                      ? point_triangle_closest(xs[0], xs[1], xs[2], xs[3], uvw, interior)
+                      : segment_segment_closest(xs[0], xs[1], xs[2], xs[3], s, r, interior));
+    const bool exact =
+        !(d0 > 2 * move + std::max(thickness, 1e-12 * size) + 1e-9 * std::max(size, 1e-300));
+    ASSERT_EQ(may_collide(kind, xs, xe, thickness), exact) << "trial " << trial;
+    (exact ? kept : rejected)++;
+  }
+  EXPECT_GT(kept, 10000);  // both outcomes well represented
+  EXPECT_GT(rejected, 10000);
 }
 
 }  // namespace

@@ -179,11 +179,36 @@ bool may_collide(PairKind kind, const std::array<Vec3, 4>& xs, const std::array<
   // changes by at most 2 move over the step; a pair farther apart than that plus the thickness
   // at the start can come into contact at no time. Most candidate pairs of a BVH query end
   // here, before the cubic (and before the sampling of pairs that stay coplanar).
-  double move = 0, size = 0;
+  // (The largest of norms as the root of the largest squared norm: the same value, one root.)
+  double move2 = 0, size2 = 0;
   for (int k = 1; k < 4; ++k) {
-    move = std::max(move, ((xe[k] - xs[k]) - (xe[0] - xs[0])).norm());
-    size = std::max(size, (xs[k] - xs[0]).norm());
+    move2 = std::max(move2, ((xe[k] - xs[k]) - (xe[0] - xs[0])).squaredNorm());
+    size2 = std::max(size2, (xs[k] - xs[0]).squaredNorm());
   }
+  const double move = std::sqrt(move2), size = std::sqrt(size2);
+  const double margin = 1e-9 * std::max(size, 1e-300);
+  const double reach = 2 * move + std::max(thickness, 1e-12 * size) + margin;
+  // First a cheaper lower bound on the start distance, from a ball around each primitive (the
+  // vertex itself and the triangle's centroid, or each edge's midpoint, with the distance to
+  // its farthest vertex): a pair whose balls are farther apart than the reach is as far by
+  // the exact distance below. The bound is taken only a further margin past the reach, far
+  // more than its rounding, so it rejects no pair that the exact test keeps. Most of a flat
+  // cloth's candidate pairs (neighbours in the plane) end here.
+  Vec3 c0, c1;
+  double radii;
+  if (kind == PairKind::VertexFace) {
+    c0 = xs[0];
+    c1 = (xs[1] + xs[2] + xs[3]) / 3.0;
+    radii = std::sqrt(std::max(
+        {(xs[1] - c1).squaredNorm(), (xs[2] - c1).squaredNorm(), (xs[3] - c1).squaredNorm()}));
+  } else {
+    c0 = 0.5 * (xs[0] + xs[1]);
+    c1 = 0.5 * (xs[2] + xs[3]);
+    radii =
+        0.5 * (std::sqrt((xs[1] - xs[0]).squaredNorm()) + std::sqrt((xs[3] - xs[2]).squaredNorm()));
+  }
+  const double apart = reach + margin + radii;
+  if ((c1 - c0).squaredNorm() > apart * apart) return false;
   std::array<double, 3> uvw;
   double s_, r_;
   bool interior_;
@@ -191,8 +216,7 @@ bool may_collide(PairKind kind, const std::array<Vec3, 4>& xs, const std::array<
       std::sqrt(kind == PairKind::VertexFace
                     ? point_triangle_closest(xs[0], xs[1], xs[2], xs[3], uvw, interior_)
                     : segment_segment_closest(xs[0], xs[1], xs[2], xs[3], s_, r_, interior_));
-  const double margin = 1e-9 * std::max(size, 1e-300);
-  return !(d0 > 2 * move + std::max(thickness, 1e-12 * size) + margin);
+  return !(d0 > reach);
 }
 
 CCDResult continuous_collision(PairKind kind, const std::array<Vec3, 4>& xs,
