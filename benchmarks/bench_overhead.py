@@ -13,8 +13,14 @@ disturbed by other work on the machine).
 of ``B`` throw scenes stepped together on one thread: the overhead per scene and step is the
 batch's wall time less the sum of its scenes' compiled stages, over ``B``.
 
+``--threads T`` (default 2; 1: none) also times the batch's episodes on ``T`` torch threads,
+by turns with one thread (each of ``--repeats`` rounds runs one episode on 1 thread and one on
+``T``, the order alternating, so that the machine's drift stays out of each round's ratio):
+the wall time per scene and step on each, and each round's 1-thread over ``T``-thread ratio
+with their median.
+
     python benchmarks/bench_overhead.py [--quick] [--steps 700] [--repeats 5] [--batch 8]
-        [--out results]
+        [--threads 2] [--out results]
 
 ``--quick``: 50 steps, 2 repeats, a batch of 2. Writes ``bench_overhead.json``
 (``bench_overhead_quick.json``) in the results folder (default ``results/``).
@@ -24,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import time
 import warnings
 
@@ -68,6 +75,24 @@ def batch_episode(task: ThrowTask, batch: BatchSimulator, steps: int) -> dict:
                   lambda states, push: batch.step(states, [push] * b), b)
 
 
+def thread_rounds(task: ThrowTask, batch: BatchSimulator, steps: int, rounds: int,
+                  threads: int) -> dict:
+    """``rounds`` rounds of one batch episode on 1 thread and one on ``threads`` (the order
+    alternating); per round the wall ms per scene and step on each and their ratio."""
+    rows = []
+    for r in range(rounds):
+        wall = {}
+        for t in ((1, threads) if r % 2 == 0 else (threads, 1)):
+            torch.set_num_threads(t)
+            wall[t] = batch_episode(task, batch, steps)["wall_ms"]
+        rows.append({"wall_ms_1": wall[1], f"wall_ms_{threads}": wall[threads],
+                     "ratio": wall[1] / wall[threads]})
+    torch.set_num_threads(1)
+    ratios = sorted(row["ratio"] for row in rows)
+    return {"threads": threads, "rounds": rows, "median_ratio": statistics.median(ratios),
+            "min_ratio": ratios[0], "max_ratio": ratios[-1]}
+
+
 def _table(runs: list[dict]) -> None:
     print(f"{'episode':>8} {'wall ms':>9} {'compiled ms':>12} {'overhead ms':>12}")
     for i, r in enumerate(runs):
@@ -80,6 +105,8 @@ def main(argv=None) -> dict:
     p.add_argument("--steps", type=positive_int, default=700)
     p.add_argument("--repeats", type=positive_int, default=5)
     p.add_argument("--batch", type=int, default=8, help="scenes of the batch (0: none)")
+    p.add_argument("--threads", type=positive_int, default=2,
+                   help="also time the batch on this many threads, by turns with 1 (1: not)")
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
     if a.batch < 0:
@@ -98,6 +125,7 @@ def main(argv=None) -> dict:
     result = {"scene": "throw", "vertices": task.num_vertices, "steps": steps,
               "threads": 1, "episodes": runs, "overhead_ms": best["overhead_ms"],
               "batch": size, "batch_episodes": [], "batch_overhead_ms": None,
+              "batch_threads": None,
               "load_average": list(os.getloadavg()), "machine": machine_info()}
     if size:
         batch = BatchSimulator([build_scene(8) for _ in range(size)])
@@ -108,6 +136,16 @@ def main(argv=None) -> dict:
         _table(bruns)
         print(f"batch overhead per scene and step: {bbest['overhead_ms']:.3f} ms")
         result.update(batch_episodes=bruns, batch_overhead_ms=bbest["overhead_ms"])
+        if a.threads > 1:
+            t = a.threads
+            scaling = thread_rounds(task, batch, steps, repeats, t)
+            print(f"batch of {size}, wall ms per scene and step, 1 thread and {t}, by turns:")
+            for i, row in enumerate(scaling["rounds"]):
+                print(f"{i:>8} {row['wall_ms_1']:>9.3f} {row[f'wall_ms_{t}']:>9.3f} "
+                      f"{row['ratio']:>6.2f}x")
+            print(f"{t} threads over 1: median {scaling['median_ratio']:.2f}x "
+                  f"({scaling['min_ratio']:.2f}-{scaling['max_ratio']:.2f})")
+            result["batch_threads"] = scaling
     save_json(out / ("bench_overhead_quick.json" if a.quick else "bench_overhead.json"), result)
     return result
 

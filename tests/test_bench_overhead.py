@@ -26,6 +26,12 @@ def test_quick_mode_writes_expected_json(tmp_path, capsys):
         assert run["compiled_ms"] > 0
         assert abs(run["wall_ms"] - run["compiled_ms"] - run["overhead_ms"]) < 1e-9
     assert data["batch_overhead_ms"] == min(r["overhead_ms"] for r in data["batch_episodes"])
+    scaling = data["batch_threads"]
+    assert scaling["threads"] == 2 and len(scaling["rounds"]) == 2
+    for row in scaling["rounds"]:
+        assert row["ratio"] == row["wall_ms_1"] / row["wall_ms_2"]
+    assert scaling["median_ratio"] == sum(r["ratio"] for r in scaling["rounds"]) / 2
     assert "cpu" in json.dumps(data["machine"]).lower()
     printed = capsys.readouterr().out
     assert "overhead per step" in printed and "batch overhead per scene and step" in printed
+    assert "2 threads over 1: median" in printed
