@@ -240,6 +240,31 @@ def test_collision_batch_equals_separate_runs_with_fallback():
         assert err <= 1e-12
 
 
+def test_self_collision_batch_without_obstacles_equals_separate_runs():
+    """Cloth-cloth impacts only (no obstacle mesh): the batched response is each scene's."""
+    def scene():
+        mesh = dc.grid(6, 6, size=0.5, origin=(-0.25, -0.25, 0.05))
+        return dc.Scene(cloths=[dc.Cloth(mesh, dc.Material.preset("gray-interlock"))],
+                        frame_time=0.01, frame_steps=1, self_collision=True, gravity=(0, 0, 0))
+
+    scenes = [scene() for _ in range(3)]
+    batch = dc.BatchSimulator(scenes)
+    sims = [dc.Simulator(s) for s in scenes]
+    start = drop_states(sims[0])
+    out_b, out_s = start, start
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for _ in range(3):
+            torch.set_num_threads(2)
+            out_b = batch.step(out_b)
+            torch.set_num_threads(1)
+            out_s = [sim.step(s) for sim, s in zip(sims, out_s, strict=True)]
+    assert out_b[2].status.impacts > 0 and not batch.simulators[0].handles_obstacles
+    for b in range(3):
+        assert torch.equal(out_b[b].x, out_s[b].x) and torch.equal(out_b[b].v, out_s[b].v)
+        assert out_b[b].status.impacts == out_s[b].status.impacts
+
+
 def test_failed_scene_leaves_the_others():
     scenes = wind_batch()
     batch = dc.BatchSimulator(scenes)
