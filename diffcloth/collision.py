@@ -182,6 +182,23 @@ _EMPTY_F = torch.zeros(0, 3, dtype=torch.int64)
 _EMPTY_E = torch.zeros(0, 2, dtype=torch.int64)
 
 
+def _check_choices(backward, rules) -> None:
+    if backward not in _BACKWARDS:
+        raise ValueError(f"backward: expected one of {_BACKWARDS}, got {backward!r}")
+    if rules not in _RULES:
+        raise ValueError(f"rules: expected one of {tuple(_RULES)}, got {rules!r}")
+
+
+def _check_hint(hint) -> None:
+    if hint is None:
+        return
+    if not isinstance(hint, torch.Tensor) or hint.dtype != torch.int64:
+        raise TypeError("hint: expected None or an int64 tensor, got "
+                        f"{getattr(hint, 'dtype', type(hint).__name__)}")
+    if hint.dim() != 2 or hint.shape[1] != 5:
+        raise ValueError(f"hint: expected shape (K, 5), got {tuple(hint.shape)}")
+
+
 def resolve(
     x_start,
     x_end,
@@ -236,10 +253,7 @@ def resolve(
         their motion ended at: the projection on the earlier rounds' impacts, rebuilt);
         status a :class:`CollisionStatus`.
     """
-    if backward not in _BACKWARDS:
-        raise ValueError(f"backward: expected one of {_BACKWARDS}, got {backward!r}")
-    if rules not in _RULES:
-        raise ValueError(f"rules: expected one of {tuple(_RULES)}, got {rules!r}")
+    _check_choices(backward, rules)
     for t, name in ((x_start, "x_start"), (x_end, "x_end"), (mass, "mass")):
         cops.check_tensor(t, name)
     if edges is None:
@@ -255,12 +269,7 @@ def resolve(
             obs_edges = mesh_edges(obs_faces) if obs_faces.numel() else _EMPTY_E
         cops.check_tensor(obs_start, "obs_start")
         cops.check_tensor(obs_end, "obs_end")
-    if hint is not None:
-        if not isinstance(hint, torch.Tensor) or hint.dtype != torch.int64:
-            raise TypeError("hint: expected None or an int64 tensor, got "
-                            f"{getattr(hint, 'dtype', type(hint).__name__)}")
-        if hint.dim() != 2 or hint.shape[1] != 5:
-            raise ValueError(f"hint: expected shape (K, 5), got {tuple(hint.shape)}")
+    _check_hint(hint)
     out = cops.collide(
         x_start.detach(),
         x_end.detach(),
@@ -339,25 +348,27 @@ def resolve_batch(x_start, x_end, faces, mass, obstacles=None, *, edges=None,
             raise ValueError(f"resolve_batch: {name} must hold {count} entries, got "
                              f"{len(per[name])}")
     for b in per["backward"]:
-        if b not in _BACKWARDS:
-            raise ValueError(f"backward: expected one of {_BACKWARDS}, got {b!r}")
-    if rules not in _RULES:
-        raise ValueError(f"rules: expected one of {tuple(_RULES)}, got {rules!r}")
+        _check_choices(b, rules)
     iterations = []
     for b, it in enumerate(per["max_iterations"]):
         if isinstance(it, bool) or int(it) != it or it < 1:
             raise ValueError(f"scene {b}: max_iterations: expected a positive integer, got "
                              f"{it!r}")
         iterations.append(int(it))
+    n = x_start[0].shape[0] if isinstance(x_start[0], torch.Tensor) and x_start[0].dim() else 0
     for b, (xs, xe, m) in enumerate(zip(x_start, x_end, mass, strict=True)):
         try:
             for t, name in ((xs, "x_start"), (xe, "x_end"), (m, "mass")):
                 cops.check_tensor(t, name)
+            _check_hint(per["hints"][b])
         except (TypeError, ValueError) as e:
             raise type(e)(f"scene {b}: {e}") from e
+        if xs.shape != (n, 3) or xe.shape != (n, 3) or m.shape != (n,):
+            raise ValueError(f"scene {b}: resolve_batch: every scene's positions must have "
+                             f"shape ({n}, 3) and its masses ({n},), got {tuple(xs.shape)}, "
+                             f"{tuple(xe.shape)} and {tuple(m.shape)}")
     if edges is None:
         edges = mesh_edges(faces)
-    n = x_start[0].shape[0] if x_start[0].dim() else 0
     if obstacles is None:
         obs_faces, obs_edges = _EMPTY_F, _EMPTY_E
         starts = ends = [x_start[0].new_zeros(0, 3)] * count
@@ -376,17 +387,6 @@ def resolve_batch(x_start, x_end, faces, mass, obstacles=None, *, edges=None,
                 raise type(e)(f"scene {b}: {e}") from e
         obs_s = torch.stack([t.detach() for t in starts])
         obs_e = torch.stack([t.detach() for t in ends])
-    for b, hint in enumerate(per["hints"]):
-        if hint is not None and (not isinstance(hint, torch.Tensor) or hint.dtype != torch.int64
-                                 or hint.dim() != 2 or hint.shape[1] != 5):
-            raise ValueError(f"scene {b}: hint: expected None or an int64 tensor of shape "
-                             f"(K, 5), got {getattr(hint, 'dtype', type(hint).__name__)} "
-                             f"{tuple(getattr(hint, 'shape', ()))}")
-    for b, (xs, xe, m) in enumerate(zip(x_start, x_end, mass, strict=True)):
-        if xs.shape != (n, 3) or xe.shape != (n, 3) or m.shape != (n,):
-            raise ValueError(f"scene {b}: resolve_batch: every scene's positions must have "
-                             f"shape ({n}, 3) and its masses ({n},), got {tuple(xs.shape)}, "
-                             f"{tuple(xe.shape)} and {tuple(m.shape)}")
     xs = (x_start_stack if x_start_stack is not None
           else torch.stack([t.detach() for t in x_start])).detach()
     xe = (x_end_stack if x_end_stack is not None

@@ -355,20 +355,19 @@ std::tuple<std::vector<Tensor>, std::vector<std::string>> collide_batch(
   std::vector<CollisionOptions> options(B);
   for (int64_t b = 0; b < B; ++b) {
     const std::string scene = std::string(op) + ": scene " + std::to_string(b);
-    options[b].aliases = to_aliases(aliases.get(b), n, scene.c_str());
+    std::vector<int64_t> scene_aliases = to_aliases(aliases.get(b), n, scene.c_str());
     try {
-      CollisionOptions o = collide_options(self_collision, thickness, max_iterations[b],
-                                           arcsim_rules, guess, reuse_trees);
+      options[b] = collide_options(self_collision, thickness, max_iterations[b], arcsim_rules,
+                                   guess, reuse_trees);
       const std::optional<Tensor> h = hints.get(b);
-      if (h.has_value() && h->defined()) o.active_hint = hint_rows(*h);
-      o.aliases = std::move(options[b].aliases);
-      o.pfor = serial_loop;
-      options[b] = std::move(o);
+      if (h.has_value() && h->defined()) options[b].active_hint = hint_rows(*h);
     } catch (const c10::TypeError& e) {
       TORCH_CHECK_TYPE(false, scene, ": ", e.what_without_backtrace());
     } catch (const c10::Error& e) {
       TORCH_CHECK_VALUE(false, scene, ": ", e.what_without_backtrace());
     }
+    options[b].aliases = std::move(scene_aliases);
+    options[b].pfor = serial_loop;  // the scenes are the parallel tasks
   }
   const double *pxs = xs.data_ptr<double>(), *pxe = xe.data_ptr<double>();
   const double *pos = os.data_ptr<double>(), *poe = oe.data_ptr<double>();
