@@ -11,9 +11,11 @@ threads' CPU seconds over its busiest thread's, the most that free cores could s
 up). The goal's 2-thread ratio is also measured by turns (``--turns R``, default 5: one batch
 at each size and the largest B, each round timing it on 1 thread and on 2, so that a drift of
 the machine's speed between the table's rows does not enter the ratio; each round's ratio
-and their median, min and max). Prints a table and the goals' ratios, writes
-``results/bench_batch.json`` (with machine info) and, with matplotlib,
-``results/bench_batch.png``.
+and their median, min and max; and, from the scenes' statuses, the milliseconds per scene of
+the last step's assembly, factorization and solve on each thread count, with the median
+growth from 1 thread to 2: a stage that two threads slow down shows there). Prints a table
+and the goals' ratios, writes ``results/bench_batch.json`` (with machine info) and, with
+matplotlib, ``results/bench_batch.png``.
 
     python benchmarks/bench_batch.py [--sizes 16 32] [--batches 1 2 4 8] [--threads 1 2]
                                      [--steps 5] [--repeats 5] [--turns 5] [--quick]
@@ -31,6 +33,7 @@ from pathlib import Path
 import torch
 
 import diffcloth as dc
+from diffcloth import ops
 from diffcloth.builtin_scenes import wind_scene
 from diffcloth.runinfo import ArgumentParser, machine_info, positive_int, save_json
 
@@ -151,17 +154,44 @@ def threads_by_turns(resolution, batch, steps, rounds, backward) -> dict:
     for th in (1, 2):
         torch.set_num_threads(th)
         _run_batch(bsim, 1, backward)  # warm: analyses, the replicas of the topology
-    times = {1: [], 2: []}
+    times, stages = {1: [], 2: []}, {1: [], 2: []}
     for k in range(rounds):
         for th in (1, 2)[::1 if k % 2 == 0 else -1]:
             torch.set_num_threads(th)
             times[th].append(_timed(lambda: _run_batch(bsim, steps, backward))[0])
+            stages[th].append(last_step_stages(bsim))
     ratios = [one / two for one, two in zip(times[1], times[2], strict=True)]
+    growth = {name: statistics.median(two[name] / one[name] for one, two in
+                                      zip(stages[1], stages[2], strict=True) if one[name] > 0)
+              for name in STAGE_GROUPS if any(one[name] > 0 for one in stages[1])}
     return {"resolution": resolution, "batch": batch, "mode":
             "forward+backward" if backward else "forward", "steps": steps, "rounds": rounds,
             "seconds_1_thread": times[1], "seconds_2_threads": times[2], "ratios": ratios,
             "median": statistics.median(ratios), "min": min(ratios), "max": max(ratios),
-            "best": min(times[1]) / min(times[2])}
+            "best": min(times[1]) / min(times[2]),
+            "stage_ms_1_thread": stages[1], "stage_ms_2_threads": stages[2],
+            "stage_growth": growth}
+
+
+# The stages of a scene's step that the by-turns rounds report, from its StepStatus: the
+# energies' assembly summed, the factorization, the solve.
+STAGE_GROUPS = ("assembly", "factorization", "solve")
+
+
+def last_step_stages(bsim) -> dict:
+    """The milliseconds per scene of the last step of ``bsim``'s last rollout in each of
+    :data:`STAGE_GROUPS`, as its scenes' statuses report them (each scene's stage timed on the
+    thread that ran it, so a stage that two threads slow down, sharing a lock or the memory,
+    takes longer on 2 threads than on 1)."""
+    statuses = [s.status for s in bsim.last_states]
+    out = dict.fromkeys(STAGE_GROUPS, 0.0)
+    for st in statuses:
+        for name, sec in st.stage_seconds.items():
+            if name in ops.STEP_ENERGIES:
+                out["assembly"] += sec
+            elif name in out:
+                out[name] += sec
+    return {k: 1e3 * v / len(statuses) for k, v in out.items()}
 
 def goals(rows) -> list[dict]:
     """The goals' ratios: at the largest batch, 2 threads' throughput over 1 thread's; on 1
@@ -266,6 +296,11 @@ def main(argv=None):
         print(f"{t['resolution']}x{t['resolution']} {t['mode']}: B={t['batch']} 2 threads / 1 "
               f"thread by turns, {t['rounds']} rounds: median {t['median']:.2f} (min "
               f"{t['min']:.2f}, max {t['max']:.2f}; best times {t['best']:.2f}; goal >= 1.85)")
+        one = {k: statistics.median(r[k] for r in t["stage_ms_1_thread"]) for k in STAGE_GROUPS}
+        two = {k: statistics.median(r[k] for r in t["stage_ms_2_threads"]) for k in STAGE_GROUPS}
+        print("  a scene's last step, ms on 1 / 2 threads (median; median growth): " + ", ".join(
+            f"{k} {one[k]:.3f} / {two[k]:.3f} (x{t['stage_growth'][k]:.2f})"
+            for k in STAGE_GROUPS if k in t["stage_growth"]))
     info = machine_info()
     info["load_average_before"] = load_before
     info["available_cores_before"] = cores_before

@@ -36,6 +36,15 @@ def test_threads_by_turns(tmp_path, capsys):
         assert t["min"] <= t["median"] <= t["max"] and t["best"] > 0
         assert t["ratios"] == [a / b for a, b in zip(t["seconds_1_thread"],
                                                      t["seconds_2_threads"], strict=True)]
-    assert "2 threads / 1 thread by turns, 3 rounds" in capsys.readouterr().out
+        # each round's stages of the last step, per scene, from the scenes' statuses
+        for per_round in (t["stage_ms_1_thread"], t["stage_ms_2_threads"]):
+            assert len(per_round) == 3
+            assert all(set(r) == set(bench.STAGE_GROUPS) for r in per_round)
+            assert all(r["factorization"] > 0 and r["assembly"] > 0 for r in per_round)
+        assert set(t["stage_growth"]) >= {"assembly", "factorization"}
+        assert all(g > 0 for g in t["stage_growth"].values())
+    out = capsys.readouterr().out
+    assert "2 threads / 1 thread by turns, 3 rounds" in out
+    assert "a scene's last step, ms on 1 / 2 threads" in out and "factorization" in out
     with pytest.raises(SystemExit):
         bench.main(["--turns", "-1"])
