@@ -6,8 +6,9 @@ an episode), no autograd tape, one thread). For each step the overhead is its wa
 the sum of its ``StepStatus.stage_seconds`` (the step op's assembly, factorization, solve and
 contact work, the proximity pairs, the collision detection and response): argument checks,
 the step inputs, the statuses, the divergence check and the autograd wrapper. Each of
-``--repeats`` episodes reports its mean per step; the smallest is the figure (the least
-disturbed by other work on the machine).
+``--repeats`` episodes reports its mean per step, and its compiled time per stage
+(``stage_ms``); the smallest overhead is the figure (the least disturbed by other work on the
+machine), printed with that episode's stages.
 
 ``--batch B`` (default 8; 0: none) measures the same for a :class:`~diffcloth.BatchSimulator`
 of ``B`` throw scenes stepped together on one thread: the overhead per scene and step is the
@@ -47,7 +48,8 @@ def _timed(task: ThrowTask, steps: int, reset, advance, scenes: int) -> dict:
     of ``advance(states, push or None)`` from ``reset()`` (``scenes`` states per call)."""
     push = torch.zeros((task.num_vertices, 3), dtype=DTYPE).index_copy(
         0, task.corners, torch.full((4, 3), 0.3, dtype=DTYPE))
-    wall = compiled = 0.0
+    wall = 0.0
+    stages: dict = {}
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         states = reset()
@@ -55,10 +57,15 @@ def _timed(task: ThrowTask, steps: int, reset, advance, scenes: int) -> dict:
             t0 = time.perf_counter()
             states = advance(states, push if k < 100 else None)
             wall += time.perf_counter() - t0
-            compiled += sum(sum(s.status.stage_seconds.values()) for s in states)
+            for s in states:
+                for name, sec in s.status.stage_seconds.items():
+                    stages[name] = stages.get(name, 0.0) + sec
     per = 1e3 / (steps * scenes)
+    compiled = sum(stages.values())
     return {"wall_ms": per * wall, "compiled_ms": per * compiled,
-            "overhead_ms": per * (wall - compiled)}
+            "overhead_ms": per * (wall - compiled),
+            "stage_ms": {name: per * sec for name, sec in
+                         sorted(stages.items(), key=lambda kv: -kv[1]) if sec > 0}}
 
 
 def episode(task: ThrowTask, steps: int) -> dict:
@@ -97,6 +104,9 @@ def _table(runs: list[dict]) -> None:
     print(f"{'episode':>8} {'wall ms':>9} {'compiled ms':>12} {'overhead ms':>12}")
     for i, r in enumerate(runs):
         print(f"{i:>8} {r['wall_ms']:>9.3f} {r['compiled_ms']:>12.3f} {r['overhead_ms']:>12.3f}")
+    best = min(runs, key=lambda r: r["overhead_ms"])
+    print("  compiled stages of that episode, ms: " + ", ".join(
+        f"{name} {ms:.3f}" for name, ms in best["stage_ms"].items()))
 
 
 def main(argv=None) -> dict:

@@ -17,9 +17,14 @@ def test_quick_mode_writes_expected_json(tmp_path, capsys):
         torch.set_num_threads(threads)
     data = json.loads((tmp_path / "bench_overhead_quick.json").read_text())
     assert data["vertices"] == 81 and data["steps"] == 50 and len(data["episodes"]) == 2
-    for run in data["episodes"]:
+    for run in [*data["episodes"], *data["batch_episodes"]]:
         assert run["compiled_ms"] > 0
         assert abs(run["wall_ms"] - run["compiled_ms"] - run["overhead_ms"]) < 1e-9
+        # the compiled time per stage: the step's own and the collision stages, summing to it
+        stages = run["stage_ms"]
+        assert {"factorization", "solve", "collision detection"} <= set(stages)
+        assert all(ms > 0 for ms in stages.values())
+        assert abs(sum(stages.values()) - run["compiled_ms"]) < 1e-9
     assert data["overhead_ms"] == min(r["overhead_ms"] for r in data["episodes"])
     assert data["batch"] == 2 and len(data["batch_episodes"]) == 2
     for run in data["batch_episodes"]:
@@ -34,4 +39,5 @@ def test_quick_mode_writes_expected_json(tmp_path, capsys):
     assert "cpu" in json.dumps(data["machine"]).lower()
     printed = capsys.readouterr().out
     assert "overhead per step" in printed and "batch overhead per scene and step" in printed
+    assert printed.count("compiled stages of that episode, ms: ") == 2
     assert "2 threads over 1: median" in printed
