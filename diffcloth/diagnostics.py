@@ -22,6 +22,12 @@ __all__ = ["SAFE_DT_BY_WIND", "DivergenceGuard", "safe_setting", "warn_intersect
 # stability map (experiments/stability.py, docs/accuracy.md) finds the hanging cloth bounded.
 SAFE_DT_BY_WIND = ((5.0, 0.1), (20.0, 0.03), (100.0, 0.01))
 
+# DivergenceGuard.check_batch leaves a step to check unless its motion and its kinetic energy
+# are both below this fraction of check's limits. Its batched sums differ from check's only in
+# rounding (their terms are nonnegative: a relative error of at most a few vertices' count
+# times 1e-16), far inside the margin, so the decision stays check's to the last bit.
+_BATCH_MARGIN = 1.0 - 1e-6
+
 
 def warn_thick_collisions(scene: Scene, model: ClothModel, stacklevel: int = 2) -> None:
     """A collision thickness over half the cloth's shortest edge leaves self-collision no
@@ -78,13 +84,13 @@ class DivergenceGuard:
                     stacklevel: int = 2) -> None:
         """:meth:`check` of several simulators' steps (``steps``: ``(start, new)`` state pairs,
         one per guard, all of one mesh; ``params`` theirs): the motions and kinetic energies of
-        all of them in one pass, and :meth:`check` itself for the steps that come within half
-        of a limit (so the decision is :meth:`check`'s, to the last bit)."""
+        all of them in one pass, and :meth:`check` itself for the steps that come within a
+        millionth of a limit or pass it (so the decision is :meth:`check`'s, to the last bit,
+        and so are the mark and the warning)."""
         if not steps:
             return
-        arrays = [np.stack([getattr(pair[k], name).detach().numpy() for pair in steps])
-                  for k, name in ((0, "x"), (1, "x"), (0, "v"), (1, "v"))]
-        x0, x1, v0, v1 = arrays
+        x0, x1, v0, v1 = (torch.stack([getattr(pair[k], name).detach() for pair in steps])
+                          .numpy() for k, name in ((0, "x"), (1, "x"), (0, "v"), (1, "v")))
         masses = np.stack([g._masses for g in guards])
         d = x1 - x0
         moved = np.sqrt(np.max(np.einsum("bij,bij->bi", d, d), axis=1))
@@ -92,7 +98,8 @@ class DivergenceGuard:
         ke1 = 0.5 * np.einsum("bi,bij,bij->b", masses, v1, v1)
         size = np.maximum([g.size for g in guards], 1e-3)
         floor = np.array([g.mass for g in guards]) * 9.8 * size
-        near = (moved > 0.5 * size) | (ke1 > 0.5e3 * np.maximum(ke0, floor))
+        near = ((moved > _BATCH_MARGIN * size)
+                | (ke1 > _BATCH_MARGIN * 1e3 * np.maximum(ke0, floor)))
         for i in np.flatnonzero(near | ~np.isfinite(moved) | ~np.isfinite(ke1)):
             guards[i].check(*steps[i], params[i], stacklevel=stacklevel + 1)
 

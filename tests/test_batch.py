@@ -503,7 +503,10 @@ def test_divergence_check_batch_decides_as_check():
     start = sims[0].reset()
     g = sims[0]._divergence
     steps = []
-    for moved in (0.0, 0.99 * g.size, 1.01 * g.size):
+    # far from the limit, within the margin that check decides (both sides of it, by a few
+    # units in the last place), and just outside that margin
+    edge = [g.size * (1 + k * 2.0 ** -52) for k in (-4, -1, 1, 4)]
+    for moved in (0.0, 0.99 * g.size, 1.01 * g.size, *edge, g.size * (1 - 2e-6)):
         x = start.x.clone()
         x[0, 0] += moved
         steps.append((start, dataclasses.replace(start, x=x)))
@@ -529,7 +532,9 @@ def test_divergence_check_batch_decides_as_check():
     single = marks(lambda gs, out: [gd.check(a, b, p) for gd, (a, b), p in
                                     zip(gs, out, params, strict=True)])
     batched = marks(lambda gs, out: DivergenceGuard.check_batch(gs, out, params))
-    assert single == [False, False, True, False, True, False] == batched
+    assert single == batched
+    assert single[:3] == [False, False, True] and single[7:] == [False, False, True, False]
+    assert True in single[3:7]  # the edge cases straddle the limit
 
 
 def test_stack_reuses_only_unchanged_inputs():
