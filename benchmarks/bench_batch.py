@@ -193,6 +193,7 @@ def last_step_stages(bsim) -> dict:
                 out[name] += sec
     return {k: 1e3 * v / len(statuses) for k, v in out.items()}
 
+
 def goals(rows) -> list[dict]:
     """The goals' ratios: at the largest batch, 2 threads' throughput over 1 thread's; on 1
     thread, the largest batch's cost per scene over B = 1's."""
