@@ -47,12 +47,23 @@ class Obstacles:
             base = torch.cat(self.base) if self.base else torch.zeros((0, 3), dtype=DTYPE)
             self.collision_edges = feature_edges(base, self.faces)
         self._none = torch.zeros((0, 3), dtype=DTYPE)
+        # while no obstacle moves: their positions once, and their zero velocities
+        self._rest = self._rest_version = self._rest_velocity = None
 
     def positions(self, time: float) -> torch.Tensor | None:
         """``(m, 3)`` vertex positions at ``time`` from the scene's motions; None without
-        obstacles."""
+        obstacles. When no obstacle moves, the same tensor at every time (a step's start and
+        end are then one tensor, which saves the batch and the collision detection their
+        copies); it is built anew if it was changed in place."""
         if not self.base:
             return None
+        if all(ob.motion is None for ob in self.scene.obstacles):
+            rest = self._rest
+            if rest is None or rest._version != self._rest_version:
+                rest = self._rest = torch.cat(self.base)
+                self._rest_version = rest._version
+                self._rest_velocity = torch.zeros_like(rest)
+            return rest
         parts = []
         for ob, base in zip(self.scene.obstacles, self.base, strict=True):
             parts.append(base if ob.motion is None else ob.motion.displace(base, time))
@@ -72,6 +83,8 @@ class Obstacles:
         if end is None:
             return self._none, self._none
         start = state.obstacle_x if state.obstacle_x is not None else end
+        if start is end and end is self._rest and end._version == self._rest_version:
+            return start, self._rest_velocity  # (end - start) / dt, the same zeros
         return start, (end - start) / dt
 
 

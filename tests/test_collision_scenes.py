@@ -165,6 +165,33 @@ def _drop_on_plane(density=None):
     return dc.Simulator(scene)
 
 
+def test_still_obstacles_are_one_tensor_and_moving_ones_are_not():
+    sim = _drop_on_plane()
+    s0 = sim.reset()
+    s1 = sim.step(s0)
+    # no motion: one tensor at every time, its velocity zero, the same step as with a copy
+    assert s1.obstacle_x is s0.obstacle_x is sim.obstacle_positions(0.7)
+    start, velocity = sim.obstacles.motion(s1, sim.obstacle_positions(0.02), sim.dt)
+    assert start is s1.obstacle_x and not velocity.any()
+    copied = sim.step(dc.State(x=s0.x, v=s0.v, obstacle_x=s0.obstacle_x.clone()))
+    assert torch.equal(copied.x, s1.x) and torch.equal(copied.v, s1.v)
+    # changed in place: built anew from the obstacle's own positions
+    rest = sim.obstacle_positions(0.0)
+    kept = rest.clone()
+    rest += 1.0
+    again = sim.obstacle_positions(0.0)
+    assert again is not rest and torch.equal(again, kept)
+    start, velocity = sim.obstacles.motion(dc.State(x=s0.x, v=s0.v, obstacle_x=rest), again,
+                                           sim.dt)
+    assert torch.allclose(velocity, torch.full_like(velocity, -1.0 / sim.dt))
+    # a motion set afterwards moves it
+    ob = sim.scene.obstacles[0]
+    ob.motion = dc.Motion([(0.0, dc.Transform()), (1.0, dc.Transform(translate=(0.0, 0.0, 1.0)))])
+    moved = sim.obstacle_positions(0.5)
+    assert moved is not again
+    assert torch.allclose(moved[:, 2] - again[:, 2], torch.full_like(moved[:, 2], 0.5))
+
+
 STEPS = 5
 
 
