@@ -21,7 +21,9 @@ def _rest_data(face_uv: torch.Tensor):
     """Inverse rest matrices ``(F, 2, 2)`` and rest areas ``(F,)`` from ``(F, 3, 2)`` uv."""
     dm = torch.stack([face_uv[:, 1] - face_uv[:, 0], face_uv[:, 2] - face_uv[:, 0]], dim=2)
     det = dm[:, 0, 0] * dm[:, 1, 1] - dm[:, 0, 1] * dm[:, 1, 0]
-    return torch.linalg.inv(dm), det.abs() / 2
+    # row-major, as the step ops read it (linalg.inv's result is column-major: each step would
+    # copy it)
+    return torch.linalg.inv(dm).contiguous(), det.abs() / 2
 
 
 def _fold_direction(du: torch.Tensor) -> torch.Tensor:
