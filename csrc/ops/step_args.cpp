@@ -56,22 +56,31 @@ void check_tensor(at::Tensor& t, const char* name, at::ScalarType dtype, const c
   TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor, got device ", t.device());
   TORCH_CHECK(t.scalar_type() == dtype, name, " must have dtype ", dtype, ", got ",
               t.scalar_type());
-  const std::vector<std::string> entries = shape_entries(shape);
-  bool ok = t.dim() == static_cast<int64_t>(entries.size());
-  for (size_t i = 0; ok && i < entries.size(); ++i) {
-    const std::string& e = entries[i];
-    const int64_t size = t.size(static_cast<int64_t>(i));
+  // The entries of the spec read in place (every step checks every input of every scene: no
+  // allocation unless the shape is wrong).
+  int64_t rank = *shape ? 1 : 0;
+  for (const char* c = shape; *c; ++c) rank += *c == ',';
+  bool ok = t.dim() == rank;
+  const char* e = shape;
+  for (int64_t i = 0; ok && i < rank; ++i) {
+    const char* end = e;
+    while (*end && *end != ',') ++end;
+    const int64_t size = t.size(i);
     if (std::isdigit(static_cast<unsigned char>(e[0]))) {
-      ok = size == std::stoll(e);
-      continue;
+      int64_t fixed = 0;
+      for (const char* d = e; d < end; ++d) fixed = 10 * fixed + (*d - '0');
+      ok = size == fixed;
+    } else {
+      int64_t& bound = s->of[static_cast<unsigned char>(e[0])];
+      const bool may_be_empty = end - e > 1 && e[1] == '?';
+      if (bound < 0 && !may_be_empty) bound = size;
+      ok = size == bound || (may_be_empty && size == 0);
     }
-    int64_t& bound = s->of[static_cast<unsigned char>(e[0])];
-    const bool may_be_empty = e.size() > 1 && e[1] == '?';
-    if (bound < 0 && !may_be_empty) bound = size;
-    ok = size == bound || (may_be_empty && size == 0);
+    e = *end ? end + 1 : end;
   }
-  TORCH_CHECK(ok, name, " must have shape ", shape_text(entries, *s), ", got ", t.sizes());
-  t = t.contiguous();
+  TORCH_CHECK(ok, name, " must have shape ", shape_text(shape_entries(shape), *s), ", got ",
+              t.sizes());
+  if (!t.is_contiguous()) t = t.contiguous();
 }
 
 namespace {

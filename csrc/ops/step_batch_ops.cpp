@@ -58,7 +58,7 @@ at::Tensor batched_input(const at::Tensor& t, const char* name, bool batched, in
   TORCH_CHECK(t.dim() >= 1 && t.size(0) == B, op, ": ", name,
               " must have the batch size first, shape (B", *shape ? ", " : "", shape,
               ") with B = ", B, " (the first dimension of x), got ", t.sizes());
-  return t.contiguous();
+  return t.is_contiguous() ? t : t.contiguous();
 }
 
 // Each scene's arguments (checked): slices of the batched inputs, the shared ones as they are.
@@ -84,6 +84,9 @@ std::vector<Args> scene_args(DC_STEP_PARAMS const at::Tensor& proximity_count, c
   // Scene b's slices, checked; "" or what is wrong. Scene 0 first, alone (the mesh's values
   // are checked with it), then the others as tasks on torch's threads.
   auto prepare = [&](int64_t b) -> std::string {
+    // The slices are the kernel's own: no autograd view records (each scene's step would
+    // build and free some thirty of them).
+    const at::AutoDispatchBelowADInplaceOrView below_views;
     Args& s = scenes[b];
     DC_STEP_TENSORS(DC_SLICE_TENSOR)
     DC_STEP_SCALARS(DC_COPY_SCALAR)
