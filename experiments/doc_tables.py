@@ -443,7 +443,8 @@ def _reproduce_times(data: dict) -> list[str]:
              "|---|---|---|---|---|---|"]
     for name, part in data["parts"].items():
         args = " ".join(part["command"][1:])
-        lines.append(f"| {name} | `{args}` | {part['wall_s']:.1f} | {part['cpu_s']:.1f} | "
+        args = f"`{args}`" if args else "(none)"
+        lines.append(f"| {name} | {args} | {part['wall_s']:.1f} | {part['cpu_s']:.1f} | "
                      f"{part['load_average'][0]:.1f} | {'ok' if part['ok'] else 'failed'} |")
     parts = data["parts"].values()
     lines.append(f"| all | | {sum(p['wall_s'] for p in parts):.0f} | "
@@ -899,6 +900,7 @@ RENDERERS = {
     "damping-sweep": (_resting_gradients, ("stress/stress.json",)),
     "fidelity-ablation": (_fidelity, ("fidelity/fidelity.json",)),
     "reproduce-quick": (_reproduce_times, ()),
+    "reproduce-full": (_reproduce_times, ("reproduce.json",)),
     "stage-times": (_stages, ("accuracy/accuracy_vs_cost.json",)),
     "memory-checkpointing": (_memory, ("bench_memory/bench_memory.json",)),
     "table2-fabrics": (_estimation, ("table2/material_estimation.json",)),
@@ -936,7 +938,18 @@ SOURCES = {
     "stability-sweeps": lambda runs, old: stability_source(runs[0], old),
     "ppo-rllib": lambda runs, old: ppo_rllib_source(runs[0], beside=old.get("beside")),
     "fold-seeds": lambda runs, _old: fold_seeds_source(runs[0]),
+    "reproduce-full": lambda runs, _old: full_run_source(runs[0]),
 }
+
+
+def full_run_source(run: dict) -> dict | None:
+    """The full run's table's source from a run's ``reproduce.json``: the run itself when every
+    one of its parts finished ok (None, the table kept, for a record without parts or with a
+    failed one)."""
+    parts = run.get("parts") or {}
+    if not parts or run.get("failed") or not all(p.get("ok") for p in parts.values()):
+        return None
+    return run
 
 
 def render(name: str, data: dict) -> list[str]:

@@ -290,6 +290,24 @@ def test_update_docs_from_a_run_rewrites_its_tables_and_their_sources(tmp_path):
         reproduce.update_docs(results, root=root)
 
 
+def test_the_full_run_table_takes_a_run_whose_parts_all_finished(tmp_path):
+    root, results = tmp_path / "repo", tmp_path / "run"
+    root.mkdir()
+    results.mkdir()
+    _copy_docs(root)
+    run = json.loads((ROOT / "docs" / "reproduce_full.json").read_text())
+    run["parts"]["table1"]["wall_s"] = 123.4
+    failed = json.loads(json.dumps(run))
+    failed["parts"]["table1"]["ok"], failed["failed"] = False, ["table1"]
+    (results / "reproduce.json").write_text(json.dumps(failed))
+    assert reproduce.update_docs(results, root=root, log=lambda *_: None) == []
+    (results / "reproduce.json").write_text(json.dumps(run))
+    assert reproduce.update_docs(results, root=root, log=lambda *_: None) == ["README.md"]
+    text = (root / "README.md").read_text()
+    assert "| table1 | (none) | 123.4 |" in text
+    assert json.loads((root / "docs" / "reproduce_full.json").read_text()) == run
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--only", "nosuch"], "unknown part"),
     (["--only", "fidelity", "fidelity"], "twice"),
