@@ -890,6 +890,7 @@ RENDERERS = {
     "fold": (_fold, ("fold/fold.json",)),
     "fold-half": (_fold, ("fold_half/fold.json",)),
     "fold-16": (_fold, ("fold16/fold.json",)),
+    "fold-16-earlier": (_fold, ()),
     "fold-half-32": (_fold, ("fold_half32/fold.json",)),
     "fold-seeds": (_fold_seeds, ("fold_seeds/fold_seeds.json",)),
     "bench_peers": (_peers, ()),
