@@ -69,8 +69,13 @@ class CollideResult(NamedTuple):
 
     def round_rows(self) -> tuple:
         """``rounds``, one :class:`RoundRow` per detection round."""
+        return self.round_rows_of(self.rounds)
+
+    @staticmethod
+    def round_rows_of(rounds: torch.Tensor) -> tuple:
+        """:meth:`round_rows` of a ``rounds`` tensor."""
         return tuple(RoundRow(int(r[0]), int(r[1]), int(r[2]), r[3], r[4])
-                     for r in self.rounds.tolist())
+                     for r in rounds.tolist())
 
     def work_rows(self) -> tuple:
         """``work``, one :class:`QPWork` per detection round."""

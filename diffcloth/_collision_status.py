@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from ._collision_ops import NO_QP_WORK, CollideResult, QPWork
+from ._deferred import deferred_fields, make_deferred, set_missing
 
 # CollisionStatus.obstacle_trees, by the collide op's code
 TREE_FITS = ("built", "refitted", "kept")
@@ -47,21 +48,33 @@ class CollisionStatus:
     frozen: torch.Tensor | None = None
 
 
+# The details that a loop of many steps rarely reads, filled on their first read (_deferred).
+_DETAILS = ("detection_seconds", "response_seconds", "rounds", "qp_work", "round_work")
+deferred_fields(CollisionStatus, _DETAILS)
+
+
 def status_of(out: CollideResult) -> CollisionStatus:
-    """The :class:`CollisionStatus` of the ``collide`` op's result ``out``."""
+    """The :class:`CollisionStatus` of the ``collide`` op's result ``out``; its timings, rounds
+    and the QPs' work are read from ``out`` when first asked for."""
     c = out.counts()
-    work = out.work_rows()
-    seconds = out.timing.tolist()
-    total = QPWork(*(sum(column) for column in zip(*work))) if work else NO_QP_WORK
     if out.settled.numpy().any():
         contacts = torch.cat([out.kind[out.settled, None], out.verts[out.settled]], dim=1)
     else:  # the same (0, 5) tensor, without three tensor operations
         contacts = torch.zeros((0, 5), dtype=out.verts.dtype)
-    return CollisionStatus(
+    timing, rounds, work = out.timing, out.rounds, out.work
+
+    def details(status):
+        rows = tuple(QPWork(*r) for r in work.tolist())
+        seconds = timing.tolist()
+        set_missing(
+            status, detection_seconds=seconds[0], response_seconds=seconds[1],
+            rounds=CollideResult.round_rows_of(rounds),
+            qp_work=QPWork(*(sum(column) for column in zip(*rows))) if rows else NO_QP_WORK,
+            round_work=rows)
+
+    return make_deferred(CollisionStatus, dict(
         iterations=c.iterations, impacts=c.impacts, zones=c.zones,
         converged=bool(c.converged), fallback=bool(c.fallback),
         fallback_zones=c.fallback_zones, bounded_zones=c.bounded_zones,
-        detection_seconds=seconds[0], response_seconds=seconds[1],
-        rounds=out.round_rows(), qp_work=total, round_work=work,
         obstacle_trees=TREE_FITS[c.obstacle_trees], contacts=contacts,
-        frozen=out.frozen if c.fallback else None)
+        frozen=out.frozen if c.fallback else None), details)

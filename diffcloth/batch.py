@@ -31,6 +31,7 @@ import dataclasses
 import math
 import time
 
+import numpy as np
 import torch
 
 from . import ops
@@ -161,6 +162,7 @@ class BatchSimulator:
                       step_backward=step_backward) for s in scenes]
         _check_shared(self.simulators)
         self._stack_cache: dict = {}  # the last step's stacked inputs (_stack)
+        self._guard_masses = None  # the divergence guards' masses, stacked (B, n)
 
     @property
     def batch_size(self) -> int:
@@ -303,8 +305,9 @@ class BatchSimulator:
             out[b] = self._finish(b, i, state, obs_end, args, pairs[i], pair_seconds[i],
                                   solve_seconds, codes[i], info, x_new[i], v_new[i],
                                   responses.get(i))
-        self._check_divergence([(b, inputs[i][0]) for i, b in enumerate(live)
-                                if not out[b].status.error], out, params)
+        rows = [i for i, b in enumerate(live) if not out[b].status.error]
+        self._check_divergence([(live[i], inputs[i][0]) for i in rows], out, params,
+                               starts=(stacked["x"], stacked["v"]), rows=rows)
         return out
 
     def _respond(self, tasks: list[int], live: list[int], inputs: list, x_new, v_new, params,
@@ -329,12 +332,25 @@ class BatchSimulator:
                           f"{[live[i] for i in tasks]})") from e
         return dict(zip(tasks, results, strict=True))
 
-    def _check_divergence(self, steps: list, out: list[State], params: list[Parameters]):
+    def _check_divergence(self, steps: list, out: list[State], params: list[Parameters],
+                          starts: tuple, rows: list[int]):
         """Each scene's divergence guard (:class:`~diffcloth.diagnostics.DivergenceGuard`) on
-        its step ``(b, start state)`` to ``out[b]``."""
+        its step ``(b, start state)`` to ``out[b]``; ``starts``: the solve's stacked start
+        positions and velocities, of which ``rows`` are these steps'."""
+        if not steps:
+            return
         guards = [self.simulators[b]._divergence for b, _ in steps]
+        if self._guard_masses is None:
+            self._guard_masses = np.stack([sim._divergence._masses for sim in self.simulators])
+        x0, v0 = (t.detach().numpy() for t in starts)
+        scenes = [b for b, _ in steps]
+        if len(rows) < x0.shape[0]:
+            x0, v0 = x0[rows], v0[rows]
         DivergenceGuard.check_batch(guards, [(state, out[b]) for b, state in steps],
-                                    [params[b] for b, _ in steps], stacklevel=5)
+                                    [params[b] for b in scenes], stacklevel=5,
+                                    starts=(x0, v0), masses=self._guard_masses if
+                                    len(scenes) == len(self.simulators) else
+                                    self._guard_masses[scenes])
 
     def _finish(self, b, i, state, obs_end, args, proximity, proximity_seconds, solve_seconds,
                 code, info, x_new, v_new, response) -> State:
@@ -355,7 +371,7 @@ class BatchSimulator:
             x_new, v_new, status, contacts, moved = response
             if moved and lagged:
                 geometry = x_new
-        status.record_solve(info.reports[i], proximity, proximity_seconds, solve_seconds)
+        status.record_solve(lambda: info.report(i), proximity, proximity_seconds, solve_seconds)
         new = State(x=x_new, v=v_new, time=t_next, step=state.step + 1, obstacle_x=obs_end,
                     status=status, geometry_x=geometry, contacts=contacts)
         if sim.check_intersections:
@@ -463,4 +479,5 @@ class BatchSimulator:
         batch.keep_factors = sims[0].keep_factors
         batch.simulators = sims
         batch._stack_cache = {}
+        batch._guard_masses = None
         return batch

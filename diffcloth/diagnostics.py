@@ -81,21 +81,28 @@ class DivergenceGuard:
 
     @staticmethod
     def check_batch(guards: list[DivergenceGuard], steps: list, params: list[Parameters],
-                    stacklevel: int = 2) -> None:
+                    stacklevel: int = 2, starts: tuple | None = None,
+                    masses: np.ndarray | None = None) -> None:
         """:meth:`check` of several simulators' steps (``steps``: ``(start, new)`` state pairs,
         one per guard, all of one mesh; ``params`` theirs): the motions and kinetic energies of
         all of them in one pass, and :meth:`check` itself for the steps that come within a
         millionth of a limit or pass it (so the decision is :meth:`check`'s, to the last bit,
-        and so are the mark and the warning)."""
+        and so are the mark and the warning). ``starts``: the start states' ``(x, v)``
+        stacked, ``(S, n, 3)`` float64 arrays, and ``masses`` the guards' ``(S, n)``, if at
+        hand."""
         if not steps:
             return
-        x0, x1, v0, v1 = (torch.stack([getattr(pair[k], name).detach() for pair in steps])
-                          .numpy() for k, name in ((0, "x"), (1, "x"), (0, "v"), (1, "v")))
-        masses = np.stack([g._masses for g in guards])
+        if starts is None:
+            starts = tuple(torch.stack([getattr(pair[0], name).detach() for pair in steps])
+                           .numpy() for name in ("x", "v"))
+        x0, v0 = starts
+        x1, v1 = (torch.stack([getattr(pair[1], name).detach() for pair in steps]).numpy()
+                  for name in ("x", "v"))
+        if masses is None:
+            masses = np.stack([g._masses for g in guards])
         d = x1 - x0
         moved = np.sqrt(np.max(np.einsum("bij,bij->bi", d, d), axis=1))
-        ke0 = 0.5 * np.einsum("bi,bij,bij->b", masses, v0, v0)
-        ke1 = 0.5 * np.einsum("bi,bij,bij->b", masses, v1, v1)
+        ke0, ke1 = 0.5 * np.einsum("bi,kbij,kbij->kb", masses, *(np.stack([v0, v1]),) * 2)
         size = np.maximum([g.size for g in guards], 1e-3)
         floor = np.array([g.mass for g in guards]) * 9.8 * size
         near = ((moved > _BATCH_MARGIN * size)

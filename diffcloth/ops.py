@@ -365,11 +365,34 @@ BATCH_SHARED = ("faces", "face_material", "dm_inv", "face_area", "hinges", "hing
                 "hinge_data")
 
 
-class BatchStepReport(NamedTuple):
-    """What :func:`implicit_step_batch` reports with ``return_info=True``."""
+class BatchStepReport:
+    """What :func:`implicit_step_batch` reports with ``return_info=True``: ``errors``, per
+    scene what went wrong ("" where the step succeeded), and per scene its
+    :class:`StepReport`, ``reports[b]`` or :meth:`report` (each made when first read)."""
 
-    reports: list  # per scene, its StepReport
-    errors: list  # per scene, what went wrong ("" where the step succeeded)
+    __slots__ = ("_info", "_reports", "_seconds", "errors")
+
+    def __init__(self, info: torch.Tensor, seconds: list, errors: list):
+        # detached: a report kept with a state must not keep the step's graph alive
+        self._info, self._seconds, self.errors = info.detach(), seconds, errors
+        self._reports = None
+
+    def report(self, b: int) -> StepReport:
+        """Scene ``b``'s :class:`StepReport`."""
+        e = len(STEP_ENERGIES)
+        r = self._info[b].tolist()
+        t = self._seconds[b * (3 + e):(b + 1) * (3 + e)]
+        return StepReport(
+            int(r[0]), r[1], t[0], t[1], dict(zip(STEP_ENERGIES, t[3:], strict=True)),
+            {k: int(c) for k, c in zip(STEP_ENERGIES, r[4:], strict=True)}, t[2], int(r[2]),
+            int(r[3]))
+
+    @property
+    def reports(self) -> list:
+        """Every scene's :class:`StepReport`."""
+        if self._reports is None:
+            self._reports = [self.report(b) for b in range(len(self.errors))]
+        return self._reports
 
 
 class _BatchFactorRef(_FactorRef):
@@ -464,14 +487,5 @@ def implicit_step_batch(*, keep_factor: bool | None = None, return_info: bool = 
                                                              keep)
     if not return_info:
         return x_new, v_new, status
-    errors = list(_ops.implicit_step_batch_errors())
-    seconds = _ops.implicit_step_batch_last_seconds()
-    e = len(STEP_ENERGIES)
-    reports = []
-    for b, r in enumerate(info.tolist()):
-        t = seconds[b * (3 + e):(b + 1) * (3 + e)]
-        reports.append(StepReport(
-            int(r[0]), r[1], t[0], t[1], dict(zip(STEP_ENERGIES, t[3:], strict=True)),
-            {k: int(c) for k, c in zip(STEP_ENERGIES, r[4:], strict=True)}, t[2], int(r[2]),
-            int(r[3])))
-    return x_new, v_new, status, BatchStepReport(reports, errors)
+    return x_new, v_new, status, BatchStepReport(
+        info, _ops.implicit_step_batch_last_seconds(), list(_ops.implicit_step_batch_errors()))

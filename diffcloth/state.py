@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from . import ops
+from . import _deferred, ops
 from .collision import NO_QP_WORK, QPWork
 from .material import Material
 from .scene import Scene
@@ -77,34 +77,59 @@ class StepStatus:
     @classmethod
     def from_collision(cls, cs) -> StepStatus:
         """The status of a step whose collision handling returned ``cs``
-        (:class:`diffcloth.collision.CollisionStatus`): its fields of the same names."""
-        shared = {name: getattr(cs, name) for name in _shared_fields(cls, type(cs))}
+        (:class:`diffcloth.collision.CollisionStatus`): its fields of the same names (those
+        ``cs`` has not filled in yet read from it when first asked for)."""
+        names = _shared_fields(cls, type(cs))
+        given = cs.__dict__
+        later = [name for name in names if name not in given]
         message = ""
         if cs.fallback:
             message = f"{cs.fallback_zones} zone(s) fell back to rigid motion"
             if cs.bounded_zones:
                 message += (f", {cs.bounded_zones} of them because their response would have "
                             "moved the cloth past the move bound")
-        return cls(collisions=True, message=message, **shared)
+        status = cls(collisions=True, message=message,
+                     **{name: given[name] for name in names if name in given})
+        if later:
+            _deferred.defer(status, later, lambda s: _deferred.set_missing(
+                s, **{name: getattr(cs, name) for name in later}))
+        return status
 
     def record_solve(self, report, proximity: int, proximity_seconds: float,
                      solve_seconds: float) -> None:
         """Fill in the implicit solve's part of the status from ``report`` (the information
-        :func:`diffcloth.ops.implicit_step` returns): its ``proximity`` constraints, the
-        seconds spent finding them and in the solve, the Newton iterations and the per-stage
-        seconds and counts (the collision stages from this status' own fields)."""
+        :func:`diffcloth.ops.implicit_step` returns, or a function returning it, called when
+        one of the fields it gives is first read): its ``proximity`` constraints, the seconds
+        spent finding them and in the solve, the Newton iterations and the per-stage seconds
+        and counts (the collision stages from this status' own fields)."""
         self.proximity = proximity
         self.proximity_seconds = proximity_seconds
         self.solve_seconds = solve_seconds
-        self.newton_iterations, self.newton_residual = report.iterations, report.residual
-        self.stage_seconds = {**report.assembly_seconds, "factorization": report.factor_seconds,
-                              "solve": report.solve_seconds, "contact": report.contact_seconds,
-                              "proximity pairs": self.proximity_seconds,
-                              "collision detection": self.detection_seconds,
-                              "collision response": self.response_seconds}
-        self.stage_counts = {**report.assembly_elements, "contact": report.contact_pairs,
-                             "contact friction": report.contact_friction_pairs,
-                             "proximity pairs": self.proximity, "impacts": self.impacts}
+        if callable(report):
+            _deferred.defer(self, _SOLVE_DETAILS,
+                            lambda s: _deferred.set_missing(s, **s._solve_details(report())))
+        else:
+            self.__dict__.update(self._solve_details(report))
+
+    def _solve_details(self, report) -> dict:
+        """The fields of :data:`_SOLVE_DETAILS` from the solve's ``report``."""
+        return dict(
+            newton_iterations=report.iterations, newton_residual=report.residual,
+            stage_seconds={**report.assembly_seconds, "factorization": report.factor_seconds,
+                           "solve": report.solve_seconds, "contact": report.contact_seconds,
+                           "proximity pairs": self.proximity_seconds,
+                           "collision detection": self.detection_seconds,
+                           "collision response": self.response_seconds},
+            stage_counts={**report.assembly_elements, "contact": report.contact_pairs,
+                          "contact friction": report.contact_friction_pairs,
+                          "proximity pairs": self.proximity, "impacts": self.impacts})
+
+
+# The details of a status that a loop of many steps rarely reads: a batch's are filled in
+# when first read (diffcloth._deferred), as are a collision status's
+_SOLVE_DETAILS = ("newton_iterations", "newton_residual", "stage_seconds", "stage_counts")
+_deferred.deferred_fields(StepStatus, _SOLVE_DETAILS + (
+    "detection_seconds", "response_seconds", "rounds", "qp_work", "round_work"))
 
 
 @functools.cache

@@ -6,6 +6,7 @@ import dataclasses
 import gc
 import warnings
 
+import numpy as np
 import pytest
 import torch
 from summary import record
@@ -532,7 +533,12 @@ def test_divergence_check_batch_decides_as_check():
     single = marks(lambda gs, out: [gd.check(a, b, p) for gd, (a, b), p in
                                     zip(gs, out, params, strict=True)])
     batched = marks(lambda gs, out: DivergenceGuard.check_batch(gs, out, params))
-    assert single == batched
+    # the start states and masses handed in stacked, as a BatchSimulator's step does
+    starts = tuple(torch.stack([getattr(a, name) for a, _ in steps]).numpy()
+                   for name in ("x", "v"))
+    stacked = marks(lambda gs, out: DivergenceGuard.check_batch(
+        gs, out, params, starts=starts, masses=np.stack([gd._masses for gd in gs])))
+    assert single == batched == stacked
     assert single[:3] == [False, False, True] and single[7:] == [False, False, True, False]
     assert True in single[3:7]  # the edge cases straddle the limit
 

@@ -406,7 +406,8 @@ class _Sliding:
             s = self.sim.step(s, dc.Control(obstacle_positions=pos), params)
             if log is not None:
                 v_obs = ds / self.dt
-                slowest = float((s.v[:, :2] - torch.stack([v_obs, 0 * v_obs])).norm(dim=1).min())
+                speeds = (s.v[:, :2] - torch.stack([v_obs, 0 * v_obs])).norm(dim=1)
+                slowest = float(speeds.min().detach())
                 log.append((s.status.proximity, s.status.impacts, slowest))
         return (self.weights * s.x).sum()
 
