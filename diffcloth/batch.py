@@ -238,6 +238,24 @@ class BatchSimulator:
         return [s if d is None else _states.cast_state(s, d)
                 for s, d in zip(new, dtypes, strict=True)]
 
+    def _checked_inputs(self, controls=None, params: list[Parameters] | None = None):
+        """The controls and parameters of :meth:`step` checked once, for many steps of
+        :meth:`_advance` that use them (the vector environment's inner loop; :meth:`step`
+        checks its inputs at every call):
+        ``(controls, no_controls, params)``, each a list of ``B`` float64
+        :class:`~diffcloth.Control` or :class:`~diffcloth.Parameters` (``no_controls``:
+        each scene's empty control). Wrong inputs raise as in :meth:`step`."""
+        controls = self._per_scene(controls, "controls")
+        params = self._per_scene(params, "params")
+        ctl, prm = [], []
+        for b, sim in enumerate(self.simulators):
+            try:
+                ctl.append(sim._control(controls[b]))
+                prm.append(_states.parameters64(params[b], sim.scene))
+            except (TypeError, ValueError) as e:
+                raise type(e)(f"scene {b}: {e}") from e
+        return ctl, [Control() for _ in self.simulators], prm
+
     def _active(self, active) -> list[bool]:
         if active is None:
             return [True] * self.batch_size

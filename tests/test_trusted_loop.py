@@ -110,3 +110,32 @@ def test_the_parameters_of_many_scenes_stepped_in_turn_are_kept(monkeypatch):
     del batch, out
     gc.collect()
     assert not keys & set(states._SCENE_PARAMETERS)
+
+
+def test_a_batchs_inputs_checked_once_step_as_step_does():
+    """``BatchSimulator._checked_inputs`` checks the controls and parameters as ``step`` does
+    (naming the scene), once; the steps run from them (a caller's inner loop) give
+    ``step``'s bits."""
+    batch = dc.BatchSimulator([wind_scene(resolution=3) for _ in range(2)])
+    n = batch.num_vertices
+    force = torch.linspace(-1e-3, 1e-3, 3 * n, dtype=torch.float64).reshape(n, 3)
+    pushes, free, params = batch._checked_inputs([force, None])
+    assert pushes[0].external_force is force and pushes[1].external_force is None
+    assert all(c.external_force is None and c.handle_targets is None for c in free)
+    assert all(p.density.dtype == torch.float64 for p in params)
+    ref = inner = batch.reset()
+    for k in range(3):
+        ref = batch.step(ref, [force, None] if k < 2 else None)
+        inner = batch._advance(inner, pushes if k < 2 else free, params, trusted=k > 0)
+    for a, b in zip(ref, inner, strict=True):
+        assert torch.equal(a.x, b.x) and torch.equal(a.v, b.v) and a.step == b.step
+    bad = force.clone()
+    bad[1, 2] = math.inf
+    with pytest.raises(ValueError, match="scene 1: external_force contains NaN or Inf"):
+        batch._checked_inputs([force, bad])
+    with pytest.raises(ValueError, match="controls must hold one entry per scene"):
+        batch._checked_inputs([force])
+    wrong = dc.Parameters.from_scene(batch.simulators[0].scene)
+    wrong = wrong.replace(density=-wrong.density)
+    with pytest.raises(ValueError, match="scene 0: .*density"):
+        batch._checked_inputs(None, [wrong, None])

@@ -225,16 +225,23 @@ class BasketThrowVectorEnv(gym.vector.VectorEnv):
     def _run(self, remaining, push_end, forces, counts) -> list[str]:
         """The simulator steps of one vector step: every sub-environment with steps left in
         one batched step, until none has. Returns each one's failure ('' if none)."""
-        states = self._states
+        states, batch = self._states, self.batch
         failures = [""] * self.num_envs
+        # The controls and parameters checked once for all the steps (as BatchSimulator.step
+        # checks them at each): the forces are the actions' (float64, finite), the parameters
+        # the scenes' own, and the states after the first step the batch's own.
+        pushes, free, params = batch._checked_inputs(forces)
+        first = True
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # fallbacks are counted instead
             while (remaining > 0).any():
                 active = remaining > 0
-                ctl = [forces[b] if active[b] and states[b].step < push_end[b] else None
+                ctl = [pushes[b] if active[b] and states[b].step < push_end[b] else free[b]
                        for b in range(self.num_envs)]
                 t0 = time.perf_counter()
-                new = self.batch.step(states, ctl, active=active.tolist())
+                new = batch._advance(states, ctl, params, trusted=not first,
+                                     active=active.tolist())
+                first = False
                 self._seconds[active] += (time.perf_counter() - t0) / int(active.sum())
                 for b in np.flatnonzero(active).tolist():
                     remaining[b] -= 1
