@@ -65,7 +65,7 @@ class CollideResult(NamedTuple):
 
     def counts(self) -> CollideCounts:
         """``status``, named."""
-        return CollideCounts(*(int(v) for v in self.status.tolist()))
+        return CollideCounts._make(self.status.tolist())  # int64: Python ints
 
     def round_rows(self) -> tuple:
         """``rounds``, one :class:`RoundRow` per detection round."""

@@ -53,14 +53,17 @@ _DETAILS = ("detection_seconds", "response_seconds", "rounds", "qp_work", "round
 deferred_fields(CollisionStatus, _DETAILS)
 
 
+_NO_CONTACTS = torch.zeros((0, 5), dtype=torch.int64)
+
+
 def status_of(out: CollideResult) -> CollisionStatus:
     """The :class:`CollisionStatus` of the ``collide`` op's result ``out``; its timings, rounds
     and the QPs' work are read from ``out`` when first asked for."""
     c = out.counts()
-    if out.settled.numpy().any():
+    if out.settled.shape[0] and out.settled.numpy().any():
         contacts = torch.cat([out.kind[out.settled, None], out.verts[out.settled]], dim=1)
-    else:  # the same (0, 5) tensor, without three tensor operations
-        contacts = torch.zeros((0, 5), dtype=out.verts.dtype)
+    else:  # no contacts: one (0, 5) tensor for all (it has no values to change)
+        contacts = _NO_CONTACTS
     timing, rounds, work = out.timing, out.rounds, out.work
 
     def details(status):

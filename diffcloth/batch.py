@@ -162,7 +162,7 @@ class BatchSimulator:
                       step_backward=step_backward) for s in scenes]
         _check_shared(self.simulators)
         self._stack_cache: dict = {}  # the last step's stacked inputs (_stack)
-        self._guard_masses = None  # the divergence guards' masses, stacked (B, n)
+        self._guard_masses = None  # the divergence guards' masses (B, n) and limits
 
     @property
     def batch_size(self) -> int:
@@ -338,13 +338,23 @@ class BatchSimulator:
         if len(tasks) < len(live):
             rows = torch.tensor(tasks)
             x_new, v_new, x_start = (t.index_select(0, rows) for t in (x_new, v_new, x_start))
+        states = [inputs[i][0] for i in tasks]
+        ends = [inputs[i][1] for i in tasks]
+        masses = [sim.masses(params[live[i]]) for sim, i in zip(sims, tasks, strict=True)]
+        cache = self._stack_cache  # the masses and a resting obstacle's stacks are kept
+        mass_stack = _stacked(masses, "collision_mass", cache)
+        obstacle_stacks = None
+        if sims[0].handles_obstacles:
+            starts = [sim.collision._obstacle_start(s, e)
+                      for sim, s, e in zip(sims, states, ends, strict=True)]
+            obstacle_stacks = (_stacked(starts, "collision_obs_start", cache),
+                               _stacked(ends, "collision_obs_end", cache))
         try:
             results = respond_batch(
-                [sim.collision for sim in sims], [inputs[i][0] for i in tasks], x_new, v_new,
-                [inputs[i][1] for i in tasks],
-                [sim.masses(params[live[i]]) for sim, i in zip(sims, tasks, strict=True)],
+                [sim.collision for sim in sims], states, x_new, v_new, ends, masses,
                 max_iterations=[sim.max_collision_iterations for sim in sims],
-                backward=[sim.collision_backward for sim in sims], x_start_stack=x_start)
+                backward=[sim.collision_backward for sim in sims], x_start_stack=x_start,
+                mass_stack=mass_stack, obstacle_stacks=obstacle_stacks)
         except (TypeError, ValueError) as e:  # its "scene k" is the k-th of these
             raise type(e)(f"{e} (the collision responses of scenes "
                           f"{[live[i] for i in tasks]})") from e
@@ -358,17 +368,27 @@ class BatchSimulator:
         if not steps:
             return
         guards = [self.simulators[b]._divergence for b, _ in steps]
-        if self._guard_masses is None:
-            self._guard_masses = np.stack([sim._divergence._masses for sim in self.simulators])
+        if self._guard_masses is None:  # the guards' masses and limits, stacked
+            every = [sim._divergence for sim in self.simulators]
+            self._guard_masses = (np.stack([g._masses for g in every]),
+                                  DivergenceGuard.limits(every))
+        masses, (size, floor) = self._guard_masses
         x0, v0 = (t.detach().numpy() for t in starts)
         scenes = [b for b, _ in steps]
         if len(rows) < x0.shape[0]:
             x0, v0 = x0[rows], v0[rows]
+        if len(scenes) < len(self.simulators):
+            masses, size, floor = masses[scenes], size[scenes], floor[scenes]
+        ends = []
+        for name in ("x", "v"):  # the solve's (B, n, 3) outputs where no response moved them
+            parts = [getattr(out[b], name) for b in scenes]
+            rows_of = _rows_of(parts)
+            ends.append((torch.stack([p.detach() for p in parts]) if rows_of is None
+                         else rows_of.detach()).numpy())
         DivergenceGuard.check_batch(guards, [(state, out[b]) for b, state in steps],
                                     [params[b] for b in scenes], stacklevel=5,
-                                    starts=(x0, v0), masses=self._guard_masses if
-                                    len(scenes) == len(self.simulators) else
-                                    self._guard_masses[scenes])
+                                    starts=(x0, v0), masses=masses, ends=tuple(ends),
+                                    limits=(size, floor))
 
     def _finish(self, b, i, state, obs_end, args, proximity, proximity_seconds, solve_seconds,
                 code, info, x_new, v_new, response) -> State:

@@ -369,32 +369,51 @@ def resolve_batch(x_start, x_end, faces, mass, obstacles=None, *, edges=None,
                              f"{tuple(xe.shape)} and {tuple(m.shape)}")
     if edges is None:
         edges = mesh_edges(faces)
-    if obstacles is None:
-        obs_faces, obs_edges = _EMPTY_F, _EMPTY_E
-        starts = ends = [x_start[0].new_zeros(0, 3)] * count
-        obs_s = obs_e = x_start[0].new_zeros(count, 0, 3)
-    else:
+    if obstacles is not None:
         obs_faces, obs_edges, motions = obstacles
         if len(motions) != count:
             raise ValueError(f"resolve_batch: obstacles must hold {count} motions, got "
                              f"{len(motions)}")
-        starts, ends = [m[0] for m in motions], [m[1] for m in motions]
         for b, (os_, oe) in enumerate(motions):
             try:
                 cops.check_tensor(os_, "obs_start")
                 cops.check_tensor(oe, "obs_end")
             except (TypeError, ValueError) as e:
                 raise type(e)(f"scene {b}: {e}") from e
-        obs_s = torch.stack([t.detach() for t in starts])
-        obs_e = torch.stack([t.detach() for t in ends])
+    return _resolve_batch(x_start, x_end, faces, edges, mass, obstacles, self_collision,
+                          thickness, iterations, per["backward"], rules, per["hints"],
+                          per["aliases"], x_start_stack, x_end_stack)
+
+
+def _resolve_batch(x_start, x_end, faces, edges, mass, obstacles, self_collision, thickness,
+                   iterations, backward, rules, hints, aliases, x_start_stack=None,
+                   x_end_stack=None, mass_stack=None, obstacle_stacks=None):
+    """:func:`resolve_batch` of inputs known good (checked there, or a
+    :class:`~diffcloth.BatchSimulator`'s own): ``iterations``, ``backward``, ``hints`` and
+    ``aliases`` one entry per scene; ``mass_stack`` and ``obstacle_stacks`` (the obstacles'
+    start and end positions) the masses and motions already stacked, if at hand."""
+    count = len(x_start)
+    if obstacles is None:
+        obs_faces, obs_edges = _EMPTY_F, _EMPTY_E
+        starts = ends = [x_start[0].new_zeros(0, 3)] * count
+        obs_s = obs_e = x_start[0].new_zeros(count, 0, 3)
+    else:
+        obs_faces, obs_edges, motions = obstacles
+        starts, ends = [m[0] for m in motions], [m[1] for m in motions]
+        if obstacle_stacks is not None:
+            obs_s, obs_e = (t.detach() for t in obstacle_stacks)
+        else:
+            obs_s = torch.stack([t.detach() for t in starts])
+            obs_e = torch.stack([t.detach() for t in ends])
     xs = (x_start_stack if x_start_stack is not None
           else torch.stack([t.detach() for t in x_start])).detach()
     xe = (x_end_stack if x_end_stack is not None
           else torch.stack([t.detach() for t in x_end])).detach()
+    ms = (mass_stack if mass_stack is not None
+          else torch.stack([m.detach() for m in mass])).detach()
     outputs, errors = cops._ops.collide_batch(
-        xs, xe, faces, edges, torch.stack([m.detach() for m in mass]), obs_s, obs_e, obs_faces,
-        obs_edges, bool(self_collision), float(thickness), iterations, _RULES[rules],
-        per["hints"], True, True, per["aliases"])
+        xs, xe, faces, edges, ms, obs_s, obs_e, obs_faces, obs_edges, bool(self_collision),
+        float(thickness), iterations, _RULES[rules], hints, True, True, aliases)
     k = len(cops.CollideResult._fields)
     results = []
     for b in range(count):
@@ -403,7 +422,7 @@ def resolve_batch(x_start, x_end, faces, mass, obstacles=None, *, edges=None,
             continue
         out = cops.CollideResult(*outputs[k * b:k * (b + 1)])
         results.append(_resolved(out, x_start[b], x_end[b], mass[b], starts[b], ends[b],
-                                 thickness, per["backward"][b]))
+                                 thickness, backward[b]))
     return results
 
 

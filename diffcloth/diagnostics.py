@@ -80,31 +80,41 @@ class DivergenceGuard:
         self.warned = False
 
     @staticmethod
+    def limits(guards: list[DivergenceGuard]) -> tuple[np.ndarray, np.ndarray]:
+        """The guards' ``(size, energy floor)`` limits, ``(S,)`` arrays each (for
+        :meth:`check_batch`)."""
+        size = np.maximum([g.size for g in guards], 1e-3)
+        return size, np.array([g.mass for g in guards]) * 9.8 * size
+
+    @staticmethod
     def check_batch(guards: list[DivergenceGuard], steps: list, params: list[Parameters],
                     stacklevel: int = 2, starts: tuple | None = None,
-                    masses: np.ndarray | None = None) -> None:
+                    masses: np.ndarray | None = None, ends: tuple | None = None,
+                    limits: tuple | None = None) -> None:
         """:meth:`check` of several simulators' steps (``steps``: ``(start, new)`` state pairs,
         one per guard, all of one mesh; ``params`` theirs): the motions and kinetic energies of
         all of them in one pass, and :meth:`check` itself for the steps that come within a
         millionth of a limit or pass it (so the decision is :meth:`check`'s, to the last bit,
         and so are the mark and the warning). ``starts``: the start states' ``(x, v)``
-        stacked, ``(S, n, 3)`` float64 arrays, and ``masses`` the guards' ``(S, n)``, if at
-        hand."""
+        stacked, ``(S, n, 3)`` float64 arrays, ``ends`` the new states' the same way,
+        ``masses`` the guards' ``(S, n)`` and ``limits`` their :meth:`limits`, if at hand."""
         if not steps:
             return
         if starts is None:
             starts = tuple(torch.stack([getattr(pair[0], name).detach() for pair in steps])
                            .numpy() for name in ("x", "v"))
         x0, v0 = starts
-        x1, v1 = (torch.stack([getattr(pair[1], name).detach() for pair in steps]).numpy()
-                  for name in ("x", "v"))
+        if ends is None:
+            ends = tuple(torch.stack([getattr(pair[1], name).detach() for pair in steps])
+                         .numpy() for name in ("x", "v"))
+        x1, v1 = ends
         if masses is None:
             masses = np.stack([g._masses for g in guards])
         d = x1 - x0
         moved = np.sqrt(np.max(np.einsum("bij,bij->bi", d, d), axis=1))
-        ke0, ke1 = 0.5 * np.einsum("bi,kbij,kbij->kb", masses, *(np.stack([v0, v1]),) * 2)
-        size = np.maximum([g.size for g in guards], 1e-3)
-        floor = np.array([g.mass for g in guards]) * 9.8 * size
+        ke0 = 0.5 * np.einsum("bi,bij,bij->b", masses, v0, v0)
+        ke1 = 0.5 * np.einsum("bi,bij,bij->b", masses, v1, v1)
+        size, floor = DivergenceGuard.limits(guards) if limits is None else limits
         near = ((moved > _BATCH_MARGIN * size)
                 | (ke1 > _BATCH_MARGIN * 1e3 * np.maximum(ke0, floor)))
         for i in np.flatnonzero(near | ~np.isfinite(moved) | ~np.isfinite(ke1)):

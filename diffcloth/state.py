@@ -88,11 +88,24 @@ class StepStatus:
             if cs.bounded_zones:
                 message += (f", {cs.bounded_zones} of them because their response would have "
                             "moved the cloth past the move bound")
-        status = cls(collisions=True, message=message,
-                     **{name: given[name] for name in names if name in given})
-        if later:
-            _deferred.defer(status, later, lambda s: _deferred.set_missing(
-                s, **{name: getattr(cs, name) for name in later}))
+        # the constructor's values, without its call: the defaults, then cs's fields
+        values = {**_plain_defaults(cls), "collisions": True, "message": message}
+        for name in names:
+            if name in given:
+                values[name] = given[name]
+        if not later:
+            status = cls.__new__(cls)
+            status.__dict__.update(values)
+            for name, factory in _factory_fields(cls):
+                status.__dict__[name] = factory()
+            return status
+        for name in later:
+            values.pop(name, None)
+        status = _deferred.make_deferred(cls, values, lambda s: _deferred.set_missing(
+            s, **{name: getattr(cs, name) for name in later}))
+        for name, factory in _factory_fields(cls):
+            if name not in later:
+                status.__dict__[name] = factory()
         return status
 
     def record_solve(self, report, proximity: int, proximity_seconds: float,
@@ -135,6 +148,20 @@ _deferred.deferred_fields(StepStatus, _SOLVE_DETAILS + (
 @functools.cache
 def _field_names(cls) -> tuple:
     return tuple(f.name for f in dataclasses.fields(cls))
+
+
+@functools.cache
+def _plain_defaults(cls) -> dict:
+    """The fields of dataclass ``cls`` with a default value (not a factory), and those."""
+    return {f.name: f.default for f in dataclasses.fields(cls)
+            if f.default is not dataclasses.MISSING}
+
+
+@functools.cache
+def _factory_fields(cls) -> tuple:
+    """``(name, factory)`` of the fields of dataclass ``cls`` with a default factory."""
+    return tuple((f.name, f.default_factory) for f in dataclasses.fields(cls)
+                 if f.default_factory is not dataclasses.MISSING)
 
 
 @functools.cache

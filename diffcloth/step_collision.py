@@ -125,14 +125,17 @@ class StepCollision:
 
 def respond_batch(handlers: list[StepCollision], states: list[State], x_new, v_new,
                   obs_end: list, masses: list, *, max_iterations: list, backward: list,
-                  x_start_stack=None):
+                  x_start_stack=None, mass_stack=None, obstacle_stacks=None):
     """:meth:`StepCollision.respond` of ``B`` scenes that share their meshes and collision
     settings (those of ``handlers[0]``; a :class:`~diffcloth.BatchSimulator`'s), their
-    detection and responses in one call (:func:`diffcloth.collision.resolve_batch`): the
+    detection and responses in one call (:func:`diffcloth.collision.resolve_batch`, its
+    checks left out: the states, solves, masses and motions are the batch's own): the
     implicit solves' ``x_new``, ``v_new`` ``(B, n, 3)``, each scene's obstacle end, masses,
-    iterations and backward; ``x_start_stack`` the states' positions stacked, if at hand.
-    Returns per scene :meth:`StepCollision.respond`'s tuple, or the ``RuntimeError`` of a scene
-    whose response failed."""
+    iterations and backward (checked by its simulator); ``x_start_stack``, ``mass_stack`` and
+    ``obstacle_stacks`` (the obstacles' start and end positions) the states' positions, the
+    masses and the obstacles' motions stacked, if at hand. Returns per scene
+    :meth:`StepCollision.respond`'s tuple, or the ``RuntimeError`` of a scene whose response
+    failed."""
     first = handlers[0]
     obstacles = None
     if first.handles_obstacles:
@@ -140,13 +143,14 @@ def respond_batch(handlers: list[StepCollision], states: list[State], x_new, v_n
                      [(StepCollision._obstacle_start(s, e), e)
                       for s, e in zip(states, obs_end, strict=True)])
     ends = list(x_new.unbind(0))
-    results = collision.resolve_batch(
-        [s.x for s in states], ends, first.model.faces, masses, obstacles,
-        edges=first.model.edges, self_collision=first.handles_self_collision,
-        thickness=first.scene.magic.projection_thickness, max_iterations=max_iterations,
-        backward=backward, rules=first.scene.model.impacts, hints=[s.contacts for s in states],
-        aliases=[h.aliases(s.x) for h, s in zip(handlers, states, strict=True)],
-        x_start_stack=x_start_stack, x_end_stack=x_new)
+    results = collision._resolve_batch(
+        [s.x for s in states], ends, first.model.faces, first.model.edges, masses, obstacles,
+        first.handles_self_collision, first.scene.magic.projection_thickness,
+        [int(i) for i in max_iterations], list(backward), first.scene.model.impacts,
+        [s.contacts for s in states], [h.aliases(s.x) for h, s in zip(handlers, states,
+                                                                     strict=True)],
+        x_start_stack=x_start_stack, x_end_stack=x_new, mass_stack=mass_stack,
+        obstacle_stacks=obstacle_stacks)
     return [r if isinstance(r, RuntimeError) else
             h._responded(s, ends[i], v_new[i], obs_end[i], *r)
             for i, (h, s, r) in enumerate(zip(handlers, states, results, strict=True))]

@@ -143,3 +143,31 @@ def test_a_batch_steps_status_keeps_a_value_set_before_its_details_are_read():
     st.stage_seconds = {"mine": 1.0}
     assert st.newton_iterations == 1 and st.stage_counts["impacts"] == st.impacts
     assert st.stage_seconds == {"mine": 1.0}
+
+
+def test_a_status_from_a_collision_status_equals_the_constructors():
+    """``StepStatus.from_collision`` builds its status without the constructor's call: its
+    fields equal those of ``StepStatus(collisions=True, ...)`` with the collision status's
+    values, each instance with dicts of its own, with or without fills pending."""
+    from diffcloth._collision_status import CollisionStatus
+
+    full = CollisionStatus(iterations=2, impacts=5, zones=1, converged=False, fallback=True,
+                           fallback_zones=1, bounded_zones=1, detection_seconds=0.25,
+                           rounds=((0, 5, 1, 0.1, 0.2),))
+    pending = _deferred.make_deferred(
+        CollisionStatus, {"iterations": 1, "impacts": 0, "zones": 0, "converged": True,
+                          "fallback": False, "fallback_zones": 0, "bounded_zones": 0},
+        lambda cs: _deferred.set_missing(cs, detection_seconds=0.5, rounds=((0, 0, 0, 0.5,
+                                                                               0.0),)))
+    for cs in (full, pending):
+        shared = [f.name for f in dataclasses.fields(dc.StepStatus)
+                  if f.name in {g.name for g in dataclasses.fields(CollisionStatus)}]
+        message = ("1 zone(s) fell back to rigid motion, 1 of them because their response "
+                   "would have moved the cloth past the move bound") if cs.fallback else ""
+        got = dc.StepStatus.from_collision(cs)
+        want = dc.StepStatus(collisions=True, message=message,
+                             **{name: getattr(cs, name) for name in shared})
+        assert got == want and vars(got).keys() <= vars(want).keys() | {"_pending_fills"}
+        assert got.stage_seconds == {} and got.stage_seconds is not want.stage_seconds
+        other = dc.StepStatus.from_collision(cs)
+        assert other.stage_counts is not got.stage_counts
