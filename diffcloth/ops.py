@@ -257,14 +257,16 @@ def _scalar(name: str, value):
     return int(value) if STEP_SCALAR_TYPES[name] == "int" else float(value)
 
 
-SOLVER_COUNTS = ("factorizations", "pcg_solves", "cg_iterations", "fallbacks")
+SOLVER_COUNTS = ("factorizations", "pcg_solves", "cg_iterations", "fallbacks", "pattern_builds")
 
 
 def solver_totals(backward: bool = False) -> dict[str, int]:
     """This thread's totals of the implicit steps' linear solves so far (``backward``: of their
     backwards): factorizations, solves by the conjugate gradients with a recent factor
-    (``ModelOptions(linear_solver="reuse")``), their iterations, and those of them that did not
-    converge and refactored. The difference of two readings counts the steps between."""
+    (``ModelOptions(linear_solver="reuse")``), their iterations, those of them that did not
+    converge and refactored, and the extended patterns built (proximity pairs outside the
+    mesh's own pattern: a pattern and its analysis built anew, not one of the last few kept).
+    The difference of two readings counts the steps between."""
     return dict(zip(SOLVER_COUNTS, _ops.implicit_step_solver_totals(bool(backward)), strict=True))
 
 

@@ -494,6 +494,46 @@ def test_throw_batch_equals_separate_runs():
     assert pairs > 0
 
 
+def test_a_batchs_scenes_keep_their_extended_patterns():
+    """Scenes of a batch with proximity pairs outside the mesh's pattern, each its own, step
+    in turn without building again a pattern another scene's step built since (the topology
+    keeps the last few): the batch builds at most the patterns its scenes build alone (once
+    each here, fewer than it keeps), and their steps are theirs, bit for bit."""
+    from diffcloth.envs.basket_throw import ThrowTask, build_scene
+
+    task = ThrowTask(resolution=8)
+    pushes = [torch.zeros((task.num_vertices, 3), dtype=D).index_copy(
+        0, task.corners, torch.tensor([[0.3, s, 0.3]] * 4, dtype=D)) for s in (0.3, -0.1, 0.1)]
+
+    def builds(run):
+        before = ops.solver_totals()["pattern_builds"]
+        out = run()
+        return out, ops.solver_totals()["pattern_builds"] - before
+
+    def alone(push):
+        sim = dc.Simulator(build_scene(8))
+        s = sim.reset()
+        for _ in range(60):
+            s = sim.step(s, push)
+        return s.x
+
+    batch = dc.BatchSimulator([build_scene(8) for _ in pushes])
+
+    def together():
+        states = batch.reset()
+        for _ in range(60):
+            states = batch.step(states, pushes)
+        return [s.x for s in states]
+
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        single = [builds(lambda p=p: alone(p)) for p in pushes]
+        xs, built = builds(together)
+    assert all(n > 0 for _, n in single)
+    assert built <= sum(n for _, n in single) < 32  # (one pattern kept: 67 here)
+    assert all(torch.equal(x, s) for x, (s, _) in zip(xs, single, strict=True))
+
+
 def test_divergence_check_batch_decides_as_check():
     """DivergenceGuard.check_batch marks exactly the steps that check marks, near the limits
     too (a vertex moved just under and just over the cloth's size, a kinetic energy just

@@ -31,9 +31,12 @@ struct SolveCounts {
   int64_t pcg_solves = 0;      // solves by the preconditioned conjugate gradients
   int64_t cg_iterations = 0;   // their iterations, in all
   int64_t fallbacks = 0;       // of them, those that did not converge and refactored
+  // extended patterns (proximity pairs outside the mesh's own) built and analysed, not kept
+  int64_t pattern_builds = 0;
   SolveCounts& operator+=(const SolveCounts& o) {
     factorizations += o.factorizations, pcg_solves += o.pcg_solves;
     cg_iterations += o.cg_iterations, fallbacks += o.fallbacks;
+    pattern_builds += o.pattern_builds;
     return *this;
   }
 };

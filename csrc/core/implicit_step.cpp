@@ -38,7 +38,9 @@ void implicit_step_forward(const ClothTopology& t, const StepParameters& p, cons
     f.solve(b, out);
     rep.solve_seconds += seconds_since(t0);
   };
-  const auto sp = system_for(t, p);
+  bool built = false;
+  const auto sp = system_for(t, p, &built);
+  rep.solver.pattern_builds += built;
   System sys;
   assemble(t, *sp, p, x, v, &sys, pfor, &rep);
   const int64_t nd = 3 * t.num_vertices;

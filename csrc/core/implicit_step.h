@@ -67,15 +67,23 @@ struct ClothTopology {
   void finalize();
 
   // The pattern of A with these extra vertex pairs (proximity constraints): the mesh's own
-  // when none is missing from it, else an extended one (analysed by AMD, cached for the next
-  // step with the same pairs).
+  // when none is missing from it, else an extended one (analysed by AMD, kept for the later
+  // steps with the same missing pairs: the last few such patterns, see system_with).
+  // `built`, if given, is set when the pattern was built for this call.
   std::shared_ptr<const SystemPattern> system_with(
-      const std::vector<std::pair<int64_t, int64_t>>& extra) const;
+      const std::vector<std::pair<int64_t, int64_t>>& extra, bool* built = nullptr) const;
 
  private:
+  using PairList = std::vector<std::pair<int64_t, int64_t>>;
   mutable std::mutex cache_mutex_;
-  mutable std::vector<std::pair<int64_t, int64_t>> cached_extra_;
-  mutable std::shared_ptr<const SystemPattern> cached_system_;
+  // The extended patterns built last, the most recently used first, each with its missing
+  // pairs and approximate bytes.
+  struct Extended {
+    PairList missing;
+    std::shared_ptr<const SystemPattern> system;
+    int64_t bytes = 0;
+  };
+  mutable std::vector<Extended> extended_;
 };
 
 // The step's parameters: one field per input of the tables in core/step_inputs.h (arrays as

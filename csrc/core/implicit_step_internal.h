@@ -38,7 +38,9 @@ void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParamet
               NewtonReport* report = nullptr);
 
 // The pattern of A for the step's proximity pairs (ClothTopology::system_with).
-std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const StepParameters& p);
+// (`built`, if given: set when the pattern was built for this call rather than kept.)
+std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const StepParameters& p,
+                                                bool* built = nullptr);
 
 // The numeric factor of the assembled A; if A is not positive definite, an error that says why
 // (core/step_diagnosis.h). `report` (if given) accumulates the seconds.

@@ -46,7 +46,8 @@ void assemble(const ClothTopology& t, const SystemPattern& sp, const StepParamet
   }
 }
 
-std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const StepParameters& p) {
+std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const StepParameters& p,
+                                                bool* built) {
   std::vector<std::pair<int64_t, int64_t>> extra;
   for (int64_t c = 0; c < p.num_proximity; ++c) {
     const int64_t* vi = p.proximity_verts + 4 * c;
@@ -55,7 +56,7 @@ std::shared_ptr<const SystemPattern> system_for(const ClothTopology& t, const St
         if (vi[a] < p.num_vertices && vi[b] < p.num_vertices)  // cloth vertices only
           extra.emplace_back(std::min(vi[a], vi[b]), std::max(vi[a], vi[b]));
   }
-  return t.system_with(extra);
+  return t.system_with(extra, built);
 }
 
 std::shared_ptr<CholeskyFactor> factor_blocks(const ClothTopology& t, const StepParameters& p,
@@ -118,6 +119,12 @@ void residual_at(const ClothTopology& t, const SystemPattern& sp, const StepPara
 
 namespace {
 
+// The extended patterns a topology keeps (ClothTopology::system_with): at most this many, of
+// at most this many bytes in all (the block maps and the compressed columns; the newest is
+// kept whatever its size).
+constexpr size_t kExtendedPatterns = 32;
+constexpr int64_t kExtendedPatternBytes = int64_t{64} << 20;
+
 void build_system_pattern(const ClothTopology& t,
                           const std::vector<std::pair<int64_t, int64_t>>& extra, bool quick,
                           SystemPattern* sp) {
@@ -163,7 +170,8 @@ std::vector<std::string> step_energy_names() {
 void ClothTopology::finalize() { build_system_pattern(*this, {}, false, &system); }
 
 std::shared_ptr<const SystemPattern> ClothTopology::system_with(
-    const std::vector<std::pair<int64_t, int64_t>>& extra_pairs) const {
+    const std::vector<std::pair<int64_t, int64_t>>& extra_pairs, bool* built) const {
+  if (built) *built = false;
   std::vector<std::pair<int64_t, int64_t>> missing;
   for (const auto& pr : extra_pairs)
     if (system.pattern->block(pr.first, pr.second) < 0) missing.push_back(pr);
@@ -173,11 +181,30 @@ std::shared_ptr<const SystemPattern> ClothTopology::system_with(
   std::sort(missing.begin(), missing.end());
   missing.erase(std::unique(missing.begin(), missing.end()), missing.end());
   std::lock_guard<std::mutex> lock(cache_mutex_);
-  if (cached_system_ && cached_extra_ == missing) return cached_system_;
+  for (size_t k = 0; k < extended_.size(); ++k)
+    if (extended_[k].missing == missing) {
+      std::rotate(extended_.begin(), extended_.begin() + k, extended_.begin() + k + 1);
+      return extended_.front().system;
+    }
   auto sp = std::make_shared<SystemPattern>();
   build_system_pattern(*this, missing, true, sp.get());
-  cached_extra_ = missing;
-  cached_system_ = sp;
+  if (built) *built = true;
+  // Kept: the last kExtendedPatterns patterns within kExtendedPatternBytes. A batch's scenes
+  // step in turn, each with its own proximity pairs: a single pattern kept made each scene's
+  // step build (and analyse) the one the scene before had replaced, measured on the 8 throws
+  // of a vector environment with random actions at 36% of the steps, 0.32 ms each.
+  const BlockPattern& pat = *sp->pattern;
+  const int64_t bytes = 8 * (3 * pat.num_blocks() +
+                             static_cast<int64_t>(sp->face_block.size() + sp->hinge_block.size() +
+                                                  sp->diag_block.size())) +
+                        24 * static_cast<int64_t>(pat.entry_source().size());
+  extended_.insert(extended_.begin(), Extended{std::move(missing), sp, bytes});
+  int64_t total = 0;
+  size_t keep = 0;
+  while (keep < extended_.size() && keep < kExtendedPatterns &&
+         (keep == 0 || total + extended_[keep].bytes <= kExtendedPatternBytes))
+    total += extended_[keep++].bytes;
+  extended_.resize(keep);
   return sp;
 }
 

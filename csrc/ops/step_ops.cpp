@@ -24,7 +24,7 @@ std::vector<double> implicit_step_last_seconds() { return g_last_seconds; }
 
 std::vector<int64_t> implicit_step_solver_totals(bool backward) {
   const SolveCounts& c = solver_totals(backward);
-  return {c.factorizations, c.pcg_solves, c.cg_iterations, c.fallbacks};
+  return {c.factorizations, c.pcg_solves, c.cg_iterations, c.fallbacks, c.pattern_builds};
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> implicit_step(
