@@ -88,24 +88,17 @@ class StepStatus:
             if cs.bounded_zones:
                 message += (f", {cs.bounded_zones} of them because their response would have "
                             "moved the cloth past the move bound")
-        # the constructor's values, without its call: the defaults, then cs's fields
+        # the constructor's values without its call: the defaults, then cs's filled fields;
+        # those cs has not filled yet wait for it
         values = {**_plain_defaults(cls), "collisions": True, "message": message}
-        for name in names:
-            if name in given:
-                values[name] = given[name]
-        if not later:
-            status = cls.__new__(cls)
-            status.__dict__.update(values)
-            for name, factory in _factory_fields(cls):
-                status.__dict__[name] = factory()
-            return status
-        for name in later:
-            values.pop(name, None)
-        status = _deferred.make_deferred(cls, values, lambda s: _deferred.set_missing(
-            s, **{name: getattr(cs, name) for name in later}))
+        values.update((name, given[name]) for name in names if name in given)
+        status = cls.__new__(cls)
+        status.__dict__.update(values)
         for name, factory in _factory_fields(cls):
-            if name not in later:
-                status.__dict__[name] = factory()
+            status.__dict__[name] = factory()
+        if later:
+            _deferred.defer(status, later, lambda s: _deferred.set_missing(
+                s, **{name: getattr(cs, name) for name in later}))
         return status
 
     def record_solve(self, report, proximity: int, proximity_seconds: float,
