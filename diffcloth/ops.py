@@ -214,6 +214,28 @@ class StepReport(NamedTuple):
 STEP_SCALAR_DEFAULTS = {"newton_iterations": 1, "newton_tol": 0.0, "repulsion_linear_depth": 0.0}
 
 
+_STEP_NAMES = frozenset(STEP_TENSORS + STEP_SCALARS)
+# each scalar's conversion to its schema type, in STEP_SCALARS' order
+_SCALAR_TYPES = tuple(int if STEP_SCALAR_TYPES[k] == "int" else float for k in STEP_SCALARS)
+
+
+def _step_arguments(op: str, inputs: dict) -> tuple[list, list]:
+    """The tensors and scalars of a step op from its keyword ``inputs`` (defaults filled in);
+    ``TypeError`` naming the inputs missing and unknown."""
+    inputs = {**STEP_SCALAR_DEFAULTS, **inputs}
+    if inputs.keys() != _STEP_NAMES:
+        missing = [k for k in STEP_TENSORS + STEP_SCALARS if k not in inputs]
+        unknown = [k for k in inputs if k not in _STEP_NAMES]
+        raise TypeError(f"{op}: missing inputs {missing}, unknown inputs {unknown}")
+    return ([inputs[k] for k in STEP_TENSORS],
+            [t(inputs[k]) for t, k in zip(_SCALAR_TYPES, STEP_SCALARS, strict=True)])
+
+
+def _needs_grad(args: list) -> bool:
+    return torch.is_grad_enabled() and any(
+        a.requires_grad for a in args if isinstance(a, torch.Tensor))
+
+
 def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False, **inputs):
     """One implicit Euler step; returns ``(x_new, v_new)``, both ``(n, 3)`` float64.
 
@@ -224,33 +246,38 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
     refactorization in the backward (inside :func:`recording_factors` with ``keep=False``:
     never kept). ``return_info`` adds a third result, a
     :class:`StepReport`: the Newton iterations taken, the relative residual reached (-1 for the
-    linearized step) and where the time went.
+    linearized step) and where the time went; ``return_info="deferred"``, a function that
+    builds it when called (a simulator's status reads it only when asked). Without a tape (no
+    grad mode, or no input requiring grad) the kernel is called below autograd, not through
+    its autograd formula's Python wrapper.
     """
-    inputs = {**STEP_SCALAR_DEFAULTS, **inputs}
-    missing = [k for k in STEP_TENSORS + STEP_SCALARS if k not in inputs]
-    unknown = [k for k in inputs if k not in STEP_TENSORS and k not in STEP_SCALARS]
-    if missing or unknown:
-        raise TypeError(f"implicit_step: missing inputs {missing}, unknown inputs {unknown}")
-    args = [inputs[k] for k in STEP_TENSORS]
-    scalars = [_scalar(k, inputs[k]) for k in STEP_SCALARS]
+    args, scalars = _step_arguments("implicit_step", inputs)
     if keep_factor is None:
         keep_factor = True
     scope = getattr(_recording, "scope", None)
     if scope is not None and not scope[1]:
         keep_factor = False
-    needs_grad = torch.is_grad_enabled() and any(
-        a.requires_grad for a in args if isinstance(a, torch.Tensor)
-    )
-    x_new, v_new, _, info = _ops.implicit_step(*args, *scalars,
-                                               bool(keep_factor and needs_grad))
+    if _needs_grad(args):
+        x_new, v_new, _, info = _ops.implicit_step(*args, *scalars, bool(keep_factor))
+    else:  # no tape: the kernel itself, not through the autograd formula's Python wrapper
+        with torch._C._AutoDispatchBelowAutograd():
+            x_new, v_new, _, info = _ops.implicit_step(*args, *scalars, False)
+    if return_info == "deferred":  # the simulator's: the report built when first read
+        seconds = _ops.implicit_step_last_seconds()  # this thread's, until its next step
+        info = info.detach()  # kept with a state: it must not keep the step's graph alive
+        return x_new, v_new, lambda: _step_report(info, seconds)
     if return_info:
-        r = info.tolist()
-        t = _ops.implicit_step_last_seconds()
-        seconds = dict(zip(STEP_ENERGIES, t[3:], strict=True))
-        elements = {k: int(c) for k, c in zip(STEP_ENERGIES, r[4:], strict=True)}
-        return x_new, v_new, StepReport(int(r[0]), r[1], t[0], t[1], seconds, elements, t[2],
-                                        int(r[2]), int(r[3]))
+        return x_new, v_new, _step_report(info, _ops.implicit_step_last_seconds())
     return x_new, v_new
+
+
+def _step_report(info: torch.Tensor, t: list) -> StepReport:
+    """The :class:`StepReport` of a step's ``info`` output and its seconds ``t``."""
+    r = info.tolist()
+    seconds = dict(zip(STEP_ENERGIES, t[3:], strict=True))
+    elements = {k: int(c) for k, c in zip(STEP_ENERGIES, r[4:], strict=True)}
+    return StepReport(int(r[0]), r[1], t[0], t[1], seconds, elements, t[2], int(r[2]),
+                      int(r[3]))
 
 
 def _scalar(name: str, value):
@@ -470,23 +497,19 @@ def implicit_step_batch(*, keep_factor: bool | None = None, return_info: bool = 
     ``return_info`` adds a fourth result, a :class:`BatchStepReport`: each scene's
     :class:`StepReport` and what went wrong in each.
     """
-    inputs = {**STEP_SCALAR_DEFAULTS, **inputs}
-    missing = [k for k in STEP_TENSORS + STEP_SCALARS if k not in inputs]
-    unknown = [k for k in inputs if k not in STEP_TENSORS and k not in STEP_SCALARS]
-    if missing or unknown:
-        raise TypeError(f"implicit_step_batch: missing inputs {missing}, unknown inputs "
-                        f"{unknown}")
-    args = [inputs[k] for k in STEP_TENSORS]
-    scalars = [_scalar(k, inputs[k]) for k in STEP_SCALARS]
+    args, scalars = _step_arguments("implicit_step_batch", inputs)
     if proximity_count is None:
         pv, b = inputs["proximity_verts"], inputs["x"].shape[0]
         proximity_count = torch.full((b,), pv.shape[1] if pv.dim() > 1 else 0,
                                      dtype=torch.long)
-    needs_grad = torch.is_grad_enabled() and any(
-        a.requires_grad for a in args if isinstance(a, torch.Tensor))
-    keep = bool((True if keep_factor is None else keep_factor) and needs_grad)
-    x_new, v_new, _, info, status = _ops.implicit_step_batch(*args, *scalars, proximity_count,
-                                                             keep)
+    if _needs_grad(args):
+        keep = bool(True if keep_factor is None else keep_factor)
+        x_new, v_new, _, info, status = _ops.implicit_step_batch(*args, *scalars,
+                                                                 proximity_count, keep)
+    else:  # no tape: the kernel itself (see implicit_step)
+        with torch._C._AutoDispatchBelowAutograd():
+            x_new, v_new, _, info, status = _ops.implicit_step_batch(*args, *scalars,
+                                                                     proximity_count, False)
     if not return_info:
         return x_new, v_new, status
     return x_new, v_new, status, BatchStepReport(

@@ -229,7 +229,7 @@ class Simulator:
         t1 = time.perf_counter()
         with gradient_monitor.stepping(self.gradient_monitor, state.step):
             x_new, v_new, report = ops.implicit_step(**args, keep_factor=self.keep_factors,
-                                                     return_info=True)
+                                                     return_info="deferred")
         t2 = time.perf_counter()
         status, contacts = StepStatus(), None
         lagged = self.scene.model.lagged_geometry

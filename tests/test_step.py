@@ -488,6 +488,37 @@ def _raises(kw, name, **changes):
     return str(info.value)
 
 
+def test_missing_and_unknown_inputs_are_named():
+    kw, _ = make_case("one")
+    kw = dict(kw)
+    kw.pop("density")
+    with pytest.raises(TypeError, match=r"missing inputs \['density'\], unknown inputs "
+                                        r"\['dens'\]"):
+        ops.implicit_step(**kw, dens=1.0)
+
+
+def test_step_without_tape_equals_the_taped_step_and_keeps_no_graph():
+    """Without a tape (no grad mode, or no input requiring grad) the op's kernel runs directly,
+    not through the autograd formula: the same values, no graph, no factor kept."""
+    kw, _ = make_case("contact")
+    taped = dict(kw, density=kw["density"].clone().requires_grad_(True))
+    x_t, v_t, report_t = ops.implicit_step(**taped, return_info=True)
+    assert x_t.requires_grad and v_t.grad_fn is not None
+    held = ops.factor_memory()["factors"]
+    with torch.no_grad():
+        x_n, v_n, report_n = ops.implicit_step(**taped, return_info=True)
+    x_p, v_p = ops.implicit_step(**kw)  # grad mode on, nothing requiring grad
+    assert ops.factor_memory()["factors"] == held
+    for x, v in ((x_n, v_n), (x_p, v_p)):
+        assert not x.requires_grad and v.grad_fn is None
+        assert torch.equal(x, x_t.detach()) and torch.equal(v, v_t.detach())
+    assert report_n.iterations == report_t.iterations
+    assert report_n.assembly_elements == report_t.assembly_elements
+    # the simulator's report, built when first read, is the same report
+    x_d, v_d, deferred = ops.implicit_step(**kw, return_info="deferred")
+    assert torch.equal(x_d, x_p) and deferred().assembly_elements == report_t.assembly_elements
+
+
 def test_bad_dtype():
     kw, _ = make_case("one")
     _raises(kw, "x", x=kw["x"].float())
