@@ -162,7 +162,7 @@ class BatchSimulator:
                       step_backward=step_backward) for s in scenes]
         _check_shared(self.simulators)
         self._stack_cache: dict = {}  # the last step's stacked inputs (_stack)
-        self._guard_masses = None  # the divergence guards' masses (B, n) and limits
+        self._guard_arrays = None  # the divergence guards' masses (B, n) and limits
 
     @property
     def batch_size(self) -> int:
@@ -218,25 +218,32 @@ class BatchSimulator:
         stepped, its state returned as given (its control and parameters not read).
         """
         states = self._per_scene(states, "states")
-        controls = self._per_scene(controls, "controls")
-        params = self._per_scene(params, "params")
-        active = self._active(active)
-        dtypes, ctl, prm = [], [], []
-        for b, sim in enumerate(self.simulators):
-            if not active[b]:
-                dtypes.append(None)
-                ctl.append(None)
-                prm.append(None)
-                continue
-            try:
-                dtypes.append(_states.inputs_dtype(states[b], controls[b]))
-                ctl.append(sim._control(controls[b]))
-                prm.append(_states.parameters64(params[b], sim.scene))
-            except (TypeError, ValueError) as e:
-                raise type(e)(f"scene {b}: {e}") from e
+        ctl, prm, dtypes, active = self._checked(controls, params, active, states)
         new = self._advance(states, ctl, prm, active=active)
         return [s if d is None else _states.cast_state(s, d)
                 for s, d in zip(new, dtypes, strict=True)]
+
+    def _checked(self, controls, params, active=None, states=None) -> tuple:
+        """The controls, parameters and ``active`` of :meth:`step` checked, in float64:
+        ``(controls, params, dtypes, active)``, lists of ``B`` :class:`~diffcloth.Control`,
+        :class:`~diffcloth.Parameters`, the dtype each scene's new state is returned in (of
+        its state and control; ``None`` without ``states``) and booleans; ``None`` for the
+        scenes that are not active. Wrong inputs raise naming the scene."""
+        controls = self._per_scene(controls, "controls")
+        params = self._per_scene(params, "params")
+        active = self._active(active)
+        ctl, prm, dtypes = ([None] * self.batch_size for _ in range(3))
+        for b, sim in enumerate(self.simulators):
+            if not active[b]:
+                continue
+            try:
+                if states is not None:
+                    dtypes[b] = _states.inputs_dtype(states[b], controls[b])
+                ctl[b] = sim._control(controls[b])
+                prm[b] = _states.parameters64(params[b], sim.scene)
+            except (TypeError, ValueError) as e:
+                raise type(e)(f"scene {b}: {e}") from e
+        return ctl, prm, dtypes, active
 
     def _checked_inputs(self, controls=None, params: list[Parameters] | None = None):
         """The controls and parameters of :meth:`step` checked once, for many steps of
@@ -245,15 +252,7 @@ class BatchSimulator:
         ``(controls, no_controls, params)``, each a list of ``B`` float64
         :class:`~diffcloth.Control` or :class:`~diffcloth.Parameters` (``no_controls``:
         each scene's empty control). Wrong inputs raise as in :meth:`step`."""
-        controls = self._per_scene(controls, "controls")
-        params = self._per_scene(params, "params")
-        ctl, prm = [], []
-        for b, sim in enumerate(self.simulators):
-            try:
-                ctl.append(sim._control(controls[b]))
-                prm.append(_states.parameters64(params[b], sim.scene))
-            except (TypeError, ValueError) as e:
-                raise type(e)(f"scene {b}: {e}") from e
+        ctl, prm, _, _ = self._checked(controls, params)
         return ctl, [Control() for _ in self.simulators], prm
 
     def _active(self, active) -> list[bool]:
@@ -368,11 +367,11 @@ class BatchSimulator:
         if not steps:
             return
         guards = [self.simulators[b]._divergence for b, _ in steps]
-        if self._guard_masses is None:  # the guards' masses and limits, stacked
+        if self._guard_arrays is None:  # the guards' masses and limits, stacked
             every = [sim._divergence for sim in self.simulators]
-            self._guard_masses = (np.stack([g._masses for g in every]),
+            self._guard_arrays = (np.stack([g._masses for g in every]),
                                   DivergenceGuard.limits(every))
-        masses, (size, floor) = self._guard_masses
+        masses, (size, floor) = self._guard_arrays
         x0, v0 = (t.detach().numpy() for t in starts)
         scenes = [b for b, _ in steps]
         if len(rows) < x0.shape[0]:
@@ -517,5 +516,5 @@ class BatchSimulator:
         batch.keep_factors = sims[0].keep_factors
         batch.simulators = sims
         batch._stack_cache = {}
-        batch._guard_masses = None
+        batch._guard_arrays = None
         return batch
