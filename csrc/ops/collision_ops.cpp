@@ -12,9 +12,18 @@ void check_f64(const Tensor& t, const char* name) {
   TORCH_CHECK(t.device().is_cpu(), name, ": expected a CPU tensor, got device ", t.device());
 }
 
+bool all_finite(const Tensor& t) {
+  if (t.numel() == 0) return true;
+  if (t.scalar_type() != at::kDouble || !t.is_contiguous() || !t.device().is_cpu())
+    return at::isfinite(t).all().item<bool>();
+  const double* p = t.data_ptr<double>();
+  bool finite = true;
+  for (int64_t k = 0, n = t.numel(); k < n; ++k) finite &= std::isfinite(p[k]);
+  return finite;
+}
+
 void check_finite(const Tensor& t, const char* name) {
-  TORCH_CHECK_VALUE(t.numel() == 0 || at::isfinite(t).all().item<bool>(), name,
-                    ": expected finite values, got NaN or inf");
+  TORCH_CHECK_VALUE(all_finite(t), name, ": expected finite values, got NaN or inf");
 }
 
 Eigen::VectorXd to_vector(const Tensor& t) {

@@ -38,6 +38,9 @@ torch::CppFunction cpu_kernel(F* f) {
 void check_f64(const at::Tensor& t, const char* name);
 // No NaN or inf, else a ValueError.
 void check_finite(const at::Tensor& t, const char* name);
+// Whether t holds no NaN or inf (a loop over a contiguous float64 tensor's values, else
+// at::isfinite).
+bool all_finite(const at::Tensor& t);
 
 // The entries of t (any shape, float64) in row-major order, and back as a 1-D tensor.
 Eigen::VectorXd to_vector(const at::Tensor& t);

@@ -149,15 +149,15 @@ std::tuple<Tensor, Tensor, Tensor> proximity_pairs_op(
   const int64_t n = x.size(0);
   check(geometry_x, "geometry_x", at::kDouble, n, 3);
   check_repulsion_thickness(repulsion_thickness);
-  TORCH_CHECK_VALUE(at::isfinite(x).all().item<bool>(), "x contains NaN or Inf");
-  TORCH_CHECK_VALUE(at::isfinite(geometry_x).all().item<bool>(), "geometry_x contains NaN or Inf");
+  TORCH_CHECK_VALUE(ops::all_finite(x), "x contains NaN or Inf");
+  TORCH_CHECK_VALUE(ops::all_finite(geometry_x), "geometry_x contains NaN or Inf");
   ProximityTopology t =
       cloth_topology(n, faces, edges, edge_faces, face_area, vertex_area, edge_area);
   t.aliases = ops::to_aliases(aliases, n, "proximity_pairs");
   check(obstacle_x, "obstacle_x", at::kDouble, -1, 3);
   const int64_t O = obstacle_x.size(0);
   ObstacleTopology ob = obstacle_topology(O, obstacle_faces, obstacle_edges, obstacle_edge_faces);
-  TORCH_CHECK_VALUE(at::isfinite(obstacle_x).all().item<bool>(), "obstacle_x contains NaN or Inf");
+  TORCH_CHECK_VALUE(ops::all_finite(obstacle_x), "obstacle_x contains NaN or Inf");
   const Tensor oxc = obstacle_x.contiguous();
   ob.x = oxc.data_ptr<double>();
   const Tensor xc = x.contiguous(), gc = geometry_x.contiguous();
@@ -207,7 +207,7 @@ std::tuple<Tensor, Tensor, Tensor, Tensor> proximity_pairs_batch_op(
         t.dim() == 3 && t.size(0) == B && (rows < 0 || t.size(1) == rows) && t.size(2) == 3, op,
         ": ", name, ": expected shape (", B, ", ",
         rows < 0 ? std::string("*") : std::to_string(rows), ", 3), got ", t.sizes());
-    TORCH_CHECK_VALUE(at::isfinite(t).all().item<bool>(), op, ": ", name, " contains NaN or Inf");
+    TORCH_CHECK_VALUE(ops::all_finite(t), op, ": ", name, " contains NaN or Inf");
     return t.contiguous();
   };
   const Tensor xc = batched(x, "x", n), gc = batched(geometry_x, "geometry_x", n);
