@@ -75,3 +75,26 @@ def test_ccd_names_the_non_finite_input(value):
             torch.ops.diffcloth.ccd(args["x_start"], args["x_end"], 0, 1e-3)
     hit = torch.ops.diffcloth.ccd(xs, xe, 0, 1e-3)[0]
     assert hit.shape == (5,)
+
+
+@pytest.mark.parametrize("where", [0, 4, 8])
+def test_collide_names_a_mass_that_is_not_positive(where):
+    """The least mass is found wherever it is, in one scene and in a batch."""
+    from diffcloth.collision import resolve, resolve_batch
+    from diffcloth.mesh import grid
+
+    mesh = grid(2, 2, size=0.1)
+    x0 = mesh.vertices.to(D)
+    x1 = x0 + torch.tensor([0.0, 0.0, -0.01], dtype=D)
+    mass = torch.full((9,), 0.01, dtype=D)
+    z, _ = resolve(x0, x1, mesh.faces, mass)
+    assert torch.equal(z, x1)  # a falling sheet alone: no impact
+    for bad in (0.0, -2.5):
+        m = mass.clone()
+        m[where] = bad
+        with pytest.raises(ValueError, match=rf"mass: expected positive entries, got minimum "
+                                             rf"{bad:g}"):
+            resolve(x0, x1, mesh.faces, m)
+        with pytest.raises(ValueError, match=rf"mass: expected positive entries, got minimum "
+                                             rf"{bad:g}"):
+            resolve_batch([x0, x0], [x1, x1], mesh.faces, [mass, m])

@@ -22,6 +22,14 @@ bool all_finite(const Tensor& t) {
   return finite;
 }
 
+double min_value(const Tensor& t) {
+  if (!t.is_contiguous() || !t.device().is_cpu()) return t.min().item<double>();
+  const double* p = t.data_ptr<double>();
+  double least = p[0];
+  for (int64_t k = 1, n = t.numel(); k < n; ++k) least = std::min(least, p[k]);
+  return least;
+}
+
 void check_finite(const Tensor& t, const char* name) {
   TORCH_CHECK_VALUE(all_finite(t), name, ": expected finite values, got NaN or inf");
 }
@@ -57,8 +65,8 @@ Eigen::VectorXd vertex_masses(const Tensor& mass, long n) {
   TORCH_CHECK_VALUE(mass.dim() == 1 && mass.size(0) == n, "mass: expected shape (", n, ",), got ",
                     mass.sizes());
   check_finite(mass, "mass");
-  TORCH_CHECK_VALUE(n == 0 || mass.min().item<double>() > 0,
-                    "mass: expected positive entries, got minimum ", mass.min().item<double>());
+  TORCH_CHECK_VALUE(n == 0 || min_value(mass) > 0, "mass: expected positive entries, got minimum ",
+                    min_value(mass));
   return to_vector(mass);
 }
 

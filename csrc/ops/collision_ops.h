@@ -41,6 +41,8 @@ void check_finite(const at::Tensor& t, const char* name);
 // Whether t holds no NaN or inf (a loop over a contiguous float64 tensor's values, else
 // at::isfinite).
 bool all_finite(const at::Tensor& t);
+// The least entry of a non-empty float64 tensor (a loop where contiguous, else at::min).
+double min_value(const at::Tensor& t);
 
 // The entries of t (any shape, float64) in row-major order, and back as a 1-D tensor.
 Eigen::VectorXd to_vector(const at::Tensor& t);

@@ -340,8 +340,8 @@ std::tuple<std::vector<Tensor>, std::vector<std::string>> collide_batch(
   TORCH_CHECK_VALUE(mass.dim() == 2 && mass.size(0) == B && mass.size(1) == n, op,
                     ": mass: expected shape (", B, ", ", n, "), got ", mass.sizes());
   check_finite(mass, "mass");
-  TORCH_CHECK_VALUE(mass.numel() == 0 || mass.min().item<double>() > 0, op,
-                    ": mass: expected positive entries, got minimum ", mass.min().item<double>());
+  TORCH_CHECK_VALUE(mass.numel() == 0 || min_value(mass) > 0, op,
+                    ": mass: expected positive entries, got minimum ", min_value(mass));
   const Tensor ms = mass.contiguous();
   TORCH_CHECK_VALUE(int64_t(max_iterations.size()) == B, op, ": max_iterations: expected ", B,
                     " values, got ", max_iterations.size());

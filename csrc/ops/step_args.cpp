@@ -277,7 +277,8 @@ void return_topology(int64_t key, const std::shared_ptr<ClothTopology>& primary,
 #define DC_CONVERT_State(name, ctype)
 #define DC_CONVERT_Topology(name, ctype)
 #define DC_CONVERT_Array(name, ctype) p.name = a.name.numel() ? a.name.data_ptr<ctype>() : nullptr;
-#define DC_CONVERT_Value(name, ctype) p.name = a.name.item<ctype>();
+// a 0-dim tensor of ctype, checked (check_args): its one value, read without a dispatch
+#define DC_CONVERT_Value(name, ctype) p.name = *a.name.data_ptr<ctype>();
 #define DC_CONVERT_Param(name, ctype) p.name = a.name;
 #define DC_CONVERT_Op(name, ctype)
 #define DC_CONVERT_TENSOR(name, diff, kind, ctype, shape, check, doc) DC_CONVERT_##kind(name, ctype)
