@@ -219,6 +219,11 @@ _STEP_NAMES = frozenset(STEP_TENSORS + STEP_SCALARS)
 _SCALAR_TYPES = tuple(int if STEP_SCALAR_TYPES[k] == "int" else float for k in STEP_SCALARS)
 
 
+def _step_scalars(inputs: dict) -> list:
+    """The scalars of a step op from its keyword ``inputs``, in their schema types."""
+    return [t(inputs[k]) for t, k in zip(_SCALAR_TYPES, STEP_SCALARS, strict=True)]
+
+
 def _step_arguments(op: str, inputs: dict) -> tuple[list, list]:
     """The tensors and scalars of a step op from its keyword ``inputs`` (defaults filled in);
     ``TypeError`` naming the inputs missing and unknown."""
@@ -227,13 +232,31 @@ def _step_arguments(op: str, inputs: dict) -> tuple[list, list]:
         missing = [k for k in STEP_TENSORS + STEP_SCALARS if k not in inputs]
         unknown = [k for k in inputs if k not in _STEP_NAMES]
         raise TypeError(f"{op}: missing inputs {missing}, unknown inputs {unknown}")
-    return ([inputs[k] for k in STEP_TENSORS],
-            [t(inputs[k]) for t, k in zip(_SCALAR_TYPES, STEP_SCALARS, strict=True)])
+    return [inputs[k] for k in STEP_TENSORS], _step_scalars(inputs)
 
 
-def _needs_grad(args: list) -> bool:
-    return torch.is_grad_enabled() and any(
+def _taped(args: list):
+    """``(needs_grad, context)`` of a step op's call: whether an input needs a gradient, and
+    the context to call it in (without a tape, below autograd: the kernel itself, not through
+    the autograd formula's Python wrapper and its conversions of the arguments)."""
+    needs = torch.is_grad_enabled() and any(
         a.requires_grad for a in args if isinstance(a, torch.Tensor))
+    return needs, (contextlib.nullcontext() if needs else torch._C._AutoDispatchBelowAutograd())
+
+
+def _implicit_step(keep_factor: bool | None, inputs: dict):
+    """:func:`implicit_step`'s ``(x_new, v_new, info)``, ``info`` the op's report tensor."""
+    args, scalars = _step_arguments("implicit_step", inputs)
+    if keep_factor is None:
+        keep_factor = True
+    scope = getattr(_recording, "scope", None)
+    if scope is not None and not scope[1]:
+        keep_factor = False
+    needs_grad, context = _taped(args)
+    with context:
+        x_new, v_new, _, info = _ops.implicit_step(*args, *scalars,
+                                                   bool(keep_factor and needs_grad))
+    return x_new, v_new, info
 
 
 def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False, **inputs):
@@ -246,29 +269,24 @@ def implicit_step(*, keep_factor: bool | None = None, return_info: bool = False,
     refactorization in the backward (inside :func:`recording_factors` with ``keep=False``:
     never kept). ``return_info`` adds a third result, a
     :class:`StepReport`: the Newton iterations taken, the relative residual reached (-1 for the
-    linearized step) and where the time went; ``return_info="deferred"``, a function that
-    builds it when called (a simulator's status reads it only when asked). Without a tape (no
-    grad mode, or no input requiring grad) the kernel is called below autograd, not through
-    its autograd formula's Python wrapper.
+    linearized step) and where the time went. Without a tape (no grad mode, or no input
+    requiring grad) the kernel is called below autograd, not through its autograd formula's
+    Python wrapper.
     """
-    args, scalars = _step_arguments("implicit_step", inputs)
-    if keep_factor is None:
-        keep_factor = True
-    scope = getattr(_recording, "scope", None)
-    if scope is not None and not scope[1]:
-        keep_factor = False
-    if _needs_grad(args):
-        x_new, v_new, _, info = _ops.implicit_step(*args, *scalars, bool(keep_factor))
-    else:  # no tape: the kernel itself, not through the autograd formula's Python wrapper
-        with torch._C._AutoDispatchBelowAutograd():
-            x_new, v_new, _, info = _ops.implicit_step(*args, *scalars, False)
-    if return_info == "deferred":  # the simulator's: the report built when first read
-        seconds = _ops.implicit_step_last_seconds()  # this thread's, until its next step
-        info = info.detach()  # kept with a state: it must not keep the step's graph alive
-        return x_new, v_new, lambda: _step_report(info, seconds)
+    x_new, v_new, info = _implicit_step(keep_factor, inputs)
     if return_info:
         return x_new, v_new, _step_report(info, _ops.implicit_step_last_seconds())
     return x_new, v_new
+
+
+def _implicit_step_deferred(*, keep_factor: bool | None = None, **inputs):
+    """:func:`implicit_step` with its report made when asked: ``(x_new, v_new, report)``,
+    ``report()`` the :class:`StepReport` (a simulator's status reads it only when one of its
+    fields is read). The report keeps no graph."""
+    x_new, v_new, info = _implicit_step(keep_factor, inputs)
+    seconds = _ops.implicit_step_last_seconds()  # this thread's, until its next step
+    info = info.detach()  # kept with a state: it must not keep the step's graph alive
+    return x_new, v_new, lambda: _step_report(info, seconds)
 
 
 def _step_report(info: torch.Tensor, t: list) -> StepReport:
@@ -278,10 +296,6 @@ def _step_report(info: torch.Tensor, t: list) -> StepReport:
     elements = {k: int(c) for k, c in zip(STEP_ENERGIES, r[4:], strict=True)}
     return StepReport(int(r[0]), r[1], t[0], t[1], seconds, elements, t[2], int(r[2]),
                       int(r[3]))
-
-
-def _scalar(name: str, value):
-    return int(value) if STEP_SCALAR_TYPES[name] == "int" else float(value)
 
 
 SOLVER_COUNTS = ("factorizations", "pcg_solves", "cg_iterations", "fallbacks", "pattern_builds")
@@ -301,8 +315,7 @@ def implicit_step_profile(*, repeats: int = 10, **step_arguments) -> list[float]
     """Seconds for the parts of one forward step: assembly, factorization, one solve."""
     step_arguments = {**STEP_SCALAR_DEFAULTS, **step_arguments}
     args = [step_arguments[k] for k in STEP_TENSORS]
-    scalars = [_scalar(k, step_arguments[k]) for k in STEP_SCALARS]
-    return _ops.implicit_step_profile(*args, *scalars, int(repeats))
+    return _ops.implicit_step_profile(*args, *_step_scalars(step_arguments), int(repeats))
 
 
 def proximity_pairs(x, geometry_x, faces, edges, edge_faces, face_area, vertex_area, edge_area,
@@ -502,14 +515,11 @@ def implicit_step_batch(*, keep_factor: bool | None = None, return_info: bool = 
         pv, b = inputs["proximity_verts"], inputs["x"].shape[0]
         proximity_count = torch.full((b,), pv.shape[1] if pv.dim() > 1 else 0,
                                      dtype=torch.long)
-    if _needs_grad(args):
-        keep = bool(True if keep_factor is None else keep_factor)
+    needs_grad, context = _taped(args)
+    keep = bool((True if keep_factor is None else keep_factor) and needs_grad)
+    with context:
         x_new, v_new, _, info, status = _ops.implicit_step_batch(*args, *scalars,
                                                                  proximity_count, keep)
-    else:  # no tape: the kernel itself (see implicit_step)
-        with torch._C._AutoDispatchBelowAutograd():
-            x_new, v_new, _, info, status = _ops.implicit_step_batch(*args, *scalars,
-                                                                     proximity_count, False)
     if not return_info:
         return x_new, v_new, status
     return x_new, v_new, status, BatchStepReport(

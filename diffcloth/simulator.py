@@ -228,8 +228,8 @@ class Simulator:
         args, proximity_seconds = self.step_inputs.build(state, control, params, obs_end)
         t1 = time.perf_counter()
         with gradient_monitor.stepping(self.gradient_monitor, state.step):
-            x_new, v_new, report = ops.implicit_step(**args, keep_factor=self.keep_factors,
-                                                     return_info="deferred")
+            x_new, v_new, report = ops._implicit_step_deferred(**args,
+                                                              keep_factor=self.keep_factors)
         t2 = time.perf_counter()
         status, contacts = StepStatus(), None
         lagged = self.scene.model.lagged_geometry

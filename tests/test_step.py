@@ -515,7 +515,7 @@ def test_step_without_tape_equals_the_taped_step_and_keeps_no_graph():
     assert report_n.iterations == report_t.iterations
     assert report_n.assembly_elements == report_t.assembly_elements
     # the simulator's report, built when first read, is the same report
-    x_d, v_d, deferred = ops.implicit_step(**kw, return_info="deferred")
+    x_d, v_d, deferred = ops._implicit_step_deferred(**kw)
     assert torch.equal(x_d, x_p) and deferred().assembly_elements == report_t.assembly_elements
 
 
