@@ -80,10 +80,12 @@ def _info() -> int:
 
     from . import __version__
     from .material import list_presets
+    from .ops import cholmod_openmp_regions
     from .runinfo import machine_info
 
     info = {"diffcloth": __version__, "build": build_info(),
-            "torch_threads": torch.get_num_threads(), "machine": machine_info(),
+            "torch_threads": torch.get_num_threads(),
+            "cholmod_openmp_regions": cholmod_openmp_regions(), "machine": machine_info(),
             "presets": list_presets()}
     print(json.dumps(info, indent=2))
     return 0

@@ -73,6 +73,22 @@ def set_factor_memory_limit(num_bytes: int) -> None:
     _ops.set_factor_memory_limit(int(num_bytes))
 
 
+def cholmod_openmp_regions() -> str:
+    """How CHOLMOD's OpenMP regions run in the step's factorizations, each on one thread:
+    ``"inline"`` (each region's body called on the factorizing thread; Linux x86-64) or
+    ``"inactive"`` (through libgomp, with a team of one: elsewhere, or switched off). Both
+    give the same bits; inline saves libgomp's cost per region, a fifth to a quarter of a
+    16x16 to 64x64 step (docs/factor_reuse.md, "CHOLMOD's OpenMP regions")."""
+    return _ops.cholmod_openmp_regions()
+
+
+def set_cholmod_inline_regions(on: bool) -> bool:
+    """Switch the inline running of CHOLMOD's OpenMP regions on (the default where available)
+    or off (libgomp for every region); returns whether it is on (``False`` where it is
+    unavailable)."""
+    return bool(_ops.set_cholmod_inline_regions(bool(on)))
+
+
 class _FactorRef:
     """Frees a kept factorization when the autograd graph that needs it is freed."""
 

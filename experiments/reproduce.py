@@ -103,6 +103,8 @@ PARTS = {
                       "3", "--large", "128"], ["--quick"], "memory of a rollout (README)"),
     "bench_overhead": ("benchmarks/bench_overhead.py", [], ["--quick"],
                        "the Python around the step (README)"),
+    "bench_regions": ("benchmarks/bench_regions.py", [], ["--quick"],
+                      "CHOLMOD's OpenMP regions (docs/factor_reuse.md)"),
     "fold": ("experiments/fold.py", ["--jobs", "2", "--samples", "15", "--cma-samples", "26"],
              ["--quick"], "the fold (docs/fold.md)"),
     "fold_half": ("experiments/fold.py",

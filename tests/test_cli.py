@@ -84,6 +84,7 @@ def test_info_reports_the_build_and_threads(capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["torch_threads"] == torch.get_num_threads()
     assert info["build"]["native"] in (True, False, None)
+    assert info["cholmod_openmp_regions"] in ("inline", "inactive")
 
 
 def test_simulate_writes_frames_status_and_animation(tmp_path, capsys):

@@ -1,11 +1,10 @@
 #include "core/cholmod_solver.h"
 
+#include <algorithm>
 #include <atomic>
 #include <cstring>
 
-#ifdef _OPENMP
-#include <omp.h>
-#endif
+#include "core/cholmod_openmp.h"
 
 extern "C" {
 // OpenBLAS thread control (weak: absent if another BLAS provides the symbols).
@@ -18,31 +17,12 @@ namespace {
 // The factorization runs on the calling thread alone. CHOLMOD's supernodal factorization runs
 // some of its loops (copies and scatters, whose results do not depend on the team) in OpenMP
 // teams of its compile-time size (CHOLMOD_OMP_NUM_THREADS, 4), whatever the caller asked for;
-// this makes the calling thread's OpenMP regions inactive for the call (its own
-// max-active-levels, restored after), and the BLAS serial. Measured on 2 cores
-// (benchmarks/bench_step.py, the wind scene, forward ms per step, 1 / 2 torch threads): with
-// the teams and the BLAS on torch's threads 21.1 / 19.4 at 32x32, 87 / 103 at 64x64; with the
-// teams off 10.7 / 18.3 and 46 / 80 (the BLAS's second thread costs more than it gives); all
-// serial 9.4 / 9.6, 53 / 54 and 336 / 329 at 128x128. A batched step's scenes run on the
-// threads themselves.
-class SerialOpenMP {
- public:
-  SerialOpenMP() {
-#ifdef _OPENMP
-    saved_ = omp_get_max_active_levels(), omp_set_max_active_levels(0);
-#endif
-  }
-  ~SerialOpenMP() {
-#ifdef _OPENMP
-    if (saved_ >= 0) omp_set_max_active_levels(saved_);
-#endif
-  }
-  SerialOpenMP(const SerialOpenMP&) = delete;
-  SerialOpenMP& operator=(const SerialOpenMP&) = delete;
-
- private:
-  int saved_ = -1;
-};
+// factorize runs them on the calling thread (core/cholmod_openmp.h), and the BLAS serial.
+// Measured on 2 cores (benchmarks/bench_step.py, the wind scene, forward ms per step, 1 / 2
+// torch threads): with the teams and the BLAS on torch's threads 21.1 / 19.4 at 32x32, 87 /
+// 103 at 64x64; with the teams off 10.7 / 18.3 and 46 / 80 (the BLAS's second thread costs
+// more than it gives); all serial 9.4 / 9.6, 53 / 54 and 336 / 329 at 128x128. A batched
+// step's scenes run on the threads themselves.
 
 // A factor that a rollout's backward has used is released when the graph is freed, and the
 // next rollout's factorizations need as many of the same pattern. Factoring into a released
@@ -61,7 +41,7 @@ int64_t numeric_bytes(const cholmod_factor* L) {
 }
 
 cholmod_sparse make_shell(int n, std::vector<int>& col_ptr, std::vector<int>& row_index,
-                          std::vector<double>& values) {
+                          std::vector<double>& values, int stype) {
   cholmod_sparse A;
   std::memset(&A, 0, sizeof(A));
   A.nrow = A.ncol = n;
@@ -69,7 +49,7 @@ cholmod_sparse make_shell(int n, std::vector<int>& col_ptr, std::vector<int>& ro
   A.p = col_ptr.data();
   A.i = row_index.data();
   A.x = values.data();
-  A.stype = 1;  // symmetric, upper triangle stored
+  A.stype = stype;  // symmetric: 1 the upper triangle stored, -1 the lower
   A.itype = CHOLMOD_INT;
   A.xtype = CHOLMOD_REAL;
   A.dtype = CHOLMOD_DOUBLE;
@@ -98,11 +78,51 @@ CholmodSolver::CholmodSolver(int n, const std::vector<int>& col_ptr,
   common_->method[1].ordering = CHOLMOD_METIS;
   common_->method[2].ordering = CHOLMOD_NESDIS;
   // Analysis (fill-reducing ordering, symbolic factor) depends on the pattern only.
-  cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
+  cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_, 1);
   symbolic_.reset(cholmod_analyze(&A, common_.get()));
   if (!symbolic_ || common_->status < CHOLMOD_OK)
     throw std::runtime_error("CHOLMOD analysis failed (status " + std::to_string(common_->status) +
                              ")");
+  permute_pattern();
+}
+
+// cholmod_factorize permutes the matrix (and, for the simplicial factorization of an upper
+// triangle, transposes it twice) into new arrays on every call: 4.5% of a 16x16 wind step, 3%
+// of the throw's. The permuted pattern is fixed by the analysis, so it is built here once,
+// with each entry's place in it, and factorize scatters the values into it and calls the
+// numeric factorization that cholmod_factorize would (cholmod_rowfac on triu(P A P'),
+// cholmod_super_numeric on tril(P A P')): the same matrix, sorted as CHOLMOD's transposes
+// sort it, so the same factor bit for bit.
+void CholmodSolver::permute_pattern() {
+  const int* perm = static_cast<const int*>(symbolic_->Perm);
+  std::vector<int> inverse(n_);
+  for (int k = 0; k < n_; ++k) inverse[perm ? perm[k] : k] = k;
+  const bool lower = symbolic_->is_super != 0;
+  const auto nnz = row_index_.size();
+  std::vector<int> column(nnz), row(nnz);
+  std::vector<int> count(n_ + 1, 0);
+  for (int j = 0; j < n_; ++j)
+    for (int p = col_ptr_[j]; p < col_ptr_[j + 1]; ++p) {
+      const int a = inverse[row_index_[p]], b = inverse[j];
+      row[p] = lower ? std::max(a, b) : std::min(a, b);
+      column[p] = lower ? std::min(a, b) : std::max(a, b);
+      ++count[column[p] + 1];
+    }
+  Permuted& out = permuted_;
+  out.stype = lower ? -1 : 1;
+  out.col_ptr.assign(n_ + 1, 0);
+  for (int j = 0; j < n_; ++j) out.col_ptr[j + 1] = out.col_ptr[j] + count[j + 1];
+  std::vector<int> order(nnz);  // the entries by column, then row
+  for (std::size_t p = 0; p < nnz; ++p) order[p] = static_cast<int>(p);
+  std::sort(order.begin(), order.end(), [&](int x, int y) {
+    return column[x] != column[y] ? column[x] < column[y] : row[x] < row[y];
+  });
+  out.row_index.resize(nnz);
+  out.position.resize(nnz);
+  for (std::size_t q = 0; q < nnz; ++q) {
+    out.row_index[q] = row[order[q]];
+    out.position[order[q]] = static_cast<int>(q);
+  }
 }
 
 CholmodSolver::CholmodSolver(ReplicaOf of)
@@ -114,6 +134,7 @@ CholmodSolver::CholmodSolver(ReplicaOf of)
   common_->supernodal = CHOLMOD_AUTO;
   common_->final_ll = 0;
   std::lock_guard<std::mutex> lock(of.source->mutex_);
+  permuted_ = of.source->permuted_;
   symbolic_.reset(cholmod_copy_factor(of.source->symbolic_.get(), common_.get()));
   if (!symbolic_ || common_->status < CHOLMOD_OK)
     throw std::runtime_error("CHOLMOD: could not copy the symbolic factor (status " +
@@ -141,9 +162,11 @@ void CholmodSolver::release(cholmod::Ptr<cholmod_factor, cholmod::Index::Int> L)
 std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values) {
   std::lock_guard<std::mutex> lock(mutex_);
   if (openblas_set_num_threads) openblas_set_num_threads(1);
-  const SerialOpenMP serial;
-  std::memcpy(values_.data(), values, sizeof(double) * values_.size());
-  cholmod_sparse A = make_shell(n_, col_ptr_, row_index_, values_);
+  const cholmod_openmp::SerialRegions serial;
+  const int* position = permuted_.position.data();
+  for (std::size_t k = 0; k < values_.size(); ++k) values_[position[k]] = values[k];
+  cholmod_sparse A =
+      make_shell(n_, permuted_.col_ptr, permuted_.row_index, values_, permuted_.stype);
   auto L = common_.own<cholmod_factor>();
   if (!spare_.empty()) {
     L = std::move(spare_.back());
@@ -153,7 +176,24 @@ std::shared_ptr<CholeskyFactor> CholmodSolver::factorize(const double* values) {
     L.reset(cholmod_copy_factor(symbolic_.get(), common_.get()));
     if (!L) throw std::runtime_error("CHOLMOD: out of memory copying the symbolic factor");
   }
-  const int ok = cholmod_factorize(&A, L.get(), common_.get());
+  cholmod_common* c = common_.get();
+  c->status = CHOLMOD_OK;
+  // cholmod_factorize's workspace (its numeric factorizations allocate what else they need)
+  cholmod_allocate_work(n_, 2 * static_cast<std::size_t>(n_) + 2 * (L->is_super ? L->nsuper : 0), 0,
+                        c);
+  double beta[2] = {0.0, 0.0};
+  int ok;
+  if (L->is_super) {
+    ok = cholmod_super_numeric(&A, nullptr, beta, L.get(), c);
+  } else {
+    // As cholmod_factorize: LDL' (final_ll is 0), and a symbolic factor allocated with the
+    // exact space of its columns.
+    L->is_ll = 0;
+    const std::size_t grow2 = c->grow2;
+    if (L->xtype == CHOLMOD_PATTERN && c->final_pack) c->grow2 = 0;
+    ok = cholmod_rowfac(&A, nullptr, beta, 0, n_, L.get(), c);
+    c->grow2 = grow2;
+  }
   if (!ok || common_->status != CHOLMOD_OK || L->minor < static_cast<size_t>(n_)) {
     const bool not_pd = common_->status == CHOLMOD_NOT_POSDEF || L->minor < static_cast<size_t>(n_);
     if (not_pd) {

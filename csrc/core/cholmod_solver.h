@@ -79,9 +79,18 @@ class CholmodSolver : public std::enable_shared_from_this<CholmodSolver> {
     CholmodSolver* source;
   };
   explicit CholmodSolver(ReplicaOf of);
+  // The matrix in the form CHOLMOD's numeric factorization reads it (cholmod_solver.cpp):
+  // the fill-reducing permutation applied, the triangle that the factor's kind takes.
+  struct Permuted {
+    std::vector<int> col_ptr, row_index;
+    std::vector<int> position;  // entry k of the pattern is entry position[k] of this one
+    int stype = 0;
+  };
+  void permute_pattern();
   int n_;
   std::vector<int> col_ptr_, row_index_;
-  std::vector<double> values_;
+  Permuted permuted_;
+  std::vector<double> values_;                   // in permuted_'s order
   cholmod::Common<cholmod::Index::Int> common_;  // declared before the objects it frees
   cholmod::Ptr<cholmod_factor, cholmod::Index::Int> symbolic_;
   // Numeric factors of released CholeskyFactors, factored into again by factorize (see

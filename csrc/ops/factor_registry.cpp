@@ -7,7 +7,10 @@
 
 #include <map>
 #include <mutex>
+#include <string>
 #include <vector>
+
+#include "core/cholmod_openmp.h"
 
 namespace diffcloth {
 namespace {
@@ -58,12 +61,18 @@ void set_factor_memory_limit(int64_t bytes) {
   g_factor_limit = bytes;
 }
 
+std::string cholmod_openmp_regions() { return cholmod_openmp::regions(); }
+
+bool set_cholmod_inline_regions(bool on) { return cholmod_openmp::set_inline(on); }
+
 }  // namespace
 
 TORCH_LIBRARY_IMPL(diffcloth, CompositeExplicitAutograd, m) {
   m.impl("release_factor", &release_factor);
   m.impl("factor_memory", &factor_memory);
   m.impl("set_factor_memory_limit", &set_factor_memory_limit);
+  m.impl("cholmod_openmp_regions", &cholmod_openmp_regions);
+  m.impl("set_cholmod_inline_regions", &set_cholmod_inline_regions);
 }
 
 }  // namespace diffcloth

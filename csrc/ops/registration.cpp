@@ -40,6 +40,10 @@ TORCH_LIBRARY(diffcloth, m) {
   m.def("release_topology(int topology_key) -> ()");
   m.def("factor_memory() -> int[]");  // (bytes held, factors held, limit in bytes)
   m.def("set_factor_memory_limit(int bytes) -> ()");
+  // How CHOLMOD's OpenMP regions run in the step's factorizations (core/cholmod_openmp.h):
+  // "inline" or "inactive"; the setter switches the plain calls on or off, returns whether on.
+  m.def("cholmod_openmp_regions() -> str");
+  m.def("set_cholmod_inline_regions(bool on) -> bool");
 }
 
 // A Python module with no functions of its own: importing diffcloth._C loads the library above.

@@ -1,15 +1,22 @@
 // The sparse Cholesky of core/cholmod_solver.h: factor and solve, a matrix that is not
 // positive definite, factors that outlive the solver's last other owner, replicas that factor
 // at once on several threads with the same results, released factors factored into again with
-// the same bits as fresh ones.
+// the same bits as fresh ones, the same factor as cholmod_factorize's, CHOLMOD's OpenMP
+// regions run inline or through libgomp with the same bits.
+#include <cholmod.h>
 #include <gtest/gtest.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 
 #include <cmath>
+#include <cstring>
 #include <memory>
 #include <stdexcept>
 #include <thread>
 #include <vector>
 
+#include "core/cholmod_openmp.h"
 #include "core/cholmod_solver.h"
 
 namespace diffcloth {
@@ -157,6 +164,91 @@ TEST(CholmodSolver, ReplicaFactorsAtOnceBitForBit) {
   solver->factorize(A.values.data())->solve(b.data(), x_solver.data());
   other.join();
   for (int i = 0; i < 200; ++i) EXPECT_EQ(x_solver[i], x_replica[i]) << i;
+}
+
+// The solution of A x = b by cholmod_analyze, cholmod_factorize and cholmod_solve on A as
+// given (the upper triangle), with the solver's settings: what CholmodSolver::factorize
+// replaces with its pre-permuted matrix.
+std::vector<double> cholmod_factorize_solve(const BlockGrid& A, bool quick) {
+  cholmod_common c;
+  cholmod_start(&c);
+  c.supernodal = CHOLMOD_AUTO;
+  c.final_ll = 0;
+  c.nmethods = quick ? 1 : 3;
+  c.method[0].ordering = CHOLMOD_AMD;
+  c.method[1].ordering = CHOLMOD_METIS;
+  c.method[2].ordering = CHOLMOD_NESDIS;
+  std::vector<int> p = A.col_ptr, i = A.row_index;
+  std::vector<double> x = A.values;
+  cholmod_sparse M;
+  std::memset(&M, 0, sizeof(M));
+  M.nrow = M.ncol = A.n;
+  M.nzmax = i.size();
+  M.p = p.data(), M.i = i.data(), M.x = x.data();
+  M.stype = 1, M.itype = CHOLMOD_INT, M.xtype = CHOLMOD_REAL, M.dtype = CHOLMOD_DOUBLE;
+  M.sorted = 1, M.packed = 1;
+  cholmod_factor* L = cholmod_analyze(&M, &c);
+  cholmod_factorize(&M, L, &c);
+  cholmod_dense* B = cholmod_zeros(A.n, 1, CHOLMOD_REAL, &c);
+  for (int k = 0; k < A.n; ++k) static_cast<double*>(B->x)[k] = std::sin(0.37 * k) + 0.5;
+  cholmod_dense* X = cholmod_solve(CHOLMOD_A, L, B, &c);
+  std::vector<double> out(static_cast<double*>(X->x), static_cast<double*>(X->x) + A.n);
+  cholmod_free_dense(&X, &c);
+  cholmod_free_dense(&B, &c);
+  cholmod_free_factor(&L, &c);
+  cholmod_finish(&c);
+  return out;
+}
+
+TEST(CholmodSolver, FactorsAsCholmodFactorizeBitForBit) {
+  for (const bool quick : {true, false})
+    for (const int m : {3, 20}) {  // simplicial and supernodal
+      const BlockGrid A(m, 11.0);
+      auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index, quick);
+      EXPECT_EQ(solve_with(solver->factorize(A.values.data()), A.n),
+                cholmod_factorize_solve(A, quick))
+          << "m = " << m << ", quick = " << quick;
+    }
+}
+
+TEST(CholmodOpenMP, InlineRegionsGiveTheSameBits) {
+#if defined(__linux__) && defined(__x86_64__) && defined(_OPENMP)
+  EXPECT_EQ(cholmod_openmp::regions(), "inline");
+#endif
+  const BlockGrid A(20, 11.0);  // supernodal: CHOLMOD opens its regions
+  auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
+  const std::vector<double> inline_x = solve_with(solver->factorize(A.values.data()), A.n);
+  EXPECT_FALSE(cholmod_openmp::set_inline(false));
+  EXPECT_EQ(cholmod_openmp::regions(), "inactive");
+  const std::vector<double> libgomp_x = solve_with(solver->factorize(A.values.data()), A.n);
+  cholmod_openmp::set_inline(true);
+  EXPECT_EQ(inline_x, libgomp_x);
+}
+
+TEST(CholmodOpenMP, FactorsInsideACallersOpenMPTeam) {
+  // Inside a team of two, a region's body must not run inline: it would see the team's two
+  // threads and take half of each loop. Each thread factors on its own replica.
+  const BlockGrid A(20, 11.0);
+  auto solver = std::make_shared<CholmodSolver>(A.n, A.col_ptr, A.row_index);
+  const std::vector<double> alone = solve_with(solver->factorize(A.values.data()), A.n);
+  std::vector<std::shared_ptr<CholmodSolver>> replicas = {solver->replica(), solver->replica()};
+  std::vector<std::vector<double>> in_team(2);
+#ifdef _OPENMP
+#pragma omp parallel num_threads(2)
+  {
+    const int t = omp_get_thread_num();
+    try {
+      if (t < 2) in_team[t] = solve_with(replicas[t]->factorize(A.values.data()), A.n);
+    } catch (const std::exception& e) {
+      ADD_FAILURE() << "thread " << t << ": " << e.what();
+    }
+  }
+#endif
+  for (int t = 0; t < 2; ++t) {
+    if (in_team[t].empty())  // a team of one (or a failure): the replica factors here
+      in_team[t] = solve_with(replicas[t]->factorize(A.values.data()), A.n);
+    EXPECT_EQ(in_team[t], alone) << "thread " << t;
+  }
 }
 
 }  // namespace
