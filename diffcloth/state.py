@@ -19,7 +19,13 @@ from .material import Material
 from .scene import Scene
 from .scene_checks import check_device
 from .tensors import DTYPE, as_float64, caller_dtype
-from .validation import check_parameter_values, check_time
+from .validation import (
+    PARAMETER_RULES,
+    check_parameter_values,
+    check_tensor_rule,
+    check_time,
+    parameter_values_hold,
+)
 
 __all__ = ["Control", "Parameters", "State", "StepStatus"]
 
@@ -304,11 +310,18 @@ class Parameters:
             spec = ops.STEP_SHAPES[f.name]  # the step's table: "M,6,4", "3", "" ...
             shape = tuple(int(s) if s.isdigit() else sizes[s] for s in spec.split(",") if s)
             t = getattr(self, f.name)
-            t64 = as_float64(t, f"params.{f.name}", shape, finite=True)
+            t64 = as_float64(t, f"params.{f.name}", shape)  # kinds, shapes; values below
             if t64 is not t:
                 changes[f.name] = t64
         out = self.replace(**changes) if changes else self
-        check_parameter_values(out.as_dict())
+        values = out.as_dict()
+        if parameter_values_hold(values):  # all fields at once; the tables' rules remain
+            check_tensor_rule(values["stretching"], PARAMETER_RULES["stretching"],
+                              "params.stretching")
+            return out
+        for name, t in values.items():  # the first field with NaN or Inf, named
+            as_float64(t, f"params.{name}", finite=True)
+        check_parameter_values(values)  # the first broken rule, named
         return out
 
     def as_dict(self) -> dict:

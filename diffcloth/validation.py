@@ -35,7 +35,7 @@ from . import ops
 
 __all__ = ["PARAMETER_RULES", "check_action", "check_keyframes", "check_parameter_values",
            "check_stretching_table", "check_bending_table", "check_tensor_rule", "check_time",
-           "warn_thick_contact"]
+           "parameter_values_hold", "warn_thick_contact"]
 
 # The rule of each differentiable input of the step: its check in the step's table
 # (csrc/core/step_inputs.h, diffcloth.ops.STEP_CHECKS), and the material tables' own rules.
@@ -125,6 +125,32 @@ def check_tensor_rule(t: torch.Tensor, rule: str, name: str) -> None:
         where = f"{name}[{k}]" if d.dim() > 0 else name
         unit = _UNITS.get(name.rsplit(".", 1)[-1], "")
         raise ValueError(f"{where} must be finite and {rel}{unit}, got {_fmt(float(flat[k]))}")
+
+
+def parameter_values_hold(values: dict) -> bool:
+    """Whether every value of ``values`` (``{field: tensor}``) is finite and holds its rule in
+    :data:`PARAMETER_RULES` but the stretching tables' own (``"finite"`` for a field without
+    one), in three tensor operations instead of a few per field; the tables' rules are left to
+    :func:`check_stretching_table`. The fast path of :meth:`diffcloth.state.Parameters.check`:
+    on ``False`` the per-field checks find and name the first broken rule."""
+    groups: dict = {"finite": [], "positive": [], "nonnegative": []}
+    for name, t in values.items():
+        if t is None:
+            continue
+        rule = PARAMETER_RULES.get(name, "finite")
+        rule = {"stretching table": "finite", "bending table": "nonnegative"}.get(rule, rule)
+        groups[rule].append(t.detach().reshape(-1))
+    ok = True
+    for rule, parts in groups.items():
+        if not parts:
+            continue
+        v = torch.cat(parts)
+        if rule == "finite":
+            ok = ok and bool(torch.isfinite(v).all())
+        else:  # NaN fails both comparisons; +inf fails the second
+            low = (v > 0) if rule == "positive" else (v >= 0)
+            ok = ok and bool((low & (v < math.inf)).all())
+    return ok
 
 
 def check_parameter_values(values: dict, prefix: str = "params.") -> None:
