@@ -127,6 +127,10 @@ def check_tensor_rule(t: torch.Tensor, rule: str, name: str) -> None:
         raise ValueError(f"{where} must be finite and {rel}{unit}, got {_fmt(float(flat[k]))}")
 
 
+# parameter_values_hold's rule for the tables' entries (the stretching rules are checked apart)
+_TABLES_AS_VALUES = {"stretching table": "finite", "bending table": "nonnegative"}
+
+
 def parameter_values_hold(values: dict) -> bool:
     """Whether every value of ``values`` (``{field: tensor}``) is finite and holds its rule in
     :data:`PARAMETER_RULES` but the stretching tables' own (``"finite"`` for a field without
@@ -135,11 +139,9 @@ def parameter_values_hold(values: dict) -> bool:
     on ``False`` the per-field checks find and name the first broken rule."""
     groups: dict = {"finite": [], "positive": [], "nonnegative": []}
     for name, t in values.items():
-        if t is None:
-            continue
-        rule = PARAMETER_RULES.get(name, "finite")
-        rule = {"stretching table": "finite", "bending table": "nonnegative"}.get(rule, rule)
-        groups[rule].append(t.detach().reshape(-1))
+        if t is not None:
+            rule = PARAMETER_RULES.get(name, "finite")
+            groups[_TABLES_AS_VALUES.get(rule, rule)].append(t.detach().reshape(-1))
     ok = True
     for rule, parts in groups.items():
         if not parts:

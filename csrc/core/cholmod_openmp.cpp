@@ -5,7 +5,6 @@
 #include <atomic>
 #include <cstdint>
 #include <cstring>
-#include <mutex>
 
 #ifdef _OPENMP
 #include <omp.h>
@@ -43,26 +42,30 @@ void parallel(void (*fn)(void*), void* data, unsigned num_threads, unsigned flag
   libgomp_parallel(fn, data, num_threads, flags);
 }
 
-// The loaded object whose segments hold `address`.
+// Whether one of the object's loaded segments holds `address`.
+bool holds(const dl_phdr_info& info, const void* address) {
+  const auto a = reinterpret_cast<uintptr_t>(address);
+  for (int k = 0; k < info.dlpi_phnum; ++k) {
+    const ElfW(Phdr)& ph = info.dlpi_phdr[k];
+    const uintptr_t start = info.dlpi_addr + ph.p_vaddr;
+    if (ph.p_type == PT_LOAD && a >= start && a < start + ph.p_memsz) return true;
+  }
+  return false;
+}
+
+// The loaded object that holds `address` (found: info is set).
 struct Object {
   const void* address;
-  const dl_phdr_info* info = nullptr;
-  dl_phdr_info copy;
+  bool found = false;
+  dl_phdr_info info;
 };
 
 int find_object(dl_phdr_info* info, size_t, void* data) {
   auto* object = static_cast<Object*>(data);
-  const auto address = reinterpret_cast<uintptr_t>(object->address);
-  for (int k = 0; k < info->dlpi_phnum; ++k) {
-    const ElfW(Phdr)& ph = info->dlpi_phdr[k];
-    const uintptr_t start = info->dlpi_addr + ph.p_vaddr;
-    if (ph.p_type == PT_LOAD && address >= start && address < start + ph.p_memsz) {
-      object->copy = *info;
-      object->info = &object->copy;
-      return 1;
-    }
-  }
-  return 0;
+  if (!holds(*info, object->address)) return 0;
+  object->info = *info;
+  object->found = true;
+  return 1;
 }
 
 // The address of the slot through which the object calls `name`, or nullptr.
@@ -131,17 +134,14 @@ void** import_slot(const dl_phdr_info& info, const char* name, bool* in_relro) {
 bool redirect() {
   Object cholmod{reinterpret_cast<const void*>(&cholmod_super_numeric)};
   dl_iterate_phdr(find_object, &cholmod);
-  if (!cholmod.info) return false;
+  if (!cholmod.found) return false;
   bool in_relro = false;
-  void** slot = import_slot(*cholmod.info, "GOMP_parallel", &in_relro);
+  void** slot = import_slot(cholmod.info, "GOMP_parallel", &in_relro);
   if (!slot) return false;
   // The slot holds libgomp's function once bound; bound lazily, it still points into
   // libcholmod's own procedure linkage table, and the function is looked up instead.
   void* target = __atomic_load_n(slot, __ATOMIC_ACQUIRE);
-  Dl_info where;
-  if (!target || (dladdr(target, &where) && where.dli_fbase &&
-                  reinterpret_cast<uintptr_t>(where.dli_fbase) == cholmod.info->dlpi_addr))
-    target = dlsym(RTLD_DEFAULT, "GOMP_parallel");
+  if (!target || holds(cholmod.info, target)) target = dlsym(RTLD_DEFAULT, "GOMP_parallel");
   if (!target) return false;
   libgomp_parallel = reinterpret_cast<ParallelFn>(target);
   const long page = sysconf(_SC_PAGESIZE);
