@@ -42,14 +42,18 @@ void parallel(void (*fn)(void*), void* data, unsigned num_threads, unsigned flag
   libgomp_parallel(fn, data, num_threads, flags);
 }
 
+// Whether the object's segment `ph`, as loaded, holds address `a`.
+bool in_segment(const dl_phdr_info& info, const ElfW(Phdr) & ph, uintptr_t a) {
+  const uintptr_t start = info.dlpi_addr + ph.p_vaddr;
+  return a >= start && a < start + ph.p_memsz;
+}
+
 // Whether one of the object's loaded segments holds `address`.
 bool holds(const dl_phdr_info& info, const void* address) {
-  const auto a = reinterpret_cast<uintptr_t>(address);
-  for (int k = 0; k < info.dlpi_phnum; ++k) {
-    const ElfW(Phdr)& ph = info.dlpi_phdr[k];
-    const uintptr_t start = info.dlpi_addr + ph.p_vaddr;
-    if (ph.p_type == PT_LOAD && a >= start && a < start + ph.p_memsz) return true;
-  }
+  for (int k = 0; k < info.dlpi_phnum; ++k)
+    if (info.dlpi_phdr[k].p_type == PT_LOAD &&
+        in_segment(info, info.dlpi_phdr[k], reinterpret_cast<uintptr_t>(address)))
+      return true;
   return false;
 }
 
@@ -122,8 +126,7 @@ void** import_slot(const dl_phdr_info& info, const char* name, bool* in_relro) {
       if (type != R_X86_64_JUMP_SLOT && type != R_X86_64_GLOB_DAT) continue;
       if (std::strcmp(strings + symbols[ELF64_R_SYM(rel.r_info)].st_name, name) != 0) continue;
       const uintptr_t slot = info.dlpi_addr + rel.r_offset;
-      *in_relro = relro && slot >= info.dlpi_addr + relro->p_vaddr &&
-                  slot < info.dlpi_addr + relro->p_vaddr + relro->p_memsz;
+      *in_relro = relro && in_segment(info, *relro, slot);
       return reinterpret_cast<void**>(slot);
     }
   }
